@@ -1,0 +1,14 @@
+//! The per-robot follower of convoy. This crate's core is pure: no I/O, no clock.
+//!
+//! # Layout
+//! - [`perception`]: range window, clustering, projection and selection of the robot ahead.
+//! - [`control`]: the discrete speed controller and the Tustin discretisation it comes from.
+//! - [`steering`]: look-ahead curvature, its filter and the wheel-speed split.
+//! - [`follower`]: the follower state machine (delay buffer, fallback, lost, e-stop) calling the above.
+
+pub mod control;
+pub mod follower;
+pub mod perception;
+pub mod steering;
+
+pub use follower::{Follower, WheelCommand};

@@ -1,0 +1,19 @@
+//! Shared, pure vocabulary of convoy: follower parameters and presets, scans, log schemas.
+//!
+//! # Layout
+//! - [`params`]: `FollowerParams`, the presets and their validation.
+//! - [`poly`]: polynomial roots, used to check controller poles.
+//! - [`scan`]: scan geometry (from the sensor's PP values) and one scan's ranges.
+//! - [`log`]: the follower's per-step record and the thesis CSV columns.
+//! - [`geom`]: 2-D poses and the small amount of geometry every crate shares.
+
+pub mod geom;
+pub mod log;
+pub mod params;
+pub mod poly;
+pub mod scan;
+
+pub use geom::{Pose2, Vec2};
+pub use log::{FollowerRecord, FollowerState};
+pub use params::{ControllerParams, FollowerParams, ParamError, Preset, Projection, Selection};
+pub use scan::{ScanGeometry, ScanView};

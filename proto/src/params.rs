@@ -1,0 +1,426 @@
+//! `FollowerParams`: every number of the thesis follower (thesis.md sections 3-5), presets, validation.
+
+use serde::{Deserialize, Serialize};
+use serde_json::Value;
+
+/// Which point of a cluster the follower steers on (thesis.md section 4, step 5).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Projection {
+    /// The cluster centroid itself (what the released code ends up using).
+    Centroid,
+    /// The report's M' = 1.5 C - 0.5 P_d.
+    MPrime,
+}
+
+/// How one cluster is chosen among several (thesis.md section 4, step 6).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Selection {
+    /// The released code: range + w_angle |angle - phi| + w_count |N - N_expected|.
+    Score,
+    /// The report: the cluster whose angle is nearest to phi.
+    NearestAngle,
+}
+
+/// The discrete speed controller `u[k] = scale * (sum b_i e[k-i] - sum_{i>0} a_i u[k-i]) / a_0`,
+/// clamped to `[u_min, u_max]`; the clamped value enters the history.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ControllerParams {
+    pub b: Vec<f64>,
+    pub a: Vec<f64>,
+    pub scale: f64,
+    pub u_min: f64,
+    pub u_max: f64,
+}
+
+/// Largest controller order the follower keeps history for.
+pub const MAX_CONTROLLER_TAPS: usize = 8;
+
+/// Every tunable number of the follower. Angles in degrees in the wire format, as users think
+/// of them; the core converts once.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FollowerParams {
+    // Perception (section 4).
+    /// Beams kept when `range_min_m < r <= range_max_m`.
+    pub range_min_m: f64,
+    pub range_max_m: f64,
+    /// A cluster counts as a robot with `cluster_min <= N <= cluster_max` beams.
+    pub cluster_min: u32,
+    pub cluster_max: u32,
+    /// Clusters further than this from the search angle phi are ignored.
+    pub search_window_deg: f64,
+    pub selection: Selection,
+    pub projection: Projection,
+    /// Weights of the released code's selection score.
+    pub score_weight_angle: f64,
+    pub score_weight_count: f64,
+    /// Half the width of the robot ahead, for the expected beam count N_expected(d).
+    pub target_half_width_m: f64,
+    /// Search-angle filter: `phi = (1-g) phi + g angle`, with the larger gain beyond the threshold.
+    pub phi_threshold_deg: f64,
+    pub phi_gain_turning: f64,
+    pub phi_gain_straight: f64,
+    /// Frames a lost target is extrapolated before the follower stops.
+    pub fallback_frames: u32,
+    /// Emergency stop: a beam within +-`estop_half_angle_deg` with range in (min, max).
+    pub estop_half_angle_deg: f64,
+    pub estop_range_min_m: f64,
+    pub estop_range_max_m: f64,
+
+    // Speed control (section 3).
+    pub controller: ControllerParams,
+    pub desired_distance_m: f64,
+
+    // Steering (section 5).
+    pub lookahead_m: f64,
+    /// Below this |theta_err| the curvature is low-pass filtered.
+    pub curvature_threshold_deg: f64,
+    /// Weight of the new raw curvature in that filter (0.3 in the thesis).
+    pub curvature_gain: f64,
+    pub wheel_base_m: f64,
+    /// Steer on the target seen this many frames ago.
+    pub delay_frames: u32,
+}
+
+/// The named parameter sets.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preset {
+    /// The released C program.
+    Thesis,
+    /// The report's text: M' projection, nearest-angle selection.
+    ThesisText,
+    /// Controller (4.5) without the 0.3 factor: oscillates between the clamps.
+    ThesisUnscaled,
+}
+
+impl Preset {
+    pub const ALL: [Preset; 3] = [Preset::Thesis, Preset::ThesisText, Preset::ThesisUnscaled];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Thesis => "thesis",
+            Preset::ThesisText => "thesis-text",
+            Preset::ThesisUnscaled => "thesis-unscaled",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Result<Self, ParamError> {
+        Self::ALL
+            .into_iter()
+            .find(|p| p.name() == name)
+            .ok_or_else(|| ParamError {
+                field: "preset".into(),
+                message: format!(
+                    "unknown preset {name:?}; known: {}",
+                    Self::ALL.map(Preset::name).join(", ")
+                ),
+            })
+    }
+
+    pub fn params(self) -> FollowerParams {
+        let thesis = FollowerParams::thesis();
+        match self {
+            Preset::Thesis => thesis,
+            Preset::ThesisText => FollowerParams {
+                projection: Projection::MPrime,
+                selection: Selection::NearestAngle,
+                ..thesis
+            },
+            Preset::ThesisUnscaled => FollowerParams {
+                controller: ControllerParams {
+                    scale: 1.0,
+                    ..thesis.controller.clone()
+                },
+                ..thesis
+            },
+        }
+    }
+}
+
+/// A parameter set that cannot be used, naming the offending field.
+#[derive(Debug, Clone, PartialEq, thiserror::Error, Serialize)]
+#[error("{field}: {message}")]
+pub struct ParamError {
+    pub field: String,
+    pub message: String,
+}
+
+fn err(field: &str, message: impl Into<String>) -> ParamError {
+    ParamError {
+        field: field.into(),
+        message: message.into(),
+    }
+}
+
+impl FollowerParams {
+    /// The released thesis program (thesis.md sections 3-5).
+    pub fn thesis() -> Self {
+        Self {
+            range_min_m: 0.15,
+            range_max_m: 1.0,
+            cluster_min: 20,
+            cluster_max: 140,
+            search_window_deg: 50.0,
+            selection: Selection::Score,
+            projection: Projection::Centroid,
+            score_weight_angle: 0.2,
+            score_weight_count: 0.2,
+            target_half_width_m: 0.14,
+            phi_threshold_deg: 10.0,
+            phi_gain_turning: 0.3,
+            phi_gain_straight: 0.1,
+            fallback_frames: 5,
+            estop_half_angle_deg: 10.0,
+            estop_range_min_m: 0.05,
+            estop_range_max_m: 0.15,
+            controller: ControllerParams {
+                b: vec![23.0548, -32.0138, 11.0703],
+                a: vec![1.0, -0.3182, -0.6818],
+                scale: 0.3,
+                u_min: 0.0,
+                u_max: 0.4,
+            },
+            desired_distance_m: 0.25,
+            lookahead_m: 0.8,
+            curvature_threshold_deg: 15.0,
+            curvature_gain: 0.3,
+            wheel_base_m: 0.26,
+            delay_frames: 5,
+        }
+    }
+
+    /// A preset with a partial JSON object applied over it, validated.
+    pub fn from_preset_and_overrides(preset: Preset, overrides: &Value) -> Result<Self, ParamError> {
+        preset.params().with_overrides(overrides)
+    }
+
+    /// This set with a partial JSON object merged over it (objects merge, other values replace), validated.
+    pub fn with_overrides(&self, overrides: &Value) -> Result<Self, ParamError> {
+        if !overrides.is_object() && !overrides.is_null() {
+            return Err(err("params", "parameter overrides must be a JSON object"));
+        }
+        let mut merged = serde_json::to_value(self).map_err(|e| err("params", e.to_string()))?;
+        merge(&mut merged, overrides);
+        let params: FollowerParams = serde_json::from_value(merged).map_err(|e| {
+            let text = e.to_string();
+            let field = text
+                .split('`')
+                .nth(1)
+                .filter(|_| text.contains("unknown field"))
+                .unwrap_or("params")
+                .to_string();
+            err(&field, text)
+        })?;
+        params.validate()?;
+        Ok(params)
+    }
+
+    /// Checks every range and the controller's stability; the error names the field and the limit.
+    pub fn validate(&self) -> Result<(), ParamError> {
+        let finite = |field: &str, v: f64| {
+            if v.is_finite() {
+                Ok(())
+            } else {
+                Err(err(field, "must be a finite number"))
+            }
+        };
+        let within = |field: &str, v: f64, lo: f64, hi: f64| {
+            finite(field, v)?;
+            if v < lo || v > hi {
+                Err(err(field, format!("{v} is outside [{lo}, {hi}]")))
+            } else {
+                Ok(())
+            }
+        };
+        within("range_min_m", self.range_min_m, 0.02, 5.6)?;
+        within("range_max_m", self.range_max_m, 0.02, 5.6)?;
+        if self.range_max_m <= self.range_min_m {
+            return Err(err("range_max_m", format!(
+                "{} must be greater than range_min_m ({})",
+                self.range_max_m, self.range_min_m
+            )));
+        }
+        if self.cluster_min < 1 || self.cluster_min > 1024 {
+            return Err(err("cluster_min", format!("{} is outside [1, 1024]", self.cluster_min)));
+        }
+        if self.cluster_max < self.cluster_min || self.cluster_max > 1024 {
+            return Err(err("cluster_max", format!(
+                "{} must be in [cluster_min ({}), 1024]",
+                self.cluster_max, self.cluster_min
+            )));
+        }
+        within("search_window_deg", self.search_window_deg, 0.0, 180.0)?;
+        within("score_weight_angle", self.score_weight_angle, 0.0, 100.0)?;
+        within("score_weight_count", self.score_weight_count, 0.0, 100.0)?;
+        within("target_half_width_m", self.target_half_width_m, 0.01, 1.0)?;
+        within("phi_threshold_deg", self.phi_threshold_deg, 0.0, 90.0)?;
+        within("phi_gain_turning", self.phi_gain_turning, 0.0, 1.0)?;
+        within("phi_gain_straight", self.phi_gain_straight, 0.0, 1.0)?;
+        if self.fallback_frames > 100 {
+            return Err(err("fallback_frames", format!("{} is outside [0, 100]", self.fallback_frames)));
+        }
+        within("estop_half_angle_deg", self.estop_half_angle_deg, 0.0, 90.0)?;
+        within("estop_range_min_m", self.estop_range_min_m, 0.0, 1.0)?;
+        within("estop_range_max_m", self.estop_range_max_m, 0.0, 1.0)?;
+        if self.estop_range_max_m < self.estop_range_min_m {
+            return Err(err("estop_range_max_m", "must not be less than estop_range_min_m"));
+        }
+        within("desired_distance_m", self.desired_distance_m, 0.05, 5.0)?;
+        within("lookahead_m", self.lookahead_m, 0.05, 10.0)?;
+        within("curvature_threshold_deg", self.curvature_threshold_deg, 0.0, 90.0)?;
+        within("curvature_gain", self.curvature_gain, 0.0, 1.0)?;
+        within("wheel_base_m", self.wheel_base_m, 0.05, 2.0)?;
+        if self.delay_frames > 50 {
+            return Err(err("delay_frames", format!("{} is outside [0, 50]", self.delay_frames)));
+        }
+        self.controller.validate()
+    }
+}
+
+impl ControllerParams {
+    /// Coefficients of the characteristic polynomial of the implemented recursion
+    /// `a_0 u[k] + scale (a_1 u[k-1] + ...)`, highest power first.
+    pub fn effective_denominator(&self) -> Vec<f64> {
+        self.a
+            .iter()
+            .enumerate()
+            .map(|(i, a)| if i == 0 { *a } else { self.scale * a })
+            .collect()
+    }
+
+    /// The poles of the implemented recursion.
+    pub fn poles(&self) -> Vec<crate::poly::Complex> {
+        crate::poly::roots(&self.effective_denominator())
+    }
+
+    pub fn validate(&self) -> Result<(), ParamError> {
+        if self.b.is_empty() || self.b.len() > MAX_CONTROLLER_TAPS {
+            return Err(err("controller.b", format!("needs 1 to {MAX_CONTROLLER_TAPS} coefficients")));
+        }
+        if self.a.is_empty() || self.a.len() > MAX_CONTROLLER_TAPS {
+            return Err(err("controller.a", format!("needs 1 to {MAX_CONTROLLER_TAPS} coefficients")));
+        }
+        if let Some(v) = self.b.iter().chain(&self.a).find(|v| !v.is_finite() || v.abs() > 1e6) {
+            return Err(err("controller", format!("coefficient {v} is not a finite number below 1e6")));
+        }
+        if self.a[0].abs() < 1e-9 {
+            return Err(err("controller.a", "a[0] must not be zero"));
+        }
+        if !self.scale.is_finite() || self.scale <= 0.0 || self.scale > 10.0 {
+            return Err(err("controller.scale", format!("{} is outside (0, 10]", self.scale)));
+        }
+        if !self.u_min.is_finite() || !(-1.0..=1.0).contains(&self.u_min) {
+            return Err(err("controller.u_min", format!("{} is outside [-1, 1] m/s", self.u_min)));
+        }
+        if !self.u_max.is_finite() || self.u_max <= self.u_min || self.u_max > 1.0 {
+            return Err(err("controller.u_max", format!(
+                "{} must be in (u_min ({}), 1] m/s", self.u_max, self.u_min
+            )));
+        }
+        // Inside the unit circle; a single pole at 1 (an integrator) is allowed.
+        const INTEGRATOR_TOL: f64 = 1e-3;
+        let poles = self.poles();
+        let mut integrators = 0;
+        for p in &poles {
+            let at_one = (p.re - 1.0).abs() < INTEGRATOR_TOL && p.im.abs() < INTEGRATOR_TOL;
+            if at_one {
+                integrators += 1;
+            } else if p.abs() >= 1.0 {
+                return Err(err("controller.a", format!(
+                    "pole {:.4}{:+.4}i has magnitude {:.4}; every pole must lie inside the unit circle (an integrator at 1 is allowed)",
+                    p.re, p.im, p.abs()
+                )));
+            }
+        }
+        if integrators > 1 {
+            return Err(err("controller.a", "more than one pole at z = 1 (only one integrator is allowed)"));
+        }
+        Ok(())
+    }
+}
+
+fn merge(base: &mut Value, patch: &Value) {
+    match (base, patch) {
+        (Value::Object(b), Value::Object(p)) => {
+            for (k, v) in p {
+                match b.get_mut(k) {
+                    Some(slot) if slot.is_object() && v.is_object() => merge(slot, v),
+                    _ => {
+                        b.insert(k.clone(), v.clone());
+                    }
+                }
+            }
+        }
+        (_, Value::Null) => {}
+        (b, p) => *b = p.clone(),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serde_json::json;
+
+    #[test]
+    fn presets_validate() {
+        for p in Preset::ALL {
+            p.params().validate().unwrap_or_else(|e| panic!("{}: {e}", p.name()));
+        }
+    }
+
+    #[test]
+    fn scaled_controller_moves_integrator_to_half() {
+        let poles = Preset::Thesis.params().controller.poles();
+        let max = poles.iter().map(|p| p.re).fold(f64::MIN, f64::max);
+        assert!((max - 0.5025).abs() < 1e-3, "{poles:?}");
+        let unscaled = Preset::ThesisUnscaled.params().controller.poles();
+        assert!(unscaled.iter().any(|p| (p.re - 1.0).abs() < 1e-3));
+    }
+
+    #[test]
+    fn partial_override_gives_full_set() {
+        let p = FollowerParams::from_preset_and_overrides(
+            Preset::Thesis,
+            &json!({"lookahead_m": 1.2, "controller": {"scale": 0.5}}),
+        )
+        .unwrap();
+        assert_eq!(p.lookahead_m, 1.2);
+        assert_eq!(p.controller.scale, 0.5);
+        assert_eq!(p.controller.b, Preset::Thesis.params().controller.b);
+        assert_eq!(p.desired_distance_m, 0.25);
+    }
+
+    #[test]
+    fn errors_name_the_field() {
+        let cases = [
+            (json!({"range_min_m": -1.0}), "range_min_m"),
+            (json!({"range_max_m": 0.1}), "range_max_m"),
+            (json!({"cluster_max": 5}), "cluster_max"),
+            (json!({"controller": {"a": [1.0, -5.0, 6.0]}}), "controller.a"),
+            (json!({"controller": {"u_max": -1.0}}), "controller.u_max"),
+            (json!({"lookahed_m": 1.0}), "lookahed_m"),
+            (json!({"delay_frames": -1}), "params"),
+        ];
+        for (patch, field) in cases {
+            let e = Preset::Thesis.params().with_overrides(&patch).unwrap_err();
+            assert_eq!(e.field, field, "{patch}: {e}");
+        }
+    }
+
+    #[test]
+    fn json_names_are_stable() {
+        let v = serde_json::to_value(Preset::Thesis.params()).unwrap();
+        for k in [
+            "range_min_m", "range_max_m", "cluster_min", "cluster_max", "lookahead_m",
+            "desired_distance_m", "delay_frames", "fallback_frames", "wheel_base_m",
+        ] {
+            assert!(v.get(k).is_some(), "{k}");
+        }
+        for k in ["b", "a", "scale", "u_min", "u_max"] {
+            assert!(v["controller"].get(k).is_some(), "controller.{k}");
+        }
+    }
+}
