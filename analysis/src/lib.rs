@@ -1,1 +1,19 @@
-//! placeholder
+//! Scoring convoy runs: the thesis metric, cross-track error, spacing, and the importers.
+//!
+//! # Layout
+//! - [`stats`]: summary statistics (mean, std, quartiles, percentiles).
+//! - [`path`]: polylines, nearest-point distances and index resampling.
+//! - [`run`]: `RunData`, everything a run produced that the report needs.
+//! - [`report`]: the per-follower report of `convoy sim --json` and `convoy analyze run`.
+//! - [`rundir`]: writing and reading a run directory (`--out`).
+//! - [`video`]: the LoggerPro overhead-video importer and the thesis tables (section 8).
+
+pub mod path;
+pub mod report;
+pub mod run;
+pub mod rundir;
+pub mod stats;
+pub mod video;
+
+pub use report::{FollowerReport, RunReport};
+pub use run::{BodyDims, PoseSample, RobotRun, RunData};

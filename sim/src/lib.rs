@@ -1,1 +1,18 @@
-//! placeholder
+//! The simulated convoy: world, dynamics, URG-04LX model, SMR-CL interpreter, lockstep runner.
+//!
+//! # Layout
+//! - [`rng`]: deterministic random numbers (same seed, same run).
+//! - [`world`]: walls, robot bodies, ray casting, collisions.
+//! - [`dynamics`]: wheel plant G(s), ground truth, encoders and odometry.
+//! - [`lidar`]: the URG-04LX model.
+//! - [`smrcl`]: parser and interpreter of the SMR-CL the leader's route uses.
+//! - [`scenario`]: the thesis route and world, the straight route, the start line.
+//! - [`lockstep`]: the runner that calls the follower core directly every 100 ms.
+
+pub mod dynamics;
+pub mod lidar;
+pub mod lockstep;
+pub mod rng;
+pub mod scenario;
+pub mod smrcl;
+pub mod world;

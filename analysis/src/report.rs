@@ -1,0 +1,216 @@
+//! The run report: per follower cross-track, thesis metric, gap, e0, saturation and states.
+
+use convoy_proto::{FollowerState, Vec2};
+use serde::{Deserialize, Serialize};
+
+use crate::path::{Polyline, resample_by_index};
+use crate::run::RunData;
+use crate::stats::{self, Summary, summarize};
+
+/// Samples per track in the thesis metric (thesis.md section 8).
+pub const THESIS_RESAMPLE_POINTS: usize = 500;
+/// Ground truth is scored at this interval.
+pub const SCORE_INTERVAL_S: f64 = 0.1;
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct CrossTrack {
+    pub mean: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Gap {
+    pub mean: f64,
+    pub min: f64,
+    pub max: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct ErrorE0 {
+    pub mean: f64,
+    pub steady_mean: f64,
+}
+
+/// One follower's scores.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FollowerReport {
+    pub robot: String,
+    pub position: usize,
+    pub cross_track_m: CrossTrack,
+    pub thesis_metric_m: Summary,
+    pub gap_m: Gap,
+    pub e0_m: ErrorE0,
+    pub saturated_fraction: f64,
+    pub fallback_frames: u32,
+    pub lost_frames: u32,
+    pub estops: u32,
+}
+
+/// The whole report (`convoy sim --json`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunReport {
+    pub completed: bool,
+    pub collisions: u32,
+    pub sim_seconds: f64,
+    pub wall_seconds: f64,
+    pub followers: Vec<FollowerReport>,
+}
+
+/// The leader's path, extended backwards along its start heading past the whole start line,
+/// so followers waiting behind the start are on the path.
+pub fn leader_path(run: &RunData) -> Polyline {
+    let Some(leader) = run.robots.first() else {
+        return Polyline::new([], 0.0);
+    };
+    let mut points = Vec::new();
+    if let Some(start) = leader.ground_truth.first() {
+        let back = run
+            .robots
+            .iter()
+            .filter_map(|r| r.ground_truth.first())
+            .map(|s| s.pose.position().dist(start.pose.position()))
+            .fold(0.0, f64::max)
+            + 1.0;
+        points.push(start.pose.position() - Vec2::from_polar(back, start.pose.heading_rad));
+    }
+    points.extend(leader.ground_truth.iter().map(|s| s.pose.position()));
+    Polyline::new(points, 0.005)
+}
+
+/// Ground-truth positions at the scoring interval.
+fn scored_track(run: &RunData, i: usize) -> Vec<Vec2> {
+    let gt = &run.robots[i].ground_truth;
+    let mut out = Vec::new();
+    let mut next_t = f64::NEG_INFINITY;
+    for s in gt {
+        if s.t_s + 1e-9 >= next_t {
+            out.push(s.pose.position());
+            next_t = s.t_s + SCORE_INTERVAL_S;
+        }
+    }
+    out
+}
+
+/// What an overhead camera would have tracked: each robot's samples while it is on the
+/// stretch of the leader's path that every robot drove (from the leader's start to where the
+/// last robot stopped). The thesis's video covered one such stretch; index resampling then
+/// compares the robots place by place, as its tables do.
+fn virtual_camera(path: &Polyline, tracks: &[Vec<Vec2>]) -> Vec<Vec<Vec2>> {
+    let arcs: Vec<Vec<f64>> = tracks.iter().map(|t| path.arc_positions_along(t, 0.3, 1.0)).collect();
+    let start = arcs.first().and_then(|a| a.first()).copied().unwrap_or(0.0);
+    let end = arcs.iter().filter_map(|a| a.last()).copied().fold(f64::INFINITY, f64::min);
+    tracks
+        .iter()
+        .zip(&arcs)
+        .map(|(t, a)| t.iter().zip(a).filter(|(_, s)| **s >= start && **s <= end).map(|(p, _)| *p).collect())
+        .collect()
+}
+
+fn controller_ran(state: FollowerState) -> bool {
+    matches!(state, FollowerState::Tracking | FollowerState::Fallback)
+}
+
+pub fn compute(run: &RunData) -> RunReport {
+    let path = leader_path(run);
+    let tracks: Vec<Vec<Vec2>> = (0..run.robots.len()).map(|i| scored_track(run, i)).collect();
+    let camera = virtual_camera(&path, &tracks);
+    let leader_resampled = resample_by_index(camera.first().map_or(&[][..], |t| t.as_slice()), THESIS_RESAMPLE_POINTS);
+    let steady_from_s = run
+        .route_done_s
+        .or_else(|| run.robots.get(1).and_then(|r| r.records.last()).map(|r| r.time_s))
+        .unwrap_or(0.0)
+        / 2.0;
+    let steady_to_s = run.route_done_s.unwrap_or(f64::INFINITY);
+    let c = &run.params.controller;
+
+    let followers = (1..run.robots.len())
+        .map(|i| {
+            let robot = &run.robots[i];
+            let cross: Vec<f64> = tracks[i].iter().map(|p| path.distance(*p)).collect();
+            let cross_sorted = stats::sorted(&cross);
+            let resampled = resample_by_index(&camera[i], THESIS_RESAMPLE_POINTS);
+            let metric: Vec<f64> = resampled.iter().zip(&leader_resampled).map(|(a, b)| a.dist(*b)).collect();
+
+            let predecessor = &run.robots[i - 1];
+            let gaps: Vec<f64> = robot
+                .records
+                .iter()
+                .filter_map(|r| {
+                    let me = robot.pose_at(r.time_s)?;
+                    let ahead = predecessor.pose_at(r.time_s)?;
+                    let lidar = me.transform(Vec2::new(run.body.lidar_x_m, 0.0));
+                    Some(run.body.distance_to(ahead, lidar))
+                })
+                .collect();
+
+            let active: Vec<_> = robot.records.iter().filter(|r| controller_ran(r.state)).collect();
+            let e0: Vec<f64> = active.iter().map(|r| r.e[0]).collect();
+            let e0_steady: Vec<f64> = active
+                .iter()
+                .filter(|r| r.time_s >= steady_from_s && r.time_s <= steady_to_s)
+                .map(|r| r.e[0])
+                .collect();
+            let tol = 5e-4;
+            let saturated = active
+                .iter()
+                .filter(|r| r.u[0] <= c.u_min + tol || r.u[0] >= c.u_max - tol)
+                .count();
+            let count = |s: FollowerState| robot.records.iter().filter(|r| r.state == s).count() as u32;
+            let estops = robot
+                .records
+                .windows(2)
+                .filter(|w| w[1].state == FollowerState::Estop && w[0].state != FollowerState::Estop)
+                .count() as u32
+                + u32::from(robot.records.first().is_some_and(|r| r.state == FollowerState::Estop));
+
+            FollowerReport {
+                robot: robot.id.clone(),
+                position: i,
+                cross_track_m: CrossTrack {
+                    mean: stats::mean(&cross_sorted),
+                    p95: stats::quantile_sorted(&cross_sorted, 0.95),
+                    max: cross_sorted.last().copied().unwrap_or(0.0),
+                },
+                thesis_metric_m: summarize(&metric),
+                gap_m: Gap {
+                    mean: stats::mean(&gaps),
+                    min: if gaps.is_empty() { 0.0 } else { gaps.iter().copied().fold(f64::INFINITY, f64::min) },
+                    max: gaps.iter().copied().fold(0.0, f64::max),
+                },
+                e0_m: ErrorE0 { mean: stats::mean(&e0), steady_mean: stats::mean(&e0_steady) },
+                saturated_fraction: if active.is_empty() { 0.0 } else { saturated as f64 / active.len() as f64 },
+                fallback_frames: count(FollowerState::Fallback),
+                lost_frames: count(FollowerState::Lost),
+                estops,
+            }
+        })
+        .collect();
+    RunReport {
+        completed: run.completed,
+        collisions: run.collisions,
+        sim_seconds: run.sim_seconds,
+        wall_seconds: run.wall_seconds,
+        followers,
+    }
+}
+
+impl RunReport {
+    /// A readable table for the terminal.
+    pub fn table(&self) -> String {
+        let mut s = format!(
+            "completed: {}   collisions: {}   simulated {:.1} s in {:.2} s\n",
+            self.completed, self.collisions, self.sim_seconds, self.wall_seconds
+        );
+        s.push_str("pos robot  cross-track mean/p95/max (m)  thesis metric mean/median (m)  gap mean/min (m)  e0 mean/steady (m)  sat   fallback lost estops\n");
+        for f in &self.followers {
+            s.push_str(&format!(
+                "{:>3} {:<6} {:>6.3} {:>6.3} {:>6.3}             {:>6.3} {:>6.3}                  {:>6.3} {:>6.3}     {:>6.3} {:>6.3}    {:>4.2}  {:>8} {:>4} {:>6}\n",
+                f.position, f.robot, f.cross_track_m.mean, f.cross_track_m.p95, f.cross_track_m.max,
+                f.thesis_metric_m.mean, f.thesis_metric_m.median, f.gap_m.mean, f.gap_m.min,
+                f.e0_m.mean, f.e0_m.steady_mean, f.saturated_fraction, f.fallback_frames, f.lost_frames, f.estops
+            ));
+        }
+        s
+    }
+}

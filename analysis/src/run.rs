@@ -1,0 +1,78 @@
+//! `RunData`: what one convoy run produced, from the simulator or read back from its logs.
+
+use convoy_proto::{FollowerParams, FollowerRecord, Pose2, Vec2};
+use serde::{Deserialize, Serialize};
+
+/// A ground-truth pose at a time (world frame).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct PoseSample {
+    pub t_s: f64,
+    pub pose: Pose2,
+}
+
+/// The robot footprint and LiDAR mount the gap is measured with.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct BodyDims {
+    pub rear_m: f64,
+    pub front_m: f64,
+    pub half_width_m: f64,
+    pub lidar_x_m: f64,
+}
+
+impl Default for BodyDims {
+    fn default() -> Self {
+        Self { rear_m: 0.12, front_m: 0.25, half_width_m: 0.14, lidar_x_m: 0.255 }
+    }
+}
+
+impl BodyDims {
+    /// Distance from a world point to the body at `pose` (0 inside).
+    pub fn distance_to(&self, pose: Pose2, point_in_world: Vec2) -> f64 {
+        let p = pose.inverse_transform(point_in_world);
+        let dx = (-self.rear_m - p.x).max(p.x - self.front_m).max(0.0);
+        let dy = (p.y.abs() - self.half_width_m).max(0.0);
+        dx.hypot(dy)
+    }
+}
+
+/// One robot's part of a run.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct RobotRun {
+    pub id: String,
+    /// Ground truth, time-ordered.
+    pub ground_truth: Vec<PoseSample>,
+    /// Follower records (empty for the leader).
+    pub records: Vec<FollowerRecord>,
+}
+
+impl RobotRun {
+    /// Ground-truth pose nearest in time to `t_s`.
+    pub fn pose_at(&self, t_s: f64) -> Option<Pose2> {
+        let gt = &self.ground_truth;
+        if gt.is_empty() {
+            return None;
+        }
+        let i = gt.partition_point(|s| s.t_s < t_s);
+        let best = match (i.checked_sub(1), gt.get(i)) {
+            (Some(a), Some(b)) if (t_s - gt[a].t_s).abs() <= (b.t_s - t_s).abs() => a,
+            (Some(a), None) => a,
+            _ => i.min(gt.len() - 1),
+        };
+        Some(gt[best].pose)
+    }
+}
+
+/// Everything the report needs about a run.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunData {
+    /// Robots in convoy order, leader first.
+    pub robots: Vec<RobotRun>,
+    pub params: FollowerParams,
+    pub body: BodyDims,
+    /// When the leader's route finished (None if it never did).
+    pub route_done_s: Option<f64>,
+    pub completed: bool,
+    pub collisions: u32,
+    pub sim_seconds: f64,
+    pub wall_seconds: f64,
+}

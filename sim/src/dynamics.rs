@@ -1,0 +1,244 @@
+//! SMR dynamics: each wheel follows its command through G(s) (thesis.md section 2), discretised
+//! exactly (zero-order hold); ground-truth pose; 2000-tick encoders and odometry with slip.
+
+use convoy_proto::geom::wrap_angle;
+use convoy_proto::Pose2;
+
+/// G(s) = 21.1 / (s^2 + 5.705 s + 20.58): commanded to measured wheel speed.
+pub const PLANT_NUM: f64 = 21.1;
+pub const PLANT_DEN: [f64; 2] = [5.705, 20.58];
+/// 0.065 m wheels, 2000 ticks per revolution.
+pub const METRES_PER_TICK: f64 = std::f64::consts::PI * 0.065 / 2000.0;
+
+/// The plant discretised by zero-order hold at a fixed step: x[k+1] = Ad x[k] + Bd u[k].
+#[derive(Debug, Clone, Copy)]
+pub struct WheelPlant {
+    ad: [[f64; 2]; 2],
+    bd: [f64; 2],
+    c: f64,
+}
+
+impl WheelPlant {
+    /// Controllable canonical form of G(s), discretised with exp([[A, B], [0, 0]] dt).
+    pub fn new(dt_s: f64) -> Self {
+        let a = [[0.0, 1.0, 0.0], [-PLANT_DEN[1], -PLANT_DEN[0], 1.0], [0.0, 0.0, 0.0]];
+        let m = expm3(a, dt_s);
+        Self {
+            ad: [[m[0][0], m[0][1]], [m[1][0], m[1][1]]],
+            bd: [m[0][2], m[1][2]],
+            c: PLANT_NUM,
+        }
+    }
+}
+
+/// exp(A t) of a 3x3 matrix by Taylor series with scaling and squaring.
+fn expm3(a: [[f64; 3]; 3], t: f64) -> [[f64; 3]; 3] {
+    let norm = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs())) * t * 3.0;
+    let squarings = if norm > 0.5 { (norm / 0.5).log2().ceil() as u32 } else { 0 };
+    let scale = t / f64::from(1u32 << squarings);
+    let at = a.map(|row| row.map(|v| v * scale));
+    let mut result = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let mut term = result;
+    for k in 1..20 {
+        term = mul3(term, at).map(|row| row.map(|v| v / f64::from(k)));
+        for i in 0..3 {
+            for j in 0..3 {
+                result[i][j] += term[i][j];
+            }
+        }
+    }
+    for _ in 0..squarings {
+        result = mul3(result, result);
+    }
+    result
+}
+
+fn mul3(a: [[f64; 3]; 3], b: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    let mut out = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    out
+}
+
+/// One wheel's speed loop state.
+#[derive(Debug, Clone, Copy, Default)]
+struct WheelState {
+    x: [f64; 2],
+}
+
+impl WheelState {
+    fn step(&mut self, plant: &WheelPlant, command_mps: f64) -> f64 {
+        let [x1, x2] = self.x;
+        self.x = [
+            plant.ad[0][0] * x1 + plant.ad[0][1] * x2 + plant.bd[0] * command_mps,
+            plant.ad[1][0] * x1 + plant.ad[1][1] * x2 + plant.bd[1] * command_mps,
+        ];
+        self.speed(plant)
+    }
+    fn speed(&self, plant: &WheelPlant) -> f64 {
+        plant.c * self.x[0]
+    }
+}
+
+/// Physical description of one simulated SMR.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RobotSpec {
+    /// True distance between the wheels' contact points.
+    pub wheel_base_m: f64,
+    /// The wheel base odometry assumes (its calibration).
+    pub odometry_wheel_base_m: f64,
+    /// Fraction of wheel surface travel lost to slip, per wheel (ground = wheel * (1 - slip)).
+    pub slip_left: f64,
+    pub slip_right: f64,
+}
+
+impl Default for RobotSpec {
+    fn default() -> Self {
+        Self { wheel_base_m: 0.26, odometry_wheel_base_m: 0.26, slip_left: 0.0, slip_right: 0.0 }
+    }
+}
+
+/// One SMR: wheel plants, ground-truth pose, encoders and odometry.
+#[derive(Debug, Clone)]
+pub struct Robot {
+    pub spec: RobotSpec,
+    plant: WheelPlant,
+    dt_s: f64,
+    left: WheelState,
+    right: WheelState,
+    command: (f64, f64),
+    /// Ground truth in the world frame.
+    pub world_from_robot: Pose2,
+    ticks: (i64, i64),
+    tick_residual_m: (f64, f64),
+    /// Odometry pose in the robot's own start frame (what mrc reports as $odox $odoy $odoth).
+    pub odom: Pose2,
+    pub odo_velocity_mps: f64,
+    pub driven_dist_m: f64,
+}
+
+impl Robot {
+    pub fn new(spec: RobotSpec, start: Pose2, dt_s: f64) -> Self {
+        Self {
+            spec,
+            plant: WheelPlant::new(dt_s),
+            dt_s,
+            left: WheelState::default(),
+            right: WheelState::default(),
+            command: (0.0, 0.0),
+            world_from_robot: start,
+            ticks: (0, 0),
+            tick_residual_m: (0.0, 0.0),
+            odom: Pose2::default(),
+            odo_velocity_mps: 0.0,
+            driven_dist_m: 0.0,
+        }
+    }
+
+    /// Commanded wheel speeds, held until the next command (as `motorcmds`).
+    pub fn set_command(&mut self, left_mps: f64, right_mps: f64) {
+        let finite = |v: f64| if v.is_finite() { v.clamp(-2.0, 2.0) } else { 0.0 };
+        self.command = (finite(left_mps), finite(right_mps));
+    }
+
+    pub fn wheel_speeds_mps(&self) -> (f64, f64) {
+        (self.left.speed(&self.plant), self.right.speed(&self.plant))
+    }
+
+    /// Speed of the axle midpoint over the ground.
+    pub fn ground_speed_mps(&self) -> f64 {
+        let (l, r) = self.wheel_speeds_mps();
+        (l * (1.0 - self.spec.slip_left) + r * (1.0 - self.spec.slip_right)) / 2.0
+    }
+
+    /// Resets odometry to zero (mrc `set "$odox" 0` ...).
+    pub fn reset_odometry(&mut self) {
+        self.odom = Pose2::default();
+        self.driven_dist_m = 0.0;
+    }
+
+    /// Advances one step: plants, ground truth (midpoint rule), encoders, odometry.
+    pub fn step(&mut self) {
+        let (l0, r0) = self.wheel_speeds_mps();
+        let l1 = self.left.step(&self.plant, self.command.0);
+        let r1 = self.right.step(&self.plant, self.command.1);
+        let wheel_l = 0.5 * (l0 + l1) * self.dt_s;
+        let wheel_r = 0.5 * (r0 + r1) * self.dt_s;
+
+        let ground_l = wheel_l * (1.0 - self.spec.slip_left);
+        let ground_r = wheel_r * (1.0 - self.spec.slip_right);
+        self.world_from_robot = integrate(self.world_from_robot, ground_l, ground_r, self.spec.wheel_base_m);
+
+        // Encoders count whole ticks of wheel rotation.
+        let (dl, dr) = (self.count(wheel_l, true), self.count(wheel_r, false));
+        let (dl_m, dr_m) = (dl as f64 * METRES_PER_TICK, dr as f64 * METRES_PER_TICK);
+        self.odom = integrate(self.odom, dl_m, dr_m, self.spec.odometry_wheel_base_m);
+        self.odo_velocity_mps = (dl_m + dr_m) / 2.0 / self.dt_s;
+        self.driven_dist_m += (dl_m + dr_m) / 2.0;
+    }
+
+    fn count(&mut self, travel_m: f64, left: bool) -> i64 {
+        let (residual, ticks) = if left {
+            (&mut self.tick_residual_m.0, &mut self.ticks.0)
+        } else {
+            (&mut self.tick_residual_m.1, &mut self.ticks.1)
+        };
+        *residual += travel_m;
+        let whole = (*residual / METRES_PER_TICK).trunc() as i64;
+        *residual -= whole as f64 * METRES_PER_TICK;
+        *ticks += whole;
+        whole
+    }
+}
+
+/// Differential-drive dead reckoning over one step with wheel travels `dl`, `dr`.
+pub fn integrate(pose: Pose2, dl_m: f64, dr_m: f64, wheel_base_m: f64) -> Pose2 {
+    let ds = (dl_m + dr_m) / 2.0;
+    let dth = (dr_m - dl_m) / wheel_base_m;
+    let mid = pose.heading_rad + dth / 2.0;
+    Pose2::new(
+        pose.x + ds * mid.cos(),
+        pose.y + ds * mid.sin(),
+        wrap_angle(pose.heading_rad + dth),
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn step_response_matches_g_of_s() {
+        let plant = WheelPlant::new(0.01);
+        let mut w = WheelState::default();
+        let mut peak: f64 = 0.0;
+        let mut v = 0.0;
+        for _ in 0..300 {
+            v = w.step(&plant, 0.5);
+            peak = peak.max(v);
+        }
+        // DC gain 21.1 / 20.58 = 1.025; damping 0.63 gives about 8 % overshoot.
+        assert!((v - 0.5 * 1.0253).abs() < 1e-3, "{v}");
+        assert!(peak > v * 1.04 && peak < v * 1.12, "{peak}");
+    }
+
+    #[test]
+    fn odometry_tracks_ground_truth_without_slip() {
+        let mut r = Robot::new(RobotSpec::default(), Pose2::default(), 0.01);
+        r.set_command(0.2, 0.25);
+        for _ in 0..1000 {
+            r.step();
+        }
+        let gt = r.world_from_robot;
+        assert!((gt.x - r.odom.x).abs() < 2e-3 && (gt.y - r.odom.y).abs() < 2e-3, "{gt:?} {:?}", r.odom);
+        r.spec.slip_left = 0.05;
+        let before = r.odom;
+        for _ in 0..500 {
+            r.step();
+        }
+        assert!(r.odom.position().dist(before.position()) > 0.5);
+    }
+}

@@ -1,0 +1,96 @@
+//! Scenarios: the thesis route and its world (doorway, nearby walls), the straight route,
+//! and the start line the robots stand on.
+
+use convoy_proto::Pose2;
+
+use crate::world::{Segment, World, wall_box};
+
+/// The released leader program (thesis.md section 6).
+pub const THESIS_ROUTE: &str = "ignoreobstacles
+log \"$odox\" \"$odoy\" \"$odoth\" \"$odovelocity\" \"$time\"
+drive @v0.3 :($drivendist > 1.2)
+turnr 0.5 90
+drive @v0.3 :($drivendist > 3)
+turnr 0.5 -180
+drive @v0.4 :($drivendist > 1)
+drive @v0.3 :($drivendist > 0.5)
+turnr 0.5 90
+turnr 0.5 -180
+turnr 0.5 180
+drive @v0.3 :($drivendist > 0.5)
+turnr 0.5 90
+drive @v0.2 :($drivendist > 2)
+turnr 0.3 90
+drive @v0.2 :($drivendist > 1)
+drive @v0.4 :($drivendist > 1.5)
+stop
+";
+
+/// Robot names in convoy order: smr11 leads, then smr8, smr15, smr6, then smr1, smr2, ...
+pub fn robot_ids(followers: usize) -> Vec<String> {
+    let mut ids: Vec<String> = ["smr11", "smr8", "smr15", "smr6"].iter().map(|s| s.to_string()).collect();
+    let mut n = 1;
+    while ids.len() < followers + 1 {
+        let id = format!("smr{n}");
+        if !ids.contains(&id) {
+            ids.push(id);
+        }
+        n += 1;
+    }
+    ids.truncate(followers + 1);
+    ids
+}
+
+/// Axle-to-axle spacing on the start line: LiDAR 0.255 ahead of the axle, 0.385 m to the
+/// rear edge of the robot ahead (test A's first frame), rear edge 0.12 behind its axle.
+pub const START_SPACING_M: f64 = 0.255 + 0.385 + 0.12;
+
+/// The leader at the origin facing +x, followers behind it in a line.
+pub fn start_line(followers: usize) -> Vec<Pose2> {
+    (0..=followers).map(|i| Pose2::new(-(i as f64) * START_SPACING_M, 0.0, 0.0)).collect()
+}
+
+/// A 20 m straight at `speed_mps`.
+pub fn straight_route(speed_mps: f64) -> String {
+    format!("ignoreobstacles\ndrive @v{speed_mps} :($drivendist > 20)\nstop\n")
+}
+
+/// The thesis world: a doorway just ahead of the leader, a corridor wall along the start line,
+/// and walls within a metre of the route's legs, so the range and cluster-size filters matter.
+/// The start corridor grows with the number of followers.
+pub fn thesis_world(followers: usize) -> World {
+    let back = -(followers as f64 + 1.0) * START_SPACING_M - 1.0;
+    let mut walls = Vec::new();
+    // Doorway 0.8 m wide in a 0.1 m thick wall at x = 0.5.
+    walls.extend(wall_box(0.5, -1.6, 0.6, -0.4));
+    walls.extend(wall_box(0.5, 0.4, 0.6, 1.0));
+    // Corridor along the start line, right side, 0.65 m from the line.
+    walls.push(Segment::new(back, -0.65, 0.5, -0.65));
+    // Left of the 3 m leg (x = 1.7), 0.8 m away, ending well below the final sprint at y = 2.3.
+    walls.push(Segment::new(0.9, 0.9, 0.9, 1.5));
+    // Above the top turn (y = 4.0), below the slalom, right of the 2 m leg (x = 4.2).
+    walls.push(Segment::new(1.4, 4.85, 3.2, 4.85));
+    walls.push(Segment::new(2.4, -1.35, 4.4, -1.35));
+    walls.push(Segment::new(5.05, -0.6, 5.05, 2.4));
+    // A thin post between the up and down legs, too small to pass the cluster-size filter.
+    walls.extend(wall_box(2.15, 1.0, 2.2, 1.05));
+    World { walls }
+}
+
+/// A long empty hall for the straight route, with one wall far to the side.
+pub fn straight_world(followers: usize) -> World {
+    let back = -(followers as f64 + 1.0) * START_SPACING_M - 1.0;
+    World { walls: vec![Segment::new(back, -1.5, 25.0, -1.5)] }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn robot_ids_follow_the_thesis_order() {
+        assert_eq!(robot_ids(3), ["smr11", "smr8", "smr15", "smr6"]);
+        assert_eq!(robot_ids(6), ["smr11", "smr8", "smr15", "smr6", "smr1", "smr2", "smr3"]);
+        assert_eq!(robot_ids(0), ["smr11"]);
+    }
+}

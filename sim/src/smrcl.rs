@@ -1,0 +1,516 @@
+//! SMR-CL as the leader's route uses it: a parser, and an interpreter that plays mrc's part
+//! (speed ramps, line following, arcs, stop conditions) one 10 ms sample at a time.
+
+use convoy_proto::geom::wrap_angle;
+use convoy_proto::{Pose2, Vec2};
+
+/// A comparison in a stop condition, e.g. `($drivendist > 1.2)`.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Condition {
+    pub variable: String,
+    pub op: CompareOp,
+    pub value: f64,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CompareOp {
+    Greater,
+    GreaterEq,
+    Less,
+    LessEq,
+}
+
+/// One motion command.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Motion {
+    /// `drive [x y th]`: follow a line until a condition holds.
+    Drive { line: Option<(f64, f64, f64)> },
+    /// `fwd d`: straight, stopping at the end.
+    Fwd { dist_m: f64 },
+    /// `turn deg`: on the spot.
+    Turn { angle_rad: f64 },
+    /// `turnr r deg`: on an arc of radius r.
+    TurnR { radius_m: f64, angle_rad: f64 },
+    Stop,
+    Idle,
+    Wait { seconds: f64 },
+    /// `motorcmds vl vr`: direct wheel speeds.
+    MotorCmds { left_mps: f64, right_mps: f64 },
+}
+
+/// A parsed line that does something.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Statement {
+    Move {
+        motion: Motion,
+        speed_mps: Option<f64>,
+        accel_mps2: Option<f64>,
+        conditions: Vec<Condition>,
+    },
+    IgnoreObstacles,
+    /// `log "$odox" ...`: variables to record.
+    Log(Vec<String>),
+    /// `set "$odox" 0` and similar.
+    Set { name: String, value: f64 },
+}
+
+/// A route that could not be parsed: line number (1-based) and reason.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("line {line}: {message}")]
+pub struct ParseError {
+    pub line: usize,
+    pub message: String,
+}
+
+/// Parses a whole SMR-CL program (one statement per line; `%` and `#` start comments).
+pub fn parse_program(text: &str) -> Result<Vec<Statement>, ParseError> {
+    let mut out = Vec::new();
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.split(['%', '#']).next().unwrap_or("").trim();
+        if line.is_empty() {
+            continue;
+        }
+        out.push(parse_statement(line).map_err(|message| ParseError { line: i + 1, message })?);
+    }
+    Ok(out)
+}
+
+/// Parses one statement.
+pub fn parse_statement(line: &str) -> Result<Statement, String> {
+    let (body, cond_text) = match line.split_once(':') {
+        Some((b, c)) => (b.trim(), Some(c.trim())),
+        None => (line.trim(), None),
+    };
+    let mut words = Vec::new();
+    let mut speed = None;
+    let mut accel = None;
+    for tok in tokenize(body)? {
+        if let Some(v) = tok.strip_prefix("@v") {
+            speed = Some(number(v, "@v")?);
+        } else if let Some(a) = tok.strip_prefix("@a") {
+            accel = Some(number(a, "@a")?);
+        } else {
+            words.push(tok);
+        }
+    }
+    let Some((name, args)) = words.split_first() else {
+        return Err("empty command".into());
+    };
+    let nums = |n: usize| -> Result<Vec<f64>, String> {
+        if args.len() != n {
+            return Err(format!("{name} takes {n} argument(s), got {}", args.len()));
+        }
+        args.iter().map(|a| number(a, name)).collect()
+    };
+    let conditions = match cond_text {
+        Some(c) => parse_conditions(c)?,
+        None => Vec::new(),
+    };
+    let motion = match name.as_str() {
+        "ignoreobstacles" => return Ok(Statement::IgnoreObstacles),
+        "log" => return Ok(Statement::Log(args.iter().map(|a| a.trim_matches('"').to_string()).collect())),
+        "set" => {
+            let [n, v] = args else { return Err("set takes a name and a value".into()) };
+            return Ok(Statement::Set { name: n.trim_matches('"').to_string(), value: number(v, "set")? });
+        }
+        "drive" => match args.len() {
+            0 => Motion::Drive { line: None },
+            3 => {
+                let v = nums(3)?;
+                Motion::Drive { line: Some((v[0], v[1], v[2].to_radians())) }
+            }
+            n => return Err(format!("drive takes 0 or 3 arguments, got {n}")),
+        },
+        "fwd" => Motion::Fwd { dist_m: nums(1)?[0] },
+        "turn" => Motion::Turn { angle_rad: nums(1)?[0].to_radians() },
+        "turnr" => {
+            let v = nums(2)?;
+            if v[0] <= 0.0 {
+                return Err(format!("turnr radius must be positive, got {}", v[0]));
+            }
+            Motion::TurnR { radius_m: v[0], angle_rad: v[1].to_radians() }
+        }
+        "stop" => Motion::Stop,
+        "idle" => Motion::Idle,
+        "wait" => Motion::Wait { seconds: nums(1)?[0] },
+        "motorcmds" => {
+            let v = nums(2)?;
+            Motion::MotorCmds { left_mps: v[0], right_mps: v[1] }
+        }
+        other => return Err(format!("unknown command {other:?}")),
+    };
+    if let Some(v) = speed
+        && !(0.0..=2.0).contains(&v)
+    {
+        return Err(format!("@v{v} is outside [0, 2] m/s"));
+    }
+    if let Some(a) = accel
+        && !(a > 0.0 && a <= 10.0)
+    {
+        return Err(format!("@a{a} is outside (0, 10] m/s^2"));
+    }
+    Ok(Statement::Move { motion, speed_mps: speed, accel_mps2: accel, conditions })
+}
+
+fn tokenize(s: &str) -> Result<Vec<String>, String> {
+    let mut out = Vec::new();
+    let mut cur = String::new();
+    let mut quoted = false;
+    for ch in s.chars() {
+        match ch {
+            '"' => {
+                quoted = !quoted;
+                cur.push(ch);
+            }
+            c if c.is_whitespace() && !quoted => {
+                if !cur.is_empty() {
+                    out.push(std::mem::take(&mut cur));
+                }
+            }
+            c => cur.push(c),
+        }
+    }
+    if quoted {
+        return Err("unterminated string".into());
+    }
+    if !cur.is_empty() {
+        out.push(cur);
+    }
+    Ok(out)
+}
+
+fn number(s: &str, what: &str) -> Result<f64, String> {
+    s.trim()
+        .parse::<f64>()
+        .ok()
+        .filter(|v| v.is_finite())
+        .ok_or_else(|| format!("{what}: {s:?} is not a number"))
+}
+
+fn parse_conditions(text: &str) -> Result<Vec<Condition>, String> {
+    text.split('|')
+        .map(|part| {
+            let inner = part.trim().trim_start_matches('(').trim_end_matches(')').trim();
+            let ops = [(">=", CompareOp::GreaterEq), ("<=", CompareOp::LessEq), (">", CompareOp::Greater), ("<", CompareOp::Less)];
+            let (sym, op) = ops
+                .iter()
+                .find(|(sym, _)| inner.contains(sym))
+                .ok_or_else(|| format!("condition {inner:?} has no comparison"))?;
+            let (var, val) = inner.split_once(sym).ok_or("bad condition")?;
+            let variable = var.trim().to_string();
+            if !variable.starts_with('$') {
+                return Err(format!("condition needs a $variable, got {variable:?}"));
+            }
+            Ok(Condition { variable, op: *op, value: number(val, "condition")? })
+        })
+        .collect()
+}
+
+/// What the interpreter reads from the robot each sample.
+#[derive(Debug, Clone, Copy)]
+pub struct Sensors {
+    pub odom: Pose2,
+    pub velocity_mps: f64,
+    pub time_s: f64,
+}
+
+/// mrc's motion defaults: `@v` and `@a` are modal and start at these.
+pub const DEFAULT_SPEED_MPS: f64 = 0.3;
+pub const DEFAULT_ACCEL_MPS2: f64 = 0.5;
+
+/// Runs statements one after the other, producing wheel speed commands.
+#[derive(Debug, Clone)]
+pub struct Interpreter {
+    program: Vec<Statement>,
+    pc: usize,
+    wheel_base_m: f64,
+    speed_mps: f64,
+    accel_mps2: f64,
+    /// Speed reference after ramping.
+    v_ref_mps: f64,
+    /// The ideal pose the route should be at; lines and arcs are laid from it.
+    ideal: Pose2,
+    active: Option<Active>,
+    done: bool,
+    /// Distance since the current command started, for `$drivendist`.
+    cmd_start_dist_m: f64,
+    cmd_start_time_s: f64,
+    odo_dist_m: f64,
+    last_odom: Option<Pose2>,
+    pub log_variables: Vec<String>,
+}
+
+#[derive(Debug, Clone)]
+struct Active {
+    motion: Motion,
+    conditions: Vec<Condition>,
+    start_heading_rad: f64,
+    turned_rad: f64,
+    start_ideal: Pose2,
+}
+
+impl Interpreter {
+    pub fn new(program: Vec<Statement>, wheel_base_m: f64) -> Self {
+        Self {
+            program,
+            pc: 0,
+            wheel_base_m,
+            speed_mps: DEFAULT_SPEED_MPS,
+            accel_mps2: DEFAULT_ACCEL_MPS2,
+            v_ref_mps: 0.0,
+            ideal: Pose2::default(),
+            active: None,
+            done: false,
+            cmd_start_dist_m: 0.0,
+            cmd_start_time_s: 0.0,
+            odo_dist_m: 0.0,
+            last_odom: None,
+            log_variables: Vec::new(),
+        }
+    }
+
+    /// True once every statement has finished.
+    pub fn is_done(&self) -> bool {
+        self.done
+    }
+
+    /// Index of the statement running now (progress).
+    pub fn current_statement(&self) -> usize {
+        self.pc
+    }
+
+    pub fn len(&self) -> usize {
+        self.program.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.program.is_empty()
+    }
+
+    /// One sample of `dt_s`: returns the wheel speed commands (left, right).
+    pub fn step(&mut self, dt_s: f64, s: Sensors) -> (f64, f64) {
+        if let Some(last) = self.last_odom {
+            self.odo_dist_m += last.position().dist(s.odom.position());
+        }
+        self.last_odom = Some(s.odom);
+        loop {
+            if self.active.is_none() && !self.start_next(s) {
+                self.done = true;
+                self.v_ref_mps = 0.0;
+                return (0.0, 0.0);
+            }
+            match self.run_active(dt_s, s) {
+                Some(cmd) => return cmd,
+                None => self.active = None,
+            }
+        }
+    }
+
+    fn start_next(&mut self, s: Sensors) -> bool {
+        while let Some(st) = self.program.get(self.pc).cloned() {
+            self.pc += 1;
+            match st {
+                Statement::IgnoreObstacles => {}
+                Statement::Log(vars) => self.log_variables = vars,
+                Statement::Set { .. } => {}
+                Statement::Move { motion, speed_mps, accel_mps2, conditions } => {
+                    if let Some(v) = speed_mps {
+                        self.speed_mps = v;
+                    }
+                    if let Some(a) = accel_mps2 {
+                        self.accel_mps2 = a;
+                    }
+                    self.cmd_start_dist_m = self.odo_dist_m;
+                    self.cmd_start_time_s = s.time_s;
+                    self.active = Some(Active {
+                        motion,
+                        conditions,
+                        start_heading_rad: s.odom.heading_rad,
+                        turned_rad: 0.0,
+                        start_ideal: self.ideal,
+                    });
+                    return true;
+                }
+            }
+        }
+        false
+    }
+
+    fn variable(&self, name: &str, s: Sensors) -> Option<f64> {
+        Some(match name {
+            "$drivendist" => self.odo_dist_m - self.cmd_start_dist_m,
+            "$cmdtime" => s.time_s - self.cmd_start_time_s,
+            "$odox" => s.odom.x,
+            "$odoy" => s.odom.y,
+            "$odoth" => s.odom.heading_rad,
+            "$odovelocity" => s.velocity_mps,
+            "$time" => s.time_s,
+            "$ododist" => self.odo_dist_m,
+            _ => return None,
+        })
+    }
+
+    fn condition_met(&self, a: &Active, s: Sensors) -> bool {
+        a.conditions.iter().any(|c| {
+            self.variable(&c.variable, s).is_some_and(|v| match c.op {
+                CompareOp::Greater => v > c.value,
+                CompareOp::GreaterEq => v >= c.value,
+                CompareOp::Less => v < c.value,
+                CompareOp::LessEq => v <= c.value,
+            })
+        })
+    }
+
+    fn ramp(&mut self, target_mps: f64, dt_s: f64) -> f64 {
+        let dv = self.accel_mps2 * dt_s;
+        self.v_ref_mps += (target_mps - self.v_ref_mps).clamp(-dv, dv);
+        self.v_ref_mps
+    }
+
+    fn wheels(&self, v_mps: f64, omega_rad_s: f64) -> (f64, f64) {
+        let half = omega_rad_s * self.wheel_base_m / 2.0;
+        (v_mps - half, v_mps + half)
+    }
+
+    /// Runs the active command for one sample; `None` when it has finished.
+    fn run_active(&mut self, dt_s: f64, s: Sensors) -> Option<(f64, f64)> {
+        let mut a = self.active.clone()?;
+        a.turned_rad += wrap_angle(s.odom.heading_rad - (a.start_heading_rad + a.turned_rad));
+        let condition = self.condition_met(&a, s);
+        let out = match a.motion {
+            Motion::Drive { line } => {
+                if condition {
+                    self.finish_straight(&a, s);
+                    return None;
+                }
+                let (p0, th) = match line {
+                    Some((x, y, th)) => (Vec2::new(x, y), th),
+                    None => (a.start_ideal.position(), a.start_ideal.heading_rad),
+                };
+                let v = self.ramp(self.speed_mps, dt_s);
+                Some(self.wheels(v, line_omega(s.odom, p0, th, v)))
+            }
+            Motion::Fwd { dist_m } => {
+                let driven = self.odo_dist_m - self.cmd_start_dist_m;
+                let remaining = dist_m.abs() - driven;
+                if condition || remaining <= 0.0 {
+                    self.finish_straight(&a, s);
+                    return None;
+                }
+                let brake = (2.0 * self.accel_mps2 * remaining).sqrt();
+                let v = self.ramp(self.speed_mps.min(brake), dt_s).max(0.01);
+                let sign = dist_m.signum();
+                let th = a.start_ideal.heading_rad;
+                Some(self.wheels(sign * v, line_omega(s.odom, a.start_ideal.position(), th, v)))
+            }
+            Motion::TurnR { radius_m, angle_rad } => {
+                if condition || a.turned_rad.abs() >= angle_rad.abs() {
+                    let c = a.start_ideal;
+                    let sign = angle_rad.signum();
+                    let centre = c.transform(Vec2::new(0.0, sign * radius_m));
+                    let end_heading = c.heading_rad + angle_rad;
+                    let end = centre + Vec2::new(0.0, -sign * radius_m).rotate(end_heading);
+                    self.ideal = Pose2::new(end.x, end.y, wrap_angle(end_heading));
+                    return None;
+                }
+                let v = self.ramp(self.speed_mps, dt_s);
+                Some(self.wheels(v, angle_rad.signum() * v / radius_m))
+            }
+            Motion::Turn { angle_rad } => {
+                let remaining = angle_rad.abs() - a.turned_rad.abs();
+                if condition || remaining <= 0.0 {
+                    self.ideal.heading_rad = wrap_angle(a.start_ideal.heading_rad + angle_rad);
+                    self.ideal.x = s.odom.x;
+                    self.ideal.y = s.odom.y;
+                    return None;
+                }
+                let half_b = self.wheel_base_m / 2.0;
+                let brake = (2.0 * self.accel_mps2 * remaining * half_b).sqrt();
+                let v = self.ramp(self.speed_mps.min(brake), dt_s).max(0.01);
+                Some(self.wheels(0.0, angle_rad.signum() * v / half_b))
+            }
+            Motion::Stop => {
+                // mrc's stop drops the speed reference at once (test A's leader goes from
+                // 0.4 m/s to rest in 0.2 s, the wheels' own dynamics).
+                self.v_ref_mps = 0.0;
+                if s.velocity_mps.abs() < 0.005 && s.time_s - self.cmd_start_time_s > 0.05 {
+                    self.ideal = s.odom;
+                    return None;
+                }
+                Some((0.0, 0.0))
+            }
+            Motion::Idle => {
+                self.v_ref_mps = 0.0;
+                if condition {
+                    return None;
+                }
+                Some((0.0, 0.0))
+            }
+            Motion::Wait { seconds } => {
+                self.v_ref_mps = 0.0;
+                if condition || s.time_s - self.cmd_start_time_s >= seconds {
+                    return None;
+                }
+                Some((0.0, 0.0))
+            }
+            Motion::MotorCmds { left_mps, right_mps } => {
+                self.v_ref_mps = (left_mps + right_mps) / 2.0;
+                self.active = None;
+                return Some((left_mps, right_mps));
+            }
+        };
+        self.active = Some(a);
+        out
+    }
+
+    /// The ideal pose moves along the line by the distance actually driven.
+    fn finish_straight(&mut self, a: &Active, _s: Sensors) {
+        let driven = self.odo_dist_m - self.cmd_start_dist_m;
+        let th = a.start_ideal.heading_rad;
+        self.ideal = Pose2::new(
+            a.start_ideal.x + driven * th.cos(),
+            a.start_ideal.y + driven * th.sin(),
+            th,
+        );
+    }
+}
+
+/// Turn rate that brings the robot onto the line through `p0` with heading `th`.
+fn line_omega(odom: Pose2, p0: Vec2, th: f64, v_mps: f64) -> f64 {
+    let dir = Vec2::from_polar(1.0, th);
+    let lateral_m = dir.cross(odom.position() - p0);
+    let heading_err = wrap_angle(th - odom.heading_rad);
+    (2.0 * heading_err - 4.0 * lateral_m * v_mps.abs().max(0.05) / 0.3).clamp(-2.0, 2.0)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_the_thesis_route() {
+        let prog = parse_program(crate::scenario::THESIS_ROUTE).unwrap();
+        assert_eq!(prog.len(), 18);
+        assert_eq!(
+            prog[2],
+            Statement::Move {
+                motion: Motion::Drive { line: None },
+                speed_mps: Some(0.3),
+                accel_mps2: None,
+                conditions: vec![Condition { variable: "$drivendist".into(), op: CompareOp::Greater, value: 1.2 }],
+            }
+        );
+        assert!(matches!(prog[3], Statement::Move { motion: Motion::TurnR { radius_m, .. }, .. } if radius_m == 0.5));
+    }
+
+    #[test]
+    fn rejects_garbage_with_line_numbers() {
+        let e = parse_program("fwd 1\nflyto 3 4\n").unwrap_err();
+        assert_eq!(e.line, 2);
+        assert!(e.message.contains("flyto"));
+        assert!(parse_program("drive @vfast").is_err());
+        assert!(parse_program("turnr -1 90").is_err());
+        assert!(parse_program("drive :($drivendist ~ 2)").is_err());
+        assert!(parse_program("log \"$odox").is_err());
+    }
+}

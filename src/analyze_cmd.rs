@@ -1,0 +1,59 @@
+//! `convoy analyze`: reports from a run directory or an overhead-video CSV.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Subcommand;
+use convoy_analysis::{report, rundir, video};
+
+#[derive(Debug, Subcommand)]
+pub(crate) enum AnalyzeCmd {
+    /// Score LoggerPro overhead-video tracks as the thesis did.
+    Video {
+        file: PathBuf,
+        /// Measured lower-left corner angle of the floor square (90.12, 90.35, 87.58 for tests A-C).
+        #[arg(long)]
+        skew_deg: f64,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The `sim --json` report from a directory written by `sim --out`.
+    Run {
+        dir: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+pub(crate) fn run(cmd: &AnalyzeCmd) -> anyhow::Result<()> {
+    match cmd {
+        AnalyzeCmd::Video { file, skew_deg, json } => {
+            anyhow::ensure!(skew_deg.is_finite() && (1.0..179.0).contains(skew_deg), "--skew-deg {skew_deg} is not a corner angle in (1, 179) degrees");
+            let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
+            let tracks = video::parse(&text, *skew_deg).with_context(|| file.display().to_string())?;
+            let r = video::report(&tracks);
+            if *json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                println!("{} tracks", r.tracks);
+                for (title, rows) in [("vs leader", &r.vs_leader), ("vs predecessor", &r.vs_predecessor), ("cross-track vs leader", &r.cross_track_vs_leader)] {
+                    println!("{title}:\n  pos   mean    std    min    max median     q1     q3");
+                    for row in rows.iter() {
+                        let s = row.summary;
+                        println!("  {:>3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3}", row.position, s.mean, s.std, s.min, s.max, s.median, s.q1, s.q3);
+                    }
+                }
+            }
+        }
+        AnalyzeCmd::Run { dir, json } => {
+            let (_, run) = rundir::read_dir(dir)?;
+            let r = report::compute(&run);
+            if *json {
+                println!("{}", serde_json::to_string(&r)?);
+            } else {
+                print!("{}", r.table());
+            }
+        }
+    }
+    Ok(())
+}
