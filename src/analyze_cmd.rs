@@ -27,20 +27,36 @@ pub(crate) enum AnalyzeCmd {
 
 pub(crate) fn run(cmd: &AnalyzeCmd) -> anyhow::Result<()> {
     match cmd {
-        AnalyzeCmd::Video { file, skew_deg, json } => {
-            anyhow::ensure!(skew_deg.is_finite() && (1.0..179.0).contains(skew_deg), "--skew-deg {skew_deg} is not a corner angle in (1, 179) degrees");
-            let text = std::fs::read_to_string(file).with_context(|| format!("reading {}", file.display()))?;
-            let tracks = video::parse(&text, *skew_deg).with_context(|| file.display().to_string())?;
+        AnalyzeCmd::Video {
+            file,
+            skew_deg,
+            json,
+        } => {
+            anyhow::ensure!(
+                skew_deg.is_finite() && (1.0..179.0).contains(skew_deg),
+                "--skew-deg {skew_deg} is not a corner angle in (1, 179) degrees"
+            );
+            let text = std::fs::read_to_string(file)
+                .with_context(|| format!("reading {}", file.display()))?;
+            let tracks =
+                video::parse(&text, *skew_deg).with_context(|| file.display().to_string())?;
             let r = video::report(&tracks);
             if *json {
                 println!("{}", serde_json::to_string(&r)?);
             } else {
                 println!("{} tracks", r.tracks);
-                for (title, rows) in [("vs leader", &r.vs_leader), ("vs predecessor", &r.vs_predecessor), ("cross-track vs leader", &r.cross_track_vs_leader)] {
+                for (title, rows) in [
+                    ("vs leader", &r.vs_leader),
+                    ("vs predecessor", &r.vs_predecessor),
+                    ("cross-track vs leader", &r.cross_track_vs_leader),
+                ] {
                     println!("{title}:\n  pos   mean    std    min    max median     q1     q3");
                     for row in rows.iter() {
                         let s = row.summary;
-                        println!("  {:>3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3}", row.position, s.mean, s.std, s.min, s.max, s.median, s.q1, s.q3);
+                        println!(
+                            "  {:>3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
+                            row.position, s.mean, s.std, s.min, s.max, s.median, s.q1, s.q3
+                        );
                     }
                 }
             }

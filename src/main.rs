@@ -8,7 +8,11 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 #[derive(Debug, Parser)]
-#[command(name = "convoy", version, about = "LiDAR convoy of small mobile robots")]
+#[command(
+    name = "convoy",
+    version,
+    about = "LiDAR convoy of small mobile robots"
+)]
 struct Cli {
     #[command(subcommand)]
     command: Command,

@@ -47,8 +47,10 @@ pub(crate) fn load_params(preset: &str, file: Option<&PathBuf>) -> anyhow::Resul
     let preset = Preset::from_name(preset)?;
     let overrides = match file {
         Some(path) => {
-            let text = std::fs::read_to_string(path).with_context(|| format!("reading {}", path.display()))?;
-            serde_json::from_str(&text).with_context(|| format!("{} is not valid JSON", path.display()))?
+            let text = std::fs::read_to_string(path)
+                .with_context(|| format!("reading {}", path.display()))?;
+            serde_json::from_str(&text)
+                .with_context(|| format!("{} is not valid JSON", path.display()))?
         }
         None => serde_json::Value::Null,
     };
@@ -57,7 +59,10 @@ pub(crate) fn load_params(preset: &str, file: Option<&PathBuf>) -> anyhow::Resul
 
 pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     if args.followers > 50 {
-        bail!("--followers {} is more than the 50 the simulator supports", args.followers);
+        bail!(
+            "--followers {} is more than the 50 the simulator supports",
+            args.followers
+        );
     }
     if !(args.leader_speed > 0.0 && args.leader_speed <= 1.0) {
         bail!("--leader-speed {} is outside (0, 1] m/s", args.leader_speed);
@@ -67,11 +72,18 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     }
     let params = load_params(&args.preset, args.params.as_ref())?;
     let (route, world) = match args.route.as_str() {
-        "thesis" => (scenario::THESIS_ROUTE.to_string(), scenario::thesis_world(args.followers)),
-        "straight" => (scenario::straight_route(args.leader_speed), scenario::straight_world(args.followers)),
+        "thesis" => (
+            scenario::THESIS_ROUTE.to_string(),
+            scenario::thesis_world(args.followers),
+        ),
+        "straight" => (
+            scenario::straight_route(args.leader_speed),
+            scenario::straight_world(args.followers),
+        ),
         file => {
-            let text = std::fs::read_to_string(file)
-                .with_context(|| format!("--route {file}: not `thesis`, `straight` or a readable SMR-CL file"))?;
+            let text = std::fs::read_to_string(file).with_context(|| {
+                format!("--route {file}: not `thesis`, `straight` or a readable SMR-CL file")
+            })?;
             (text, scenario::thesis_world(args.followers))
         }
     };
@@ -86,7 +98,10 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         if show_progress && last.elapsed().as_secs_f64() > 0.5 {
             last = Instant::now();
             let end = if tty { "\r" } else { "\n" };
-            eprint!("simulated {:>6.1} s, leader at statement {}/{}{end}", p.sim_s, p.statement, p.statements);
+            eprint!(
+                "simulated {:>6.1} s, leader at statement {}/{}{end}",
+                p.sim_s, p.statement, p.statements
+            );
             let _ = std::io::stderr().flush();
         }
     })

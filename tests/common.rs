@@ -18,7 +18,11 @@ pub fn convoy(args: &[&str]) -> Output {
 pub fn convoy_json(args: &[&str]) -> Value {
     let out = convoy(args);
     let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success(), "convoy {args:?} failed: {}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "convoy {args:?} failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let lines: Vec<&str> = stdout.lines().filter(|l| !l.trim().is_empty()).collect();
     assert_eq!(lines.len(), 1, "expected one JSON line, got {stdout}");
     serde_json::from_str(lines[0]).unwrap_or_else(|e| panic!("{e}: {stdout}"))
@@ -36,5 +40,6 @@ pub fn f(v: &Value, path: &[&str]) -> f64 {
     for p in path {
         cur = &cur[*p];
     }
-    cur.as_f64().unwrap_or_else(|| panic!("{path:?} is not a number in {v}"))
+    cur.as_f64()
+        .unwrap_or_else(|| panic!("{path:?} is not a number in {v}"))
 }

@@ -28,10 +28,19 @@ impl SpeedController {
         self.e_hist[0] = e;
         let feed: f64 = p.b.iter().zip(&self.e_hist).map(|(b, e)| b * e).sum();
         // u_hist still holds u[k-1], u[k-2], ... here.
-        let back: f64 = p.a.iter().skip(1).zip(&self.u_hist).map(|(a, u)| a * u).sum();
+        let back: f64 =
+            p.a.iter()
+                .skip(1)
+                .zip(&self.u_hist)
+                .map(|(a, u)| a * u)
+                .sum();
         let a0 = p.a.first().copied().unwrap_or(1.0);
         let raw = p.scale * (feed - back) / a0;
-        let u = if raw.is_finite() { raw.clamp(p.u_min, p.u_max) } else { 0.0 };
+        let u = if raw.is_finite() {
+            raw.clamp(p.u_min, p.u_max)
+        } else {
+            0.0
+        };
         self.u_hist.rotate_right(1);
         self.u_hist[0] = u;
         u
@@ -134,7 +143,10 @@ mod tests {
             let e = 0.1 * ((k as f64) * 0.7).sin();
             let want = 0.09546 * u1 + 0.20454 * u2 + 6.915 * e - 9.603 * e1 + 3.321 * e2;
             let got = c.step(e, &p);
-            assert!((got - want).abs() < 2e-3 * (1.0 + want.abs()), "k={k} {got} {want}");
+            assert!(
+                (got - want).abs() < 2e-3 * (1.0 + want.abs()),
+                "k={k} {got} {want}"
+            );
             (u2, u1, e2, e1) = (u1, got, e1, e);
         }
     }

@@ -17,7 +17,10 @@ pub struct WheelCommand {
 }
 
 impl WheelCommand {
-    pub const STOP: Self = Self { left_mps: 0.0, right_mps: 0.0 };
+    pub const STOP: Self = Self {
+        left_mps: 0.0,
+        right_mps: 0.0,
+    };
 }
 
 /// A target as (angle, range) in the robot's LiDAR frame of the moment it was seen.
@@ -150,7 +153,12 @@ impl Follower {
         while self.delay.len() > needed {
             self.delay.pop_front();
         }
-        let Some(used) = self.delay.front().copied().filter(|_| self.delay.len() == needed) else {
+        let Some(used) = self
+            .delay
+            .front()
+            .copied()
+            .filter(|_| self.delay.len() == needed)
+        else {
             return self.stopped(rec, FollowerState::Waiting);
         };
 
@@ -168,10 +176,20 @@ impl Follower {
         rec.u = self.controller.u_history();
         rec.e = self.controller.e_history();
         rec.curvature_per_m = self.curvature_per_m;
-        (WheelCommand { left_mps: left, right_mps: right }, rec)
+        (
+            WheelCommand {
+                left_mps: left,
+                right_mps: right,
+            },
+            rec,
+        )
     }
 
-    fn stopped(&self, mut rec: FollowerRecord, state: FollowerState) -> (WheelCommand, FollowerRecord) {
+    fn stopped(
+        &self,
+        mut rec: FollowerRecord,
+        state: FollowerState,
+    ) -> (WheelCommand, FollowerRecord) {
         rec.state = state;
         rec.phi_deg = self.phi_rad.to_degrees();
         rec.u = self.controller.u_history();
@@ -183,8 +201,8 @@ impl Follower {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use convoy_proto::params::Preset;
     use convoy_proto::ScanGeometry;
+    use convoy_proto::params::Preset;
 
     fn robot_ahead(g: &ScanGeometry, range_mm: u32, center_deg: f64) -> Vec<u32> {
         let mut mm = vec![0u32; g.count];
@@ -202,7 +220,10 @@ mod tests {
         let g = ScanGeometry::urg04lx();
         let p = Preset::Thesis.params();
         let mm = robot_ahead(&g, 600, 0.0);
-        let scan = ScanView { geometry: &g, ranges_mm: &mm };
+        let scan = ScanView {
+            geometry: &g,
+            ranges_mm: &mm,
+        };
         let mut f = Follower::new();
         for k in 0..5 {
             let (cmd, rec) = f.step(k as f64 * 0.1, &scan, Pose2::default(), &p);
@@ -223,11 +244,27 @@ mod tests {
         let empty = vec![0u32; g.count];
         let mut f = Follower::new();
         for k in 0..10 {
-            f.step(k as f64 * 0.1, &ScanView { geometry: &g, ranges_mm: &seen }, Pose2::default(), &p);
+            f.step(
+                k as f64 * 0.1,
+                &ScanView {
+                    geometry: &g,
+                    ranges_mm: &seen,
+                },
+                Pose2::default(),
+                &p,
+            );
         }
-        let blind = ScanView { geometry: &g, ranges_mm: &empty };
+        let blind = ScanView {
+            geometry: &g,
+            ranges_mm: &empty,
+        };
         for k in 0..5 {
-            let (cmd, rec) = f.step(1.0 + k as f64 * 0.1, &blind, Pose2::new(0.0, 0.0, 0.01 * k as f64), &p);
+            let (cmd, rec) = f.step(
+                1.0 + k as f64 * 0.1,
+                &blind,
+                Pose2::new(0.0, 0.0, 0.01 * k as f64),
+                &p,
+            );
             assert_eq!(rec.state, FollowerState::Fallback);
             assert_eq!(rec.cluster_size, -1);
             assert!(cmd.left_mps > 0.0);
@@ -245,10 +282,26 @@ mod tests {
         let mut mm = robot_ahead(&g, 600, 0.0);
         let mut f = Follower::new();
         for k in 0..8 {
-            f.step(k as f64 * 0.1, &ScanView { geometry: &g, ranges_mm: &mm }, Pose2::default(), &p);
+            f.step(
+                k as f64 * 0.1,
+                &ScanView {
+                    geometry: &g,
+                    ranges_mm: &mm,
+                },
+                Pose2::default(),
+                &p,
+            );
         }
         mm[340] = 100;
-        let (cmd, rec) = f.step(0.9, &ScanView { geometry: &g, ranges_mm: &mm }, Pose2::default(), &p);
+        let (cmd, rec) = f.step(
+            0.9,
+            &ScanView {
+                geometry: &g,
+                ranges_mm: &mm,
+            },
+            Pose2::default(),
+            &p,
+        );
         assert_eq!(rec.state, FollowerState::Estop);
         assert_eq!(cmd, WheelCommand::STOP);
         assert_eq!(rec.u, [0.0; 3]);

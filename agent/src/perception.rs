@@ -120,7 +120,12 @@ impl Perception {
     }
 
     /// Step 6: the cluster to follow, given the search angle `phi_rad`.
-    pub fn select(&self, phi_rad: f64, beam_spacing_rad: f64, p: &FollowerParams) -> Option<&Cluster> {
+    pub fn select(
+        &self,
+        phi_rad: f64,
+        beam_spacing_rad: f64,
+        p: &FollowerParams,
+    ) -> Option<&Cluster> {
         let window = p.search_window_deg.to_radians();
         let candidates = self.clusters.iter().filter(|c| {
             c.count <= p.cluster_max && (c.target_angle_rad() - phi_rad).abs() <= window
@@ -158,8 +163,8 @@ pub fn estop_triggered(scan: &ScanView<'_>, p: &FollowerParams) -> bool {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use convoy_proto::params::Preset;
     use convoy_proto::ScanGeometry;
+    use convoy_proto::params::Preset;
 
     /// The real 0.36 deg scan of thesis Fig. 10-13 (from ../shared/data/thesis/lidar-scan,
     /// angle in the laser server's frame, which starts at -120 deg).
@@ -179,26 +184,38 @@ mod tests {
             angle_increment_rad: 0.36f64.to_radians(),
             count: rows.len(),
         };
-        let mm = rows.iter().map(|(_, r)| (r * 1000.0).round() as u32).collect();
+        let mm = rows
+            .iter()
+            .map(|(_, r)| (r * 1000.0).round() as u32)
+            .collect();
         (geometry, mm)
     }
 
     #[test]
     fn real_scan_finds_the_robot_ahead_and_nothing_else() {
         let (geometry, mm) = real_scan();
-        let scan = ScanView { geometry: &geometry, ranges_mm: &mm };
+        let scan = ScanView {
+            geometry: &geometry,
+            ranges_mm: &mm,
+        };
         for preset in Preset::ALL {
             let p = preset.params();
             let mut perception = Perception::new();
             let clusters = perception.find_clusters(&scan, &p).to_vec();
-            let robots: Vec<_> = clusters.iter().filter(|c| c.count <= p.cluster_max).collect();
+            let robots: Vec<_> = clusters
+                .iter()
+                .filter(|c| c.count <= p.cluster_max)
+                .collect();
             assert_eq!(robots.len(), 1, "{}: {clusters:?}", preset.name());
             let c = perception
                 .select(0.0, geometry.angle_increment_rad, &p)
                 .expect("the robot ahead");
             // The robot stands about 0.5 m ahead, in the middle of the beams at -47..-17 deg of that frame.
             assert!((c.centroid_range_m - 0.51).abs() < 0.03, "{c:?}");
-            assert!((c.centroid_angle_rad.to_degrees() + 32.2).abs() < 2.0, "{c:?}");
+            assert!(
+                (c.centroid_angle_rad.to_degrees() + 32.2).abs() < 2.0,
+                "{c:?}"
+            );
             assert!((60..=100).contains(&c.count), "{c:?}");
         }
     }
@@ -211,7 +228,10 @@ mod tests {
         for (i, v) in mm.iter_mut().enumerate().skip(300).take(80) {
             *v = (i % 19) as u32 + 1;
         }
-        let scan = ScanView { geometry: &g, ranges_mm: &mm };
+        let scan = ScanView {
+            geometry: &g,
+            ranges_mm: &mm,
+        };
         let p = Preset::Thesis.params();
         assert!(Perception::new().find_clusters(&scan, &p).is_empty());
         assert!(!estop_triggered(&scan, &p));
@@ -231,7 +251,10 @@ mod tests {
         for v in &mut mm[left..left + 30] {
             *v = 600;
         }
-        let scan = ScanView { geometry: &g, ranges_mm: &mm };
+        let scan = ScanView {
+            geometry: &g,
+            ranges_mm: &mm,
+        };
         let mut perception = Perception::new();
         assert_eq!(perception.find_clusters(&scan, &p).len(), 2);
         let c = perception.select(0.0, g.angle_increment_rad, &p).unwrap();
@@ -239,7 +262,9 @@ mod tests {
         // The text's nearest-angle rule picks the post when phi points at it.
         let text = Preset::ThesisText.params();
         perception.find_clusters(&scan, &text);
-        let c = perception.select(40f64.to_radians(), g.angle_increment_rad, &text).unwrap();
+        let c = perception
+            .select(40f64.to_radians(), g.angle_increment_rad, &text)
+            .unwrap();
         assert_eq!(c.count, 30);
     }
 
@@ -252,7 +277,10 @@ mod tests {
         for (k, v) in mm[front - 30..front + 30].iter_mut().enumerate() {
             *v = 450 + 3 * k as u32;
         }
-        let scan = ScanView { geometry: &g, ranges_mm: &mm };
+        let scan = ScanView {
+            geometry: &g,
+            ranges_mm: &mm,
+        };
         let mut perception = Perception::new();
         let c = perception.find_clusters(&scan, &Preset::ThesisText.params())[0];
         let centroid = Vec2::from_polar(c.centroid_range_m, c.centroid_angle_rad);

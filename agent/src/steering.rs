@@ -61,6 +61,9 @@ mod tests {
     fn sharp_angle_bypasses_filter() {
         let p = Preset::Thesis.params();
         let theta = 20f64.to_radians();
-        assert_eq!(filtered_curvature(theta, 0.0, &p), raw_curvature(theta, 0.8));
+        assert_eq!(
+            filtered_curvature(theta, 0.0, &p),
+            raw_curvature(theta, 0.8)
+        );
     }
 }

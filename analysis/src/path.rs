@@ -45,7 +45,11 @@ impl Polyline {
             }
             cum_m.push(acc);
         }
-        Self { points: kept, cum_m, chunks }
+        Self {
+            points: kept,
+            cum_m,
+            chunks,
+        }
     }
 
     pub fn points(&self) -> &[Vec2] {
@@ -72,8 +76,14 @@ impl Polyline {
             let (s, _) = match last {
                 None => self.arc_near(*p, 0, self.points.len().saturating_sub(1)),
                 Some(prev) => {
-                    let lo = self.cum_m.partition_point(|c| *c < prev - back_m).saturating_sub(1);
-                    let hi = self.cum_m.partition_point(|c| *c <= prev + ahead_m).min(self.points.len().saturating_sub(1));
+                    let lo = self
+                        .cum_m
+                        .partition_point(|c| *c < prev - back_m)
+                        .saturating_sub(1);
+                    let hi = self
+                        .cum_m
+                        .partition_point(|c| *c <= prev + ahead_m)
+                        .min(self.points.len().saturating_sub(1));
                     self.arc_near(*p, lo, hi)
                 }
             };
@@ -86,7 +96,10 @@ impl Polyline {
     /// Nearest point among segments `lo..hi`: (arc length, distance).
     fn arc_near(&self, p: Vec2, lo: usize, hi: usize) -> (f64, f64) {
         if self.points.len() < 2 {
-            return (0.0, self.points.first().map_or(f64::INFINITY, |q| q.dist(p)));
+            return (
+                0.0,
+                self.points.first().map_or(f64::INFINITY, |q| q.dist(p)),
+            );
         }
         let mut best = (0.0, f64::INFINITY);
         for i in lo..hi.max(lo + 1).min(self.points.len() - 1) {
@@ -130,7 +143,11 @@ pub fn resample_by_index(track: &[Vec2], n: usize) -> Vec<Vec2> {
         1 => vec![track[0]; n],
         len => (0..n)
             .map(|i| {
-                let pos = if n > 1 { i as f64 * (len - 1) as f64 / (n - 1) as f64 } else { 0.0 };
+                let pos = if n > 1 {
+                    i as f64 * (len - 1) as f64 / (n - 1) as f64
+                } else {
+                    0.0
+                };
                 let lo = (pos.floor() as usize).min(len - 1);
                 let hi = (lo + 1).min(len - 1);
                 let f = pos - lo as f64;

@@ -97,13 +97,26 @@ fn scored_track(run: &RunData, i: usize) -> Vec<Vec2> {
 /// last robot stopped). The thesis's video covered one such stretch; index resampling then
 /// compares the robots place by place, as its tables do.
 fn virtual_camera(path: &Polyline, tracks: &[Vec<Vec2>]) -> Vec<Vec<Vec2>> {
-    let arcs: Vec<Vec<f64>> = tracks.iter().map(|t| path.arc_positions_along(t, 0.3, 1.0)).collect();
+    let arcs: Vec<Vec<f64>> = tracks
+        .iter()
+        .map(|t| path.arc_positions_along(t, 0.3, 1.0))
+        .collect();
     let start = arcs.first().and_then(|a| a.first()).copied().unwrap_or(0.0);
-    let end = arcs.iter().filter_map(|a| a.last()).copied().fold(f64::INFINITY, f64::min);
+    let end = arcs
+        .iter()
+        .filter_map(|a| a.last())
+        .copied()
+        .fold(f64::INFINITY, f64::min);
     tracks
         .iter()
         .zip(&arcs)
-        .map(|(t, a)| t.iter().zip(a).filter(|(_, s)| **s >= start && **s <= end).map(|(p, _)| *p).collect())
+        .map(|(t, a)| {
+            t.iter()
+                .zip(a)
+                .filter(|(_, s)| **s >= start && **s <= end)
+                .map(|(p, _)| *p)
+                .collect()
+        })
         .collect()
 }
 
@@ -113,12 +126,22 @@ fn controller_ran(state: FollowerState) -> bool {
 
 pub fn compute(run: &RunData) -> RunReport {
     let path = leader_path(run);
-    let tracks: Vec<Vec<Vec2>> = (0..run.robots.len()).map(|i| scored_track(run, i)).collect();
+    let tracks: Vec<Vec<Vec2>> = (0..run.robots.len())
+        .map(|i| scored_track(run, i))
+        .collect();
     let camera = virtual_camera(&path, &tracks);
-    let leader_resampled = resample_by_index(camera.first().map_or(&[][..], |t| t.as_slice()), THESIS_RESAMPLE_POINTS);
+    let leader_resampled = resample_by_index(
+        camera.first().map_or(&[][..], |t| t.as_slice()),
+        THESIS_RESAMPLE_POINTS,
+    );
     let steady_from_s = run
         .route_done_s
-        .or_else(|| run.robots.get(1).and_then(|r| r.records.last()).map(|r| r.time_s))
+        .or_else(|| {
+            run.robots
+                .get(1)
+                .and_then(|r| r.records.last())
+                .map(|r| r.time_s)
+        })
         .unwrap_or(0.0)
         / 2.0;
     let steady_to_s = run.route_done_s.unwrap_or(f64::INFINITY);
@@ -130,7 +153,11 @@ pub fn compute(run: &RunData) -> RunReport {
             let cross: Vec<f64> = tracks[i].iter().map(|p| path.distance(*p)).collect();
             let cross_sorted = stats::sorted(&cross);
             let resampled = resample_by_index(&camera[i], THESIS_RESAMPLE_POINTS);
-            let metric: Vec<f64> = resampled.iter().zip(&leader_resampled).map(|(a, b)| a.dist(*b)).collect();
+            let metric: Vec<f64> = resampled
+                .iter()
+                .zip(&leader_resampled)
+                .map(|(a, b)| a.dist(*b))
+                .collect();
 
             let predecessor = &run.robots[i - 1];
             let gaps: Vec<f64> = robot
@@ -144,7 +171,11 @@ pub fn compute(run: &RunData) -> RunReport {
                 })
                 .collect();
 
-            let active: Vec<_> = robot.records.iter().filter(|r| controller_ran(r.state)).collect();
+            let active: Vec<_> = robot
+                .records
+                .iter()
+                .filter(|r| controller_ran(r.state))
+                .collect();
             let e0: Vec<f64> = active.iter().map(|r| r.e[0]).collect();
             let e0_steady: Vec<f64> = active
                 .iter()
@@ -156,13 +187,21 @@ pub fn compute(run: &RunData) -> RunReport {
                 .iter()
                 .filter(|r| r.u[0] <= c.u_min + tol || r.u[0] >= c.u_max - tol)
                 .count();
-            let count = |s: FollowerState| robot.records.iter().filter(|r| r.state == s).count() as u32;
+            let count =
+                |s: FollowerState| robot.records.iter().filter(|r| r.state == s).count() as u32;
             let estops = robot
                 .records
                 .windows(2)
-                .filter(|w| w[1].state == FollowerState::Estop && w[0].state != FollowerState::Estop)
+                .filter(|w| {
+                    w[1].state == FollowerState::Estop && w[0].state != FollowerState::Estop
+                })
                 .count() as u32
-                + u32::from(robot.records.first().is_some_and(|r| r.state == FollowerState::Estop));
+                + u32::from(
+                    robot
+                        .records
+                        .first()
+                        .is_some_and(|r| r.state == FollowerState::Estop),
+                );
 
             FollowerReport {
                 robot: robot.id.clone(),
@@ -175,11 +214,22 @@ pub fn compute(run: &RunData) -> RunReport {
                 thesis_metric_m: summarize(&metric),
                 gap_m: Gap {
                     mean: stats::mean(&gaps),
-                    min: if gaps.is_empty() { 0.0 } else { gaps.iter().copied().fold(f64::INFINITY, f64::min) },
+                    min: if gaps.is_empty() {
+                        0.0
+                    } else {
+                        gaps.iter().copied().fold(f64::INFINITY, f64::min)
+                    },
                     max: gaps.iter().copied().fold(0.0, f64::max),
                 },
-                e0_m: ErrorE0 { mean: stats::mean(&e0), steady_mean: stats::mean(&e0_steady) },
-                saturated_fraction: if active.is_empty() { 0.0 } else { saturated as f64 / active.len() as f64 },
+                e0_m: ErrorE0 {
+                    mean: stats::mean(&e0),
+                    steady_mean: stats::mean(&e0_steady),
+                },
+                saturated_fraction: if active.is_empty() {
+                    0.0
+                } else {
+                    saturated as f64 / active.len() as f64
+                },
                 fallback_frames: count(FollowerState::Fallback),
                 lost_frames: count(FollowerState::Lost),
                 estops,

@@ -21,7 +21,12 @@ pub struct BodyDims {
 
 impl Default for BodyDims {
     fn default() -> Self {
-        Self { rear_m: 0.12, front_m: 0.25, half_width_m: 0.14, lidar_x_m: 0.255 }
+        Self {
+            rear_m: 0.12,
+            front_m: 0.25,
+            half_width_m: 0.14,
+            lidar_x_m: 0.255,
+        }
     }
 }
 

@@ -15,7 +15,10 @@ use crate::run::{BodyDims, PoseSample, RobotRun, RunData};
 #[derive(Debug, thiserror::Error)]
 pub enum RunDirError {
     #[error("{path}: {source}")]
-    Io { path: String, source: std::io::Error },
+    Io {
+        path: String,
+        source: std::io::Error,
+    },
     #[error("{path}: {message}")]
     Format { path: String, message: String },
 }
@@ -45,10 +48,17 @@ pub struct OdoSample {
 }
 
 fn io(path: &Path) -> impl FnOnce(std::io::Error) -> RunDirError + '_ {
-    move |source| RunDirError::Io { path: path.display().to_string(), source }
+    move |source| RunDirError::Io {
+        path: path.display().to_string(),
+        source,
+    }
 }
 
-fn write_lines(path: &Path, header: Option<&str>, lines: impl Iterator<Item = String>) -> Result<(), RunDirError> {
+fn write_lines(
+    path: &Path,
+    header: Option<&str>,
+    lines: impl Iterator<Item = String>,
+) -> Result<(), RunDirError> {
     let file = fs::File::create(path).map_err(io(path))?;
     let mut w = BufWriter::new(file);
     if let Some(h) = header {
@@ -61,7 +71,12 @@ fn write_lines(path: &Path, header: Option<&str>, lines: impl Iterator<Item = St
 }
 
 /// Writes the whole run; `odometry[i]` belongs to `run.robots[i]`.
-pub fn write(dir: &Path, meta: &RunMeta, run: &RunData, odometry: &[Vec<OdoSample>]) -> Result<(), RunDirError> {
+pub fn write(
+    dir: &Path,
+    meta: &RunMeta,
+    run: &RunData,
+    odometry: &[Vec<OdoSample>],
+) -> Result<(), RunDirError> {
     fs::create_dir_all(dir).map_err(io(dir))?;
     let meta_path = dir.join("run.json");
     let text = serde_json::to_string_pretty(meta).map_err(|e| RunDirError::Format {
@@ -76,7 +91,10 @@ pub fn write(dir: &Path, meta: &RunMeta, run: &RunData, odometry: &[Vec<OdoSampl
             &rdir.join("ground_truth.csv"),
             Some(GROUND_TRUTH_HEADER),
             robot.ground_truth.iter().map(|s| {
-                format!("{:.3},{:.6},{:.6},{:.6}", s.t_s, s.pose.x, s.pose.y, s.pose.heading_rad)
+                format!(
+                    "{:.3},{:.6},{:.6},{:.6}",
+                    s.t_s, s.pose.x, s.pose.y, s.pose.heading_rad
+                )
             }),
         )?;
         if let Some(odo) = odometry.get(i) {
@@ -84,12 +102,22 @@ pub fn write(dir: &Path, meta: &RunMeta, run: &RunData, odometry: &[Vec<OdoSampl
                 &rdir.join("odometry.log"),
                 None,
                 odo.iter().map(|o| {
-                    convoy_proto::log::mrc_log_line(o.odom.x, o.odom.y, o.odom.heading_rad, o.velocity_mps, o.t_s)
+                    convoy_proto::log::mrc_log_line(
+                        o.odom.x,
+                        o.odom.y,
+                        o.odom.heading_rad,
+                        o.velocity_mps,
+                        o.t_s,
+                    )
                 }),
             )?;
         }
         if i > 0 {
-            write_lines(&rdir.join("full_log.csv"), Some(FULL_LOG_HEADER), robot.records.iter().map(FollowerRecord::full_log_row))?;
+            write_lines(
+                &rdir.join("full_log.csv"),
+                Some(FULL_LOG_HEADER),
+                robot.records.iter().map(FollowerRecord::full_log_row),
+            )?;
             write_lines(
                 &rdir.join("control_log.csv"),
                 Some(CONTROL_LOG_HEADER),
@@ -105,16 +133,20 @@ fn read(path: &Path) -> Result<String, RunDirError> {
 }
 
 fn format_err(path: &Path, line: usize, message: impl std::fmt::Display) -> RunDirError {
-    RunDirError::Format { path: path.display().to_string(), message: format!("line {line}: {message}") }
+    RunDirError::Format {
+        path: path.display().to_string(),
+        message: format!("line {line}: {message}"),
+    }
 }
 
 /// Reads a run directory back into `RunData` (and its metadata).
 pub fn read_dir(dir: &Path) -> Result<(RunMeta, RunData), RunDirError> {
     let meta_path = dir.join("run.json");
-    let meta: RunMeta = serde_json::from_str(&read(&meta_path)?).map_err(|e| RunDirError::Format {
-        path: meta_path.display().to_string(),
-        message: e.to_string(),
-    })?;
+    let meta: RunMeta =
+        serde_json::from_str(&read(&meta_path)?).map_err(|e| RunDirError::Format {
+            path: meta_path.display().to_string(),
+            message: e.to_string(),
+        })?;
     let mut robots = Vec::new();
     for (i, id) in meta.order.iter().enumerate() {
         let rdir = dir.join(id);
@@ -126,8 +158,17 @@ pub fn read_dir(dir: &Path) -> Result<(RunMeta, RunData), RunDirError> {
             }
             let v: Result<Vec<f64>, _> = line.split(',').map(|c| c.trim().parse::<f64>()).collect();
             match v.as_deref() {
-                Ok([t, x, y, h]) => ground_truth.push(PoseSample { t_s: *t, pose: Pose2::new(*x, *y, *h) }),
-                _ => return Err(format_err(&gt_path, n + 1, format!("expected t,x,y,heading, got {line:?}"))),
+                Ok([t, x, y, h]) => ground_truth.push(PoseSample {
+                    t_s: *t,
+                    pose: Pose2::new(*x, *y, *h),
+                }),
+                _ => {
+                    return Err(format_err(
+                        &gt_path,
+                        n + 1,
+                        format!("expected t,x,y,heading, got {line:?}"),
+                    ));
+                }
             }
         }
         let mut records = Vec::new();
@@ -136,18 +177,35 @@ pub fn read_dir(dir: &Path) -> Result<(RunMeta, RunData), RunDirError> {
             let control_path = rdir.join("control_log.csv");
             let full = read(&full_path)?;
             let control = read(&control_path)?;
-            let fl: Vec<&str> = full.lines().skip(1).filter(|l| !l.trim().is_empty()).collect();
-            let cl: Vec<&str> = control.lines().skip(1).filter(|l| !l.trim().is_empty()).collect();
+            let fl: Vec<&str> = full
+                .lines()
+                .skip(1)
+                .filter(|l| !l.trim().is_empty())
+                .collect();
+            let cl: Vec<&str> = control
+                .lines()
+                .skip(1)
+                .filter(|l| !l.trim().is_empty())
+                .collect();
             if fl.len() != cl.len() {
-                return Err(format_err(&control_path, cl.len() + 1, format!(
-                    "{} rows, but full_log.csv has {}", cl.len(), fl.len()
-                )));
+                return Err(format_err(
+                    &control_path,
+                    cl.len() + 1,
+                    format!("{} rows, but full_log.csv has {}", cl.len(), fl.len()),
+                ));
             }
             for (n, (f, c)) in fl.iter().zip(&cl).enumerate() {
-                records.push(FollowerRecord::from_rows(f, c).map_err(|m| format_err(&full_path, n + 2, m))?);
+                records.push(
+                    FollowerRecord::from_rows(f, c)
+                        .map_err(|m| format_err(&full_path, n + 2, m))?,
+                );
             }
         }
-        robots.push(RobotRun { id: id.clone(), ground_truth, records });
+        robots.push(RobotRun {
+            id: id.clone(),
+            ground_truth,
+            records,
+        });
     }
     let run = RunData {
         robots,

@@ -92,7 +92,10 @@ mod tests {
         let s = summarize(&[1.0, 2.0, 3.0, 4.0]);
         assert_eq!(s.mean, 2.5);
         assert!((s.std - 1.2909944).abs() < 1e-6);
-        assert_eq!((s.min, s.max, s.median, s.q1, s.q3), (1.0, 4.0, 2.5, 1.75, 3.25));
+        assert_eq!(
+            (s.min, s.max, s.median, s.q1, s.q3),
+            (1.0, 4.0, 2.5, 1.75, 3.25)
+        );
     }
 
     proptest! {

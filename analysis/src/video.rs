@@ -25,7 +25,11 @@ fn parse_cell(cell: &str) -> Option<Result<f64, String>> {
     if c.is_empty() {
         return None;
     }
-    Some(c.replace(',', ".").parse::<f64>().map_err(|_| format!("{c:?} is not a number")))
+    Some(
+        c.replace(',', ".")
+            .parse::<f64>()
+            .map_err(|_| format!("{c:?} is not a number")),
+    )
 }
 
 /// Parses LoggerPro's export: `;` separated, decimal commas, a quoted header, then a time
@@ -44,10 +48,13 @@ pub fn parse(text: &str, skew_deg: f64) -> Result<VideoTracks, VideoError> {
         let first = parse_cell(cells[0]);
         let is_header = matches!(first, Some(Err(_))) && columns.is_none();
         if is_header {
-            if cells.len() < 3 || (cells.len() - 1) % 2 != 0 {
+            if cells.len() < 3 || !(cells.len() - 1).is_multiple_of(2) {
                 return Err(VideoError {
                     line: line_no,
-                    message: format!("expected a time column and X/Y pairs, got {} columns", cells.len()),
+                    message: format!(
+                        "expected a time column and X/Y pairs, got {} columns",
+                        cells.len()
+                    ),
                 });
             }
             columns = Some(cells.len());
@@ -55,26 +62,43 @@ pub fn parse(text: &str, skew_deg: f64) -> Result<VideoTracks, VideoError> {
             continue;
         }
         let Some(width) = columns else {
-            return Err(VideoError { line: line_no, message: "data before the header".into() });
+            return Err(VideoError {
+                line: line_no,
+                message: "data before the header".into(),
+            });
         };
         if let Some(Err(m)) = first {
-            return Err(VideoError { line: line_no, message: m });
+            return Err(VideoError {
+                line: line_no,
+                message: m,
+            });
         }
         for (k, track) in tracks.iter_mut().enumerate() {
             let x = cells.get(1 + 2 * k).and_then(|v| parse_cell(v));
             let y = cells.get(2 + 2 * k).and_then(|v| parse_cell(v));
             match (x, y) {
                 (Some(Ok(x)), Some(Ok(y))) => track.push(Vec2::new(x + y * c, y * s)),
-                (Some(Err(m)), _) | (_, Some(Err(m))) => return Err(VideoError { line: line_no, message: m }),
+                (Some(Err(m)), _) | (_, Some(Err(m))) => {
+                    return Err(VideoError {
+                        line: line_no,
+                        message: m,
+                    });
+                }
                 _ => {}
             }
         }
         if cells.len() > width {
-            return Err(VideoError { line: line_no, message: format!("{} columns, header has {width}", cells.len()) });
+            return Err(VideoError {
+                line: line_no,
+                message: format!("{} columns, header has {width}", cells.len()),
+            });
         }
     }
     if tracks.is_empty() {
-        return Err(VideoError { line: 0, message: "no header found".into() });
+        return Err(VideoError {
+            line: 0,
+            message: "no header found".into(),
+        });
     }
     Ok(VideoTracks { tracks })
 }
@@ -101,21 +125,36 @@ pub struct VideoReport {
 pub fn report(v: &VideoTracks) -> VideoReport {
     let resampled: Vec<Vec<Vec2>> = v.tracks.iter().map(|t| resample_by_index(t, 500)).collect();
     let pairwise = |a: usize, b: usize| -> Summary {
-        let d: Vec<f64> = resampled[a].iter().zip(&resampled[b]).map(|(p, q)| p.dist(*q)).collect();
+        let d: Vec<f64> = resampled[a]
+            .iter()
+            .zip(&resampled[b])
+            .map(|(p, q)| p.dist(*q))
+            .collect();
         summarize(&d).rounded()
     };
     let leader_path = Polyline::new(v.tracks.first().cloned().unwrap_or_default(), 0.0);
     let rows = |f: &dyn Fn(usize) -> Summary| -> Vec<PositionRow> {
-        (1..v.tracks.len()).map(|k| PositionRow { position: k, summary: f(k) }).collect()
+        (1..v.tracks.len())
+            .map(|k| PositionRow {
+                position: k,
+                summary: f(k),
+            })
+            .collect()
     };
     VideoReport {
         tracks: v.tracks.len(),
         vs_leader: rows(&|k| pairwise(k, 0)),
         vs_predecessor: rows(&|k| pairwise(k, k - 1)),
         cross_track_vs_leader: rows(&|k| {
-            let d: Vec<f64> = v.tracks[k].iter().map(|p| leader_path.distance(*p)).collect();
+            let d: Vec<f64> = v.tracks[k]
+                .iter()
+                .map(|p| leader_path.distance(*p))
+                .collect();
             let s = summarize(&d);
-            Summary { mean: round3(s.mean), ..s.rounded() }
+            Summary {
+                mean: round3(s.mean),
+                ..s.rounded()
+            }
         }),
     }
 }
@@ -127,13 +166,27 @@ mod tests {
     /// A synthetic export with known answers: the leader on y = 0, follower 1 beside it on
     /// y = 0.1, follower 2 on y = 0.3 and hidden for the first 10 rows.
     fn synthetic(rows: usize) -> String {
-        let mut s = String::from("\"Videoanalyse: Tid (s)\";\"Videoanalyse: X (m)\";\"Videoanalyse: Y (m)\";\"Videoanalyse: X 2 (m)\";\"Videoanalyse: Y 2 (m)\";\"Videoanalyse: X 3 (m)\";\"Videoanalyse: Y 3 (m)\"\n");
+        let mut s = String::from(
+            "\"Videoanalyse: Tid (s)\";\"Videoanalyse: X (m)\";\"Videoanalyse: Y (m)\";\"Videoanalyse: X 2 (m)\";\"Videoanalyse: Y 2 (m)\";\"Videoanalyse: X 3 (m)\";\"Videoanalyse: Y 3 (m)\"\n",
+        );
         for i in 0..rows {
             let t = i as f64 * 0.1;
             let x = i as f64 * 0.01;
             // Robot 3 is not visible on the first 10 rows.
-            let third = if i < 10 { ";".to_string() } else { format!("{};{}", fmt(x), fmt(0.3)) };
-            s.push_str(&format!("{};{};{};{};{};{}\n", fmt(t), fmt(x), fmt(0.0), fmt(x), fmt(0.1), third));
+            let third = if i < 10 {
+                ";".to_string()
+            } else {
+                format!("{};{}", fmt(x), fmt(0.3))
+            };
+            s.push_str(&format!(
+                "{};{};{};{};{};{}\n",
+                fmt(t),
+                fmt(x),
+                fmt(0.0),
+                fmt(x),
+                fmt(0.1),
+                third
+            ));
         }
         s
     }

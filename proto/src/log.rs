@@ -31,9 +31,15 @@ impl FollowerState {
     }
 
     pub fn parse(s: &str) -> Option<Self> {
-        [Self::Waiting, Self::Tracking, Self::Fallback, Self::Lost, Self::Estop]
-            .into_iter()
-            .find(|v| v.as_str() == s)
+        [
+            Self::Waiting,
+            Self::Tracking,
+            Self::Fallback,
+            Self::Lost,
+            Self::Estop,
+        ]
+        .into_iter()
+        .find(|v| v.as_str() == s)
     }
 }
 
@@ -114,10 +120,15 @@ impl FollowerRecord {
             return Err(format!("short row: {full:?} / {control:?}"));
         }
         let num = |s: &str| s.trim().parse::<f64>().map_err(|e| format!("{s:?}: {e}"));
-        let cluster_size = f[8].trim().parse::<i32>().map_err(|e| format!("{:?}: {e}", f[8]))?;
+        let cluster_size = f[8]
+            .trim()
+            .parse::<i32>()
+            .map_err(|e| format!("{:?}: {e}", f[8]))?;
         let distance_m = num(f[2])?;
         let state = match f.get(10) {
-            Some(s) => FollowerState::parse(s.trim()).ok_or_else(|| format!("unknown state {s:?}"))?,
+            Some(s) => {
+                FollowerState::parse(s.trim()).ok_or_else(|| format!("unknown state {s:?}"))?
+            }
             None if distance_m < 0.0 => FollowerState::Lost,
             None if cluster_size < 0 => FollowerState::Fallback,
             None => FollowerState::Tracking,
@@ -145,7 +156,13 @@ impl FollowerRecord {
 }
 
 /// One line of an mrc log of `$odox $odoy $odoth $odovelocity $time` (space separated `%lf`).
-pub fn mrc_log_line(x_m: f64, y_m: f64, heading_rad: f64, velocity_mps: f64, time_s: f64) -> String {
+pub fn mrc_log_line(
+    x_m: f64,
+    y_m: f64,
+    heading_rad: f64,
+    velocity_mps: f64,
+    time_s: f64,
+) -> String {
     format!("{x_m:.6} {y_m:.6} {heading_rad:.6} {velocity_mps:.6} {time_s:.6} ")
 }
 
@@ -167,7 +184,10 @@ mod tests {
         };
         let back = FollowerRecord::from_rows(&r.full_log_row(), &r.control_log_row()).unwrap();
         assert_eq!(back, r);
-        assert_eq!(FULL_LOG_HEADER.split(',').count(), r.full_log_row().split(',').count());
+        assert_eq!(
+            FULL_LOG_HEADER.split(',').count(),
+            r.full_log_row().split(',').count()
+        );
     }
 
     #[test]

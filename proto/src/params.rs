@@ -193,7 +193,10 @@ impl FollowerParams {
     }
 
     /// A preset with a partial JSON object applied over it, validated.
-    pub fn from_preset_and_overrides(preset: Preset, overrides: &Value) -> Result<Self, ParamError> {
+    pub fn from_preset_and_overrides(
+        preset: Preset,
+        overrides: &Value,
+    ) -> Result<Self, ParamError> {
         preset.params().with_overrides(overrides)
     }
 
@@ -238,19 +241,28 @@ impl FollowerParams {
         within("range_min_m", self.range_min_m, 0.02, 5.6)?;
         within("range_max_m", self.range_max_m, 0.02, 5.6)?;
         if self.range_max_m <= self.range_min_m {
-            return Err(err("range_max_m", format!(
-                "{} must be greater than range_min_m ({})",
-                self.range_max_m, self.range_min_m
-            )));
+            return Err(err(
+                "range_max_m",
+                format!(
+                    "{} must be greater than range_min_m ({})",
+                    self.range_max_m, self.range_min_m
+                ),
+            ));
         }
         if self.cluster_min < 1 || self.cluster_min > 1024 {
-            return Err(err("cluster_min", format!("{} is outside [1, 1024]", self.cluster_min)));
+            return Err(err(
+                "cluster_min",
+                format!("{} is outside [1, 1024]", self.cluster_min),
+            ));
         }
         if self.cluster_max < self.cluster_min || self.cluster_max > 1024 {
-            return Err(err("cluster_max", format!(
-                "{} must be in [cluster_min ({}), 1024]",
-                self.cluster_max, self.cluster_min
-            )));
+            return Err(err(
+                "cluster_max",
+                format!(
+                    "{} must be in [cluster_min ({}), 1024]",
+                    self.cluster_max, self.cluster_min
+                ),
+            ));
         }
         within("search_window_deg", self.search_window_deg, 0.0, 180.0)?;
         within("score_weight_angle", self.score_weight_angle, 0.0, 100.0)?;
@@ -260,21 +272,35 @@ impl FollowerParams {
         within("phi_gain_turning", self.phi_gain_turning, 0.0, 1.0)?;
         within("phi_gain_straight", self.phi_gain_straight, 0.0, 1.0)?;
         if self.fallback_frames > 100 {
-            return Err(err("fallback_frames", format!("{} is outside [0, 100]", self.fallback_frames)));
+            return Err(err(
+                "fallback_frames",
+                format!("{} is outside [0, 100]", self.fallback_frames),
+            ));
         }
         within("estop_half_angle_deg", self.estop_half_angle_deg, 0.0, 90.0)?;
         within("estop_range_min_m", self.estop_range_min_m, 0.0, 1.0)?;
         within("estop_range_max_m", self.estop_range_max_m, 0.0, 1.0)?;
         if self.estop_range_max_m < self.estop_range_min_m {
-            return Err(err("estop_range_max_m", "must not be less than estop_range_min_m"));
+            return Err(err(
+                "estop_range_max_m",
+                "must not be less than estop_range_min_m",
+            ));
         }
         within("desired_distance_m", self.desired_distance_m, 0.05, 5.0)?;
         within("lookahead_m", self.lookahead_m, 0.05, 10.0)?;
-        within("curvature_threshold_deg", self.curvature_threshold_deg, 0.0, 90.0)?;
+        within(
+            "curvature_threshold_deg",
+            self.curvature_threshold_deg,
+            0.0,
+            90.0,
+        )?;
         within("curvature_gain", self.curvature_gain, 0.0, 1.0)?;
         within("wheel_base_m", self.wheel_base_m, 0.05, 2.0)?;
         if self.delay_frames > 50 {
-            return Err(err("delay_frames", format!("{} is outside [0, 50]", self.delay_frames)));
+            return Err(err(
+                "delay_frames",
+                format!("{} is outside [0, 50]", self.delay_frames),
+            ));
         }
         self.controller.validate()
     }
@@ -298,27 +324,48 @@ impl ControllerParams {
 
     pub fn validate(&self) -> Result<(), ParamError> {
         if self.b.is_empty() || self.b.len() > MAX_CONTROLLER_TAPS {
-            return Err(err("controller.b", format!("needs 1 to {MAX_CONTROLLER_TAPS} coefficients")));
+            return Err(err(
+                "controller.b",
+                format!("needs 1 to {MAX_CONTROLLER_TAPS} coefficients"),
+            ));
         }
         if self.a.is_empty() || self.a.len() > MAX_CONTROLLER_TAPS {
-            return Err(err("controller.a", format!("needs 1 to {MAX_CONTROLLER_TAPS} coefficients")));
+            return Err(err(
+                "controller.a",
+                format!("needs 1 to {MAX_CONTROLLER_TAPS} coefficients"),
+            ));
         }
-        if let Some(v) = self.b.iter().chain(&self.a).find(|v| !v.is_finite() || v.abs() > 1e6) {
-            return Err(err("controller", format!("coefficient {v} is not a finite number below 1e6")));
+        if let Some(v) = self
+            .b
+            .iter()
+            .chain(&self.a)
+            .find(|v| !v.is_finite() || v.abs() > 1e6)
+        {
+            return Err(err(
+                "controller",
+                format!("coefficient {v} is not a finite number below 1e6"),
+            ));
         }
         if self.a[0].abs() < 1e-9 {
             return Err(err("controller.a", "a[0] must not be zero"));
         }
         if !self.scale.is_finite() || self.scale <= 0.0 || self.scale > 10.0 {
-            return Err(err("controller.scale", format!("{} is outside (0, 10]", self.scale)));
+            return Err(err(
+                "controller.scale",
+                format!("{} is outside (0, 10]", self.scale),
+            ));
         }
         if !self.u_min.is_finite() || !(-1.0..=1.0).contains(&self.u_min) {
-            return Err(err("controller.u_min", format!("{} is outside [-1, 1] m/s", self.u_min)));
+            return Err(err(
+                "controller.u_min",
+                format!("{} is outside [-1, 1] m/s", self.u_min),
+            ));
         }
         if !self.u_max.is_finite() || self.u_max <= self.u_min || self.u_max > 1.0 {
-            return Err(err("controller.u_max", format!(
-                "{} must be in (u_min ({}), 1] m/s", self.u_max, self.u_min
-            )));
+            return Err(err(
+                "controller.u_max",
+                format!("{} must be in (u_min ({}), 1] m/s", self.u_max, self.u_min),
+            ));
         }
         // Inside the unit circle; a single pole at 1 (an integrator) is allowed.
         const INTEGRATOR_TOL: f64 = 1e-3;
@@ -329,14 +376,22 @@ impl ControllerParams {
             if at_one {
                 integrators += 1;
             } else if p.abs() >= 1.0 {
-                return Err(err("controller.a", format!(
-                    "pole {:.4}{:+.4}i has magnitude {:.4}; every pole must lie inside the unit circle (an integrator at 1 is allowed)",
-                    p.re, p.im, p.abs()
-                )));
+                return Err(err(
+                    "controller.a",
+                    format!(
+                        "pole {:.4}{:+.4}i has magnitude {:.4}; every pole must lie inside the unit circle (an integrator at 1 is allowed)",
+                        p.re,
+                        p.im,
+                        p.abs()
+                    ),
+                ));
             }
         }
         if integrators > 1 {
-            return Err(err("controller.a", "more than one pole at z = 1 (only one integrator is allowed)"));
+            return Err(err(
+                "controller.a",
+                "more than one pole at z = 1 (only one integrator is allowed)",
+            ));
         }
         Ok(())
     }
@@ -367,7 +422,9 @@ mod tests {
     #[test]
     fn presets_validate() {
         for p in Preset::ALL {
-            p.params().validate().unwrap_or_else(|e| panic!("{}: {e}", p.name()));
+            p.params()
+                .validate()
+                .unwrap_or_else(|e| panic!("{}: {e}", p.name()));
         }
     }
 
@@ -399,7 +456,10 @@ mod tests {
             (json!({"range_min_m": -1.0}), "range_min_m"),
             (json!({"range_max_m": 0.1}), "range_max_m"),
             (json!({"cluster_max": 5}), "cluster_max"),
-            (json!({"controller": {"a": [1.0, -5.0, 6.0]}}), "controller.a"),
+            (
+                json!({"controller": {"a": [1.0, -5.0, 6.0]}}),
+                "controller.a",
+            ),
             (json!({"controller": {"u_max": -1.0}}), "controller.u_max"),
             (json!({"lookahed_m": 1.0}), "lookahed_m"),
             (json!({"delay_frames": -1}), "params"),
@@ -414,8 +474,15 @@ mod tests {
     fn json_names_are_stable() {
         let v = serde_json::to_value(Preset::Thesis.params()).unwrap();
         for k in [
-            "range_min_m", "range_max_m", "cluster_min", "cluster_max", "lookahead_m",
-            "desired_distance_m", "delay_frames", "fallback_frames", "wheel_base_m",
+            "range_min_m",
+            "range_max_m",
+            "cluster_min",
+            "cluster_max",
+            "lookahead_m",
+            "desired_distance_m",
+            "delay_frames",
+            "fallback_frames",
+            "wheel_base_m",
         ] {
             assert!(v.get(k).is_some(), "{k}");
         }

@@ -47,12 +47,10 @@ pub fn roots(coeffs_high_first: &[f64]) -> Vec<Complex> {
     let lead = c[0];
     let monic: Vec<f64> = c.iter().map(|v| v / lead).collect();
     let eval = |z: Complex| {
-        monic
-            .iter()
-            .fold(Complex::new(0.0, 0.0), |acc, &k| {
-                let m = acc.mul(z);
-                Complex::new(m.re + k, m.im)
-            })
+        monic.iter().fold(Complex::new(0.0, 0.0), |acc, &k| {
+            let m = acc.mul(z);
+            Complex::new(m.re + k, m.im)
+        })
     };
     // Initial guesses on a circle that bounds every root (Cauchy bound).
     let bound = 1.0 + monic[1..].iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -93,7 +91,10 @@ mod tests {
     #[test]
     fn quadratic_with_integrator() {
         // (z - 1)(z + 0.6818)
-        let mut r: Vec<f64> = roots(&[1.0, -0.3182, -0.6818]).iter().map(|c| c.re).collect();
+        let mut r: Vec<f64> = roots(&[1.0, -0.3182, -0.6818])
+            .iter()
+            .map(|c| c.re)
+            .collect();
         r.sort_by(f64::total_cmp);
         assert!((r[0] + 0.6818).abs() < 1e-9 && (r[1] - 1.0).abs() < 1e-9);
     }

@@ -1,8 +1,8 @@
 //! SMR dynamics: each wheel follows its command through G(s) (thesis.md section 2), discretised
 //! exactly (zero-order hold); ground-truth pose; 2000-tick encoders and odometry with slip.
 
-use convoy_proto::geom::wrap_angle;
 use convoy_proto::Pose2;
+use convoy_proto::geom::wrap_angle;
 
 /// G(s) = 21.1 / (s^2 + 5.705 s + 20.58): commanded to measured wheel speed.
 pub const PLANT_NUM: f64 = 21.1;
@@ -21,7 +21,11 @@ pub struct WheelPlant {
 impl WheelPlant {
     /// Controllable canonical form of G(s), discretised with exp([[A, B], [0, 0]] dt).
     pub fn new(dt_s: f64) -> Self {
-        let a = [[0.0, 1.0, 0.0], [-PLANT_DEN[1], -PLANT_DEN[0], 1.0], [0.0, 0.0, 0.0]];
+        let a = [
+            [0.0, 1.0, 0.0],
+            [-PLANT_DEN[1], -PLANT_DEN[0], 1.0],
+            [0.0, 0.0, 0.0],
+        ];
         let m = expm3(a, dt_s);
         Self {
             ad: [[m[0][0], m[0][1]], [m[1][0], m[1][1]]],
@@ -34,7 +38,11 @@ impl WheelPlant {
 /// exp(A t) of a 3x3 matrix by Taylor series with scaling and squaring.
 fn expm3(a: [[f64; 3]; 3], t: f64) -> [[f64; 3]; 3] {
     let norm = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs())) * t * 3.0;
-    let squarings = if norm > 0.5 { (norm / 0.5).log2().ceil() as u32 } else { 0 };
+    let squarings = if norm > 0.5 {
+        (norm / 0.5).log2().ceil() as u32
+    } else {
+        0
+    };
     let scale = t / f64::from(1u32 << squarings);
     let at = a.map(|row| row.map(|v| v * scale));
     let mut result = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
@@ -97,7 +105,12 @@ pub struct RobotSpec {
 
 impl Default for RobotSpec {
     fn default() -> Self {
-        Self { wheel_base_m: 0.26, odometry_wheel_base_m: 0.26, slip_left: 0.0, slip_right: 0.0 }
+        Self {
+            wheel_base_m: 0.26,
+            odometry_wheel_base_m: 0.26,
+            slip_left: 0.0,
+            slip_right: 0.0,
+        }
     }
 }
 
@@ -140,7 +153,13 @@ impl Robot {
 
     /// Commanded wheel speeds, held until the next command (as `motorcmds`).
     pub fn set_command(&mut self, left_mps: f64, right_mps: f64) {
-        let finite = |v: f64| if v.is_finite() { v.clamp(-2.0, 2.0) } else { 0.0 };
+        let finite = |v: f64| {
+            if v.is_finite() {
+                v.clamp(-2.0, 2.0)
+            } else {
+                0.0
+            }
+        };
         self.command = (finite(left_mps), finite(right_mps));
     }
 
@@ -170,7 +189,12 @@ impl Robot {
 
         let ground_l = wheel_l * (1.0 - self.spec.slip_left);
         let ground_r = wheel_r * (1.0 - self.spec.slip_right);
-        self.world_from_robot = integrate(self.world_from_robot, ground_l, ground_r, self.spec.wheel_base_m);
+        self.world_from_robot = integrate(
+            self.world_from_robot,
+            ground_l,
+            ground_r,
+            self.spec.wheel_base_m,
+        );
 
         // Encoders count whole ticks of wheel rotation.
         let (dl, dr) = (self.count(wheel_l, true), self.count(wheel_r, false));
@@ -233,7 +257,11 @@ mod tests {
             r.step();
         }
         let gt = r.world_from_robot;
-        assert!((gt.x - r.odom.x).abs() < 2e-3 && (gt.y - r.odom.y).abs() < 2e-3, "{gt:?} {:?}", r.odom);
+        assert!(
+            (gt.x - r.odom.x).abs() < 2e-3 && (gt.y - r.odom.y).abs() < 2e-3,
+            "{gt:?} {:?}",
+            r.odom
+        );
         r.spec.slip_left = 0.05;
         let before = r.odom;
         for _ in 0..500 {

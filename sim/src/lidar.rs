@@ -1,5 +1,6 @@
 //! The URG-04LX model: ray casting walls and other robots at the sensor's real geometry.
 
+use convoy_proto::geom::wrap_angle;
 use convoy_proto::{Pose2, ScanGeometry, Vec2};
 
 use crate::rng::Rng;
@@ -37,6 +38,9 @@ impl Default for LidarSpec {
 
 /// Casts one scan from robot `me` into `ranges_mm` (resized to the geometry's beam count);
 /// other robots appear as `silhouette` (see [`Body::SMR_LIDAR_SILHOUETTE`]).
+///
+/// Each segment is rasterised over the beams whose directions it spans, so the cost grows
+/// with the beams each segment covers rather than with beams times segments.
 pub fn scan(
     spec: &LidarSpec,
     world: &World,
@@ -46,54 +50,73 @@ pub fn scan(
     rng: &mut Rng,
     ranges_mm: &mut Vec<u32>,
 ) {
+    ranges_mm.clear();
     let Some(&pose) = robots.get(me) else {
-        ranges_mm.clear();
         return;
     };
+    let g = &spec.geometry;
     let origin = pose.transform(Vec2::new(spec.mount_x_m, 0.0));
     let max_m = f64::from(spec.range_max_mm) / 1000.0;
+    // Nearest hit per beam: (distance, |cos| between beam and face normal).
+    let mut hits = vec![(f64::INFINITY, 1.0f64); g.count];
+    let mut cast = |a: Vec2, b: Vec2| {
+        let rel_a = (a - origin).angle_rad() - pose.heading_rad;
+        let span = wrap_angle((b - origin).angle_rad() - (a - origin).angle_rad());
+        let first = wrap_angle(rel_a);
+        let (lo, hi) = if span >= 0.0 {
+            (first, first + span)
+        } else {
+            (first + span, first)
+        };
+        for shift in [-std::f64::consts::TAU, 0.0, std::f64::consts::TAU] {
+            let i0 = ((lo + shift - g.angle_min_rad) / g.angle_increment_rad)
+                .ceil()
+                .max(0.0);
+            let i1 = ((hi + shift - g.angle_min_rad) / g.angle_increment_rad)
+                .floor()
+                .min(g.count as f64 - 1.0);
+            if i1 < i0 {
+                continue;
+            }
+            let (i0, i1) = (i0 as usize, i1 as usize);
+            for (i, hit) in hits.iter_mut().enumerate().take(i1 + 1).skip(i0) {
+                let dir = Vec2::from_polar(1.0, pose.heading_rad + g.angle_rad(i));
+                if let Some(t) = ray_segment(origin, dir, a, b)
+                    && t < hit.0
+                {
+                    let face = b - a;
+                    *hit = (t, (dir.cross(face) / face.norm()).abs());
+                }
+            }
+        }
+    };
+    for w in &world.walls {
+        cast(w.a, w.b);
+    }
     let reach = max_m + silhouette.bounding_radius();
-    // Only bodies that can be reached, as world-frame edges.
-    let mut edges: Vec<(Vec2, Vec2)> = Vec::with_capacity(4 * robots.len());
     for (i, other) in robots.iter().enumerate() {
         if i != me && other.position().dist(origin) < reach {
             let c = silhouette.corners(*other);
             for k in 0..4 {
-                edges.push((c[k], c[(k + 1) % 4]));
+                cast(c[k], c[(k + 1) % 4]);
             }
         }
     }
-    ranges_mm.clear();
-    for i in 0..spec.geometry.count {
-        let dir = Vec2::from_polar(1.0, pose.heading_rad + spec.geometry.angle_rad(i));
-        let mut best: Option<(f64, Vec2, Vec2)> = None;
-        let walls = world.walls.iter().map(|w| (w.a, w.b));
-        for (a, b) in walls.chain(edges.iter().copied()) {
-            if let Some(t) = ray_segment(origin, dir, a, b)
-                && best.is_none_or(|(bt, _, _)| t < bt)
-            {
-                best = Some((t, a, b));
-            }
+    ranges_mm.extend(hits.iter().map(|&(t, normal_cos)| {
+        if !t.is_finite() {
+            return NO_ECHO_CODE;
         }
-        let value = match best {
-            None => NO_ECHO_CODE,
-            Some((t, a, b)) => {
-                let face = b - a;
-                let normal_cos = (dir.cross(face) / face.norm()).abs();
-                let mm = t * 1000.0 + spec.noise_sd_mm * rng.normal();
-                if normal_cos < spec.grazing_cos {
-                    WEAK_ECHO_CODE
-                } else if mm > f64::from(spec.range_max_mm) {
-                    NO_ECHO_CODE
-                } else if mm < f64::from(spec.range_min_mm) {
-                    WEAK_ECHO_CODE
-                } else {
-                    mm.round() as u32
-                }
-            }
-        };
-        ranges_mm.push(value);
-    }
+        let mm = t * 1000.0 + spec.noise_sd_mm * rng.normal();
+        if normal_cos < spec.grazing_cos {
+            WEAK_ECHO_CODE
+        } else if mm > f64::from(spec.range_max_mm) {
+            NO_ECHO_CODE
+        } else if mm < f64::from(spec.range_min_mm) {
+            WEAK_ECHO_CODE
+        } else {
+            mm.round() as u32
+        }
+    }));
 }
 
 #[cfg(test)]
@@ -101,12 +124,56 @@ mod tests {
     use super::*;
     use crate::world::Segment;
 
+    /// The straightforward version: every beam against every segment.
+    fn brute_force(
+        origin: Vec2,
+        heading: f64,
+        g: &ScanGeometry,
+        segs: &[(Vec2, Vec2)],
+    ) -> Vec<f64> {
+        (0..g.count)
+            .map(|i| {
+                let dir = Vec2::from_polar(1.0, heading + g.angle_rad(i));
+                segs.iter()
+                    .filter_map(|(a, b)| ray_segment(origin, dir, *a, *b))
+                    .fold(f64::INFINITY, f64::min)
+            })
+            .collect()
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn rasterised_scan_equals_brute_force(heading in -3.2..3.2f64, walls in proptest::collection::vec((-4.0..4.0f64, -4.0..4.0f64, -4.0..4.0f64, -4.0..4.0f64), 1..12)) {
+            let world = World { walls: walls.iter().map(|&(ax, ay, bx, by)| Segment::new(ax, ay, bx, by)).collect() };
+            let spec = LidarSpec { noise_sd_mm: 0.0, grazing_cos: 0.0, range_max_mm: 100_000, ..LidarSpec::default() };
+            let pose = Pose2::new(0.1, -0.2, heading);
+            let mut out = Vec::new();
+            scan(&spec, &world, &[pose], &Body::SMR_LIDAR_SILHOUETTE, 0, &mut Rng::new(1), &mut out);
+            let origin = pose.transform(Vec2::new(spec.mount_x_m, 0.0));
+            let segs: Vec<(Vec2, Vec2)> = world.walls.iter().map(|w| (w.a, w.b)).collect();
+            let want = brute_force(origin, heading, &spec.geometry, &segs);
+            let to_mm = |t: f64| match (t * 1000.0).round() {
+                _ if !t.is_finite() => NO_ECHO_CODE,
+                mm if mm < 20.0 => WEAK_ECHO_CODE,
+                mm => mm as u32,
+            };
+            // Beams that pass exactly through a segment's end point may fall either side.
+            let mismatches = out.iter().zip(&want).filter(|(got, want)| **got != to_mm(**want)).count();
+            proptest::prop_assert!(mismatches <= 2 * walls.len(), "{} beams differ", mismatches);
+        }
+    }
+
     #[test]
     fn sees_a_wall_and_a_robot() {
-        let world = World { walls: vec![Segment::new(3.0, -10.0, 3.0, 10.0)] };
+        let world = World {
+            walls: vec![Segment::new(3.0, -10.0, 3.0, 10.0)],
+        };
         let robots = [Pose2::new(0.0, 0.0, 0.0), Pose2::new(0.875, 0.0, 0.0)];
         let body = Body::SMR_LIDAR_SILHOUETTE;
-        let spec = LidarSpec { noise_sd_mm: 0.0, ..LidarSpec::default() };
+        let spec = LidarSpec {
+            noise_sd_mm: 0.0,
+            ..LidarSpec::default()
+        };
         let mut out = Vec::new();
         scan(&spec, &world, &robots, &body, 0, &mut Rng::new(1), &mut out);
         assert_eq!(out.len(), 682);

@@ -81,18 +81,28 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         .enumerate()
         .map(|(i, start)| {
             let mut rng = Rng::derive(cfg.seed, 1000 + i as u64);
-            let slip = |rng: &mut Rng| (cfg.wheel_slip * (1.0 + 0.2 * rng.normal())).clamp(0.0, 0.5);
-            let spec = RobotSpec { slip_left: slip(&mut rng), slip_right: slip(&mut rng), ..RobotSpec::default() };
+            let slip =
+                |rng: &mut Rng| (cfg.wheel_slip * (1.0 + 0.2 * rng.normal())).clamp(0.0, 0.5);
+            let spec = RobotSpec {
+                slip_left: slip(&mut rng),
+                slip_right: slip(&mut rng),
+                ..RobotSpec::default()
+            };
             Robot::new(spec, *start, DT_S)
         })
         .collect();
     let mut leader = Interpreter::new(program, robots[0].spec.odometry_wheel_base_m);
     let mut followers: Vec<Follower> = (0..cfg.followers).map(|_| Follower::new()).collect();
-    let mut lidar_rngs: Vec<Rng> = (0..=cfg.followers).map(|i| Rng::derive(cfg.seed, i as u64)).collect();
+    let mut lidar_rngs: Vec<Rng> = (0..=cfg.followers)
+        .map(|i| Rng::derive(cfg.seed, i as u64))
+        .collect();
 
     let mut runs: Vec<RobotRun> = ids
         .iter()
-        .map(|id| RobotRun { id: id.clone(), ..RobotRun::default() })
+        .map(|id| RobotRun {
+            id: id.clone(),
+            ..RobotRun::default()
+        })
         .collect();
     let mut odometry: Vec<Vec<OdoSample>> = vec![Vec::new(); robots.len()];
     let mut ranges_mm: Vec<u32> = Vec::with_capacity(cfg.lidar.geometry.count);
@@ -108,14 +118,25 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     while tick <= max_ticks {
         let t = tick as f64 * DT_S;
         for (r, log) in robots.iter().zip(runs.iter_mut()) {
-            log.ground_truth.push(PoseSample { t_s: t, pose: r.world_from_robot });
+            log.ground_truth.push(PoseSample {
+                t_s: t,
+                pose: r.world_from_robot,
+            });
         }
         for (r, odo) in robots.iter().zip(odometry.iter_mut()) {
-            odo.push(OdoSample { t_s: t, odom: r.odom, velocity_mps: r.odo_velocity_mps });
+            odo.push(OdoSample {
+                t_s: t,
+                odom: r.odom,
+                velocity_mps: r.odo_velocity_mps,
+            });
         }
 
         // Leader: the route, sample by sample.
-        let s = Sensors { odom: robots[0].odom, velocity_mps: robots[0].odo_velocity_mps, time_s: t };
+        let s = Sensors {
+            odom: robots[0].odom,
+            velocity_mps: robots[0].odo_velocity_mps,
+            time_s: t,
+        };
         let (l, r) = leader.step(DT_S, s);
         robots[0].set_command(l, r);
         if leader.is_done() && route_done_s.is_none() {
@@ -128,15 +149,30 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
             poses.extend(robots.iter().map(|r| r.world_from_robot));
             for k in 0..cfg.followers {
                 let me = k + 1;
-                scan(&cfg.lidar, &cfg.world, &poses, &Body::SMR_LIDAR_SILHOUETTE, me, &mut lidar_rngs[me], &mut ranges_mm);
-                let view = ScanView { geometry: &cfg.lidar.geometry, ranges_mm: &ranges_mm };
+                scan(
+                    &cfg.lidar,
+                    &cfg.world,
+                    &poses,
+                    &Body::SMR_LIDAR_SILHOUETTE,
+                    me,
+                    &mut lidar_rngs[me],
+                    &mut ranges_mm,
+                );
+                let view = ScanView {
+                    geometry: &cfg.lidar.geometry,
+                    ranges_mm: &ranges_mm,
+                };
                 let (cmd, rec) = followers[k].step(t, &view, robots[me].odom, &cfg.params);
                 robots[me].set_command(cmd.left_mps, cmd.right_mps);
                 runs[me].records.push(rec);
             }
             collisions += count_new_contacts(&cfg.world, &robots, &body, &mut touching);
             if tick.is_multiple_of(100) {
-                progress(Progress { sim_s: t, statement: leader.current_statement(), statements: leader.len() });
+                progress(Progress {
+                    sim_s: t,
+                    statement: leader.current_statement(),
+                    statements: leader.len(),
+                });
             }
         }
 
@@ -163,7 +199,12 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     let run = RunData {
         robots: runs,
         params: cfg.params.clone(),
-        body: BodyDims { rear_m: body.rear_m, front_m: body.front_m, half_width_m: body.half_width_m, lidar_x_m },
+        body: BodyDims {
+            rear_m: body.rear_m,
+            front_m: body.front_m,
+            half_width_m: body.half_width_m,
+            lidar_x_m,
+        },
         route_done_s,
         completed,
         collisions,
@@ -176,18 +217,28 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
 /// Counts contacts that began since the last check (robot-robot and robot-wall).
 fn count_new_contacts(world: &World, robots: &[Robot], body: &Body, touching: &mut [bool]) -> u32 {
     let n = robots.len();
-    let corners: Vec<_> = robots.iter().map(|r| body.corners(r.world_from_robot)).collect();
+    let corners: Vec<_> = robots
+        .iter()
+        .map(|r| body.corners(r.world_from_robot))
+        .collect();
     let reach = 2.0 * body.bounding_radius();
     let mut new = 0;
     for i in 0..n {
         for j in (i + 1)..n {
-            let close = robots[i].world_from_robot.position().dist(robots[j].world_from_robot.position()) < reach;
+            let close = robots[i]
+                .world_from_robot
+                .position()
+                .dist(robots[j].world_from_robot.position())
+                < reach;
             let now = close && quads_overlap(&corners[i], &corners[j]);
             let slot = &mut touching[i * n + j];
             new += u32::from(now && !*slot);
             *slot = now;
         }
-        let now = world.walls.iter().any(|w| segment_hits_quad(w, &corners[i]));
+        let now = world
+            .walls
+            .iter()
+            .any(|w| segment_hits_quad(w, &corners[i]));
         let slot = &mut touching[n * n + i];
         new += u32::from(now && !*slot);
         *slot = now;

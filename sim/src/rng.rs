@@ -9,7 +9,10 @@ pub struct Rng {
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
-        Self { state: seed ^ 0x5DEE_CE66_D1CE_4E5B, spare_normal: None }
+        Self {
+            state: seed ^ 0x5DEE_CE66_D1CE_4E5B,
+            spare_normal: None,
+        }
     }
 
     /// An independent stream derived from this seed and a label (one per robot, per sensor).
@@ -57,7 +60,10 @@ mod tests {
         let xs: Vec<f64> = (0..n).map(|_| r.normal()).collect();
         let mean = xs.iter().sum::<f64>() / n as f64;
         let var = xs.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n as f64;
-        assert!(mean.abs() < 0.03 && (var - 1.0).abs() < 0.05, "{mean} {var}");
+        assert!(
+            mean.abs() < 0.03 && (var - 1.0).abs() < 0.05,
+            "{mean} {var}"
+        );
         assert_eq!(Rng::new(3).next_u64(), Rng::new(3).next_u64());
     }
 }

@@ -28,7 +28,10 @@ stop
 
 /// Robot names in convoy order: smr11 leads, then smr8, smr15, smr6, then smr1, smr2, ...
 pub fn robot_ids(followers: usize) -> Vec<String> {
-    let mut ids: Vec<String> = ["smr11", "smr8", "smr15", "smr6"].iter().map(|s| s.to_string()).collect();
+    let mut ids: Vec<String> = ["smr11", "smr8", "smr15", "smr6"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
     let mut n = 1;
     while ids.len() < followers + 1 {
         let id = format!("smr{n}");
@@ -47,7 +50,9 @@ pub const START_SPACING_M: f64 = 0.255 + 0.385 + 0.12;
 
 /// The leader at the origin facing +x, followers behind it in a line.
 pub fn start_line(followers: usize) -> Vec<Pose2> {
-    (0..=followers).map(|i| Pose2::new(-(i as f64) * START_SPACING_M, 0.0, 0.0)).collect()
+    (0..=followers)
+        .map(|i| Pose2::new(-(i as f64) * START_SPACING_M, 0.0, 0.0))
+        .collect()
 }
 
 /// A 20 m straight at `speed_mps`.
@@ -80,7 +85,9 @@ pub fn thesis_world(followers: usize) -> World {
 /// A long empty hall for the straight route, with one wall far to the side.
 pub fn straight_world(followers: usize) -> World {
     let back = -(followers as f64 + 1.0) * START_SPACING_M - 1.0;
-    World { walls: vec![Segment::new(back, -1.5, 25.0, -1.5)] }
+    World {
+        walls: vec![Segment::new(back, -1.5, 25.0, -1.5)],
+    }
 }
 
 #[cfg(test)]
@@ -90,7 +97,10 @@ mod tests {
     #[test]
     fn robot_ids_follow_the_thesis_order() {
         assert_eq!(robot_ids(3), ["smr11", "smr8", "smr15", "smr6"]);
-        assert_eq!(robot_ids(6), ["smr11", "smr8", "smr15", "smr6", "smr1", "smr2", "smr3"]);
+        assert_eq!(
+            robot_ids(6),
+            ["smr11", "smr8", "smr15", "smr6", "smr1", "smr2", "smr3"]
+        );
         assert_eq!(robot_ids(0), ["smr11"]);
     }
 }

@@ -24,18 +24,32 @@ pub enum CompareOp {
 #[derive(Debug, Clone, PartialEq)]
 pub enum Motion {
     /// `drive [x y th]`: follow a line until a condition holds.
-    Drive { line: Option<(f64, f64, f64)> },
+    Drive {
+        line: Option<(f64, f64, f64)>,
+    },
     /// `fwd d`: straight, stopping at the end.
-    Fwd { dist_m: f64 },
+    Fwd {
+        dist_m: f64,
+    },
     /// `turn deg`: on the spot.
-    Turn { angle_rad: f64 },
+    Turn {
+        angle_rad: f64,
+    },
     /// `turnr r deg`: on an arc of radius r.
-    TurnR { radius_m: f64, angle_rad: f64 },
+    TurnR {
+        radius_m: f64,
+        angle_rad: f64,
+    },
     Stop,
     Idle,
-    Wait { seconds: f64 },
+    Wait {
+        seconds: f64,
+    },
     /// `motorcmds vl vr`: direct wheel speeds.
-    MotorCmds { left_mps: f64, right_mps: f64 },
+    MotorCmds {
+        left_mps: f64,
+        right_mps: f64,
+    },
 }
 
 /// A parsed line that does something.
@@ -51,7 +65,10 @@ pub enum Statement {
     /// `log "$odox" ...`: variables to record.
     Log(Vec<String>),
     /// `set "$odox" 0` and similar.
-    Set { name: String, value: f64 },
+    Set {
+        name: String,
+        value: f64,
+    },
 }
 
 /// A route that could not be parsed: line number (1-based) and reason.
@@ -70,7 +87,10 @@ pub fn parse_program(text: &str) -> Result<Vec<Statement>, ParseError> {
         if line.is_empty() {
             continue;
         }
-        out.push(parse_statement(line).map_err(|message| ParseError { line: i + 1, message })?);
+        out.push(parse_statement(line).map_err(|message| ParseError {
+            line: i + 1,
+            message,
+        })?);
     }
     Ok(out)
 }
@@ -108,34 +128,59 @@ pub fn parse_statement(line: &str) -> Result<Statement, String> {
     };
     let motion = match name.as_str() {
         "ignoreobstacles" => return Ok(Statement::IgnoreObstacles),
-        "log" => return Ok(Statement::Log(args.iter().map(|a| a.trim_matches('"').to_string()).collect())),
+        "log" => {
+            return Ok(Statement::Log(
+                args.iter()
+                    .map(|a| a.trim_matches('"').to_string())
+                    .collect(),
+            ));
+        }
         "set" => {
-            let [n, v] = args else { return Err("set takes a name and a value".into()) };
-            return Ok(Statement::Set { name: n.trim_matches('"').to_string(), value: number(v, "set")? });
+            let [n, v] = args else {
+                return Err("set takes a name and a value".into());
+            };
+            return Ok(Statement::Set {
+                name: n.trim_matches('"').to_string(),
+                value: number(v, "set")?,
+            });
         }
         "drive" => match args.len() {
             0 => Motion::Drive { line: None },
             3 => {
                 let v = nums(3)?;
-                Motion::Drive { line: Some((v[0], v[1], v[2].to_radians())) }
+                Motion::Drive {
+                    line: Some((v[0], v[1], v[2].to_radians())),
+                }
             }
             n => return Err(format!("drive takes 0 or 3 arguments, got {n}")),
         },
-        "fwd" => Motion::Fwd { dist_m: nums(1)?[0] },
-        "turn" => Motion::Turn { angle_rad: nums(1)?[0].to_radians() },
+        "fwd" => Motion::Fwd {
+            dist_m: nums(1)?[0],
+        },
+        "turn" => Motion::Turn {
+            angle_rad: nums(1)?[0].to_radians(),
+        },
         "turnr" => {
             let v = nums(2)?;
             if v[0] <= 0.0 {
                 return Err(format!("turnr radius must be positive, got {}", v[0]));
             }
-            Motion::TurnR { radius_m: v[0], angle_rad: v[1].to_radians() }
+            Motion::TurnR {
+                radius_m: v[0],
+                angle_rad: v[1].to_radians(),
+            }
         }
         "stop" => Motion::Stop,
         "idle" => Motion::Idle,
-        "wait" => Motion::Wait { seconds: nums(1)?[0] },
+        "wait" => Motion::Wait {
+            seconds: nums(1)?[0],
+        },
         "motorcmds" => {
             let v = nums(2)?;
-            Motion::MotorCmds { left_mps: v[0], right_mps: v[1] }
+            Motion::MotorCmds {
+                left_mps: v[0],
+                right_mps: v[1],
+            }
         }
         other => return Err(format!("unknown command {other:?}")),
     };
@@ -149,7 +194,12 @@ pub fn parse_statement(line: &str) -> Result<Statement, String> {
     {
         return Err(format!("@a{a} is outside (0, 10] m/s^2"));
     }
-    Ok(Statement::Move { motion, speed_mps: speed, accel_mps2: accel, conditions })
+    Ok(Statement::Move {
+        motion,
+        speed_mps: speed,
+        accel_mps2: accel,
+        conditions,
+    })
 }
 
 fn tokenize(s: &str) -> Result<Vec<String>, String> {
@@ -190,8 +240,17 @@ fn number(s: &str, what: &str) -> Result<f64, String> {
 fn parse_conditions(text: &str) -> Result<Vec<Condition>, String> {
     text.split('|')
         .map(|part| {
-            let inner = part.trim().trim_start_matches('(').trim_end_matches(')').trim();
-            let ops = [(">=", CompareOp::GreaterEq), ("<=", CompareOp::LessEq), (">", CompareOp::Greater), ("<", CompareOp::Less)];
+            let inner = part
+                .trim()
+                .trim_start_matches('(')
+                .trim_end_matches(')')
+                .trim();
+            let ops = [
+                (">=", CompareOp::GreaterEq),
+                ("<=", CompareOp::LessEq),
+                (">", CompareOp::Greater),
+                ("<", CompareOp::Less),
+            ];
             let (sym, op) = ops
                 .iter()
                 .find(|(sym, _)| inner.contains(sym))
@@ -201,7 +260,11 @@ fn parse_conditions(text: &str) -> Result<Vec<Condition>, String> {
             if !variable.starts_with('$') {
                 return Err(format!("condition needs a $variable, got {variable:?}"));
             }
-            Ok(Condition { variable, op: *op, value: number(val, "condition")? })
+            Ok(Condition {
+                variable,
+                op: *op,
+                value: number(val, "condition")?,
+            })
         })
         .collect()
 }
@@ -313,7 +376,12 @@ impl Interpreter {
                 Statement::IgnoreObstacles => {}
                 Statement::Log(vars) => self.log_variables = vars,
                 Statement::Set { .. } => {}
-                Statement::Move { motion, speed_mps, accel_mps2, conditions } => {
+                Statement::Move {
+                    motion,
+                    speed_mps,
+                    accel_mps2,
+                    conditions,
+                } => {
                     if let Some(v) = speed_mps {
                         self.speed_mps = v;
                     }
@@ -401,9 +469,15 @@ impl Interpreter {
                 let v = self.ramp(self.speed_mps.min(brake), dt_s).max(0.01);
                 let sign = dist_m.signum();
                 let th = a.start_ideal.heading_rad;
-                Some(self.wheels(sign * v, line_omega(s.odom, a.start_ideal.position(), th, v)))
+                Some(self.wheels(
+                    sign * v,
+                    line_omega(s.odom, a.start_ideal.position(), th, v),
+                ))
             }
-            Motion::TurnR { radius_m, angle_rad } => {
+            Motion::TurnR {
+                radius_m,
+                angle_rad,
+            } => {
                 if condition || a.turned_rad.abs() >= angle_rad.abs() {
                     let c = a.start_ideal;
                     let sign = angle_rad.signum();
@@ -453,7 +527,10 @@ impl Interpreter {
                 }
                 Some((0.0, 0.0))
             }
-            Motion::MotorCmds { left_mps, right_mps } => {
+            Motion::MotorCmds {
+                left_mps,
+                right_mps,
+            } => {
                 self.v_ref_mps = (left_mps + right_mps) / 2.0;
                 self.active = None;
                 return Some((left_mps, right_mps));
@@ -497,10 +574,16 @@ mod tests {
                 motion: Motion::Drive { line: None },
                 speed_mps: Some(0.3),
                 accel_mps2: None,
-                conditions: vec![Condition { variable: "$drivendist".into(), op: CompareOp::Greater, value: 1.2 }],
+                conditions: vec![Condition {
+                    variable: "$drivendist".into(),
+                    op: CompareOp::Greater,
+                    value: 1.2
+                }],
             }
         );
-        assert!(matches!(prog[3], Statement::Move { motion: Motion::TurnR { radius_m, .. }, .. } if radius_m == 0.5));
+        assert!(
+            matches!(prog[3], Statement::Move { motion: Motion::TurnR { radius_m, .. }, .. } if radius_m == 0.5)
+        );
     }
 
     #[test]

@@ -12,12 +12,20 @@ pub struct Body {
 
 impl Body {
     /// The collision footprint.
-    pub const SMR: Body = Body { rear_m: 0.12, front_m: 0.25, half_width_m: 0.14 };
+    pub const SMR: Body = Body {
+        rear_m: 0.12,
+        front_m: 0.25,
+        half_width_m: 0.14,
+    };
 
     /// What another robot's LiDAR sees of an SMR: its 0.26 m rear plate, 0.05 m deep. Calibrated
     /// on thesis test A, where clusters hold 0.93 of N_expected(0.28 m) at every bearing up to
     /// 60 deg, i.e. the sides of the chassis do not return at the laser's height.
-    pub const SMR_LIDAR_SILHOUETTE: Body = Body { rear_m: 0.12, front_m: -0.07, half_width_m: 0.13 };
+    pub const SMR_LIDAR_SILHOUETTE: Body = Body {
+        rear_m: 0.12,
+        front_m: -0.07,
+        half_width_m: 0.13,
+    };
 
     /// Corners in the world, counter-clockwise from rear right.
     pub fn corners(&self, world_from_robot: Pose2) -> [Vec2; 4] {
@@ -53,7 +61,10 @@ pub struct Segment {
 
 impl Segment {
     pub const fn new(ax: f64, ay: f64, bx: f64, by: f64) -> Self {
-        Self { a: Vec2::new(ax, ay), b: Vec2::new(bx, by) }
+        Self {
+            a: Vec2::new(ax, ay),
+            b: Vec2::new(bx, by),
+        }
     }
 }
 
