@@ -237,6 +237,32 @@ mod tests {
     }
 
     #[test]
+    fn both_scan_layouts_see_the_same_target() {
+        // The native 682-beam URG-04LX layout and the thesis's 512 x 0.36 deg one.
+        let p = Preset::Thesis.params();
+        for g in [ScanGeometry::urg04lx(), ScanGeometry::thesis_512()] {
+            let mm = robot_ahead(&g, 550, 12.0);
+            let scan = ScanView {
+                geometry: &g,
+                ranges_mm: &mm,
+            };
+            let mut f = Follower::new();
+            let mut rec = FollowerRecord::default();
+            for k in 0..6 {
+                rec = f.step(k as f64 * 0.1, &scan, Pose2::default(), &p).1;
+            }
+            assert_eq!(rec.state, FollowerState::Tracking, "{g:?}");
+            assert!((rec.angle_deg - 12.0).abs() < 0.5, "{g:?}: {rec:?}");
+            assert!((rec.distance_m - 0.55).abs() < 1e-9);
+            let expected = crate::perception::expected_beams(0.55, g.angle_increment_rad, 0.14);
+            assert!(
+                (f64::from(rec.cluster_size) - expected).abs() <= 2.0,
+                "{g:?}: {rec:?}"
+            );
+        }
+    }
+
+    #[test]
     fn fallback_then_stops_and_says_lost() {
         let g = ScanGeometry::urg04lx();
         let p = Preset::Thesis.params();

@@ -134,17 +134,8 @@ pub fn compute(run: &RunData) -> RunReport {
         camera.first().map_or(&[][..], |t| t.as_slice()),
         THESIS_RESAMPLE_POINTS,
     );
-    let steady_from_s = run
-        .route_done_s
-        .or_else(|| {
-            run.robots
-                .get(1)
-                .and_then(|r| r.records.last())
-                .map(|r| r.time_s)
-        })
-        .unwrap_or(0.0)
-        / 2.0;
-    let steady_to_s = run.route_done_s.unwrap_or(f64::INFINITY);
+    // steady_mean: the second half of the run, as the command's contract says.
+    let steady_from_s = run.sim_seconds / 2.0;
     let c = &run.params.controller;
 
     let followers = (1..run.robots.len())
@@ -179,7 +170,7 @@ pub fn compute(run: &RunData) -> RunReport {
             let e0: Vec<f64> = active.iter().map(|r| r.e[0]).collect();
             let e0_steady: Vec<f64> = active
                 .iter()
-                .filter(|r| r.time_s >= steady_from_s && r.time_s <= steady_to_s)
+                .filter(|r| r.time_s >= steady_from_s)
                 .map(|r| r.e[0])
                 .collect();
             let tol = 5e-4;
