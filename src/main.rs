@@ -1,6 +1,7 @@
-//! `convoy`: the one binary. Subcommands run the simulator and the analysis.
+//! `convoy`: the one binary. Subcommands run the simulator, the analysis and SCIP tools.
 
 mod analyze_cmd;
+mod scip_cmd;
 mod sim_cmd;
 
 use std::process::ExitCode;
@@ -25,6 +26,9 @@ enum Command {
     /// Metrics and thesis tables from logs or an overhead-video CSV.
     #[command(subcommand)]
     Analyze(analyze_cmd::AnalyzeCmd),
+    /// Talk SCIP 2.0 (Hokuyo URG): decode captures.
+    #[command(subcommand)]
+    Scip(scip_cmd::ScipCmd),
 }
 
 fn main() -> ExitCode {
@@ -32,6 +36,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Command::Sim(args) => sim_cmd::run(&args),
         Command::Analyze(cmd) => analyze_cmd::run(&cmd),
+        Command::Scip(cmd) => scip_cmd::run(&cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -4,11 +4,13 @@
 //! - [`perception`]: range window, clustering, projection and selection of the robot ahead.
 //! - [`control`]: the discrete speed controller and the Tustin discretisation it comes from.
 //! - [`steering`]: look-ahead curvature, its filter and the wheel-speed split.
+//! - [`scip`]: the SCIP 2.0 codec of the URG-04LX (pure; the serial transport comes later).
 //! - [`follower`]: the follower state machine (delay buffer, fallback, lost, e-stop) calling the above.
 
 pub mod control;
 pub mod follower;
 pub mod perception;
+pub mod scip;
 pub mod steering;
 
 pub use follower::{Follower, WheelCommand};
