@@ -158,7 +158,7 @@ pub fn compute(run: &RunData) -> RunReport {
                     let me = robot.pose_at(r.time_s)?;
                     let ahead = predecessor.pose_at(r.time_s)?;
                     let lidar = me.transform(Vec2::new(run.body.lidar_x_m, 0.0));
-                    Some(run.body.distance_to(ahead, lidar))
+                    Some(run.body.footprint.distance_to(ahead, lidar))
                 })
                 .collect();
 

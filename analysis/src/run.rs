@@ -1,6 +1,6 @@
 //! `RunData`: what one convoy run produced, from the simulator or read back from its logs.
 
-use convoy_proto::{FollowerParams, FollowerRecord, Pose2, Vec2};
+use convoy_proto::{FollowerParams, FollowerRecord, Footprint, Pose2};
 use serde::{Deserialize, Serialize};
 
 /// A ground-truth pose at a time (world frame).
@@ -13,30 +13,16 @@ pub struct PoseSample {
 /// The robot footprint and LiDAR mount the gap is measured with.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct BodyDims {
-    pub rear_m: f64,
-    pub front_m: f64,
-    pub half_width_m: f64,
+    pub footprint: Footprint,
     pub lidar_x_m: f64,
 }
 
 impl Default for BodyDims {
     fn default() -> Self {
         Self {
-            rear_m: 0.12,
-            front_m: 0.25,
-            half_width_m: 0.14,
+            footprint: Footprint::SMR,
             lidar_x_m: 0.255,
         }
-    }
-}
-
-impl BodyDims {
-    /// Distance from a world point to the body at `pose` (0 inside).
-    pub fn distance_to(&self, pose: Pose2, point_in_world: Vec2) -> f64 {
-        let p = pose.inverse_transform(point_in_world);
-        let dx = (-self.rear_m - p.x).max(p.x - self.front_m).max(0.0);
-        let dy = (p.y.abs() - self.half_width_m).max(0.0);
-        dx.hypot(dy)
     }
 }
 

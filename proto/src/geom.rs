@@ -79,6 +79,51 @@ impl Pose2 {
     }
 }
 
+/// A robot's rectangular outline in its own frame: `rear_m` behind the origin (the wheel-axle
+/// midpoint), `front_m` ahead of it, `half_width_m` to each side.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Footprint {
+    pub rear_m: f64,
+    pub front_m: f64,
+    pub half_width_m: f64,
+}
+
+impl Footprint {
+    /// The SMR: 0.28 x 0.37 m, body from x = -0.12 to x = +0.25 (thesis.md section 1).
+    pub const SMR: Footprint = Footprint {
+        rear_m: 0.12,
+        front_m: 0.25,
+        half_width_m: 0.14,
+    };
+
+    /// Corners in the parent frame, counter-clockwise from rear right.
+    pub fn corners(&self, parent_from_robot: Pose2) -> [Vec2; 4] {
+        [
+            Vec2::new(-self.rear_m, -self.half_width_m),
+            Vec2::new(self.front_m, -self.half_width_m),
+            Vec2::new(self.front_m, self.half_width_m),
+            Vec2::new(-self.rear_m, self.half_width_m),
+        ]
+        .map(|c| parent_from_robot.transform(c))
+    }
+
+    /// Radius of the circle about the origin that holds the outline.
+    pub fn bounding_radius(&self) -> f64 {
+        self.front_m
+            .abs()
+            .max(self.rear_m.abs())
+            .hypot(self.half_width_m)
+    }
+
+    /// Distance from a parent-frame point to the outline (0 inside).
+    pub fn distance_to(&self, parent_from_robot: Pose2, point_in_parent: Vec2) -> f64 {
+        let p = parent_from_robot.inverse_transform(point_in_parent);
+        let dx = (-self.rear_m - p.x).max(p.x - self.front_m).max(0.0);
+        let dy = (p.y.abs() - self.half_width_m).max(0.0);
+        dx.hypot(dy)
+    }
+}
+
 /// Wraps an angle to (-pi, pi].
 pub fn wrap_angle(angle_rad: f64) -> f64 {
     let two_pi = std::f64::consts::TAU;

@@ -13,7 +13,7 @@ pub mod params;
 pub mod poly;
 pub mod scan;
 
-pub use geom::{Pose2, Vec2};
+pub use geom::{Footprint, Pose2, Vec2};
 pub use log::{FollowerRecord, FollowerState};
 pub use params::{ControllerParams, FollowerParams, ParamError, Preset, Projection, Selection};
 pub use scan::{ScanGeometry, ScanView};

@@ -1,10 +1,10 @@
 //! The URG-04LX model: ray casting walls and other robots at the sensor's real geometry.
 
 use convoy_proto::geom::wrap_angle;
-use convoy_proto::{Pose2, ScanGeometry, Vec2};
+use convoy_proto::{Footprint, Pose2, ScanGeometry, Vec2};
 
 use crate::rng::Rng;
-use crate::world::{Body, World, ray_segment};
+use crate::world::{World, ray_segment};
 
 /// Error codes the model reports (values below 20 mean "no return").
 pub const NO_ECHO_CODE: u32 = 0;
@@ -37,7 +37,7 @@ impl Default for LidarSpec {
 }
 
 /// Casts one scan from robot `me` into `ranges_mm` (resized to the geometry's beam count);
-/// other robots appear as `silhouette` (see [`Body::SMR_LIDAR_SILHOUETTE`]).
+/// other robots appear as `silhouette` (see [`crate::world::SMR_LIDAR_SILHOUETTE`]).
 ///
 /// Each segment is rasterised over the beams whose directions it spans, so the cost grows
 /// with the beams each segment covers rather than with beams times segments.
@@ -45,7 +45,7 @@ pub fn scan(
     spec: &LidarSpec,
     world: &World,
     robots: &[Pose2],
-    silhouette: &Body,
+    silhouette: &Footprint,
     me: usize,
     rng: &mut Rng,
     ranges_mm: &mut Vec<u32>,
@@ -122,7 +122,7 @@ pub fn scan(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::world::Segment;
+    use crate::world::{SMR_LIDAR_SILHOUETTE, Segment};
 
     /// The straightforward version: every beam against every segment.
     fn brute_force(
@@ -148,14 +148,14 @@ mod tests {
             let spec = LidarSpec { noise_sd_mm: 0.0, grazing_cos: 0.0, range_max_mm: 100_000, ..LidarSpec::default() };
             let pose = Pose2::new(0.1, -0.2, heading);
             let mut out = Vec::new();
-            scan(&spec, &world, &[pose], &Body::SMR_LIDAR_SILHOUETTE, 0, &mut Rng::new(1), &mut out);
+            scan(&spec, &world, &[pose], &SMR_LIDAR_SILHOUETTE, 0, &mut Rng::new(1), &mut out);
             let origin = pose.transform(Vec2::new(spec.mount_x_m, 0.0));
             let segs: Vec<(Vec2, Vec2)> = world.walls.iter().map(|w| (w.a, w.b)).collect();
             let want = brute_force(origin, heading, &spec.geometry, &segs);
-            let to_mm = |t: f64| match (t * 1000.0).round() {
+            let to_mm = |t: f64| match t * 1000.0 {
                 _ if !t.is_finite() => NO_ECHO_CODE,
                 mm if mm < 20.0 => WEAK_ECHO_CODE,
-                mm => mm as u32,
+                mm => mm.round() as u32,
             };
             // Beams that pass exactly through a segment's end point may fall either side.
             let mismatches = out.iter().zip(&want).filter(|(got, want)| **got != to_mm(**want)).count();
@@ -169,7 +169,7 @@ mod tests {
             walls: vec![Segment::new(3.0, -10.0, 3.0, 10.0)],
         };
         let robots = [Pose2::new(0.0, 0.0, 0.0), Pose2::new(0.875, 0.0, 0.0)];
-        let body = Body::SMR_LIDAR_SILHOUETTE;
+        let body = SMR_LIDAR_SILHOUETTE;
         let spec = LidarSpec {
             noise_sd_mm: 0.0,
             ..LidarSpec::default()

@@ -6,13 +6,13 @@ use std::time::Instant;
 use convoy_agent::Follower;
 use convoy_analysis::rundir::OdoSample;
 use convoy_analysis::{BodyDims, PoseSample, RobotRun, RunData};
-use convoy_proto::{FollowerParams, Pose2, ScanView};
+use convoy_proto::{FollowerParams, Footprint, Pose2, ScanView};
 
 use crate::dynamics::{Robot, RobotSpec};
 use crate::lidar::{LidarSpec, scan};
 use crate::rng::Rng;
 use crate::smrcl::{Interpreter, ParseError, Sensors, parse_program};
-use crate::world::{Body, World, quads_overlap, segment_hits_quad};
+use crate::world::{SMR_LIDAR_SILHOUETTE, World, quads_overlap, segment_hits_quad};
 
 /// mrc's sample period.
 pub const DT_S: f64 = 0.01;
@@ -74,7 +74,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     let program = parse_program(&cfg.route)?;
     let ids = crate::scenario::robot_ids(cfg.followers);
     let starts = crate::scenario::start_line(cfg.followers);
-    let body = Body::SMR;
+    let body = Footprint::SMR;
 
     let mut robots: Vec<Robot> = starts
         .iter()
@@ -153,7 +153,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     &cfg.lidar,
                     &cfg.world,
                     &poses,
-                    &Body::SMR_LIDAR_SILHOUETTE,
+                    &SMR_LIDAR_SILHOUETTE,
                     me,
                     &mut lidar_rngs[me],
                     &mut ranges_mm,
@@ -200,9 +200,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         robots: runs,
         params: cfg.params.clone(),
         body: BodyDims {
-            rear_m: body.rear_m,
-            front_m: body.front_m,
-            half_width_m: body.half_width_m,
+            footprint: body,
             lidar_x_m,
         },
         route_done_s,
@@ -215,7 +213,12 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
 }
 
 /// Counts contacts that began since the last check (robot-robot and robot-wall).
-fn count_new_contacts(world: &World, robots: &[Robot], body: &Body, touching: &mut [bool]) -> u32 {
+fn count_new_contacts(
+    world: &World,
+    robots: &[Robot],
+    body: &Footprint,
+    touching: &mut [bool],
+) -> u32 {
     let n = robots.len();
     let corners: Vec<_> = robots
         .iter()

@@ -1,56 +1,15 @@
 //! The 2-D world: walls as segments, robots as oriented rectangles, ray casting and collisions.
 
-use convoy_proto::{Pose2, Vec2};
+use convoy_proto::{Footprint, Vec2};
 
-/// The SMR footprint: 0.28 x 0.37 m, origin at the wheel-axle midpoint (thesis.md section 1).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Body {
-    pub rear_m: f64,
-    pub front_m: f64,
-    pub half_width_m: f64,
-}
-
-impl Body {
-    /// The collision footprint.
-    pub const SMR: Body = Body {
-        rear_m: 0.12,
-        front_m: 0.25,
-        half_width_m: 0.14,
-    };
-
-    /// What another robot's LiDAR sees of an SMR: its 0.26 m rear plate, 0.05 m deep. Calibrated
-    /// on thesis test A, where clusters hold 0.93 of N_expected(0.28 m) at every bearing up to
-    /// 60 deg, i.e. the sides of the chassis do not return at the laser's height.
-    pub const SMR_LIDAR_SILHOUETTE: Body = Body {
-        rear_m: 0.12,
-        front_m: -0.07,
-        half_width_m: 0.13,
-    };
-
-    /// Corners in the world, counter-clockwise from rear right.
-    pub fn corners(&self, world_from_robot: Pose2) -> [Vec2; 4] {
-        [
-            Vec2::new(-self.rear_m, -self.half_width_m),
-            Vec2::new(self.front_m, -self.half_width_m),
-            Vec2::new(self.front_m, self.half_width_m),
-            Vec2::new(-self.rear_m, self.half_width_m),
-        ]
-        .map(|c| world_from_robot.transform(c))
-    }
-
-    /// Radius of the circle about the axle midpoint that holds the body.
-    pub fn bounding_radius(&self) -> f64 {
-        self.front_m.max(self.rear_m).hypot(self.half_width_m)
-    }
-
-    /// Distance from a world point to the body (0 inside).
-    pub fn distance_to(&self, world_from_robot: Pose2, point_in_world: Vec2) -> f64 {
-        let p = world_from_robot.inverse_transform(point_in_world);
-        let dx = (-self.rear_m - p.x).max(p.x - self.front_m).max(0.0);
-        let dy = (p.y.abs() - self.half_width_m).max(0.0);
-        dx.hypot(dy)
-    }
-}
+/// What another robot's LiDAR sees of an SMR: its 0.26 m rear plate, 0.05 m deep. Calibrated
+/// on thesis test A, where clusters hold 0.93 of N_expected(0.28 m) at every bearing up to
+/// 60 deg, i.e. the sides of the chassis do not return at the laser's height.
+pub const SMR_LIDAR_SILHOUETTE: Footprint = Footprint {
+    rear_m: 0.12,
+    front_m: -0.07,
+    half_width_m: 0.13,
+};
 
 /// A wall face between two points.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -139,6 +98,7 @@ pub struct World {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use convoy_proto::Pose2;
     use proptest::prelude::*;
 
     proptest! {
@@ -159,7 +119,7 @@ mod tests {
         #[test]
         fn body_distance_zero_inside_positive_outside(x in -0.5..0.5f64, y in -0.5..0.5f64, h in -3.0..3.0f64) {
             let pose = Pose2::new(1.0, -2.0, h);
-            let b = Body::SMR;
+            let b = Footprint::SMR;
             let p_in_robot = Vec2::new(x, y);
             let inside = x >= -b.rear_m && x <= b.front_m && y.abs() <= b.half_width_m;
             let d = b.distance_to(pose, pose.transform(p_in_robot));
@@ -168,10 +128,10 @@ mod tests {
 
         #[test]
         fn overlap_is_symmetric(dx in -1.0..1.0f64, dy in -1.0..1.0f64, h in -3.0..3.0f64) {
-            let a = Body::SMR.corners(Pose2::new(0.0, 0.0, 0.0));
-            let b = Body::SMR.corners(Pose2::new(dx, dy, h));
+            let a = Footprint::SMR.corners(Pose2::new(0.0, 0.0, 0.0));
+            let b = Footprint::SMR.corners(Pose2::new(dx, dy, h));
             prop_assert_eq!(quads_overlap(&a, &b), quads_overlap(&b, &a));
-            if dx.hypot(dy) > 2.0 * Body::SMR.bounding_radius() {
+            if dx.hypot(dy) > 2.0 * Footprint::SMR.bounding_radius() {
                 prop_assert!(!quads_overlap(&a, &b));
             }
         }
@@ -179,10 +139,10 @@ mod tests {
 
     #[test]
     fn touching_bodies_overlap() {
-        let a = Body::SMR.corners(Pose2::new(0.0, 0.0, 0.0));
-        let b = Body::SMR.corners(Pose2::new(0.3, 0.0, 0.0));
+        let a = Footprint::SMR.corners(Pose2::new(0.0, 0.0, 0.0));
+        let b = Footprint::SMR.corners(Pose2::new(0.3, 0.0, 0.0));
         assert!(quads_overlap(&a, &b));
-        let c = Body::SMR.corners(Pose2::new(0.4, 0.0, 0.0));
+        let c = Footprint::SMR.corners(Pose2::new(0.4, 0.0, 0.0));
         assert!(!quads_overlap(&a, &c));
         assert!(segment_hits_quad(&Segment::new(0.1, -1.0, 0.1, 1.0), &a));
         assert!(!segment_hits_quad(&Segment::new(0.3, -1.0, 0.3, 1.0), &a));
