@@ -87,7 +87,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
             (text, scenario::thesis_world(args.followers))
         }
     };
-    let mut cfg = SimConfig::new(route, args.followers, params.clone(), world);
+    let mut cfg = SimConfig::new(route, args.followers, params, world);
     cfg.seed = args.seed;
     cfg.wheel_slip = args.wheel_slip;
 
@@ -114,13 +114,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
             route: args.route.clone(),
             preset: args.preset.clone(),
             seed: args.seed,
-            params,
-            body: out.run.body,
-            route_done_s: out.run.route_done_s,
-            completed: out.run.completed,
-            collisions: out.run.collisions,
-            sim_seconds: out.run.sim_seconds,
-            wall_seconds: out.run.wall_seconds,
+            summary: out.run.summary.clone(),
         };
         rundir::write(dir, &meta, &out.run, &out.odometry)?;
     }

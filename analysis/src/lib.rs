@@ -16,4 +16,4 @@ pub mod stats;
 pub mod video;
 
 pub use report::{FollowerReport, RunReport};
-pub use run::{BodyDims, PoseSample, RobotRun, RunData};
+pub use run::{BodyDims, PoseSample, RobotRun, RunData, RunSummary};

@@ -135,8 +135,8 @@ pub fn compute(run: &RunData) -> RunReport {
         THESIS_RESAMPLE_POINTS,
     );
     // steady_mean: the second half of the run, as the command's contract says.
-    let steady_from_s = run.sim_seconds / 2.0;
-    let c = &run.params.controller;
+    let steady_from_s = run.summary.sim_seconds / 2.0;
+    let c = &run.summary.params.controller;
 
     let followers = (1..run.robots.len())
         .map(|i| {
@@ -157,8 +157,8 @@ pub fn compute(run: &RunData) -> RunReport {
                 .filter_map(|r| {
                     let me = robot.pose_at(r.time_s)?;
                     let ahead = predecessor.pose_at(r.time_s)?;
-                    let lidar = me.transform(Vec2::new(run.body.lidar_x_m, 0.0));
-                    Some(run.body.footprint.distance_to(ahead, lidar))
+                    let lidar = me.transform(Vec2::new(run.summary.body.lidar_x_m, 0.0));
+                    Some(run.summary.body.footprint.distance_to(ahead, lidar))
                 })
                 .collect();
 
@@ -228,10 +228,10 @@ pub fn compute(run: &RunData) -> RunReport {
         })
         .collect();
     RunReport {
-        completed: run.completed,
-        collisions: run.collisions,
-        sim_seconds: run.sim_seconds,
-        wall_seconds: run.wall_seconds,
+        completed: run.summary.completed,
+        collisions: run.summary.collisions,
+        sim_seconds: run.summary.sim_seconds,
+        wall_seconds: run.summary.wall_seconds,
         followers,
     }
 }

@@ -53,11 +53,9 @@ impl RobotRun {
     }
 }
 
-/// Everything the report needs about a run.
+/// What a run was run with and how it ended: everything but the per-robot data.
 #[derive(Debug, Clone, Serialize, Deserialize)]
-pub struct RunData {
-    /// Robots in convoy order, leader first.
-    pub robots: Vec<RobotRun>,
+pub struct RunSummary {
     pub params: FollowerParams,
     pub body: BodyDims,
     /// When the leader's route finished (None if it never did).
@@ -66,4 +64,12 @@ pub struct RunData {
     pub collisions: u32,
     pub sim_seconds: f64,
     pub wall_seconds: f64,
+}
+
+/// Everything the report needs about a run.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+pub struct RunData {
+    /// Robots in convoy order, leader first.
+    pub robots: Vec<RobotRun>,
+    pub summary: RunSummary,
 }

@@ -6,10 +6,10 @@ use std::io::{BufWriter, Write};
 use std::path::Path;
 
 use convoy_proto::log::{CONTROL_LOG_HEADER, FULL_LOG_HEADER, GROUND_TRUTH_HEADER};
-use convoy_proto::{FollowerParams, FollowerRecord, Pose2};
+use convoy_proto::{FollowerRecord, Pose2};
 use serde::{Deserialize, Serialize};
 
-use crate::run::{BodyDims, PoseSample, RobotRun, RunData};
+use crate::run::{PoseSample, RobotRun, RunData, RunSummary};
 
 /// An error reading or writing a run directory, naming the file.
 #[derive(Debug, thiserror::Error)]
@@ -30,13 +30,8 @@ pub struct RunMeta {
     pub route: String,
     pub preset: String,
     pub seed: u64,
-    pub params: FollowerParams,
-    pub body: BodyDims,
-    pub route_done_s: Option<f64>,
-    pub completed: bool,
-    pub collisions: u32,
-    pub sim_seconds: f64,
-    pub wall_seconds: f64,
+    #[serde(flatten)]
+    pub summary: RunSummary,
 }
 
 /// One odometry sample as mrc logs it.
@@ -209,13 +204,7 @@ pub fn read_dir(dir: &Path) -> Result<(RunMeta, RunData), RunDirError> {
     }
     let run = RunData {
         robots,
-        params: meta.params.clone(),
-        body: meta.body,
-        route_done_s: meta.route_done_s,
-        completed: meta.completed,
-        collisions: meta.collisions,
-        sim_seconds: meta.sim_seconds,
-        wall_seconds: meta.wall_seconds,
+        summary: meta.summary.clone(),
     };
     Ok((meta, run))
 }

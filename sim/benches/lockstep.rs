@@ -16,7 +16,9 @@ fn bench(c: &mut Criterion) {
     );
     // One run up front gives the simulated duration, to print the real-time factor.
     let started = std::time::Instant::now();
-    let sim_s = run(&cfg, |_| {}).map(|o| o.run.sim_seconds).unwrap_or(0.0);
+    let sim_s = run(&cfg, |_| {})
+        .map(|o| o.run.summary.sim_seconds)
+        .unwrap_or(0.0);
     let wall = started.elapsed().as_secs_f64();
     println!(
         "thesis route, 3 followers: {sim_s:.1} s simulated in {wall:.3} s = {:.0}x real time",
@@ -25,7 +27,7 @@ fn bench(c: &mut Criterion) {
     let mut group = c.benchmark_group("lockstep");
     group.sample_size(10);
     group.bench_function("thesis_route_3_followers", |b| {
-        b.iter(|| black_box(run(&cfg, |_| {}).map(|o| o.run.sim_seconds)))
+        b.iter(|| black_box(run(&cfg, |_| {}).map(|o| o.run.summary.sim_seconds)))
     });
     group.finish();
 }

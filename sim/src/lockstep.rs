@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use convoy_agent::Follower;
 use convoy_analysis::rundir::OdoSample;
-use convoy_analysis::{BodyDims, PoseSample, RobotRun, RunData};
+use convoy_analysis::{BodyDims, PoseSample, RobotRun, RunData, RunSummary};
 use convoy_proto::{FollowerParams, Footprint, Pose2, ScanView};
 
 use crate::dynamics::{Robot, RobotSpec};
@@ -198,16 +198,18 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     let lidar_x_m = cfg.lidar.mount_x_m;
     let run = RunData {
         robots: runs,
-        params: cfg.params.clone(),
-        body: BodyDims {
-            footprint: body,
-            lidar_x_m,
+        summary: RunSummary {
+            params: cfg.params.clone(),
+            body: BodyDims {
+                footprint: body,
+                lidar_x_m,
+            },
+            route_done_s,
+            completed,
+            collisions,
+            sim_seconds,
+            wall_seconds: started.elapsed().as_secs_f64(),
         },
-        route_done_s,
-        completed,
-        collisions,
-        sim_seconds,
-        wall_seconds: started.elapsed().as_secs_f64(),
     };
     Ok(SimOutput { run, odometry })
 }
