@@ -30,6 +30,52 @@ pub fn encode_value(value: u32, width: usize) -> Option<Vec<u8>> {
     )
 }
 
+/// Characters per scan value: 2 (GS/MS, 12 bit) or 3 (GD/MD, 18 bit).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Encoding {
+    TwoChar,
+    ThreeChar,
+}
+
+impl Encoding {
+    pub fn width(self) -> usize {
+        match self {
+            Encoding::TwoChar => 2,
+            Encoding::ThreeChar => 3,
+        }
+    }
+
+    /// The encoding of a scan command's echo (`GD...`, `MS...`), `None` for other commands.
+    pub fn of_command(echo: &str) -> Option<Self> {
+        match echo.get(..2)? {
+            "GD" | "MD" => Some(Encoding::ThreeChar),
+            "GS" | "MS" => Some(Encoding::TwoChar),
+            _ => None,
+        }
+    }
+
+    fn letter(self) -> char {
+        match self {
+            Encoding::TwoChar => 'S',
+            Encoding::ThreeChar => 'D',
+        }
+    }
+}
+
+/// Which steps a scan covers and how many neighbouring steps are merged into one value.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ScanRange {
+    pub start: u16,
+    pub end: u16,
+    pub cluster: u8,
+}
+
+impl ScanRange {
+    fn params(&self) -> String {
+        format!("{:04}{:04}{:02}", self.start, self.end, self.cluster)
+    }
+}
+
 /// A host-to-sensor command.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Command {
@@ -45,30 +91,15 @@ pub enum Command {
     Rs,
     /// Time adjust mode: 0 enter, 1 read, 2 leave.
     Tm(u8),
-    /// One scan, 3-character values.
-    Gd {
-        start: u16,
-        end: u16,
-        cluster: u8,
+    /// One scan (GD or GS).
+    Get {
+        encoding: Encoding,
+        range: ScanRange,
     },
-    /// One scan, 2-character values.
-    Gs {
-        start: u16,
-        end: u16,
-        cluster: u8,
-    },
-    /// Streaming, 3-character values; `scans` 0 means endless.
-    Md {
-        start: u16,
-        end: u16,
-        cluster: u8,
-        interval: u8,
-        scans: u8,
-    },
-    Ms {
-        start: u16,
-        end: u16,
-        cluster: u8,
+    /// Streaming (MD or MS): `interval` scans skipped between sends, `scans` 0 means endless.
+    Stream {
+        encoding: Encoding,
+        range: ScanRange,
         interval: u8,
         scans: u8,
     },
@@ -86,33 +117,18 @@ impl Command {
             Command::Qt => "QT".into(),
             Command::Rs => "RS".into(),
             Command::Tm(m) => format!("TM{m}"),
-            Command::Gd {
-                start,
-                end,
-                cluster,
-            } => format!("GD{start:04}{end:04}{cluster:02}"),
-            Command::Gs {
-                start,
-                end,
-                cluster,
-            } => format!("GS{start:04}{end:04}{cluster:02}"),
-            Command::Md {
-                start,
-                end,
-                cluster,
+            Command::Get { encoding, range } => format!("G{}{}", encoding.letter(), range.params()),
+            Command::Stream {
+                encoding,
+                range,
                 interval,
                 scans,
             } => {
-                format!("MD{start:04}{end:04}{cluster:02}{interval:01}{scans:02}")
-            }
-            Command::Ms {
-                start,
-                end,
-                cluster,
-                interval,
-                scans,
-            } => {
-                format!("MS{start:04}{end:04}{cluster:02}{interval:01}{scans:02}")
+                format!(
+                    "M{}{}{interval:01}{scans:02}",
+                    encoding.letter(),
+                    range.params()
+                )
             }
         }
     }
@@ -293,12 +309,7 @@ pub fn decode_reply(block: &[u8]) -> Result<Reply, FailedReply> {
         return Err(fail(Some(status.clone()), ScipError::Status(status)));
     }
     let payload = &lines[2..];
-    let kind = &command.as_bytes()[..command.len().min(2)];
-    let width = match kind {
-        b"GD" | b"MD" => Some(3),
-        b"GS" | b"MS" => Some(2),
-        _ => None,
-    };
+    let width = Encoding::of_command(&command).map(Encoding::width);
     match width {
         Some(w) if !payload.is_empty() => {
             let ts_line = payload[0];
@@ -435,16 +446,29 @@ mod tests {
         assert_eq!(decode_value(b"1Dh"), Some(5432));
         assert_eq!(decode_value(b"m2@0"), Some(16_000_000));
         assert_eq!(encode_value(5432, 3).as_deref(), Some(&b"1Dh"[..]));
+        let range = ScanRange {
+            start: 44,
+            end: 725,
+            cluster: 1,
+        };
         assert_eq!(
-            Command::Md {
-                start: 44,
-                end: 725,
-                cluster: 1,
-                interval: 0,
-                scans: 0
+            Command::Get {
+                encoding: Encoding::ThreeChar,
+                range
             }
             .line(),
-            "MD0044072501000"
+            "GD0044072501"
+        );
+        let stream = Command::Stream {
+            encoding: Encoding::TwoChar,
+            range,
+            interval: 0,
+            scans: 0,
+        };
+        assert_eq!(stream.line(), "MS0044072501000");
+        assert_eq!(
+            Encoding::of_command("MS0044072501000").map(Encoding::width),
+            Some(2)
         );
     }
 
