@@ -7,38 +7,32 @@ use common::{convoy, convoy_json, f, temp_dir};
 /// Mean e[0] the thesis measured behind a 0.2 m/s leader (section 6.1.2).
 const THESIS_E0_M: f64 = 0.2217;
 
-#[test]
-fn straight_line_steady_error_matches_the_thesis_and_scales_with_speed() {
-    let slow = convoy_json(&[
+/// `convoy sim --json` of one follower behind a leader on the 20 m straight.
+fn straight(preset: &str, speed_mps: &str) -> serde_json::Value {
+    convoy_json(&[
         "sim",
         "--route",
         "straight",
         "--followers",
         "1",
         "--preset",
-        "thesis",
+        preset,
         "--leader-speed",
-        "0.2",
+        speed_mps,
         "--json",
-    ]);
+    ])
+}
+
+#[test]
+fn straight_line_steady_error_matches_the_thesis_and_scales_with_speed() {
+    let slow = straight("thesis", "0.2");
     let e_slow = f(&slow["followers"][0], &["e0_m", "steady_mean"]);
     assert!(
         (e_slow - THESIS_E0_M).abs() <= 0.15 * THESIS_E0_M,
         "steady e0 {e_slow} vs {THESIS_E0_M}"
     );
 
-    let fast = convoy_json(&[
-        "sim",
-        "--route",
-        "straight",
-        "--followers",
-        "1",
-        "--preset",
-        "thesis",
-        "--leader-speed",
-        "0.3",
-        "--json",
-    ]);
+    let fast = straight("thesis", "0.3");
     let e_fast = f(&fast["followers"][0], &["e0_m", "steady_mean"]);
     let ratio = e_fast / e_slow;
     // No integral action: the error is proportional to the speed, 0.3 / 0.2 = 1.5.
@@ -54,28 +48,10 @@ fn straight_line_steady_error_matches_the_thesis_and_scales_with_speed() {
 
 #[test]
 fn unscaled_controller_oscillates_between_the_clamps() {
-    let r = convoy_json(&[
-        "sim",
-        "--route",
-        "straight",
-        "--followers",
-        "1",
-        "--preset",
-        "thesis-unscaled",
-        "--json",
-    ]);
+    let r = straight("thesis-unscaled", "0.2");
     let sat = f(&r["followers"][0], &["saturated_fraction"]);
     assert!(sat >= 0.5, "saturated_fraction {sat}");
-    let scaled = convoy_json(&[
-        "sim",
-        "--route",
-        "straight",
-        "--followers",
-        "1",
-        "--preset",
-        "thesis",
-        "--json",
-    ]);
+    let scaled = straight("thesis", "0.2");
     let sat_scaled = f(&scaled["followers"][0], &["saturated_fraction"]);
     assert!(
         sat_scaled < 0.2,
