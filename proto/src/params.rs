@@ -207,18 +207,26 @@ impl FollowerParams {
         }
         let mut merged = serde_json::to_value(self).map_err(|e| err("params", e.to_string()))?;
         merge(&mut merged, overrides);
-        let params: FollowerParams = serde_json::from_value(merged).map_err(|e| {
-            let text = e.to_string();
-            let field = text
-                .split('`')
-                .nth(1)
-                .filter(|_| text.contains("unknown field"))
-                .unwrap_or("params")
-                .to_string();
-            err(&field, text)
-        })?;
+        let params: FollowerParams = serde_json::from_value(merged)
+            .map_err(|e| err(&self.bad_override(overrides), e.to_string()))?;
         params.validate()?;
         Ok(params)
+    }
+
+    /// The dotted name of the first override that does not deserialize on its own over this set
+    /// (an unknown key, or a value of the wrong type), for error messages.
+    fn bad_override(&self, overrides: &Value) -> String {
+        let mut leaves = Vec::new();
+        leaf_paths(overrides, &mut Vec::new(), &mut leaves);
+        let base = serde_json::to_value(self).unwrap_or(Value::Null);
+        leaves
+            .into_iter()
+            .find(|(path, leaf)| {
+                let mut one = base.clone();
+                merge(&mut one, &nest(path, leaf));
+                serde_json::from_value::<FollowerParams>(one).is_err()
+            })
+            .map_or_else(|| "params".to_string(), |(path, _)| path.join("."))
     }
 
     /// Checks every range and the controller's stability; the error names the field and the limit.
@@ -397,6 +405,30 @@ impl ControllerParams {
     }
 }
 
+/// Every non-object value of `v` with its key path.
+fn leaf_paths(v: &Value, path: &mut Vec<String>, out: &mut Vec<(Vec<String>, Value)>) {
+    match v {
+        Value::Object(m) if !m.is_empty() => {
+            for (k, child) in m {
+                path.push(k.clone());
+                leaf_paths(child, path, out);
+                path.pop();
+            }
+        }
+        _ if !path.is_empty() => out.push((path.clone(), v.clone())),
+        _ => {}
+    }
+}
+
+/// `{"a": {"b": leaf}}` from `["a", "b"]`.
+fn nest(path: &[String], leaf: &Value) -> Value {
+    path.iter().rev().fold(leaf.clone(), |inner, key| {
+        let mut m = serde_json::Map::new();
+        m.insert(key.clone(), inner);
+        Value::Object(m)
+    })
+}
+
 fn merge(base: &mut Value, patch: &Value) {
     match (base, patch) {
         (Value::Object(b), Value::Object(p)) => {
@@ -462,7 +494,10 @@ mod tests {
             ),
             (json!({"controller": {"u_max": -1.0}}), "controller.u_max"),
             (json!({"lookahed_m": 1.0}), "lookahed_m"),
-            (json!({"delay_frames": -1}), "params"),
+            (json!({"delay_frames": -1}), "delay_frames"),
+            (json!({"controller": {"scale": "big"}}), "controller.scale"),
+            (json!({"controller": {"gain": 1.0}}), "controller.gain"),
+            (json!({"projection": "sideways"}), "projection"),
         ];
         for (patch, field) in cases {
             let e = Preset::Thesis.params().with_overrides(&patch).unwrap_err();

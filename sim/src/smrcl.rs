@@ -448,7 +448,7 @@ impl Interpreter {
         let out = match a.motion {
             Motion::Drive { line } => {
                 if condition {
-                    self.finish_straight(&a, s);
+                    self.finish_straight(&a);
                     return None;
                 }
                 let (p0, th) = match line {
@@ -462,7 +462,7 @@ impl Interpreter {
                 let driven = self.odo_dist_m - self.cmd_start_dist_m;
                 let remaining = dist_m.abs() - driven;
                 if condition || remaining <= 0.0 {
-                    self.finish_straight(&a, s);
+                    self.finish_straight(&a);
                     return None;
                 }
                 let brake = (2.0 * self.accel_mps2 * remaining).sqrt();
@@ -541,7 +541,7 @@ impl Interpreter {
     }
 
     /// The ideal pose moves along the line by the distance actually driven.
-    fn finish_straight(&mut self, a: &Active, _s: Sensors) {
+    fn finish_straight(&mut self, a: &Active) {
         let driven = self.odo_dist_m - self.cmd_start_dist_m;
         let th = a.start_ideal.heading_rad;
         self.ideal = Pose2::new(
