@@ -52,15 +52,6 @@ impl Polyline {
         }
     }
 
-    pub fn points(&self) -> &[Vec2] {
-        &self.points
-    }
-
-    /// Arc length of the point nearest to `p` (global search).
-    pub fn arc_position(&self, p: Vec2) -> f64 {
-        self.arc_near(p, 0, self.points.len().saturating_sub(1)).0
-    }
-
     /// Total length.
     pub fn length_m(&self) -> f64 {
         self.cum_m.last().copied().unwrap_or(0.0)
