@@ -7,9 +7,11 @@
 //! - [`lidar`]: the URG-04LX model.
 //! - [`smrcl`]: parser and interpreter of the SMR-CL the leader's route uses.
 //! - [`scenario`]: the thesis route and world, the straight route, the start line.
+//! - [`engine`]: the world stepping at 100 Hz with every robot's mrc queue; shared by both runners.
 //! - [`lockstep`]: the runner that calls the follower core directly every 100 ms.
 
 pub mod dynamics;
+pub mod engine;
 pub mod lidar;
 pub mod lockstep;
 pub mod rng;

@@ -5,19 +5,14 @@ use std::time::Instant;
 
 use convoy_agent::Follower;
 use convoy_analysis::rundir::OdoSample;
-use convoy_analysis::{BodyDims, PoseSample, RobotRun, RunData, RunSummary};
-use convoy_proto::{FollowerParams, Footprint, Pose2, ScanView};
+use convoy_analysis::{BodyDims, RunData, RunSummary};
+use convoy_proto::{FollowerParams, FollowerRecord, ScanView};
 
-use crate::dynamics::{Robot, RobotSpec};
-use crate::lidar::{LidarSpec, scan};
-use crate::rng::Rng;
-use crate::smrcl::{Interpreter, ParseError, Sensors, parse_program};
-use crate::world::{SMR_LIDAR_SILHOUETTE, World, quads_overlap, segment_hits_quad};
-
-/// mrc's sample period.
-pub const DT_S: f64 = 0.01;
-/// Samples per LiDAR scan (100 ms).
-pub const SAMPLES_PER_SCAN: u64 = 10;
+pub use crate::engine::{DT_S, SAMPLES_PER_SCAN};
+use crate::engine::{Engine, EngineConfig};
+use crate::lidar::LidarSpec;
+use crate::smrcl::{Motion, ParseError, Statement, parse_program};
+use crate::world::World;
 
 /// Everything that defines a lockstep run.
 #[derive(Debug, Clone)]
@@ -72,102 +67,46 @@ pub struct Progress {
 pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOutput, ParseError> {
     let started = Instant::now();
     let program = parse_program(&cfg.route)?;
-    let ids = crate::scenario::robot_ids(cfg.followers);
-    let starts = crate::scenario::start_line(cfg.followers);
-    let body = Footprint::SMR;
-
-    let mut robots: Vec<Robot> = starts
-        .iter()
-        .enumerate()
-        .map(|(i, start)| {
-            let mut rng = Rng::derive(cfg.seed, 1000 + i as u64);
-            let slip =
-                |rng: &mut Rng| (cfg.wheel_slip * (1.0 + 0.2 * rng.normal())).clamp(0.0, 0.5);
-            let spec = RobotSpec {
-                slip_left: slip(&mut rng),
-                slip_right: slip(&mut rng),
-                ..RobotSpec::default()
-            };
-            Robot::new(spec, *start, DT_S)
-        })
-        .collect();
-    let mut leader = Interpreter::new(program, robots[0].spec.odometry_wheel_base_m);
+    let mut engine = Engine::new(EngineConfig {
+        ids: crate::scenario::robot_ids(cfg.followers),
+        starts: crate::scenario::start_line(cfg.followers),
+        world: cfg.world.clone(),
+        lidar: cfg.lidar,
+        seed: cfg.seed,
+        wheel_slip: cfg.wheel_slip,
+        record: true,
+    });
+    for st in program {
+        engine.mrc[0].push(st);
+    }
     let mut followers: Vec<Follower> = (0..cfg.followers).map(|_| Follower::new()).collect();
-    let mut lidar_rngs: Vec<Rng> = (0..=cfg.followers)
-        .map(|i| Rng::derive(cfg.seed, i as u64))
-        .collect();
-
-    let mut runs: Vec<RobotRun> = ids
-        .iter()
-        .map(|id| RobotRun {
-            id: id.clone(),
-            ..RobotRun::default()
-        })
-        .collect();
-    let mut odometry: Vec<Vec<OdoSample>> = vec![Vec::new(); robots.len()];
+    let mut records: Vec<Vec<FollowerRecord>> = vec![Vec::new(); cfg.followers + 1];
     let mut ranges_mm: Vec<u32> = Vec::with_capacity(cfg.lidar.geometry.count);
-    let mut poses: Vec<Pose2> = Vec::with_capacity(robots.len());
-    let mut touching = vec![false; robots.len() * (robots.len() + 1)];
-    let mut collisions = 0u32;
     let mut route_done_s = None;
     let mut still_since: Option<f64> = None;
     let mut completed = false;
 
     let max_ticks = (cfg.max_sim_s / DT_S).ceil() as u64;
-    let mut tick = 0u64;
-    while tick <= max_ticks {
-        let t = tick as f64 * DT_S;
-        for (r, log) in robots.iter().zip(runs.iter_mut()) {
-            log.ground_truth.push(PoseSample {
-                t_s: t,
-                pose: r.world_from_robot,
-            });
-        }
-        for (r, odo) in robots.iter().zip(odometry.iter_mut()) {
-            odo.push(OdoSample {
-                t_s: t,
-                odom: r.odom,
-                velocity_mps: r.odo_velocity_mps,
-            });
-        }
-
-        // Leader: the route, sample by sample.
-        let s = Sensors {
-            odom: robots[0].odom,
-            velocity_mps: robots[0].odo_velocity_mps,
-            time_s: t,
-        };
-        let (l, r) = leader.step(DT_S, s);
-        robots[0].set_command(l, r);
-        if leader.is_done() && route_done_s.is_none() {
+    while engine.tick() <= max_ticks {
+        let t = engine.time_s();
+        if engine.mrc[0].is_done() && route_done_s.is_none() {
             route_done_s = Some(t);
         }
-
-        // Followers: one control step per scan.
-        if tick.is_multiple_of(SAMPLES_PER_SCAN) {
-            poses.clear();
-            poses.extend(robots.iter().map(|r| r.world_from_robot));
-            for k in 0..cfg.followers {
+        // Followers: one control step per scan, straight into their mrc as `motorcmds`.
+        if engine.is_scan_tick() {
+            for (k, follower) in followers.iter_mut().enumerate() {
                 let me = k + 1;
-                scan(
-                    &cfg.lidar,
-                    &cfg.world,
-                    &poses,
-                    &SMR_LIDAR_SILHOUETTE,
-                    me,
-                    &mut lidar_rngs[me],
-                    &mut ranges_mm,
-                );
+                engine.scan(me, &mut ranges_mm);
                 let view = ScanView {
                     geometry: &cfg.lidar.geometry,
                     ranges_mm: &ranges_mm,
                 };
-                let (cmd, rec) = followers[k].step(t, &view, robots[me].odom, &cfg.params);
-                robots[me].set_command(cmd.left_mps, cmd.right_mps);
-                runs[me].records.push(rec);
+                let (cmd, rec) = follower.step(t, &view, engine.robots[me].odom, &cfg.params);
+                engine.mrc[me].push(motorcmds(cmd.left_mps, cmd.right_mps));
+                records[me].push(rec);
             }
-            collisions += count_new_contacts(&cfg.world, &robots, &body, &mut touching);
-            if tick.is_multiple_of(100) {
+            if engine.tick().is_multiple_of(100) {
+                let leader = &engine.mrc[0];
                 progress(Progress {
                     sim_s: t,
                     statement: leader.current_statement(),
@@ -175,78 +114,55 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                 });
             }
         }
-
-        for r in &mut robots {
-            r.step();
-        }
+        engine.step();
 
         if route_done_s.is_some() {
-            let moving = robots.iter().any(|r| r.ground_speed_mps().abs() > 0.005);
-            match (moving, still_since) {
-                (true, _) => still_since = None,
-                (false, None) => still_since = Some(t),
-                (false, Some(since)) if t - since >= cfg.settle_s => {
+            match (engine.all_still(), still_since) {
+                (false, _) => still_since = None,
+                (true, None) => still_since = Some(t),
+                (true, Some(since)) if t - since >= cfg.settle_s => {
                     completed = true;
                     break;
                 }
                 _ => {}
             }
         }
-        tick += 1;
     }
-    let sim_seconds = tick.min(max_ticks) as f64 * DT_S;
-    let lidar_x_m = cfg.lidar.mount_x_m;
+    let sim_seconds = engine.tick().min(max_ticks) as f64 * DT_S;
+    let mut runs = std::mem::take(&mut engine.runs);
+    for (run, recs) in runs.iter_mut().zip(records) {
+        run.records = recs;
+    }
     let run = RunData {
         robots: runs,
         summary: RunSummary {
             params: cfg.params.clone(),
             body: BodyDims {
-                footprint: body,
-                lidar_x_m,
+                footprint: engine.footprint,
+                lidar_x_m: cfg.lidar.mount_x_m,
             },
             route_done_s,
             completed,
-            collisions,
+            collisions: engine.collisions,
             sim_seconds,
             wall_seconds: started.elapsed().as_secs_f64(),
         },
     };
-    Ok(SimOutput { run, odometry })
+    Ok(SimOutput {
+        run,
+        odometry: std::mem::take(&mut engine.odometry),
+    })
 }
 
-/// Counts contacts that began since the last check (robot-robot and robot-wall).
-fn count_new_contacts(
-    world: &World,
-    robots: &[Robot],
-    body: &Footprint,
-    touching: &mut [bool],
-) -> u32 {
-    let n = robots.len();
-    let corners: Vec<_> = robots
-        .iter()
-        .map(|r| body.corners(r.world_from_robot))
-        .collect();
-    let reach = 2.0 * body.bounding_radius();
-    let mut new = 0;
-    for i in 0..n {
-        for j in (i + 1)..n {
-            let close = robots[i]
-                .world_from_robot
-                .position()
-                .dist(robots[j].world_from_robot.position())
-                < reach;
-            let now = close && quads_overlap(&corners[i], &corners[j]);
-            let slot = &mut touching[i * n + j];
-            new += u32::from(now && !*slot);
-            *slot = now;
-        }
-        let now = world
-            .walls
-            .iter()
-            .any(|w| segment_hits_quad(w, &corners[i]));
-        let slot = &mut touching[n * n + i];
-        new += u32::from(now && !*slot);
-        *slot = now;
+/// The `motorcmds vl vr` statement.
+pub fn motorcmds(left_mps: f64, right_mps: f64) -> Statement {
+    Statement::Move {
+        motion: Motion::MotorCmds {
+            left_mps,
+            right_mps,
+        },
+        speed_mps: None,
+        accel_mps2: None,
+        conditions: Vec::new(),
     }
-    new
 }

@@ -1,6 +1,8 @@
 //! SMR-CL as the leader's route uses it: a parser, and an interpreter that plays mrc's part
 //! (speed ramps, line following, arcs, stop conditions) one 10 ms sample at a time.
 
+use std::collections::VecDeque;
+
 use convoy_proto::geom::wrap_angle;
 use convoy_proto::{Pose2, Vec2};
 
@@ -281,11 +283,14 @@ pub struct Sensors {
 pub const DEFAULT_SPEED_MPS: f64 = 0.3;
 pub const DEFAULT_ACCEL_MPS2: f64 = 0.5;
 
-/// Runs statements one after the other, producing wheel speed commands.
+/// mrc's command queue: statements run one after the other, producing wheel speed commands.
+/// Statements arrive with [`Interpreter::push`] (a whole route, or one line at a time from a
+/// client); `motorcmds` holds its wheel speeds until the next motion or a flush.
 #[derive(Debug, Clone)]
 pub struct Interpreter {
-    program: Vec<Statement>,
-    pc: usize,
+    queue: VecDeque<(u32, Statement)>,
+    next_id: u32,
+    started: usize,
     wheel_base_m: f64,
     speed_mps: f64,
     accel_mps2: f64,
@@ -294,17 +299,21 @@ pub struct Interpreter {
     /// The ideal pose the route should be at; lines and arcs are laid from it.
     ideal: Pose2,
     active: Option<Active>,
-    done: bool,
+    /// Wheel speeds while nothing runs (what the last `motorcmds` set, else zero).
+    held: (f64, f64),
     /// Distance since the current command started, for `$drivendist`.
     cmd_start_dist_m: f64,
     cmd_start_time_s: f64,
     odo_dist_m: f64,
     last_odom: Option<Pose2>,
+    odometry_reset: bool,
+    events: VecDeque<String>,
     pub log_variables: Vec<String>,
 }
 
 #[derive(Debug, Clone)]
 struct Active {
+    id: u32,
     motion: Motion,
     conditions: Vec<Condition>,
     start_heading_rad: f64,
@@ -312,42 +321,92 @@ struct Active {
     start_ideal: Pose2,
 }
 
+/// mrc keeps at most this many unread events.
+pub const EVENT_QUEUE_LEN: usize = 100;
+
 impl Interpreter {
-    pub fn new(program: Vec<Statement>, wheel_base_m: f64) -> Self {
+    pub fn new(wheel_base_m: f64) -> Self {
         Self {
-            program,
-            pc: 0,
+            queue: VecDeque::new(),
+            next_id: 1,
+            started: 0,
             wheel_base_m,
             speed_mps: DEFAULT_SPEED_MPS,
             accel_mps2: DEFAULT_ACCEL_MPS2,
             v_ref_mps: 0.0,
             ideal: Pose2::default(),
             active: None,
-            done: false,
+            held: (0.0, 0.0),
             cmd_start_dist_m: 0.0,
             cmd_start_time_s: 0.0,
             odo_dist_m: 0.0,
             last_odom: None,
+            odometry_reset: false,
+            events: VecDeque::new(),
             log_variables: Vec::new(),
         }
     }
 
-    /// True once every statement has finished.
+    /// An interpreter with a whole program queued.
+    pub fn with_program(program: Vec<Statement>, wheel_base_m: f64) -> Self {
+        let mut me = Self::new(wheel_base_m);
+        for st in program {
+            me.push(st);
+        }
+        me
+    }
+
+    /// Queues a statement; returns its id (mrc's `IDnn queued`).
+    pub fn push(&mut self, statement: Statement) -> u32 {
+        let id = self.next_id;
+        self.next_id += 1;
+        self.queue.push_back((id, statement));
+        id
+    }
+
+    /// `flushcmds`: empties the queue, stops the running command and the held wheel speeds.
+    pub fn flush(&mut self) {
+        self.queue.clear();
+        self.active = None;
+        self.held = (0.0, 0.0);
+        self.v_ref_mps = 0.0;
+    }
+
+    /// Nothing running and nothing queued.
     pub fn is_done(&self) -> bool {
-        self.done
+        self.active.is_none() && self.queue.is_empty()
     }
 
-    /// Index of the statement running now (progress).
+    /// Statements started so far (progress).
     pub fn current_statement(&self) -> usize {
-        self.pc
+        self.started
     }
 
+    /// Statements queued so far.
     pub fn len(&self) -> usize {
-        self.program.len()
+        (self.next_id - 1) as usize
     }
 
     pub fn is_empty(&self) -> bool {
-        self.program.is_empty()
+        self.len() == 0
+    }
+
+    /// The oldest unread event (`getevent`).
+    pub fn next_event(&mut self) -> Option<String> {
+        self.events.pop_front()
+    }
+
+    /// True once after a queued `set "$odox" 0` (or `$odoy`, `$odoth`) ran: the robot's
+    /// odometry should be reset.
+    pub fn take_odometry_reset(&mut self) -> bool {
+        std::mem::take(&mut self.odometry_reset)
+    }
+
+    fn event(&mut self, e: String) {
+        if self.events.len() >= EVENT_QUEUE_LEN {
+            self.events.pop_front();
+        }
+        self.events.push_back(e);
     }
 
     /// One sample of `dt_s`: returns the wheel speed commands (left, right).
@@ -358,9 +417,7 @@ impl Interpreter {
         self.last_odom = Some(s.odom);
         loop {
             if self.active.is_none() && !self.start_next(s) {
-                self.done = true;
-                self.v_ref_mps = 0.0;
-                return (0.0, 0.0);
+                return self.held;
             }
             match self.run_active(dt_s, s) {
                 Some(cmd) => return cmd,
@@ -370,12 +427,19 @@ impl Interpreter {
     }
 
     fn start_next(&mut self, s: Sensors) -> bool {
-        while let Some(st) = self.program.get(self.pc).cloned() {
-            self.pc += 1;
+        while let Some((id, st)) = self.queue.pop_front() {
+            self.started += 1;
             match st {
                 Statement::IgnoreObstacles => {}
                 Statement::Log(vars) => self.log_variables = vars,
-                Statement::Set { .. } => {}
+                Statement::Set { name, value } => {
+                    if matches!(name.as_str(), "$odox" | "$odoy" | "$odoth") && value == 0.0 {
+                        self.odometry_reset = true;
+                        self.ideal = Pose2::default();
+                        self.last_odom = None;
+                    }
+                    self.event(format!("ID{id} assignment"));
+                }
                 Statement::Move {
                     motion,
                     speed_mps,
@@ -390,7 +454,10 @@ impl Interpreter {
                     }
                     self.cmd_start_dist_m = self.odo_dist_m;
                     self.cmd_start_time_s = s.time_s;
+                    self.held = (0.0, 0.0);
+                    self.event(format!("ID{id} started"));
                     self.active = Some(Active {
+                        id,
                         motion,
                         conditions,
                         start_heading_rad: s.odom.heading_rad,
@@ -418,15 +485,19 @@ impl Interpreter {
         })
     }
 
-    fn condition_met(&self, a: &Active, s: Sensors) -> bool {
-        a.conditions.iter().any(|c| {
-            self.variable(&c.variable, s).is_some_and(|v| match c.op {
-                CompareOp::Greater => v > c.value,
-                CompareOp::GreaterEq => v >= c.value,
-                CompareOp::Less => v < c.value,
-                CompareOp::LessEq => v <= c.value,
+    /// 1-based index of the first stop condition that holds (mrc's `$condition`).
+    fn condition_met(&self, a: &Active, s: Sensors) -> Option<usize> {
+        a.conditions
+            .iter()
+            .position(|c| {
+                self.variable(&c.variable, s).is_some_and(|v| match c.op {
+                    CompareOp::Greater => v > c.value,
+                    CompareOp::GreaterEq => v >= c.value,
+                    CompareOp::Less => v < c.value,
+                    CompareOp::LessEq => v <= c.value,
+                })
             })
-        })
+            .map(|i| i + 1)
     }
 
     fn ramp(&mut self, target_mps: f64, dt_s: f64) -> f64 {
@@ -444,7 +515,11 @@ impl Interpreter {
     fn run_active(&mut self, dt_s: f64, s: Sensors) -> Option<(f64, f64)> {
         let mut a = self.active.clone()?;
         a.turned_rad += wrap_angle(s.odom.heading_rad - (a.start_heading_rad + a.turned_rad));
-        let condition = self.condition_met(&a, s);
+        let fired = self.condition_met(&a, s);
+        if let Some(k) = fired {
+            self.event(format!("ID{} stopcond {k}", a.id));
+        }
+        let condition = fired.is_some();
         let out = match a.motion {
             Motion::Drive { line } => {
                 if condition {
@@ -531,9 +606,10 @@ impl Interpreter {
                 left_mps,
                 right_mps,
             } => {
+                // Finishes at once; the wheel speeds hold until the next motion or a flush.
                 self.v_ref_mps = (left_mps + right_mps) / 2.0;
-                self.active = None;
-                return Some((left_mps, right_mps));
+                self.held = (left_mps, right_mps);
+                return None;
             }
         };
         self.active = Some(a);
@@ -584,6 +660,37 @@ mod tests {
         assert!(
             matches!(prog[3], Statement::Move { motion: Motion::TurnR { radius_m, .. }, .. } if radius_m == 0.5)
         );
+    }
+
+    fn still(t: f64) -> Sensors {
+        Sensors {
+            odom: Pose2::default(),
+            velocity_mps: 0.0,
+            time_s: t,
+        }
+    }
+
+    #[test]
+    fn motorcmds_hold_until_flush_and_events_are_queued() {
+        let mut m = Interpreter::new(0.26);
+        let id = m.push(parse_statement("motorcmds 0.1 0.2").unwrap());
+        assert_eq!(m.step(0.01, still(0.0)), (0.1, 0.2));
+        assert_eq!(m.step(0.01, still(0.01)), (0.1, 0.2));
+        assert!(m.is_done());
+        assert_eq!(m.next_event(), Some(format!("ID{id} started")));
+        m.flush();
+        assert_eq!(m.step(0.01, still(0.02)), (0.0, 0.0));
+        let id = m.push(parse_statement("drive @v0.2 :($cmdtime > 0.05)").unwrap());
+        for k in 0..10 {
+            m.step(0.01, still(0.03 + 0.01 * k as f64));
+        }
+        assert!(m.is_done());
+        assert_eq!(m.next_event(), Some(format!("ID{id} started")));
+        assert_eq!(m.next_event(), Some(format!("ID{id} stopcond 1")));
+        m.push(parse_statement("set \"$odox\" 0").unwrap());
+        m.step(0.01, still(0.2));
+        assert!(m.take_odometry_reset());
+        assert!(!m.take_odometry_reset());
     }
 
     #[test]

@@ -1,0 +1,213 @@
+//! The simulated world stepping at mrc's 100 Hz: robots, their mrc command queues, LiDAR
+//! scans, contacts and the ground-truth record. Lockstep and the virtual devices both drive it.
+
+use convoy_analysis::rundir::OdoSample;
+use convoy_analysis::{PoseSample, RobotRun};
+use convoy_proto::{Footprint, Pose2};
+
+use crate::dynamics::{Robot, RobotSpec};
+use crate::lidar::{LidarSpec, scan};
+use crate::rng::Rng;
+use crate::smrcl::{Interpreter, Sensors};
+use crate::world::{SMR_LIDAR_SILHOUETTE, World, quads_overlap, segment_hits_quad};
+
+/// mrc's sample period.
+pub const DT_S: f64 = 0.01;
+/// Samples per LiDAR scan (100 ms).
+pub const SAMPLES_PER_SCAN: u64 = 10;
+
+/// How a world is set up.
+#[derive(Debug, Clone)]
+pub struct EngineConfig {
+    pub ids: Vec<String>,
+    pub starts: Vec<Pose2>,
+    pub world: World,
+    pub lidar: LidarSpec,
+    pub seed: u64,
+    /// Mean fraction of wheel travel lost to slip (each wheel of each robot drawn around it).
+    pub wheel_slip: f64,
+    /// Keep ground truth and odometry of every sample (for reports and logs).
+    pub record: bool,
+}
+
+/// The running world.
+#[derive(Debug)]
+pub struct Engine {
+    pub world: World,
+    pub lidar: LidarSpec,
+    pub robots: Vec<Robot>,
+    /// Each robot's mrc: its command queue.
+    pub mrc: Vec<Interpreter>,
+    pub footprint: Footprint,
+    lidar_rngs: Vec<Rng>,
+    poses: Vec<Pose2>,
+    touching: Vec<bool>,
+    pub collisions: u32,
+    tick: u64,
+    record: bool,
+    /// Ground truth per robot (when recording).
+    pub runs: Vec<RobotRun>,
+    /// mrc-style odometry per robot (when recording).
+    pub odometry: Vec<Vec<OdoSample>>,
+}
+
+impl Engine {
+    pub fn new(cfg: EngineConfig) -> Self {
+        let robots: Vec<Robot> = cfg
+            .starts
+            .iter()
+            .enumerate()
+            .map(|(i, start)| {
+                let mut rng = Rng::derive(cfg.seed, 1000 + i as u64);
+                let mut slip = || (cfg.wheel_slip * (1.0 + 0.2 * rng.normal())).clamp(0.0, 0.5);
+                let spec = RobotSpec {
+                    slip_left: slip(),
+                    slip_right: slip(),
+                    ..RobotSpec::default()
+                };
+                Robot::new(spec, *start, DT_S)
+            })
+            .collect();
+        let n = robots.len();
+        Self {
+            world: cfg.world,
+            lidar: cfg.lidar,
+            mrc: robots
+                .iter()
+                .map(|r| Interpreter::new(r.spec.odometry_wheel_base_m))
+                .collect(),
+            robots,
+            footprint: Footprint::SMR,
+            lidar_rngs: (0..n).map(|i| Rng::derive(cfg.seed, i as u64)).collect(),
+            poses: Vec::with_capacity(n),
+            touching: vec![false; n * (n + 1)],
+            collisions: 0,
+            tick: 0,
+            record: cfg.record,
+            runs: cfg
+                .ids
+                .iter()
+                .map(|id| RobotRun {
+                    id: id.clone(),
+                    ..RobotRun::default()
+                })
+                .collect(),
+            odometry: vec![Vec::new(); n],
+        }
+    }
+
+    /// Simulated time of the coming sample.
+    pub fn time_s(&self) -> f64 {
+        self.tick as f64 * DT_S
+    }
+
+    /// Samples taken so far.
+    pub fn tick(&self) -> u64 {
+        self.tick
+    }
+
+    /// Whether the coming sample is one where every LiDAR completes a scan.
+    pub fn is_scan_tick(&self) -> bool {
+        self.tick.is_multiple_of(SAMPLES_PER_SCAN)
+    }
+
+    /// The scan robot `i` sees now, into `ranges_mm`.
+    pub fn scan(&mut self, i: usize, ranges_mm: &mut Vec<u32>) {
+        self.poses.clear();
+        self.poses
+            .extend(self.robots.iter().map(|r| r.world_from_robot));
+        if let Some(rng) = self.lidar_rngs.get_mut(i) {
+            scan(
+                &self.lidar,
+                &self.world,
+                &self.poses,
+                &SMR_LIDAR_SILHOUETTE,
+                i,
+                rng,
+                ranges_mm,
+            );
+        }
+    }
+
+    /// What mrc reads of robot `i`.
+    pub fn sensors(&self, i: usize) -> Sensors {
+        let r = &self.robots[i];
+        Sensors {
+            odom: r.odom,
+            velocity_mps: r.odo_velocity_mps,
+            time_s: self.time_s(),
+        }
+    }
+
+    /// One 10 ms sample: record, every mrc steps its queue, contacts (at scan rate), physics.
+    pub fn step(&mut self) {
+        let t = self.time_s();
+        if self.record {
+            for (i, r) in self.robots.iter().enumerate() {
+                self.runs[i].ground_truth.push(PoseSample {
+                    t_s: t,
+                    pose: r.world_from_robot,
+                });
+                self.odometry[i].push(OdoSample {
+                    t_s: t,
+                    odom: r.odom,
+                    velocity_mps: r.odo_velocity_mps,
+                });
+            }
+        }
+        for i in 0..self.robots.len() {
+            let s = self.sensors(i);
+            let (l, r) = self.mrc[i].step(DT_S, s);
+            self.robots[i].set_command(l, r);
+            if self.mrc[i].take_odometry_reset() {
+                self.robots[i].reset_odometry();
+            }
+        }
+        if self.is_scan_tick() {
+            self.collisions += self.count_new_contacts();
+        }
+        for r in &mut self.robots {
+            r.step();
+        }
+        self.tick += 1;
+    }
+
+    /// Whether every robot is still (ground speed below 5 mm/s).
+    pub fn all_still(&self) -> bool {
+        self.robots
+            .iter()
+            .all(|r| r.ground_speed_mps().abs() <= 0.005)
+    }
+
+    /// Counts contacts that began since the last check (robot-robot and robot-wall).
+    fn count_new_contacts(&mut self) -> u32 {
+        let n = self.robots.len();
+        let body = self.footprint;
+        let corners: Vec<_> = self
+            .robots
+            .iter()
+            .map(|r| body.corners(r.world_from_robot))
+            .collect();
+        let reach = 2.0 * body.bounding_radius();
+        let mut new = 0;
+        for i in 0..n {
+            let pi = self.robots[i].world_from_robot.position();
+            for j in (i + 1)..n {
+                let close = pi.dist(self.robots[j].world_from_robot.position()) < reach;
+                let now = close && quads_overlap(&corners[i], &corners[j]);
+                let slot = &mut self.touching[i * n + j];
+                new += u32::from(now && !*slot);
+                *slot = now;
+            }
+            let now = self
+                .world
+                .walls
+                .iter()
+                .any(|w| segment_hits_quad(w, &corners[i]));
+            let slot = &mut self.touching[n * n + i];
+            new += u32::from(now && !*slot);
+            *slot = now;
+        }
+        new
+    }
+}
