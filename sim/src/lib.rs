@@ -8,8 +8,10 @@
 //! - [`smrcl`]: parser and interpreter of the SMR-CL the leader's route uses.
 //! - [`scenario`]: the thesis route and world, the straight route, the start line.
 //! - [`engine`]: the world stepping at 100 Hz with every robot's mrc queue; shared by both runners.
+//! - [`devices`]: the virtual URG-04LX (PTY) and mrc (TCP) behind which the engine runs in real time.
 //! - [`lockstep`]: the runner that calls the follower core directly every 100 ms.
 
+pub mod devices;
 pub mod dynamics;
 pub mod engine;
 pub mod lidar;

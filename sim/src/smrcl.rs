@@ -402,6 +402,11 @@ impl Interpreter {
         std::mem::take(&mut self.odometry_reset)
     }
 
+    /// Adds an event to the 100-entry queue, dropping the oldest when full.
+    pub fn push_event(&mut self, e: String) {
+        self.event(e);
+    }
+
     fn event(&mut self, e: String) {
         if self.events.len() >= EVENT_QUEUE_LEN {
             self.events.pop_front();
@@ -471,7 +476,8 @@ impl Interpreter {
         false
     }
 
-    fn variable(&self, name: &str, s: Sensors) -> Option<f64> {
+    /// The value of an mrc variable (`$odox`, `$drivendist`, ...), `None` if unknown.
+    pub fn variable(&self, name: &str, s: Sensors) -> Option<f64> {
         Some(match name {
             "$drivendist" => self.odo_dist_m - self.cmd_start_dist_m,
             "$cmdtime" => s.time_s - self.cmd_start_time_s,

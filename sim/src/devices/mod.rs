@@ -1,0 +1,385 @@
+//! Virtual devices: per robot a URG-04LX on a pseudo-terminal (SCIP 2.0) and an mrc on a TCP
+//! port (SMR-CL), both driven by the [`Engine`] running in real time multiplied by a time scale.
+//! An agent cannot tell them from a robot.
+
+pub mod mrc;
+pub mod urg;
+
+use std::io;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::time::{Duration, Instant};
+
+use tokio::io::{AsyncBufReadExt, AsyncReadExt, AsyncWriteExt, BufReader};
+use tokio::net::{TcpListener, TcpStream};
+use tokio::sync::mpsc;
+use tokio::task::{AbortHandle, JoinHandle};
+use tokio_serial::{SerialPort, SerialStream};
+
+use crate::engine::{Engine, EngineConfig};
+use mrc::Action;
+
+/// How the virtual world is set up.
+#[derive(Debug, Clone)]
+pub struct DeviceConfig {
+    pub engine: EngineConfig,
+    /// Simulated seconds per wall-clock second.
+    pub time_scale: f64,
+    /// Where the stable LiDAR links (`ROBOT-lidar` -> `/dev/pts/N`) are made.
+    pub link_dir: PathBuf,
+}
+
+/// Where an agent finds one robot's devices.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Endpoint {
+    pub robot: String,
+    /// A symlink to the LiDAR's pseudo-terminal; it survives unplug and replug.
+    pub lidar: PathBuf,
+    pub pty: PathBuf,
+    pub mrc: SocketAddr,
+}
+
+/// A scan for a virtual LiDAR: sensor timestamp (ms) and the 682 readings.
+type ScanFrame = (u32, Vec<u32>);
+
+struct StreamSub {
+    every: u32,
+    variables: Vec<String>,
+    tx: mpsc::UnboundedSender<String>,
+}
+
+struct State {
+    engine: Engine,
+    urg_tx: Vec<Option<mpsc::Sender<ScanFrame>>>,
+    urg_tasks: Vec<Option<JoinHandle<()>>>,
+    streams: Vec<Vec<StreamSub>>,
+    mrc_conns: Vec<Vec<AbortHandle>>,
+    ptys: Vec<PathBuf>,
+}
+
+struct Shared {
+    state: Mutex<State>,
+    /// mrc's `$time` at simulated time zero (Unix seconds).
+    epoch_s: f64,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, State> {
+        // A panic elsewhere must not take the devices down with it.
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+/// The running virtual world; dropping it stops every device.
+pub struct VirtualWorld {
+    shared: Arc<Shared>,
+    endpoints: Vec<Endpoint>,
+    link_dir: PathBuf,
+    tasks: Vec<JoinHandle<()>>,
+}
+
+impl std::fmt::Debug for VirtualWorld {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("VirtualWorld")
+            .field("endpoints", &self.endpoints)
+            .finish()
+    }
+}
+
+fn timestamp_ms(engine: &Engine) -> u32 {
+    ((engine.time_s() * 1000.0).round() as u64 & 0xFF_FFFF) as u32
+}
+
+impl VirtualWorld {
+    /// Opens every device and starts the clock.
+    pub async fn start(cfg: DeviceConfig) -> io::Result<Self> {
+        std::fs::create_dir_all(&cfg.link_dir)?;
+        let ids = cfg.engine.ids.clone();
+        let n = ids.len();
+        let epoch_s = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64());
+        let shared = Arc::new(Shared {
+            state: Mutex::new(State {
+                engine: Engine::new(cfg.engine),
+                urg_tx: (0..n).map(|_| None).collect(),
+                urg_tasks: (0..n).map(|_| None).collect(),
+                streams: (0..n).map(|_| Vec::new()).collect(),
+                mrc_conns: (0..n).map(|_| Vec::new()).collect(),
+                ptys: vec![PathBuf::new(); n],
+            }),
+            epoch_s,
+        });
+        let mut me = Self {
+            shared: shared.clone(),
+            endpoints: Vec::new(),
+            link_dir: cfg.link_dir.clone(),
+            tasks: Vec::new(),
+        };
+        for (i, id) in ids.iter().enumerate() {
+            let lidar = cfg.link_dir.join(format!("{id}-lidar"));
+            me.plug_lidar(i)?;
+            let listener = TcpListener::bind("127.0.0.1:0").await?;
+            let mrc = listener.local_addr()?;
+            me.tasks
+                .push(tokio::spawn(mrc_server(listener, shared.clone(), i)));
+            let pty = shared.lock().ptys[i].clone();
+            me.endpoints.push(Endpoint {
+                robot: id.clone(),
+                lidar,
+                pty,
+                mrc,
+            });
+        }
+        me.tasks.push(tokio::spawn(stepper(shared, cfg.time_scale)));
+        Ok(me)
+    }
+
+    pub fn endpoints(&self) -> &[Endpoint] {
+        &self.endpoints
+    }
+
+    /// Runs `f` on the engine (briefly: the clock waits meanwhile).
+    pub fn with_engine<R>(&self, f: impl FnOnce(&mut Engine) -> R) -> R {
+        f(&mut self.shared.lock().engine)
+    }
+
+    /// Simulated time now.
+    pub fn time_s(&self) -> f64 {
+        self.with_engine(|e| e.time_s())
+    }
+
+    /// Pulls the LiDAR's plug: its pseudo-terminal closes and its link disappears.
+    pub fn unplug_lidar(&self, i: usize) {
+        let mut st = self.shared.lock();
+        if let Some(task) = st.urg_tasks.get_mut(i).and_then(Option::take) {
+            task.abort();
+        }
+        if let Some(tx) = st.urg_tx.get_mut(i) {
+            *tx = None;
+        }
+        if let Some(id) = st.engine.runs.get(i).map(|r| r.id.clone()) {
+            let _ = std::fs::remove_file(self.link_dir.join(format!("{id}-lidar")));
+        }
+    }
+
+    /// Plugs the LiDAR (back) in: a new pseudo-terminal behind the same link, powering up in SCIP 1.1.
+    pub fn plug_lidar(&self, i: usize) -> io::Result<()> {
+        let (master, slave) = SerialStream::pair().map_err(io::Error::other)?;
+        let pty = PathBuf::from(
+            slave
+                .name()
+                .ok_or_else(|| io::Error::other("pseudo-terminal without a name"))?,
+        );
+        let (tx, rx) = mpsc::channel(4);
+        let mut st = self.shared.lock();
+        let Some(id) = st.engine.runs.get(i).map(|r| r.id.clone()) else {
+            return Err(io::Error::other(format!("no robot {i}")));
+        };
+        let link = self.link_dir.join(format!("{id}-lidar"));
+        let _ = std::fs::remove_file(&link);
+        std::os::unix::fs::symlink(&pty, &link)?;
+        st.urg_tx[i] = Some(tx);
+        st.ptys[i] = pty;
+        st.urg_tasks[i] = Some(tokio::spawn(urg_task(
+            master,
+            slave,
+            rx,
+            self.shared.clone(),
+        )));
+        Ok(())
+    }
+
+    /// Drops every open connection to robot `i`'s mrc (the listener stays).
+    pub fn drop_mrc_connections(&self, i: usize) {
+        let mut st = self.shared.lock();
+        for c in st
+            .mrc_conns
+            .get_mut(i)
+            .map(std::mem::take)
+            .unwrap_or_default()
+        {
+            c.abort();
+        }
+        st.streams[i].clear();
+    }
+
+    /// The current link directory.
+    pub fn link_dir(&self) -> &Path {
+        &self.link_dir
+    }
+}
+
+impl Drop for VirtualWorld {
+    fn drop(&mut self) {
+        for t in &self.tasks {
+            t.abort();
+        }
+        let mut st = self.shared.lock();
+        for t in st.urg_tasks.iter_mut().filter_map(Option::take) {
+            t.abort();
+        }
+        for c in st.mrc_conns.iter_mut().flat_map(std::mem::take) {
+            c.abort();
+        }
+        for e in &self.endpoints {
+            let _ = std::fs::remove_file(&e.lidar);
+        }
+    }
+}
+
+/// Keeps simulated time at wall time times `time_scale`, stepping the engine and feeding the
+/// devices: a scan to every plugged LiDAR each 100 ms, stream lines to mrc clients.
+async fn stepper(shared: Arc<Shared>, time_scale: f64) {
+    let started = Instant::now();
+    let mut ranges = Vec::new();
+    loop {
+        let target_s = started.elapsed().as_secs_f64() * time_scale;
+        {
+            let mut st = shared.lock();
+            let st = &mut *st;
+            // Catch up, but never hold the lock for long.
+            let mut budget = 200;
+            while st.engine.time_s() < target_s && budget > 0 {
+                budget -= 1;
+                if st.engine.is_scan_tick() {
+                    let ts = timestamp_ms(&st.engine);
+                    for i in 0..st.urg_tx.len() {
+                        if st.urg_tx[i].is_some() {
+                            st.engine.scan(i, &mut ranges);
+                            if let Some(tx) = &st.urg_tx[i] {
+                                let _ = tx.try_send((ts, ranges.clone()));
+                            }
+                        }
+                    }
+                }
+                st.engine.step();
+                let tick = st.engine.tick();
+                for (i, subs) in st.streams.iter_mut().enumerate() {
+                    subs.retain(|s| {
+                        !tick.is_multiple_of(u64::from(s.every))
+                            || s.tx
+                                .send(mrc::stream_line(
+                                    &st.engine,
+                                    i,
+                                    &s.variables,
+                                    shared.epoch_s,
+                                ))
+                                .is_ok()
+                    });
+                }
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(1)).await;
+    }
+}
+
+async fn urg_task(
+    master: SerialStream,
+    _slave: SerialStream,
+    mut scans: mpsc::Receiver<ScanFrame>,
+    shared: Arc<Shared>,
+) {
+    let (mut rd, mut wr) = tokio::io::split(master);
+    let mut urg = urg::Urg::new();
+    let mut pending: Vec<u8> = Vec::new();
+    let mut buf = [0u8; 512];
+    loop {
+        tokio::select! {
+            n = rd.read(&mut buf) => {
+                match n {
+                    Ok(0) | Err(_) => {
+                        tokio::time::sleep(Duration::from_millis(5)).await;
+                        continue;
+                    }
+                    Ok(n) => pending.extend_from_slice(&buf[..n]),
+                }
+                while let Some(pos) = pending.iter().position(|b| *b == b'\n' || *b == b'\r') {
+                    let line: Vec<u8> = pending.drain(..=pos).collect();
+                    let line = String::from_utf8_lossy(&line[..line.len() - 1]).into_owned();
+                    if line.is_empty() {
+                        continue;
+                    }
+                    let now = timestamp_ms(&shared.lock().engine);
+                    let reply = urg.handle_line(&line, now);
+                    if wr.write_all(&reply).await.is_err() {
+                        break;
+                    }
+                }
+                if pending.len() > 4096 {
+                    pending.clear();
+                }
+            }
+            Some((ts, scan)) = scans.recv() => {
+                if let Some(frame) = urg.on_scan(ts, &scan) {
+                    let _ = wr.write_all(&frame).await;
+                }
+            }
+        }
+    }
+}
+
+async fn mrc_server(listener: TcpListener, shared: Arc<Shared>, i: usize) {
+    loop {
+        let Ok((sock, _)) = listener.accept().await else {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+            continue;
+        };
+        let _ = sock.set_nodelay(true);
+        let task = tokio::spawn(mrc_connection(sock, shared.clone(), i));
+        shared.lock().mrc_conns[i].push(task.abort_handle());
+    }
+}
+
+async fn mrc_connection(sock: TcpStream, shared: Arc<Shared>, i: usize) {
+    let (rd, mut wr) = sock.into_split();
+    let mut lines = BufReader::new(rd).lines();
+    let (stream_tx, mut stream_rx) = mpsc::unbounded_channel::<String>();
+    loop {
+        tokio::select! {
+            line = lines.next_line() => {
+                let Ok(Some(line)) = line else { return };
+                let action = mrc::handle_line(&line, &mut shared.lock().engine, i, shared.epoch_s);
+                let out: Vec<String> = match action {
+                    Action::Reply(v) => v,
+                    Action::Close(msg) => {
+                        let _ = wr.write_all(format!("{msg}\n").as_bytes()).await;
+                        return;
+                    }
+                    Action::Stream { every, variables } => {
+                        shared.lock().streams[i].push(StreamSub { every, variables, tx: stream_tx.clone() });
+                        Vec::new()
+                    }
+                    Action::GetEvent { timeout_s } => vec![next_event(&shared, i, timeout_s).await],
+                };
+                for l in out {
+                    if wr.write_all(format!("{l}\n").as_bytes()).await.is_err() {
+                        return;
+                    }
+                }
+            }
+            Some(l) = stream_rx.recv() => {
+                if wr.write_all(format!("{l}\n").as_bytes()).await.is_err() {
+                    return;
+                }
+            }
+        }
+    }
+}
+
+async fn next_event(shared: &Shared, i: usize, timeout_s: f64) -> String {
+    let until = shared.lock().engine.time_s() + timeout_s.max(0.0);
+    loop {
+        {
+            let mut st = shared.lock();
+            if let Some(e) = st.engine.mrc[i].next_event() {
+                return e;
+            }
+            if st.engine.time_s() >= until {
+                return "eventtimeout".into();
+            }
+        }
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+}
