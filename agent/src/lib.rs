@@ -9,6 +9,8 @@
 
 pub mod control;
 pub mod follower;
+pub mod lidar;
+pub mod mrc;
 pub mod perception;
 pub mod scip;
 pub mod steering;

@@ -5,6 +5,7 @@
 //! - [`poly`]: polynomial roots, used to check controller poles.
 //! - [`scan`]: scan geometry (from the sensor's PP values) and one scan's ranges.
 //! - [`log`]: the follower's per-step record and the thesis CSV columns.
+//! - [`smrcl`]: SMR-CL statements, the parser, and the thesis route.
 //! - [`geom`]: 2-D poses and the small amount of geometry every crate shares.
 
 pub mod geom;
@@ -12,6 +13,7 @@ pub mod log;
 pub mod params;
 pub mod poly;
 pub mod scan;
+pub mod smrcl;
 
 pub use geom::{Footprint, Pose2, Vec2};
 pub use log::{FollowerRecord, FollowerState};

@@ -5,26 +5,7 @@ use convoy_proto::Pose2;
 
 use crate::world::{Segment, World, wall_box};
 
-/// The released leader program (thesis.md section 6).
-pub const THESIS_ROUTE: &str = "ignoreobstacles
-log \"$odox\" \"$odoy\" \"$odoth\" \"$odovelocity\" \"$time\"
-drive @v0.3 :($drivendist > 1.2)
-turnr 0.5 90
-drive @v0.3 :($drivendist > 3)
-turnr 0.5 -180
-drive @v0.4 :($drivendist > 1)
-drive @v0.3 :($drivendist > 0.5)
-turnr 0.5 90
-turnr 0.5 -180
-turnr 0.5 180
-drive @v0.3 :($drivendist > 0.5)
-turnr 0.5 90
-drive @v0.2 :($drivendist > 2)
-turnr 0.3 90
-drive @v0.2 :($drivendist > 1)
-drive @v0.4 :($drivendist > 1.5)
-stop
-";
+pub use convoy_proto::smrcl::THESIS_ROUTE;
 
 /// Robot names in convoy order: smr11 leads, then smr8, smr15, smr6, then smr1, smr2, ...
 pub fn robot_ids(followers: usize) -> Vec<String> {
