@@ -1,5 +1,6 @@
 //! `convoy`: the one binary. Subcommands run the simulator, the analysis and SCIP tools.
 
+mod agent_cmd;
 mod analyze_cmd;
 mod scip_cmd;
 mod sim_cmd;
@@ -26,9 +27,32 @@ enum Command {
     /// Metrics and thesis tables from logs or an overhead-video CSV.
     #[command(subcommand)]
     Analyze(analyze_cmd::AnalyzeCmd),
+    /// Run one robot: its LiDAR and mrc links and the follower loop (or the leader's route).
+    Agent(agent_cmd::AgentArgs),
     /// Talk SCIP 2.0 (Hokuyo URG): decode captures.
     #[command(subcommand)]
     Scip(scip_cmd::ScipCmd),
+}
+
+/// The async runtime for commands that talk to devices.
+fn runtime() -> anyhow::Result<tokio::runtime::Runtime> {
+    Ok(tokio::runtime::Builder::new_multi_thread().worker_threads(2).enable_all().build()?)
+}
+
+/// Resolves on SIGINT or SIGTERM.
+async fn shutdown_signal() {
+    use tokio::signal::unix::{SignalKind, signal};
+    match (signal(SignalKind::interrupt()), signal(SignalKind::terminate())) {
+        (Ok(mut int), Ok(mut term)) => {
+            tokio::select! {
+                _ = int.recv() => {}
+                _ = term.recv() => {}
+            }
+        }
+        _ => {
+            let _ = tokio::signal::ctrl_c().await;
+        }
+    }
 }
 
 fn main() -> ExitCode {
@@ -37,6 +61,7 @@ fn main() -> ExitCode {
         Command::Sim(args) => sim_cmd::run(&args),
         Command::Analyze(cmd) => analyze_cmd::run(&cmd),
         Command::Scip(cmd) => scip_cmd::run(&cmd),
+        Command::Agent(args) => agent_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -6,14 +6,54 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use convoy_analysis::report;
+use convoy_analysis::report::{self, LatencyMs};
 use convoy_analysis::rundir::{self, RunMeta};
 use convoy_proto::{FollowerParams, Preset};
 use convoy_sim::lockstep::{self, SimConfig};
+use convoy_sim::devices::{DeviceConfig, VirtualWorld};
+use convoy_sim::engine::EngineConfig;
+use convoy_sim::lidar::LidarSpec;
 use convoy_sim::scenario;
 
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum Transport {
+    /// The follower core called directly every 100 ms of simulated time.
+    Lockstep,
+    /// Virtual URG-04LX on PTYs and virtual mrc on TCP, one real agent per robot.
+    Devices,
+}
+
+#[derive(Debug, clap::Subcommand)]
+pub(crate) enum SimSub {
+    /// Run the simulated world behind virtual devices and print their endpoints.
+    Serve(ServeArgs),
+}
+
 #[derive(Debug, Args)]
+pub(crate) struct ServeArgs {
+    #[arg(long, default_value_t = 3)]
+    followers: usize,
+    /// Simulated seconds per wall-clock second.
+    #[arg(long, default_value_t = 1.0)]
+    time_scale: f64,
+    #[arg(long, default_value_t = 1)]
+    seed: u64,
+    /// Print the endpoints as JSON lines (the default is a readable table).
+    #[arg(long)]
+    json: bool,
+}
+
+#[derive(Debug, Args)]
+#[command(args_conflicts_with_subcommands = true)]
 pub(crate) struct SimArgs {
+    #[command(subcommand)]
+    pub(crate) serve: Option<SimSub>,
+    /// How the followers reach the world.
+    #[arg(long, value_enum, default_value = "lockstep")]
+    transport: Transport,
+    /// With `--transport devices`: simulated seconds per wall-clock second.
+    #[arg(long, default_value_t = 1.0)]
+    time_scale: f64,
     /// `thesis`, `straight`, or an SMR-CL file for the leader.
     #[arg(long, default_value = "thesis")]
     route: String,
@@ -42,6 +82,21 @@ pub(crate) struct SimArgs {
     json: bool,
 }
 
+fn run_lockstep(cfg: &SimConfig, args: &SimArgs) -> anyhow::Result<convoy_sim::lockstep::SimOutput> {
+    let show_progress = !args.json;
+    let tty = std::io::stderr().is_terminal();
+    let mut last = Instant::now();
+    lockstep::run(cfg, |p| {
+        if show_progress && last.elapsed().as_secs_f64() > 0.5 {
+            last = Instant::now();
+            let end = if tty { "\r" } else { "\n" };
+            eprint!("simulated {:>6.1} s, leader at statement {}/{}{end}", p.sim_s, p.statement, p.statements);
+            let _ = std::io::stderr().flush();
+        }
+    })
+    .with_context(|| format!("route {}", args.route))
+}
+
 /// The preset with the `--params` file applied over it.
 pub(crate) fn load_params(preset: &str, file: Option<&PathBuf>) -> anyhow::Result<FollowerParams> {
     let preset = Preset::from_name(preset)?;
@@ -57,7 +112,60 @@ pub(crate) fn load_params(preset: &str, file: Option<&PathBuf>) -> anyhow::Resul
     FollowerParams::from_preset_and_overrides(preset, &overrides).context("invalid parameters")
 }
 
+fn check_time_scale(x: f64) -> anyhow::Result<()> {
+    if !(x.is_finite() && (0.05..=50.0).contains(&x)) {
+        bail!("--time-scale {x} is outside [0.05, 50]");
+    }
+    Ok(())
+}
+
+fn link_dir() -> PathBuf {
+    std::env::temp_dir().join(format!("convoy-sim-{}", std::process::id()))
+}
+
+/// `convoy sim serve`.
+pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
+    check_time_scale(args.time_scale)?;
+    if args.followers > 50 {
+        bail!("--followers {} is more than the 50 the simulator supports", args.followers);
+    }
+    let rt = crate::runtime()?;
+    rt.block_on(async {
+        let world = VirtualWorld::start(DeviceConfig {
+            engine: EngineConfig {
+                ids: scenario::robot_ids(args.followers),
+                starts: scenario::start_line(args.followers),
+                world: scenario::thesis_world(args.followers),
+                lidar: LidarSpec::default(),
+                seed: args.seed,
+                wheel_slip: 0.0,
+                record: false,
+            },
+            time_scale: args.time_scale,
+            link_dir: link_dir(),
+        })
+        .await
+        .context("starting the virtual devices")?;
+        for ep in world.endpoints() {
+            if args.json {
+                println!("{}", serde_json::json!({"robot": ep.robot, "lidar": ep.lidar, "mrc": ep.mrc.to_string()}));
+            } else {
+                println!("{:<6} lidar {} (-> {})  mrc {}", ep.robot, ep.lidar.display(), ep.pty.display(), ep.mrc);
+            }
+        }
+        let _ = std::io::stdout().flush();
+        crate::shutdown_signal().await;
+        drop(world);
+        let _ = std::fs::remove_dir(link_dir());
+        Ok(())
+    })
+}
+
 pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
+    if let Some(SimSub::Serve(s)) = &args.serve {
+        return serve(s);
+    }
+    check_time_scale(args.time_scale)?;
     if args.followers > 50 {
         bail!(
             "--followers {} is more than the 50 the simulator supports",
@@ -91,23 +199,23 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     cfg.seed = args.seed;
     cfg.wheel_slip = args.wheel_slip;
 
-    let show_progress = !args.json;
-    let tty = std::io::stderr().is_terminal();
-    let mut last = Instant::now();
-    let out = lockstep::run(&cfg, |p| {
-        if show_progress && last.elapsed().as_secs_f64() > 0.5 {
-            last = Instant::now();
-            let end = if tty { "\r" } else { "\n" };
-            eprint!(
-                "simulated {:>6.1} s, leader at statement {}/{}{end}",
-                p.sim_s, p.statement, p.statements
-            );
-            let _ = std::io::stderr().flush();
+    let (out, agents) = match args.transport {
+        Transport::Lockstep => (run_lockstep(&cfg, args)?, Vec::new()),
+        Transport::Devices => {
+            let rt = crate::runtime()?;
+            let d = rt
+                .block_on(convoy_sim::devices::convoy::run(&cfg, args.time_scale, link_dir(), None))
+                .context("devices run")?;
+            let _ = std::fs::remove_dir(link_dir());
+            (d.sim, d.agents)
         }
-    })
-    .with_context(|| format!("route {}", args.route))?;
+    };
 
-    let report = report::compute(&out.run);
+    let mut report = report::compute(&out.run);
+    for (f, a) in report.followers.iter_mut().zip(agents.iter().skip(1)) {
+        f.latency_ms = Some(LatencyMs { p50: a.latency_ms.p50, p99: a.latency_ms.p99, max: a.latency_ms.max });
+        f.dropped_frames = Some(a.dropped_frames);
+    }
     if let Some(dir) = &args.out {
         let meta = RunMeta {
             order: out.run.robots.iter().map(|r| r.id.clone()).collect(),

@@ -12,6 +12,7 @@ pub mod follower;
 pub mod lidar;
 pub mod mrc;
 pub mod perception;
+pub mod runtime;
 pub mod scip;
 pub mod steering;
 

@@ -9,6 +9,7 @@ use convoy_proto::geom::wrap_angle;
 use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader, Lines};
 use tokio::net::TcpStream;
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
+use tokio::sync::mpsc;
 
 /// mrc's default port for `mrc -t1`.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:31001";
@@ -179,49 +180,45 @@ pub enum MrcError {
     Lost(String),
 }
 
-/// A connected mrc with the odometry stream subscribed.
+/// The writing side of a connected mrc; lines from mrc arrive on the channel [`connect`]
+/// returns, which closes when the connection is lost.
 #[derive(Debug)]
-pub struct MrcConnection {
+pub struct MrcWriter {
     pub addr: String,
     writer: OwnedWriteHalf,
-    lines: Lines<BufReader<OwnedReadHalf>>,
 }
 
-impl MrcConnection {
-    pub async fn connect(addr: &str) -> Result<Self, MrcError> {
-        let sock = tokio::time::timeout(Duration::from_secs(2), TcpStream::connect(addr))
-            .await
-            .map_err(|_| MrcError::Connect(addr.into(), "timed out".into()))?
-            .map_err(|e| match e.kind() {
-                std::io::ErrorKind::ConnectionRefused => MrcError::Refused(addr.into()),
-                _ => MrcError::Connect(addr.into(), e.to_string()),
-            })?;
-        let _ = sock.set_nodelay(true);
-        let (rd, writer) = sock.into_split();
-        let mut me = Self {
-            addr: addr.to_string(),
-            writer,
-            lines: BufReader::new(rd).lines(),
-        };
-        me.send(STREAM_COMMAND).await?;
-        Ok(me)
-    }
+/// Connects, subscribes to the odometry stream, and starts forwarding mrc's lines.
+pub async fn connect(addr: &str) -> Result<(MrcWriter, mpsc::UnboundedReceiver<MrcLine>), MrcError> {
+    let sock = tokio::time::timeout(Duration::from_secs(2), TcpStream::connect(addr))
+        .await
+        .map_err(|_| MrcError::Connect(addr.into(), "timed out".into()))?
+        .map_err(|e| match e.kind() {
+            std::io::ErrorKind::ConnectionRefused => MrcError::Refused(addr.into()),
+            _ => MrcError::Connect(addr.into(), e.to_string()),
+        })?;
+    let _ = sock.set_nodelay(true);
+    let (rd, writer) = sock.into_split();
+    let (tx, rx) = mpsc::unbounded_channel();
+    tokio::spawn(forward_lines(BufReader::new(rd).lines(), tx));
+    let mut w = MrcWriter { addr: addr.to_string(), writer };
+    w.send(STREAM_COMMAND).await?;
+    Ok((w, rx))
+}
 
+async fn forward_lines(mut lines: Lines<BufReader<OwnedReadHalf>>, tx: mpsc::UnboundedSender<MrcLine>) {
+    while let Ok(Some(l)) = lines.next_line().await {
+        if tx.send(classify(&l)).is_err() {
+            return;
+        }
+    }
+}
+
+impl MrcWriter {
     /// Writes one command line.
     pub async fn send(&mut self, line: &str) -> Result<(), MrcError> {
         let bytes = format!("{line}\n");
-        self.writer
-            .write_all(bytes.as_bytes())
-            .await
-            .map_err(|_| MrcError::Lost(self.addr.clone()))
-    }
-
-    /// The next line from mrc.
-    pub async fn recv(&mut self) -> Result<MrcLine, MrcError> {
-        match self.lines.next_line().await {
-            Ok(Some(l)) => Ok(classify(&l)),
-            _ => Err(MrcError::Lost(self.addr.clone())),
-        }
+        self.writer.write_all(bytes.as_bytes()).await.map_err(|_| MrcError::Lost(self.addr.clone()))
     }
 
     /// Stops the robot: `motorcmds 0 0`, then `flushcmds`.

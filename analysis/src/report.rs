@@ -45,6 +45,20 @@ pub struct FollowerReport {
     pub fallback_frames: u32,
     pub lost_frames: u32,
     pub estops: u32,
+    /// Over real links only: scan received to `motorcmds` written.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub latency_ms: Option<LatencyMs>,
+    /// Over real links only: SCIP frames dropped (checksum or framing).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub dropped_frames: Option<u64>,
+}
+
+/// Latency percentiles in milliseconds.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct LatencyMs {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
 }
 
 /// The whole report (`convoy sim --json`).
@@ -224,6 +238,8 @@ pub fn compute(run: &RunData) -> RunReport {
                 fallback_frames: count(FollowerState::Fallback),
                 lost_frames: count(FollowerState::Lost),
                 estops,
+                latency_ms: None,
+                dropped_frames: None,
             }
         })
         .collect();

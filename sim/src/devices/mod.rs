@@ -2,6 +2,7 @@
 //! port (SMR-CL), both driven by the [`Engine`] running in real time multiplied by a time scale.
 //! An agent cannot tell them from a robot.
 
+pub mod convoy;
 pub mod mrc;
 pub mod urg;
 
@@ -143,6 +144,11 @@ impl VirtualWorld {
     /// Runs `f` on the engine (briefly: the clock waits meanwhile).
     pub fn with_engine<R>(&self, f: impl FnOnce(&mut Engine) -> R) -> R {
         f(&mut self.shared.lock().engine)
+    }
+
+    /// mrc's `$time` at simulated time zero: subtract it from agent record times.
+    pub fn epoch_s(&self) -> f64 {
+        self.shared.epoch_s
     }
 
     /// Simulated time now.

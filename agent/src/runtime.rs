@@ -1,0 +1,472 @@
+//! The agent: one robot's loop on its real links. A follower is paced by LiDAR scans and
+//! calls the pure [`Follower`] core; a leader plays an SMR-CL route on mrc. Logs are written
+//! as the run goes; the robot is stopped whenever the agent stops or loses its LiDAR.
+
+use std::future::Future;
+use std::io::Write;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use convoy_proto::log::{CONTROL_LOG_HEADER, FULL_LOG_HEADER, mrc_log_line};
+use convoy_proto::{FollowerParams, FollowerRecord, ScanView};
+use serde_json::json;
+use tokio::sync::{mpsc, watch};
+
+use crate::follower::Follower;
+use crate::lidar::{LidarError, LidarLink, LidarSource, Scan};
+use crate::mrc::{self, ClockMap, MrcError, MrcLine, MrcWriter, OdoSample, OdometryBuffer};
+
+/// What the robot does in the convoy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    Leader,
+    Follower,
+}
+
+/// Everything an agent needs.
+#[derive(Debug, Clone)]
+pub struct AgentConfig {
+    pub robot: String,
+    pub role: Role,
+    pub lidar: Option<LidarSource>,
+    pub mrc_addr: String,
+    /// The leader's SMR-CL route.
+    pub route: Option<String>,
+    pub params: FollowerParams,
+    pub log_dir: Option<PathBuf>,
+    /// Keep every record in memory for the report (the in-process simulator uses them).
+    pub keep_records: bool,
+    /// Print progress and link events on stderr.
+    pub verbose: bool,
+}
+
+/// Scan-to-command latency summary, milliseconds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct Latency {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+/// What an agent did.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct AgentReport {
+    pub robot: String,
+    pub scans: u64,
+    pub dropped_frames: u64,
+    pub latency_ms: Latency,
+    pub lidar_losses: u32,
+    pub lidar_stops: u32,
+    pub mrc_reconnects: u32,
+    pub route_done: bool,
+    #[serde(skip)]
+    pub records: Vec<FollowerRecord>,
+}
+
+/// Why an agent could not start or had to stop.
+#[derive(Debug, thiserror::Error)]
+pub enum AgentError {
+    #[error(transparent)]
+    Lidar(#[from] LidarError),
+    #[error(transparent)]
+    Mrc(#[from] MrcError),
+    #[error("log directory {0}: {1}")]
+    Log(String, std::io::Error),
+    #[error("{0}")]
+    Config(String),
+}
+
+/// The LiDAR is considered lost after this long without a scan (mrc clock).
+pub const LIDAR_TIMEOUT_S: f64 = 0.3;
+
+fn percentiles(mut v: Vec<f64>) -> Latency {
+    if v.is_empty() {
+        return Latency::default();
+    }
+    v.sort_by(f64::total_cmp);
+    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
+    Latency { p50: q(0.5), p99: q(0.99), max: v[v.len() - 1] }
+}
+
+/// Runs the agent until its work is done (a leader's route) or `shutdown` resolves.
+pub async fn run(cfg: AgentConfig, shutdown: impl Future<Output = ()>) -> Result<AgentReport, AgentError> {
+    match cfg.role {
+        Role::Follower => run_follower(cfg, shutdown).await,
+        Role::Leader => run_leader(cfg, shutdown).await,
+    }
+}
+
+enum LidarEvent {
+    Scan(Scan, u64),
+    Lost,
+    Back,
+}
+
+/// Owns the LiDAR: streams scans, reopens with backoff when it vanishes, QT at the end.
+async fn lidar_task(mut link: LidarLink, source: LidarSource, tx: mpsc::Sender<LidarEvent>, mut stop: watch::Receiver<bool>, verbose: bool) {
+    let mut dropped_before = 0u64;
+    loop {
+        let result = tokio::select! {
+            r = link.next_scan(Duration::from_millis(500)) => r,
+            _ = stop.changed() => {
+                link.stop().await;
+                return;
+            }
+        };
+        match result {
+            Ok(scan) => {
+                if tx.send(LidarEvent::Scan(scan, dropped_before + link.dropped_frames)).await.is_err() {
+                    link.stop().await;
+                    return;
+                }
+            }
+            Err(e) => {
+                dropped_before += link.dropped_frames;
+                if verbose {
+                    eprintln!("{e}; reopening");
+                }
+                let _ = tx.send(LidarEvent::Lost).await;
+                let mut backoff = Duration::from_millis(50);
+                link = loop {
+                    tokio::select! {
+                        _ = tokio::time::sleep(backoff) => {}
+                        _ = stop.changed() => return,
+                    }
+                    match LidarLink::open(&source).await {
+                        Ok(mut l) => match l.start_streaming().await {
+                            Ok(()) => break l,
+                            Err(e) if verbose => eprintln!("{e}"),
+                            Err(_) => {}
+                        },
+                        Err(e) if verbose && backoff >= Duration::from_secs(1) => eprintln!("{e}"),
+                        Err(_) => {}
+                    }
+                    backoff = (backoff * 2).min(Duration::from_secs(2));
+                };
+                if verbose {
+                    eprintln!("LiDAR {source} is back");
+                }
+                let _ = tx.send(LidarEvent::Back).await;
+            }
+        }
+    }
+}
+
+/// Thesis-format logs, each record flushed as it comes.
+struct Logs {
+    full: Option<std::io::BufWriter<std::fs::File>>,
+    control: Option<std::io::BufWriter<std::fs::File>>,
+    odometry: Option<std::io::BufWriter<std::fs::File>>,
+}
+
+impl Logs {
+    fn open(dir: Option<&PathBuf>, follower: bool) -> Result<Self, AgentError> {
+        let Some(dir) = dir else {
+            return Ok(Self { full: None, control: None, odometry: None });
+        };
+        let err = |e| AgentError::Log(dir.display().to_string(), e);
+        std::fs::create_dir_all(dir).map_err(err)?;
+        let create = |name: &str, header: Option<&str>| -> Result<_, AgentError> {
+            let mut w = std::io::BufWriter::new(std::fs::File::create(dir.join(name)).map_err(err)?);
+            if let Some(h) = header {
+                writeln!(w, "{h}").and_then(|()| w.flush()).map_err(err)?;
+            }
+            Ok(Some(w))
+        };
+        Ok(Self {
+            full: if follower { create("full_log.csv", Some(FULL_LOG_HEADER))? } else { None },
+            control: if follower { create("control_log.csv", Some(CONTROL_LOG_HEADER))? } else { None },
+            odometry: create("odometry.log", None)?,
+        })
+    }
+
+    fn record(&mut self, r: &FollowerRecord) {
+        for (w, row) in [(&mut self.full, r.full_log_row()), (&mut self.control, r.control_log_row())] {
+            if let Some(f) = w
+                && writeln!(f, "{row}").and_then(|()| f.flush()).is_err()
+            {
+                eprintln!("log write failed; logging stops");
+                *w = None;
+            }
+        }
+    }
+
+    fn odometry(&mut self, s: &OdoSample) {
+        if let Some(f) = &mut self.odometry {
+            let line = mrc_log_line(s.pose.x, s.pose.y, s.pose.heading_rad, s.velocity_mps, s.time_s);
+            if writeln!(f, "{line}").is_err() {
+                self.odometry = None;
+            }
+        }
+    }
+
+    fn flush(&mut self) {
+        for f in [&mut self.full, &mut self.control, &mut self.odometry].into_iter().flatten() {
+            let _ = f.flush();
+        }
+    }
+}
+
+/// The mrc link with reconnection: a dead link is retried with backoff, and whatever could not
+/// be sent is dropped (a stale wheel command is worse than none).
+struct Mrc {
+    addr: String,
+    writer: Option<MrcWriter>,
+    rx: Option<mpsc::UnboundedReceiver<MrcLine>>,
+    next_try: Instant,
+    backoff: Duration,
+    reconnects: u32,
+    verbose: bool,
+}
+
+impl Mrc {
+    async fn connect(addr: &str, verbose: bool) -> Result<Self, MrcError> {
+        let (w, rx) = mrc::connect(addr).await?;
+        Ok(Self { addr: addr.into(), writer: Some(w), rx: Some(rx), next_try: Instant::now(), backoff: Duration::from_millis(50), reconnects: 0, verbose })
+    }
+
+    async fn ensure(&mut self) -> bool {
+        if self.writer.is_some() {
+            return true;
+        }
+        if Instant::now() < self.next_try {
+            return false;
+        }
+        match mrc::connect(&self.addr).await {
+            Ok((w, rx)) => {
+                self.writer = Some(w);
+                self.rx = Some(rx);
+                self.reconnects += 1;
+                self.backoff = Duration::from_millis(50);
+                if self.verbose {
+                    eprintln!("mrc {} reconnected", self.addr);
+                }
+                true
+            }
+            Err(_) => {
+                self.next_try = Instant::now() + self.backoff;
+                self.backoff = (self.backoff * 2).min(Duration::from_secs(2));
+                false
+            }
+        }
+    }
+
+    fn lost(&mut self) {
+        if self.writer.take().is_some() && self.verbose {
+            eprintln!("mrc {}: connection lost; reconnecting", self.addr);
+        }
+        self.rx = None;
+        self.next_try = Instant::now();
+    }
+
+    async fn send(&mut self, line: &str) -> bool {
+        if !self.ensure().await {
+            return false;
+        }
+        let ok = match &mut self.writer {
+            Some(w) => w.send(line).await.is_ok(),
+            None => false,
+        };
+        if !ok {
+            self.lost();
+        }
+        ok
+    }
+
+    async fn stop_robot(&mut self) {
+        self.send("motorcmds 0 0").await;
+        self.send("flushcmds").await;
+    }
+
+    /// The next line, or pending forever while disconnected.
+    async fn recv(&mut self) -> Option<MrcLine> {
+        match &mut self.rx {
+            Some(rx) => rx.recv().await,
+            None => std::future::pending().await,
+        }
+    }
+}
+
+async fn run_follower(cfg: AgentConfig, shutdown: impl Future<Output = ()>) -> Result<AgentReport, AgentError> {
+    let source = cfg.lidar.clone().ok_or_else(|| AgentError::Config("a follower needs --lidar".into()))?;
+    let mut mrc = Mrc::connect(&cfg.mrc_addr, cfg.verbose).await?;
+    let mut link = LidarLink::open(&source).await?;
+    link.start_streaming().await?;
+    let geometry = link.geometry();
+    let mut logs = Logs::open(cfg.log_dir.as_ref(), true)?;
+    if cfg.verbose {
+        let model = link.info.pp.iter().find(|(k, _)| k == "MODL").map_or("?", |(_, v)| v.as_str());
+        eprintln!("{}: LiDAR {source} ({model}, {} beams), mrc {}", cfg.robot, geometry.count, cfg.mrc_addr);
+    }
+    let (scan_tx, mut scans) = mpsc::channel(2);
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let lidar = tokio::spawn(lidar_task(link, source, scan_tx, stop_rx, cfg.verbose));
+
+    let mut follower = Follower::new();
+    let mut odo = OdometryBuffer::default();
+    let mut clock = ClockMap::default();
+    let mut report = AgentReport { robot: cfg.robot.clone(), ..AgentReport::default() };
+    let mut latencies = Vec::new();
+    let mut last_scan_mrc_s: Option<f64> = None;
+    let mut last_scan_host = Instant::now();
+    let mut stopped_blind = false;
+    let mut watchdog = tokio::time::interval(Duration::from_millis(50));
+    tokio::pin!(shutdown);
+
+    loop {
+        tokio::select! {
+            () = &mut shutdown => break,
+            ev = scans.recv() => match ev {
+                Some(LidarEvent::Scan(scan, dropped)) => {
+                    report.dropped_frames = dropped;
+                    let Some(latest) = odo.latest() else { continue };
+                    let t = clock.map(scan.timestamp_ms, latest.time_s);
+                    let pose = odo.pose_at(t).unwrap_or(latest.pose);
+                    let view = ScanView { geometry: &geometry, ranges_mm: &scan.ranges_mm };
+                    let (cmd, rec) = follower.step(t, &view, pose, &cfg.params);
+                    if mrc.send(&format!("motorcmds {:.4} {:.4}", cmd.left_mps, cmd.right_mps)).await {
+                        latencies.push(scan.received.elapsed().as_secs_f64() * 1000.0);
+                    }
+                    report.scans += 1;
+                    last_scan_mrc_s = Some(t);
+                    last_scan_host = Instant::now();
+                    stopped_blind = false;
+                    logs.record(&rec);
+                    if cfg.keep_records {
+                        report.records.push(rec);
+                    }
+                }
+                Some(LidarEvent::Lost) => {
+                    report.lidar_losses += 1;
+                    if !stopped_blind {
+                        mrc.stop_robot().await;
+                        report.lidar_stops += 1;
+                        stopped_blind = true;
+                    }
+                }
+                Some(LidarEvent::Back) => clock.reset(),
+                None => break,
+            },
+            line = mrc.recv() => match line {
+                Some(MrcLine::Odometry(s)) => {
+                    odo.push(s);
+                    logs.odometry(&s);
+                    let blind = last_scan_mrc_s.is_some_and(|t| s.time_s - t > LIDAR_TIMEOUT_S);
+                    if blind && !stopped_blind {
+                        mrc.stop_robot().await;
+                        report.lidar_stops += 1;
+                        stopped_blind = true;
+                    }
+                }
+                Some(_) => {}
+                None => {
+                    mrc.lost();
+                    odo.clear();
+                    clock.reset();
+                }
+            },
+            _ = watchdog.tick() => {
+                // Without mrc's clock (stream gone), fall back to ours.
+                if !stopped_blind && report.scans > 0 && last_scan_host.elapsed() > Duration::from_secs(1) {
+                    mrc.stop_robot().await;
+                    report.lidar_stops += 1;
+                    stopped_blind = true;
+                }
+                if mrc.writer.is_none() {
+                    mrc.ensure().await;
+                }
+            }
+        }
+    }
+    mrc.stop_robot().await;
+    let _ = stop_tx.send(true);
+    let _ = lidar.await;
+    logs.flush();
+    report.latency_ms = percentiles(latencies);
+    report.mrc_reconnects = mrc.reconnects;
+    Ok(report)
+}
+
+async fn run_leader(cfg: AgentConfig, shutdown: impl Future<Output = ()>) -> Result<AgentReport, AgentError> {
+    let route = cfg.route.clone().ok_or_else(|| AgentError::Config("a leader needs --route".into()))?;
+    let program = convoy_proto::smrcl::parse_program(&route).map_err(|e| AgentError::Config(format!("route: {e}")))?;
+    let lines: Vec<&str> = route
+        .lines()
+        .map(|l| l.split(['%', '#']).next().unwrap_or("").trim())
+        .filter(|l| !l.is_empty())
+        .collect();
+    debug_assert_eq!(lines.len(), program.len());
+    let mut mrc = Mrc::connect(&cfg.mrc_addr, cfg.verbose).await?;
+    let mut logs = Logs::open(cfg.log_dir.as_ref(), false)?;
+    let mut report = AgentReport { robot: cfg.robot.clone(), ..AgentReport::default() };
+    for l in &lines {
+        if !mrc.send(l).await {
+            return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
+        }
+    }
+    let mut queued: Vec<u32> = Vec::new();
+    let mut last_started = 0u32;
+    let mut still_since: Option<f64> = None;
+    let mut poll = tokio::time::interval(Duration::from_millis(100));
+    tokio::pin!(shutdown);
+    loop {
+        tokio::select! {
+            () = &mut shutdown => {
+                mrc.stop_robot().await;
+                break;
+            }
+            _ = poll.tick() => {
+                mrc.send("getevent 0").await;
+            }
+            line = mrc.recv() => match line {
+                Some(MrcLine::Queued(id)) => queued.push(id),
+                Some(MrcLine::Event(e)) => {
+                    let started = e.strip_prefix("ID").and_then(|r| r.strip_suffix(" started")).and_then(|n| n.parse::<u32>().ok());
+                    if let Some(id) = started {
+                        last_started = last_started.max(id);
+                        if cfg.verbose {
+                            let k = queued.iter().position(|q| *q == id).map_or(0, |p| p + 1);
+                            eprintln!("{}: route statement {k}/{}", cfg.robot, lines.len());
+                        }
+                    }
+                }
+                Some(MrcLine::Odometry(s)) => {
+                    logs.odometry(&s);
+                    let all_started = queued.len() == lines.len() && queued.last().is_some_and(|l| last_started >= *l);
+                    if all_started && s.velocity_mps.abs() < 0.005 {
+                        let since = *still_since.get_or_insert(s.time_s);
+                        if s.time_s - since > 0.5 {
+                            report.route_done = true;
+                            break;
+                        }
+                    } else {
+                        still_since = None;
+                    }
+                }
+                Some(_) => {}
+                None => {
+                    // The route lives in mrc's queue; a lost link cannot resend it, so stop.
+                    mrc.lost();
+                    return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
+                }
+            }
+        }
+    }
+    logs.flush();
+    report.mrc_reconnects = mrc.reconnects;
+    Ok(report)
+}
+
+/// The stats summary as one JSON object.
+pub fn stats_json(r: &AgentReport) -> serde_json::Value {
+    json!({
+        "robot": r.robot,
+        "scans": r.scans,
+        "dropped_frames": r.dropped_frames,
+        "latency_ms": r.latency_ms,
+        "lidar_losses": r.lidar_losses,
+        "lidar_stops": r.lidar_stops,
+        "mrc_reconnects": r.mrc_reconnects,
+        "route_done": r.route_done,
+    })
+}

@@ -1,0 +1,137 @@
+//! A whole convoy over the virtual devices: one real agent per robot, in this process,
+//! talking to the world only through the PTYs and TCP ports.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use convoy_agent::lidar::LidarSource;
+use convoy_agent::runtime::{self, AgentConfig, AgentError, AgentReport, Role};
+use convoy_analysis::{BodyDims, RunData, RunSummary};
+use tokio::sync::watch;
+
+use super::{DeviceConfig, VirtualWorld};
+use crate::engine::EngineConfig;
+use crate::lockstep::{SimConfig, SimOutput};
+
+/// Why a devices run failed.
+#[derive(Debug, thiserror::Error)]
+pub enum DevicesError {
+    #[error("virtual devices: {0}")]
+    Io(#[from] std::io::Error),
+    #[error("{robot}: {source}")]
+    Agent { robot: String, source: AgentError },
+    #[error("route: {0}")]
+    Route(String),
+}
+
+/// The lockstep output plus what each agent measured.
+#[derive(Debug)]
+pub struct DevicesOutput {
+    pub sim: SimOutput,
+    pub agents: Vec<AgentReport>,
+}
+
+/// Runs `cfg` behind virtual devices at `time_scale`, with per-robot logs under `log_dir`.
+pub async fn run(cfg: &SimConfig, time_scale: f64, link_dir: PathBuf, log_dir: Option<PathBuf>) -> Result<DevicesOutput, DevicesError> {
+    let started = Instant::now();
+    convoy_proto::smrcl::parse_program(&cfg.route).map_err(|e| DevicesError::Route(e.to_string()))?;
+    let ids = crate::scenario::robot_ids(cfg.followers);
+    let world = VirtualWorld::start(DeviceConfig {
+        engine: EngineConfig {
+            ids: ids.clone(),
+            starts: crate::scenario::start_line(cfg.followers),
+            world: cfg.world.clone(),
+            lidar: cfg.lidar,
+            seed: cfg.seed,
+            wheel_slip: cfg.wheel_slip,
+            record: true,
+        },
+        time_scale,
+        link_dir,
+    })
+    .await?;
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let mut handles = Vec::new();
+    for (i, ep) in world.endpoints().iter().enumerate() {
+        let agent = AgentConfig {
+            robot: ep.robot.clone(),
+            role: if i == 0 { Role::Leader } else { Role::Follower },
+            lidar: (i > 0).then(|| LidarSource::Serial(ep.lidar.clone())),
+            mrc_addr: ep.mrc.to_string(),
+            route: (i == 0).then(|| cfg.route.clone()),
+            params: cfg.params.clone(),
+            log_dir: log_dir.as_ref().map(|d| d.join(&ep.robot)),
+            keep_records: true,
+            verbose: false,
+        };
+        let mut stop = stop_rx.clone();
+        handles.push(tokio::spawn(async move {
+            let robot = agent.robot.clone();
+            runtime::run(agent, async move {
+                let _ = stop.changed().await;
+            })
+            .await
+            .map_err(|source| DevicesError::Agent { robot, source })
+        }));
+    }
+
+    // The route ends when the leader's mrc queue is empty; the run when everyone is still.
+    let mut route_done_s = None;
+    let mut still_since: Option<f64> = None;
+    let mut completed = false;
+    loop {
+        tokio::time::sleep(Duration::from_millis(20)).await;
+        let (t, leader_done, still) = world.with_engine(|e| (e.time_s(), e.mrc[0].is_done() && e.mrc[0].len() > 0, e.all_still()));
+        if handles.iter().any(|h| h.is_finished()) && route_done_s.is_none() && !leader_done {
+            break; // An agent failed early; its error is reported below.
+        }
+        if leader_done && route_done_s.is_none() {
+            route_done_s = Some(t);
+        }
+        if route_done_s.is_some() {
+            match (still, still_since) {
+                (false, _) => still_since = None,
+                (true, None) => still_since = Some(t),
+                (true, Some(s)) if t - s >= cfg.settle_s => {
+                    completed = true;
+                    break;
+                }
+                _ => {}
+            }
+        }
+        if t > cfg.max_sim_s {
+            break;
+        }
+    }
+    let _ = stop_tx.send(true);
+    let mut agents = Vec::new();
+    for h in handles {
+        match h.await {
+            Ok(r) => agents.push(r?),
+            Err(e) => return Err(DevicesError::Io(std::io::Error::other(e))),
+        }
+    }
+    let epoch = world.epoch_s();
+    let (mut runs, odometry, collisions, sim_seconds) = world.with_engine(|e| {
+        (std::mem::take(&mut e.runs), std::mem::take(&mut e.odometry), e.collisions, e.time_s())
+    });
+    for (run, agent) in runs.iter_mut().zip(agents.iter_mut()) {
+        run.records = std::mem::take(&mut agent.records);
+        for r in &mut run.records {
+            r.time_s -= epoch;
+        }
+    }
+    let run = RunData {
+        robots: runs,
+        summary: RunSummary {
+            params: cfg.params.clone(),
+            body: BodyDims { footprint: convoy_proto::Footprint::SMR, lidar_x_m: cfg.lidar.mount_x_m },
+            route_done_s,
+            completed,
+            collisions,
+            sim_seconds,
+            wall_seconds: started.elapsed().as_secs_f64(),
+        },
+    };
+    Ok(DevicesOutput { sim: SimOutput { run, odometry }, agents })
+}
