@@ -48,7 +48,10 @@ pub(crate) fn run(args: &AgentArgs) -> anyhow::Result<()> {
     };
     let route = match (&args.route, role) {
         (Some(r), _) if r == "thesis" => Some(convoy_proto::smrcl::THESIS_ROUTE.to_string()),
-        (Some(file), _) => Some(std::fs::read_to_string(file).with_context(|| format!("--route {file}: cannot read"))?),
+        (Some(file), _) => Some(
+            std::fs::read_to_string(file)
+                .with_context(|| format!("--route {file}: cannot read"))?,
+        ),
         (None, Role::Leader) => anyhow::bail!("a leader needs --route FILE.smr (or `thesis`)"),
         (None, Role::Follower) => None,
     };
@@ -68,7 +71,8 @@ pub(crate) fn run(args: &AgentArgs) -> anyhow::Result<()> {
     let stats = runtime::stats_json(&report);
     eprintln!("{stats}");
     if let Some(path) = &args.stats_json {
-        std::fs::write(path, format!("{stats}\n")).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, format!("{stats}\n"))
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

@@ -9,10 +9,10 @@ use clap::Args;
 use convoy_analysis::report::{self, LatencyMs};
 use convoy_analysis::rundir::{self, RunMeta};
 use convoy_proto::{FollowerParams, Preset};
-use convoy_sim::lockstep::{self, SimConfig};
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::lidar::LidarSpec;
+use convoy_sim::lockstep::{self, SimConfig};
 use convoy_sim::scenario;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -82,7 +82,10 @@ pub(crate) struct SimArgs {
     json: bool,
 }
 
-fn run_lockstep(cfg: &SimConfig, args: &SimArgs) -> anyhow::Result<convoy_sim::lockstep::SimOutput> {
+fn run_lockstep(
+    cfg: &SimConfig,
+    args: &SimArgs,
+) -> anyhow::Result<convoy_sim::lockstep::SimOutput> {
     let show_progress = !args.json;
     let tty = std::io::stderr().is_terminal();
     let mut last = Instant::now();
@@ -90,7 +93,10 @@ fn run_lockstep(cfg: &SimConfig, args: &SimArgs) -> anyhow::Result<convoy_sim::l
         if show_progress && last.elapsed().as_secs_f64() > 0.5 {
             last = Instant::now();
             let end = if tty { "\r" } else { "\n" };
-            eprint!("simulated {:>6.1} s, leader at statement {}/{}{end}", p.sim_s, p.statement, p.statements);
+            eprint!(
+                "simulated {:>6.1} s, leader at statement {}/{}{end}",
+                p.sim_s, p.statement, p.statements
+            );
             let _ = std::io::stderr().flush();
         }
     })
@@ -127,7 +133,10 @@ fn link_dir() -> PathBuf {
 pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
     check_time_scale(args.time_scale)?;
     if args.followers > 50 {
-        bail!("--followers {} is more than the 50 the simulator supports", args.followers);
+        bail!(
+            "--followers {} is more than the 50 the simulator supports",
+            args.followers
+        );
     }
     let rt = crate::runtime()?;
     rt.block_on(async {
@@ -204,7 +213,12 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         Transport::Devices => {
             let rt = crate::runtime()?;
             let d = rt
-                .block_on(convoy_sim::devices::convoy::run(&cfg, args.time_scale, link_dir(), None))
+                .block_on(convoy_sim::devices::convoy::run(
+                    &cfg,
+                    args.time_scale,
+                    link_dir(),
+                    None,
+                ))
                 .context("devices run")?;
             let _ = std::fs::remove_dir(link_dir());
             (d.sim, d.agents)
@@ -213,7 +227,11 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
 
     let mut report = report::compute(&out.run);
     for (f, a) in report.followers.iter_mut().zip(agents.iter().skip(1)) {
-        f.latency_ms = Some(LatencyMs { p50: a.latency_ms.p50, p99: a.latency_ms.p99, max: a.latency_ms.max });
+        f.latency_ms = Some(LatencyMs {
+            p50: a.latency_ms.p50,
+            p99: a.latency_ms.p99,
+            max: a.latency_ms.max,
+        });
         f.dropped_frames = Some(a.dropped_frames);
     }
     if let Some(dir) = &args.out {

@@ -189,7 +189,9 @@ pub struct MrcWriter {
 }
 
 /// Connects, subscribes to the odometry stream, and starts forwarding mrc's lines.
-pub async fn connect(addr: &str) -> Result<(MrcWriter, mpsc::UnboundedReceiver<MrcLine>), MrcError> {
+pub async fn connect(
+    addr: &str,
+) -> Result<(MrcWriter, mpsc::UnboundedReceiver<MrcLine>), MrcError> {
     let sock = tokio::time::timeout(Duration::from_secs(2), TcpStream::connect(addr))
         .await
         .map_err(|_| MrcError::Connect(addr.into(), "timed out".into()))?
@@ -201,12 +203,18 @@ pub async fn connect(addr: &str) -> Result<(MrcWriter, mpsc::UnboundedReceiver<M
     let (rd, writer) = sock.into_split();
     let (tx, rx) = mpsc::unbounded_channel();
     tokio::spawn(forward_lines(BufReader::new(rd).lines(), tx));
-    let mut w = MrcWriter { addr: addr.to_string(), writer };
+    let mut w = MrcWriter {
+        addr: addr.to_string(),
+        writer,
+    };
     w.send(STREAM_COMMAND).await?;
     Ok((w, rx))
 }
 
-async fn forward_lines(mut lines: Lines<BufReader<OwnedReadHalf>>, tx: mpsc::UnboundedSender<MrcLine>) {
+async fn forward_lines(
+    mut lines: Lines<BufReader<OwnedReadHalf>>,
+    tx: mpsc::UnboundedSender<MrcLine>,
+) {
     while let Ok(Some(l)) = lines.next_line().await {
         if tx.send(classify(&l)).is_err() {
             return;
@@ -218,7 +226,10 @@ impl MrcWriter {
     /// Writes one command line.
     pub async fn send(&mut self, line: &str) -> Result<(), MrcError> {
         let bytes = format!("{line}\n");
-        self.writer.write_all(bytes.as_bytes()).await.map_err(|_| MrcError::Lost(self.addr.clone()))
+        self.writer
+            .write_all(bytes.as_bytes())
+            .await
+            .map_err(|_| MrcError::Lost(self.addr.clone()))
     }
 
     /// Stops the robot: `motorcmds 0 0`, then `flushcmds`.

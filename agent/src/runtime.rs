@@ -85,11 +85,18 @@ fn percentiles(mut v: Vec<f64>) -> Latency {
     }
     v.sort_by(f64::total_cmp);
     let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    Latency { p50: q(0.5), p99: q(0.99), max: v[v.len() - 1] }
+    Latency {
+        p50: q(0.5),
+        p99: q(0.99),
+        max: v[v.len() - 1],
+    }
 }
 
 /// Runs the agent until its work is done (a leader's route) or `shutdown` resolves.
-pub async fn run(cfg: AgentConfig, shutdown: impl Future<Output = ()>) -> Result<AgentReport, AgentError> {
+pub async fn run(
+    cfg: AgentConfig,
+    shutdown: impl Future<Output = ()>,
+) -> Result<AgentReport, AgentError> {
     match cfg.role {
         Role::Follower => run_follower(cfg, shutdown).await,
         Role::Leader => run_leader(cfg, shutdown).await,
@@ -103,7 +110,13 @@ enum LidarEvent {
 }
 
 /// Owns the LiDAR: streams scans, reopens with backoff when it vanishes, QT at the end.
-async fn lidar_task(mut link: LidarLink, source: LidarSource, tx: mpsc::Sender<LidarEvent>, mut stop: watch::Receiver<bool>, verbose: bool) {
+async fn lidar_task(
+    mut link: LidarLink,
+    source: LidarSource,
+    tx: mpsc::Sender<LidarEvent>,
+    mut stop: watch::Receiver<bool>,
+    verbose: bool,
+) {
     let mut dropped_before = 0u64;
     loop {
         let result = tokio::select! {
@@ -115,7 +128,11 @@ async fn lidar_task(mut link: LidarLink, source: LidarSource, tx: mpsc::Sender<L
         };
         match result {
             Ok(scan) => {
-                if tx.send(LidarEvent::Scan(scan, dropped_before + link.dropped_frames)).await.is_err() {
+                if tx
+                    .send(LidarEvent::Scan(scan, dropped_before + link.dropped_frames))
+                    .await
+                    .is_err()
+                {
                     link.stop().await;
                     return;
                 }
@@ -162,26 +179,42 @@ struct Logs {
 impl Logs {
     fn open(dir: Option<&PathBuf>, follower: bool) -> Result<Self, AgentError> {
         let Some(dir) = dir else {
-            return Ok(Self { full: None, control: None, odometry: None });
+            return Ok(Self {
+                full: None,
+                control: None,
+                odometry: None,
+            });
         };
         let err = |e| AgentError::Log(dir.display().to_string(), e);
         std::fs::create_dir_all(dir).map_err(err)?;
         let create = |name: &str, header: Option<&str>| -> Result<_, AgentError> {
-            let mut w = std::io::BufWriter::new(std::fs::File::create(dir.join(name)).map_err(err)?);
+            let mut w =
+                std::io::BufWriter::new(std::fs::File::create(dir.join(name)).map_err(err)?);
             if let Some(h) = header {
                 writeln!(w, "{h}").and_then(|()| w.flush()).map_err(err)?;
             }
             Ok(Some(w))
         };
         Ok(Self {
-            full: if follower { create("full_log.csv", Some(FULL_LOG_HEADER))? } else { None },
-            control: if follower { create("control_log.csv", Some(CONTROL_LOG_HEADER))? } else { None },
+            full: if follower {
+                create("full_log.csv", Some(FULL_LOG_HEADER))?
+            } else {
+                None
+            },
+            control: if follower {
+                create("control_log.csv", Some(CONTROL_LOG_HEADER))?
+            } else {
+                None
+            },
             odometry: create("odometry.log", None)?,
         })
     }
 
     fn record(&mut self, r: &FollowerRecord) {
-        for (w, row) in [(&mut self.full, r.full_log_row()), (&mut self.control, r.control_log_row())] {
+        for (w, row) in [
+            (&mut self.full, r.full_log_row()),
+            (&mut self.control, r.control_log_row()),
+        ] {
             if let Some(f) = w
                 && writeln!(f, "{row}").and_then(|()| f.flush()).is_err()
             {
@@ -193,7 +226,13 @@ impl Logs {
 
     fn odometry(&mut self, s: &OdoSample) {
         if let Some(f) = &mut self.odometry {
-            let line = mrc_log_line(s.pose.x, s.pose.y, s.pose.heading_rad, s.velocity_mps, s.time_s);
+            let line = mrc_log_line(
+                s.pose.x,
+                s.pose.y,
+                s.pose.heading_rad,
+                s.velocity_mps,
+                s.time_s,
+            );
             if writeln!(f, "{line}").is_err() {
                 self.odometry = None;
             }
@@ -201,7 +240,10 @@ impl Logs {
     }
 
     fn flush(&mut self) {
-        for f in [&mut self.full, &mut self.control, &mut self.odometry].into_iter().flatten() {
+        for f in [&mut self.full, &mut self.control, &mut self.odometry]
+            .into_iter()
+            .flatten()
+        {
             let _ = f.flush();
         }
     }
@@ -222,7 +264,15 @@ struct Mrc {
 impl Mrc {
     async fn connect(addr: &str, verbose: bool) -> Result<Self, MrcError> {
         let (w, rx) = mrc::connect(addr).await?;
-        Ok(Self { addr: addr.into(), writer: Some(w), rx: Some(rx), next_try: Instant::now(), backoff: Duration::from_millis(50), reconnects: 0, verbose })
+        Ok(Self {
+            addr: addr.into(),
+            writer: Some(w),
+            rx: Some(rx),
+            next_try: Instant::now(),
+            backoff: Duration::from_millis(50),
+            reconnects: 0,
+            verbose,
+        })
     }
 
     async fn ensure(&mut self) -> bool {
@@ -287,16 +337,30 @@ impl Mrc {
     }
 }
 
-async fn run_follower(cfg: AgentConfig, shutdown: impl Future<Output = ()>) -> Result<AgentReport, AgentError> {
-    let source = cfg.lidar.clone().ok_or_else(|| AgentError::Config("a follower needs --lidar".into()))?;
+async fn run_follower(
+    cfg: AgentConfig,
+    shutdown: impl Future<Output = ()>,
+) -> Result<AgentReport, AgentError> {
+    let source = cfg
+        .lidar
+        .clone()
+        .ok_or_else(|| AgentError::Config("a follower needs --lidar".into()))?;
     let mut mrc = Mrc::connect(&cfg.mrc_addr, cfg.verbose).await?;
     let mut link = LidarLink::open(&source).await?;
     link.start_streaming().await?;
     let geometry = link.geometry();
     let mut logs = Logs::open(cfg.log_dir.as_ref(), true)?;
     if cfg.verbose {
-        let model = link.info.pp.iter().find(|(k, _)| k == "MODL").map_or("?", |(_, v)| v.as_str());
-        eprintln!("{}: LiDAR {source} ({model}, {} beams), mrc {}", cfg.robot, geometry.count, cfg.mrc_addr);
+        let model = link
+            .info
+            .pp
+            .iter()
+            .find(|(k, _)| k == "MODL")
+            .map_or("?", |(_, v)| v.as_str());
+        eprintln!(
+            "{}: LiDAR {source} ({model}, {} beams), mrc {}",
+            cfg.robot, geometry.count, cfg.mrc_addr
+        );
     }
     let (scan_tx, mut scans) = mpsc::channel(2);
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -305,7 +369,10 @@ async fn run_follower(cfg: AgentConfig, shutdown: impl Future<Output = ()>) -> R
     let mut follower = Follower::new();
     let mut odo = OdometryBuffer::default();
     let mut clock = ClockMap::default();
-    let mut report = AgentReport { robot: cfg.robot.clone(), ..AgentReport::default() };
+    let mut report = AgentReport {
+        robot: cfg.robot.clone(),
+        ..AgentReport::default()
+    };
     let mut latencies = Vec::new();
     let mut last_scan_mrc_s: Option<f64> = None;
     let mut last_scan_host = Instant::now();
@@ -387,9 +454,16 @@ async fn run_follower(cfg: AgentConfig, shutdown: impl Future<Output = ()>) -> R
     Ok(report)
 }
 
-async fn run_leader(cfg: AgentConfig, shutdown: impl Future<Output = ()>) -> Result<AgentReport, AgentError> {
-    let route = cfg.route.clone().ok_or_else(|| AgentError::Config("a leader needs --route".into()))?;
-    let program = convoy_proto::smrcl::parse_program(&route).map_err(|e| AgentError::Config(format!("route: {e}")))?;
+async fn run_leader(
+    cfg: AgentConfig,
+    shutdown: impl Future<Output = ()>,
+) -> Result<AgentReport, AgentError> {
+    let route = cfg
+        .route
+        .clone()
+        .ok_or_else(|| AgentError::Config("a leader needs --route".into()))?;
+    let program = convoy_proto::smrcl::parse_program(&route)
+        .map_err(|e| AgentError::Config(format!("route: {e}")))?;
     let lines: Vec<&str> = route
         .lines()
         .map(|l| l.split(['%', '#']).next().unwrap_or("").trim())
@@ -398,7 +472,10 @@ async fn run_leader(cfg: AgentConfig, shutdown: impl Future<Output = ()>) -> Res
     debug_assert_eq!(lines.len(), program.len());
     let mut mrc = Mrc::connect(&cfg.mrc_addr, cfg.verbose).await?;
     let mut logs = Logs::open(cfg.log_dir.as_ref(), false)?;
-    let mut report = AgentReport { robot: cfg.robot.clone(), ..AgentReport::default() };
+    let mut report = AgentReport {
+        robot: cfg.robot.clone(),
+        ..AgentReport::default()
+    };
     for l in &lines {
         if !mrc.send(l).await {
             return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());

@@ -163,6 +163,11 @@ impl Robot {
         self.command = (finite(left_mps), finite(right_mps));
     }
 
+    /// The wheel speeds commanded now (what mrc is driving the wheels towards).
+    pub fn command(&self) -> (f64, f64) {
+        self.command
+    }
+
     pub fn wheel_speeds_mps(&self) -> (f64, f64) {
         (self.left.speed(&self.plant), self.right.speed(&self.plant))
     }

@@ -32,9 +32,15 @@ pub struct DevicesOutput {
 }
 
 /// Runs `cfg` behind virtual devices at `time_scale`, with per-robot logs under `log_dir`.
-pub async fn run(cfg: &SimConfig, time_scale: f64, link_dir: PathBuf, log_dir: Option<PathBuf>) -> Result<DevicesOutput, DevicesError> {
+pub async fn run(
+    cfg: &SimConfig,
+    time_scale: f64,
+    link_dir: PathBuf,
+    log_dir: Option<PathBuf>,
+) -> Result<DevicesOutput, DevicesError> {
     let started = Instant::now();
-    convoy_proto::smrcl::parse_program(&cfg.route).map_err(|e| DevicesError::Route(e.to_string()))?;
+    convoy_proto::smrcl::parse_program(&cfg.route)
+        .map_err(|e| DevicesError::Route(e.to_string()))?;
     let ids = crate::scenario::robot_ids(cfg.followers);
     let world = VirtualWorld::start(DeviceConfig {
         engine: EngineConfig {
@@ -81,9 +87,11 @@ pub async fn run(cfg: &SimConfig, time_scale: f64, link_dir: PathBuf, log_dir: O
     let mut completed = false;
     loop {
         tokio::time::sleep(Duration::from_millis(20)).await;
-        let (t, leader_done, still) = world.with_engine(|e| (e.time_s(), e.mrc[0].is_done() && e.mrc[0].len() > 0, e.all_still()));
-        if handles.iter().any(|h| h.is_finished()) && route_done_s.is_none() && !leader_done {
-            break; // An agent failed early; its error is reported below.
+        let (t, still) = world.with_engine(|e| (e.time_s(), e.all_still()));
+        // The leader's agent returns once its route is done (or it failed).
+        let leader_done = handles.first().is_some_and(|h| h.is_finished());
+        if handles.iter().skip(1).any(|h| h.is_finished()) {
+            break; // A follower failed; its error is reported below.
         }
         if leader_done && route_done_s.is_none() {
             route_done_s = Some(t);
@@ -113,7 +121,12 @@ pub async fn run(cfg: &SimConfig, time_scale: f64, link_dir: PathBuf, log_dir: O
     }
     let epoch = world.epoch_s();
     let (mut runs, odometry, collisions, sim_seconds) = world.with_engine(|e| {
-        (std::mem::take(&mut e.runs), std::mem::take(&mut e.odometry), e.collisions, e.time_s())
+        (
+            std::mem::take(&mut e.runs),
+            std::mem::take(&mut e.odometry),
+            e.collisions,
+            e.time_s(),
+        )
     });
     for (run, agent) in runs.iter_mut().zip(agents.iter_mut()) {
         run.records = std::mem::take(&mut agent.records);
@@ -125,7 +138,10 @@ pub async fn run(cfg: &SimConfig, time_scale: f64, link_dir: PathBuf, log_dir: O
         robots: runs,
         summary: RunSummary {
             params: cfg.params.clone(),
-            body: BodyDims { footprint: convoy_proto::Footprint::SMR, lidar_x_m: cfg.lidar.mount_x_m },
+            body: BodyDims {
+                footprint: convoy_proto::Footprint::SMR,
+                lidar_x_m: cfg.lidar.mount_x_m,
+            },
             route_done_s,
             completed,
             collisions,
@@ -133,5 +149,8 @@ pub async fn run(cfg: &SimConfig, time_scale: f64, link_dir: PathBuf, log_dir: O
             wall_seconds: started.elapsed().as_secs_f64(),
         },
     };
-    Ok(DevicesOutput { sim: SimOutput { run, odometry }, agents })
+    Ok(DevicesOutput {
+        sim: SimOutput { run, odometry },
+        agents,
+    })
 }

@@ -1,0 +1,256 @@
+//! Agents on real PTYs and TCP sockets against the virtual devices: the whole convoy, and the
+//! faults an agent must survive (LiDAR unplugged, mrc socket dropped, SIGTERM).
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::{convoy_json, f};
+use convoy_agent::lidar::LidarSource;
+use convoy_agent::runtime::{self, AgentConfig, Role};
+use convoy_proto::Preset;
+use convoy_proto::smrcl::parse_statement;
+use convoy_sim::devices::{DeviceConfig, VirtualWorld};
+use convoy_sim::engine::EngineConfig;
+use convoy_sim::lidar::LidarSpec;
+use convoy_sim::scenario;
+use tokio::sync::watch;
+
+#[test]
+fn convoy_over_devices_matches_lockstep() {
+    let common_args = [
+        "--route",
+        "thesis",
+        "--followers",
+        "3",
+        "--preset",
+        "thesis",
+        "--seed",
+        "3",
+        "--json",
+    ];
+    let mut devices_args = vec!["sim", "--transport", "devices", "--time-scale", "4"];
+    devices_args.extend(common_args);
+    let devices = convoy_json(&devices_args);
+    let mut lockstep_args = vec!["sim"];
+    lockstep_args.extend(common_args);
+    let lockstep = convoy_json(&lockstep_args);
+    assert_eq!(devices["completed"], true, "{devices}");
+    assert_eq!(devices["collisions"], 0, "{devices}");
+    let (d, l) = (
+        devices["followers"].as_array().cloned().unwrap_or_default(),
+        lockstep["followers"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default(),
+    );
+    assert_eq!(d.len(), 3);
+    for (a, b) in d.iter().zip(&l) {
+        let (x, y) = (
+            f(a, &["cross_track_m", "mean"]),
+            f(b, &["cross_track_m", "mean"]),
+        );
+        assert!(
+            (x - y).abs() <= 0.3 * y,
+            "{}: devices {x} vs lockstep {y}",
+            a["robot"]
+        );
+        assert!(f(a, &["latency_ms", "p99"]) >= 0.0);
+        assert!(a["dropped_frames"].as_u64().is_some(), "{a}");
+    }
+}
+
+/// A world with a leader and one follower; the leader's mrc gets a slow straight drive.
+async fn two_robots(time_scale: f64, name: &str) -> VirtualWorld {
+    let world = VirtualWorld::start(DeviceConfig {
+        engine: EngineConfig {
+            ids: scenario::robot_ids(1),
+            starts: scenario::start_line(1),
+            world: scenario::straight_world(1),
+            lidar: LidarSpec::default(),
+            seed: 5,
+            wheel_slip: 0.0,
+            record: false,
+        },
+        time_scale,
+        link_dir: std::env::temp_dir().join(format!("convoy-test-{}-{name}", std::process::id())),
+    })
+    .await
+    .unwrap_or_else(|e| panic!("virtual devices: {e}"));
+    world.with_engine(|e| {
+        if let Ok(st) = parse_statement("drive @v0.15 :($drivendist > 8)") {
+            e.mrc[0].push(st);
+        }
+    });
+    world
+}
+
+fn follower_config(world: &VirtualWorld) -> AgentConfig {
+    let ep = &world.endpoints()[1];
+    AgentConfig {
+        robot: ep.robot.clone(),
+        role: Role::Follower,
+        lidar: Some(LidarSource::Serial(ep.lidar.clone())),
+        mrc_addr: ep.mrc.to_string(),
+        route: None,
+        params: Preset::Thesis.params(),
+        log_dir: None,
+        keep_records: false,
+        verbose: false,
+    }
+}
+
+fn follower_command(world: &VirtualWorld) -> (f64, f64) {
+    world.with_engine(|e| e.robots[1].command())
+}
+
+/// Waits (wall time) until `cond` holds, returning whether it did.
+async fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let until = Instant::now() + timeout;
+    while Instant::now() < until {
+        if cond() {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+    cond()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lidar_unplugged_stops_the_robot_and_the_agent_resumes() {
+    let world = two_robots(1.0, "unplug").await;
+    let (stop_tx, mut stop_rx) = watch::channel(false);
+    let agent = tokio::spawn(runtime::run(follower_config(&world), async move {
+        let _ = stop_rx.changed().await;
+    }));
+    assert!(
+        wait_for(Duration::from_secs(10), || follower_command(&world).0
+            > 0.05)
+        .await,
+        "the follower never drove"
+    );
+
+    let unplugged_at = world.time_s();
+    world.unplug_lidar(1);
+    assert!(
+        wait_for(Duration::from_secs(2), || follower_command(&world)
+            == (0.0, 0.0))
+        .await,
+        "not stopped"
+    );
+    let stopped_after = world.time_s() - unplugged_at;
+    eprintln!("stopped {stopped_after:.3} s of simulated time after the unplug");
+    assert!(
+        stopped_after <= 0.3,
+        "stopped {stopped_after:.3} s of simulated time after the unplug"
+    );
+    // Stays stopped while blind.
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert_eq!(follower_command(&world), (0.0, 0.0));
+
+    world
+        .plug_lidar(1)
+        .unwrap_or_else(|e| panic!("replug: {e}"));
+    assert!(
+        wait_for(Duration::from_secs(10), || follower_command(&world).0
+            > 0.05)
+        .await,
+        "did not resume"
+    );
+    let _ = stop_tx.send(true);
+    let report = agent
+        .await
+        .unwrap_or_else(|e| panic!("{e}"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        report.lidar_losses >= 1 && report.lidar_stops >= 1,
+        "{report:?}"
+    );
+    assert!(
+        wait_for(Duration::from_millis(500), || follower_command(&world)
+            == (0.0, 0.0))
+        .await,
+        "stopped again when the agent stopped"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn dropped_mrc_socket_reconnects_and_resumes() {
+    let world = two_robots(2.0, "mrc-drop").await;
+    let (stop_tx, mut stop_rx) = watch::channel(false);
+    let agent = tokio::spawn(runtime::run(follower_config(&world), async move {
+        let _ = stop_rx.changed().await;
+    }));
+    assert!(
+        wait_for(Duration::from_secs(10), || follower_command(&world).0
+            > 0.05)
+        .await,
+        "the follower never drove"
+    );
+    let queued_before = world.with_engine(|e| e.mrc[1].len());
+    world.drop_mrc_connections(1);
+    // New motorcmds arrive on a new connection.
+    assert!(
+        wait_for(Duration::from_secs(10), || world
+            .with_engine(|e| e.mrc[1].len())
+            > queued_before + 20)
+        .await,
+        "no commands after the drop"
+    );
+    assert!(follower_command(&world).0 > 0.0);
+    let _ = stop_tx.send(true);
+    let report = agent
+        .await
+        .unwrap_or_else(|e| panic!("{e}"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(report.mrc_reconnects >= 1, "{report:?}");
+}
+
+/// A child process that cannot outlive a failing test.
+struct KillOnDrop(std::process::Child);
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sigterm_leaves_the_robot_commanded_to_zero() {
+    let world = two_robots(2.0, "sigterm").await;
+    let ep = world.endpoints()[1].clone();
+    let mut child = KillOnDrop(
+        std::process::Command::new(env!("CARGO_BIN_EXE_convoy"))
+            .args(["agent", "--robot", "smr8", "--lidar"])
+            .arg(&ep.lidar)
+            .args(["--mrc", &ep.mrc.to_string()])
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .unwrap_or_else(|e| panic!("spawn agent: {e}")),
+    );
+    assert!(
+        wait_for(Duration::from_secs(20), || follower_command(&world).0
+            > 0.05)
+        .await,
+        "the follower never drove"
+    );
+    let status = std::process::Command::new("kill")
+        .args(["-TERM", &child.0.id().to_string()])
+        .status();
+    assert!(status.is_ok_and(|s| s.success()));
+    let mut exited = None;
+    let until = Instant::now() + Duration::from_secs(5);
+    while exited.is_none() && Instant::now() < until {
+        exited = child.0.try_wait().ok().flatten();
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    let exited = exited.unwrap_or_else(|| panic!("agent did not exit on SIGTERM"));
+    assert!(exited.success(), "{exited:?}");
+    assert!(
+        wait_for(Duration::from_millis(500), || follower_command(&world)
+            == (0.0, 0.0))
+        .await
+    );
+    assert!(world.with_engine(|e| e.mrc[1].is_done()), "queue flushed");
+}
