@@ -4,11 +4,14 @@ use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Subcommand;
+use convoy_agent::lidar::{LidarLink, LidarSource};
 use convoy_agent::scip::Decoder;
 use serde_json::json;
 
 #[derive(Debug, Subcommand)]
 pub(crate) enum ScipCmd {
+    /// Open a URG (serial device or tcp:HOST:PORT), switch it to SCIP 2.0, print VV/PP/II as JSON.
+    Probe { device: String },
     /// Decode a capture of what the sensor sent; a reply failing its checksum is reported and skipped.
     Decode {
         file: PathBuf,
@@ -17,8 +20,30 @@ pub(crate) enum ScipCmd {
     },
 }
 
+fn probe(device: &str) -> anyhow::Result<()> {
+    let rt = crate::runtime()?;
+    let info = rt.block_on(async {
+        let mut link = LidarLink::open(&LidarSource::parse(device)).await?;
+        link.stop().await;
+        Ok::<_, convoy_agent::lidar::LidarError>(link.info)
+    })?;
+    let obj = |kv: &[(String, String)]| {
+        kv.iter()
+            .map(|(k, v)| (k.clone(), json!(v)))
+            .collect::<serde_json::Map<String, serde_json::Value>>()
+    };
+    println!(
+        "{}",
+        json!({"vv": obj(&info.vv), "pp": obj(&info.pp), "ii": obj(&info.ii)})
+    );
+    Ok(())
+}
+
 pub(crate) fn run(cmd: &ScipCmd) -> anyhow::Result<()> {
-    let ScipCmd::Decode { file, json } = cmd;
+    let (file, json) = match cmd {
+        ScipCmd::Probe { device } => return probe(device),
+        ScipCmd::Decode { file, json } => (file, json),
+    };
     let bytes = std::fs::read(file).with_context(|| format!("reading {}", file.display()))?;
     let mut decoder = Decoder::new();
     decoder.push(&bytes);

@@ -254,3 +254,30 @@ async fn sigterm_leaves_the_robot_commanded_to_zero() {
     );
     assert!(world.with_engine(|e| e.mrc[1].is_done()), "queue flushed");
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn scip_probe_reads_the_sensor_description() {
+    let world = two_robots(1.0, "probe").await;
+    let lidar = world.endpoints()[1].lidar.clone();
+    let out = tokio::task::spawn_blocking(move || {
+        std::process::Command::new(env!("CARGO_BIN_EXE_convoy"))
+            .arg("scip")
+            .arg("probe")
+            .arg(&lidar)
+            .output()
+    })
+    .await
+    .unwrap_or_else(|e| panic!("{e}"))
+    .unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value =
+        serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(v["pp"]["AMIN"], "44");
+    assert_eq!(v["pp"]["AFRT"], "384");
+    assert_eq!(v["vv"]["FIRM"], "3.1.04(02/Aug./2007)");
+    assert!(v["ii"]["TIME"].as_str().is_some_and(|t| t.len() == 6));
+}
