@@ -220,6 +220,7 @@ impl Drop for KillOnDrop {
 async fn sigterm_leaves_the_robot_commanded_to_zero() {
     let world = two_robots(2.0, "sigterm").await;
     let ep = world.endpoints()[1].clone();
+    let log_dir = common::temp_dir("sigterm-logs");
     let mut child = KillOnDrop(
         std::process::Command::new(env!("CARGO_BIN_EXE_convoy"))
             .args(["agent", "--robot", "smr8", "--lidar"])
@@ -253,6 +254,64 @@ async fn sigterm_leaves_the_robot_commanded_to_zero() {
         .await
     );
     assert!(world.with_engine(|e| e.mrc[1].is_done()), "queue flushed");
+    let _ = std::fs::remove_dir_all(&log_dir);
+}
+
+/// Runs `convoy agent` with `args` and returns (success, stderr lines).
+fn agent_fails(args: &[&str]) -> (bool, Vec<String>) {
+    let out = common::convoy(&[&["agent", "--robot", "smr8"][..], args].concat());
+    let err = String::from_utf8_lossy(&out.stderr)
+        .lines()
+        .map(String::from)
+        .collect();
+    (out.status.success(), err)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn agent_start_errors_are_one_clear_line() {
+    let world = two_robots(1.0, "errors").await;
+    let ep = world.endpoints()[1].clone();
+    let lidar = ep.lidar.to_string_lossy().into_owned();
+    let mrc = ep.mrc.to_string();
+    let (lidar2, mrc2) = (lidar.clone(), mrc.clone());
+    let results = tokio::task::spawn_blocking(move || {
+        let wrong_path = agent_fails(&["--lidar", "/dev/does-not-exist", "--mrc", &mrc2]);
+        let refused = agent_fails(&["--lidar", &lidar2, "--mrc", "127.0.0.1:1"]);
+        (wrong_path, refused)
+    })
+    .await
+    .unwrap_or_else(|e| panic!("{e}"));
+    for ((ok, lines), needle) in [
+        (results.0, "no such device"),
+        (results.1, "connection refused"),
+    ] {
+        assert!(!ok);
+        assert_eq!(lines.len(), 1, "{lines:?}");
+        assert!(lines[0].contains(needle), "{lines:?}");
+    }
+
+    // Busy: another process holds the port.
+    let mut holder = KillOnDrop(
+        std::process::Command::new(env!("CARGO_BIN_EXE_convoy"))
+            .args(["agent", "--robot", "smr8", "--lidar", &lidar, "--mrc", &mrc])
+            .stderr(std::process::Stdio::null())
+            .spawn()
+            .unwrap_or_else(|e| panic!("{e}")),
+    );
+    assert!(
+        wait_for(Duration::from_secs(20), || follower_command(&world).0
+            > 0.05)
+        .await,
+        "first agent never drove"
+    );
+    let busy =
+        tokio::task::spawn_blocking(move || agent_fails(&["--lidar", &lidar, "--mrc", &mrc]))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+    assert!(!busy.0);
+    assert_eq!(busy.1.len(), 1, "{:?}", busy.1);
+    assert!(busy.1[0].contains("busy"), "{:?}", busy.1);
+    let _ = holder.0.kill();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -280,4 +339,38 @@ async fn scip_probe_reads_the_sensor_description() {
     assert_eq!(v["pp"]["AFRT"], "384");
     assert_eq!(v["vv"]["FIRM"], "3.1.04(02/Aug./2007)");
     assert!(v["ii"]["TIME"].as_str().is_some_and(|t| t.len() == 6));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn mrc_link_evals_streams_and_queues() {
+    let world = two_robots(1.0, "mrc-link").await;
+    let addr = world.endpoints()[1].mrc.to_string();
+    let (mut w, mut rx) = convoy_agent::mrc::connect(&addr)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut odometry = 0;
+    let v = w
+        .eval(&mut rx, &["$odox", "$odoy", "$time"], |l| {
+            if matches!(l, convoy_agent::mrc::MrcLine::Odometry(_)) {
+                odometry += 1;
+            }
+        })
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(v.len(), 3);
+    assert!(
+        (v[2] - world.epoch_s() - world.time_s()).abs() < 0.5,
+        "{v:?}"
+    );
+    w.send("fwd 0.1").await.unwrap_or_else(|e| panic!("{e}"));
+    let mut queued = false;
+    let until = Instant::now() + Duration::from_secs(2);
+    while !(queued && odometry > 0) && Instant::now() < until {
+        if let Ok(Some(l)) = tokio::time::timeout(Duration::from_millis(200), rx.recv()).await {
+            queued |= matches!(l, convoy_agent::mrc::MrcLine::Queued(_));
+            odometry += usize::from(matches!(l, convoy_agent::mrc::MrcLine::Odometry(_)));
+        }
+    }
+    assert!(queued, "no IDnn queued");
+    assert!(odometry > 0, "the odometry stream is subscribed on connect");
 }

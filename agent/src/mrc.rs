@@ -232,6 +232,30 @@ impl MrcWriter {
             .map_err(|_| MrcError::Lost(self.addr.clone()))
     }
 
+    /// `eval e1;e2;...`: mrc answers at once, untagged; lines that are not the answer (odometry,
+    /// queued replies) are handed to `other` meanwhile.
+    pub async fn eval(
+        &mut self,
+        rx: &mut mpsc::UnboundedReceiver<MrcLine>,
+        expressions: &[&str],
+        mut other: impl FnMut(MrcLine),
+    ) -> Result<Vec<f64>, MrcError> {
+        self.send(&format!("eval {}", expressions.join(";")))
+            .await?;
+        let wait = async {
+            while let Some(line) = rx.recv().await {
+                match line {
+                    MrcLine::Eval(v) => return Ok(v),
+                    l => other(l),
+                }
+            }
+            Err(MrcError::Lost(self.addr.clone()))
+        };
+        tokio::time::timeout(Duration::from_secs(2), wait)
+            .await
+            .map_err(|_| MrcError::Connect(self.addr.clone(), "no answer to eval".into()))?
+    }
+
     /// Stops the robot: `motorcmds 0 0`, then `flushcmds`.
     pub async fn stop_robot(&mut self) -> Result<(), MrcError> {
         self.send("motorcmds 0 0").await?;

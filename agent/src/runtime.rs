@@ -233,7 +233,7 @@ impl Logs {
                 s.velocity_mps,
                 s.time_s,
             );
-            if writeln!(f, "{line}").is_err() {
+            if writeln!(f, "{line}").and_then(|()| f.flush()).is_err() {
                 self.odometry = None;
             }
         }
@@ -246,6 +246,49 @@ impl Logs {
         {
             let _ = f.flush();
         }
+    }
+
+    /// Moves the files to a writer thread, so disk I/O never sits on the control loop.
+    fn spawn(mut self) -> LogSink {
+        let (tx, rx) = std::sync::mpsc::channel::<LogItem>();
+        let thread = std::thread::spawn(move || {
+            for item in rx {
+                match item {
+                    LogItem::Record(r) => self.record(&r),
+                    LogItem::Odometry(s) => self.odometry(&s),
+                }
+            }
+            self.flush();
+        });
+        LogSink { tx, thread }
+    }
+}
+
+enum LogItem {
+    Record(FollowerRecord),
+    Odometry(OdoSample),
+}
+
+/// The control loop's end of the log writer thread.
+struct LogSink {
+    tx: std::sync::mpsc::Sender<LogItem>,
+    thread: std::thread::JoinHandle<()>,
+}
+
+impl LogSink {
+    fn record(&self, r: &FollowerRecord) {
+        let _ = self.tx.send(LogItem::Record(*r));
+    }
+
+    fn odometry(&self, s: &OdoSample) {
+        let _ = self.tx.send(LogItem::Odometry(*s));
+    }
+
+    /// Writes out what is queued and closes the files.
+    async fn finish(self) {
+        drop(self.tx);
+        let thread = self.thread;
+        let _ = tokio::task::spawn_blocking(move || thread.join()).await;
     }
 }
 
@@ -349,7 +392,7 @@ async fn run_follower(
     let mut link = LidarLink::open(&source).await?;
     link.start_streaming().await?;
     let geometry = link.geometry();
-    let mut logs = Logs::open(cfg.log_dir.as_ref(), true)?;
+    let logs = Logs::open(cfg.log_dir.as_ref(), true)?.spawn();
     if cfg.verbose {
         let model = link
             .info
@@ -448,7 +491,7 @@ async fn run_follower(
     mrc.stop_robot().await;
     let _ = stop_tx.send(true);
     let _ = lidar.await;
-    logs.flush();
+    logs.finish().await;
     report.latency_ms = percentiles(latencies);
     report.mrc_reconnects = mrc.reconnects;
     Ok(report)
@@ -471,7 +514,7 @@ async fn run_leader(
         .collect();
     debug_assert_eq!(lines.len(), program.len());
     let mut mrc = Mrc::connect(&cfg.mrc_addr, cfg.verbose).await?;
-    let mut logs = Logs::open(cfg.log_dir.as_ref(), false)?;
+    let logs = Logs::open(cfg.log_dir.as_ref(), false)?.spawn();
     let mut report = AgentReport {
         robot: cfg.robot.clone(),
         ..AgentReport::default()
@@ -529,7 +572,7 @@ async fn run_leader(
             }
         }
     }
-    logs.flush();
+    logs.finish().await;
     report.mrc_reconnects = mrc.reconnects;
     Ok(report)
 }
