@@ -2,6 +2,7 @@
 //!
 //! # Layout
 //! - [`params`]: `FollowerParams`, the presets and their validation.
+//! - [`plant`]: the SMR wheel plant G(s), discretised, and the distance-loop stability check.
 //! - [`poly`]: polynomial roots, used to check controller poles.
 //! - [`scan`]: scan geometry (from the sensor's PP values) and one scan's ranges.
 //! - [`log`]: the follower's per-step record and the thesis CSV columns.
@@ -11,6 +12,7 @@
 pub mod geom;
 pub mod log;
 pub mod params;
+pub mod plant;
 pub mod poly;
 pub mod scan;
 pub mod smrcl;

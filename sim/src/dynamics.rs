@@ -1,75 +1,14 @@
 //! SMR dynamics: each wheel follows its command through G(s) (thesis.md section 2), discretised
-//! exactly (zero-order hold); ground-truth pose; 2000-tick encoders and odometry with slip.
+//! exactly (zero-order hold, in `convoy_proto::plant`); ground-truth pose; 2000-tick encoders
+//! and odometry with slip.
 
 use convoy_proto::Pose2;
 use convoy_proto::geom::wrap_angle;
 
-/// G(s) = 21.1 / (s^2 + 5.705 s + 20.58): commanded to measured wheel speed.
-pub const PLANT_NUM: f64 = 21.1;
-pub const PLANT_DEN: [f64; 2] = [5.705, 20.58];
 /// 0.065 m wheels, 2000 ticks per revolution.
 pub const METRES_PER_TICK: f64 = std::f64::consts::PI * 0.065 / 2000.0;
 
-/// The plant discretised by zero-order hold at a fixed step: x[k+1] = Ad x[k] + Bd u[k].
-#[derive(Debug, Clone, Copy)]
-pub struct WheelPlant {
-    ad: [[f64; 2]; 2],
-    bd: [f64; 2],
-    c: f64,
-}
-
-impl WheelPlant {
-    /// Controllable canonical form of G(s), discretised with exp([[A, B], [0, 0]] dt).
-    pub fn new(dt_s: f64) -> Self {
-        let a = [
-            [0.0, 1.0, 0.0],
-            [-PLANT_DEN[1], -PLANT_DEN[0], 1.0],
-            [0.0, 0.0, 0.0],
-        ];
-        let m = expm3(a, dt_s);
-        Self {
-            ad: [[m[0][0], m[0][1]], [m[1][0], m[1][1]]],
-            bd: [m[0][2], m[1][2]],
-            c: PLANT_NUM,
-        }
-    }
-}
-
-/// exp(A t) of a 3x3 matrix by Taylor series with scaling and squaring.
-fn expm3(a: [[f64; 3]; 3], t: f64) -> [[f64; 3]; 3] {
-    let norm = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs())) * t * 3.0;
-    let squarings = if norm > 0.5 {
-        (norm / 0.5).log2().ceil() as u32
-    } else {
-        0
-    };
-    let scale = t / f64::from(1u32 << squarings);
-    let at = a.map(|row| row.map(|v| v * scale));
-    let mut result = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
-    let mut term = result;
-    for k in 1..20 {
-        term = mul3(term, at).map(|row| row.map(|v| v / f64::from(k)));
-        for i in 0..3 {
-            for j in 0..3 {
-                result[i][j] += term[i][j];
-            }
-        }
-    }
-    for _ in 0..squarings {
-        result = mul3(result, result);
-    }
-    result
-}
-
-fn mul3(a: [[f64; 3]; 3], b: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
-    let mut out = [[0.0; 3]; 3];
-    for i in 0..3 {
-        for j in 0..3 {
-            out[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
-        }
-    }
-    out
-}
+pub use convoy_proto::plant::{PLANT_DEN, PLANT_NUM, WheelPlant};
 
 /// One wheel's speed loop state.
 #[derive(Debug, Clone, Copy, Default)]

@@ -1,0 +1,174 @@
+//! The SMR wheel plant G(s) of thesis.md section 2, discretised exactly (zero-order hold), and
+//! the closed distance loop it forms with a speed controller, for stability checks.
+
+use crate::params::{FollowerParams, ParamError};
+use crate::poly::{Complex, roots};
+
+/// G(s) = 21.1 / (s^2 + 5.705 s + 20.58): commanded to measured wheel speed.
+pub const PLANT_NUM: f64 = 21.1;
+pub const PLANT_DEN: [f64; 2] = [5.705, 20.58];
+
+/// The plant discretised by zero-order hold at a fixed step: x[k+1] = Ad x[k] + Bd u[k].
+#[derive(Debug, Clone, Copy)]
+pub struct WheelPlant {
+    pub ad: [[f64; 2]; 2],
+    pub bd: [f64; 2],
+    pub c: f64,
+}
+
+impl WheelPlant {
+    /// Controllable canonical form of G(s), discretised with exp([[A, B], [0, 0]] dt).
+    pub fn new(dt_s: f64) -> Self {
+        let a = [
+            [0.0, 1.0, 0.0],
+            [-PLANT_DEN[1], -PLANT_DEN[0], 1.0],
+            [0.0, 0.0, 0.0],
+        ];
+        let m = expm3(a, dt_s);
+        Self {
+            ad: [[m[0][0], m[0][1]], [m[1][0], m[1][1]]],
+            bd: [m[0][2], m[1][2]],
+            c: PLANT_NUM,
+        }
+    }
+}
+
+/// exp(A t) of a 3x3 matrix by Taylor series with scaling and squaring.
+fn expm3(a: [[f64; 3]; 3], t: f64) -> [[f64; 3]; 3] {
+    let norm = a.iter().flatten().fold(0.0f64, |m, v| m.max(v.abs())) * t * 3.0;
+    let squarings = if norm > 0.5 {
+        (norm / 0.5).log2().ceil() as u32
+    } else {
+        0
+    };
+    let scale = t / f64::from(1u32 << squarings);
+    let at = a.map(|row| row.map(|v| v * scale));
+    let mut result = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
+    let mut term = result;
+    for k in 1..20 {
+        term = mul3(term, at).map(|row| row.map(|v| v / f64::from(k)));
+        for i in 0..3 {
+            for j in 0..3 {
+                result[i][j] += term[i][j];
+            }
+        }
+    }
+    for _ in 0..squarings {
+        result = mul3(result, result);
+    }
+    result
+}
+
+fn mul3(a: [[f64; 3]; 3], b: [[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    let mut out = [[0.0; 3]; 3];
+    for i in 0..3 {
+        for j in 0..3 {
+            out[i][j] = (0..3).map(|k| a[i][k] * b[k][j]).sum();
+        }
+    }
+    out
+}
+
+impl WheelPlant {
+    /// G(z) = (n0 z + n1) / (z^2 + d1 z + d2) of the discretised plant.
+    pub fn transfer_function(&self) -> ([f64; 2], [f64; 3]) {
+        let [[a11, a12], [a21, a22]] = self.ad;
+        let [b1, b2] = self.bd;
+        let _ = a21;
+        let num = [self.c * b1, self.c * (a12 * b2 - a22 * b1)];
+        let den = [1.0, -(a11 + a22), a11 * a22 - a12 * a21];
+        (num, den)
+    }
+}
+
+/// Closed-loop poles of the distance loop at `ts_s`: the controller (as implemented, with its
+/// scale), the plant G(z), the LiDAR range delayed `delay_frames` steps, and the distance
+/// integrating the speed (Ts / (z - 1)), without the output clamp.
+pub fn distance_loop_poles(p: &FollowerParams, ts_s: f64) -> Vec<Complex> {
+    let c = &p.controller;
+    let a0 = c.a.first().copied().unwrap_or(1.0);
+    let num_c: Vec<f64> = c.b.iter().map(|b| c.scale * b / a0).collect();
+    let den_c: Vec<f64> = c.effective_denominator().iter().map(|a| a / a0).collect();
+    // Align both controller polynomials to the same degree (powers of z^-1).
+    let n = num_c.len().max(den_c.len());
+    let pad = |v: &[f64]| -> Vec<f64> {
+        let mut out = v.to_vec();
+        out.resize(n, 0.0);
+        out
+    };
+    let (num_c, den_c) = (pad(&num_c), pad(&den_c));
+    let (num_g, den_g) = WheelPlant::new(ts_s).transfer_function();
+    // Characteristic polynomial: den_C den_G (z - 1) z^d + Ts num_C num_G (z^-1 plant delay form).
+    let mut lhs = poly_mul(&poly_mul(&den_c, &den_g), &[1.0, -1.0]);
+    lhs.extend(std::iter::repeat_n(0.0, p.delay_frames as usize));
+    let mut rhs: Vec<f64> = poly_mul(&num_c, &[0.0, num_g[0], num_g[1]])
+        .iter()
+        .map(|v| ts_s * v)
+        .collect();
+    // Both sides as polynomials in z of the same degree, highest power first.
+    let deg = lhs.len().max(rhs.len());
+    let mut l = vec![0.0; deg - lhs.len()];
+    l.extend(lhs);
+    let mut r = vec![0.0; deg - rhs.len()];
+    r.append(&mut rhs);
+    let charpoly: Vec<f64> = l.iter().zip(&r).map(|(a, b)| a + b).collect();
+    roots(&charpoly)
+}
+
+/// Refuses a parameter set whose distance loop is unstable with the SMR plant at 10 Hz.
+pub fn check_distance_loop(p: &FollowerParams) -> Result<(), ParamError> {
+    let worst = distance_loop_poles(p, 0.1)
+        .iter()
+        .map(|z| z.abs())
+        .fold(0.0, f64::max);
+    if worst >= 1.0 {
+        return Err(ParamError {
+            field: "controller".into(),
+            message: format!(
+                "the distance loop with the SMR plant G(s) at Ts = 0.1 s is unstable: a closed-loop pole has magnitude {worst:.3} (must be below 1)"
+            ),
+        });
+    }
+    Ok(())
+}
+
+fn poly_mul(p: &[f64], q: &[f64]) -> Vec<f64> {
+    let mut out = vec![0.0; p.len() + q.len() - 1];
+    for (i, a) in p.iter().enumerate() {
+        for (j, b) in q.iter().enumerate() {
+            out[i + j] += a * b;
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::params::Preset;
+
+    #[test]
+    fn discrete_plant_keeps_the_dc_gain() {
+        let (n, d) = WheelPlant::new(0.1).transfer_function();
+        let dc = (n[0] + n[1]) / (d[0] + d[1] + d[2]);
+        assert!((dc - 21.1 / 20.58).abs() < 1e-9, "{dc}");
+    }
+
+    #[test]
+    fn thesis_loop_is_stable_and_unscaled_is_not() {
+        let poles = |p: Preset| {
+            distance_loop_poles(&p.params(), 0.1)
+                .iter()
+                .map(|z| z.abs())
+                .fold(0.0, f64::max)
+        };
+        let (scaled, unscaled) = (poles(Preset::Thesis), poles(Preset::ThesisUnscaled));
+        assert!(scaled < 1.0, "thesis: {scaled}");
+        assert!(unscaled > 1.0, "thesis-unscaled: {unscaled}");
+        assert!(check_distance_loop(&Preset::Thesis.params()).is_ok());
+        assert_eq!(
+            check_distance_loop(&Preset::ThesisUnscaled.params()).map_err(|e| e.field),
+            Err("controller".into())
+        );
+    }
+}
