@@ -3,6 +3,7 @@
 mod agent_cmd;
 mod analyze_cmd;
 mod scip_cmd;
+mod server_cmd;
 mod sim_cmd;
 
 use std::process::ExitCode;
@@ -27,6 +28,8 @@ enum Command {
     /// Metrics and thesis tables from logs or an overhead-video CSV.
     #[command(subcommand)]
     Analyze(analyze_cmd::AnalyzeCmd),
+    /// The coordinator: runs, live parameters, run logs, tokens.
+    Server(server_cmd::ServerArgs),
     /// Run one robot: its LiDAR and mrc links and the follower loop (or the leader's route).
     Agent(agent_cmd::AgentArgs),
     /// Talk SCIP 2.0 (Hokuyo URG): decode captures.
@@ -68,6 +71,7 @@ fn main() -> ExitCode {
         Command::Analyze(cmd) => analyze_cmd::run(&cmd),
         Command::Scip(cmd) => scip_cmd::run(&cmd),
         Command::Agent(args) => agent_cmd::run(&args),
+        Command::Server(args) => server_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -7,6 +7,7 @@
 //! - [`scan`]: scan geometry (from the sensor's PP values) and one scan's ranges.
 //! - [`log`]: the follower's per-step record and the thesis CSV columns.
 //! - [`smrcl`]: SMR-CL statements, the parser, and the thesis route.
+//! - [`wire`]: the agent uplink messages.
 //! - [`geom`]: 2-D poses and the small amount of geometry every crate shares.
 
 pub mod geom;
@@ -16,6 +17,7 @@ pub mod plant;
 pub mod poly;
 pub mod scan;
 pub mod smrcl;
+pub mod wire;
 
 pub use geom::{Footprint, Pose2, Vec2};
 pub use log::{FollowerRecord, FollowerState};

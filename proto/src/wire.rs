@@ -1,0 +1,134 @@
+//! The agent uplink protocol (WebSocket, JSON text frames), shared by agent and server.
+
+use serde::{Deserialize, Serialize};
+
+use crate::{FollowerParams, FollowerRecord, Pose2};
+
+/// The two lossless record streams of a robot in a run, each with its own gap-free `seq`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum StreamKind {
+    /// One follower control step (full_log + control_log).
+    Step,
+    /// One odometry sample (mrc log).
+    Odometry,
+}
+
+impl StreamKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            StreamKind::Step => "step",
+            StreamKind::Odometry => "odometry",
+        }
+    }
+}
+
+/// One odometry sample on the robot's (mrc) clock.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct OdometryRecord {
+    pub time_s: f64,
+    pub pose: Pose2,
+    pub velocity_mps: f64,
+}
+
+/// A record with its sequence number and the parameter version it was computed with.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct SeqRecord {
+    pub seq: u64,
+    pub param_version: u32,
+    #[serde(flatten)]
+    pub body: RecordBody,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(untagged)]
+pub enum RecordBody {
+    Step { step: FollowerRecord },
+    Odometry { odometry: OdometryRecord },
+}
+
+/// Latest state of a robot, sent at scan rate (lossy: the newest wins).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Telemetry {
+    /// The agent's clock (Unix seconds).
+    pub time_s: f64,
+    pub pose: Pose2,
+    pub speed_mps: f64,
+    /// Range to the robot ahead as the follower measured it (None for the leader or when lost).
+    pub distance_m: Option<f64>,
+    pub cluster_size: i32,
+    pub state: crate::FollowerState,
+    pub param_version: u32,
+}
+
+/// Agent to server.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum AgentMsg {
+    Hello {
+        robot: String,
+        role: String,
+        version: String,
+        lidar: serde_json::Value,
+    },
+    Telemetry {
+        telemetry: Telemetry,
+    },
+    Records {
+        run: String,
+        stream: StreamKind,
+        records: Vec<SeqRecord>,
+    },
+    ParamsAck {
+        run: String,
+        version: u32,
+    },
+    Pong {
+        id: u64,
+        agent_time_s: f64,
+    },
+    RouteDone {
+        run: String,
+    },
+    Stopped {
+        run: String,
+    },
+    Event {
+        run: Option<String>,
+        kind: String,
+        detail: String,
+    },
+}
+
+/// Server to agent.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum ServerMsg {
+    /// Everything up to and including `upto` is stored.
+    Ack {
+        run: String,
+        stream: StreamKind,
+        upto: u64,
+    },
+    Ping {
+        id: u64,
+        server_time_s: f64,
+    },
+    /// Reset odometry and start: followers follow, the leader drives `route`.
+    StartRun {
+        run: String,
+        role: String,
+        route: Option<String>,
+        params: FollowerParams,
+        version: u32,
+    },
+    Params {
+        run: String,
+        version: u32,
+        params: FollowerParams,
+    },
+    StopRun {
+        run: String,
+    },
+    EStop,
+}

@@ -1,0 +1,346 @@
+//! Downloads: per robot `full_log.csv` and `control_log.csv` (thesis columns, then `seq` and
+//! `param_version`), the mrc-format `odometry.log`, `events.jsonl`, `logs.zip` with `run.json`,
+//! and the analysis report computed from the stored records.
+
+use std::io::Write;
+
+use axum::extract::{Path, State};
+use axum::http::header;
+use axum::response::{IntoResponse, Response};
+use convoy_analysis::{BodyDims, PoseSample, RobotRun, RunData, RunSummary, report};
+use convoy_proto::log::{CONTROL_LOG_HEADER, FULL_LOG_HEADER, mrc_log_line};
+use convoy_proto::wire::{RecordBody, SeqRecord, StreamKind};
+use convoy_proto::{FollowerParams, Pose2, Vec2};
+use serde_json::{Value, json};
+
+use crate::error::ApiError;
+use crate::store::RunRow;
+use crate::{Shared, api};
+
+fn run_of(s: &Shared, id: &str) -> Result<RunRow, ApiError> {
+    s.store
+        .run(id)?
+        .ok_or_else(|| ApiError::NotFound(format!("no run {id}")))
+}
+
+fn step_rows(records: &[SeqRecord], control: bool) -> String {
+    let header = if control {
+        CONTROL_LOG_HEADER
+    } else {
+        FULL_LOG_HEADER
+    };
+    let mut out = format!("{header},seq,param_version\n");
+    for r in records {
+        if let RecordBody::Step { step } = &r.body {
+            let row = if control {
+                step.control_log_row()
+            } else {
+                step.full_log_row()
+            };
+            out.push_str(&format!("{row},{},{}\n", r.seq, r.param_version));
+        }
+    }
+    out
+}
+
+fn odometry_log(records: &[SeqRecord]) -> String {
+    let mut out = String::new();
+    for r in records {
+        if let RecordBody::Odometry { odometry: o } = &r.body {
+            out.push_str(&mrc_log_line(
+                o.pose.x,
+                o.pose.y,
+                o.pose.heading_rad,
+                o.velocity_mps,
+                o.time_s,
+            ));
+            out.push('\n');
+        }
+    }
+    out
+}
+
+/// The text of one robot file of a run.
+pub fn robot_file_text(s: &Shared, run: &str, robot: &str, file: &str) -> Result<String, ApiError> {
+    match file {
+        "full_log.csv" => Ok(step_rows(
+            &s.store.records(run, robot, StreamKind::Step)?,
+            false,
+        )),
+        "control_log.csv" => Ok(step_rows(
+            &s.store.records(run, robot, StreamKind::Step)?,
+            true,
+        )),
+        "odometry.log" => Ok(odometry_log(&s.store.records(
+            run,
+            robot,
+            StreamKind::Odometry,
+        )?)),
+        other => Err(ApiError::NotFound(format!(
+            "no file {other}; there are full_log.csv, control_log.csv, odometry.log"
+        ))),
+    }
+}
+
+fn attachment(name: &str, mime: &'static str, body: Vec<u8>) -> Response {
+    (
+        [
+            (header::CONTENT_TYPE, mime.to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{name}\""),
+            ),
+        ],
+        body,
+    )
+        .into_response()
+}
+
+pub async fn robot_file(
+    State(s): State<Shared>,
+    Path((id, robot, file)): Path<(String, String, String)>,
+) -> Result<Response, ApiError> {
+    let run = run_of(&s, &id)?;
+    if !run.order.contains(&robot) {
+        return Err(ApiError::NotFound(format!(
+            "robot {robot} is not in run {id}"
+        )));
+    }
+    let text = robot_file_text(&s, &id, &robot, &file)?;
+    let mime = if file.ends_with(".csv") {
+        "text/csv"
+    } else {
+        "text/plain"
+    };
+    Ok(attachment(&file, mime, text.into_bytes()))
+}
+
+fn events_text(s: &Shared, id: &str) -> Result<String, ApiError> {
+    Ok(s.store
+        .events(id)?
+        .into_iter()
+        .map(|e| serde_json::to_string(&e).unwrap_or_default() + "\n")
+        .collect())
+}
+
+pub async fn events_jsonl(
+    State(s): State<Shared>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    run_of(&s, &id)?;
+    Ok(attachment(
+        "events.jsonl",
+        "application/x-ndjson",
+        events_text(&s, &id)?.into_bytes(),
+    ))
+}
+
+/// `run.json`: order, route, parameter history, clock offsets.
+pub fn run_json(s: &Shared, run: &RunRow) -> Result<Value, ApiError> {
+    let offsets: serde_json::Map<String, Value> = s
+        .store
+        .robots()?
+        .into_iter()
+        .filter(|(id, _, _)| run.order.contains(id))
+        .map(|(id, _, o)| (id, json!(o)))
+        .collect();
+    Ok(json!({
+        "id": run.id, "state": run.state, "order": run.order, "route": api::route_text(&run.route),
+        "preset": run.preset, "created_at": run.created_at, "started_at": run.started_at, "finished_at": run.finished_at,
+        "params_history": s.store.params_history(&run.id)?, "clock_offsets_s": offsets,
+    }))
+}
+
+pub async fn logs_zip(
+    State(s): State<Shared>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let run = run_of(&s, &id)?;
+    let mut buf = std::io::Cursor::new(Vec::new());
+    {
+        let mut zip = zip::ZipWriter::new(&mut buf);
+        let opts = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Deflated);
+        let mut add = |name: String, text: String| -> Result<(), ApiError> {
+            zip.start_file(name, opts)
+                .map_err(|e| ApiError::Internal(e.to_string()))?;
+            zip.write_all(text.as_bytes())
+                .map_err(|e| ApiError::Internal(e.to_string()))
+        };
+        add(
+            "run.json".into(),
+            serde_json::to_string_pretty(&run_json(&s, &run)?).unwrap_or_default(),
+        )?;
+        add("events.jsonl".into(), events_text(&s, &id)?)?;
+        for robot in &run.order {
+            for file in ["full_log.csv", "control_log.csv", "odometry.log"] {
+                add(
+                    format!("{robot}/{file}"),
+                    robot_file_text(&s, &id, robot, file)?,
+                )?;
+            }
+        }
+        zip.finish()
+            .map_err(|e| ApiError::Internal(e.to_string()))?;
+    }
+    Ok(attachment(
+        &format!("{id}-logs.zip"),
+        "application/zip",
+        buf.into_inner(),
+    ))
+}
+
+/// The run report from stored odometry and steps. Without ground truth, each robot's odometry
+/// is placed on the start line: the leader at the origin, each follower where its first LiDAR
+/// fix of the robot ahead puts it. Times are moved onto the server's clock by the offsets.
+pub fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError> {
+    let (_, params): (u32, FollowerParams) = api::current_params(s, &run.id, None)?;
+    let body = BodyDims::default();
+    let offsets: std::collections::HashMap<String, f64> = s
+        .store
+        .robots()?
+        .into_iter()
+        .filter_map(|(id, _, o)| Some((id, o?)))
+        .collect();
+    let mut robots = Vec::new();
+    let mut start = Pose2::default();
+    for (i, id) in run.order.iter().enumerate() {
+        let steps = s.store.records(&run.id, id, StreamKind::Step)?;
+        let records: Vec<_> = steps
+            .iter()
+            .filter_map(|r| match &r.body {
+                RecordBody::Step { step } => Some(*step),
+                _ => None,
+            })
+            .collect();
+        if i > 0 {
+            // Predecessor rear edge seen at (centroid x, y) from our LiDAR.
+            if let Some(first) = records.iter().find(|r| r.cluster_size > 0) {
+                let back = body.lidar_x_m + first.centroid_x_m + body.footprint.rear_m;
+                start = Pose2::new(
+                    start.x - back,
+                    start.y - first.centroid_y_m,
+                    start.heading_rad,
+                );
+            }
+        }
+        let offset = offsets.get(id).copied().unwrap_or(0.0);
+        let ground_truth: Vec<PoseSample> = s
+            .store
+            .records(&run.id, id, StreamKind::Odometry)?
+            .iter()
+            .filter_map(|r| match &r.body {
+                RecordBody::Odometry { odometry: o } => {
+                    let p = start.transform(Vec2::new(o.pose.x, o.pose.y));
+                    Some(PoseSample {
+                        t_s: o.time_s - offset,
+                        pose: Pose2::new(p.x, p.y, o.pose.heading_rad + start.heading_rad),
+                    })
+                }
+                _ => None,
+            })
+            .collect();
+        let records = records
+            .into_iter()
+            .map(|mut r| {
+                r.time_s -= offset;
+                r
+            })
+            .collect();
+        robots.push(RobotRun {
+            id: id.clone(),
+            ground_truth,
+            records,
+        });
+    }
+    let t0 = robots
+        .iter()
+        .filter_map(|r| r.ground_truth.first().map(|g| g.t_s))
+        .fold(f64::INFINITY, f64::min);
+    let t0 = if t0.is_finite() { t0 } else { 0.0 };
+    for r in &mut robots {
+        r.ground_truth.iter_mut().for_each(|g| g.t_s -= t0);
+        r.records.iter_mut().for_each(|x| x.time_s -= t0);
+    }
+    let end = robots
+        .iter()
+        .filter_map(|r| r.ground_truth.last().map(|g| g.t_s))
+        .fold(0.0, f64::max);
+    Ok(RunData {
+        robots,
+        summary: RunSummary {
+            params,
+            body,
+            route_done_s: None,
+            completed: run.state == "finished",
+            collisions: 0,
+            sim_seconds: end,
+            wall_seconds: run
+                .finished_at
+                .zip(run.started_at)
+                .map_or(0.0, |(f, st)| f - st),
+        },
+    })
+}
+
+pub async fn analysis(
+    State(s): State<Shared>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let run = run_of(&s, &id)?;
+    let data = analysis_data(&s, &run)?;
+    Ok(axum::Json(
+        json!({"source": "odometry aligned at the start line", "report": report::compute(&data)}),
+    )
+    .into_response())
+}
+
+/// The REST API as OpenAPI 3.
+pub fn openapi_document() -> Value {
+    let err = json!({"description": "error", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}});
+    let ok = |d: &str| json!({"description": d});
+    let run_id =
+        json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}}]);
+    json!({
+        "openapi": "3.0.3",
+        "info": {"title": "convoy coordinator", "version": env!("CARGO_PKG_VERSION")},
+        "components": {
+            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
+            "schemas": {
+                "Error": {"type": "object", "properties": {"error": {"type": "string"}, "field": {"type": "string"}}, "required": ["error"]},
+                "CreateRun": {"type": "object", "required": ["order"], "properties": {
+                    "order": {"type": "array", "items": {"type": "string"}, "minItems": 1},
+                    "route": {"type": "string", "description": "`thesis` or SMR-CL text"},
+                    "preset": {"type": "string", "enum": ["thesis", "thesis-text", "thesis-unscaled"]},
+                    "params": {"type": "object", "description": "partial FollowerParams over the preset"}}},
+            }
+        },
+        "security": [{"bearer": []}],
+        "paths": {
+            "/api/health": {"get": {"security": [], "responses": {"200": ok("{\"status\": \"ok\"}")}}},
+            "/api/robots": {"get": {"responses": {"200": ok("robots with online state and telemetry"), "401": err}}},
+            "/api/runs": {
+                "get": {"responses": {"200": ok("runs, newest first"), "401": err}},
+                "post": {"requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/CreateRun"}}}},
+                         "responses": {"201": ok("{\"id\": ...}"), "401": err, "422": err}}},
+            "/api/runs/{id}": {"get": {"parameters": run_id, "responses": {"200": ok("the run"), "401": err, "404": err}}},
+            "/api/runs/{id}/start": {"post": {"parameters": run_id, "responses": {"200": ok("running"), "401": err, "404": err, "409": err, "422": err}}},
+            "/api/runs/{id}/stop": {"post": {"parameters": run_id, "responses": {"200": ok("aborted"), "401": err, "404": err}}},
+            "/api/estop": {"post": {"responses": {"200": ok("robots that got the e-stop"), "401": err}}},
+            "/api/runs/{id}/params": {
+                "get": {"parameters": run_id, "responses": {"200": ok("current and history with acknowledgements"), "401": err, "404": err}},
+                "put": {"parameters": [run_id[0], {"name": "robot", "in": "query", "required": false, "schema": {"type": "string"}}],
+                        "requestBody": {"required": true, "content": {"application/json": {"schema": {"type": "object"}}}},
+                        "responses": {"200": ok("{\"version\": N}"), "401": err, "404": err, "409": err, "422": err}}},
+            "/api/runs/{id}/logs.zip": {"get": {"parameters": run_id, "responses": {"200": ok("zip of ROBOT/ logs and run.json"), "401": err, "404": err}}},
+            "/api/runs/{id}/events.jsonl": {"get": {"parameters": run_id, "responses": {"200": ok("events, one JSON per line"), "401": err, "404": err}}},
+            "/api/runs/{id}/analysis": {"get": {"parameters": run_id, "responses": {"200": ok("the run report"), "401": err, "404": err}}},
+            "/api/runs/{id}/robots/{robot}/{file}": {"get": {"parameters": [run_id[0],
+                {"name": "robot", "in": "path", "required": true, "schema": {"type": "string"}},
+                {"name": "file", "in": "path", "required": true, "schema": {"type": "string", "enum": ["full_log.csv", "control_log.csv", "odometry.log"]}}],
+                "responses": {"200": ok("the file"), "401": err, "404": err}}},
+            "/api/agents/ws": {"get": {"description": "agent uplink (agent token)", "responses": {"101": ok("switching protocols"), "401": err}}},
+            "/api/live/ws": {"get": {"description": "live feed (operator token; ?token= allowed)", "responses": {"101": ok("switching protocols"), "401": err}}},
+        }
+    })
+}

@@ -1,0 +1,723 @@
+//! Every route of the coordinator, over its real router and a real WebSocket for agents:
+//! 401s, 422s naming the problem, a run's lifecycle, a parameter push acknowledged by every
+//! agent, lossless records with duplicates ignored, downloads, and a restart.
+
+use std::time::Duration;
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use convoy_proto::wire::{
+    AgentMsg, OdometryRecord, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry,
+};
+use convoy_proto::{FollowerRecord, Pose2};
+use convoy_server::{AppState, Shared, app};
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
+use tower::ServiceExt;
+
+const TOKEN: &str = "operator-secret";
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("convoy-server-test-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+async fn call(
+    state: &Shared,
+    method: &str,
+    uri: &str,
+    token: Option<&str>,
+    body: Option<Value>,
+) -> (StatusCode, Vec<u8>) {
+    let mut req = Request::builder().method(method).uri(uri);
+    if let Some(t) = token {
+        req = req.header("authorization", format!("Bearer {t}"));
+    }
+    let req = match body {
+        Some(b) => req
+            .header("content-type", "application/json")
+            .body(Body::from(b.to_string())),
+        None => req.body(Body::empty()),
+    }
+    .unwrap_or_else(|e| panic!("{e}"));
+    let resp = app(state.clone())
+        .oneshot(req)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let status = resp.status();
+    let bytes = axum::body::to_bytes(resp.into_body(), 1 << 26)
+        .await
+        .unwrap_or_default();
+    (status, bytes.to_vec())
+}
+
+async fn json_call(
+    state: &Shared,
+    method: &str,
+    uri: &str,
+    body: Option<Value>,
+) -> (StatusCode, Value) {
+    let (st, b) = call(state, method, uri, Some(TOKEN), body).await;
+    (st, serde_json::from_slice(&b).unwrap_or(Value::Null))
+}
+
+type Ws =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// An agent speaking the uplink protocol.
+struct FakeAgent {
+    ws: Ws,
+}
+
+impl FakeAgent {
+    async fn connect(addr: std::net::SocketAddr, token: &str, robot: &str, role: &str) -> Self {
+        let url = format!("ws://{addr}/api/agents/ws?token={token}");
+        let (mut ws, _) = tokio_tungstenite::connect_async(url)
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        let hello = AgentMsg::Hello {
+            robot: robot.into(),
+            role: role.into(),
+            version: "test".into(),
+            lidar: json!({"MODL": "URG-04LX"}),
+        };
+        ws.send(Message::Text(
+            serde_json::to_string(&hello).unwrap_or_default().into(),
+        ))
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+        let mut me = Self { ws };
+        me.send(AgentMsg::Telemetry {
+            telemetry: Telemetry::default(),
+        })
+        .await;
+        me
+    }
+
+    async fn send(&mut self, m: AgentMsg) {
+        self.ws
+            .send(Message::Text(
+                serde_json::to_string(&m).unwrap_or_default().into(),
+            ))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+
+    /// The next server message that is not a ping (pings are answered).
+    async fn next(&mut self) -> ServerMsg {
+        loop {
+            let msg = tokio::time::timeout(Duration::from_secs(5), self.ws.next())
+                .await
+                .unwrap_or_else(|_| panic!("no message"));
+            let Some(Ok(Message::Text(t))) = msg else {
+                continue;
+            };
+            let m: ServerMsg = serde_json::from_str(&t).unwrap_or_else(|e| panic!("{e}: {t}"));
+            if let ServerMsg::Ping { id, server_time_s } = m {
+                self.send(AgentMsg::Pong {
+                    id,
+                    agent_time_s: server_time_s + 100.0,
+                })
+                .await;
+                continue;
+            }
+            return m;
+        }
+    }
+}
+
+fn step(seq: u64) -> SeqRecord {
+    let rec = FollowerRecord {
+        time_s: seq as f64 * 0.1,
+        distance_m: 0.45,
+        cluster_size: 90,
+        ..FollowerRecord::default()
+    };
+    SeqRecord {
+        seq,
+        param_version: 1,
+        body: RecordBody::Step { step: rec },
+    }
+}
+
+fn odo(seq: u64) -> SeqRecord {
+    let o = OdometryRecord {
+        time_s: 100.0 + seq as f64 * 0.01,
+        pose: Pose2::new(seq as f64 * 0.002, 0.0, 0.0),
+        velocity_mps: 0.2,
+    };
+    SeqRecord {
+        seq,
+        param_version: 1,
+        body: RecordBody::Odometry { odometry: o },
+    }
+}
+
+async fn wait_online(state: &Shared, robots: &[&str]) {
+    for _ in 0..200 {
+        if robots.iter().all(|r| state.hub.is_online(r)) {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("robots not online");
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_route() {
+    let dir = temp_dir("routes");
+    let (state, fresh) = AppState::open(&dir, Some(TOKEN.into())).unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        fresh.is_none(),
+        "the env token is used, not a generated one"
+    );
+    let tokens: Vec<String> = ["smr11", "smr8", "smr15"]
+        .iter()
+        .map(|r| {
+            state
+                .tokens
+                .write()
+                .map(|mut t| t.add_agent(r).unwrap_or_default())
+                .unwrap_or_default()
+        })
+        .collect();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let addr = listener.local_addr().unwrap_or_else(|e| panic!("{e}"));
+    tokio::spawn(convoy_server::serve(
+        listener,
+        state.clone(),
+        std::future::pending(),
+    ));
+
+    // Health needs no token; everything else answers 401 without one (or with a wrong one).
+    let (st, body) = call(&state, "GET", "/api/health", None, None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(
+        serde_json::from_slice::<Value>(&body).unwrap_or_default(),
+        json!({"status": "ok"})
+    );
+    let guarded = [
+        ("GET", "/api/robots"),
+        ("GET", "/api/runs"),
+        ("POST", "/api/runs"),
+        ("GET", "/api/runs/x"),
+        ("POST", "/api/runs/x/start"),
+        ("POST", "/api/runs/x/stop"),
+        ("POST", "/api/estop"),
+        ("PUT", "/api/runs/x/params"),
+        ("GET", "/api/runs/x/params"),
+        ("GET", "/api/runs/x/logs.zip"),
+        ("GET", "/api/runs/x/analysis"),
+        ("GET", "/api/runs/x/events.jsonl"),
+        ("GET", "/api/runs/x/robots/smr8/full_log.csv"),
+        ("GET", "/api/openapi.json"),
+        ("GET", "/api/live/ws"),
+        ("GET", "/api/agents/ws"),
+    ];
+    for (m, uri) in guarded {
+        for token in [None, Some("wrong")] {
+            let (st, _) = call(&state, m, uri, token, None).await;
+            assert_eq!(st, StatusCode::UNAUTHORIZED, "{m} {uri} with {token:?}");
+        }
+    }
+    // An agent token is not an operator token.
+    let (st, _) = call(&state, "GET", "/api/runs", Some(&tokens[0]), None).await;
+    assert_eq!(st, StatusCode::UNAUTHORIZED);
+
+    let mut leader = FakeAgent::connect(addr, &tokens[0], "smr11", "leader").await;
+    let mut follower = FakeAgent::connect(addr, &tokens[1], "smr8", "follower").await;
+    // smr15 is known but goes offline.
+    drop(FakeAgent::connect(addr, &tokens[2], "smr15", "follower").await);
+    wait_online(&state, &["smr11", "smr8"]).await;
+    tokio::time::sleep(Duration::from_millis(100)).await;
+
+    let (st, robots) = json_call(&state, "GET", "/api/robots", None).await;
+    assert_eq!(st, StatusCode::OK);
+    let online: Vec<(String, bool)> = robots
+        .as_array()
+        .cloned()
+        .unwrap_or_default()
+        .iter()
+        .map(|r| {
+            (
+                r["id"].as_str().unwrap_or("").to_string(),
+                r["online"] == true,
+            )
+        })
+        .collect();
+    assert!(
+        online.contains(&("smr8".into(), true)) && online.contains(&("smr11".into(), true)),
+        "{robots}"
+    );
+    assert!(online.contains(&("smr15".into(), false)), "{robots}");
+
+    // 422s naming the problem.
+    let bad = [
+        (json!({"order": []}), "order is empty", Some("order")),
+        (
+            json!({"order": ["smr11", "smr99"]}),
+            "unknown robot smr99",
+            Some("order"),
+        ),
+        (
+            json!({"order": ["smr11", "smr15"]}),
+            "robot smr15 is offline",
+            Some("order"),
+        ),
+        (
+            json!({"order": ["smr11", "smr8"], "route": "drive @vfast"}),
+            "route does not parse",
+            Some("route"),
+        ),
+        (
+            json!({"order": ["smr11", "smr8"], "preset": "nope"}),
+            "unknown preset",
+            Some("preset"),
+        ),
+        (
+            json!({"order": ["smr11", "smr8"], "params": {"range_max_m": 0.01}}),
+            "range_max_m",
+            Some("range_max_m"),
+        ),
+        (
+            json!({"order": ["smr11", "smr8"], "params": {"controller": {"scale": 1.0}}}),
+            "unstable",
+            Some("controller"),
+        ),
+        (json!({"order": "smr11"}), "invalid run", None),
+    ];
+    for (body, needle, field) in bad {
+        let (st, v) = json_call(&state, "POST", "/api/runs", Some(body.clone())).await;
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {v}");
+        assert!(
+            v["error"].as_str().is_some_and(|e| e.contains(needle)),
+            "{body}: {v}"
+        );
+        if let Some(f) = field {
+            assert_eq!(v["field"], f, "{body}: {v}");
+        }
+    }
+    let (st, _) = call(
+        &state,
+        "POST",
+        "/api/runs",
+        Some(TOKEN),
+        Some(json!("{not json")),
+    )
+    .await;
+    assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+
+    let (st, created) = json_call(&state, "POST", "/api/runs", Some(json!({"order": ["smr11", "smr8"], "route": "thesis", "preset": "thesis", "params": {"lookahead_m": 0.9}}))).await;
+    assert_eq!(st, StatusCode::CREATED, "{created}");
+    let id = created["id"].as_str().unwrap_or_default().to_string();
+    let (st, run) = json_call(&state, "GET", &format!("/api/runs/{id}"), None).await;
+    assert_eq!(
+        (st, run["state"].clone(), run["order"].clone()),
+        (StatusCode::OK, json!("created"), json!(["smr11", "smr8"]))
+    );
+    assert!(run["created_at"].as_f64().is_some());
+    let (_, runs) = json_call(&state, "GET", "/api/runs", None).await;
+    assert_eq!(runs[0]["id"], id.as_str());
+    let (st, _) = json_call(&state, "GET", "/api/runs/nope", None).await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+
+    // Start: both agents get their start, the leader with the route.
+    let (st, _) = json_call(&state, "POST", &format!("/api/runs/{id}/start"), None).await;
+    assert_eq!(st, StatusCode::OK);
+    let ServerMsg::StartRun {
+        role,
+        route,
+        params,
+        version,
+        ..
+    } = follower.next().await
+    else {
+        panic!("no start for the follower")
+    };
+    assert_eq!(
+        (role.as_str(), route, version, params.lookahead_m),
+        ("follower", None, 1, 0.9)
+    );
+    let ServerMsg::StartRun { role, route, .. } = leader.next().await else {
+        panic!("no start for the leader")
+    };
+    assert_eq!(role, "leader");
+    assert!(route.is_some_and(|r| r.contains("turnr 0.5 90")));
+    let (st, _) = json_call(&state, "POST", &format!("/api/runs/{id}/start"), None).await;
+    assert_eq!(st, StatusCode::CONFLICT);
+
+    // Live parameters: invalid and unstable sets are refused, a valid one reaches every agent.
+    let (st, v) = json_call(
+        &state,
+        "PUT",
+        &format!("/api/runs/{id}/params"),
+        Some(json!({"delay_frames": -2})),
+    )
+    .await;
+    assert_eq!(
+        (st, v["field"].clone()),
+        (StatusCode::UNPROCESSABLE_ENTITY, json!("delay_frames")),
+        "{v}"
+    );
+    let (st, v) = json_call(
+        &state,
+        "PUT",
+        &format!("/api/runs/{id}/params"),
+        Some(json!({"controller": {"a": [1.0, -5.0, 6.0]}})),
+    )
+    .await;
+    assert_eq!(
+        (st, v["field"].clone()),
+        (StatusCode::UNPROCESSABLE_ENTITY, json!("controller.a")),
+        "{v}"
+    );
+    let (st, v) = json_call(
+        &state,
+        "PUT",
+        &format!("/api/runs/{id}/params?robot=smr99"),
+        Some(json!({})),
+    )
+    .await;
+    assert_eq!(
+        (st, v["field"].clone()),
+        (StatusCode::UNPROCESSABLE_ENTITY, json!("robot")),
+        "{v}"
+    );
+    let (st, v) = json_call(
+        &state,
+        "PUT",
+        &format!("/api/runs/{id}/params"),
+        Some(json!({"desired_distance_m": 0.3})),
+    )
+    .await;
+    assert_eq!(
+        (st, v["version"].clone()),
+        (StatusCode::OK, json!(2)),
+        "{v}"
+    );
+    for agent in [&mut leader, &mut follower] {
+        let ServerMsg::Params {
+            version,
+            params,
+            run,
+        } = agent.next().await
+        else {
+            panic!("no params")
+        };
+        assert_eq!(
+            (version, params.desired_distance_m, params.lookahead_m),
+            (2, 0.3, 0.9)
+        );
+        agent.send(AgentMsg::ParamsAck { run, version }).await;
+    }
+    let (st, v) = json_call(
+        &state,
+        "PUT",
+        &format!("/api/runs/{id}/params?robot=smr8"),
+        Some(json!({"lookahead_m": 1.1})),
+    )
+    .await;
+    assert_eq!((st, v["version"].clone()), (StatusCode::OK, json!(3)));
+    let ServerMsg::Params {
+        version,
+        params,
+        run,
+    } = follower.next().await
+    else {
+        panic!("no params")
+    };
+    assert_eq!(
+        (version, params.desired_distance_m, params.lookahead_m),
+        (3, 0.3, 1.1)
+    );
+    follower.send(AgentMsg::ParamsAck { run, version }).await;
+    tokio::time::sleep(Duration::from_millis(200)).await;
+    let (_, p) = json_call(&state, "GET", &format!("/api/runs/{id}/params"), None).await;
+    assert_eq!(p["current"]["desired_distance_m"], 0.3);
+    let history = p["history"].as_array().cloned().unwrap_or_default();
+    assert_eq!(history.len(), 3);
+    assert_eq!(
+        history[1]["acked"],
+        json!({"smr11": true, "smr8": true}),
+        "{p}"
+    );
+    assert_eq!(history[2]["acked"], json!({"smr8": true}), "{p}");
+
+    // Records: stored once each, acknowledged up to the last contiguous seq.
+    follower
+        .send(AgentMsg::Records {
+            run: id.clone(),
+            stream: StreamKind::Step,
+            records: (0..10).map(step).collect(),
+        })
+        .await;
+    assert_eq!(
+        follower.next().await,
+        ServerMsg::Ack {
+            run: id.clone(),
+            stream: StreamKind::Step,
+            upto: 9
+        }
+    );
+    follower
+        .send(AgentMsg::Records {
+            run: id.clone(),
+            stream: StreamKind::Step,
+            records: (5..15).map(step).collect(),
+        })
+        .await;
+    assert_eq!(
+        follower.next().await,
+        ServerMsg::Ack {
+            run: id.clone(),
+            stream: StreamKind::Step,
+            upto: 14
+        }
+    );
+    follower
+        .send(AgentMsg::Records {
+            run: id.clone(),
+            stream: StreamKind::Step,
+            records: vec![step(20)],
+        })
+        .await;
+    assert_eq!(
+        follower.next().await,
+        ServerMsg::Ack {
+            run: id.clone(),
+            stream: StreamKind::Step,
+            upto: 14
+        },
+        "a gap holds the ack back"
+    );
+    for (agent, robot) in [(&mut follower, "smr8"), (&mut leader, "smr11")] {
+        let _ = robot;
+        agent
+            .send(AgentMsg::Records {
+                run: id.clone(),
+                stream: StreamKind::Odometry,
+                records: (0..50).map(odo).collect(),
+            })
+            .await;
+        assert_eq!(
+            agent.next().await,
+            ServerMsg::Ack {
+                run: id.clone(),
+                stream: StreamKind::Odometry,
+                upto: 49
+            }
+        );
+    }
+    // Garbage from an agent changes nothing and does not close the link.
+    follower
+        .ws
+        .send(Message::Text("{\"type\": \"records\", \"run\": 5}".into()))
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    follower
+        .ws
+        .send(Message::Text("not json".into()))
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+
+    let (st, csv) = call(
+        &state,
+        "GET",
+        &format!("/api/runs/{id}/robots/smr8/full_log.csv"),
+        Some(TOKEN),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK);
+    let csv = String::from_utf8_lossy(&csv).to_string();
+    let lines: Vec<&str> = csv.lines().collect();
+    assert!(lines[0].starts_with("Time,Angle,Distance,Robot_X,Robot_Y,Robot_Heading_deg,Centroid_X,Centroid_Y,ClusterSize,Velocity_cmd"));
+    assert!(lines[0].ends_with(",seq,param_version"));
+    assert_eq!(lines.len(), 1 + 16);
+    let seqs: Vec<&str> = lines[1..]
+        .iter()
+        .map(|l| l.rsplit(',').nth(1).unwrap_or(""))
+        .collect();
+    assert_eq!(
+        seqs[..15],
+        (0..15)
+            .map(|i| i.to_string())
+            .collect::<Vec<_>>()
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>()[..]
+    );
+    let (st, control) = call(
+        &state,
+        "GET",
+        &format!("/api/runs/{id}/robots/smr8/control_log.csv"),
+        Some(TOKEN),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(
+        String::from_utf8_lossy(&control)
+            .starts_with("Time,v_l,v_r,u0,u1,u2,e0,e1,e2,seq,param_version\n")
+    );
+    let (st, odolog) = call(
+        &state,
+        "GET",
+        &format!("/api/runs/{id}/robots/smr8/odometry.log"),
+        Some(TOKEN),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(String::from_utf8_lossy(&odolog).lines().count(), 50);
+    let (st, _) = call(
+        &state,
+        "GET",
+        &format!("/api/runs/{id}/robots/smr8/other.txt"),
+        Some(TOKEN),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+    let (st, _) = call(
+        &state,
+        "GET",
+        &format!("/api/runs/{id}/robots/smr99/full_log.csv"),
+        Some(TOKEN),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::NOT_FOUND);
+
+    let (st, zip) = call(
+        &state,
+        "GET",
+        &format!("/api/runs/{id}/logs.zip"),
+        Some(TOKEN),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK);
+    let mut archive =
+        zip::ZipArchive::new(std::io::Cursor::new(zip)).unwrap_or_else(|e| panic!("{e}"));
+    let names: Vec<String> = (0..archive.len())
+        .filter_map(|i| {
+            archive
+                .by_index(i)
+                .ok()
+                .and_then(|f| f.name().ok().map(|n| n.to_string()))
+        })
+        .collect();
+    for n in [
+        "run.json",
+        "events.jsonl",
+        "smr8/full_log.csv",
+        "smr8/control_log.csv",
+        "smr8/odometry.log",
+        "smr11/full_log.csv",
+        "smr11/odometry.log",
+    ] {
+        assert!(names.iter().any(|x| x == n), "{n} missing from {names:?}");
+    }
+    let mut run_json = String::new();
+    std::io::Read::read_to_string(
+        &mut archive
+            .by_name("run.json")
+            .unwrap_or_else(|e| panic!("{e}")),
+        &mut run_json,
+    )
+    .unwrap_or_default();
+    let run_json: Value = serde_json::from_str(&run_json).unwrap_or_default();
+    assert_eq!(run_json["order"], json!(["smr11", "smr8"]));
+    assert_eq!(run_json["params_history"].as_array().map(Vec::len), Some(3));
+    assert!(
+        run_json["clock_offsets_s"]["smr8"]
+            .as_f64()
+            .is_some_and(|o| (o - 100.0).abs() < 1.0),
+        "{run_json}"
+    );
+
+    let (st, ev) = call(
+        &state,
+        "GET",
+        &format!("/api/runs/{id}/events.jsonl"),
+        Some(TOKEN),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(
+        String::from_utf8_lossy(&ev)
+            .lines()
+            .any(|l| l.contains("\"running\""))
+    );
+    let (st, analysis) = json_call(&state, "GET", &format!("/api/runs/{id}/analysis"), None).await;
+    assert_eq!(st, StatusCode::OK, "{analysis}");
+    assert_eq!(analysis["report"]["followers"][0]["robot"], "smr8");
+    let (st, doc) = json_call(&state, "GET", "/api/openapi.json", None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(doc["paths"]["/api/runs/{id}/params"]["put"].is_object());
+
+    // E-stop reaches every agent, ahead of anything queued, and aborts the run.
+    let (st, v) = json_call(&state, "POST", "/api/estop", None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(v["estopped"].as_array().map(Vec::len), Some(2), "{v}");
+    assert_eq!(follower.next().await, ServerMsg::EStop);
+    assert_eq!(leader.next().await, ServerMsg::EStop);
+    let (_, run) = json_call(&state, "GET", &format!("/api/runs/{id}"), None).await;
+    assert_eq!(run["state"], "aborted");
+    let (st, _) = json_call(
+        &state,
+        "PUT",
+        &format!("/api/runs/{id}/params"),
+        Some(json!({})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CONFLICT);
+
+    // Stop on a second run.
+    let (_, created) = json_call(
+        &state,
+        "POST",
+        "/api/runs",
+        Some(json!({"order": ["smr11", "smr8"]})),
+    )
+    .await;
+    let id2 = created["id"].as_str().unwrap_or_default().to_string();
+    json_call(&state, "POST", &format!("/api/runs/{id2}/start"), None).await;
+    let (st, v) = json_call(&state, "POST", &format!("/api/runs/{id2}/stop"), None).await;
+    assert_eq!((st, v["state"].clone()), (StatusCode::OK, json!("aborted")));
+
+    // A restart loses nothing acknowledged.
+    drop(state);
+    let (again, _) = AppState::open(&dir, Some(TOKEN.into())).unwrap_or_else(|e| panic!("{e}"));
+    let (_, run) = json_call(&again, "GET", &format!("/api/runs/{id}"), None).await;
+    assert_eq!(run["state"], "aborted");
+    let (_, csv2) = call(
+        &again,
+        "GET",
+        &format!("/api/runs/{id}/robots/smr8/full_log.csv"),
+        Some(TOKEN),
+        None,
+    )
+    .await;
+    assert_eq!(String::from_utf8_lossy(&csv2), csv);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn operator_token_is_generated_once_and_kept() {
+    let dir = temp_dir("token");
+    let (a, fresh) = AppState::open(&dir, None).unwrap_or_else(|e| panic!("{e}"));
+    let t = fresh.unwrap_or_else(|| panic!("a first start generates a token"));
+    assert_eq!(a.tokens().operator, t);
+    drop(a);
+    let (b, fresh) = AppState::open(&dir, None).unwrap_or_else(|e| panic!("{e}"));
+    assert!(fresh.is_none());
+    assert_eq!(b.tokens().operator, t);
+    let _ = std::fs::remove_dir_all(&dir);
+}
