@@ -6,6 +6,7 @@ use anyhow::Context;
 use clap::Args;
 use convoy_agent::lidar::LidarSource;
 use convoy_agent::runtime::{self, AgentConfig, Role};
+use convoy_agent::uplink::UplinkConfig;
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub(crate) enum RoleArg {
@@ -38,6 +39,15 @@ pub(crate) struct AgentArgs {
     /// Write the stats summary here as JSON when the agent stops.
     #[arg(long)]
     stats_json: Option<PathBuf>,
+    /// The coordinator, `ws://HOST:PORT`: the agent registers, waits for runs and uploads logs.
+    #[arg(long)]
+    server: Option<String>,
+    /// File holding this robot's agent token (`convoy server token add ROBOT`).
+    #[arg(long)]
+    token_file: Option<PathBuf>,
+    /// Where unacknowledged log records wait on disk (default ./convoy-spool/ROBOT).
+    #[arg(long)]
+    spool_dir: Option<PathBuf>,
 }
 
 pub(crate) fn run(args: &AgentArgs) -> anyhow::Result<()> {
@@ -52,8 +62,37 @@ pub(crate) fn run(args: &AgentArgs) -> anyhow::Result<()> {
             std::fs::read_to_string(file)
                 .with_context(|| format!("--route {file}: cannot read"))?,
         ),
-        (None, Role::Leader) => anyhow::bail!("a leader needs --route FILE.smr (or `thesis`)"),
+        (None, Role::Leader) if args.server.is_none() => anyhow::bail!(
+            "a leader needs --route FILE.smr (or `thesis`), or --server to get routes from"
+        ),
+        (None, Role::Leader) => None,
         (None, Role::Follower) => None,
+    };
+    let server = match &args.server {
+        Some(url) => {
+            let file = args
+                .token_file
+                .as_ref()
+                .context("--server needs --token-file")?;
+            let token = std::fs::read_to_string(file)
+                .with_context(|| format!("--token-file {}: cannot read", file.display()))?;
+            Some(UplinkConfig {
+                url: url.clone(),
+                token: token.trim().to_string(),
+                robot: args.robot.clone(),
+                role: match role {
+                    Role::Leader => "leader",
+                    Role::Follower => "follower",
+                }
+                .into(),
+                lidar: serde_json::Value::Null,
+                spool_dir: args
+                    .spool_dir
+                    .clone()
+                    .unwrap_or_else(|| PathBuf::from("convoy-spool").join(&args.robot)),
+            })
+        }
+        None => None,
     };
     let cfg = AgentConfig {
         robot: args.robot.clone(),
@@ -65,6 +104,7 @@ pub(crate) fn run(args: &AgentArgs) -> anyhow::Result<()> {
         log_dir: args.log_dir.clone(),
         keep_records: false,
         verbose: true,
+        server,
     };
     let rt = crate::runtime()?;
     let report = rt.block_on(runtime::run(cfg, crate::shutdown_signal()))?;

@@ -97,6 +97,7 @@ fn follower_config(world: &VirtualWorld) -> AgentConfig {
         log_dir: None,
         keep_records: false,
         verbose: false,
+        server: None,
     }
 }
 

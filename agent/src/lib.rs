@@ -15,5 +15,6 @@ pub mod perception;
 pub mod runtime;
 pub mod scip;
 pub mod steering;
+pub mod uplink;
 
 pub use follower::{Follower, WheelCommand};

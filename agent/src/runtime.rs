@@ -15,6 +15,8 @@ use tokio::sync::{mpsc, watch};
 use crate::follower::Follower;
 use crate::lidar::{LidarError, LidarLink, LidarSource, Scan};
 use crate::mrc::{self, ClockMap, MrcError, MrcLine, MrcWriter, OdoSample, OdometryBuffer};
+use crate::uplink::{Control, Uplink, UplinkConfig, UplinkError};
+use convoy_proto::wire::{AgentMsg, OdometryRecord, RecordBody, StreamKind, Telemetry};
 
 /// What the robot does in the convoy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -36,6 +38,9 @@ pub struct AgentConfig {
     pub log_dir: Option<PathBuf>,
     /// Keep every record in memory for the report (the in-process simulator uses them).
     pub keep_records: bool,
+    /// The coordinator: with it, the agent waits for runs and follows the server's orders;
+    /// without it, a follower follows at once and a leader plays `route` once.
+    pub server: Option<UplinkConfig>,
     /// Print progress and link events on stderr.
     pub verbose: bool,
 }
@@ -74,6 +79,8 @@ pub enum AgentError {
     Log(String, std::io::Error),
     #[error("{0}")]
     Config(String),
+    #[error(transparent)]
+    Uplink(#[from] UplinkError),
 }
 
 /// The LiDAR is considered lost after this long without a scan (mrc clock).
@@ -187,10 +194,17 @@ impl Logs {
         };
         let err = |e| AgentError::Log(dir.display().to_string(), e);
         std::fs::create_dir_all(dir).map_err(err)?;
+        // Appended to, so a restarted agent continues its logs instead of erasing them.
         let create = |name: &str, header: Option<&str>| -> Result<_, AgentError> {
-            let mut w =
-                std::io::BufWriter::new(std::fs::File::create(dir.join(name)).map_err(err)?);
-            if let Some(h) = header {
+            let path = dir.join(name);
+            let fresh = std::fs::metadata(&path).map_or(true, |m| m.len() == 0);
+            let file = std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(&path)
+                .map_err(err)?;
+            let mut w = std::io::BufWriter::new(file);
+            if let (true, Some(h)) = (fresh, header) {
                 writeln!(w, "{h}").and_then(|()| w.flush()).map_err(err)?;
             }
             Ok(Some(w))
@@ -407,8 +421,27 @@ async fn run_follower(
     }
     let (scan_tx, mut scans) = mpsc::channel(2);
     let (stop_tx, stop_rx) = watch::channel(false);
+    let lidar_info: serde_json::Map<String, serde_json::Value> = link
+        .info
+        .pp
+        .iter()
+        .map(|(k, v)| (k.clone(), serde_json::Value::from(v.clone())))
+        .collect();
     let lidar = tokio::spawn(lidar_task(link, source, scan_tx, stop_rx, cfg.verbose));
 
+    let mut uplink = cfg
+        .server
+        .clone()
+        .map(|u| {
+            Uplink::start(UplinkConfig {
+                lidar: serde_json::Value::Object(lidar_info),
+                ..u
+            })
+        })
+        .transpose()?;
+    // Without a server the follower follows at once; with one it waits to be started.
+    let mut run: Option<(String, u32)> = uplink.is_none().then(|| ("local".to_string(), 0));
+    let mut params = cfg.params.clone();
     let mut follower = Follower::new();
     let mut odo = OdometryBuffer::default();
     let mut clock = ClockMap::default();
@@ -432,16 +465,35 @@ async fn run_follower(
                     let Some(latest) = odo.latest() else { continue };
                     let t = clock.map(scan.timestamp_ms, latest.time_s);
                     let pose = odo.pose_at(t).unwrap_or(latest.pose);
-                    let view = ScanView { geometry: &geometry, ranges_mm: &scan.ranges_mm };
-                    let (cmd, rec) = follower.step(t, &view, pose, &cfg.params);
-                    if mrc.send(&format!("motorcmds {:.4} {:.4}", cmd.left_mps, cmd.right_mps)).await {
-                        latencies.push(scan.received.elapsed().as_secs_f64() * 1000.0);
-                    }
                     report.scans += 1;
                     last_scan_mrc_s = Some(t);
                     last_scan_host = Instant::now();
                     stopped_blind = false;
+                    let Some((run_id, version)) = &run else {
+                        // Not in a run: the robot stays where it is.
+                        if let Some(u) = &uplink {
+                            u.telemetry(Telemetry { time_s: now_s(), pose, speed_mps: latest.velocity_mps, ..Telemetry::default() });
+                        }
+                        continue;
+                    };
+                    let view = ScanView { geometry: &geometry, ranges_mm: &scan.ranges_mm };
+                    let (cmd, rec) = follower.step(t, &view, pose, &params);
+                    if mrc.send(&format!("motorcmds {:.4} {:.4}", cmd.left_mps, cmd.right_mps)).await {
+                        latencies.push(scan.received.elapsed().as_secs_f64() * 1000.0);
+                    }
                     logs.record(&rec);
+                    if let Some(u) = &mut uplink {
+                        u.record(run_id, StreamKind::Step, *version, RecordBody::Step { step: rec });
+                        u.telemetry(Telemetry {
+                            time_s: now_s(),
+                            pose,
+                            speed_mps: latest.velocity_mps,
+                            distance_m: (rec.distance_m >= 0.0).then_some(rec.distance_m),
+                            cluster_size: rec.cluster_size,
+                            state: rec.state,
+                            param_version: *version,
+                        });
+                    }
                     if cfg.keep_records {
                         report.records.push(rec);
                     }
@@ -461,6 +513,9 @@ async fn run_follower(
                 Some(MrcLine::Odometry(s)) => {
                     odo.push(s);
                     logs.odometry(&s);
+                    if let (Some(u), Some((run_id, version))) = (&mut uplink, &run) {
+                        u.record(run_id, StreamKind::Odometry, *version, odometry_body(&s));
+                    }
                     let blind = last_scan_mrc_s.is_some_and(|t| s.time_s - t > LIDAR_TIMEOUT_S);
                     if blind && !stopped_blind {
                         mrc.stop_robot().await;
@@ -473,6 +528,49 @@ async fn run_follower(
                     mrc.lost();
                     odo.clear();
                     clock.reset();
+                }
+            },
+            ctl = next_control(&mut uplink) => match ctl {
+                Control::Start { run: id, params: p, version, resume, .. } => {
+                    if !resume {
+                        reset_odometry(&mut mrc).await;
+                        odo.clear();
+                    }
+                    follower = Follower::new();
+                    params = p;
+                    if let Some(u) = &uplink {
+                        u.send(AgentMsg::ParamsAck { run: id.clone(), version });
+                    }
+                    if cfg.verbose {
+                        eprintln!("{}: run {id} started (parameters v{version})", cfg.robot);
+                    }
+                    run = Some((id, version));
+                }
+                Control::Params { run: id, version, params: p } => {
+                    // Applied between two control steps: the next scan uses the whole new set.
+                    if let Some((current, v)) = &mut run && *current == id {
+                        params = p;
+                        *v = version;
+                        if let Some(u) = &uplink {
+                            u.send(AgentMsg::ParamsAck { run: id, version });
+                        }
+                    }
+                }
+                Control::Stop { run: id } => {
+                    if run.as_ref().is_some_and(|(r, _)| *r == id) {
+                        mrc.stop_robot().await;
+                        run = None;
+                        if let Some(u) = &uplink {
+                            u.send(AgentMsg::Stopped { run: id });
+                        }
+                    }
+                }
+                Control::EStop => {
+                    mrc.stop_robot().await;
+                    if let Some(u) = &uplink {
+                        u.send(AgentMsg::Event { run: run.as_ref().map(|(r, _)| r.clone()), kind: "estop".into(), detail: "motorcmds 0 0, flushcmds".into() });
+                    }
+                    run = None;
                 }
             },
             _ = watchdog.tick() => {
@@ -497,29 +595,123 @@ async fn run_follower(
     Ok(report)
 }
 
+/// How a route ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum RouteEnd {
+    Done,
+    Aborted,
+    Shutdown,
+}
+
+fn route_lines(route: &str) -> Result<Vec<String>, AgentError> {
+    convoy_proto::smrcl::parse_program(route)
+        .map_err(|e| AgentError::Config(format!("route: {e}")))?;
+    Ok(route
+        .lines()
+        .map(|l| l.split(['%', '#']).next().unwrap_or("").trim().to_string())
+        .filter(|l| !l.is_empty())
+        .collect())
+}
+
 async fn run_leader(
     cfg: AgentConfig,
     shutdown: impl Future<Output = ()>,
 ) -> Result<AgentReport, AgentError> {
-    let route = cfg
-        .route
-        .clone()
-        .ok_or_else(|| AgentError::Config("a leader needs --route".into()))?;
-    let program = convoy_proto::smrcl::parse_program(&route)
-        .map_err(|e| AgentError::Config(format!("route: {e}")))?;
-    let lines: Vec<&str> = route
-        .lines()
-        .map(|l| l.split(['%', '#']).next().unwrap_or("").trim())
-        .filter(|l| !l.is_empty())
-        .collect();
-    debug_assert_eq!(lines.len(), program.len());
     let mut mrc = Mrc::connect(&cfg.mrc_addr, cfg.verbose).await?;
     let logs = Logs::open(cfg.log_dir.as_ref(), false)?.spawn();
+    let mut uplink = cfg.server.clone().map(Uplink::start).transpose()?;
     let mut report = AgentReport {
         robot: cfg.robot.clone(),
         ..AgentReport::default()
     };
-    for l in &lines {
+    tokio::pin!(shutdown);
+    if uplink.is_none() {
+        let route = cfg
+            .route
+            .clone()
+            .ok_or_else(|| AgentError::Config("a leader needs --route".into()))?;
+        let lines = route_lines(&route)?;
+        let end = play_route(
+            &cfg,
+            &mut mrc,
+            &logs,
+            &lines,
+            &mut uplink,
+            None,
+            &mut shutdown,
+        )
+        .await?;
+        report.route_done = end == RouteEnd::Done;
+    } else {
+        loop {
+            tokio::select! {
+                () = &mut shutdown => break,
+                ctl = next_control(&mut uplink) => match ctl {
+                    // A resumed run's route is already in mrc's queue (or done): nothing to replay.
+                    Control::Start { resume: true, .. } => {}
+                    Control::Start { run, route, version, .. } => {
+                        let lines = match route.as_deref().map(route_lines) {
+                            Some(Ok(l)) => l,
+                            Some(Err(e)) => {
+                                if let Some(u) = &uplink {
+                                    u.send(AgentMsg::Event { run: Some(run), kind: "error".into(), detail: e.to_string() });
+                                }
+                                continue;
+                            }
+                            None => continue,
+                        };
+                        if let Some(u) = &uplink {
+                            u.send(AgentMsg::ParamsAck { run: run.clone(), version });
+                        }
+                        reset_odometry(&mut mrc).await;
+                        let end = play_route(&cfg, &mut mrc, &logs, &lines, &mut uplink, Some((&run, version)), &mut shutdown).await?;
+                        if end == RouteEnd::Done {
+                            report.route_done = true;
+                            if let Some(u) = &uplink {
+                                u.send(AgentMsg::RouteDone { run });
+                            }
+                        }
+                        if end == RouteEnd::Shutdown {
+                            break;
+                        }
+                    }
+                    Control::Params { run, version, .. } => {
+                        if let Some(u) = &uplink {
+                            u.send(AgentMsg::ParamsAck { run, version });
+                        }
+                    }
+                    Control::Stop { .. } | Control::EStop => mrc.stop_robot().await,
+                },
+                line = mrc.recv() => match line {
+                    Some(MrcLine::Odometry(s)) => {
+                        if let Some(u) = &uplink {
+                            u.telemetry(Telemetry { time_s: now_s(), pose: s.pose, speed_mps: s.velocity_mps, ..Telemetry::default() });
+                        }
+                    }
+                    Some(_) => {}
+                    None => mrc.lost(),
+                },
+            }
+        }
+        mrc.stop_robot().await;
+    }
+    logs.finish().await;
+    report.mrc_reconnects = mrc.reconnects;
+    Ok(report)
+}
+
+/// Queues the route on mrc and watches it to the end: done once the last statement has
+/// started and the robot has been still for 0.5 s.
+async fn play_route(
+    cfg: &AgentConfig,
+    mrc: &mut Mrc,
+    logs: &LogSink,
+    lines: &[String],
+    uplink: &mut Option<Uplink>,
+    run: Option<(&str, u32)>,
+    shutdown: &mut (impl Future<Output = ()> + Unpin),
+) -> Result<RouteEnd, AgentError> {
+    for l in lines {
         if !mrc.send(l).await {
             return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
         }
@@ -528,13 +720,27 @@ async fn run_leader(
     let mut last_started = 0u32;
     let mut still_since: Option<f64> = None;
     let mut poll = tokio::time::interval(Duration::from_millis(100));
-    tokio::pin!(shutdown);
     loop {
         tokio::select! {
-            () = &mut shutdown => {
+            () = &mut *shutdown => {
                 mrc.stop_robot().await;
-                break;
+                return Ok(RouteEnd::Shutdown);
             }
+            ctl = next_control(uplink) => match ctl {
+                Control::Stop { .. } | Control::EStop => {
+                    mrc.stop_robot().await;
+                    if let (Some(u), Some((r, _))) = (uplink.as_ref(), run) {
+                        u.send(AgentMsg::Stopped { run: r.to_string() });
+                    }
+                    return Ok(RouteEnd::Aborted);
+                }
+                Control::Params { run, version, .. } => {
+                    if let Some(u) = uplink.as_ref() {
+                        u.send(AgentMsg::ParamsAck { run, version });
+                    }
+                }
+                Control::Start { .. } => {}
+            },
             _ = poll.tick() => {
                 mrc.send("getevent 0").await;
             }
@@ -552,12 +758,18 @@ async fn run_leader(
                 }
                 Some(MrcLine::Odometry(s)) => {
                     logs.odometry(&s);
-                    let all_started = queued.len() == lines.len() && queued.last().is_some_and(|l| last_started >= *l);
+                    if let Some(u) = uplink.as_mut() {
+                        if let Some((r, v)) = run {
+                            u.record(r, StreamKind::Odometry, v, odometry_body(&s));
+                        }
+                        u.telemetry(Telemetry { time_s: now_s(), pose: s.pose, speed_mps: s.velocity_mps, ..Telemetry::default() });
+                    }
+                    // The odometry reset and the route's own lines are all queued first.
+                    let all_started = queued.len() >= lines.len() && queued.last().is_some_and(|l| last_started >= *l);
                     if all_started && s.velocity_mps.abs() < 0.005 {
                         let since = *still_since.get_or_insert(s.time_s);
                         if s.time_s - since > 0.5 {
-                            report.route_done = true;
-                            break;
+                            return Ok(RouteEnd::Done);
                         }
                     } else {
                         still_since = None;
@@ -572,9 +784,40 @@ async fn run_leader(
             }
         }
     }
-    logs.finish().await;
-    report.mrc_reconnects = mrc.reconnects;
-    Ok(report)
+}
+
+/// The next order from the server, or pending forever without one.
+async fn next_control(uplink: &mut Option<Uplink>) -> Control {
+    match uplink {
+        Some(u) => match u.control.recv().await {
+            Some(c) => c,
+            None => std::future::pending().await,
+        },
+        None => std::future::pending().await,
+    }
+}
+
+/// Zero odometry at the start of a run (queued, so it happens before anything queued after).
+async fn reset_odometry(mrc: &mut Mrc) {
+    for v in ["$odox", "$odoy", "$odoth"] {
+        mrc.send(&format!("set \"{v}\" 0")).await;
+    }
+}
+
+fn odometry_body(s: &OdoSample) -> RecordBody {
+    RecordBody::Odometry {
+        odometry: OdometryRecord {
+            time_s: s.time_s,
+            pose: s.pose,
+            velocity_mps: s.velocity_mps,
+        },
+    }
+}
+
+fn now_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// The stats summary as one JSON object.

@@ -114,13 +114,16 @@ pub enum ServerMsg {
         id: u64,
         server_time_s: f64,
     },
-    /// Reset odometry and start: followers follow, the leader drives `route`.
+    /// Reset odometry and start: followers follow, the leader drives `route`. With `resume`
+    /// the run is already going (the agent reconnected after a restart): odometry is kept.
     StartRun {
         run: String,
         role: String,
         route: Option<String>,
         params: FollowerParams,
         version: u32,
+        #[serde(default)]
+        resume: bool,
     },
     Params {
         run: String,

@@ -231,6 +231,7 @@ pub async fn start_run(
                 route: leader.then(|| route_text(&run.route).to_string()),
                 params,
                 version,
+                resume: false,
             },
         );
     }

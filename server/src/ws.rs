@@ -109,7 +109,26 @@ async fn agent(socket: WebSocket, s: Shared, robot: String) {
     }
     let (tx, mut rx) = mpsc::unbounded_channel::<ServerMsg>();
     let (ptx, mut prx) = mpsc::unbounded_channel::<ServerMsg>();
-    let conn = s.hub.connect(&robot, &role, tx, ptx);
+    let conn = s.hub.connect(&robot, &role, tx.clone(), ptx);
+    // A robot that reconnects into a running run picks it up where it was.
+    if let Ok(runs) = s.store.runs() {
+        for run in runs
+            .into_iter()
+            .filter(|r| r.state == "running" && r.order.contains(&robot))
+        {
+            if let Ok((version, params)) = crate::api::current_params(&s, &run.id, Some(&robot)) {
+                let leader = run.order.first() == Some(&robot);
+                let _ = tx.send(ServerMsg::StartRun {
+                    run: run.id.clone(),
+                    role: if leader { "leader" } else { "follower" }.into(),
+                    route: None,
+                    params,
+                    version,
+                    resume: true,
+                });
+            }
+        }
+    }
     let (pong_tx, mut pong_rx) = mpsc::unbounded_channel::<(u64, f64)>();
 
     // Writer: e-stop first, then commands, then pings for the clock offset.

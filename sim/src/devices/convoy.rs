@@ -69,6 +69,7 @@ pub async fn run(
             log_dir: log_dir.as_ref().map(|d| d.join(&ep.robot)),
             keep_records: true,
             verbose: false,
+            server: None,
         };
         let mut stop = stop_rx.clone();
         handles.push(tokio::spawn(async move {

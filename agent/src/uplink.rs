@@ -1,0 +1,434 @@
+//! The agent's link to the server (WebSocket, JSON): registration, lossy telemetry, and run
+//! logs that are never lost: every record is appended to a spool file on disk first, sent
+//! with its sequence number, and resent after any reconnect or restart until acknowledged.
+
+use std::collections::{HashMap, VecDeque};
+use std::io::{BufRead, Write};
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use convoy_proto::FollowerParams;
+use convoy_proto::wire::{AgentMsg, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry};
+use futures_util::{SinkExt, StreamExt};
+use tokio::sync::mpsc;
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+/// What the server asks of the robot.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Control {
+    Start {
+        run: String,
+        role: String,
+        route: Option<String>,
+        params: FollowerParams,
+        version: u32,
+        resume: bool,
+    },
+    Params {
+        run: String,
+        version: u32,
+        params: FollowerParams,
+    },
+    Stop {
+        run: String,
+    },
+    EStop,
+}
+
+/// How to reach the server.
+#[derive(Debug, Clone)]
+pub struct UplinkConfig {
+    /// `ws://HOST:PORT` (the path `/api/agents/ws` is added).
+    pub url: String,
+    pub token: String,
+    pub robot: String,
+    pub role: String,
+    pub lidar: serde_json::Value,
+    pub spool_dir: PathBuf,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum UplinkError {
+    #[error("spool {0}: {1}")]
+    Spool(String, std::io::Error),
+    #[error("server URL {0}: {1}")]
+    Url(String, String),
+}
+
+enum UpItem {
+    Record {
+        run: String,
+        stream: StreamKind,
+        rec: SeqRecord,
+    },
+    Telemetry(Telemetry),
+    Msg(AgentMsg),
+}
+
+/// The runtime's end of the uplink.
+#[derive(Debug)]
+pub struct Uplink {
+    tx: mpsc::UnboundedSender<UpItem>,
+    pub control: mpsc::UnboundedReceiver<Control>,
+    next_seq: HashMap<(String, StreamKind), u64>,
+}
+
+impl std::fmt::Debug for UpItem {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("UpItem")
+    }
+}
+
+fn stream_name(s: StreamKind) -> &'static str {
+    s.as_str()
+}
+
+/// One stream's spool: an append-only JSONL file and the acknowledged watermark.
+struct Spool {
+    file: std::fs::File,
+    acked_path: PathBuf,
+    acked: Option<u64>,
+    pending: VecDeque<SeqRecord>,
+    /// Highest seq sent on the current connection.
+    sent: Option<u64>,
+}
+
+fn spool_paths(dir: &Path, run: &str, stream: StreamKind) -> (PathBuf, PathBuf) {
+    let safe: String = run
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    (
+        dir.join(format!("{safe}.{}.jsonl", stream_name(stream))),
+        dir.join(format!("{safe}.{}.acked", stream_name(stream))),
+    )
+}
+
+fn open_spool(dir: &Path, run: &str, stream: StreamKind) -> std::io::Result<Spool> {
+    let (data, acked_path) = spool_paths(dir, run, stream);
+    let acked = std::fs::read_to_string(&acked_path)
+        .ok()
+        .and_then(|t| t.trim().parse().ok());
+    let mut pending = VecDeque::new();
+    if let Ok(f) = std::fs::File::open(&data) {
+        for line in std::io::BufReader::new(f).lines() {
+            // A torn last line (crash mid-write) is skipped; its record is re-made by nobody,
+            // but it was never sent either, so the server has no hole past what it acknowledged.
+            if let Ok(rec) = serde_json::from_str::<SeqRecord>(&line?)
+                && acked.is_none_or(|a| rec.seq > a)
+            {
+                pending.push_back(rec);
+            }
+        }
+    }
+    let file = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(&data)?;
+    Ok(Spool {
+        file,
+        acked_path,
+        acked,
+        pending,
+        sent: None,
+    })
+}
+
+/// Which (run, stream) spools exist in `dir`, with their last seq.
+fn existing_spools(dir: &Path) -> Vec<(String, StreamKind, Option<u64>)> {
+    let mut out = Vec::new();
+    let Ok(entries) = std::fs::read_dir(dir) else {
+        return out;
+    };
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(stem) = name.strip_suffix(".jsonl") else {
+            continue;
+        };
+        let (run, stream) = match stem.rsplit_once('.') {
+            Some((r, "step")) => (r, StreamKind::Step),
+            Some((r, "odometry")) => (r, StreamKind::Odometry),
+            _ => continue,
+        };
+        let last = std::fs::File::open(e.path()).ok().and_then(|f| {
+            std::io::BufReader::new(f)
+                .lines()
+                .map_while(Result::ok)
+                .filter_map(|l| serde_json::from_str::<SeqRecord>(&l).ok())
+                .map(|r| r.seq)
+                .max()
+        });
+        out.push((run.to_string(), stream, last));
+    }
+    out
+}
+
+impl Uplink {
+    /// Loads the spool and starts talking to the server in the background.
+    pub fn start(cfg: UplinkConfig) -> Result<Self, UplinkError> {
+        std::fs::create_dir_all(&cfg.spool_dir)
+            .map_err(|e| UplinkError::Spool(cfg.spool_dir.display().to_string(), e))?;
+        let url = format!("{}/api/agents/ws", cfg.url.trim_end_matches('/'));
+        url.as_str()
+            .into_client_request()
+            .map_err(|e| UplinkError::Url(cfg.url.clone(), e.to_string()))?;
+        let mut spools = HashMap::new();
+        let mut next_seq = HashMap::new();
+        for (run, stream, last) in existing_spools(&cfg.spool_dir) {
+            let sp = open_spool(&cfg.spool_dir, &run, stream)
+                .map_err(|e| UplinkError::Spool(run.clone(), e))?;
+            next_seq.insert((run.clone(), stream), last.map_or(0, |l| l + 1));
+            spools.insert((run, stream), sp);
+        }
+        let (tx, rx) = mpsc::unbounded_channel();
+        let (ctl_tx, control) = mpsc::unbounded_channel();
+        tokio::spawn(uplink_task(cfg, url, spools, rx, ctl_tx));
+        Ok(Self {
+            tx,
+            control,
+            next_seq,
+        })
+    }
+
+    /// Queues a log record of `run`; it gets the next seq of its stream.
+    pub fn record(&mut self, run: &str, stream: StreamKind, param_version: u32, body: RecordBody) {
+        let seq = self.next_seq.entry((run.to_string(), stream)).or_insert(0);
+        let rec = SeqRecord {
+            seq: *seq,
+            param_version,
+            body,
+        };
+        *seq += 1;
+        let _ = self.tx.send(UpItem::Record {
+            run: run.to_string(),
+            stream,
+            rec,
+        });
+    }
+
+    /// The newest telemetry (older unsent telemetry is dropped).
+    pub fn telemetry(&self, t: Telemetry) {
+        let _ = self.tx.send(UpItem::Telemetry(t));
+    }
+
+    pub fn send(&self, m: AgentMsg) {
+        let _ = self.tx.send(UpItem::Msg(m));
+    }
+}
+
+type WsStream =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+async fn connect(cfg: &UplinkConfig, url: &str) -> Option<WsStream> {
+    let mut req = url.into_client_request().ok()?;
+    let auth = format!("Bearer {}", cfg.token).parse().ok()?;
+    req.headers_mut().insert("authorization", auth);
+    let (ws, _) = tokio::time::timeout(
+        Duration::from_secs(3),
+        tokio_tungstenite::connect_async(req),
+    )
+    .await
+    .ok()?
+    .ok()?;
+    Some(ws)
+}
+
+async fn delayed_connect(cfg: &UplinkConfig, url: &str, delay: Duration) -> Option<WsStream> {
+    tokio::time::sleep(delay).await;
+    connect(cfg, url).await
+}
+
+fn text(m: &AgentMsg) -> Message {
+    Message::Text(serde_json::to_string(m).unwrap_or_default().into())
+}
+
+fn now_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// Records per message.
+const BATCH: usize = 200;
+
+async fn uplink_task(
+    cfg: UplinkConfig,
+    url: String,
+    mut spools: HashMap<(String, StreamKind), Spool>,
+    mut rx: mpsc::UnboundedReceiver<UpItem>,
+    control: mpsc::UnboundedSender<Control>,
+) {
+    let mut backoff = Duration::from_millis(100);
+    let mut telemetry: Option<Telemetry> = None;
+    let mut queued_msgs: VecDeque<AgentMsg> = VecDeque::new();
+    loop {
+        // Disconnected: keep spooling while a connection attempt runs alongside.
+        let mut attempt = Box::pin(delayed_connect(&cfg, &url, Duration::ZERO));
+        let ws = loop {
+            tokio::select! {
+                item = rx.recv() => match item {
+                    Some(i) => absorb(&cfg, &mut spools, &mut telemetry, &mut queued_msgs, i),
+                    None => return,
+                },
+                ws = &mut attempt => match ws {
+                    Some(ws) => break ws,
+                    None => {
+                        attempt = Box::pin(delayed_connect(&cfg, &url, backoff));
+                        backoff = (backoff * 2).min(Duration::from_secs(2));
+                    }
+                },
+            }
+        };
+        backoff = Duration::from_millis(100);
+        let (mut sink, mut stream) = ws.split();
+        let hello = AgentMsg::Hello {
+            robot: cfg.robot.clone(),
+            role: cfg.role.clone(),
+            version: env!("CARGO_PKG_VERSION").into(),
+            lidar: cfg.lidar.clone(),
+        };
+        if sink.send(text(&hello)).await.is_err() {
+            continue;
+        }
+        for sp in spools.values_mut() {
+            sp.sent = sp.acked;
+        }
+        let mut tick = tokio::time::interval(Duration::from_millis(100));
+        // Records go out in batches, at most every 100 ms (sooner when a batch is full).
+        let mut flush_due = true;
+        'connected: loop {
+            // Everything not yet sent on this connection goes out, oldest first.
+            while let Some(m) = queued_msgs.pop_front() {
+                if sink.send(text(&m)).await.is_err() {
+                    queued_msgs.push_front(m);
+                    break 'connected;
+                }
+            }
+            for ((run, stream), sp) in spools.iter_mut() {
+                let unsent_count = sp
+                    .pending
+                    .iter()
+                    .rev()
+                    .take_while(|r| sp.sent.is_none_or(|s| r.seq > s))
+                    .count();
+                if !flush_due && unsent_count < BATCH {
+                    continue;
+                }
+                let unsent: Vec<SeqRecord> = sp
+                    .pending
+                    .iter()
+                    .filter(|r| sp.sent.is_none_or(|s| r.seq > s))
+                    .take(BATCH)
+                    .cloned()
+                    .collect();
+                if let Some(last) = unsent.last().map(|r| r.seq) {
+                    let msg = AgentMsg::Records {
+                        run: run.clone(),
+                        stream: *stream,
+                        records: unsent,
+                    };
+                    if sink.send(text(&msg)).await.is_err() {
+                        break 'connected;
+                    }
+                    sp.sent = Some(last);
+                }
+            }
+            if flush_due
+                && let Some(t) = telemetry.take()
+                && sink
+                    .send(text(&AgentMsg::Telemetry { telemetry: t }))
+                    .await
+                    .is_err()
+            {
+                break 'connected;
+            }
+            flush_due = false;
+            tokio::select! {
+                item = rx.recv() => match item {
+                    Some(i) => absorb(&cfg, &mut spools, &mut telemetry, &mut queued_msgs, i),
+                    None => return,
+                },
+                msg = stream.next() => {
+                    let Some(Ok(msg)) = msg else { break 'connected };
+                    let Message::Text(t) = msg else { continue };
+                    let Ok(m) = serde_json::from_str::<ServerMsg>(&t) else { continue };
+                    match m {
+                        ServerMsg::Ack { run, stream, upto } => {
+                            if let Some(sp) = spools.get_mut(&(run, stream)) {
+                                while sp.pending.front().is_some_and(|r| r.seq <= upto) {
+                                    sp.pending.pop_front();
+                                }
+                                sp.acked = Some(sp.acked.map_or(upto, |a| a.max(upto)));
+                                let _ = std::fs::write(&sp.acked_path, format!("{upto}\n"));
+                            }
+                        }
+                        ServerMsg::Ping { id, .. } => {
+                            queued_msgs.push_back(AgentMsg::Pong { id, agent_time_s: now_s() });
+                        }
+                        ServerMsg::StartRun { run, role, route, params, version, resume } => {
+                            let _ = control.send(Control::Start { run, role, route, params, version, resume });
+                        }
+                        ServerMsg::Params { run, version, params } => {
+                            let _ = control.send(Control::Params { run, version, params });
+                        }
+                        ServerMsg::StopRun { run } => {
+                            let _ = control.send(Control::Stop { run });
+                        }
+                        ServerMsg::EStop => {
+                            let _ = control.send(Control::EStop);
+                        }
+                    }
+                }
+                _ = tick.tick() => flush_due = true,
+            }
+        }
+    }
+}
+
+/// Takes one item from the runtime: records go to disk before anything else.
+fn absorb(
+    cfg: &UplinkConfig,
+    spools: &mut HashMap<(String, StreamKind), Spool>,
+    telemetry: &mut Option<Telemetry>,
+    msgs: &mut VecDeque<AgentMsg>,
+    item: UpItem,
+) {
+    match item {
+        UpItem::Record { run, stream, rec } => {
+            let key = (run.clone(), stream);
+            if !spools.contains_key(&key) {
+                match open_spool(&cfg.spool_dir, &run, stream) {
+                    Ok(sp) => {
+                        spools.insert(key.clone(), sp);
+                    }
+                    Err(e) => {
+                        eprintln!(
+                            "spool {}: {e}; record {} kept in memory only",
+                            cfg.spool_dir.display(),
+                            rec.seq
+                        );
+                    }
+                }
+            }
+            if let Some(sp) = spools.get_mut(&key) {
+                let line = serde_json::to_string(&rec).unwrap_or_default();
+                if writeln!(sp.file, "{line}")
+                    .and_then(|()| sp.file.flush())
+                    .is_err()
+                {
+                    eprintln!("spool write failed for {run}");
+                }
+                sp.pending.push_back(rec);
+            }
+        }
+        UpItem::Telemetry(t) => *telemetry = Some(t),
+        UpItem::Msg(m) => msgs.push_back(m),
+    }
+}
