@@ -590,6 +590,9 @@ async fn run_follower(
     let _ = stop_tx.send(true);
     let _ = lidar.await;
     logs.finish().await;
+    if let Some(u) = uplink {
+        u.close(Duration::from_secs(2)).await;
+    }
     report.latency_ms = percentiles(latencies);
     report.mrc_reconnects = mrc.reconnects;
     Ok(report)
@@ -696,6 +699,9 @@ async fn run_leader(
         mrc.stop_robot().await;
     }
     logs.finish().await;
+    if let Some(u) = uplink {
+        u.close(Duration::from_secs(2)).await;
+    }
     report.mrc_reconnects = mrc.reconnects;
     Ok(report)
 }

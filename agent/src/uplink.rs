@@ -72,6 +72,7 @@ pub struct Uplink {
     tx: mpsc::UnboundedSender<UpItem>,
     pub control: mpsc::UnboundedReceiver<Control>,
     next_seq: HashMap<(String, StreamKind), u64>,
+    task: tokio::task::JoinHandle<()>,
 }
 
 impl std::fmt::Debug for UpItem {
@@ -189,11 +190,12 @@ impl Uplink {
         }
         let (tx, rx) = mpsc::unbounded_channel();
         let (ctl_tx, control) = mpsc::unbounded_channel();
-        tokio::spawn(uplink_task(cfg, url, spools, rx, ctl_tx));
+        let task = tokio::spawn(uplink_task(cfg, url, spools, rx, ctl_tx));
         Ok(Self {
             tx,
             control,
             next_seq,
+            task,
         })
     }
 
@@ -220,6 +222,16 @@ impl Uplink {
 
     pub fn send(&self, m: AgentMsg) {
         let _ = self.tx.send(UpItem::Msg(m));
+    }
+
+    /// Gives queued messages and records up to `grace` to reach the server and be acknowledged;
+    /// whatever is still unacknowledged stays in the spool for the next start.
+    pub async fn close(self, grace: Duration) {
+        drop(self.tx);
+        let mut task = self.task;
+        if tokio::time::timeout(grace, &mut task).await.is_err() {
+            task.abort();
+        }
     }
 }
 
@@ -267,6 +279,8 @@ async fn uplink_task(
 ) {
     let mut backoff = Duration::from_millis(100);
     let mut telemetry: Option<Telemetry> = None;
+    // Set once the runtime has closed: send what is left, wait for the acks, then stop.
+    let mut draining = false;
     let mut queued_msgs: VecDeque<AgentMsg> = VecDeque::new();
     loop {
         // Disconnected: keep spooling while a connection attempt runs alongside.
@@ -350,10 +364,17 @@ async fn uplink_task(
                 break 'connected;
             }
             flush_due = false;
+            if draining && queued_msgs.is_empty() && spools.values().all(|sp| sp.pending.is_empty())
+            {
+                return;
+            }
             tokio::select! {
-                item = rx.recv() => match item {
+                item = rx.recv(), if !draining => match item {
                     Some(i) => absorb(&cfg, &mut spools, &mut telemetry, &mut queued_msgs, i),
-                    None => return,
+                    None => {
+                        draining = true;
+                        flush_due = true;
+                    }
                 },
                 msg = stream.next() => {
                     let Some(Ok(msg)) = msg else { break 'connected };

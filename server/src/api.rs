@@ -363,6 +363,15 @@ pub async fn supervise_runs(s: Shared) {
                     .is_none_or(|t| t.speed_mps.abs() < 0.01)
             });
             if done && all_still {
+                // Disarm everyone: no more records belong to this run.
+                for robot in &run.order {
+                    s.hub.send(
+                        robot,
+                        ServerMsg::StopRun {
+                            run: run.id.clone(),
+                        },
+                    );
+                }
                 let _ = set_state(&s, &run, "finished");
             }
         }

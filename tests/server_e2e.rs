@@ -1,0 +1,408 @@
+//! The coordinator with real agents on the virtual devices: a run started over REST, a
+//! parameter push acknowledged by every agent, the server and one agent killed and restarted
+//! mid-run without losing or duplicating a record, and e-stop latency measured.
+
+use std::time::{Duration, Instant};
+
+use convoy_agent::lidar::LidarSource;
+use convoy_agent::runtime::{self, AgentConfig, AgentReport, Role};
+use convoy_agent::uplink::UplinkConfig;
+use convoy_proto::Preset;
+use convoy_sim::devices::{DeviceConfig, VirtualWorld};
+use convoy_sim::engine::EngineConfig;
+use convoy_sim::lidar::LidarSpec;
+use convoy_sim::scenario;
+use serde_json::{Value, json};
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+
+const TOKEN: &str = "e2e-operator";
+
+/// A tiny HTTP/1.1 client for the tests (the server speaks plain HTTP on loopback).
+async fn http(
+    addr: std::net::SocketAddr,
+    method: &str,
+    path: &str,
+    body: Option<Value>,
+) -> (u16, Vec<u8>) {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut sock = tokio::net::TcpStream::connect(addr)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let body = body.map(|b| b.to_string()).unwrap_or_default();
+    let req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    sock.write_all(req.as_bytes())
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut resp = Vec::new();
+    sock.read_to_end(&mut resp)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let split = resp.windows(4).position(|w| w == b"\r\n\r\n").unwrap_or(0);
+    let head = String::from_utf8_lossy(&resp[..split]).to_string();
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    let mut body = resp[split + 4..].to_vec();
+    if head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked")
+    {
+        body = dechunk(&body);
+    }
+    (status, body)
+}
+
+fn dechunk(mut b: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    while let Some(p) = b.windows(2).position(|w| w == b"\r\n") {
+        let n = usize::from_str_radix(String::from_utf8_lossy(&b[..p]).trim(), 16).unwrap_or(0);
+        if n == 0 {
+            break;
+        }
+        out.extend_from_slice(&b[p + 2..p + 2 + n]);
+        b = &b[p + 2 + n + 2..];
+    }
+    out
+}
+
+async fn json_http(
+    addr: std::net::SocketAddr,
+    method: &str,
+    path: &str,
+    body: Option<Value>,
+) -> (u16, Value) {
+    let (st, b) = http(addr, method, path, body).await;
+    (st, serde_json::from_slice(&b).unwrap_or(Value::Null))
+}
+
+async fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let until = Instant::now() + timeout;
+    while Instant::now() < until {
+        if cond() {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(5)).await;
+    }
+    cond()
+}
+
+struct Agent {
+    stop: watch::Sender<bool>,
+    task: JoinHandle<Result<AgentReport, runtime::AgentError>>,
+}
+
+fn spawn_agent(
+    world: &VirtualWorld,
+    i: usize,
+    addr: std::net::SocketAddr,
+    token: &str,
+    dir: &std::path::Path,
+) -> Agent {
+    let ep = &world.endpoints()[i];
+    let role = if i == 0 { Role::Leader } else { Role::Follower };
+    let cfg = AgentConfig {
+        robot: ep.robot.clone(),
+        role,
+        lidar: (i > 0).then(|| LidarSource::Serial(ep.lidar.clone())),
+        mrc_addr: ep.mrc.to_string(),
+        route: None,
+        params: Preset::Thesis.params(),
+        log_dir: Some(dir.join("logs").join(&ep.robot)),
+        keep_records: false,
+        verbose: false,
+        server: Some(UplinkConfig {
+            url: format!("ws://{addr}"),
+            token: token.to_string(),
+            robot: ep.robot.clone(),
+            role: if i == 0 { "leader" } else { "follower" }.into(),
+            lidar: Value::Null,
+            spool_dir: dir.join("spool").join(&ep.robot),
+        }),
+    };
+    let (stop, mut rx) = watch::channel(false);
+    let task = tokio::spawn(runtime::run(cfg, async move {
+        let _ = rx.changed().await;
+    }));
+    Agent { stop, task }
+}
+
+/// A real `convoy server` process (killed with SIGKILL when dropped).
+struct ServerProcess(std::process::Child);
+
+impl Drop for ServerProcess {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+async fn start_server(data: &std::path::Path, addr: std::net::SocketAddr) -> ServerProcess {
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_convoy"))
+        .args(["server", "--bind", &addr.to_string(), "--data"])
+        .arg(data)
+        .env("CONVOY_TOKEN", TOKEN)
+        .stdout(std::process::Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("server: {e}"));
+    let up = async {
+        for _ in 0..500 {
+            if tokio::net::TcpStream::connect(addr).await.is_ok() {
+                return true;
+            }
+            tokio::time::sleep(Duration::from_millis(10)).await;
+        }
+        false
+    };
+    assert!(up.await, "server did not start");
+    ServerProcess(child)
+}
+
+fn free_addr() -> std::net::SocketAddr {
+    let l = std::net::TcpListener::bind("127.0.0.1:0").unwrap_or_else(|e| panic!("{e}"));
+    l.local_addr().unwrap_or_else(|e| panic!("{e}"))
+}
+
+async fn all_online(addr: std::net::SocketAddr, ids: &[String]) -> bool {
+    for _ in 0..500 {
+        let (_, robots) = json_http(addr, "GET", "/api/robots", None).await;
+        let online = robots
+            .as_array()
+            .map(|a| {
+                a.iter()
+                    .filter(|r| r["online"] == true)
+                    .filter_map(|r| r["id"].as_str().map(String::from))
+                    .collect::<Vec<_>>()
+            })
+            .unwrap_or_default();
+        if ids.iter().all(|i| online.contains(i)) {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    false
+}
+
+fn data_rows(csv: &str) -> Vec<String> {
+    // The thesis columns and ours, without the server's seq and param_version.
+    csv.lines()
+        .skip(1)
+        .map(|l| l.rsplitn(3, ',').nth(2).unwrap_or("").to_string())
+        .collect()
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn run_from_the_server_with_restarts_and_estop() {
+    let dir = std::env::temp_dir().join(format!("convoy-e2e-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("server");
+    let ids = scenario::robot_ids(2);
+    let tokens: Vec<String> = ids
+        .iter()
+        .map(|r| {
+            let out = std::process::Command::new(env!("CARGO_BIN_EXE_convoy"))
+                .args(["server", "token", "add", r, "--data"])
+                .arg(&data)
+                .output();
+            out.map(|o| String::from_utf8_lossy(&o.stdout).trim().to_string())
+                .unwrap_or_default()
+        })
+        .collect();
+    assert!(tokens.iter().all(|t| t.len() == 32), "{tokens:?}");
+    let addr = free_addr();
+    let server = start_server(&data, addr).await;
+    let world = VirtualWorld::start(DeviceConfig {
+        engine: EngineConfig {
+            ids: ids.clone(),
+            starts: scenario::start_line(2),
+            world: scenario::straight_world(2),
+            lidar: LidarSpec::default(),
+            seed: 2,
+            wheel_slip: 0.0,
+            record: false,
+        },
+        time_scale: 2.0,
+        link_dir: dir.join("links"),
+    })
+    .await
+    .unwrap_or_else(|e| panic!("{e}"));
+    let mut agents: Vec<Agent> = (0..3)
+        .map(|i| spawn_agent(&world, i, addr, &tokens[i], &dir))
+        .collect();
+    assert!(all_online(addr, &ids).await, "agents did not register");
+
+    let route = "drive @v0.2 :($drivendist > 4)\nstop\n";
+    let (st, created) = json_http(
+        addr,
+        "POST",
+        "/api/runs",
+        Some(json!({"order": ids, "route": route, "preset": "thesis"})),
+    )
+    .await;
+    assert_eq!(st, 201, "{created}");
+    let run = created["id"].as_str().unwrap_or_default().to_string();
+    let (st, _) = json_http(addr, "POST", &format!("/api/runs/{run}/start"), None).await;
+    assert_eq!(st, 200);
+    let moving =
+        |w: &VirtualWorld| w.with_engine(|e| e.robots.iter().all(|r| r.command().0 > 0.02));
+    assert!(
+        wait_for(Duration::from_secs(15), || moving(&world)).await,
+        "the convoy did not move"
+    );
+
+    // A parameter push reaches every agent, which acknowledges it.
+    let (st, v) = json_http(
+        addr,
+        "PUT",
+        &format!("/api/runs/{run}/params"),
+        Some(json!({"lookahead_m": 1.0})),
+    )
+    .await;
+    assert_eq!((st, v["version"].clone()), (200, json!(2)), "{v}");
+    let mut acked = Value::Null;
+    for _ in 0..200 {
+        let (_, p) = json_http(addr, "GET", &format!("/api/runs/{run}/params"), None).await;
+        acked = p["history"][1]["acked"].clone();
+        if acked == json!({"smr11": true, "smr8": true, "smr15": true}) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    assert_eq!(acked, json!({"smr11": true, "smr8": true, "smr15": true}));
+
+    // Kill the server process (SIGKILL) and start it again on the same port and data.
+    drop(server);
+    tokio::time::sleep(Duration::from_millis(700)).await;
+    let server = start_server(&data, addr).await;
+    assert!(all_online(addr, &ids).await, "agents did not come back");
+
+    // Kill one follower's agent and start it again with the same spool and logs.
+    let victim = agents.remove(2);
+    victim.task.abort();
+    let _ = victim.task.await;
+    tokio::time::sleep(Duration::from_millis(300)).await;
+    agents.push(spawn_agent(&world, 2, addr, &tokens[2], &dir));
+
+    // The run finishes by itself: route done and everyone still.
+    let mut finished = false;
+    for _ in 0..600 {
+        let (_, r) = json_http(addr, "GET", &format!("/api/runs/{run}"), None).await;
+        if r["state"] == "finished" {
+            finished = true;
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    assert!(finished, "the run did not finish");
+    // Let the last records reach the server, then stop the agents (their logs close).
+    tokio::time::sleep(Duration::from_millis(800)).await;
+    for a in agents.drain(..) {
+        let _ = a.stop.send(true);
+        let _ = a.task.await;
+    }
+    for robot in &ids[1..] {
+        let (st, csv) = http(
+            addr,
+            "GET",
+            &format!("/api/runs/{run}/robots/{robot}/full_log.csv"),
+            None,
+        )
+        .await;
+        assert_eq!(st, 200);
+        let csv = String::from_utf8_lossy(&csv).to_string();
+        let seqs: Vec<u64> = csv
+            .lines()
+            .skip(1)
+            .filter_map(|l| l.rsplit(',').nth(1)?.parse().ok())
+            .collect();
+        assert!(seqs.len() > 50, "{robot}: {} records", seqs.len());
+        assert_eq!(
+            seqs,
+            (0..seqs.len() as u64).collect::<Vec<_>>(),
+            "{robot}: every seq exactly once"
+        );
+        let server_rows = data_rows(&csv);
+        let local = std::fs::read_to_string(dir.join("logs").join(robot).join("full_log.csv"))
+            .unwrap_or_default();
+        let local_rows: Vec<String> = local.lines().skip(1).map(String::from).collect();
+        assert_eq!(server_rows.len(), local_rows.len(), "{robot}: row counts");
+        assert_eq!(
+            server_rows, local_rows,
+            "{robot}: the downloaded CSV matches the agent's own log"
+        );
+        // Records made after the push carry its version.
+        let versions: Vec<u32> = csv
+            .lines()
+            .skip(1)
+            .filter_map(|l| l.rsplit(',').next()?.parse().ok())
+            .collect();
+        assert!(
+            versions.first() == Some(&1) && versions.last() == Some(&2),
+            "{robot}: {:?}",
+            (versions.first(), versions.last())
+        );
+    }
+    let (_, odo) = http(
+        addr,
+        "GET",
+        &format!("/api/runs/{run}/robots/smr11/odometry.log"),
+        None,
+    )
+    .await;
+    assert!(String::from_utf8_lossy(&odo).lines().count() > 500);
+    let (st, zip) = http(addr, "GET", &format!("/api/runs/{run}/logs.zip"), None).await;
+    assert_eq!(st, 200);
+    assert!(zip.starts_with(b"PK"));
+
+    // E-stop latency: POST to every wheel command at zero, over several runs.
+    let agents: Vec<Agent> = (0..3)
+        .map(|i| spawn_agent(&world, i, addr, &tokens[i], &dir.join("second")))
+        .collect();
+    assert!(
+        all_online(addr, &ids).await,
+        "agents did not register again"
+    );
+    let mut latencies_ms = Vec::new();
+    for _ in 0..5 {
+        let (st, created) = json_http(
+            addr,
+            "POST",
+            "/api/runs",
+            Some(json!({"order": ids, "route": "drive @v0.15 :($drivendist > 50)\nstop\n"})),
+        )
+        .await;
+        assert_eq!(st, 201, "{created}");
+        let id = created["id"].as_str().unwrap_or_default().to_string();
+        json_http(addr, "POST", &format!("/api/runs/{id}/start"), None).await;
+        assert!(
+            wait_for(Duration::from_secs(20), || moving(&world)).await,
+            "not moving before the e-stop"
+        );
+        let t0 = Instant::now();
+        let (st, _) = json_http(addr, "POST", "/api/estop", None).await;
+        assert_eq!(st, 200);
+        let stopped = wait_for(Duration::from_secs(2), || {
+            world.with_engine(|e| e.robots.iter().all(|r| r.command() == (0.0, 0.0)))
+        })
+        .await;
+        assert!(stopped, "not every robot stopped");
+        latencies_ms.push(t0.elapsed().as_secs_f64() * 1000.0);
+        let (_, r) = json_http(addr, "GET", &format!("/api/runs/{id}"), None).await;
+        assert_eq!(r["state"], "aborted");
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    latencies_ms.sort_by(f64::total_cmp);
+    eprintln!("e-stop POST to all wheel commands at zero: {latencies_ms:.1?} ms");
+    for a in agents {
+        let _ = a.stop.send(true);
+        let _ = a.task.await;
+    }
+    drop(server);
+    drop(world);
+    let _ = std::fs::remove_dir_all(&dir);
+}
