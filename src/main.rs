@@ -2,6 +2,7 @@
 
 mod agent_cmd;
 mod analyze_cmd;
+mod bench_cmd;
 mod scip_cmd;
 mod server_cmd;
 mod sim_cmd;
@@ -28,6 +29,9 @@ enum Command {
     /// Metrics and thesis tables from logs or an overhead-video CSV.
     #[command(subcommand)]
     Analyze(analyze_cmd::AnalyzeCmd),
+    /// Measurements that print figures (load generator for the server).
+    #[command(subcommand)]
+    Bench(BenchCmd),
     /// The coordinator: runs, live parameters, run logs, tokens.
     Server(server_cmd::ServerArgs),
     /// Run one robot: its LiDAR and mrc links and the follower loop (or the leader's route).
@@ -64,6 +68,13 @@ async fn shutdown_signal() {
     }
 }
 
+#[derive(Debug, Subcommand)]
+enum BenchCmd {
+    /// N agents at R Hz against a real server: telemetry latency to a live socket, server CPU,
+    /// and e-stop latency to the simulated robots' wheels.
+    Server(bench_cmd::BenchServerArgs),
+}
+
 fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
@@ -72,6 +83,7 @@ fn main() -> ExitCode {
         Command::Scip(cmd) => scip_cmd::run(&cmd),
         Command::Agent(args) => agent_cmd::run(&args),
         Command::Server(args) => server_cmd::run(&args),
+        Command::Bench(BenchCmd::Server(args)) => bench_cmd::run(&args),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -97,6 +97,50 @@ struct Agent {
     task: JoinHandle<Result<AgentReport, runtime::AgentError>>,
 }
 
+/// A `convoy agent` process, killed with SIGKILL when dropped.
+struct AgentProcess(std::process::Child);
+
+impl Drop for AgentProcess {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn spawn_agent_process(
+    world: &VirtualWorld,
+    i: usize,
+    addr: std::net::SocketAddr,
+    token: &str,
+    dir: &std::path::Path,
+) -> AgentProcess {
+    let ep = &world.endpoints()[i];
+    let token_file = dir.join(format!("{}.token", ep.robot));
+    std::fs::create_dir_all(dir).unwrap_or_else(|e| panic!("{e}"));
+    std::fs::write(&token_file, token).unwrap_or_else(|e| panic!("{e}"));
+    let child = std::process::Command::new(env!("CARGO_BIN_EXE_convoy"))
+        .args([
+            "agent", "--robot", &ep.robot, "--role", "follower", "--lidar",
+        ])
+        .arg(&ep.lidar)
+        .args([
+            "--mrc",
+            &ep.mrc.to_string(),
+            "--server",
+            &format!("ws://{addr}"),
+            "--token-file",
+        ])
+        .arg(&token_file)
+        .arg("--spool-dir")
+        .arg(dir.join("spool").join(&ep.robot))
+        .arg("--log-dir")
+        .arg(dir.join("logs").join(&ep.robot))
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("agent: {e}"));
+    AgentProcess(child)
+}
+
 fn spawn_agent(
     world: &VirtualWorld,
     i: usize,
@@ -231,9 +275,11 @@ async fn run_from_the_server_with_restarts_and_estop() {
     })
     .await
     .unwrap_or_else(|e| panic!("{e}"));
-    let mut agents: Vec<Agent> = (0..3)
+    // smr11 and smr8 run in this process; smr15 is a separate `convoy agent` process.
+    let agents: Vec<Agent> = (0..2)
         .map(|i| spawn_agent(&world, i, addr, &tokens[i], &dir))
         .collect();
+    let victim = spawn_agent_process(&world, 2, addr, &tokens[2], &dir);
     assert!(all_online(addr, &ids).await, "agents did not register");
 
     let route = "drive @v0.2 :($drivendist > 4)\nstop\n";
@@ -281,12 +327,11 @@ async fn run_from_the_server_with_restarts_and_estop() {
     let server = start_server(&data, addr).await;
     assert!(all_online(addr, &ids).await, "agents did not come back");
 
-    // Kill one follower's agent and start it again with the same spool and logs.
-    let victim = agents.remove(2);
-    victim.task.abort();
-    let _ = victim.task.await;
+    // Kill one follower's agent process (SIGKILL) and start it again with the same spool and logs.
+    assert!(wait_for(Duration::from_secs(10), || moving(&world)).await);
+    drop(victim);
     tokio::time::sleep(Duration::from_millis(300)).await;
-    agents.push(spawn_agent(&world, 2, addr, &tokens[2], &dir));
+    let victim = spawn_agent_process(&world, 2, addr, &tokens[2], &dir);
 
     // The run finishes by itself: route done and everyone still.
     let mut finished = false;
@@ -301,9 +346,18 @@ async fn run_from_the_server_with_restarts_and_estop() {
     assert!(finished, "the run did not finish");
     // Let the last records reach the server, then stop the agents (their logs close).
     tokio::time::sleep(Duration::from_millis(800)).await;
-    for a in agents.drain(..) {
+    for a in agents {
         let _ = a.stop.send(true);
         let _ = a.task.await;
+    }
+    // SIGTERM lets the agent process drain its uplink and close its logs.
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &victim.0.id().to_string()])
+        .status();
+    let mut victim = victim;
+    let until = Instant::now() + Duration::from_secs(5);
+    while victim.0.try_wait().ok().flatten().is_none() && Instant::now() < until {
+        tokio::time::sleep(Duration::from_millis(20)).await;
     }
     for robot in &ids[1..] {
         let (st, csv) = http(

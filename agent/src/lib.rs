@@ -10,6 +10,7 @@
 pub mod control;
 pub mod follower;
 pub mod lidar;
+pub mod logs;
 pub mod mrc;
 pub mod perception;
 pub mod runtime;

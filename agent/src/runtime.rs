@@ -3,17 +3,16 @@
 //! as the run goes; the robot is stopped whenever the agent stops or loses its LiDAR.
 
 use std::future::Future;
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use convoy_proto::log::{CONTROL_LOG_HEADER, FULL_LOG_HEADER, mrc_log_line};
 use convoy_proto::{FollowerParams, FollowerRecord, ScanView};
 use serde_json::json;
 use tokio::sync::{mpsc, watch};
 
 use crate::follower::Follower;
 use crate::lidar::{LidarError, LidarLink, LidarSource, Scan};
+use crate::logs::{LogSink, Logs};
 use crate::mrc::{self, ClockMap, MrcError, MrcLine, MrcWriter, OdoSample, OdometryBuffer};
 use crate::uplink::{Control, Uplink, UplinkConfig, UplinkError};
 use convoy_proto::wire::{AgentMsg, OdometryRecord, RecordBody, StreamKind, Telemetry};
@@ -176,136 +175,6 @@ async fn lidar_task(
     }
 }
 
-/// Thesis-format logs, each record flushed as it comes.
-struct Logs {
-    full: Option<std::io::BufWriter<std::fs::File>>,
-    control: Option<std::io::BufWriter<std::fs::File>>,
-    odometry: Option<std::io::BufWriter<std::fs::File>>,
-}
-
-impl Logs {
-    fn open(dir: Option<&PathBuf>, follower: bool) -> Result<Self, AgentError> {
-        let Some(dir) = dir else {
-            return Ok(Self {
-                full: None,
-                control: None,
-                odometry: None,
-            });
-        };
-        let err = |e| AgentError::Log(dir.display().to_string(), e);
-        std::fs::create_dir_all(dir).map_err(err)?;
-        // Appended to, so a restarted agent continues its logs instead of erasing them.
-        let create = |name: &str, header: Option<&str>| -> Result<_, AgentError> {
-            let path = dir.join(name);
-            let fresh = std::fs::metadata(&path).map_or(true, |m| m.len() == 0);
-            let file = std::fs::OpenOptions::new()
-                .create(true)
-                .append(true)
-                .open(&path)
-                .map_err(err)?;
-            let mut w = std::io::BufWriter::new(file);
-            if let (true, Some(h)) = (fresh, header) {
-                writeln!(w, "{h}").and_then(|()| w.flush()).map_err(err)?;
-            }
-            Ok(Some(w))
-        };
-        Ok(Self {
-            full: if follower {
-                create("full_log.csv", Some(FULL_LOG_HEADER))?
-            } else {
-                None
-            },
-            control: if follower {
-                create("control_log.csv", Some(CONTROL_LOG_HEADER))?
-            } else {
-                None
-            },
-            odometry: create("odometry.log", None)?,
-        })
-    }
-
-    fn record(&mut self, r: &FollowerRecord) {
-        for (w, row) in [
-            (&mut self.full, r.full_log_row()),
-            (&mut self.control, r.control_log_row()),
-        ] {
-            if let Some(f) = w
-                && writeln!(f, "{row}").and_then(|()| f.flush()).is_err()
-            {
-                eprintln!("log write failed; logging stops");
-                *w = None;
-            }
-        }
-    }
-
-    fn odometry(&mut self, s: &OdoSample) {
-        if let Some(f) = &mut self.odometry {
-            let line = mrc_log_line(
-                s.pose.x,
-                s.pose.y,
-                s.pose.heading_rad,
-                s.velocity_mps,
-                s.time_s,
-            );
-            if writeln!(f, "{line}").and_then(|()| f.flush()).is_err() {
-                self.odometry = None;
-            }
-        }
-    }
-
-    fn flush(&mut self) {
-        for f in [&mut self.full, &mut self.control, &mut self.odometry]
-            .into_iter()
-            .flatten()
-        {
-            let _ = f.flush();
-        }
-    }
-
-    /// Moves the files to a writer thread, so disk I/O never sits on the control loop.
-    fn spawn(mut self) -> LogSink {
-        let (tx, rx) = std::sync::mpsc::channel::<LogItem>();
-        let thread = std::thread::spawn(move || {
-            for item in rx {
-                match item {
-                    LogItem::Record(r) => self.record(&r),
-                    LogItem::Odometry(s) => self.odometry(&s),
-                }
-            }
-            self.flush();
-        });
-        LogSink { tx, thread }
-    }
-}
-
-enum LogItem {
-    Record(FollowerRecord),
-    Odometry(OdoSample),
-}
-
-/// The control loop's end of the log writer thread.
-struct LogSink {
-    tx: std::sync::mpsc::Sender<LogItem>,
-    thread: std::thread::JoinHandle<()>,
-}
-
-impl LogSink {
-    fn record(&self, r: &FollowerRecord) {
-        let _ = self.tx.send(LogItem::Record(*r));
-    }
-
-    fn odometry(&self, s: &OdoSample) {
-        let _ = self.tx.send(LogItem::Odometry(*s));
-    }
-
-    /// Writes out what is queued and closes the files.
-    async fn finish(self) {
-        drop(self.tx);
-        let thread = self.thread;
-        let _ = tokio::task::spawn_blocking(move || thread.join()).await;
-    }
-}
-
 /// The mrc link with reconnection: a dead link is retried with backoff, and whatever could not
 /// be sent is dropped (a stale wheel command is worse than none).
 struct Mrc {
@@ -406,7 +275,7 @@ async fn run_follower(
     let mut link = LidarLink::open(&source).await?;
     link.start_streaming().await?;
     let geometry = link.geometry();
-    let logs = Logs::open(cfg.log_dir.as_ref(), true)?.spawn();
+    let local_logs = Logs::open(cfg.log_dir.as_ref(), true)?;
     if cfg.verbose {
         let model = link
             .info
@@ -429,16 +298,20 @@ async fn run_follower(
         .collect();
     let lidar = tokio::spawn(lidar_task(link, source, scan_tx, stop_rx, cfg.verbose));
 
-    let mut uplink = cfg
-        .server
-        .clone()
-        .map(|u| {
-            Uplink::start(UplinkConfig {
-                lidar: serde_json::Value::Object(lidar_info),
-                ..u
-            })
-        })
-        .transpose()?;
+    // With a server the uplink writes the local logs together with its spool.
+    let (logs, mut uplink) = match cfg.server.clone() {
+        Some(u) => {
+            let u = Uplink::start(
+                UplinkConfig {
+                    lidar: serde_json::Value::Object(lidar_info),
+                    ..u
+                },
+                local_logs,
+            )?;
+            (LogSink::disabled(), Some(u))
+        }
+        None => (local_logs.spawn(), None),
+    };
     // Without a server the follower follows at once; with one it waits to be started.
     let mut run: Option<(String, u32)> = uplink.is_none().then(|| ("local".to_string(), 0));
     let mut params = cfg.params.clone();
@@ -621,8 +494,11 @@ async fn run_leader(
     shutdown: impl Future<Output = ()>,
 ) -> Result<AgentReport, AgentError> {
     let mut mrc = Mrc::connect(&cfg.mrc_addr, cfg.verbose).await?;
-    let logs = Logs::open(cfg.log_dir.as_ref(), false)?.spawn();
-    let mut uplink = cfg.server.clone().map(Uplink::start).transpose()?;
+    let local_logs = Logs::open(cfg.log_dir.as_ref(), false)?;
+    let (logs, mut uplink) = match cfg.server.clone() {
+        Some(u) => (LogSink::disabled(), Some(Uplink::start(u, local_logs)?)),
+        None => (local_logs.spawn(), None),
+    };
     let mut report = AgentReport {
         robot: cfg.robot.clone(),
         ..AgentReport::default()

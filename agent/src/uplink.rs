@@ -8,6 +8,8 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use convoy_proto::FollowerParams;
+
+use crate::logs::Logs;
 use convoy_proto::wire::{AgentMsg, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry};
 use futures_util::{SinkExt, StreamExt};
 use tokio::sync::mpsc;
@@ -173,7 +175,9 @@ fn existing_spools(dir: &Path) -> Vec<(String, StreamKind, Option<u64>)> {
 
 impl Uplink {
     /// Loads the spool and starts talking to the server in the background.
-    pub fn start(cfg: UplinkConfig) -> Result<Self, UplinkError> {
+    /// `logs` are the local thesis-format logs: written here, right after the spool, so both
+    /// hold the same records.
+    pub fn start(cfg: UplinkConfig, logs: Logs) -> Result<Self, UplinkError> {
         std::fs::create_dir_all(&cfg.spool_dir)
             .map_err(|e| UplinkError::Spool(cfg.spool_dir.display().to_string(), e))?;
         let url = format!("{}/api/agents/ws", cfg.url.trim_end_matches('/'));
@@ -190,7 +194,7 @@ impl Uplink {
         }
         let (tx, rx) = mpsc::unbounded_channel();
         let (ctl_tx, control) = mpsc::unbounded_channel();
-        let task = tokio::spawn(uplink_task(cfg, url, spools, rx, ctl_tx));
+        let task = tokio::spawn(uplink_task(cfg, url, spools, rx, ctl_tx, logs));
         Ok(Self {
             tx,
             control,
@@ -244,7 +248,7 @@ async fn connect(cfg: &UplinkConfig, url: &str) -> Option<WsStream> {
     req.headers_mut().insert("authorization", auth);
     let (ws, _) = tokio::time::timeout(
         Duration::from_secs(3),
-        tokio_tungstenite::connect_async(req),
+        tokio_tungstenite::connect_async_with_config(req, None, true),
     )
     .await
     .ok()?
@@ -276,6 +280,7 @@ async fn uplink_task(
     mut spools: HashMap<(String, StreamKind), Spool>,
     mut rx: mpsc::UnboundedReceiver<UpItem>,
     control: mpsc::UnboundedSender<Control>,
+    mut logs: Logs,
 ) {
     let mut backoff = Duration::from_millis(100);
     let mut telemetry: Option<Telemetry> = None;
@@ -288,7 +293,7 @@ async fn uplink_task(
         let ws = loop {
             tokio::select! {
                 item = rx.recv() => match item {
-                    Some(i) => absorb(&cfg, &mut spools, &mut telemetry, &mut queued_msgs, i),
+                    Some(i) => absorb(&cfg, &mut spools, &mut logs, &mut telemetry, &mut queued_msgs, i),
                     None => return,
                 },
                 ws = &mut attempt => match ws {
@@ -370,7 +375,7 @@ async fn uplink_task(
             }
             tokio::select! {
                 item = rx.recv(), if !draining => match item {
-                    Some(i) => absorb(&cfg, &mut spools, &mut telemetry, &mut queued_msgs, i),
+                    Some(i) => absorb(&cfg, &mut spools, &mut logs, &mut telemetry, &mut queued_msgs, i),
                     None => {
                         draining = true;
                         flush_due = true;
@@ -417,6 +422,7 @@ async fn uplink_task(
 fn absorb(
     cfg: &UplinkConfig,
     spools: &mut HashMap<(String, StreamKind), Spool>,
+    logs: &mut Logs,
     telemetry: &mut Option<Telemetry>,
     msgs: &mut VecDeque<AgentMsg>,
     item: UpItem,
@@ -431,7 +437,7 @@ fn absorb(
                     }
                     Err(e) => {
                         eprintln!(
-                            "spool {}: {e}; record {} kept in memory only",
+                            "spool {}: {e}; record {} of {run} cannot be kept",
                             cfg.spool_dir.display(),
                             rec.seq
                         );
@@ -446,6 +452,18 @@ fn absorb(
                 {
                     eprintln!("spool write failed for {run}");
                 }
+            }
+            match &rec.body {
+                RecordBody::Step { step } => logs.record(step),
+                RecordBody::Odometry { odometry: o } => {
+                    logs.odometry(&crate::mrc::OdoSample {
+                        time_s: o.time_s,
+                        pose: o.pose,
+                        velocity_mps: o.velocity_mps,
+                    });
+                }
+            }
+            if let Some(sp) = spools.get_mut(&key) {
                 sp.pending.push_back(rec);
             }
         }

@@ -1,0 +1,351 @@
+//! `convoy bench server`: a load generator speaking the agent protocol against a real
+//! `convoy server` process, plus three simulated robots with real agents for e-stop timing.
+//! It prints figures; it asserts nothing.
+
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use convoy_agent::lidar::LidarSource;
+use convoy_agent::runtime::{self, AgentConfig, Role};
+use convoy_agent::uplink::UplinkConfig;
+use convoy_proto::wire::{AgentMsg, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry};
+use convoy_proto::{FollowerRecord, Preset};
+use convoy_sim::devices::{DeviceConfig, VirtualWorld};
+use convoy_sim::engine::EngineConfig;
+use convoy_sim::lidar::LidarSpec;
+use convoy_sim::scenario;
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio::sync::watch;
+use tokio_tungstenite::tungstenite::Message;
+
+#[derive(Debug, Args)]
+pub(crate) struct BenchServerArgs {
+    /// Load-generating agents.
+    #[arg(long, default_value_t = 50)]
+    agents: usize,
+    /// Telemetry (and log records) per agent per second.
+    #[arg(long, default_value_t = 10.0)]
+    rate: f64,
+    /// How long the telemetry measurement runs.
+    #[arg(long, default_value_t = 10.0)]
+    seconds: f64,
+    /// E-stops to time under that load.
+    #[arg(long, default_value_t = 10)]
+    estops: usize,
+    #[arg(long)]
+    json: bool,
+}
+
+const TOKEN: &str = "bench-operator";
+
+fn now_s() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// Minimal HTTP/1.1 request on loopback.
+async fn http(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    body: Option<Value>,
+) -> anyhow::Result<(u16, Value)> {
+    use tokio::io::{AsyncReadExt, AsyncWriteExt};
+    let mut sock = tokio::net::TcpStream::connect(addr).await?;
+    let body = body.map(|b| b.to_string()).unwrap_or_default();
+    let req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    sock.write_all(req.as_bytes()).await?;
+    let mut resp = Vec::new();
+    sock.read_to_end(&mut resp).await?;
+    let split = resp.windows(4).position(|w| w == b"\r\n\r\n").unwrap_or(0);
+    let head = String::from_utf8_lossy(&resp[..split]).to_string();
+    let status = head
+        .split_whitespace()
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    Ok((
+        status,
+        serde_json::from_slice(&resp[(split + 4).min(resp.len())..]).unwrap_or(Value::Null),
+    ))
+}
+
+fn cpu_ticks(pid: u32) -> Option<u64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    let after = stat.rsplit_once(')')?.1;
+    let f: Vec<&str> = after.split_whitespace().collect();
+    Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
+}
+
+fn percentile(v: &mut [f64], p: f64) -> f64 {
+    if v.is_empty() {
+        return f64::NAN;
+    }
+    v.sort_by(f64::total_cmp);
+    v[((v.len() - 1) as f64 * p).round() as usize]
+}
+
+struct Server(std::process::Child);
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+fn add_tokens(exe: &Path, data: &Path, robots: &[String]) -> anyhow::Result<Vec<String>> {
+    robots
+        .iter()
+        .map(|r| {
+            let out = std::process::Command::new(exe)
+                .args(["server", "token", "add", r, "--data"])
+                .arg(data)
+                .output()?;
+            Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
+        })
+        .collect()
+}
+
+/// One load agent: telemetry and a step record per tick; answers pings; counts e-stops.
+async fn load_agent(
+    addr: SocketAddr,
+    robot: String,
+    token: String,
+    rate: f64,
+    stop: watch::Receiver<bool>,
+) -> anyhow::Result<()> {
+    let url = format!("ws://{addr}/api/agents/ws?token={token}");
+    let (ws, _) = tokio_tungstenite::connect_async_with_config(url, None, true).await?;
+    let (mut sink, mut stream) = ws.split();
+    let send = |m: &AgentMsg| Message::Text(serde_json::to_string(m).unwrap_or_default().into());
+    sink.send(send(&AgentMsg::Hello {
+        robot: robot.clone(),
+        role: "follower".into(),
+        version: "bench".into(),
+        lidar: Value::Null,
+    }))
+    .await?;
+    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / rate));
+    let mut seq = 0u64;
+    loop {
+        tokio::select! {
+            _ = tick.tick() => {
+                if *stop.borrow() {
+                    return Ok(());
+                }
+                let t = Telemetry { time_s: now_s(), speed_mps: 0.2, ..Telemetry::default() };
+                sink.send(send(&AgentMsg::Telemetry { telemetry: t })).await?;
+                let rec = SeqRecord { seq, param_version: 1, body: RecordBody::Step { step: FollowerRecord { time_s: t.time_s, ..FollowerRecord::default() } } };
+                seq += 1;
+                sink.send(send(&AgentMsg::Records { run: format!("bench-{robot}"), stream: StreamKind::Step, records: vec![rec] })).await?;
+            }
+            msg = stream.next() => {
+                let Some(Ok(Message::Text(t))) = msg else { return Ok(()) };
+                if let Ok(ServerMsg::Ping { id, .. }) = serde_json::from_str(&t) {
+                    sink.send(send(&AgentMsg::Pong { id, agent_time_s: now_s() })).await?;
+                }
+            }
+        }
+    }
+}
+
+pub(crate) fn run(args: &BenchServerArgs) -> anyhow::Result<()> {
+    if args.agents == 0 || !(args.rate > 0.0 && args.rate <= 100.0) {
+        bail!("--agents must be at least 1 and --rate in (0, 100]");
+    }
+    let exe = std::env::current_exe()?;
+    let dir = std::env::temp_dir().join(format!("convoy-bench-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let data = dir.join("server");
+    std::fs::create_dir_all(&data)?;
+    let rt = crate::runtime()?;
+    let result = rt.block_on(bench(args, &exe, &dir, &data));
+    let _ = std::fs::remove_dir_all(&dir);
+    let figures = result?;
+    if args.json {
+        println!("{figures}");
+    } else {
+        println!("{}", serde_json::to_string_pretty(&figures)?);
+    }
+    Ok(())
+}
+
+async fn bench(
+    args: &BenchServerArgs,
+    exe: &Path,
+    dir: &Path,
+    data: &PathBuf,
+) -> anyhow::Result<Value> {
+    let ids = scenario::robot_ids(2);
+    let load_ids: Vec<String> = (0..args.agents).map(|i| format!("load{i}")).collect();
+    let all: Vec<String> = ids.iter().chain(&load_ids).cloned().collect();
+    let tokens = add_tokens(exe, data, &all)?;
+    let addr = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
+    let server = Server(
+        std::process::Command::new(exe)
+            .args(["server", "--bind", &addr.to_string(), "--data"])
+            .arg(data)
+            .env("CONVOY_TOKEN", TOKEN)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .context("starting convoy server")?,
+    );
+    for _ in 0..500 {
+        if tokio::net::TcpStream::connect(addr).await.is_ok() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+
+    // Three simulated robots with real agents, for the e-stop.
+    let world = VirtualWorld::start(DeviceConfig {
+        engine: EngineConfig {
+            ids: ids.clone(),
+            starts: scenario::start_line(2),
+            world: scenario::straight_world(2),
+            lidar: LidarSpec::default(),
+            seed: 1,
+            wheel_slip: 0.0,
+            record: false,
+        },
+        time_scale: 1.0,
+        link_dir: dir.join("links"),
+    })
+    .await?;
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let mut tasks = Vec::new();
+    for (i, ep) in world.endpoints().iter().enumerate() {
+        let cfg = AgentConfig {
+            robot: ep.robot.clone(),
+            role: if i == 0 { Role::Leader } else { Role::Follower },
+            lidar: (i > 0).then(|| LidarSource::Serial(ep.lidar.clone())),
+            mrc_addr: ep.mrc.to_string(),
+            route: None,
+            params: Preset::Thesis.params(),
+            log_dir: None,
+            keep_records: false,
+            verbose: false,
+            server: Some(UplinkConfig {
+                url: format!("ws://{addr}"),
+                token: tokens[i].clone(),
+                robot: ep.robot.clone(),
+                role: if i == 0 { "leader" } else { "follower" }.into(),
+                lidar: Value::Null,
+                spool_dir: dir.join("spool").join(&ep.robot),
+            }),
+        };
+        let mut rx = stop_rx.clone();
+        tasks.push(tokio::spawn(async move {
+            let _ = runtime::run(cfg, async move {
+                let _ = rx.changed().await;
+            })
+            .await;
+        }));
+    }
+
+    // The load.
+    let mut load = Vec::new();
+    for (i, r) in load_ids.iter().enumerate() {
+        load.push(tokio::spawn(load_agent(
+            addr,
+            r.clone(),
+            tokens[ids.len() + i].clone(),
+            args.rate,
+            stop_rx.clone(),
+        )));
+    }
+
+    // A live socket measures telemetry latency: agent send time to arrival here.
+    let (live, _) =
+        tokio_tungstenite::connect_async(format!("ws://{addr}/api/live/ws?token={TOKEN}")).await?;
+    let (_, mut live) = live.split();
+    let pid = server.0.id();
+    tokio::time::sleep(Duration::from_secs(1)).await;
+    let cpu0 = cpu_ticks(pid);
+    let started = Instant::now();
+    // Telemetry that queued on the socket before the window opened is not counted.
+    let window_start_s = now_s();
+    let mut latencies = Vec::new();
+    while started.elapsed().as_secs_f64() < args.seconds {
+        let Ok(Some(Ok(Message::Text(t)))) =
+            tokio::time::timeout(Duration::from_secs(1), live.next()).await
+        else {
+            continue;
+        };
+        let v: Value = serde_json::from_str(&t).unwrap_or(Value::Null);
+        if v["type"] == "telemetry" && v["robot"].as_str().is_some_and(|r| r.starts_with("load")) {
+            if let Some(sent) = v["telemetry"]["time_s"]
+                .as_f64()
+                .filter(|t| *t >= window_start_s)
+            {
+                latencies.push((now_s() - sent) * 1000.0);
+            }
+        }
+    }
+    let wall = started.elapsed().as_secs_f64();
+    let ticks_per_s = 100.0; // USER_HZ on Linux
+    let cpu = cpu0
+        .zip(cpu_ticks(pid))
+        .map(|(a, b)| (b - a) as f64 / ticks_per_s / wall);
+    let expected = args.agents as f64 * args.rate * wall;
+
+    // E-stops under that load, each on a freshly started run.
+    let mut estop_ms = Vec::new();
+    for _ in 0..args.estops {
+        let (st, created) = http(
+            addr,
+            "POST",
+            "/api/runs",
+            Some(json!({"order": ids, "route": "drive @v0.15 :($drivendist > 50)\nstop\n"})),
+        )
+        .await?;
+        if st != 201 {
+            bail!("creating a run: {created}");
+        }
+        let id = created["id"].as_str().unwrap_or_default().to_string();
+        http(addr, "POST", &format!("/api/runs/{id}/start"), None).await?;
+        let until = Instant::now() + Duration::from_secs(20);
+        while !world.with_engine(|e| e.robots.iter().all(|r| r.command().0 > 0.02)) {
+            if Instant::now() > until {
+                bail!("the convoy did not move");
+            }
+            tokio::time::sleep(Duration::from_millis(5)).await;
+        }
+        let t0 = Instant::now();
+        http(addr, "POST", "/api/estop", None).await?;
+        while !world.with_engine(|e| e.robots.iter().all(|r| r.command() == (0.0, 0.0))) {
+            if t0.elapsed() > Duration::from_secs(5) {
+                bail!("not every robot stopped within 5 s");
+            }
+            tokio::time::sleep(Duration::from_millis(1)).await;
+        }
+        estop_ms.push(t0.elapsed().as_secs_f64() * 1000.0);
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    let _ = stop_tx.send(true);
+    for t in tasks {
+        let _ = t.await;
+    }
+    for l in load {
+        l.abort();
+    }
+    drop(server);
+    Ok(json!({
+        "load_agents": args.agents,
+        "rate_hz": args.rate,
+        "telemetry_expected": expected.round(),
+        "telemetry_received": latencies.len(),
+        "telemetry_latency_ms": {"p50": percentile(&mut latencies, 0.5), "p99": percentile(&mut latencies, 0.99), "max": percentile(&mut latencies, 1.0)},
+        "server_cpu_cores": cpu,
+        "estop_ms": {"n": estop_ms.len(), "p50": percentile(&mut estop_ms, 0.5), "p99": percentile(&mut estop_ms, 0.99), "max": percentile(&mut estop_ms, 1.0)},
+    }))
+}
