@@ -282,13 +282,14 @@ async fn bench(
             continue;
         };
         let v: Value = serde_json::from_str(&t).unwrap_or(Value::Null);
-        if v["type"] == "telemetry" && v["robot"].as_str().is_some_and(|r| r.starts_with("load")) {
-            if let Some(sent) = v["telemetry"]["time_s"]
+        let from_load =
+            v["type"] == "telemetry" && v["robot"].as_str().is_some_and(|r| r.starts_with("load"));
+        if from_load
+            && let Some(sent) = v["telemetry"]["time_s"]
                 .as_f64()
                 .filter(|t| *t >= window_start_s)
-            {
-                latencies.push((now_s() - sent) * 1000.0);
-            }
+        {
+            latencies.push((now_s() - sent) * 1000.0);
         }
     }
     let wall = started.elapsed().as_secs_f64();
