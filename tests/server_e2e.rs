@@ -450,6 +450,34 @@ async fn run_from_the_server_with_restarts_and_estop() {
         assert_eq!(r["state"], "aborted");
         tokio::time::sleep(Duration::from_millis(300)).await;
     }
+    // A leader that loses the server for 2 s stops its route; the convoy halts behind it.
+    let (_, created) = json_http(
+        addr,
+        "POST",
+        "/api/runs",
+        Some(json!({"order": ids, "route": "drive @v0.15 :($drivendist > 50)\nstop\n"})),
+    )
+    .await;
+    let id = created["id"].as_str().unwrap_or_default().to_string();
+    json_http(addr, "POST", &format!("/api/runs/{id}/start"), None).await;
+    assert!(
+        wait_for(Duration::from_secs(20), || moving(&world)).await,
+        "not moving before the server loss"
+    );
+    drop(server);
+    let killed = Instant::now();
+    let leader_stopped = wait_for(Duration::from_secs(5), || {
+        world.with_engine(|e| e.robots[0].command() == (0.0, 0.0))
+    })
+    .await;
+    let after = killed.elapsed().as_secs_f64();
+    assert!(leader_stopped, "the leader kept driving without the server");
+    assert!(
+        (1.5..4.0).contains(&after),
+        "stopped {after:.2} s after the server died"
+    );
+    eprintln!("leader stopped {after:.2} s after the server died");
+    let server = start_server(&data, addr).await;
     latencies_ms.sort_by(f64::total_cmp);
     eprintln!("e-stop POST to all wheel commands at zero: {latencies_ms:.1?} ms");
     for a in agents {

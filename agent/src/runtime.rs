@@ -82,6 +82,9 @@ pub enum AgentError {
     Uplink(#[from] UplinkError),
 }
 
+/// A leader stops its route after this long without the server.
+pub const SERVER_LOSS_STOP: Duration = Duration::from_secs(2);
+
 /// The LiDAR is considered lost after this long without a scan (mrc clock).
 pub const LIDAR_TIMEOUT_S: f64 = 0.3;
 
@@ -290,12 +293,14 @@ async fn run_follower(
     }
     let (scan_tx, mut scans) = mpsc::channel(2);
     let (stop_tx, stop_rx) = watch::channel(false);
-    let lidar_info: serde_json::Map<String, serde_json::Value> = link
-        .info
-        .pp
-        .iter()
-        .map(|(k, v)| (k.clone(), serde_json::Value::from(v.clone())))
-        .collect();
+    let kv = |pairs: &[(String, String)]| -> serde_json::Value {
+        pairs
+            .iter()
+            .map(|(k, v)| (k.clone(), serde_json::Value::from(v.clone())))
+            .collect::<serde_json::Map<_, _>>()
+            .into()
+    };
+    let lidar_info = serde_json::json!({"vv": kv(&link.info.vv), "pp": kv(&link.info.pp)});
     let lidar = tokio::spawn(lidar_task(link, source, scan_tx, stop_rx, cfg.verbose));
 
     // With a server the uplink writes the local logs together with its spool.
@@ -303,7 +308,7 @@ async fn run_follower(
         Some(u) => {
             let u = Uplink::start(
                 UplinkConfig {
-                    lidar: serde_json::Value::Object(lidar_info),
+                    lidar: lidar_info,
                     ..u
                 },
                 local_logs,
@@ -624,6 +629,18 @@ async fn play_route(
                 Control::Start { .. } => {}
             },
             _ = poll.tick() => {
+                // A leader that lost the server for 2 s stops, so the convoy halts behind it.
+                let lost = uplink.as_ref().and_then(Uplink::disconnected_for).is_some_and(|d| d > SERVER_LOSS_STOP);
+                if run.is_some() && lost {
+                    mrc.stop_robot().await;
+                    if let (Some(u), Some((r, _))) = (uplink.as_ref(), run) {
+                        u.send(AgentMsg::Event { run: Some(r.to_string()), kind: "server_lost".into(), detail: "route stopped after 2 s without the server".into() });
+                    }
+                    if cfg.verbose {
+                        eprintln!("{}: server unreachable for 2 s; route stopped", cfg.robot);
+                    }
+                    return Ok(RouteEnd::Aborted);
+                }
                 mrc.send("getevent 0").await;
             }
             line = mrc.recv() => match line {

@@ -75,6 +75,8 @@ pub struct Uplink {
     pub control: mpsc::UnboundedReceiver<Control>,
     next_seq: HashMap<(String, StreamKind), u64>,
     task: tokio::task::JoinHandle<()>,
+    /// Since when the server has been unreachable (None while connected).
+    down_since: std::sync::Arc<std::sync::Mutex<Option<std::time::Instant>>>,
 }
 
 impl std::fmt::Debug for UpItem {
@@ -194,12 +196,23 @@ impl Uplink {
         }
         let (tx, rx) = mpsc::unbounded_channel();
         let (ctl_tx, control) = mpsc::unbounded_channel();
-        let task = tokio::spawn(uplink_task(cfg, url, spools, rx, ctl_tx, logs));
+        let down_since =
+            std::sync::Arc::new(std::sync::Mutex::new(Some(std::time::Instant::now())));
+        let task = tokio::spawn(uplink_task(
+            cfg,
+            url,
+            spools,
+            rx,
+            ctl_tx,
+            logs,
+            down_since.clone(),
+        ));
         Ok(Self {
             tx,
             control,
             next_seq,
             task,
+            down_since,
         })
     }
 
@@ -226,6 +239,14 @@ impl Uplink {
 
     pub fn send(&self, m: AgentMsg) {
         let _ = self.tx.send(UpItem::Msg(m));
+    }
+
+    /// How long the server has been unreachable, if it is.
+    pub fn disconnected_for(&self) -> Option<Duration> {
+        self.down_since
+            .lock()
+            .ok()
+            .and_then(|d| d.map(|t| t.elapsed()))
     }
 
     /// Gives queued messages and records up to `grace` to reach the server and be acknowledged;
@@ -281,13 +302,24 @@ async fn uplink_task(
     mut rx: mpsc::UnboundedReceiver<UpItem>,
     control: mpsc::UnboundedSender<Control>,
     mut logs: Logs,
+    down_since: std::sync::Arc<std::sync::Mutex<Option<std::time::Instant>>>,
 ) {
+    let set_down = |down: bool| {
+        if let Ok(mut d) = down_since.lock() {
+            *d = if down {
+                Some(d.unwrap_or_else(std::time::Instant::now))
+            } else {
+                None
+            };
+        }
+    };
     let mut backoff = Duration::from_millis(100);
     let mut telemetry: Option<Telemetry> = None;
     // Set once the runtime has closed: send what is left, wait for the acks, then stop.
     let mut draining = false;
     let mut queued_msgs: VecDeque<AgentMsg> = VecDeque::new();
     loop {
+        set_down(true);
         // Disconnected: keep spooling while a connection attempt runs alongside.
         let mut attempt = Box::pin(delayed_connect(&cfg, &url, Duration::ZERO));
         let ws = loop {
@@ -316,6 +348,7 @@ async fn uplink_task(
         if sink.send(text(&hello)).await.is_err() {
             continue;
         }
+        set_down(false);
         for sp in spools.values_mut() {
             sp.sent = sp.acked;
         }

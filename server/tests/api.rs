@@ -228,6 +228,11 @@ async fn every_route() {
     let (st, _) = call(&state, "GET", "/api/runs", Some(&tokens[0]), None).await;
     assert_eq!(st, StatusCode::UNAUTHORIZED);
 
+    // The live feed (browsers pass the token as a query parameter).
+    let (mut live, _) =
+        tokio_tungstenite::connect_async(format!("ws://{addr}/api/live/ws?token={TOKEN}"))
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
     let mut leader = FakeAgent::connect(addr, &tokens[0], "smr11", "leader").await;
     let mut follower = FakeAgent::connect(addr, &tokens[1], "smr8", "follower").await;
     // smr15 is known but goes offline.
@@ -314,6 +319,27 @@ async fn every_route() {
     let (st, created) = json_call(&state, "POST", "/api/runs", Some(json!({"order": ["smr11", "smr8"], "route": "thesis", "preset": "thesis", "params": {"lookahead_m": 0.9}}))).await;
     assert_eq!(st, StatusCode::CREATED, "{created}");
     let id = created["id"].as_str().unwrap_or_default().to_string();
+    let mut seen = Vec::new();
+    while !seen
+        .iter()
+        .any(|v: &Value| v["type"] == "run" && v["run"]["id"] == id.as_str())
+    {
+        let msg = tokio::time::timeout(Duration::from_secs(5), live.next())
+            .await
+            .unwrap_or_else(|_| panic!("live feed silent: {seen:?}"));
+        if let Some(Ok(Message::Text(t))) = msg {
+            seen.push(serde_json::from_str(&t).unwrap_or(Value::Null));
+        }
+    }
+    assert!(
+        seen.iter()
+            .any(|v| v["type"] == "robot" && v["online"] == true),
+        "robot states on the live feed: {seen:?}"
+    );
+    assert!(
+        seen.iter().any(|v| v["type"] == "telemetry"),
+        "telemetry on the live feed: {seen:?}"
+    );
     let (st, run) = json_call(&state, "GET", &format!("/api/runs/{id}"), None).await;
     assert_eq!(
         (st, run["state"].clone(), run["order"].clone()),
