@@ -1,6 +1,7 @@
 //! The discrete speed (spacing) controller and the Tustin transform that designs it.
 
 use convoy_proto::params::{ControllerParams, MAX_CONTROLLER_TAPS};
+use convoy_proto::poly;
 
 /// Runs `u[k] = scale * (sum b_i e[k-i] - sum_{i>0} a_i u[k-i]) / a_0`, clamped, with the
 /// clamped value entering the history (the thesis's only anti-windup).
@@ -70,10 +71,10 @@ pub fn tustin(num_s: &[f64], den_s: &[f64], ts_s: f64) -> (Vec<f64>, Vec<f64>) {
             let j = deg - idx;
             let mut term = vec![c * k.powi(j as i32)];
             for _ in 0..j {
-                term = poly_mul(&term, &[1.0, -1.0]);
+                term = poly::mul(&term, &[1.0, -1.0]);
             }
             for _ in 0..(n - j) {
-                term = poly_mul(&term, &[1.0, 1.0]);
+                term = poly::mul(&term, &[1.0, 1.0]);
             }
             let offset = out.len() - term.len();
             for (o, t) in out[offset..].iter_mut().zip(&term) {
@@ -89,16 +90,6 @@ pub fn tustin(num_s: &[f64], den_s: &[f64], ts_s: f64) -> (Vec<f64>, Vec<f64>) {
         b.iter().map(|v| v / a0).collect(),
         a.iter().map(|v| v / a0).collect(),
     )
-}
-
-fn poly_mul(p: &[f64], q: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; p.len() + q.len() - 1];
-    for (i, a) in p.iter().enumerate() {
-        for (j, b) in q.iter().enumerate() {
-            out[i + j] += a * b;
-        }
-    }
-    out
 }
 
 /// DC gain of the implemented recursion: `scale * sum(b) / (a_0 + scale * sum_{i>0} a_i)`;

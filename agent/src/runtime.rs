@@ -14,7 +14,7 @@ use crate::follower::Follower;
 use crate::lidar::{LidarError, LidarLink, LidarSource, Scan};
 use crate::logs::{LogSink, Logs};
 use crate::mrc::{self, ClockMap, MrcError, MrcLine, MrcWriter, OdoSample, OdometryBuffer};
-use crate::uplink::{Control, Uplink, UplinkConfig, UplinkError};
+use crate::uplink::{Control, Uplink, UplinkConfig, UplinkError, now_s};
 use convoy_proto::wire::{AgentMsg, OdometryRecord, RecordBody, StreamKind, Telemetry};
 
 /// What the robot does in the convoy.
@@ -711,12 +711,6 @@ fn odometry_body(s: &OdoSample) -> RecordBody {
             velocity_mps: s.velocity_mps,
         },
     }
-}
-
-fn now_s() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// The stats summary as one JSON object.

@@ -286,7 +286,8 @@ fn text(m: &AgentMsg) -> Message {
     Message::Text(serde_json::to_string(m).unwrap_or_default().into())
 }
 
-fn now_s() -> f64 {
+/// The host clock, Unix seconds (the agent's time base towards the server).
+pub fn now_s() -> f64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())

@@ -2,7 +2,7 @@
 //! the closed distance loop it forms with a speed controller, for stability checks.
 
 use crate::params::{FollowerParams, ParamError};
-use crate::poly::{Complex, roots};
+use crate::poly::{self, Complex, roots};
 
 /// G(s) = 21.1 / (s^2 + 5.705 s + 20.58): commanded to measured wheel speed.
 pub const PLANT_NUM: f64 = 21.1;
@@ -99,9 +99,9 @@ pub fn distance_loop_poles(p: &FollowerParams, ts_s: f64) -> Vec<Complex> {
     let (num_c, den_c) = (pad(&num_c), pad(&den_c));
     let (num_g, den_g) = WheelPlant::new(ts_s).transfer_function();
     // Characteristic polynomial: den_C den_G (z - 1) z^d + Ts num_C num_G (z^-1 plant delay form).
-    let mut lhs = poly_mul(&poly_mul(&den_c, &den_g), &[1.0, -1.0]);
+    let mut lhs = poly::mul(&poly::mul(&den_c, &den_g), &[1.0, -1.0]);
     lhs.extend(std::iter::repeat_n(0.0, p.delay_frames as usize));
-    let mut rhs: Vec<f64> = poly_mul(&num_c, &[0.0, num_g[0], num_g[1]])
+    let mut rhs: Vec<f64> = poly::mul(&num_c, &[0.0, num_g[0], num_g[1]])
         .iter()
         .map(|v| ts_s * v)
         .collect();
@@ -130,16 +130,6 @@ pub fn check_distance_loop(p: &FollowerParams) -> Result<(), ParamError> {
         });
     }
     Ok(())
-}
-
-fn poly_mul(p: &[f64], q: &[f64]) -> Vec<f64> {
-    let mut out = vec![0.0; p.len() + q.len() - 1];
-    for (i, a) in p.iter().enumerate() {
-        for (j, b) in q.iter().enumerate() {
-            out[i + j] += a * b;
-        }
-    }
-    out
 }
 
 #[cfg(test)]

@@ -32,6 +32,20 @@ impl Complex {
     }
 }
 
+/// The product of two polynomials (coefficients in the same order, either order).
+pub fn mul(p: &[f64], q: &[f64]) -> Vec<f64> {
+    if p.is_empty() || q.is_empty() {
+        return Vec::new();
+    }
+    let mut out = vec![0.0; p.len() + q.len() - 1];
+    for (i, a) in p.iter().enumerate() {
+        for (j, b) in q.iter().enumerate() {
+            out[i + j] += a * b;
+        }
+    }
+    out
+}
+
 /// Roots of `c[0] z^n + c[1] z^(n-1) + ... + c[n]`. Leading zeros are dropped;
 /// returns an empty vector for a constant polynomial.
 pub fn roots(coeffs_high_first: &[f64]) -> Vec<Complex> {

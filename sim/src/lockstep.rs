@@ -83,7 +83,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     let mut records: Vec<Vec<FollowerRecord>> = vec![Vec::new(); cfg.followers + 1];
     let mut ranges_mm: Vec<u32> = Vec::with_capacity(cfg.lidar.geometry.count);
     let mut route_done_s = None;
-    let mut still_since: Option<f64> = None;
+    let mut settle = Settle::default();
     let mut completed = false;
 
     let max_ticks = (cfg.max_sim_s / DT_S).ceil() as u64;
@@ -116,16 +116,9 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         }
         engine.step();
 
-        if route_done_s.is_some() {
-            match (engine.all_still(), still_since) {
-                (false, _) => still_since = None,
-                (true, None) => still_since = Some(t),
-                (true, Some(since)) if t - since >= cfg.settle_s => {
-                    completed = true;
-                    break;
-                }
-                _ => {}
-            }
+        if route_done_s.is_some() && settle.settled(engine.all_still(), t, cfg.settle_s) {
+            completed = true;
+            break;
         }
     }
     let sim_seconds = engine.tick().min(max_ticks) as f64 * DT_S;
@@ -152,6 +145,23 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         run,
         odometry: std::mem::take(&mut engine.odometry),
     })
+}
+
+/// Whether every robot has been still for a while (the end of a run).
+#[derive(Debug, Clone, Copy, Default)]
+pub struct Settle {
+    still_since_s: Option<f64>,
+}
+
+impl Settle {
+    /// Feeds one observation at `t_s`; true once everyone has been still for `settle_s`.
+    pub fn settled(&mut self, all_still: bool, t_s: f64, settle_s: f64) -> bool {
+        if !all_still {
+            self.still_since_s = None;
+            return false;
+        }
+        t_s - *self.still_since_s.get_or_insert(t_s) >= settle_s
+    }
 }
 
 /// The `motorcmds vl vr` statement.

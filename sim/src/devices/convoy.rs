@@ -11,7 +11,7 @@ use tokio::sync::watch;
 
 use super::{DeviceConfig, VirtualWorld};
 use crate::engine::EngineConfig;
-use crate::lockstep::{SimConfig, SimOutput};
+use crate::lockstep::{Settle, SimConfig, SimOutput};
 
 /// Why a devices run failed.
 #[derive(Debug, thiserror::Error)]
@@ -84,7 +84,7 @@ pub async fn run(
 
     // The route ends when the leader's mrc queue is empty; the run when everyone is still.
     let mut route_done_s = None;
-    let mut still_since: Option<f64> = None;
+    let mut settle = Settle::default();
     let mut completed = false;
     loop {
         tokio::time::sleep(Duration::from_millis(20)).await;
@@ -97,16 +97,9 @@ pub async fn run(
         if leader_done && route_done_s.is_none() {
             route_done_s = Some(t);
         }
-        if route_done_s.is_some() {
-            match (still, still_since) {
-                (false, _) => still_since = None,
-                (true, None) => still_since = Some(t),
-                (true, Some(s)) if t - s >= cfg.settle_s => {
-                    completed = true;
-                    break;
-                }
-                _ => {}
-            }
+        if route_done_s.is_some() && settle.settled(still, t, cfg.settle_s) {
+            completed = true;
+            break;
         }
         if t > cfg.max_sim_s {
             break;
