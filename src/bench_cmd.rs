@@ -301,7 +301,8 @@ async fn bench(
 
     // E-stops under that load, each on a freshly started run.
     let mut estop_ms = Vec::new();
-    for _ in 0..args.estops {
+    for k in 0..args.estops {
+        eprint!("\re-stop {}/{}", k + 1, args.estops);
         let (st, created) = http(
             addr,
             "POST",
@@ -317,10 +318,17 @@ async fn bench(
         let until = Instant::now() + Duration::from_secs(20);
         while !world.with_engine(|e| e.robots.iter().all(|r| r.command().0 > 0.02)) {
             if Instant::now() > until {
-                bail!("the convoy did not move");
+                let cmds =
+                    world.with_engine(|e| e.robots.iter().map(|r| r.command()).collect::<Vec<_>>());
+                bail!(
+                    "the convoy did not move on run {} (wheel commands {cmds:?})",
+                    k + 1
+                );
             }
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
+        // Let the followers close up to their steady gap before stopping everyone again.
+        tokio::time::sleep(Duration::from_secs(2)).await;
         let t0 = Instant::now();
         http(addr, "POST", "/api/estop", None).await?;
         while !world.with_engine(|e| e.robots.iter().all(|r| r.command() == (0.0, 0.0))) {
@@ -332,6 +340,7 @@ async fn bench(
         estop_ms.push(t0.elapsed().as_secs_f64() * 1000.0);
         tokio::time::sleep(Duration::from_millis(300)).await;
     }
+    eprintln!();
     let _ = stop_tx.send(true);
     for t in tasks {
         let _ = t.await;
