@@ -100,6 +100,33 @@ pub enum AgentMsg {
     },
 }
 
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn records_round_trip_exactly_through_json() {
+        // Stored logs must print the same digits as the agent's own log.
+        for k in 0..2000u32 {
+            let t = 1_797_174_331.0 + f64::from(k) * 0.100_000_1 + 1e-7 * f64::from(k % 7);
+            let rec = SeqRecord {
+                seq: u64::from(k),
+                param_version: 1,
+                body: RecordBody::Step {
+                    step: FollowerRecord {
+                        time_s: t,
+                        ..FollowerRecord::default()
+                    },
+                },
+            };
+            let back: SeqRecord =
+                serde_json::from_str(&serde_json::to_string(&rec).unwrap_or_default())
+                    .unwrap_or_else(|e| panic!("{e}"));
+            assert_eq!(back, rec);
+        }
+    }
+}
+
 /// Server to agent.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
