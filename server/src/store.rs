@@ -47,6 +47,9 @@ pub struct ParamVersion {
 #[derive(Debug)]
 pub struct Store {
     conn: Mutex<Connection>,
+    /// Per (run, robot, stream): highest seq stored without a gap, so a batch that continues
+    /// it is acknowledged without counting the table.
+    watermarks: Mutex<std::collections::HashMap<(String, String, StreamKind), Option<u64>>>,
 }
 
 const SCHEMA: &str = "
@@ -83,6 +86,7 @@ impl Store {
         conn.execute_batch(SCHEMA)?;
         Ok(Self {
             conn: Mutex::new(conn),
+            watermarks: Mutex::new(Default::default()),
         })
     }
 
@@ -297,8 +301,22 @@ impl Store {
                 ])?;
             }
         }
-        let upto = contiguous_upto(&tx, run, robot, stream)?;
+        let key = (run.to_string(), robot.to_string(), stream);
+        let mut marks = self.watermarks.lock().unwrap_or_else(|e| e.into_inner());
+        let known = marks.get(&key).copied();
+        // Records arrive in seq order: a batch that starts at or before the watermark's next
+        // seq and has no hole extends it; anything else is worked out from the table.
+        let contiguous = records.windows(2).all(|w| w[1].seq == w[0].seq + 1);
+        let upto = match (known, records.first(), records.last()) {
+            (Some(mark), Some(first), Some(last))
+                if contiguous && first.seq <= mark.map_or(0, |m| m + 1) =>
+            {
+                Some(mark.map_or(last.seq, |m| m.max(last.seq)))
+            }
+            _ => contiguous_upto(&tx, run, robot, stream)?,
+        };
         tx.commit()?;
+        marks.insert(key, upto);
         Ok(upto)
     }
 
