@@ -3,6 +3,7 @@
 mod agent_cmd;
 mod analyze_cmd;
 mod bench_cmd;
+mod demo_cmd;
 mod scip_cmd;
 mod server_cmd;
 mod sim_cmd;
@@ -24,6 +25,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Command {
+    /// Server, simulated robots and their agents in one process; prints the dashboard URL.
+    Demo(demo_cmd::DemoArgs),
     /// Simulate a convoy in lockstep and report how well it followed.
     Sim(sim_cmd::SimArgs),
     /// Metrics and thesis tables from logs or an overhead-video CSV.
@@ -79,6 +82,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Command::Sim(args) => sim_cmd::run(&args),
+        Command::Demo(args) => demo_cmd::run(&args),
         Command::Analyze(cmd) => analyze_cmd::run(&cmd),
         Command::Scip(cmd) => scip_cmd::run(&cmd),
         Command::Agent(args) => agent_cmd::run(&args),

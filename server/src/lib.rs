@@ -8,6 +8,7 @@
 //! - [`api`]: the REST routes.
 //! - [`ws`]: the agent uplink and the live WebSocket.
 //! - [`export`]: CSV, mrc log, zip and analysis downloads.
+//! - [`web`]: the embedded dashboard files.
 //! - [`error`]: the API error type.
 
 pub mod api;
@@ -16,6 +17,7 @@ pub mod error;
 pub mod export;
 pub mod hub;
 pub mod store;
+pub mod web;
 pub mod ws;
 
 use std::path::{Path, PathBuf};
@@ -139,6 +141,10 @@ pub fn app(state: Shared) -> Router {
         ));
     Router::new()
         .route("/api/health", get(api::health))
+        // The page itself is public; everything it fetches needs the token.
+        .route("/", get(web::index))
+        .route("/app.js", get(web::app_js))
+        .route("/style.css", get(web::style_css))
         .route("/api/agents/ws", get(ws::agent_ws))
         .merge(operator)
         .with_state(state)

@@ -1,0 +1,167 @@
+//! `convoy demo`: the server, the simulated world (smr11 leading smr8, smr15, smr6 on the
+//! thesis course) and one agent per robot, connected through the virtual devices and to the
+//! server exactly as on real robots. Prints the dashboard URL and runs until interrupted.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use clap::Args;
+use convoy_agent::lidar::LidarSource;
+use convoy_agent::runtime::{self, AgentConfig, Role};
+use convoy_agent::uplink::UplinkConfig;
+use convoy_proto::Preset;
+use convoy_server::AppState;
+use convoy_sim::devices::{DeviceConfig, VirtualWorld};
+use convoy_sim::engine::EngineConfig;
+use convoy_sim::lidar::LidarSpec;
+use convoy_sim::scenario;
+use serde_json::json;
+use tokio::sync::watch;
+
+#[derive(Debug, Args)]
+pub(crate) struct DemoArgs {
+    #[arg(long, default_value_t = 8080)]
+    port: u16,
+    /// Server data (runs, logs, tokens).
+    #[arg(long, default_value = "./convoy-demo-data")]
+    data: PathBuf,
+    #[arg(long, default_value_t = 3)]
+    followers: usize,
+    /// Simulated seconds per wall-clock second.
+    #[arg(long, default_value_t = 1.0)]
+    time_scale: f64,
+    /// Operator token (default: CONVOY_TOKEN, or the one stored in --data, or a new one).
+    #[arg(long)]
+    token: Option<String>,
+}
+
+pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(
+        (1..=20).contains(&args.followers),
+        "--followers must be in 1..=20"
+    );
+    anyhow::ensure!(
+        args.time_scale.is_finite() && (0.05..=20.0).contains(&args.time_scale),
+        "--time-scale must be in [0.05, 20]"
+    );
+    let token = args
+        .token
+        .clone()
+        .or_else(|| std::env::var("CONVOY_TOKEN").ok());
+    let (state, _) = AppState::open(&args.data, token).map_err(anyhow::Error::msg)?;
+    let ids = scenario::robot_ids(args.followers);
+    let agent_tokens: Vec<String> = {
+        let mut t = state
+            .tokens
+            .write()
+            .map_err(|_| anyhow::anyhow!("token store poisoned"))?;
+        ids.iter()
+            .map(|r| t.add_agent(r))
+            .collect::<Result<_, _>>()?
+    };
+    let operator = state.tokens().operator.clone();
+    let rt = crate::runtime()?;
+    rt.block_on(async {
+        let addr = std::net::SocketAddr::from(([127, 0, 0, 1], args.port));
+        let listener = tokio::net::TcpListener::bind(addr)
+            .await
+            .with_context(|| format!("port {} is busy or not allowed; try --port", args.port))?;
+        let server = tokio::spawn(convoy_server::serve(
+            listener,
+            state.clone(),
+            crate::shutdown_signal(),
+        ));
+        let link_dir = std::env::temp_dir().join(format!("convoy-demo-{}", std::process::id()));
+        let world = VirtualWorld::start(DeviceConfig {
+            engine: EngineConfig {
+                ids: ids.clone(),
+                starts: scenario::start_line(args.followers),
+                world: scenario::thesis_world(args.followers),
+                lidar: LidarSpec::default(),
+                seed: 1,
+                wheel_slip: 0.0,
+                record: false,
+            },
+            time_scale: args.time_scale,
+            link_dir: link_dir.clone(),
+        })
+        .await
+        .context("starting the simulated robots")?;
+        let (stop_tx, stop_rx) = watch::channel(false);
+        let mut agents = Vec::new();
+        for (i, ep) in world.endpoints().iter().enumerate() {
+            let leader = i == 0;
+            let cfg = AgentConfig {
+                robot: ep.robot.clone(),
+                role: if leader { Role::Leader } else { Role::Follower },
+                lidar: (!leader).then(|| LidarSource::Serial(ep.lidar.clone())),
+                mrc_addr: ep.mrc.to_string(),
+                route: None,
+                params: Preset::Thesis.params(),
+                log_dir: Some(args.data.join("agents").join(&ep.robot)),
+                keep_records: false,
+                verbose: false,
+                server: Some(UplinkConfig {
+                    url: format!("ws://{addr}"),
+                    token: agent_tokens[i].clone(),
+                    robot: ep.robot.clone(),
+                    role: if leader { "leader" } else { "follower" }.into(),
+                    lidar: serde_json::Value::Null,
+                    spool_dir: args.data.join("spool").join(&ep.robot),
+                }),
+            };
+            let mut rx = stop_rx.clone();
+            agents.push(tokio::spawn(async move {
+                if let Err(e) = runtime::run(cfg, async move {
+                    let _ = rx.changed().await;
+                })
+                .await
+                {
+                    eprintln!("agent: {e}");
+                }
+            }));
+        }
+        println!(
+            "convoy demo: {} robots in simulation ({}x real time)",
+            ids.len(),
+            args.time_scale
+        );
+        println!("dashboard: http://{addr}/?token={operator}");
+        // Simulation ground truth for the map, at 10 Hz.
+        let world_ref = &world;
+        let truth = {
+            let state = state.clone();
+            let ids = ids.clone();
+            let poses = move |w: &VirtualWorld| {
+                w.with_engine(|e| {
+                    ids.iter()
+                        .zip(&e.robots)
+                        .map(|(id, r)| (id.clone(), json!(r.world_from_robot)))
+                        .collect::<serde_json::Map<_, _>>()
+                })
+            };
+            async move {
+                let mut tick = tokio::time::interval(Duration::from_millis(100));
+                loop {
+                    tick.tick().await;
+                    state
+                        .hub
+                        .publish(json!({"type": "truth", "poses": poses(world_ref)}));
+                }
+            }
+        };
+        tokio::select! {
+            _ = server => {}
+            () = truth => {}
+        }
+        // Agents stop their robots first; then the simulated devices go.
+        let _ = stop_tx.send(true);
+        for a in agents {
+            let _ = a.await;
+        }
+        drop(world);
+        let _ = std::fs::remove_dir_all(&link_dir);
+        Ok(())
+    })
+}
