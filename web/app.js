@@ -52,7 +52,8 @@ async function refreshRobots() {
 async function refreshRuns() {
   const r = await api("/api/runs");
   if (!r.ok) return;
-  const rows = (await r.json()).map((run) => {
+  const list = await r.json();
+  const rows = list.map((run) => {
     const dur = run.started_at ? (((run.finished_at || Date.now() / 1000) - run.started_at).toFixed(1) + " s") : "";
     const files = run.order.map((id) => ["full_log.csv", "control_log.csv", "odometry.log"]
       .map((f) => `<a href="/api/runs/${run.id}/robots/${id}/${f}?token=${token}">${id}/${f}</a>`).join(" ")).join(" ");
@@ -60,6 +61,7 @@ async function refreshRuns() {
       `<td><a href="/api/runs/${run.id}/logs.zip?token=${token}">logs.zip</a> ${files}</td></tr>`;
   });
   document.getElementById("runlist").innerHTML = rows.join("");
+  if (!currentRun && list.length) currentRun = list[0].id;
 }
 
 function drawCards() {
@@ -114,6 +116,75 @@ function connectLive() {
   };
 }
 
+// Parameters: grouped as in thesis.md (perception, speed control, steering).
+const GROUPS = {
+  "Perception": ["range_min_m", "range_max_m", "cluster_min", "cluster_max", "search_window_deg", "selection", "projection",
+    "score_weight_angle", "score_weight_count", "target_half_width_m", "phi_threshold_deg", "phi_gain_turning",
+    "phi_gain_straight", "fallback_frames", "estop_half_angle_deg", "estop_range_min_m", "estop_range_max_m"],
+  "Speed control": ["desired_distance_m", "controller.b", "controller.a", "controller.scale", "controller.u_min", "controller.u_max"],
+  "Steering": ["lookahead_m", "curvature_threshold_deg", "curvature_gain", "wheel_base_m", "delay_frames"],
+};
+let running = null; // the parameter set the run has now
+
+const getPath = (obj, path) => path.split(".").reduce((o, k) => (o == null ? undefined : o[k]), obj);
+
+function renderParams(current) {
+  running = current;
+  const form = document.getElementById("paramform");
+  form.innerHTML = Object.entries(GROUPS).map(([group, keys]) =>
+    `<fieldset><legend>${group}</legend>` + keys.map((k) => {
+      const v = getPath(current, k);
+      const shown = Array.isArray(v) ? v.join(", ") : v;
+      return `<label data-field="${k}">${k}<input name="${k}" value="${shown}" data-running="${shown}"></label>`;
+    }).join("") + `</fieldset>`).join("");
+  form.querySelectorAll("input").forEach((i) => i.addEventListener("input", () => i.classList.toggle("changed", i.value !== i.dataset.running)));
+}
+
+function changedPatch() {
+  const patch = {};
+  document.querySelectorAll("#paramform input.changed").forEach((i) => {
+    const old = getPath(running, i.name);
+    let v = i.value.trim();
+    if (Array.isArray(old)) v = v.split(",").map((x) => Number(x.trim()));
+    else if (typeof old === "number") v = Number(v);
+    const [a, b] = i.name.split(".");
+    if (b) { patch[a] = patch[a] || {}; patch[a][b] = v; } else patch[a] = v;
+  });
+  return patch;
+}
+
+async function loadParams() {
+  if (!currentRun) return;
+  document.getElementById("paramrun").textContent = `run ${currentRun}`;
+  const r = await api(`/api/runs/${currentRun}/params`);
+  if (!r.ok) return;
+  const p = await r.json();
+  if (!document.querySelector("#paramform input.changed")) renderParams(p.current);
+  const last = p.history[p.history.length - 1];
+  document.getElementById("acks").innerHTML = last
+    ? `v${last.version}: ` + Object.entries(last.acked).map(([id, ok]) => `${id} ${ok ? "✓ acknowledged" : "… waiting"}`).join(" · ")
+    : "";
+  const sel = document.getElementById("pushto");
+  if (sel.options.length === 1) for (const id of robots.keys()) sel.add(new Option(id, id));
+}
+
+document.getElementById("push").onclick = async () => {
+  document.querySelectorAll(".fielderror").forEach((e) => e.remove());
+  const robot = document.getElementById("pushto").value;
+  const r = await api(`/api/runs/${currentRun}/params${robot ? `?robot=${robot}` : ""}`, { method: "PUT", body: JSON.stringify(changedPatch()) });
+  const v = await r.json();
+  if (r.ok) {
+    document.getElementById("pushresult").textContent = `pushed as version ${v.version}`;
+    document.querySelectorAll("#paramform input.changed").forEach((i) => { i.dataset.running = i.value; i.classList.remove("changed"); });
+  } else {
+    document.getElementById("pushresult").textContent = v.error;
+    const label = document.querySelector(`#paramform label[data-field="${v.field}"]`) || document.querySelector(`#paramform label[data-field^="${v.field}"]`);
+    if (label) label.insertAdjacentHTML("beforeend", `<span class="fielderror">${v.error}</span>`);
+  }
+  loadParams();
+};
+
+setInterval(loadParams, 1000);
 setInterval(drawCards, 250);
 setInterval(drawMap, 100);
 refreshRobots(); refreshRuns(); connectLive();
