@@ -42,15 +42,26 @@ pub(crate) struct BenchServerArgs {
 
 const TOKEN: &str = "bench-operator";
 
+/// Minimal HTTP/1.1 request on loopback with the bench's operator token.
+async fn http(
+    addr: SocketAddr,
+    method: &str,
+    path: &str,
+    body: Option<Value>,
+) -> anyhow::Result<(u16, Value)> {
+    http_with_token(addr, TOKEN, method, path, body).await
+}
+
 fn now_s() -> f64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())
 }
 
-/// Minimal HTTP/1.1 request on loopback.
-async fn http(
+/// Minimal HTTP/1.1 request on loopback (JSON in, JSON out).
+pub(crate) async fn http_with_token(
     addr: SocketAddr,
+    token: &str,
     method: &str,
     path: &str,
     body: Option<Value>,
@@ -59,7 +70,7 @@ async fn http(
     let mut sock = tokio::net::TcpStream::connect(addr).await?;
     let body = body.map(|b| b.to_string()).unwrap_or_default();
     let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        "{method} {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
         body.len()
     );
     sock.write_all(req.as_bytes()).await?;

@@ -122,6 +122,20 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
                 }
             }));
         }
+        // A run in the thesis order waits in the dashboard, ready to start.
+        for _ in 0..100 {
+            if ids.iter().all(|r| state.hub.is_online(r)) {
+                break;
+            }
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+        let body = json!({"order": ids, "route": "thesis", "preset": "thesis"});
+        let created =
+            crate::bench_cmd::http_with_token(addr, &operator, "POST", "/api/runs", Some(body))
+                .await;
+        if !matches!(created, Ok((201, _))) {
+            eprintln!("could not prepare a run: {created:?}");
+        }
         println!(
             "convoy demo: {} robots in simulation ({}x real time)",
             ids.len(),

@@ -62,6 +62,9 @@ async function refreshRuns() {
   });
   document.getElementById("runlist").innerHTML = rows.join("");
   if (!currentRun && list.length) currentRun = list[0].id;
+  // The newest run's order is the best default (the demo prepares one in the thesis order).
+  const order = document.getElementById("order");
+  if (!order.value && list.length) order.value = list[0].order.join(",");
 }
 
 function drawCards() {
@@ -187,4 +190,4 @@ document.getElementById("push").onclick = async () => {
 setInterval(loadParams, 1000);
 setInterval(drawCards, 250);
 setInterval(drawMap, 100);
-refreshRobots(); refreshRuns(); connectLive();
+refreshRuns().then(refreshRobots); connectLive();
