@@ -1,125 +1,227 @@
-// The convoy dashboard: live map and cards from the live WebSocket, run control, run history.
+// The convoy dashboard: live view, run control, live parameters and run history.
+import { drawMap } from "./map.js";
+import { drawSeries, drawByPosition } from "./plot.js";
+
 const token = new URLSearchParams(location.search).get("token") || "";
 const api = (path, opts = {}) =>
   fetch(path, { ...opts, headers: { "Authorization": `Bearer ${token}`, "Content-Type": "application/json", ...(opts.headers || {}) } });
+const $ = (id) => document.getElementById(id);
+const esc = (s) => String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
+const q = (s) => encodeURIComponent(s);
 
-const robots = new Map(); // id -> {telemetry, online, trail: []}
-let currentRun = null;
+const COLORS = ["#c0392b", "#2471a3", "#229954", "#8e44ad", "#d68910", "#17a589", "#7f8c8d", "#a04000"];
+const WINDOW_S = 60;
+const robots = new Map(); // id -> {role, online, telemetry, seenAt, pose, trail, gap, speed, beams_mm}
+let runs = [];
+let currentRun = null; // the run the controls act on (newest)
+let truthAt = 0; // when simulation ground truth last arrived (ms)
+let ws = null;
 
-function say(text) { document.getElementById("message").textContent = text; }
+function robot(id) {
+  if (!robots.has(id)) robots.set(id, { trail: [], gap: [], speed: [] });
+  return robots.get(id);
+}
+function orderNow() {
+  const run = runs.find((r) => r.id === currentRun);
+  const ids = run ? [...run.order] : [];
+  for (const id of robots.keys()) if (!ids.includes(id)) ids.push(id);
+  return ids;
+}
+const colorOf = (id) => COLORS[Math.max(0, orderNow().indexOf(id)) % COLORS.length];
+function say(text, bad = false) { const m = $("message"); m.textContent = text; m.classList.toggle("bad", bad); }
+async function errorText(r) { try { const v = await r.json(); return v.error || `HTTP ${r.status}`; } catch { return `HTTP ${r.status}`; } }
 
+// ---- control ----
 async function estop() {
   const r = await api("/api/estop", { method: "POST" });
-  say(r.ok ? "E-STOP sent to every robot" : `E-STOP failed: ${r.status}`);
+  if (r.ok) { const v = await r.json(); say(`E-STOP sent to ${(v.estopped || []).join(", ") || "no robot (none online)"}`); }
+  else say(`E-STOP failed: ${await errorText(r)}`, true);
 }
-document.getElementById("estop").onclick = estop;
-document.addEventListener("keydown", (e) => { if (e.key === "Escape") estop(); });
+$("estop").onclick = estop;
+document.addEventListener("keydown", (e) => { if (e.key === "Escape") { e.preventDefault(); estop(); } });
+let orderEdited = false;
+$("order").addEventListener("input", () => { orderEdited = true; });
+$("route").onchange = () => { $("routetext").hidden = $("route").value !== "custom"; };
 
-document.getElementById("create").onclick = async () => {
-  const order = document.getElementById("order").value.split(",").map((s) => s.trim()).filter(Boolean);
-  const body = { order, route: document.getElementById("route").value, preset: document.getElementById("preset").value };
-  const r = await api("/api/runs", { method: "POST", body: JSON.stringify(body) });
-  const v = await r.json();
-  if (!r.ok) { say(v.error || `error ${r.status}`); return; }
+$("create").onclick = async () => {
+  const order = $("order").value.split(",").map((s) => s.trim()).filter(Boolean);
+  const route = $("route").value === "custom" ? $("routetext").value : "thesis";
+  const preset = $("preset").value;
+  // A prepared run (created, never started) with exactly these settings is started as it is.
+  const prepared = runs.find((x) => x.state === "created" && x.order.join(",") === order.join(",") && x.route === route && x.preset === preset);
+  let v = prepared;
+  if (!v) {
+    const r = await api("/api/runs", { method: "POST", body: JSON.stringify({ order, route, preset }) });
+    if (!r.ok) { say(await errorText(r), true); return; }
+    v = await r.json();
+  }
   currentRun = v.id;
-  const s = await api(`/api/runs/${v.id}/start`, { method: "POST" });
-  say(s.ok ? `run ${v.id} running` : `start failed: ${(await s.json()).error}`);
-  refreshRuns();
+  const s = await api(`/api/runs/${q(v.id)}/start`, { method: "POST" });
+  say(s.ok ? `run ${v.id} running` : `start failed: ${await errorText(s)}`, !s.ok);
+  await refreshRuns();
+  loadParams(true);
 };
-document.getElementById("stop").onclick = async () => {
-  if (!currentRun) return;
-  const r = await api(`/api/runs/${currentRun}/stop`, { method: "POST" });
-  say(r.ok ? `run ${currentRun} stopped` : `stop failed: ${r.status}`);
+$("stop").onclick = async () => {
+  if (!currentRun) { say("no run to stop", true); return; }
+  const r = await api(`/api/runs/${q(currentRun)}/stop`, { method: "POST" });
+  say(r.ok ? `run ${currentRun} stopped` : `stop failed: ${await errorText(r)}`, !r.ok);
   refreshRuns();
 };
 
+// ---- robots and runs ----
 async function refreshRobots() {
   const r = await api("/api/robots");
-  if (!r.ok) { document.getElementById("link").textContent = `token refused (${r.status})`; return; }
-  for (const x of await r.json()) {
-    const e = robots.get(x.id) || { trail: [] };
-    e.online = x.online; e.role = x.role;
-    robots.set(x.id, e);
-  }
-  const order = document.getElementById("order");
-  if (!order.value) {
+  if (!r.ok) { $("link").textContent = r.status === 401 ? "token refused: open the URL the server printed" : `error ${r.status}`; return; }
+  for (const x of await r.json()) { const e = robot(x.id); e.online = x.online; e.role = x.role; }
+  // Without any run yet, the leader first, then the others as they registered.
+  if (!orderEdited && !runs.length) {
     const ids = [...robots.keys()].sort((a, b) => (robots.get(b).role === "leader") - (robots.get(a).role === "leader"));
-    order.value = ids.join(",");
+    $("order").value = ids.join(",");
   }
-  drawCards();
+  const sel = $("pushto");
+  for (const id of robots.keys()) if (![...sel.options].some((o) => o.value === id)) sel.add(new Option(id, id));
+}
+
+function fmtDuration(run) {
+  if (!run.started_at) return "";
+  return `${((run.finished_at || Date.now() / 1000) - run.started_at).toFixed(1)} s`;
 }
 
 async function refreshRuns() {
   const r = await api("/api/runs");
   if (!r.ok) return;
-  const list = await r.json();
-  const rows = list.map((run) => {
-    const dur = run.started_at ? (((run.finished_at || Date.now() / 1000) - run.started_at).toFixed(1) + " s") : "";
-    const files = run.order.map((id) => ["full_log.csv", "control_log.csv", "odometry.log"]
-      .map((f) => `<a href="/api/runs/${run.id}/robots/${id}/${f}?token=${token}">${id}/${f}</a>`).join(" ")).join(" ");
-    return `<tr><td>${run.id}</td><td>${run.state}</td><td>${run.order.join(" → ")}</td><td>${dur}</td>` +
-      `<td><a href="/api/runs/${run.id}/logs.zip?token=${token}">logs.zip</a> ${files}</td></tr>`;
-  });
-  document.getElementById("runlist").innerHTML = rows.join("");
-  if (!currentRun && list.length) currentRun = list[0].id;
+  runs = await r.json();
+  const t = `?token=${q(token)}`;
+  $("runlist").innerHTML = runs.map((run) => {
+    const base = `/api/runs/${q(run.id)}`;
+    const files = `<details><summary>each robot's files</summary>` + run.order.map((id) => `<div class="files">${esc(id)}: ` +
+      ["full_log.csv", "control_log.csv", "odometry.log"].map((f) => `<a href="${base}/robots/${q(id)}/${f}${t}" download>${f}</a>`).join(" ") +
+      "</div>").join("") + "</details>";
+    const route = run.route === "thesis" ? "thesis" : "custom";
+    return `<tr data-run="${esc(run.id)}" data-state="${esc(run.state)}"><td>${esc(run.id)}</td><td>${esc(run.state)}</td>` +
+      `<td>${run.order.map(esc).join(" → ")}</td><td>${route} · ${esc(run.preset)}</td><td>${fmtDuration(run)}</td>` +
+      `<td><a class="zip" href="${base}/logs.zip${t}" download>logs.zip</a> <a href="${base}/events.jsonl${t}" download>events.jsonl</a>${files}</td>` +
+      `<td>${run.started_at ? `<button class="analyze" data-run="${esc(run.id)}">analysis</button>` : ""}</td></tr>`;
+  }).join("");
+  document.querySelectorAll("button.analyze").forEach((b) => { b.onclick = () => showAnalysis(b.dataset.run); });
+  if (runs.length && (!currentRun || !runs.some((x) => x.id === currentRun))) currentRun = runs[0].id;
+  if (runs.length && runs[0].id !== currentRun && runs[0].state !== "finished") currentRun = runs[0].id;
   // The newest run's order is the best default (the demo prepares one in the thesis order).
-  const order = document.getElementById("order");
-  if (!order.value && list.length) order.value = list[0].order.join(",");
+  if (!orderEdited && runs.length) $("order").value = runs[0].order.join(",");
+  const cur = runs.find((x) => x.id === currentRun);
+  $("runbadge").textContent = cur ? `run ${cur.id}: ${cur.state}` : "no run";
 }
 
-function drawCards() {
-  const cards = [...robots.entries()].map(([id, r]) => {
-    const t = r.telemetry || {};
-    const gap = t.distance_m == null ? "–" : t.distance_m.toFixed(2) + " m";
-    return `<div class="card ${r.online ? "" : "offline"}" data-robot="${id}"><b>${id}</b> ${r.role || ""}<br>` +
-      `${r.online ? "online" : "offline"} · ${(t.speed_mps || 0).toFixed(2)} m/s<br>` +
-      `ahead ${gap} · cluster ${t.cluster_size ?? "–"}<br>${t.state || ""} · params v${t.param_version ?? 0}</div>`;
-  });
-  document.getElementById("cards").innerHTML = cards.join("");
+async function showAnalysis(id) {
+  const out = $("analysis");
+  out.innerHTML = `analysing run ${esc(id)}…`;
+  const r = await api(`/api/runs/${q(id)}/analysis`);
+  if (!r.ok) { out.textContent = `analysis failed: ${await errorText(r)}`; return; }
+  const { source, report } = await r.json();
+  const f = report.followers;
+  const n3 = (x) => (x == null ? "–" : x.toFixed(3));
+  out.innerHTML = `<h3>Run ${esc(id)} <small>(positions: ${esc(source)})</small></h3>` +
+    `<div class="scroll"><table id="analysistable"><thead><tr><th>position</th><th>robot</th><th>cross-track mean</th><th>p95</th><th>max</th>` +
+    `<th>thesis metric mean</th><th>median</th><th>max</th><th>gap mean</th><th>steady e0</th><th>fallback / lost frames</th></tr></thead><tbody>` +
+    f.map((x) => `<tr><td>${x.position}</td><td>${esc(x.robot)}</td><td>${n3(x.cross_track_m.mean)}</td><td>${n3(x.cross_track_m.p95)}</td>` +
+      `<td>${n3(x.cross_track_m.max)}</td><td>${n3(x.thesis_metric_m.mean)}</td><td>${n3(x.thesis_metric_m.median)}</td>` +
+      `<td>${n3(x.thesis_metric_m.max)}</td><td>${n3(x.gap_m.mean)}</td><td>${n3(x.e0_m.steady_mean)}</td><td>${x.fallback_frames} / ${x.lost_frames}</td></tr>`).join("") +
+    `</tbody></table></div><p>metres; the thesis metric compares index-resampled tracks (thesis.md section 8), cross-track is the distance to the leader's path.</p>` +
+    `<canvas id="positionplot" width="520" height="220"></canvas>`;
+  drawByPosition($("positionplot"), [
+    { label: "cross-track mean", color: COLORS[1], values: f.map((x) => x.cross_track_m.mean) },
+    { label: "thesis metric mean", color: COLORS[0], values: f.map((x) => x.thesis_metric_m.mean) },
+  ], { ylabel: "error (m)" });
 }
 
-function drawMap() {
-  const c = document.getElementById("map"), g = c.getContext("2d");
-  g.clearRect(0, 0, c.width, c.height);
-  const scale = 60, ox = c.width / 2, oy = c.height / 2;
-  for (const [id, r] of robots) {
-    const p = r.pose; if (!p) continue;
-    g.strokeStyle = "#99a"; g.beginPath();
-    r.trail.forEach((q, i) => { const x = ox + q.x * scale, y = oy - q.y * scale; i ? g.lineTo(x, y) : g.moveTo(x, y); });
-    g.stroke();
-    g.save(); g.translate(ox + p.x * scale, oy - p.y * scale); g.rotate(-p.heading_rad);
-    g.fillStyle = r.role === "leader" ? "#c62" : "#26c";
-    g.fillRect(-0.12 * scale, -0.14 * scale, 0.37 * scale, 0.28 * scale);
-    g.restore();
-    g.fillStyle = "#222"; g.fillText(id, ox + p.x * scale + 8, oy - p.y * scale - 8);
-  }
+// ---- live ----
+function setBeams() { if (ws && ws.readyState === 1) ws.send(JSON.stringify({ type: "beams", on: $("beams").checked })); }
+$("beams").onchange = setBeams;
+
+function clearTrails() { for (const r of robots.values()) { r.trail = []; r.gap = []; r.speed = []; } }
+
+function pushPose(r, pose) {
+  r.pose = pose;
+  const last = r.trail[r.trail.length - 1];
+  if (!last || Math.hypot(last.x - pose.x, last.y - pose.y) > 0.01) r.trail.push({ x: pose.x, y: pose.y });
+  if (r.trail.length > 5000) r.trail.shift();
 }
 
 function connectLive() {
-  const ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/api/live/ws?token=${token}`);
-  ws.onopen = () => { document.getElementById("link").textContent = "live"; };
-  ws.onclose = () => { document.getElementById("link").textContent = "reconnecting…"; setTimeout(connectLive, 1000); };
+  ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/api/live/ws?token=${q(token)}`);
+  ws.onopen = () => { $("link").textContent = "server: live"; setBeams(); refreshRobots(); refreshRuns(); };
+  ws.onclose = () => { $("link").textContent = "server: reconnecting…"; setTimeout(connectLive, 1000); };
   ws.onmessage = (m) => {
     const v = JSON.parse(m.data);
+    const now = Date.now() / 1000;
     if (v.type === "telemetry") {
-      const r = robots.get(v.robot) || { trail: [], online: true };
-      r.telemetry = v.telemetry; robots.set(v.robot, r);
+      const r = robot(v.robot);
+      r.telemetry = v.telemetry; r.seenAt = Date.now(); r.online = true; r.lidar_x_m = v.lidar_x_m;
+      if (Date.now() - truthAt > 1500 && v.aligned_pose) pushPose(r, v.aligned_pose);
+      if (v.telemetry.distance_m != null) r.gap.push([now, v.telemetry.distance_m]);
+      r.speed.push([now, v.telemetry.speed_mps]);
+      for (const s of [r.gap, r.speed]) while (s.length && s[0][0] < now - WINDOW_S) s.shift();
     } else if (v.type === "truth") {
-      document.getElementById("source").textContent = "(positions: simulation ground truth)";
-      for (const [id, pose] of Object.entries(v.poses)) {
-        const r = robots.get(id) || { trail: [] };
-        r.pose = pose; r.trail.push({ x: pose.x, y: pose.y }); if (r.trail.length > 600) r.trail.shift();
-        robots.set(id, r);
-      }
+      truthAt = Date.now();
+      for (const [id, pose] of Object.entries(v.poses)) pushPose(robot(id), pose);
+    } else if (v.type === "beams") {
+      robot(v.robot).beams_mm = v.points_mm;
     } else if (v.type === "robot") {
+      const r = robot(v.robot); r.online = v.online; if (v.role) r.role = v.role;
       refreshRobots();
-    } else if (v.type === "run_state" || v.type === "run" || v.type === "estop") {
+    } else if (v.type === "run_state" || v.type === "run") {
+      if (v.type === "run_state" && v.state === "running") clearTrails();
       refreshRuns();
+    } else if (v.type === "estop") {
+      refreshRuns();
+    } else if (v.type === "params" || v.type === "params_ack") {
+      loadParams(false);
     }
   };
 }
 
-// Parameters: grouped as in thesis.md (perception, speed control, steering).
+function linkState(r) {
+  if (!r.online) return "offline";
+  if (!r.seenAt) return "online, no data";
+  const age = (Date.now() - r.seenAt) / 1000;
+  return age < 1 ? "live" : `silent ${age.toFixed(0)} s`;
+}
+
+function drawCards() {
+  $("cards").innerHTML = orderNow().map((id) => {
+    const r = robot(id), t = r.telemetry || {};
+    const gap = t.distance_m == null ? "–" : `${t.distance_m.toFixed(2)} m`;
+    const state = r.role === "leader" ? (Math.abs(t.speed_mps || 0) > 0.01 ? "driving the route" : "standing") : (t.state || "–");
+    const alarm = ["fallback", "estop", "lost"].includes(t.state) ? " alarm" : "";
+    return `<div class="card${r.online ? "" : " offline"}${alarm}" data-robot="${esc(id)}" data-state="${esc(t.state || "")}" ` +
+      `data-speed="${(t.speed_mps || 0).toFixed(3)}" style="border-left-color:${colorOf(id)}"><b>${esc(id)}</b> ${esc(r.role || "")}<br>` +
+      `link ${linkState(r)} · scans ${t.scan_hz ? t.scan_hz.toFixed(0) + " Hz" : "–"}<br>` +
+      `speed ${(t.speed_mps || 0).toFixed(2)} m/s · ahead ${gap}<br>cluster ${r.role === "leader" ? "–" : (t.cluster_size ?? "–")} · ${esc(state)}<br>` +
+      `params v${t.param_version ?? 0} acknowledged</div>`;
+  }).join("");
+}
+
+function drawLive() {
+  const sim = Date.now() - truthAt < 1500;
+  $("source").textContent = sim ? "positions: simulation ground truth"
+    : "positions: odometry aligned at the start line (chained from each follower's first LiDAR fix)";
+  const list = orderNow().map((id) => {
+    const r = robot(id), t = r.telemetry || {};
+    return { id, role: r.role, color: colorOf(id), pose: r.pose, trail: r.trail, target_lidar_m: t.target_lidar_m, lidar_x_m: r.lidar_x_m, beams_mm: r.beams_mm };
+  });
+  const canvas = $("map");
+  drawMap(canvas, list, { showBeams: $("beams").checked });
+  // What the map shows, for tests and for anyone inspecting the page.
+  canvas.dataset.poses = JSON.stringify(Object.fromEntries(list.filter((r) => r.pose).map((r) => [r.id, r.pose])));
+  canvas.dataset.targets = list.filter((r) => r.pose && r.target_lidar_m).length;
+  canvas.dataset.beams = $("beams").checked ? list.filter((r) => r.pose && r.beams_mm && r.beams_mm.length).length : 0;
+  const now = Date.now() / 1000;
+  const followers = list.filter((r) => r.role !== "leader");
+  drawSeries($("gapplot"), followers.map((r) => ({ label: r.id, color: r.color, points: robot(r.id).gap })), { ylabel: "gap (m)", window_s: WINDOW_S, now_s: now });
+  drawSeries($("speedplot"), list.map((r) => ({ label: r.id, color: r.color, points: robot(r.id).speed })), { ylabel: "speed (m/s)", window_s: WINDOW_S, now_s: now });
+}
+
+// ---- parameters: grouped as in thesis.md (perception, speed control, steering) ----
 const GROUPS = {
   "Perception": ["range_min_m", "range_max_m", "cluster_min", "cluster_max", "search_window_deg", "selection", "projection",
     "score_weight_angle", "score_weight_count", "target_half_width_m", "phi_threshold_deg", "phi_gain_turning",
@@ -128,19 +230,43 @@ const GROUPS = {
   "Steering": ["lookahead_m", "curvature_threshold_deg", "curvature_gain", "wheel_base_m", "delay_frames"],
 };
 let running = null; // the parameter set the run has now
-
+let presets = {};
+let presetName = "";
+let paramsRun = null;
 const getPath = (obj, path) => path.split(".").reduce((o, k) => (o == null ? undefined : o[k]), obj);
+const shown = (v) => (Array.isArray(v) ? v.join(", ") : v === undefined ? "" : String(v));
+const allKeys = () => Object.values(GROUPS).flat();
 
 function renderParams(current) {
   running = current;
-  const form = document.getElementById("paramform");
-  form.innerHTML = Object.entries(GROUPS).map(([group, keys]) =>
-    `<fieldset><legend>${group}</legend>` + keys.map((k) => {
-      const v = getPath(current, k);
-      const shown = Array.isArray(v) ? v.join(", ") : v;
-      return `<label data-field="${k}">${k}<input name="${k}" value="${shown}" data-running="${shown}"></label>`;
+  const extra = Object.keys(current).filter((k) => typeof current[k] !== "object" && !allKeys().includes(k));
+  const groups = { ...GROUPS };
+  if (extra.length) groups["Other"] = extra;
+  $("paramform").innerHTML = Object.entries(groups).map(([group, keys]) =>
+    `<fieldset><legend>${group}</legend>` + keys.filter((k) => getPath(current, k) !== undefined).map((k) => {
+      const v = shown(getPath(current, k));
+      return `<label data-field="${k}"><span>${k}</span><input name="${k}" value="${esc(v)}" data-running="${esc(v)}"></label>`;
     }).join("") + `</fieldset>`).join("");
-  form.querySelectorAll("input").forEach((i) => i.addEventListener("input", () => i.classList.toggle("changed", i.value !== i.dataset.running)));
+  $("paramform").querySelectorAll("input").forEach((i) => i.addEventListener("input", () => {
+    i.classList.toggle("changed", i.value.trim() !== i.dataset.running);
+    renderDiff();
+  }));
+  renderDiff();
+}
+
+function renderDiff() {
+  if (!running) return;
+  const preset = presets[presetName];
+  const rows = [];
+  for (const i of $("paramform").querySelectorAll("input")) {
+    const k = i.name, run = i.dataset.running, p = preset ? shown(getPath(preset, k)) : run;
+    const edited = i.value.trim() !== run;
+    if (edited || p !== run) rows.push(`<tr class="${edited ? "edited" : ""}"><td>${k}</td><td>${esc(p)}</td><td>${esc(run)}</td><td>${edited ? esc(i.value) : ""}</td></tr>`);
+    i.closest("label").classList.toggle("offpreset", p !== run);
+  }
+  $("diff").innerHTML = rows.length
+    ? `<table><thead><tr><th>field</th><th>preset ${esc(presetName)}</th><th>running</th><th>your edit (not pushed)</th></tr></thead><tbody>${rows.join("")}</tbody></table>`
+    : `<p>Running exactly preset ${esc(presetName)}; no edits.</p>`;
 }
 
 function changedPatch() {
@@ -149,45 +275,62 @@ function changedPatch() {
     const old = getPath(running, i.name);
     let v = i.value.trim();
     if (Array.isArray(old)) v = v.split(",").map((x) => Number(x.trim()));
-    else if (typeof old === "number") v = Number(v);
+    else if (typeof old === "number") v = v === "" ? NaN : Number(v);
     const [a, b] = i.name.split(".");
     if (b) { patch[a] = patch[a] || {}; patch[a][b] = v; } else patch[a] = v;
   });
   return patch;
 }
 
-async function loadParams() {
+async function loadParams(force) {
   if (!currentRun) return;
-  document.getElementById("paramrun").textContent = `run ${currentRun}`;
-  const r = await api(`/api/runs/${currentRun}/params`);
+  const r = await api(`/api/runs/${q(currentRun)}/params`);
   if (!r.ok) return;
   const p = await r.json();
-  if (!document.querySelector("#paramform input.changed")) renderParams(p.current);
+  presetName = p.preset;
+  $("paramrun").textContent = `run ${currentRun}`;
+  $("derived").textContent = `Derived from preset ${p.preset}; fields that differ from it are outlined.`;
+  if (force || paramsRun !== currentRun || !document.querySelector("#paramform input.changed")) renderParams(p.current);
+  paramsRun = currentRun;
   const last = p.history[p.history.length - 1];
-  document.getElementById("acks").innerHTML = last
-    ? `v${last.version}: ` + Object.entries(last.acked).map(([id, ok]) => `${id} ${ok ? "✓ acknowledged" : "… waiting"}`).join(" · ")
+  $("acks").innerHTML = last
+    ? `<b>v${last.version}</b>${last.robot ? ` (to ${esc(last.robot)})` : " (to all)"}: ` + Object.entries(last.acked)
+      .map(([id, ok]) => `<span class="ack ${ok ? "ok" : "wait"}" data-robot="${esc(id)}" data-acked="${ok}">${esc(id)} ${ok ? "✓ acknowledged" : "… waiting"}</span>`).join(" ")
     : "";
-  const sel = document.getElementById("pushto");
-  if (sel.options.length === 1) for (const id of robots.keys()) sel.add(new Option(id, id));
 }
 
-document.getElementById("push").onclick = async () => {
+$("revert").onclick = () => { if (running) renderParams(running); };
+$("push").onclick = async () => {
   document.querySelectorAll(".fielderror").forEach((e) => e.remove());
-  const robot = document.getElementById("pushto").value;
-  const r = await api(`/api/runs/${currentRun}/params${robot ? `?robot=${robot}` : ""}`, { method: "PUT", body: JSON.stringify(changedPatch()) });
-  const v = await r.json();
+  if (!currentRun) { $("pushresult").textContent = "no run: create one first"; return; }
+  const patch = changedPatch();
+  if (!Object.keys(patch).length) { $("pushresult").textContent = "nothing changed"; return; }
+  const robotId = $("pushto").value;
+  const r = await api(`/api/runs/${q(currentRun)}/params${robotId ? `?robot=${q(robotId)}` : ""}`, { method: "PUT", body: JSON.stringify(patch) });
+  const v = await r.json().catch(() => ({ error: `HTTP ${r.status}` }));
   if (r.ok) {
-    document.getElementById("pushresult").textContent = `pushed as version ${v.version}`;
-    document.querySelectorAll("#paramform input.changed").forEach((i) => { i.dataset.running = i.value; i.classList.remove("changed"); });
+    $("pushresult").textContent = `pushed as version ${v.version}`;
+    await loadParams(true);
   } else {
-    document.getElementById("pushresult").textContent = v.error;
-    const label = document.querySelector(`#paramform label[data-field="${v.field}"]`) || document.querySelector(`#paramform label[data-field^="${v.field}"]`);
-    if (label) label.insertAdjacentHTML("beforeend", `<span class="fielderror">${v.error}</span>`);
+    $("pushresult").textContent = v.error;
+    const field = v.field || "";
+    const label = document.querySelector(`#paramform label[data-field="${field}"]`) || document.querySelector(`#paramform label[data-field^="${field.split(".")[0]}"]`);
+    if (label) label.insertAdjacentHTML("beforeend", `<span class="fielderror">${esc(v.error)}</span>`);
   }
-  loadParams();
 };
 
-setInterval(loadParams, 1000);
+async function loadPresets() {
+  const r = await api("/api/presets");
+  if (!r.ok) return;
+  presets = await r.json();
+  $("preset").innerHTML = Object.keys(presets).map((n) => `<option>${esc(n)}</option>`).join("");
+  const def = Object.keys(presets).includes("v2") ? "v2" : "thesis";
+  $("preset").value = def;
+}
+
+setInterval(() => loadParams(false), 2000);
+setInterval(refreshRuns, 3000);
 setInterval(drawCards, 250);
-setInterval(drawMap, 100);
-refreshRuns().then(refreshRobots); connectLive();
+setInterval(drawLive, 100);
+loadPresets().then(refreshRuns).then(refreshRobots).then(() => loadParams(true));
+connectLive();

@@ -3,7 +3,7 @@
 use std::collections::VecDeque;
 
 use convoy_proto::geom::wrap_angle;
-use convoy_proto::{FollowerParams, FollowerRecord, FollowerState, Pose2, ScanView};
+use convoy_proto::{FollowerParams, FollowerRecord, FollowerState, Pose2, ScanView, Vec2};
 
 use crate::control::SpeedController;
 use crate::perception::{Perception, estop_triggered};
@@ -42,6 +42,7 @@ pub struct Follower {
     phi_rad: f64,
     curvature_per_m: f64,
     last_heading_rad: Option<f64>,
+    aim_lidar_m: Option<Vec2>,
 }
 
 impl Default for Follower {
@@ -61,12 +62,18 @@ impl Follower {
             phi_rad: 0.0,
             curvature_per_m: 0.0,
             last_heading_rad: None,
+            aim_lidar_m: None,
         }
     }
 
     /// The current search angle phi.
     pub fn search_angle_rad(&self) -> f64 {
         self.phi_rad
+    }
+
+    /// The point the last step steered towards, LiDAR frame (None unless it drove).
+    pub fn aim_lidar_m(&self) -> Option<Vec2> {
+        self.aim_lidar_m
     }
 
     /// One control step at scan time `time_s`, with the odometry pose at that time.
@@ -81,6 +88,7 @@ impl Follower {
             .last_heading_rad
             .map_or(0.0, |h| wrap_angle(odom.heading_rad - h));
         self.last_heading_rad = Some(odom.heading_rad);
+        self.aim_lidar_m = None;
 
         let mut rec = FollowerRecord {
             time_s,
@@ -167,6 +175,7 @@ impl Follower {
         self.curvature_per_m = filtered_curvature(used.angle_rad, self.curvature_per_m, p);
         let (left, right) = wheel_speeds(u, self.curvature_per_m, p.wheel_base_m);
 
+        self.aim_lidar_m = Some(Vec2::from_polar(used.range_m, used.angle_rad));
         rec.state = state;
         rec.angle_deg = used.angle_rad.to_degrees();
         rec.distance_m = used.range_m;

@@ -2,11 +2,12 @@
 //! calls the pure [`Follower`] core; a leader plays an SMR-CL route on mrc. Logs are written
 //! as the run goes; the robot is stopped whenever the agent stops or loses its LiDAR.
 
+use std::collections::VecDeque;
 use std::future::Future;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use convoy_proto::{FollowerParams, FollowerRecord, ScanView};
+use convoy_proto::{FollowerParams, FollowerRecord, ScanGeometry, ScanView, Vec2};
 use serde_json::json;
 use tokio::sync::{mpsc, watch};
 
@@ -331,6 +332,8 @@ async fn run_follower(
     let mut last_scan_mrc_s: Option<f64> = None;
     let mut last_scan_host = Instant::now();
     let mut stopped_blind = false;
+    let mut scan_times_s: VecDeque<f64> = VecDeque::with_capacity(16);
+    let mut beams_on = false;
     let mut watchdog = tokio::time::interval(Duration::from_millis(50));
     tokio::pin!(shutdown);
 
@@ -347,10 +350,18 @@ async fn run_follower(
                     last_scan_mrc_s = Some(t);
                     last_scan_host = Instant::now();
                     stopped_blind = false;
+                    scan_times_s.push_back(t);
+                    while scan_times_s.front().is_some_and(|f| t - f >= 1.0) {
+                        scan_times_s.pop_front();
+                    }
+                    let scan_hz = scan_times_s.len() as f64;
+                    if beams_on && report.scans.is_multiple_of(5) && let Some(u) = &uplink {
+                        u.send(AgentMsg::Beams { time_s: now_s(), points_mm: beam_points_mm(&geometry, &scan.ranges_mm, 2) });
+                    }
                     let Some((run_id, version)) = &run else {
                         // Not in a run: the robot stays where it is.
                         if let Some(u) = &uplink {
-                            u.telemetry(Telemetry { time_s: now_s(), pose, speed_mps: latest.velocity_mps, ..Telemetry::default() });
+                            u.telemetry(Telemetry { time_s: now_s(), pose, speed_mps: latest.velocity_mps, scan_hz, ..Telemetry::default() });
                         }
                         continue;
                     };
@@ -370,6 +381,9 @@ async fn run_follower(
                             cluster_size: rec.cluster_size,
                             state: rec.state,
                             param_version: *version,
+                            scan_hz,
+                            target_lidar_m: follower.aim_lidar_m(),
+                            ahead_lidar_m: (rec.cluster_size > 0).then_some(Vec2::new(rec.centroid_x_m, rec.centroid_y_m)),
                         });
                     }
                     if cfg.keep_records {
@@ -450,6 +464,7 @@ async fn run_follower(
                     }
                     run = None;
                 }
+                Control::Beams { on } => beams_on = on,
             },
             _ = watchdog.tick() => {
                 // Without mrc's clock (stream gone), fall back to ours.
@@ -565,6 +580,7 @@ async fn run_leader(
                         }
                     }
                     Control::Stop { .. } | Control::EStop => mrc.stop_robot().await,
+                    Control::Beams { .. } => {}
                 },
                 line = mrc.recv() => match line {
                     Some(MrcLine::Odometry(s)) => {
@@ -626,7 +642,7 @@ async fn play_route(
                         u.send(AgentMsg::ParamsAck { run, version });
                     }
                 }
-                Control::Start { .. } => {}
+                Control::Start { .. } | Control::Beams { .. } => {}
             },
             _ = poll.tick() => {
                 // A leader that lost the server for 2 s stops, so the convoy halts behind it.
@@ -661,7 +677,7 @@ async fn play_route(
                         if let Some((r, v)) = run {
                             u.record(r, StreamKind::Odometry, v, odometry_body(&s));
                         }
-                        u.telemetry(Telemetry { time_s: now_s(), pose: s.pose, speed_mps: s.velocity_mps, ..Telemetry::default() });
+                        u.telemetry(Telemetry { time_s: now_s(), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), ..Telemetry::default() });
                     }
                     // The odometry reset and the route's own lines are all queued first.
                     let all_started = queued.len() >= lines.len() && queued.last().is_some_and(|l| last_started >= *l);
@@ -725,4 +741,18 @@ pub fn stats_json(r: &AgentReport) -> serde_json::Value {
         "mrc_reconnects": r.mrc_reconnects,
         "route_done": r.route_done,
     })
+}
+
+/// Every `step`-th valid beam end point in the LiDAR frame, in millimetres (for the dashboard).
+fn beam_points_mm(g: &ScanGeometry, ranges_mm: &[u32], step: usize) -> Vec<[i32; 2]> {
+    ranges_mm
+        .iter()
+        .enumerate()
+        .step_by(step.max(1))
+        .filter(|(_, r)| **r >= 20)
+        .map(|(i, r)| {
+            let p = Vec2::from_polar(f64::from(*r), g.angle_rad(i));
+            [p.x.round() as i32, p.y.round() as i32]
+        })
+        .collect()
 }

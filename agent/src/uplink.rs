@@ -36,6 +36,10 @@ pub enum Control {
         run: String,
     },
     EStop,
+    /// Send decimated scans (on) or stop sending them.
+    Beams {
+        on: bool,
+    },
 }
 
 /// How to reach the server.
@@ -443,6 +447,9 @@ async fn uplink_task(
                         }
                         ServerMsg::EStop => {
                             let _ = control.send(Control::EStop);
+                        }
+                        ServerMsg::Beams { on } => {
+                            let _ = control.send(Control::Beams { on });
                         }
                     }
                 }

@@ -1,6 +1,6 @@
 //! `RunData`: what one convoy run produced, from the simulator or read back from its logs.
 
-use convoy_proto::{FollowerParams, FollowerRecord, Footprint, Pose2};
+use convoy_proto::{FollowerParams, FollowerRecord, Footprint, Pose2, Vec2};
 use serde::{Deserialize, Serialize};
 
 /// A ground-truth pose at a time (world frame).
@@ -23,6 +23,18 @@ impl Default for BodyDims {
             footprint: Footprint::SMR,
             lidar_x_m: 0.255,
         }
+    }
+}
+
+impl BodyDims {
+    /// Where a follower's odometry frame starts, given its predecessor's start pose and the
+    /// first LiDAR fix of the predecessor's rear edge (LiDAR frame): straight behind it,
+    /// both facing the same way, as on the start line.
+    pub fn start_behind(&self, predecessor_start: Pose2, first_fix_lidar_m: Vec2) -> Pose2 {
+        let back_m = self.lidar_x_m + first_fix_lidar_m.x + self.footprint.rear_m;
+        let offset = Vec2::new(-back_m, -first_fix_lidar_m.y).rotate(predecessor_start.heading_rad);
+        let p = predecessor_start.position() + offset;
+        Pose2::new(p.x, p.y, predecessor_start.heading_rad)
     }
 }
 
@@ -72,4 +84,24 @@ pub struct RunData {
     /// Robots in convoy order, leader first.
     pub robots: Vec<RobotRun>,
     pub summary: RunSummary,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_follower_starts_behind_its_predecessor_along_the_heading() {
+        let body = BodyDims::default();
+        let fix = Vec2::new(0.5, 0.02);
+        let back = body.lidar_x_m + 0.5 + body.footprint.rear_m;
+        let s = body.start_behind(Pose2::new(1.0, 2.0, 0.0), fix);
+        assert!((s.x - (1.0 - back)).abs() < 1e-12 && (s.y - 1.98).abs() < 1e-12);
+        // Facing +y, "behind" is -y.
+        let s = body.start_behind(Pose2::new(0.0, 0.0, std::f64::consts::FRAC_PI_2), fix);
+        assert!((s.y + back).abs() < 1e-12 && (s.x - 0.02).abs() < 1e-12);
+        // The predecessor seen where the fix says: its rear edge at our LiDAR plus the fix.
+        let rear = s.transform(Vec2::new(body.lidar_x_m, 0.0) + fix);
+        assert!((rear.y - (-body.footprint.rear_m)).abs() < 1e-12 && rear.x.abs() < 1e-12);
+    }
 }

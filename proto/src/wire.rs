@@ -2,7 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
-use crate::{FollowerParams, FollowerRecord, Pose2};
+use crate::{FollowerParams, FollowerRecord, Pose2, Vec2};
 
 /// The two lossless record streams of a robot in a run, each with its own gap-free `seq`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -59,6 +59,15 @@ pub struct Telemetry {
     pub cluster_size: i32,
     pub state: crate::FollowerState,
     pub param_version: u32,
+    /// Scans per second over the last second.
+    #[serde(default)]
+    pub scan_hz: f64,
+    /// The point the steering aims at this step, LiDAR frame (None when not tracking).
+    #[serde(default)]
+    pub target_lidar_m: Option<Vec2>,
+    /// The robot ahead as perceived this scan (cluster target), LiDAR frame.
+    #[serde(default)]
+    pub ahead_lidar_m: Option<Vec2>,
 }
 
 /// Agent to server.
@@ -97,6 +106,12 @@ pub enum AgentMsg {
         run: Option<String>,
         kind: String,
         detail: String,
+    },
+    /// A decimated scan, sent only while the server asks for beams.
+    Beams {
+        time_s: f64,
+        /// Beam end points in the LiDAR frame, millimetres.
+        points_mm: Vec<[i32; 2]>,
     },
 }
 
@@ -161,4 +176,8 @@ pub enum ServerMsg {
         run: String,
     },
     EStop,
+    /// Start or stop sending [`AgentMsg::Beams`] (a dashboard shows the LiDAR beams).
+    Beams {
+        on: bool,
+    },
 }

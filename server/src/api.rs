@@ -219,6 +219,7 @@ pub async fn start_run(
             Some("order"),
         ));
     }
+    s.hub.begin_alignment(&run.order);
     // Followers are armed first, then the leader starts its route.
     for (i, robot) in run.order.iter().enumerate().rev() {
         let (version, params) = current_params(&s, &id, Some(robot))?;
@@ -341,7 +342,19 @@ pub async fn get_params(
         })
         .collect();
     let (_, current) = current_params(&s, &id, None)?;
-    Ok(Json(json!({"current": current, "history": history})))
+    Ok(Json(
+        json!({"preset": run.preset, "current": current, "history": history}),
+    ))
+}
+
+/// Every preset's full parameter set, by name (the dashboard diffs against them).
+pub async fn presets() -> Json<Value> {
+    Json(Value::Object(
+        Preset::ALL
+            .iter()
+            .map(|p| (p.name().to_string(), json!(p.params())))
+            .collect(),
+    ))
 }
 
 /// Finishes running runs once the leader's route is done and every robot has stopped.

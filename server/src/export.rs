@@ -216,12 +216,7 @@ pub fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError> {
         if i > 0 {
             // Predecessor rear edge seen at (centroid x, y) from our LiDAR.
             if let Some(first) = records.iter().find(|r| r.cluster_size > 0) {
-                let back = body.lidar_x_m + first.centroid_x_m + body.footprint.rear_m;
-                start = Pose2::new(
-                    start.x - back,
-                    start.y - first.centroid_y_m,
-                    start.heading_rad,
-                );
+                start = body.start_behind(start, Vec2::new(first.centroid_x_m, first.centroid_y_m));
             }
         }
         let offset = offsets.get(id).copied().unwrap_or(0.0);
@@ -327,6 +322,7 @@ pub fn openapi_document() -> Value {
             "/api/runs/{id}/start": {"post": {"parameters": run_id, "responses": {"200": ok("running"), "401": err, "404": err, "409": err, "422": err}}},
             "/api/runs/{id}/stop": {"post": {"parameters": run_id, "responses": {"200": ok("aborted"), "401": err, "404": err}}},
             "/api/estop": {"post": {"responses": {"200": ok("robots that got the e-stop"), "401": err}}},
+            "/api/presets": {"get": {"responses": {"200": ok("every preset's parameters by name"), "401": err}}},
             "/api/runs/{id}/params": {
                 "get": {"parameters": run_id, "responses": {"200": ok("current and history with acknowledgements"), "401": err, "404": err}},
                 "put": {"parameters": [run_id[0], {"name": "robot", "in": "query", "required": false, "schema": {"type": "string"}}],

@@ -3,7 +3,10 @@
 
 use std::collections::HashMap;
 use std::sync::Mutex;
+use std::sync::atomic::{AtomicUsize, Ordering};
 
+use convoy_analysis::BodyDims;
+use convoy_proto::Pose2;
 use convoy_proto::wire::{ServerMsg, Telemetry};
 use serde_json::{Value, json};
 use tokio::sync::{broadcast, mpsc};
@@ -18,11 +21,22 @@ pub struct AgentConn {
     pub telemetry: Option<Telemetry>,
 }
 
+/// Live start-line alignment of the running convoy's odometry (see [`BodyDims::start_behind`]).
+#[derive(Debug, Default)]
+struct LiveAlign {
+    order: Vec<String>,
+    starts: HashMap<String, Pose2>,
+}
+
 #[derive(Debug)]
 pub struct Hub {
     agents: Mutex<HashMap<String, AgentConn>>,
     live: broadcast::Sender<String>,
     next_conn: Mutex<u64>,
+    align: Mutex<LiveAlign>,
+    /// Live clients that asked for LiDAR beams.
+    beam_viewers: AtomicUsize,
+    body: BodyDims,
 }
 
 impl Default for Hub {
@@ -31,6 +45,9 @@ impl Default for Hub {
             agents: Mutex::new(HashMap::new()),
             live: broadcast::channel(1024).0,
             next_conn: Mutex::new(1),
+            align: Mutex::new(LiveAlign::default()),
+            beam_viewers: AtomicUsize::new(0),
+            body: BodyDims::default(),
         }
     }
 }
@@ -64,6 +81,9 @@ impl Hub {
             },
         );
         self.publish(json!({"type": "robot", "robot": robot, "online": true, "role": role}));
+        if self.beam_viewers.load(Ordering::SeqCst) > 0 {
+            self.send(robot, ServerMsg::Beams { on: true });
+        }
         conn_id
     }
 
@@ -99,7 +119,54 @@ impl Hub {
         if let Some(c) = self.agents().get_mut(robot) {
             c.telemetry = Some(t);
         }
-        self.publish(json!({"type": "telemetry", "robot": robot, "telemetry": t}));
+        let aligned = self.align_pose(robot, &t);
+        self.publish(json!({"type": "telemetry", "robot": robot, "telemetry": t,
+            "aligned_pose": aligned, "lidar_x_m": self.body.lidar_x_m}));
+    }
+
+    /// A run starts: odometry is reset, so alignment starts over with this order.
+    pub fn begin_alignment(&self, order: &[String]) {
+        let mut a = self.align.lock().unwrap_or_else(|e| e.into_inner());
+        a.order = order.to_vec();
+        a.starts.clear();
+    }
+
+    /// The robot's odometry pose on the start-line frame (leader's start at the origin), once
+    /// its start is known: the leader at once, a follower from its first fix of the robot
+    /// ahead once that robot's start is known.
+    fn align_pose(&self, robot: &str, t: &Telemetry) -> Option<Pose2> {
+        let mut a = self.align.lock().unwrap_or_else(|e| e.into_inner());
+        let pos = a.order.iter().position(|r| r == robot)?;
+        if !a.starts.contains_key(robot) {
+            let start = if pos == 0 {
+                Pose2::default()
+            } else {
+                let ahead = a.starts.get(&a.order[pos - 1]).copied()?;
+                self.body.start_behind(ahead, t.ahead_lidar_m?)
+            };
+            a.starts.insert(robot.to_string(), start);
+        }
+        let start = a.starts.get(robot)?;
+        let p = start.transform(t.pose.position());
+        Some(Pose2::new(p.x, p.y, t.pose.heading_rad + start.heading_rad))
+    }
+
+    /// A live client starts (true) or stops wanting LiDAR beams; agents are told when the
+    /// first one starts and the last one stops.
+    pub fn want_beams(&self, on: bool) {
+        let before = if on {
+            self.beam_viewers.fetch_add(1, Ordering::SeqCst)
+        } else {
+            self.beam_viewers
+                .fetch_update(Ordering::SeqCst, Ordering::SeqCst, |n| n.checked_sub(1))
+                .unwrap_or(0)
+        };
+        let changed = if on { before == 0 } else { before == 1 };
+        if changed {
+            for robot in self.online() {
+                self.send(&robot, ServerMsg::Beams { on });
+            }
+        }
     }
 
     /// Queues a command; false if the robot is not connected.

@@ -122,6 +122,7 @@ pub fn app(state: Shared) -> Router {
         .route("/api/runs/{id}/start", post(api::start_run))
         .route("/api/runs/{id}/stop", post(api::stop_run))
         .route("/api/estop", post(api::estop))
+        .route("/api/presets", get(api::presets))
         .route(
             "/api/runs/{id}/params",
             put(api::put_params).get(api::get_params),
@@ -143,8 +144,7 @@ pub fn app(state: Shared) -> Router {
         .route("/api/health", get(api::health))
         // The page itself is public; everything it fetches needs the token.
         .route("/", get(web::index))
-        .route("/app.js", get(web::app_js))
-        .route("/style.css", get(web::style_css))
+        .route("/{file}", get(web::file))
         .route("/api/agents/ws", get(ws::agent_ws))
         .merge(operator)
         .with_state(state)

@@ -1,24 +1,31 @@
 //! The dashboard's static files (plain HTML, CSS and JS modules), embedded in the binary.
 
-use axum::http::header;
+use axum::extract::Path;
+use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
 const INDEX: &str = include_str!("../../web/index.html");
-const APP: &str = include_str!("../../web/app.js");
-const STYLE: &str = include_str!("../../web/style.css");
+
+/// (name, content type, body) of every file besides the index.
+const FILES: &[(&str, &str, &str)] = &[
+    ("app.js", JS, include_str!("../../web/app.js")),
+    ("map.js", JS, include_str!("../../web/map.js")),
+    ("plot.js", JS, include_str!("../../web/plot.js")),
+    (
+        "style.css",
+        "text/css; charset=utf-8",
+        include_str!("../../web/style.css"),
+    ),
+];
+const JS: &str = "text/javascript; charset=utf-8";
 
 pub async fn index() -> Response {
     ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX).into_response()
 }
 
-pub async fn app_js() -> Response {
-    (
-        [(header::CONTENT_TYPE, "text/javascript; charset=utf-8")],
-        APP,
-    )
-        .into_response()
-}
-
-pub async fn style_css() -> Response {
-    ([(header::CONTENT_TYPE, "text/css; charset=utf-8")], STYLE).into_response()
+pub async fn file(Path(name): Path<String>) -> Response {
+    match FILES.iter().find(|(n, _, _)| *n == name) {
+        Some((_, kind, body)) => ([(header::CONTENT_TYPE, *kind)], *body).into_response(),
+        None => (StatusCode::NOT_FOUND, "no such file").into_response(),
+    }
 }

@@ -22,6 +22,20 @@ pub async fn live_ws(State(s): State<Shared>, ws: WebSocketUpgrade) -> Response 
 
 async fn live(mut socket: WebSocket, s: Shared) {
     let mut rx = s.hub.subscribe();
+    let mut beams = false;
+    live_loop(&mut socket, &s, &mut rx, &mut beams).await;
+    if beams {
+        s.hub.want_beams(false);
+    }
+}
+
+/// Forwards the live feed; the client may send `{"type": "beams", "on": bool}`.
+async fn live_loop(
+    socket: &mut WebSocket,
+    s: &Shared,
+    rx: &mut tokio::sync::broadcast::Receiver<String>,
+    beams: &mut bool,
+) {
     loop {
         tokio::select! {
             msg = rx.recv() => match msg {
@@ -33,11 +47,17 @@ async fn live(mut socket: WebSocket, s: Shared) {
                 Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {}
                 Err(_) => return,
             },
-            incoming = socket.recv() => {
-                if !matches!(incoming, Some(Ok(_))) {
-                    return;
+            incoming = socket.recv() => match incoming {
+                Some(Ok(Message::Text(t))) => {
+                    let v: serde_json::Value = serde_json::from_str(&t).unwrap_or_default();
+                    if v["type"] == "beams" && let Some(on) = v["on"].as_bool() && on != *beams {
+                        *beams = on;
+                        s.hub.want_beams(on);
+                    }
                 }
-            }
+                Some(Ok(_)) => {}
+                _ => return,
+            },
         }
     }
 }
@@ -224,6 +244,11 @@ fn handle(s: &Shared, robot: &str, msg: AgentMsg, pong_tx: &mpsc::UnboundedSende
             let _ = s
                 .store
                 .add_event(Some(&run), Some(robot), now, "stopped", "");
+        }
+        AgentMsg::Beams { time_s, points_mm } => {
+            s.hub.publish(
+                json!({"type": "beams", "robot": robot, "time_s": time_s, "points_mm": points_mm}),
+            );
         }
         AgentMsg::Event { run, kind, detail } => {
             let _ = s
