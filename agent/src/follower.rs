@@ -6,6 +6,7 @@ use convoy_proto::geom::wrap_angle;
 use convoy_proto::{FollowerParams, FollowerRecord, FollowerState, Pose2, ScanView, Vec2};
 
 use crate::control::SpeedController;
+use crate::pathfollow::PathFollower;
 use crate::perception::{Perception, estop_triggered};
 use crate::steering::{filtered_curvature, wheel_speeds};
 
@@ -43,6 +44,8 @@ pub struct Follower {
     curvature_per_m: f64,
     last_heading_rad: Option<f64>,
     aim_lidar_m: Option<Vec2>,
+    /// The v2 follower, used when the parameters carry a `v2` section.
+    path: PathFollower,
 }
 
 impl Default for Follower {
@@ -63,6 +66,7 @@ impl Follower {
             curvature_per_m: 0.0,
             last_heading_rad: None,
             aim_lidar_m: None,
+            path: PathFollower::new(),
         }
     }
 
@@ -84,6 +88,11 @@ impl Follower {
         odom: Pose2,
         p: &FollowerParams,
     ) -> (WheelCommand, FollowerRecord) {
+        if let Some(v2) = &p.v2 {
+            let out = self.path.step(time_s, scan, odom, p, v2);
+            self.aim_lidar_m = self.path.aim_lidar_m();
+            return out;
+        }
         let turned_rad = self
             .last_heading_rad
             .map_or(0.0, |h| wrap_angle(odom.heading_rad - h));

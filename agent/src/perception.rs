@@ -161,7 +161,7 @@ pub fn estop_triggered(scan: &ScanView<'_>, p: &FollowerParams) -> bool {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use convoy_proto::ScanGeometry;
     use convoy_proto::params::Preset;
@@ -170,7 +170,7 @@ mod tests {
     /// angle in the laser server's frame, which starts at -120 deg).
     const REAL_SCAN: &str = include_str!("../tests/fixtures/lidar_polar.csv");
 
-    fn real_scan() -> (ScanGeometry, Vec<u32>) {
+    pub(crate) fn real_scan() -> (ScanGeometry, Vec<u32>) {
         let rows: Vec<(f64, f64)> = REAL_SCAN
             .lines()
             .skip(1)
@@ -198,7 +198,8 @@ mod tests {
             geometry: &geometry,
             ranges_mm: &mm,
         };
-        for preset in Preset::ALL {
+        // The thesis presets; v2 segments and fits plates instead (pathfollow's tests).
+        for preset in Preset::ALL.into_iter().filter(|p| p.params().v2.is_none()) {
             let p = preset.params();
             let mut perception = Perception::new();
             let clusters = perception.find_clusters(&scan, &p).to_vec();

@@ -21,5 +21,7 @@ pub mod wire;
 
 pub use geom::{Footprint, Pose2, Vec2};
 pub use log::{FollowerRecord, FollowerState};
-pub use params::{ControllerParams, FollowerParams, ParamError, Preset, Projection, Selection};
+pub use params::{
+    ControllerParams, FollowerParams, ParamError, Preset, Projection, Selection, V2Params,
+};
 pub use scan::{ScanGeometry, ScanView};

@@ -83,6 +83,109 @@ pub struct FollowerParams {
     pub wheel_base_m: f64,
     /// Steer on the target seen this many frames ago.
     pub delay_frames: u32,
+
+    /// The path-following follower (preset `v2`); absent in the thesis presets. With it,
+    /// `desired_distance_m` is the standstill gap d0 and `controller.u_max` the top speed.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub v2: Option<V2Params>,
+}
+
+/// The v2 follower: the predecessor tracked by a Kalman filter in the follower's odometry
+/// frame from a fit of its rear plate, its path kept as breadcrumbs and tracked with curvature
+/// feedforward, and a constant time-headway gap `d0 + h v` held with integral action.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct V2Params {
+    /// The LiDAR's position ahead of the wheel axle (URG-04LX on an SMR: 0.255 m).
+    pub lidar_x_m: f64,
+    /// The robot ahead's visible rear plate lies this far behind its axle.
+    pub rear_offset_m: f64,
+    /// Time headway h of the spacing policy d = d0 + h v (own speed).
+    pub time_headway_s: f64,
+    /// Speed command per metre of spacing error.
+    pub spacing_gain_per_s: f64,
+    /// Integral gain on the spacing error, and the integral's limit (anti-windup).
+    pub spacing_integral_per_s2: f64,
+    pub integral_limit_mps: f64,
+    /// Weight of the predecessor's estimated speed as feedforward (0 = none, 1 = all).
+    pub speed_feedforward: f64,
+    /// Path tracking: curvature per metre of lateral error, and per unit sin(heading error).
+    pub lateral_gain_per_m2: f64,
+    pub heading_gain_per_m: f64,
+    /// Path curvature is taken this far ahead in time (actuator lag plus delay).
+    pub preview_s: f64,
+    /// Kalman filter: white-acceleration density and measurement standard deviation.
+    pub accel_noise_mps2: f64,
+    pub measurement_sd_m: f64,
+    /// A measurement further than this from the prediction is not the robot ahead.
+    pub gate_m: f64,
+    /// Unseen for this long, the follower stops (it keeps the track and resumes on sight).
+    pub coast_s: f64,
+    /// Speed limit while unseen, as a fraction of the estimated speed, falling to zero at coast_s.
+    pub coast_speed_fraction: f64,
+    /// Acceleration limit of the speed command.
+    pub accel_limit_mps2: f64,
+}
+
+impl V2Params {
+    pub fn defaults() -> Self {
+        Self {
+            lidar_x_m: 0.255,
+            rear_offset_m: 0.12,
+            time_headway_s: 0.8,
+            spacing_gain_per_s: 1.0,
+            spacing_integral_per_s2: 0.3,
+            integral_limit_mps: 0.1,
+            speed_feedforward: 1.0,
+            lateral_gain_per_m2: 9.0,
+            heading_gain_per_m: 6.0,
+            preview_s: 0.2,
+            accel_noise_mps2: 1.0,
+            measurement_sd_m: 0.005,
+            gate_m: 0.25,
+            coast_s: 2.0,
+            coast_speed_fraction: 1.0,
+            accel_limit_mps2: 1.0,
+        }
+    }
+
+    fn validate(&self) -> Result<(), ParamError> {
+        let within = |field: &str, v: f64, lo: f64, hi: f64| {
+            if !v.is_finite() {
+                return Err(err(&format!("v2.{field}"), "must be a finite number"));
+            }
+            if v < lo || v > hi {
+                Err(err(
+                    &format!("v2.{field}"),
+                    format!("{v} is outside [{lo}, {hi}]"),
+                ))
+            } else {
+                Ok(())
+            }
+        };
+        within("lidar_x_m", self.lidar_x_m, -1.0, 1.0)?;
+        within("rear_offset_m", self.rear_offset_m, -1.0, 1.0)?;
+        within("time_headway_s", self.time_headway_s, 0.0, 5.0)?;
+        within("spacing_gain_per_s", self.spacing_gain_per_s, 0.0, 10.0)?;
+        within(
+            "spacing_integral_per_s2",
+            self.spacing_integral_per_s2,
+            0.0,
+            10.0,
+        )?;
+        within("integral_limit_mps", self.integral_limit_mps, 0.0, 1.0)?;
+        within("speed_feedforward", self.speed_feedforward, 0.0, 1.0)?;
+        within("lateral_gain_per_m2", self.lateral_gain_per_m2, 0.0, 100.0)?;
+        within("heading_gain_per_m", self.heading_gain_per_m, 0.0, 50.0)?;
+        within("preview_s", self.preview_s, 0.0, 2.0)?;
+        within("accel_noise_mps2", self.accel_noise_mps2, 0.001, 100.0)?;
+        within("measurement_sd_m", self.measurement_sd_m, 0.0001, 1.0)?;
+        within("gate_m", self.gate_m, 0.01, 2.0)?;
+        within("coast_s", self.coast_s, 0.0, 10.0)?;
+        within("coast_speed_fraction", self.coast_speed_fraction, 0.0, 1.0)?;
+        within("accel_limit_mps2", self.accel_limit_mps2, 0.01, 10.0)?;
+        Ok(())
+    }
 }
 
 /// The named parameter sets.
@@ -94,16 +197,24 @@ pub enum Preset {
     ThesisText,
     /// Controller (4.5) without the 0.3 factor: oscillates between the clamps.
     ThesisUnscaled,
+    /// The path-following follower ([`V2Params`]).
+    V2,
 }
 
 impl Preset {
-    pub const ALL: [Preset; 3] = [Preset::Thesis, Preset::ThesisText, Preset::ThesisUnscaled];
+    pub const ALL: [Preset; 4] = [
+        Preset::Thesis,
+        Preset::ThesisText,
+        Preset::ThesisUnscaled,
+        Preset::V2,
+    ];
 
     pub fn name(self) -> &'static str {
         match self {
             Preset::Thesis => "thesis",
             Preset::ThesisText => "thesis-text",
             Preset::ThesisUnscaled => "thesis-unscaled",
+            Preset::V2 => "v2",
         }
     }
 
@@ -134,6 +245,20 @@ impl Preset {
                     scale: 1.0,
                     ..thesis.controller.clone()
                 },
+                ..thesis
+            },
+            Preset::V2 => FollowerParams {
+                // Tracking replaces the search window: clusters anywhere ahead are candidates.
+                search_window_deg: 120.0,
+                range_max_m: 1.5,
+                cluster_max: 300,
+                fallback_frames: 0,
+                desired_distance_m: 0.3,
+                controller: ControllerParams {
+                    u_max: 0.5,
+                    ..thesis.controller.clone()
+                },
+                v2: Some(V2Params::defaults()),
                 ..thesis
             },
         }
@@ -189,6 +314,7 @@ impl FollowerParams {
             curvature_gain: 0.3,
             wheel_base_m: 0.26,
             delay_frames: 5,
+            v2: None,
         }
     }
 
@@ -309,6 +435,9 @@ impl FollowerParams {
                 "delay_frames",
                 format!("{} is outside [0, 50]", self.delay_frames),
             ));
+        }
+        if let Some(v2) = &self.v2 {
+            v2.validate()?;
         }
         self.controller.validate()
     }

@@ -1,0 +1,551 @@
+//! The v2 follower: the predecessor's path as breadcrumbs, tracked with curvature feedforward,
+//! and a constant time-headway gap with integral action.
+
+use std::collections::VecDeque;
+
+use convoy_proto::geom::wrap_angle;
+use convoy_proto::{
+    FollowerParams, FollowerRecord, FollowerState, Pose2, ScanView, V2Params, Vec2,
+};
+
+use crate::follower::WheelCommand;
+use crate::perception::estop_triggered;
+use crate::steering::wheel_speeds;
+use crate::tracking::{PlateFit, Track, fit_plate};
+
+/// Breadcrumbs closer than this are not kept.
+const CRUMB_SPACING_M: f64 = 0.02;
+/// Half the chord used for path tangents and curvature.
+const CHORD_M: f64 = 0.12;
+/// Crumbs further than this behind the follower are dropped.
+const KEEP_BEHIND_M: f64 = 0.5;
+/// A plate is 0.26 m wide; partial views down to this still count.
+const PLATE_EXTENT_M: (f64, f64) = (0.06, 0.45);
+/// Beams further than this from the fitted line: not a plate.
+const PLATE_RESIDUAL_M: f64 = 0.05;
+/// First acquisition: the robot ahead is within this bearing.
+const ACQUIRE_HALF_ANGLE_RAD: f64 = 0.5;
+/// Neighbouring beams further apart than this belong to different objects.
+const SEGMENT_JUMP_M: f64 = 0.1;
+/// Fewer beams than this are not a robot (a plate at 1.5 m still gives 28).
+const MIN_BEAMS: usize = 8;
+/// Largest curvature commanded (an SMR turns on the spot, but not in a convoy).
+const MAX_CURVATURE_PER_M: f64 = 6.0;
+
+/// A path as points with their arc length, in the follower's odometry frame.
+#[derive(Debug, Clone, Default)]
+pub struct CrumbPath {
+    points: VecDeque<(Vec2, f64)>,
+}
+
+/// Where a position lies relative to the path.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Projection {
+    pub s_m: f64,
+    /// Signed lateral offset, left of the path positive.
+    pub lateral_m: f64,
+    pub tangent_rad: f64,
+}
+
+impl CrumbPath {
+    pub fn len(&self) -> usize {
+        self.points.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.points.is_empty()
+    }
+
+    pub fn clear(&mut self) {
+        self.points.clear();
+    }
+
+    pub fn end_s(&self) -> f64 {
+        self.points.back().map_or(0.0, |p| p.1)
+    }
+
+    pub fn start_s(&self) -> f64 {
+        self.points.front().map_or(0.0, |p| p.1)
+    }
+
+    pub fn last(&self) -> Option<Vec2> {
+        self.points.back().map(|p| p.0)
+    }
+
+    /// Appends `p` if it is far enough from the last point.
+    pub fn push(&mut self, p: Vec2) {
+        match self.points.back() {
+            None => self.points.push_back((p, 0.0)),
+            Some(&(q, s)) => {
+                let d = p.dist(q);
+                if d >= CRUMB_SPACING_M {
+                    self.points.push_back((p, s + d));
+                }
+            }
+        }
+    }
+
+    /// Drops points more than `KEEP_BEHIND_M` behind arc length `s_m`.
+    pub fn trim_before(&mut self, s_m: f64) {
+        while self.points.len() > 2
+            && self
+                .points
+                .get(1)
+                .is_some_and(|p| p.1 < s_m - KEEP_BEHIND_M)
+        {
+            self.points.pop_front();
+        }
+    }
+
+    /// The point at arc length `s_m` (clamped to the path; straight beyond its ends).
+    pub fn point_at(&self, s_m: f64) -> Option<Vec2> {
+        let n = self.points.len();
+        if n == 0 {
+            return None;
+        }
+        if n == 1 {
+            return Some(self.points[0].0);
+        }
+        // Binary search on arc length.
+        let k = self.points.partition_point(|p| p.1 < s_m).clamp(1, n - 1);
+        let (a, sa) = self.points[k - 1];
+        let (b, sb) = self.points[k];
+        let t = if sb > sa { (s_m - sa) / (sb - sa) } else { 0.0 };
+        Some(a + (b - a).scale(t))
+    }
+
+    /// Chord direction around `s_m`.
+    pub fn tangent_at(&self, s_m: f64) -> Option<f64> {
+        let lo = (s_m - CHORD_M).max(self.start_s());
+        let hi = (s_m + CHORD_M).min(self.end_s());
+        let (lo, hi) = if hi - lo < CHORD_M {
+            (
+                self.start_s().max(self.end_s() - 2.0 * CHORD_M),
+                self.end_s(),
+            )
+        } else {
+            (lo, hi)
+        };
+        let d = self.point_at(hi)? - self.point_at(lo)?;
+        (d.norm() > 1e-6).then(|| d.angle_rad())
+    }
+
+    /// Heading change per metre around `s_m` (0 where the path is too short to tell).
+    pub fn curvature_at(&self, s_m: f64) -> f64 {
+        if s_m - CHORD_M < self.start_s() || s_m + CHORD_M > self.end_s() {
+            return 0.0;
+        }
+        let (Some(a), Some(b), Some(c)) = (
+            self.point_at(s_m - CHORD_M),
+            self.point_at(s_m),
+            self.point_at(s_m + CHORD_M),
+        ) else {
+            return 0.0;
+        };
+        let (u, v) = (b - a, c - b);
+        if u.norm() < 1e-6 || v.norm() < 1e-6 {
+            return 0.0;
+        }
+        wrap_angle(v.angle_rad() - u.angle_rad()) / (0.5 * (u.norm() + v.norm()))
+    }
+
+    /// The nearest point of the path to `p`, searched from arc length `hint_s` onwards (and a
+    /// little behind), so that a path crossing itself is followed in order.
+    pub fn project(&self, p: Vec2, hint_s: f64) -> Option<Projection> {
+        let n = self.points.len();
+        if n < 2 {
+            return None;
+        }
+        let start = self
+            .points
+            .partition_point(|q| q.1 < hint_s - 0.3)
+            .saturating_sub(1)
+            .min(n - 2);
+        let mut best: Option<(f64, f64, usize)> = None; // (distance, s, segment)
+        for k in start..n - 1 {
+            let (a, sa) = self.points[k];
+            if sa > hint_s + 1.5 {
+                break;
+            }
+            let (b, sb) = self.points[k + 1];
+            let ab = b - a;
+            let len2 = ab.dot(ab);
+            let t = if len2 > 0.0 {
+                ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
+            } else {
+                0.0
+            };
+            let q = a + ab.scale(t);
+            let d = p.dist(q);
+            if best.is_none_or(|b| d < b.0) {
+                best = Some((d, sa + t * (sb - sa), k));
+            }
+        }
+        let (_, s, k) = best?;
+        let tangent = self.tangent_at(s)?;
+        // Before the first point or past the last, the path continues straight.
+        let (a, _) = self.points[k];
+        let foot = self.point_at(s)?;
+        let dir = Vec2::from_polar(1.0, tangent);
+        let off = p - foot;
+        let _ = a;
+        Some(Projection {
+            s_m: s + off.dot(dir),
+            lateral_m: dir.cross(off),
+            tangent_rad: tangent,
+        })
+    }
+}
+
+/// The robot ahead as measured in one scan.
+#[derive(Debug, Clone, Copy)]
+struct Sighting {
+    axle_odom: Vec2,
+    plate_odom: Vec2,
+    plate_lidar: Vec2,
+    heading_odom_rad: f64,
+    count: u32,
+}
+
+/// The v2 follower's state.
+#[derive(Debug, Clone, Default)]
+pub struct PathFollower {
+    track: Option<Track>,
+    path: CrumbPath,
+    s_self_m: f64,
+    predecessor_heading_rad: f64,
+    unseen_s: f64,
+    integral_mps: f64,
+    speed_cmd_mps: f64,
+    own_speed_mps: f64,
+    last: Option<(f64, Pose2)>,
+    aim_lidar_m: Option<Vec2>,
+    segments: Vec<(usize, usize)>,
+}
+
+impl PathFollower {
+    pub fn new() -> Self {
+        Self::default()
+    }
+
+    pub fn aim_lidar_m(&self) -> Option<Vec2> {
+        self.aim_lidar_m
+    }
+
+    /// The breadcrumb path (odometry frame).
+    pub fn path(&self) -> &CrumbPath {
+        &self.path
+    }
+
+    fn sightings<'a>(
+        segments: &'a mut Vec<(usize, usize)>,
+        scan: &'a ScanView<'_>,
+        odom: Pose2,
+        p: &'a FollowerParams,
+        v2: &'a V2Params,
+    ) -> impl Iterator<Item = Sighting> + 'a {
+        crate::tracking::segments(scan, p.range_min_m, p.range_max_m, SEGMENT_JUMP_M, segments);
+        segments
+            .iter()
+            .filter(move |(_, n)| *n >= MIN_BEAMS && *n <= p.cluster_max as usize)
+            .filter_map(move |&(first, count)| {
+                let fit: PlateFit = fit_plate(scan, first, count)?;
+                let plate_ok = (PLATE_EXTENT_M.0..=PLATE_EXTENT_M.1).contains(&fit.extent_m)
+                    && fit.residual_m <= PLATE_RESIDUAL_M;
+                plate_ok.then(|| {
+                    let lidar = Vec2::new(v2.lidar_x_m, 0.0);
+                    let axle = fit.center_lidar_m + fit.normal_lidar.scale(v2.rear_offset_m);
+                    Sighting {
+                        axle_odom: odom.transform(lidar + axle),
+                        plate_odom: odom.transform(lidar + fit.center_lidar_m),
+                        plate_lidar: fit.center_lidar_m,
+                        heading_odom_rad: wrap_angle(
+                            fit.normal_lidar.angle_rad() + odom.heading_rad,
+                        ),
+                        count: count as u32,
+                    }
+                })
+            })
+    }
+
+    /// One step at scan time `time_s` with the odometry pose then.
+    pub fn step(
+        &mut self,
+        time_s: f64,
+        scan: &ScanView<'_>,
+        odom: Pose2,
+        p: &FollowerParams,
+        v2: &V2Params,
+    ) -> (WheelCommand, FollowerRecord) {
+        let dt = self.last.map_or(0.1, |(t, _)| (time_s - t).clamp(0.0, 0.5));
+        if let Some((_, prev)) = self.last
+            && dt > 0.0
+        {
+            let moved = odom.position() - prev.position();
+            let along = moved.dot(Vec2::from_polar(1.0, odom.heading_rad)) / dt;
+            self.own_speed_mps = 0.5 * self.own_speed_mps + 0.5 * along;
+        }
+        self.last = Some((time_s, odom));
+        self.aim_lidar_m = None;
+        let mut rec = FollowerRecord {
+            time_s,
+            robot_x_m: odom.x,
+            robot_y_m: odom.y,
+            robot_heading_deg: odom.heading_rad.to_degrees(),
+            angle_deg: -1.0,
+            distance_m: -1.0,
+            ..FollowerRecord::default()
+        };
+
+        // The robot ahead: the sighting nearest the track's prediction, inside the gate.
+        let lidar_odom = odom.transform(Vec2::new(v2.lidar_x_m, 0.0));
+        let predicted = self.track.as_ref().map(|t| t.predicted(time_s));
+        let speed_ahead = self.track.as_ref().map_or(0.0, |t| t.velocity().norm());
+        let gate = v2.gate_m + speed_ahead * self.unseen_s;
+        let seen = Self::sightings(&mut self.segments, scan, odom, p, v2)
+            .filter_map(|s| match predicted {
+                Some(pred) => {
+                    let d = s.axle_odom.dist(pred);
+                    (d <= gate).then_some((d, s))
+                }
+                None => {
+                    let bearing = s.plate_lidar.angle_rad().abs();
+                    (bearing <= ACQUIRE_HALF_ANGLE_RAD).then_some((s.plate_lidar.norm(), s))
+                }
+            })
+            .min_by(|a, b| a.0.total_cmp(&b.0))
+            .map(|(_, s)| s);
+
+        match (&mut self.track, seen) {
+            (Some(track), Some(s)) => {
+                track.predict(time_s, v2.accel_noise_mps2);
+                track.update(s.axle_odom, v2.measurement_sd_m);
+            }
+            (Some(track), None) => track.predict(time_s, v2.accel_noise_mps2),
+            (None, Some(s)) => {
+                // First sight: the path starts where we stand and runs to the robot ahead.
+                self.path.clear();
+                self.path.push(odom.position());
+                self.s_self_m = 0.0;
+                self.track = Some(Track::new(s.axle_odom, time_s, v2.measurement_sd_m));
+            }
+            (None, None) => {}
+        }
+        if let Some(s) = seen {
+            self.unseen_s = 0.0;
+            self.predecessor_heading_rad = s.heading_odom_rad;
+            rec.centroid_x_m = s.plate_lidar.x;
+            rec.centroid_y_m = s.plate_lidar.y;
+            rec.cluster_size = s.count as i32;
+            if let Some(t) = &self.track {
+                self.path.push(t.position());
+            }
+        } else {
+            self.unseen_s += dt;
+            rec.cluster_size = if self.track.is_some() { -1 } else { 0 };
+        }
+        let Some(track) = self.track.clone() else {
+            return self.stopped(rec, FollowerState::Waiting);
+        };
+
+        if estop_triggered(scan, p) {
+            self.integral_mps = 0.0;
+            return self.stopped(rec, FollowerState::Estop);
+        }
+        let coasting = seen.is_none();
+        if coasting && self.unseen_s > v2.coast_s {
+            // Cannot see what we follow: stop, keep the track and the path, resume on sight.
+            self.integral_mps = 0.0;
+            return self.stopped(rec, FollowerState::Lost);
+        }
+
+        // Path tracking.
+        let Some(proj) = self.path.project(odom.position(), self.s_self_m) else {
+            return self.stopped(rec, FollowerState::Waiting);
+        };
+        self.s_self_m = proj.s_m.max(self.s_self_m - 0.05);
+        self.path.trim_before(self.s_self_m);
+        let heading_err = wrap_angle(odom.heading_rad - proj.tangent_rad);
+        let preview_s = self.s_self_m + self.own_speed_mps.max(0.05) * v2.preview_s;
+        let kappa_ff = self.path.curvature_at(preview_s);
+        let kappa = (kappa_ff
+            - v2.lateral_gain_per_m2 * proj.lateral_m
+            - v2.heading_gain_per_m * heading_err.sin())
+        .clamp(-MAX_CURVATURE_PER_M, MAX_CURVATURE_PER_M);
+        if let Some(aim) = self.path.point_at(self.s_self_m + 0.3) {
+            self.aim_lidar_m = Some(odom.inverse_transform(aim) - Vec2::new(v2.lidar_x_m, 0.0));
+        }
+
+        // Spacing: LiDAR to the robot ahead's rear plate, against d0 + h v.
+        let velocity = track.velocity();
+        let heading_ahead = if velocity.norm() > 0.05 {
+            velocity.angle_rad()
+        } else {
+            self.predecessor_heading_rad
+        };
+        let plate = match seen {
+            Some(s) => s.plate_odom,
+            None => track.position() - Vec2::from_polar(v2.rear_offset_m, heading_ahead),
+        };
+        let gap_m = plate.dist(lidar_odom);
+        let wanted_m = p.desired_distance_m + v2.time_headway_s * self.own_speed_mps.max(0.0);
+        let e = gap_m - wanted_m;
+        let mut v_ahead = velocity.norm() * v2.speed_feedforward;
+        let u_max = p.controller.u_max;
+        if coasting {
+            // Unseen: slow down towards a stop at coast_s, and never past the path's end.
+            let left = (1.0 - self.unseen_s / v2.coast_s.max(1e-6)).max(0.0);
+            v_ahead *= v2.coast_speed_fraction * left;
+        }
+        let raw = v_ahead + v2.spacing_gain_per_s * e + self.integral_mps;
+        let saturated_high = raw >= u_max && e > 0.0;
+        let saturated_low = raw <= 0.0 && e < 0.0;
+        if !coasting && !saturated_high && !saturated_low {
+            self.integral_mps = (self.integral_mps + v2.spacing_integral_per_s2 * e * dt)
+                .clamp(-v2.integral_limit_mps, v2.integral_limit_mps);
+        }
+        let mut v_cmd = raw.clamp(0.0, u_max);
+        if coasting {
+            let stop_at =
+                self.path.end_s() - (p.desired_distance_m + v2.lidar_x_m + v2.rear_offset_m);
+            v_cmd = v_cmd.min((stop_at - self.s_self_m).max(0.0));
+        }
+        let step = v2.accel_limit_mps2 * dt.max(0.01);
+        v_cmd = v_cmd
+            .clamp(self.speed_cmd_mps - step, self.speed_cmd_mps + step)
+            .max(0.0);
+        self.speed_cmd_mps = v_cmd;
+        let (left, right) = wheel_speeds(v_cmd, kappa, p.wheel_base_m);
+
+        let bearing = odom.inverse_transform(track.position()) - Vec2::new(v2.lidar_x_m, 0.0);
+        rec.state = if coasting {
+            FollowerState::Fallback
+        } else {
+            FollowerState::Tracking
+        };
+        rec.angle_deg =
+            (plate - lidar_odom).angle_rad().to_degrees() - odom.heading_rad.to_degrees();
+        rec.angle_deg = wrap_angle(rec.angle_deg.to_radians()).to_degrees();
+        rec.distance_m = gap_m;
+        rec.phi_deg = bearing.angle_rad().to_degrees();
+        rec.velocity_cmd_mps = v_cmd;
+        rec.v_left_mps = left;
+        rec.v_right_mps = right;
+        rec.u = [v_cmd, v_ahead, self.integral_mps];
+        rec.e = [e, proj.lateral_m, heading_err];
+        rec.curvature_per_m = kappa;
+        (
+            WheelCommand {
+                left_mps: left,
+                right_mps: right,
+            },
+            rec,
+        )
+    }
+
+    fn stopped(
+        &mut self,
+        mut rec: FollowerRecord,
+        state: FollowerState,
+    ) -> (WheelCommand, FollowerRecord) {
+        self.speed_cmd_mps = 0.0;
+        rec.state = state;
+        rec.u = [0.0, 0.0, self.integral_mps];
+        (WheelCommand::STOP, rec)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn arc_path(radius: f64, step: f64) -> CrumbPath {
+        let mut p = CrumbPath::default();
+        // 1 m straight, then a quarter circle to the left.
+        let mut s = 0.0;
+        while s <= 1.0 {
+            p.push(Vec2::new(s, 0.0));
+            s += step;
+        }
+        let mut a = 0.0;
+        while a <= std::f64::consts::FRAC_PI_2 {
+            p.push(Vec2::new(1.0 + radius * a.sin(), radius * (1.0 - a.cos())));
+            a += step / radius;
+        }
+        p
+    }
+
+    #[test]
+    fn the_real_scan_holds_one_plate_where_the_robot_stands() {
+        let (geometry, mm) = crate::perception::tests::real_scan();
+        let scan = ScanView {
+            geometry: &geometry,
+            ranges_mm: &mm,
+        };
+        let p = convoy_proto::Preset::V2.params();
+        let v2 = p.v2.clone().unwrap_or_else(V2Params::defaults);
+        let mut segs = Vec::new();
+        let seen: Vec<Sighting> =
+            PathFollower::sightings(&mut segs, &scan, Pose2::default(), &p, &v2).collect();
+        // The robot (and, further out, a piece of wall the range window now takes in).
+        let near: Vec<_> = seen.iter().filter(|s| s.plate_lidar.norm() < 1.0).collect();
+        assert_eq!(near.len(), 1, "{seen:?}");
+        let plate = near[0].plate_lidar;
+        assert!((plate.norm() - 0.51).abs() < 0.04, "{plate:?}");
+        assert!(
+            (plate.angle_rad().to_degrees() + 32.2).abs() < 3.0,
+            "{plate:?}"
+        );
+    }
+
+    #[test]
+    fn curvature_and_projection_on_a_known_path() {
+        let p = arc_path(0.5, 0.02);
+        assert!(p.curvature_at(0.5).abs() < 1e-6);
+        let mid_arc = 1.0 + 0.5 * std::f64::consts::FRAC_PI_4;
+        assert!(
+            (p.curvature_at(mid_arc) - 2.0).abs() < 0.05,
+            "{}",
+            p.curvature_at(mid_arc)
+        );
+        let proj = p
+            .project(Vec2::new(0.4, 0.05), 0.0)
+            .unwrap_or_else(|| panic!("none"));
+        assert!((proj.s_m - 0.4).abs() < 1e-6 && (proj.lateral_m - 0.05).abs() < 1e-6);
+        let proj = p
+            .project(Vec2::new(0.4, -0.05), 0.0)
+            .unwrap_or_else(|| panic!("none"));
+        assert!((proj.lateral_m + 0.05).abs() < 1e-6);
+        // Before the start the path continues straight backwards.
+        let proj = p
+            .project(Vec2::new(-0.3, 0.0), 0.0)
+            .unwrap_or_else(|| panic!("none"));
+        assert!((proj.s_m + 0.3).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_path_crossing_itself_is_followed_in_order() {
+        let mut p = CrumbPath::default();
+        for k in 0..=100 {
+            p.push(Vec2::new(f64::from(k) * 0.02, 0.0));
+        }
+        // Up, back across the first leg at x = 1, and away.
+        for k in 1..=50 {
+            p.push(Vec2::new(2.0, f64::from(k) * 0.02));
+        }
+        for k in 1..=50 {
+            p.push(Vec2::new(2.0 - f64::from(k) * 0.02, 1.0));
+        }
+        for k in 1..=100 {
+            p.push(Vec2::new(1.0, 1.0 - f64::from(k) * 0.02));
+        }
+        let proj = p
+            .project(Vec2::new(1.0, 0.0), 0.9)
+            .unwrap_or_else(|| panic!("none"));
+        assert!((proj.s_m - 1.0).abs() < 0.01, "{proj:?}");
+        let proj = p
+            .project(Vec2::new(1.0, 0.0), 4.9)
+            .unwrap_or_else(|| panic!("none"));
+        assert!((proj.s_m - 5.0).abs() < 0.01, "{proj:?}");
+    }
+}

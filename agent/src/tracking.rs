@@ -1,0 +1,294 @@
+//! The robot ahead as a track: its rear plate fitted in a scan, and a constant-velocity Kalman filter.
+
+use convoy_proto::{ScanView, Vec2};
+
+/// A straight plate fitted to one cluster's beams (LiDAR frame).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlateFit {
+    /// The middle of the plate's visible extent.
+    pub center_lidar_m: Vec2,
+    /// Unit normal pointing away from the LiDAR (the robot ahead's heading, if it is its rear plate).
+    pub normal_lidar: Vec2,
+    /// Visible length along the plate.
+    pub extent_m: f64,
+    /// RMS distance of the beams from the fitted line.
+    pub residual_m: f64,
+}
+
+/// Runs of consecutive beams with ranges in `(min, max]` and no jump larger than `jump_m`
+/// between neighbours, as (first index, count): objects, split from what is behind them.
+pub fn segments(
+    scan: &ScanView<'_>,
+    min_m: f64,
+    max_m: f64,
+    jump_m: f64,
+    out: &mut Vec<(usize, usize)>,
+) {
+    out.clear();
+    let mut run: Option<(usize, usize, f64)> = None; // (first, count, last range)
+    for i in 0..scan.len() {
+        let r = scan.range_m(i).filter(|r| *r > min_m && *r <= max_m);
+        run = match (run, r) {
+            (Some((first, count, last)), Some(r)) if (r - last).abs() <= jump_m => {
+                Some((first, count + 1, r))
+            }
+            (prev, r) => {
+                if let Some((first, count, _)) = prev {
+                    out.push((first, count));
+                }
+                r.map(|r| (i, 1, r))
+            }
+        };
+    }
+    if let Some((first, count, _)) = run {
+        out.push((first, count));
+    }
+}
+
+/// Total-least-squares line through beams `first..first + count` of the scan.
+pub fn fit_plate(scan: &ScanView<'_>, first: usize, count: usize) -> Option<PlateFit> {
+    let points = (first..first + count).filter_map(|i| {
+        scan.range_m(i)
+            .map(|r| Vec2::from_polar(r, scan.geometry.angle_rad(i)))
+    });
+    let (mut n, mut sx, mut sy) = (0.0, 0.0, 0.0);
+    for p in points.clone() {
+        n += 1.0;
+        sx += p.x;
+        sy += p.y;
+    }
+    if n < 3.0 {
+        return None;
+    }
+    let mean = Vec2::new(sx / n, sy / n);
+    let (mut cxx, mut cxy, mut cyy) = (0.0, 0.0, 0.0);
+    for p in points.clone() {
+        let d = p - mean;
+        cxx += d.x * d.x;
+        cxy += d.x * d.y;
+        cyy += d.y * d.y;
+    }
+    // Direction of the largest spread.
+    let angle = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
+    let along = Vec2::from_polar(1.0, angle);
+    let mut normal = Vec2::new(-along.y, along.x);
+    let (mut lo, mut hi, mut ss) = (f64::INFINITY, f64::NEG_INFINITY, 0.0);
+    for p in points {
+        let d = p - mean;
+        let t = d.dot(along);
+        lo = lo.min(t);
+        hi = hi.max(t);
+        ss += d.dot(normal).powi(2);
+    }
+    let center = mean + along.scale((lo + hi) / 2.0);
+    if normal.dot(center) < 0.0 {
+        normal = normal.scale(-1.0);
+    }
+    Some(PlateFit {
+        center_lidar_m: center,
+        normal_lidar: normal,
+        extent_m: hi - lo,
+        residual_m: (ss / n).sqrt(),
+    })
+}
+
+/// Constant-velocity Kalman filter on a position in the plane: state (x, y, vx, vy).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Track {
+    pub x: [f64; 4],
+    pub p: [[f64; 4]; 4],
+    pub time_s: f64,
+}
+
+impl Track {
+    pub fn new(position: Vec2, time_s: f64, position_sd_m: f64) -> Self {
+        let mut p = [[0.0; 4]; 4];
+        p[0][0] = position_sd_m * position_sd_m;
+        p[1][1] = p[0][0];
+        // Unknown speed: up to about 0.5 m/s.
+        p[2][2] = 0.25;
+        p[3][3] = 0.25;
+        Self {
+            x: [position.x, position.y, 0.0, 0.0],
+            p,
+            time_s,
+        }
+    }
+
+    pub fn position(&self) -> Vec2 {
+        Vec2::new(self.x[0], self.x[1])
+    }
+
+    pub fn velocity(&self) -> Vec2 {
+        Vec2::new(self.x[2], self.x[3])
+    }
+
+    /// The position predicted at `time_s`, without changing the filter.
+    pub fn predicted(&self, time_s: f64) -> Vec2 {
+        let dt = (time_s - self.time_s).max(0.0);
+        self.position() + self.velocity().scale(dt)
+    }
+
+    /// Moves the state to `time_s` under white acceleration of density `q` (m/s^2).
+    pub fn predict(&mut self, time_s: f64, accel_noise: f64) {
+        let dt = (time_s - self.time_s).max(0.0);
+        self.time_s = time_s;
+        if dt == 0.0 {
+            return;
+        }
+        self.x[0] += dt * self.x[2];
+        self.x[1] += dt * self.x[3];
+        // P = F P F^T + Q, F = [[I, dt I], [0, I]].
+        let p = self.p;
+        let fp = |a: usize, b: usize| -> f64 {
+            let mut v = p[a][b];
+            if a < 2 {
+                v += dt * p[a + 2][b];
+            }
+            if b < 2 {
+                v += dt * p[a][b + 2];
+            }
+            if a < 2 && b < 2 {
+                v += dt * dt * p[a + 2][b + 2];
+            }
+            v
+        };
+        let mut n = [[0.0; 4]; 4];
+        for (a, row) in n.iter_mut().enumerate() {
+            for (b, v) in row.iter_mut().enumerate() {
+                *v = fp(a, b);
+            }
+        }
+        let q = accel_noise * accel_noise;
+        let (q11, q12, q22) = (q * dt.powi(4) / 4.0, q * dt.powi(3) / 2.0, q * dt * dt);
+        for k in 0..2 {
+            n[k][k] += q11;
+            n[k][k + 2] += q12;
+            n[k + 2][k] += q12;
+            n[k + 2][k + 2] += q22;
+        }
+        self.p = n;
+    }
+
+    /// Fuses a position measurement with standard deviation `sd_m`.
+    pub fn update(&mut self, z: Vec2, sd_m: f64) {
+        let r = sd_m * sd_m;
+        // S = H P H^T + R (2x2), K = P H^T S^-1 (4x2).
+        let s = [
+            [self.p[0][0] + r, self.p[0][1]],
+            [self.p[1][0], self.p[1][1] + r],
+        ];
+        let det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
+        if det.abs() < 1e-18 {
+            return;
+        }
+        let si = [
+            [s[1][1] / det, -s[0][1] / det],
+            [-s[1][0] / det, s[0][0] / det],
+        ];
+        let mut k = [[0.0; 2]; 4];
+        for (i, row) in k.iter_mut().enumerate() {
+            for (j, kij) in row.iter_mut().enumerate() {
+                *kij = self.p[i][0] * si[0][j] + self.p[i][1] * si[1][j];
+            }
+        }
+        let y = [z.x - self.x[0], z.y - self.x[1]];
+        for (i, row) in k.iter().enumerate() {
+            self.x[i] += row[0] * y[0] + row[1] * y[1];
+        }
+        // P = (I - K H) P.
+        let p = self.p;
+        for (i, row) in self.p.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = p[i][j] - k[i][0] * p[0][j] - k[i][1] * p[1][j];
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use convoy_proto::ScanGeometry;
+
+    /// Beams hitting a plate of `width` centred at `center`, facing along `normal_deg`.
+    fn plate_scan(g: &ScanGeometry, center: Vec2, normal_deg: f64, width: f64) -> Vec<u32> {
+        let n = Vec2::from_polar(1.0, normal_deg.to_radians());
+        let along = Vec2::new(-n.y, n.x);
+        (0..g.count)
+            .map(|i| {
+                let d = Vec2::from_polar(1.0, g.angle_rad(i));
+                let denom = d.dot(n);
+                if denom <= 1e-9 {
+                    return 0;
+                }
+                let t = center.dot(n) / denom;
+                let hit = d.scale(t);
+                if (hit - center).dot(along).abs() <= width / 2.0 {
+                    (t * 1000.0).round() as u32
+                } else {
+                    0
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn a_turned_plate_gives_its_centre_and_normal() {
+        let g = ScanGeometry::urg04lx();
+        for (c, deg) in [
+            (Vec2::new(0.5, 0.0), 0.0),
+            (Vec2::new(0.6, 0.2), 30.0),
+            (Vec2::new(0.4, -0.3), -45.0),
+        ] {
+            let mm = plate_scan(&g, c, deg, 0.26);
+            let scan = ScanView {
+                geometry: &g,
+                ranges_mm: &mm,
+            };
+            let first = mm.iter().position(|r| *r > 0).unwrap_or(0);
+            let count = mm.iter().filter(|r| **r > 0).count();
+            let fit = fit_plate(&scan, first, count).unwrap_or_else(|| panic!("no fit"));
+            assert!(fit.center_lidar_m.dist(c) < 0.004, "{c:?} {deg}: {fit:?}");
+            assert!(
+                (fit.normal_lidar.angle_rad().to_degrees() - deg).abs() < 1.5,
+                "{fit:?}"
+            );
+            assert!((fit.extent_m - 0.26).abs() < 0.01);
+        }
+    }
+
+    #[test]
+    fn segments_split_at_range_jumps_and_gaps() {
+        let g = ScanGeometry::urg04lx();
+        let mut mm = vec![0u32; g.count];
+        mm[100..130].fill(500);
+        mm[130..160].fill(1200);
+        mm[200..210].fill(800);
+        mm[210] = 0;
+        mm[211..220].fill(800);
+        let scan = ScanView {
+            geometry: &g,
+            ranges_mm: &mm,
+        };
+        let mut out = Vec::new();
+        segments(&scan, 0.1, 1.5, 0.06, &mut out);
+        assert_eq!(out, vec![(100, 30), (130, 30), (200, 10), (211, 9)]);
+    }
+
+    #[test]
+    fn the_filter_learns_a_constant_velocity() {
+        let mut t = Track::new(Vec2::new(0.0, 0.0), 0.0, 0.01);
+        for k in 1..=50 {
+            let time = f64::from(k) * 0.1;
+            t.predict(time, 0.5);
+            t.update(Vec2::new(0.3 * time, 0.1 * time), 0.005);
+        }
+        assert!(
+            (t.velocity().x - 0.3).abs() < 0.01 && (t.velocity().y - 0.1).abs() < 0.01,
+            "{:?}",
+            t.x
+        );
+        assert!(t.predicted(5.5).dist(Vec2::new(1.65, 0.55)) < 0.01);
+    }
+}
