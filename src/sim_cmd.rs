@@ -244,6 +244,12 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         };
         rundir::write(dir, &meta, &out.run, &out.odometry)?;
     }
+    // Contacts go to stderr, so --json stays one object on stdout.
+    let name = |i: usize| out.run.robots.get(i).map_or("?", |r| r.id.as_str());
+    for c in &out.contacts {
+        let other = c.b.map_or("a wall".to_string(), |b| name(b).to_string());
+        eprintln!("contact at {:.1} s: {} with {}", c.time_s, name(c.a), other);
+    }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

@@ -14,7 +14,7 @@ use crate::steering::wheel_speeds;
 use crate::tracking::{PlateFit, Track, fit_plate};
 
 /// Breadcrumbs closer than this are not kept.
-const CRUMB_SPACING_M: f64 = 0.02;
+const CRUMB_SPACING_M: f64 = 0.05;
 /// Half the chord used for path tangents and curvature.
 const CHORD_M: f64 = 0.12;
 /// Crumbs further than this behind the follower are dropped.
@@ -29,6 +29,19 @@ const ACQUIRE_HALF_ANGLE_RAD: f64 = 0.5;
 const SEGMENT_JUMP_M: f64 = 0.1;
 /// Fewer beams than this are not a robot (a plate at 1.5 m still gives 28).
 const MIN_BEAMS: usize = 8;
+/// Largest gate around the prediction.
+const MAX_GATE_M: f64 = 0.8;
+/// The lane checked for obstacles: half width (an SMR's 0.14 m plus margin), length ahead of
+/// the front at standstill, and the extra length per m/s of speed.
+const LANE_HALF_WIDTH_M: f64 = 0.2;
+const LANE_AHEAD_M: f64 = 0.15;
+const LANE_PER_SPEED_S: f64 = 0.8;
+/// The front of an SMR ahead of its axle.
+const FRONT_M: f64 = 0.25;
+/// Beams this close to the robot ahead's axle are the robot ahead.
+const AHEAD_ROBOT_RADIUS_M: f64 = 0.35;
+/// Beams needed in the lane before it counts as blocked (single beams are noise).
+const LANE_MIN_BEAMS: usize = 3;
 /// Largest curvature commanded (an SMR turns on the spot, but not in a convoy).
 const MAX_CURVATURE_PER_M: f64 = 6.0;
 
@@ -203,7 +216,9 @@ struct Sighting {
     axle_odom: Vec2,
     plate_odom: Vec2,
     plate_lidar: Vec2,
+    nearest_m: f64,
     heading_odom_rad: f64,
+    first: usize,
     count: u32,
 }
 
@@ -221,6 +236,7 @@ pub struct PathFollower {
     last: Option<(f64, Pose2)>,
     aim_lidar_m: Option<Vec2>,
     segments: Vec<(usize, usize)>,
+    curvature_per_m: f64,
 }
 
 impl PathFollower {
@@ -259,9 +275,11 @@ impl PathFollower {
                         axle_odom: odom.transform(lidar + axle),
                         plate_odom: odom.transform(lidar + fit.center_lidar_m),
                         plate_lidar: fit.center_lidar_m,
+                        nearest_m: fit.nearest_lidar_m.norm(),
                         heading_odom_rad: wrap_angle(
                             fit.normal_lidar.angle_rad() + odom.heading_rad,
                         ),
+                        first,
                         count: count as u32,
                     }
                 })
@@ -300,8 +318,11 @@ impl PathFollower {
         // The robot ahead: the sighting nearest the track's prediction, inside the gate.
         let lidar_odom = odom.transform(Vec2::new(v2.lidar_x_m, 0.0));
         let predicted = self.track.as_ref().map(|t| t.predicted(time_s));
+        // The gate grows with the time since the last fix (the robot ahead may have stopped
+        // or turned meanwhile), up to MAX_GATE_M.
+        let stale_s = self.track.as_ref().map_or(0.0, |t| time_s - t.time_s);
         let speed_ahead = self.track.as_ref().map_or(0.0, |t| t.velocity().norm());
-        let gate = v2.gate_m + speed_ahead * self.unseen_s;
+        let gate = (v2.gate_m + speed_ahead.max(0.1) * stale_s.max(0.0)).min(MAX_GATE_M);
         let seen = Self::sightings(&mut self.segments, scan, odom, p, v2)
             .filter_map(|s| match predicted {
                 Some(pred) => {
@@ -352,6 +373,27 @@ impl PathFollower {
             self.integral_mps = 0.0;
             return self.stopped(rec, FollowerState::Estop);
         }
+        // Something other than the robot ahead in the lane we are about to drive (a robot
+        // crossing at an intersection of the route, a person): wait for it to go.
+        let skip = seen.map_or(0..0, |s| s.first..s.first + s.count as usize);
+        let lane_m = LANE_AHEAD_M + self.own_speed_mps.max(0.0) * LANE_PER_SPEED_S;
+        // The robot ahead (where it is or is predicted to be) is not an obstacle.
+        let ahead_robot = odom.inverse_transform(track.predicted(time_s));
+        if lane_blocked(
+            scan,
+            skip,
+            ahead_robot,
+            self.curvature_per_m,
+            v2.lidar_x_m,
+            lane_m,
+        ) {
+            self.integral_mps = 0.0;
+            if seen.is_none() {
+                // Standing still behind an obstacle is not losing the robot ahead.
+                self.unseen_s = (self.unseen_s - dt).max(0.0);
+            }
+            return self.stopped(rec, FollowerState::Estop);
+        }
         let coasting = seen.is_none();
         if coasting && self.unseen_s > v2.coast_s {
             // Cannot see what we follow: stop, keep the track and the path, resume on sight.
@@ -372,6 +414,7 @@ impl PathFollower {
             - v2.lateral_gain_per_m2 * proj.lateral_m
             - v2.heading_gain_per_m * heading_err.sin())
         .clamp(-MAX_CURVATURE_PER_M, MAX_CURVATURE_PER_M);
+        self.curvature_per_m = kappa;
         if let Some(aim) = self.path.point_at(self.s_self_m + 0.3) {
             self.aim_lidar_m = Some(odom.inverse_transform(aim) - Vec2::new(v2.lidar_x_m, 0.0));
         }
@@ -387,7 +430,12 @@ impl PathFollower {
             Some(s) => s.plate_odom,
             None => track.position() - Vec2::from_polar(v2.rear_offset_m, heading_ahead),
         };
-        let gap_m = plate.dist(lidar_odom);
+        // Along the path from our LiDAR to its rear plate: on a straight what the LiDAR
+        // measures, in a turn not shortened by the chord (which would brake every follower
+        // in every turn and stretch the line after it).
+        let beyond_m = self.path.last().map_or(0.0, |l| track.position().dist(l));
+        let gap_m = self.path.end_s() + beyond_m - self.s_self_m - v2.lidar_x_m - v2.rear_offset_m;
+        let _ = seen.map(|s| s.nearest_m);
         let wanted_m = p.desired_distance_m + v2.time_headway_s * self.own_speed_mps.max(0.0);
         let e = gap_m - wanted_m;
         let mut v_ahead = velocity.norm() * v2.speed_feedforward;
@@ -453,6 +501,38 @@ impl PathFollower {
         rec.u = [0.0, 0.0, self.integral_mps];
         (WheelCommand::STOP, rec)
     }
+}
+
+/// Whether at least `LANE_MIN_BEAMS` beams outside `skip` and away from `ahead_robot` (robot
+/// frame) lie in the lane the robot is about to
+/// drive: from its front to `length_m` beyond, along an arc of `curvature_per_m`.
+fn lane_blocked(
+    scan: &ScanView<'_>,
+    skip: std::ops::Range<usize>,
+    ahead_robot: Vec2,
+    curvature_per_m: f64,
+    lidar_x_m: f64,
+    length_m: f64,
+) -> bool {
+    let mut hits = 0;
+    for i in (0..scan.len()).filter(|i| !skip.contains(i)) {
+        let Some(r) = scan.range_m(i).filter(|r| *r > 0.02) else {
+            continue;
+        };
+        let p = Vec2::from_polar(r, scan.geometry.angle_rad(i)) + Vec2::new(lidar_x_m, 0.0);
+        if p.dist(ahead_robot) < AHEAD_ROBOT_RADIUS_M {
+            continue;
+        }
+        let ahead = p.x - FRONT_M;
+        let lateral = p.y - curvature_per_m * p.x * p.x / 2.0;
+        if ahead > 0.0 && ahead < length_m && lateral.abs() < LANE_HALF_WIDTH_M {
+            hits += 1;
+            if hits >= LANE_MIN_BEAMS {
+                return true;
+            }
+        }
+    }
+    false
 }
 
 #[cfg(test)]

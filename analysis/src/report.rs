@@ -32,6 +32,17 @@ pub struct ErrorE0 {
     pub steady_mean: f64,
 }
 
+/// Gap minus the gap the spacing policy asks for (`d0 + h v`, own ground-truth speed).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct SpacingError {
+    pub mean: f64,
+    /// Over the second half of the leader's route (cruising, before the final stop).
+    pub steady_mean: f64,
+    pub rms: f64,
+    /// Largest |error| while the leader drives its route.
+    pub max: f64,
+}
+
 /// One follower's scores.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct FollowerReport {
@@ -41,6 +52,8 @@ pub struct FollowerReport {
     pub thesis_metric_m: Summary,
     pub gap_m: Gap,
     pub e0_m: ErrorE0,
+    #[serde(default)]
+    pub spacing_error_m: SpacingError,
     pub saturated_fraction: f64,
     pub fallback_frames: u32,
     pub lost_frames: u32,
@@ -68,6 +81,10 @@ pub struct RunReport {
     pub collisions: u32,
     pub sim_seconds: f64,
     pub wall_seconds: f64,
+    /// Largest ratio of consecutive followers' peak spacing errors (follower i+1 over i);
+    /// none with fewer than two followers.
+    #[serde(default)]
+    pub string_gain: Option<f64>,
     pub followers: Vec<FollowerReport>,
 }
 
@@ -138,6 +155,67 @@ fn controller_ran(state: FollowerState) -> bool {
     matches!(state, FollowerState::Tracking | FollowerState::Fallback)
 }
 
+/// The spacing error of follower `i` at each of its control steps from its first sight of the
+/// robot ahead: the gap along the leader's path (from its LiDAR to the rear of the robot
+/// ahead; on a straight the LiDAR's gap) minus `d0 + h v` at its ground-truth speed.
+fn spacing_error(run: &RunData, path: &Polyline, i: usize, route_end_s: f64) -> SpacingError {
+    let p = &run.summary.params;
+    let d0 = p.desired_distance_m;
+    let h = p.v2.as_ref().map_or(0.0, |v| v.time_headway_s);
+    let body = &run.summary.body;
+    let robot = &run.robots[i];
+    let ahead = &run.robots[i - 1];
+    let start = robot
+        .records
+        .iter()
+        .position(|r| r.state != FollowerState::Waiting)
+        .unwrap_or(robot.records.len());
+    let times: Vec<f64> = robot.records[start..]
+        .iter()
+        .map(|r| r.time_s)
+        .filter(|t| robot.pose_at(*t).is_some() && ahead.pose_at(*t).is_some())
+        .collect();
+    let at = |r: &crate::RobotRun| -> Vec<Vec2> {
+        times
+            .iter()
+            .filter_map(|t| r.pose_at(*t).map(|p| p.position()))
+            .collect()
+    };
+    let (mine, theirs) = (at(robot), at(ahead));
+    let (s_me, s_ahead) = (
+        path.arc_positions_along(&mine, 0.3, 1.0),
+        path.arc_positions_along(&theirs, 0.3, 1.0),
+    );
+    let samples: Vec<(f64, f64)> = times
+        .iter()
+        .zip(s_me.iter().zip(&s_ahead))
+        .filter_map(|(t, (sm, sa))| {
+            let me = robot.pose_at(*t)?;
+            let before = robot.pose_at(t - 0.1)?;
+            let v = (me.position() - before.position()).dot(Vec2::from_polar(1.0, me.heading_rad))
+                / 0.1;
+            let gap = (sa - body.footprint.rear_m) - (sm + body.lidar_x_m);
+            Some((*t, gap - (d0 + h * v.max(0.0))))
+        })
+        .collect();
+    let all: Vec<f64> = samples.iter().map(|s| s.1).collect();
+    let steady: Vec<f64> = samples
+        .iter()
+        .filter(|s| s.0 >= route_end_s / 2.0 && s.0 <= route_end_s)
+        .map(|s| s.1)
+        .collect();
+    SpacingError {
+        mean: stats::mean(&all),
+        steady_mean: stats::mean(&steady),
+        rms: (all.iter().map(|e| e * e).sum::<f64>() / all.len().max(1) as f64).sqrt(),
+        max: samples
+            .iter()
+            .filter(|s| s.0 <= route_end_s)
+            .map(|s| s.1.abs())
+            .fold(0.0, f64::max),
+    }
+}
+
 pub fn compute(run: &RunData) -> RunReport {
     let path = leader_path(run);
     let tracks: Vec<Vec<Vec2>> = (0..run.robots.len())
@@ -151,8 +229,9 @@ pub fn compute(run: &RunData) -> RunReport {
     // steady_mean: the second half of the run, as the command's contract says.
     let steady_from_s = run.summary.sim_seconds / 2.0;
     let c = &run.summary.params.controller;
+    let route_end_s = run.summary.route_done_s.unwrap_or(run.summary.sim_seconds);
 
-    let followers = (1..run.robots.len())
+    let followers: Vec<FollowerReport> = (1..run.robots.len())
         .map(|i| {
             let robot = &run.robots[i];
             let cross: Vec<f64> = tracks[i].iter().map(|p| path.distance(*p)).collect();
@@ -175,6 +254,8 @@ pub fn compute(run: &RunData) -> RunReport {
                     Some(run.summary.body.footprint.distance_to(ahead, lidar))
                 })
                 .collect();
+
+            let spacing = spacing_error(run, &path, i, route_end_s);
 
             let active: Vec<_> = robot
                 .records
@@ -230,6 +311,7 @@ pub fn compute(run: &RunData) -> RunReport {
                     mean: stats::mean(&e0),
                     steady_mean: stats::mean(&e0_steady),
                 },
+                spacing_error_m: spacing,
                 saturated_fraction: if active.is_empty() {
                     0.0
                 } else {
@@ -243,7 +325,12 @@ pub fn compute(run: &RunData) -> RunReport {
             }
         })
         .collect();
+    let string_gain = followers
+        .windows(2)
+        .map(|w: &[FollowerReport]| w[1].spacing_error_m.max / w[0].spacing_error_m.max.max(1e-9))
+        .reduce(f64::max);
     RunReport {
+        string_gain,
         completed: run.summary.completed,
         collisions: run.summary.collisions,
         sim_seconds: run.summary.sim_seconds,

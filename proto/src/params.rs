@@ -132,14 +132,14 @@ impl V2Params {
         Self {
             lidar_x_m: 0.255,
             rear_offset_m: 0.12,
-            time_headway_s: 0.8,
+            time_headway_s: 1.0,
             spacing_gain_per_s: 1.0,
-            spacing_integral_per_s2: 0.3,
-            integral_limit_mps: 0.1,
-            speed_feedforward: 1.0,
-            lateral_gain_per_m2: 9.0,
-            heading_gain_per_m: 6.0,
-            preview_s: 0.2,
+            spacing_integral_per_s2: 0.5,
+            integral_limit_mps: 0.3,
+            speed_feedforward: 0.5,
+            lateral_gain_per_m2: 4.0,
+            heading_gain_per_m: 4.0,
+            preview_s: 0.35,
             accel_noise_mps2: 1.0,
             measurement_sd_m: 0.005,
             gate_m: 0.25,
@@ -253,7 +253,8 @@ impl Preset {
                 range_max_m: 1.5,
                 cluster_max: 300,
                 fallback_frames: 0,
-                desired_distance_m: 0.3,
+                // The start line's gap, so a convoy starts without a spacing error.
+                desired_distance_m: 0.385,
                 controller: ControllerParams {
                     u_max: 0.5,
                     ..thesis.controller.clone()

@@ -30,6 +30,15 @@ pub struct EngineConfig {
     pub record: bool,
 }
 
+/// A contact that began at `time_s`.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Contact {
+    pub time_s: f64,
+    pub a: usize,
+    /// The other robot, or none for a wall.
+    pub b: Option<usize>,
+}
+
 /// The running world.
 #[derive(Debug)]
 pub struct Engine {
@@ -43,6 +52,8 @@ pub struct Engine {
     poses: Vec<Pose2>,
     touching: Vec<bool>,
     pub collisions: u32,
+    /// Every contact that began: robot `a` with robot `b`, or with a wall.
+    pub contacts: Vec<Contact>,
     tick: u64,
     record: bool,
     /// Ground truth per robot (when recording).
@@ -82,6 +93,7 @@ impl Engine {
             poses: Vec::with_capacity(n),
             touching: vec![false; n * (n + 1)],
             collisions: 0,
+            contacts: Vec::new(),
             tick: 0,
             record: cfg.record,
             runs: cfg
@@ -196,6 +208,13 @@ impl Engine {
                 let close = pi.dist(self.robots[j].world_from_robot.position()) < reach;
                 let now = close && quads_overlap(&corners[i], &corners[j]);
                 let slot = &mut self.touching[i * n + j];
+                if now && !*slot {
+                    self.contacts.push(Contact {
+                        time_s: self.tick as f64 * DT_S,
+                        a: i,
+                        b: Some(j),
+                    });
+                }
                 new += u32::from(now && !*slot);
                 *slot = now;
             }
@@ -205,6 +224,13 @@ impl Engine {
                 .iter()
                 .any(|w| segment_hits_quad(w, &corners[i]));
             let slot = &mut self.touching[n * n + i];
+            if now && !*slot {
+                self.contacts.push(Contact {
+                    time_s: self.tick as f64 * DT_S,
+                    a: i,
+                    b: None,
+                });
+            }
             new += u32::from(now && !*slot);
             *slot = now;
         }

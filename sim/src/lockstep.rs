@@ -53,6 +53,8 @@ pub struct SimOutput {
     pub run: RunData,
     /// Per robot, mrc-style odometry samples at 100 Hz.
     pub odometry: Vec<Vec<OdoSample>>,
+    /// Every contact that began (robot with robot, or with a wall).
+    pub contacts: Vec<crate::engine::Contact>,
 }
 
 /// Progress of a run, for long runs' progress lines.
@@ -144,6 +146,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     Ok(SimOutput {
         run,
         odometry: std::mem::take(&mut engine.odometry),
+        contacts: std::mem::take(&mut engine.contacts),
     })
 }
 

@@ -114,11 +114,12 @@ pub async fn run(
         }
     }
     let epoch = world.epoch_s();
-    let (mut runs, odometry, collisions, sim_seconds) = world.with_engine(|e| {
+    let (mut runs, odometry, collisions, contacts, sim_seconds) = world.with_engine(|e| {
         (
             std::mem::take(&mut e.runs),
             std::mem::take(&mut e.odometry),
             e.collisions,
+            std::mem::take(&mut e.contacts),
             e.time_s(),
         )
     });
@@ -144,7 +145,11 @@ pub async fn run(
         },
     };
     Ok(DevicesOutput {
-        sim: SimOutput { run, odometry },
+        sim: SimOutput {
+            run,
+            odometry,
+            contacts,
+        },
         agents,
     })
 }
