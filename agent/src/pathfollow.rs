@@ -622,10 +622,11 @@ mod tests {
         let proj = p
             .project(Vec2::new(1.0, 0.0), 0.9)
             .unwrap_or_else(|| panic!("none"));
-        assert!((proj.s_m - 1.0).abs() < 0.01, "{proj:?}");
+        assert!((proj.s_m - 1.0).abs() < 0.06, "{proj:?}");
         let proj = p
             .project(Vec2::new(1.0, 0.0), 4.9)
             .unwrap_or_else(|| panic!("none"));
-        assert!((proj.s_m - 5.0).abs() < 0.01, "{proj:?}");
+        // Corners are cut by the crumb spacing (5 cm), so arc lengths are a little short.
+        assert!((proj.s_m - 5.0).abs() < 0.06, "{proj:?}");
     }
 }
