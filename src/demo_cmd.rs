@@ -98,7 +98,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
                 lidar: (!leader).then(|| LidarSource::Serial(ep.lidar.clone())),
                 mrc_addr: ep.mrc.to_string(),
                 route: None,
-                params: Preset::Thesis.params(),
+                params: Preset::V2.params(),
                 log_dir: Some(args.data.join("agents").join(&ep.robot)),
                 keep_records: false,
                 verbose: false,
@@ -129,7 +129,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        let body = json!({"order": ids, "route": "thesis", "preset": "thesis"});
+        let body = json!({"order": ids, "route": "thesis", "preset": "v2"});
         let created =
             crate::bench_cmd::http_with_token(addr, &operator, "POST", "/api/runs", Some(body))
                 .await;

@@ -60,7 +60,7 @@ pub(crate) struct SimArgs {
     /// Followers behind the leader.
     #[arg(long, default_value_t = 3)]
     followers: usize,
-    /// Parameter preset: thesis, thesis-text, thesis-unscaled.
+    /// Parameter preset: thesis, thesis-text, thesis-unscaled, v2.
     #[arg(long, default_value = "thesis")]
     preset: String,
     /// A JSON object of parameters applied over the preset.
@@ -74,6 +74,10 @@ pub(crate) struct SimArgs {
     /// Mean fraction of wheel travel lost to slip.
     #[arg(long, default_value_t = 0.0)]
     wheel_slip: f64,
+    /// Hold an obstacle between follower K and the robot ahead: `K@START_S[+DURATION_S]`,
+    /// e.g. `2@30+1` hides follower 2's predecessor from 30 s for 1 s (lockstep only).
+    #[arg(long)]
+    occlude: Option<String>,
     /// Write per-robot logs and run.json here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -207,6 +211,12 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     let mut cfg = SimConfig::new(route, args.followers, params, world);
     cfg.seed = args.seed;
     cfg.wheel_slip = args.wheel_slip;
+    if let Some(spec) = &args.occlude {
+        if args.transport != Transport::Lockstep {
+            bail!("--occlude works with --transport lockstep only");
+        }
+        cfg.occlusion = Some(parse_occlusion(spec, args.followers)?);
+    }
 
     let (out, agents) = match args.transport {
         Transport::Lockstep => (run_lockstep(&cfg, args)?, Vec::new()),
@@ -259,4 +269,34 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// `K@START_S[+DURATION_S]` (duration 1 s when left out).
+fn parse_occlusion(
+    spec: &str,
+    followers: usize,
+) -> anyhow::Result<convoy_sim::lockstep::Occlusion> {
+    let bad =
+        || anyhow::anyhow!("--occlude {spec}: expected FOLLOWER@START_S[+DURATION_S], e.g. 1@30+1");
+    let (k, rest) = spec.split_once('@').ok_or_else(bad)?;
+    let (start, duration) = rest.split_once('+').unwrap_or((rest, "1"));
+    let follower: usize = k.trim().parse().map_err(|_| bad())?;
+    let start_s: f64 = start.trim().parse().map_err(|_| bad())?;
+    let duration_s: f64 = duration.trim().parse().map_err(|_| bad())?;
+    if follower == 0 || follower > followers {
+        bail!("--occlude {spec}: follower {follower} is not one of 1..={followers}");
+    }
+    if !(start_s.is_finite()
+        && start_s >= 0.0
+        && duration_s.is_finite()
+        && duration_s > 0.0
+        && duration_s <= 60.0)
+    {
+        bail!("--occlude {spec}: start must be >= 0 s and duration in (0, 60] s");
+    }
+    Ok(convoy_sim::lockstep::Occlusion {
+        follower,
+        start_s,
+        duration_s,
+    })
 }

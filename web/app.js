@@ -228,6 +228,10 @@ const GROUPS = {
     "phi_gain_straight", "fallback_frames", "estop_half_angle_deg", "estop_range_min_m", "estop_range_max_m"],
   "Speed control": ["desired_distance_m", "controller.b", "controller.a", "controller.scale", "controller.u_min", "controller.u_max"],
   "Steering": ["lookahead_m", "curvature_threshold_deg", "curvature_gain", "wheel_base_m", "delay_frames"],
+  // Preset v2 only: tracking, path following and time-headway spacing.
+  "v2 follower": ["v2.lidar_x_m", "v2.rear_offset_m", "v2.time_headway_s", "v2.spacing_gain_per_s", "v2.spacing_integral_per_s2",
+    "v2.integral_limit_mps", "v2.speed_feedforward", "v2.lateral_gain_per_m2", "v2.heading_gain_per_m", "v2.preview_s",
+    "v2.accel_noise_mps2", "v2.measurement_sd_m", "v2.gate_m", "v2.coast_s", "v2.coast_speed_fraction", "v2.accel_limit_mps2"],
 };
 let running = null; // the parameter set the run has now
 let presets = {};
@@ -242,7 +246,7 @@ function renderParams(current) {
   const extra = Object.keys(current).filter((k) => typeof current[k] !== "object" && !allKeys().includes(k));
   const groups = { ...GROUPS };
   if (extra.length) groups["Other"] = extra;
-  $("paramform").innerHTML = Object.entries(groups).map(([group, keys]) =>
+  $("paramform").innerHTML = Object.entries(groups).filter(([, keys]) => keys.some((k) => getPath(current, k) !== undefined)).map(([group, keys]) =>
     `<fieldset><legend>${group}</legend>` + keys.filter((k) => getPath(current, k) !== undefined).map((k) => {
       const v = shown(getPath(current, k));
       return `<label data-field="${k}"><span>${k}</span><input name="${k}" value="${esc(v)}" data-running="${esc(v)}"></label>`;

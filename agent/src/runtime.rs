@@ -354,7 +354,8 @@ async fn run_follower(
                     while scan_times_s.front().is_some_and(|f| t - f >= 1.0) {
                         scan_times_s.pop_front();
                     }
-                    let scan_hz = scan_times_s.len() as f64;
+                    let span_s = scan_times_s.back().zip(scan_times_s.front()).map_or(0.0, |(b, f)| b - f);
+                    let scan_hz = if span_s > 0.0 { (scan_times_s.len() - 1) as f64 / span_s } else { 0.0 };
                     if beams_on && report.scans.is_multiple_of(5) && let Some(u) = &uplink {
                         u.send(AgentMsg::Beams { time_s: now_s(), points_mm: beam_points_mm(&geometry, &scan.ranges_mm, 2) });
                     }

@@ -358,3 +358,73 @@ impl RunReport {
         s
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::run::{BodyDims, PoseSample, RobotRun, RunSummary};
+    use convoy_proto::{FollowerRecord, Pose2, Preset};
+
+    /// Two robots driving +x at `v` with the follower's LiDAR `gap` behind the leader's rear.
+    fn straight_pair(v: f64, gap: f64) -> RunData {
+        let body = BodyDims::default();
+        let axle_to_axle = gap + body.lidar_x_m + body.footprint.rear_m;
+        let track = |x0: f64| -> Vec<PoseSample> {
+            (0..=600)
+                .map(|k| {
+                    let t = f64::from(k) * 0.01;
+                    PoseSample {
+                        t_s: t,
+                        pose: Pose2::new(x0 + v * t, 0.0, 0.0),
+                    }
+                })
+                .collect()
+        };
+        let records = (1..60)
+            .map(|k| FollowerRecord {
+                time_s: f64::from(k) * 0.1,
+                state: FollowerState::Tracking,
+                ..FollowerRecord::default()
+            })
+            .collect();
+        RunData {
+            robots: vec![
+                RobotRun {
+                    id: "lead".into(),
+                    ground_truth: track(0.0),
+                    records: Vec::new(),
+                },
+                RobotRun {
+                    id: "f1".into(),
+                    ground_truth: track(-axle_to_axle),
+                    records,
+                },
+            ],
+            summary: RunSummary {
+                params: Preset::V2.params(),
+                body,
+                route_done_s: Some(6.0),
+                completed: true,
+                collisions: 0,
+                sim_seconds: 6.0,
+                wall_seconds: 0.0,
+            },
+        }
+    }
+
+    #[test]
+    fn spacing_error_is_the_gap_against_d0_plus_h_v() {
+        let p = Preset::V2.params();
+        let h = p.v2.as_ref().map_or(0.0, |v| v.time_headway_s);
+        let wanted = p.desired_distance_m + h * 0.3;
+        for extra in [0.0, 0.05, -0.04] {
+            let r = compute(&straight_pair(0.3, wanted + extra));
+            let s = r.followers[0].spacing_error_m;
+            assert!((s.mean - extra).abs() < 2e-3, "{extra}: {s:?}");
+            assert!((s.steady_mean - extra).abs() < 2e-3, "{extra}: {s:?}");
+            assert!((s.max - extra.abs()).abs() < 2e-3, "{extra}: {s:?}");
+        }
+        // One follower: no pair to compare.
+        assert_eq!(compute(&straight_pair(0.3, wanted)).string_gain, None);
+    }
+}

@@ -194,3 +194,42 @@ impl Hub {
         self.live.subscribe()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use convoy_proto::Vec2;
+
+    fn aligned(rx: &mut broadcast::Receiver<String>) -> Option<Pose2> {
+        let v: Value = serde_json::from_str(&rx.try_recv().ok()?).ok()?;
+        serde_json::from_value(v["aligned_pose"].clone()).ok()
+    }
+
+    #[test]
+    fn live_positions_chain_from_the_first_fix_of_the_robot_ahead() {
+        let hub = Hub::default();
+        let mut rx = hub.subscribe();
+        hub.begin_alignment(&["lead".to_string(), "f1".to_string()]);
+        // The follower reports before the leader: nothing to chain to yet.
+        let fix = Vec2::new(0.385, 0.0);
+        let t = |x: f64, ahead: Option<Vec2>| Telemetry {
+            pose: Pose2::new(x, 0.0, 0.0),
+            ahead_lidar_m: ahead,
+            ..Telemetry::default()
+        };
+        hub.set_telemetry("f1", t(0.0, Some(fix)));
+        assert_eq!(aligned(&mut rx), None);
+        hub.set_telemetry("lead", t(0.0, None));
+        assert_eq!(aligned(&mut rx), Some(Pose2::default()));
+        hub.set_telemetry("f1", t(0.1, Some(fix)));
+        let p = aligned(&mut rx).unwrap_or_default();
+        // 0.255 LiDAR + 0.385 + 0.12 rear = 0.76 behind the leader's start, then 0.1 driven.
+        assert!(
+            (p.x - (-0.76 + 0.1)).abs() < 1e-9 && p.y.abs() < 1e-12,
+            "{p:?}"
+        );
+        // A robot not in the run gets no aligned pose.
+        hub.set_telemetry("other", t(1.0, None));
+        assert_eq!(aligned(&mut rx), None);
+    }
+}

@@ -29,6 +29,26 @@ pub struct SimConfig {
     pub max_sim_s: f64,
     /// The run is over once every robot has been still this long after the route ended.
     pub settle_s: f64,
+    /// An obstacle held between one follower and the robot ahead for a while.
+    pub occlusion: Option<Occlusion>,
+}
+
+/// A 0.3 m wide board held across the line of sight from follower `follower` (1 = first) to
+/// the robot ahead, halfway between them, from `start_s` for `duration_s`: that follower
+/// cannot see what it follows (a person stepping between two robots).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Occlusion {
+    pub follower: usize,
+    pub start_s: f64,
+    pub duration_s: f64,
+}
+
+impl Occlusion {
+    pub const WIDTH_M: f64 = 0.3;
+
+    fn active(&self, t_s: f64) -> bool {
+        t_s >= self.start_s && t_s < self.start_s + self.duration_s
+    }
 }
 
 impl SimConfig {
@@ -43,6 +63,7 @@ impl SimConfig {
             wheel_slip: 0.0,
             max_sim_s: 600.0,
             settle_s: 2.0,
+            occlusion: None,
         }
     }
 }
@@ -82,6 +103,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         engine.mrc[0].push(st);
     }
     let mut followers: Vec<Follower> = (0..cfg.followers).map(|_| Follower::new()).collect();
+    let fixed_walls = engine.world.walls.len();
     let mut records: Vec<Vec<FollowerRecord>> = vec![Vec::new(); cfg.followers + 1];
     let mut ranges_mm: Vec<u32> = Vec::with_capacity(cfg.lidar.geometry.count);
     let mut route_done_s = None;
@@ -96,6 +118,16 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         }
         // Followers: one control step per scan, straight into their mrc as `motorcmds`.
         if engine.is_scan_tick() {
+            engine.world.walls.truncate(fixed_walls);
+            if let Some(o) = cfg
+                .occlusion
+                .filter(|o| o.active(t) && o.follower <= cfg.followers)
+            {
+                engine
+                    .world
+                    .walls
+                    .push(occluder(&engine, o.follower, cfg.lidar.mount_x_m));
+            }
             for (k, follower) in followers.iter_mut().enumerate() {
                 let me = k + 1;
                 engine.scan(me, &mut ranges_mm);
@@ -148,6 +180,19 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         odometry: std::mem::take(&mut engine.odometry),
         contacts: std::mem::take(&mut engine.contacts),
     })
+}
+
+/// The board of an [`Occlusion`]: across the line from follower `k`'s LiDAR to the robot
+/// ahead, halfway along it.
+fn occluder(engine: &Engine, k: usize, lidar_x_m: f64) -> crate::world::Segment {
+    let me = engine.robots[k].world_from_robot;
+    let lidar = me.transform(convoy_proto::Vec2::new(lidar_x_m, 0.0));
+    let ahead = engine.robots[k - 1].world_from_robot.position();
+    let mid = lidar + (ahead - lidar).scale(0.4);
+    let dir = (ahead - lidar).scale(1.0 / (ahead - lidar).norm().max(1e-9));
+    let across = convoy_proto::Vec2::new(-dir.y, dir.x).scale(Occlusion::WIDTH_M / 2.0);
+    let (a, b) = (mid - across, mid + across);
+    crate::world::Segment::new(a.x, a.y, b.x, b.y)
 }
 
 /// Whether every robot has been still for a while (the end of a run).

@@ -1,0 +1,116 @@
+//! Preset v2 against the thesis preset in lockstep: on the leader's path, exact spacing on a
+//! straight, errors that shrink down a short line, and a hidden predecessor survived.
+
+mod common;
+
+use common::{convoy_json, f};
+
+fn cross_track(r: &serde_json::Value) -> Vec<f64> {
+    r["followers"]
+        .as_array()
+        .map(|a| a.iter().map(|x| f(x, &["cross_track_m", "mean"])).collect())
+        .unwrap_or_default()
+}
+
+#[test]
+fn v2_stays_on_the_leaders_path_where_the_thesis_cuts_corners() {
+    let run = |preset: &str| {
+        convoy_json(&[
+            "sim",
+            "--route",
+            "thesis",
+            "--followers",
+            "3",
+            "--preset",
+            preset,
+            "--seed",
+            "4",
+            "--json",
+        ])
+    };
+    let (thesis, v2) = (run("thesis"), run("v2"));
+    assert_eq!(v2["completed"], true);
+    assert_eq!(v2["collisions"], 0);
+    let (ct_thesis, ct_v2) = (cross_track(&thesis), cross_track(&v2));
+    assert_eq!(ct_v2.len(), 3);
+    for (k, ct) in ct_v2.iter().enumerate() {
+        assert!(*ct <= 0.03, "position {}: v2 cross-track {ct}", k + 1);
+    }
+    assert!(
+        ct_v2[2] <= 0.25 * ct_thesis[2],
+        "{ct_v2:?} vs {ct_thesis:?}"
+    );
+    let gain = v2["string_gain"].as_f64().unwrap_or(f64::INFINITY);
+    assert!(gain <= 1.0, "string gain {gain}");
+    for x in v2["followers"].as_array().into_iter().flatten() {
+        assert_eq!(x["lost_frames"], 0);
+        assert!(f(x, &["spacing_error_m", "rms"]) > 0.0);
+    }
+}
+
+#[test]
+fn v2_holds_the_time_headway_gap_on_a_straight() {
+    for speed in ["0.2", "0.4"] {
+        let r = convoy_json(&[
+            "sim",
+            "--route",
+            "straight",
+            "--leader-speed",
+            speed,
+            "--followers",
+            "2",
+            "--preset",
+            "v2",
+            "--json",
+        ]);
+        assert_eq!(r["completed"], true);
+        for x in r["followers"].as_array().into_iter().flatten() {
+            let e = f(x, &["spacing_error_m", "steady_mean"]);
+            assert!(e.abs() <= 0.01, "{speed} m/s: steady spacing error {e}");
+        }
+    }
+}
+
+#[test]
+fn a_hidden_predecessor_slows_the_follower_which_then_resumes() {
+    let r = convoy_json(&[
+        "sim",
+        "--route",
+        "thesis",
+        "--followers",
+        "2",
+        "--preset",
+        "v2",
+        "--occlude",
+        "1@20+1",
+        "--json",
+    ]);
+    assert_eq!(r["completed"], true);
+    assert_eq!(r["collisions"], 0);
+    let first = &r["followers"][0];
+    // It noticed (stopped for the board or coasted without a fix), never lost the track,
+    // and still followed the path.
+    let noticed =
+        first["estops"].as_u64().unwrap_or(0) + first["fallback_frames"].as_u64().unwrap_or(0);
+    assert!(noticed > 0, "{first}");
+    assert_eq!(first["lost_frames"], 0);
+    assert!(f(first, &["cross_track_m", "mean"]) < 0.03);
+}
+
+#[test]
+fn occlusion_specs_are_checked() {
+    let out = common::convoy(&[
+        "sim",
+        "--followers",
+        "2",
+        "--preset",
+        "v2",
+        "--occlude",
+        "5@1",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("follower 5 is not one of 1..=2"), "{err}");
+    let out = common::convoy(&["sim", "--followers", "2", "--occlude", "x"]);
+    assert!(String::from_utf8_lossy(&out.stderr).contains("expected FOLLOWER@START_S"));
+}
