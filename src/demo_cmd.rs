@@ -165,9 +165,19 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
                 }
             }
         };
+        // The dashboard's "back to the start line" (refused by the server while a run goes).
+        let (reset_tx, mut reset_rx) = tokio::sync::mpsc::unbounded_channel::<()>();
+        let _ = state.sim_reset.set(reset_tx);
+        let starts = scenario::start_line(args.followers);
+        let resets = async {
+            while reset_rx.recv().await.is_some() {
+                world_ref.with_engine(|e| e.reset_robots(&starts));
+            }
+        };
         tokio::select! {
             _ = server => {}
             () = truth => {}
+            () = resets => {}
         }
         // Agents stop their robots first; then the simulated devices go.
         let _ = stop_tx.send(true);

@@ -450,6 +450,20 @@ async fn dashboard_drives_a_convoy_in_headless_chromium() {
     .await;
     cdp.click("#estop").await;
     cdp.screenshot(&shots.join("estopped.png")).await;
+    // The demo can carry the robots back to the start line for the next run.
+    cdp.wait_for(
+        "!document.getElementById('simreset').hidden",
+        5,
+        "the start-line button",
+    )
+    .await;
+    cdp.click("#simreset").await;
+    cdp.wait_for(
+        "document.getElementById('message').textContent === 'robots are back on the start line'",
+        10,
+        "the robots to be back on the start line",
+    )
+    .await;
 
     // 5. Download logs.zip from the run list and find every robot's files in it.
     cdp.call("Page.reload", json!({})).await;

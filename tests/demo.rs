@@ -121,6 +121,39 @@ fn demo_serves_the_dashboard_and_runs_a_convoy() {
     };
     assert_eq!(moving, 4, "all four robots drive");
 
+    // Back to the start line: refused while the run goes, done once it is stopped.
+    let (st, body) = get(port, "/api/sim/reset", "demo-token", "POST", "");
+    assert_eq!(st, 409, "{body}");
+    let (st, _) = get(
+        port,
+        &format!("/api/runs/{id}/stop"),
+        "demo-token",
+        "POST",
+        "",
+    );
+    assert_eq!(st, 200);
+    let (st, body) = get(port, "/api/sim/reset", "demo-token", "POST", "");
+    assert_eq!(st, 200, "{body}");
+    let until = Instant::now() + Duration::from_secs(10);
+    let home = loop {
+        let (_, robots) = get(port, "/api/robots", "demo-token", "GET", "");
+        let v: serde_json::Value = serde_json::from_str(&robots).unwrap_or_default();
+        // Odometry starts again at zero where each robot now stands.
+        let n = v.as_array().map_or(0, |a| {
+            a.iter()
+                .filter(|r| r["pose"]["x"].as_f64().is_some_and(|x| x.abs() < 0.01))
+                .filter(|r| r["speed_mps"].as_f64().is_some_and(|s| s.abs() < 0.01))
+                .count()
+        });
+        if n == 4 || Instant::now() > until {
+            break n;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert_eq!(home, 4, "all four robots standing at their start");
+    let (_, health) = get(port, "/api/health", "", "GET", "");
+    assert!(health.contains("\"simulation\":true"), "{health}");
+
     let _ = std::process::Command::new("kill")
         .args(["-INT", &child.id().to_string()])
         .status();

@@ -68,6 +68,13 @@ $("stop").onclick = async () => {
   refreshRuns();
 };
 
+$("simreset").onclick = async () => {
+  const r = await api("/api/sim/reset", { method: "POST" });
+  say(r.ok ? "robots are back on the start line" : `reset refused: ${await errorText(r)}`, !r.ok);
+  if (r.ok) clearTrails();
+};
+api("/api/health").then((r) => r.json()).then((h) => { $("simreset").hidden = !h.simulation; }).catch(() => {});
+
 // ---- robots and runs ----
 async function refreshRobots() {
   const r = await api("/api/robots");
@@ -172,6 +179,8 @@ function connectLive() {
     } else if (v.type === "run_state" || v.type === "run") {
       if (v.type === "run_state" && v.state === "running") clearTrails();
       refreshRuns();
+    } else if (v.type === "sim_reset") {
+      clearTrails();
     } else if (v.type === "estop") {
       refreshRuns();
     } else if (v.type === "params" || v.type === "params_ack") {

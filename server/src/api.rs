@@ -15,8 +15,27 @@ use crate::error::ApiError;
 use crate::store::RunRow;
 use crate::{Shared, now_s};
 
-pub async fn health() -> Json<Value> {
-    Json(json!({"status": "ok"}))
+pub async fn health(State(s): State<Shared>) -> Json<Value> {
+    Json(json!({"status": "ok", "simulation": s.sim_reset.get().is_some()}))
+}
+
+/// `convoy demo` only: the simulated robots back on the start line, when no run is going.
+pub async fn sim_reset(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
+    let Some(tx) = s.sim_reset.get() else {
+        return Err(ApiError::NotFound(
+            "this server drives real robots, not a simulation".into(),
+        ));
+    };
+    if let Some(run) = s.store.runs()?.into_iter().find(|r| r.state == "running") {
+        return Err(ApiError::Conflict(format!(
+            "run {} is running; stop it first",
+            run.id
+        )));
+    }
+    tx.send(())
+        .map_err(|_| ApiError::Internal("the simulation has stopped".into()))?;
+    s.hub.publish(json!({"type": "sim_reset"}));
+    Ok(Json(json!({"reset": true})))
 }
 
 pub async fn robots(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {

@@ -322,6 +322,7 @@ pub fn openapi_document() -> Value {
             "/api/runs/{id}/start": {"post": {"parameters": run_id, "responses": {"200": ok("running"), "401": err, "404": err, "409": err, "422": err}}},
             "/api/runs/{id}/stop": {"post": {"parameters": run_id, "responses": {"200": ok("aborted"), "401": err, "404": err}}},
             "/api/estop": {"post": {"responses": {"200": ok("robots that got the e-stop"), "401": err}}},
+            "/api/sim/reset": {"post": {"responses": {"200": ok("simulated robots back on the start line"), "404": err, "409": err, "401": err}}},
             "/api/presets": {"get": {"responses": {"200": ok("every preset's parameters by name"), "401": err}}},
             "/api/runs/{id}/params": {
                 "get": {"parameters": run_id, "responses": {"200": ok("current and history with acknowledgements"), "401": err, "404": err}},

@@ -44,6 +44,9 @@ pub struct AppState {
     pub data_dir: PathBuf,
     /// Runs whose leader reported its route done.
     pub route_done: std::sync::Mutex<std::collections::HashSet<String>>,
+    /// Set when this server drives a simulation (`convoy demo`): asks it to put the robots
+    /// back on the start line.
+    pub sim_reset: std::sync::OnceLock<tokio::sync::mpsc::UnboundedSender<()>>,
 }
 
 pub type Shared = Arc<AppState>;
@@ -74,6 +77,7 @@ impl AppState {
                 hub: Hub::default(),
                 data_dir: data_dir.to_path_buf(),
                 route_done: Default::default(),
+                sim_reset: std::sync::OnceLock::new(),
             }),
             fresh,
         ))
@@ -123,6 +127,7 @@ pub fn app(state: Shared) -> Router {
         .route("/api/runs/{id}/stop", post(api::stop_run))
         .route("/api/estop", post(api::estop))
         .route("/api/presets", get(api::presets))
+        .route("/api/sim/reset", post(api::sim_reset))
         .route(
             "/api/runs/{id}/params",
             put(api::put_params).get(api::get_params),

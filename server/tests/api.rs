@@ -198,9 +198,11 @@ async fn every_route() {
     assert_eq!(st, StatusCode::OK);
     assert_eq!(
         serde_json::from_slice::<Value>(&body).unwrap_or_default(),
-        json!({"status": "ok"})
+        json!({"status": "ok", "simulation": false})
     );
     let guarded = [
+        ("GET", "/api/presets"),
+        ("POST", "/api/sim/reset"),
         ("GET", "/api/robots"),
         ("GET", "/api/runs"),
         ("POST", "/api/runs"),
@@ -687,6 +689,12 @@ async fn every_route() {
     let (st, doc) = json_call(&state, "GET", "/api/openapi.json", None).await;
     assert_eq!(st, StatusCode::OK);
     assert!(doc["paths"]["/api/runs/{id}/params"]["put"].is_object());
+    // Every preset by name; no simulation to reset on a server of real robots.
+    let (st, presets) = json_call(&state, "GET", "/api/presets", None).await;
+    assert_eq!(st, StatusCode::OK);
+    assert!(presets["v2"]["v2"]["time_headway_s"].is_number() && presets["thesis"]["v2"].is_null());
+    let (st, v) = json_call(&state, "POST", "/api/sim/reset", None).await;
+    assert_eq!(st, StatusCode::NOT_FOUND, "{v}");
 
     // E-stop reaches every agent, ahead of anything queued, and aborts the run.
     let (st, v) = json_call(&state, "POST", "/api/estop", None).await;

@@ -108,6 +108,16 @@ impl Engine {
         }
     }
 
+    /// Puts every robot back at `starts`, standing, with its command queue flushed and its
+    /// odometry at zero (someone carried the robots back to the start line).
+    pub fn reset_robots(&mut self, starts: &[Pose2]) {
+        for ((robot, mrc), start) in self.robots.iter_mut().zip(&mut self.mrc).zip(starts) {
+            *robot = Robot::new(robot.spec, *start, DT_S);
+            mrc.flush();
+        }
+        self.touching.iter_mut().for_each(|t| *t = false);
+    }
+
     /// Simulated time of the coming sample.
     pub fn time_s(&self) -> f64 {
         self.tick as f64 * DT_S
