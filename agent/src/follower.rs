@@ -99,15 +99,7 @@ impl Follower {
         self.last_heading_rad = Some(odom.heading_rad);
         self.aim_lidar_m = None;
 
-        let mut rec = FollowerRecord {
-            time_s,
-            robot_x_m: odom.x,
-            robot_y_m: odom.y,
-            robot_heading_deg: odom.heading_rad.to_degrees(),
-            angle_deg: -1.0,
-            distance_m: -1.0,
-            ..FollowerRecord::default()
-        };
+        let mut rec = FollowerRecord::at_scan(time_s, odom);
 
         self.perception.find_clusters(scan, p);
         let selected = self

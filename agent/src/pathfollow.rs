@@ -3,7 +3,7 @@
 
 use std::collections::VecDeque;
 
-use convoy_proto::geom::wrap_angle;
+use convoy_proto::geom::{point_segment_distance, wrap_angle};
 use convoy_proto::{
     FollowerParams, FollowerRecord, FollowerState, Pose2, ScanView, V2Params, Vec2,
 };
@@ -180,18 +180,10 @@ impl CrumbPath {
             if sa > hint_s + 1.5 {
                 break;
             }
-            let (b, sb) = self.points[k + 1];
-            let ab = b - a;
-            let len2 = ab.dot(ab);
-            let t = if len2 > 0.0 {
-                ((p - a).dot(ab) / len2).clamp(0.0, 1.0)
-            } else {
-                0.0
-            };
-            let q = a + ab.scale(t);
-            let d = p.dist(q);
+            let (b, _) = self.points[k + 1];
+            let (d, q) = point_segment_distance(p, a, b);
             if best.is_none_or(|b| d < b.0) {
-                best = Some((d, sa + t * (sb - sa), k));
+                best = Some((d, sa + q.dist(a), k));
             }
         }
         let (_, s, k) = best?;
@@ -305,15 +297,7 @@ impl PathFollower {
         }
         self.last = Some((time_s, odom));
         self.aim_lidar_m = None;
-        let mut rec = FollowerRecord {
-            time_s,
-            robot_x_m: odom.x,
-            robot_y_m: odom.y,
-            robot_heading_deg: odom.heading_rad.to_degrees(),
-            angle_deg: -1.0,
-            distance_m: -1.0,
-            ..FollowerRecord::default()
-        };
+        let mut rec = FollowerRecord::at_scan(time_s, odom);
 
         // The robot ahead: the sighting nearest the track's prediction, inside the gate.
         let lidar_odom = odom.transform(Vec2::new(v2.lidar_x_m, 0.0));

@@ -75,6 +75,19 @@ pub const CONTROL_LOG_HEADER: &str = "Time,v_l,v_r,u0,u1,u2,e0,e1,e2";
 pub const GROUND_TRUTH_HEADER: &str = "t,x,y,heading";
 
 impl FollowerRecord {
+    /// A step's record before anything is known: time, odometry pose, no target (-1).
+    pub fn at_scan(time_s: f64, odom: crate::Pose2) -> Self {
+        Self {
+            time_s,
+            robot_x_m: odom.x,
+            robot_y_m: odom.y,
+            robot_heading_deg: odom.heading_rad.to_degrees(),
+            angle_deg: -1.0,
+            distance_m: -1.0,
+            ..Self::default()
+        }
+    }
+
     /// One `full_log.csv` row: the thesis's ten columns, then ours.
     pub fn full_log_row(&self) -> String {
         format!(

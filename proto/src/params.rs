@@ -150,19 +150,8 @@ impl V2Params {
     }
 
     fn validate(&self) -> Result<(), ParamError> {
-        let within = |field: &str, v: f64, lo: f64, hi: f64| {
-            if !v.is_finite() {
-                return Err(err(&format!("v2.{field}"), "must be a finite number"));
-            }
-            if v < lo || v > hi {
-                Err(err(
-                    &format!("v2.{field}"),
-                    format!("{v} is outside [{lo}, {hi}]"),
-                ))
-            } else {
-                Ok(())
-            }
-        };
+        let within =
+            |field: &str, v: f64, lo: f64, hi: f64| within(&format!("v2.{field}"), v, lo, hi);
         within("lidar_x_m", self.lidar_x_m, -1.0, 1.0)?;
         within("rear_offset_m", self.rear_offset_m, -1.0, 1.0)?;
         within("time_headway_s", self.time_headway_s, 0.0, 5.0)?;
@@ -274,6 +263,18 @@ pub struct ParamError {
     pub message: String,
 }
 
+/// `v` is a finite number in `[lo, hi]`, or the error names `field` and the range.
+fn within(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ParamError> {
+    if !v.is_finite() {
+        return Err(err(field, "must be a finite number"));
+    }
+    if v < lo || v > hi {
+        Err(err(field, format!("{v} is outside [{lo}, {hi}]")))
+    } else {
+        Ok(())
+    }
+}
+
 fn err(field: &str, message: impl Into<String>) -> ParamError {
     ParamError {
         field: field.into(),
@@ -358,21 +359,6 @@ impl FollowerParams {
 
     /// Checks every range and the controller's stability; the error names the field and the limit.
     pub fn validate(&self) -> Result<(), ParamError> {
-        let finite = |field: &str, v: f64| {
-            if v.is_finite() {
-                Ok(())
-            } else {
-                Err(err(field, "must be a finite number"))
-            }
-        };
-        let within = |field: &str, v: f64, lo: f64, hi: f64| {
-            finite(field, v)?;
-            if v < lo || v > hi {
-                Err(err(field, format!("{v} is outside [{lo}, {hi}]")))
-            } else {
-                Ok(())
-            }
-        };
         within("range_min_m", self.range_min_m, 0.02, 5.6)?;
         within("range_max_m", self.range_max_m, 0.02, 5.6)?;
         if self.range_max_m <= self.range_min_m {
