@@ -1,4 +1,5 @@
-//! One follower step on a 682-beam URG-04LX scan (target: under 20 us).
+//! One follower step (thesis and v2) on a 682-beam URG-04LX scan (target: well under the
+//! 100 ms scan period; the thesis step under 20 us).
 
 use std::hint::black_box;
 
@@ -27,19 +28,24 @@ fn scene(g: &ScanGeometry) -> Vec<u32> {
 fn bench(c: &mut Criterion) {
     let g = ScanGeometry::urg04lx();
     let mm = scene(&g);
-    let params = Preset::Thesis.params();
-    let mut follower = Follower::new();
-    let mut t = 0.0;
-    c.bench_function("follower_step_682_beams", |b| {
-        b.iter(|| {
-            t += 0.1;
-            let scan = ScanView {
-                geometry: &g,
-                ranges_mm: black_box(&mm),
-            };
-            black_box(follower.step(t, &scan, Pose2::default(), &params))
-        })
-    });
+    for (name, preset) in [
+        ("follower_step_682_beams", Preset::Thesis),
+        ("follower_step_v2_682_beams", Preset::V2),
+    ] {
+        let params = preset.params();
+        let mut follower = Follower::new();
+        let mut t = 0.0;
+        c.bench_function(name, |b| {
+            b.iter(|| {
+                t += 0.1;
+                let scan = ScanView {
+                    geometry: &g,
+                    ranges_mm: black_box(&mm),
+                };
+                black_box(follower.step(t, &scan, Pose2::default(), &params))
+            })
+        });
+    }
 }
 
 criterion_group!(benches, bench);

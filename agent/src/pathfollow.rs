@@ -11,7 +11,7 @@ use convoy_proto::{
 use crate::follower::WheelCommand;
 use crate::perception::estop_triggered;
 use crate::steering::wheel_speeds;
-use crate::tracking::{PlateFit, Track, fit_plate};
+use crate::tracking::{BeamTable, PlateFit, Track, fit_plate, scan_points};
 
 /// Breadcrumbs closer than this are not kept.
 const CRUMB_SPACING_M: f64 = 0.05;
@@ -228,6 +228,9 @@ pub struct PathFollower {
     last: Option<(f64, Pose2)>,
     aim_lidar_m: Option<Vec2>,
     segments: Vec<(usize, usize)>,
+    /// This scan's beam end points (LiDAR frame), computed once.
+    points: Vec<Option<Vec2>>,
+    beam_table: BeamTable,
     curvature_per_m: f64,
 }
 
@@ -247,6 +250,7 @@ impl PathFollower {
 
     fn sightings<'a>(
         segments: &'a mut Vec<(usize, usize)>,
+        points: &'a [Option<Vec2>],
         scan: &'a ScanView<'_>,
         odom: Pose2,
         p: &'a FollowerParams,
@@ -257,7 +261,7 @@ impl PathFollower {
             .iter()
             .filter(move |(_, n)| *n >= MIN_BEAMS && *n <= p.cluster_max as usize)
             .filter_map(move |&(first, count)| {
-                let fit: PlateFit = fit_plate(scan, first, count)?;
+                let fit: PlateFit = fit_plate(points.get(first..first + count)?)?;
                 let plate_ok = (PLATE_EXTENT_M.0..=PLATE_EXTENT_M.1).contains(&fit.extent_m)
                     && fit.residual_m <= PLATE_RESIDUAL_M;
                 plate_ok.then(|| {
@@ -307,7 +311,8 @@ impl PathFollower {
         let stale_s = self.track.as_ref().map_or(0.0, |t| time_s - t.time_s);
         let speed_ahead = self.track.as_ref().map_or(0.0, |t| t.velocity().norm());
         let gate = (v2.gate_m + speed_ahead.max(0.1) * stale_s.max(0.0)).min(MAX_GATE_M);
-        let seen = Self::sightings(&mut self.segments, scan, odom, p, v2)
+        scan_points(scan, &mut self.beam_table, &mut self.points);
+        let seen = Self::sightings(&mut self.segments, &self.points, scan, odom, p, v2)
             .filter_map(|s| match predicted {
                 Some(pred) => {
                     let d = s.axle_odom.dist(pred);
@@ -364,7 +369,7 @@ impl PathFollower {
         // The robot ahead (where it is or is predicted to be) is not an obstacle.
         let ahead_robot = odom.inverse_transform(track.predicted(time_s));
         if lane_blocked(
-            scan,
+            &self.points,
             skip,
             ahead_robot,
             self.curvature_per_m,
@@ -491,7 +496,7 @@ impl PathFollower {
 /// frame) lie in the lane the robot is about to
 /// drive: from its front to `length_m` beyond, along an arc of `curvature_per_m`.
 fn lane_blocked(
-    scan: &ScanView<'_>,
+    points: &[Option<Vec2>],
     skip: std::ops::Range<usize>,
     ahead_robot: Vec2,
     curvature_per_m: f64,
@@ -499,11 +504,11 @@ fn lane_blocked(
     length_m: f64,
 ) -> bool {
     let mut hits = 0;
-    for i in (0..scan.len()).filter(|i| !skip.contains(i)) {
-        let Some(r) = scan.range_m(i).filter(|r| *r > 0.02) else {
+    for (_, beam) in points.iter().enumerate().filter(|(i, _)| !skip.contains(i)) {
+        let Some(beam) = beam.filter(|b| b.norm() > 0.02) else {
             continue;
         };
-        let p = Vec2::from_polar(r, scan.geometry.angle_rad(i)) + Vec2::new(lidar_x_m, 0.0);
+        let p = beam + Vec2::new(lidar_x_m, 0.0);
         if p.dist(ahead_robot) < AHEAD_ROBOT_RADIUS_M {
             continue;
         }
@@ -548,9 +553,10 @@ mod tests {
         };
         let p = convoy_proto::Preset::V2.params();
         let v2 = p.v2.clone().unwrap_or_else(V2Params::defaults);
-        let mut segs = Vec::new();
+        let (mut segs, mut points) = (Vec::new(), Vec::new());
+        scan_points(&scan, &mut BeamTable::default(), &mut points);
         let seen: Vec<Sighting> =
-            PathFollower::sightings(&mut segs, &scan, Pose2::default(), &p, &v2).collect();
+            PathFollower::sightings(&mut segs, &points, &scan, Pose2::default(), &p, &v2).collect();
         // The robot (and, further out, a piece of wall the range window now takes in).
         let near: Vec<_> = seen.iter().filter(|s| s.plate_lidar.norm() < 1.0).collect();
         assert_eq!(near.len(), 1, "{seen:?}");

@@ -47,12 +47,40 @@ pub fn segments(
     }
 }
 
+/// Each beam's direction for one scan geometry, so a scan's points need no trigonometry.
+#[derive(Debug, Clone, Default)]
+pub struct BeamTable {
+    key: (u64, u64, usize),
+    unit: Vec<Vec2>,
+}
+
+impl BeamTable {
+    fn for_geometry(&mut self, g: &convoy_proto::ScanGeometry) -> &[Vec2] {
+        let key = (
+            g.angle_min_rad.to_bits(),
+            g.angle_increment_rad.to_bits(),
+            g.count,
+        );
+        if key != self.key || self.unit.len() != g.count {
+            self.key = key;
+            self.unit = (0..g.count)
+                .map(|i| Vec2::from_polar(1.0, g.angle_rad(i)))
+                .collect();
+        }
+        &self.unit
+    }
+}
+
+/// Every beam's end point in the LiDAR frame (None for an error code), computed once a scan.
+pub fn scan_points(scan: &ScanView<'_>, table: &mut BeamTable, out: &mut Vec<Option<Vec2>>) {
+    let unit = table.for_geometry(scan.geometry);
+    out.clear();
+    out.extend((0..scan.len()).map(|i| Some(unit.get(i)?.scale(scan.range_m(i)?))));
+}
+
 /// Total-least-squares line through beams `first..first + count` of the scan.
-pub fn fit_plate(scan: &ScanView<'_>, first: usize, count: usize) -> Option<PlateFit> {
-    let points = (first..first + count).filter_map(|i| {
-        scan.range_m(i)
-            .map(|r| Vec2::from_polar(r, scan.geometry.angle_rad(i)))
-    });
+pub fn fit_plate(beams: &[Option<Vec2>]) -> Option<PlateFit> {
+    let points = beams.iter().flatten().copied();
     let (mut n, mut sx, mut sy) = (0.0, 0.0, 0.0);
     for p in points.clone() {
         n += 1.0;
@@ -252,7 +280,9 @@ mod tests {
             };
             let first = mm.iter().position(|r| *r > 0).unwrap_or(0);
             let count = mm.iter().filter(|r| **r > 0).count();
-            let fit = fit_plate(&scan, first, count).unwrap_or_else(|| panic!("no fit"));
+            let mut points = Vec::new();
+            scan_points(&scan, &mut BeamTable::default(), &mut points);
+            let fit = fit_plate(&points[first..first + count]).unwrap_or_else(|| panic!("no fit"));
             assert!(fit.center_lidar_m.dist(c) < 0.004, "{c:?} {deg}: {fit:?}");
             assert!(
                 (fit.normal_lidar.angle_rad().to_degrees() - deg).abs() < 1.5,
