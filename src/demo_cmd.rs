@@ -129,12 +129,18 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
             }
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
-        let body = json!({"order": ids, "route": "thesis", "preset": "v2"});
-        let created =
-            crate::bench_cmd::http_with_token(addr, &operator, "POST", "/api/runs", Some(body))
-                .await;
-        if !matches!(created, Ok((201, _))) {
-            eprintln!("could not prepare a run: {created:?}");
+        // (A demo started again on the same data reuses the run it prepared last time.)
+        let prepared = state.store.runs().unwrap_or_default().into_iter().any(|r| {
+            r.state == "created" && r.order == ids && r.route == "thesis" && r.preset == "v2"
+        });
+        if !prepared {
+            let body = json!({"order": ids, "route": "thesis", "preset": "v2"});
+            let created =
+                crate::bench_cmd::http_with_token(addr, &operator, "POST", "/api/runs", Some(body))
+                    .await;
+            if !matches!(created, Ok((201, _))) {
+                eprintln!("could not prepare a run: {created:?}");
+            }
         }
         println!(
             "convoy demo: {} robots in simulation ({}x real time)",
