@@ -29,8 +29,6 @@ const ACQUIRE_HALF_ANGLE_RAD: f64 = 0.5;
 const SEGMENT_JUMP_M: f64 = 0.1;
 /// Fewer beams than this are not a robot (a plate at 1.5 m still gives 28).
 const MIN_BEAMS: usize = 8;
-/// Largest gate around the prediction.
-const MAX_GATE_M: f64 = 0.8;
 /// The lane checked for obstacles: half width (an SMR's 0.14 m plus margin), length ahead of
 /// the front at standstill, and the extra length per m/s of speed.
 const LANE_HALF_WIDTH_M: f64 = 0.2;
@@ -227,6 +225,8 @@ pub struct PathFollower {
     own_speed_mps: f64,
     last: Option<(f64, Pose2)>,
     aim_lidar_m: Option<Vec2>,
+    /// When the robot ahead was last seen.
+    last_fix_s: f64,
     segments: Vec<(usize, usize)>,
     /// This scan's beam end points (LiDAR frame), computed once.
     points: Vec<Option<Vec2>>,
@@ -306,17 +306,24 @@ impl PathFollower {
         // The robot ahead: the sighting nearest the track's prediction, inside the gate.
         let lidar_odom = odom.transform(Vec2::new(v2.lidar_x_m, 0.0));
         let predicted = self.track.as_ref().map(|t| t.predicted(time_s));
-        // The gate grows with the time since the last fix (the robot ahead may have stopped
-        // or turned meanwhile), up to MAX_GATE_M.
-        let stale_s = self.track.as_ref().map_or(0.0, |t| time_s - t.time_s);
+        // The gate: where the prediction puts it, give or take one scan of its motion. (A
+        // wider gate while it is hidden would take the thing hiding it for it.)
+        let stale_s = time_s - self.last_fix_s;
         let speed_ahead = self.track.as_ref().map_or(0.0, |t| t.velocity().norm());
-        let gate = (v2.gate_m + speed_ahead.max(0.1) * stale_s.max(0.0)).min(MAX_GATE_M);
+        let gate = v2.gate_m + speed_ahead * 0.1;
         scan_points(scan, &mut self.beam_table, &mut self.points);
         let seen = Self::sightings(&mut self.segments, &self.points, scan, odom, p, v2)
             .filter_map(|s| match predicted {
                 Some(pred) => {
+                    // Near the prediction; once lost, also right where it was last seen (it may
+                    // have stopped while hidden, and the prediction has driven on).
                     let d = s.axle_odom.dist(pred);
-                    (d <= gate).then_some((d, s))
+                    let at_last_fix = stale_s > v2.coast_s
+                        && self
+                            .path
+                            .last()
+                            .is_some_and(|l| s.axle_odom.dist(l) <= v2.gate_m);
+                    (d <= gate || at_last_fix).then_some((d.min(v2.gate_m), s))
                 }
                 None => {
                     let bearing = s.plate_lidar.angle_rad().abs();
@@ -343,6 +350,7 @@ impl PathFollower {
         }
         if let Some(s) = seen {
             self.unseen_s = 0.0;
+            self.last_fix_s = time_s;
             self.predecessor_heading_rad = s.heading_odom_rad;
             rec.centroid_x_m = s.plate_lidar.x;
             rec.centroid_y_m = s.plate_lidar.y;
@@ -566,6 +574,97 @@ mod tests {
             (plate.angle_rad().to_degrees() + 32.2).abs() < 3.0,
             "{plate:?}"
         );
+    }
+
+    fn points_of(ranges: &[(f64, f64)]) -> Vec<Option<Vec2>> {
+        ranges
+            .iter()
+            .map(|&(r, deg)| Some(Vec2::from_polar(r, deg.to_radians())))
+            .collect()
+    }
+
+    #[test]
+    fn the_lane_is_blocked_by_what_is_in_it_but_not_by_the_robot_ahead() {
+        // Three beams 0.15 m ahead of the LiDAR, straight ahead: the front is at 0.25 - 0.255.
+        let near = points_of(&[(0.15, -2.0), (0.15, 0.0), (0.15, 2.0)]);
+        let far_ahead = Vec2::new(5.0, 0.0);
+        assert!(lane_blocked(&near, 0..0, far_ahead, 0.0, 0.255, 0.3));
+        // Skipped (they are the robot ahead's beams), or next to the robot ahead: not blocked.
+        assert!(!lane_blocked(&near, 0..3, far_ahead, 0.0, 0.255, 0.3));
+        assert!(!lane_blocked(
+            &near,
+            0..0,
+            Vec2::new(0.45, 0.0),
+            0.0,
+            0.255,
+            0.3
+        ));
+        // Beside the lane, or beyond its length, or only two beams: not blocked.
+        let beside = points_of(&[(0.4, 60.0), (0.4, 61.0), (0.4, 62.0)]);
+        assert!(!lane_blocked(&beside, 0..0, far_ahead, 0.0, 0.255, 0.3));
+        let beyond = points_of(&[(0.8, -1.0), (0.8, 0.0), (0.8, 1.0)]);
+        assert!(!lane_blocked(&beyond, 0..0, far_ahead, 0.0, 0.255, 0.3));
+        assert!(!lane_blocked(&near[..2], 0..0, far_ahead, 0.0, 0.255, 0.3));
+        // On a left curve the lane bends left: a point ahead-left is in it.
+        let left = points_of(&[(0.387, 50.0), (0.387, 50.8), (0.387, 51.6)]);
+        assert!(!lane_blocked(&left, 0..0, far_ahead, 0.0, 0.255, 0.3));
+        assert!(lane_blocked(&left, 0..0, far_ahead, 2.0, 0.255, 0.3));
+    }
+
+    /// A plate 0.26 m wide facing the LiDAR at `range_m` straight ahead.
+    fn plate_ahead(g: &convoy_proto::ScanGeometry, range_m: f64) -> Vec<u32> {
+        (0..g.count)
+            .map(|i| {
+                let a = g.angle_rad(i);
+                let hit = range_m / a.cos();
+                if a.cos() > 0.0 && (hit * a.sin()).abs() <= 0.13 {
+                    (hit * 1000.0).round() as u32
+                } else {
+                    0
+                }
+            })
+            .collect()
+    }
+
+    #[test]
+    fn unseen_it_slows_to_a_stop_then_resumes_on_sight() {
+        let g = convoy_proto::ScanGeometry::urg04lx();
+        let p = convoy_proto::Preset::V2.params();
+        let v2 = p.v2.clone().unwrap_or_else(V2Params::defaults);
+        let mut f = PathFollower::new();
+        let empty = vec![0u32; g.count];
+        let mut t = 0.0;
+        let step = |f: &mut PathFollower, mm: &[u32], t: f64| {
+            let scan = ScanView {
+                geometry: &g,
+                ranges_mm: mm,
+            };
+            f.step(t, &scan, Pose2::default(), &p, &v2)
+        };
+        // The robot ahead drives away from 0.385 m: we are told to follow.
+        for k in 0..20 {
+            t = f64::from(k) * 0.1;
+            let (cmd, rec) = step(&mut f, &plate_ahead(&g, 0.385 + 0.03 * f64::from(k)), t);
+            assert_ne!(rec.state, FollowerState::Lost);
+            if k == 19 {
+                assert!(cmd.left_mps > 0.05, "{cmd:?}");
+            }
+        }
+        // Gone: never faster than before, stopped by coast_s, and lost after it.
+        let mut last = f64::INFINITY;
+        let mut states = Vec::new();
+        for k in 1..=30 {
+            let (cmd, rec) = step(&mut f, &empty, t + f64::from(k) * 0.1);
+            assert!(cmd.left_mps <= last + 1e-9, "k={k}: {cmd:?}");
+            last = cmd.left_mps;
+            states.push(rec.state);
+        }
+        assert_eq!(last, 0.0);
+        assert_eq!(states.last(), Some(&FollowerState::Lost));
+        assert!(states.contains(&FollowerState::Fallback));
+        // Back in sight where it was: tracking again.
+        let (_, rec) = step(&mut f, &plate_ahead(&g, 0.385 + 0.03 * 19.0), t + 3.1);
+        assert_eq!(rec.state, FollowerState::Tracking);
     }
 
     #[test]
