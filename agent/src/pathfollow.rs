@@ -172,7 +172,7 @@ impl CrumbPath {
             .partition_point(|q| q.1 < hint_s - 0.3)
             .saturating_sub(1)
             .min(n - 2);
-        let mut best: Option<(f64, f64, usize)> = None; // (distance, s, segment)
+        let mut best: Option<(f64, f64)> = None; // (distance, s)
         for k in start..n - 1 {
             let (a, sa) = self.points[k];
             if sa > hint_s + 1.5 {
@@ -181,17 +181,15 @@ impl CrumbPath {
             let (b, _) = self.points[k + 1];
             let (d, q) = point_segment_distance(p, a, b);
             if best.is_none_or(|b| d < b.0) {
-                best = Some((d, sa + q.dist(a), k));
+                best = Some((d, sa + q.dist(a)));
             }
         }
-        let (_, s, k) = best?;
+        let (_, s) = best?;
         let tangent = self.tangent_at(s)?;
         // Before the first point or past the last, the path continues straight.
-        let (a, _) = self.points[k];
         let foot = self.point_at(s)?;
         let dir = Vec2::from_polar(1.0, tangent);
         let off = p - foot;
-        let _ = a;
         Some(Projection {
             s_m: s + off.dot(dir),
             lateral_m: dir.cross(off),
@@ -206,7 +204,6 @@ struct Sighting {
     axle_odom: Vec2,
     plate_odom: Vec2,
     plate_lidar: Vec2,
-    nearest_m: f64,
     heading_odom_rad: f64,
     first: usize,
     count: u32,
@@ -271,7 +268,6 @@ impl PathFollower {
                         axle_odom: odom.transform(lidar + axle),
                         plate_odom: odom.transform(lidar + fit.center_lidar_m),
                         plate_lidar: fit.center_lidar_m,
-                        nearest_m: fit.nearest_lidar_m.norm(),
                         heading_odom_rad: wrap_angle(
                             fit.normal_lidar.angle_rad() + odom.heading_rad,
                         ),
@@ -432,7 +428,6 @@ impl PathFollower {
         // in every turn and stretch the line after it).
         let beyond_m = self.path.last().map_or(0.0, |l| track.position().dist(l));
         let gap_m = self.path.end_s() + beyond_m - self.s_self_m - v2.lidar_x_m - v2.rear_offset_m;
-        let _ = seen.map(|s| s.nearest_m);
         let wanted_m = p.desired_distance_m + v2.time_headway_s * self.own_speed_mps.max(0.0);
         let e = gap_m - wanted_m;
         let mut v_ahead = velocity.norm() * v2.speed_feedforward;
@@ -469,8 +464,7 @@ impl PathFollower {
             FollowerState::Tracking
         };
         rec.angle_deg =
-            (plate - lidar_odom).angle_rad().to_degrees() - odom.heading_rad.to_degrees();
-        rec.angle_deg = wrap_angle(rec.angle_deg.to_radians()).to_degrees();
+            wrap_angle((plate - lidar_odom).angle_rad() - odom.heading_rad).to_degrees();
         rec.distance_m = gap_m;
         rec.phi_deg = bearing.angle_rad().to_degrees();
         rec.velocity_cmd_mps = v_cmd;

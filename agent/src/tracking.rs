@@ -9,8 +9,6 @@ pub struct PlateFit {
     pub center_lidar_m: Vec2,
     /// Unit normal pointing away from the LiDAR (the robot ahead's heading, if it is its rear plate).
     pub normal_lidar: Vec2,
-    /// The fitted plate's point nearest the LiDAR (the gap to that robot).
-    pub nearest_lidar_m: Vec2,
     /// Visible length along the plate.
     pub extent_m: f64,
     /// RMS distance of the beams from the fitted line.
@@ -114,9 +112,7 @@ pub fn fit_plate(beams: &[Option<Vec2>]) -> Option<PlateFit> {
     if normal.dot(center) < 0.0 {
         normal = normal.scale(-1.0);
     }
-    let t_near = (-mean.dot(along)).clamp(lo, hi);
     Some(PlateFit {
-        nearest_lidar_m: mean + along.scale(t_near),
         center_lidar_m: center,
         normal_lidar: normal,
         extent_m: hi - lo,
