@@ -356,13 +356,15 @@ async fn run_follower(
                     }
                     let span_s = scan_times_s.back().zip(scan_times_s.front()).map_or(0.0, |(b, f)| b - f);
                     let scan_hz = if span_s > 0.0 { (scan_times_s.len() - 1) as f64 / span_s } else { 0.0 };
-                    if beams_on && report.scans.is_multiple_of(5) && let Some(u) = &uplink {
-                        u.send(AgentMsg::Beams { time_s: now_s(), points_mm: beam_points_mm(&geometry, &scan.ranges_mm, 2) });
-                    }
+                    // Beams for the dashboard, every 5th scan while asked for (after the command).
+                    let beams = beams_on && report.scans.is_multiple_of(5);
                     let Some((run_id, version)) = &run else {
                         // Not in a run: the robot stays where it is.
                         if let Some(u) = &uplink {
                             u.telemetry(Telemetry { time_s: now_s(), pose, speed_mps: latest.velocity_mps, scan_hz, ..Telemetry::default() });
+                            if beams {
+                                u.send(beams_msg(&geometry, &scan.ranges_mm));
+                            }
                         }
                         continue;
                     };
@@ -386,6 +388,9 @@ async fn run_follower(
                             target_lidar_m: follower.aim_lidar_m(),
                             ahead_lidar_m: (rec.cluster_size > 0).then_some(Vec2::new(rec.centroid_x_m, rec.centroid_y_m)),
                         });
+                        if beams {
+                            u.send(beams_msg(&geometry, &scan.ranges_mm));
+                        }
                     }
                     if cfg.keep_records {
                         report.records.push(rec);
@@ -744,16 +749,21 @@ pub fn stats_json(r: &AgentReport) -> serde_json::Value {
     })
 }
 
-/// Every `step`-th valid beam end point in the LiDAR frame, in millimetres (for the dashboard).
-fn beam_points_mm(g: &ScanGeometry, ranges_mm: &[u32], step: usize) -> Vec<[i32; 2]> {
-    ranges_mm
-        .iter()
-        .enumerate()
-        .step_by(step.max(1))
-        .filter(|(_, r)| **r >= 20)
-        .map(|(i, r)| {
-            let p = Vec2::from_polar(f64::from(*r), g.angle_rad(i));
-            [p.x.round() as i32, p.y.round() as i32]
+/// Every 2nd valid beam's end point in the LiDAR frame, in millimetres (for the dashboard).
+fn beams_msg(g: &ScanGeometry, ranges_mm: &[u32]) -> AgentMsg {
+    let view = ScanView {
+        geometry: g,
+        ranges_mm,
+    };
+    let points_mm = (0..view.len())
+        .step_by(2)
+        .filter_map(|i| {
+            let p = Vec2::from_polar(view.range_m(i)? * 1000.0, g.angle_rad(i));
+            Some([p.x.round() as i32, p.y.round() as i32])
         })
-        .collect()
+        .collect();
+    AgentMsg::Beams {
+        time_s: now_s(),
+        points_mm,
+    }
 }
