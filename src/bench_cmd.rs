@@ -8,14 +8,12 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Args;
-use convoy_agent::lidar::LidarSource;
-use convoy_agent::runtime::{self, AgentConfig, Role};
+use convoy_agent::runtime::{self, AgentConfig};
 use convoy_agent::uplink::UplinkConfig;
 use convoy_proto::wire::{AgentMsg, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry};
 use convoy_proto::{FollowerRecord, Preset};
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
-use convoy_sim::lidar::LidarSpec;
 use convoy_sim::scenario;
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
@@ -219,15 +217,7 @@ async fn bench(
 
     // Three simulated robots with real agents, for the e-stop.
     let world = VirtualWorld::start(DeviceConfig {
-        engine: EngineConfig {
-            ids: ids.clone(),
-            starts: scenario::start_line(2),
-            world: scenario::straight_world(2),
-            lidar: LidarSpec::default(),
-            seed: 1,
-            wheel_slip: 0.0,
-            record: false,
-        },
+        engine: EngineConfig::start_line(2, scenario::straight_world(2)),
         time_scale: 1.0,
         link_dir: dir.join("links"),
     })
@@ -236,15 +226,6 @@ async fn bench(
     let mut tasks = Vec::new();
     for (i, ep) in world.endpoints().iter().enumerate() {
         let cfg = AgentConfig {
-            robot: ep.robot.clone(),
-            role: if i == 0 { Role::Leader } else { Role::Follower },
-            lidar: (i > 0).then(|| LidarSource::Serial(ep.lidar.clone())),
-            mrc_addr: ep.mrc.to_string(),
-            route: None,
-            params: Preset::Thesis.params(),
-            log_dir: None,
-            keep_records: false,
-            verbose: false,
             server: Some(UplinkConfig {
                 url: format!("ws://{addr}"),
                 token: tokens[i].clone(),
@@ -253,6 +234,7 @@ async fn bench(
                 lidar: Value::Null,
                 spool_dir: dir.join("spool").join(&ep.robot),
             }),
+            ..ep.agent_config(i == 0, Preset::Thesis.params())
         };
         let mut rx = stop_rx.clone();
         tasks.push(tokio::spawn(async move {

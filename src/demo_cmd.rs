@@ -7,14 +7,12 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
-use convoy_agent::lidar::LidarSource;
-use convoy_agent::runtime::{self, AgentConfig, Role};
+use convoy_agent::runtime::{self, AgentConfig};
 use convoy_agent::uplink::UplinkConfig;
 use convoy_proto::Preset;
 use convoy_server::AppState;
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
-use convoy_sim::lidar::LidarSpec;
 use convoy_sim::scenario;
 use serde_json::json;
 use tokio::sync::watch;
@@ -74,15 +72,10 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         ));
         let link_dir = std::env::temp_dir().join(format!("convoy-demo-{}", std::process::id()));
         let world = VirtualWorld::start(DeviceConfig {
-            engine: EngineConfig {
-                ids: ids.clone(),
-                starts: scenario::start_line(args.followers),
-                world: scenario::thesis_world(args.followers),
-                lidar: LidarSpec::default(),
-                seed: 1,
-                wheel_slip: 0.0,
-                record: false,
-            },
+            engine: EngineConfig::start_line(
+                args.followers,
+                scenario::thesis_world(args.followers),
+            ),
             time_scale: args.time_scale,
             link_dir: link_dir.clone(),
         })
@@ -93,15 +86,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         for (i, ep) in world.endpoints().iter().enumerate() {
             let leader = i == 0;
             let cfg = AgentConfig {
-                robot: ep.robot.clone(),
-                role: if leader { Role::Leader } else { Role::Follower },
-                lidar: (!leader).then(|| LidarSource::Serial(ep.lidar.clone())),
-                mrc_addr: ep.mrc.to_string(),
-                route: None,
-                params: Preset::V2.params(),
                 log_dir: Some(args.data.join("agents").join(&ep.robot)),
-                keep_records: false,
-                verbose: false,
                 server: Some(UplinkConfig {
                     url: format!("ws://{addr}"),
                     token: agent_tokens[i].clone(),
@@ -110,6 +95,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
                     lidar: serde_json::Value::Null,
                     spool_dir: args.data.join("spool").join(&ep.robot),
                 }),
+                ..ep.agent_config(leader, Preset::V2.params())
             };
             let mut rx = stop_rx.clone();
             agents.push(tokio::spawn(async move {

@@ -6,8 +6,7 @@ mod common;
 use std::time::{Duration, Instant};
 
 use common::{convoy_json, f};
-use convoy_agent::lidar::LidarSource;
-use convoy_agent::runtime::{self, AgentConfig, Role};
+use convoy_agent::runtime::{self, AgentConfig};
 use convoy_proto::Preset;
 use convoy_proto::smrcl::parse_statement;
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
@@ -86,19 +85,7 @@ async fn two_robots(time_scale: f64, name: &str) -> VirtualWorld {
 }
 
 fn follower_config(world: &VirtualWorld) -> AgentConfig {
-    let ep = &world.endpoints()[1];
-    AgentConfig {
-        robot: ep.robot.clone(),
-        role: Role::Follower,
-        lidar: Some(LidarSource::Serial(ep.lidar.clone())),
-        mrc_addr: ep.mrc.to_string(),
-        route: None,
-        params: Preset::Thesis.params(),
-        log_dir: None,
-        keep_records: false,
-        verbose: false,
-        server: None,
-    }
+    world.endpoints()[1].agent_config(false, Preset::Thesis.params())
 }
 
 fn follower_command(world: &VirtualWorld) -> (f64, f64) {

@@ -30,6 +30,22 @@ pub struct EngineConfig {
     pub record: bool,
 }
 
+impl EngineConfig {
+    /// The convoy on the start line in `world`: robot names in convoy order, default LiDAR,
+    /// seed 1, no slip, nothing recorded.
+    pub fn start_line(followers: usize, world: World) -> Self {
+        Self {
+            ids: crate::scenario::robot_ids(followers),
+            starts: crate::scenario::start_line(followers),
+            world,
+            lidar: LidarSpec::default(),
+            seed: 1,
+            wheel_slip: 0.0,
+            record: false,
+        }
+    }
+}
+
 /// A contact that began at `time_s`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Contact {

@@ -68,6 +68,19 @@ impl SimConfig {
     }
 }
 
+impl SimConfig {
+    /// The world of this run, recording ground truth and odometry.
+    pub fn engine_config(&self) -> EngineConfig {
+        EngineConfig {
+            lidar: self.lidar,
+            seed: self.seed,
+            wheel_slip: self.wheel_slip,
+            record: true,
+            ..EngineConfig::start_line(self.followers, self.world.clone())
+        }
+    }
+}
+
 /// What a lockstep run produced.
 #[derive(Debug, Clone)]
 pub struct SimOutput {
@@ -90,15 +103,7 @@ pub struct Progress {
 pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOutput, ParseError> {
     let started = Instant::now();
     let program = parse_program(&cfg.route)?;
-    let mut engine = Engine::new(EngineConfig {
-        ids: crate::scenario::robot_ids(cfg.followers),
-        starts: crate::scenario::start_line(cfg.followers),
-        world: cfg.world.clone(),
-        lidar: cfg.lidar,
-        seed: cfg.seed,
-        wheel_slip: cfg.wheel_slip,
-        record: true,
-    });
+    let mut engine = Engine::new(cfg.engine_config());
     for st in program {
         engine.mrc[0].push(st);
     }

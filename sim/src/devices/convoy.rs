@@ -4,13 +4,11 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use convoy_agent::lidar::LidarSource;
-use convoy_agent::runtime::{self, AgentConfig, AgentError, AgentReport, Role};
+use convoy_agent::runtime::{self, AgentConfig, AgentError, AgentReport};
 use convoy_analysis::{BodyDims, RunData, RunSummary};
 use tokio::sync::watch;
 
 use super::{DeviceConfig, VirtualWorld};
-use crate::engine::EngineConfig;
 use crate::lockstep::{Settle, SimConfig, SimOutput};
 
 /// Why a devices run failed.
@@ -41,17 +39,8 @@ pub async fn run(
     let started = Instant::now();
     convoy_proto::smrcl::parse_program(&cfg.route)
         .map_err(|e| DevicesError::Route(e.to_string()))?;
-    let ids = crate::scenario::robot_ids(cfg.followers);
     let world = VirtualWorld::start(DeviceConfig {
-        engine: EngineConfig {
-            ids: ids.clone(),
-            starts: crate::scenario::start_line(cfg.followers),
-            world: cfg.world.clone(),
-            lidar: cfg.lidar,
-            seed: cfg.seed,
-            wheel_slip: cfg.wheel_slip,
-            record: true,
-        },
+        engine: cfg.engine_config(),
         time_scale,
         link_dir,
     })
@@ -60,16 +49,10 @@ pub async fn run(
     let mut handles = Vec::new();
     for (i, ep) in world.endpoints().iter().enumerate() {
         let agent = AgentConfig {
-            robot: ep.robot.clone(),
-            role: if i == 0 { Role::Leader } else { Role::Follower },
-            lidar: (i > 0).then(|| LidarSource::Serial(ep.lidar.clone())),
-            mrc_addr: ep.mrc.to_string(),
             route: (i == 0).then(|| cfg.route.clone()),
-            params: cfg.params.clone(),
             log_dir: log_dir.as_ref().map(|d| d.join(&ep.robot)),
             keep_records: true,
-            verbose: false,
-            server: None,
+            ..ep.agent_config(i == 0, cfg.params.clone())
         };
         let mut stop = stop_rx.clone();
         handles.push(tokio::spawn(async move {
