@@ -13,7 +13,8 @@ const COLORS = ["#c0392b", "#2471a3", "#229954", "#8e44ad", "#d68910", "#17a589"
 const WINDOW_S = 60;
 const robots = new Map(); // id -> {role, online, telemetry, seenAt, pose, trail, gap, speed, beams_mm}
 let runs = [];
-let currentRun = null; // the run the controls act on (newest)
+// The run the controls act on: the one running, else the newest.
+const currentRun = () => (runs.find((r) => r.state === "running") || runs[0] || {}).id || null;
 let truthAt = 0; // when simulation ground truth last arrived (ms)
 let ws = null;
 
@@ -22,7 +23,7 @@ function robot(id) {
   return robots.get(id);
 }
 function orderNow() {
-  const run = runs.find((r) => r.id === currentRun);
+  const run = runs.find((r) => r.id === currentRun());
   const ids = run ? [...run.order] : [];
   for (const id of robots.keys()) if (!ids.includes(id)) ids.push(id);
   return ids;
@@ -55,16 +56,16 @@ $("create").onclick = async () => {
     if (!r.ok) { say(await errorText(r), true); return; }
     v = await r.json();
   }
-  currentRun = v.id;
   const s = await api(`/api/runs/${q(v.id)}/start`, { method: "POST" });
   say(s.ok ? `run ${v.id} running` : `start failed: ${await errorText(s)}`, !s.ok);
   await refreshRuns();
   loadParams(true);
 };
 $("stop").onclick = async () => {
-  if (!currentRun) { say("no run to stop", true); return; }
-  const r = await api(`/api/runs/${q(currentRun)}/stop`, { method: "POST" });
-  say(r.ok ? `run ${currentRun} stopped` : `stop failed: ${await errorText(r)}`, !r.ok);
+  const id = currentRun();
+  if (!id) { say("no run to stop", true); return; }
+  const r = await api(`/api/runs/${q(id)}/stop`, { method: "POST" });
+  say(r.ok ? `run ${id} stopped` : `stop failed: ${await errorText(r)}`, !r.ok);
   refreshRuns();
 };
 
@@ -111,11 +112,9 @@ async function refreshRuns() {
       `<td>${run.started_at ? `<button class="analyze" data-run="${esc(run.id)}">analysis</button>` : ""}</td></tr>`;
   }).join("");
   document.querySelectorAll("button.analyze").forEach((b) => { b.onclick = () => showAnalysis(b.dataset.run); });
-  if (runs.length && (!currentRun || !runs.some((x) => x.id === currentRun))) currentRun = runs[0].id;
-  if (runs.length && runs[0].id !== currentRun && runs[0].state !== "finished") currentRun = runs[0].id;
   // The newest run's order is the best default (the demo prepares one in the thesis order).
   if (!orderEdited && runs.length) $("order").value = runs[0].order.join(",");
-  const cur = runs.find((x) => x.id === currentRun);
+  const cur = runs.find((x) => x.id === currentRun());
   $("runbadge").textContent = cur ? `run ${cur.id}: ${cur.state}` : "no run";
 }
 
@@ -296,15 +295,16 @@ function changedPatch() {
 }
 
 async function loadParams(force) {
-  if (!currentRun) return;
-  const r = await api(`/api/runs/${q(currentRun)}/params`);
+  const id = currentRun();
+  if (!id) return;
+  const r = await api(`/api/runs/${q(id)}/params`);
   if (!r.ok) return;
   const p = await r.json();
   presetName = p.preset;
-  $("paramrun").textContent = `run ${currentRun}`;
+  $("paramrun").textContent = `run ${id}`;
   $("derived").textContent = `Derived from preset ${p.preset}; fields that differ from it are outlined.`;
-  if (force || paramsRun !== currentRun || !document.querySelector("#paramform input.changed")) renderParams(p.current);
-  paramsRun = currentRun;
+  if (force || paramsRun !== id || !document.querySelector("#paramform input.changed")) renderParams(p.current);
+  paramsRun = id;
   const last = p.history[p.history.length - 1];
   $("acks").innerHTML = last
     ? `<b>v${last.version}</b>${last.robot ? ` (to ${esc(last.robot)})` : " (to all)"}: ` + Object.entries(last.acked)
@@ -315,11 +315,12 @@ async function loadParams(force) {
 $("revert").onclick = () => { if (running) renderParams(running); };
 $("push").onclick = async () => {
   document.querySelectorAll(".fielderror").forEach((e) => e.remove());
-  if (!currentRun) { $("pushresult").textContent = "no run: create one first"; return; }
+  const id = currentRun();
+  if (!id) { $("pushresult").textContent = "no run: create one first"; return; }
   const patch = changedPatch();
   if (!Object.keys(patch).length) { $("pushresult").textContent = "nothing changed"; return; }
   const robotId = $("pushto").value;
-  const r = await api(`/api/runs/${q(currentRun)}/params${robotId ? `?robot=${q(robotId)}` : ""}`, { method: "PUT", body: JSON.stringify(patch) });
+  const r = await api(`/api/runs/${q(id)}/params${robotId ? `?robot=${q(robotId)}` : ""}`, { method: "PUT", body: JSON.stringify(patch) });
   const v = await r.json().catch(() => ({ error: `HTTP ${r.status}` }));
   if (r.ok) {
     $("pushresult").textContent = `pushed as version ${v.version}`;
