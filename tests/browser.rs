@@ -448,7 +448,16 @@ async fn dashboard_drives_a_convoy_in_headless_chromium() {
         "every robot to stop",
     )
     .await;
+    // The button does the same as the key.
+    cdp.eval("document.getElementById('message').textContent = '', true")
+        .await;
     cdp.click("#estop").await;
+    cdp.wait_for(
+        "document.getElementById('message').textContent.startsWith('E-STOP sent to')",
+        10,
+        "the button's e-stop to be sent",
+    )
+    .await;
     cdp.screenshot(&shots.join("estopped.png")).await;
     // The demo can carry the robots back to the start line for the next run.
     cdp.wait_for(
