@@ -57,6 +57,10 @@ pub(crate) struct SimArgs {
     /// `thesis`, `straight`, or an SMR-CL file for the leader.
     #[arg(long, default_value = "thesis")]
     route: String,
+    /// The walls around the route: `thesis` (doorway, corridor, walls near the legs) or `hall`
+    /// (one far wall); by default the thesis world, and the hall for the straight route.
+    #[arg(long, value_enum)]
+    world: Option<WorldKind>,
     /// Followers behind the leader.
     #[arg(long, default_value_t = 3)]
     followers: usize,
@@ -84,6 +88,13 @@ pub(crate) struct SimArgs {
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
     json: bool,
+}
+
+/// The walls a simulated route runs between.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+enum WorldKind {
+    Thesis,
+    Hall,
 }
 
 fn run_lockstep(
@@ -192,21 +203,19 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         bail!("--wheel-slip {} is outside [0, 0.5]", args.wheel_slip);
     }
     let params = load_params(&args.preset, args.params.as_ref())?;
-    let (route, world) = match args.route.as_str() {
-        "thesis" => (
-            scenario::THESIS_ROUTE.to_string(),
-            scenario::thesis_world(args.followers),
-        ),
-        "straight" => (
-            scenario::straight_route(args.leader_speed),
-            scenario::straight_world(args.followers),
-        ),
+    let (route, default_world) = match args.route.as_str() {
+        "thesis" => (scenario::THESIS_ROUTE.to_string(), WorldKind::Thesis),
+        "straight" => (scenario::straight_route(args.leader_speed), WorldKind::Hall),
         file => {
             let text = std::fs::read_to_string(file).with_context(|| {
                 format!("--route {file}: not `thesis`, `straight` or a readable SMR-CL file")
             })?;
-            (text, scenario::thesis_world(args.followers))
+            (text, WorldKind::Thesis)
         }
+    };
+    let world = match args.world.unwrap_or(default_world) {
+        WorldKind::Thesis => scenario::thesis_world(args.followers),
+        WorldKind::Hall => scenario::straight_world(args.followers),
     };
     let mut cfg = SimConfig::new(route, args.followers, params, world);
     cfg.seed = args.seed;

@@ -29,9 +29,12 @@ const ACQUIRE_HALF_ANGLE_RAD: f64 = 0.5;
 const SEGMENT_JUMP_M: f64 = 0.1;
 /// Fewer beams than this are not a robot (a plate at 1.5 m still gives 28).
 const MIN_BEAMS: usize = 8;
-/// The lane checked for obstacles: half width (an SMR's 0.14 m plus margin), length ahead of
-/// the front at standstill, and the extra length per m/s of speed.
-const LANE_HALF_WIDTH_M: f64 = 0.2;
+/// The lane checked for obstacles: half width (an SMR's 0.14 m plus margin: legs of a route
+/// 0.35 m apart still pass side by side), length ahead of the front at standstill, and the
+/// extra length per m/s of speed.
+const LANE_HALF_WIDTH_M: f64 = 0.17;
+/// Spacing of the lane's centre-line points.
+const LANE_STEP_M: f64 = 0.05;
 const LANE_AHEAD_M: f64 = 0.15;
 const LANE_PER_SPEED_S: f64 = 0.8;
 /// The front of an SMR ahead of its axle.
@@ -228,7 +231,8 @@ pub struct PathFollower {
     /// This scan's beam end points (LiDAR frame), computed once.
     points: Vec<Option<Vec2>>,
     beam_table: BeamTable,
-    curvature_per_m: f64,
+    /// The lane about to be driven: path points ahead of the front (robot frame).
+    lane_robot_m: Vec<Vec2>,
 }
 
 impl PathFollower {
@@ -372,13 +376,19 @@ impl PathFollower {
         let lane_m = LANE_AHEAD_M + self.own_speed_mps.max(0.0) * LANE_PER_SPEED_S;
         // The robot ahead (where it is or is predicted to be) is not an obstacle.
         let ahead_robot = odom.inverse_transform(track.predicted(time_s));
+        self.lane_robot_m.clear();
+        let steps = (lane_m / LANE_STEP_M).ceil() as usize;
+        let s_front = self.s_self_m + FRONT_M;
+        self.lane_robot_m.extend((0..=steps).filter_map(|k| {
+            let s = s_front + lane_m * k as f64 / steps.max(1) as f64;
+            self.path.point_at(s).map(|q| odom.inverse_transform(q))
+        }));
         if lane_blocked(
             &self.points,
             skip,
             ahead_robot,
-            self.curvature_per_m,
+            &self.lane_robot_m,
             v2.lidar_x_m,
-            lane_m,
         ) {
             self.integral_mps = 0.0;
             if seen.is_none() {
@@ -407,7 +417,6 @@ impl PathFollower {
             - v2.lateral_gain_per_m2 * proj.lateral_m
             - v2.heading_gain_per_m * heading_err.sin())
         .clamp(-MAX_CURVATURE_PER_M, MAX_CURVATURE_PER_M);
-        self.curvature_per_m = kappa;
         if let Some(aim) = self.path.point_at(self.s_self_m + 0.3) {
             self.aim_lidar_m = Some(odom.inverse_transform(aim) - Vec2::new(v2.lidar_x_m, 0.0));
         }
@@ -494,29 +503,34 @@ impl PathFollower {
     }
 }
 
-/// Whether at least `LANE_MIN_BEAMS` beams outside `skip` and away from `ahead_robot` (robot
-/// frame) lie in the lane the robot is about to
-/// drive: from its front to `length_m` beyond, along an arc of `curvature_per_m`.
+/// Whether at least `LANE_MIN_BEAMS` beams outside `skip` and away from `ahead_robot` lie in
+/// the lane about to be driven: within `LANE_HALF_WIDTH_M` of its centre line `lane` (robot
+/// frame, starting at the front) and ahead of the front.
 fn lane_blocked(
     points: &[Option<Vec2>],
     skip: std::ops::Range<usize>,
     ahead_robot: Vec2,
-    curvature_per_m: f64,
+    lane: &[Vec2],
     lidar_x_m: f64,
-    length_m: f64,
 ) -> bool {
+    let reach = lane.iter().map(|q| q.norm()).fold(0.0, f64::max) + LANE_HALF_WIDTH_M;
+    let in_lane = |p: Vec2| match lane {
+        [] => false,
+        [q] => p.dist(*q) < LANE_HALF_WIDTH_M,
+        _ => lane
+            .windows(2)
+            .any(|w| point_segment_distance(p, w[0], w[1]).0 < LANE_HALF_WIDTH_M),
+    };
     let mut hits = 0;
     for (_, beam) in points.iter().enumerate().filter(|(i, _)| !skip.contains(i)) {
         let Some(beam) = beam.filter(|b| b.norm() > 0.02) else {
             continue;
         };
         let p = beam + Vec2::new(lidar_x_m, 0.0);
-        if p.dist(ahead_robot) < AHEAD_ROBOT_RADIUS_M {
+        if p.x <= FRONT_M || p.norm() > reach || p.dist(ahead_robot) < AHEAD_ROBOT_RADIUS_M {
             continue;
         }
-        let ahead = p.x - FRONT_M;
-        let lateral = p.y - curvature_per_m * p.x * p.x / 2.0;
-        if ahead > 0.0 && ahead < length_m && lateral.abs() < LANE_HALF_WIDTH_M {
+        if in_lane(p) {
             hits += 1;
             if hits >= LANE_MIN_BEAMS {
                 return true;
@@ -577,32 +591,60 @@ mod tests {
             .collect()
     }
 
+    /// A lane `length_m` long from the front, bending with `curvature_per_m` (robot frame).
+    fn arc_lane(curvature_per_m: f64, length_m: f64) -> Vec<Vec2> {
+        (0..=10)
+            .map(|k| {
+                let s = length_m * f64::from(k) / 10.0;
+                let p = if curvature_per_m.abs() < 1e-9 {
+                    Vec2::new(s, 0.0)
+                } else {
+                    let a = curvature_per_m * s;
+                    Vec2::new(a.sin(), 1.0 - a.cos()).scale(1.0 / curvature_per_m)
+                };
+                p + Vec2::new(FRONT_M, 0.0)
+            })
+            .collect()
+    }
+
     #[test]
     fn the_lane_is_blocked_by_what_is_in_it_but_not_by_the_robot_ahead() {
         // Three beams 0.15 m ahead of the LiDAR, straight ahead: the front is at 0.25 - 0.255.
         let near = points_of(&[(0.15, -2.0), (0.15, 0.0), (0.15, 2.0)]);
         let far_ahead = Vec2::new(5.0, 0.0);
-        assert!(lane_blocked(&near, 0..0, far_ahead, 0.0, 0.255, 0.3));
+        let straight = arc_lane(0.0, 0.3);
+        assert!(lane_blocked(&near, 0..0, far_ahead, &straight, 0.255));
         // Skipped (they are the robot ahead's beams), or next to the robot ahead: not blocked.
-        assert!(!lane_blocked(&near, 0..3, far_ahead, 0.0, 0.255, 0.3));
+        assert!(!lane_blocked(&near, 0..3, far_ahead, &straight, 0.255));
         assert!(!lane_blocked(
             &near,
             0..0,
             Vec2::new(0.45, 0.0),
-            0.0,
-            0.255,
-            0.3
+            &straight,
+            0.255
         ));
-        // Beside the lane, or beyond its length, or only two beams: not blocked.
+        // Beside the lane, or beyond its length, or only two beams, or no lane: not blocked.
         let beside = points_of(&[(0.4, 60.0), (0.4, 61.0), (0.4, 62.0)]);
-        assert!(!lane_blocked(&beside, 0..0, far_ahead, 0.0, 0.255, 0.3));
+        assert!(!lane_blocked(&beside, 0..0, far_ahead, &straight, 0.255));
         let beyond = points_of(&[(0.8, -1.0), (0.8, 0.0), (0.8, 1.0)]);
-        assert!(!lane_blocked(&beyond, 0..0, far_ahead, 0.0, 0.255, 0.3));
-        assert!(!lane_blocked(&near[..2], 0..0, far_ahead, 0.0, 0.255, 0.3));
+        assert!(!lane_blocked(&beyond, 0..0, far_ahead, &straight, 0.255));
+        assert!(!lane_blocked(&near[..2], 0..0, far_ahead, &straight, 0.255));
+        assert!(!lane_blocked(&near, 0..0, far_ahead, &[], 0.255));
         // On a left curve the lane bends left: a point ahead-left is in it.
-        let left = points_of(&[(0.387, 50.0), (0.387, 50.8), (0.387, 51.6)]);
-        assert!(!lane_blocked(&left, 0..0, far_ahead, 0.0, 0.255, 0.3));
-        assert!(lane_blocked(&left, 0..0, far_ahead, 2.0, 0.255, 0.3));
+        let left = points_of(&[(0.34, 35.2), (0.34, 36.0), (0.34, 36.8)]);
+        assert!(!lane_blocked(&left, 0..0, far_ahead, &straight, 0.255));
+        assert!(lane_blocked(
+            &left,
+            0..0,
+            far_ahead,
+            &arc_lane(2.0, 0.3),
+            0.255
+        ));
+        // A robot on a parallel leg 0.35 m to the side (its near edge 0.21 m out) is not in it.
+        let parallel: Vec<Option<Vec2>> = (0..5)
+            .map(|k| Some(Vec2::new(0.1 + 0.04 * f64::from(k), 0.21)))
+            .collect();
+        assert!(!lane_blocked(&parallel, 0..0, far_ahead, &straight, 0.255));
     }
 
     /// A plate 0.26 m wide facing the LiDAR at `range_m` straight ahead.

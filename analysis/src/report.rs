@@ -91,11 +91,17 @@ pub struct RunReport {
 /// The leader's path, extended backwards along its start heading past the whole start line,
 /// so followers waiting behind the start are on the path.
 pub fn leader_path(run: &RunData) -> Polyline {
-    let Some(leader) = run.robots.first() else {
+    trail(run, 0)
+}
+
+/// Robot `i`'s ground-truth path, extended backwards along its start heading past the whole
+/// start line.
+fn trail(run: &RunData, i: usize) -> Polyline {
+    let Some(robot) = run.robots.get(i) else {
         return Polyline::new([], 0.0);
     };
     let mut points = Vec::new();
-    if let Some(start) = leader.ground_truth.first() {
+    if let Some(start) = robot.ground_truth.first() {
         let back = run
             .robots
             .iter()
@@ -105,7 +111,7 @@ pub fn leader_path(run: &RunData) -> Polyline {
             + 1.0;
         points.push(start.pose.position() - Vec2::from_polar(back, start.pose.heading_rad));
     }
-    points.extend(leader.ground_truth.iter().map(|s| s.pose.position()));
+    points.extend(robot.ground_truth.iter().map(|s| s.pose.position()));
     Polyline::new(points, 0.005)
 }
 
@@ -156,9 +162,12 @@ fn controller_ran(state: FollowerState) -> bool {
 }
 
 /// The spacing error of follower `i` at each of its control steps from its first sight of the
-/// robot ahead: the gap along the leader's path (from its LiDAR to the rear of the robot
-/// ahead; on a straight the LiDAR's gap) minus `d0 + h v` at its ground-truth speed.
-fn spacing_error(run: &RunData, path: &Polyline, i: usize, route_end_s: f64) -> SpacingError {
+/// robot ahead: the gap along the path the robot ahead drove (from the follower's LiDAR to the
+/// robot ahead's rear; on a straight the LiDAR's gap) minus `d0 + h v` at its ground-truth
+/// speed. The robot ahead's own path, not the leader's: how far one robot stands from the next
+/// is a matter of that link alone, and the leader's path would add every earlier robot's
+/// lateral error in turns (arc length shrinks with the offset times the angle turned).
+fn spacing_error(run: &RunData, i: usize, route_end_s: f64) -> SpacingError {
     let p = &run.summary.params;
     let d0 = p.desired_distance_m;
     let h = p.v2.as_ref().map_or(0.0, |v| v.time_headway_s);
@@ -182,6 +191,7 @@ fn spacing_error(run: &RunData, path: &Polyline, i: usize, route_end_s: f64) -> 
             .collect()
     };
     let (mine, theirs) = (at(robot), at(ahead));
+    let path = trail(run, i - 1);
     let (s_me, s_ahead) = (
         path.arc_positions_along(&mine, 0.3, 1.0),
         path.arc_positions_along(&theirs, 0.3, 1.0),
@@ -255,7 +265,7 @@ pub fn compute(run: &RunData) -> RunReport {
                 })
                 .collect();
 
-            let spacing = spacing_error(run, &path, i, route_end_s);
+            let spacing = spacing_error(run, i, route_end_s);
 
             let active: Vec<_> = robot
                 .records
