@@ -10,6 +10,16 @@ use crate::pathfollow::PathFollower;
 use crate::perception::{Perception, estop_triggered};
 use crate::steering::{filtered_curvature, wheel_speeds};
 
+/// The robot ahead's own speed as the server relayed it: its commanded forward speed (a
+/// follower) or its measured one (the leader, whose mrc does not report what it commands), and
+/// when it arrived (the follower's clock).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Relayed {
+    pub speed_mps: f64,
+    pub commanded: bool,
+    pub received_s: f64,
+}
+
 /// Wheel speeds for `motorcmds vl vr`, m/s.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct WheelCommand {
@@ -88,8 +98,21 @@ impl Follower {
         odom: Pose2,
         p: &FollowerParams,
     ) -> (WheelCommand, FollowerRecord) {
+        self.step_relayed(time_s, scan, odom, p, None)
+    }
+
+    /// [`Follower::step`] with the robot ahead's speed as the server last relayed it (used by
+    /// the v2 follower while fresh).
+    pub fn step_relayed(
+        &mut self,
+        time_s: f64,
+        scan: &ScanView<'_>,
+        odom: Pose2,
+        p: &FollowerParams,
+        relayed: Option<Relayed>,
+    ) -> (WheelCommand, FollowerRecord) {
         if let Some(v2) = &p.v2 {
-            let out = self.path.step(time_s, scan, odom, p, v2);
+            let out = self.path.step(time_s, scan, odom, p, v2, relayed);
             self.aim_lidar_m = self.path.aim_lidar_m();
             return out;
         }

@@ -8,7 +8,7 @@ use convoy_proto::{
     FollowerParams, FollowerRecord, FollowerState, Pose2, ScanView, V2Params, Vec2,
 };
 
-use crate::follower::WheelCommand;
+use crate::follower::{Relayed, WheelCommand};
 use crate::perception::estop_triggered;
 use crate::steering::wheel_speeds;
 use crate::tracking::{BeamTable, PlateFit, Track, fit_plate, scan_points};
@@ -43,6 +43,11 @@ const FRONT_M: f64 = 0.25;
 const AHEAD_ROBOT_RADIUS_M: f64 = 0.35;
 /// Beams needed in the lane before it counts as blocked (single beams are noise).
 const LANE_MIN_BEAMS: usize = 3;
+/// While the robot ahead is hidden, the gate grows as a turn or speed change of this much
+/// would move it away from the straight-line prediction.
+const HIDDEN_ACCEL_MPS2: f64 = 0.5;
+/// A sighting this far behind the last breadcrumb is not the robot ahead.
+const BEHIND_M: f64 = 0.08;
 /// Largest curvature commanded (an SMR turns on the spot, but not in a convoy).
 const MAX_CURVATURE_PER_M: f64 = 6.0;
 
@@ -233,6 +238,9 @@ pub struct PathFollower {
     beam_table: BeamTable,
     /// The lane about to be driven: path points ahead of the front (robot frame).
     lane_robot_m: Vec<Vec2>,
+    /// The speed feedforward: the relayed speed through 1 / (1 + h s) while it is fresh, else
+    /// the tracked speed.
+    feedforward_mps: f64,
 }
 
 impl PathFollower {
@@ -282,7 +290,8 @@ impl PathFollower {
             })
     }
 
-    /// One step at scan time `time_s` with the odometry pose then.
+    /// One step at scan time `time_s` with the odometry pose then, and the robot ahead's
+    /// speed command as last relayed (same clock as `time_s`).
     pub fn step(
         &mut self,
         time_s: f64,
@@ -290,6 +299,7 @@ impl PathFollower {
         odom: Pose2,
         p: &FollowerParams,
         v2: &V2Params,
+        relayed: Option<Relayed>,
     ) -> (WheelCommand, FollowerRecord) {
         let dt = self.last.map_or(0.1, |(t, _)| (time_s - t).clamp(0.0, 0.5));
         if let Some((_, prev)) = self.last
@@ -310,11 +320,22 @@ impl PathFollower {
         // wider gate while it is hidden would take the thing hiding it for it.)
         let stale_s = time_s - self.last_fix_s;
         let speed_ahead = self.track.as_ref().map_or(0.0, |t| t.velocity().norm());
-        let gate = v2.gate_m + speed_ahead * 0.1;
+        // The gate: where the prediction puts it, give or take one scan of its motion, and
+        // what a turn or a speed change could add while it was hidden.
+        let gate = v2.gate_m + speed_ahead * 0.1 + 0.5 * HIDDEN_ACCEL_MPS2 * stale_s * stale_s;
+        // It drives forwards along its path: something behind the last breadcrumb (a person
+        // stepping between us) is not it, however close to the prediction.
+        let path_end = self
+            .path
+            .last()
+            .zip(self.path.tangent_at(self.path.end_s()));
         scan_points(scan, &mut self.beam_table, &mut self.points);
         let seen = Self::sightings(&mut self.segments, &self.points, scan, odom, p, v2)
             .filter_map(|s| match predicted {
                 Some(pred) => {
+                    let not_behind = path_end.is_none_or(|(last, tangent)| {
+                        (s.axle_odom - last).dot(Vec2::from_polar(1.0, tangent)) >= -BEHIND_M
+                    });
                     // Near the prediction; once lost, also right where it was last seen (it may
                     // have stopped while hidden, and the prediction has driven on).
                     let d = s.axle_odom.dist(pred);
@@ -323,7 +344,7 @@ impl PathFollower {
                             .path
                             .last()
                             .is_some_and(|l| s.axle_odom.dist(l) <= v2.gate_m);
-                    (d <= gate || at_last_fix).then_some((d.min(v2.gate_m), s))
+                    (not_behind && (d <= gate || at_last_fix)).then_some((d.min(v2.gate_m), s))
                 }
                 None => {
                     let bearing = s.plate_lidar.angle_rad().abs();
@@ -435,11 +456,39 @@ impl PathFollower {
         // Along the path from our LiDAR to its rear plate: on a straight what the LiDAR
         // measures, in a turn not shortened by the chord (which would brake every follower
         // in every turn and stretch the line after it).
-        let beyond_m = self.path.last().map_or(0.0, |l| track.position().dist(l));
-        let gap_m = self.path.end_s() + beyond_m - self.s_self_m - v2.lidar_x_m - v2.rear_offset_m;
+        // Signed: a track that has fallen back behind the last crumb shortens the gap.
+        let end_s = self.path.end_s();
+        let beyond_m = match (self.path.last(), self.path.tangent_at(end_s)) {
+            (Some(l), Some(t)) => (track.position() - l).dot(Vec2::from_polar(1.0, t)),
+            (Some(l), None) => track.position().dist(l),
+            _ => 0.0,
+        };
+        let gap_m = end_s + beyond_m - self.s_self_m - v2.lidar_x_m - v2.rear_offset_m;
         let wanted_m = p.desired_distance_m + v2.time_headway_s * self.own_speed_mps.max(0.0);
         let e = gap_m - wanted_m;
-        let mut v_ahead = velocity.norm() * v2.speed_feedforward;
+        let tracked_mps = velocity.norm() * v2.speed_feedforward;
+        let fresh = relayed.filter(|r| {
+            let age = time_s - r.received_s;
+            v2.relay_feedforward > 0.0 && (-0.05..=v2.relay_max_age_s).contains(&age)
+        });
+        self.feedforward_mps = match fresh {
+            // A relayed command leads the robot ahead's motion by its wheels' lag; filtered by
+            // the headway it is what the spacing policy asks of us (string stable for small h,
+            // where a measured speed is not).
+            Some(r) if r.commanded => {
+                let a = if v2.time_headway_s > 0.0 {
+                    1.0 - (-dt / v2.time_headway_s).exp()
+                } else {
+                    1.0
+                };
+                let target = r.speed_mps.max(0.0) * v2.relay_feedforward;
+                self.feedforward_mps + a * (target - self.feedforward_mps)
+            }
+            // A relayed measurement: what the LiDAR estimates, without its noise.
+            Some(r) => r.speed_mps.max(0.0) * v2.speed_feedforward,
+            None => tracked_mps,
+        };
+        let mut v_ahead = self.feedforward_mps;
         let u_max = p.controller.u_max;
         if coasting {
             // Unseen: slow down towards a stop at coast_s, and never past the path's end.
@@ -675,7 +724,7 @@ mod tests {
                 geometry: &g,
                 ranges_mm: mm,
             };
-            f.step(t, &scan, Pose2::default(), &p, &v2)
+            f.step(t, &scan, Pose2::default(), &p, &v2, None)
         };
         // The robot ahead drives away from 0.385 m: we are told to follow.
         for k in 0..20 {

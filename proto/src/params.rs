@@ -125,6 +125,17 @@ pub struct V2Params {
     pub coast_speed_fraction: f64,
     /// Acceleration limit of the speed command.
     pub accel_limit_mps2: f64,
+    /// Weight of the robot ahead's own speed command, relayed through the server, as
+    /// feedforward while it is fresh (passed through 1 / (1 + h s)); 0 = LiDAR alone.
+    #[serde(default)]
+    pub relay_feedforward: f64,
+    /// A relayed speed older than this is not used (LiDAR alone until the next one).
+    #[serde(default = "default_relay_max_age_s")]
+    pub relay_max_age_s: f64,
+}
+
+fn default_relay_max_age_s() -> f64 {
+    0.3
 }
 
 impl V2Params {
@@ -132,7 +143,7 @@ impl V2Params {
         Self {
             lidar_x_m: 0.255,
             rear_offset_m: 0.12,
-            time_headway_s: 1.0,
+            time_headway_s: 0.5,
             spacing_gain_per_s: 1.0,
             spacing_integral_per_s2: 0.5,
             integral_limit_mps: 0.3,
@@ -142,10 +153,12 @@ impl V2Params {
             preview_s: 0.35,
             accel_noise_mps2: 1.0,
             measurement_sd_m: 0.005,
-            gate_m: 0.25,
+            gate_m: 0.1,
             coast_s: 2.0,
             coast_speed_fraction: 1.0,
             accel_limit_mps2: 1.0,
+            relay_feedforward: 1.0,
+            relay_max_age_s: default_relay_max_age_s(),
         }
     }
 
@@ -173,6 +186,8 @@ impl V2Params {
         within("coast_s", self.coast_s, 0.0, 10.0)?;
         within("coast_speed_fraction", self.coast_speed_fraction, 0.0, 1.0)?;
         within("accel_limit_mps2", self.accel_limit_mps2, 0.01, 10.0)?;
+        within("relay_feedforward", self.relay_feedforward, 0.0, 1.0)?;
+        within("relay_max_age_s", self.relay_max_age_s, 0.0, 5.0)?;
         Ok(())
     }
 }

@@ -4,6 +4,7 @@
 use std::time::Instant;
 
 use convoy_agent::Follower;
+use convoy_agent::follower::Relayed;
 use convoy_analysis::rundir::OdoSample;
 use convoy_analysis::{BodyDims, RunData, RunSummary};
 use convoy_proto::{FollowerParams, FollowerRecord, ScanView};
@@ -31,6 +32,9 @@ pub struct SimConfig {
     pub settle_s: f64,
     /// An obstacle held between one follower and the robot ahead for a while.
     pub occlusion: Option<Occlusion>,
+    /// Relay each robot's speed to the follower behind it, one scan late, as the server does
+    /// (false: LiDAR alone).
+    pub relay: bool,
 }
 
 /// A 0.3 m wide board held across the line of sight from follower `follower` (1 = first) to
@@ -64,6 +68,7 @@ impl SimConfig {
             max_sim_s: 600.0,
             settle_s: 2.0,
             occlusion: None,
+            relay: true,
         }
     }
 }
@@ -114,6 +119,10 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     let mut route_done_s = None;
     let mut settle = Settle::default();
     let mut completed = false;
+    // What the server would relay: each robot's speed at the previous scan (the leader's
+    // measured one, a follower's command), and when.
+    let mut relay_mps = vec![0.0; cfg.followers + 1];
+    let mut relay_at_s: Option<f64> = None;
 
     let max_ticks = (cfg.max_sim_s / DT_S).ceil() as u64;
     while engine.tick() <= max_ticks {
@@ -133,6 +142,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     .walls
                     .push(occluder(&engine, o.follower, cfg.lidar.mount_x_m));
             }
+            let relayed_before = relay_mps.clone();
             for (k, follower) in followers.iter_mut().enumerate() {
                 let me = k + 1;
                 engine.scan(me, &mut ranges_mm);
@@ -140,10 +150,19 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     geometry: &cfg.lidar.geometry,
                     ranges_mm: &ranges_mm,
                 };
-                let (cmd, rec) = follower.step(t, &view, engine.robots[me].odom, &cfg.params);
+                let relayed = relay_at_s.filter(|_| cfg.relay).map(|at| Relayed {
+                    speed_mps: relayed_before[k],
+                    commanded: k > 0,
+                    received_s: at,
+                });
+                let (cmd, rec) =
+                    follower.step_relayed(t, &view, engine.robots[me].odom, &cfg.params, relayed);
                 engine.mrc[me].push(motorcmds(cmd.left_mps, cmd.right_mps));
+                relay_mps[me] = rec.velocity_cmd_mps;
                 records[me].push(rec);
             }
+            relay_mps[0] = engine.robots[0].odo_velocity_mps;
+            relay_at_s = Some(t);
             if engine.tick().is_multiple_of(100) {
                 let leader = &engine.mrc[0];
                 progress(Progress {
