@@ -82,6 +82,10 @@ pub(crate) struct SimArgs {
     /// e.g. `2@30+1` hides follower 2's predecessor from 30 s for 1 s (lockstep only).
     #[arg(long)]
     occlude: Option<String>,
+    /// LiDAR alone: do not relay each robot's speed to the follower behind it (lockstep; over
+    /// devices the relay is the server's, and `sim` runs without one).
+    #[arg(long)]
+    no_relay: bool,
     /// Write per-robot logs and run.json here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -220,6 +224,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     let mut cfg = SimConfig::new(route, args.followers, params, world);
     cfg.seed = args.seed;
     cfg.wheel_slip = args.wheel_slip;
+    cfg.relay = !args.no_relay;
     if let Some(spec) = &args.occlude {
         if args.transport != Transport::Lockstep {
             bail!("--occlude works with --transport lockstep only");

@@ -90,7 +90,7 @@ fn demo_serves_the_dashboard_and_runs_a_convoy() {
         "/api/runs",
         "demo-token",
         "POST",
-        r#"{"order": ["smr11", "smr8", "smr15", "smr6"]}"#,
+        r#"{"order": ["smr11", "smr8", "smr15", "smr6"], "preset": "v2"}"#,
     );
     assert_eq!(st, 201, "{created}");
     let id = serde_json::from_str::<serde_json::Value>(&created).unwrap_or_default()["id"]
@@ -120,6 +120,20 @@ fn demo_serves_the_dashboard_and_runs_a_convoy() {
         std::thread::sleep(Duration::from_millis(100));
     };
     assert_eq!(moving, 4, "all four robots drive");
+    // v2 followers get the robot ahead's speed relayed through the server, and use it.
+    let until = Instant::now() + Duration::from_secs(10);
+    let relayed = loop {
+        let (_, robots) = get(port, "/api/robots", "demo-token", "GET", "");
+        let v: serde_json::Value = serde_json::from_str(&robots).unwrap_or_default();
+        let n = v
+            .as_array()
+            .map_or(0, |a| a.iter().filter(|r| r["relayed"] == true).count());
+        if n == 3 || Instant::now() > until {
+            break n;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    assert_eq!(relayed, 3, "every follower feeds the relayed speed forward");
 
     // Back to the start line: refused while the run goes, done once it is stopped.
     let (st, body) = get(port, "/api/sim/reset", "demo-token", "POST", "");

@@ -205,6 +205,7 @@ function drawCards() {
       `data-speed="${(t.speed_mps || 0).toFixed(3)}" style="border-left-color:${colorOf(id)}"><b>${esc(id)}</b> ${esc(r.role || "")}<br>` +
       `link ${linkState(r)} · scans ${t.scan_hz ? t.scan_hz.toFixed(0) + " Hz" : "–"}<br>` +
       `speed ${(t.speed_mps || 0).toFixed(2)} m/s · ahead ${gap}<br>cluster ${r.role === "leader" ? "–" : (t.cluster_size ?? "–")} · ${esc(state)}<br>` +
+      (r.role === "leader" ? "" : `speed of the robot ahead: ${t.relayed ? "relayed" : "LiDAR only"}<br>`) +
       `params v${t.param_version ?? 0} acknowledged</div>`;
   }).join("");
 }

@@ -91,6 +91,11 @@ impl Follower {
     }
 
     /// One control step at scan time `time_s`, with the odometry pose at that time.
+    /// Whether the last step fed the robot ahead's relayed speed forward (v2 only).
+    pub fn relayed(&self) -> bool {
+        self.path.relayed()
+    }
+
     pub fn step(
         &mut self,
         time_s: f64,

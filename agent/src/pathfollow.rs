@@ -241,6 +241,8 @@ pub struct PathFollower {
     /// The speed feedforward: the relayed speed through 1 / (1 + h s) while it is fresh, else
     /// the tracked speed.
     feedforward_mps: f64,
+    /// Whether this step used a relayed speed.
+    relayed: bool,
 }
 
 impl PathFollower {
@@ -250,6 +252,11 @@ impl PathFollower {
 
     pub fn aim_lidar_m(&self) -> Option<Vec2> {
         self.aim_lidar_m
+    }
+
+    /// Whether the last step fed a relayed speed forward.
+    pub fn relayed(&self) -> bool {
+        self.relayed
     }
 
     /// The breadcrumb path (odometry frame).
@@ -311,6 +318,7 @@ impl PathFollower {
         }
         self.last = Some((time_s, odom));
         self.aim_lidar_m = None;
+        self.relayed = false;
         let mut rec = FollowerRecord::at_scan(time_s, odom);
 
         // The robot ahead: the sighting nearest the track's prediction, inside the gate.
@@ -488,6 +496,7 @@ impl PathFollower {
             Some(r) => r.speed_mps.max(0.0) * v2.speed_feedforward,
             None => tracked_mps,
         };
+        self.relayed = fresh.is_some();
         let mut v_ahead = self.feedforward_mps;
         let u_max = p.controller.u_max;
         if coasting {

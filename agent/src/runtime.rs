@@ -11,7 +11,7 @@ use convoy_proto::{FollowerParams, FollowerRecord, ScanGeometry, ScanView, Vec2}
 use serde_json::json;
 use tokio::sync::{mpsc, watch};
 
-use crate::follower::Follower;
+use crate::follower::{Follower, Relayed};
 use crate::lidar::{LidarError, LidarLink, LidarSource, Scan};
 use crate::logs::{LogSink, Logs};
 use crate::mrc::{self, ClockMap, MrcError, MrcLine, MrcWriter, OdoSample, OdometryBuffer};
@@ -334,6 +334,8 @@ async fn run_follower(
     let mut stopped_blind = false;
     let mut scan_times_s: VecDeque<f64> = VecDeque::with_capacity(16);
     let mut beams_on = false;
+    // The robot ahead's speed as last relayed, and when it arrived.
+    let mut ahead_speed: Option<(f64, bool, Instant)> = None;
     let mut watchdog = tokio::time::interval(Duration::from_millis(50));
     tokio::pin!(shutdown);
 
@@ -369,7 +371,13 @@ async fn run_follower(
                         continue;
                     };
                     let view = ScanView { geometry: &geometry, ranges_mm: &scan.ranges_mm };
-                    let (cmd, rec) = follower.step(t, &view, pose, &params);
+                    // On the scan's clock: arrived this long before the scan did.
+                    let relayed = ahead_speed.map(|(speed_mps, commanded, at)| Relayed {
+                        speed_mps,
+                        commanded,
+                        received_s: t - scan.received.saturating_duration_since(at).as_secs_f64(),
+                    });
+                    let (cmd, rec) = follower.step_relayed(t, &view, pose, &params, relayed);
                     if mrc.send(&format!("motorcmds {:.4} {:.4}", cmd.left_mps, cmd.right_mps)).await {
                         latencies.push(scan.received.elapsed().as_secs_f64() * 1000.0);
                     }
@@ -380,6 +388,8 @@ async fn run_follower(
                             time_s: now_s(),
                             pose,
                             speed_mps: latest.velocity_mps,
+                            speed_cmd_mps: Some(rec.velocity_cmd_mps),
+                            relayed: follower.relayed(),
                             distance_m: (rec.distance_m >= 0.0).then_some(rec.distance_m),
                             cluster_size: rec.cluster_size,
                             state: rec.state,
@@ -435,6 +445,7 @@ async fn run_follower(
                         odo.clear();
                     }
                     follower = Follower::new();
+                    ahead_speed = None;
                     params = p;
                     if let Some(u) = &uplink {
                         u.send(AgentMsg::ParamsAck { run: id.clone(), version });
@@ -471,6 +482,9 @@ async fn run_follower(
                     run = None;
                 }
                 Control::Beams { on } => beams_on = on,
+                Control::AheadSpeed { speed_mps, commanded } => {
+                    ahead_speed = Some((speed_mps, commanded, Instant::now()));
+                }
             },
             _ = watchdog.tick() => {
                 // Without mrc's clock (stream gone), fall back to ours.
@@ -586,7 +600,7 @@ async fn run_leader(
                         }
                     }
                     Control::Stop { .. } | Control::EStop => mrc.stop_robot().await,
-                    Control::Beams { .. } => {}
+                    Control::Beams { .. } | Control::AheadSpeed { .. } => {}
                 },
                 line = mrc.recv() => match line {
                     Some(MrcLine::Odometry(s)) => {
@@ -648,7 +662,7 @@ async fn play_route(
                         u.send(AgentMsg::ParamsAck { run, version });
                     }
                 }
-                Control::Start { .. } | Control::Beams { .. } => {}
+                Control::Start { .. } | Control::Beams { .. } | Control::AheadSpeed { .. } => {}
             },
             _ = poll.tick() => {
                 // A leader that lost the server for 2 s stops, so the convoy halts behind it.

@@ -40,6 +40,11 @@ pub enum Control {
     Beams {
         on: bool,
     },
+    /// The robot ahead's speed as the server relayed it.
+    AheadSpeed {
+        speed_mps: f64,
+        commanded: bool,
+    },
 }
 
 /// How to reach the server.
@@ -450,6 +455,9 @@ async fn uplink_task(
                         }
                         ServerMsg::Beams { on } => {
                             let _ = control.send(Control::Beams { on });
+                        }
+                        ServerMsg::AheadSpeed { speed_mps, commanded } => {
+                            let _ = control.send(Control::AheadSpeed { speed_mps, commanded });
                         }
                     }
                 }

@@ -54,6 +54,13 @@ pub struct Telemetry {
     pub time_s: f64,
     pub pose: Pose2,
     pub speed_mps: f64,
+    /// The forward speed a follower commanded this step (None for the leader, whose mrc does
+    /// not report it); relayed to the follower behind.
+    #[serde(default)]
+    pub speed_cmd_mps: Option<f64>,
+    /// The follower fed the robot ahead's relayed speed forward this step (it was fresh).
+    #[serde(default)]
+    pub relayed: bool,
     /// Range to the robot ahead as the follower measured it (None for the leader or when lost).
     pub distance_m: Option<f64>,
     pub cluster_size: i32,
@@ -179,5 +186,11 @@ pub enum ServerMsg {
     /// Start or stop sending [`AgentMsg::Beams`] (a dashboard shows the LiDAR beams).
     Beams {
         on: bool,
+    },
+    /// The robot ahead's speed, from its latest telemetry: its command if `commanded`, else
+    /// its measured speed. A v2 follower feeds it forward while fresh.
+    AheadSpeed {
+        speed_mps: f64,
+        commanded: bool,
     },
 }

@@ -53,6 +53,7 @@ pub async fn robots(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
             "state": t.map(|t| t.state),
             "distance_m": t.and_then(|t| t.distance_m),
             "cluster_size": t.map(|t| t.cluster_size),
+            "relayed": t.is_some_and(|t| t.relayed),
             "pose": t.map(|t| t.pose),
             "clock_offset_s": offset,
         }));

@@ -119,9 +119,28 @@ impl Hub {
         if let Some(c) = self.agents().get_mut(robot) {
             c.telemetry = Some(t);
         }
+        self.relay_speed(robot, &t);
         let aligned = self.align_pose(robot, &t);
         self.publish(json!({"type": "telemetry", "robot": robot, "telemetry": t,
             "aligned_pose": aligned, "lidar_x_m": self.body.lidar_x_m}));
+    }
+
+    /// Passes a robot's speed on to the robot behind it in the running convoy.
+    fn relay_speed(&self, robot: &str, t: &Telemetry) {
+        let behind = {
+            let a = self.align.lock().unwrap_or_else(|e| e.into_inner());
+            let pos = a.order.iter().position(|r| r == robot);
+            pos.and_then(|p| a.order.get(p + 1)).cloned()
+        };
+        if let Some(behind) = behind {
+            self.send(
+                &behind,
+                ServerMsg::AheadSpeed {
+                    speed_mps: t.speed_cmd_mps.unwrap_or(t.speed_mps),
+                    commanded: t.speed_cmd_mps.is_some(),
+                },
+            );
+        }
     }
 
     /// A run starts: odometry is reset, so alignment starts over with this order.
@@ -231,5 +250,49 @@ mod tests {
         // A robot not in the run gets no aligned pose.
         hub.set_telemetry("other", t(1.0, None));
         assert_eq!(aligned(&mut rx), None);
+    }
+
+    #[test]
+    fn each_robots_speed_goes_to_the_robot_behind_it() {
+        let hub = Hub::default();
+        let mut inbox = HashMap::new();
+        for r in ["lead", "f1", "f2", "other"] {
+            let (tx, rx) = mpsc::unbounded_channel();
+            let (ptx, _prx) = mpsc::unbounded_channel();
+            hub.connect(r, "follower", tx, ptx);
+            inbox.insert(r, rx);
+        }
+        let mut next = |r: &str| inbox.get_mut(r).and_then(|rx| rx.try_recv().ok());
+        let order: Vec<String> = ["lead", "f1", "f2"].map(String::from).to_vec();
+        hub.begin_alignment(&order);
+        let t = |speed_mps: f64, speed_cmd_mps: Option<f64>| Telemetry {
+            speed_mps,
+            speed_cmd_mps,
+            ..Telemetry::default()
+        };
+        // The leader's measured speed, a follower's command.
+        hub.set_telemetry("lead", t(0.3, None));
+        hub.set_telemetry("f1", t(0.29, Some(0.31)));
+        hub.set_telemetry("f2", t(0.28, Some(0.3)));
+        hub.set_telemetry("other", t(0.1, Some(0.1)));
+        assert_eq!(
+            next("f1"),
+            Some(ServerMsg::AheadSpeed {
+                speed_mps: 0.3,
+                commanded: false
+            })
+        );
+        assert_eq!(
+            next("f2"),
+            Some(ServerMsg::AheadSpeed {
+                speed_mps: 0.31,
+                commanded: true
+            })
+        );
+        // Nobody is behind the last robot; a robot outside the run relays nothing.
+        assert_eq!(next("f1"), None);
+        assert_eq!(next("f2"), None);
+        assert_eq!(next("lead"), None);
+        assert_eq!(next("other"), None);
     }
 }
