@@ -1,5 +1,6 @@
 //! Preset v2 against the thesis preset in lockstep: on the leader's path, exact spacing on a
-//! straight, errors that shrink down a short line, and a hidden predecessor survived.
+//! straight, errors that shrink down a short line, a ten-robot line with and without the relayed
+//! speed, and a hidden predecessor survived.
 
 mod common;
 
@@ -69,6 +70,54 @@ fn v2_holds_the_time_headway_gap_on_a_straight() {
             assert!(e.abs() <= 0.01, "{speed} m/s: steady spacing error {e}");
         }
     }
+}
+
+fn peaks(r: &serde_json::Value) -> Vec<f64> {
+    r["followers"]
+        .as_array()
+        .map(|a| {
+            a.iter()
+                .map(|x| f(x, &["spacing_error_m", "max"]))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+#[test]
+fn ten_followers_finish_the_route_and_the_relayed_speed_shrinks_their_spacing_errors() {
+    let run = |extra: &[&str]| {
+        let mut args = vec![
+            "sim",
+            "--route",
+            "thesis",
+            "--followers",
+            "10",
+            "--preset",
+            "v2",
+            "--json",
+        ];
+        args.extend_from_slice(extra);
+        convoy_json(&args)
+    };
+    let (relayed, lidar) = (run(&[]), run(&["--no-relay"]));
+    for r in [&relayed, &lidar] {
+        assert_eq!(r["completed"], true);
+        assert_eq!(r["collisions"], 0);
+        for x in r["followers"].as_array().into_iter().flatten() {
+            assert_eq!(x["lost_frames"], 0, "{x}");
+        }
+        let ct = cross_track(r);
+        assert_eq!(ct.len(), 10);
+        assert!(ct[9] <= 0.05, "last position: cross-track {}", ct[9]);
+    }
+    // Behind the first follower (which gets the leader's measured speed either way), the
+    // relayed commands leave a fraction of the LiDAR-only spacing error.
+    let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len().max(1) as f64;
+    let (with, without) = (peaks(&relayed), peaks(&lidar));
+    assert!(
+        mean(&with[1..]) <= 0.5 * mean(&without[1..]),
+        "{with:?} vs {without:?}"
+    );
 }
 
 #[test]

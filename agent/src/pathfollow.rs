@@ -762,6 +762,60 @@ mod tests {
     }
 
     #[test]
+    fn a_relayed_speed_is_fed_forward_only_while_fresh() {
+        let g = convoy_proto::ScanGeometry::urg04lx();
+        let p = convoy_proto::Preset::V2.params();
+        let v2 = p.v2.clone().unwrap_or_else(V2Params::defaults);
+        let mut f = PathFollower::new();
+        let mut last_ff = 0.0;
+        for k in 0..30 {
+            let t = f64::from(k) * 0.1;
+            let mm = plate_ahead(&g, 0.385 + 0.03 * f64::from(k));
+            let scan = ScanView {
+                geometry: &g,
+                ranges_mm: &mm,
+            };
+            // A command of 0.3 m/s relayed 50 ms ago: fed forward, rising through 1/(1 + h s).
+            let fresh = Relayed {
+                speed_mps: 0.3,
+                commanded: true,
+                received_s: t - 0.05,
+            };
+            let (_, rec) = f.step(t, &scan, Pose2::default(), &p, &v2, Some(fresh));
+            assert!(f.relayed(), "k={k}");
+            assert!(rec.u[1] >= last_ff && rec.u[1] < 0.3, "k={k}: {:?}", rec.u);
+            last_ff = rec.u[1];
+        }
+        assert!(last_ff > 0.2, "{last_ff}");
+        let (t, mm) = (3.0, plate_ahead(&g, 0.385 + 0.9));
+        let scan = ScanView {
+            geometry: &g,
+            ranges_mm: &mm,
+        };
+        // Stale (older than relay_max_age_s): LiDAR alone.
+        let stale = Relayed {
+            speed_mps: 0.3,
+            commanded: true,
+            received_s: t - v2.relay_max_age_s - 0.1,
+        };
+        f.step(t, &scan, Pose2::default(), &p, &v2, Some(stale));
+        assert!(!f.relayed());
+        // A measured speed (the leader's) is taken as it is, weighted like the tracked one.
+        let measured = Relayed {
+            speed_mps: 0.3,
+            commanded: false,
+            received_s: 3.1,
+        };
+        let (_, rec) = f.step(3.1, &scan, Pose2::default(), &p, &v2, Some(measured));
+        assert!(f.relayed());
+        assert!(
+            (rec.u[1] - 0.3 * v2.speed_feedforward).abs() < 1e-12,
+            "{:?}",
+            rec.u
+        );
+    }
+
+    #[test]
     fn curvature_and_projection_on_a_known_path() {
         let p = arc_path(0.5, 0.02);
         assert!(p.curvature_at(0.5).abs() < 1e-6);

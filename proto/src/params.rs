@@ -150,7 +150,7 @@ impl V2Params {
             speed_feedforward: 0.5,
             lateral_gain_per_m2: 4.0,
             heading_gain_per_m: 4.0,
-            preview_s: 0.35,
+            preview_s: 0.3,
             accel_noise_mps2: 1.0,
             measurement_sd_m: 0.005,
             gate_m: 0.1,
