@@ -369,6 +369,13 @@ async fn dashboard_drives_a_convoy_in_headless_chromium() {
         "all four cards to show speed",
     )
     .await;
+    // v2 followers use the speed the server relays from the robot ahead, and say so.
+    cdp.wait_for(
+        "[...document.querySelectorAll('#cards .card')].filter(c => c.textContent.includes('speed of the robot ahead: relayed')).length === 3",
+        10,
+        "three follower cards to show the relayed speed in use",
+    )
+    .await;
     // Each follower's target point, and the LiDAR beams once asked for.
     cdp.wait_for(
         "Number(document.getElementById('map').dataset.targets) === 3",
