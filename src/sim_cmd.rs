@@ -274,6 +274,19 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         let other = c.b.map_or("a wall".to_string(), |b| name(b).to_string());
         eprintln!("contact at {:.1} s: {} with {}", c.time_s, name(c.a), other);
     }
+    if let Some(o) = report.standstill_overlaps.first() {
+        eprintln!(
+            "warning: {} followers do not fit this route: standing in line behind the leader, {} \
+             and {} would overlap at ({:.2}, {:.2}) (overlapping pairs: {}); the route crosses \
+             itself closer behind its end than the line is long",
+            args.followers,
+            name(o.ahead),
+            name(o.behind),
+            o.x_m,
+            o.y_m,
+            report.standstill_overlaps.len()
+        );
+    }
     if args.json {
         println!("{}", serde_json::to_string(&report)?);
     } else {

@@ -101,6 +101,11 @@ fn ten_followers_finish_the_route_and_the_relayed_speed_shrinks_their_spacing_er
     };
     let (relayed, lidar) = (run(&[]), run(&["--no-relay"]));
     for r in [&relayed, &lidar] {
+        assert_eq!(
+            r["standstill_overlaps"],
+            serde_json::json!([]),
+            "ten fit the route"
+        );
         assert_eq!(r["completed"], true);
         assert_eq!(r["collisions"], 0);
         for x in r["followers"].as_array().into_iter().flatten() {
@@ -118,6 +123,34 @@ fn ten_followers_finish_the_route_and_the_relayed_speed_shrinks_their_spacing_er
         mean(&with[1..]) <= 0.5 * mean(&without[1..]),
         "{with:?} vs {without:?}"
     );
+}
+
+#[test]
+fn twenty_followers_are_told_they_do_not_fit_the_thesis_route() {
+    let r = convoy_json(&[
+        "sim",
+        "--route",
+        "thesis",
+        "--followers",
+        "20",
+        "--preset",
+        "v2",
+        "--json",
+    ]);
+    // Standing behind the leader at the standstill gap, the first follower would stand where
+    // the twentieth does (the last leg crosses the up leg 14.8 m of path before the end).
+    let pairs: Vec<(u64, u64)> = r["standstill_overlaps"]
+        .as_array()
+        .into_iter()
+        .flatten()
+        .map(|o| {
+            (
+                o["ahead"].as_u64().unwrap_or(0),
+                o["behind"].as_u64().unwrap_or(0),
+            )
+        })
+        .collect();
+    assert!(pairs.contains(&(1, 20)), "{pairs:?}");
 }
 
 #[test]

@@ -1,7 +1,7 @@
 //! Polylines: nearest-point distance (cross-track error) and resampling over sample index.
 
-use convoy_proto::Vec2;
 use convoy_proto::geom::point_segment_distance;
+use convoy_proto::{Pose2, Vec2};
 
 /// A path as a polyline, with a coarse grid of segment bounding boxes for fast queries.
 #[derive(Debug, Clone)]
@@ -100,6 +100,29 @@ impl Polyline {
             }
         }
         best
+    }
+
+    /// The point at arc length `s_m` (straight on beyond either end), heading along the path
+    /// there (the chord 5 cm either side).
+    pub fn pose_at_arc(&self, s_m: f64) -> Option<Pose2> {
+        let n = self.points.len();
+        if n < 2 {
+            return self.points.first().map(|p| Pose2::new(p.x, p.y, 0.0));
+        }
+        let at = |s: f64| -> Vec2 {
+            let k = self.cum_m.partition_point(|c| *c <= s).clamp(1, n - 1);
+            let (a, b) = (self.points[k - 1], self.points[k]);
+            let len = self.cum_m[k] - self.cum_m[k - 1];
+            let t = if len > 0.0 {
+                (s - self.cum_m[k - 1]) / len
+            } else {
+                0.0
+            };
+            a + (b - a).scale(t)
+        };
+        let p = at(s_m);
+        let chord = at(s_m + 0.05) - at(s_m - 0.05);
+        Some(Pose2::new(p.x, p.y, chord.angle_rad()))
     }
 
     /// Distance from `p` to the nearest point of the polyline.

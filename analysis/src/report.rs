@@ -1,6 +1,7 @@
 //! The run report: per follower cross-track, thesis metric, gap, e0, saturation and states.
 
-use convoy_proto::{FollowerState, Vec2};
+use convoy_proto::geom::{Footprint, quads_overlap};
+use convoy_proto::{FollowerState, Pose2, Vec2};
 use serde::{Deserialize, Serialize};
 
 use crate::path::{Polyline, resample_by_index};
@@ -85,7 +86,51 @@ pub struct RunReport {
     /// none with fewer than two followers.
     #[serde(default)]
     pub string_gain: Option<f64>,
+    /// Followers that could not stand in line behind the leader's final pose: the route
+    /// crosses itself closer behind its end than the line is long (see [`standstill_overlaps`]).
+    #[serde(default)]
+    pub standstill_overlaps: Vec<StandstillOverlap>,
     pub followers: Vec<FollowerReport>,
+}
+
+/// Two robots (0 = leader) whose footprints would overlap, standing where.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StandstillOverlap {
+    pub ahead: usize,
+    pub behind: usize,
+    pub x_m: f64,
+    pub y_m: f64,
+}
+
+/// Whether a line fits its route: the leader at the end of `path` and each follower behind
+/// the one before along the path, `spacing_m` axle to axle (its standstill gap), facing along
+/// it. Overlapping footprints mean the route crosses itself closer behind its end than the line
+/// is long: no follower can finish it without a collision, however it is controlled.
+pub fn standstill_overlaps(
+    path: &Polyline,
+    followers: usize,
+    spacing_m: f64,
+    footprint: Footprint,
+) -> Vec<StandstillOverlap> {
+    let end = path.length_m();
+    let poses: Vec<Pose2> = (0..=followers)
+        .filter_map(|k| path.pose_at_arc(end - k as f64 * spacing_m))
+        .collect();
+    let corners: Vec<[Vec2; 4]> = poses.iter().map(|p| footprint.corners(*p)).collect();
+    let mut out = Vec::new();
+    for i in 0..corners.len() {
+        for j in i + 1..corners.len() {
+            if quads_overlap(&corners[i], &corners[j]) {
+                out.push(StandstillOverlap {
+                    ahead: i,
+                    behind: j,
+                    x_m: poses[i].x,
+                    y_m: poses[i].y,
+                });
+            }
+        }
+    }
+    out
 }
 
 /// The leader's path, extended backwards along its start heading past the whole start line,
@@ -339,8 +384,16 @@ pub fn compute(run: &RunData) -> RunReport {
         .windows(2)
         .map(|w: &[FollowerReport]| w[1].spacing_error_m.max / w[0].spacing_error_m.max.max(1e-9))
         .reduce(f64::max);
+    let body = &run.summary.body;
+    let standstill_overlaps = standstill_overlaps(
+        &path,
+        run.robots.len().saturating_sub(1),
+        body.lidar_x_m + run.summary.params.desired_distance_m + body.footprint.rear_m,
+        body.footprint,
+    );
     RunReport {
         string_gain,
+        standstill_overlaps,
         completed: run.summary.completed,
         collisions: run.summary.collisions,
         sim_seconds: run.summary.sim_seconds,
@@ -436,5 +489,33 @@ mod tests {
         }
         // One follower: no pair to compare.
         assert_eq!(compute(&straight_pair(0.3, wanted)).string_gain, None);
+    }
+
+    #[test]
+    fn a_line_longer_than_the_loop_behind_the_end_does_not_fit() {
+        // 4 m east, 1 m north, 2 m west, then 3 m south across the first leg at (2, 0),
+        // 2 m before the end.
+        let corners = [(0.0, 0.0), (4.0, 0.0), (4.0, 1.0), (2.0, 1.0), (2.0, -2.0)];
+        let mut pts = Vec::new();
+        for w in corners.windows(2) {
+            let (a, b) = (Vec2::new(w[0].0, w[0].1), Vec2::new(w[1].0, w[1].1));
+            for k in 0..100 {
+                pts.push(a + (b - a).scale(f64::from(k) / 100.0));
+            }
+        }
+        pts.push(Vec2::new(2.0, -2.0));
+        let path = Polyline::new(pts, 0.005);
+        let fp = convoy_proto::geom::Footprint::SMR;
+        // Five robots stand on the last two legs; fourteen reach back over the crossing.
+        assert!(standstill_overlaps(&path, 5, 0.76, fp).is_empty());
+        let hits = standstill_overlaps(&path, 14, 0.76, fp);
+        assert!(!hits.is_empty());
+        for h in &hits {
+            assert!(h.behind >= h.ahead + 2, "{h:?}");
+            assert!(
+                Vec2::new(h.x_m, h.y_m).dist(Vec2::new(2.0, 0.0)) < 0.5,
+                "{h:?}"
+            );
+        }
     }
 }

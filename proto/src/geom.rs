@@ -149,6 +149,28 @@ pub fn point_segment_distance(p: Vec2, a: Vec2, b: Vec2) -> (f64, Vec2) {
     (p.dist(q), q)
 }
 
+/// Whether two convex quadrilaterals overlap (separating axis test).
+pub fn quads_overlap(p: &[Vec2; 4], q: &[Vec2; 4]) -> bool {
+    for poly in [p, q] {
+        for i in 0..4 {
+            let edge = poly[(i + 1) % 4] - poly[i];
+            let axis = Vec2::new(-edge.y, edge.x);
+            let proj = |pts: &[Vec2; 4]| {
+                pts.iter().fold((f64::MAX, f64::MIN), |(lo, hi), v| {
+                    let d = axis.dot(*v);
+                    (lo.min(d), hi.max(d))
+                })
+            };
+            let (a0, a1) = proj(p);
+            let (b0, b1) = proj(q);
+            if a1 < b0 || b1 < a0 {
+                return false;
+            }
+        }
+    }
+    true
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

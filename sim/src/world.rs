@@ -50,27 +50,7 @@ pub fn ray_segment(origin: Vec2, dir: Vec2, a: Vec2, b: Vec2) -> Option<f64> {
     (t > 0.0 && (0.0..=1.0).contains(&u)).then_some(t)
 }
 
-/// Whether two convex quadrilaterals overlap (separating axis test).
-pub fn quads_overlap(p: &[Vec2; 4], q: &[Vec2; 4]) -> bool {
-    for poly in [p, q] {
-        for i in 0..4 {
-            let edge = poly[(i + 1) % 4] - poly[i];
-            let axis = Vec2::new(-edge.y, edge.x);
-            let proj = |pts: &[Vec2; 4]| {
-                pts.iter().fold((f64::MAX, f64::MIN), |(lo, hi), v| {
-                    let d = axis.dot(*v);
-                    (lo.min(d), hi.max(d))
-                })
-            };
-            let (a0, a1) = proj(p);
-            let (b0, b1) = proj(q);
-            if a1 < b0 || b1 < a0 {
-                return false;
-            }
-        }
-    }
-    true
-}
+pub use convoy_proto::geom::quads_overlap;
 
 /// Whether a segment crosses a convex quadrilateral's boundary or lies inside it.
 pub fn segment_hits_quad(s: &Segment, q: &[Vec2; 4]) -> bool {
