@@ -41,21 +41,12 @@ struct Target {
     range_m: f64,
 }
 
-/// The thesis follower (thesis.md sections 3-5), with one deliberate change: when the
-/// fallback frames run out it stops and reports [`FollowerState::Lost`] instead of driving on.
+/// One robot's follower: the thesis one, or v2 when the parameters carry a `v2` section. A
+/// parameter push that switches between them starts the other afresh.
 #[derive(Debug, Clone)]
-pub struct Follower {
-    perception: Perception,
-    controller: SpeedController,
-    delay: VecDeque<Target>,
-    last_valid: Option<Target>,
-    fallback_used: u32,
-    phi_rad: f64,
-    curvature_per_m: f64,
-    last_heading_rad: Option<f64>,
-    aim_lidar_m: Option<Vec2>,
-    /// The v2 follower, used when the parameters carry a `v2` section.
-    path: PathFollower,
+pub enum Follower {
+    Thesis(ThesisFollower),
+    V2(PathFollower),
 }
 
 impl Default for Follower {
@@ -65,37 +56,25 @@ impl Default for Follower {
 }
 
 impl Follower {
+    /// Waiting for its first step (the thesis follower until parameters say otherwise).
     pub fn new() -> Self {
-        Self {
-            perception: Perception::new(),
-            controller: SpeedController::new(),
-            delay: VecDeque::with_capacity(64),
-            last_valid: None,
-            fallback_used: 0,
-            phi_rad: 0.0,
-            curvature_per_m: 0.0,
-            last_heading_rad: None,
-            aim_lidar_m: None,
-            path: PathFollower::new(),
-        }
-    }
-
-    /// The current search angle phi.
-    pub fn search_angle_rad(&self) -> f64 {
-        self.phi_rad
+        Self::Thesis(ThesisFollower::new())
     }
 
     /// The point the last step steered towards, LiDAR frame (None unless it drove).
     pub fn aim_lidar_m(&self) -> Option<Vec2> {
-        self.aim_lidar_m
+        match self {
+            Self::Thesis(f) => f.aim_lidar_m,
+            Self::V2(f) => f.aim_lidar_m(),
+        }
+    }
+
+    /// Whether the last step fed the robot ahead's relayed speed forward (v2 only).
+    pub fn relayed(&self) -> bool {
+        matches!(self, Self::V2(f) if f.relayed())
     }
 
     /// One control step at scan time `time_s`, with the odometry pose at that time.
-    /// Whether the last step fed the robot ahead's relayed speed forward (v2 only).
-    pub fn relayed(&self) -> bool {
-        self.path.relayed()
-    }
-
     pub fn step(
         &mut self,
         time_s: f64,
@@ -116,11 +95,70 @@ impl Follower {
         p: &FollowerParams,
         relayed: Option<Relayed>,
     ) -> (WheelCommand, FollowerRecord) {
-        if let Some(v2) = &p.v2 {
-            let out = self.path.step(time_s, scan, odom, p, v2, relayed);
-            self.aim_lidar_m = self.path.aim_lidar_m();
-            return out;
+        match (&mut *self, &p.v2) {
+            (Self::V2(f), Some(v2)) => f.step(time_s, scan, odom, p, v2, relayed),
+            (Self::Thesis(f), None) => f.step(time_s, scan, odom, p),
+            (_, Some(_)) => {
+                *self = Self::V2(PathFollower::new());
+                self.step_relayed(time_s, scan, odom, p, relayed)
+            }
+            (_, None) => {
+                *self = Self::Thesis(ThesisFollower::new());
+                self.step_relayed(time_s, scan, odom, p, relayed)
+            }
         }
+    }
+}
+
+/// The thesis follower (thesis.md sections 3-5), with one deliberate change: when the
+/// fallback frames run out it stops and reports [`FollowerState::Lost`] instead of driving on.
+#[derive(Debug, Clone)]
+pub struct ThesisFollower {
+    perception: Perception,
+    controller: SpeedController,
+    delay: VecDeque<Target>,
+    last_valid: Option<Target>,
+    fallback_used: u32,
+    phi_rad: f64,
+    curvature_per_m: f64,
+    last_heading_rad: Option<f64>,
+    aim_lidar_m: Option<Vec2>,
+}
+
+impl Default for ThesisFollower {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl ThesisFollower {
+    pub fn new() -> Self {
+        Self {
+            perception: Perception::new(),
+            controller: SpeedController::new(),
+            delay: VecDeque::with_capacity(64),
+            last_valid: None,
+            fallback_used: 0,
+            phi_rad: 0.0,
+            curvature_per_m: 0.0,
+            last_heading_rad: None,
+            aim_lidar_m: None,
+        }
+    }
+
+    /// The current search angle phi.
+    pub fn search_angle_rad(&self) -> f64 {
+        self.phi_rad
+    }
+
+    /// One control step at scan time `time_s`, with the odometry pose at that time.
+    pub fn step(
+        &mut self,
+        time_s: f64,
+        scan: &ScanView<'_>,
+        odom: Pose2,
+        p: &FollowerParams,
+    ) -> (WheelCommand, FollowerRecord) {
         let turned_rad = self
             .last_heading_rad
             .map_or(0.0, |h| wrap_angle(odom.heading_rad - h));
