@@ -32,6 +32,27 @@ fn get(port: u16, path: &str, token: &str, method: &str, body: &str) -> (u16, St
     )
 }
 
+/// How many robots in `/api/robots` satisfy `pred`, polled until `want` do or `secs` pass.
+fn robots_where(
+    port: u16,
+    want: usize,
+    secs: u64,
+    pred: impl Fn(&serde_json::Value) -> bool,
+) -> usize {
+    let until = Instant::now() + Duration::from_secs(secs);
+    loop {
+        let (_, robots) = get(port, "/api/robots", "demo-token", "GET", "");
+        let v: serde_json::Value = serde_json::from_str(&robots).unwrap_or_default();
+        let n = v
+            .as_array()
+            .map_or(0, |a| a.iter().filter(|r| pred(r)).count());
+        if n == want || Instant::now() > until {
+            return n;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
 #[test]
 fn demo_serves_the_dashboard_and_runs_a_convoy() {
     let dir = common::temp_dir("demo");
@@ -72,18 +93,7 @@ fn demo_serves_the_dashboard_and_runs_a_convoy() {
     assert!(page.contains("E-STOP") && page.contains("/app.js"));
     let (st, js) = get(port, "/app.js", "", "GET", "");
     assert!(st == 200 && js.contains("/api/live/ws"));
-    let until = Instant::now() + Duration::from_secs(20);
-    let online = loop {
-        let (_, robots) = get(port, "/api/robots", "demo-token", "GET", "");
-        let v: serde_json::Value = serde_json::from_str(&robots).unwrap_or_default();
-        let n = v
-            .as_array()
-            .map_or(0, |a| a.iter().filter(|r| r["online"] == true).count());
-        if n == 4 || Instant::now() > until {
-            break n;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let online = robots_where(port, 4, 20, |r| r["online"] == true);
     assert_eq!(online, 4, "smr11, smr8, smr15 and smr6 register");
     let (st, created) = get(
         port,
@@ -105,34 +115,12 @@ fn demo_serves_the_dashboard_and_runs_a_convoy() {
         "",
     );
     assert_eq!(st, 200);
-    let until = Instant::now() + Duration::from_secs(20);
-    let moving = loop {
-        let (_, robots) = get(port, "/api/robots", "demo-token", "GET", "");
-        let v: serde_json::Value = serde_json::from_str(&robots).unwrap_or_default();
-        let n = v.as_array().map_or(0, |a| {
-            a.iter()
-                .filter(|r| r["speed_mps"].as_f64().unwrap_or(0.0) > 0.05)
-                .count()
-        });
-        if n == 4 || Instant::now() > until {
-            break n;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let moving = robots_where(port, 4, 20, |r| {
+        r["speed_mps"].as_f64().unwrap_or(0.0) > 0.05
+    });
     assert_eq!(moving, 4, "all four robots drive");
     // v2 followers get the robot ahead's speed relayed through the server, and use it.
-    let until = Instant::now() + Duration::from_secs(10);
-    let relayed = loop {
-        let (_, robots) = get(port, "/api/robots", "demo-token", "GET", "");
-        let v: serde_json::Value = serde_json::from_str(&robots).unwrap_or_default();
-        let n = v
-            .as_array()
-            .map_or(0, |a| a.iter().filter(|r| r["relayed"] == true).count());
-        if n == 3 || Instant::now() > until {
-            break n;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    let relayed = robots_where(port, 3, 10, |r| r["relayed"] == true);
     assert_eq!(relayed, 3, "every follower feeds the relayed speed forward");
 
     // Back to the start line: refused while the run goes, done once it is stopped.
@@ -148,22 +136,11 @@ fn demo_serves_the_dashboard_and_runs_a_convoy() {
     assert_eq!(st, 200);
     let (st, body) = get(port, "/api/sim/reset", "demo-token", "POST", "");
     assert_eq!(st, 200, "{body}");
-    let until = Instant::now() + Duration::from_secs(10);
-    let home = loop {
-        let (_, robots) = get(port, "/api/robots", "demo-token", "GET", "");
-        let v: serde_json::Value = serde_json::from_str(&robots).unwrap_or_default();
-        // Odometry starts again at zero where each robot now stands.
-        let n = v.as_array().map_or(0, |a| {
-            a.iter()
-                .filter(|r| r["pose"]["x"].as_f64().is_some_and(|x| x.abs() < 0.01))
-                .filter(|r| r["speed_mps"].as_f64().is_some_and(|s| s.abs() < 0.01))
-                .count()
-        });
-        if n == 4 || Instant::now() > until {
-            break n;
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    // Odometry starts again at zero where each robot now stands.
+    let home = robots_where(port, 4, 10, |r| {
+        r["pose"]["x"].as_f64().is_some_and(|x| x.abs() < 0.01)
+            && r["speed_mps"].as_f64().is_some_and(|s| s.abs() < 0.01)
+    });
     assert_eq!(home, 4, "all four robots standing at their start");
     let (_, health) = get(port, "/api/health", "", "GET", "");
     assert!(health.contains("\"simulation\":true"), "{health}");
