@@ -240,7 +240,8 @@ const GROUPS = {
   // Preset v2 only: tracking, path following and time-headway spacing.
   "v2 follower": ["v2.lidar_x_m", "v2.rear_offset_m", "v2.time_headway_s", "v2.spacing_gain_per_s", "v2.spacing_integral_per_s2",
     "v2.integral_limit_mps", "v2.speed_feedforward", "v2.lateral_gain_per_m2", "v2.heading_gain_per_m", "v2.preview_s",
-    "v2.accel_noise_mps2", "v2.measurement_sd_m", "v2.gate_m", "v2.coast_s", "v2.coast_speed_fraction", "v2.accel_limit_mps2"],
+    "v2.accel_noise_mps2", "v2.measurement_sd_m", "v2.gate_m", "v2.coast_s", "v2.coast_speed_fraction", "v2.accel_limit_mps2",
+    "v2.relay_feedforward", "v2.relay_max_age_s"],
 };
 let running = null; // the parameter set the run has now
 let presets = {};
@@ -252,7 +253,10 @@ const allKeys = () => Object.values(GROUPS).flat();
 
 function renderParams(current) {
   running = current;
-  const extra = Object.keys(current).filter((k) => typeof current[k] !== "object" && !allKeys().includes(k));
+  // Any field the groups do not name (a newer agent's) is still shown, under "Other".
+  const flat = Object.entries(current).flatMap(([k, v]) =>
+    v && typeof v === "object" && !Array.isArray(v) ? Object.keys(v).map((s) => `${k}.${s}`) : [k]);
+  const extra = flat.filter((k) => !allKeys().includes(k));
   const groups = { ...GROUPS };
   if (extra.length) groups["Other"] = extra;
   $("paramform").innerHTML = Object.entries(groups).filter(([, keys]) => keys.some((k) => getPath(current, k) !== undefined)).map(([group, keys]) =>
