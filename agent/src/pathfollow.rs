@@ -324,8 +324,6 @@ impl PathFollower {
         // The robot ahead: the sighting nearest the track's prediction, inside the gate.
         let lidar_odom = odom.transform(Vec2::new(v2.lidar_x_m, 0.0));
         let predicted = self.track.as_ref().map(|t| t.predicted(time_s));
-        // The gate: where the prediction puts it, give or take one scan of its motion. (A
-        // wider gate while it is hidden would take the thing hiding it for it.)
         let stale_s = time_s - self.last_fix_s;
         let speed_ahead = self.track.as_ref().map_or(0.0, |t| t.velocity().norm());
         // The gate: where the prediction puts it, give or take one scan of its motion, and
@@ -475,6 +473,7 @@ impl PathFollower {
         let wanted_m = p.desired_distance_m + v2.time_headway_s * self.own_speed_mps.max(0.0);
         let e = gap_m - wanted_m;
         let tracked_mps = velocity.norm() * v2.speed_feedforward;
+        // Fresh: at most relay_max_age_s old (and not from after this scan, bar clock jitter).
         let fresh = relayed.filter(|r| {
             let age = time_s - r.received_s;
             v2.relay_feedforward > 0.0 && (-0.05..=v2.relay_max_age_s).contains(&age)
