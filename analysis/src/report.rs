@@ -406,16 +406,22 @@ impl RunReport {
     /// A readable table for the terminal.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "completed: {}   collisions: {}   simulated {:.1} s in {:.2} s\n",
-            self.completed, self.collisions, self.sim_seconds, self.wall_seconds
+            "completed: {}   collisions: {}   simulated {:.1} s in {:.2} s   string gain: {}\n",
+            self.completed,
+            self.collisions,
+            self.sim_seconds,
+            self.wall_seconds,
+            self.string_gain
+                .map_or("-".to_string(), |g| format!("{g:.2}"))
         );
-        s.push_str("pos robot  cross-track mean/p95/max (m)  thesis metric mean/median (m)  gap mean/min (m)  e0 mean/steady (m)  sat   fallback lost estops\n");
+        s.push_str("pos robot  cross-track mean/p95/max (m)  thesis metric mean/median (m)  gap mean/min (m)  e0 mean/steady (m)  spacing err steady/max (m)  sat   fallback lost estops\n");
         for f in &self.followers {
             s.push_str(&format!(
-                "{:>3} {:<6} {:>6.3} {:>6.3} {:>6.3}             {:>6.3} {:>6.3}                  {:>6.3} {:>6.3}     {:>6.3} {:>6.3}    {:>4.2}  {:>8} {:>4} {:>6}\n",
+                "{:>3} {:<6} {:>6.3} {:>6.3} {:>6.3}             {:>6.3} {:>6.3}                  {:>6.3} {:>6.3}     {:>6.3} {:>6.3}          {:>6.3} {:>6.3}        {:>4.2}  {:>8} {:>4} {:>6}\n",
                 f.position, f.robot, f.cross_track_m.mean, f.cross_track_m.p95, f.cross_track_m.max,
                 f.thesis_metric_m.mean, f.thesis_metric_m.median, f.gap_m.mean, f.gap_m.min,
-                f.e0_m.mean, f.e0_m.steady_mean, f.saturated_fraction, f.fallback_frames, f.lost_frames, f.estops
+                f.e0_m.mean, f.e0_m.steady_mean, f.spacing_error_m.steady_mean, f.spacing_error_m.max,
+                f.saturated_fraction, f.fallback_frames, f.lost_frames, f.estops
             ));
         }
         s
