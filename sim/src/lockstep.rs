@@ -71,9 +71,7 @@ impl SimConfig {
             relay: true,
         }
     }
-}
 
-impl SimConfig {
     /// The world of this run, recording ground truth and odometry.
     pub fn engine_config(&self) -> EngineConfig {
         EngineConfig {
@@ -120,8 +118,9 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     let mut settle = Settle::default();
     let mut completed = false;
     // What the server would relay: each robot's speed at the previous scan (the leader's
-    // measured one, a follower's command), and when.
+    // measured one, a follower's command), and when; this scan's go to `relay_next_mps`.
     let mut relay_mps = vec![0.0; cfg.followers + 1];
+    let mut relay_next_mps = relay_mps.clone();
     let mut relay_at_s: Option<f64> = None;
 
     let max_ticks = (cfg.max_sim_s / DT_S).ceil() as u64;
@@ -142,7 +141,6 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     .walls
                     .push(occluder(&engine, o.follower, cfg.lidar.mount_x_m));
             }
-            let relayed_before = relay_mps.clone();
             for (k, follower) in followers.iter_mut().enumerate() {
                 let me = k + 1;
                 engine.scan(me, &mut ranges_mm);
@@ -151,17 +149,18 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     ranges_mm: &ranges_mm,
                 };
                 let relayed = relay_at_s.filter(|_| cfg.relay).map(|at| Relayed {
-                    speed_mps: relayed_before[k],
+                    speed_mps: relay_mps[k],
                     commanded: k > 0,
                     received_s: at,
                 });
                 let (cmd, rec) =
                     follower.step_relayed(t, &view, engine.robots[me].odom, &cfg.params, relayed);
                 engine.mrc[me].push(motorcmds(cmd.left_mps, cmd.right_mps));
-                relay_mps[me] = rec.velocity_cmd_mps;
+                relay_next_mps[me] = rec.velocity_cmd_mps;
                 records[me].push(rec);
             }
-            relay_mps[0] = engine.robots[0].odo_velocity_mps;
+            relay_next_mps[0] = engine.robots[0].odo_velocity_mps;
+            std::mem::swap(&mut relay_mps, &mut relay_next_mps);
             relay_at_s = Some(t);
             if engine.tick().is_multiple_of(100) {
                 let leader = &engine.mrc[0];
