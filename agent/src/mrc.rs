@@ -182,10 +182,23 @@ pub enum MrcError {
 
 /// The writing side of a connected mrc; lines from mrc arrive on the channel [`connect`]
 /// returns, which closes when the connection is lost.
+/// One line for mrc.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Command<'a> {
+    Line(&'a str),
+    /// `motorcmds vl vr`, m/s with 4 decimals.
+    MotorCmds {
+        left_mps: f64,
+        right_mps: f64,
+    },
+}
+
 #[derive(Debug)]
 pub struct MrcWriter {
     pub addr: String,
     writer: OwnedWriteHalf,
+    /// The line being written, kept so a control step allocates nothing.
+    line: String,
 }
 
 /// Connects, subscribes to the odometry stream, and starts forwarding mrc's lines.
@@ -206,6 +219,7 @@ pub async fn connect(
     let mut w = MrcWriter {
         addr: addr.to_string(),
         writer,
+        line: String::with_capacity(64),
     };
     w.send(STREAM_COMMAND).await?;
     Ok((w, rx))
@@ -225,9 +239,23 @@ async fn forward_lines(
 impl MrcWriter {
     /// Writes one command line.
     pub async fn send(&mut self, line: &str) -> Result<(), MrcError> {
-        let bytes = format!("{line}\n");
+        self.write(Command::Line(line)).await
+    }
+
+    /// Writes one command, formatted into the kept line buffer (a control step allocates
+    /// nothing).
+    pub async fn write(&mut self, command: Command<'_>) -> Result<(), MrcError> {
+        use std::fmt::Write as _;
+        self.line.clear();
+        let _ = match command {
+            Command::Line(l) => writeln!(self.line, "{l}"),
+            Command::MotorCmds {
+                left_mps,
+                right_mps,
+            } => writeln!(self.line, "motorcmds {left_mps:.4} {right_mps:.4}"),
+        };
         self.writer
-            .write_all(bytes.as_bytes())
+            .write_all(self.line.as_bytes())
             .await
             .map_err(|_| MrcError::Lost(self.addr.clone()))
     }

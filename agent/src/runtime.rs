@@ -14,7 +14,9 @@ use tokio::sync::{mpsc, watch};
 use crate::follower::{Follower, Relayed};
 use crate::lidar::{LidarError, LidarLink, LidarSource, Scan};
 use crate::logs::{LogSink, Logs};
-use crate::mrc::{self, ClockMap, MrcError, MrcLine, MrcWriter, OdoSample, OdometryBuffer};
+use crate::mrc::{
+    self, ClockMap, Command, MrcError, MrcLine, MrcWriter, OdoSample, OdometryBuffer,
+};
 use crate::uplink::{Control, Uplink, UplinkConfig, UplinkError, now_s};
 use convoy_proto::wire::{AgentMsg, OdometryRecord, RecordBody, StreamKind, Telemetry};
 
@@ -240,11 +242,15 @@ impl Mrc {
     }
 
     async fn send(&mut self, line: &str) -> bool {
+        self.write(Command::Line(line)).await
+    }
+
+    async fn write(&mut self, command: Command<'_>) -> bool {
         if !self.ensure().await {
             return false;
         }
         let ok = match &mut self.writer {
-            Some(w) => w.send(line).await.is_ok(),
+            Some(w) => w.write(command).await.is_ok(),
             None => false,
         };
         if !ok {
@@ -378,7 +384,7 @@ async fn run_follower(
                         received_s: t - scan.received.saturating_duration_since(at).as_secs_f64(),
                     });
                     let (cmd, rec) = follower.step_relayed(t, &view, pose, &params, relayed);
-                    if mrc.send(&format!("motorcmds {:.4} {:.4}", cmd.left_mps, cmd.right_mps)).await {
+                    if mrc.write(Command::MotorCmds { left_mps: cmd.left_mps, right_mps: cmd.right_mps }).await {
                         latencies.push(scan.received.elapsed().as_secs_f64() * 1000.0);
                     }
                     logs.record(&rec);
