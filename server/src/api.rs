@@ -239,7 +239,7 @@ pub async fn start_run(
             Some("order"),
         ));
     }
-    s.hub.begin_alignment(&run.order);
+    s.hub.begin_run(&run.order);
     // Followers are armed first, then the leader starts its route.
     for (i, robot) in run.order.iter().enumerate().rev() {
         let (version, params) = current_params(&s, &id, Some(robot))?;

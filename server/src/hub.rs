@@ -21,9 +21,10 @@ pub struct AgentConn {
     pub telemetry: Option<Telemetry>,
 }
 
-/// Live start-line alignment of the running convoy's odometry (see [`BodyDims::start_behind`]).
+/// The running convoy: its order (whose speed is relayed to whom) and each robot's start pose,
+/// for aligning odometry at the start line (see [`BodyDims::start_behind`]).
 #[derive(Debug, Default)]
-struct LiveAlign {
+struct LiveRun {
     order: Vec<String>,
     starts: HashMap<String, Pose2>,
 }
@@ -33,7 +34,7 @@ pub struct Hub {
     agents: Mutex<HashMap<String, AgentConn>>,
     live: broadcast::Sender<String>,
     next_conn: Mutex<u64>,
-    align: Mutex<LiveAlign>,
+    live_run: Mutex<LiveRun>,
     /// Live clients that asked for LiDAR beams.
     beam_viewers: AtomicUsize,
     body: BodyDims,
@@ -45,7 +46,7 @@ impl Default for Hub {
             agents: Mutex::new(HashMap::new()),
             live: broadcast::channel(1024).0,
             next_conn: Mutex::new(1),
-            align: Mutex::new(LiveAlign::default()),
+            live_run: Mutex::new(LiveRun::default()),
             beam_viewers: AtomicUsize::new(0),
             body: BodyDims::default(),
         }
@@ -128,7 +129,7 @@ impl Hub {
     /// Passes a robot's speed on to the robot behind it in the running convoy.
     fn relay_speed(&self, robot: &str, t: &Telemetry) {
         let behind = {
-            let a = self.align.lock().unwrap_or_else(|e| e.into_inner());
+            let a = self.live_run.lock().unwrap_or_else(|e| e.into_inner());
             let pos = a.order.iter().position(|r| r == robot);
             pos.and_then(|p| a.order.get(p + 1)).cloned()
         };
@@ -143,9 +144,10 @@ impl Hub {
         }
     }
 
-    /// A run starts: odometry is reset, so alignment starts over with this order.
-    pub fn begin_alignment(&self, order: &[String]) {
-        let mut a = self.align.lock().unwrap_or_else(|e| e.into_inner());
+    /// A run starts in this order: speeds are relayed down it, and alignment starts over
+    /// (odometry is reset).
+    pub fn begin_run(&self, order: &[String]) {
+        let mut a = self.live_run.lock().unwrap_or_else(|e| e.into_inner());
         a.order = order.to_vec();
         a.starts.clear();
     }
@@ -154,7 +156,7 @@ impl Hub {
     /// its start is known: the leader at once, a follower from its first fix of the robot
     /// ahead once that robot's start is known.
     fn align_pose(&self, robot: &str, t: &Telemetry) -> Option<Pose2> {
-        let mut a = self.align.lock().unwrap_or_else(|e| e.into_inner());
+        let mut a = self.live_run.lock().unwrap_or_else(|e| e.into_inner());
         let pos = a.order.iter().position(|r| r == robot)?;
         if !a.starts.contains_key(robot) {
             let start = if pos == 0 {
@@ -228,7 +230,7 @@ mod tests {
     fn live_positions_chain_from_the_first_fix_of_the_robot_ahead() {
         let hub = Hub::default();
         let mut rx = hub.subscribe();
-        hub.begin_alignment(&["lead".to_string(), "f1".to_string()]);
+        hub.begin_run(&["lead".to_string(), "f1".to_string()]);
         // The follower reports before the leader: nothing to chain to yet.
         let fix = Vec2::new(0.385, 0.0);
         let t = |x: f64, ahead: Option<Vec2>| Telemetry {
@@ -264,7 +266,7 @@ mod tests {
         }
         let mut next = |r: &str| inbox.get_mut(r).and_then(|rx| rx.try_recv().ok());
         let order: Vec<String> = ["lead", "f1", "f2"].map(String::from).to_vec();
-        hub.begin_alignment(&order);
+        hub.begin_run(&order);
         let t = |speed_mps: f64, speed_cmd_mps: Option<f64>| Telemetry {
             speed_mps,
             speed_cmd_mps,
