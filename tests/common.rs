@@ -28,6 +28,23 @@ pub fn convoy_json(args: &[&str]) -> Value {
     serde_json::from_str(lines[0]).unwrap_or_else(|e| panic!("{e}: {stdout}"))
 }
 
+/// `convoy sim --route ROUTE --followers N --preset PRESET EXTRA... --json`.
+pub fn sim_json(route: &str, followers: usize, preset: &str, extra: &[&str]) -> Value {
+    let n = followers.to_string();
+    let mut args = vec![
+        "sim",
+        "--route",
+        route,
+        "--followers",
+        &n,
+        "--preset",
+        preset,
+    ];
+    args.extend_from_slice(extra);
+    args.push("--json");
+    convoy_json(&args)
+}
+
 pub fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("convoy-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);

@@ -2,7 +2,7 @@
 
 mod common;
 
-use common::{convoy, convoy_json, f, temp_dir};
+use common::{convoy, convoy_json, f, sim_json, temp_dir};
 
 /// Mean e[0] the thesis measured behind a 0.2 m/s leader (section 6.1.2).
 const THESIS_E0_M: f64 = 0.2217;
@@ -64,20 +64,7 @@ fn thesis_route_with_three_followers_and_logs_that_analyze_back() {
     let dir = temp_dir("thesis-route");
     let out = dir.join("run");
     let out_s = out.to_str().unwrap_or_default();
-    let r = convoy_json(&[
-        "sim",
-        "--route",
-        "thesis",
-        "--followers",
-        "3",
-        "--preset",
-        "thesis",
-        "--seed",
-        "1",
-        "--out",
-        out_s,
-        "--json",
-    ]);
+    let r = sim_json("thesis", 3, "thesis", &["--seed", "1", "--out", out_s]);
     assert_eq!(r["completed"], true, "{r}");
     assert_eq!(r["collisions"], 0, "{r}");
     let followers = r["followers"].as_array().cloned().unwrap_or_default();

@@ -4,7 +4,7 @@
 
 mod common;
 
-use common::{convoy_json, f};
+use common::{f, sim_json};
 
 fn cross_track(r: &serde_json::Value) -> Vec<f64> {
     r["followers"]
@@ -15,20 +15,7 @@ fn cross_track(r: &serde_json::Value) -> Vec<f64> {
 
 #[test]
 fn v2_stays_on_the_leaders_path_where_the_thesis_cuts_corners() {
-    let run = |preset: &str| {
-        convoy_json(&[
-            "sim",
-            "--route",
-            "thesis",
-            "--followers",
-            "3",
-            "--preset",
-            preset,
-            "--seed",
-            "4",
-            "--json",
-        ])
-    };
+    let run = |preset: &str| sim_json("thesis", 3, preset, &["--seed", "4"]);
     let (thesis, v2) = (run("thesis"), run("v2"));
     assert_eq!(v2["completed"], true);
     assert_eq!(v2["collisions"], 0);
@@ -52,18 +39,7 @@ fn v2_stays_on_the_leaders_path_where_the_thesis_cuts_corners() {
 #[test]
 fn v2_holds_the_time_headway_gap_on_a_straight() {
     for speed in ["0.2", "0.4"] {
-        let r = convoy_json(&[
-            "sim",
-            "--route",
-            "straight",
-            "--leader-speed",
-            speed,
-            "--followers",
-            "2",
-            "--preset",
-            "v2",
-            "--json",
-        ]);
+        let r = sim_json("straight", 2, "v2", &["--leader-speed", speed]);
         assert_eq!(r["completed"], true);
         for x in r["followers"].as_array().into_iter().flatten() {
             let e = f(x, &["spacing_error_m", "steady_mean"]);
@@ -85,20 +61,7 @@ fn peaks(r: &serde_json::Value) -> Vec<f64> {
 
 #[test]
 fn ten_followers_finish_the_route_and_the_relayed_speed_shrinks_their_spacing_errors() {
-    let run = |extra: &[&str]| {
-        let mut args = vec![
-            "sim",
-            "--route",
-            "thesis",
-            "--followers",
-            "10",
-            "--preset",
-            "v2",
-            "--json",
-        ];
-        args.extend_from_slice(extra);
-        convoy_json(&args)
-    };
+    let run = |extra: &[&str]| sim_json("thesis", 10, "v2", extra);
     let (relayed, lidar) = (run(&[]), run(&["--no-relay"]));
     for r in [&relayed, &lidar] {
         assert_eq!(
@@ -127,16 +90,7 @@ fn ten_followers_finish_the_route_and_the_relayed_speed_shrinks_their_spacing_er
 
 #[test]
 fn twenty_followers_are_told_they_do_not_fit_the_thesis_route() {
-    let r = convoy_json(&[
-        "sim",
-        "--route",
-        "thesis",
-        "--followers",
-        "20",
-        "--preset",
-        "v2",
-        "--json",
-    ]);
+    let r = sim_json("thesis", 20, "v2", &[]);
     // Standing behind the leader at the standstill gap, the first follower would stand where
     // the twentieth does (the last leg crosses the up leg 14.8 m of path before the end).
     let pairs: Vec<(u64, u64)> = r["standstill_overlaps"]
@@ -155,18 +109,7 @@ fn twenty_followers_are_told_they_do_not_fit_the_thesis_route() {
 
 #[test]
 fn a_hidden_predecessor_slows_the_follower_which_then_resumes() {
-    let r = convoy_json(&[
-        "sim",
-        "--route",
-        "thesis",
-        "--followers",
-        "2",
-        "--preset",
-        "v2",
-        "--occlude",
-        "1@20+1",
-        "--json",
-    ]);
+    let r = sim_json("thesis", 2, "v2", &["--occlude", "1@20+1"]);
     assert_eq!(r["completed"], true);
     assert_eq!(r["collisions"], 0);
     let first = &r["followers"][0];
