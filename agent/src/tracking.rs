@@ -76,7 +76,7 @@ pub fn scan_points(scan: &ScanView<'_>, table: &mut BeamTable, out: &mut Vec<Opt
     out.extend((0..scan.len()).map(|i| Some(unit.get(i)?.scale(scan.range_m(i)?))));
 }
 
-/// Total-least-squares line through beams `first..first + count` of the scan.
+/// Total-least-squares line through one segment's beam end points (error codes skipped).
 pub fn fit_plate(beams: &[Option<Vec2>]) -> Option<PlateFit> {
     let points = beams.iter().flatten().copied();
     let (mut n, mut sx, mut sy) = (0.0, 0.0, 0.0);
