@@ -498,6 +498,67 @@ mod tests {
     }
 
     #[test]
+    fn spacing_is_measured_along_the_robot_aheads_own_path() {
+        // The leader on a 1 m circle; both followers 5 cm inside it, the second exactly the
+        // policy's gap behind the first along their common path. Along the leader's path that
+        // gap would read 5 % long (0.05 m per radian turned).
+        let body = BodyDims::default();
+        let p = Preset::V2.params();
+        let (v, r_in) = (0.3, 0.95);
+        let h = p.v2.as_ref().map_or(0.0, |x| x.time_headway_s);
+        let axle_to_axle = p.desired_distance_m + h * v + body.lidar_x_m + body.footprint.rear_m;
+        let circle = |radius: f64, angle0: f64| -> Vec<PoseSample> {
+            (0..=2000)
+                .map(|k| {
+                    let t = f64::from(k) * 0.01;
+                    let a = angle0 + v * t / radius;
+                    PoseSample {
+                        t_s: t,
+                        pose: Pose2::new(
+                            radius * a.cos(),
+                            radius * a.sin(),
+                            a + std::f64::consts::FRAC_PI_2,
+                        ),
+                    }
+                })
+                .collect()
+        };
+        let a1 = -0.5;
+        let a2 = a1 - axle_to_axle / r_in;
+        // From when the second follower drives where the first has been.
+        let records: Vec<FollowerRecord> = (40..190)
+            .map(|k| FollowerRecord {
+                time_s: f64::from(k) * 0.1,
+                state: FollowerState::Tracking,
+                ..FollowerRecord::default()
+            })
+            .collect();
+        let robot = |id: &str, ground_truth, records| RobotRun {
+            id: id.into(),
+            ground_truth,
+            records,
+        };
+        let run = RunData {
+            robots: vec![
+                robot("lead", circle(1.0, 0.0), Vec::new()),
+                robot("f1", circle(r_in, a1), records.clone()),
+                robot("f2", circle(r_in, a2), records),
+            ],
+            summary: RunSummary {
+                params: p,
+                body,
+                route_done_s: Some(20.0),
+                completed: true,
+                collisions: 0,
+                sim_seconds: 20.0,
+                wall_seconds: 0.0,
+            },
+        };
+        let e = compute(&run).followers[1].spacing_error_m;
+        assert!(e.mean.abs() < 0.005 && e.max < 0.01, "{e:?}");
+    }
+
+    #[test]
     fn a_line_longer_than_the_loop_behind_the_end_does_not_fit() {
         // 4 m east, 1 m north, 2 m west, then 3 m south across the first leg at (2, 0),
         // 2 m before the end.
