@@ -42,7 +42,7 @@ fn bench(c: &mut Criterion) {
                     geometry: &g,
                     ranges_mm: black_box(&mm),
                 };
-                black_box(follower.step(t, &scan, Pose2::default(), &params))
+                black_box(follower.step(t, &scan, Pose2::default(), &params, None))
             })
         });
     }

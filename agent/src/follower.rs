@@ -74,20 +74,9 @@ impl Follower {
         matches!(self, Self::V2(f) if f.relayed())
     }
 
-    /// One control step at scan time `time_s`, with the odometry pose at that time.
+    /// One control step at scan time `time_s`, with the odometry pose at that time and the
+    /// robot ahead's speed as the server last relayed it (used by the v2 follower while fresh).
     pub fn step(
-        &mut self,
-        time_s: f64,
-        scan: &ScanView<'_>,
-        odom: Pose2,
-        p: &FollowerParams,
-    ) -> (WheelCommand, FollowerRecord) {
-        self.step_relayed(time_s, scan, odom, p, None)
-    }
-
-    /// [`Follower::step`] with the robot ahead's speed as the server last relayed it (used by
-    /// the v2 follower while fresh).
-    pub fn step_relayed(
         &mut self,
         time_s: f64,
         scan: &ScanView<'_>,
@@ -100,11 +89,11 @@ impl Follower {
             (Self::Thesis(f), None) => f.step(time_s, scan, odom, p),
             (_, Some(_)) => {
                 *self = Self::V2(PathFollower::new());
-                self.step_relayed(time_s, scan, odom, p, relayed)
+                self.step(time_s, scan, odom, p, relayed)
             }
             (_, None) => {
                 *self = Self::Thesis(ThesisFollower::new());
-                self.step_relayed(time_s, scan, odom, p, relayed)
+                self.step(time_s, scan, odom, p, relayed)
             }
         }
     }
@@ -302,11 +291,11 @@ mod tests {
         };
         let mut f = Follower::new();
         for k in 0..5 {
-            let (cmd, rec) = f.step(k as f64 * 0.1, &scan, Pose2::default(), &p);
+            let (cmd, rec) = f.step(k as f64 * 0.1, &scan, Pose2::default(), &p, None);
             assert_eq!(rec.state, FollowerState::Waiting, "k={k}");
             assert_eq!(cmd, WheelCommand::STOP);
         }
-        let (cmd, rec) = f.step(0.5, &scan, Pose2::default(), &p);
+        let (cmd, rec) = f.step(0.5, &scan, Pose2::default(), &p, None);
         assert_eq!(rec.state, FollowerState::Tracking);
         assert!(cmd.left_mps > 0.0 && (cmd.left_mps - cmd.right_mps).abs() < 1e-9);
         assert!((rec.e[0] - 0.35).abs() < 1e-9);
@@ -325,7 +314,7 @@ mod tests {
             let mut f = Follower::new();
             let mut rec = FollowerRecord::default();
             for k in 0..6 {
-                rec = f.step(k as f64 * 0.1, &scan, Pose2::default(), &p).1;
+                rec = f.step(k as f64 * 0.1, &scan, Pose2::default(), &p, None).1;
             }
             assert_eq!(rec.state, FollowerState::Tracking, "{g:?}");
             assert!((rec.angle_deg - 12.0).abs() < 0.5, "{g:?}: {rec:?}");
@@ -354,6 +343,7 @@ mod tests {
                 },
                 Pose2::default(),
                 &p,
+                None,
             );
         }
         let blind = ScanView {
@@ -366,12 +356,13 @@ mod tests {
                 &blind,
                 Pose2::new(0.0, 0.0, 0.01 * k as f64),
                 &p,
+                None,
             );
             assert_eq!(rec.state, FollowerState::Fallback);
             assert_eq!(rec.cluster_size, -1);
             assert!(cmd.left_mps > 0.0);
         }
-        let (cmd, rec) = f.step(1.5, &blind, Pose2::default(), &p);
+        let (cmd, rec) = f.step(1.5, &blind, Pose2::default(), &p, None);
         assert_eq!(rec.state, FollowerState::Lost);
         assert_eq!(cmd, WheelCommand::STOP);
         assert_eq!(rec.distance_m, -1.0);
@@ -392,6 +383,7 @@ mod tests {
                 },
                 Pose2::default(),
                 &p,
+                None,
             );
         }
         mm[340] = 100;
@@ -403,6 +395,7 @@ mod tests {
             },
             Pose2::default(),
             &p,
+            None,
         );
         assert_eq!(rec.state, FollowerState::Estop);
         assert_eq!(cmd, WheelCommand::STOP);

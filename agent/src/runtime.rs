@@ -383,7 +383,7 @@ async fn run_follower(
                         commanded,
                         received_s: t - scan.received.saturating_duration_since(at).as_secs_f64(),
                     });
-                    let (cmd, rec) = follower.step_relayed(t, &view, pose, &params, relayed);
+                    let (cmd, rec) = follower.step(t, &view, pose, &params, relayed);
                     if mrc.write(Command::MotorCmds { left_mps: cmd.left_mps, right_mps: cmd.right_mps }).await {
                         latencies.push(scan.received.elapsed().as_secs_f64() * 1000.0);
                     }

@@ -154,7 +154,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     received_s: at,
                 });
                 let (cmd, rec) =
-                    follower.step_relayed(t, &view, engine.robots[me].odom, &cfg.params, relayed);
+                    follower.step(t, &view, engine.robots[me].odom, &cfg.params, relayed);
                 engine.mrc[me].push(motorcmds(cmd.left_mps, cmd.right_mps));
                 relay_next_mps[me] = rec.velocity_cmd_mps;
                 records[me].push(rec);
