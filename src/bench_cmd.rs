@@ -47,44 +47,13 @@ async fn http(
     path: &str,
     body: Option<Value>,
 ) -> anyhow::Result<(u16, Value)> {
-    http_with_token(addr, TOKEN, method, path, body).await
+    convoy_wiring::http::request(addr, TOKEN, method, path, body).await
 }
 
 fn now_s() -> f64 {
     std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0.0, |d| d.as_secs_f64())
-}
-
-/// Minimal HTTP/1.1 request on loopback (JSON in, JSON out).
-pub(crate) async fn http_with_token(
-    addr: SocketAddr,
-    token: &str,
-    method: &str,
-    path: &str,
-    body: Option<Value>,
-) -> anyhow::Result<(u16, Value)> {
-    use tokio::io::{AsyncReadExt, AsyncWriteExt};
-    let mut sock = tokio::net::TcpStream::connect(addr).await?;
-    let body = body.map(|b| b.to_string()).unwrap_or_default();
-    let req = format!(
-        "{method} {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
-        body.len()
-    );
-    sock.write_all(req.as_bytes()).await?;
-    let mut resp = Vec::new();
-    sock.read_to_end(&mut resp).await?;
-    let split = resp.windows(4).position(|w| w == b"\r\n\r\n").unwrap_or(0);
-    let head = String::from_utf8_lossy(&resp[..split]).to_string();
-    let status = head
-        .split_whitespace()
-        .nth(1)
-        .and_then(|s| s.parse().ok())
-        .unwrap_or(0);
-    Ok((
-        status,
-        serde_json::from_slice(&resp[(split + 4).min(resp.len())..]).unwrap_or(Value::Null),
-    ))
 }
 
 fn cpu_ticks(pid: u32) -> Option<u64> {
@@ -234,7 +203,7 @@ async fn bench(
                 lidar: Value::Null,
                 spool_dir: dir.join("spool").join(&ep.robot),
             }),
-            ..ep.agent_config(i == 0, Preset::Thesis.params())
+            ..convoy_wiring::virtual_convoy::agent_config(ep, i == 0, Preset::Thesis.params())
         };
         let mut rx = stop_rx.clone();
         tasks.push(tokio::spawn(async move {

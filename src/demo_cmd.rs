@@ -95,7 +95,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
                     lidar: serde_json::Value::Null,
                     spool_dir: args.data.join("spool").join(&ep.robot),
                 }),
-                ..ep.agent_config(leader, Preset::V2.params())
+                ..convoy_wiring::virtual_convoy::agent_config(ep, leader, Preset::V2.params())
             };
             let mut rx = stop_rx.clone();
             agents.push(tokio::spawn(async move {
@@ -122,7 +122,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         if !prepared {
             let body = json!({"order": ids, "route": "thesis", "preset": "v2"});
             let created =
-                crate::bench_cmd::http_with_token(addr, &operator, "POST", "/api/runs", Some(body))
+                convoy_wiring::http::request(addr, &operator, "POST", "/api/runs", Some(body))
                     .await;
             if !matches!(created, Ok((201, _))) {
                 eprintln!("could not prepare a run: {created:?}");

@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::Subcommand;
 use convoy_agent::lidar::{LidarLink, LidarSource};
-use convoy_agent::scip::Decoder;
+use convoy_proto::scip::Decoder;
 use serde_json::json;
 
 #[derive(Debug, Subcommand)]

@@ -237,7 +237,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         Transport::Devices => {
             let rt = crate::runtime()?;
             let d = rt
-                .block_on(convoy_sim::devices::convoy::run(
+                .block_on(convoy_wiring::virtual_convoy::run(
                     &cfg,
                     args.time_scale,
                     link_dir(),

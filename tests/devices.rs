@@ -85,7 +85,11 @@ async fn two_robots(time_scale: f64, name: &str) -> VirtualWorld {
 }
 
 fn follower_config(world: &VirtualWorld) -> AgentConfig {
-    world.endpoints()[1].agent_config(false, Preset::Thesis.params())
+    convoy_wiring::virtual_convoy::agent_config(
+        &world.endpoints()[1],
+        false,
+        Preset::Thesis.params(),
+    )
 }
 
 fn follower_command(world: &VirtualWorld) -> (f64, f64) {
@@ -339,7 +343,7 @@ async fn mrc_link_evals_streams_and_queues() {
     let mut odometry = 0;
     let v = w
         .eval(&mut rx, &["$odox", "$odoy", "$time"], |l| {
-            if matches!(l, convoy_agent::mrc::MrcLine::Odometry(_)) {
+            if matches!(l, convoy_proto::smrcl::Reply::Odometry(_)) {
                 odometry += 1;
             }
         })
@@ -350,13 +354,18 @@ async fn mrc_link_evals_streams_and_queues() {
         (v[2] - world.epoch_s() - world.time_s()).abs() < 0.5,
         "{v:?}"
     );
-    w.send("fwd 0.1").await.unwrap_or_else(|e| panic!("{e}"));
+    w.write(
+        &convoy_proto::smrcl::Request::statement("fwd 0.1")
+            .unwrap_or(convoy_proto::smrcl::Request::Empty),
+    )
+    .await
+    .unwrap_or_else(|e| panic!("{e}"));
     let mut queued = false;
     let until = Instant::now() + Duration::from_secs(2);
     while !(queued && odometry > 0) && Instant::now() < until {
         if let Ok(Some(l)) = tokio::time::timeout(Duration::from_millis(200), rx.recv()).await {
-            queued |= matches!(l, convoy_agent::mrc::MrcLine::Queued(_));
-            odometry += usize::from(matches!(l, convoy_agent::mrc::MrcLine::Odometry(_)));
+            queued |= matches!(l, convoy_proto::smrcl::Reply::Queued(_));
+            odometry += usize::from(matches!(l, convoy_proto::smrcl::Reply::Odometry(_)));
         }
     }
     assert!(queued, "no IDnn queued");

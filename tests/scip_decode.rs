@@ -7,7 +7,7 @@ use serde_json::Value;
 
 fn capture_path() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("agent/tests/fixtures/session-vv-pp-ii-bm-gd.txt")
+        .join("proto/tests/fixtures/session-vv-pp-ii-bm-gd.txt")
 }
 
 fn decode(path: &std::path::Path) -> Vec<Value> {

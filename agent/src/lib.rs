@@ -1,25 +1,17 @@
-//! The per-robot follower of convoy. This crate's core is pure: no I/O, no clock.
+//! The IO shell of one robot: it owns the serial LiDAR and the SMR-CL link to mrc, runs the
+//! real-time loop around the follower core (`convoy-follower`), spools every log record and
+//! talks to the server. The logic lives in the core; here is what waits on devices and sockets.
 //!
 //! # Layout
-//! - [`perception`]: range window, clustering, projection and selection of the robot ahead.
-//! - [`control`]: the discrete speed controller and the Tustin discretisation it comes from.
-//! - [`steering`]: look-ahead curvature, its filter and the wheel-speed split.
-//! - [`scip`]: the SCIP 2.0 codec of the URG-04LX (pure; the serial transport comes later).
-//! - [`follower`]: the follower state machine (delay buffer, fallback, lost, e-stop) calling the above.
-//! - [`tracking`], [`pathfollow`]: the v2 follower (rear-plate fit, Kalman track, breadcrumb
-//!   path with curvature feedforward, time-headway spacing with integral action).
+//! - [`lidar`]: the URG-04LX link (tokio-serial, or TCP), speaking SCIP 2.0 through
+//!   `convoy_proto::scip`.
+//! - [`mrc`]: the SMR-CL link to mrc over TCP, odometry interpolation and mrc's clock.
+//! - [`logs`]: the robot's local log files (the thesis's CSV columns, mrc's odometry log).
+//! - [`uplink`]: the WebSocket to the server and the on-disk spool of unacknowledged records.
+//! - [`runtime`]: the loop of one robot, follower or leader.
 
-pub mod control;
-pub mod follower;
 pub mod lidar;
 pub mod logs;
 pub mod mrc;
-pub mod pathfollow;
-pub mod perception;
 pub mod runtime;
-pub mod scip;
-pub mod steering;
-pub mod tracking;
 pub mod uplink;
-
-pub use follower::{Follower, WheelCommand};

@@ -10,7 +10,7 @@ use convoy_proto::ScanGeometry;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
 use tokio_serial::SerialPortBuilderExt;
 
-use crate::scip::{Command, Decoder, Encoding, Reply, ScanRange};
+use convoy_proto::scip::{Command, Decoder, Encoding, Reply, ScanRange};
 
 /// Where the LiDAR is.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -219,7 +219,7 @@ impl LidarLink {
         &mut self,
         deadline: Instant,
         what: &str,
-    ) -> Result<Result<Reply, crate::scip::FailedReply>, LidarError> {
+    ) -> Result<Result<Reply, convoy_proto::scip::FailedReply>, LidarError> {
         loop {
             if let Some(r) = self.decoder.next_reply() {
                 return Ok(r);

@@ -7,8 +7,8 @@ use std::path::PathBuf;
 use convoy_proto::FollowerRecord;
 use convoy_proto::log::{CONTROL_LOG_HEADER, FULL_LOG_HEADER, mrc_log_line};
 
-use crate::mrc::OdoSample;
 use crate::runtime::AgentError;
+use convoy_proto::smrcl::OdoSample;
 
 /// Thesis-format logs, each record flushed as it comes.
 #[derive(Debug)]

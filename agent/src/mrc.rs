@@ -1,11 +1,12 @@
-//! The SMR-CL link to mrc over TCP: line classification and odometry interpolation (pure),
-//! and a connection that subscribes to the odometry stream.
+//! The SMR-CL link to mrc over TCP, speaking through `convoy_proto::smrcl`: odometry
+//! interpolation and mrc's clock (pure), and a connection that subscribes to the odometry stream.
 
 use std::collections::VecDeque;
 use std::time::Duration;
 
 use convoy_proto::Pose2;
 use convoy_proto::geom::wrap_angle;
+use convoy_proto::smrcl::{OdoSample, Reply, Request, parse_reply};
 use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader, Lines};
 use tokio::net::TcpStream;
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
@@ -13,72 +14,6 @@ use tokio::sync::mpsc;
 
 /// mrc's default port for `mrc -t1`.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:31001";
-/// The odometry stream the agent asks for: every sample (100 Hz).
-pub const STREAM_COMMAND: &str =
-    "stream 1 \"$odox\" \"$odoy\" \"$odoth\" \"$odovelocity\" \"$time\"";
-
-/// One odometry sample from the stream, on mrc's clock.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct OdoSample {
-    pub time_s: f64,
-    pub pose: Pose2,
-    pub velocity_mps: f64,
-}
-
-/// A line from mrc, classified.
-#[derive(Debug, Clone, PartialEq)]
-pub enum MrcLine {
-    Odometry(OdoSample),
-    /// `IDnn queued`.
-    Queued(u32),
-    /// `IDnn flushed`.
-    Flushed(u32),
-    /// Anything event-like: `IDnn started`, `IDnn stopcond 1`, `eventtimeout`, `userevent ...`.
-    Event(String),
-    /// The values of an `eval`.
-    Eval(Vec<f64>),
-    Other(String),
-}
-
-/// Classifies one line (replies are not tagged: numbers are eval results).
-pub fn classify(line: &str) -> MrcLine {
-    let line = line.trim();
-    if let Some(rest) = line.strip_prefix("stream ") {
-        let v: Vec<f64> = rest
-            .split_whitespace()
-            .filter_map(|x| x.parse().ok())
-            .collect();
-        if let [t, x, y, th, vel, ..] = v[..] {
-            return MrcLine::Odometry(OdoSample {
-                time_s: t,
-                pose: Pose2::new(x, y, th),
-                velocity_mps: vel,
-            });
-        }
-        return MrcLine::Other(line.to_string());
-    }
-    if let Some(rest) = line.strip_prefix("ID") {
-        let (num, what) = rest.split_once(' ').unwrap_or((rest, ""));
-        if let Ok(id) = num.parse::<u32>() {
-            return match what.trim() {
-                "queued" => MrcLine::Queued(id),
-                "flushed" => MrcLine::Flushed(id),
-                _ => MrcLine::Event(line.to_string()),
-            };
-        }
-    }
-    if line == "eventtimeout" || line.starts_with("userevent") || line.starts_with("watch") {
-        return MrcLine::Event(line.to_string());
-    }
-    let starts_numeric = line.starts_with(|c: char| c.is_ascii_digit() || c == '-' || c == '.');
-    if starts_numeric {
-        let v: Result<Vec<f64>, _> = line.split_whitespace().map(str::parse::<f64>).collect();
-        if let Ok(v) = v {
-            return MrcLine::Eval(v);
-        }
-    }
-    MrcLine::Other(line.to_string())
-}
 
 /// The recent odometry samples, interpolated to any time between them.
 #[derive(Debug, Clone, Default)]
@@ -182,17 +117,6 @@ pub enum MrcError {
 
 /// The writing side of a connected mrc; lines from mrc arrive on the channel [`connect`]
 /// returns, which closes when the connection is lost.
-/// One line for mrc.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub enum Command<'a> {
-    Line(&'a str),
-    /// `motorcmds vl vr`, m/s with 4 decimals.
-    MotorCmds {
-        left_mps: f64,
-        right_mps: f64,
-    },
-}
-
 #[derive(Debug)]
 pub struct MrcWriter {
     pub addr: String,
@@ -202,9 +126,7 @@ pub struct MrcWriter {
 }
 
 /// Connects, subscribes to the odometry stream, and starts forwarding mrc's lines.
-pub async fn connect(
-    addr: &str,
-) -> Result<(MrcWriter, mpsc::UnboundedReceiver<MrcLine>), MrcError> {
+pub async fn connect(addr: &str) -> Result<(MrcWriter, mpsc::UnboundedReceiver<Reply>), MrcError> {
     let sock = tokio::time::timeout(Duration::from_secs(2), TcpStream::connect(addr))
         .await
         .map_err(|_| MrcError::Connect(addr.into(), "timed out".into()))?
@@ -221,39 +143,28 @@ pub async fn connect(
         writer,
         line: String::with_capacity(64),
     };
-    w.send(STREAM_COMMAND).await?;
+    w.write(&Request::odometry_stream()).await?;
     Ok((w, rx))
 }
 
 async fn forward_lines(
     mut lines: Lines<BufReader<OwnedReadHalf>>,
-    tx: mpsc::UnboundedSender<MrcLine>,
+    tx: mpsc::UnboundedSender<Reply>,
 ) {
     while let Ok(Some(l)) = lines.next_line().await {
-        if tx.send(classify(&l)).is_err() {
+        if tx.send(parse_reply(&l)).is_err() {
             return;
         }
     }
 }
 
 impl MrcWriter {
-    /// Writes one command line.
-    pub async fn send(&mut self, line: &str) -> Result<(), MrcError> {
-        self.write(Command::Line(line)).await
-    }
-
-    /// Writes one command, formatted into the kept line buffer (a control step allocates
+    /// Writes one request, formatted into the kept line buffer (a control step allocates
     /// nothing).
-    pub async fn write(&mut self, command: Command<'_>) -> Result<(), MrcError> {
+    pub async fn write(&mut self, request: &Request) -> Result<(), MrcError> {
         use std::fmt::Write as _;
         self.line.clear();
-        let _ = match command {
-            Command::Line(l) => writeln!(self.line, "{l}"),
-            Command::MotorCmds {
-                left_mps,
-                right_mps,
-            } => writeln!(self.line, "motorcmds {left_mps:.4} {right_mps:.4}"),
-        };
+        let _ = writeln!(self.line, "{request}");
         self.writer
             .write_all(self.line.as_bytes())
             .await
@@ -264,16 +175,16 @@ impl MrcWriter {
     /// queued replies) are handed to `other` meanwhile.
     pub async fn eval(
         &mut self,
-        rx: &mut mpsc::UnboundedReceiver<MrcLine>,
+        rx: &mut mpsc::UnboundedReceiver<Reply>,
         expressions: &[&str],
-        mut other: impl FnMut(MrcLine),
+        mut other: impl FnMut(Reply),
     ) -> Result<Vec<f64>, MrcError> {
-        self.send(&format!("eval {}", expressions.join(";")))
-            .await?;
+        let request = Request::Eval(expressions.iter().map(|e| (*e).to_string()).collect());
+        self.write(&request).await?;
         let wait = async {
             while let Some(line) = rx.recv().await {
                 match line {
-                    MrcLine::Eval(v) => return Ok(v),
+                    Reply::Eval(v) => return Ok(v),
                     l => other(l),
                 }
             }
@@ -286,8 +197,12 @@ impl MrcWriter {
 
     /// Stops the robot: `motorcmds 0 0`, then `flushcmds`.
     pub async fn stop_robot(&mut self) -> Result<(), MrcError> {
-        self.send("motorcmds 0 0").await?;
-        self.send("flushcmds").await
+        self.write(&Request::MotorCmds {
+            left_mps: 0.0,
+            right_mps: 0.0,
+        })
+        .await?;
+        self.write(&Request::FlushCmds).await
     }
 }
 
@@ -295,31 +210,6 @@ impl MrcWriter {
 mod tests {
     use super::*;
     use proptest::prelude::*;
-
-    #[test]
-    fn classifies_mrc_lines() {
-        assert_eq!(classify("ID12 queued"), MrcLine::Queued(12));
-        assert_eq!(classify("ID3 flushed"), MrcLine::Flushed(3));
-        assert_eq!(
-            classify("ID4 stopcond 1"),
-            MrcLine::Event("ID4 stopcond 1".into())
-        );
-        assert_eq!(
-            classify("0.123456 -0.010000 1.250000 "),
-            MrcLine::Eval(vec![0.123456, -0.01, 1.25])
-        );
-        assert!(
-            matches!(classify("stream 10.0 1 2 0.5 0.2 10.0"), MrcLine::Odometry(s) if s.pose.x == 1.0 && s.time_s == 10.0)
-        );
-        assert_eq!(
-            classify("garbage \u{7f}"),
-            MrcLine::Other("garbage \u{7f}".into())
-        );
-        assert_eq!(
-            classify("eventtimeout"),
-            MrcLine::Event("eventtimeout".into())
-        );
-    }
 
     #[test]
     fn interpolates_odometry_across_the_angle_wrap() {
@@ -352,11 +242,6 @@ mod tests {
             let true_time = f64::from(1000 + 100 * (delays.len() as u32 - 1)) / 1000.0 + offset;
             let min_delay = delays.iter().copied().fold(f64::MAX, f64::min);
             prop_assert!(last - true_time >= min_delay - 1e-6 && last - true_time <= min_delay + 1e-3);
-        }
-
-        #[test]
-        fn classify_never_panics(s in ".{0,80}") {
-            let _ = classify(&s);
         }
     }
 }

@@ -11,13 +11,12 @@ use convoy_proto::{FollowerParams, FollowerRecord, ScanGeometry, ScanView, Vec2}
 use serde_json::json;
 use tokio::sync::{mpsc, watch};
 
-use crate::follower::{Follower, Relayed};
 use crate::lidar::{LidarError, LidarLink, LidarSource, Scan};
 use crate::logs::{LogSink, Logs};
-use crate::mrc::{
-    self, ClockMap, Command, MrcError, MrcLine, MrcWriter, OdoSample, OdometryBuffer,
-};
+use crate::mrc::{self, ClockMap, MrcError, MrcWriter, OdometryBuffer};
 use crate::uplink::{Control, Uplink, UplinkConfig, UplinkError, now_s};
+use convoy_follower::{Follower, Relayed};
+use convoy_proto::smrcl::{OdoSample, Reply, Request};
 use convoy_proto::wire::{AgentMsg, OdometryRecord, RecordBody, StreamKind, Telemetry};
 
 /// What the robot does in the convoy.
@@ -186,7 +185,7 @@ async fn lidar_task(
 struct Mrc {
     addr: String,
     writer: Option<MrcWriter>,
-    rx: Option<mpsc::UnboundedReceiver<MrcLine>>,
+    rx: Option<mpsc::UnboundedReceiver<Reply>>,
     next_try: Instant,
     backoff: Duration,
     reconnects: u32,
@@ -241,16 +240,12 @@ impl Mrc {
         self.next_try = Instant::now();
     }
 
-    async fn send(&mut self, line: &str) -> bool {
-        self.write(Command::Line(line)).await
-    }
-
-    async fn write(&mut self, command: Command<'_>) -> bool {
+    async fn write(&mut self, request: &Request) -> bool {
         if !self.ensure().await {
             return false;
         }
         let ok = match &mut self.writer {
-            Some(w) => w.write(command).await.is_ok(),
+            Some(w) => w.write(request).await.is_ok(),
             None => false,
         };
         if !ok {
@@ -260,12 +255,16 @@ impl Mrc {
     }
 
     async fn stop_robot(&mut self) {
-        self.send("motorcmds 0 0").await;
-        self.send("flushcmds").await;
+        self.write(&Request::MotorCmds {
+            left_mps: 0.0,
+            right_mps: 0.0,
+        })
+        .await;
+        self.write(&Request::FlushCmds).await;
     }
 
     /// The next line, or pending forever while disconnected.
-    async fn recv(&mut self) -> Option<MrcLine> {
+    async fn recv(&mut self) -> Option<Reply> {
         match &mut self.rx {
             Some(rx) => rx.recv().await,
             None => std::future::pending().await,
@@ -384,7 +383,7 @@ async fn run_follower(
                         received_s: t - scan.received.saturating_duration_since(at).as_secs_f64(),
                     });
                     let (cmd, rec) = follower.step(t, &view, pose, &params, relayed);
-                    if mrc.write(Command::MotorCmds { left_mps: cmd.left_mps, right_mps: cmd.right_mps }).await {
+                    if mrc.write(&Request::MotorCmds { left_mps: cmd.left_mps, right_mps: cmd.right_mps }).await {
                         latencies.push(scan.received.elapsed().as_secs_f64() * 1000.0);
                     }
                     logs.record(&rec);
@@ -424,7 +423,7 @@ async fn run_follower(
                 None => break,
             },
             line = mrc.recv() => match line {
-                Some(MrcLine::Odometry(s)) => {
+                Some(Reply::Odometry(s)) => {
                     odo.push(s);
                     logs.odometry(&s);
                     if let (Some(u), Some((run_id, version))) = (&mut uplink, &run) {
@@ -525,14 +524,9 @@ enum RouteEnd {
     Shutdown,
 }
 
-fn route_lines(route: &str) -> Result<Vec<String>, AgentError> {
-    convoy_proto::smrcl::parse_program(route)
-        .map_err(|e| AgentError::Config(format!("route: {e}")))?;
-    Ok(route
-        .lines()
-        .map(|l| l.split(['%', '#']).next().unwrap_or("").trim().to_string())
-        .filter(|l| !l.is_empty())
-        .collect())
+fn route_lines(route: &str) -> Result<Vec<Request>, AgentError> {
+    convoy_proto::smrcl::route_requests(route)
+        .map_err(|e| AgentError::Config(format!("route: {e}")))
 }
 
 async fn run_leader(
@@ -609,7 +603,7 @@ async fn run_leader(
                     Control::Beams { .. } | Control::AheadSpeed { .. } => {}
                 },
                 line = mrc.recv() => match line {
-                    Some(MrcLine::Odometry(s)) => {
+                    Some(Reply::Odometry(s)) => {
                         if let Some(u) = &uplink {
                             u.telemetry(Telemetry { time_s: now_s(), pose: s.pose, speed_mps: s.velocity_mps, ..Telemetry::default() });
                         }
@@ -635,13 +629,13 @@ async fn play_route(
     cfg: &AgentConfig,
     mrc: &mut Mrc,
     logs: &LogSink,
-    lines: &[String],
+    lines: &[Request],
     uplink: &mut Option<Uplink>,
     run: Option<(&str, u32)>,
     shutdown: &mut (impl Future<Output = ()> + Unpin),
 ) -> Result<RouteEnd, AgentError> {
     for l in lines {
-        if !mrc.send(l).await {
+        if !mrc.write(l).await {
             return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
         }
     }
@@ -683,11 +677,11 @@ async fn play_route(
                     }
                     return Ok(RouteEnd::Aborted);
                 }
-                mrc.send("getevent 0").await;
+                mrc.write(&Request::GetEvent { timeout_s: 0.0 }).await;
             }
             line = mrc.recv() => match line {
-                Some(MrcLine::Queued(id)) => queued.push(id),
-                Some(MrcLine::Event(e)) => {
+                Some(Reply::Queued(id)) => queued.push(id),
+                Some(Reply::Event(e)) => {
                     let started = e.strip_prefix("ID").and_then(|r| r.strip_suffix(" started")).and_then(|n| n.parse::<u32>().ok());
                     if let Some(id) = started {
                         last_started = last_started.max(id);
@@ -697,7 +691,7 @@ async fn play_route(
                         }
                     }
                 }
-                Some(MrcLine::Odometry(s)) => {
+                Some(Reply::Odometry(s)) => {
                     logs.odometry(&s);
                     if let Some(u) = uplink.as_mut() {
                         if let Some((r, v)) = run {
@@ -741,7 +735,9 @@ async fn next_control(uplink: &mut Option<Uplink>) -> Control {
 /// Zero odometry at the start of a run (queued, so it happens before anything queued after).
 async fn reset_odometry(mrc: &mut Mrc) {
     for v in ["$odox", "$odoy", "$odoth"] {
-        mrc.send(&format!("set \"{v}\" 0")).await;
+        if let Ok(set) = Request::statement(&format!("set \"{v}\" 0")) {
+            mrc.write(&set).await;
+        }
     }
 }
 

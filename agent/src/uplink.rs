@@ -505,7 +505,7 @@ fn absorb(
             match &rec.body {
                 RecordBody::Step { step } => logs.record(step),
                 RecordBody::Odometry { odometry: o } => {
-                    logs.odometry(&crate::mrc::OdoSample {
+                    logs.odometry(&convoy_proto::smrcl::OdoSample {
                         time_s: o.time_s,
                         pose: o.pose,
                         velocity_mps: o.velocity_mps,

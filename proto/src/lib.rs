@@ -6,6 +6,7 @@
 //! - [`poly`]: polynomial roots, used to check controller poles.
 //! - [`scan`]: scan geometry (from the sensor's PP values) and one scan's ranges.
 //! - [`log`]: the follower's per-step record and the thesis CSV columns.
+//! - [`scip`]: the SCIP 2.0 codec of the URG-04LX: commands and replies, both directions.
 //! - [`smrcl`]: SMR-CL statements, the parser, and the thesis route.
 //! - [`wire`]: the agent uplink messages.
 //! - [`geom`]: 2-D poses and the small amount of geometry every crate shares.
@@ -16,6 +17,7 @@ pub mod params;
 pub mod plant;
 pub mod poly;
 pub mod scan;
+pub mod scip;
 pub mod smrcl;
 pub mod wire;
 

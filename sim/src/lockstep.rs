@@ -3,10 +3,10 @@
 
 use std::time::Instant;
 
-use convoy_agent::Follower;
-use convoy_agent::follower::Relayed;
 use convoy_analysis::rundir::OdoSample;
 use convoy_analysis::{BodyDims, RunData, RunSummary};
+use convoy_follower::Follower;
+use convoy_follower::Relayed;
 use convoy_proto::{FollowerParams, FollowerRecord, ScanView};
 
 pub use crate::engine::{DT_S, SAMPLES_PER_SCAN};

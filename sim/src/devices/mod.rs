@@ -2,15 +2,11 @@
 //! port (SMR-CL), both driven by the [`Engine`] running in real time multiplied by a time scale.
 //! An agent cannot tell them from a robot.
 
-pub mod convoy;
 pub mod mrc;
 pub mod urg;
 
 use std::io;
 
-use convoy_agent::lidar::LidarSource;
-use convoy_agent::runtime::{AgentConfig, Role};
-use convoy_proto::FollowerParams;
 use std::net::SocketAddr;
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -43,26 +39,6 @@ pub struct Endpoint {
     pub lidar: PathBuf,
     pub pty: PathBuf,
     pub mrc: SocketAddr,
-}
-
-impl Endpoint {
-    /// An agent for this robot reaching the world as on a real robot: a follower reads the
-    /// LiDAR's pseudo-terminal, the leader has none; both talk to this robot's mrc. No server,
-    /// logs or route; set those on the result.
-    pub fn agent_config(&self, leader: bool, params: FollowerParams) -> AgentConfig {
-        AgentConfig {
-            robot: self.robot.clone(),
-            role: if leader { Role::Leader } else { Role::Follower },
-            lidar: (!leader).then(|| LidarSource::Serial(self.lidar.clone())),
-            mrc_addr: self.mrc.to_string(),
-            route: None,
-            params,
-            log_dir: None,
-            keep_records: false,
-            verbose: false,
-            server: None,
-        }
-    }
 }
 
 /// A scan for a virtual LiDAR: sensor timestamp (ms) and the 682 readings.

@@ -1,7 +1,7 @@
 //! The virtual mrc's SMR-CL session: one client line in, what mrc answers out (protocols.md B).
 
 use crate::engine::Engine;
-use crate::smrcl::{Statement, parse_statement};
+use convoy_proto::smrcl::{Motion, Reply, Request, Statement, parse_request};
 
 /// What a line asks the connection to do.
 #[derive(Debug, Clone, PartialEq)]
@@ -26,74 +26,74 @@ pub fn value(engine: &Engine, i: usize, name: &str, epoch_s: f64) -> Option<f64>
 
 /// One line from the client of robot `i`.
 pub fn handle_line(line: &str, engine: &mut Engine, i: usize, epoch_s: f64) -> Action {
-    let line = line.trim();
-    let (word, rest) = line.split_once(char::is_whitespace).unwrap_or((line, ""));
-    match word {
-        "" => Action::Reply(Vec::new()),
-        "eval" => {
-            let values: Vec<String> = rest
-                .split(';')
+    match parse_request(line) {
+        Request::Empty => Action::Reply(Vec::new()),
+        Request::Eval(expressions) => {
+            let values = expressions
+                .iter()
                 .map(|e| {
-                    let e = e.trim().trim_matches('"');
                     value(engine, i, e, epoch_s)
                         .or_else(|| e.parse::<f64>().ok())
-                        .map_or_else(|| "nan ".to_string(), |v| format!("{v:.6} "))
+                        .unwrap_or(f64::NAN)
                 })
                 .collect();
-            Action::Reply(vec![values.concat()])
+            Action::Reply(vec![Reply::Eval(values).to_string()])
         }
-        "getevent" => Action::GetEvent {
-            timeout_s: rest.trim().parse().unwrap_or(0.0),
-        },
-        "stream" => {
-            let mut parts = rest.split_whitespace();
-            let every = parts
-                .next()
-                .and_then(|n| n.parse::<u32>().ok())
-                .filter(|n| *n > 0);
-            let variables: Vec<String> = parts.map(|v| v.trim_matches('"').to_string()).collect();
-            match every {
-                Some(every) if !variables.is_empty() => Action::Stream { every, variables },
-                _ => Action::Reply(vec!["syntaxerror stream n \"$var\" ...".into()]),
-            }
-        }
-        "flushcmds" => {
+        Request::GetEvent { timeout_s } => Action::GetEvent { timeout_s },
+        Request::Stream { every, variables } => Action::Stream { every, variables },
+        Request::FlushCmds => {
             let Some(mrc) = engine.mrc.get_mut(i) else {
                 return Action::Reply(Vec::new());
             };
             mrc.flush();
             let id = mrc.push(Statement::IgnoreObstacles);
-            Action::Reply(vec![format!("ID{id} flushed")])
+            Action::Reply(vec![Reply::Flushed(id).to_string()])
         }
-        "logoff" | "exit" => Action::Close("ok".into()),
-        _ => {
-            let Some(mrc) = engine.mrc.get_mut(i) else {
-                return Action::Reply(Vec::new());
-            };
-            match parse_statement(line) {
-                Ok(st) => {
-                    let id = mrc.push(st);
-                    Action::Reply(vec![format!("ID{id} queued")])
-                }
-                Err(_) => {
-                    // mrc queues the line and reports the error as an event.
-                    let id = mrc.push(Statement::IgnoreObstacles);
-                    mrc.push_event(format!("ID{id} syntaxerror"));
-                    Action::Reply(vec![format!("ID{id} queued")])
-                }
-            }
-        }
+        Request::Logoff => Action::Close(Reply::Ok.to_string()),
+        Request::MotorCmds {
+            left_mps,
+            right_mps,
+        } => queue(
+            engine,
+            i,
+            Ok(Statement::Move {
+                motion: Motion::MotorCmds {
+                    left_mps,
+                    right_mps,
+                },
+                speed_mps: None,
+                accel_mps2: None,
+                conditions: Vec::new(),
+            }),
+        ),
+        Request::Statement { statement, .. } => queue(engine, i, Ok(statement)),
+        Request::Invalid { line, .. } => queue(engine, i, Err(line)),
     }
+}
+
+/// Queues a statement, or, for a line that did not parse, a placeholder and a syntax-error
+/// event, as mrc does.
+fn queue(engine: &mut Engine, i: usize, statement: Result<Statement, String>) -> Action {
+    let Some(mrc) = engine.mrc.get_mut(i) else {
+        return Action::Reply(Vec::new());
+    };
+    let id = match statement {
+        Ok(st) => mrc.push(st),
+        Err(_) => {
+            let id = mrc.push(Statement::IgnoreObstacles);
+            mrc.push_event(format!("ID{id} syntaxerror"));
+            id
+        }
+    };
+    Action::Reply(vec![Reply::Queued(id).to_string()])
 }
 
 /// The `stream` line for the given variables, now.
 pub fn stream_line(engine: &Engine, i: usize, variables: &[String], epoch_s: f64) -> String {
-    let mut s = format!("stream {:.6}", epoch_s + engine.time_s());
-    for v in variables {
-        s.push_str(&format!(
-            " {:.6}",
-            value(engine, i, v, epoch_s).unwrap_or(f64::NAN)
-        ));
-    }
-    s
+    Reply::stream_line(
+        epoch_s + engine.time_s(),
+        variables
+            .iter()
+            .map(|v| value(engine, i, v, epoch_s).unwrap_or(f64::NAN)),
+    )
 }

@@ -2,7 +2,9 @@
 //! stream frames out. Powers up in SCIP 1.1, answers VV/PP/II as the real unit, MD/MS/GD/GS,
 //! BM/QT/RS/TM. The PTY plumbing lives in [`super`].
 
-use convoy_agent::scip::{checksum, encode_scan_reply, encode_value};
+use convoy_proto::scip::{
+    encode_info_reply, encode_scan_reply, encode_scip1_reply, encode_time_reply,
+};
 
 /// VV of the real unit (../shared/data/urg-04lx).
 const VV: [&str; 5] = [
@@ -53,24 +55,9 @@ pub struct Urg {
 }
 
 fn reply(echo: &str, status: &str, lines: &[String]) -> Vec<u8> {
-    let mut out = Vec::new();
-    out.extend_from_slice(echo.as_bytes());
-    out.push(b'\n');
-    out.extend_from_slice(status.as_bytes());
-    out.push(checksum(status.as_bytes()));
-    out.push(b'\n');
-    for l in lines {
-        out.extend_from_slice(l.as_bytes());
-        // In KEY:value lines the ';' is not summed.
-        out.push(b';');
-        out.push(checksum(l.as_bytes()));
-        out.push(b'\n');
-    }
-    out.push(b'\n');
-    out
+    encode_info_reply(echo, status, lines)
 }
 
-/// Scan values for steps `start..=end` merged `cluster` at a time (minimum valid value).
 fn select(scan: &[u32], start: u16, end: u16, cluster: u16) -> Vec<u32> {
     let value_at = |step: u16| -> u32 {
         if (AMIN..=AMAX).contains(&step) {
@@ -105,9 +92,9 @@ impl Urg {
             // SCIP 1.1 answers with a bare one-character status.
             if body == "SCIP2.0" {
                 self.scip2 = true;
-                return format!("{line}\n0\n\n").into_bytes();
+                return encode_scip1_reply(line, '0');
             }
-            return format!("{line}\nE\n\n").into_bytes();
+            return encode_scip1_reply(line, 'E');
         }
         let cmd = body.get(..2).unwrap_or(body);
         match cmd {
@@ -146,14 +133,7 @@ impl Urg {
             }
             "TM" => match body.get(2..) {
                 Some("0") | Some("2") => reply(line, "00", &[]),
-                Some("1") => {
-                    let mut out = format!("{line}\n00P\n").into_bytes();
-                    let ts = encode_value(now_ms & 0xFF_FFFF, 4).unwrap_or_default();
-                    out.extend_from_slice(&ts);
-                    out.push(checksum(&ts));
-                    out.extend_from_slice(b"\n\n");
-                    out
-                }
+                Some("1") => encode_time_reply(line, now_ms),
                 _ => reply(line, "01", &[]),
             },
             "GD" | "GS" | "MD" | "MS" => self.scan_command(line, body, tag),
@@ -266,11 +246,11 @@ impl Urg {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use convoy_agent::scip::Decoder;
+    use convoy_proto::scip::Decoder;
 
     fn decode(
         bytes: &[u8],
-    ) -> Vec<Result<convoy_agent::scip::Reply, convoy_agent::scip::FailedReply>> {
+    ) -> Vec<Result<convoy_proto::scip::Reply, convoy_proto::scip::FailedReply>> {
         let mut d = Decoder::new();
         d.push(bytes);
         std::iter::from_fn(|| d.next_reply()).collect()

@@ -3,7 +3,7 @@
 
 use std::hint::black_box;
 
-use convoy_agent::Follower;
+use convoy_follower::Follower;
 use convoy_proto::{Pose2, Preset, ScanGeometry, ScanView};
 use criterion::{Criterion, criterion_group, criterion_main};
 

@@ -8,7 +8,7 @@ use convoy_proto::{
     FollowerParams, FollowerRecord, FollowerState, Pose2, ScanView, V2Params, Vec2,
 };
 
-use crate::follower::{Relayed, WheelCommand};
+use crate::command::{Relayed, WheelCommand};
 use crate::perception::estop_triggered;
 use crate::steering::wheel_speeds;
 use crate::tracking::{BeamTable, PlateFit, Track, fit_plate, scan_points};

@@ -5,34 +5,11 @@ use std::collections::VecDeque;
 use convoy_proto::geom::wrap_angle;
 use convoy_proto::{FollowerParams, FollowerRecord, FollowerState, Pose2, ScanView, Vec2};
 
+use crate::command::{Relayed, WheelCommand};
 use crate::control::SpeedController;
 use crate::pathfollow::PathFollower;
 use crate::perception::{Perception, estop_triggered};
 use crate::steering::{filtered_curvature, wheel_speeds};
-
-/// The robot ahead's own speed as the server relayed it: its commanded forward speed (a
-/// follower) or its measured one (the leader, whose mrc does not report what it commands), and
-/// when it arrived (the follower's clock).
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Relayed {
-    pub speed_mps: f64,
-    pub commanded: bool,
-    pub received_s: f64,
-}
-
-/// Wheel speeds for `motorcmds vl vr`, m/s.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct WheelCommand {
-    pub left_mps: f64,
-    pub right_mps: f64,
-}
-
-impl WheelCommand {
-    pub const STOP: Self = Self {
-        left_mps: 0.0,
-        right_mps: 0.0,
-    };
-}
 
 /// A target as (angle, range) in the robot's LiDAR frame of the moment it was seen.
 #[derive(Debug, Clone, Copy, PartialEq)]

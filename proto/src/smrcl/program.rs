@@ -98,18 +98,17 @@ pub struct ParseError {
 
 /// Parses a whole SMR-CL program (one statement per line; `%` and `#` start comments).
 pub fn parse_program(text: &str) -> Result<Vec<Statement>, ParseError> {
-    let mut out = Vec::new();
-    for (i, raw) in text.lines().enumerate() {
+    statement_lines(text)
+        .map(|(line, text)| parse_statement(text).map_err(|message| ParseError { line, message }))
+        .collect()
+}
+
+/// The lines of a program that hold a statement, comments dropped: (1-based number, text).
+pub(super) fn statement_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
+    text.lines().enumerate().filter_map(|(i, raw)| {
         let line = raw.split(['%', '#']).next().unwrap_or("").trim();
-        if line.is_empty() {
-            continue;
-        }
-        out.push(parse_statement(line).map_err(|message| ParseError {
-            line: i + 1,
-            message,
-        })?);
-    }
-    Ok(out)
+        (!line.is_empty()).then_some((i + 1, line))
+    })
 }
 
 /// Parses one statement.

@@ -8,8 +8,11 @@ use convoy_agent::runtime::{self, AgentConfig, AgentError, AgentReport};
 use convoy_analysis::{BodyDims, RunData, RunSummary};
 use tokio::sync::watch;
 
-use super::{DeviceConfig, VirtualWorld};
-use crate::lockstep::{Settle, SimConfig, SimOutput};
+use convoy_agent::lidar::LidarSource;
+use convoy_agent::runtime::Role;
+use convoy_proto::FollowerParams;
+use convoy_sim::devices::{DeviceConfig, Endpoint, VirtualWorld};
+use convoy_sim::lockstep::{Settle, SimConfig, SimOutput};
 
 /// Why a devices run failed.
 #[derive(Debug, thiserror::Error)]
@@ -52,7 +55,7 @@ pub async fn run(
             route: (i == 0).then(|| cfg.route.clone()),
             log_dir: log_dir.as_ref().map(|d| d.join(&ep.robot)),
             keep_records: true,
-            ..ep.agent_config(i == 0, cfg.params.clone())
+            ..agent_config(ep, i == 0, cfg.params.clone())
         };
         let mut stop = stop_rx.clone();
         handles.push(tokio::spawn(async move {
@@ -135,4 +138,22 @@ pub async fn run(
         },
         agents,
     })
+}
+
+/// An agent for this robot reaching the world as on a real robot: a follower reads the LiDAR's
+/// pseudo-terminal, the leader has none; both talk to this robot's mrc. No server, logs or
+/// route; set those on the result.
+pub fn agent_config(ep: &Endpoint, leader: bool, params: FollowerParams) -> AgentConfig {
+    AgentConfig {
+        robot: ep.robot.clone(),
+        role: if leader { Role::Leader } else { Role::Follower },
+        lidar: (!leader).then(|| LidarSource::Serial(ep.lidar.clone())),
+        mrc_addr: ep.mrc.to_string(),
+        route: None,
+        params,
+        log_dir: None,
+        keep_records: false,
+        verbose: false,
+        server: None,
+    }
 }

@@ -418,6 +418,43 @@ pub fn encode_scan_reply(
     Some(out)
 }
 
+/// Encodes a reply with `KEY:value` (or plain) data lines, as VV, PP and II answer; the `;`
+/// before each line's checksum is not summed.
+pub fn encode_info_reply(echo: &str, status: &str, lines: &[String]) -> Vec<u8> {
+    let mut out = Vec::with_capacity(64 + lines.iter().map(|l| l.len() + 3).sum::<usize>());
+    out.extend_from_slice(echo.as_bytes());
+    out.push(b'\n');
+    push_with_sum(&mut out, status.as_bytes());
+    for l in lines {
+        out.extend_from_slice(l.as_bytes());
+        out.push(b';');
+        out.push(checksum(l.as_bytes()));
+        out.push(b'\n');
+    }
+    out.push(b'\n');
+    out
+}
+
+/// Encodes the `TM1` reply: status `00` and the sensor's 24-bit millisecond clock.
+pub fn encode_time_reply(echo: &str, timestamp_ms: u32) -> Vec<u8> {
+    let mut out = Vec::with_capacity(echo.len() + 12);
+    out.extend_from_slice(echo.as_bytes());
+    out.push(b'\n');
+    push_with_sum(&mut out, b"00");
+    // Four characters hold 24 bits, so the masked clock always fits.
+    push_with_sum(
+        &mut out,
+        &encode_value(timestamp_ms & 0xFF_FFFF, 4).unwrap_or_default(),
+    );
+    out.push(b'\n');
+    out
+}
+
+/// Encodes a SCIP 1.1 reply: the echo and a bare one-character status, no checksum.
+pub fn encode_scip1_reply(echo: &str, status: char) -> Vec<u8> {
+    format!("{echo}\n{status}\n\n").into_bytes()
+}
+
 fn push_with_sum(out: &mut Vec<u8>, data: &[u8]) {
     out.extend_from_slice(data);
     out.push(checksum(data));

@@ -1,0 +1,15 @@
+//! SMR-CL, mrc's command language, both directions: the program statements a route is made
+//! of, the lines a client sends on mrc's TCP port and the lines mrc answers (docs/protocols.md
+//! part B). The agent's mrc client and the simulator's virtual mrc both use this module; neither
+//! parses or formats a line on its own.
+
+mod program;
+mod session;
+
+pub use program::{
+    CompareOp, Condition, Motion, ParseError, Statement, THESIS_ROUTE, parse_program,
+    parse_statement,
+};
+pub use session::{
+    OdoSample, Reply, Request, STREAM_VARIABLES, parse_reply, parse_request, route_requests,
+};

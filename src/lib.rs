@@ -1,0 +1,9 @@
+//! The wiring the `convoy` commands and the end-to-end tests share: crates put together, no
+//! logic of their own.
+//!
+//! # Layout
+//! - [`virtual_convoy`]: one real agent per robot against the simulator's virtual devices.
+//! - [`http`]: a minimal HTTP client for loopback.
+
+pub mod http;
+pub mod virtual_convoy;
