@@ -7,8 +7,16 @@ use std::path::PathBuf;
 use convoy_proto::FollowerRecord;
 use convoy_proto::log::{CONTROL_LOG_HEADER, FULL_LOG_HEADER, mrc_log_line};
 
-use crate::runtime::AgentError;
 use convoy_proto::smrcl::OdoSample;
+
+/// A log directory or file that could not be created.
+#[derive(Debug, thiserror::Error)]
+#[error("log directory {}: {source}", dir.display())]
+pub struct LogError {
+    pub dir: PathBuf,
+    #[source]
+    pub source: std::io::Error,
+}
 
 /// Thesis-format logs, each record flushed as it comes.
 #[derive(Debug)]
@@ -19,7 +27,7 @@ pub struct Logs {
 }
 
 impl Logs {
-    pub fn open(dir: Option<&PathBuf>, follower: bool) -> Result<Self, AgentError> {
+    pub fn open(dir: Option<&PathBuf>, follower: bool) -> Result<Self, LogError> {
         let Some(dir) = dir else {
             return Ok(Self {
                 full: None,
@@ -27,10 +35,13 @@ impl Logs {
                 odometry: None,
             });
         };
-        let err = |e| AgentError::Log(dir.display().to_string(), e);
+        let err = |source| LogError {
+            dir: dir.clone(),
+            source,
+        };
         std::fs::create_dir_all(dir).map_err(err)?;
         // Appended to, so a restarted agent continues its logs instead of erasing them.
-        let create = |name: &str, header: Option<&str>| -> Result<_, AgentError> {
+        let create = |name: &str, header: Option<&str>| -> Result<_, LogError> {
             let path = dir.join(name);
             let fresh = std::fs::metadata(&path).map_or(true, |m| m.len() == 0);
             let file = std::fs::OpenOptions::new()

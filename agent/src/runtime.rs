@@ -12,7 +12,7 @@ use serde_json::json;
 use tokio::sync::{mpsc, watch};
 
 use crate::lidar::{LidarError, LidarLink, LidarSource, Scan};
-use crate::logs::{LogSink, Logs};
+use crate::logs::{LogError, LogSink, Logs};
 use crate::mrc::{self, ClockMap, MrcError, MrcWriter, OdometryBuffer};
 use crate::uplink::{Control, Uplink, UplinkConfig, UplinkError, now_s};
 use convoy_follower::{Follower, Relayed};
@@ -76,8 +76,8 @@ pub enum AgentError {
     Lidar(#[from] LidarError),
     #[error(transparent)]
     Mrc(#[from] MrcError),
-    #[error("log directory {0}: {1}")]
-    Log(String, std::io::Error),
+    #[error(transparent)]
+    Log(#[from] LogError),
     #[error("{0}")]
     Config(String),
     #[error(transparent)]

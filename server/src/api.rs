@@ -412,5 +412,5 @@ pub async fn supervise_runs(s: Shared) {
 }
 
 pub async fn openapi() -> Json<Value> {
-    Json(crate::export::openapi_document())
+    Json(crate::openapi::openapi_document())
 }

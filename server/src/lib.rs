@@ -8,6 +8,7 @@
 //! - [`api`]: the REST routes.
 //! - [`ws`]: the agent uplink and the live WebSocket.
 //! - [`export`]: CSV, mrc log, zip and analysis downloads.
+//! - [`openapi`]: the OpenAPI document.
 //! - [`web`]: the embedded dashboard files.
 //! - [`error`]: the API error type.
 
@@ -16,6 +17,7 @@ pub mod auth;
 pub mod error;
 pub mod export;
 pub mod hub;
+pub mod openapi;
 pub mod store;
 pub mod web;
 pub mod ws;
