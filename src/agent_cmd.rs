@@ -103,7 +103,6 @@ pub(crate) fn run(args: &AgentArgs) -> anyhow::Result<()> {
         params,
         log_dir: args.log_dir.clone(),
         keep_records: false,
-        verbose: true,
         server,
     };
     let rt = crate::runtime()?;

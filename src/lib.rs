@@ -4,6 +4,8 @@
 //! # Layout
 //! - [`virtual_convoy`]: one real agent per robot against the simulator's virtual devices.
 //! - [`http`]: a minimal HTTP client for loopback.
+//! - [`logging`]: the process's tracing subscriber (`--log-format text|json`, `RUST_LOG`).
 
 pub mod http;
+pub mod logging;
 pub mod virtual_convoy;

@@ -19,6 +19,9 @@ use clap::{Parser, Subcommand};
     about = "LiDAR convoy of small mobile robots"
 )]
 struct Cli {
+    /// How log lines on stderr are written; `RUST_LOG` picks what is logged (default info).
+    #[arg(long, global = true, value_enum, default_value = "text")]
+    log_format: convoy_wiring::logging::LogFormat,
     #[command(subcommand)]
     command: Command,
 }
@@ -80,6 +83,8 @@ enum BenchCmd {
 
 fn main() -> ExitCode {
     let cli = Cli::parse();
+    let log_format = cli.log_format;
+    convoy_wiring::logging::init(log_format);
     let result = match cli.command {
         Command::Sim(args) => sim_cmd::run(&args),
         Command::Demo(args) => demo_cmd::run(&args),
@@ -92,7 +97,12 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // Said once: as a log line where logs are read by machines, else to the user.
+            if log_format == convoy_wiring::logging::LogFormat::Json {
+                tracing::error!(error = %format!("{e:#}"), "command failed");
+            } else {
+                eprintln!("error: {e:#}");
+            }
             ExitCode::FAILURE
         }
     }

@@ -153,7 +153,6 @@ pub fn agent_config(ep: &Endpoint, leader: bool, params: FollowerParams) -> Agen
         params,
         log_dir: None,
         keep_records: false,
-        verbose: false,
         server: None,
     }
 }

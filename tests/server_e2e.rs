@@ -159,7 +159,6 @@ fn spawn_agent(
         params: Preset::Thesis.params(),
         log_dir: Some(dir.join("logs").join(&ep.robot)),
         keep_records: false,
-        verbose: false,
         server: Some(UplinkConfig {
             url: format!("ws://{addr}"),
             token: token.to_string(),

@@ -78,7 +78,7 @@ impl Logs {
             if let Some(f) = w
                 && writeln!(f, "{row}").and_then(|()| f.flush()).is_err()
             {
-                eprintln!("log write failed; logging stops");
+                tracing::error!("local log write failed; this log stops");
                 *w = None;
             }
         }

@@ -42,8 +42,6 @@ pub struct AgentConfig {
     /// The coordinator: with it, the agent waits for runs and follows the server's orders;
     /// without it, a follower follows at once and a leader plays `route` once.
     pub server: Option<UplinkConfig>,
-    /// Print progress and link events on stderr.
-    pub verbose: bool,
 }
 
 /// Scan-to-command latency summary, milliseconds.
@@ -126,7 +124,6 @@ async fn lidar_task(
     source: LidarSource,
     tx: mpsc::Sender<LidarEvent>,
     mut stop: watch::Receiver<bool>,
-    verbose: bool,
 ) {
     let mut dropped_before = 0u64;
     loop {
@@ -150,9 +147,7 @@ async fn lidar_task(
             }
             Err(e) => {
                 dropped_before += link.dropped_frames;
-                if verbose {
-                    eprintln!("{e}; reopening");
-                }
+                tracing::warn!(lidar = %source, error = %e, "LiDAR lost; reopening");
                 let _ = tx.send(LidarEvent::Lost).await;
                 let mut backoff = Duration::from_millis(50);
                 link = loop {
@@ -163,17 +158,18 @@ async fn lidar_task(
                     match LidarLink::open(&source).await {
                         Ok(mut l) => match l.start_streaming().await {
                             Ok(()) => break l,
-                            Err(e) if verbose => eprintln!("{e}"),
-                            Err(_) => {}
+                            Err(e) => {
+                                tracing::debug!(lidar = %source, error = %e, "LiDAR not streaming yet")
+                            }
                         },
-                        Err(e) if verbose && backoff >= Duration::from_secs(1) => eprintln!("{e}"),
+                        Err(e) if backoff >= Duration::from_secs(1) => {
+                            tracing::debug!(lidar = %source, error = %e, "LiDAR still gone")
+                        }
                         Err(_) => {}
                     }
                     backoff = (backoff * 2).min(Duration::from_secs(2));
                 };
-                if verbose {
-                    eprintln!("LiDAR {source} is back");
-                }
+                tracing::info!(lidar = %source, "LiDAR is back");
                 let _ = tx.send(LidarEvent::Back).await;
             }
         }
@@ -189,11 +185,10 @@ struct Mrc {
     next_try: Instant,
     backoff: Duration,
     reconnects: u32,
-    verbose: bool,
 }
 
 impl Mrc {
-    async fn connect(addr: &str, verbose: bool) -> Result<Self, MrcError> {
+    async fn connect(addr: &str) -> Result<Self, MrcError> {
         let (w, rx) = mrc::connect(addr).await?;
         Ok(Self {
             addr: addr.into(),
@@ -202,7 +197,6 @@ impl Mrc {
             next_try: Instant::now(),
             backoff: Duration::from_millis(50),
             reconnects: 0,
-            verbose,
         })
     }
 
@@ -219,9 +213,7 @@ impl Mrc {
                 self.rx = Some(rx);
                 self.reconnects += 1;
                 self.backoff = Duration::from_millis(50);
-                if self.verbose {
-                    eprintln!("mrc {} reconnected", self.addr);
-                }
+                tracing::info!(mrc = %self.addr, reconnects = self.reconnects, "mrc reconnected");
                 true
             }
             Err(_) => {
@@ -233,8 +225,8 @@ impl Mrc {
     }
 
     fn lost(&mut self) {
-        if self.writer.take().is_some() && self.verbose {
-            eprintln!("mrc {}: connection lost; reconnecting", self.addr);
+        if self.writer.take().is_some() {
+            tracing::warn!(mrc = %self.addr, "mrc connection lost; reconnecting");
         }
         self.rx = None;
         self.next_try = Instant::now();
@@ -280,22 +272,19 @@ async fn run_follower(
         .lidar
         .clone()
         .ok_or_else(|| AgentError::Config("a follower needs --lidar".into()))?;
-    let mut mrc = Mrc::connect(&cfg.mrc_addr, cfg.verbose).await?;
+    let mut mrc = Mrc::connect(&cfg.mrc_addr).await?;
     let mut link = LidarLink::open(&source).await?;
     link.start_streaming().await?;
     let geometry = link.geometry();
     let local_logs = Logs::open(cfg.log_dir.as_ref(), true)?;
-    if cfg.verbose {
+    {
         let model = link
             .info
             .pp
             .iter()
             .find(|(k, _)| k == "MODL")
             .map_or("?", |(_, v)| v.as_str());
-        eprintln!(
-            "{}: LiDAR {source} ({model}, {} beams), mrc {}",
-            cfg.robot, geometry.count, cfg.mrc_addr
-        );
+        tracing::info!(robot = %cfg.robot, lidar = %source, model, beams = geometry.count, mrc = %cfg.mrc_addr, "follower connected");
     }
     let (scan_tx, mut scans) = mpsc::channel(2);
     let (stop_tx, stop_rx) = watch::channel(false);
@@ -307,7 +296,7 @@ async fn run_follower(
             .into()
     };
     let lidar_info = serde_json::json!({"vv": kv(&link.info.vv), "pp": kv(&link.info.pp)});
-    let lidar = tokio::spawn(lidar_task(link, source, scan_tx, stop_rx, cfg.verbose));
+    let lidar = tokio::spawn(lidar_task(link, source, scan_tx, stop_rx));
 
     // With a server the uplink writes the local logs together with its spool.
     let (logs, mut uplink) = match cfg.server.clone() {
@@ -455,9 +444,7 @@ async fn run_follower(
                     if let Some(u) = &uplink {
                         u.send(AgentMsg::ParamsAck { run: id.clone(), version });
                     }
-                    if cfg.verbose {
-                        eprintln!("{}: run {id} started (parameters v{version})", cfg.robot);
-                    }
+                    tracing::info!(robot = %cfg.robot, run = %id, param_version = version, "run started");
                     run = Some((id, version));
                 }
                 Control::Params { run: id, version, params: p } => {
@@ -533,7 +520,7 @@ async fn run_leader(
     cfg: AgentConfig,
     shutdown: impl Future<Output = ()>,
 ) -> Result<AgentReport, AgentError> {
-    let mut mrc = Mrc::connect(&cfg.mrc_addr, cfg.verbose).await?;
+    let mut mrc = Mrc::connect(&cfg.mrc_addr).await?;
     let local_logs = Logs::open(cfg.log_dir.as_ref(), false)?;
     let (logs, mut uplink) = match cfg.server.clone() {
         Some(u) => (LogSink::disabled(), Some(Uplink::start(u, local_logs)?)),
@@ -672,9 +659,7 @@ async fn play_route(
                     if let (Some(u), Some((r, _))) = (uplink.as_ref(), run) {
                         u.send(AgentMsg::Event { run: Some(r.to_string()), kind: "server_lost".into(), detail: "route stopped after 2 s without the server".into() });
                     }
-                    if cfg.verbose {
-                        eprintln!("{}: server unreachable for 2 s; route stopped", cfg.robot);
-                    }
+                    tracing::warn!(robot = %cfg.robot, "server unreachable for 2 s; route stopped");
                     return Ok(RouteEnd::Aborted);
                 }
                 mrc.write(&Request::GetEvent { timeout_s: 0.0 }).await;
@@ -685,10 +670,8 @@ async fn play_route(
                     let started = e.strip_prefix("ID").and_then(|r| r.strip_suffix(" started")).and_then(|n| n.parse::<u32>().ok());
                     if let Some(id) = started {
                         last_started = last_started.max(id);
-                        if cfg.verbose {
-                            let k = queued.iter().position(|q| *q == id).map_or(0, |p| p + 1);
-                            eprintln!("{}: route statement {k}/{}", cfg.robot, lines.len());
-                        }
+                        let k = queued.iter().position(|q| *q == id).map_or(0, |p| p + 1);
+                        tracing::debug!(robot = %cfg.robot, statement = k, of = lines.len(), "route statement started");
                     }
                 }
                 Some(Reply::Odometry(s)) => {

@@ -485,11 +485,7 @@ fn absorb(
                         spools.insert(key.clone(), sp);
                     }
                     Err(e) => {
-                        eprintln!(
-                            "spool {}: {e}; record {} of {run} cannot be kept",
-                            cfg.spool_dir.display(),
-                            rec.seq
-                        );
+                        tracing::error!(spool = %cfg.spool_dir.display(), error = %e, run = %run, seq = rec.seq, "spool cannot be opened; record not kept");
                     }
                 }
             }
@@ -499,7 +495,7 @@ fn absorb(
                     .and_then(|()| sp.file.flush())
                     .is_err()
                 {
-                    eprintln!("spool write failed for {run}");
+                    tracing::error!(run = %run, "spool write failed");
                 }
             }
             match &rec.body {

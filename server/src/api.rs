@@ -339,6 +339,7 @@ pub async fn put_params(
             );
         }
     }
+    tracing::info!(run = %id, version, robot = q.robot.as_deref().unwrap_or("all"), pushed_by = "operator", "parameters pushed");
     s.hub
         .publish(json!({"type": "params", "run": id, "version": version, "robot": q.robot}));
     Ok(Json(json!({"version": version})))

@@ -1,4 +1,5 @@
-//! The one API error type: a status, a message and the field it concerns, as JSON.
+//! The one API error type: a status, a message and the field it concerns, as JSON; internal
+//! details go to the log, never to the client.
 
 use axum::Json;
 use axum::http::StatusCode;
@@ -46,15 +47,16 @@ impl IntoResponse for ApiError {
             ApiError::Conflict(_) => StatusCode::CONFLICT,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         };
-        if status.is_server_error() {
-            // Logged here, once; the client gets the message.
-            eprintln!("server: {self}");
-        }
         let body = match &self {
             ApiError::Invalid {
                 message,
                 field: Some(f),
             } => json!({"error": message, "field": f}),
+            ApiError::Internal(detail) => {
+                // Logged here, once, inside the request's span; the client gets the request id.
+                tracing::error!(error = %detail, "internal error");
+                json!({"error": "internal error"})
+            }
             e => json!({"error": e.to_string()}),
         };
         (status, Json(body)).into_response()

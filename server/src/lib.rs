@@ -8,6 +8,7 @@
 //! - [`api`]: the REST routes.
 //! - [`ws`]: the agent uplink and the live WebSocket.
 //! - [`export`]: CSV, mrc log, zip and analysis downloads.
+//! - [`layers`]: the HTTP middleware (request ids, tracing, body limit, timeout, panics).
 //! - [`openapi`]: the OpenAPI document.
 //! - [`web`]: the embedded dashboard files.
 //! - [`error`]: the API error type.
@@ -17,6 +18,7 @@ pub mod auth;
 pub mod error;
 pub mod export;
 pub mod hub;
+pub mod layers;
 pub mod openapi;
 pub mod store;
 pub mod web;
@@ -31,6 +33,7 @@ use axum::http::header::AUTHORIZATION;
 use axum::middleware::{self, Next};
 use axum::response::Response;
 use axum::routing::{get, post, put};
+use tower_http::compression::CompressionLayer;
 
 use crate::auth::Tokens;
 use crate::error::ApiError;
@@ -135,11 +138,17 @@ pub fn app(state: Shared) -> Router {
             put(api::put_params).get(api::get_params),
         )
         .route("/api/runs/{id}/logs.zip", get(export::logs_zip))
-        .route("/api/runs/{id}/events.jsonl", get(export::events_jsonl))
-        .route("/api/runs/{id}/analysis", get(export::analysis))
+        .route(
+            "/api/runs/{id}/events.jsonl",
+            get(export::events_jsonl).layer(CompressionLayer::new()),
+        )
+        .route(
+            "/api/runs/{id}/analysis",
+            get(export::analysis).layer(CompressionLayer::new()),
+        )
         .route(
             "/api/runs/{id}/robots/{robot}/{file}",
-            get(export::robot_file),
+            get(export::robot_file).layer(CompressionLayer::new()),
         )
         .route("/api/openapi.json", get(api::openapi))
         .route("/api/live/ws", get(ws::live_ws))
@@ -147,14 +156,15 @@ pub fn app(state: Shared) -> Router {
             state.clone(),
             require_operator,
         ));
-    Router::new()
+    let router = Router::new()
         .route("/api/health", get(api::health))
         // The page itself is public; everything it fetches needs the token.
-        .route("/", get(web::index))
-        .route("/{file}", get(web::file))
+        .route("/", get(web::index).layer(CompressionLayer::new()))
+        .route("/{file}", get(web::file).layer(CompressionLayer::new()))
         .route("/api/agents/ws", get(ws::agent_ws))
         .merge(operator)
-        .with_state(state)
+        .with_state(state);
+    layers::with_layers(router)
 }
 
 /// Serves until `shutdown` resolves; also runs the run supervisor.

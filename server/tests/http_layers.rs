@@ -1,0 +1,86 @@
+//! The middleware every route runs behind, over the real router: a body past the limit is
+//! refused with 413, a panicking handler becomes a JSON 500 without its message, and errors
+//! carry a request id.
+
+use axum::body::Body;
+use axum::http::{Request, StatusCode};
+use axum::routing::get;
+use convoy_server::layers::{BODY_LIMIT_BYTES, with_layers};
+use convoy_server::{AppState, app};
+use serde_json::Value;
+use tower::ServiceExt;
+
+fn temp_dir(name: &str) -> std::path::PathBuf {
+    let d = std::env::temp_dir().join(format!("convoy-layers-{}-{name}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    d
+}
+
+async fn body_json(resp: axum::response::Response) -> Value {
+    let bytes = axum::body::to_bytes(resp.into_body(), 1 << 20)
+        .await
+        .unwrap_or_default();
+    serde_json::from_slice(&bytes).unwrap_or(Value::Null)
+}
+
+#[tokio::test]
+async fn a_ten_megabyte_post_gets_413_as_json() {
+    let dir = temp_dir("413");
+    let (state, _) = AppState::open(&dir, Some("tok".into())).unwrap_or_else(|e| panic!("{e}"));
+    let big = vec![b'x'; 10 * 1024 * 1024];
+    assert!(big.len() > BODY_LIMIT_BYTES);
+    let req = Request::post("/api/runs")
+        .header("authorization", "Bearer tok")
+        .header("content-type", "application/json")
+        .header("content-length", big.len())
+        .body(Body::from(big))
+        .unwrap_or_else(|e| panic!("{e}"));
+    let resp = app(state)
+        .oneshot(req)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(resp.status(), StatusCode::PAYLOAD_TOO_LARGE);
+    let v = body_json(resp).await;
+    assert!(v["error"].is_string(), "{v}");
+    assert!(v["request_id"].is_string(), "{v}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test]
+async fn a_panicking_handler_gets_a_json_500_without_internals() {
+    async fn boom() -> &'static str {
+        let secret = "db password is hunter2";
+        panic!("{secret}");
+    }
+    let router = with_layers(axum::Router::new().route("/boom", get(boom)));
+    let req = Request::get("/boom")
+        .body(Body::empty())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let resp = router.oneshot(req).await.unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(resp.status(), StatusCode::INTERNAL_SERVER_ERROR);
+    assert!(resp.headers().contains_key("x-request-id"));
+    let v = body_json(resp).await;
+    assert_eq!(v["error"], "internal error", "{v}");
+    assert!(!v.to_string().contains("hunter2"), "{v}");
+    assert!(
+        v["request_id"].as_str().is_some_and(|s| !s.is_empty()),
+        "{v}"
+    );
+}
+
+#[tokio::test]
+async fn not_found_and_unauthorized_are_json_with_a_request_id() {
+    let dir = temp_dir("401");
+    let (state, _) = AppState::open(&dir, Some("tok".into())).unwrap_or_else(|e| panic!("{e}"));
+    let req = Request::get("/api/runs")
+        .body(Body::empty())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let resp = app(state)
+        .oneshot(req)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(resp.status(), StatusCode::UNAUTHORIZED);
+    let v = body_json(resp).await;
+    assert!(v["error"].is_string() && v["request_id"].is_string(), "{v}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
