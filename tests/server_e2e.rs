@@ -186,11 +186,26 @@ impl Drop for ServerProcess {
 }
 
 async fn start_server(data: &std::path::Path, addr: std::net::SocketAddr) -> ServerProcess {
+    // Its log, one JSON object a line, appended across restarts (checked at the end).
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(server_log(data))
+        .unwrap_or_else(|e| panic!("server log: {e}"));
     let child = std::process::Command::new(env!("CARGO_BIN_EXE_convoy"))
-        .args(["server", "--bind", &addr.to_string(), "--data"])
+        .args([
+            "--log-format",
+            "json",
+            "server",
+            "--bind",
+            &addr.to_string(),
+            "--data",
+        ])
         .arg(data)
         .env("CONVOY_TOKEN", TOKEN)
+        .env("RUST_LOG", "info")
         .stdout(std::process::Stdio::null())
+        .stderr(log)
         .spawn()
         .unwrap_or_else(|e| panic!("server: {e}"));
     let up = async {
@@ -204,6 +219,31 @@ async fn start_server(data: &std::path::Path, addr: std::net::SocketAddr) -> Ser
     };
     assert!(up.await, "server did not start");
     ServerProcess(child)
+}
+
+fn server_log(data: &std::path::Path) -> std::path::PathBuf {
+    data.with_extension("log")
+}
+
+/// The server's log: every line one JSON object, the parameter push logged with its version
+/// and who pushed it, and no token anywhere.
+fn check_server_log(data: &std::path::Path, tokens: &[String]) {
+    let text = std::fs::read_to_string(server_log(data)).unwrap_or_default();
+    let lines: Vec<Value> = text
+        .lines()
+        .filter(|l| !l.trim().is_empty())
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}")))
+        .collect();
+    assert!(lines.iter().all(Value::is_object));
+    let push = lines
+        .iter()
+        .find(|v| v["message"] == "parameters pushed")
+        .unwrap_or_else(|| panic!("no parameter push in {} log lines", lines.len()));
+    assert_eq!(push["version"], 2, "{push}");
+    assert_eq!(push["pushed_by"], "operator", "{push}");
+    for t in tokens.iter().map(String::as_str).chain([TOKEN]) {
+        assert!(!text.contains(t), "a token is in the server's log");
+    }
 }
 
 fn free_addr() -> std::net::SocketAddr {
@@ -485,5 +525,6 @@ async fn run_from_the_server_with_restarts_and_estop() {
     }
     drop(server);
     drop(world);
+    check_server_log(&data, &tokens);
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -106,6 +106,10 @@ struct Spool {
     pending: VecDeque<SeqRecord>,
     /// Highest seq sent on the current connection.
     sent: Option<u64>,
+    /// Highest seq written to the file, and highest known to be on the disk (fsynced). Only
+    /// durable records are sent, so whatever the server acknowledged, the agent could resend.
+    written: Option<u64>,
+    durable: Option<u64>,
 }
 
 fn spool_paths(dir: &Path, run: &str, stream: StreamKind) -> (PathBuf, PathBuf) {
@@ -146,12 +150,17 @@ fn open_spool(dir: &Path, run: &str, stream: StreamKind) -> std::io::Result<Spoo
         .create(true)
         .append(true)
         .open(&data)?;
+    // What survived a restart is made durable before any of it is sent again.
+    file.sync_data()?;
+    let last = pending.back().map(|r| r.seq);
     Ok(Spool {
         file,
         acked_path,
         acked,
         pending,
         sent: None,
+        written: last,
+        durable: last,
     })
 }
 
@@ -305,6 +314,39 @@ pub fn now_s() -> f64 {
 /// Records per message.
 const BATCH: usize = 200;
 
+/// Makes every record written so far durable (fsync) on a blocking thread, so neither the
+/// uplink's socket nor the control loop waits on the disk. Called once per flush tick (100 ms):
+/// that is the batch interval of the fsyncs.
+async fn sync_spools(spools: &mut HashMap<(String, StreamKind), Spool>) {
+    let dirty: Vec<((String, StreamKind), std::fs::File, u64)> = spools
+        .iter()
+        .filter(|(_, sp)| sp.written > sp.durable)
+        .filter_map(|(k, sp)| Some((k.clone(), sp.file.try_clone().ok()?, sp.written?)))
+        .collect();
+    if dirty.is_empty() {
+        return;
+    }
+    let synced = tokio::task::spawn_blocking(move || {
+        dirty
+            .into_iter()
+            .filter_map(|(k, f, upto)| match f.sync_data() {
+                Ok(()) => Some((k, upto)),
+                Err(e) => {
+                    tracing::error!(run = %k.0, error = %e, "spool fsync failed; its records wait");
+                    None
+                }
+            })
+            .collect::<Vec<_>>()
+    })
+    .await
+    .unwrap_or_default();
+    for (k, upto) in synced {
+        if let Some(sp) = spools.get_mut(&k) {
+            sp.durable = Some(upto);
+        }
+    }
+}
+
 async fn uplink_task(
     cfg: UplinkConfig,
     url: String,
@@ -366,6 +408,9 @@ async fn uplink_task(
         // Records go out in batches, at most every 100 ms (sooner when a batch is full).
         let mut flush_due = true;
         'connected: loop {
+            if flush_due {
+                sync_spools(&mut spools).await;
+            }
             // Everything not yet sent on this connection goes out, oldest first.
             while let Some(m) = queued_msgs.pop_front() {
                 if sink.send(text(&m)).await.is_err() {
@@ -374,19 +419,17 @@ async fn uplink_task(
                 }
             }
             for ((run, stream), sp) in spools.iter_mut() {
-                let unsent_count = sp
-                    .pending
-                    .iter()
-                    .rev()
-                    .take_while(|r| sp.sent.is_none_or(|s| r.seq > s))
-                    .count();
-                if !flush_due && unsent_count < BATCH {
+                let sendable = |r: &&SeqRecord| {
+                    sp.sent.is_none_or(|s| r.seq > s) && sp.durable.is_some_and(|d| r.seq <= d)
+                };
+                // A full batch goes at once (a backlog after a reconnect drains fast).
+                if !flush_due && sp.pending.iter().filter(sendable).take(BATCH).count() < BATCH {
                     continue;
                 }
                 let unsent: Vec<SeqRecord> = sp
                     .pending
                     .iter()
-                    .filter(|r| sp.sent.is_none_or(|s| r.seq > s))
+                    .filter(sendable)
                     .take(BATCH)
                     .cloned()
                     .collect();
@@ -509,6 +552,7 @@ fn absorb(
                 }
             }
             if let Some(sp) = spools.get_mut(&key) {
+                sp.written = Some(sp.written.map_or(rec.seq, |w| w.max(rec.seq)));
                 sp.pending.push_back(rec);
             }
         }

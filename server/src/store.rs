@@ -54,7 +54,7 @@ pub struct Store {
 
 const SCHEMA: &str = "
 PRAGMA journal_mode = WAL;
-PRAGMA synchronous = NORMAL;
+PRAGMA synchronous = FULL;
 CREATE TABLE IF NOT EXISTS robots (
     id TEXT PRIMARY KEY, role TEXT, version TEXT, lidar TEXT, last_seen REAL, clock_offset_s REAL
 );
