@@ -21,9 +21,10 @@ use tokio::sync::watch;
 pub(crate) struct DemoArgs {
     #[arg(long, default_value_t = 8080)]
     port: u16,
-    /// Server data (runs, logs, tokens).
-    #[arg(long, default_value = "./convoy-demo-data")]
-    data: PathBuf,
+    /// Server data (runs, logs, tokens, spools); default: the platform's data directory,
+    /// `$XDG_DATA_HOME/convoy/demo` or `~/.local/share/convoy/demo`.
+    #[arg(long, visible_alias = "data-dir")]
+    data: Option<PathBuf>,
     #[arg(long, default_value_t = 3)]
     followers: usize,
     /// Simulated seconds per wall-clock second.
@@ -47,7 +48,11 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         .token
         .clone()
         .or_else(|| std::env::var("CONVOY_TOKEN").ok());
-    let (state, _) = AppState::open(&args.data, token).map_err(anyhow::Error::msg)?;
+    let data = match &args.data {
+        Some(d) => d.clone(),
+        None => default_data_dir()?,
+    };
+    let (state, _) = AppState::open(&data, token).map_err(anyhow::Error::msg)?;
     let ids = scenario::robot_ids(args.followers);
     let agent_tokens: Vec<String> = {
         let mut t = state
@@ -86,14 +91,14 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         for (i, ep) in world.endpoints().iter().enumerate() {
             let leader = i == 0;
             let cfg = AgentConfig {
-                log_dir: Some(args.data.join("agents").join(&ep.robot)),
+                log_dir: Some(data.join("agents").join(&ep.robot)),
                 server: Some(UplinkConfig {
                     url: format!("ws://{addr}"),
                     token: agent_tokens[i].clone(),
                     robot: ep.robot.clone(),
                     role: if leader { "leader" } else { "follower" }.into(),
                     lidar: serde_json::Value::Null,
-                    spool_dir: args.data.join("spool").join(&ep.robot),
+                    spool_dir: data.join("spool").join(&ep.robot),
                 }),
                 ..convoy_wiring::virtual_convoy::agent_config(ep, leader, Preset::V2.params())
             };
@@ -104,7 +109,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
                 })
                 .await
                 {
-                    eprintln!("agent: {e}");
+                    tracing::error!(error = %e, "agent stopped");
                 }
             }));
         }
@@ -125,7 +130,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
                 convoy_wiring::http::request(addr, &operator, "POST", "/api/runs", Some(body))
                     .await;
             if !matches!(created, Ok((201, _))) {
-                eprintln!("could not prepare a run: {created:?}");
+                tracing::warn!(answer = ?created, "could not prepare a run");
             }
         }
         println!(
@@ -133,6 +138,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
             ids.len(),
             args.time_scale
         );
+        println!("data: {}", data.display());
         println!("dashboard: http://{addr}/?token={operator}");
         // Simulation ground truth for the map, at 10 Hz.
         let world_ref = &world;
@@ -180,4 +186,14 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         let _ = std::fs::remove_dir_all(&link_dir);
         Ok(())
     })
+}
+
+/// `$XDG_DATA_HOME/convoy/demo`, else `$HOME/.local/share/convoy/demo`: never the checkout.
+fn default_data_dir() -> anyhow::Result<PathBuf> {
+    let base = std::env::var_os("XDG_DATA_HOME")
+        .filter(|v| !v.is_empty())
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share")))
+        .ok_or_else(|| anyhow::anyhow!("neither XDG_DATA_HOME nor HOME is set; pass --data DIR"))?;
+    Ok(base.join("convoy").join("demo"))
 }

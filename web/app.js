@@ -132,7 +132,7 @@ async function showAnalysis(id) {
     f.map((x) => `<tr><td>${x.position}</td><td>${esc(x.robot)}</td><td>${n3(x.cross_track_m.mean)}</td><td>${n3(x.cross_track_m.p95)}</td>` +
       `<td>${n3(x.cross_track_m.max)}</td><td>${n3(x.thesis_metric_m.mean)}</td><td>${n3(x.thesis_metric_m.median)}</td>` +
       `<td>${n3(x.thesis_metric_m.max)}</td><td>${n3(x.gap_m.mean)}</td><td>${n3(x.e0_m.steady_mean)}</td><td>${x.fallback_frames} / ${x.lost_frames}</td></tr>`).join("") +
-    `</tbody></table></div><p>metres; the thesis metric compares index-resampled tracks (thesis.md section 8), cross-track is the distance to the leader's path.</p>` +
+    `</tbody></table></div><p>metres; the thesis metric compares index-resampled tracks (docs/thesis.md section 8), cross-track is the distance to the leader's path.</p>` +
     `<canvas id="positionplot" width="520" height="220"></canvas>`;
   drawByPosition($("positionplot"), [
     { label: "cross-track mean", color: COLORS[1], values: f.map((x) => x.cross_track_m.mean) },
@@ -230,7 +230,7 @@ function drawLive() {
   drawSeries($("speedplot"), list.map((r) => ({ label: r.id, color: r.color, points: robot(r.id).speed })), { ylabel: "speed (m/s)", window_s: WINDOW_S, now_s: now });
 }
 
-// ---- parameters: grouped as in thesis.md (perception, speed control, steering) ----
+// ---- parameters: grouped as in docs/thesis.md (perception, speed control, steering) ----
 const GROUPS = {
   "Perception": ["range_min_m", "range_max_m", "cluster_min", "cluster_max", "search_window_deg", "selection", "projection",
     "score_weight_angle", "score_weight_count", "target_half_width_m", "phi_threshold_deg", "phi_gain_turning",

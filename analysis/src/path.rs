@@ -149,7 +149,7 @@ impl Polyline {
     }
 }
 
-/// Resamples a track to `n` points uniformly over its sample index (thesis.md section 8, step 2),
+/// Resamples a track to `n` points uniformly over its sample index (docs/thesis.md section 8, step 2),
 /// interpolating linearly between neighbouring samples.
 pub fn resample_by_index(track: &[Vec2], n: usize) -> Vec<Vec2> {
     match track.len() {

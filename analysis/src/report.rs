@@ -8,7 +8,7 @@ use crate::path::{Polyline, resample_by_index};
 use crate::run::RunData;
 use crate::stats::{self, Summary, summarize};
 
-/// Samples per track in the thesis metric (thesis.md section 8).
+/// Samples per track in the thesis metric (docs/thesis.md section 8).
 pub const THESIS_RESAMPLE_POINTS: usize = 500;
 /// Ground truth is scored at this interval.
 pub const SCORE_INTERVAL_S: f64 = 0.1;

@@ -1,4 +1,4 @@
-//! Overhead-video tracks exported by LoggerPro, scored as the thesis does (thesis.md section 8).
+//! Overhead-video tracks exported by LoggerPro, scored as the thesis does (docs/thesis.md section 8).
 
 use convoy_proto::Vec2;
 use serde::{Deserialize, Serialize};

@@ -76,7 +76,7 @@ impl Follower {
     }
 }
 
-/// The thesis follower (thesis.md sections 3-5), with one deliberate change: when the
+/// The thesis follower (docs/thesis.md sections 3-5), with one deliberate change: when the
 /// fallback frames run out it stops and reports [`FollowerState::Lost`] instead of driving on.
 #[derive(Debug, Clone)]
 pub struct ThesisFollower {

@@ -1,4 +1,4 @@
-//! Finding the robot ahead in one scan (thesis.md section 4): range window, clusters, selection.
+//! Finding the robot ahead in one scan (docs/thesis.md section 4): range window, clusters, selection.
 
 use convoy_proto::{FollowerParams, Projection, ScanView, Selection, Vec2};
 
@@ -166,7 +166,7 @@ pub(crate) mod tests {
     use convoy_proto::ScanGeometry;
     use convoy_proto::params::Preset;
 
-    /// The real 0.36 deg scan of thesis Fig. 10-13 (from ../shared/data/thesis/lidar-scan,
+    /// The real 0.36 deg scan of thesis Fig. 10-13 (the fixture's README says where it comes from;
     /// angle in the laser server's frame, which starts at -120 deg).
     const REAL_SCAN: &str = include_str!("../tests/fixtures/lidar_polar.csv");
 

@@ -1,4 +1,4 @@
-//! Look-ahead curvature (thesis.md section 5), its low-pass filter and the wheel-speed split.
+//! Look-ahead curvature (docs/thesis.md section 5), its low-pass filter and the wheel-speed split.
 
 use convoy_proto::FollowerParams;
 

@@ -89,7 +89,7 @@ pub struct Footprint {
 }
 
 impl Footprint {
-    /// The SMR: 0.28 x 0.37 m, body from x = -0.12 to x = +0.25 (thesis.md section 1).
+    /// The SMR: 0.28 x 0.37 m, body from x = -0.12 to x = +0.25 (docs/thesis.md section 1).
     pub const SMR: Footprint = Footprint {
         rear_m: 0.12,
         front_m: 0.25,

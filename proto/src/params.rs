@@ -1,9 +1,9 @@
-//! `FollowerParams`: every number of the thesis follower (thesis.md sections 3-5), presets, validation.
+//! `FollowerParams`: every number of the thesis follower (docs/thesis.md sections 3-5), presets, validation.
 
 use serde::{Deserialize, Serialize};
 use serde_json::Value;
 
-/// Which point of a cluster the follower steers on (thesis.md section 4, step 5).
+/// Which point of a cluster the follower steers on (docs/thesis.md section 4, step 5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Projection {
@@ -13,7 +13,7 @@ pub enum Projection {
     MPrime,
 }
 
-/// How one cluster is chosen among several (thesis.md section 4, step 6).
+/// How one cluster is chosen among several (docs/thesis.md section 4, step 6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum Selection {
@@ -298,7 +298,7 @@ fn err(field: &str, message: impl Into<String>) -> ParamError {
 }
 
 impl FollowerParams {
-    /// The released thesis program (thesis.md sections 3-5).
+    /// The released thesis program (docs/thesis.md sections 3-5).
     pub fn thesis() -> Self {
         Self {
             range_min_m: 0.15,

@@ -1,4 +1,4 @@
-//! The SMR wheel plant G(s) of thesis.md section 2, discretised exactly (zero-order hold), and
+//! The SMR wheel plant G(s) of docs/thesis.md section 2, discretised exactly (zero-order hold), and
 //! the closed distance loop it forms with a speed controller, for stability checks.
 
 use crate::params::{FollowerParams, ParamError};

@@ -466,7 +466,7 @@ mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    /// The real URG-04LX session (firmware 3.1.04) from ../shared/data/urg-04lx.
+    /// The real URG-04LX session (firmware 3.1.04) from the public test logs of the hokuyoaist driver (proto/tests/fixtures/README.md).
     const CAPTURE: &[u8] = include_bytes!("../tests/fixtures/session-vv-pp-ii-bm-gd.txt");
 
     fn all(bytes: &[u8]) -> Vec<Result<Reply, FailedReply>> {

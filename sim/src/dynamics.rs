@@ -1,4 +1,4 @@
-//! SMR dynamics: each wheel follows its command through G(s) (thesis.md section 2), discretised
+//! SMR dynamics: each wheel follows its command through G(s) (docs/thesis.md section 2), discretised
 //! exactly (zero-order hold, in `convoy_proto::plant`); ground-truth pose; 2000-tick encoders
 //! and odometry with slip.
 

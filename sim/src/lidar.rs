@@ -10,7 +10,7 @@ use crate::world::{World, ray_segment};
 pub const NO_ECHO_CODE: u32 = 0;
 pub const WEAK_ECHO_CODE: u32 = 1;
 
-/// Sensor parameters; defaults are the URG-04LX of thesis.md section 1.
+/// Sensor parameters; defaults are the URG-04LX of docs/thesis.md section 1.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LidarSpec {
     pub geometry: ScanGeometry,

@@ -1,6 +1,6 @@
 //! SMR-CL statements as the leader's route uses them, and their parser (mrc's command language).
 
-/// The released leader program (thesis.md section 6).
+/// The released leader program (docs/thesis.md section 6).
 pub const THESIS_ROUTE: &str = "ignoreobstacles
 log \"$odox\" \"$odoy\" \"$odoth\" \"$odovelocity\" \"$time\"
 drive @v0.3 :($drivendist > 1.2)

@@ -1,4 +1,4 @@
-//! The virtual mrc's SMR-CL session: one client line in, what mrc answers out (protocols.md B).
+//! The virtual mrc's SMR-CL session: one client line in, what mrc answers out (docs/protocols.md part B).
 
 use crate::engine::Engine;
 use convoy_proto::smrcl::{Motion, Reply, Request, Statement, parse_request};

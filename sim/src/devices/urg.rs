@@ -6,7 +6,7 @@ use convoy_proto::scip::{
     encode_info_reply, encode_scan_reply, encode_scip1_reply, encode_time_reply,
 };
 
-/// VV of the real unit (../shared/data/urg-04lx).
+/// VV of the real unit (the capture in proto/tests/fixtures).
 const VV: [&str; 5] = [
     "VEND:Hokuyo Automatic Co.,Ltd.",
     "PROD:SOKUIKI Sensor URG-04LX",
