@@ -1,5 +1,5 @@
 // The convoy dashboard: live view, run control, live parameters and run history.
-import { drawMap } from "./map.js";
+import { drawMap, setGeometry } from "./map.js";
 import { drawSeries, drawByPosition } from "./plot.js";
 
 const token = new URLSearchParams(location.search).get("token") || "";
@@ -351,5 +351,10 @@ setInterval(() => loadParams(false), 2000);
 setInterval(refreshRuns, 3000);
 setInterval(drawCards, 250);
 setInterval(drawLive, 100);
-loadPresets().then(refreshRuns).then(refreshRobots).then(() => loadParams(true));
+async function loadGeometry() {
+  const r = await api("/api/robot");
+  if (r.ok) setGeometry(await r.json());
+}
+
+loadGeometry().then(loadPresets).then(refreshRuns).then(refreshRobots).then(() => loadParams(true));
 connectLive();

@@ -1,7 +1,11 @@
 // The top-down map: oriented footprints, trails, the leader's path, target points, LiDAR beams.
 
-// SMR outline in the robot frame (x forward, y left), metres: rear 0.12 behind the axle.
-const BODY = { rear: 0.12, front: 0.25, half: 0.14 };
+// The robot's geometry as the server defines it (GET /api/robot), set before the first draw;
+// nothing is drawn until it is known.
+let GEOMETRY = null;
+
+/** Takes the server's robot geometry: {footprint: {rear_m, front_m, half_width_m}, lidar_x_m}. */
+export function setGeometry(g) { GEOMETRY = g; }
 
 /** World (x forward, y left) to canvas pixels, fitted to everything that will be drawn. */
 function fit(canvas, points) {
@@ -33,6 +37,8 @@ function polyline(g, view, pts) {
 export function drawMap(canvas, robots, { showBeams }) {
   const g = canvas.getContext("2d");
   g.clearRect(0, 0, canvas.width, canvas.height);
+  if (!GEOMETRY) return;
+  const BODY = { rear: GEOMETRY.footprint.rear_m, front: GEOMETRY.footprint.front_m, half: GEOMETRY.footprint.half_width_m };
   const all = robots.flatMap((r) => (r.pose ? [r.pose, ...r.trail] : r.trail));
   const view = fit(canvas, all);
   // A 1 m grid.
@@ -51,16 +57,16 @@ export function drawMap(canvas, robots, { showBeams }) {
   g.lineWidth = 1;
   for (const r of robots) {
     const p = r.pose; if (!p) continue;
-    const lidar = transform(p, r.lidar_x_m ?? 0.255, 0);
+    const lidar = transform(p, r.lidar_x_m ?? GEOMETRY.lidar_x_m, 0);
     if (showBeams && r.beams_mm) {
       g.fillStyle = r.color + "99";
       for (const [bx, by] of r.beams_mm) {
-        const [x, y] = view.px(transform(p, (r.lidar_x_m ?? 0.255) + bx / 1000, by / 1000));
+        const [x, y] = view.px(transform(p, (r.lidar_x_m ?? GEOMETRY.lidar_x_m) + bx / 1000, by / 1000));
         g.fillRect(x - 1, y - 1, 2, 2);
       }
     }
     if (r.target_lidar_m) {
-      const t = transform(p, (r.lidar_x_m ?? 0.255) + r.target_lidar_m.x, r.target_lidar_m.y);
+      const t = transform(p, (r.lidar_x_m ?? GEOMETRY.lidar_x_m) + r.target_lidar_m.x, r.target_lidar_m.y);
       g.strokeStyle = r.color; g.setLineDash([4, 3]); polyline(g, view, [lidar, t]); g.setLineDash([]);
       const [tx, ty] = view.px(t);
       g.beginPath(); g.arc(tx, ty, 4, 0, 2 * Math.PI); g.stroke();

@@ -21,7 +21,7 @@ impl Default for BodyDims {
     fn default() -> Self {
         Self {
             footprint: Footprint::SMR,
-            lidar_x_m: 0.255,
+            lidar_x_m: convoy_proto::robot::SMR.lidar_x_m,
         }
     }
 }

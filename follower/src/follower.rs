@@ -248,7 +248,9 @@ mod tests {
 
     fn robot_ahead(g: &ScanGeometry, range_mm: u32, center_deg: f64) -> Vec<u32> {
         let mut mm = vec![0u32; g.count];
-        let half = (0.14 / (f64::from(range_mm) / 1000.0)).atan();
+        let half = (convoy_proto::robot::SMR.footprint.half_width_m
+            / (f64::from(range_mm) / 1000.0))
+            .atan();
         for (i, v) in mm.iter_mut().enumerate() {
             if (g.angle_rad(i) - center_deg.to_radians()).abs() <= half {
                 *v = range_mm;

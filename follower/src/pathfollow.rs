@@ -38,7 +38,7 @@ const LANE_STEP_M: f64 = 0.05;
 const LANE_AHEAD_M: f64 = 0.15;
 const LANE_PER_SPEED_S: f64 = 0.8;
 /// The front of an SMR ahead of its axle.
-const FRONT_M: f64 = 0.25;
+const FRONT_M: f64 = convoy_proto::robot::SMR.footprint.front_m;
 /// Beams this close to the robot ahead's axle are the robot ahead.
 const AHEAD_ROBOT_RADIUS_M: f64 = 0.35;
 /// Beams needed in the lane before it counts as blocked (single beams are noise).

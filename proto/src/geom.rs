@@ -89,12 +89,8 @@ pub struct Footprint {
 }
 
 impl Footprint {
-    /// The SMR: 0.28 x 0.37 m, body from x = -0.12 to x = +0.25 (docs/thesis.md section 1).
-    pub const SMR: Footprint = Footprint {
-        rear_m: 0.12,
-        front_m: 0.25,
-        half_width_m: 0.14,
-    };
+    /// The SMR's body ([`crate::robot::SMR`]).
+    pub const SMR: Footprint = crate::robot::SMR.footprint;
 
     /// Corners in the parent frame, counter-clockwise from rear right.
     pub fn corners(&self, parent_from_robot: Pose2) -> [Vec2; 4] {

@@ -4,6 +4,7 @@
 //! - [`params`]: `FollowerParams`, the presets and their validation.
 //! - [`plant`]: the SMR wheel plant G(s), discretised, and the distance-loop stability check.
 //! - [`poly`]: polynomial roots, used to check controller poles.
+//! - [`robot`]: the robot's geometry (footprint, wheel base, LiDAR mount), once.
 //! - [`scan`]: scan geometry (from the sensor's PP values) and one scan's ranges.
 //! - [`log`]: the follower's per-step record and the thesis CSV columns.
 //! - [`scip`]: the SCIP 2.0 codec of the URG-04LX: commands and replies, both directions.
@@ -16,6 +17,7 @@ pub mod log;
 pub mod params;
 pub mod plant;
 pub mod poly;
+pub mod robot;
 pub mod scan;
 pub mod scip;
 pub mod smrcl;

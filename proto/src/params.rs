@@ -141,8 +141,8 @@ fn default_relay_max_age_s() -> f64 {
 impl V2Params {
     pub fn defaults() -> Self {
         Self {
-            lidar_x_m: 0.255,
-            rear_offset_m: 0.12,
+            lidar_x_m: crate::robot::SMR.lidar_x_m,
+            rear_offset_m: crate::robot::SMR.footprint.rear_m,
             time_headway_s: 0.5,
             spacing_gain_per_s: 1.0,
             spacing_integral_per_s2: 0.5,
@@ -329,7 +329,7 @@ impl FollowerParams {
             lookahead_m: 0.8,
             curvature_threshold_deg: 15.0,
             curvature_gain: 0.3,
-            wheel_base_m: 0.26,
+            wheel_base_m: crate::robot::SMR.wheel_base_m,
             delay_frames: 5,
             v2: None,
         }

@@ -368,6 +368,11 @@ pub async fn get_params(
     ))
 }
 
+/// The robots' geometry (footprint, wheel base, LiDAR mount): the dashboard draws from it.
+pub async fn robot_geometry() -> Json<convoy_proto::robot::RobotGeometry> {
+    Json(convoy_proto::robot::SMR)
+}
+
 /// Every preset's full parameter set, by name (the dashboard diffs against them).
 pub async fn presets() -> Json<Value> {
     Json(Value::Object(

@@ -132,6 +132,7 @@ pub fn app(state: Shared) -> Router {
         .route("/api/runs/{id}/stop", post(api::stop_run))
         .route("/api/estop", post(api::estop))
         .route("/api/presets", get(api::presets))
+        .route("/api/robot", get(api::robot_geometry))
         .route("/api/sim/reset", post(api::sim_reset))
         .route(
             "/api/runs/{id}/params",

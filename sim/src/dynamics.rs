@@ -45,8 +45,8 @@ pub struct RobotSpec {
 impl Default for RobotSpec {
     fn default() -> Self {
         Self {
-            wheel_base_m: 0.26,
-            odometry_wheel_base_m: 0.26,
+            wheel_base_m: convoy_proto::robot::SMR.wheel_base_m,
+            odometry_wheel_base_m: convoy_proto::robot::SMR.wheel_base_m,
             slip_left: 0.0,
             slip_right: 0.0,
         }

@@ -27,7 +27,7 @@ impl Default for LidarSpec {
     fn default() -> Self {
         Self {
             geometry: ScanGeometry::urg04lx(),
-            mount_x_m: 0.255,
+            mount_x_m: convoy_proto::robot::SMR.lidar_x_m,
             range_min_mm: 20,
             range_max_mm: 5600,
             noise_sd_mm: 10.0,

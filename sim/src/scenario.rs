@@ -25,9 +25,10 @@ pub fn robot_ids(followers: usize) -> Vec<String> {
     ids
 }
 
-/// Axle-to-axle spacing on the start line: LiDAR 0.255 ahead of the axle, 0.385 m to the
-/// rear edge of the robot ahead (test A's first frame), rear edge 0.12 behind its axle.
-pub const START_SPACING_M: f64 = 0.255 + 0.385 + 0.12;
+/// Axle-to-axle spacing on the start line: the LiDAR ahead of the axle, 0.385 m from it to the
+/// rear edge of the robot ahead (test A's first frame), that edge behind its axle.
+pub const START_SPACING_M: f64 =
+    convoy_proto::robot::SMR.lidar_x_m + 0.385 + convoy_proto::robot::SMR.footprint.rear_m;
 
 /// The leader at the origin facing +x, followers behind it in a line.
 pub fn start_line(followers: usize) -> Vec<Pose2> {

@@ -2,14 +2,8 @@
 
 use convoy_proto::{Footprint, Vec2};
 
-/// What another robot's LiDAR sees of an SMR: its 0.26 m rear plate, 0.05 m deep. Calibrated
-/// on thesis test A, where clusters hold 0.93 of N_expected(0.28 m) at every bearing up to
-/// 60 deg, i.e. the sides of the chassis do not return at the laser's height.
-pub const SMR_LIDAR_SILHOUETTE: Footprint = Footprint {
-    rear_m: 0.12,
-    front_m: -0.07,
-    half_width_m: 0.13,
-};
+/// What another robot's LiDAR sees of an SMR: its rear plate ([`convoy_proto::robot::SMR`]).
+pub const SMR_LIDAR_SILHOUETTE: Footprint = convoy_proto::robot::SMR.plate;
 
 /// A wall face between two points.
 #[derive(Debug, Clone, Copy, PartialEq)]
