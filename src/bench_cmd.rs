@@ -10,6 +10,8 @@ use anyhow::{Context, bail};
 use clap::Args;
 use convoy_agent::runtime::{self, AgentConfig};
 use convoy_agent::uplink::UplinkConfig;
+use convoy_proto::clock::unix_now_s;
+use convoy_proto::latency::LatencyRecorder;
 use convoy_proto::wire::{AgentMsg, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry};
 use convoy_proto::{FollowerRecord, Preset};
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
@@ -50,25 +52,11 @@ async fn http(
     convoy_wiring::http::request(addr, TOKEN, method, path, body).await
 }
 
-fn now_s() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
-}
-
 fn cpu_ticks(pid: u32) -> Option<u64> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     let after = stat.rsplit_once(')')?.1;
     let f: Vec<&str> = after.split_whitespace().collect();
     Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
-}
-
-fn percentile(v: &mut [f64], p: f64) -> f64 {
-    if v.is_empty() {
-        return f64::NAN;
-    }
-    v.sort_by(f64::total_cmp);
-    v[((v.len() - 1) as f64 * p).round() as usize]
 }
 
 struct Server(std::process::Child);
@@ -120,7 +108,7 @@ async fn load_agent(
                 if *stop.borrow() {
                     return Ok(());
                 }
-                let t = Telemetry { time_s: now_s(), speed_mps: 0.2, ..Telemetry::default() };
+                let t = Telemetry { time_s: unix_now_s(), speed_mps: 0.2, ..Telemetry::default() };
                 sink.send(send(&AgentMsg::Telemetry { telemetry: t })).await?;
                 let rec = SeqRecord { seq, param_version: 1, body: RecordBody::Step { step: FollowerRecord { time_s: t.time_s, ..FollowerRecord::default() } } };
                 seq += 1;
@@ -129,7 +117,7 @@ async fn load_agent(
             msg = stream.next() => {
                 let Some(Ok(Message::Text(t))) = msg else { return Ok(()) };
                 if let Ok(ServerMsg::Ping { id, .. }) = serde_json::from_str(&t) {
-                    sink.send(send(&AgentMsg::Pong { id, agent_time_s: now_s() })).await?;
+                    sink.send(send(&AgentMsg::Pong { id, agent_time_s: unix_now_s() })).await?;
                 }
             }
         }
@@ -235,8 +223,8 @@ async fn bench(
     let cpu0 = cpu_ticks(pid);
     let started = Instant::now();
     // Telemetry that queued on the socket before the window opened is not counted.
-    let window_start_s = now_s();
-    let mut latencies = Vec::new();
+    let window_start_s = unix_now_s();
+    let mut latencies = LatencyRecorder::new();
     while started.elapsed().as_secs_f64() < args.seconds {
         let Ok(Some(Ok(Message::Text(t)))) =
             tokio::time::timeout(Duration::from_secs(1), live.next()).await
@@ -251,7 +239,7 @@ async fn bench(
                 .as_f64()
                 .filter(|t| *t >= window_start_s)
         {
-            latencies.push((now_s() - sent) * 1000.0);
+            latencies.record_ms((unix_now_s() - sent) * 1000.0);
         }
     }
     let wall = started.elapsed().as_secs_f64();
@@ -262,7 +250,7 @@ async fn bench(
     let expected = args.agents as f64 * args.rate * wall;
 
     // E-stops under that load, each on a freshly started run.
-    let mut estop_ms = Vec::new();
+    let mut estop_ms = LatencyRecorder::new();
     for k in 0..args.estops {
         eprint!("\re-stop {}/{}", k + 1, args.estops);
         let (st, created) = http(
@@ -299,7 +287,7 @@ async fn bench(
             }
             tokio::time::sleep(Duration::from_millis(1)).await;
         }
-        estop_ms.push(t0.elapsed().as_secs_f64() * 1000.0);
+        estop_ms.record_ms(t0.elapsed().as_secs_f64() * 1000.0);
         tokio::time::sleep(Duration::from_millis(300)).await;
     }
     eprintln!();
@@ -311,13 +299,14 @@ async fn bench(
         l.abort();
     }
     drop(server);
+    let estop = estop_ms.summary();
     Ok(json!({
         "load_agents": args.agents,
         "rate_hz": args.rate,
         "telemetry_expected": expected.round(),
         "telemetry_received": latencies.len(),
-        "telemetry_latency_ms": {"p50": percentile(&mut latencies, 0.5), "p99": percentile(&mut latencies, 0.99), "max": percentile(&mut latencies, 1.0)},
+        "telemetry_latency_ms": latencies.summary(),
         "server_cpu_cores": cpu,
-        "estop_ms": {"n": estop_ms.len(), "p50": percentile(&mut estop_ms, 0.5), "p99": percentile(&mut estop_ms, 0.99), "max": percentile(&mut estop_ms, 1.0)},
+        "estop_ms": {"n": estop_ms.len(), "p50": estop.p50, "p99": estop.p99, "max": estop.max},
     }))
 }

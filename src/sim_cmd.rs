@@ -6,7 +6,7 @@ use std::time::Instant;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use convoy_analysis::report::{self, LatencyMs};
+use convoy_analysis::report;
 use convoy_analysis::rundir::{self, RunMeta};
 use convoy_proto::{FollowerParams, Preset};
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
@@ -251,11 +251,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
 
     let mut report = report::compute(&out.run);
     for (f, a) in report.followers.iter_mut().zip(agents.iter().skip(1)) {
-        f.latency_ms = Some(LatencyMs {
-            p50: a.latency_ms.p50,
-            p99: a.latency_ms.p99,
-            max: a.latency_ms.max,
-        });
+        f.latency_ms = Some(a.latency_ms);
         f.dropped_frames = Some(a.dropped_frames);
     }
     if let Some(dir) = &args.out {

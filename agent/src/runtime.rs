@@ -14,8 +14,10 @@ use tokio::sync::{mpsc, watch};
 use crate::lidar::{LidarError, LidarLink, LidarSource, Scan};
 use crate::logs::{LogError, LogSink, Logs};
 use crate::mrc::{self, ClockMap, MrcError, MrcWriter, OdometryBuffer};
-use crate::uplink::{Control, Uplink, UplinkConfig, UplinkError, now_s};
+use crate::uplink::{Control, Uplink, UplinkConfig, UplinkError};
 use convoy_follower::{Follower, Relayed};
+use convoy_proto::clock::unix_now_s;
+use convoy_proto::latency::{LatencyMs, LatencyRecorder};
 use convoy_proto::smrcl::{OdoSample, Reply, Request};
 use convoy_proto::wire::{AgentMsg, OdometryRecord, RecordBody, StreamKind, Telemetry};
 
@@ -44,21 +46,14 @@ pub struct AgentConfig {
     pub server: Option<UplinkConfig>,
 }
 
-/// Scan-to-command latency summary, milliseconds.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
-pub struct Latency {
-    pub p50: f64,
-    pub p99: f64,
-    pub max: f64,
-}
-
 /// What an agent did.
 #[derive(Debug, Clone, Default, serde::Serialize)]
 pub struct AgentReport {
     pub robot: String,
     pub scans: u64,
     pub dropped_frames: u64,
-    pub latency_ms: Latency,
+    /// Scan received to `motorcmds` written.
+    pub latency_ms: LatencyMs,
     pub lidar_losses: u32,
     pub lidar_stops: u32,
     pub mrc_reconnects: u32,
@@ -87,19 +82,6 @@ pub const SERVER_LOSS_STOP: Duration = Duration::from_secs(2);
 
 /// The LiDAR is considered lost after this long without a scan (mrc clock).
 pub const LIDAR_TIMEOUT_S: f64 = 0.3;
-
-fn percentiles(mut v: Vec<f64>) -> Latency {
-    if v.is_empty() {
-        return Latency::default();
-    }
-    v.sort_by(f64::total_cmp);
-    let q = |p: f64| v[((v.len() - 1) as f64 * p).round() as usize];
-    Latency {
-        p50: q(0.5),
-        p99: q(0.99),
-        max: v[v.len() - 1],
-    }
-}
 
 /// Runs the agent until its work is done (a leader's route) or `shutdown` resolves.
 pub async fn run(
@@ -322,7 +304,7 @@ async fn run_follower(
         robot: cfg.robot.clone(),
         ..AgentReport::default()
     };
-    let mut latencies = Vec::new();
+    let mut latencies = LatencyRecorder::new();
     let mut last_scan_mrc_s: Option<f64> = None;
     let mut last_scan_host = Instant::now();
     let mut stopped_blind = false;
@@ -357,7 +339,7 @@ async fn run_follower(
                     let Some((run_id, version)) = &run else {
                         // Not in a run: the robot stays where it is.
                         if let Some(u) = &uplink {
-                            u.telemetry(Telemetry { time_s: now_s(), pose, speed_mps: latest.velocity_mps, scan_hz, ..Telemetry::default() });
+                            u.telemetry(Telemetry { time_s: unix_now_s(), pose, speed_mps: latest.velocity_mps, scan_hz, ..Telemetry::default() });
                             if beams {
                                 u.send(beams_msg(&geometry, &scan.ranges_mm));
                             }
@@ -373,13 +355,13 @@ async fn run_follower(
                     });
                     let (cmd, rec) = follower.step(t, &view, pose, &params, relayed);
                     if mrc.write(&Request::MotorCmds { left_mps: cmd.left_mps, right_mps: cmd.right_mps }).await {
-                        latencies.push(scan.received.elapsed().as_secs_f64() * 1000.0);
+                        latencies.record_ms(scan.received.elapsed().as_secs_f64() * 1000.0);
                     }
                     logs.record(&rec);
                     if let Some(u) = &mut uplink {
                         u.record(run_id, StreamKind::Step, *version, RecordBody::Step { step: rec });
                         u.telemetry(Telemetry {
-                            time_s: now_s(),
+                            time_s: unix_now_s(),
                             pose,
                             speed_mps: latest.velocity_mps,
                             speed_cmd_mps: Some(rec.velocity_cmd_mps),
@@ -498,7 +480,7 @@ async fn run_follower(
     if let Some(u) = uplink {
         u.close(Duration::from_secs(2)).await;
     }
-    report.latency_ms = percentiles(latencies);
+    report.latency_ms = latencies.summary();
     report.mrc_reconnects = mrc.reconnects;
     Ok(report)
 }
@@ -592,7 +574,7 @@ async fn run_leader(
                 line = mrc.recv() => match line {
                     Some(Reply::Odometry(s)) => {
                         if let Some(u) = &uplink {
-                            u.telemetry(Telemetry { time_s: now_s(), pose: s.pose, speed_mps: s.velocity_mps, ..Telemetry::default() });
+                            u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, ..Telemetry::default() });
                         }
                     }
                     Some(_) => {}
@@ -680,7 +662,7 @@ async fn play_route(
                         if let Some((r, v)) = run {
                             u.record(r, StreamKind::Odometry, v, odometry_body(&s));
                         }
-                        u.telemetry(Telemetry { time_s: now_s(), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), ..Telemetry::default() });
+                        u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), ..Telemetry::default() });
                     }
                     // The odometry reset and the route's own lines are all queued first.
                     let all_started = queued.len() >= lines.len() && queued.last().is_some_and(|l| last_started >= *l);
@@ -762,7 +744,7 @@ fn beams_msg(g: &ScanGeometry, ranges_mm: &[u32]) -> AgentMsg {
         })
         .collect();
     AgentMsg::Beams {
-        time_s: now_s(),
+        time_s: unix_now_s(),
         points_mm,
     }
 }

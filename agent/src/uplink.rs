@@ -8,6 +8,7 @@ use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 use convoy_proto::FollowerParams;
+use convoy_proto::clock::unix_now_s;
 
 use crate::logs::Logs;
 use convoy_proto::wire::{AgentMsg, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry};
@@ -304,13 +305,6 @@ fn text(m: &AgentMsg) -> Message {
     Message::Text(serde_json::to_string(m).unwrap_or_default().into())
 }
 
-/// The host clock, Unix seconds (the agent's time base towards the server).
-pub fn now_s() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
-}
-
 /// Records per message.
 const BATCH: usize = 200;
 
@@ -482,7 +476,7 @@ async fn uplink_task(
                             }
                         }
                         ServerMsg::Ping { id, .. } => {
-                            queued_msgs.push_back(AgentMsg::Pong { id, agent_time_s: now_s() });
+                            queued_msgs.push_back(AgentMsg::Pong { id, agent_time_s: unix_now_s() });
                         }
                         ServerMsg::StartRun { run, role, route, params, version, resume } => {
                             let _ = control.send(Control::Start { run, role, route, params, version, resume });

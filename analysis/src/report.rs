@@ -67,13 +67,7 @@ pub struct FollowerReport {
     pub dropped_frames: Option<u64>,
 }
 
-/// Latency percentiles in milliseconds.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
-pub struct LatencyMs {
-    pub p50: f64,
-    pub p99: f64,
-    pub max: f64,
-}
+pub use convoy_proto::latency::LatencyMs;
 
 /// The whole report (`convoy sim --json`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

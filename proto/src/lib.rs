@@ -10,9 +10,13 @@
 //! - [`scip`]: the SCIP 2.0 codec of the URG-04LX: commands and replies, both directions.
 //! - [`smrcl`]: SMR-CL statements, the parser, and the thesis route.
 //! - [`wire`]: the agent uplink messages.
+//! - [`clock`]: the wall clock as Unix seconds, for the IO edges only.
+//! - [`latency`]: latency percentiles from an HDR histogram, one definition for everyone.
 //! - [`geom`]: 2-D poses and the small amount of geometry every crate shares.
 
+pub mod clock;
 pub mod geom;
+pub mod latency;
 pub mod log;
 pub mod params;
 pub mod plant;

@@ -11,9 +11,10 @@ use convoy_proto::wire::ServerMsg;
 use serde::Deserialize;
 use serde_json::{Value, json};
 
+use crate::Shared;
 use crate::error::ApiError;
 use crate::store::RunRow;
-use crate::{Shared, now_s};
+use convoy_proto::clock::unix_now_s;
 
 pub async fn health(State(s): State<Shared>) -> Json<Value> {
     Json(json!({"status": "ok", "simulation": s.sim_reset.get().is_some()}))
@@ -173,7 +174,7 @@ pub async fn create_run(
             .get(..12)
             .unwrap_or("0")
     );
-    let now = now_s();
+    let now = unix_now_s();
     let run = RunRow {
         id: id.clone(),
         state: "created".into(),
@@ -214,7 +215,7 @@ pub fn current_params(
 }
 
 fn set_state(s: &Shared, run: &RunRow, state: &str) -> Result<(), ApiError> {
-    let now = now_s();
+    let now = unix_now_s();
     s.store.set_run_state(&run.id, state, now)?;
     s.store.add_event(Some(&run.id), None, now, state, "")?;
     s.hub
@@ -277,7 +278,7 @@ pub async fn stop_run(
 
 pub async fn estop(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
     let robots = s.hub.estop_all();
-    let now = now_s();
+    let now = unix_now_s();
     for run in s.store.runs()?.into_iter().filter(|r| r.state == "running") {
         s.store.add_event(Some(&run.id), None, now, "estop", "")?;
         set_state(&s, &run, "aborted")?;
@@ -321,7 +322,7 @@ pub async fn put_params(
         &id,
         q.robot.as_deref(),
         &serde_json::to_value(&params).unwrap_or_default(),
-        now_s(),
+        unix_now_s(),
     )?;
     if run.state == "running" {
         for robot in run

@@ -56,13 +56,6 @@ pub struct AppState {
 
 pub type Shared = Arc<AppState>;
 
-/// Seconds since the Unix epoch.
-pub fn now_s() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
-}
-
 impl AppState {
     /// Opens (or creates) the data directory: database and tokens. Returns the state and, when
     /// the operator token was generated just now, that token (to print once).

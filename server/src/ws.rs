@@ -13,8 +13,9 @@ use futures_util::{SinkExt, StreamExt};
 use serde_json::json;
 use tokio::sync::mpsc;
 
+use crate::Shared;
 use crate::error::ApiError;
-use crate::{Shared, now_s};
+use convoy_proto::clock::unix_now_s;
 
 pub async fn live_ws(State(s): State<Shared>, ws: WebSocketUpgrade) -> Response {
     ws.on_upgrade(move |socket| live(socket, s))
@@ -120,7 +121,7 @@ async fn agent(socket: WebSocket, s: Shared, robot: String) {
         let _ = sink.send(Message::Text(json!({"type": "error", "error": format!("this token belongs to {robot}, not {claimed}")}).to_string().into())).await;
         return;
     }
-    let now = now_s();
+    let now = unix_now_s();
     if s.store
         .upsert_robot(&robot, &role, &version, &lidar.to_string(), now)
         .is_err()
@@ -180,7 +181,7 @@ async fn agent(socket: WebSocket, s: Shared, robot: String) {
                 }
                 _ = ping.tick() => {
                     id += 1;
-                    let t = now_s();
+                    let t = unix_now_s();
                     sent.push((id, Instant::now(), t));
                     if sent.len() > 16 { sent.remove(0); }
                     ServerMsg::Ping { id, server_time_s: t }
@@ -207,7 +208,7 @@ async fn agent(socket: WebSocket, s: Shared, robot: String) {
 }
 
 fn handle(s: &Shared, robot: &str, msg: AgentMsg, pong_tx: &mpsc::UnboundedSender<(u64, f64)>) {
-    let now = now_s();
+    let now = unix_now_s();
     match msg {
         AgentMsg::Hello { .. } => {}
         AgentMsg::Telemetry { telemetry } => s.hub.set_telemetry(robot, telemetry),
