@@ -12,7 +12,7 @@ use convoy_proto::{FollowerParams, FollowerRecord, ScanView};
 pub use crate::engine::{DT_S, SAMPLES_PER_SCAN};
 use crate::engine::{Engine, EngineConfig};
 use crate::lidar::LidarSpec;
-use crate::smrcl::{Motion, ParseError, Statement, parse_program};
+use crate::smrcl::{ParseError, Statement, parse_program};
 use crate::world::World;
 
 /// Everything that defines a lockstep run.
@@ -237,13 +237,5 @@ impl Settle {
 
 /// The `motorcmds vl vr` statement.
 pub fn motorcmds(left_mps: f64, right_mps: f64) -> Statement {
-    Statement::Move {
-        motion: Motion::MotorCmds {
-            left_mps,
-            right_mps,
-        },
-        speed_mps: None,
-        accel_mps2: None,
-        conditions: Vec::new(),
-    }
+    Statement::motor_cmds(left_mps, right_mps)
 }

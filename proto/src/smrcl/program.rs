@@ -88,6 +88,21 @@ pub enum Statement {
     },
 }
 
+impl Statement {
+    /// The `motorcmds vl vr` statement (m/s), with no speed, ramp or condition.
+    pub fn motor_cmds(left_mps: f64, right_mps: f64) -> Self {
+        Statement::Move {
+            motion: Motion::MotorCmds {
+                left_mps,
+                right_mps,
+            },
+            speed_mps: None,
+            accel_mps2: None,
+            conditions: Vec::new(),
+        }
+    }
+}
+
 /// A route that could not be parsed: line number (1-based) and reason.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 #[error("line {line}: {message}")]

@@ -1,7 +1,7 @@
 //! The virtual mrc's SMR-CL session: one client line in, what mrc answers out (docs/protocols.md part B).
 
 use crate::engine::Engine;
-use convoy_proto::smrcl::{Motion, Reply, Request, Statement, parse_request};
+use convoy_proto::smrcl::{Reply, Request, Statement, parse_request};
 
 /// What a line asks the connection to do.
 #[derive(Debug, Clone, PartialEq)]
@@ -53,19 +53,7 @@ pub fn handle_line(line: &str, engine: &mut Engine, i: usize, epoch_s: f64) -> A
         Request::MotorCmds {
             left_mps,
             right_mps,
-        } => queue(
-            engine,
-            i,
-            Ok(Statement::Move {
-                motion: Motion::MotorCmds {
-                    left_mps,
-                    right_mps,
-                },
-                speed_mps: None,
-                accel_mps2: None,
-                conditions: Vec::new(),
-            }),
-        ),
+        } => queue(engine, i, Ok(Statement::motor_cmds(left_mps, right_mps))),
         Request::Statement { statement, .. } => queue(engine, i, Ok(statement)),
         Request::Invalid { line, .. } => queue(engine, i, Err(line)),
     }
