@@ -307,6 +307,6 @@ async fn bench(
         "telemetry_received": latencies.len(),
         "telemetry_latency_ms": latencies.summary(),
         "server_cpu_cores": cpu,
-        "estop_ms": {"n": estop_ms.len(), "p50": estop.p50, "p99": estop.p99, "max": estop.max},
+        "estop_ms": {"n": estop_ms.len(), "p50": estop.map(|e| e.p50), "p99": estop.map(|e| e.p99), "max": estop.map(|e| e.max)},
     }))
 }

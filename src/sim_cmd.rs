@@ -251,7 +251,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
 
     let mut report = report::compute(&out.run);
     for (f, a) in report.followers.iter_mut().zip(agents.iter().skip(1)) {
-        f.latency_ms = Some(a.latency_ms);
+        f.latency_ms = a.latency_ms;
         f.dropped_frames = Some(a.dropped_frames);
     }
     if let Some(dir) = &args.out {

@@ -52,8 +52,8 @@ pub struct AgentReport {
     pub robot: String,
     pub scans: u64,
     pub dropped_frames: u64,
-    /// Scan received to `motorcmds` written.
-    pub latency_ms: LatencyMs,
+    /// Scan received to `motorcmds` written (none for a leader, or before the first scan).
+    pub latency_ms: Option<LatencyMs>,
     pub lidar_losses: u32,
     pub lidar_stops: u32,
     pub mrc_reconnects: u32,

@@ -102,6 +102,8 @@ fn stream_name(s: StreamKind) -> &'static str {
 /// One stream's spool: an append-only JSONL file and the acknowledged watermark.
 struct Spool {
     file: std::fs::File,
+    /// The same file, shared with the blocking thread that fsyncs it.
+    sync_handle: std::sync::Arc<std::fs::File>,
     acked_path: PathBuf,
     acked: Option<u64>,
     pending: VecDeque<SeqRecord>,
@@ -155,6 +157,7 @@ fn open_spool(dir: &Path, run: &str, stream: StreamKind) -> std::io::Result<Spoo
     file.sync_data()?;
     let last = pending.back().map(|r| r.seq);
     Ok(Spool {
+        sync_handle: std::sync::Arc::new(file.try_clone()?),
         file,
         acked_path,
         acked,
@@ -312,10 +315,10 @@ const BATCH: usize = 200;
 /// uplink's socket nor the control loop waits on the disk. Called once per flush tick (100 ms):
 /// that is the batch interval of the fsyncs.
 async fn sync_spools(spools: &mut HashMap<(String, StreamKind), Spool>) {
-    let dirty: Vec<((String, StreamKind), std::fs::File, u64)> = spools
+    let dirty: Vec<((String, StreamKind), std::sync::Arc<std::fs::File>, u64)> = spools
         .iter()
         .filter(|(_, sp)| sp.written > sp.durable)
-        .filter_map(|(k, sp)| Some((k.clone(), sp.file.try_clone().ok()?, sp.written?)))
+        .filter_map(|(k, sp)| Some((k.clone(), sp.sync_handle.clone(), sp.written?)))
         .collect();
     if dirty.is_empty() {
         return;

@@ -53,17 +53,18 @@ impl LatencyRecorder {
         self.us.is_empty()
     }
 
-    /// p50, p99 and max in milliseconds; zeros when nothing was recorded.
-    pub fn summary(&self) -> LatencyMs {
+    /// p50, p99 and max in milliseconds; `None` when nothing was recorded (no figure is
+    /// better than a zero that looks like a fast one).
+    pub fn summary(&self) -> Option<LatencyMs> {
         if self.us.is_empty() {
-            return LatencyMs::default();
+            return None;
         }
         let ms = |us: u64| us as f64 / 1000.0;
-        LatencyMs {
+        Some(LatencyMs {
             p50: ms(self.us.value_at_quantile(0.5)),
             p99: ms(self.us.value_at_quantile(0.99)),
             max: ms(self.us.max()),
-        }
+        })
     }
 }
 
@@ -77,10 +78,10 @@ mod tests {
         for k in 1..=1000 {
             r.record_ms(f64::from(k) / 10.0);
         }
-        let s = r.summary();
+        let s = r.summary().unwrap_or_default();
         assert!((s.p50 - 50.0).abs() < 0.1, "{s:?}");
         assert!((s.p99 - 99.0).abs() < 0.1, "{s:?}");
         assert!((s.max - 100.0).abs() < 0.1, "{s:?}");
-        assert_eq!(LatencyRecorder::new().summary(), LatencyMs::default());
+        assert_eq!(LatencyRecorder::new().summary(), None);
     }
 }

@@ -23,7 +23,8 @@ use tower_http::trace::TraceLayer;
 pub const BODY_LIMIT_BYTES: usize = 1024 * 1024;
 /// A request still unanswered after this gets 408 (WebSockets are not affected once upgraded).
 pub const REQUEST_TIMEOUT: Duration = Duration::from_secs(30);
-/// Error bodies larger than this are passed on untouched (ours are a few hundred bytes).
+/// Error bodies are read up to this size (ours are a few hundred bytes); a longer one is
+/// replaced by the status's own reason.
 const ERROR_BODY_MAX_BYTES: usize = 64 * 1024;
 
 const REQUEST_ID: &str = "x-request-id";
@@ -82,9 +83,9 @@ async fn json_errors(req: Request, next: Next) -> Response {
         return res;
     }
     let (mut parts, body) = res.into_parts();
-    let Ok(bytes) = axum::body::to_bytes(body, ERROR_BODY_MAX_BYTES).await else {
-        return (parts, Body::empty()).into_response();
-    };
+    let bytes = axum::body::to_bytes(body, ERROR_BODY_MAX_BYTES)
+        .await
+        .unwrap_or_default();
     let mut v: serde_json::Value = serde_json::from_slice(&bytes).unwrap_or_else(|_| {
         let text = String::from_utf8_lossy(&bytes).trim().to_string();
         let text = if text.is_empty() {

@@ -10,10 +10,12 @@ use convoy_server::{AppState, app};
 use serde_json::Value;
 use tower::ServiceExt;
 
-fn temp_dir(name: &str) -> std::path::PathBuf {
+/// The real app on a fresh data directory, with operator token `tok`.
+fn app_in(name: &str) -> (axum::Router, std::path::PathBuf) {
     let d = std::env::temp_dir().join(format!("convoy-layers-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
-    d
+    let (state, _) = AppState::open(&d, Some("tok".into())).unwrap_or_else(|e| panic!("{e}"));
+    (app(state), d)
 }
 
 async fn body_json(resp: axum::response::Response) -> Value {
@@ -25,8 +27,7 @@ async fn body_json(resp: axum::response::Response) -> Value {
 
 #[tokio::test]
 async fn a_ten_megabyte_post_gets_413_as_json() {
-    let dir = temp_dir("413");
-    let (state, _) = AppState::open(&dir, Some("tok".into())).unwrap_or_else(|e| panic!("{e}"));
+    let (app, dir) = app_in("413");
     let big = vec![b'x'; 10 * 1024 * 1024];
     assert!(big.len() > BODY_LIMIT_BYTES);
     let req = Request::post("/api/runs")
@@ -35,10 +36,7 @@ async fn a_ten_megabyte_post_gets_413_as_json() {
         .header("content-length", big.len())
         .body(Body::from(big))
         .unwrap_or_else(|e| panic!("{e}"));
-    let resp = app(state)
-        .oneshot(req)
-        .await
-        .unwrap_or_else(|e| panic!("{e}"));
+    let resp = app.oneshot(req).await.unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(resp.status(), StatusCode::PAYLOAD_TOO_LARGE);
     let v = body_json(resp).await;
     assert!(v["error"].is_string(), "{v}");
@@ -70,15 +68,11 @@ async fn a_panicking_handler_gets_a_json_500_without_internals() {
 
 #[tokio::test]
 async fn not_found_and_unauthorized_are_json_with_a_request_id() {
-    let dir = temp_dir("401");
-    let (state, _) = AppState::open(&dir, Some("tok".into())).unwrap_or_else(|e| panic!("{e}"));
+    let (app, dir) = app_in("401");
     let req = Request::get("/api/runs")
         .body(Body::empty())
         .unwrap_or_else(|e| panic!("{e}"));
-    let resp = app(state)
-        .oneshot(req)
-        .await
-        .unwrap_or_else(|e| panic!("{e}"));
+    let resp = app.oneshot(req).await.unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(resp.status(), StatusCode::UNAUTHORIZED);
     let v = body_json(resp).await;
     assert!(v["error"].is_string() && v["request_id"].is_string(), "{v}");

@@ -1,7 +1,7 @@
 //! The lines of an mrc TCP session: what a client sends ([`Request`]) and what mrc answers
 //! ([`Reply`]), each parsed and formatted here.
 
-use std::fmt::{self, Write as _};
+use std::fmt;
 
 use super::program::{Motion, ParseError, Statement, parse_statement, statement_lines};
 use crate::Pose2;
@@ -218,7 +218,8 @@ impl Reply {
     pub fn stream_line(time_s: f64, values: impl IntoIterator<Item = f64>) -> String {
         let mut s = format!("stream {time_s:.6}");
         for v in values {
-            let _ = write!(s, " {v:.6}");
+            s.push(' ');
+            let _ = write_value(&mut s, v);
         }
         s
     }
@@ -241,9 +242,21 @@ impl fmt::Display for Reply {
             Reply::Queued(id) => write!(f, "ID{id} queued"),
             Reply::Flushed(id) => write!(f, "ID{id} flushed"),
             Reply::Event(e) | Reply::Other(e) => f.write_str(e),
-            Reply::Eval(v) => v.iter().try_for_each(|x| write!(f, "{x:.6} ")),
+            Reply::Eval(v) => v.iter().try_for_each(|x| {
+                write_value(f, *x)?;
+                f.write_str(" ")
+            }),
             Reply::Ok => f.write_str("ok"),
         }
+    }
+}
+
+/// One value as mrc's C `printf("%f")` prints it: 6 decimals, `nan` for an unknown variable.
+fn write_value(out: &mut impl fmt::Write, v: f64) -> fmt::Result {
+    if v.is_nan() {
+        out.write_str("nan")
+    } else {
+        write!(out, "{v:.6}")
     }
 }
 
@@ -319,6 +332,8 @@ mod tests {
             prop_assert_eq!(parse_reply(&Reply::Flushed(id).to_string()), Reply::Flushed(id));
             let line = Reply::stream_line(t, [x, -x, 0.5, 0.1, t]);
             prop_assert!(matches!(parse_reply(&line), Reply::Odometry(o) if (o.pose.x - x).abs() < 1e-6));
+            let eval = Reply::Eval(vec![x, f64::NAN]).to_string();
+            prop_assert!(matches!(parse_reply(&eval), Reply::Eval(v) if v.len() == 2 && (v[0] - x).abs() < 1e-6 && v[1].is_nan()), "{}", eval);
         }
     }
 }

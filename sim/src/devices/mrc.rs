@@ -55,6 +55,10 @@ pub fn handle_line(line: &str, engine: &mut Engine, i: usize, epoch_s: f64) -> A
             right_mps,
         } => queue(engine, i, Ok(Statement::motor_cmds(left_mps, right_mps))),
         Request::Statement { statement, .. } => queue(engine, i, Ok(statement)),
+        // mrc answers a malformed command of its own at once; a bad queue line is queued.
+        Request::Invalid { line, reason } if line.starts_with("stream") => {
+            Action::Reply(vec![format!("syntaxerror {reason}")])
+        }
         Request::Invalid { line, .. } => queue(engine, i, Err(line)),
     }
 }

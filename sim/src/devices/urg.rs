@@ -54,10 +54,6 @@ pub struct Urg {
     last_scan: Option<(u32, Vec<u32>)>,
 }
 
-fn reply(echo: &str, status: &str, lines: &[String]) -> Vec<u8> {
-    encode_info_reply(echo, status, lines)
-}
-
 fn select(scan: &[u32], start: u16, end: u16, cluster: u16) -> Vec<u32> {
     let value_at = |step: u16| -> u32 {
         if (AMIN..=AMAX).contains(&step) {
@@ -98,9 +94,9 @@ impl Urg {
         }
         let cmd = body.get(..2).unwrap_or(body);
         match cmd {
-            _ if body == "SCIP2.0" => reply(line, "0E", &[]),
-            "VV" => reply(line, "00", &VV.map(String::from)),
-            "PP" => reply(line, "00", &PP.map(String::from)),
+            _ if body == "SCIP2.0" => encode_info_reply(line, "0E", &[]),
+            "VV" => encode_info_reply(line, "00", &VV.map(String::from)),
+            "PP" => encode_info_reply(line, "00", &PP.map(String::from)),
             "II" => {
                 let lines = [
                     "MODL:URG-04LX(Hokuyo Automatic Co.,Ltd.)".to_string(),
@@ -111,17 +107,17 @@ impl Urg {
                     format!("TIME:{:06X}", now_ms & 0xFF_FFFF),
                     "STAT:Sensor works well.".to_string(),
                 ];
-                reply(line, "00", &lines)
+                encode_info_reply(line, "00", &lines)
             }
             "BM" => {
                 let status = if self.laser_on { "02" } else { "00" };
                 self.laser_on = true;
-                reply(line, status, &[])
+                encode_info_reply(line, status, &[])
             }
             "QT" => {
                 self.laser_on = false;
                 self.stream = None;
-                reply(line, "00", &[])
+                encode_info_reply(line, "00", &[])
             }
             "RS" => {
                 *self = Self {
@@ -129,15 +125,15 @@ impl Urg {
                     last_scan: self.last_scan.take(),
                     ..Self::default()
                 };
-                reply(line, "00", &[])
+                encode_info_reply(line, "00", &[])
             }
             "TM" => match body.get(2..) {
-                Some("0") | Some("2") => reply(line, "00", &[]),
+                Some("0") | Some("2") => encode_info_reply(line, "00", &[]),
                 Some("1") => encode_time_reply(line, now_ms),
-                _ => reply(line, "01", &[]),
+                _ => encode_info_reply(line, "01", &[]),
             },
             "GD" | "GS" | "MD" | "MS" => self.scan_command(line, body, tag),
-            _ => reply(line, "0E", &[]),
+            _ => encode_info_reply(line, "0E", &[]),
         }
     }
 
@@ -159,23 +155,23 @@ impl Urg {
             } else {
                 "03"
             };
-            return reply(line, code, &[]);
+            return encode_info_reply(line, code, &[]);
         };
         if body.len() != expected_len {
-            return reply(line, "0C", &[]);
+            return encode_info_reply(line, "0C", &[]);
         }
         if end > MAX_STEP || start > MAX_STEP {
-            return reply(line, "04", &[]);
+            return encode_info_reply(line, "04", &[]);
         }
         if end < start {
-            return reply(line, "05", &[]);
+            return encode_info_reply(line, "05", &[]);
         }
         if !streaming {
             if !self.laser_on {
-                return reply(line, "10", &[]);
+                return encode_info_reply(line, "10", &[]);
             }
             let Some((ts, scan)) = &self.last_scan else {
-                return reply(line, "10", &[]);
+                return encode_info_reply(line, "10", &[]);
             };
             return encode_scan_reply(
                 line,
@@ -184,13 +180,13 @@ impl Urg {
                 &select(scan, start, end, cluster.max(1)),
                 width,
             )
-            .unwrap_or_else(|| reply(line, "50", &[]));
+            .unwrap_or_else(|| encode_info_reply(line, "50", &[]));
         }
         let (Some(interval), Some(scans)) = (
             body.get(12..13).and_then(|s| s.parse::<u8>().ok()),
             body.get(13..15).and_then(|s| s.parse::<u8>().ok()),
         ) else {
-            return reply(line, "06", &[]);
+            return encode_info_reply(line, "06", &[]);
         };
         // Streaming switches the laser on by itself.
         self.laser_on = true;
@@ -205,7 +201,7 @@ impl Urg {
             width,
             tag: tag.to_string(),
         });
-        reply(line, "00", &[])
+        encode_info_reply(line, "00", &[])
     }
 
     /// A new scan from the world; returns the stream frame to send, if streaming.
