@@ -80,11 +80,7 @@ pub(crate) fn run(args: &AgentArgs) -> anyhow::Result<()> {
                 url: url.clone(),
                 token: token.trim().to_string(),
                 robot: args.robot.clone(),
-                role: match role {
-                    Role::Leader => "leader",
-                    Role::Follower => "follower",
-                }
-                .into(),
+                role,
                 lidar: serde_json::Value::Null,
                 spool_dir: args
                     .spool_dir

@@ -8,7 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Args;
-use convoy_agent::runtime::{self, AgentConfig};
+use convoy_agent::runtime::{self, AgentConfig, Role};
 use convoy_agent::uplink::UplinkConfig;
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyRecorder;
@@ -95,7 +95,7 @@ async fn load_agent(
     let send = |m: &AgentMsg| Message::Text(serde_json::to_string(m).unwrap_or_default().into());
     sink.send(send(&AgentMsg::Hello {
         robot: robot.clone(),
-        role: "follower".into(),
+        role: Role::Follower,
         version: "bench".into(),
         lidar: Value::Null,
     }))
@@ -187,7 +187,7 @@ async fn bench(
                 url: format!("ws://{addr}"),
                 token: tokens[i].clone(),
                 robot: ep.robot.clone(),
-                role: if i == 0 { "leader" } else { "follower" }.into(),
+                role: if i == 0 { Role::Leader } else { Role::Follower },
                 lidar: Value::Null,
                 spool_dir: dir.join("spool").join(&ep.robot),
             }),

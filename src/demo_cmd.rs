@@ -7,10 +7,11 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
-use convoy_agent::runtime::{self, AgentConfig};
+use convoy_agent::runtime::{self, AgentConfig, Role};
 use convoy_agent::uplink::UplinkConfig;
 use convoy_proto::Preset;
 use convoy_server::AppState;
+use convoy_server::model::{LiveMsg, RunState};
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::scenario;
@@ -96,7 +97,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
                     url: format!("ws://{addr}"),
                     token: agent_tokens[i].clone(),
                     robot: ep.robot.clone(),
-                    role: if leader { "leader" } else { "follower" }.into(),
+                    role: if leader { Role::Leader } else { Role::Follower },
                     lidar: serde_json::Value::Null,
                     spool_dir: data.join("spool").join(&ep.robot),
                 }),
@@ -121,9 +122,18 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
         // (A demo started again on the same data reuses the run it prepared last time.)
-        let prepared = state.store.runs().unwrap_or_default().into_iter().any(|r| {
-            r.state == "created" && r.order == ids && r.route == "thesis" && r.preset == "v2"
-        });
+        let prepared = state
+            .store
+            .runs()
+            .await
+            .unwrap_or_default()
+            .into_iter()
+            .any(|r| {
+                r.state == RunState::Created
+                    && r.order == ids
+                    && r.route == "thesis"
+                    && r.preset == Preset::V2
+            });
         if !prepared {
             let body = json!({"order": ids, "route": "thesis", "preset": "v2"});
             let created =
@@ -149,22 +159,22 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
                 w.with_engine(|e| {
                     ids.iter()
                         .zip(&e.robots)
-                        .map(|(id, r)| (id.clone(), json!(r.world_from_robot)))
-                        .collect::<serde_json::Map<_, _>>()
+                        .map(|(id, r)| (id.clone(), r.world_from_robot))
+                        .collect()
                 })
             };
             async move {
                 let mut tick = tokio::time::interval(Duration::from_millis(100));
                 loop {
                     tick.tick().await;
-                    state
-                        .hub
-                        .publish(json!({"type": "truth", "poses": poses(world_ref)}));
+                    state.hub.publish(&LiveMsg::Truth {
+                        poses: poses(world_ref),
+                    });
                 }
             }
         };
         // The dashboard's "back to the start line" (refused by the server while a run goes).
-        let (reset_tx, mut reset_rx) = tokio::sync::mpsc::unbounded_channel::<()>();
+        let (reset_tx, mut reset_rx) = tokio::sync::mpsc::channel::<()>(1);
         let _ = state.sim_reset.set(reset_tx);
         let starts = scenario::start_line(args.followers);
         let resets = async {

@@ -8,7 +8,7 @@ use std::process::{Child, Command, Stdio};
 use std::time::Duration;
 
 use convoy_proto::FollowerRecord;
-use convoy_proto::wire::{AgentMsg, RecordBody, SeqRecord, ServerMsg, StreamKind};
+use convoy_proto::wire::{AgentMsg, RecordBody, Role, SeqRecord, ServerMsg, StreamKind};
 use convoy_wiring::http;
 use futures_util::{SinkExt, StreamExt};
 use serde_json::json;
@@ -102,7 +102,7 @@ async fn acknowledged_records_survive_sigkill() {
         .unwrap_or_else(|e| panic!("agent socket: {e}"));
     let hello = AgentMsg::Hello {
         robot: "smr8".into(),
-        role: "leader".into(),
+        role: Role::Leader,
         version: "test".into(),
         lidar: json!({}),
     };

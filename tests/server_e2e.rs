@@ -122,7 +122,7 @@ fn spawn_agent(
             url: format!("ws://{addr}"),
             token: token.to_string(),
             robot: ep.robot.clone(),
-            role: if i == 0 { "leader" } else { "follower" }.into(),
+            role: if i == 0 { Role::Leader } else { Role::Follower },
             lidar: Value::Null,
             spool_dir: dir.join("spool").join(&ep.robot),
         }),

@@ -19,14 +19,9 @@ use convoy_follower::{Follower, Relayed};
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::{LatencyMs, LatencyRecorder};
 use convoy_proto::smrcl::{OdoSample, Reply, Request};
-use convoy_proto::wire::{AgentMsg, OdometryRecord, RecordBody, StreamKind, Telemetry};
+use convoy_proto::wire::{AgentMsg, EventKind, OdometryRecord, RecordBody, StreamKind, Telemetry};
 
-/// What the robot does in the convoy.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Role {
-    Leader,
-    Follower,
-}
+pub use convoy_proto::wire::Role;
 
 /// Everything an agent needs.
 #[derive(Debug, Clone)]
@@ -451,7 +446,7 @@ async fn run_follower(
                 Control::EStop => {
                     mrc.stop_robot().await;
                     if let Some(u) = &uplink {
-                        u.send(AgentMsg::Event { run: run.as_ref().map(|(r, _)| r.clone()), kind: "estop".into(), detail: "motorcmds 0 0, flushcmds".into() });
+                        u.send(AgentMsg::Event { run: run.as_ref().map(|(r, _)| r.clone()), kind: EventKind::Estop, detail: "motorcmds 0 0, flushcmds".into() });
                     }
                     run = None;
                 }
@@ -542,7 +537,7 @@ async fn run_leader(
                             Some(Ok(l)) => l,
                             Some(Err(e)) => {
                                 if let Some(u) = &uplink {
-                                    u.send(AgentMsg::Event { run: Some(run), kind: "error".into(), detail: e.to_string() });
+                                    u.send(AgentMsg::Event { run: Some(run), kind: EventKind::Error, detail: e.to_string() });
                                 }
                                 continue;
                             }
@@ -639,7 +634,7 @@ async fn play_route(
                 if run.is_some() && lost {
                     mrc.stop_robot().await;
                     if let (Some(u), Some((r, _))) = (uplink.as_ref(), run) {
-                        u.send(AgentMsg::Event { run: Some(r.to_string()), kind: "server_lost".into(), detail: "route stopped after 2 s without the server".into() });
+                        u.send(AgentMsg::Event { run: Some(r.to_string()), kind: EventKind::ServerLost, detail: "route stopped after 2 s without the server".into() });
                     }
                     tracing::warn!(robot = %cfg.robot, "server unreachable for 2 s; route stopped");
                     return Ok(RouteEnd::Aborted);

@@ -11,7 +11,7 @@ use convoy_proto::FollowerParams;
 use convoy_proto::clock::unix_now_s;
 
 use crate::logs::Logs;
-use convoy_proto::wire::{AgentMsg, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry};
+use convoy_proto::wire::{AgentMsg, RecordBody, Role, SeqRecord, ServerMsg, StreamKind, Telemetry};
 use futures_util::{SinkExt, StreamExt};
 use tokio::sync::mpsc;
 use tokio_tungstenite::tungstenite::Message;
@@ -22,7 +22,7 @@ use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 pub enum Control {
     Start {
         run: String,
-        role: String,
+        role: Role,
         route: Option<String>,
         params: FollowerParams,
         version: u32,
@@ -55,7 +55,7 @@ pub struct UplinkConfig {
     pub url: String,
     pub token: String,
     pub robot: String,
-    pub role: String,
+    pub role: Role,
     pub lidar: serde_json::Value,
     pub spool_dir: PathBuf,
 }
@@ -390,7 +390,7 @@ async fn uplink_task(
         let (mut sink, mut stream) = ws.split();
         let hello = AgentMsg::Hello {
             robot: cfg.robot.clone(),
-            role: cfg.role.clone(),
+            role: cfg.role,
             version: env!("CARGO_PKG_VERSION").into(),
             lidar: cfg.lidar.clone(),
         };

@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 
 /// A point or vector in some frame; the frame is carried by the variable name.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Vec2 {
     pub x: f64,
     pub y: f64,
@@ -56,6 +57,7 @@ impl std::ops::Sub for Vec2 {
 
 /// A planar pose: `parent_from_child`, position of the child origin and its heading.
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Pose2 {
     pub x: f64,
     pub y: f64,
@@ -82,6 +84,7 @@ impl Pose2 {
 /// A robot's rectangular outline in its own frame: `rear_m` behind the origin (the wheel-axle
 /// midpoint), `front_m` ahead of it, `half_width_m` to each side.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct Footprint {
     pub rear_m: f64,
     pub front_m: f64,

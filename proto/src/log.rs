@@ -5,6 +5,7 @@ use serde::{Deserialize, Serialize};
 /// What the follower is doing at a step.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
 #[serde(rename_all = "snake_case")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum FollowerState {
     /// Filling the delay buffer; not moving yet.
     #[default]

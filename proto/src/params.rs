@@ -6,6 +6,7 @@ use serde_json::Value;
 /// Which point of a cluster the follower steers on (docs/thesis.md section 4, step 5).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum Projection {
     /// The cluster centroid itself (what the released code ends up using).
     Centroid,
@@ -16,6 +17,7 @@ pub enum Projection {
 /// How one cluster is chosen among several (docs/thesis.md section 4, step 6).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum Selection {
     /// The released code: range + w_angle |angle - phi| + w_count |N - N_expected|.
     Score,
@@ -27,6 +29,7 @@ pub enum Selection {
 /// clamped to `[u_min, u_max]`; the clamped value enters the history.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct ControllerParams {
     pub b: Vec<f64>,
     pub a: Vec<f64>,
@@ -42,6 +45,7 @@ pub const MAX_CONTROLLER_TAPS: usize = 8;
 /// of them; the core converts once.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct FollowerParams {
     // Perception (section 4).
     /// Beams kept when `range_min_m < r <= range_max_m`.
@@ -95,6 +99,7 @@ pub struct FollowerParams {
 /// feedforward, and a constant time-headway gap `d0 + h v` held with integral action.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct V2Params {
     /// The LiDAR's position ahead of the wheel axle (URG-04LX on an SMR: 0.255 m).
     pub lidar_x_m: f64,
@@ -192,8 +197,10 @@ impl V2Params {
     }
 }
 
-/// The named parameter sets.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+/// The named parameter sets; on the wire by [`Preset::name`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub enum Preset {
     /// The released C program.
     Thesis,
@@ -203,6 +210,14 @@ pub enum Preset {
     ThesisUnscaled,
     /// The path-following follower ([`V2Params`]).
     V2,
+}
+
+/// By name, with the message of [`Preset::from_name`] for an unknown one.
+impl<'de> Deserialize<'de> for Preset {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        let name = String::deserialize(d)?;
+        Preset::from_name(&name).map_err(|e| serde::de::Error::custom(e.message))
+    }
 }
 
 impl Preset {
@@ -580,6 +595,17 @@ fn merge(base: &mut Value, patch: &Value) {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn presets_are_named_on_the_wire() {
+        for p in Preset::ALL {
+            let json = serde_json::to_value(p).unwrap_or_default();
+            assert_eq!(json, serde_json::Value::from(p.name()));
+            assert_eq!(serde_json::from_value::<Preset>(json).ok(), Some(p));
+        }
+        let bad = serde_json::from_str::<Preset>("\"nope\"").map_err(|e| e.to_string());
+        assert!(bad.is_err_and(|e| e.contains("unknown preset")));
+    }
     use serde_json::json;
 
     #[test]

@@ -8,6 +8,7 @@ use crate::geom::Footprint;
 
 /// One kind of robot, in its own frame (origin at the wheel-axle midpoint, x forward).
 #[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 pub struct RobotGeometry {
     pub name: &'static str,
     /// The body's outline.

@@ -5,6 +5,87 @@ use serde::{Deserialize, Serialize};
 use crate::{FollowerParams, FollowerRecord, Pose2, Vec2};
 
 /// The two lossless record streams of a robot in a run, each with its own gap-free `seq`.
+/// What a robot does in the convoy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub enum Role {
+    Leader,
+    Follower,
+}
+
+impl Role {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Leader => "leader",
+            Role::Follower => "follower",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Role::Leader, Role::Follower]
+            .into_iter()
+            .find(|r| r.as_str() == name)
+    }
+}
+
+/// What happened, in a run's event log: the run's own transitions, the operator's e-stop, and
+/// what agents report. A kind this build does not know (a newer agent's) is kept as `other`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub enum EventKind {
+    Created,
+    Running,
+    Finished,
+    Aborted,
+    Estop,
+    RouteDone,
+    Stopped,
+    ServerLost,
+    Error,
+    #[serde(other)]
+    Other,
+}
+
+impl EventKind {
+    pub const ALL: [EventKind; 10] = [
+        EventKind::Created,
+        EventKind::Running,
+        EventKind::Finished,
+        EventKind::Aborted,
+        EventKind::Estop,
+        EventKind::RouteDone,
+        EventKind::Stopped,
+        EventKind::ServerLost,
+        EventKind::Error,
+        EventKind::Other,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            EventKind::Created => "created",
+            EventKind::Running => "running",
+            EventKind::Finished => "finished",
+            EventKind::Aborted => "aborted",
+            EventKind::Estop => "estop",
+            EventKind::RouteDone => "route_done",
+            EventKind::Stopped => "stopped",
+            EventKind::ServerLost => "server_lost",
+            EventKind::Error => "error",
+            EventKind::Other => "other",
+        }
+    }
+
+    /// The kind of a stored name; unknown names are `Other`.
+    pub fn from_name(name: &str) -> Self {
+        Self::ALL
+            .into_iter()
+            .find(|k| k.as_str() == name)
+            .unwrap_or(EventKind::Other)
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
 #[serde(rename_all = "snake_case")]
 pub enum StreamKind {
@@ -83,7 +164,7 @@ pub struct Telemetry {
 pub enum AgentMsg {
     Hello {
         robot: String,
-        role: String,
+        role: Role,
         version: String,
         lidar: serde_json::Value,
     },
@@ -111,7 +192,7 @@ pub enum AgentMsg {
     },
     Event {
         run: Option<String>,
-        kind: String,
+        kind: EventKind,
         detail: String,
     },
     /// A decimated scan, sent only while the server asks for beams.
@@ -125,6 +206,25 @@ pub enum AgentMsg {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn names_round_trip_through_serde() {
+        for k in EventKind::ALL {
+            let json = serde_json::to_string(&k).unwrap_or_default();
+            assert_eq!(json, format!("\"{}\"", k.as_str()));
+            assert_eq!(EventKind::from_name(k.as_str()), k);
+        }
+        let newer: EventKind =
+            serde_json::from_str("\"lidar_dazzled\"").unwrap_or(EventKind::Error);
+        assert_eq!(newer, EventKind::Other);
+        for r in [Role::Leader, Role::Follower] {
+            assert_eq!(Role::from_name(r.as_str()), Some(r));
+            assert_eq!(
+                serde_json::to_string(&r).unwrap_or_default(),
+                format!("\"{}\"", r.as_str())
+            );
+        }
+    }
 
     #[test]
     fn records_round_trip_exactly_through_json() {
@@ -167,7 +267,7 @@ pub enum ServerMsg {
     /// the run is already going (the agent reconnected after a restart): odometry is kept.
     StartRun {
         run: String,
-        role: String,
+        role: Role,
         route: Option<String>,
         params: FollowerParams,
         version: u32,

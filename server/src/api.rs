@@ -1,111 +1,131 @@
-//! The REST routes: robots, runs (create, start, stop), e-stop, live parameters, OpenAPI.
+//! The REST routes: robots, runs (create, start, stop), e-stop, live parameters, presets. Each
+//! handler takes and returns the typed bodies of [`crate::model`]; their `#[utoipa::path]`
+//! attributes make the OpenAPI document.
 
-use std::time::Duration;
+use std::collections::BTreeMap;
 
 use axum::Json;
 use axum::extract::{Path, Query, State};
 use axum::http::StatusCode;
+use convoy_proto::clock::unix_now_s;
 use convoy_proto::params::{FollowerParams, Preset};
 use convoy_proto::plant::check_distance_loop;
-use convoy_proto::wire::ServerMsg;
-use serde::Deserialize;
-use serde_json::{Value, json};
+use convoy_proto::robot::RobotGeometry;
+use convoy_proto::wire::{EventKind, Role, ServerMsg};
 
 use crate::Shared;
 use crate::error::ApiError;
-use crate::store::RunRow;
-use convoy_proto::clock::unix_now_s;
+use crate::extract::{BodyError, JsonBody};
+use crate::model::{
+    CreateRun, Created, ErrorBody, Estopped, Health, LiveMsg, ParamVersionView, ParamsView, Pushed,
+    RobotQuery, RobotView, RunState, RunStateView, SimReset,
+};
+use crate::store::{RobotRow, RunRow};
 
-pub async fn health(State(s): State<Shared>) -> Json<Value> {
-    Json(json!({"status": "ok", "simulation": s.sim_reset.get().is_some()}))
+/// Is the server up (no token needed).
+#[utoipa::path(get, path = "/api/health", tag = "meta", security(()),
+    responses((status = 200, body = Health)))]
+pub async fn health(State(s): State<Shared>) -> Json<Health> {
+    Json(Health {
+        status: "ok".into(),
+        simulation: s.sim_reset.get().is_some(),
+    })
 }
 
 /// `convoy demo` only: the simulated robots back on the start line, when no run is going.
-pub async fn sim_reset(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
+#[utoipa::path(post, path = "/api/sim/reset", tag = "control",
+    responses((status = 200, body = SimReset), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody)))]
+pub async fn sim_reset(State(s): State<Shared>) -> Result<Json<SimReset>, ApiError> {
     let Some(tx) = s.sim_reset.get() else {
         return Err(ApiError::NotFound(
             "this server drives real robots, not a simulation".into(),
         ));
     };
-    if let Some(run) = s.store.runs()?.into_iter().find(|r| r.state == "running") {
+    if let Some(run) = running_runs(&s).await?.first() {
         return Err(ApiError::Conflict(format!(
             "run {} is running; stop it first",
             run.id
         )));
     }
-    tx.send(())
-        .map_err(|_| ApiError::Internal("the simulation has stopped".into()))?;
-    s.hub.publish(json!({"type": "sim_reset"}));
-    Ok(Json(json!({"reset": true})))
-}
-
-pub async fn robots(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
-    let known = s.store.robots()?;
-    let mut out = Vec::new();
-    for (id, role, offset) in known {
-        let live = s.hub.state(&id);
-        let t = live.as_ref().and_then(|(_, t)| *t);
-        out.push(json!({
-            "id": id,
-            "online": live.is_some(),
-            "role": live.as_ref().map_or(role, |(r, _)| r.clone()),
-            "speed_mps": t.map_or(0.0, |t| t.speed_mps),
-            "param_version": t.map_or(0, |t| t.param_version),
-            "state": t.map(|t| t.state),
-            "distance_m": t.and_then(|t| t.distance_m),
-            "cluster_size": t.map(|t| t.cluster_size),
-            "relayed": t.is_some_and(|t| t.relayed),
-            "pose": t.map(|t| t.pose),
-            "clock_offset_s": offset,
-        }));
+    // A full queue means a reset is already on its way.
+    if let Err(tokio::sync::mpsc::error::TrySendError::Closed(())) = tx.try_send(()) {
+        return Err(ApiError::Internal("the simulation has stopped".into()));
     }
-    Ok(Json(Value::Array(out)))
+    s.hub.publish(&LiveMsg::SimReset);
+    Ok(Json(SimReset { reset: true }))
 }
 
-fn run_json(r: &RunRow) -> Value {
-    json!({
-        "id": r.id, "state": r.state, "order": r.order, "route": r.route, "preset": r.preset,
-        "created_at": r.created_at, "started_at": r.started_at, "finished_at": r.finished_at,
-    })
+/// Every robot that ever registered, with its live state when online.
+#[utoipa::path(get, path = "/api/robots", tag = "robots",
+    responses((status = 200, body = Vec<RobotView>), (status = 401, body = ErrorBody)))]
+pub async fn robots(State(s): State<Shared>) -> Result<Json<Vec<RobotView>>, ApiError> {
+    let known = s.store.robots().await?;
+    let out = known
+        .into_iter()
+        .map(
+            |RobotRow {
+                 id,
+                 role,
+                 clock_offset_s,
+             }| {
+                let live = s.hub.state(&id);
+                let t = live.as_ref().and_then(|(_, t)| *t);
+                RobotView {
+                    online: live.is_some(),
+                    role: live.as_ref().map_or(role, |(r, _)| Some(*r)),
+                    speed_mps: t.map_or(0.0, |t| t.speed_mps),
+                    param_version: t.map_or(0, |t| t.param_version),
+                    state: t.map(|t| t.state),
+                    distance_m: t.and_then(|t| t.distance_m),
+                    cluster_size: t.map(|t| t.cluster_size),
+                    relayed: t.is_some_and(|t| t.relayed),
+                    pose: t.map(|t| t.pose),
+                    clock_offset_s,
+                    id,
+                }
+            },
+        )
+        .collect();
+    Ok(Json(out))
 }
 
-pub async fn list_runs(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
-    Ok(Json(Value::Array(
-        s.store.runs()?.iter().map(run_json).collect(),
-    )))
+/// The robots' geometry (footprint, wheel base, LiDAR mount): the dashboard draws from it.
+#[utoipa::path(get, path = "/api/robot", tag = "robots",
+    responses((status = 200, body = RobotGeometry), (status = 401, body = ErrorBody)))]
+pub async fn robot_geometry() -> Json<RobotGeometry> {
+    Json(convoy_proto::robot::SMR)
 }
 
-fn find_run(s: &Shared, id: &str) -> Result<RunRow, ApiError> {
+/// Every run, newest first.
+#[utoipa::path(get, path = "/api/runs", tag = "runs",
+    responses((status = 200, body = Vec<RunRow>), (status = 401, body = ErrorBody)))]
+pub async fn list_runs(State(s): State<Shared>) -> Result<Json<Vec<RunRow>>, ApiError> {
+    Ok(Json(s.store.runs().await?))
+}
+
+pub(crate) async fn find_run(s: &Shared, id: &str) -> Result<RunRow, ApiError> {
     s.store
-        .run(id)?
+        .run(id.to_string())
+        .await?
         .ok_or_else(|| ApiError::NotFound(format!("no run {id}")))
 }
 
+async fn running_runs(s: &Shared) -> Result<Vec<RunRow>, ApiError> {
+    let mut runs = s.store.runs().await?;
+    runs.retain(|r| r.state == RunState::Running);
+    Ok(runs)
+}
+
+/// One run.
+#[utoipa::path(get, path = "/api/runs/{id}", tag = "runs", params(("id" = String, Path)),
+    responses((status = 200, body = RunRow), (status = 401, body = ErrorBody),
+        (status = 404, body = ErrorBody)))]
 pub async fn get_run(
     State(s): State<Shared>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
-    Ok(Json(run_json(&find_run(&s, &id)?)))
-}
-
-#[derive(Debug, Deserialize)]
-#[serde(deny_unknown_fields)]
-pub struct CreateRun {
-    pub order: Vec<String>,
-    #[serde(default = "default_route")]
-    pub route: String,
-    #[serde(default = "default_preset")]
-    pub preset: String,
-    #[serde(default)]
-    pub params: Value,
-}
-
-fn default_route() -> String {
-    "thesis".into()
-}
-
-fn default_preset() -> String {
-    "thesis".into()
+) -> Result<Json<RunRow>, ApiError> {
+    Ok(Json(find_run(&s, &id).await?))
 }
 
 /// Parameters validated as in `proto`, plus closed-loop stability with the SMR plant.
@@ -126,45 +146,44 @@ pub fn route_text(route: &str) -> &str {
     }
 }
 
-pub async fn create_run(
-    State(s): State<Shared>,
-    body: Result<Json<CreateRun>, axum::extract::rejection::JsonRejection>,
-) -> Result<(StatusCode, Json<Value>), ApiError> {
-    let Json(req) =
-        body.map_err(|e| ApiError::invalid(format!("invalid run: {}", e.body_text()), None))?;
-    if req.order.is_empty() {
+/// The order names known, online robots, each once.
+fn check_order(order: &[String], known: &[String], s: &Shared) -> Result<(), ApiError> {
+    if order.is_empty() {
         return Err(ApiError::invalid(
             "order is empty: name the leader first, then the followers",
             Some("order"),
         ));
     }
-    let known: Vec<String> = s.store.robots()?.into_iter().map(|(id, _, _)| id).collect();
-    for (i, r) in req.order.iter().enumerate() {
-        if req.order[..i].contains(r) {
-            return Err(ApiError::invalid(
-                format!("robot {r} appears twice in the order"),
-                Some("order"),
-            ));
-        }
-        if !known.contains(r) {
-            return Err(ApiError::invalid(
-                format!("unknown robot {r}"),
-                Some("order"),
-            ));
-        }
-        if !s.hub.is_online(r) {
-            return Err(ApiError::invalid(
-                format!("robot {r} is offline"),
-                Some("order"),
-            ));
-        }
+    for (i, r) in order.iter().enumerate() {
+        let problem = if order[..i].contains(r) {
+            format!("robot {r} appears twice in the order")
+        } else if !known.contains(r) {
+            format!("unknown robot {r}")
+        } else if !s.hub.is_online(r) {
+            format!("robot {r} is offline")
+        } else {
+            continue;
+        };
+        return Err(ApiError::invalid(problem, Some("order")));
     }
+    Ok(())
+}
+
+/// Creates a run: order, route and parameters are checked; it waits to be started.
+#[utoipa::path(post, path = "/api/runs", tag = "runs", request_body = CreateRun,
+    responses((status = 201, body = Created), (status = 401, body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
+pub async fn create_run(
+    State(s): State<Shared>,
+    body: Result<JsonBody<CreateRun>, BodyError>,
+) -> Result<(StatusCode, Json<Created>), ApiError> {
+    let JsonBody(req) = body.map_err(|e| e.invalid("invalid run"))?;
+    let known: Vec<String> = s.store.robots().await?.into_iter().map(|r| r.id).collect();
+    check_order(&req.order, &known, &s)?;
     convoy_proto::smrcl::parse_program(route_text(&req.route))
         .map_err(|e| ApiError::invalid(format!("route does not parse: {e}"), Some("route")))?;
-    let preset =
-        Preset::from_name(&req.preset).map_err(|e| ApiError::invalid(e.message, Some("preset")))?;
     let params = checked(FollowerParams::from_preset_and_overrides(
-        preset,
+        req.preset,
         &req.params,
     ))?;
     let id = format!(
@@ -177,7 +196,7 @@ pub async fn create_run(
     let now = unix_now_s();
     let run = RunRow {
         id: id.clone(),
-        state: "created".into(),
+        state: RunState::Created,
         order: req.order,
         route: req.route,
         preset: req.preset,
@@ -185,53 +204,81 @@ pub async fn create_run(
         started_at: None,
         finished_at: None,
     };
-    s.store.insert_run(&run)?;
-    s.store.add_params(
-        &id,
-        None,
-        &serde_json::to_value(&params).unwrap_or_default(),
-        now,
-    )?;
-    s.store.add_event(Some(&id), None, now, "created", "")?;
-    s.hub.publish(json!({"type": "run", "run": run_json(&run)}));
-    Ok((StatusCode::CREATED, Json(json!({"id": id}))))
+    s.store.insert_run(run.clone()).await?;
+    s.store.add_params(id.clone(), None, params, now).await?;
+    s.store
+        .add_event(
+            Some(id.clone()),
+            None,
+            now,
+            EventKind::Created,
+            String::new(),
+        )
+        .await?;
+    tracing::info!(run = %id, order = ?run.order, preset = run.preset.name(), "run created");
+    s.hub.publish(&LiveMsg::Run { run });
+    Ok((StatusCode::CREATED, Json(Created { id })))
 }
 
 /// The parameter set a robot of a run runs with now: the newest version for it or for all.
-pub fn current_params(
+pub async fn current_params(
     s: &Shared,
     run: &str,
     robot: Option<&str>,
 ) -> Result<(u32, FollowerParams), ApiError> {
-    let history = s.store.params_history(run)?;
-    let v = history
-        .iter()
+    let history = s.store.params_history(run.to_string()).await?;
+    history
+        .into_iter()
         .rev()
         .find(|v| v.robot.is_none() || v.robot.as_deref() == robot)
-        .ok_or_else(|| ApiError::Internal(format!("run {run} has no parameters")))?;
-    let p =
-        serde_json::from_value(v.params.clone()).map_err(|e| ApiError::Internal(e.to_string()))?;
-    Ok((v.version, p))
+        .map(|v| (v.version, v.params))
+        .ok_or_else(|| ApiError::Internal(format!("run {run} has no parameters")))
 }
 
-fn set_state(s: &Shared, run: &RunRow, state: &str) -> Result<(), ApiError> {
+/// Moves a run to `state`: stored, logged, told to the live feed.
+pub(crate) async fn set_state(s: &Shared, run: &RunRow, state: RunState) -> Result<(), ApiError> {
     let now = unix_now_s();
-    s.store.set_run_state(&run.id, state, now)?;
-    s.store.add_event(Some(&run.id), None, now, state, "")?;
-    s.hub
-        .publish(json!({"type": "run_state", "run": run.id, "state": state}));
+    s.store.set_run_state(run.id.clone(), state, now).await?;
+    s.store
+        .add_event(
+            Some(run.id.clone()),
+            None,
+            now,
+            state.event(),
+            String::new(),
+        )
+        .await?;
+    tracing::info!(run = %run.id, state = state.as_str(), "run state");
+    s.hub.publish(&LiveMsg::RunState {
+        run: run.id.clone(),
+        state,
+    });
     Ok(())
 }
 
+/// The role of `robot` in a run's order: the first is the leader.
+pub(crate) fn role_in(run: &RunRow, robot: &str) -> Role {
+    if run.order.first().is_some_and(|r| r == robot) {
+        Role::Leader
+    } else {
+        Role::Follower
+    }
+}
+
+/// Starts a created run: followers are armed first, then the leader starts its route.
+#[utoipa::path(post, path = "/api/runs/{id}/start", tag = "runs", params(("id" = String, Path)),
+    responses((status = 200, body = RunStateView), (status = 401, body = ErrorBody),
+        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
 pub async fn start_run(
     State(s): State<Shared>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
-    let run = find_run(&s, &id)?;
-    if run.state != "created" {
+) -> Result<Json<RunStateView>, ApiError> {
+    let run = find_run(&s, &id).await?;
+    if run.state != RunState::Created {
         return Err(ApiError::Conflict(format!(
             "run {id} is {}, only a created run can start",
-            run.state
+            run.state.as_str()
         )));
     }
     if let Some(r) = run.order.iter().find(|r| !s.hub.is_online(r)) {
@@ -241,72 +288,105 @@ pub async fn start_run(
         ));
     }
     s.hub.begin_run(&run.order);
-    // Followers are armed first, then the leader starts its route.
-    for (i, robot) in run.order.iter().enumerate().rev() {
-        let (version, params) = current_params(&s, &id, Some(robot))?;
-        let leader = i == 0;
+    for robot in run.order.iter().rev() {
+        let (version, params) = current_params(&s, &id, Some(robot)).await?;
+        let role = role_in(&run, robot);
         s.hub.send(
             robot,
             ServerMsg::StartRun {
                 run: id.clone(),
-                role: if leader { "leader" } else { "follower" }.into(),
-                route: leader.then(|| route_text(&run.route).to_string()),
+                role,
+                route: (role == Role::Leader).then(|| route_text(&run.route).to_string()),
                 params,
                 version,
                 resume: false,
             },
         );
     }
-    set_state(&s, &run, "running")?;
-    Ok(Json(json!({"id": id, "state": "running"})))
+    set_state(&s, &run, RunState::Running).await?;
+    Ok(Json(RunStateView {
+        id,
+        state: RunState::Running,
+    }))
 }
 
+/// Stops a run: every robot stops; the run is aborted (a run already over stays as it is).
+#[utoipa::path(post, path = "/api/runs/{id}/stop", tag = "runs", params(("id" = String, Path)),
+    responses((status = 200, body = RunStateView), (status = 401, body = ErrorBody),
+        (status = 404, body = ErrorBody)))]
 pub async fn stop_run(
     State(s): State<Shared>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
-    let run = find_run(&s, &id)?;
-    if run.state == "finished" || run.state == "aborted" {
-        return Ok(Json(json!({"id": id, "state": run.state})));
+) -> Result<Json<RunStateView>, ApiError> {
+    let run = find_run(&s, &id).await?;
+    if run.state.is_over() {
+        return Ok(Json(RunStateView {
+            id,
+            state: run.state,
+        }));
     }
     for robot in &run.order {
         s.hub.send(robot, ServerMsg::StopRun { run: id.clone() });
     }
-    set_state(&s, &run, "aborted")?;
-    Ok(Json(json!({"id": id, "state": "aborted"})))
+    set_state(&s, &run, RunState::Aborted).await?;
+    Ok(Json(RunStateView {
+        id,
+        state: RunState::Aborted,
+    }))
 }
 
-pub async fn estop(State(s): State<Shared>) -> Result<Json<Value>, ApiError> {
+/// E-stop: every connected robot stops at once, ahead of anything queued; running runs abort.
+#[utoipa::path(post, path = "/api/estop", tag = "control",
+    responses((status = 200, body = Estopped), (status = 401, body = ErrorBody)))]
+pub async fn estop(State(s): State<Shared>) -> Result<Json<Estopped>, ApiError> {
     let robots = s.hub.estop_all();
+    tracing::warn!(robots = ?robots, "e-stop");
     let now = unix_now_s();
-    for run in s.store.runs()?.into_iter().filter(|r| r.state == "running") {
-        s.store.add_event(Some(&run.id), None, now, "estop", "")?;
-        set_state(&s, &run, "aborted")?;
+    for run in running_runs(&s).await? {
+        s.store
+            .add_event(
+                Some(run.id.clone()),
+                None,
+                now,
+                EventKind::Estop,
+                String::new(),
+            )
+            .await?;
+        set_state(&s, &run, RunState::Aborted).await?;
     }
-    s.hub.publish(json!({"type": "estop", "robots": robots}));
-    Ok(Json(json!({"estopped": robots})))
+    s.hub.publish(&LiveMsg::Estop {
+        robots: robots.clone(),
+    });
+    Ok(Json(Estopped { estopped: robots }))
 }
 
-#[derive(Debug, Deserialize)]
-pub struct RobotQuery {
-    pub robot: Option<String>,
-}
-
+/// Pushes a new parameter version (a partial FollowerParams over the current one) to every
+/// robot of the run, or to one; a running robot applies it between two control steps.
+#[utoipa::path(put, path = "/api/runs/{id}/params", tag = "params",
+    params(("id" = String, Path), RobotQuery),
+    request_body(content = Object, description = "A partial FollowerParams, e.g. {\"lookahead_m\": 1.0}"),
+    responses((status = 200, body = Pushed), (status = 401, body = ErrorBody),
+        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
 pub async fn put_params(
     State(s): State<Shared>,
     Path(id): Path<String>,
     Query(q): Query<RobotQuery>,
-    body: Result<Json<Value>, axum::extract::rejection::JsonRejection>,
-) -> Result<Json<Value>, ApiError> {
-    let Json(patch) = body.map_err(|e| {
-        ApiError::invalid(
-            format!("invalid parameters: {}", e.body_text()),
-            Some("params"),
-        )
+    body: Result<JsonBody<serde_json::Value>, BodyError>,
+) -> Result<Json<Pushed>, ApiError> {
+    let JsonBody(patch) = body.map_err(|e| {
+        BodyError {
+            field: e.field.or_else(|| Some("params".into())),
+            ..e
+        }
+        .invalid("invalid parameters")
     })?;
-    let run = find_run(&s, &id)?;
-    if run.state == "finished" || run.state == "aborted" {
-        return Err(ApiError::Conflict(format!("run {id} is {}", run.state)));
+    let run = find_run(&s, &id).await?;
+    if run.state.is_over() {
+        return Err(ApiError::Conflict(format!(
+            "run {id} is {}",
+            run.state.as_str()
+        )));
     }
     if let Some(r) = &q.robot
         && !run.order.contains(r)
@@ -316,15 +396,13 @@ pub async fn put_params(
             Some("robot"),
         ));
     }
-    let (_, base) = current_params(&s, &id, q.robot.as_deref())?;
+    let (_, base) = current_params(&s, &id, q.robot.as_deref()).await?;
     let params = checked(base.with_overrides(&patch))?;
-    let version = s.store.add_params(
-        &id,
-        q.robot.as_deref(),
-        &serde_json::to_value(&params).unwrap_or_default(),
-        unix_now_s(),
-    )?;
-    if run.state == "running" {
+    let version = s
+        .store
+        .add_params(id.clone(), q.robot.clone(), params.clone(), unix_now_s())
+        .await?;
+    if run.state == RunState::Running {
         for robot in run
             .order
             .iter()
@@ -341,83 +419,66 @@ pub async fn put_params(
         }
     }
     tracing::info!(run = %id, version, robot = q.robot.as_deref().unwrap_or("all"), pushed_by = "operator", "parameters pushed");
-    s.hub
-        .publish(json!({"type": "params", "run": id, "version": version, "robot": q.robot}));
-    Ok(Json(json!({"version": version})))
+    s.hub.publish(&LiveMsg::Params {
+        run: id,
+        version,
+        robot: q.robot,
+    });
+    Ok(Json(Pushed { version }))
 }
 
+/// A run's parameters: its preset, the set in force, and every version with its
+/// acknowledgements.
+#[utoipa::path(get, path = "/api/runs/{id}/params", tag = "params", params(("id" = String, Path)),
+    responses((status = 200, body = ParamsView), (status = 401, body = ErrorBody),
+        (status = 404, body = ErrorBody)))]
 pub async fn get_params(
     State(s): State<Shared>,
     Path(id): Path<String>,
-) -> Result<Json<Value>, ApiError> {
-    let run = find_run(&s, &id)?;
-    let acks = s.store.param_acks(&id)?;
-    let history: Vec<Value> = s
+) -> Result<Json<ParamsView>, ApiError> {
+    let run = find_run(&s, &id).await?;
+    let acks = s.store.param_acks(id.clone()).await?;
+    let history: Vec<ParamVersionView> = s
         .store
-        .params_history(&id)?
+        .params_history(id.clone())
+        .await?
         .into_iter()
         .map(|v| {
-            let targets: Vec<&String> = run.order.iter().filter(|r| v.robot.as_ref().is_none_or(|x| x == *r)).collect();
-            let acked: serde_json::Map<String, Value> =
-                targets.iter().map(|r| ((*r).clone(), json!(acks.iter().any(|(ver, who)| *ver == v.version && who == *r)))).collect();
-            json!({"version": v.version, "robot": v.robot, "params": v.params, "acked": acked, "created_at": v.created_at})
+            let acked = run
+                .order
+                .iter()
+                .filter(|r| v.robot.as_ref().is_none_or(|x| x == *r))
+                .map(|r| {
+                    let ok = acks.iter().any(|(ver, who)| *ver == v.version && who == r);
+                    (r.clone(), ok)
+                })
+                .collect();
+            ParamVersionView {
+                version: v.version,
+                robot: v.robot,
+                params: v.params,
+                acked,
+                created_at: v.created_at,
+            }
         })
         .collect();
-    let (_, current) = current_params(&s, &id, None)?;
-    Ok(Json(
-        json!({"preset": run.preset, "current": current, "history": history}),
-    ))
-}
-
-/// The robots' geometry (footprint, wheel base, LiDAR mount): the dashboard draws from it.
-pub async fn robot_geometry() -> Json<convoy_proto::robot::RobotGeometry> {
-    Json(convoy_proto::robot::SMR)
+    let (_, current) = current_params(&s, &id, None).await?;
+    Ok(Json(ParamsView {
+        preset: run.preset,
+        current,
+        history,
+    }))
 }
 
 /// Every preset's full parameter set, by name (the dashboard diffs against them).
-pub async fn presets() -> Json<Value> {
-    Json(Value::Object(
+#[utoipa::path(get, path = "/api/presets", tag = "params",
+    responses((status = 200, body = BTreeMap<String, FollowerParams>),
+        (status = 401, body = ErrorBody)))]
+pub async fn presets() -> Json<BTreeMap<String, FollowerParams>> {
+    Json(
         Preset::ALL
             .iter()
-            .map(|p| (p.name().to_string(), json!(p.params())))
+            .map(|p| (p.name().to_string(), p.params()))
             .collect(),
-    ))
-}
-
-/// Finishes running runs once the leader's route is done and every robot has stopped.
-pub async fn supervise_runs(s: Shared) {
-    let mut tick = tokio::time::interval(Duration::from_millis(200));
-    loop {
-        tick.tick().await;
-        let Ok(runs) = s.store.runs() else { continue };
-        for run in runs.into_iter().filter(|r| r.state == "running") {
-            let done = s
-                .route_done
-                .lock()
-                .map(|d| d.contains(&run.id))
-                .unwrap_or(false);
-            let all_still = run.order.iter().all(|r| {
-                s.hub
-                    .state(r)
-                    .and_then(|(_, t)| t)
-                    .is_none_or(|t| t.speed_mps.abs() < 0.01)
-            });
-            if done && all_still {
-                // Disarm everyone: no more records belong to this run.
-                for robot in &run.order {
-                    s.hub.send(
-                        robot,
-                        ServerMsg::StopRun {
-                            run: run.id.clone(),
-                        },
-                    );
-                }
-                let _ = set_state(&s, &run, "finished");
-            }
-        }
-    }
-}
-
-pub async fn openapi() -> Json<Value> {
-    Json(crate::openapi::openapi_document())
+    )
 }

@@ -14,14 +14,9 @@ use convoy_proto::{FollowerParams, Pose2, Vec2};
 use serde_json::{Value, json};
 
 use crate::error::ApiError;
+use crate::model::RunState;
 use crate::store::RunRow;
 use crate::{Shared, api};
-
-fn run_of(s: &Shared, id: &str) -> Result<RunRow, ApiError> {
-    s.store
-        .run(id)?
-        .ok_or_else(|| ApiError::NotFound(format!("no run {id}")))
-}
 
 fn step_rows(records: &[SeqRecord], control: bool) -> String {
     let header = if control {
@@ -61,21 +56,17 @@ fn odometry_log(records: &[SeqRecord]) -> String {
 }
 
 /// The text of one robot file of a run.
-pub fn robot_file_text(s: &Shared, run: &str, robot: &str, file: &str) -> Result<String, ApiError> {
+pub async fn robot_file_text(
+    s: &Shared,
+    run: &str,
+    robot: &str,
+    file: &str,
+) -> Result<String, ApiError> {
+    let records = |stream| s.store.records(run.to_string(), robot.to_string(), stream);
     match file {
-        "full_log.csv" => Ok(step_rows(
-            &s.store.records(run, robot, StreamKind::Step)?,
-            false,
-        )),
-        "control_log.csv" => Ok(step_rows(
-            &s.store.records(run, robot, StreamKind::Step)?,
-            true,
-        )),
-        "odometry.log" => Ok(odometry_log(&s.store.records(
-            run,
-            robot,
-            StreamKind::Odometry,
-        )?)),
+        "full_log.csv" => Ok(step_rows(&records(StreamKind::Step).await?, false)),
+        "control_log.csv" => Ok(step_rows(&records(StreamKind::Step).await?, true)),
+        "odometry.log" => Ok(odometry_log(&records(StreamKind::Odometry).await?)),
         other => Err(ApiError::NotFound(format!(
             "no file {other}; there are full_log.csv, control_log.csv, odometry.log"
         ))),
@@ -96,17 +87,24 @@ fn attachment(name: &str, mime: &'static str, body: Vec<u8>) -> Response {
         .into_response()
 }
 
+/// One robot's log file of a run: `full_log.csv`, `control_log.csv` (the thesis's columns,
+/// then ours) or `odometry.log` (mrc's log format).
+#[utoipa::path(get, path = "/api/runs/{id}/robots/{robot}/{file}", tag = "logs",
+    params(("id" = String, Path), ("robot" = String, Path),
+        ("file" = String, Path, description = "full_log.csv, control_log.csv or odometry.log")),
+    responses((status = 200, content_type = "text/csv", body = String),
+        (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody)))]
 pub async fn robot_file(
     State(s): State<Shared>,
     Path((id, robot, file)): Path<(String, String, String)>,
 ) -> Result<Response, ApiError> {
-    let run = run_of(&s, &id)?;
+    let run = api::find_run(&s, &id).await?;
     if !run.order.contains(&robot) {
         return Err(ApiError::NotFound(format!(
             "robot {robot} is not in run {id}"
         )));
     }
-    let text = robot_file_text(&s, &id, &robot, &file)?;
+    let text = robot_file_text(&s, &id, &robot, &file).await?;
     let mime = if file.ends_with(".csv") {
         "text/csv"
     } else {
@@ -115,97 +113,115 @@ pub async fn robot_file(
     Ok(attachment(&file, mime, text.into_bytes()))
 }
 
-fn events_text(s: &Shared, id: &str) -> Result<String, ApiError> {
+async fn events_text(s: &Shared, id: &str) -> Result<String, ApiError> {
     Ok(s.store
-        .events(id)?
+        .events(id.to_string())
+        .await?
         .into_iter()
         .map(|e| serde_json::to_string(&e).unwrap_or_default() + "\n")
         .collect())
 }
 
+/// A run's events, one JSON object a line.
+#[utoipa::path(get, path = "/api/runs/{id}/events.jsonl", tag = "logs", params(("id" = String, Path)),
+    responses((status = 200, content_type = "application/x-ndjson", body = String),
+        (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody)))]
 pub async fn events_jsonl(
     State(s): State<Shared>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    run_of(&s, &id)?;
+    api::find_run(&s, &id).await?;
     Ok(attachment(
         "events.jsonl",
         "application/x-ndjson",
-        events_text(&s, &id)?.into_bytes(),
+        events_text(&s, &id).await?.into_bytes(),
     ))
 }
 
 /// `run.json`: order, route, parameter history, clock offsets.
-pub fn run_json(s: &Shared, run: &RunRow) -> Result<Value, ApiError> {
+pub async fn run_json(s: &Shared, run: &RunRow) -> Result<Value, ApiError> {
     let offsets: serde_json::Map<String, Value> = s
         .store
-        .robots()?
+        .robots()
+        .await?
         .into_iter()
-        .filter(|(id, _, _)| run.order.contains(id))
-        .map(|(id, _, o)| (id, json!(o)))
+        .filter(|r| run.order.contains(&r.id))
+        .map(|r| (r.id, json!(r.clock_offset_s)))
         .collect();
     Ok(json!({
         "id": run.id, "state": run.state, "order": run.order, "route": api::route_text(&run.route),
         "preset": run.preset, "created_at": run.created_at, "started_at": run.started_at, "finished_at": run.finished_at,
-        "params_history": s.store.params_history(&run.id)?, "clock_offsets_s": offsets,
+        "params_history": s.store.params_history(run.id.clone()).await?, "clock_offsets_s": offsets,
     }))
 }
 
+/// Every log of a run in one zip: run.json, events.jsonl and each robot's files.
+#[utoipa::path(get, path = "/api/runs/{id}/logs.zip", tag = "logs", params(("id" = String, Path)),
+    responses((status = 200, content_type = "application/zip", body = Vec<u8>),
+        (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody)))]
 pub async fn logs_zip(
     State(s): State<Shared>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let run = run_of(&s, &id)?;
-    let mut buf = std::io::Cursor::new(Vec::new());
-    {
-        let mut zip = zip::ZipWriter::new(&mut buf);
-        let opts = zip::write::SimpleFileOptions::default()
-            .compression_method(zip::CompressionMethod::Deflated);
-        let mut add = |name: String, text: String| -> Result<(), ApiError> {
-            zip.start_file(name, opts)
-                .map_err(|e| ApiError::Internal(e.to_string()))?;
-            zip.write_all(text.as_bytes())
-                .map_err(|e| ApiError::Internal(e.to_string()))
-        };
-        add(
-            "run.json".into(),
-            serde_json::to_string_pretty(&run_json(&s, &run)?).unwrap_or_default(),
-        )?;
-        add("events.jsonl".into(), events_text(&s, &id)?)?;
-        for robot in &run.order {
-            for file in ["full_log.csv", "control_log.csv", "odometry.log"] {
-                add(
-                    format!("{robot}/{file}"),
-                    robot_file_text(&s, &id, robot, file)?,
-                )?;
-            }
+    let run = api::find_run(&s, &id).await?;
+    let mut files = vec![
+        (
+            "run.json".to_string(),
+            serde_json::to_string_pretty(&run_json(&s, &run).await?).unwrap_or_default(),
+        ),
+        ("events.jsonl".to_string(), events_text(&s, &id).await?),
+    ];
+    for robot in &run.order {
+        for file in ["full_log.csv", "control_log.csv", "odometry.log"] {
+            let text = robot_file_text(&s, &id, robot, file).await?;
+            files.push((format!("{robot}/{file}"), text));
         }
-        zip.finish()
-            .map_err(|e| ApiError::Internal(e.to_string()))?;
     }
+    // Deflating is CPU work: off the async threads.
+    let zipped = tokio::task::spawn_blocking(move || zip_files(files))
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))??;
     Ok(attachment(
         &format!("{id}-logs.zip"),
         "application/zip",
-        buf.into_inner(),
+        zipped,
     ))
+}
+
+fn zip_files(files: Vec<(String, String)>) -> Result<Vec<u8>, ApiError> {
+    let internal = |e: &dyn std::fmt::Display| ApiError::Internal(e.to_string());
+    let mut buf = std::io::Cursor::new(Vec::new());
+    let mut zip = zip::ZipWriter::new(&mut buf);
+    let opts = zip::write::SimpleFileOptions::default()
+        .compression_method(zip::CompressionMethod::Deflated);
+    for (name, text) in files {
+        zip.start_file(name, opts).map_err(|e| internal(&e))?;
+        zip.write_all(text.as_bytes()).map_err(|e| internal(&e))?;
+    }
+    zip.finish().map_err(|e| internal(&e))?;
+    Ok(buf.into_inner())
 }
 
 /// The run report from stored odometry and steps. Without ground truth, each robot's odometry
 /// is placed on the start line: the leader at the origin, each follower where its first LiDAR
 /// fix of the robot ahead puts it. Times are moved onto the server's clock by the offsets.
-pub fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError> {
-    let (_, params): (u32, FollowerParams) = api::current_params(s, &run.id, None)?;
+pub async fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError> {
+    let (_, params): (u32, FollowerParams) = api::current_params(s, &run.id, None).await?;
     let body = BodyDims::default();
     let offsets: std::collections::HashMap<String, f64> = s
         .store
-        .robots()?
+        .robots()
+        .await?
         .into_iter()
-        .filter_map(|(id, _, o)| Some((id, o?)))
+        .filter_map(|r| Some((r.id, r.clock_offset_s?)))
         .collect();
     let mut robots = Vec::new();
     let mut start = Pose2::default();
     for (i, id) in run.order.iter().enumerate() {
-        let steps = s.store.records(&run.id, id, StreamKind::Step)?;
+        let steps = s
+            .store
+            .records(run.id.clone(), id.clone(), StreamKind::Step)
+            .await?;
         let records: Vec<_> = steps
             .iter()
             .filter_map(|r| match &r.body {
@@ -222,7 +238,8 @@ pub fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError> {
         let offset = offsets.get(id).copied().unwrap_or(0.0);
         let ground_truth: Vec<PoseSample> = s
             .store
-            .records(&run.id, id, StreamKind::Odometry)?
+            .records(run.id.clone(), id.clone(), StreamKind::Odometry)
+            .await?
             .iter()
             .filter_map(|r| match &r.body {
                 RecordBody::Odometry { odometry: o } => {
@@ -267,7 +284,7 @@ pub fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError> {
             params,
             body,
             route_done_s: None,
-            completed: run.state == "finished",
+            completed: run.state == RunState::Finished,
             collisions: 0,
             sim_seconds: end,
             wall_seconds: run
@@ -278,12 +295,17 @@ pub fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError> {
     })
 }
 
+/// The analysis tables of a run (cross-track and the thesis metric per convoy position), from
+/// its odometry aligned at the start line.
+#[utoipa::path(get, path = "/api/runs/{id}/analysis", tag = "logs", params(("id" = String, Path)),
+    responses((status = 200, body = Object),
+        (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody)))]
 pub async fn analysis(
     State(s): State<Shared>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let run = run_of(&s, &id)?;
-    let data = analysis_data(&s, &run)?;
+    let run = api::find_run(&s, &id).await?;
+    let data = analysis_data(&s, &run).await?;
     Ok(axum::Json(
         json!({"source": "odometry aligned at the start line", "report": report::compute(&data)}),
     )

@@ -1,5 +1,11 @@
 //! Who is connected right now: each agent's command channels (with a separate one for e-stop
 //! that overtakes everything queued) and its latest telemetry; the live feed for browsers.
+//!
+//! Queues are bounded. An agent's command queue holds [`COMMAND_QUEUE`] messages: an agent that
+//! lets it fill is not reading its socket, so it is disconnected (it reconnects and resumes its
+//! run with the current parameters). Its e-stop queue holds a few: when full, an e-stop is
+//! already on its way. The live feed keeps [`LIVE_QUEUE`] messages per browser: a browser that
+//! falls behind skips the oldest (latest wins).
 
 use std::collections::HashMap;
 use std::sync::Mutex;
@@ -8,16 +14,27 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use convoy_analysis::BodyDims;
 use convoy_proto::Pose2;
 use convoy_proto::wire::{ServerMsg, Telemetry};
-use serde_json::{Value, json};
+use tokio::sync::mpsc::error::TrySendError;
 use tokio::sync::{broadcast, mpsc};
+
+use convoy_proto::wire::Role;
+
+use crate::model::LiveMsg;
+
+/// Commands queued for one agent before it counts as stalled.
+pub const COMMAND_QUEUE: usize = 256;
+/// E-stops queued for one agent.
+pub const ESTOP_QUEUE: usize = 4;
+/// Live messages kept for a browser that reads slowly.
+pub const LIVE_QUEUE: usize = 1024;
 
 /// A connected agent.
 #[derive(Debug)]
 pub struct AgentConn {
     pub conn_id: u64,
-    pub role: String,
-    pub tx: mpsc::UnboundedSender<ServerMsg>,
-    pub priority: mpsc::UnboundedSender<ServerMsg>,
+    pub role: Role,
+    pub tx: mpsc::Sender<ServerMsg>,
+    pub priority: mpsc::Sender<ServerMsg>,
     pub telemetry: Option<Telemetry>,
 }
 
@@ -44,7 +61,7 @@ impl Default for Hub {
     fn default() -> Self {
         Self {
             agents: Mutex::new(HashMap::new()),
-            live: broadcast::channel(1024).0,
+            live: broadcast::channel(LIVE_QUEUE).0,
             next_conn: Mutex::new(1),
             live_run: Mutex::new(LiveRun::default()),
             beam_viewers: AtomicUsize::new(0),
@@ -62,9 +79,9 @@ impl Hub {
     pub fn connect(
         &self,
         robot: &str,
-        role: &str,
-        tx: mpsc::UnboundedSender<ServerMsg>,
-        priority: mpsc::UnboundedSender<ServerMsg>,
+        role: Role,
+        tx: mpsc::Sender<ServerMsg>,
+        priority: mpsc::Sender<ServerMsg>,
     ) -> u64 {
         let conn_id = {
             let mut n = self.next_conn.lock().unwrap_or_else(|e| e.into_inner());
@@ -75,13 +92,18 @@ impl Hub {
             robot.to_string(),
             AgentConn {
                 conn_id,
-                role: role.to_string(),
+                role,
                 tx,
                 priority,
                 telemetry: None,
             },
         );
-        self.publish(json!({"type": "robot", "robot": robot, "online": true, "role": role}));
+        tracing::info!(robot, role = role.as_str(), "agent connected");
+        self.publish(&LiveMsg::Robot {
+            robot: robot.to_string(),
+            online: true,
+            role: Some(role),
+        });
         if self.beam_viewers.load(Ordering::SeqCst) > 0 {
             self.send(robot, ServerMsg::Beams { on: true });
         }
@@ -97,7 +119,12 @@ impl Hub {
             }
         };
         if removed {
-            self.publish(json!({"type": "robot", "robot": robot, "online": false}));
+            tracing::info!(robot, "agent disconnected");
+            self.publish(&LiveMsg::Robot {
+                robot: robot.to_string(),
+                online: false,
+                role: None,
+            });
         }
     }
 
@@ -106,10 +133,8 @@ impl Hub {
     }
 
     /// (role, telemetry) of an online robot.
-    pub fn state(&self, robot: &str) -> Option<(String, Option<Telemetry>)> {
-        self.agents()
-            .get(robot)
-            .map(|c| (c.role.clone(), c.telemetry))
+    pub fn state(&self, robot: &str) -> Option<(Role, Option<Telemetry>)> {
+        self.agents().get(robot).map(|c| (c.role, c.telemetry))
     }
 
     pub fn online(&self) -> Vec<String> {
@@ -122,8 +147,12 @@ impl Hub {
         }
         self.relay_speed(robot, &t);
         let aligned = self.align_pose(robot, &t);
-        self.publish(json!({"type": "telemetry", "robot": robot, "telemetry": t,
-            "aligned_pose": aligned, "lidar_x_m": self.body.lidar_x_m}));
+        self.publish(&LiveMsg::Telemetry {
+            robot: robot.to_string(),
+            telemetry: t,
+            aligned_pose: aligned,
+            lidar_x_m: self.body.lidar_x_m,
+        });
     }
 
     /// Passes a robot's speed on to the robot behind it in the running convoy.
@@ -190,25 +219,54 @@ impl Hub {
         }
     }
 
-    /// Queues a command; false if the robot is not connected.
+    /// Queues a command; false if the robot is not connected, or stalled (its queue full: it
+    /// is disconnected, see the module's policy).
     pub fn send(&self, robot: &str, msg: ServerMsg) -> bool {
-        self.agents()
-            .get(robot)
-            .is_some_and(|c| c.tx.send(msg).is_ok())
+        let mut agents = self.agents();
+        let Some(c) = agents.get(robot) else {
+            return false;
+        };
+        match c.tx.try_send(msg) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_)) => {
+                tracing::warn!(
+                    robot,
+                    queue = COMMAND_QUEUE,
+                    "agent not reading its commands; disconnected"
+                );
+                agents.remove(robot);
+                drop(agents);
+                self.publish(&LiveMsg::Robot {
+                    robot: robot.to_string(),
+                    online: false,
+                    role: None,
+                });
+                false
+            }
+            Err(TrySendError::Closed(_)) => false,
+        }
     }
 
     /// E-stop to every connected agent, ahead of anything queued; returns who got it.
     pub fn estop_all(&self) -> Vec<String> {
         self.agents()
             .iter()
-            .filter(|(_, c)| c.priority.send(ServerMsg::EStop).is_ok())
+            .filter(|(_, c)| match c.priority.try_send(ServerMsg::EStop) {
+                // Full: an e-stop is already queued for it.
+                Ok(()) | Err(TrySendError::Full(_)) => true,
+                Err(TrySendError::Closed(_)) => false,
+            })
             .map(|(r, _)| r.clone())
             .collect()
     }
 
     /// Sends to the live feed (lossy: slow browsers miss messages, never block anyone).
-    pub fn publish(&self, v: Value) {
-        let _ = self.live.send(v.to_string());
+    pub fn publish(&self, msg: &LiveMsg) {
+        if self.live.receiver_count() > 0 {
+            let _ = self
+                .live
+                .send(serde_json::to_string(msg).unwrap_or_default());
+        }
     }
 
     pub fn subscribe(&self) -> broadcast::Receiver<String> {
@@ -222,7 +280,7 @@ mod tests {
     use convoy_proto::Vec2;
 
     fn aligned(rx: &mut broadcast::Receiver<String>) -> Option<Pose2> {
-        let v: Value = serde_json::from_str(&rx.try_recv().ok()?).ok()?;
+        let v: serde_json::Value = serde_json::from_str(&rx.try_recv().ok()?).ok()?;
         serde_json::from_value(v["aligned_pose"].clone()).ok()
     }
 
@@ -259,9 +317,9 @@ mod tests {
         let hub = Hub::default();
         let mut inbox = HashMap::new();
         for r in ["lead", "f1", "f2", "other"] {
-            let (tx, rx) = mpsc::unbounded_channel();
-            let (ptx, _prx) = mpsc::unbounded_channel();
-            hub.connect(r, "follower", tx, ptx);
+            let (tx, rx) = mpsc::channel(COMMAND_QUEUE);
+            let (ptx, _prx) = mpsc::channel(ESTOP_QUEUE);
+            hub.connect(r, Role::Follower, tx, ptx);
             inbox.insert(r, rx);
         }
         let mut next = |r: &str| inbox.get_mut(r).and_then(|rx| rx.try_recv().ok());

@@ -2,25 +2,31 @@
 //! the API. It never steers: each robot's loop runs on the robot.
 //!
 //! # Layout
-//! - [`store`]: the SQLite run store.
+//! - [`store`]: the SQLite run store, on a thread of its own.
 //! - [`auth`]: operator and agent tokens.
 //! - [`hub`]: connected agents and the live feed.
 //! - [`api`]: the REST routes.
 //! - [`ws`]: the agent uplink and the live WebSocket.
 //! - [`export`]: CSV, mrc log, zip and analysis downloads.
 //! - [`layers`]: the HTTP middleware (request ids, tracing, body limit, timeout, panics).
-//! - [`openapi`]: the OpenAPI document.
+//! - [`model`]: the server's own types: run state, live messages.
+//! - [`openapi`]: the generated OpenAPI document and its docs page.
 //! - [`web`]: the embedded dashboard files.
 //! - [`error`]: the API error type.
+//! - [`extract`]: JSON bodies whose errors name the field.
+//! - [`supervisor`]: finishes runs once the route is done and everyone is still.
 
 pub mod api;
 pub mod auth;
 pub mod error;
 pub mod export;
+pub mod extract;
 pub mod hub;
 pub mod layers;
+pub mod model;
 pub mod openapi;
 pub mod store;
+pub mod supervisor;
 pub mod web;
 pub mod ws;
 
@@ -32,8 +38,11 @@ use axum::extract::{Request, State};
 use axum::http::header::AUTHORIZATION;
 use axum::middleware::{self, Next};
 use axum::response::Response;
-use axum::routing::{get, post, put};
+use axum::routing::get;
 use tower_http::compression::CompressionLayer;
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
 
 use crate::auth::Tokens;
 use crate::error::ApiError;
@@ -51,7 +60,11 @@ pub struct AppState {
     pub route_done: std::sync::Mutex<std::collections::HashSet<String>>,
     /// Set when this server drives a simulation (`convoy demo`): asks it to put the robots
     /// back on the start line.
-    pub sim_reset: std::sync::OnceLock<tokio::sync::mpsc::UnboundedSender<()>>,
+    pub sim_reset: std::sync::OnceLock<tokio::sync::mpsc::Sender<()>>,
+    /// Wakes the run supervisor (a route done, telemetry while one waits).
+    pub wake: Arc<supervisor::Wake>,
+    /// The OpenAPI document as served, made with the router.
+    pub openapi: std::sync::OnceLock<String>,
 }
 
 pub type Shared = Arc<AppState>;
@@ -76,6 +89,8 @@ impl AppState {
                 data_dir: data_dir.to_path_buf(),
                 route_done: Default::default(),
                 sim_reset: std::sync::OnceLock::new(),
+                wake: Arc::default(),
+                openapi: std::sync::OnceLock::new(),
             }),
             fresh,
         ))
@@ -115,50 +130,68 @@ async fn require_operator(
     }
 }
 
-/// The whole HTTP application.
-pub fn app(state: Shared) -> Router {
-    let operator = Router::new()
-        .route("/api/robots", get(api::robots))
-        .route("/api/runs", get(api::list_runs).post(api::create_run))
-        .route("/api/runs/{id}", get(api::get_run))
-        .route("/api/runs/{id}/start", post(api::start_run))
-        .route("/api/runs/{id}/stop", post(api::stop_run))
-        .route("/api/estop", post(api::estop))
-        .route("/api/presets", get(api::presets))
-        .route("/api/robot", get(api::robot_geometry))
-        .route("/api/sim/reset", post(api::sim_reset))
-        .route(
-            "/api/runs/{id}/params",
-            put(api::put_params).get(api::get_params),
-        )
-        .route("/api/runs/{id}/logs.zip", get(export::logs_zip))
-        .route(
-            "/api/runs/{id}/events.jsonl",
-            get(export::events_jsonl).layer(CompressionLayer::new()),
-        )
-        .route(
-            "/api/runs/{id}/analysis",
-            get(export::analysis).layer(CompressionLayer::new()),
-        )
-        .route(
-            "/api/runs/{id}/robots/{robot}/{file}",
-            get(export::robot_file).layer(CompressionLayer::new()),
-        )
-        .route("/api/openapi.json", get(api::openapi))
-        .route("/api/live/ws", get(ws::live_ws))
+/// Every API route, each with its OpenAPI operation: a route cannot be added here without
+/// being documented. The operator's routes need the operator token.
+pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
+    let compressed = OpenApiRouter::new()
+        .routes(routes!(export::events_jsonl))
+        .routes(routes!(export::analysis))
+        .routes(routes!(export::robot_file))
+        .layer(CompressionLayer::new());
+    let operator = OpenApiRouter::new()
+        .routes(routes!(api::robots))
+        .routes(routes!(api::robot_geometry))
+        .routes(routes!(api::list_runs, api::create_run))
+        .routes(routes!(api::get_run))
+        .routes(routes!(api::start_run))
+        .routes(routes!(api::stop_run))
+        .routes(routes!(api::estop))
+        .routes(routes!(api::presets))
+        .routes(routes!(api::sim_reset))
+        .routes(routes!(api::put_params, api::get_params))
+        .routes(routes!(export::logs_zip))
+        .routes(routes!(ws::live_ws))
+        .merge(compressed)
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
             require_operator,
         ));
+    let public = OpenApiRouter::new()
+        .routes(routes!(api::health))
+        .routes(routes!(ws::agent_ws))
+        .routes(routes!(openapi::document))
+        .routes(routes!(openapi::docs_index))
+        .routes(routes!(openapi::docs_file))
+        .layer(CompressionLayer::new());
+    OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
+        .merge(operator)
+        .merge(public)
+}
+
+/// The OpenAPI document of [`api_routes`].
+pub fn openapi_document(state: &Shared) -> utoipa::openapi::OpenApi {
+    api_routes(state).split_for_parts().1
+}
+
+/// The whole HTTP application: the API, and the dashboard's page and files (public; everything
+/// they fetch needs the token).
+pub fn app(state: Shared) -> Router {
+    let (api, doc) = api_routes(&state).split_for_parts();
+    let _ = state.openapi.set(doc.to_pretty_json().unwrap_or_default());
     let router = Router::new()
-        .route("/api/health", get(api::health))
-        // The page itself is public; everything it fetches needs the token.
         .route("/", get(web::index).layer(CompressionLayer::new()))
         .route("/{file}", get(web::file).layer(CompressionLayer::new()))
-        .route("/api/agents/ws", get(ws::agent_ws))
-        .merge(operator)
+        .merge(api)
+        .fallback(no_route)
         .with_state(state);
     layers::with_layers(router)
+}
+
+/// What the router answers where no route matches.
+pub const NO_ROUTE: &str = "no such route";
+
+async fn no_route(uri: axum::http::Uri) -> ApiError {
+    ApiError::NotFound(format!("{NO_ROUTE}: {}", uri.path()))
 }
 
 /// Serves until `shutdown` resolves; also runs the run supervisor.
@@ -167,7 +200,7 @@ pub async fn serve(
     state: Shared,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
-    let supervisor = tokio::spawn(api::supervise_runs(state.clone()));
+    let supervisor = tokio::spawn(supervisor::run(state.clone(), state.wake.clone()));
     let result = axum::serve(listener, app(state))
         .with_graceful_shutdown(shutdown)
         .await;

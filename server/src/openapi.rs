@@ -1,55 +1,97 @@
-//! The OpenAPI document of the REST API.
+//! The OpenAPI document, generated from the handlers' `#[utoipa::path]` attributes and the
+//! types' schemas, and the docs page that shows it (`/api/docs/`, Swagger UI, vendored).
 
-use serde_json::{Value, json};
+use axum::extract::Path;
+use axum::http::{StatusCode, header};
+use axum::response::{IntoResponse, Response};
+use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
+use utoipa::{Modify, OpenApi};
 
-/// The REST API as OpenAPI 3.
-pub fn openapi_document() -> Value {
-    let err = json!({"description": "error", "content": {"application/json": {"schema": {"$ref": "#/components/schemas/Error"}}}});
-    let ok = |d: &str| json!({"description": d});
-    let run_id =
-        json!([{"name": "id", "in": "path", "required": true, "schema": {"type": "string"}}]);
-    json!({
-        "openapi": "3.0.3",
-        "info": {"title": "convoy coordinator", "version": env!("CARGO_PKG_VERSION")},
-        "components": {
-            "securitySchemes": {"bearer": {"type": "http", "scheme": "bearer"}},
-            "schemas": {
-                "Error": {"type": "object", "properties": {"error": {"type": "string"}, "field": {"type": "string"}}, "required": ["error"]},
-                "CreateRun": {"type": "object", "required": ["order"], "properties": {
-                    "order": {"type": "array", "items": {"type": "string"}, "minItems": 1},
-                    "route": {"type": "string", "description": "`thesis` or SMR-CL text"},
-                    "preset": {"type": "string", "enum": ["thesis", "thesis-text", "thesis-unscaled"]},
-                    "params": {"type": "object", "description": "partial FollowerParams over the preset"}}},
-            }
-        },
-        "security": [{"bearer": []}],
-        "paths": {
-            "/api/health": {"get": {"security": [], "responses": {"200": ok("{\"status\": \"ok\"}")}}},
-            "/api/robots": {"get": {"responses": {"200": ok("robots with online state and telemetry"), "401": err}}},
-            "/api/runs": {
-                "get": {"responses": {"200": ok("runs, newest first"), "401": err}},
-                "post": {"requestBody": {"required": true, "content": {"application/json": {"schema": {"$ref": "#/components/schemas/CreateRun"}}}},
-                         "responses": {"201": ok("{\"id\": ...}"), "401": err, "422": err}}},
-            "/api/runs/{id}": {"get": {"parameters": run_id, "responses": {"200": ok("the run"), "401": err, "404": err}}},
-            "/api/runs/{id}/start": {"post": {"parameters": run_id, "responses": {"200": ok("running"), "401": err, "404": err, "409": err, "422": err}}},
-            "/api/runs/{id}/stop": {"post": {"parameters": run_id, "responses": {"200": ok("aborted"), "401": err, "404": err}}},
-            "/api/estop": {"post": {"responses": {"200": ok("robots that got the e-stop"), "401": err}}},
-            "/api/sim/reset": {"post": {"responses": {"200": ok("simulated robots back on the start line"), "404": err, "409": err, "401": err}}},
-            "/api/presets": {"get": {"responses": {"200": ok("every preset's parameters by name"), "401": err}}},
-            "/api/runs/{id}/params": {
-                "get": {"parameters": run_id, "responses": {"200": ok("current and history with acknowledgements"), "401": err, "404": err}},
-                "put": {"parameters": [run_id[0], {"name": "robot", "in": "query", "required": false, "schema": {"type": "string"}}],
-                        "requestBody": {"required": true, "content": {"application/json": {"schema": {"type": "object"}}}},
-                        "responses": {"200": ok("{\"version\": N}"), "401": err, "404": err, "409": err, "422": err}}},
-            "/api/runs/{id}/logs.zip": {"get": {"parameters": run_id, "responses": {"200": ok("zip of ROBOT/ logs and run.json"), "401": err, "404": err}}},
-            "/api/runs/{id}/events.jsonl": {"get": {"parameters": run_id, "responses": {"200": ok("events, one JSON per line"), "401": err, "404": err}}},
-            "/api/runs/{id}/analysis": {"get": {"parameters": run_id, "responses": {"200": ok("the run report"), "401": err, "404": err}}},
-            "/api/runs/{id}/robots/{robot}/{file}": {"get": {"parameters": [run_id[0],
-                {"name": "robot", "in": "path", "required": true, "schema": {"type": "string"}},
-                {"name": "file", "in": "path", "required": true, "schema": {"type": "string", "enum": ["full_log.csv", "control_log.csv", "odometry.log"]}}],
-                "responses": {"200": ok("the file"), "401": err, "404": err}}},
-            "/api/agents/ws": {"get": {"description": "agent uplink (agent token)", "responses": {"101": ok("switching protocols"), "401": err}}},
-            "/api/live/ws": {"get": {"description": "live feed (operator token; ?token= allowed)", "responses": {"101": ok("switching protocols"), "401": err}}},
+/// The document's frame; the paths come from the router ([`crate::api_routes`]).
+#[derive(Debug, OpenApi)]
+#[openapi(
+    info(title = "convoy", description = "The coordinator of a LiDAR convoy of small mobile \
+        robots: runs, live parameters, e-stop, run logs. Every route but /api/health, \
+        /api/openapi.json and /api/docs needs `Authorization: Bearer TOKEN`: the operator's \
+        token, or for /api/agents/ws an agent's."),
+    modifiers(&Bearer),
+    security(("bearer" = [])),
+    tags(
+        (name = "runs", description = "Create, start and stop runs"),
+        (name = "params", description = "Parameter sets and live pushes"),
+        (name = "robots", description = "Connected robots and their geometry"),
+        (name = "control", description = "E-stop and the simulation"),
+        (name = "logs", description = "Run logs and analysis"),
+        (name = "live", description = "WebSockets: the live feed and the agent uplink"),
+        (name = "meta", description = "Health and this document"),
+    )
+)]
+pub struct ApiDoc;
+
+#[derive(Debug)]
+struct Bearer;
+
+impl Modify for Bearer {
+    fn modify(&self, doc: &mut utoipa::openapi::OpenApi) {
+        if let Some(c) = doc.components.as_mut() {
+            c.add_security_scheme(
+                "bearer",
+                SecurityScheme::Http(Http::new(HttpAuthScheme::Bearer)),
+            );
         }
-    })
+    }
+}
+
+/// This document (no token needed).
+#[utoipa::path(get, path = "/api/openapi.json", tag = "meta", security(()),
+    responses((status = 200, description = "the OpenAPI 3.1 document", body = Object)))]
+pub async fn document(axum::extract::State(s): axum::extract::State<crate::Shared>) -> Response {
+    let doc = s.openapi.get().cloned().unwrap_or_default();
+    ([(header::CONTENT_TYPE, "application/json")], doc).into_response()
+}
+
+const DOCS_INDEX: &str = r##"<!doctype html>
+<html lang="en">
+<head><meta charset="utf-8"><title>convoy API</title>
+<link rel="stylesheet" href="swagger-ui.css"></head>
+<body><div id="api"></div>
+<script src="swagger-ui-bundle.js"></script>
+<script>SwaggerUIBundle({ url: "../openapi.json", dom_id: "#api" });</script>
+</body></html>
+"##;
+
+/// (name, content type, body) of the vendored Swagger UI.
+const DOCS_FILES: &[(&str, &str, &[u8])] = &[
+    (
+        "swagger-ui-bundle.js",
+        "text/javascript; charset=utf-8",
+        include_bytes!("../../web/vendor/swagger-ui/swagger-ui-bundle.js"),
+    ),
+    (
+        "swagger-ui.css",
+        "text/css; charset=utf-8",
+        include_bytes!("../../web/vendor/swagger-ui/swagger-ui.css"),
+    ),
+];
+
+/// The docs page (no token needed).
+#[utoipa::path(get, path = "/api/docs/", tag = "meta", security(()),
+    responses((status = 200, content_type = "text/html", body = String)))]
+pub async fn docs_index() -> Response {
+    (
+        [(header::CONTENT_TYPE, "text/html; charset=utf-8")],
+        DOCS_INDEX,
+    )
+        .into_response()
+}
+
+/// The docs page's script and style (no token needed).
+#[utoipa::path(get, path = "/api/docs/{file}", tag = "meta", security(()),
+    params(("file" = String, Path)),
+    responses((status = 200, body = String), (status = 404, body = crate::model::ErrorBody)))]
+pub async fn docs_file(Path(file): Path<String>) -> Response {
+    match DOCS_FILES.iter().find(|(n, _, _)| *n == file) {
+        Some((_, kind, body)) => ([(header::CONTENT_TYPE, *kind)], *body).into_response(),
+        None => (StatusCode::NOT_FOUND, "no such file").into_response(),
+    }
 }

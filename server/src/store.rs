@@ -1,28 +1,49 @@
-//! The run store: one SQLite file (WAL) holding robots, runs, parameter versions, events and
-//! every log record. Each call is one short transaction; acknowledged data is on disk.
+//! The run store: one SQLite file (WAL, synchronous FULL) holding robots, runs, parameter
+//! versions, events and every log record. The connection lives on a thread of its own
+//! ([`Store`] is the async handle to it), so no async task ever waits on SQLite; each call is
+//! one short transaction, and a committed one is on disk.
 
+use std::collections::HashMap;
 use std::path::Path;
-use std::sync::{Mutex, MutexGuard};
 
-use convoy_proto::wire::{SeqRecord, StreamKind};
+use convoy_proto::wire::{EventKind, Role, SeqRecord, StreamKind};
+use convoy_proto::{FollowerParams, Preset};
+
+use crate::model::RunState;
 use rusqlite::{Connection, OptionalExtension, params};
 use serde::{Deserialize, Serialize};
+use tokio::sync::{mpsc, oneshot};
 
 #[derive(Debug, thiserror::Error)]
-#[error("store: {0}")]
-pub struct StoreError(#[from] rusqlite::Error);
+pub enum StoreError {
+    #[error("store: {0}")]
+    Sql(#[from] rusqlite::Error),
+    #[error("store: its thread has stopped")]
+    Closed,
+    #[error("store: cannot start its thread: {0}")]
+    Thread(std::io::Error),
+}
 
 /// A run as stored.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct RunRow {
     pub id: String,
-    pub state: String,
+    pub state: RunState,
     pub order: Vec<String>,
+    /// `thesis`, or SMR-CL text.
     pub route: String,
-    pub preset: String,
+    pub preset: Preset,
     pub created_at: f64,
     pub started_at: Option<f64>,
     pub finished_at: Option<f64>,
+}
+
+/// A robot as registered: the role it said in its last hello, its clock's offset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotRow {
+    pub id: String,
+    pub role: Option<Role>,
+    pub clock_offset_s: Option<f64>,
 }
 
 /// One event of a run.
@@ -30,7 +51,7 @@ pub struct RunRow {
 pub struct EventRow {
     pub t: f64,
     pub robot: Option<String>,
-    pub kind: String,
+    pub kind: EventKind,
     pub detail: String,
 }
 
@@ -40,16 +61,170 @@ pub struct ParamVersion {
     pub version: u32,
     /// The robot it was pushed to, or None for all.
     pub robot: Option<String>,
-    pub params: serde_json::Value,
+    pub params: FollowerParams,
     pub created_at: f64,
 }
 
-#[derive(Debug)]
+/// Calls waiting for the store's thread; past this, callers wait their turn (backpressure).
+const QUEUE: usize = 256;
+
+type Job = Box<dyn FnOnce(&mut Db) + Send>;
+
+/// The handle to the store's thread. Cloning it is cheap; the thread ends when the last
+/// handle is dropped, after the calls already queued.
+#[derive(Debug, Clone)]
 pub struct Store {
-    conn: Mutex<Connection>,
+    jobs: mpsc::Sender<Job>,
+}
+
+impl Store {
+    /// Opens (or creates) the database and starts its thread.
+    pub fn open(path: &Path) -> Result<Self, StoreError> {
+        let mut db = Db::open(path)?;
+        let (jobs, mut rx) = mpsc::channel::<Job>(QUEUE);
+        std::thread::Builder::new()
+            .name("convoy-store".into())
+            .spawn(move || {
+                while let Some(job) = rx.blocking_recv() {
+                    job(&mut db);
+                }
+            })
+            .map_err(StoreError::Thread)?;
+        Ok(Self { jobs })
+    }
+
+    /// Runs `f` on the store's thread and waits for its result.
+    pub async fn call<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut Db) -> Result<R, StoreError> + Send + 'static,
+    ) -> Result<R, StoreError> {
+        let (tx, rx) = oneshot::channel();
+        let job: Job = Box::new(move |db| {
+            let _ = tx.send(f(db));
+        });
+        self.jobs.send(job).await.map_err(|_| StoreError::Closed)?;
+        rx.await.map_err(|_| StoreError::Closed)?
+    }
+
+    pub async fn upsert_robot(
+        &self,
+        id: String,
+        role: Role,
+        version: String,
+        lidar: String,
+        now: f64,
+    ) -> Result<(), StoreError> {
+        self.call(move |db| db.upsert_robot(&id, role, &version, &lidar, now))
+            .await
+    }
+
+    pub async fn set_clock_offset(&self, id: String, offset_s: f64) -> Result<(), StoreError> {
+        self.call(move |db| db.set_clock_offset(&id, offset_s))
+            .await
+    }
+
+    /// (id, role, clock offset) of every robot that ever registered.
+    pub async fn robots(&self) -> Result<Vec<RobotRow>, StoreError> {
+        self.call(|db| db.robots()).await
+    }
+
+    pub async fn insert_run(&self, run: RunRow) -> Result<(), StoreError> {
+        self.call(move |db| db.insert_run(&run)).await
+    }
+
+    pub async fn set_run_state(
+        &self,
+        id: String,
+        state: RunState,
+        now: f64,
+    ) -> Result<(), StoreError> {
+        self.call(move |db| db.set_run_state(&id, state, now)).await
+    }
+
+    pub async fn runs(&self) -> Result<Vec<RunRow>, StoreError> {
+        self.call(|db| db.runs()).await
+    }
+
+    pub async fn run(&self, id: String) -> Result<Option<RunRow>, StoreError> {
+        self.call(move |db| db.run(&id)).await
+    }
+
+    pub async fn add_params(
+        &self,
+        run: String,
+        robot: Option<String>,
+        params: FollowerParams,
+        now: f64,
+    ) -> Result<u32, StoreError> {
+        self.call(move |db| db.add_params(&run, robot.as_deref(), &params, now))
+            .await
+    }
+
+    pub async fn params_history(&self, run: String) -> Result<Vec<ParamVersion>, StoreError> {
+        self.call(move |db| db.params_history(&run)).await
+    }
+
+    pub async fn ack_params(
+        &self,
+        run: String,
+        version: u32,
+        robot: String,
+        now: f64,
+    ) -> Result<(), StoreError> {
+        self.call(move |db| db.ack_params(&run, version, &robot, now))
+            .await
+    }
+
+    pub async fn param_acks(&self, run: String) -> Result<Vec<(u32, String)>, StoreError> {
+        self.call(move |db| db.param_acks(&run)).await
+    }
+
+    pub async fn add_event(
+        &self,
+        run: Option<String>,
+        robot: Option<String>,
+        t: f64,
+        kind: EventKind,
+        detail: String,
+    ) -> Result<(), StoreError> {
+        self.call(move |db| db.add_event(run.as_deref(), robot.as_deref(), t, kind, &detail))
+            .await
+    }
+
+    pub async fn events(&self, run: String) -> Result<Vec<EventRow>, StoreError> {
+        self.call(move |db| db.events(&run)).await
+    }
+
+    /// Stores a batch (duplicates ignored) and returns the highest seq stored without a gap:
+    /// what may be acknowledged. It is on disk when this returns.
+    pub async fn insert_records(
+        &self,
+        run: String,
+        robot: String,
+        stream: StreamKind,
+        records: Vec<SeqRecord>,
+    ) -> Result<Option<u64>, StoreError> {
+        self.call(move |db| db.insert_records(&run, &robot, stream, &records))
+            .await
+    }
+
+    pub async fn records(
+        &self,
+        run: String,
+        robot: String,
+        stream: StreamKind,
+    ) -> Result<Vec<SeqRecord>, StoreError> {
+        self.call(move |db| db.records(&run, &robot, stream)).await
+    }
+}
+
+/// The database itself, owned by the store's thread.
+#[derive(Debug)]
+pub struct Db {
+    conn: Connection,
     /// Per (run, robot, stream): highest seq stored without a gap, so a batch that continues
     /// it is acknowledged without counting the table.
-    watermarks: Mutex<std::collections::HashMap<(String, String, StreamKind), Option<u64>>>,
+    watermarks: HashMap<(String, String, StreamKind), Option<u64>>,
 }
 
 const SCHEMA: &str = "
@@ -80,38 +255,34 @@ CREATE TABLE IF NOT EXISTS records (
 ) WITHOUT ROWID;
 ";
 
-impl Store {
-    pub fn open(path: &Path) -> Result<Self, StoreError> {
+impl Db {
+    fn open(path: &Path) -> Result<Self, StoreError> {
         let conn = Connection::open(path)?;
         conn.execute_batch(SCHEMA)?;
         Ok(Self {
-            conn: Mutex::new(conn),
-            watermarks: Mutex::new(Default::default()),
+            conn,
+            watermarks: HashMap::new(),
         })
-    }
-
-    fn conn(&self) -> MutexGuard<'_, Connection> {
-        self.conn.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     pub fn upsert_robot(
         &self,
         id: &str,
-        role: &str,
+        role: Role,
         version: &str,
         lidar: &str,
         now: f64,
     ) -> Result<(), StoreError> {
-        self.conn().execute(
+        self.conn.execute(
             "INSERT INTO robots (id, role, version, lidar, last_seen) VALUES (?1, ?2, ?3, ?4, ?5)
              ON CONFLICT(id) DO UPDATE SET role = ?2, version = ?3, lidar = ?4, last_seen = ?5",
-            params![id, role, version, lidar, now],
+            params![id, role.as_str(), version, lidar, now],
         )?;
         Ok(())
     }
 
     pub fn set_clock_offset(&self, id: &str, offset_s: f64) -> Result<(), StoreError> {
-        self.conn().execute(
+        self.conn.execute(
             "UPDATE robots SET clock_offset_s = ?2 WHERE id = ?1",
             params![id, offset_s],
         )?;
@@ -119,35 +290,38 @@ impl Store {
     }
 
     /// (id, role, clock offset) of every robot ever registered.
-    pub fn robots(&self) -> Result<Vec<(String, String, Option<f64>)>, StoreError> {
-        let c = self.conn();
+    pub fn robots(&self) -> Result<Vec<RobotRow>, StoreError> {
+        let c = &self.conn;
         let mut st = c.prepare("SELECT id, role, clock_offset_s FROM robots ORDER BY id")?;
         let rows = st.query_map([], |r| {
-            Ok((
-                r.get(0)?,
-                r.get::<_, Option<String>>(1)?.unwrap_or_default(),
-                r.get(2)?,
-            ))
+            Ok(RobotRow {
+                id: r.get(0)?,
+                role: r
+                    .get::<_, Option<String>>(1)?
+                    .as_deref()
+                    .and_then(Role::from_name),
+                clock_offset_s: r.get(2)?,
+            })
         })?;
         Ok(rows.collect::<Result<_, _>>()?)
     }
 
     pub fn insert_run(&self, run: &RunRow) -> Result<(), StoreError> {
-        self.conn().execute(
+        self.conn.execute(
             "INSERT INTO runs (id, state, order_json, route, preset, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
-            params![run.id, run.state, serde_json::to_string(&run.order).unwrap_or_default(), run.route, run.preset, run.created_at],
+            params![run.id, run.state.as_str(), serde_json::to_string(&run.order).unwrap_or_default(), run.route, run.preset.name(), run.created_at],
         )?;
         Ok(())
     }
 
-    pub fn set_run_state(&self, id: &str, state: &str, now: f64) -> Result<(), StoreError> {
+    pub fn set_run_state(&self, id: &str, state: RunState, now: f64) -> Result<(), StoreError> {
         let column = match state {
-            "running" => "started_at",
-            _ => "finished_at",
+            RunState::Created | RunState::Running => "started_at",
+            RunState::Finished | RunState::Aborted => "finished_at",
         };
-        self.conn().execute(
+        self.conn.execute(
             &format!("UPDATE runs SET state = ?2, {column} = ?3 WHERE id = ?1"),
-            params![id, state, now],
+            params![id, state.as_str(), now],
         )?;
         Ok(())
     }
@@ -156,10 +330,10 @@ impl Store {
         let order: String = r.get(2)?;
         Ok(RunRow {
             id: r.get(0)?,
-            state: r.get(1)?,
+            state: named(r, 1, RunState::from_name)?,
             order: serde_json::from_str(&order).unwrap_or_default(),
             route: r.get(3)?,
-            preset: r.get(4)?,
+            preset: named(r, 4, |n| Preset::from_name(n).ok())?,
             created_at: r.get(5)?,
             started_at: r.get(6)?,
             finished_at: r.get(7)?,
@@ -167,14 +341,14 @@ impl Store {
     }
 
     pub fn runs(&self) -> Result<Vec<RunRow>, StoreError> {
-        let c = self.conn();
+        let c = &self.conn;
         let mut st = c.prepare("SELECT id, state, order_json, route, preset, created_at, started_at, finished_at FROM runs ORDER BY created_at DESC")?;
         let rows = st.query_map([], Self::run_from_row)?;
         Ok(rows.collect::<Result<_, _>>()?)
     }
 
     pub fn run(&self, id: &str) -> Result<Option<RunRow>, StoreError> {
-        let c = self.conn();
+        let c = &self.conn;
         Ok(c.query_row(
             "SELECT id, state, order_json, route, preset, created_at, started_at, finished_at FROM runs WHERE id = ?1",
             params![id],
@@ -185,13 +359,13 @@ impl Store {
 
     /// Adds the next parameter version of a run; returns its number.
     pub fn add_params(
-        &self,
+        &mut self,
         run: &str,
         robot: Option<&str>,
-        params: &serde_json::Value,
+        params: &FollowerParams,
         now: f64,
     ) -> Result<u32, StoreError> {
-        let mut c = self.conn();
+        let c = &mut self.conn;
         let tx = c.transaction()?;
         let next: u32 = tx.query_row(
             "SELECT COALESCE(MAX(version), 0) + 1 FROM param_versions WHERE run_id = ?1",
@@ -200,21 +374,27 @@ impl Store {
         )?;
         tx.execute(
             "INSERT INTO param_versions (run_id, version, robot, params, created_at) VALUES (?1, ?2, ?3, ?4, ?5)",
-            params![run, next, robot, params.to_string(), now],
+            params![run, next, robot, serde_json::to_string(params).unwrap_or_default(), now],
         )?;
         tx.commit()?;
         Ok(next)
     }
 
     pub fn params_history(&self, run: &str) -> Result<Vec<ParamVersion>, StoreError> {
-        let c = self.conn();
+        let c = &self.conn;
         let mut st = c.prepare("SELECT version, robot, params, created_at FROM param_versions WHERE run_id = ?1 ORDER BY version")?;
         let rows = st.query_map(params![run], |r| {
             let p: String = r.get(2)?;
             Ok(ParamVersion {
                 version: r.get(0)?,
                 robot: r.get(1)?,
-                params: serde_json::from_str(&p).unwrap_or_default(),
+                params: serde_json::from_str(&p).map_err(|e| {
+                    rusqlite::Error::FromSqlConversionFailure(
+                        2,
+                        rusqlite::types::Type::Text,
+                        e.into(),
+                    )
+                })?,
                 created_at: r.get(3)?,
             })
         })?;
@@ -228,7 +408,7 @@ impl Store {
         robot: &str,
         now: f64,
     ) -> Result<(), StoreError> {
-        self.conn().execute(
+        self.conn.execute(
             "INSERT OR IGNORE INTO param_acks (run_id, version, robot, acked_at) VALUES (?1, ?2, ?3, ?4)",
             params![run, version, robot, now],
         )?;
@@ -237,7 +417,7 @@ impl Store {
 
     /// (version, robot) pairs acknowledged in a run.
     pub fn param_acks(&self, run: &str) -> Result<Vec<(u32, String)>, StoreError> {
-        let c = self.conn();
+        let c = &self.conn;
         let mut st = c.prepare("SELECT version, robot FROM param_acks WHERE run_id = ?1")?;
         let rows = st.query_map(params![run], |r| Ok((r.get(0)?, r.get(1)?)))?;
         Ok(rows.collect::<Result<_, _>>()?)
@@ -248,26 +428,26 @@ impl Store {
         run: Option<&str>,
         robot: Option<&str>,
         t: f64,
-        kind: &str,
+        kind: EventKind,
         detail: &str,
     ) -> Result<(), StoreError> {
-        self.conn().execute(
+        self.conn.execute(
             "INSERT INTO events (run_id, robot, t, kind, detail) VALUES (?1, ?2, ?3, ?4, ?5)",
-            params![run, robot, t, kind, detail],
+            params![run, robot, t, kind.as_str(), detail],
         )?;
         Ok(())
     }
 
     /// Events of a run, in order.
     pub fn events(&self, run: &str) -> Result<Vec<EventRow>, StoreError> {
-        let c = self.conn();
+        let c = &self.conn;
         let mut st =
             c.prepare("SELECT t, robot, kind, detail FROM events WHERE run_id = ?1 ORDER BY id")?;
         let rows = st.query_map(params![run], |r| {
             Ok(EventRow {
                 t: r.get(0)?,
                 robot: r.get(1)?,
-                kind: r.get(2)?,
+                kind: EventKind::from_name(&r.get::<_, String>(2)?),
                 detail: r.get(3)?,
             })
         })?;
@@ -277,13 +457,13 @@ impl Store {
     /// Stores a batch (duplicates ignored) and returns the highest seq up to which the stream is
     /// stored without a gap, if any.
     pub fn insert_records(
-        &self,
+        &mut self,
         run: &str,
         robot: &str,
         stream: StreamKind,
         records: &[SeqRecord],
     ) -> Result<Option<u64>, StoreError> {
-        let mut c = self.conn();
+        let c = &mut self.conn;
         let tx = c.transaction()?;
         {
             let mut st = tx.prepare_cached(
@@ -302,7 +482,7 @@ impl Store {
             }
         }
         let key = (run.to_string(), robot.to_string(), stream);
-        let mut marks = self.watermarks.lock().unwrap_or_else(|e| e.into_inner());
+        let marks = &mut self.watermarks;
         let known = marks.get(&key).copied();
         // Records arrive in seq order: a batch that starts at or before the watermark's next
         // seq and has no hole extends it; anything else is worked out from the table.
@@ -320,16 +500,6 @@ impl Store {
         Ok(upto)
     }
 
-    /// The highest seq up to which a stream is stored without a gap.
-    pub fn stored_upto(
-        &self,
-        run: &str,
-        robot: &str,
-        stream: StreamKind,
-    ) -> Result<Option<u64>, StoreError> {
-        contiguous_upto(&self.conn(), run, robot, stream)
-    }
-
     /// Every stored record of one robot's stream, in seq order.
     pub fn records(
         &self,
@@ -337,7 +507,7 @@ impl Store {
         robot: &str,
         stream: StreamKind,
     ) -> Result<Vec<SeqRecord>, StoreError> {
-        let c = self.conn();
+        let c = &self.conn;
         let mut st = c.prepare("SELECT seq, param_version, body FROM records WHERE run_id = ?1 AND robot = ?2 AND stream = ?3 ORDER BY seq")?;
         let rows = st.query_map(params![run, robot, stream.as_str()], |r| {
             let body: String = r.get(2)?;
@@ -356,6 +526,22 @@ impl Store {
         }
         Ok(out)
     }
+}
+
+/// A text column read as one of our enums.
+fn named<T>(
+    r: &rusqlite::Row<'_>,
+    idx: usize,
+    parse: fn(&str) -> Option<T>,
+) -> rusqlite::Result<T> {
+    let text: String = r.get(idx)?;
+    parse(&text).ok_or_else(|| {
+        rusqlite::Error::FromSqlConversionFailure(
+            idx,
+            rusqlite::types::Type::Text,
+            format!("unknown value {text:?}").into(),
+        )
+    })
 }
 
 fn contiguous_upto(

@@ -8,15 +8,22 @@ use axum::extract::{Query, State};
 use axum::http::HeaderMap;
 use axum::http::header::AUTHORIZATION;
 use axum::response::{IntoResponse, Response};
-use convoy_proto::wire::{AgentMsg, ServerMsg};
+use convoy_proto::clock::unix_now_s;
+use convoy_proto::wire::{AgentMsg, EventKind, Role, ServerMsg};
+use futures_util::stream::{SplitSink, SplitStream};
 use futures_util::{SinkExt, StreamExt};
-use serde_json::json;
 use tokio::sync::mpsc;
 
 use crate::Shared;
 use crate::error::ApiError;
-use convoy_proto::clock::unix_now_s;
+use crate::hub::{COMMAND_QUEUE, ESTOP_QUEUE};
+use crate::model::{LiveMsg, RunState};
 
+/// The live feed for browsers (WebSocket): telemetry, run and parameter changes, beams; the
+/// client may send `{"type": "beams", "on": bool}`. The token may be given as `?token=`.
+#[utoipa::path(get, path = "/api/live/ws", tag = "live",
+    responses((status = 101, description = "switching to the WebSocket"),
+        (status = 400, body = crate::model::ErrorBody), (status = 401, body = crate::model::ErrorBody)))]
 pub async fn live_ws(State(s): State<Shared>, ws: WebSocketUpgrade) -> Response {
     ws.on_upgrade(move |socket| live(socket, s))
 }
@@ -63,11 +70,17 @@ async fn live_loop(
     }
 }
 
-#[derive(Debug, serde::Deserialize)]
+/// An agent's token, for clients that cannot set the Authorization header.
+#[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
 pub struct TokenQuery {
     pub token: Option<String>,
 }
 
+/// The agent uplink (WebSocket, an agent's token): hello, telemetry, log records with
+/// sequence numbers (acknowledged once durable), parameter acknowledgements.
+#[utoipa::path(get, path = "/api/agents/ws", tag = "live", params(TokenQuery),
+    responses((status = 101, description = "switching to the WebSocket"),
+        (status = 400, body = crate::model::ErrorBody), (status = 401, body = crate::model::ErrorBody)))]
 pub async fn agent_ws(
     State(s): State<Shared>,
     headers: HeaderMap,
@@ -94,12 +107,59 @@ fn send_json(msg: &ServerMsg) -> Message {
     Message::Text(serde_json::to_string(msg).unwrap_or_default().into())
 }
 
+fn error_frame(text: &str) -> Message {
+    Message::Text(
+        serde_json::json!({"type": "error", "error": text})
+            .to_string()
+            .into(),
+    )
+}
+
+/// An agent's connection: hello, registration, resumed runs, then its messages until it goes.
 async fn agent(socket: WebSocket, s: Shared, robot: String) {
     let (mut sink, mut stream) = socket.split();
-    // The first message must say who this is.
-    let hello = tokio::time::timeout(Duration::from_secs(5), stream.next()).await;
-    let Ok(Some(Ok(Message::Text(text)))) = hello else {
+    let Some(role) = hello(&s, &robot, &mut sink, &mut stream).await else {
         return;
+    };
+    let (tx, rx) = mpsc::channel::<ServerMsg>(COMMAND_QUEUE);
+    let (ptx, prx) = mpsc::channel::<ServerMsg>(ESTOP_QUEUE);
+    let conn = s.hub.connect(&robot, role, tx.clone(), ptx);
+    resume_runs(&s, &robot, &tx).await;
+    drop(tx);
+    let (pong_tx, pong_rx) = mpsc::channel::<(u64, f64)>(PONG_QUEUE);
+    let writer = tokio::spawn(write_to_agent(
+        s.clone(),
+        robot.clone(),
+        sink,
+        Inbox { rx, prx, pong_rx },
+    ));
+    while let Some(Ok(msg)) = stream.next().await {
+        let Message::Text(text) = msg else { continue };
+        // Bad input changes nothing.
+        let Ok(msg) = serde_json::from_str::<AgentMsg>(&text) else {
+            tracing::debug!(robot = %robot, "unreadable agent message dropped");
+            continue;
+        };
+        handle(&s, &robot, msg, &pong_tx).await;
+    }
+    s.hub.disconnect(&robot, conn);
+    writer.abort();
+}
+
+/// Pongs waiting for the writer; a pong beyond these is dropped (one offset sample less).
+const PONG_QUEUE: usize = 16;
+
+/// Reads the hello (the first message, within 5 s), checks that it names the token's robot,
+/// and registers the robot; its role, or None when the connection is to be closed.
+async fn hello(
+    s: &Shared,
+    robot: &str,
+    sink: &mut SplitSink<WebSocket, Message>,
+    stream: &mut SplitStream<WebSocket>,
+) -> Option<Role> {
+    let first = tokio::time::timeout(Duration::from_secs(5), stream.next()).await;
+    let Ok(Some(Ok(Message::Text(text)))) = first else {
+        return None;
     };
     let Ok(AgentMsg::Hello {
         robot: claimed,
@@ -108,155 +168,209 @@ async fn agent(socket: WebSocket, s: Shared, robot: String) {
         lidar,
     }) = serde_json::from_str::<AgentMsg>(&text)
     else {
-        let _ = sink
-            .send(Message::Text(
-                json!({"type": "error", "error": "expected hello"})
-                    .to_string()
-                    .into(),
-            ))
-            .await;
-        return;
+        let _ = sink.send(error_frame("expected hello")).await;
+        return None;
     };
     if claimed != robot {
-        let _ = sink.send(Message::Text(json!({"type": "error", "error": format!("this token belongs to {robot}, not {claimed}")}).to_string().into())).await;
-        return;
+        let said = format!("this token belongs to {robot}, not {claimed}");
+        let _ = sink.send(error_frame(&said)).await;
+        return None;
     }
-    let now = unix_now_s();
-    if s.store
-        .upsert_robot(&robot, &role, &version, &lidar.to_string(), now)
-        .is_err()
-    {
-        return;
+    let registered = s
+        .store
+        .upsert_robot(
+            robot.to_string(),
+            role,
+            version,
+            lidar.to_string(),
+            unix_now_s(),
+        )
+        .await;
+    if let Err(e) = registered {
+        tracing::error!(robot, error = %e, "agent not registered");
+        return None;
     }
-    let (tx, mut rx) = mpsc::unbounded_channel::<ServerMsg>();
-    let (ptx, mut prx) = mpsc::unbounded_channel::<ServerMsg>();
-    let conn = s.hub.connect(&robot, &role, tx.clone(), ptx);
-    // A robot that reconnects into a running run picks it up where it was.
-    if let Ok(runs) = s.store.runs() {
-        for run in runs
-            .into_iter()
-            .filter(|r| r.state == "running" && r.order.contains(&robot))
-        {
-            if let Ok((version, params)) = crate::api::current_params(&s, &run.id, Some(&robot)) {
-                let leader = run.order.first() == Some(&robot);
-                let _ = tx.send(ServerMsg::StartRun {
-                    run: run.id.clone(),
-                    role: if leader { "leader" } else { "follower" }.into(),
-                    route: None,
-                    params,
-                    version,
-                    resume: true,
-                });
-            }
-        }
-    }
-    let (pong_tx, mut pong_rx) = mpsc::unbounded_channel::<(u64, f64)>();
-
-    // Writer: e-stop first, then commands, then pings for the clock offset.
-    let (store_state, who) = (s.clone(), robot.clone());
-    let writer = tokio::spawn(async move {
-        let mut ping = tokio::time::interval(Duration::from_millis(500));
-        let mut id = 0u64;
-        let mut sent: Vec<(u64, Instant, f64)> = Vec::new();
-        let mut best_rtt = f64::INFINITY;
-        let mut offset = None;
-        loop {
-            let msg = tokio::select! {
-                biased;
-                Some(m) = prx.recv() => m,
-                Some(m) = rx.recv() => m,
-                Some((pid, agent_t)) = pong_rx.recv() => {
-                    if let Some(pos) = sent.iter().position(|(i, _, _)| *i == pid) {
-                        let (_, at, server_t) = sent.swap_remove(pos);
-                        let rtt = at.elapsed().as_secs_f64();
-                        // The exchange with the smallest round trip bounds the offset best.
-                        if rtt <= best_rtt {
-                            best_rtt = rtt;
-                            let o = agent_t - (server_t + rtt / 2.0);
-                            offset = Some(o);
-                            let _ = store_state.store.set_clock_offset(&who, o);
-                        }
-                    }
-                    continue;
-                }
-                _ = ping.tick() => {
-                    id += 1;
-                    let t = unix_now_s();
-                    sent.push((id, Instant::now(), t));
-                    if sent.len() > 16 { sent.remove(0); }
-                    ServerMsg::Ping { id, server_time_s: t }
-                }
-                else => return offset,
-            };
-            if sink.send(send_json(&msg)).await.is_err() {
-                return offset;
-            }
-        }
-    });
-
-    while let Some(Ok(msg)) = stream.next().await {
-        let Message::Text(text) = msg else { continue };
-        let parsed: Result<AgentMsg, _> = serde_json::from_str(&text);
-        let Ok(msg) = parsed else {
-            // Bad input changes nothing.
-            continue;
-        };
-        handle(&s, &robot, msg, &pong_tx);
-    }
-    s.hub.disconnect(&robot, conn);
-    writer.abort();
+    Some(role)
 }
 
-fn handle(s: &Shared, robot: &str, msg: AgentMsg, pong_tx: &mpsc::UnboundedSender<(u64, f64)>) {
+/// A robot that reconnects into a running run picks it up where it was.
+async fn resume_runs(s: &Shared, robot: &str, tx: &mpsc::Sender<ServerMsg>) {
+    let Ok(runs) = s.store.runs().await else {
+        return;
+    };
+    let mine = runs
+        .into_iter()
+        .filter(|r| r.state == RunState::Running && r.order.iter().any(|o| o == robot));
+    for run in mine {
+        if let Ok((version, params)) = crate::api::current_params(s, &run.id, Some(robot)).await {
+            let msg = ServerMsg::StartRun {
+                run: run.id.clone(),
+                role: crate::api::role_in(&run, robot),
+                route: None,
+                params,
+                version,
+                resume: true,
+            };
+            let _ = tx.try_send(msg);
+        }
+    }
+}
+
+/// What the writer sends: e-stops first, then commands; pongs feed the clock offset.
+struct Inbox {
+    rx: mpsc::Receiver<ServerMsg>,
+    prx: mpsc::Receiver<ServerMsg>,
+    pong_rx: mpsc::Receiver<(u64, f64)>,
+}
+
+/// Writes to the agent: e-stop first, then commands, then pings for the clock offset.
+async fn write_to_agent(
+    s: Shared,
+    robot: String,
+    mut sink: SplitSink<WebSocket, Message>,
+    mut inbox: Inbox,
+) {
+    let mut ping = tokio::time::interval(Duration::from_millis(500));
+    let mut clock = ClockOffset::default();
+    loop {
+        let msg = tokio::select! {
+            biased;
+            Some(m) = inbox.prx.recv() => m,
+            Some(m) = inbox.rx.recv() => m,
+            Some((id, agent_t)) = inbox.pong_rx.recv() => {
+                if let Some(o) = clock.pong(id, agent_t) {
+                    let _ = s.store.set_clock_offset(robot.clone(), o).await;
+                }
+                continue;
+            }
+            _ = ping.tick() => clock.ping(unix_now_s()),
+            else => return,
+        };
+        if sink.send(send_json(&msg)).await.is_err() {
+            return;
+        }
+    }
+}
+
+/// The agent's clock offset from ping-pong exchanges: the one with the smallest round trip
+/// bounds it best.
+#[derive(Debug, Default)]
+struct ClockOffset {
+    next_id: u64,
+    sent: Vec<(u64, Instant, f64)>,
+    best_rtt_s: Option<f64>,
+}
+
+impl ClockOffset {
+    /// Sent pings kept for matching their pongs.
+    const KEEP: usize = 16;
+
+    fn ping(&mut self, server_time_s: f64) -> ServerMsg {
+        self.next_id += 1;
+        self.sent
+            .push((self.next_id, Instant::now(), server_time_s));
+        if self.sent.len() > Self::KEEP {
+            self.sent.remove(0);
+        }
+        ServerMsg::Ping {
+            id: self.next_id,
+            server_time_s,
+        }
+    }
+
+    /// A pong: the new offset (agent minus server clock) if this exchange was the fastest yet.
+    fn pong(&mut self, id: u64, agent_time_s: f64) -> Option<f64> {
+        let pos = self.sent.iter().position(|(i, _, _)| *i == id)?;
+        let (_, at, server_t) = self.sent.swap_remove(pos);
+        let rtt = at.elapsed().as_secs_f64();
+        if self.best_rtt_s.is_some_and(|b| rtt > b) {
+            return None;
+        }
+        self.best_rtt_s = Some(rtt);
+        Some(agent_time_s - (server_t + rtt / 2.0))
+    }
+}
+
+/// One message from an agent. Store calls queue on the store's thread; records are
+/// acknowledged only once they are committed (backpressure: the next message waits).
+async fn handle(s: &Shared, robot: &str, msg: AgentMsg, pong_tx: &mpsc::Sender<(u64, f64)>) {
     let now = unix_now_s();
+    let event = |run: Option<String>, kind: EventKind, detail: String| {
+        s.store
+            .add_event(run, Some(robot.to_string()), now, kind, detail)
+    };
     match msg {
         AgentMsg::Hello { .. } => {}
-        AgentMsg::Telemetry { telemetry } => s.hub.set_telemetry(robot, telemetry),
+        AgentMsg::Telemetry { telemetry } => {
+            s.hub.set_telemetry(robot, telemetry);
+            if s.route_done.lock().is_ok_and(|d| !d.is_empty()) {
+                s.wake.poke();
+            }
+        }
         AgentMsg::Records {
             run,
             stream,
             records,
         } => {
-            if let Ok(Some(upto)) = s.store.insert_records(&run, robot, stream, &records) {
-                s.hub.send(robot, ServerMsg::Ack { run, stream, upto });
+            let stored = s
+                .store
+                .insert_records(run.clone(), robot.to_string(), stream, records)
+                .await;
+            match stored {
+                Ok(Some(upto)) => {
+                    s.hub.send(robot, ServerMsg::Ack { run, stream, upto });
+                }
+                Ok(None) => {}
+                Err(e) => tracing::error!(robot, run = %run, error = %e, "records not stored"),
             }
         }
         AgentMsg::ParamsAck { run, version } => {
-            if s.store.ack_params(&run, version, robot, now).is_ok() {
-                s.hub.publish(
-                    json!({"type": "params_ack", "run": run, "version": version, "robot": robot}),
-                );
+            let acked = s
+                .store
+                .ack_params(run.clone(), version, robot.to_string(), now)
+                .await;
+            if acked.is_ok() {
+                tracing::info!(robot, run = %run, version, "parameters acknowledged");
+                s.hub.publish(&LiveMsg::ParamsAck {
+                    run,
+                    version,
+                    robot: robot.to_string(),
+                });
             }
         }
         AgentMsg::Pong { id, agent_time_s } => {
-            let _ = pong_tx.send((id, agent_time_s));
+            let _ = pong_tx.try_send((id, agent_time_s));
         }
         AgentMsg::RouteDone { run } => {
+            tracing::info!(robot, run = %run, "route done");
             if let Ok(mut d) = s.route_done.lock() {
                 d.insert(run.clone());
             }
-            let _ = s
-                .store
-                .add_event(Some(&run), Some(robot), now, "route_done", "");
-            s.hub
-                .publish(json!({"type": "route_done", "run": run, "robot": robot}));
+            let _ = event(Some(run.clone()), EventKind::RouteDone, String::new()).await;
+            s.hub.publish(&LiveMsg::RouteDone {
+                run,
+                robot: robot.to_string(),
+            });
+            s.wake.poke();
         }
         AgentMsg::Stopped { run } => {
-            let _ = s
-                .store
-                .add_event(Some(&run), Some(robot), now, "stopped", "");
+            let _ = event(Some(run), EventKind::Stopped, String::new()).await;
         }
         AgentMsg::Beams { time_s, points_mm } => {
-            s.hub.publish(
-                json!({"type": "beams", "robot": robot, "time_s": time_s, "points_mm": points_mm}),
-            );
+            s.hub.publish(&LiveMsg::Beams {
+                robot: robot.to_string(),
+                time_s,
+                points_mm,
+            });
         }
         AgentMsg::Event { run, kind, detail } => {
-            let _ = s
-                .store
-                .add_event(run.as_deref(), Some(robot), now, &kind, &detail);
-            s.hub
-                .publish(json!({"type": "event", "robot": robot, "kind": kind, "detail": detail}));
+            tracing::info!(robot, kind = kind.as_str(), detail = %detail, "agent event");
+            let _ = event(run, kind, detail.clone()).await;
+            s.hub.publish(&LiveMsg::Event {
+                robot: robot.to_string(),
+                kind,
+                detail,
+            });
         }
     }
 }

@@ -7,7 +7,7 @@ use std::time::Duration;
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use convoy_proto::wire::{
-    AgentMsg, OdometryRecord, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry,
+    AgentMsg, OdometryRecord, RecordBody, Role, SeqRecord, ServerMsg, StreamKind, Telemetry,
 };
 use convoy_proto::{FollowerRecord, Pose2};
 use convoy_server::{AppState, Shared, app};
@@ -79,7 +79,7 @@ impl FakeAgent {
             .unwrap_or_else(|e| panic!("{e}"));
         let hello = AgentMsg::Hello {
             robot: robot.into(),
-            role: role.into(),
+            role: Role::from_name(role).unwrap_or_else(|| panic!("role {role}")),
             version: "test".into(),
             lidar: json!({"MODL": "URG-04LX"}),
         };
@@ -193,7 +193,8 @@ async fn every_route() {
         std::future::pending(),
     ));
 
-    // Health needs no token; everything else answers 401 without one (or with a wrong one).
+    // Health needs no token; everything else but the API's document answers 401 without one
+    // (or with a wrong one).
     let (st, body) = call(&state, "GET", "/api/health", None, None).await;
     assert_eq!(st, StatusCode::OK);
     assert_eq!(
@@ -216,7 +217,7 @@ async fn every_route() {
         ("GET", "/api/runs/x/analysis"),
         ("GET", "/api/runs/x/events.jsonl"),
         ("GET", "/api/runs/x/robots/smr8/full_log.csv"),
-        ("GET", "/api/openapi.json"),
+        ("GET", "/api/robot"),
         ("GET", "/api/live/ws"),
         ("GET", "/api/agents/ws"),
     ];
@@ -373,7 +374,7 @@ async fn every_route() {
     let ServerMsg::StartRun { role, route, .. } = leader.next().await else {
         panic!("no start for the leader")
     };
-    assert_eq!(role, "leader");
+    assert_eq!(role, Role::Leader);
     assert!(route.is_some_and(|r| r.contains("turnr 0.5 90")));
     let (st, _) = json_call(&state, "POST", &format!("/api/runs/{id}/start"), None).await;
     assert_eq!(st, StatusCode::CONFLICT);

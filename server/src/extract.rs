@@ -1,0 +1,71 @@
+//! A JSON request body whose errors say where: the path of the offending field, so a client
+//! can put the message beside it.
+
+use axum::body::Bytes;
+use axum::extract::{FromRequest, Request};
+use axum::http::header::CONTENT_TYPE;
+use axum::response::{IntoResponse, Response};
+use serde::de::DeserializeOwned;
+
+use crate::error::ApiError;
+
+/// The body, parsed as `T`.
+#[derive(Debug)]
+pub struct JsonBody<T>(pub T);
+
+/// Why a body was refused: the parser's message and the field's path (`order[1]`), if any.
+#[derive(Debug)]
+pub struct BodyError {
+    pub message: String,
+    pub field: Option<String>,
+}
+
+impl BodyError {
+    /// As a 422 that starts with `what` ("invalid run: ...").
+    pub fn invalid(self, what: &str) -> ApiError {
+        ApiError::invalid(format!("{what}: {}", self.message), self.field.as_deref())
+    }
+}
+
+impl IntoResponse for BodyError {
+    fn into_response(self) -> Response {
+        self.invalid("invalid body").into_response()
+    }
+}
+
+impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for JsonBody<T> {
+    type Rejection = BodyError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, BodyError> {
+        let json = req
+            .headers()
+            .get(CONTENT_TYPE)
+            .and_then(|v| v.to_str().ok())
+            .is_some_and(|v| v.starts_with("application/json"));
+        if !json {
+            return Err(BodyError {
+                message: "expected Content-Type: application/json".into(),
+                field: None,
+            });
+        }
+        let bytes = Bytes::from_request(req, state)
+            .await
+            .map_err(|e| BodyError {
+                message: e.body_text(),
+                field: None,
+            })?;
+        let mut de = serde_json::Deserializer::from_slice(&bytes);
+        let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+            let path = e.path().to_string();
+            BodyError {
+                message: e.inner().to_string(),
+                field: (path != ".").then_some(path),
+            }
+        })?;
+        de.end().map_err(|e| BodyError {
+            message: e.to_string(),
+            field: None,
+        })?;
+        Ok(JsonBody(value))
+    }
+}

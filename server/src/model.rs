@@ -1,0 +1,240 @@
+//! The server's own vocabulary: a run's state, the API's request and response bodies (their
+//! schemas make the OpenAPI document), and what the live feed says to browsers.
+
+use std::collections::BTreeMap;
+
+use convoy_proto::wire::{EventKind, Role, Telemetry};
+use convoy_proto::{FollowerParams, FollowerState, Pose2, Preset};
+use serde::{Deserialize, Serialize};
+use utoipa::{IntoParams, ToSchema};
+
+use crate::store::RunRow;
+
+/// Where a run is in its life: created, then running, then finished (route done and everyone
+/// still) or aborted (stopped, e-stopped).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RunState {
+    Created,
+    Running,
+    Finished,
+    Aborted,
+}
+
+impl RunState {
+    pub const ALL: [RunState; 4] = [
+        RunState::Created,
+        RunState::Running,
+        RunState::Finished,
+        RunState::Aborted,
+    ];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            RunState::Created => "created",
+            RunState::Running => "running",
+            RunState::Finished => "finished",
+            RunState::Aborted => "aborted",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|s| s.as_str() == name)
+    }
+
+    /// Finished or aborted: nothing more happens to it.
+    pub fn is_over(self) -> bool {
+        matches!(self, RunState::Finished | RunState::Aborted)
+    }
+
+    /// The event a transition into this state is logged as.
+    pub fn event(self) -> convoy_proto::wire::EventKind {
+        use convoy_proto::wire::EventKind;
+        match self {
+            RunState::Created => EventKind::Created,
+            RunState::Running => EventKind::Running,
+            RunState::Finished => EventKind::Finished,
+            RunState::Aborted => EventKind::Aborted,
+        }
+    }
+}
+
+/// What the live WebSocket (`/api/live/ws`) sends to browsers, one JSON object per message
+/// with its `type`.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum LiveMsg {
+    /// A robot's agent connected (with its role) or disconnected.
+    Robot {
+        robot: String,
+        online: bool,
+        #[serde(skip_serializing_if = "Option::is_none")]
+        role: Option<Role>,
+    },
+    /// A robot's latest telemetry, with its pose on the start-line frame once known.
+    Telemetry {
+        robot: String,
+        telemetry: Telemetry,
+        aligned_pose: Option<Pose2>,
+        lidar_x_m: f64,
+    },
+    /// A run was created.
+    Run {
+        run: RunRow,
+    },
+    RunState {
+        run: String,
+        state: RunState,
+    },
+    /// A parameter version was pushed (to `robot`, or to all).
+    Params {
+        run: String,
+        version: u32,
+        robot: Option<String>,
+    },
+    ParamsAck {
+        run: String,
+        version: u32,
+        robot: String,
+    },
+    RouteDone {
+        run: String,
+        robot: String,
+    },
+    /// LiDAR points of a follower, mm in its LiDAR frame.
+    Beams {
+        robot: String,
+        time_s: f64,
+        points_mm: Vec<[i32; 2]>,
+    },
+    /// Something an agent reported.
+    Event {
+        robot: String,
+        kind: EventKind,
+        detail: String,
+    },
+    Estop {
+        robots: Vec<String>,
+    },
+    /// The simulated robots are back on the start line (`convoy demo`).
+    SimReset,
+    /// The simulation's ground truth, world frame (`convoy demo`).
+    Truth {
+        poses: BTreeMap<String, Pose2>,
+    },
+}
+
+/// `GET /api/health`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Health {
+    pub status: String,
+    /// This server drives a simulation (`convoy demo`).
+    pub simulation: bool,
+}
+
+/// One robot as `GET /api/robots` lists it: stored, and live when online.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RobotView {
+    pub id: String,
+    pub online: bool,
+    pub role: Option<Role>,
+    pub speed_mps: f64,
+    pub param_version: u32,
+    pub state: Option<FollowerState>,
+    pub distance_m: Option<f64>,
+    pub cluster_size: Option<i32>,
+    /// The follower feeds the robot ahead's relayed speed forward.
+    pub relayed: bool,
+    pub pose: Option<Pose2>,
+    pub clock_offset_s: Option<f64>,
+}
+
+/// `POST /api/runs`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct CreateRun {
+    /// Leader first, then the followers.
+    pub order: Vec<String>,
+    /// `thesis`, or SMR-CL text.
+    #[serde(default = "default_route")]
+    pub route: String,
+    #[serde(default = "default_preset")]
+    pub preset: Preset,
+    /// A partial FollowerParams applied over the preset, e.g. `{"lookahead_m": 1.0}`.
+    #[serde(default)]
+    #[schema(value_type = Object)]
+    pub params: serde_json::Value,
+}
+
+fn default_route() -> String {
+    "thesis".into()
+}
+
+fn default_preset() -> Preset {
+    Preset::Thesis
+}
+
+/// A run just created.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Created {
+    pub id: String,
+}
+
+/// A run's state after a start or a stop.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RunStateView {
+    pub id: String,
+    pub state: RunState,
+}
+
+/// `POST /api/estop`: who was sent the e-stop.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Estopped {
+    pub estopped: Vec<String>,
+}
+
+/// `POST /api/sim/reset`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct SimReset {
+    pub reset: bool,
+}
+
+/// `PUT /api/runs/{id}/params`: the version made.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct Pushed {
+    pub version: u32,
+}
+
+/// One parameter version and who has acknowledged it.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ParamVersionView {
+    pub version: u32,
+    /// Pushed to this robot only; all when absent.
+    pub robot: Option<String>,
+    pub params: FollowerParams,
+    /// Per robot it was meant for: acknowledged yet.
+    pub acked: BTreeMap<String, bool>,
+    pub created_at: f64,
+}
+
+/// `GET /api/runs/{id}/params`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ParamsView {
+    pub preset: Preset,
+    pub current: FollowerParams,
+    pub history: Vec<ParamVersionView>,
+}
+
+/// Which robot a parameter push is for (all when absent).
+#[derive(Debug, Clone, Deserialize, IntoParams)]
+pub struct RobotQuery {
+    pub robot: Option<String>,
+}
+
+/// Every error response: a short message, the field it concerns (422), the request id.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct ErrorBody {
+    pub error: String,
+    pub field: Option<String>,
+    pub request_id: Option<String>,
+}
