@@ -34,8 +34,8 @@ pub async fn health(State(s): State<Shared>) -> Json<Health> {
 
 /// `convoy demo` only: the simulated robots back on the start line, when no run is going.
 #[utoipa::path(post, path = "/api/sim/reset", tag = "control",
-    responses((status = 200, body = SimReset), (status = 404, body = ErrorBody),
-        (status = 409, body = ErrorBody)))]
+    responses((status = 200, body = SimReset), (status = 401, body = ErrorBody),
+        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
 pub async fn sim_reset(State(s): State<Shared>) -> Result<Json<SimReset>, ApiError> {
     let Some(tx) = s.sim_reset.get() else {
         return Err(ApiError::NotFound(

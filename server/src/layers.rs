@@ -1,6 +1,6 @@
 //! The HTTP middleware every route runs behind: request ids, tracing with the Authorization
-//! header hidden, a body limit (413), a timeout, panics caught into a JSON 500, and JSON error
-//! bodies that carry the request id.
+//! header hidden, compression (downloads, static files, JSON), a body limit (413), a timeout,
+//! panics caught into a JSON 500, and JSON error bodies that carry the request id.
 
 use std::time::Duration;
 
@@ -13,6 +13,7 @@ use axum::middleware::{self, Next};
 use axum::response::{IntoResponse, Response};
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
+use tower_http::compression::CompressionLayer;
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::sensitive_headers::SetSensitiveRequestHeadersLayer;
@@ -47,6 +48,8 @@ pub fn with_layers(router: Router) -> Router {
                 }),
             )
             .layer(PropagateRequestIdLayer::x_request_id())
+            // Outside the error rewriting, so that sees bodies as the handlers made them.
+            .layer(CompressionLayer::new())
             .layer(middleware::from_fn(json_errors))
             .layer(CatchPanicLayer::custom(panic_response))
             .layer(TimeoutLayer::with_status_code(

@@ -39,7 +39,6 @@ use axum::http::header::AUTHORIZATION;
 use axum::middleware::{self, Next};
 use axum::response::Response;
 use axum::routing::get;
-use tower_http::compression::CompressionLayer;
 use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -133,11 +132,6 @@ async fn require_operator(
 /// Every API route, each with its OpenAPI operation: a route cannot be added here without
 /// being documented. The operator's routes need the operator token.
 pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
-    let compressed = OpenApiRouter::new()
-        .routes(routes!(export::events_jsonl))
-        .routes(routes!(export::analysis))
-        .routes(routes!(export::robot_file))
-        .layer(CompressionLayer::new());
     let operator = OpenApiRouter::new()
         .routes(routes!(api::robots))
         .routes(routes!(api::robot_geometry))
@@ -151,7 +145,9 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(api::put_params, api::get_params))
         .routes(routes!(export::logs_zip))
         .routes(routes!(ws::live_ws))
-        .merge(compressed)
+        .routes(routes!(export::events_jsonl))
+        .routes(routes!(export::analysis))
+        .routes(routes!(export::robot_file))
         .route_layer(middleware::from_fn_with_state(
             state.clone(),
             require_operator,
@@ -161,8 +157,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(ws::agent_ws))
         .routes(routes!(openapi::document))
         .routes(routes!(openapi::docs_index))
-        .routes(routes!(openapi::docs_file))
-        .layer(CompressionLayer::new());
+        .routes(routes!(openapi::docs_file));
     OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
         .merge(operator)
         .merge(public)
@@ -179,8 +174,8 @@ pub fn app(state: Shared) -> Router {
     let (api, doc) = api_routes(&state).split_for_parts();
     let _ = state.openapi.set(doc.to_pretty_json().unwrap_or_default());
     let router = Router::new()
-        .route("/", get(web::index).layer(CompressionLayer::new()))
-        .route("/{file}", get(web::file).layer(CompressionLayer::new()))
+        .route("/", get(web::index))
+        .route("/{file}", get(web::file))
         .merge(api)
         .fallback(no_route)
         .with_state(state);

@@ -153,7 +153,8 @@ pub struct RobotView {
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
 pub struct CreateRun {
-    /// Leader first, then the followers.
+    /// Leader first, then the followers; each a registered, online robot, once.
+    #[schema(min_items = 1)]
     pub order: Vec<String>,
     /// `thesis`, or SMR-CL text.
     #[serde(default = "default_route")]

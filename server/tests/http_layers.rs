@@ -78,3 +78,37 @@ async fn not_found_and_unauthorized_are_json_with_a_request_id() {
     assert!(v["error"].is_string() && v["request_id"].is_string(), "{v}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test]
+async fn a_compressed_error_is_still_json_with_a_request_id() {
+    use std::io::Read as _;
+    let (app, dir) = app_in("gzip");
+    // Long enough that the compression layer compresses the answer (it skips tiny bodies).
+    let id = "run-that-does-not-exist-and-has-a-long-name-0123456789";
+    let req = Request::get(format!("/api/runs/{id}/events.jsonl"))
+        .header("authorization", "Bearer tok")
+        .header("accept-encoding", "gzip")
+        .body(Body::empty())
+        .unwrap_or_else(|e| panic!("{e}"));
+    let resp = app.oneshot(req).await.unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(resp.status(), StatusCode::NOT_FOUND);
+    let gzipped = resp
+        .headers()
+        .get("content-encoding")
+        .is_some_and(|v| v == "gzip");
+    let bytes = axum::body::to_bytes(resp.into_body(), 1 << 20)
+        .await
+        .unwrap_or_default();
+    assert!(gzipped, "an error body this long is compressed when asked");
+    let mut text = String::new();
+    flate2::read::GzDecoder::new(&bytes[..])
+        .read_to_string(&mut text)
+        .unwrap_or_else(|e| panic!("says gzip but is not: {e}"));
+    let v: Value = serde_json::from_str(&text).unwrap_or_else(|e| panic!("{e}: {text}"));
+    assert!(
+        v["error"].as_str().is_some_and(|e| e.contains("no run")),
+        "{v}"
+    );
+    assert!(v["request_id"].is_string(), "{v}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
