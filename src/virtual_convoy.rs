@@ -120,7 +120,7 @@ pub async fn run(
         summary: RunSummary {
             params: cfg.params.clone(),
             body: BodyDims {
-                footprint: convoy_proto::Footprint::SMR,
+                footprint: convoy_proto::robot::SMR.footprint,
                 lidar_x_m: cfg.lidar.mount_x_m,
             },
             route_done_s,

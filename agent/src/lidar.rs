@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 
 use convoy_proto::ScanGeometry;
 use tokio::io::{AsyncRead, AsyncReadExt, AsyncWrite, AsyncWriteExt};
+use tokio::sync::{mpsc, watch};
 use tokio_serial::SerialPortBuilderExt;
 
 use convoy_proto::scip::{Command, Decoder, Encoding, Reply, ScanRange};
@@ -329,5 +330,74 @@ impl LidarLink {
     /// Laser off and streaming stopped (best effort).
     pub async fn stop(&mut self) {
         let _ = tokio::time::timeout(Duration::from_millis(300), self.write_line("QT")).await;
+    }
+}
+
+/// What the LiDAR task reports to the loop.
+#[derive(Debug)]
+pub enum LidarEvent {
+    /// A scan, and the frames dropped so far.
+    Scan(Scan, u64),
+    /// The sensor went silent or away; it is being reopened.
+    Lost,
+    /// It streams again.
+    Back,
+}
+
+/// Owns the LiDAR: streams scans, reopens with backoff when it vanishes, QT at the end.
+pub async fn stream_scans(
+    mut link: LidarLink,
+    source: LidarSource,
+    tx: mpsc::Sender<LidarEvent>,
+    mut stop: watch::Receiver<bool>,
+) {
+    let mut dropped_before = 0u64;
+    loop {
+        let result = tokio::select! {
+            r = link.next_scan(Duration::from_millis(500)) => r,
+            _ = stop.changed() => {
+                link.stop().await;
+                return;
+            }
+        };
+        match result {
+            Ok(scan) => {
+                if tx
+                    .send(LidarEvent::Scan(scan, dropped_before + link.dropped_frames))
+                    .await
+                    .is_err()
+                {
+                    link.stop().await;
+                    return;
+                }
+            }
+            Err(e) => {
+                dropped_before += link.dropped_frames;
+                tracing::warn!(lidar = %source, error = %e, "LiDAR lost; reopening");
+                let _ = tx.send(LidarEvent::Lost).await;
+                let mut backoff = Duration::from_millis(50);
+                link = loop {
+                    tokio::select! {
+                        _ = tokio::time::sleep(backoff) => {}
+                        _ = stop.changed() => return,
+                    }
+                    match LidarLink::open(&source).await {
+                        Ok(mut l) => match l.start_streaming().await {
+                            Ok(()) => break l,
+                            Err(e) => {
+                                tracing::debug!(lidar = %source, error = %e, "LiDAR not streaming yet")
+                            }
+                        },
+                        Err(e) if backoff >= Duration::from_secs(1) => {
+                            tracing::debug!(lidar = %source, error = %e, "LiDAR still gone")
+                        }
+                        Err(_) => {}
+                    }
+                    backoff = (backoff * 2).min(Duration::from_secs(2));
+                };
+                tracing::info!(lidar = %source, "LiDAR is back");
+                let _ = tx.send(LidarEvent::Back).await;
+            }
+        }
     }
 }

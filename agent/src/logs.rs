@@ -1,6 +1,7 @@
 //! The agent's local logs in the thesis formats (full_log.csv, control_log.csv, mrc-style
 //! odometry.log), appended to and flushed record by record, from a writer off the control loop.
 
+use std::collections::VecDeque;
 use std::io::Write;
 use std::path::PathBuf;
 
@@ -110,7 +111,7 @@ impl Logs {
 
     /// Moves the files to a writer thread, so disk I/O never sits on the control loop.
     pub(crate) fn spawn(mut self) -> LogSink {
-        let (tx, rx) = std::sync::mpsc::channel::<LogItem>();
+        let (tx, rx) = std::sync::mpsc::sync_channel::<LogItem>(LOG_QUEUE);
         let thread = std::thread::spawn(move || {
             for item in rx {
                 match item {
@@ -122,9 +123,14 @@ impl Logs {
         });
         LogSink {
             inner: Some((tx, thread)),
+            overflow: VecDeque::new(),
         }
     }
 }
+
+/// Items queued for the log writer thread; past this (a stalled disk) they wait in order in
+/// the sink's overflow, never dropped, and the control loop never waits.
+pub const LOG_QUEUE: usize = 4096;
 
 enum LogItem {
     Record(FollowerRecord),
@@ -135,33 +141,73 @@ enum LogItem {
 /// so the local files and the spool come from one writer and agree record for record).
 pub(crate) struct LogSink {
     inner: Option<(
-        std::sync::mpsc::Sender<LogItem>,
+        std::sync::mpsc::SyncSender<LogItem>,
         std::thread::JoinHandle<()>,
     )>,
+    overflow: VecDeque<LogItem>,
+}
+
+impl std::fmt::Debug for LogSink {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("LogSink")
+            .field("enabled", &self.inner.is_some())
+            .field("overflow", &self.overflow.len())
+            .finish()
+    }
 }
 
 impl LogSink {
     pub(crate) fn disabled() -> Self {
-        Self { inner: None }
-    }
-
-    pub(crate) fn record(&self, r: &FollowerRecord) {
-        if let Some((tx, _)) = &self.inner {
-            let _ = tx.send(LogItem::Record(*r));
+        Self {
+            inner: None,
+            overflow: VecDeque::new(),
         }
     }
 
-    pub(crate) fn odometry(&self, s: &OdoSample) {
-        if let Some((tx, _)) = &self.inner {
-            let _ = tx.send(LogItem::Odometry(*s));
+    pub(crate) fn record(&mut self, r: &FollowerRecord) {
+        self.push(LogItem::Record(*r));
+    }
+
+    pub(crate) fn odometry(&mut self, s: &OdoSample) {
+        self.push(LogItem::Odometry(*s));
+    }
+
+    /// Queues without waiting, keeping the order: the overflow drains first.
+    fn push(&mut self, item: LogItem) {
+        use std::sync::mpsc::TrySendError;
+        let Some((tx, _)) = &self.inner else {
+            return;
+        };
+        self.overflow.push_back(item);
+        while let Some(next) = self.overflow.pop_front() {
+            match tx.try_send(next) {
+                Ok(()) => {}
+                Err(TrySendError::Full(next)) => {
+                    self.overflow.push_front(next);
+                    return;
+                }
+                Err(TrySendError::Disconnected(_)) => {
+                    self.overflow.clear();
+                    return;
+                }
+            }
         }
     }
 
     /// Writes out what is queued and closes the files.
     pub(crate) async fn finish(self) {
         if let Some((tx, thread)) = self.inner {
-            drop(tx);
-            let _ = tokio::task::spawn_blocking(move || thread.join()).await;
+            let overflow = self.overflow;
+            let _ = tokio::task::spawn_blocking(move || {
+                for item in overflow {
+                    if tx.send(item).is_err() {
+                        break;
+                    }
+                }
+                drop(tx);
+                thread.join()
+            })
+            .await;
         }
     }
 }

@@ -2,7 +2,7 @@
 //! interpolation and mrc's clock (pure), and a connection that subscribes to the odometry stream.
 
 use std::collections::VecDeque;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use convoy_proto::Pose2;
 use convoy_proto::geom::wrap_angle;
@@ -11,6 +11,9 @@ use tokio::io::{AsyncBufReadExt, AsyncWriteExt, BufReader, Lines};
 use tokio::net::TcpStream;
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
 use tokio::sync::mpsc;
+
+/// Lines from mrc queued for the loop; at 100 Hz odometry that is 10 s.
+pub const LINE_QUEUE: usize = 1024;
 
 /// mrc's default port for `mrc -t1`.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:31001";
@@ -126,7 +129,7 @@ pub struct MrcWriter {
 }
 
 /// Connects, subscribes to the odometry stream, and starts forwarding mrc's lines.
-pub async fn connect(addr: &str) -> Result<(MrcWriter, mpsc::UnboundedReceiver<Reply>), MrcError> {
+pub async fn connect(addr: &str) -> Result<(MrcWriter, mpsc::Receiver<Reply>), MrcError> {
     let sock = tokio::time::timeout(Duration::from_secs(2), TcpStream::connect(addr))
         .await
         .map_err(|_| MrcError::Connect(addr.into(), "timed out".into()))?
@@ -136,7 +139,7 @@ pub async fn connect(addr: &str) -> Result<(MrcWriter, mpsc::UnboundedReceiver<R
         })?;
     let _ = sock.set_nodelay(true);
     let (rd, writer) = sock.into_split();
-    let (tx, rx) = mpsc::unbounded_channel();
+    let (tx, rx) = mpsc::channel(LINE_QUEUE);
     tokio::spawn(forward_lines(BufReader::new(rd).lines(), tx));
     let mut w = MrcWriter {
         addr: addr.to_string(),
@@ -147,12 +150,10 @@ pub async fn connect(addr: &str) -> Result<(MrcWriter, mpsc::UnboundedReceiver<R
     Ok((w, rx))
 }
 
-async fn forward_lines(
-    mut lines: Lines<BufReader<OwnedReadHalf>>,
-    tx: mpsc::UnboundedSender<Reply>,
-) {
+async fn forward_lines(mut lines: Lines<BufReader<OwnedReadHalf>>, tx: mpsc::Sender<Reply>) {
     while let Ok(Some(l)) = lines.next_line().await {
-        if tx.send(parse_reply(&l)).is_err() {
+        // A full queue makes this reader wait, and mrc's socket with it (backpressure).
+        if tx.send(parse_reply(&l)).await.is_err() {
             return;
         }
     }
@@ -175,7 +176,7 @@ impl MrcWriter {
     /// queued replies) are handed to `other` meanwhile.
     pub async fn eval(
         &mut self,
-        rx: &mut mpsc::UnboundedReceiver<Reply>,
+        rx: &mut mpsc::Receiver<Reply>,
         expressions: &[&str],
         mut other: impl FnMut(Reply),
     ) -> Result<Vec<f64>, MrcError> {
@@ -203,6 +204,99 @@ impl MrcWriter {
         })
         .await?;
         self.write(&Request::FlushCmds).await
+    }
+}
+
+/// The mrc link with reconnection: a dead link is retried with backoff, and whatever could not
+/// be sent is dropped (a stale wheel command is worse than none).
+#[derive(Debug)]
+pub struct MrcLink {
+    addr: String,
+    writer: Option<MrcWriter>,
+    rx: Option<mpsc::Receiver<Reply>>,
+    next_try: Instant,
+    backoff: Duration,
+    pub reconnects: u32,
+}
+
+impl MrcLink {
+    pub async fn connect(addr: &str) -> Result<Self, MrcError> {
+        let (w, rx) = connect(addr).await?;
+        Ok(Self {
+            addr: addr.into(),
+            writer: Some(w),
+            rx: Some(rx),
+            next_try: Instant::now(),
+            backoff: Duration::from_millis(50),
+            reconnects: 0,
+        })
+    }
+
+    /// Connected, or reconnected now if the backoff allows.
+    pub async fn ensure(&mut self) -> bool {
+        if self.writer.is_some() {
+            return true;
+        }
+        if Instant::now() < self.next_try {
+            return false;
+        }
+        match connect(&self.addr).await {
+            Ok((w, rx)) => {
+                self.writer = Some(w);
+                self.rx = Some(rx);
+                self.reconnects += 1;
+                self.backoff = Duration::from_millis(50);
+                tracing::info!(mrc = %self.addr, reconnects = self.reconnects, "mrc reconnected");
+                true
+            }
+            Err(_) => {
+                self.next_try = Instant::now() + self.backoff;
+                self.backoff = (self.backoff * 2).min(Duration::from_secs(2));
+                false
+            }
+        }
+    }
+
+    /// The connection is gone: reconnect on the next write.
+    pub fn lost(&mut self) {
+        if self.writer.take().is_some() {
+            tracing::warn!(mrc = %self.addr, "mrc connection lost; reconnecting");
+        }
+        self.rx = None;
+        self.next_try = Instant::now();
+    }
+
+    /// Writes one request; false (and dropped) while mrc is unreachable.
+    pub async fn write(&mut self, request: &Request) -> bool {
+        if !self.ensure().await {
+            return false;
+        }
+        let ok = match &mut self.writer {
+            Some(w) => w.write(request).await.is_ok(),
+            None => false,
+        };
+        if !ok {
+            self.lost();
+        }
+        ok
+    }
+
+    /// `motorcmds 0 0`, then `flushcmds`.
+    pub async fn stop_robot(&mut self) {
+        self.write(&Request::MotorCmds {
+            left_mps: 0.0,
+            right_mps: 0.0,
+        })
+        .await;
+        self.write(&Request::FlushCmds).await;
+    }
+
+    /// The next line, or pending forever while disconnected.
+    pub async fn recv(&mut self) -> Option<Reply> {
+        match &mut self.rx {
+            Some(rx) => rx.recv().await,
+            None => std::future::pending().await,
+        }
     }
 }
 

@@ -78,11 +78,21 @@ enum UpItem {
     Msg(AgentMsg),
 }
 
+/// Items queued from the loop to the uplink task. The task drains them to the spool file at
+/// disk speed, network or not; past this (a stalled disk) records and messages wait in order
+/// in [`Uplink`]'s overflow, never dropped, and the loop never waits. Telemetry is the
+/// exception: latest wins, so a full queue drops it.
+pub const ITEM_QUEUE: usize = 4096;
+/// Orders from the server queued for the loop; the socket reader waits when it is full.
+pub const CONTROL_QUEUE: usize = 256;
+
 /// The runtime's end of the uplink.
 #[derive(Debug)]
 pub struct Uplink {
-    tx: mpsc::UnboundedSender<UpItem>,
-    pub control: mpsc::UnboundedReceiver<Control>,
+    tx: mpsc::Sender<UpItem>,
+    /// What did not fit in the queue, oldest first.
+    overflow: VecDeque<UpItem>,
+    pub control: mpsc::Receiver<Control>,
     next_seq: HashMap<(String, StreamKind), u64>,
     task: tokio::task::JoinHandle<()>,
     /// Since when the server has been unreachable (None while connected).
@@ -216,8 +226,8 @@ impl Uplink {
             next_seq.insert((run.clone(), stream), last.map_or(0, |l| l + 1));
             spools.insert((run, stream), sp);
         }
-        let (tx, rx) = mpsc::unbounded_channel();
-        let (ctl_tx, control) = mpsc::unbounded_channel();
+        let (tx, rx) = mpsc::channel(ITEM_QUEUE);
+        let (ctl_tx, control) = mpsc::channel(CONTROL_QUEUE);
         let down_since =
             std::sync::Arc::new(std::sync::Mutex::new(Some(std::time::Instant::now())));
         let task = tokio::spawn(uplink_task(
@@ -231,6 +241,7 @@ impl Uplink {
         ));
         Ok(Self {
             tx,
+            overflow: VecDeque::new(),
             control,
             next_seq,
             task,
@@ -247,20 +258,47 @@ impl Uplink {
             body,
         };
         *seq += 1;
-        let _ = self.tx.send(UpItem::Record {
+        self.push(UpItem::Record {
             run: run.to_string(),
             stream,
             rec,
         });
     }
 
-    /// The newest telemetry (older unsent telemetry is dropped).
+    /// The newest telemetry (older unsent telemetry is dropped, and so is this one if the
+    /// queue is full).
     pub fn telemetry(&self, t: Telemetry) {
-        let _ = self.tx.send(UpItem::Telemetry(t));
+        let _ = self.tx.try_send(UpItem::Telemetry(t));
     }
 
-    pub fn send(&self, m: AgentMsg) {
-        let _ = self.tx.send(UpItem::Msg(m));
+    /// Queues a message for the server; it is sent in order, never dropped.
+    pub fn send(&mut self, m: AgentMsg) {
+        self.push(UpItem::Msg(m));
+    }
+
+    /// Queues an item without waiting, keeping the order: the overflow drains first.
+    fn push(&mut self, item: UpItem) {
+        use mpsc::error::TrySendError;
+        self.overflow.push_back(item);
+        while let Some(next) = self.overflow.pop_front() {
+            match self.tx.try_send(next) {
+                Ok(()) => {}
+                Err(TrySendError::Full(next)) => {
+                    if self.overflow.is_empty() {
+                        tracing::warn!(
+                            queue = ITEM_QUEUE,
+                            "the spool writer is behind; records wait in memory"
+                        );
+                    }
+                    self.overflow.push_front(next);
+                    return;
+                }
+                Err(TrySendError::Closed(_)) => {
+                    self.overflow.clear();
+                    return;
+                }
+            }
+        }
     }
 
     /// How long the server has been unreachable, if it is.
@@ -274,10 +312,22 @@ impl Uplink {
     /// Gives queued messages and records up to `grace` to reach the server and be acknowledged;
     /// whatever is still unacknowledged stays in the spool for the next start.
     pub async fn close(self, grace: Duration) {
-        drop(self.tx);
-        let mut task = self.task;
-        if tokio::time::timeout(grace, &mut task).await.is_err() {
-            task.abort();
+        let Self {
+            tx, overflow, task, ..
+        } = self;
+        let abort = task.abort_handle();
+        let drain = async move {
+            for item in overflow {
+                if tx.send(item).await.is_err() {
+                    break;
+                }
+            }
+            drop(tx);
+            let _ = task.await;
+        };
+        if tokio::time::timeout(grace, drain).await.is_err() {
+            abort.abort();
+            tracing::warn!("uplink closed before everything was acknowledged; the spool keeps it");
         }
     }
 }
@@ -348,8 +398,8 @@ async fn uplink_task(
     cfg: UplinkConfig,
     url: String,
     mut spools: HashMap<(String, StreamKind), Spool>,
-    mut rx: mpsc::UnboundedReceiver<UpItem>,
-    control: mpsc::UnboundedSender<Control>,
+    mut rx: mpsc::Receiver<UpItem>,
+    control: mpsc::Sender<Control>,
     mut logs: Logs,
     down_since: std::sync::Arc<std::sync::Mutex<Option<std::time::Instant>>>,
 ) {
@@ -482,22 +532,22 @@ async fn uplink_task(
                             queued_msgs.push_back(AgentMsg::Pong { id, agent_time_s: unix_now_s() });
                         }
                         ServerMsg::StartRun { run, role, route, params, version, resume } => {
-                            let _ = control.send(Control::Start { run, role, route, params, version, resume });
+                            let _ = control.send(Control::Start { run, role, route, params, version, resume }).await;
                         }
                         ServerMsg::Params { run, version, params } => {
-                            let _ = control.send(Control::Params { run, version, params });
+                            let _ = control.send(Control::Params { run, version, params }).await;
                         }
                         ServerMsg::StopRun { run } => {
-                            let _ = control.send(Control::Stop { run });
+                            let _ = control.send(Control::Stop { run }).await;
                         }
                         ServerMsg::EStop => {
-                            let _ = control.send(Control::EStop);
+                            let _ = control.send(Control::EStop).await;
                         }
                         ServerMsg::Beams { on } => {
-                            let _ = control.send(Control::Beams { on });
+                            let _ = control.send(Control::Beams { on }).await;
                         }
                         ServerMsg::AheadSpeed { speed_mps, commanded } => {
-                            let _ = control.send(Control::AheadSpeed { speed_mps, commanded });
+                            let _ = control.send(Control::AheadSpeed { speed_mps, commanded }).await;
                         }
                     }
                 }

@@ -566,7 +566,7 @@ mod tests {
         }
         pts.push(Vec2::new(2.0, -2.0));
         let path = Polyline::new(pts, 0.005);
-        let fp = convoy_proto::geom::Footprint::SMR;
+        let fp = convoy_proto::robot::SMR.footprint;
         // Five robots stand on the last two legs; fourteen reach back over the crossing.
         assert!(standstill_overlaps(&path, 5, 0.76, fp).is_empty());
         let hits = standstill_overlaps(&path, 14, 0.76, fp);

@@ -20,7 +20,7 @@ pub struct BodyDims {
 impl Default for BodyDims {
     fn default() -> Self {
         Self {
-            footprint: Footprint::SMR,
+            footprint: convoy_proto::robot::SMR.footprint,
             lidar_x_m: convoy_proto::robot::SMR.lidar_x_m,
         }
     }

@@ -92,9 +92,6 @@ pub struct Footprint {
 }
 
 impl Footprint {
-    /// The SMR's body ([`crate::robot::SMR`]).
-    pub const SMR: Footprint = crate::robot::SMR.footprint;
-
     /// Corners in the parent frame, counter-clockwise from rear right.
     pub fn corners(&self, parent_from_robot: Pose2) -> [Vec2; 4] {
         [

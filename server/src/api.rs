@@ -16,11 +16,12 @@ use convoy_proto::wire::{EventKind, Role, ServerMsg};
 use crate::Shared;
 use crate::error::ApiError;
 use crate::extract::{BodyError, JsonBody};
+use crate::model::RunRow;
 use crate::model::{
     CreateRun, Created, ErrorBody, Estopped, Health, LiveMsg, ParamVersionView, ParamsView, Pushed,
     RobotQuery, RobotView, RunState, RunStateView, SimReset,
 };
-use crate::store::{RobotRow, RunRow};
+use crate::store::RobotRow;
 
 /// Is the server up (no token needed).
 #[utoipa::path(get, path = "/api/health", tag = "meta", security(()),

@@ -14,8 +14,8 @@ use convoy_proto::{FollowerParams, Pose2, Vec2};
 use serde_json::{Value, json};
 
 use crate::error::ApiError;
+use crate::model::RunRow;
 use crate::model::RunState;
-use crate::store::RunRow;
 use crate::{Shared, api};
 
 fn step_rows(records: &[SeqRecord], control: bool) -> String {

@@ -8,8 +8,6 @@ use convoy_proto::{FollowerParams, FollowerState, Pose2, Preset};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use crate::store::RunRow;
-
 /// Where a run is in its life: created, then running, then finished (route done and everyone
 /// still) or aborted (stopped, e-stopped).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
@@ -57,6 +55,20 @@ impl RunState {
             RunState::Aborted => EventKind::Aborted,
         }
     }
+}
+
+/// A run as stored and as the API shows it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, ToSchema)]
+pub struct RunRow {
+    pub id: String,
+    pub state: RunState,
+    pub order: Vec<String>,
+    /// `thesis`, or SMR-CL text.
+    pub route: String,
+    pub preset: Preset,
+    pub created_at: f64,
+    pub started_at: Option<f64>,
+    pub finished_at: Option<f64>,
 }
 
 /// What the live WebSocket (`/api/live/ws`) sends to browsers, one JSON object per message

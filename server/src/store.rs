@@ -9,7 +9,7 @@ use std::path::Path;
 use convoy_proto::wire::{EventKind, Role, SeqRecord, StreamKind};
 use convoy_proto::{FollowerParams, Preset};
 
-use crate::model::RunState;
+use crate::model::{RunRow, RunState};
 use rusqlite::{Connection, OptionalExtension, params};
 use serde::{Deserialize, Serialize};
 use tokio::sync::{mpsc, oneshot};
@@ -22,20 +22,6 @@ pub enum StoreError {
     Closed,
     #[error("store: cannot start its thread: {0}")]
     Thread(std::io::Error),
-}
-
-/// A run as stored.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct RunRow {
-    pub id: String,
-    pub state: RunState,
-    pub order: Vec<String>,
-    /// `thesis`, or SMR-CL text.
-    pub route: String,
-    pub preset: Preset,
-    pub created_at: f64,
-    pub started_at: Option<f64>,
-    pub finished_at: Option<f64>,
 }
 
 /// A robot as registered: the role it said in its last hello, its clock's offset.

@@ -104,7 +104,7 @@ impl Engine {
                 .map(|r| Interpreter::new(r.spec.odometry_wheel_base_m))
                 .collect(),
             robots,
-            footprint: Footprint::SMR,
+            footprint: convoy_proto::robot::SMR.footprint,
             lidar_rngs: (0..n).map(|i| Rng::derive(cfg.seed, i as u64)).collect(),
             poses: Vec::with_capacity(n),
             touching: vec![false; n * (n + 1)],

@@ -93,7 +93,7 @@ mod tests {
         #[test]
         fn body_distance_zero_inside_positive_outside(x in -0.5..0.5f64, y in -0.5..0.5f64, h in -3.0..3.0f64) {
             let pose = Pose2::new(1.0, -2.0, h);
-            let b = Footprint::SMR;
+            let b = convoy_proto::robot::SMR.footprint;
             let p_in_robot = Vec2::new(x, y);
             let inside = x >= -b.rear_m && x <= b.front_m && y.abs() <= b.half_width_m;
             let d = b.distance_to(pose, pose.transform(p_in_robot));
@@ -102,10 +102,10 @@ mod tests {
 
         #[test]
         fn overlap_is_symmetric(dx in -1.0..1.0f64, dy in -1.0..1.0f64, h in -3.0..3.0f64) {
-            let a = Footprint::SMR.corners(Pose2::new(0.0, 0.0, 0.0));
-            let b = Footprint::SMR.corners(Pose2::new(dx, dy, h));
+            let a = convoy_proto::robot::SMR.footprint.corners(Pose2::new(0.0, 0.0, 0.0));
+            let b = convoy_proto::robot::SMR.footprint.corners(Pose2::new(dx, dy, h));
             prop_assert_eq!(quads_overlap(&a, &b), quads_overlap(&b, &a));
-            if dx.hypot(dy) > 2.0 * Footprint::SMR.bounding_radius() {
+            if dx.hypot(dy) > 2.0 * convoy_proto::robot::SMR.footprint.bounding_radius() {
                 prop_assert!(!quads_overlap(&a, &b));
             }
         }
@@ -113,10 +113,16 @@ mod tests {
 
     #[test]
     fn touching_bodies_overlap() {
-        let a = Footprint::SMR.corners(Pose2::new(0.0, 0.0, 0.0));
-        let b = Footprint::SMR.corners(Pose2::new(0.3, 0.0, 0.0));
+        let a = convoy_proto::robot::SMR
+            .footprint
+            .corners(Pose2::new(0.0, 0.0, 0.0));
+        let b = convoy_proto::robot::SMR
+            .footprint
+            .corners(Pose2::new(0.3, 0.0, 0.0));
         assert!(quads_overlap(&a, &b));
-        let c = Footprint::SMR.corners(Pose2::new(0.4, 0.0, 0.0));
+        let c = convoy_proto::robot::SMR
+            .footprint
+            .corners(Pose2::new(0.4, 0.0, 0.0));
         assert!(!quads_overlap(&a, &c));
         assert!(segment_hits_quad(&Segment::new(0.1, -1.0, 0.1, 1.0), &a));
         assert!(!segment_hits_quad(&Segment::new(0.3, -1.0, 0.3, 1.0), &a));

@@ -41,13 +41,16 @@ pub struct Endpoint {
     pub mrc: SocketAddr,
 }
 
+/// `stream` lines queued for one mrc client (10 s at 100 Hz).
+const STREAM_QUEUE: usize = 1024;
+
 /// A scan for a virtual LiDAR: sensor timestamp (ms) and the 682 readings.
 type ScanFrame = (u32, Vec<u32>);
 
 struct StreamSub {
     every: u32,
     variables: Vec<String>,
-    tx: mpsc::UnboundedSender<String>,
+    tx: mpsc::Sender<String>,
 }
 
 struct State {
@@ -264,15 +267,16 @@ async fn stepper(shared: Arc<Shared>, time_scale: f64) {
                 let tick = st.engine.tick();
                 for (i, subs) in st.streams.iter_mut().enumerate() {
                     subs.retain(|s| {
-                        !tick.is_multiple_of(u64::from(s.every))
-                            || s.tx
-                                .send(mrc::stream_line(
-                                    &st.engine,
-                                    i,
-                                    &s.variables,
-                                    shared.epoch_s,
-                                ))
-                                .is_ok()
+                        if !tick.is_multiple_of(u64::from(s.every)) {
+                            return true;
+                        }
+                        let line = mrc::stream_line(&st.engine, i, &s.variables, shared.epoch_s);
+                        // A client that stops reading loses stream lines, as a full socket
+                        // buffer would lose them for it; a closed one is unsubscribed.
+                        !matches!(
+                            s.tx.try_send(line),
+                            Err(mpsc::error::TrySendError::Closed(_))
+                        )
                     });
                 }
             }
@@ -341,7 +345,7 @@ async fn mrc_server(listener: TcpListener, shared: Arc<Shared>, i: usize) {
 async fn mrc_connection(sock: TcpStream, shared: Arc<Shared>, i: usize) {
     let (rd, mut wr) = sock.into_split();
     let mut lines = BufReader::new(rd).lines();
-    let (stream_tx, mut stream_rx) = mpsc::unbounded_channel::<String>();
+    let (stream_tx, mut stream_rx) = mpsc::channel::<String>(STREAM_QUEUE);
     loop {
         tokio::select! {
             line = lines.next_line() => {

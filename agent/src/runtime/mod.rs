@@ -1,0 +1,31 @@
+//! The agent: one robot's loop on its real links. A follower is paced by LiDAR scans and
+//! calls the pure follower core ([`follower`]); a leader plays an SMR-CL route on mrc
+//! ([`leader`]). Logs are written as the run goes; the robot is stopped whenever the agent
+//! stops or loses its LiDAR.
+//!
+//! # Layout
+//! - [`config`]: what an agent is given and reports, and what both loops share.
+//! - [`follower`]: the follower's loop, one method per event.
+//! - [`leader`]: the leader's route.
+
+pub mod config;
+pub mod follower;
+pub mod leader;
+
+use std::future::Future;
+
+pub use config::{
+    AgentConfig, AgentError, AgentReport, LIDAR_TIMEOUT_S, SERVER_LOSS_STOP, stats_json,
+};
+pub use convoy_proto::wire::Role;
+
+/// Runs the agent until its work is done (a leader's route) or `shutdown` resolves.
+pub async fn run(
+    cfg: AgentConfig,
+    shutdown: impl Future<Output = ()>,
+) -> Result<AgentReport, AgentError> {
+    match cfg.role {
+        Role::Follower => follower::run_follower(cfg, shutdown).await,
+        Role::Leader => leader::run_leader(cfg, shutdown).await,
+    }
+}
