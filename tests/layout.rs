@@ -9,14 +9,33 @@ const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 #[test]
 fn the_follower_core_has_no_io_dependencies() {
     let out = Command::new(env!("CARGO"))
-        .args(["tree", "-p", "convoy-follower", "-e", "normal", "--prefix", "none"])
+        .args([
+            "tree",
+            "-p",
+            "convoy-follower",
+            "-e",
+            "normal",
+            "--prefix",
+            "none",
+        ])
         .current_dir(ROOT)
         .output()
         .unwrap_or_else(|e| panic!("cargo tree: {e}"));
-    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     let tree = String::from_utf8_lossy(&out.stdout);
     assert!(tree.contains("convoy-proto"), "{tree}");
-    for banned in ["tokio", "mio", "serialport", "tungstenite", "axum", "rusqlite"] {
+    for banned in [
+        "tokio",
+        "mio",
+        "serialport",
+        "tungstenite",
+        "axum",
+        "rusqlite",
+    ] {
         let found: Vec<&str> = tree.lines().filter(|l| l.starts_with(banned)).collect();
         assert!(found.is_empty(), "convoy-follower depends on {found:?}");
     }
@@ -29,5 +48,8 @@ fn no_source_files_import_each_other() {
         .output()
         .unwrap_or_else(|e| panic!("python3: {e}"));
     let text = String::from_utf8_lossy(&out.stdout);
-    assert!(out.status.success() && text.contains("0 import circles"), "{text}");
+    assert!(
+        out.status.success() && text.contains("0 import circles"),
+        "{text}"
+    );
 }

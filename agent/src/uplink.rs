@@ -230,15 +230,21 @@ impl Uplink {
         let (ctl_tx, control) = mpsc::channel(CONTROL_QUEUE);
         let down_since =
             std::sync::Arc::new(std::sync::Mutex::new(Some(std::time::Instant::now())));
-        let task = tokio::spawn(uplink_task(
-            cfg,
-            url,
-            spools,
-            rx,
-            ctl_tx,
-            logs,
-            down_since.clone(),
-        ));
+        let task = tokio::spawn(
+            UplinkTask {
+                cfg,
+                url,
+                spools,
+                rx,
+                control: ctl_tx,
+                logs,
+                down_since: down_since.clone(),
+                telemetry: None,
+                draining: false,
+                queued_msgs: VecDeque::new(),
+            }
+            .run(),
+        );
         Ok(Self {
             tx,
             overflow: VecDeque::new(),
@@ -394,216 +400,277 @@ async fn sync_spools(spools: &mut HashMap<(String, StreamKind), Spool>) {
     }
 }
 
-async fn uplink_task(
+type WsSink = futures_util::stream::SplitSink<WsStream, Message>;
+
+/// Why the connection ended.
+enum Ended {
+    /// The socket failed: reconnect.
+    Lost,
+    /// Everything was sent and acknowledged after the runtime closed: stop.
+    Drained,
+}
+
+/// The uplink task's state: the spools, what waits to be sent, and the way to the runtime.
+struct UplinkTask {
     cfg: UplinkConfig,
     url: String,
-    mut spools: HashMap<(String, StreamKind), Spool>,
-    mut rx: mpsc::Receiver<UpItem>,
+    spools: HashMap<(String, StreamKind), Spool>,
+    rx: mpsc::Receiver<UpItem>,
     control: mpsc::Sender<Control>,
-    mut logs: Logs,
+    logs: Logs,
     down_since: std::sync::Arc<std::sync::Mutex<Option<std::time::Instant>>>,
-) {
-    let set_down = |down: bool| {
-        if let Ok(mut d) = down_since.lock() {
+    /// The newest telemetry not yet sent.
+    telemetry: Option<Telemetry>,
+    /// Set once the runtime has closed: send what is left, wait for the acks, then stop.
+    draining: bool,
+    queued_msgs: VecDeque<AgentMsg>,
+}
+
+impl UplinkTask {
+    /// Connects (spooling meanwhile), then serves the connection, until the runtime has
+    /// closed and everything is acknowledged.
+    async fn run(mut self) {
+        let mut backoff = Duration::from_millis(100);
+        loop {
+            self.set_down(true);
+            let Some(ws) = self.connect(&mut backoff).await else {
+                return;
+            };
+            backoff = Duration::from_millis(100);
+            if let Ended::Drained = self.connected(ws).await {
+                return;
+            }
+        }
+    }
+
+    fn set_down(&self, down: bool) {
+        if let Ok(mut d) = self.down_since.lock() {
             *d = if down {
                 Some(d.unwrap_or_else(std::time::Instant::now))
             } else {
                 None
             };
         }
-    };
-    let mut backoff = Duration::from_millis(100);
-    let mut telemetry: Option<Telemetry> = None;
-    // Set once the runtime has closed: send what is left, wait for the acks, then stop.
-    let mut draining = false;
-    let mut queued_msgs: VecDeque<AgentMsg> = VecDeque::new();
-    loop {
-        set_down(true);
-        // Disconnected: keep spooling while a connection attempt runs alongside.
+    }
+
+    /// Disconnected: keeps spooling while connection attempts run alongside, with backoff.
+    /// None once the runtime has closed.
+    async fn connect(&mut self, backoff: &mut Duration) -> Option<WsStream> {
+        // The attempts hold their own copy, so the spool can be written meanwhile.
+        let (cfg, url) = (self.cfg.clone(), self.url.clone());
         let mut attempt = Box::pin(delayed_connect(&cfg, &url, Duration::ZERO));
-        let ws = loop {
+        loop {
             tokio::select! {
-                item = rx.recv() => match item {
-                    Some(i) => absorb(&cfg, &mut spools, &mut logs, &mut telemetry, &mut queued_msgs, i),
-                    None => return,
-                },
+                item = self.rx.recv() => self.absorb(item?),
                 ws = &mut attempt => match ws {
-                    Some(ws) => break ws,
+                    Some(ws) => return Some(ws),
                     None => {
-                        attempt = Box::pin(delayed_connect(&cfg, &url, backoff));
-                        backoff = (backoff * 2).min(Duration::from_secs(2));
+                        attempt = Box::pin(delayed_connect(&cfg, &url, *backoff));
+                        *backoff = (*backoff * 2).min(Duration::from_secs(2));
                     }
                 },
             }
-        };
-        backoff = Duration::from_millis(100);
+        }
+    }
+
+    /// One connection: hello, then records in batches, messages and telemetry, until it fails
+    /// or everything is drained.
+    async fn connected(&mut self, ws: WsStream) -> Ended {
         let (mut sink, mut stream) = ws.split();
         let hello = AgentMsg::Hello {
-            robot: cfg.robot.clone(),
-            role: cfg.role,
+            robot: self.cfg.robot.clone(),
+            role: self.cfg.role,
             version: env!("CARGO_PKG_VERSION").into(),
-            lidar: cfg.lidar.clone(),
+            lidar: self.cfg.lidar.clone(),
         };
         if sink.send(text(&hello)).await.is_err() {
-            continue;
+            return Ended::Lost;
         }
-        set_down(false);
-        for sp in spools.values_mut() {
+        self.set_down(false);
+        for sp in self.spools.values_mut() {
             sp.sent = sp.acked;
         }
         let mut tick = tokio::time::interval(Duration::from_millis(100));
         // Records go out in batches, at most every 100 ms (sooner when a batch is full).
         let mut flush_due = true;
-        'connected: loop {
-            if flush_due {
-                sync_spools(&mut spools).await;
-            }
-            // Everything not yet sent on this connection goes out, oldest first.
-            while let Some(m) = queued_msgs.pop_front() {
-                if sink.send(text(&m)).await.is_err() {
-                    queued_msgs.push_front(m);
-                    break 'connected;
-                }
-            }
-            for ((run, stream), sp) in spools.iter_mut() {
-                let sendable = |r: &&SeqRecord| {
-                    sp.sent.is_none_or(|s| r.seq > s) && sp.durable.is_some_and(|d| r.seq <= d)
-                };
-                // A full batch goes at once (a backlog after a reconnect drains fast).
-                if !flush_due && sp.pending.iter().filter(sendable).take(BATCH).count() < BATCH {
-                    continue;
-                }
-                let unsent: Vec<SeqRecord> = sp
-                    .pending
-                    .iter()
-                    .filter(sendable)
-                    .take(BATCH)
-                    .cloned()
-                    .collect();
-                if let Some(last) = unsent.last().map(|r| r.seq) {
-                    let msg = AgentMsg::Records {
-                        run: run.clone(),
-                        stream: *stream,
-                        records: unsent,
-                    };
-                    if sink.send(text(&msg)).await.is_err() {
-                        break 'connected;
-                    }
-                    sp.sent = Some(last);
-                }
-            }
-            if flush_due
-                && let Some(t) = telemetry.take()
-                && sink
-                    .send(text(&AgentMsg::Telemetry { telemetry: t }))
-                    .await
-                    .is_err()
-            {
-                break 'connected;
+        loop {
+            if self.send_pending(&mut sink, flush_due).await.is_err() {
+                return Ended::Lost;
             }
             flush_due = false;
-            if draining && queued_msgs.is_empty() && spools.values().all(|sp| sp.pending.is_empty())
-            {
-                return;
+            let drained =
+                self.queued_msgs.is_empty() && self.spools.values().all(|sp| sp.pending.is_empty());
+            if self.draining && drained {
+                return Ended::Drained;
             }
             tokio::select! {
-                item = rx.recv(), if !draining => match item {
-                    Some(i) => absorb(&cfg, &mut spools, &mut logs, &mut telemetry, &mut queued_msgs, i),
+                item = self.rx.recv(), if !self.draining => match item {
+                    Some(i) => self.absorb(i),
                     None => {
-                        draining = true;
+                        self.draining = true;
                         flush_due = true;
                     }
                 },
                 msg = stream.next() => {
-                    let Some(Ok(msg)) = msg else { break 'connected };
+                    let Some(Ok(msg)) = msg else { return Ended::Lost };
                     let Message::Text(t) = msg else { continue };
+                    // Bad input changes nothing.
                     let Ok(m) = serde_json::from_str::<ServerMsg>(&t) else { continue };
-                    match m {
-                        ServerMsg::Ack { run, stream, upto } => {
-                            if let Some(sp) = spools.get_mut(&(run, stream)) {
-                                while sp.pending.front().is_some_and(|r| r.seq <= upto) {
-                                    sp.pending.pop_front();
-                                }
-                                sp.acked = Some(sp.acked.map_or(upto, |a| a.max(upto)));
-                                let _ = std::fs::write(&sp.acked_path, format!("{upto}\n"));
-                            }
-                        }
-                        ServerMsg::Ping { id, .. } => {
-                            queued_msgs.push_back(AgentMsg::Pong { id, agent_time_s: unix_now_s() });
-                        }
-                        ServerMsg::StartRun { run, role, route, params, version, resume } => {
-                            let _ = control.send(Control::Start { run, role, route, params, version, resume }).await;
-                        }
-                        ServerMsg::Params { run, version, params } => {
-                            let _ = control.send(Control::Params { run, version, params }).await;
-                        }
-                        ServerMsg::StopRun { run } => {
-                            let _ = control.send(Control::Stop { run }).await;
-                        }
-                        ServerMsg::EStop => {
-                            let _ = control.send(Control::EStop).await;
-                        }
-                        ServerMsg::Beams { on } => {
-                            let _ = control.send(Control::Beams { on }).await;
-                        }
-                        ServerMsg::AheadSpeed { speed_mps, commanded } => {
-                            let _ = control.send(Control::AheadSpeed { speed_mps, commanded }).await;
-                        }
-                    }
+                    self.on_server(m).await;
                 }
                 _ = tick.tick() => flush_due = true,
             }
         }
     }
-}
 
-/// Takes one item from the runtime: records go to disk before anything else.
-fn absorb(
-    cfg: &UplinkConfig,
-    spools: &mut HashMap<(String, StreamKind), Spool>,
-    logs: &mut Logs,
-    telemetry: &mut Option<Telemetry>,
-    msgs: &mut VecDeque<AgentMsg>,
-    item: UpItem,
-) {
-    match item {
-        UpItem::Record { run, stream, rec } => {
-            let key = (run.clone(), stream);
-            if !spools.contains_key(&key) {
-                match open_spool(&cfg.spool_dir, &run, stream) {
-                    Ok(sp) => {
-                        spools.insert(key.clone(), sp);
-                    }
-                    Err(e) => {
-                        tracing::error!(spool = %cfg.spool_dir.display(), error = %e, run = %run, seq = rec.seq, "spool cannot be opened; record not kept");
-                    }
-                }
-            }
-            if let Some(sp) = spools.get_mut(&key) {
-                let line = serde_json::to_string(&rec).unwrap_or_default();
-                if writeln!(sp.file, "{line}")
-                    .and_then(|()| sp.file.flush())
-                    .is_err()
-                {
-                    tracing::error!(run = %run, "spool write failed");
-                }
-            }
-            match &rec.body {
-                RecordBody::Step { step } => logs.record(step),
-                RecordBody::Odometry { odometry: o } => {
-                    logs.odometry(&convoy_proto::smrcl::OdoSample {
-                        time_s: o.time_s,
-                        pose: o.pose,
-                        velocity_mps: o.velocity_mps,
-                    });
-                }
-            }
-            if let Some(sp) = spools.get_mut(&key) {
-                sp.written = Some(sp.written.map_or(rec.seq, |w| w.max(rec.seq)));
-                sp.pending.push_back(rec);
+    /// Sends what is due: queued messages, then durable unsent records (every spool on a
+    /// flush tick, a spool with a full batch at once), then the newest telemetry.
+    async fn send_pending(&mut self, sink: &mut WsSink, flush_due: bool) -> Result<(), ()> {
+        if flush_due {
+            sync_spools(&mut self.spools).await;
+        }
+        while let Some(m) = self.queued_msgs.pop_front() {
+            if sink.send(text(&m)).await.is_err() {
+                self.queued_msgs.push_front(m);
+                return Err(());
             }
         }
-        UpItem::Telemetry(t) => *telemetry = Some(t),
-        UpItem::Msg(m) => msgs.push_back(m),
+        for ((run, stream), sp) in self.spools.iter_mut() {
+            let sendable = |r: &&SeqRecord| {
+                sp.sent.is_none_or(|s| r.seq > s) && sp.durable.is_some_and(|d| r.seq <= d)
+            };
+            // A full batch goes at once (a backlog after a reconnect drains fast).
+            if !flush_due && sp.pending.iter().filter(sendable).take(BATCH).count() < BATCH {
+                continue;
+            }
+            let unsent: Vec<SeqRecord> = sp
+                .pending
+                .iter()
+                .filter(sendable)
+                .take(BATCH)
+                .cloned()
+                .collect();
+            if let Some(last) = unsent.last().map(|r| r.seq) {
+                let msg = AgentMsg::Records {
+                    run: run.clone(),
+                    stream: *stream,
+                    records: unsent,
+                };
+                sink.send(text(&msg)).await.map_err(|_| ())?;
+                sp.sent = Some(last);
+            }
+        }
+        if flush_due && let Some(t) = self.telemetry.take() {
+            let msg = AgentMsg::Telemetry { telemetry: t };
+            sink.send(text(&msg)).await.map_err(|_| ())?;
+        }
+        Ok(())
+    }
+
+    /// A message from the server: acknowledgements trim the spools, pings are answered, orders
+    /// go to the runtime (waiting while its queue is full).
+    async fn on_server(&mut self, m: ServerMsg) {
+        let order = match m {
+            ServerMsg::Ack { run, stream, upto } => {
+                if let Some(sp) = self.spools.get_mut(&(run, stream)) {
+                    while sp.pending.front().is_some_and(|r| r.seq <= upto) {
+                        sp.pending.pop_front();
+                    }
+                    sp.acked = Some(sp.acked.map_or(upto, |a| a.max(upto)));
+                    let _ = std::fs::write(&sp.acked_path, format!("{upto}\n"));
+                }
+                return;
+            }
+            ServerMsg::Ping { id, .. } => {
+                let pong = AgentMsg::Pong {
+                    id,
+                    agent_time_s: unix_now_s(),
+                };
+                self.queued_msgs.push_back(pong);
+                return;
+            }
+            ServerMsg::StartRun {
+                run,
+                role,
+                route,
+                params,
+                version,
+                resume,
+            } => Control::Start {
+                run,
+                role,
+                route,
+                params,
+                version,
+                resume,
+            },
+            ServerMsg::Params {
+                run,
+                version,
+                params,
+            } => Control::Params {
+                run,
+                version,
+                params,
+            },
+            ServerMsg::StopRun { run } => Control::Stop { run },
+            ServerMsg::EStop => Control::EStop,
+            ServerMsg::Beams { on } => Control::Beams { on },
+            ServerMsg::AheadSpeed {
+                speed_mps,
+                commanded,
+            } => Control::AheadSpeed {
+                speed_mps,
+                commanded,
+            },
+        };
+        let _ = self.control.send(order).await;
+    }
+
+    /// Takes one item from the runtime: records go to disk before anything else.
+    fn absorb(&mut self, item: UpItem) {
+        match item {
+            UpItem::Record { run, stream, rec } => self.spool(run, stream, rec),
+            UpItem::Telemetry(t) => self.telemetry = Some(t),
+            UpItem::Msg(m) => self.queued_msgs.push_back(m),
+        }
+    }
+
+    /// Appends a record to its spool file (fsynced on the next flush tick) and the local logs.
+    fn spool(&mut self, run: String, stream: StreamKind, rec: SeqRecord) {
+        let key = (run, stream);
+        if !self.spools.contains_key(&key) {
+            match open_spool(&self.cfg.spool_dir, &key.0, stream) {
+                Ok(sp) => {
+                    self.spools.insert(key.clone(), sp);
+                }
+                Err(e) => {
+                    tracing::error!(spool = %self.cfg.spool_dir.display(), error = %e, run = %key.0, seq = rec.seq, "spool cannot be opened; record not kept");
+                }
+            }
+        }
+        if let Some(sp) = self.spools.get_mut(&key) {
+            let line = serde_json::to_string(&rec).unwrap_or_default();
+            if writeln!(sp.file, "{line}")
+                .and_then(|()| sp.file.flush())
+                .is_err()
+            {
+                tracing::error!(run = %key.0, "spool write failed");
+            }
+        }
+        match &rec.body {
+            RecordBody::Step { step } => self.logs.record(step),
+            RecordBody::Odometry { odometry: o } => {
+                self.logs.odometry(&convoy_proto::smrcl::OdoSample {
+                    time_s: o.time_s,
+                    pose: o.pose,
+                    velocity_mps: o.velocity_mps,
+                });
+            }
+        }
+        if let Some(sp) = self.spools.get_mut(&key) {
+            sp.written = Some(sp.written.map_or(rec.seq, |w| w.max(rec.seq)));
+            sp.pending.push_back(rec);
+        }
     }
 }

@@ -265,6 +265,78 @@ fn spacing_error(run: &RunData, i: usize, route_end_s: f64) -> SpacingError {
     }
 }
 
+/// The true gap (our LiDAR to the robot ahead's body) at each step of follower `i`.
+fn gap_stats(run: &RunData, i: usize) -> Gap {
+    let robot = &run.robots[i];
+    let predecessor = &run.robots[i - 1];
+    let gaps: Vec<f64> = robot
+        .records
+        .iter()
+        .filter_map(|r| {
+            let me = robot.pose_at(r.time_s)?;
+            let ahead = predecessor.pose_at(r.time_s)?;
+            let lidar = me.transform(Vec2::new(run.summary.body.lidar_x_m, 0.0));
+            Some(run.summary.body.footprint.distance_to(ahead, lidar))
+        })
+        .collect();
+    Gap {
+        mean: stats::mean(&gaps),
+        min: if gaps.is_empty() {
+            0.0
+        } else {
+            gaps.iter().copied().fold(f64::INFINITY, f64::min)
+        },
+        max: gaps.iter().copied().fold(0.0, f64::max),
+    }
+}
+
+/// The controller's error e0 (all, and from `steady_from_s` on) and the fraction of steps its
+/// output sat at a clamp, over the steps where it ran.
+fn controller_stats(
+    records: &[convoy_proto::FollowerRecord],
+    c: &convoy_proto::ControllerParams,
+    steady_from_s: f64,
+) -> (ErrorE0, f64) {
+    let active: Vec<_> = records.iter().filter(|r| controller_ran(r.state)).collect();
+    let e0: Vec<f64> = active.iter().map(|r| r.e[0]).collect();
+    let e0_steady: Vec<f64> = active
+        .iter()
+        .filter(|r| r.time_s >= steady_from_s)
+        .map(|r| r.e[0])
+        .collect();
+    let tol = 5e-4;
+    let saturated = active
+        .iter()
+        .filter(|r| r.u[0] <= c.u_min + tol || r.u[0] >= c.u_max - tol)
+        .count();
+    let fraction = if active.is_empty() {
+        0.0
+    } else {
+        saturated as f64 / active.len() as f64
+    };
+    (
+        ErrorE0 {
+            mean: stats::mean(&e0),
+            steady_mean: stats::mean(&e0_steady),
+        },
+        fraction,
+    )
+}
+
+/// How often the follower went into e-stop (entries, not frames).
+fn estop_entries(records: &[convoy_proto::FollowerRecord]) -> u32 {
+    let entries = records
+        .windows(2)
+        .filter(|w| w[1].state == FollowerState::Estop && w[0].state != FollowerState::Estop)
+        .count() as u32;
+    entries
+        + u32::from(
+            records
+                .first()
+                .is_some_and(|r| r.state == FollowerState::Estop),
+        )
+}
+
 pub fn compute(run: &RunData) -> RunReport {
     let path = leader_path(run);
     let tracks: Vec<Vec<Vec2>> = (0..run.robots.len())
@@ -292,52 +364,10 @@ pub fn compute(run: &RunData) -> RunReport {
                 .map(|(a, b)| a.dist(*b))
                 .collect();
 
-            let predecessor = &run.robots[i - 1];
-            let gaps: Vec<f64> = robot
-                .records
-                .iter()
-                .filter_map(|r| {
-                    let me = robot.pose_at(r.time_s)?;
-                    let ahead = predecessor.pose_at(r.time_s)?;
-                    let lidar = me.transform(Vec2::new(run.summary.body.lidar_x_m, 0.0));
-                    Some(run.summary.body.footprint.distance_to(ahead, lidar))
-                })
-                .collect();
-
             let spacing = spacing_error(run, i, route_end_s);
-
-            let active: Vec<_> = robot
-                .records
-                .iter()
-                .filter(|r| controller_ran(r.state))
-                .collect();
-            let e0: Vec<f64> = active.iter().map(|r| r.e[0]).collect();
-            let e0_steady: Vec<f64> = active
-                .iter()
-                .filter(|r| r.time_s >= steady_from_s)
-                .map(|r| r.e[0])
-                .collect();
-            let tol = 5e-4;
-            let saturated = active
-                .iter()
-                .filter(|r| r.u[0] <= c.u_min + tol || r.u[0] >= c.u_max - tol)
-                .count();
+            let (e0_m, saturated_fraction) = controller_stats(&robot.records, c, steady_from_s);
             let count =
                 |s: FollowerState| robot.records.iter().filter(|r| r.state == s).count() as u32;
-            let estops = robot
-                .records
-                .windows(2)
-                .filter(|w| {
-                    w[1].state == FollowerState::Estop && w[0].state != FollowerState::Estop
-                })
-                .count() as u32
-                + u32::from(
-                    robot
-                        .records
-                        .first()
-                        .is_some_and(|r| r.state == FollowerState::Estop),
-                );
-
             FollowerReport {
                 robot: robot.id.clone(),
                 position: i,
@@ -347,28 +377,13 @@ pub fn compute(run: &RunData) -> RunReport {
                     max: cross_sorted.last().copied().unwrap_or(0.0),
                 },
                 thesis_metric_m: summarize(&metric),
-                gap_m: Gap {
-                    mean: stats::mean(&gaps),
-                    min: if gaps.is_empty() {
-                        0.0
-                    } else {
-                        gaps.iter().copied().fold(f64::INFINITY, f64::min)
-                    },
-                    max: gaps.iter().copied().fold(0.0, f64::max),
-                },
-                e0_m: ErrorE0 {
-                    mean: stats::mean(&e0),
-                    steady_mean: stats::mean(&e0_steady),
-                },
+                gap_m: gap_stats(run, i),
+                e0_m,
                 spacing_error_m: spacing,
-                saturated_fraction: if active.is_empty() {
-                    0.0
-                } else {
-                    saturated as f64 / active.len() as f64
-                },
+                saturated_fraction,
                 fallback_frames: count(FollowerState::Fallback),
                 lost_frames: count(FollowerState::Lost),
-                estops,
+                estops: estop_entries(&robot.records),
                 latency_ms: None,
                 dropped_frames: None,
             }

@@ -217,6 +217,24 @@ struct Sighting {
     count: u32,
 }
 
+/// What path tracking asks of this step.
+#[derive(Debug, Clone, Copy)]
+struct Steer {
+    kappa_per_m: f64,
+    lateral_m: f64,
+    heading_err_rad: f64,
+}
+
+/// What the spacing controller asks of this step, and what it measured.
+#[derive(Debug, Clone, Copy)]
+struct Speed {
+    v_cmd_mps: f64,
+    v_ahead_mps: f64,
+    error_m: f64,
+    gap_m: f64,
+    plate_odom: Vec2,
+}
+
 /// The v2 follower's state.
 #[derive(Debug, Clone, Default)]
 pub struct PathFollower {
@@ -308,6 +326,75 @@ impl PathFollower {
         v2: &V2Params,
         relayed: Option<Relayed>,
     ) -> (WheelCommand, FollowerRecord) {
+        let dt = self.measure_own_speed(time_s, odom);
+        self.aim_lidar_m = None;
+        self.relayed = false;
+        let mut rec = FollowerRecord::at_scan(time_s, odom);
+        let seen = self.find_robot_ahead(time_s, scan, odom, p, v2);
+        self.update_track(time_s, odom, seen, dt, v2, &mut rec);
+        let Some(track) = self.track.clone() else {
+            return self.stopped(rec, FollowerState::Waiting);
+        };
+        if estop_triggered(scan, p) {
+            self.integral_mps = 0.0;
+            return self.stopped(rec, FollowerState::Estop);
+        }
+        if self.lane_is_blocked(time_s, odom, seen, &track, v2) {
+            self.integral_mps = 0.0;
+            if seen.is_none() {
+                // Standing still behind an obstacle is not losing the robot ahead.
+                self.unseen_s = (self.unseen_s - dt).max(0.0);
+            }
+            return self.stopped(rec, FollowerState::Estop);
+        }
+        let coasting = seen.is_none();
+        if coasting && self.unseen_s > v2.coast_s {
+            // Cannot see what we follow: stop, keep the track and the path, resume on sight.
+            self.integral_mps = 0.0;
+            return self.stopped(rec, FollowerState::Lost);
+        }
+        let Some(steer) = self.steer(odom, v2) else {
+            return self.stopped(rec, FollowerState::Waiting);
+        };
+        self.feed_forward(
+            time_s,
+            dt,
+            track.velocity().norm() * v2.speed_feedforward,
+            relayed,
+            v2,
+        );
+        let speed = self.speed(dt, &track, seen, p, v2);
+        let (left, right) = wheel_speeds(speed.v_cmd_mps, steer.kappa_per_m, p.wheel_base_m);
+
+        let lidar = Vec2::new(v2.lidar_x_m, 0.0);
+        let bearing = odom.inverse_transform(track.position()) - lidar;
+        rec.state = if coasting {
+            FollowerState::Fallback
+        } else {
+            FollowerState::Tracking
+        };
+        rec.angle_deg =
+            wrap_angle((speed.plate_odom - odom.transform(lidar)).angle_rad() - odom.heading_rad)
+                .to_degrees();
+        rec.distance_m = speed.gap_m;
+        rec.phi_deg = bearing.angle_rad().to_degrees();
+        rec.velocity_cmd_mps = speed.v_cmd_mps;
+        rec.v_left_mps = left;
+        rec.v_right_mps = right;
+        rec.u = [speed.v_cmd_mps, speed.v_ahead_mps, self.integral_mps];
+        rec.e = [speed.error_m, steer.lateral_m, steer.heading_err_rad];
+        rec.curvature_per_m = steer.kappa_per_m;
+        (
+            WheelCommand {
+                left_mps: left,
+                right_mps: right,
+            },
+            rec,
+        )
+    }
+
+    /// Our own forward speed from odometry (smoothed), and the time since the last step.
+    fn measure_own_speed(&mut self, time_s: f64, odom: Pose2) -> f64 {
         let dt = self.last.map_or(0.1, |(t, _)| (time_s - t).clamp(0.0, 0.5));
         if let Some((_, prev)) = self.last
             && dt > 0.0
@@ -317,12 +404,19 @@ impl PathFollower {
             self.own_speed_mps = 0.5 * self.own_speed_mps + 0.5 * along;
         }
         self.last = Some((time_s, odom));
-        self.aim_lidar_m = None;
-        self.relayed = false;
-        let mut rec = FollowerRecord::at_scan(time_s, odom);
+        dt
+    }
 
-        // The robot ahead: the sighting nearest the track's prediction, inside the gate.
-        let lidar_odom = odom.transform(Vec2::new(v2.lidar_x_m, 0.0));
+    /// The robot ahead in this scan: the sighting nearest the track's prediction, inside the
+    /// gate (or, before the first fix, the nearest plate straight ahead).
+    fn find_robot_ahead(
+        &mut self,
+        time_s: f64,
+        scan: &ScanView<'_>,
+        odom: Pose2,
+        p: &FollowerParams,
+        v2: &V2Params,
+    ) -> Option<Sighting> {
         let predicted = self.track.as_ref().map(|t| t.predicted(time_s));
         let stale_s = time_s - self.last_fix_s;
         let speed_ahead = self.track.as_ref().map_or(0.0, |t| t.velocity().norm());
@@ -336,7 +430,8 @@ impl PathFollower {
             .last()
             .zip(self.path.tangent_at(self.path.end_s()));
         scan_points(scan, &mut self.beam_table, &mut self.points);
-        let seen = Self::sightings(&mut self.segments, &self.points, scan, odom, p, v2)
+        let path = &self.path;
+        Self::sightings(&mut self.segments, &self.points, scan, odom, p, v2)
             .filter_map(|s| match predicted {
                 Some(pred) => {
                     let not_behind = path_end.is_none_or(|(last, tangent)| {
@@ -346,8 +441,7 @@ impl PathFollower {
                     // have stopped while hidden, and the prediction has driven on).
                     let d = s.axle_odom.dist(pred);
                     let at_last_fix = stale_s > v2.coast_s
-                        && self
-                            .path
+                        && path
                             .last()
                             .is_some_and(|l| s.axle_odom.dist(l) <= v2.gate_m);
                     (not_behind && (d <= gate || at_last_fix)).then_some((d.min(v2.gate_m), s))
@@ -358,8 +452,19 @@ impl PathFollower {
                 }
             })
             .min_by(|a, b| a.0.total_cmp(&b.0))
-            .map(|(_, s)| s);
+            .map(|(_, s)| s)
+    }
 
+    /// The Kalman track and the breadcrumb path from this scan's sighting (if any).
+    fn update_track(
+        &mut self,
+        time_s: f64,
+        odom: Pose2,
+        seen: Option<Sighting>,
+        dt: f64,
+        v2: &V2Params,
+        rec: &mut FollowerRecord,
+    ) {
         match (&mut self.track, seen) {
             (Some(track), Some(s)) => {
                 track.predict(time_s, v2.accel_noise_mps2);
@@ -389,16 +494,18 @@ impl PathFollower {
             self.unseen_s += dt;
             rec.cluster_size = if self.track.is_some() { -1 } else { 0 };
         }
-        let Some(track) = self.track.clone() else {
-            return self.stopped(rec, FollowerState::Waiting);
-        };
+    }
 
-        if estop_triggered(scan, p) {
-            self.integral_mps = 0.0;
-            return self.stopped(rec, FollowerState::Estop);
-        }
-        // Something other than the robot ahead in the lane we are about to drive (a robot
-        // crossing at an intersection of the route, a person): wait for it to go.
+    /// Something other than the robot ahead in the lane we are about to drive (a robot
+    /// crossing at an intersection of the route, a person): wait for it to go.
+    fn lane_is_blocked(
+        &mut self,
+        time_s: f64,
+        odom: Pose2,
+        seen: Option<Sighting>,
+        track: &Track,
+        v2: &V2Params,
+    ) -> bool {
         let skip = seen.map_or(0..0, |s| s.first..s.first + s.count as usize);
         let lane_m = LANE_AHEAD_M + self.own_speed_mps.max(0.0) * LANE_PER_SPEED_S;
         // The robot ahead (where it is or is predicted to be) is not an obstacle.
@@ -406,35 +513,24 @@ impl PathFollower {
         self.lane_robot_m.clear();
         let steps = (lane_m / LANE_STEP_M).ceil() as usize;
         let s_front = self.s_self_m + FRONT_M;
+        let path = &self.path;
         self.lane_robot_m.extend((0..=steps).filter_map(|k| {
             let s = s_front + lane_m * k as f64 / steps.max(1) as f64;
-            self.path.point_at(s).map(|q| odom.inverse_transform(q))
+            path.point_at(s).map(|q| odom.inverse_transform(q))
         }));
-        if lane_blocked(
+        lane_blocked(
             &self.points,
             skip,
             ahead_robot,
             &self.lane_robot_m,
             v2.lidar_x_m,
-        ) {
-            self.integral_mps = 0.0;
-            if seen.is_none() {
-                // Standing still behind an obstacle is not losing the robot ahead.
-                self.unseen_s = (self.unseen_s - dt).max(0.0);
-            }
-            return self.stopped(rec, FollowerState::Estop);
-        }
-        let coasting = seen.is_none();
-        if coasting && self.unseen_s > v2.coast_s {
-            // Cannot see what we follow: stop, keep the track and the path, resume on sight.
-            self.integral_mps = 0.0;
-            return self.stopped(rec, FollowerState::Lost);
-        }
+        )
+    }
 
-        // Path tracking.
-        let Some(proj) = self.path.project(odom.position(), self.s_self_m) else {
-            return self.stopped(rec, FollowerState::Waiting);
-        };
+    /// Path tracking: curvature feedforward previewed by the wheels' lag, plus lateral and
+    /// heading feedback; None before there is a path to project on.
+    fn steer(&mut self, odom: Pose2, v2: &V2Params) -> Option<Steer> {
+        let proj = self.path.project(odom.position(), self.s_self_m)?;
         self.s_self_m = proj.s_m.max(self.s_self_m - 0.05);
         self.path.trim_before(self.s_self_m);
         let heading_err = wrap_angle(odom.heading_rad - proj.tangent_rad);
@@ -447,15 +543,32 @@ impl PathFollower {
         if let Some(aim) = self.path.point_at(self.s_self_m + 0.3) {
             self.aim_lidar_m = Some(odom.inverse_transform(aim) - Vec2::new(v2.lidar_x_m, 0.0));
         }
+        Some(Steer {
+            kappa_per_m: kappa,
+            lateral_m: proj.lateral_m,
+            heading_err_rad: heading_err,
+        })
+    }
 
-        // Spacing: LiDAR to the robot ahead's rear plate, against d0 + h v.
+    /// Spacing: the gap along the path to the robot ahead's rear plate against d0 + h v, with
+    /// the speed feedforward (see [`Self::feed_forward`]), integral action and anti-windup,
+    /// slowed while unseen, and the acceleration limit.
+    fn speed(
+        &mut self,
+        dt: f64,
+        track: &Track,
+        seen: Option<Sighting>,
+        p: &FollowerParams,
+        v2: &V2Params,
+    ) -> Speed {
+        let coasting = seen.is_none();
         let velocity = track.velocity();
         let heading_ahead = if velocity.norm() > 0.05 {
             velocity.angle_rad()
         } else {
             self.predecessor_heading_rad
         };
-        let plate = match seen {
+        let plate_odom = match seen {
             Some(s) => s.plate_odom,
             None => track.position() - Vec2::from_polar(v2.rear_offset_m, heading_ahead),
         };
@@ -472,30 +585,6 @@ impl PathFollower {
         let gap_m = end_s + beyond_m - self.s_self_m - v2.lidar_x_m - v2.rear_offset_m;
         let wanted_m = p.desired_distance_m + v2.time_headway_s * self.own_speed_mps.max(0.0);
         let e = gap_m - wanted_m;
-        let tracked_mps = velocity.norm() * v2.speed_feedforward;
-        // Fresh: at most relay_max_age_s old (and not from after this scan, bar clock jitter).
-        let fresh = relayed.filter(|r| {
-            let age = time_s - r.received_s;
-            v2.relay_feedforward > 0.0 && (-0.05..=v2.relay_max_age_s).contains(&age)
-        });
-        self.feedforward_mps = match fresh {
-            // A relayed command leads the robot ahead's motion by its wheels' lag; filtered by
-            // the headway it is what the spacing policy asks of us (string stable for small h,
-            // where a measured speed is not).
-            Some(r) if r.commanded => {
-                let a = if v2.time_headway_s > 0.0 {
-                    1.0 - (-dt / v2.time_headway_s).exp()
-                } else {
-                    1.0
-                };
-                let target = r.speed_mps.max(0.0) * v2.relay_feedforward;
-                self.feedforward_mps + a * (target - self.feedforward_mps)
-            }
-            // A relayed measurement: what the LiDAR estimates, without its noise.
-            Some(r) => r.speed_mps.max(0.0) * v2.speed_feedforward,
-            None => tracked_mps,
-        };
-        self.relayed = fresh.is_some();
         let mut v_ahead = self.feedforward_mps;
         let u_max = p.controller.u_max;
         if coasting {
@@ -521,31 +610,48 @@ impl PathFollower {
             .clamp(self.speed_cmd_mps - step, self.speed_cmd_mps + step)
             .max(0.0);
         self.speed_cmd_mps = v_cmd;
-        let (left, right) = wheel_speeds(v_cmd, kappa, p.wheel_base_m);
+        Speed {
+            v_cmd_mps: v_cmd,
+            v_ahead_mps: v_ahead,
+            error_m: e,
+            gap_m,
+            plate_odom,
+        }
+    }
 
-        let bearing = odom.inverse_transform(track.position()) - Vec2::new(v2.lidar_x_m, 0.0);
-        rec.state = if coasting {
-            FollowerState::Fallback
-        } else {
-            FollowerState::Tracking
+    /// The speed feedforward: the relayed command of the robot ahead while fresh (filtered by
+    /// the headway), else a relayed measurement, else what the track estimates.
+    fn feed_forward(
+        &mut self,
+        time_s: f64,
+        dt: f64,
+        tracked_mps: f64,
+        relayed: Option<Relayed>,
+        v2: &V2Params,
+    ) {
+        // Fresh: at most relay_max_age_s old (and not from after this scan, bar clock jitter).
+        let fresh = relayed.filter(|r| {
+            let age = time_s - r.received_s;
+            v2.relay_feedforward > 0.0 && (-0.05..=v2.relay_max_age_s).contains(&age)
+        });
+        self.feedforward_mps = match fresh {
+            // A relayed command leads the robot ahead's motion by its wheels' lag; filtered by
+            // the headway it is what the spacing policy asks of us (string stable for small h,
+            // where a measured speed is not).
+            Some(r) if r.commanded => {
+                let a = if v2.time_headway_s > 0.0 {
+                    1.0 - (-dt / v2.time_headway_s).exp()
+                } else {
+                    1.0
+                };
+                let target = r.speed_mps.max(0.0) * v2.relay_feedforward;
+                self.feedforward_mps + a * (target - self.feedforward_mps)
+            }
+            // A relayed measurement: what the LiDAR estimates, without its noise.
+            Some(r) => r.speed_mps.max(0.0) * v2.speed_feedforward,
+            None => tracked_mps,
         };
-        rec.angle_deg =
-            wrap_angle((plate - lidar_odom).angle_rad() - odom.heading_rad).to_degrees();
-        rec.distance_m = gap_m;
-        rec.phi_deg = bearing.angle_rad().to_degrees();
-        rec.velocity_cmd_mps = v_cmd;
-        rec.v_left_mps = left;
-        rec.v_right_mps = right;
-        rec.u = [v_cmd, v_ahead, self.integral_mps];
-        rec.e = [e, proj.lateral_m, heading_err];
-        rec.curvature_per_m = kappa;
-        (
-            WheelCommand {
-                left_mps: left,
-                right_mps: right,
-            },
-            rec,
-        )
+        self.relayed = fresh.is_some();
     }
 
     fn stopped(

@@ -147,17 +147,7 @@ pub fn parse_statement(line: &str) -> Result<Statement, String> {
     let Some((name, args)) = words.split_first() else {
         return Err("empty command".into());
     };
-    let nums = |n: usize| -> Result<Vec<f64>, String> {
-        if args.len() != n {
-            return Err(format!("{name} takes {n} argument(s), got {}", args.len()));
-        }
-        args.iter().map(|a| number(a, name)).collect()
-    };
-    let conditions = match cond_text {
-        Some(c) => parse_conditions(c)?,
-        None => Vec::new(),
-    };
-    let motion = match name.as_str() {
+    match name.as_str() {
         "ignoreobstacles" => return Ok(Statement::IgnoreObstacles),
         "log" => {
             return Ok(Statement::Log(
@@ -175,6 +165,40 @@ pub fn parse_statement(line: &str) -> Result<Statement, String> {
                 value: number(v, "set")?,
             });
         }
+        _ => {}
+    }
+    let motion = parse_motion(name, args)?;
+    if let Some(v) = speed
+        && !(0.0..=2.0).contains(&v)
+    {
+        return Err(format!("@v{v} is outside [0, 2] m/s"));
+    }
+    if let Some(a) = accel
+        && !(a > 0.0 && a <= 10.0)
+    {
+        return Err(format!("@a{a} is outside (0, 10] m/s^2"));
+    }
+    let conditions = match cond_text {
+        Some(c) => parse_conditions(c)?,
+        None => Vec::new(),
+    };
+    Ok(Statement::Move {
+        motion,
+        speed_mps: speed,
+        accel_mps2: accel,
+        conditions,
+    })
+}
+
+/// A motion command's name and arguments (angles in degrees on the wire).
+fn parse_motion(name: &str, args: &[String]) -> Result<Motion, String> {
+    let nums = |n: usize| -> Result<Vec<f64>, String> {
+        if args.len() != n {
+            return Err(format!("{name} takes {n} argument(s), got {}", args.len()));
+        }
+        args.iter().map(|a| number(a, name)).collect()
+    };
+    Ok(match name {
         "drive" => match args.len() {
             0 => Motion::Drive { line: None },
             3 => {
@@ -214,22 +238,6 @@ pub fn parse_statement(line: &str) -> Result<Statement, String> {
             }
         }
         other => return Err(format!("unknown command {other:?}")),
-    };
-    if let Some(v) = speed
-        && !(0.0..=2.0).contains(&v)
-    {
-        return Err(format!("@v{v} is outside [0, 2] m/s"));
-    }
-    if let Some(a) = accel
-        && !(a > 0.0 && a <= 10.0)
-    {
-        return Err(format!("@a{a} is outside (0, 10] m/s^2"));
-    }
-    Ok(Statement::Move {
-        motion,
-        speed_mps: speed,
-        accel_mps2: accel,
-        conditions,
     })
 }
 
