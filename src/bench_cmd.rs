@@ -8,8 +8,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Args;
-use convoy_agent::runtime::{self, AgentConfig, Role};
-use convoy_agent::uplink::UplinkConfig;
+use convoy_agent::runtime::Role;
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyRecorder;
 use convoy_proto::wire::{AgentMsg, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry};
@@ -17,6 +16,7 @@ use convoy_proto::{FollowerRecord, Preset};
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::scenario;
+use convoy_wiring::virtual_convoy::{AgentFiles, spawn_server_agents};
 use futures_util::{SinkExt, StreamExt};
 use serde_json::{Value, json};
 use tokio::sync::watch;
@@ -145,80 +145,23 @@ pub(crate) fn run(args: &BenchServerArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-async fn bench(
+/// Telemetry latency from the load agents to a live socket, and the server's CPU meanwhile.
+struct TelemetryFigures {
+    latencies: LatencyRecorder,
+    cpu_cores: Option<f64>,
+    expected: f64,
+}
+
+/// A live socket measures telemetry latency: agent send time to arrival here.
+async fn measure_telemetry(
+    addr: SocketAddr,
+    pid: u32,
     args: &BenchServerArgs,
-    exe: &Path,
-    dir: &Path,
-    data: &PathBuf,
-) -> anyhow::Result<Value> {
-    let ids = scenario::robot_ids(2);
-    let load_ids: Vec<String> = (0..args.agents).map(|i| format!("load{i}")).collect();
-    let all: Vec<String> = ids.iter().chain(&load_ids).cloned().collect();
-    let tokens = add_tokens(exe, data, &all)?;
-    let addr = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
-    let server = Server(
-        std::process::Command::new(exe)
-            .args(["server", "--bind", &addr.to_string(), "--data"])
-            .arg(data)
-            .env("CONVOY_TOKEN", TOKEN)
-            .stdout(std::process::Stdio::null())
-            .spawn()
-            .context("starting convoy server")?,
-    );
-    for _ in 0..500 {
-        if tokio::net::TcpStream::connect(addr).await.is_ok() {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-
-    // Three simulated robots with real agents, for the e-stop.
-    let world = VirtualWorld::start(DeviceConfig {
-        engine: EngineConfig::start_line(2, scenario::straight_world(2)),
-        time_scale: 1.0,
-        link_dir: dir.join("links"),
-    })
-    .await?;
-    let (stop_tx, stop_rx) = watch::channel(false);
-    let mut tasks = Vec::new();
-    for (i, ep) in world.endpoints().iter().enumerate() {
-        let cfg = AgentConfig {
-            server: Some(UplinkConfig {
-                url: format!("ws://{addr}"),
-                token: tokens[i].clone(),
-                robot: ep.robot.clone(),
-                role: if i == 0 { Role::Leader } else { Role::Follower },
-                lidar: Value::Null,
-                spool_dir: dir.join("spool").join(&ep.robot),
-            }),
-            ..convoy_wiring::virtual_convoy::agent_config(ep, i == 0, Preset::Thesis.params())
-        };
-        let mut rx = stop_rx.clone();
-        tasks.push(tokio::spawn(async move {
-            let _ = runtime::run(cfg, async move {
-                let _ = rx.changed().await;
-            })
-            .await;
-        }));
-    }
-
-    // The load.
-    let mut load = Vec::new();
-    for (i, r) in load_ids.iter().enumerate() {
-        load.push(tokio::spawn(load_agent(
-            addr,
-            r.clone(),
-            tokens[ids.len() + i].clone(),
-            args.rate,
-            stop_rx.clone(),
-        )));
-    }
-
-    // A live socket measures telemetry latency: agent send time to arrival here.
+) -> anyhow::Result<TelemetryFigures> {
     let (live, _) =
         tokio_tungstenite::connect_async(format!("ws://{addr}/api/live/ws?token={TOKEN}")).await?;
     let (_, mut live) = live.split();
-    let pid = server.0.id();
+    // A second for the load to connect and settle before the window opens.
     tokio::time::sleep(Duration::from_secs(1)).await;
     let cpu0 = cpu_ticks(pid);
     let started = Instant::now();
@@ -244,15 +187,26 @@ async fn bench(
     }
     let wall = started.elapsed().as_secs_f64();
     let ticks_per_s = 100.0; // USER_HZ on Linux
-    let cpu = cpu0
+    let cpu_cores = cpu0
         .zip(cpu_ticks(pid))
         .map(|(a, b)| (b - a) as f64 / ticks_per_s / wall);
-    let expected = args.agents as f64 * args.rate * wall;
+    Ok(TelemetryFigures {
+        latencies,
+        cpu_cores,
+        expected: args.agents as f64 * args.rate * wall,
+    })
+}
 
-    // E-stops under that load, each on a freshly started run.
+/// E-stops under the load, each on a freshly started run: POST to every wheel command at zero.
+async fn measure_estops(
+    addr: SocketAddr,
+    world: &VirtualWorld,
+    ids: &[String],
+    n: usize,
+) -> anyhow::Result<LatencyRecorder> {
     let mut estop_ms = LatencyRecorder::new();
-    for k in 0..args.estops {
-        eprint!("\re-stop {}/{}", k + 1, args.estops);
+    for k in 0..n {
+        eprint!("\re-stop {}/{}", k + 1, n);
         let (st, created) = http(
             addr,
             "POST",
@@ -290,6 +244,66 @@ async fn bench(
         estop_ms.record_ms(t0.elapsed().as_secs_f64() * 1000.0);
         tokio::time::sleep(Duration::from_millis(300)).await;
     }
+    Ok(estop_ms)
+}
+
+async fn bench(
+    args: &BenchServerArgs,
+    exe: &Path,
+    dir: &Path,
+    data: &PathBuf,
+) -> anyhow::Result<Value> {
+    let ids = scenario::robot_ids(2);
+    let load_ids: Vec<String> = (0..args.agents).map(|i| format!("load{i}")).collect();
+    let all: Vec<String> = ids.iter().chain(&load_ids).cloned().collect();
+    let tokens = add_tokens(exe, data, &all)?;
+    let addr = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
+    let server = Server(
+        std::process::Command::new(exe)
+            .args(["server", "--bind", &addr.to_string(), "--data"])
+            .arg(data)
+            .env("CONVOY_TOKEN", TOKEN)
+            .stdout(std::process::Stdio::null())
+            .spawn()
+            .context("starting convoy server")?,
+    );
+    for _ in 0..500 {
+        if tokio::net::TcpStream::connect(addr).await.is_ok() {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+
+    // Three simulated robots with real agents, for the e-stop.
+    let world = VirtualWorld::start(DeviceConfig {
+        engine: EngineConfig::start_line(2, scenario::straight_world(2)),
+        time_scale: 1.0,
+        link_dir: dir.join("links"),
+    })
+    .await?;
+    let (stop_tx, stop_rx) = watch::channel(false);
+    let files = AgentFiles {
+        dir: dir.to_path_buf(),
+        local_logs: false,
+    };
+    let params = Preset::Thesis.params();
+    let tasks = spawn_server_agents(&world, addr, &tokens, &files, &params, &stop_rx);
+
+    // The load.
+    let mut load = Vec::new();
+    for (i, r) in load_ids.iter().enumerate() {
+        load.push(tokio::spawn(load_agent(
+            addr,
+            r.clone(),
+            tokens[ids.len() + i].clone(),
+            args.rate,
+            stop_rx.clone(),
+        )));
+    }
+
+    let telemetry = measure_telemetry(addr, server.0.id(), args).await?;
+
+    let estop_ms = measure_estops(addr, &world, &ids, args.estops).await?;
     eprintln!();
     let _ = stop_tx.send(true);
     for t in tasks {
@@ -303,10 +317,10 @@ async fn bench(
     Ok(json!({
         "load_agents": args.agents,
         "rate_hz": args.rate,
-        "telemetry_expected": expected.round(),
-        "telemetry_received": latencies.len(),
-        "telemetry_latency_ms": latencies.summary(),
-        "server_cpu_cores": cpu,
+        "telemetry_expected": telemetry.expected.round(),
+        "telemetry_received": telemetry.latencies.len(),
+        "telemetry_latency_ms": telemetry.latencies.summary(),
+        "server_cpu_cores": telemetry.cpu_cores,
         "estop_ms": {"n": estop_ms.len(), "p50": estop.map(|e| e.p50), "p99": estop.map(|e| e.p99), "max": estop.map(|e| e.max)},
     }))
 }

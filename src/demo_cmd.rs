@@ -7,14 +7,13 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
-use convoy_agent::runtime::{self, AgentConfig, Role};
-use convoy_agent::uplink::UplinkConfig;
 use convoy_proto::Preset;
-use convoy_server::AppState;
 use convoy_server::model::{LiveMsg, RunState};
+use convoy_server::{AppState, Shared};
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::scenario;
+use convoy_wiring::virtual_convoy::{AgentFiles, spawn_server_agents};
 use serde_json::json;
 use tokio::sync::watch;
 
@@ -88,61 +87,13 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         .await
         .context("starting the simulated robots")?;
         let (stop_tx, stop_rx) = watch::channel(false);
-        let mut agents = Vec::new();
-        for (i, ep) in world.endpoints().iter().enumerate() {
-            let leader = i == 0;
-            let cfg = AgentConfig {
-                log_dir: Some(data.join("agents").join(&ep.robot)),
-                server: Some(UplinkConfig {
-                    url: format!("ws://{addr}"),
-                    token: agent_tokens[i].clone(),
-                    robot: ep.robot.clone(),
-                    role: if leader { Role::Leader } else { Role::Follower },
-                    lidar: serde_json::Value::Null,
-                    spool_dir: data.join("spool").join(&ep.robot),
-                }),
-                ..convoy_wiring::virtual_convoy::agent_config(ep, leader, Preset::V2.params())
-            };
-            let mut rx = stop_rx.clone();
-            agents.push(tokio::spawn(async move {
-                if let Err(e) = runtime::run(cfg, async move {
-                    let _ = rx.changed().await;
-                })
-                .await
-                {
-                    tracing::error!(error = %e, "agent stopped");
-                }
-            }));
-        }
-        // A run in the thesis order waits in the dashboard, ready to start.
-        for _ in 0..100 {
-            if ids.iter().all(|r| state.hub.is_online(r)) {
-                break;
-            }
-            tokio::time::sleep(Duration::from_millis(50)).await;
-        }
-        // (A demo started again on the same data reuses the run it prepared last time.)
-        let prepared = state
-            .store
-            .runs()
-            .await
-            .unwrap_or_default()
-            .into_iter()
-            .any(|r| {
-                r.state == RunState::Created
-                    && r.order == ids
-                    && r.route == "thesis"
-                    && r.preset == Preset::V2
-            });
-        if !prepared {
-            let body = json!({"order": ids, "route": "thesis", "preset": "v2"});
-            let created =
-                convoy_wiring::http::request(addr, &operator, "POST", "/api/runs", Some(body))
-                    .await;
-            if !matches!(created, Ok((201, _))) {
-                tracing::warn!(answer = ?created, "could not prepare a run");
-            }
-        }
+        let files = AgentFiles {
+            dir: data.clone(),
+            local_logs: true,
+        };
+        let params = Preset::V2.params();
+        let agents = spawn_server_agents(&world, addr, &agent_tokens, &files, &params, &stop_rx);
+        prepare_run(&state, addr, &operator, &ids).await;
         println!(
             "convoy demo: {} robots in simulation ({}x real time)",
             ids.len(),
@@ -150,36 +101,14 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         );
         println!("data: {}", data.display());
         println!("dashboard: http://{addr}/?token={operator}");
-        // Simulation ground truth for the map, at 10 Hz.
-        let world_ref = &world;
-        let truth = {
-            let state = state.clone();
-            let ids = ids.clone();
-            let poses = move |w: &VirtualWorld| {
-                w.with_engine(|e| {
-                    ids.iter()
-                        .zip(&e.robots)
-                        .map(|(id, r)| (id.clone(), r.world_from_robot))
-                        .collect()
-                })
-            };
-            async move {
-                let mut tick = tokio::time::interval(Duration::from_millis(100));
-                loop {
-                    tick.tick().await;
-                    state.hub.publish(&LiveMsg::Truth {
-                        poses: poses(world_ref),
-                    });
-                }
-            }
-        };
+        let truth = publish_truth(&state, &world, &ids);
         // The dashboard's "back to the start line" (refused by the server while a run goes).
         let (reset_tx, mut reset_rx) = tokio::sync::mpsc::channel::<()>(1);
         let _ = state.sim_reset.set(reset_tx);
         let starts = scenario::start_line(args.followers);
         let resets = async {
             while reset_rx.recv().await.is_some() {
-                world_ref.with_engine(|e| e.reset_robots(&starts));
+                world.with_engine(|e| e.reset_robots(&starts));
             }
         };
         tokio::select! {
@@ -196,6 +125,57 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         let _ = std::fs::remove_dir_all(&link_dir);
         Ok(())
     })
+}
+
+/// A run in the thesis order waits in the dashboard, ready to start (a demo started again on
+/// the same data reuses the one it prepared last time).
+async fn prepare_run(state: &Shared, addr: std::net::SocketAddr, operator: &str, ids: &[String]) {
+    let online = async {
+        while !ids.iter().all(|r| state.hub.is_online(r)) {
+            tokio::time::sleep(Duration::from_millis(50)).await;
+        }
+    };
+    if tokio::time::timeout(Duration::from_secs(5), online)
+        .await
+        .is_err()
+    {
+        tracing::warn!("not every simulated robot came online within 5 s");
+    }
+    let prepared = state
+        .store
+        .runs()
+        .await
+        .unwrap_or_default()
+        .into_iter()
+        .any(|r| {
+            r.state == RunState::Created
+                && r.order == ids
+                && r.route == "thesis"
+                && r.preset == Preset::V2
+        });
+    if !prepared {
+        let body = json!({"order": ids, "route": "thesis", "preset": "v2"});
+        let created =
+            convoy_wiring::http::request(addr, operator, "POST", "/api/runs", Some(body)).await;
+        if !matches!(created, Ok((201, _))) {
+            tracing::warn!(answer = ?created, "could not prepare a run");
+        }
+    }
+}
+
+/// The simulation's ground truth for the map, at 10 Hz, forever.
+async fn publish_truth(state: &Shared, world: &VirtualWorld, ids: &[String]) {
+    let mut tick = tokio::time::interval(Duration::from_millis(100));
+    loop {
+        tick.tick().await;
+        let poses = world.with_engine(|e| {
+            ids.iter()
+                .zip(&e.robots)
+                .map(|(id, r)| (id.clone(), r.world_from_robot))
+                .collect()
+        });
+        state.hub.publish(&LiveMsg::Truth { poses });
+    }
 }
 
 /// `$XDG_DATA_HOME/convoy/demo`, else `$HOME/.local/share/convoy/demo`: never the checkout.

@@ -156,3 +156,53 @@ pub fn agent_config(ep: &Endpoint, leader: bool, params: FollowerParams) -> Agen
         server: None,
     }
 }
+
+/// Where a server-linked convoy's agents keep their files: `spool/ROBOT` (and `agents/ROBOT`
+/// for the local logs when `local_logs`).
+#[derive(Debug, Clone)]
+pub struct AgentFiles {
+    pub dir: std::path::PathBuf,
+    pub local_logs: bool,
+}
+
+/// One real agent per robot of `world`, linked to the server at `addr` with its token, the
+/// leader first; they run until `stop` turns true.
+pub fn spawn_server_agents(
+    world: &VirtualWorld,
+    addr: std::net::SocketAddr,
+    tokens: &[String],
+    files: &AgentFiles,
+    params: &FollowerParams,
+    stop: &watch::Receiver<bool>,
+) -> Vec<tokio::task::JoinHandle<()>> {
+    let mut agents = Vec::new();
+    for (i, (ep, token)) in world.endpoints().iter().zip(tokens).enumerate() {
+        let leader = i == 0;
+        let cfg = AgentConfig {
+            log_dir: files
+                .local_logs
+                .then(|| files.dir.join("agents").join(&ep.robot)),
+            server: Some(convoy_agent::uplink::UplinkConfig {
+                url: format!("ws://{addr}"),
+                token: token.clone(),
+                robot: ep.robot.clone(),
+                role: if leader { Role::Leader } else { Role::Follower },
+                lidar: serde_json::Value::Null,
+                spool_dir: files.dir.join("spool").join(&ep.robot),
+            }),
+            ..agent_config(ep, leader, params.clone())
+        };
+        let mut rx = stop.clone();
+        agents.push(tokio::spawn(async move {
+            let robot = cfg.robot.clone();
+            if let Err(e) = runtime::run(cfg, async move {
+                let _ = rx.changed().await;
+            })
+            .await
+            {
+                tracing::error!(robot = %robot, error = %e, "agent stopped");
+            }
+        }));
+    }
+    agents
+}

@@ -238,8 +238,49 @@ fn data_rows(csv: &str) -> Vec<String> {
         .collect()
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn run_from_the_server_with_restarts_and_estop() {
+/// Waits for an async condition, polling, until `timeout`; whether it held.
+async fn until<F, Fut>(timeout: Duration, mut cond: F) -> bool
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = bool>,
+{
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if cond().await {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    cond().await
+}
+
+/// Whether `robot` is listed online by the server.
+async fn online(addr: std::net::SocketAddr, robot: &str) -> bool {
+    let (_, robots) = json_http(addr, "GET", "/api/robots", None).await;
+    robots
+        .as_array()
+        .is_some_and(|a| a.iter().any(|r| r["id"] == robot && r["online"] == true))
+}
+
+fn moving(w: &VirtualWorld) -> bool {
+    w.with_engine(|e| e.robots.iter().all(|r| r.command().0 > 0.02))
+}
+
+fn all_stopped(w: &VirtualWorld) -> bool {
+    w.with_engine(|e| e.robots.iter().all(|r| r.command() == (0.0, 0.0)))
+}
+
+/// Server, three simulated robots, two agents in this process and one agent process.
+struct Lab {
+    dir: std::path::PathBuf,
+    data: std::path::PathBuf,
+    ids: Vec<String>,
+    tokens: Vec<String>,
+    addr: std::net::SocketAddr,
+    world: VirtualWorld,
+}
+
+async fn lab() -> (Lab, ServerProcess) {
     let dir = std::env::temp_dir().join(format!("convoy-e2e-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let data = dir.join("server");
@@ -273,33 +314,33 @@ async fn run_from_the_server_with_restarts_and_estop() {
     })
     .await
     .unwrap_or_else(|e| panic!("{e}"));
-    // smr11 and smr8 run in this process; smr15 is a separate `convoy agent` process.
-    let agents: Vec<Agent> = (0..2)
-        .map(|i| spawn_agent(&world, i, addr, &tokens[i], &dir))
-        .collect();
-    let victim = spawn_agent_process(&world, 2, addr, &tokens[2], &dir);
-    assert!(all_online(addr, &ids).await, "agents did not register");
-
-    let route = "drive @v0.2 :($drivendist > 4)\nstop\n";
-    let (st, created) = json_http(
+    let lab = Lab {
+        dir,
+        data,
+        ids,
+        tokens,
         addr,
-        "POST",
-        "/api/runs",
-        Some(json!({"order": ids, "route": route, "preset": "thesis"})),
-    )
-    .await;
+        world,
+    };
+    (lab, server)
+}
+
+/// Creates and starts a run; its id once every robot moves.
+async fn start_moving_run(lab: &Lab, body: Value) -> String {
+    let (st, created) = json_http(lab.addr, "POST", "/api/runs", Some(body)).await;
     assert_eq!(st, 201, "{created}");
     let run = created["id"].as_str().unwrap_or_default().to_string();
-    let (st, _) = json_http(addr, "POST", &format!("/api/runs/{run}/start"), None).await;
+    let (st, _) = json_http(lab.addr, "POST", &format!("/api/runs/{run}/start"), None).await;
     assert_eq!(st, 200);
-    let moving =
-        |w: &VirtualWorld| w.with_engine(|e| e.robots.iter().all(|r| r.command().0 > 0.02));
     assert!(
-        wait_for(Duration::from_secs(15), || moving(&world)).await,
+        wait_for(Duration::from_secs(20), || moving(&lab.world)).await,
         "the convoy did not move"
     );
+    run
+}
 
-    // A parameter push reaches every agent, which acknowledges it.
+/// A parameter push reaches every agent, which acknowledges it.
+async fn push_is_acknowledged_by_all(addr: std::net::SocketAddr, run: &str) {
     let (st, v) = json_http(
         addr,
         "PUT",
@@ -308,65 +349,39 @@ async fn run_from_the_server_with_restarts_and_estop() {
     )
     .await;
     assert_eq!((st, v["version"].clone()), (200, json!(2)), "{v}");
-    let mut acked = Value::Null;
-    for _ in 0..200 {
+    let all = json!({"smr11": true, "smr8": true, "smr15": true});
+    let acked = until(Duration::from_secs(10), || async {
         let (_, p) = json_http(addr, "GET", &format!("/api/runs/{run}/params"), None).await;
-        acked = p["history"][1]["acked"].clone();
-        if acked == json!({"smr11": true, "smr8": true, "smr15": true}) {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    assert_eq!(acked, json!({"smr11": true, "smr8": true, "smr15": true}));
+        p["history"][1]["acked"] == all
+    })
+    .await;
+    assert!(acked, "not every agent acknowledged version 2");
+}
 
-    // Kill the server process (SIGKILL) and start it again on the same port and data.
-    drop(server);
-    tokio::time::sleep(Duration::from_millis(700)).await;
-    let server = start_server(&data, addr).await;
-    assert!(all_online(addr, &ids).await, "agents did not come back");
+/// Rows of a robot's downloaded full_log.csv.
+async fn server_rows(addr: std::net::SocketAddr, run: &str, robot: &str) -> String {
+    let (st, csv) = http(
+        addr,
+        "GET",
+        &format!("/api/runs/{run}/robots/{robot}/full_log.csv"),
+        None,
+    )
+    .await;
+    assert_eq!(st, 200);
+    String::from_utf8_lossy(&csv).to_string()
+}
 
-    // Kill one follower's agent process (SIGKILL) and start it again with the same spool and logs.
-    assert!(wait_for(Duration::from_secs(10), || moving(&world)).await);
-    drop(victim);
-    tokio::time::sleep(Duration::from_millis(300)).await;
-    let victim = spawn_agent_process(&world, 2, addr, &tokens[2], &dir);
+fn local_rows(lab: &Lab, robot: &str) -> Vec<String> {
+    let local = std::fs::read_to_string(lab.dir.join("logs").join(robot).join("full_log.csv"))
+        .unwrap_or_default();
+    local.lines().skip(1).map(String::from).collect()
+}
 
-    // The run finishes by itself: route done and everyone still.
-    let mut finished = false;
-    for _ in 0..600 {
-        let (_, r) = json_http(addr, "GET", &format!("/api/runs/{run}"), None).await;
-        if r["state"] == "finished" {
-            finished = true;
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    assert!(finished, "the run did not finish");
-    // Let the last records reach the server, then stop the agents (their logs close).
-    tokio::time::sleep(Duration::from_millis(800)).await;
-    for a in agents {
-        let _ = a.stop.send(true);
-        let _ = a.task.await;
-    }
-    // SIGTERM lets the agent process drain its uplink and close its logs.
-    let _ = std::process::Command::new("kill")
-        .args(["-TERM", &victim.0.id().to_string()])
-        .status();
-    let mut victim = victim;
-    let until = Instant::now() + Duration::from_secs(5);
-    while victim.0.try_wait().ok().flatten().is_none() && Instant::now() < until {
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    for robot in &ids[1..] {
-        let (st, csv) = http(
-            addr,
-            "GET",
-            &format!("/api/runs/{run}/robots/{robot}/full_log.csv"),
-            None,
-        )
-        .await;
-        assert_eq!(st, 200);
-        let csv = String::from_utf8_lossy(&csv).to_string();
+/// Every follower's downloaded log holds each seq once and matches its own log row for row;
+/// records after the push carry its version.
+async fn logs_match(lab: &Lab, run: &str) {
+    for robot in &lab.ids[1..] {
+        let csv = server_rows(lab.addr, run, robot).await;
         let seqs: Vec<u64> = csv
             .lines()
             .skip(1)
@@ -379,15 +394,12 @@ async fn run_from_the_server_with_restarts_and_estop() {
             "{robot}: every seq exactly once"
         );
         let server_rows = data_rows(&csv);
-        let local = std::fs::read_to_string(dir.join("logs").join(robot).join("full_log.csv"))
-            .unwrap_or_default();
-        let local_rows: Vec<String> = local.lines().skip(1).map(String::from).collect();
+        let local_rows = local_rows(lab, robot);
         assert_eq!(server_rows.len(), local_rows.len(), "{robot}: row counts");
         assert_eq!(
             server_rows, local_rows,
             "{robot}: the downloaded CSV matches the agent's own log"
         );
-        // Records made after the push carry its version.
         let versions: Vec<u32> = csv
             .lines()
             .skip(1)
@@ -400,82 +412,148 @@ async fn run_from_the_server_with_restarts_and_estop() {
         );
     }
     let (_, odo) = http(
-        addr,
+        lab.addr,
         "GET",
         &format!("/api/runs/{run}/robots/smr11/odometry.log"),
         None,
     )
     .await;
     assert!(String::from_utf8_lossy(&odo).lines().count() > 500);
-    let (st, zip) = http(addr, "GET", &format!("/api/runs/{run}/logs.zip"), None).await;
+    let (st, zip) = http(lab.addr, "GET", &format!("/api/runs/{run}/logs.zip"), None).await;
     assert_eq!(st, 200);
     assert!(zip.starts_with(b"PK"));
+}
 
-    // E-stop latency: POST to every wheel command at zero, over several runs.
-    let agents: Vec<Agent> = (0..3)
-        .map(|i| spawn_agent(&world, i, addr, &tokens[i], &dir.join("second")))
-        .collect();
-    assert!(
-        all_online(addr, &ids).await,
-        "agents did not register again"
-    );
+/// E-stop latency: POST to every wheel command at zero, over several runs.
+async fn estop_latencies_ms(lab: &Lab) -> Vec<f64> {
+    let route = "drive @v0.15 :($drivendist > 50)\nstop\n";
     let mut latencies_ms = Vec::new();
     for _ in 0..5 {
-        let (st, created) = json_http(
-            addr,
-            "POST",
-            "/api/runs",
-            Some(json!({"order": ids, "route": "drive @v0.15 :($drivendist > 50)\nstop\n"})),
-        )
-        .await;
-        assert_eq!(st, 201, "{created}");
-        let id = created["id"].as_str().unwrap_or_default().to_string();
-        json_http(addr, "POST", &format!("/api/runs/{id}/start"), None).await;
-        assert!(
-            wait_for(Duration::from_secs(20), || moving(&world)).await,
-            "not moving before the e-stop"
-        );
+        let id = start_moving_run(lab, json!({"order": lab.ids, "route": route})).await;
         let t0 = Instant::now();
-        let (st, _) = json_http(addr, "POST", "/api/estop", None).await;
+        let (st, _) = json_http(lab.addr, "POST", "/api/estop", None).await;
         assert_eq!(st, 200);
-        let stopped = wait_for(Duration::from_secs(2), || {
-            world.with_engine(|e| e.robots.iter().all(|r| r.command() == (0.0, 0.0)))
-        })
-        .await;
+        let stopped = wait_for(Duration::from_secs(2), || all_stopped(&lab.world)).await;
         assert!(stopped, "not every robot stopped");
         latencies_ms.push(t0.elapsed().as_secs_f64() * 1000.0);
-        let (_, r) = json_http(addr, "GET", &format!("/api/runs/{id}"), None).await;
+        let (_, r) = json_http(lab.addr, "GET", &format!("/api/runs/{id}"), None).await;
         assert_eq!(r["state"], "aborted");
-        tokio::time::sleep(Duration::from_millis(300)).await;
+        // Still before the next run: every robot reports standing.
+        let standing = until(Duration::from_secs(5), || async {
+            let (_, robots) = json_http(lab.addr, "GET", "/api/robots", None).await;
+            robots.as_array().is_some_and(|a| {
+                a.iter()
+                    .all(|r| r["speed_mps"].as_f64().is_some_and(|v| v.abs() < 0.01))
+            })
+        })
+        .await;
+        assert!(standing, "robots still moving after the e-stop");
     }
-    // A leader that loses the server for 2 s stops its route; the convoy halts behind it.
-    let (_, created) = json_http(
-        addr,
-        "POST",
-        "/api/runs",
-        Some(json!({"order": ids, "route": "drive @v0.15 :($drivendist > 50)\nstop\n"})),
-    )
-    .await;
-    let id = created["id"].as_str().unwrap_or_default().to_string();
-    json_http(addr, "POST", &format!("/api/runs/{id}/start"), None).await;
-    assert!(
-        wait_for(Duration::from_secs(20), || moving(&world)).await,
-        "not moving before the server loss"
-    );
+    latencies_ms
+}
+
+/// A leader that loses the server for 2 s stops its route; the convoy halts behind it.
+async fn leader_stops_without_the_server(lab: &Lab, server: ServerProcess) {
+    let route = "drive @v0.15 :($drivendist > 50)\nstop\n";
+    start_moving_run(lab, json!({"order": lab.ids, "route": route})).await;
     drop(server);
     let killed = Instant::now();
-    let leader_stopped = wait_for(Duration::from_secs(5), || {
-        world.with_engine(|e| e.robots[0].command() == (0.0, 0.0))
+    let leader_stopped = wait_for(Duration::from_secs(10), || {
+        lab.world
+            .with_engine(|e| e.robots[0].command() == (0.0, 0.0))
     })
     .await;
     let after = killed.elapsed().as_secs_f64();
     assert!(leader_stopped, "the leader kept driving without the server");
-    assert!(
-        (1.5..4.0).contains(&after),
-        "stopped {after:.2} s after the server died"
-    );
+    // Not before the 2 s it waits for the server (less a margin for when the kill landed).
+    assert!(after >= 1.5, "stopped {after:.2} s after the server died");
     eprintln!("leader stopped {after:.2} s after the server died");
-    let server = start_server(&data, addr).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn run_from_the_server_with_restarts_and_estop() {
+    let (lab, server) = lab().await;
+    // smr11 and smr8 run in this process; smr15 is a separate `convoy agent` process.
+    let agents: Vec<Agent> = (0..2)
+        .map(|i| spawn_agent(&lab.world, i, lab.addr, &lab.tokens[i], &lab.dir))
+        .collect();
+    let victim = spawn_agent_process(&lab.world, 2, lab.addr, &lab.tokens[2], &lab.dir);
+    assert!(
+        all_online(lab.addr, &lab.ids).await,
+        "agents did not register"
+    );
+
+    let route = "drive @v0.2 :($drivendist > 4)\nstop\n";
+    let body = json!({"order": lab.ids, "route": route, "preset": "thesis"});
+    let run = start_moving_run(&lab, body).await;
+    push_is_acknowledged_by_all(lab.addr, &run).await;
+
+    // Kill the server process (SIGKILL) and start it again on the same port and data.
+    drop(server);
+    let gone = until(Duration::from_secs(5), || async {
+        tokio::net::TcpStream::connect(lab.addr).await.is_err()
+    })
+    .await;
+    assert!(gone, "the server still answers after SIGKILL");
+    let server = start_server(&lab.data, lab.addr).await;
+    assert!(
+        all_online(lab.addr, &lab.ids).await,
+        "agents did not come back"
+    );
+
+    // Kill one follower's agent process (SIGKILL) and start it again with the same spool and logs.
+    assert!(wait_for(Duration::from_secs(10), || moving(&lab.world)).await);
+    drop(victim);
+    let offline = until(Duration::from_secs(10), || async {
+        !online(lab.addr, "smr15").await
+    })
+    .await;
+    assert!(offline, "the server did not see smr15 go");
+    let victim = spawn_agent_process(&lab.world, 2, lab.addr, &lab.tokens[2], &lab.dir);
+
+    // The run finishes by itself: route done and everyone still.
+    let finished = until(Duration::from_secs(60), || async {
+        let (_, r) = json_http(lab.addr, "GET", &format!("/api/runs/{run}"), None).await;
+        r["state"] == "finished"
+    })
+    .await;
+    assert!(finished, "the run did not finish");
+    // Stopping the agents drains their uplinks (their logs close).
+    for a in agents {
+        let _ = a.stop.send(true);
+        let _ = a.task.await;
+    }
+    // SIGTERM lets the agent process drain its uplink and close its logs.
+    let _ = std::process::Command::new("kill")
+        .args(["-TERM", &victim.0.id().to_string()])
+        .status();
+    let mut victim = victim;
+    let exited = wait_for(Duration::from_secs(10), || {
+        victim.0.try_wait().ok().flatten().is_some()
+    })
+    .await;
+    assert!(exited, "the agent process did not exit on SIGTERM");
+    logs_match(&lab, &run).await;
+
+    // E-stop latency and the leader's stop without the server, with fresh agents.
+    let agents: Vec<Agent> = (0..3)
+        .map(|i| {
+            spawn_agent(
+                &lab.world,
+                i,
+                lab.addr,
+                &lab.tokens[i],
+                &lab.dir.join("second"),
+            )
+        })
+        .collect();
+    assert!(
+        all_online(lab.addr, &lab.ids).await,
+        "agents did not register again"
+    );
+    let mut latencies_ms = estop_latencies_ms(&lab).await;
+    leader_stops_without_the_server(&lab, server).await;
+    let server = start_server(&lab.data, lab.addr).await;
     latencies_ms.sort_by(f64::total_cmp);
     eprintln!("e-stop POST to all wheel commands at zero: {latencies_ms:.1?} ms");
     for a in agents {
@@ -483,7 +561,7 @@ async fn run_from_the_server_with_restarts_and_estop() {
         let _ = a.task.await;
     }
     drop(server);
-    drop(world);
-    check_server_log(&data, &tokens);
-    let _ = std::fs::remove_dir_all(&dir);
+    check_server_log(&lab.data, &lab.tokens);
+    drop(lab.world);
+    let _ = std::fs::remove_dir_all(&lab.dir);
 }

@@ -155,6 +155,17 @@ fn odo(seq: u64) -> SeqRecord {
     }
 }
 
+/// Waits (polling, 5 s at most) for `cond`; fails naming `what`.
+async fn wait_until(cond: impl Fn() -> bool, what: &str) {
+    for _ in 0..500 {
+        if cond() {
+            return;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("waited 5 s for {what}");
+}
+
 async fn wait_online(state: &Shared, robots: &[&str]) {
     for _ in 0..200 {
         if robots.iter().all(|r| state.hub.is_online(r)) {
@@ -165,8 +176,27 @@ async fn wait_online(state: &Shared, robots: &[&str]) {
     panic!("robots not online");
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn every_route() {
+/// What the route checks share once agents are connected.
+struct Ctx {
+    state: Shared,
+    dir: std::path::PathBuf,
+    live: LiveWs,
+    leader: FakeAgent,
+    follower: FakeAgent,
+    /// The run the checks act on.
+    id: String,
+    /// smr8's full_log.csv as first downloaded.
+    csv: String,
+}
+
+type LiveWs = Ws;
+
+async fn setup() -> (
+    Shared,
+    std::net::SocketAddr,
+    Vec<String>,
+    std::path::PathBuf,
+) {
     let dir = temp_dir("routes");
     let (state, fresh) = AppState::open(&dir, Some(TOKEN.into())).unwrap_or_else(|e| panic!("{e}"));
     assert!(
@@ -192,10 +222,14 @@ async fn every_route() {
         state.clone(),
         std::future::pending(),
     ));
+    (state, addr, tokens, dir)
+}
 
+/// Health needs no token; everything else answers 401 without one.
+async fn tokens_are_required(state: &Shared, tokens: &[String]) {
     // Health needs no token; everything else but the API's document answers 401 without one
     // (or with a wrong one).
-    let (st, body) = call(&state, "GET", "/api/health", None, None).await;
+    let (st, body) = call(state, "GET", "/api/health", None, None).await;
     assert_eq!(st, StatusCode::OK);
     assert_eq!(
         serde_json::from_slice::<Value>(&body).unwrap_or_default(),
@@ -223,27 +257,34 @@ async fn every_route() {
     ];
     for (m, uri) in guarded {
         for token in [None, Some("wrong")] {
-            let (st, _) = call(&state, m, uri, token, None).await;
+            let (st, _) = call(state, m, uri, token, None).await;
             assert_eq!(st, StatusCode::UNAUTHORIZED, "{m} {uri} with {token:?}");
         }
     }
     // An agent token is not an operator token.
-    let (st, _) = call(&state, "GET", "/api/runs", Some(&tokens[0]), None).await;
+    let (st, _) = call(state, "GET", "/api/runs", Some(&tokens[0]), None).await;
     assert_eq!(st, StatusCode::UNAUTHORIZED);
+}
 
+/// The live feed, two agents online and one known but offline.
+async fn agents_connect(
+    state: &Shared,
+    addr: std::net::SocketAddr,
+    tokens: &[String],
+) -> (LiveWs, FakeAgent, FakeAgent) {
     // The live feed (browsers pass the token as a query parameter).
-    let (mut live, _) =
+    let (live, _) =
         tokio_tungstenite::connect_async(format!("ws://{addr}/api/live/ws?token={TOKEN}"))
             .await
             .unwrap_or_else(|e| panic!("{e}"));
-    let mut leader = FakeAgent::connect(addr, &tokens[0], "smr11", "leader").await;
-    let mut follower = FakeAgent::connect(addr, &tokens[1], "smr8", "follower").await;
+    let leader = FakeAgent::connect(addr, &tokens[0], "smr11", "leader").await;
+    let follower = FakeAgent::connect(addr, &tokens[1], "smr8", "follower").await;
     // smr15 is known but goes offline.
     drop(FakeAgent::connect(addr, &tokens[2], "smr15", "follower").await);
-    wait_online(&state, &["smr11", "smr8"]).await;
-    tokio::time::sleep(Duration::from_millis(100)).await;
+    wait_online(state, &["smr11", "smr8"]).await;
+    wait_until(|| !state.hub.is_online("smr15"), "smr15 to go offline").await;
 
-    let (st, robots) = json_call(&state, "GET", "/api/robots", None).await;
+    let (st, robots) = json_call(state, "GET", "/api/robots", None).await;
     assert_eq!(st, StatusCode::OK);
     let online: Vec<(String, bool)> = robots
         .as_array()
@@ -262,7 +303,10 @@ async fn every_route() {
         "{robots}"
     );
     assert!(online.contains(&("smr15".into(), false)), "{robots}");
+    (live, leader, follower)
+}
 
+async fn bad_runs_are_refused(state: &Shared) {
     // 422s naming the problem.
     let bad = [
         (json!({"order": []}), "order is empty", Some("order")),
@@ -299,7 +343,7 @@ async fn every_route() {
         (json!({"order": "smr11"}), "invalid run", None),
     ];
     for (body, needle, field) in bad {
-        let (st, v) = json_call(&state, "POST", "/api/runs", Some(body.clone())).await;
+        let (st, v) = json_call(state, "POST", "/api/runs", Some(body.clone())).await;
         assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{body}: {v}");
         assert!(
             v["error"].as_str().is_some_and(|e| e.contains(needle)),
@@ -310,7 +354,7 @@ async fn every_route() {
         }
     }
     let (st, _) = call(
-        &state,
+        state,
         "POST",
         "/api/runs",
         Some(TOKEN),
@@ -318,10 +362,15 @@ async fn every_route() {
     )
     .await;
     assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY);
+}
 
-    let (st, created) = json_call(&state, "POST", "/api/runs", Some(json!({"order": ["smr11", "smr8"], "route": "thesis", "preset": "thesis", "params": {"lookahead_m": 0.9}}))).await;
+async fn run_is_created(c: &mut Ctx) {
+    let Ctx {
+        state, live, id, ..
+    } = c;
+    let (st, created) = json_call(state, "POST", "/api/runs", Some(json!({"order": ["smr11", "smr8"], "route": "thesis", "preset": "thesis", "params": {"lookahead_m": 0.9}}))).await;
     assert_eq!(st, StatusCode::CREATED, "{created}");
-    let id = created["id"].as_str().unwrap_or_default().to_string();
+    *id = created["id"].as_str().unwrap_or_default().to_string();
     let mut seen = Vec::new();
     while !seen
         .iter()
@@ -343,19 +392,28 @@ async fn every_route() {
         seen.iter().any(|v| v["type"] == "telemetry"),
         "telemetry on the live feed: {seen:?}"
     );
-    let (st, run) = json_call(&state, "GET", &format!("/api/runs/{id}"), None).await;
+    let (st, run) = json_call(state, "GET", &format!("/api/runs/{id}"), None).await;
     assert_eq!(
         (st, run["state"].clone(), run["order"].clone()),
         (StatusCode::OK, json!("created"), json!(["smr11", "smr8"]))
     );
     assert!(run["created_at"].as_f64().is_some());
-    let (_, runs) = json_call(&state, "GET", "/api/runs", None).await;
+    let (_, runs) = json_call(state, "GET", "/api/runs", None).await;
     assert_eq!(runs[0]["id"], id.as_str());
-    let (st, _) = json_call(&state, "GET", "/api/runs/nope", None).await;
+    let (st, _) = json_call(state, "GET", "/api/runs/nope", None).await;
     assert_eq!(st, StatusCode::NOT_FOUND);
+}
 
+async fn start_reaches_agents(c: &mut Ctx) {
+    let Ctx {
+        state,
+        leader,
+        follower,
+        id,
+        ..
+    } = c;
     // Start: both agents get their start, the leader with the route.
-    let (st, _) = json_call(&state, "POST", &format!("/api/runs/{id}/start"), None).await;
+    let (st, _) = json_call(state, "POST", &format!("/api/runs/{id}/start"), None).await;
     assert_eq!(st, StatusCode::OK);
     let ServerMsg::StartRun {
         role,
@@ -376,12 +434,15 @@ async fn every_route() {
     };
     assert_eq!(role, Role::Leader);
     assert!(route.is_some_and(|r| r.contains("turnr 0.5 90")));
-    let (st, _) = json_call(&state, "POST", &format!("/api/runs/{id}/start"), None).await;
+    let (st, _) = json_call(state, "POST", &format!("/api/runs/{id}/start"), None).await;
     assert_eq!(st, StatusCode::CONFLICT);
+}
 
-    // Live parameters: invalid and unstable sets are refused, a valid one reaches every agent.
+/// Invalid and unstable parameter sets are refused, naming the field.
+async fn live_parameters(c: &mut Ctx) {
+    let Ctx { state, id, .. } = c;
     let (st, v) = json_call(
-        &state,
+        state,
         "PUT",
         &format!("/api/runs/{id}/params"),
         Some(json!({"delay_frames": -2})),
@@ -393,7 +454,7 @@ async fn every_route() {
         "{v}"
     );
     let (st, v) = json_call(
-        &state,
+        state,
         "PUT",
         &format!("/api/runs/{id}/params"),
         Some(json!({"controller": {"a": [1.0, -5.0, 6.0]}})),
@@ -405,7 +466,7 @@ async fn every_route() {
         "{v}"
     );
     let (st, v) = json_call(
-        &state,
+        state,
         "PUT",
         &format!("/api/runs/{id}/params?robot=smr99"),
         Some(json!({})),
@@ -416,8 +477,19 @@ async fn every_route() {
         (StatusCode::UNPROCESSABLE_ENTITY, json!("robot")),
         "{v}"
     );
+}
+
+/// A valid parameter push reaches every agent; one for one robot reaches only it.
+async fn live_parameters_are_pushed(c: &mut Ctx) {
+    let Ctx {
+        state,
+        leader,
+        follower,
+        id,
+        ..
+    } = c;
     let (st, v) = json_call(
-        &state,
+        state,
         "PUT",
         &format!("/api/runs/{id}/params"),
         Some(json!({"desired_distance_m": 0.3})),
@@ -428,7 +500,7 @@ async fn every_route() {
         (StatusCode::OK, json!(2)),
         "{v}"
     );
-    for agent in [&mut leader, &mut follower] {
+    for agent in [leader, follower] {
         let ServerMsg::Params {
             version,
             params,
@@ -444,7 +516,7 @@ async fn every_route() {
         agent.send(AgentMsg::ParamsAck { run, version }).await;
     }
     let (st, v) = json_call(
-        &state,
+        state,
         "PUT",
         &format!("/api/runs/{id}/params?robot=smr8"),
         Some(json!({"lookahead_m": 1.1})),
@@ -464,8 +536,16 @@ async fn every_route() {
         (3, 0.3, 1.1)
     );
     follower.send(AgentMsg::ParamsAck { run, version }).await;
-    tokio::time::sleep(Duration::from_millis(200)).await;
-    let (_, p) = json_call(&state, "GET", &format!("/api/runs/{id}/params"), None).await;
+    let mut p = Value::Null;
+    for _ in 0..500 {
+        p = json_call(state, "GET", &format!("/api/runs/{id}/params"), None)
+            .await
+            .1;
+        if p["history"][2]["acked"] == json!({"smr8": true}) {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
     assert_eq!(p["current"]["desired_distance_m"], 0.3);
     let history = p["history"].as_array().cloned().unwrap_or_default();
     assert_eq!(history.len(), 3);
@@ -475,7 +555,15 @@ async fn every_route() {
         "{p}"
     );
     assert_eq!(history[2]["acked"], json!({"smr8": true}), "{p}");
+}
 
+async fn records_are_acknowledged(c: &mut Ctx) {
+    let Ctx {
+        leader,
+        follower,
+        id,
+        ..
+    } = c;
     // Records: stored once each, acknowledged up to the last contiguous seq.
     follower
         .send(AgentMsg::Records {
@@ -523,7 +611,7 @@ async fn every_route() {
         },
         "a gap holds the ack back"
     );
-    for (agent, robot) in [(&mut follower, "smr8"), (&mut leader, "smr11")] {
+    for (agent, robot) in [(follower, "smr8"), (leader, "smr11")] {
         let _ = robot;
         agent
             .send(AgentMsg::Records {
@@ -541,6 +629,16 @@ async fn every_route() {
             }
         );
     }
+}
+
+async fn downloads(c: &mut Ctx) {
+    let Ctx {
+        state,
+        follower,
+        id,
+        csv,
+        ..
+    } = c;
     // Garbage from an agent changes nothing and does not close the link.
     follower
         .ws
@@ -553,8 +651,8 @@ async fn every_route() {
         .await
         .unwrap_or_else(|e| panic!("{e}"));
 
-    let (st, csv) = call(
-        &state,
+    let (st, csv_bytes) = call(
+        state,
         "GET",
         &format!("/api/runs/{id}/robots/smr8/full_log.csv"),
         Some(TOKEN),
@@ -562,7 +660,7 @@ async fn every_route() {
     )
     .await;
     assert_eq!(st, StatusCode::OK);
-    let csv = String::from_utf8_lossy(&csv).to_string();
+    *csv = String::from_utf8_lossy(&csv_bytes).to_string();
     let lines: Vec<&str> = csv.lines().collect();
     assert!(lines[0].starts_with("Time,Angle,Distance,Robot_X,Robot_Y,Robot_Heading_deg,Centroid_X,Centroid_Y,ClusterSize,Velocity_cmd"));
     assert!(lines[0].ends_with(",seq,param_version"));
@@ -581,7 +679,7 @@ async fn every_route() {
             .collect::<Vec<_>>()[..]
     );
     let (st, control) = call(
-        &state,
+        state,
         "GET",
         &format!("/api/runs/{id}/robots/smr8/control_log.csv"),
         Some(TOKEN),
@@ -594,7 +692,7 @@ async fn every_route() {
             .starts_with("Time,v_l,v_r,u0,u1,u2,e0,e1,e2,seq,param_version\n")
     );
     let (st, odolog) = call(
-        &state,
+        state,
         "GET",
         &format!("/api/runs/{id}/robots/smr8/odometry.log"),
         Some(TOKEN),
@@ -604,7 +702,7 @@ async fn every_route() {
     assert_eq!(st, StatusCode::OK);
     assert_eq!(String::from_utf8_lossy(&odolog).lines().count(), 50);
     let (st, _) = call(
-        &state,
+        state,
         "GET",
         &format!("/api/runs/{id}/robots/smr8/other.txt"),
         Some(TOKEN),
@@ -613,7 +711,7 @@ async fn every_route() {
     .await;
     assert_eq!(st, StatusCode::NOT_FOUND);
     let (st, _) = call(
-        &state,
+        state,
         "GET",
         &format!("/api/runs/{id}/robots/smr99/full_log.csv"),
         Some(TOKEN),
@@ -621,9 +719,12 @@ async fn every_route() {
     )
     .await;
     assert_eq!(st, StatusCode::NOT_FOUND);
+}
 
+async fn zip_events_presets(c: &mut Ctx) {
+    let Ctx { state, id, .. } = c;
     let (st, zip) = call(
-        &state,
+        state,
         "GET",
         &format!("/api/runs/{id}/logs.zip"),
         Some(TOKEN),
@@ -671,7 +772,7 @@ async fn every_route() {
     );
 
     let (st, ev) = call(
-        &state,
+        state,
         "GET",
         &format!("/api/runs/{id}/events.jsonl"),
         Some(TOKEN),
@@ -684,29 +785,38 @@ async fn every_route() {
             .lines()
             .any(|l| l.contains("\"running\""))
     );
-    let (st, analysis) = json_call(&state, "GET", &format!("/api/runs/{id}/analysis"), None).await;
+    let (st, analysis) = json_call(state, "GET", &format!("/api/runs/{id}/analysis"), None).await;
     assert_eq!(st, StatusCode::OK, "{analysis}");
     assert_eq!(analysis["report"]["followers"][0]["robot"], "smr8");
-    let (st, doc) = json_call(&state, "GET", "/api/openapi.json", None).await;
+    let (st, doc) = json_call(state, "GET", "/api/openapi.json", None).await;
     assert_eq!(st, StatusCode::OK);
     assert!(doc["paths"]["/api/runs/{id}/params"]["put"].is_object());
     // Every preset by name; no simulation to reset on a server of real robots.
-    let (st, presets) = json_call(&state, "GET", "/api/presets", None).await;
+    let (st, presets) = json_call(state, "GET", "/api/presets", None).await;
     assert_eq!(st, StatusCode::OK);
     assert!(presets["v2"]["v2"]["time_headway_s"].is_number() && presets["thesis"]["v2"].is_null());
-    let (st, v) = json_call(&state, "POST", "/api/sim/reset", None).await;
+    let (st, v) = json_call(state, "POST", "/api/sim/reset", None).await;
     assert_eq!(st, StatusCode::NOT_FOUND, "{v}");
+}
 
+async fn estop_and_stop(c: &mut Ctx) {
+    let Ctx {
+        state,
+        leader,
+        follower,
+        id,
+        ..
+    } = c;
     // E-stop reaches every agent, ahead of anything queued, and aborts the run.
-    let (st, v) = json_call(&state, "POST", "/api/estop", None).await;
+    let (st, v) = json_call(state, "POST", "/api/estop", None).await;
     assert_eq!(st, StatusCode::OK);
     assert_eq!(v["estopped"].as_array().map(Vec::len), Some(2), "{v}");
     assert_eq!(follower.next().await, ServerMsg::EStop);
     assert_eq!(leader.next().await, ServerMsg::EStop);
-    let (_, run) = json_call(&state, "GET", &format!("/api/runs/{id}"), None).await;
+    let (_, run) = json_call(state, "GET", &format!("/api/runs/{id}"), None).await;
     assert_eq!(run["state"], "aborted");
     let (st, _) = json_call(
-        &state,
+        state,
         "PUT",
         &format!("/api/runs/{id}/params"),
         Some(json!({})),
@@ -716,17 +826,26 @@ async fn every_route() {
 
     // Stop on a second run.
     let (_, created) = json_call(
-        &state,
+        state,
         "POST",
         "/api/runs",
         Some(json!({"order": ["smr11", "smr8"]})),
     )
     .await;
     let id2 = created["id"].as_str().unwrap_or_default().to_string();
-    json_call(&state, "POST", &format!("/api/runs/{id2}/start"), None).await;
-    let (st, v) = json_call(&state, "POST", &format!("/api/runs/{id2}/stop"), None).await;
+    json_call(state, "POST", &format!("/api/runs/{id2}/start"), None).await;
+    let (st, v) = json_call(state, "POST", &format!("/api/runs/{id2}/stop"), None).await;
     assert_eq!((st, v["state"].clone()), (StatusCode::OK, json!("aborted")));
+}
 
+async fn restart_keeps_everything(c: Ctx) {
+    let Ctx {
+        state,
+        id,
+        csv,
+        dir,
+        ..
+    } = c;
     // A restart loses nothing acknowledged.
     drop(state);
     let (again, _) = AppState::open(&dir, Some(TOKEN.into())).unwrap_or_else(|e| panic!("{e}"));
@@ -742,6 +861,32 @@ async fn every_route() {
     .await;
     assert_eq!(String::from_utf8_lossy(&csv2), csv);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn every_route() {
+    let (state, addr, tokens, dir) = setup().await;
+    tokens_are_required(&state, &tokens).await;
+    let (live, leader, follower) = agents_connect(&state, addr, &tokens).await;
+    bad_runs_are_refused(&state).await;
+    let mut c = Ctx {
+        state,
+        dir,
+        live,
+        leader,
+        follower,
+        id: String::new(),
+        csv: String::new(),
+    };
+    run_is_created(&mut c).await;
+    start_reaches_agents(&mut c).await;
+    live_parameters(&mut c).await;
+    live_parameters_are_pushed(&mut c).await;
+    records_are_acknowledged(&mut c).await;
+    downloads(&mut c).await;
+    zip_events_presets(&mut c).await;
+    estop_and_stop(&mut c).await;
+    restart_keeps_everything(c).await;
 }
 
 #[test]
