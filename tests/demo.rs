@@ -53,9 +53,8 @@ fn robots_where(
     }
 }
 
-#[test]
-fn demo_serves_the_dashboard_and_runs_a_convoy() {
-    let dir = common::temp_dir("demo");
+/// `convoy demo` on a free port with its own data; it has printed the dashboard's URL.
+fn start_demo(dir: &std::path::Path) -> (std::process::Child, u16) {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .map(|a| a.port())
@@ -87,7 +86,33 @@ fn demo_serves_the_dashboard_and_runs_a_convoy() {
         url,
         format!("dashboard: http://127.0.0.1:{port}/?token=demo-token")
     );
+    (child, port)
+}
 
+/// SIGINT, and the demo exits cleanly within 10 s.
+fn stop_demo(mut child: std::process::Child) {
+    let _ = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let until = Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        if let Ok(Some(s)) = child.try_wait() {
+            break Some(s);
+        }
+        if Instant::now() > until {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.is_some_and(|s| s.success()), "{status:?}");
+}
+
+#[test]
+fn demo_serves_the_dashboard_and_runs_a_convoy() {
+    let dir = common::temp_dir("demo");
+    let (child, port) = start_demo(&dir);
     let (st, page) = get(port, "/", "", "GET", "");
     assert_eq!(st, 200);
     assert!(page.contains("E-STOP") && page.contains("/app.js"));
@@ -145,21 +170,6 @@ fn demo_serves_the_dashboard_and_runs_a_convoy() {
     let (_, health) = get(port, "/api/health", "", "GET", "");
     assert!(health.contains("\"simulation\":true"), "{health}");
 
-    let _ = std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status();
-    let until = Instant::now() + Duration::from_secs(10);
-    let status = loop {
-        if let Ok(Some(s)) = child.try_wait() {
-            break Some(s);
-        }
-        if Instant::now() > until {
-            let _ = child.kill();
-            let _ = child.wait();
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    assert!(status.is_some_and(|s| s.success()), "{status:?}");
+    stop_demo(child);
     let _ = std::fs::remove_dir_all(&dir);
 }
