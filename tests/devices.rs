@@ -136,9 +136,16 @@ async fn lidar_unplugged_stops_the_robot_and_the_agent_resumes() {
         stopped_after <= 0.3,
         "stopped {stopped_after:.3} s of simulated time after the unplug"
     );
-    // Stays stopped while blind.
-    tokio::time::sleep(Duration::from_millis(500)).await;
-    assert_eq!(follower_command(&world), (0.0, 0.0));
+    // Stays stopped while blind: checked on every poll through 0.5 s of simulated time.
+    let blind_from = world.time_s();
+    let mut moved = false;
+    let passed = wait_for(Duration::from_secs(10), || {
+        moved |= follower_command(&world) != (0.0, 0.0);
+        world.time_s() - blind_from >= 0.5
+    })
+    .await;
+    assert!(passed, "the simulation did not advance 0.5 s");
+    assert!(!moved, "the follower drove while its LiDAR was unplugged");
 
     world
         .plug_lidar(1)
