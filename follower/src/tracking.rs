@@ -1,6 +1,7 @@
 //! The robot ahead as a track: its rear plate fitted in a scan, and a constant-velocity Kalman filter.
 
 use convoy_proto::{ScanView, Vec2};
+use nalgebra::{Matrix2, Matrix2x4, Matrix4, Vector2, Vector4};
 
 /// A straight plate fitted to one cluster's beams (LiDAR frame).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -123,21 +124,25 @@ pub fn fit_plate(beams: &[Option<Vec2>]) -> Option<PlateFit> {
 /// Constant-velocity Kalman filter on a position in the plane: state (x, y, vx, vy).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Track {
-    pub x: [f64; 4],
-    pub p: [[f64; 4]; 4],
-    pub time_s: f64,
+    /// State: position (x, y) and velocity (vx, vy) in the odometry frame.
+    x: Vector4<f64>,
+    /// Its covariance.
+    p: Matrix4<f64>,
+    time_s: f64,
+}
+
+/// The measurement picks the position out of the state.
+fn h() -> Matrix2x4<f64> {
+    Matrix2x4::new(1.0, 0.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0)
 }
 
 impl Track {
     pub fn new(position: Vec2, time_s: f64, position_sd_m: f64) -> Self {
-        let mut p = [[0.0; 4]; 4];
-        p[0][0] = position_sd_m * position_sd_m;
-        p[1][1] = p[0][0];
+        let var = position_sd_m * position_sd_m;
         // Unknown speed: up to about 0.5 m/s.
-        p[2][2] = 0.25;
-        p[3][3] = 0.25;
+        let p = Matrix4::from_diagonal(&Vector4::new(var, var, 0.25, 0.25));
         Self {
-            x: [position.x, position.y, 0.0, 0.0],
+            x: Vector4::new(position.x, position.y, 0.0, 0.0),
             p,
             time_s,
         }
@@ -157,80 +162,45 @@ impl Track {
         self.position() + self.velocity().scale(dt)
     }
 
-    /// Moves the state to `time_s` under white acceleration of density `q` (m/s^2).
+    /// Moves the state to `time_s` under white acceleration of density `accel_noise` (m/s^2):
+    /// x = F x, P = F P F^T + Q with F = [[I, dt I], [0, I]].
     pub fn predict(&mut self, time_s: f64, accel_noise: f64) {
         let dt = (time_s - self.time_s).max(0.0);
         self.time_s = time_s;
         if dt == 0.0 {
             return;
         }
-        self.x[0] += dt * self.x[2];
-        self.x[1] += dt * self.x[3];
-        // P = F P F^T + Q, F = [[I, dt I], [0, I]].
-        let p = self.p;
-        let fp = |a: usize, b: usize| -> f64 {
-            let mut v = p[a][b];
-            if a < 2 {
-                v += dt * p[a + 2][b];
-            }
-            if b < 2 {
-                v += dt * p[a][b + 2];
-            }
-            if a < 2 && b < 2 {
-                v += dt * dt * p[a + 2][b + 2];
-            }
-            v
-        };
-        let mut n = [[0.0; 4]; 4];
-        for (a, row) in n.iter_mut().enumerate() {
-            for (b, v) in row.iter_mut().enumerate() {
-                *v = fp(a, b);
-            }
-        }
+        let mut f = Matrix4::identity();
+        f[(0, 2)] = dt;
+        f[(1, 3)] = dt;
         let q = accel_noise * accel_noise;
         let (q11, q12, q22) = (q * dt.powi(4) / 4.0, q * dt.powi(3) / 2.0, q * dt * dt);
+        let mut noise = Matrix4::zeros();
         for k in 0..2 {
-            n[k][k] += q11;
-            n[k][k + 2] += q12;
-            n[k + 2][k] += q12;
-            n[k + 2][k + 2] += q22;
+            noise[(k, k)] = q11;
+            noise[(k, k + 2)] = q12;
+            noise[(k + 2, k)] = q12;
+            noise[(k + 2, k + 2)] = q22;
         }
-        self.p = n;
+        self.x = f * self.x;
+        self.p = f * self.p * f.transpose() + noise;
     }
 
-    /// Fuses a position measurement with standard deviation `sd_m`.
+    /// Fuses a position measurement with standard deviation `sd_m`:
+    /// S = H P H^T + R, K = P H^T S^-1, x += K (z - H x), P = (I - K H) P.
     pub fn update(&mut self, z: Vec2, sd_m: f64) {
-        let r = sd_m * sd_m;
-        // S = H P H^T + R (2x2), K = P H^T S^-1 (4x2).
-        let s = [
-            [self.p[0][0] + r, self.p[0][1]],
-            [self.p[1][0], self.p[1][1] + r],
-        ];
-        let det = s[0][0] * s[1][1] - s[0][1] * s[1][0];
-        if det.abs() < 1e-18 {
+        let h = h();
+        let s = h * self.p * h.transpose() + Matrix2::identity() * (sd_m * sd_m);
+        if s.determinant().abs() < 1e-18 {
             return;
         }
-        let si = [
-            [s[1][1] / det, -s[0][1] / det],
-            [-s[1][0] / det, s[0][0] / det],
-        ];
-        let mut k = [[0.0; 2]; 4];
-        for (i, row) in k.iter_mut().enumerate() {
-            for (j, kij) in row.iter_mut().enumerate() {
-                *kij = self.p[i][0] * si[0][j] + self.p[i][1] * si[1][j];
-            }
-        }
-        let y = [z.x - self.x[0], z.y - self.x[1]];
-        for (i, row) in k.iter().enumerate() {
-            self.x[i] += row[0] * y[0] + row[1] * y[1];
-        }
-        // P = (I - K H) P.
-        let p = self.p;
-        for (i, row) in self.p.iter_mut().enumerate() {
-            for (j, v) in row.iter_mut().enumerate() {
-                *v = p[i][j] - k[i][0] * p[0][j] - k[i][1] * p[1][j];
-            }
-        }
+        let Some(s_inv) = s.try_inverse() else {
+            return;
+        };
+        let k = self.p * h.transpose() * s_inv;
+        let innovation = Vector2::new(z.x, z.y) - h * self.x;
+        self.x += k * innovation;
+        self.p = (Matrix4::identity() - k * h) * self.p;
     }
 }
 

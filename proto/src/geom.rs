@@ -1,5 +1,6 @@
 //! 2-D vectors and poses (REP-103: x forward, y left, angles counter-clockwise).
 
+use nalgebra::{Isometry2, Point2, Vector2};
 use serde::{Deserialize, Serialize};
 
 /// A point or vector in some frame; the frame is carried by the variable name.
@@ -71,13 +72,40 @@ impl Pose2 {
     pub fn position(self) -> Vec2 {
         Vec2::new(self.x, self.y)
     }
+    /// The same pose as a rigid transform, `parent_from_child`.
+    pub fn isometry(self) -> Isometry2<f64> {
+        Isometry2::new(Vector2::new(self.x, self.y), self.heading_rad)
+    }
     /// `parent_from_child * point_in_child`.
     pub fn transform(self, point_in_child: Vec2) -> Vec2 {
-        self.position() + point_in_child.rotate(self.heading_rad)
+        let p = self.isometry() * Point2::new(point_in_child.x, point_in_child.y);
+        Vec2::new(p.x, p.y)
     }
     /// `child_from_parent * point_in_parent`.
     pub fn inverse_transform(self, point_in_parent: Vec2) -> Vec2 {
-        (point_in_parent - self.position()).rotate(-self.heading_rad)
+        let p = self
+            .isometry()
+            .inverse_transform_point(&Point2::new(point_in_parent.x, point_in_parent.y));
+        Vec2::new(p.x, p.y)
+    }
+}
+
+impl Pose2 {
+    /// `parent_from_child * child_from_grandchild`: a pose given in this pose's frame, in the
+    /// parent frame.
+    pub fn compose(self, child: Pose2) -> Pose2 {
+        (self.isometry() * child.isometry()).into()
+    }
+}
+
+/// A rigid transform as a pose (heading in (-pi, pi]).
+impl From<Isometry2<f64>> for Pose2 {
+    fn from(iso: Isometry2<f64>) -> Self {
+        Pose2::new(
+            iso.translation.vector.x,
+            iso.translation.vector.y,
+            iso.rotation.angle(),
+        )
     }
 }
 

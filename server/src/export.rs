@@ -242,13 +242,10 @@ pub async fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError
             .await?
             .iter()
             .filter_map(|r| match &r.body {
-                RecordBody::Odometry { odometry: o } => {
-                    let p = start.transform(Vec2::new(o.pose.x, o.pose.y));
-                    Some(PoseSample {
-                        t_s: o.time_s - offset,
-                        pose: Pose2::new(p.x, p.y, o.pose.heading_rad + start.heading_rad),
-                    })
-                }
+                RecordBody::Odometry { odometry: o } => Some(PoseSample {
+                    t_s: o.time_s - offset,
+                    pose: start.compose(o.pose),
+                }),
                 _ => None,
             })
             .collect();

@@ -196,9 +196,7 @@ impl Hub {
             };
             a.starts.insert(robot.to_string(), start);
         }
-        let start = a.starts.get(robot)?;
-        let p = start.transform(t.pose.position());
-        Some(Pose2::new(p.x, p.y, t.pose.heading_rad + start.heading_rad))
+        Some(a.starts.get(robot)?.compose(t.pose))
     }
 
     /// A live client starts (true) or stops wanting LiDAR beams; agents are told when the
