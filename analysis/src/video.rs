@@ -39,12 +39,23 @@ pub fn parse(text: &str, skew_deg: f64) -> Result<VideoTracks, VideoError> {
     let (s, c) = skew_deg.to_radians().sin_cos();
     let mut tracks: Vec<Vec<Vec2>> = Vec::new();
     let mut columns: Option<usize> = None;
-    for (n, line) in text.lines().enumerate() {
-        let line_no = n + 1;
-        if line.trim().is_empty() {
+    // The csv crate reads the rows: quoted cells (the header's names may hold `;`), blank
+    // lines, a ragged last row.
+    let mut reader = csv::ReaderBuilder::new()
+        .delimiter(b';')
+        .has_headers(false)
+        .flexible(true)
+        .from_reader(text.as_bytes());
+    for row in reader.records() {
+        let row = row.map_err(|e| VideoError {
+            line: e.position().map_or(0, |p| p.line() as usize),
+            message: e.to_string(),
+        })?;
+        let line_no = row.position().map_or(0, |p| p.line() as usize);
+        if row.iter().all(|c| c.trim().is_empty()) {
             continue;
         }
-        let cells: Vec<&str> = line.split(';').collect();
+        let cells: Vec<&str> = row.iter().collect();
         let first = parse_cell(cells[0]);
         let is_header = matches!(first, Some(Err(_))) && columns.is_none();
         if is_header {
@@ -162,6 +173,19 @@ pub fn report(v: &VideoTracks) -> VideoReport {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn quoted_header_cells_may_hold_the_separator() {
+        let text = "\"Time (s)\";\"X; robot 1\";\"Y; robot 1\"\n0,1;1,0;2,0\n\n0,2;1,5;\n";
+        let v = parse(text, 90.0).unwrap_or_else(|e| panic!("{e:?}"));
+        assert_eq!(v.tracks.len(), 1);
+        assert_eq!(
+            v.tracks[0].len(),
+            1,
+            "a robot without both coordinates is not visible"
+        );
+        assert!((v.tracks[0][0].x - 1.0).abs() < 1e-9 && (v.tracks[0][0].y - 2.0).abs() < 1e-9);
+    }
 
     /// A synthetic export with known answers: the leader on y = 0, follower 1 beside it on
     /// y = 0.1, follower 2 on y = 0.3 and hidden for the first 10 rows.
