@@ -167,16 +167,20 @@ impl Page {
             .unwrap_or_else(|e| panic!("click {selector}: {e}"));
     }
 
-    /// Replaces an input's text by typing.
+    /// Replaces an input's text by typing, as a user does: click into it, select what is
+    /// there, type over it.
     async fn type_into(&self, selector: &str, text: &str) {
+        self.click(selector).await;
         let e = self
             .c
             .find(Locator::Css(selector))
             .await
             .unwrap_or_else(|e| panic!("no {selector}: {e}"));
-        e.clear()
+        let arg = serde_json::to_value(&e).unwrap_or_default();
+        self.c
+            .execute("arguments[0].select();", vec![arg])
             .await
-            .unwrap_or_else(|e| panic!("clear {selector}: {e}"));
+            .unwrap_or_else(|e| panic!("select {selector}: {e}"));
         e.send_keys(text)
             .await
             .unwrap_or_else(|e| panic!("type into {selector}: {e}"));

@@ -308,7 +308,9 @@ async function loadParams(force) {
   presetName = p.preset;
   $("paramrun").textContent = `run ${id}`;
   $("derived").textContent = `Derived from preset ${p.preset}; fields that differ from it are outlined.`;
-  if (force || paramsRun !== id || !document.querySelector("#paramform input.changed")) renderParams(p.current);
+  // Never under the user's hands: not while a field differs or the form has the focus.
+  const editing = document.querySelector("#paramform input.changed") || $("paramform").contains(document.activeElement);
+  if (force || paramsRun !== id || !editing) renderParams(p.current);
   paramsRun = id;
   const last = p.history[p.history.length - 1];
   $("acks").innerHTML = last

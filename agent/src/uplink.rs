@@ -7,7 +7,6 @@ use std::io::{BufRead, Write};
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
-use convoy_proto::FollowerParams;
 use convoy_proto::clock::unix_now_s;
 
 use crate::logs::Logs;
@@ -17,36 +16,9 @@ use tokio::sync::mpsc;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
-/// What the server asks of the robot.
-#[derive(Debug, Clone, PartialEq)]
-pub enum Control {
-    Start {
-        run: String,
-        role: Role,
-        route: Option<String>,
-        params: FollowerParams,
-        version: u32,
-        resume: bool,
-    },
-    Params {
-        run: String,
-        version: u32,
-        params: FollowerParams,
-    },
-    Stop {
-        run: String,
-    },
-    EStop,
-    /// Send decimated scans (on) or stop sending them.
-    Beams {
-        on: bool,
-    },
-    /// The robot ahead's speed as the server relayed it.
-    AheadSpeed {
-        speed_mps: f64,
-        commanded: bool,
-    },
-}
+/// What the server asks of the robot: its orders, as they came (acknowledgements and pings
+/// are the uplink's own business and never reach the runtime).
+pub type Control = ServerMsg;
 
 /// How to reach the server.
 #[derive(Debug, Clone)]
@@ -570,7 +542,7 @@ impl UplinkTask {
     /// A message from the server: acknowledgements trim the spools, pings are answered, orders
     /// go to the runtime (waiting while its queue is full).
     async fn on_server(&mut self, m: ServerMsg) {
-        let order = match m {
+        match m {
             ServerMsg::Ack { run, stream, upto } => {
                 if let Some(sp) = self.spools.get_mut(&(run, stream)) {
                     while sp.pending.front().is_some_and(|r| r.seq <= upto) {
@@ -579,7 +551,6 @@ impl UplinkTask {
                     sp.acked = Some(sp.acked.map_or(upto, |a| a.max(upto)));
                     let _ = std::fs::write(&sp.acked_path, format!("{upto}\n"));
                 }
-                return;
             }
             ServerMsg::Ping { id, .. } => {
                 let pong = AgentMsg::Pong {
@@ -587,44 +558,11 @@ impl UplinkTask {
                     agent_time_s: unix_now_s(),
                 };
                 self.queued_msgs.push_back(pong);
-                return;
             }
-            ServerMsg::StartRun {
-                run,
-                role,
-                route,
-                params,
-                version,
-                resume,
-            } => Control::Start {
-                run,
-                role,
-                route,
-                params,
-                version,
-                resume,
-            },
-            ServerMsg::Params {
-                run,
-                version,
-                params,
-            } => Control::Params {
-                run,
-                version,
-                params,
-            },
-            ServerMsg::StopRun { run } => Control::Stop { run },
-            ServerMsg::EStop => Control::EStop,
-            ServerMsg::Beams { on } => Control::Beams { on },
-            ServerMsg::AheadSpeed {
-                speed_mps,
-                commanded,
-            } => Control::AheadSpeed {
-                speed_mps,
-                commanded,
-            },
-        };
-        let _ = self.control.send(order).await;
+            order => {
+                let _ = self.control.send(order).await;
+            }
+        }
     }
 
     /// Takes one item from the runtime: records go to disk before anything else.

@@ -280,9 +280,22 @@ async fn agents_connect(
     let leader = FakeAgent::connect(addr, &tokens[0], "smr11", "leader").await;
     let follower = FakeAgent::connect(addr, &tokens[1], "smr8", "follower").await;
     // smr15 is known but goes offline.
-    drop(FakeAgent::connect(addr, &tokens[2], "smr15", "follower").await);
-    wait_online(state, &["smr11", "smr8"]).await;
-    wait_until(|| !state.hub.is_online("smr15"), "smr15 to go offline").await;
+    let gone = FakeAgent::connect(addr, &tokens[2], "smr15", "follower").await;
+    wait_online(state, &["smr11", "smr8", "smr15"]).await;
+    drop(gone);
+    // Registered (its hello stored) and gone again.
+    let mut known_offline = false;
+    for _ in 0..500 {
+        let (_, robots) = json_call(state, "GET", "/api/robots", None).await;
+        known_offline = robots
+            .as_array()
+            .is_some_and(|a| a.iter().any(|r| r["id"] == "smr15" && r["online"] == false));
+        if known_offline {
+            break;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert!(known_offline, "smr15 registered and went offline");
 
     let (st, robots) = json_call(state, "GET", "/api/robots", None).await;
     assert_eq!(st, StatusCode::OK);

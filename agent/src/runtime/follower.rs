@@ -228,7 +228,7 @@ impl FollowerLoop {
     /// An order from the server.
     async fn on_control(&mut self, ctl: Control) {
         match ctl {
-            Control::Start {
+            Control::StartRun {
                 run,
                 params,
                 version,
@@ -264,7 +264,7 @@ impl FollowerLoop {
                     self.tell(AgentMsg::ParamsAck { run, version });
                 }
             }
-            Control::Stop { run } => {
+            Control::StopRun { run } => {
                 if self.run.as_ref().is_some_and(|(r, _)| *r == run) {
                     self.mrc.stop_robot().await;
                     self.run = None;
@@ -282,6 +282,8 @@ impl FollowerLoop {
                 });
             }
             Control::Beams { on } => self.beams_on = on,
+            // The uplink's own business.
+            Control::Ack { .. } | Control::Ping { .. } => {}
             Control::AheadSpeed {
                 speed_mps,
                 commanded,

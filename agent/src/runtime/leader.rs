@@ -67,8 +67,8 @@ pub(crate) async fn run_leader(
                 () = &mut shutdown => break,
                 ctl = next_control(&mut uplink) => match ctl {
                     // A resumed run's route is already in mrc's queue (or done): nothing to replay.
-                    Control::Start { resume: true, .. } => {}
-                    Control::Start { run, route, version, .. } => {
+                    Control::StartRun { resume: true, .. } => {}
+                    Control::StartRun { run, route, version, .. } => {
                         let lines = match route.as_deref().map(route_lines) {
                             Some(Ok(l)) => l,
                             Some(Err(e)) => {
@@ -91,8 +91,11 @@ pub(crate) async fn run_leader(
                     Control::Params { run, version, .. } => {
                         tell(&mut uplink, AgentMsg::ParamsAck { run, version });
                     }
-                    Control::Stop { .. } | Control::EStop => mrc.stop_robot().await,
-                    Control::Beams { .. } | Control::AheadSpeed { .. } => {}
+                    Control::StopRun { .. } | Control::EStop => mrc.stop_robot().await,
+                    Control::Beams { .. }
+                    | Control::AheadSpeed { .. }
+                    | Control::Ack { .. }
+                    | Control::Ping { .. } => {}
                 },
                 line = mrc.recv() => match line {
                     Some(Reply::Odometry(s)) => {
@@ -142,7 +145,7 @@ async fn play_route(
                 return Ok(RouteEnd::Shutdown);
             }
             ctl = next_control(uplink) => match ctl {
-                Control::Stop { .. } | Control::EStop => {
+                Control::StopRun { .. } | Control::EStop => {
                     mrc.stop_robot().await;
                     if let Some((r, _)) = run {
                         tell(uplink, AgentMsg::Stopped { run: r.to_string() });
@@ -152,7 +155,11 @@ async fn play_route(
                 Control::Params { run, version, .. } => {
                     tell(uplink, AgentMsg::ParamsAck { run, version });
                 }
-                Control::Start { .. } | Control::Beams { .. } | Control::AheadSpeed { .. } => {}
+                Control::StartRun { .. }
+                | Control::Beams { .. }
+                | Control::AheadSpeed { .. }
+                | Control::Ack { .. }
+                | Control::Ping { .. } => {}
             },
             _ = poll.tick() => {
                 // A leader that lost the server for 2 s stops, so the convoy halts behind it.
