@@ -155,17 +155,6 @@ fn odo(seq: u64) -> SeqRecord {
     }
 }
 
-/// Waits (polling, 5 s at most) for `cond`; fails naming `what`.
-async fn wait_until(cond: impl Fn() -> bool, what: &str) {
-    for _ in 0..500 {
-        if cond() {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    panic!("waited 5 s for {what}");
-}
-
 async fn wait_online(state: &Shared, robots: &[&str]) {
     for _ in 0..200 {
         if robots.iter().all(|r| state.hub.is_online(r)) {
