@@ -325,7 +325,7 @@ impl FollowerParams {
             projection: Projection::Centroid,
             score_weight_angle: 0.2,
             score_weight_count: 0.2,
-            target_half_width_m: 0.14,
+            target_half_width_m: crate::robot::SMR.footprint.half_width_m,
             phi_threshold_deg: 10.0,
             phi_gain_turning: 0.3,
             phi_gain_straight: 0.1,
