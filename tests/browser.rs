@@ -150,21 +150,34 @@ impl Page {
     }
 
     /// A real click on the element, scrolled to the middle of the view first (the page's
-    /// sticky header would take a click at the top).
+    /// sticky header would take a click at the top). An element the page replaced between
+    /// finding and clicking is found again, as a user's click would land on the new one.
     async fn click(&self, selector: &str) {
-        let e = self
-            .c
-            .find(Locator::Css(selector))
-            .await
-            .unwrap_or_else(|e| panic!("nothing to click at {selector}: {e}"));
-        let arg = serde_json::to_value(&e).unwrap_or_default();
-        self.c
-            .execute("arguments[0].scrollIntoView({block: 'center'});", vec![arg])
-            .await
-            .unwrap_or_else(|e| panic!("scroll to {selector}: {e}"));
-        e.click()
-            .await
-            .unwrap_or_else(|e| panic!("click {selector}: {e}"));
+        let mut last_error = String::new();
+        for _ in 0..3 {
+            let e = self
+                .c
+                .find(Locator::Css(selector))
+                .await
+                .unwrap_or_else(|e| panic!("nothing to click at {selector}: {e}"));
+            let arg = serde_json::to_value(&e).unwrap_or_default();
+            let clicked = match self
+                .c
+                .execute("arguments[0].scrollIntoView({block: 'center'});", vec![arg])
+                .await
+            {
+                Ok(_) => e.click().await,
+                Err(err) => Err(err),
+            };
+            match clicked {
+                Ok(()) => return,
+                Err(err) if err.to_string().contains("stale element") => {
+                    last_error = err.to_string()
+                }
+                Err(err) => panic!("click {selector}: {err}"),
+            }
+        }
+        panic!("click {selector}: {last_error}");
     }
 
     /// Replaces an input's text by typing, as a user does: click into it, select what is

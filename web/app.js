@@ -247,6 +247,7 @@ let running = null; // the parameter set the run has now
 let presets = {};
 let presetName = "";
 let paramsRun = null;
+let paramsVersion = -1;
 const getPath = (obj, path) => path.split(".").reduce((o, k) => (o == null ? undefined : o[k]), obj);
 const shown = (v) => (Array.isArray(v) ? v.join(", ") : v === undefined ? "" : String(v));
 const allKeys = () => Object.values(GROUPS).flat();
@@ -308,11 +309,16 @@ async function loadParams(force) {
   presetName = p.preset;
   $("paramrun").textContent = `run ${id}`;
   $("derived").textContent = `Derived from preset ${p.preset}; fields that differ from it are outlined.`;
-  // Never under the user's hands: not while a field differs or the form has the focus.
-  const editing = document.querySelector("#paramform input.changed") || $("paramform").contains(document.activeElement);
-  if (force || paramsRun !== id || !editing) renderParams(p.current);
-  paramsRun = id;
   const last = p.history[p.history.length - 1];
+  // Only when the parameters changed, and never under the user's hands (a field edited, or
+  // the focus in the form).
+  const editing = document.querySelector("#paramform input.changed") || $("paramform").contains(document.activeElement);
+  const version = last ? last.version : 0;
+  if (force || paramsRun !== id || (version !== paramsVersion && !editing)) {
+    renderParams(p.current);
+    paramsVersion = version;
+  }
+  paramsRun = id;
   $("acks").innerHTML = last
     ? `<b>v${last.version}</b>${last.robot ? ` (to ${esc(last.robot)})` : " (to all)"}: ` + Object.entries(last.acked)
       .map(([id, ok]) => `<span class="ack ${ok ? "ok" : "wait"}" data-robot="${esc(id)}" data-acked="${ok}">${esc(id)} ${ok ? "✓ acknowledged" : "… waiting"}</span>`).join(" ")
