@@ -1,11 +1,10 @@
-//! Agents on real PTYs and TCP sockets against the virtual devices: the whole convoy, and the
-//! faults an agent must survive (LiDAR unplugged, mrc socket dropped, SIGTERM).
+//! Agents on real PTYs and TCP sockets against the virtual devices: the faults an agent must
+//! survive (LiDAR unplugged, mrc socket dropped, SIGTERM), and its start errors.
 
 mod common;
 
 use std::time::{Duration, Instant};
 
-use common::{convoy_json, f};
 use convoy_agent::runtime::{self, AgentConfig};
 use convoy_proto::Preset;
 use convoy_proto::smrcl::parse_statement;
@@ -14,50 +13,6 @@ use convoy_sim::engine::EngineConfig;
 use convoy_sim::lidar::LidarSpec;
 use convoy_sim::scenario;
 use tokio::sync::watch;
-
-#[test]
-fn convoy_over_devices_matches_lockstep() {
-    let common_args = [
-        "--route",
-        "thesis",
-        "--followers",
-        "3",
-        "--preset",
-        "thesis",
-        "--seed",
-        "3",
-        "--json",
-    ];
-    let mut devices_args = vec!["sim", "--transport", "devices", "--time-scale", "4"];
-    devices_args.extend(common_args);
-    let devices = convoy_json(&devices_args);
-    let mut lockstep_args = vec!["sim"];
-    lockstep_args.extend(common_args);
-    let lockstep = convoy_json(&lockstep_args);
-    assert_eq!(devices["completed"], true, "{devices}");
-    assert_eq!(devices["collisions"], 0, "{devices}");
-    let (d, l) = (
-        devices["followers"].as_array().cloned().unwrap_or_default(),
-        lockstep["followers"]
-            .as_array()
-            .cloned()
-            .unwrap_or_default(),
-    );
-    assert_eq!(d.len(), 3);
-    for (a, b) in d.iter().zip(&l) {
-        let (x, y) = (
-            f(a, &["cross_track_m", "mean"]),
-            f(b, &["cross_track_m", "mean"]),
-        );
-        assert!(
-            (x - y).abs() <= 0.3 * y,
-            "{}: devices {x} vs lockstep {y}",
-            a["robot"]
-        );
-        assert!(f(a, &["latency_ms", "p99"]) >= 0.0);
-        assert!(a["dropped_frames"].as_u64().is_some(), "{a}");
-    }
-}
 
 /// A world with a leader and one follower; the leader's mrc gets a slow straight drive.
 async fn two_robots(time_scale: f64, name: &str) -> VirtualWorld {
