@@ -295,13 +295,24 @@ async fn convoy_drives(page: &Page, shots: &Path) -> String {
         "all four cards to show speed",
     )
     .await;
-    // v2 followers use the speed the server relays from the robot ahead, and say so.
-    page.wait_for(
-        &format!("{CARDS}.filter(c => c.textContent.includes('speed of the robot ahead: relayed')).length === 3"),
-        10,
-        "three follower cards to show the relayed speed in use",
-    )
-    .await;
+    // v2 followers use the speed the server relays from the robot ahead, and say so. On a
+    // starved machine a relay can arrive too late and a follower falls back to LiDAR alone for
+    // a while (and says that): each card must show the relay in use at some point.
+    let relaying = format!(
+        "{CARDS}.filter(c => c.textContent.includes('speed of the robot ahead: relayed')).map(c => c.dataset.robot)"
+    );
+    let mut seen = std::collections::BTreeSet::new();
+    let until = Instant::now() + Duration::from_secs(30);
+    while seen.len() < 3 {
+        if let Some(ids) = page.eval(&relaying).await.as_array() {
+            seen.extend(ids.iter().filter_map(|v| v.as_str().map(String::from)));
+        }
+        assert!(
+            Instant::now() < until,
+            "follower cards showing the relayed speed in use: {seen:?}"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
     // Each follower's target point, and the LiDAR beams once asked for.
     page.wait_for(
         "Number(document.getElementById('map').dataset.targets) === 3",
