@@ -5,6 +5,8 @@ mod common;
 
 use std::time::{Duration, Instant};
 
+use common::wait_for;
+
 use convoy_agent::runtime::{self, AgentConfig};
 use convoy_proto::Preset;
 use convoy_proto::smrcl::parse_statement;
@@ -49,18 +51,6 @@ fn follower_config(world: &VirtualWorld) -> AgentConfig {
 
 fn follower_command(world: &VirtualWorld) -> (f64, f64) {
     world.with_engine(|e| e.robots[1].command())
-}
-
-/// Waits (wall time) until `cond` holds, returning whether it did.
-async fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
-    let until = Instant::now() + timeout;
-    while Instant::now() < until {
-        if cond() {
-            return true;
-        }
-        tokio::time::sleep(Duration::from_millis(2)).await;
-    }
-    cond()
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -151,7 +141,10 @@ async fn dropped_mrc_socket_reconnects_and_resumes() {
         .await,
         "no commands after the drop"
     );
-    assert!(follower_command(&world).0 > 0.0);
+    assert!(
+        wait_for(Duration::from_secs(10), || follower_command(&world).0 > 0.0).await,
+        "the follower does not drive again after the reconnect"
+    );
     let _ = stop_tx.send(true);
     let report = agent
         .await

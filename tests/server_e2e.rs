@@ -2,7 +2,11 @@
 //! parameter push acknowledged by every agent, the server and one agent killed and restarted
 //! mid-run without losing or duplicating a record, and e-stop latency measured.
 
+mod common;
+
 use std::time::{Duration, Instant};
+
+use common::{until, wait_for};
 
 use convoy_agent::lidar::LidarSource;
 use convoy_agent::runtime::{self, AgentConfig, AgentReport, Role};
@@ -38,17 +42,6 @@ async fn json_http(
 ) -> (u16, Value) {
     let (st, b) = http(addr, method, path, body).await;
     (st, serde_json::from_slice(&b).unwrap_or(Value::Null))
-}
-
-async fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
-    let until = Instant::now() + timeout;
-    while Instant::now() < until {
-        if cond() {
-            return true;
-        }
-        tokio::time::sleep(Duration::from_millis(5)).await;
-    }
-    cond()
 }
 
 struct Agent {
@@ -236,22 +229,6 @@ fn data_rows(csv: &str) -> Vec<String> {
         .skip(1)
         .map(|l| l.rsplitn(3, ',').nth(2).unwrap_or("").to_string())
         .collect()
-}
-
-/// Waits for an async condition, polling, until `timeout`; whether it held.
-async fn until<F, Fut>(timeout: Duration, mut cond: F) -> bool
-where
-    F: FnMut() -> Fut,
-    Fut: std::future::Future<Output = bool>,
-{
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        if cond().await {
-            return true;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    cond().await
 }
 
 /// Whether `robot` is listed online by the server.
