@@ -7,6 +7,7 @@
 mod common;
 
 use std::io::{BufRead, BufReader, Read};
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
@@ -42,7 +43,18 @@ impl Drop for Reaper {
     }
 }
 
-/// A minimal DevTools client: one page target, flattened session.
+/// A process group (chromedriver and the Chromium it starts), killed whole when dropped, so a
+/// failing test leaves no browser behind.
+struct GroupReaper(Child);
+
+impl Drop for GroupReaper {
+    fn drop(&mut self) {
+        let group = format!("-{}", self.0.id());
+        let _ = Command::new("kill").args(["-KILL", "--", &group]).status();
+        let _ = self.0.wait();
+    }
+}
+
 fn start_demo(port: u16, data: &Path) -> (Reaper, String) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_convoy"))
         .args([
@@ -71,18 +83,19 @@ fn start_demo(port: u16, data: &Path) -> (Reaper, String) {
 }
 
 /// Debian's chromedriver on a free port, once it answers.
-async fn start_chromedriver() -> (Reaper, String) {
+async fn start_chromedriver() -> (GroupReaper, String) {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .map(|a| a.port())
         .unwrap_or_else(|e| panic!("{e}"));
     let child = Command::new(CHROMEDRIVER)
         .arg(format!("--port={port}"))
+        .process_group(0)
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
         .unwrap_or_else(|e| panic!("{CHROMEDRIVER}: {e}"));
-    let reaper = Reaper(child);
+    let reaper = GroupReaper(child);
     let up = tokio::time::timeout(Duration::from_secs(30), async {
         while tokio::net::TcpStream::connect(("127.0.0.1", port))
             .await
