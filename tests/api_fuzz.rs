@@ -68,6 +68,8 @@ async fn schemathesis_finds_no_server_error_and_no_schema_violation() {
     .await;
     assert!(up.is_ok(), "the demo did not answer /api/health");
 
+    let work = dir.join("schemathesis");
+    std::fs::create_dir_all(&work).unwrap_or_else(|e| panic!("{e}"));
     let out = tokio::task::spawn_blocking(move || {
         Command::new(st)
             .args(["run", &format!("http://{addr}/api/openapi.json")])
@@ -76,6 +78,8 @@ async fn schemathesis_finds_no_server_error_and_no_schema_violation() {
             .args(["--exclude-checks", "positive_data_acceptance"])
             .args(["--exclude-path-regex", "/ws$"])
             .env("NO_COLOR", "1")
+            // Its cache and reports go there, not into the checkout.
+            .current_dir(&work)
             .output()
     })
     .await
