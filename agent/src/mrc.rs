@@ -6,7 +6,9 @@ use std::time::{Duration, Instant};
 
 use convoy_proto::Pose2;
 use convoy_proto::geom::wrap_angle;
-use convoy_proto::smrcl::{LineSplitter, OdoSample, Reply, Request, parse_reply};
+use convoy_proto::smrcl::{
+    DEADMAN_HOLD_S, LineSplitter, OdoSample, Reply, Request, parse_reply, write_drive, write_stop,
+};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 use tokio::net::TcpStream;
 use tokio::net::tcp::{OwnedReadHalf, OwnedWriteHalf};
@@ -179,12 +181,28 @@ impl MrcWriter {
     /// nothing).
     pub async fn write(&mut self, request: &Request) -> Result<(), MrcError> {
         use std::fmt::Write as _;
+        self.send(|line| writeln!(line, "{request}")).await
+    }
+
+    /// Writes what `format` puts in the kept line buffer, in one write (mrc reads it as one
+    /// packet).
+    async fn send(
+        &mut self,
+        format: impl FnOnce(&mut String) -> std::fmt::Result,
+    ) -> Result<(), MrcError> {
         self.line.clear();
-        let _ = writeln!(self.line, "{request}");
+        let _ = format(&mut self.line);
         self.writer
             .write_all(self.line.as_bytes())
             .await
             .map_err(|_| MrcError::Lost(self.addr.clone()))
+    }
+
+    /// Drives at these wheel speeds for at most [`DEADMAN_HOLD_S`], after which mrc's queued
+    /// zero stops the robot unless the next command came first (docs/deadman.md).
+    pub async fn drive(&mut self, left_mps: f64, right_mps: f64) -> Result<(), MrcError> {
+        self.send(|line| write_drive(line, left_mps, right_mps, DEADMAN_HOLD_S))
+            .await
     }
 
     /// `eval e1;e2;...`: mrc answers at once, untagged; lines that are not the answer (odometry,
@@ -211,14 +229,9 @@ impl MrcWriter {
             .map_err(|_| MrcError::Connect(self.addr.clone(), "no answer to eval".into()))?
     }
 
-    /// Stops the robot: `motorcmds 0 0`, then `flushcmds`.
+    /// Stops the robot: `flushcmds`, then `motorcmds 0 0`, in one write.
     pub async fn stop_robot(&mut self) -> Result<(), MrcError> {
-        self.write(&Request::MotorCmds {
-            left_mps: 0.0,
-            right_mps: 0.0,
-        })
-        .await?;
-        self.write(&Request::FlushCmds).await
+        self.send(write_stop).await
     }
 }
 
@@ -298,14 +311,34 @@ impl MrcLink {
         ok
     }
 
-    /// `motorcmds 0 0`, then `flushcmds`.
+    /// A dead-man wheel command ([`MrcWriter::drive`]); false (and dropped) while mrc is
+    /// unreachable.
+    pub async fn drive(&mut self, left_mps: f64, right_mps: f64) -> bool {
+        if !self.ensure().await {
+            return false;
+        }
+        let ok = match &mut self.writer {
+            Some(w) => w.drive(left_mps, right_mps).await.is_ok(),
+            None => false,
+        };
+        if !ok {
+            self.lost();
+        }
+        ok
+    }
+
+    /// `flushcmds`, then `motorcmds 0 0`.
     pub async fn stop_robot(&mut self) {
-        self.write(&Request::MotorCmds {
-            left_mps: 0.0,
-            right_mps: 0.0,
-        })
-        .await;
-        self.write(&Request::FlushCmds).await;
+        if !self.ensure().await {
+            return;
+        }
+        let ok = match &mut self.writer {
+            Some(w) => w.stop_robot().await.is_ok(),
+            None => false,
+        };
+        if !ok {
+            self.lost();
+        }
     }
 
     /// The next line, or pending forever while disconnected. None when the link fails: the

@@ -8,8 +8,8 @@ use convoy_proto::{Footprint, Pose2};
 use crate::dynamics::{Robot, RobotSpec};
 use crate::lidar::{LidarSpec, scan};
 use crate::rng::Rng;
-use crate::smrcl::{Interpreter, Sensors};
 use crate::world::{SMR_LIDAR_SILHOUETTE, World, quads_overlap, segment_hits_quad};
+use convoy_proto::smrcl::{Interpreter, Sensors};
 
 /// mrc's sample period.
 pub const DT_S: f64 = 0.01;

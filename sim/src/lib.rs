@@ -5,7 +5,6 @@
 //! - [`world`]: walls, robot bodies, ray casting, collisions.
 //! - [`dynamics`]: wheel plant G(s), ground truth, encoders and odometry.
 //! - [`lidar`]: the URG-04LX model.
-//! - [`smrcl`]: parser and interpreter of the SMR-CL the leader's route uses.
 //! - [`scenario`]: the thesis route and world, the straight route, the start line.
 //! - [`engine`]: the world stepping at 100 Hz with every robot's mrc queue; shared by both runners.
 //! - [`devices`]: the virtual URG-04LX (PTY) and mrc (TCP) behind which the engine runs in real time.
@@ -18,5 +17,4 @@ pub mod lidar;
 pub mod lockstep;
 pub mod rng;
 pub mod scenario;
-pub mod smrcl;
 pub mod world;

@@ -12,8 +12,8 @@ use convoy_proto::{FollowerParams, FollowerRecord, ScanView};
 pub use crate::engine::{DT_S, SAMPLES_PER_SCAN};
 use crate::engine::{Engine, EngineConfig};
 use crate::lidar::LidarSpec;
-use crate::smrcl::{ParseError, Statement, parse_program};
 use crate::world::World;
+use convoy_proto::smrcl::{ParseError, Statement, parse_program};
 
 /// Everything that defines a lockstep run.
 #[derive(Debug, Clone)]

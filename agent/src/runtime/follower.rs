@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 use convoy_follower::{Follower, Relayed};
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyRecorder;
-use convoy_proto::smrcl::{Reply, Request};
+use convoy_proto::smrcl::Reply;
 use convoy_proto::wire::{AgentMsg, EventKind, RecordBody, StreamKind, Telemetry};
 use convoy_proto::{FollowerParams, FollowerRecord, ScanGeometry, ScanView, Vec2};
 use tokio::sync::{mpsc, watch};
@@ -139,11 +139,7 @@ impl FollowerLoop {
             received_s: t - scan.received.saturating_duration_since(at).as_secs_f64(),
         });
         let (cmd, rec) = self.follower.step(t, &view, pose, &self.params, relayed);
-        let motor = Request::MotorCmds {
-            left_mps: cmd.left_mps,
-            right_mps: cmd.right_mps,
-        };
-        if self.mrc.write(&motor).await {
+        if self.mrc.drive(cmd.left_mps, cmd.right_mps).await {
             self.latencies
                 .record_ms(scan.received.elapsed().as_secs_f64() * 1000.0);
         }

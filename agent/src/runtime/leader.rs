@@ -1,17 +1,19 @@
-//! The leader's loop: plays its SMR-CL route on mrc, once or whenever the server starts a run,
-//! and stops it when the server has been gone for [`SERVER_LOSS_STOP`].
+//! The leader's loop: plays its SMR-CL route, once or whenever the server starts a run, as
+//! dead-man wheel commands from the agent ([`super::route`]), so the route stops with the
+//! agent; and stops it when the server has been gone for [`SERVER_LOSS_STOP`].
 
 use std::future::Future;
 use std::time::Duration;
 
 use convoy_proto::clock::unix_now_s;
-use convoy_proto::smrcl::{Reply, Request};
+use convoy_proto::smrcl::Reply;
 use convoy_proto::wire::{AgentMsg, EventKind, StreamKind, Telemetry};
 
 use super::config::{
     AgentConfig, AgentError, AgentReport, SERVER_LOSS_STOP, next_control, odometry_body,
     reset_odometry, tell,
 };
+use super::route::{RoutePlayer, RouteStep};
 use crate::logs::{LogSink, Logs};
 use crate::mrc::{MrcError, MrcLink};
 use crate::uplink::{Control, Uplink};
@@ -24,8 +26,8 @@ enum RouteEnd {
     Shutdown,
 }
 
-fn route_lines(route: &str) -> Result<Vec<Request>, AgentError> {
-    convoy_proto::smrcl::route_requests(route)
+fn route_player(route: &str) -> Result<RoutePlayer, AgentError> {
+    RoutePlayer::new(route, convoy_proto::robot::SMR.wheel_base_m)
         .map_err(|e| AgentError::Config(format!("route: {e}")))
 }
 
@@ -49,12 +51,12 @@ pub(crate) async fn run_leader(
             .route
             .clone()
             .ok_or_else(|| AgentError::Config("a leader needs --route".into()))?;
-        let lines = route_lines(&route)?;
+        let player = route_player(&route)?;
         let end = play_route(
             &cfg,
             &mut mrc,
             &mut logs,
-            &lines,
+            player,
             &mut uplink,
             None,
             &mut shutdown,
@@ -66,10 +68,11 @@ pub(crate) async fn run_leader(
             tokio::select! {
                 () = &mut shutdown => break,
                 ctl = next_control(&mut uplink) => match ctl {
-                    // A resumed run's route is already in mrc's queue (or done): nothing to replay.
+                    // Only a leader still playing the route is resumed (the server aborts the
+                    // run of one that comes back without it); that one is inside play_route.
                     Control::StartRun { resume: true, .. } => {}
                     Control::StartRun { run, route, version, .. } => {
-                        let lines = match route.as_deref().map(route_lines) {
+                        let player = match route.as_deref().map(route_player) {
                             Some(Ok(l)) => l,
                             Some(Err(e)) => {
                                 tell(&mut uplink, AgentMsg::Event { run: Some(run), kind: EventKind::Error, detail: e.to_string() });
@@ -78,9 +81,8 @@ pub(crate) async fn run_leader(
                             None => continue,
                         };
                         tell(&mut uplink, AgentMsg::ParamsAck { run: run.clone(), version });
-                        reset_odometry(&mut mrc).await;
                         set_current_run(&uplink, Some(&run));
-                        let end = play_route(&cfg, &mut mrc, &mut logs, &lines, &mut uplink, Some((&run, version)), &mut shutdown).await;
+                        let end = play_route(&cfg, &mut mrc, &mut logs, player, &mut uplink, Some((&run, version)), &mut shutdown).await;
                         set_current_run(&uplink, None);
                         let end = end?;
                         if end == RouteEnd::Done {
@@ -129,26 +131,19 @@ fn set_current_run(uplink: &Option<Uplink>, run: Option<&str>) {
     }
 }
 
-/// Queues the route on mrc and watches it to the end: done once the last statement has
-/// started and the robot has been still for 0.5 s.
+/// Plays the route from zeroed odometry to the end: done once the last statement has run and
+/// the robot has been still for 0.5 s.
 async fn play_route(
     cfg: &AgentConfig,
     mrc: &mut MrcLink,
     logs: &mut LogSink,
-    lines: &[Request],
+    mut player: RoutePlayer,
     uplink: &mut Option<Uplink>,
     run: Option<(&str, u32)>,
     shutdown: &mut (impl Future<Output = ()> + Unpin),
 ) -> Result<RouteEnd, AgentError> {
-    for l in lines {
-        if !mrc.write(l).await {
-            return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
-        }
-    }
-    let mut queued: Vec<u32> = Vec::new();
-    let mut last_started = 0u32;
-    let mut still_since: Option<f64> = None;
-    let mut poll = tokio::time::interval(Duration::from_millis(100));
+    reset_odometry(mrc).await;
+    let mut poll = tokio::time::interval(Duration::from_millis(500));
     loop {
         tokio::select! {
             () = &mut *shutdown => {
@@ -184,18 +179,8 @@ async fn play_route(
                     tracing::warn!(robot = %cfg.robot, "server unreachable for 2 s; route stopped");
                     return Ok(RouteEnd::Aborted);
                 }
-                mrc.write(&Request::GetEvent { timeout_s: 0.0 }).await;
             }
             line = mrc.recv() => match line {
-                Some(Reply::Queued(id)) => queued.push(id),
-                Some(Reply::Event(e)) => {
-                    let started = e.strip_prefix("ID").and_then(|r| r.strip_suffix(" started")).and_then(|n| n.parse::<u32>().ok());
-                    if let Some(id) = started {
-                        last_started = last_started.max(id);
-                        let k = queued.iter().position(|q| *q == id).map_or(0, |p| p + 1);
-                        tracing::debug!(robot = %cfg.robot, statement = k, of = lines.len(), "route statement started");
-                    }
-                }
                 Some(Reply::Odometry(s)) => {
                     logs.odometry(&s);
                     if let Some(u) = uplink.as_mut() {
@@ -204,20 +189,33 @@ async fn play_route(
                         }
                         u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), ..Telemetry::default() });
                     }
-                    // The odometry reset and the route's own lines are all queued first.
-                    let all_started = queued.len() >= lines.len() && queued.last().is_some_and(|l| last_started >= *l);
-                    if all_started && s.velocity_mps.abs() < 0.005 {
-                        let since = *still_since.get_or_insert(s.time_s);
-                        if s.time_s - since > 0.5 {
+                    let step = player.on_odometry(s);
+                    while let Some(e) = player.next_event() {
+                        let (k, of) = player.progress();
+                        tracing::debug!(robot = %cfg.robot, event = %e, statement = k, of, "route");
+                    }
+                    match step {
+                        RouteStep::Hold => {}
+                        RouteStep::Drive(l, r) => {
+                            if !mrc.drive(l, r).await {
+                                return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
+                            }
+                        }
+                        RouteStep::ResetOdometry => reset_odometry(mrc).await,
+                        RouteStep::Done => {
+                            mrc.stop_robot().await;
                             return Ok(RouteEnd::Done);
                         }
-                    } else {
-                        still_since = None;
+                        RouteStep::ResetFailed => {
+                            mrc.stop_robot().await;
+                            return Err(AgentError::Config(format!("mrc at {} did not zero the odometry within 2 s of `set \"$odox\" 0`", cfg.mrc_addr)));
+                        }
                     }
                 }
                 Some(_) => {}
                 None => {
-                    // The route lives in mrc's queue; a lost link cannot resend it, so stop.
+                    // The robot stops by itself (the dead-man); a route half driven is not
+                    // picked up again on a new link.
                     mrc.lost();
                     return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
                 }

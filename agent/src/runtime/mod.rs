@@ -1,17 +1,19 @@
 //! The agent: one robot's loop on its real links. A follower is paced by LiDAR scans and
-//! calls the pure follower core ([`follower`]); a leader plays an SMR-CL route on mrc
-//! ([`leader`]). Logs are written as the run goes; the robot is stopped whenever the agent
+//! calls the pure follower core ([`follower`]); a leader plays an SMR-CL route ([`leader`],
+//! [`route`]). Every wheel command carries mrc's own stop behind it (docs/deadman.md). Logs are written as the run goes; the robot is stopped whenever the agent
 //! stops or loses its LiDAR.
 //!
 //! # Layout
 //! - [`config`]: what an agent is given and reports, and what both loops share.
 //! - [`follower`]: the follower's loop, one method per event.
-//! - [`leader`]: the leader's route.
+//! - [`leader`]: the leader's loop.
+//! - [`route`]: the route played as dead-man wheel commands (pure).
 //! - [`versions`]: which parameter version is in force (newer ones only, each acknowledged once).
 
 pub mod config;
 pub mod follower;
 pub mod leader;
+pub mod route;
 pub mod versions;
 
 use std::future::Future;

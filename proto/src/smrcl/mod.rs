@@ -3,10 +3,16 @@
 //! part B). The agent's mrc client and the simulator's virtual mrc both use this module; neither
 //! parses or formats a line on its own.
 
+mod deadman;
+mod interpreter;
 mod lines;
 mod program;
 mod session;
 
+pub use deadman::{DEADMAN_HOLD_S, write_drive, write_stop};
+pub use interpreter::{
+    DEFAULT_ACCEL_MPS2, DEFAULT_SPEED_MPS, EVENT_QUEUE_LEN, Interpreter, Sensors,
+};
 pub use lines::{LineSplitter, LineTooLong, MAX_LINE_BYTES};
 
 pub use program::{

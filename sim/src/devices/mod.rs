@@ -383,54 +383,65 @@ impl Drop for AbortOnDrop {
     }
 }
 
-/// A client's lines, each at most [`convoy_proto::smrcl::MAX_LINE_BYTES`]; the channel closes
-/// when the client goes or sends a line past the cap.
-async fn read_capped_lines(mut rd: tokio::net::tcp::OwnedReadHalf, tx: mpsc::Sender<String>) {
+/// A client's lines, each at most [`convoy_proto::smrcl::MAX_LINE_BYTES`], handed on as the
+/// batches one read brought; the channel closes when the client goes or sends a line past the
+/// cap.
+async fn read_capped_lines(mut rd: tokio::net::tcp::OwnedReadHalf, tx: mpsc::Sender<Vec<String>>) {
     let mut splitter = convoy_proto::smrcl::LineSplitter::default();
     let mut buf = vec![0u8; 4096];
-    let mut lines = Vec::new();
     loop {
         let n = match rd.read(&mut buf).await {
             Ok(0) | Err(_) => return,
             Ok(n) => n,
         };
+        let mut lines = Vec::new();
         if splitter.push(&buf[..n], |l| lines.push(l)).is_err() {
             return;
         }
-        for l in lines.drain(..) {
-            if tx.send(l).await.is_err() {
-                return;
-            }
+        if !lines.is_empty() && tx.send(lines).await.is_err() {
+            return;
         }
     }
 }
 
+/// One client of robot `i`'s virtual mrc. The lines of one read are taken in within one
+/// sample, as mrc reads a packet: the dead-man's `flushcmds` / `motorcmds` / `wait` /
+/// `motorcmds 0 0` (docs/deadman.md) never leaves a sample between the flush and the new
+/// speeds.
 async fn mrc_connection(sock: TcpStream, shared: Arc<Shared>, i: usize) {
     let (rd, mut wr) = sock.into_split();
     // Lines are capped like the agent's: a client that sends no newline is disconnected.
-    let (line_tx, mut lines) = mpsc::channel::<String>(STREAM_QUEUE);
+    let (line_tx, mut batches) = mpsc::channel::<Vec<String>>(STREAM_QUEUE);
     let reader = tokio::spawn(read_capped_lines(rd, line_tx));
     let _reader = AbortOnDrop(reader.abort_handle());
     let (stream_tx, mut stream_rx) = mpsc::channel::<String>(STREAM_QUEUE);
     loop {
         tokio::select! {
-            line = lines.recv() => {
-                let Some(line) = line else { return };
-                let action = mrc::handle_line(&line, &mut shared.lock().engine, i, shared.epoch_s);
-                let out: Vec<String> = match action {
-                    Action::Reply(v) => v,
-                    Action::Close(msg) => {
-                        let _ = wr.write_all(format!("{msg}\n").as_bytes()).await;
-                        return;
-                    }
-                    Action::Stream { every, variables } => {
-                        shared.lock().streams[i].push(StreamSub { every, variables, tx: stream_tx.clone() });
-                        Vec::new()
-                    }
-                    Action::GetEvent { timeout_s } => vec![next_event(&shared, i, timeout_s).await],
+            batch = batches.recv() => {
+                let Some(batch) = batch else { return };
+                let actions: Vec<Action> = {
+                    let mut st = shared.lock();
+                    batch.iter().map(|l| mrc::handle_line(l, &mut st.engine, i, shared.epoch_s)).collect()
                 };
-                for l in out {
-                    if wr.write_all(format!("{l}\n").as_bytes()).await.is_err() {
+                for action in actions {
+                    let out: Vec<String> = match action {
+                        Action::Reply(v) => v,
+                        Action::Close(msg) => {
+                            let _ = wr.write_all(format!("{msg}\n").as_bytes()).await;
+                            return;
+                        }
+                        Action::Stream { every, variables } => {
+                            shared.lock().streams[i].push(StreamSub { every, variables, tx: stream_tx.clone() });
+                            Vec::new()
+                        }
+                        Action::GetEvent { timeout_s } => vec![next_event(&shared, i, timeout_s).await],
+                    };
+                    let mut bytes = String::new();
+                    for l in out {
+                        bytes.push_str(&l);
+                        bytes.push('\n');
+                    }
+                    if !bytes.is_empty() && wr.write_all(bytes.as_bytes()).await.is_err() {
                         return;
                     }
                 }

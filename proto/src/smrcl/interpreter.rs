@@ -1,12 +1,11 @@
 //! mrc's part in SMR-CL: an interpreter (speed ramps, line following, arcs, stop conditions)
-//! running queued statements one 10 ms sample at a time. The parser lives in `convoy_proto`.
+//! running queued statements one 10 ms sample at a time, pure (sensors in, wheel speeds out).
 
 use std::collections::VecDeque;
 
-use convoy_proto::geom::wrap_angle;
-use convoy_proto::{Pose2, Vec2};
-
-pub use convoy_proto::smrcl::*;
+use super::program::{CompareOp, Condition, Motion, Statement};
+use crate::geom::wrap_angle;
+use crate::{Pose2, Vec2};
 
 /// What the interpreter reads from the robot each sample.
 #[derive(Debug, Clone, Copy)]
@@ -22,7 +21,8 @@ pub const DEFAULT_ACCEL_MPS2: f64 = 0.5;
 
 /// mrc's command queue: statements run one after the other, producing wheel speed commands.
 /// Statements arrive with [`Interpreter::push`] (a whole route, or one line at a time from a
-/// client); `motorcmds` holds its wheel speeds until the next motion or a flush.
+/// client); `motorcmds` holds its wheel speeds through `wait` until the next other motion or a
+/// flush.
 #[derive(Debug, Clone)]
 pub struct Interpreter {
     queue: VecDeque<(u32, Statement)>,
@@ -196,7 +196,12 @@ impl Interpreter {
                     }
                     self.cmd_start_dist_m = self.odo_dist_m;
                     self.cmd_start_time_s = s.time_s;
-                    self.held = (0.0, 0.0);
+                    // `wait` commands no wheel speed: what `motorcmds` set runs on through it
+                    // (the dead-man of docs/deadman.md relies on this). Every other motion
+                    // takes the wheels over.
+                    if !matches!(motion, Motion::Wait { .. }) {
+                        self.held = (0.0, 0.0);
+                    }
                     self.event(format!("ID{id} started"));
                     self.active = Some(Active {
                         id,
@@ -339,11 +344,10 @@ impl Interpreter {
                 Some((0.0, 0.0))
             }
             Motion::Wait { seconds } => {
-                self.v_ref_mps = 0.0;
                 if condition || s.time_s - self.cmd_start_time_s >= seconds {
                     return None;
                 }
-                Some((0.0, 0.0))
+                Some(self.held)
             }
             Motion::MotorCmds {
                 left_mps,
@@ -382,6 +386,7 @@ fn line_omega(odom: Pose2, p0: Vec2, th: f64, v_mps: f64) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::smrcl::parse_statement;
 
     fn still(t: f64) -> Sensors {
         Sensors {
@@ -389,6 +394,41 @@ mod tests {
             velocity_mps: 0.0,
             time_s: t,
         }
+    }
+
+    /// The dead-man pattern: wheel speeds run through the `wait`, then the queued zero stops
+    /// them; a flush before the wait ends replaces the lot.
+    #[test]
+    fn motorcmds_run_through_wait_then_the_queued_zero_stops_them() {
+        let mut m = Interpreter::new(0.26);
+        let batch = |m: &mut Interpreter, v: f64| {
+            m.flush();
+            for line in [
+                format!("motorcmds {v} {v}"),
+                "wait 0.25".into(),
+                "motorcmds 0 0".into(),
+            ] {
+                m.push(parse_statement(&line).unwrap());
+            }
+        };
+        batch(&mut m, 0.3);
+        let mut t = 0.0;
+        let mut out = Vec::new();
+        for _ in 0..40 {
+            out.push(m.step(0.01, still(t)));
+            t += 0.01;
+        }
+        assert!(out[..25].iter().all(|w| *w == (0.3, 0.3)), "{out:?}");
+        assert!(out[26..].iter().all(|w| *w == (0.0, 0.0)), "{out:?}");
+        batch(&mut m, 0.2);
+        assert_eq!(m.step(0.01, still(t)), (0.2, 0.2));
+        batch(&mut m, 0.1);
+        assert_eq!(m.step(0.01, still(t + 0.01)), (0.1, 0.1));
+        // A motion other than wait takes the wheels over.
+        m.flush();
+        m.push(parse_statement("motorcmds 0.3 0.3").unwrap());
+        m.push(parse_statement("idle").unwrap());
+        assert_eq!(m.step(0.01, still(t + 0.02)), (0.0, 0.0));
     }
 
     #[test]
