@@ -13,6 +13,7 @@ use convoy_sim::engine::EngineConfig;
 use convoy_sim::lidar::LidarSpec;
 use convoy_sim::lockstep::{self, SimConfig};
 use convoy_sim::scenario;
+use convoy_wiring::virtual_convoy::{DevicesRun, Kill, KillReport};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub(crate) enum Transport {
@@ -85,6 +86,11 @@ pub(crate) struct SimArgs {
     /// devices the relay is the server's, and `sim` runs without one).
     #[arg(long)]
     no_relay: bool,
+    /// With `--transport devices`: run ROBOT's agent as its own `convoy agent` process and
+    /// SIGKILL it at T simulated seconds (`smr8@20`); the report's `killed` says how soon mrc
+    /// stopped that robot. May be given more than once.
+    #[arg(long, value_name = "ROBOT@T")]
+    kill_agent: Vec<String>,
     /// Write per-robot logs and run.json here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -180,6 +186,71 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     if let Some(SimSub::Serve(s)) = &args.serve {
         return serve(s);
     }
+    let cfg = sim_config(args)?;
+    let mut killed = Vec::new();
+    let (out, agents) = match args.transport {
+        Transport::Lockstep => (run_lockstep(&cfg, args)?, Vec::new()),
+        Transport::Devices => {
+            let (out, agents, k) = run_devices(&cfg, args)?;
+            killed = k;
+            (out, agents)
+        }
+    };
+
+    let mut report = report::compute(&out.run);
+    for (f, a) in report.followers.iter_mut().zip(agents.iter().skip(1)) {
+        f.latency_ms = a.latency_ms;
+        f.dropped_frames = Some(a.dropped_frames);
+    }
+    if let Some(dir) = &args.out {
+        let meta = RunMeta {
+            order: out.run.robots.iter().map(|r| r.id.clone()).collect(),
+            route: args.route.clone(),
+            preset: args.preset.clone(),
+            seed: args.seed,
+            summary: out.run.summary.clone(),
+        };
+        rundir::write(dir, &meta, &out.run, &out.odometry)?;
+    }
+    // Contacts go to stderr, so --json stays one object on stdout.
+    let name = |i: usize| out.run.robots.get(i).map_or("?", |r| r.id.as_str());
+    for c in &out.contacts {
+        let other = c.b.map_or("a wall".to_string(), |b| name(b).to_string());
+        eprintln!("contact at {:.1} s: {} with {}", c.time_s, name(c.a), other);
+    }
+    if let Some(o) = report.standstill_overlaps.first() {
+        eprintln!(
+            "warning: {} followers do not fit this route: standing in line behind the leader, {} \
+             and {} would overlap at ({:.2}, {:.2}) (overlapping pairs: {}); the route crosses \
+             itself closer behind its end than the line is long",
+            args.followers,
+            name(o.ahead),
+            name(o.behind),
+            o.x_m,
+            o.y_m,
+            report.standstill_overlaps.len()
+        );
+    }
+    print_kills(&killed);
+    if args.json {
+        let mut json = serde_json::to_value(&report)?;
+        if args.transport == Transport::Devices
+            && let Some(o) = json.as_object_mut()
+        {
+            o.insert("killed".into(), serde_json::to_value(&killed)?);
+        }
+        println!("{json}");
+    } else {
+        print!("{}", report.table());
+        if let Some(dir) = &args.out {
+            println!("logs written to {}", dir.display());
+        }
+    }
+    Ok(())
+}
+
+/// The simulation the flags describe, checked.
+fn sim_config(args: &SimArgs) -> anyhow::Result<SimConfig> {
     check_time_scale(args.time_scale)?;
     if args.followers > 50 {
         bail!(
@@ -219,66 +290,70 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         cfg.occlusion = Some(parse_occlusion(spec, args.followers)?);
     }
 
-    let (out, agents) = match args.transport {
-        Transport::Lockstep => (run_lockstep(&cfg, args)?, Vec::new()),
-        Transport::Devices => {
-            let rt = crate::runtime()?;
-            let d = rt
-                .block_on(convoy_wiring::virtual_convoy::run(
-                    &cfg,
-                    args.time_scale,
-                    link_dir(),
-                    None,
-                ))
-                .context("devices run")?;
-            let _ = std::fs::remove_dir(link_dir());
-            (d.sim, d.agents)
-        }
-    };
+    if !args.kill_agent.is_empty() && args.transport != Transport::Devices {
+        bail!("--kill-agent works with --transport devices only");
+    }
+    Ok(cfg)
+}
 
-    let mut report = report::compute(&out.run);
-    for (f, a) in report.followers.iter_mut().zip(agents.iter().skip(1)) {
-        f.latency_ms = a.latency_ms;
-        f.dropped_frames = Some(a.dropped_frames);
-    }
-    if let Some(dir) = &args.out {
-        let meta = RunMeta {
-            order: out.run.robots.iter().map(|r| r.id.clone()).collect(),
-            route: args.route.clone(),
-            preset: args.preset.clone(),
-            seed: args.seed,
-            summary: out.run.summary.clone(),
-        };
-        rundir::write(dir, &meta, &out.run, &out.odometry)?;
-    }
-    // Contacts go to stderr, so --json stays one object on stdout.
-    let name = |i: usize| out.run.robots.get(i).map_or("?", |r| r.id.as_str());
-    for c in &out.contacts {
-        let other = c.b.map_or("a wall".to_string(), |b| name(b).to_string());
-        eprintln!("contact at {:.1} s: {} with {}", c.time_s, name(c.a), other);
-    }
-    if let Some(o) = report.standstill_overlaps.first() {
-        eprintln!(
-            "warning: {} followers do not fit this route: standing in line behind the leader, {} \
-             and {} would overlap at ({:.2}, {:.2}) (overlapping pairs: {}); the route crosses \
-             itself closer behind its end than the line is long",
-            args.followers,
-            name(o.ahead),
-            name(o.behind),
-            o.x_m,
-            o.y_m,
-            report.standstill_overlaps.len()
-        );
-    }
-    if args.json {
-        println!("{}", serde_json::to_string(&report)?);
-    } else {
-        print!("{}", report.table());
-        if let Some(dir) = &args.out {
-            println!("logs written to {}", dir.display());
+type DevicesResult = (
+    convoy_sim::lockstep::SimOutput,
+    Vec<convoy_agent::runtime::AgentReport>,
+    Vec<KillReport>,
+);
+
+/// The convoy behind virtual devices, one real agent per robot.
+fn run_devices(cfg: &SimConfig, args: &SimArgs) -> anyhow::Result<DevicesResult> {
+    let rt = crate::runtime()?;
+    let opts = DevicesRun {
+        time_scale: args.time_scale,
+        link_dir: link_dir(),
+        log_dir: None,
+        kills: args
+            .kill_agent
+            .iter()
+            .map(|k| parse_kill(k))
+            .collect::<anyhow::Result<_>>()?,
+        agent_exe: std::env::current_exe().context("finding the convoy binary")?,
+    };
+    let d = rt
+        .block_on(convoy_wiring::virtual_convoy::run(cfg, &opts))
+        .context("devices run");
+    let _ = std::fs::remove_dir_all(link_dir());
+    let d = d?;
+    Ok((d.sim, d.agents, d.killed))
+}
+
+/// One line on stderr per killed agent.
+fn print_kills(killed: &[KillReport]) {
+    for k in killed {
+        match (k.at_s, k.stopped_after_s) {
+            (Some(at), Some(after)) => eprintln!(
+                "{}'s agent killed at {at:.2} s: wheels commanded to zero after {:.2} s, below 0.01 m/s after {after:.2} s",
+                k.robot,
+                k.zero_commanded_after_s.unwrap_or(f64::NAN)
+            ),
+            (Some(at), None) => eprintln!(
+                "{}'s agent killed at {at:.2} s: the robot did NOT stop before the run ended",
+                k.robot
+            ),
+            (None, _) => eprintln!("{}'s agent was not killed: the run ended first", k.robot),
         }
     }
-    Ok(())
+}
+
+/// `ROBOT@T`: the robot's id and the simulated second of the kill.
+fn parse_kill(spec: &str) -> anyhow::Result<Kill> {
+    let bad = || anyhow::anyhow!("--kill-agent {spec}: expected ROBOT@SECONDS, e.g. smr8@20");
+    let (robot, at) = spec.split_once('@').ok_or_else(bad)?;
+    let at_s: f64 = at.trim().parse().map_err(|_| bad())?;
+    if robot.trim().is_empty() || !at_s.is_finite() || at_s < 0.0 {
+        return Err(bad());
+    }
+    Ok(Kill {
+        robot: robot.trim().to_string(),
+        at_s,
+    })
 }
 
 /// `K@START_S[+DURATION_S]` (duration 1 s when left out).

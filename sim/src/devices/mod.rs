@@ -53,8 +53,41 @@ struct StreamSub {
     tx: mpsc::Sender<String>,
 }
 
+/// How one robot came to rest after a moment (the dead-man measurement of `--kill-agent`),
+/// on simulated time, to the 10 ms sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct StopWatch {
+    pub robot: usize,
+    /// When the watch started (the kill).
+    pub from_s: f64,
+    /// The first sample from then on whose wheel command was zero.
+    pub zero_commanded_s: Option<f64>,
+    /// The first sample from then on with both wheels below [`STOPPED_MPS`].
+    pub stopped_s: Option<f64>,
+    /// The fastest wheel after that (it should stay near zero).
+    pub max_after_stop_mps: f64,
+}
+
+/// Both wheels below this speed: the robot has stopped (m/s).
+pub const STOPPED_MPS: f64 = 0.01;
+
+impl StopWatch {
+    fn sample(&mut self, t_s: f64, command: (f64, f64), wheels: (f64, f64)) {
+        let fastest = wheels.0.abs().max(wheels.1.abs());
+        if self.zero_commanded_s.is_none() && command == (0.0, 0.0) {
+            self.zero_commanded_s = Some(t_s);
+        }
+        match self.stopped_s {
+            None if fastest < STOPPED_MPS => self.stopped_s = Some(t_s),
+            None => {}
+            Some(_) => self.max_after_stop_mps = self.max_after_stop_mps.max(fastest),
+        }
+    }
+}
+
 struct State {
     engine: Engine,
+    watches: Vec<StopWatch>,
     /// Simulated time given up because the machine could not keep up: simulated time runs at
     /// wall time times the scale, minus this.
     dilation_s: f64,
@@ -125,6 +158,7 @@ impl VirtualWorld {
             .map_or(0.0, |d| d.as_secs_f64());
         let shared = Arc::new(Shared {
             state: Mutex::new(State {
+                watches: Vec::new(),
                 engine: Engine::new(cfg.engine),
                 dilation_s: 0.0,
                 urg_tx: (0..n).map(|_| None).collect(),
@@ -236,6 +270,25 @@ impl VirtualWorld {
         st.streams[i].clear();
     }
 
+    /// Starts timing how robot `i` comes to rest from now; returns the watch's number.
+    pub fn watch_stop(&self, i: usize) -> usize {
+        let mut st = self.shared.lock();
+        let from_s = st.engine.time_s();
+        st.watches.push(StopWatch {
+            robot: i,
+            from_s,
+            zero_commanded_s: None,
+            stopped_s: None,
+            max_after_stop_mps: 0.0,
+        });
+        st.watches.len() - 1
+    }
+
+    /// What watch `k` has seen so far.
+    pub fn stop_watch(&self, k: usize) -> Option<StopWatch> {
+        self.shared.lock().watches.get(k).copied()
+    }
+
     /// The current link directory.
     pub fn link_dir(&self) -> &Path {
         &self.link_dir
@@ -297,6 +350,12 @@ async fn stepper(shared: Arc<Shared>, time_scale: f64) {
                     }
                 }
                 st.engine.step();
+                let t_s = st.engine.time_s();
+                for w in &mut st.watches {
+                    if let Some(r) = st.engine.robots.get(w.robot) {
+                        w.sample(t_s, r.command(), r.wheel_speeds_mps());
+                    }
+                }
                 let tick = st.engine.tick();
                 for (i, subs) in st.streams.iter_mut().enumerate() {
                     subs.retain(|s| {
