@@ -64,18 +64,18 @@ pub(crate) struct AgentArgs {
 /// The settings a config file may hold: the flags' names, with `_` for `-`.
 #[derive(Debug, Default, Deserialize)]
 #[serde(deny_unknown_fields)]
-struct AgentFile {
-    robot: Option<String>,
-    role: Option<RoleArg>,
-    lidar: Option<String>,
-    mrc: Option<String>,
+pub(crate) struct AgentFile {
+    pub(crate) robot: Option<String>,
+    pub(crate) role: Option<RoleArg>,
+    pub(crate) lidar: Option<String>,
+    pub(crate) mrc: Option<String>,
     route: Option<String>,
     preset: Option<String>,
     params: Option<PathBuf>,
     log_dir: Option<PathBuf>,
     stats_json: Option<PathBuf>,
-    server: Option<String>,
-    token_file: Option<PathBuf>,
+    pub(crate) server: Option<String>,
+    pub(crate) token_file: Option<PathBuf>,
     spool_dir: Option<PathBuf>,
 }
 
@@ -96,7 +96,8 @@ struct Settings {
     spool_dir: Option<PathBuf>,
 }
 
-fn read_file(path: &Path) -> anyhow::Result<AgentFile> {
+/// The file's settings, its relative paths made relative to it.
+pub(crate) fn read_file(path: &Path) -> anyhow::Result<AgentFile> {
     let text = std::fs::read_to_string(path)
         .with_context(|| format!("--config {}: cannot read", path.display()))?;
     let mut f: AgentFile =

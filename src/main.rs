@@ -7,6 +7,7 @@ mod analyze_cmd;
 mod bench_cmd;
 #[cfg(feature = "lab")]
 mod demo_cmd;
+mod doctor_cmd;
 mod params_file;
 mod scip_cmd;
 #[cfg(feature = "lab")]
@@ -53,6 +54,10 @@ enum Command {
     Server(server_cmd::ServerArgs),
     /// Run one robot: its LiDAR and mrc links and the follower loop (or the leader's route).
     Agent(Box<agent_cmd::AgentArgs>),
+    /// Bring-up checks of one robot: LiDAR, mrc (with the dead-man), server; one line per
+    /// check with its figure, exit 0 only if all pass. Run it with the robot's agent stopped
+    /// and no run going (it opens the LiDAR and says hello to the server as the robot).
+    Doctor(doctor_cmd::DoctorArgs),
     /// Talk SCIP 2.0 (Hokuyo URG): decode captures.
     #[command(subcommand)]
     Scip(scip_cmd::ScipCmd),
@@ -106,6 +111,7 @@ fn main() -> ExitCode {
         Command::Analyze(cmd) => analyze_cmd::run(&cmd),
         Command::Scip(cmd) => scip_cmd::run(&cmd),
         Command::Agent(args) => agent_cmd::run(&args),
+        Command::Doctor(args) => doctor_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Server(args) => server_cmd::run(&args),
         #[cfg(feature = "lab")]

@@ -9,7 +9,9 @@
 //! - [`logs`]: the robot's local log files (the thesis's CSV columns, mrc's odometry log).
 //! - [`uplink`]: the WebSocket to the server and the on-disk spool of unacknowledged records.
 //! - [`runtime`]: the loop of one robot, follower or leader.
+//! - [`doctor`]: bring-up checks of the links, each with its figure.
 
+pub mod doctor;
 pub mod lidar;
 pub mod logs;
 pub mod mrc;

@@ -235,7 +235,7 @@ impl Uplink {
     pub fn start(cfg: UplinkConfig, logs: Logs) -> Result<Self, UplinkError> {
         std::fs::create_dir_all(&cfg.spool_dir)
             .map_err(|e| UplinkError::Spool(cfg.spool_dir.display().to_string(), e))?;
-        let url = format!("{}/api/agents/ws", cfg.url.trim_end_matches('/'));
+        let url = agent_socket_url(&cfg.url);
         url.as_str()
             .into_client_request()
             .map_err(|e| UplinkError::Url(cfg.url.clone(), e.to_string()))?;
@@ -370,21 +370,47 @@ impl Uplink {
     }
 }
 
-type WsStream =
+/// The agent's WebSocket to the server.
+pub type WsStream =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
 async fn connect(cfg: &UplinkConfig, url: &str) -> Option<WsStream> {
-    let mut req = url.into_client_request().ok()?;
-    let auth = format!("Bearer {}", cfg.token).parse().ok()?;
+    open_socket(url, &cfg.token).await.ok()
+}
+
+/// The agent's WebSocket under the server's `ws://HOST:PORT`.
+pub fn agent_socket_url(server: &str) -> String {
+    format!("{}/api/agents/ws", server.trim_end_matches('/'))
+}
+
+/// Why the agent's WebSocket could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum SocketError {
+    /// The server answered the upgrade with this HTTP status (401: the token).
+    #[error("the server refused with HTTP {0}")]
+    Refused(u16),
+    #[error("{0}")]
+    Unreachable(String),
+}
+
+/// Opens the agent's WebSocket at `url` with the token as a bearer header (3 s at most).
+pub async fn open_socket(url: &str, token: &str) -> Result<WsStream, SocketError> {
+    let mut req = url
+        .into_client_request()
+        .map_err(|e| SocketError::Unreachable(e.to_string()))?;
+    let auth = format!("Bearer {token}")
+        .parse()
+        .map_err(|_| SocketError::Unreachable("the token is not a valid header value".into()))?;
     req.headers_mut().insert("authorization", auth);
-    let (ws, _) = tokio::time::timeout(
-        Duration::from_secs(3),
-        tokio_tungstenite::connect_async_with_config(req, Some(ws_config()), true),
-    )
-    .await
-    .ok()?
-    .ok()?;
-    Some(ws)
+    let connecting = tokio_tungstenite::connect_async_with_config(req, Some(ws_config()), true);
+    match tokio::time::timeout(Duration::from_secs(3), connecting).await {
+        Err(_) => Err(SocketError::Unreachable("no answer within 3 s".into())),
+        Ok(Err(tokio_tungstenite::tungstenite::Error::Http(r))) => {
+            Err(SocketError::Refused(r.status().as_u16()))
+        }
+        Ok(Err(e)) => Err(SocketError::Unreachable(e.to_string())),
+        Ok(Ok((ws, _))) => Ok(ws),
+    }
 }
 
 /// The longest message the server may send (a start with its route is a few KB); a longer
