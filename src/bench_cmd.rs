@@ -298,6 +298,7 @@ async fn bench(
         engine: EngineConfig::start_line(2, scenario::straight_world(2)),
         time_scale: 1.0,
         link_dir: dir.join("links"),
+        lidar_via: convoy_sim::devices::LidarVia::Pty,
     })
     .await?;
     let (stop_tx, stop_rx) = watch::channel(false);

@@ -8,7 +8,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use convoy_analysis::report;
 use convoy_analysis::rundir::{self, RunMeta};
-use convoy_sim::devices::{DeviceConfig, VirtualWorld};
+use convoy_sim::devices::{DeviceConfig, LidarVia, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::lidar::LidarSpec;
 use convoy_sim::lockstep::{self, SimConfig};
@@ -38,9 +38,29 @@ pub(crate) struct ServeArgs {
     time_scale: f64,
     #[arg(long, default_value_t = 1)]
     seed: u64,
+    /// How the robots' LiDARs are served: `pty` (the URG-04LX on a pseudo-terminal) or `ulms`
+    /// (a virtual ulmsserver per robot on TCP).
+    #[arg(long, value_enum, default_value = "pty")]
+    lidar_via: LidarViaArg,
     /// Print the endpoints as JSON lines (the default is a readable table).
     #[arg(long)]
     json: bool,
+}
+
+/// How the simulated LiDARs are reached.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub(crate) enum LidarViaArg {
+    Pty,
+    Ulms,
+}
+
+impl From<LidarViaArg> for LidarVia {
+    fn from(v: LidarViaArg) -> Self {
+        match v {
+            LidarViaArg::Pty => LidarVia::Pty,
+            LidarViaArg::Ulms => LidarVia::Ulms,
+        }
+    }
 }
 
 #[derive(Debug, Args)]
@@ -54,6 +74,10 @@ pub(crate) struct SimArgs {
     /// With `--transport devices`: simulated seconds per wall-clock second.
     #[arg(long, default_value_t = 1.0)]
     time_scale: f64,
+    /// With `--transport devices`: the followers read the URG on its pseudo-terminal (`pty`)
+    /// or a virtual ulmsserver (`ulms`, 512 beams of 0.36 deg).
+    #[arg(long, value_enum, default_value = "pty")]
+    lidar_via: LidarViaArg,
     /// `thesis`, `straight`, or an SMR-CL file for the leader.
     #[arg(long, default_value = "thesis")]
     route: String,
@@ -164,14 +188,18 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             },
             time_scale: args.time_scale,
             link_dir: link_dir(),
+            lidar_via: args.lidar_via.into(),
         })
         .await
         .context("starting the virtual devices")?;
         for ep in world.endpoints() {
+            let lidar = convoy_wiring::virtual_convoy::lidar_source(ep).to_string();
             if args.json {
-                println!("{}", serde_json::json!({"robot": ep.robot, "lidar": ep.lidar, "mrc": ep.mrc.to_string()}));
+                println!("{}", serde_json::json!({"robot": ep.robot, "lidar": lidar, "mrc": ep.mrc.to_string()}));
+            } else if ep.ulms.is_some() {
+                println!("{:<6} lidar {lidar}  mrc {}", ep.robot, ep.mrc);
             } else {
-                println!("{:<6} lidar {} (-> {})  mrc {}", ep.robot, ep.lidar.display(), ep.pty.display(), ep.mrc);
+                println!("{:<6} lidar {lidar} (-> {})  mrc {}", ep.robot, ep.pty.display(), ep.mrc);
             }
         }
         let _ = std::io::stdout().flush();
@@ -290,6 +318,9 @@ fn sim_config(args: &SimArgs) -> anyhow::Result<SimConfig> {
         cfg.occlusion = Some(parse_occlusion(spec, args.followers)?);
     }
 
+    if args.lidar_via != LidarViaArg::Pty && args.transport != Transport::Devices {
+        bail!("--lidar-via works with --transport devices only (lockstep has no devices)");
+    }
     if !args.kill_agent.is_empty() && args.transport != Transport::Devices {
         bail!("--kill-agent works with --transport devices only");
     }
@@ -315,6 +346,7 @@ fn run_devices(cfg: &SimConfig, args: &SimArgs) -> anyhow::Result<DevicesResult>
             .map(|k| parse_kill(k))
             .collect::<anyhow::Result<_>>()?,
         agent_exe: std::env::current_exe().context("finding the convoy binary")?,
+        lidar_via: args.lidar_via.into(),
     };
     let d = rt
         .block_on(convoy_wiring::virtual_convoy::run(cfg, &opts))

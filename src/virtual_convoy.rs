@@ -12,7 +12,7 @@ use tokio::sync::watch;
 use convoy_agent::lidar::LidarSource;
 use convoy_agent::runtime::Role;
 use convoy_proto::FollowerParams;
-use convoy_sim::devices::{DeviceConfig, Endpoint, VirtualWorld};
+use convoy_sim::devices::{DeviceConfig, Endpoint, LidarVia, VirtualWorld};
 use convoy_sim::lockstep::{Settle, SimConfig, SimOutput};
 
 /// Why a devices run failed.
@@ -48,6 +48,8 @@ pub struct DevicesRun {
     pub kills: Vec<Kill>,
     /// The `convoy` binary that runs a killed robot's agent.
     pub agent_exe: PathBuf,
+    /// The followers read the URG on its pseudo-terminal, or a virtual ulmsserver.
+    pub lidar_via: LidarVia,
 }
 
 /// What became of a killed agent's robot (simulated seconds).
@@ -143,7 +145,7 @@ fn spawn_agent_process(
         std::fs::write(&route, &cfg.route)?;
         cmd.arg("--route").arg(&route);
     } else {
-        cmd.arg("--lidar").arg(&ep.lidar);
+        cmd.arg("--lidar").arg(lidar_source(ep).to_string());
     }
     if let Some(d) = &opts.log_dir {
         cmd.arg("--log-dir").arg(d.join(&ep.robot));
@@ -165,6 +167,7 @@ pub async fn run(cfg: &SimConfig, opts: &DevicesRun) -> Result<DevicesOutput, De
         engine: cfg.engine_config(),
         time_scale: opts.time_scale,
         link_dir: opts.link_dir.clone(),
+        lidar_via: opts.lidar_via,
     })
     .await?;
     for k in &opts.kills {
@@ -404,13 +407,22 @@ pub fn agent_config(ep: &Endpoint, leader: bool, params: FollowerParams) -> Agen
     AgentConfig {
         robot: ep.robot.clone(),
         role: if leader { Role::Leader } else { Role::Follower },
-        lidar: (!leader).then(|| LidarSource::Serial(ep.lidar.clone())),
+        lidar: (!leader).then(|| lidar_source(ep)),
         mrc_addr: ep.mrc.to_string(),
         route: None,
         params,
         log_dir: None,
         keep_records: false,
         server: None,
+    }
+}
+
+/// The robot's LiDAR as its agent reaches it: the virtual ulmsserver if the world runs one,
+/// else the URG's pseudo-terminal.
+pub fn lidar_source(ep: &Endpoint) -> LidarSource {
+    match ep.ulms {
+        Some(addr) => LidarSource::Ulms(addr.to_string()),
+        None => LidarSource::Serial(ep.lidar.clone()),
     }
 }
 

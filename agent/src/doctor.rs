@@ -74,8 +74,8 @@ fn within(rate: f64, nominal: f64) -> bool {
     (rate - nominal).abs() <= nominal * RATE_TOLERANCE
 }
 
-/// The LiDAR: opens, speaks SCIP 2.0, names itself a URG-04LX, scans at 10 Hz with few error
-/// codes. Stops at the first failure.
+/// The LiDAR: opens, speaks SCIP 2.0, names itself a URG-04LX (or, through ulmsserver,
+/// pushes scans), scans at 10 Hz with few error codes. Stops at the first failure.
 pub async fn lidar_checks(source: &LidarSource) -> Vec<Check> {
     let mut out = Vec::new();
     let name = source.to_string();
@@ -95,6 +95,20 @@ pub async fn lidar_checks(source: &LidarSource) -> Vec<Check> {
         }
     };
     out.push(Check::pass("lidar opens", name.clone()));
+    if matches!(source, LidarSource::Ulms(_)) {
+        let g = link.geometry();
+        out.push(Check::pass(
+            "lidar pushes scans",
+            format!(
+                "ulmsserver: {} beams from {:.2} deg, {:.3} deg apart",
+                g.count,
+                g.angle_min_rad.to_degrees(),
+                g.angle_increment_rad.to_degrees()
+            ),
+        ));
+        out.extend(scan_checks(&mut link).await);
+        return out;
+    }
     out.push(Check::pass("lidar speaks SCIP 2.0", "SCIP2.0 accepted"));
     let value = |kv: &[(String, String)], k: &str| {
         kv.iter()

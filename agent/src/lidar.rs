@@ -1,5 +1,6 @@
-//! The URG LiDAR link: SCIP 2.0 over a serial port (tokio-serial) or TCP (`tcp:HOST:PORT`):
-//! power-up handshake, sensor description, MD streaming, QT on the way out.
+//! The LiDAR link: a URG speaking SCIP 2.0 over a serial port (tokio-serial) or TCP
+//! (`tcp:HOST:PORT`), with power-up handshake, sensor description, MD streaming and QT on the
+//! way out; or the lab's laser server (`ulms:HOST:PORT`) pushing its XML scans.
 
 use std::io;
 use std::path::PathBuf;
@@ -12,6 +13,7 @@ use tokio::sync::{mpsc, watch};
 use tokio_serial::SerialPortBuilderExt;
 
 use convoy_proto::scip::{Command, Decoder, Encoding, Reply, ScanRange};
+use convoy_proto::ulms::UlmsDecoder;
 
 /// Where the LiDAR is.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -20,13 +22,18 @@ pub enum LidarSource {
     Serial(PathBuf),
     /// An Ethernet model (SCIP 2.2, port 10940), or anything speaking SCIP over TCP.
     Tcp(String),
+    /// DTU's `ulmsserver` (TCP 24919), which owns the sensor and pushes scans.
+    Ulms(String),
 }
 
 impl LidarSource {
     pub fn parse(s: &str) -> Self {
-        match s.strip_prefix("tcp:") {
-            Some(addr) => LidarSource::Tcp(addr.to_string()),
-            None => LidarSource::Serial(PathBuf::from(s)),
+        if let Some(addr) = s.strip_prefix("tcp:") {
+            LidarSource::Tcp(addr.to_string())
+        } else if let Some(addr) = s.strip_prefix("ulms:") {
+            LidarSource::Ulms(addr.to_string())
+        } else {
+            LidarSource::Serial(PathBuf::from(s))
         }
     }
 }
@@ -36,6 +43,7 @@ impl std::fmt::Display for LidarSource {
         match self {
             LidarSource::Serial(p) => write!(f, "{}", p.display()),
             LidarSource::Tcp(a) => write!(f, "tcp:{a}"),
+            LidarSource::Ulms(a) => write!(f, "ulms:{a}"),
         }
     }
 }
@@ -69,6 +77,8 @@ pub enum LidarError {
     Disconnected(String),
     #[error("LiDAR {0}: {1}")]
     Io(String, io::Error),
+    #[error("LiDAR {0}: {1}")]
+    Ulms(String, convoy_proto::ulms::UlmsError),
 }
 
 /// What the sensor says about itself.
@@ -99,6 +109,10 @@ pub struct LidarLink {
     source: String,
     io: Pin<Box<dyn Stream>>,
     decoder: Decoder,
+    /// Set for an ulmsserver source: its replies are XML, not SCIP.
+    ulms: Option<UlmsDecoder>,
+    /// A scan read during the handshake, handed out first.
+    pending: Option<Scan>,
     buf: Vec<u8>,
     /// Replies that failed their checksum or framing and were dropped.
     pub dropped_frames: u64,
@@ -142,7 +156,7 @@ impl LidarLink {
                     })?;
                 Box::pin(port)
             }
-            LidarSource::Tcp(addr) => {
+            LidarSource::Tcp(addr) | LidarSource::Ulms(addr) => {
                 let sock =
                     tokio::time::timeout(REPLY_TIMEOUT, tokio::net::TcpStream::connect(addr))
                         .await
@@ -152,16 +166,83 @@ impl LidarLink {
                 Box::pin(sock)
             }
         };
+        let ulms = matches!(source, LidarSource::Ulms(_));
         let mut link = Self {
             source: name,
             io,
             decoder: Decoder::new(),
+            ulms: ulms.then(UlmsDecoder::default),
+            pending: None,
             buf: vec![0; 8192],
             dropped_frames: 0,
             info: SensorInfo::default(),
         };
-        link.handshake().await?;
+        if ulms {
+            link.ulms_handshake().await?;
+        } else {
+            link.handshake().await?;
+        }
         Ok(link)
+    }
+
+    /// Asks ulmsserver to push every scan and takes the beam layout from the first.
+    async fn ulms_handshake(&mut self) -> Result<(), LidarError> {
+        self.write_line(convoy_proto::ulms::PUSH_REQUEST).await?;
+        let first = self.next_ulms_scan(Instant::now() + REPLY_TIMEOUT).await?;
+        self.info.pp = vec![("MODL".into(), "ulmsserver".into())];
+        self.info.first_step = 0;
+        self.info.last_step = first.1.count.saturating_sub(1) as u16;
+        self.info.geometry = Some(first.1);
+        self.pending = Some(first.0);
+        Ok(())
+    }
+
+    /// The next scan ulmsserver pushed, and its layout; broken replies are counted and skipped.
+    async fn next_ulms_scan(
+        &mut self,
+        deadline: Instant,
+    ) -> Result<(Scan, ScanGeometry), LidarError> {
+        loop {
+            let parsed = self.ulms.as_mut().and_then(UlmsDecoder::next_scan);
+            match parsed {
+                Some(Ok(u)) => {
+                    let received = Instant::now();
+                    let tod_s = u.tod_s.unwrap_or_else(convoy_proto::clock::unix_now_s);
+                    // The 24-bit millisecond clock the rest of the agent maps onto mrc's.
+                    let timestamp_ms = ((tod_s * 1000.0) as u64 & 0xFF_FFFF) as u32;
+                    let scan = Scan {
+                        timestamp_ms,
+                        ranges_mm: u.ranges_mm,
+                        received,
+                    };
+                    return Ok((scan, u.geometry));
+                }
+                Some(Err(e)) => {
+                    self.dropped_frames += 1;
+                    tracing::debug!(lidar = %self.source, error = %LidarError::Ulms(self.source.clone(), e), "reply dropped");
+                }
+                None => {
+                    let left = deadline.saturating_duration_since(Instant::now());
+                    let n = tokio::time::timeout(left, self.io.read(&mut self.buf))
+                        .await
+                        .map_err(|_| LidarError::Timeout {
+                            device: self.source.clone(),
+                            command: "scanget".into(),
+                            ms: left.as_millis() as u64,
+                        })?;
+                    match n {
+                        Ok(0) => return Err(LidarError::Disconnected(self.source.clone())),
+                        Err(e) => return Err(self.io_err(e)),
+                        Ok(n) => {
+                            let bytes = self.buf[..n].to_vec();
+                            if let Some(d) = self.ulms.as_mut() {
+                                d.push(&bytes);
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 
     pub fn source(&self) -> &str {
@@ -284,8 +365,11 @@ impl LidarLink {
         }
     }
 
-    /// Starts endless MD streaming of every measurable step.
+    /// Starts endless MD streaming of every measurable step (ulmsserver already pushes).
     pub async fn start_streaming(&mut self) -> Result<(), LidarError> {
+        if self.ulms.is_some() {
+            return Ok(());
+        }
         self.request(&Command::Bm).await?;
         let range = ScanRange {
             start: self.info.first_step,
@@ -306,6 +390,19 @@ impl LidarLink {
     pub async fn next_scan(&mut self, timeout: Duration) -> Result<Scan, LidarError> {
         let deadline = Instant::now() + timeout;
         let expected = self.geometry().count;
+        if let Some(scan) = self.pending.take() {
+            return Ok(scan);
+        }
+        if self.ulms.is_some() {
+            loop {
+                let (scan, geometry) = self.next_ulms_scan(deadline).await?;
+                if geometry.count == expected {
+                    return Ok(scan);
+                }
+                // The layout changed under the agent: the scan cannot be read as the others.
+                self.dropped_frames += 1;
+            }
+        }
         loop {
             match self.next_reply(deadline, "MD scan").await? {
                 Ok(r) if r.status == "99" && r.values.len() == expected => {
@@ -329,6 +426,9 @@ impl LidarLink {
 
     /// Laser off and streaming stopped (best effort).
     pub async fn stop(&mut self) {
+        if self.ulms.is_some() {
+            return; // ulmsserver owns the sensor; closing the socket ends the push.
+        }
         let _ = tokio::time::timeout(Duration::from_millis(300), self.write_line("QT")).await;
     }
 }

@@ -9,6 +9,7 @@
 //! - [`log`]: the follower's per-step record and the thesis CSV columns.
 //! - [`scip`]: the SCIP 2.0 codec of the URG-04LX: commands and replies, both directions.
 //! - [`smrcl`]: SMR-CL statements, the parser, and the thesis route.
+//! - [`ulms`]: DTU's laser server (`ulmsserver`): the push request and its XML scans, both directions.
 //! - [`wire`]: the agent uplink messages.
 //! - [`clock`]: the wall clock as Unix seconds, for the IO edges only.
 //! - [`latency`]: latency percentiles from an HDR histogram, one definition for everyone.
@@ -25,6 +26,7 @@ pub mod robot;
 pub mod scan;
 pub mod scip;
 pub mod smrcl;
+pub mod ulms;
 pub mod wire;
 
 pub use geom::{Footprint, Pose2, Vec2};

@@ -1,8 +1,10 @@
-//! Virtual devices: per robot a URG-04LX on a pseudo-terminal (SCIP 2.0) and an mrc on a TCP
-//! port (SMR-CL), both driven by the [`Engine`] running in real time multiplied by a time scale.
-//! An agent cannot tell them from a robot.
+//! Virtual devices: per robot a URG-04LX on a pseudo-terminal (SCIP 2.0), or the lab's laser
+//! server (`ulmsserver`) on TCP owning it, and an mrc on a TCP port (SMR-CL), all driven by the
+//! [`Engine`] running in real time multiplied by a time scale. An agent cannot tell them from a
+//! robot.
 
 pub mod mrc;
+pub mod ulms;
 pub mod urg;
 
 use std::io;
@@ -29,6 +31,18 @@ pub struct DeviceConfig {
     pub time_scale: f64,
     /// Where the stable LiDAR links (`ROBOT-lidar` -> `/dev/pts/N`) are made.
     pub link_dir: PathBuf,
+    /// How the LiDAR is reached.
+    pub lidar_via: LidarVia,
+}
+
+/// How a robot's LiDAR is reached.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub enum LidarVia {
+    /// The URG-04LX itself on a pseudo-terminal, as on `/dev/ttyACM0`.
+    #[default]
+    Pty,
+    /// A virtual ulmsserver on TCP owns the sensor (no pseudo-terminal).
+    Ulms,
 }
 
 /// Where an agent finds one robot's devices.
@@ -39,6 +53,8 @@ pub struct Endpoint {
     pub lidar: PathBuf,
     pub pty: PathBuf,
     pub mrc: SocketAddr,
+    /// The virtual ulmsserver, with [`LidarVia::Ulms`].
+    pub ulms: Option<SocketAddr>,
 }
 
 /// `stream` lines queued for one mrc client (10 s at 100 Hz).
@@ -94,6 +110,8 @@ struct State {
     urg_tx: Vec<Option<mpsc::Sender<ScanFrame>>>,
     urg_tasks: Vec<Option<JoinHandle<()>>>,
     streams: Vec<Vec<StreamSub>>,
+    /// Per robot, the ulmsserver clients and whether each wants every scan (else one).
+    ulms_subs: Vec<Vec<(mpsc::Sender<std::sync::Arc<str>>, bool)>>,
     mrc_conns: Vec<Vec<AbortHandle>>,
     ptys: Vec<PathBuf>,
 }
@@ -164,6 +182,7 @@ impl VirtualWorld {
                 urg_tx: (0..n).map(|_| None).collect(),
                 urg_tasks: (0..n).map(|_| None).collect(),
                 streams: (0..n).map(|_| Vec::new()).collect(),
+                ulms_subs: (0..n).map(|_| Vec::new()).collect(),
                 mrc_conns: (0..n).map(|_| Vec::new()).collect(),
                 ptys: vec![PathBuf::new(); n],
             }),
@@ -179,7 +198,19 @@ impl VirtualWorld {
         };
         for (i, id) in ids.iter().enumerate() {
             let lidar = cfg.link_dir.join(format!("{id}-lidar"));
-            me.plug_lidar(i)?;
+            let ulms = match cfg.lidar_via {
+                LidarVia::Pty => {
+                    me.plug_lidar(i)?;
+                    None
+                }
+                LidarVia::Ulms => {
+                    let listener = TcpListener::bind("127.0.0.1:0").await?;
+                    let addr = listener.local_addr()?;
+                    me.tasks
+                        .push(tokio::spawn(ulms_server(listener, shared.clone(), i)));
+                    Some(addr)
+                }
+            };
             let listener = TcpListener::bind("127.0.0.1:0").await?;
             let mrc = listener.local_addr()?;
             me.tasks
@@ -190,6 +221,7 @@ impl VirtualWorld {
                 lidar,
                 pty,
                 mrc,
+                ulms,
             });
         }
         me.tasks.push(tokio::spawn(stepper(shared, cfg.time_scale)));
@@ -324,6 +356,10 @@ const MAX_BEHIND_S: f64 = 0.05;
 async fn stepper(shared: Arc<Shared>, time_scale: f64) {
     let started = shared.started;
     let mut ranges = Vec::new();
+    let resample = ulms::resample_indices(
+        &convoy_proto::ScanGeometry::urg04lx(),
+        &convoy_proto::ScanGeometry::thesis_512(),
+    );
     loop {
         {
             let mut st = shared.lock();
@@ -341,11 +377,23 @@ async fn stepper(shared: Arc<Shared>, time_scale: f64) {
                 if st.engine.is_scan_tick() {
                     let ts = timestamp_ms(&st.engine);
                     for i in 0..st.urg_tx.len() {
-                        if st.urg_tx[i].is_some() {
-                            st.engine.scan(i, &mut ranges);
-                            if let Some(tx) = &st.urg_tx[i] {
-                                let _ = tx.try_send((ts, ranges.clone()));
-                            }
+                        let urg = st.urg_tx[i].is_some();
+                        if !urg && st.ulms_subs[i].is_empty() {
+                            continue;
+                        }
+                        st.engine.scan(i, &mut ranges);
+                        if let Some(tx) = &st.urg_tx[i] {
+                            let _ = tx.try_send((ts, ranges.clone()));
+                        }
+                        if !st.ulms_subs[i].is_empty() {
+                            let reply =
+                                ulms_reply(&st.engine, i, &ranges, &resample, shared.epoch_s);
+                            // A client that does not read loses scans; a closed one, or one
+                            // that asked for a single scan, is dropped.
+                            st.ulms_subs[i].retain(|(tx, push)| {
+                                let sent = tx.try_send(reply.clone());
+                                *push && !matches!(sent, Err(mpsc::error::TrySendError::Closed(_)))
+                            });
                         }
                     }
                 }
@@ -415,6 +463,70 @@ async fn urg_task(
             Some((ts, scan)) = scans.recv() => {
                 if let Some(frame) = urg.on_scan(ts, &scan) {
                     let _ = wr.write_all(&frame).await;
+                }
+            }
+        }
+    }
+}
+
+/// Robot `i`'s scan as the virtual ulmsserver pushes it: 512 beams from the URG's readings,
+/// the robot's odometry pose, the time on mrc's clock.
+fn ulms_reply(
+    engine: &Engine,
+    i: usize,
+    urg_mm: &[u32],
+    resample: &[usize],
+    epoch_s: f64,
+) -> std::sync::Arc<str> {
+    let beams: Vec<u32> = resample
+        .iter()
+        .map(|k| urg_mm.get(*k).copied().unwrap_or(0))
+        .collect();
+    let pose = engine.robots.get(i).map(|r| r.odom).unwrap_or_default();
+    let mut out = String::with_capacity(2600);
+    convoy_proto::ulms::write_scan(
+        &mut out,
+        epoch_s + engine.time_s(),
+        pose,
+        &convoy_proto::ScanGeometry::thesis_512(),
+        &beams,
+    );
+    out.into()
+}
+
+async fn ulms_server(listener: TcpListener, shared: Arc<Shared>, i: usize) {
+    loop {
+        let Ok((sock, _)) = listener.accept().await else {
+            tokio::time::sleep(Duration::from_millis(10)).await;
+            continue;
+        };
+        let _ = sock.set_nodelay(true);
+        tokio::spawn(ulms_connection(sock, shared.clone(), i));
+    }
+}
+
+/// One ulmsserver client: its requests in, the scans it asked for out.
+async fn ulms_connection(sock: TcpStream, shared: Arc<Shared>, i: usize) {
+    let (rd, mut wr) = sock.into_split();
+    let (line_tx, mut batches) = mpsc::channel::<Vec<String>>(16);
+    let reader = tokio::spawn(read_capped_lines(rd, line_tx));
+    let _reader = AbortOnDrop(reader.abort_handle());
+    let (scan_tx, mut scans) = mpsc::channel::<std::sync::Arc<str>>(8);
+    loop {
+        tokio::select! {
+            batch = batches.recv() => {
+                let Some(batch) = batch else { return };
+                for line in batch {
+                    match ulms::ask(&line) {
+                        ulms::Ask::Push => shared.lock().ulms_subs[i].push((scan_tx.clone(), true)),
+                        ulms::Ask::Once => shared.lock().ulms_subs[i].push((scan_tx.clone(), false)),
+                        ulms::Ask::Other => {}
+                    }
+                }
+            }
+            Some(scan) = scans.recv() => {
+                if wr.write_all(scan.as_bytes()).await.is_err() {
+                    return;
                 }
             }
         }

@@ -1,0 +1,138 @@
+//! The lab's laser server as the LiDAR source: the virtual ulmsserver answers a plain TCP
+//! client as protocols.md describes it (pose and hex `<bin>`, ten times a second, or once), and
+//! a whole convoy reading it through `--lidar ulms:HOST:PORT` follows as the lockstep run does.
+
+mod common;
+
+use std::time::{Duration, Instant};
+
+use common::{convoy_json, f};
+use convoy_proto::ulms::{PUSH_REQUEST, UlmsDecoder, UlmsScan};
+use tokio::io::{AsyncReadExt, AsyncWriteExt};
+
+async fn read_scans(sock: &mut tokio::net::TcpStream, n: usize) -> Vec<UlmsScan> {
+    let mut d = UlmsDecoder::default();
+    let mut out = Vec::new();
+    let mut buf = vec![0u8; 8192];
+    let until = Instant::now() + Duration::from_secs(20);
+    while out.len() < n {
+        while let Some(s) = d.next_scan() {
+            out.push(s.unwrap_or_else(|e| panic!("{e}")));
+        }
+        if out.len() >= n {
+            break;
+        }
+        let left = until.saturating_duration_since(Instant::now());
+        let read = tokio::time::timeout(left, sock.read(&mut buf)).await;
+        match read {
+            Ok(Ok(k)) if k > 0 => d.push(&buf[..k]),
+            other => panic!("after {} scans: {other:?}", out.len()),
+        }
+    }
+    out
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_virtual_ulmsserver_pushes_pose_and_512_beams_ten_times_a_second() {
+    use convoy_sim::devices::{DeviceConfig, LidarVia, VirtualWorld};
+    use convoy_sim::engine::EngineConfig;
+    use convoy_sim::scenario;
+    let world = VirtualWorld::start(DeviceConfig {
+        engine: EngineConfig {
+            ids: scenario::robot_ids(1),
+            starts: scenario::start_line(1),
+            world: scenario::straight_world(1),
+            lidar: convoy_sim::lidar::LidarSpec::default(),
+            seed: 5,
+            wheel_slip: 0.0,
+            record: false,
+        },
+        time_scale: 1.0,
+        link_dir: common::temp_dir("ulms-world"),
+        lidar_via: LidarVia::Ulms,
+    })
+    .await
+    .unwrap_or_else(|e| panic!("{e}"));
+    let ep = world.endpoints()[1].clone();
+    assert!(
+        !ep.lidar.exists(),
+        "no pseudo-terminal when ulmsserver owns the sensor"
+    );
+    let addr = ep.ulms.unwrap_or_else(|| panic!("no ulmsserver endpoint"));
+    let mut sock = tokio::net::TcpStream::connect(addr)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    sock.write_all(format!("{PUSH_REQUEST}\n").as_bytes())
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let scans = read_scans(&mut sock, 11).await;
+    for s in &scans {
+        assert_eq!(s.ranges_mm.len(), 512);
+        assert!((s.geometry.angle_min_rad.to_degrees() + 90.0).abs() < 1e-6);
+        assert!((s.geometry.angle_increment_rad.to_degrees() - 0.36).abs() < 1e-6);
+        // The follower stands on the start line with its odometry at zero.
+        let pose = s.pose.unwrap_or_else(|| panic!("no pose"));
+        assert!(pose.x.abs() < 1e-3 && pose.y.abs() < 1e-3, "{pose:?}");
+    }
+    // The leader stands 0.8 m or so ahead: straight ahead (beam 250, 0 deg) reads it.
+    let ahead = scans[0].ranges_mm[250];
+    assert!(
+        (300..2000).contains(&ahead),
+        "straight ahead reads {ahead} mm"
+    );
+    let tods: Vec<f64> = scans.iter().filter_map(|s| s.tod_s).collect();
+    let hz = (tods.len() - 1) as f64 / (tods[tods.len() - 1] - tods[0]);
+    assert!((hz - 10.0).abs() < 0.01, "{hz} Hz on the scans' own clock");
+
+    // `scanget` alone: one scan, then nothing more.
+    let mut once = tokio::net::TcpStream::connect(addr)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    once.write_all(b"scanget\n")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(read_scans(&mut once, 1).await.len(), 1);
+    let mut buf = [0u8; 64];
+    let more = tokio::time::timeout(Duration::from_millis(400), once.read(&mut buf)).await;
+    assert!(more.is_err(), "a second scan came after a single scanget");
+}
+
+#[test]
+fn a_convoy_reading_ulmsserver_follows_as_the_lockstep_run_does() {
+    let common_args = [
+        "--followers",
+        "3",
+        "--preset",
+        "thesis",
+        "--seed",
+        "1",
+        "--json",
+    ];
+    let mut ulms = vec!["sim", "--transport", "devices", "--lidar-via", "ulms"];
+    ulms.extend(common_args);
+    let devices = convoy_json(&ulms);
+    let mut lock = vec!["sim"];
+    lock.extend(common_args);
+    let lockstep = convoy_json(&lock);
+    assert_eq!(devices["completed"], true, "{devices}");
+    assert_eq!(devices["collisions"], 0, "{devices}");
+    let (d, l) = (
+        devices["followers"].as_array().cloned().unwrap_or_default(),
+        lockstep["followers"]
+            .as_array()
+            .cloned()
+            .unwrap_or_default(),
+    );
+    assert_eq!(d.len(), 3);
+    for (a, b) in d.iter().zip(&l) {
+        let (x, y) = (
+            f(a, &["cross_track_m", "mean"]),
+            f(b, &["cross_track_m", "mean"]),
+        );
+        assert!(
+            (x - y).abs() <= 0.3 * y,
+            "{}: cross-track {x:.4} m over ulmsserver, {y:.4} m in lockstep",
+            a["robot"]
+        );
+    }
+}
