@@ -299,6 +299,7 @@ async fn bench(
         time_scale: 1.0,
         link_dir: dir.join("links"),
         lidar_via: convoy_sim::devices::LidarVia::Pty,
+        binds: Vec::new(),
     })
     .await?;
     let (stop_tx, stop_rx) = watch::channel(false);

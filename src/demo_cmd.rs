@@ -84,6 +84,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
             time_scale: args.time_scale,
             link_dir: link_dir.clone(),
             lidar_via: convoy_sim::devices::LidarVia::Pty,
+            binds: Vec::new(),
         })
         .await
         .context("starting the simulated robots")?;

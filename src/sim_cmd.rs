@@ -8,7 +8,7 @@ use anyhow::{Context, bail};
 use clap::Args;
 use convoy_analysis::report;
 use convoy_analysis::rundir::{self, RunMeta};
-use convoy_sim::devices::{DeviceConfig, LidarVia, VirtualWorld};
+use convoy_sim::devices::{DeviceConfig, LidarVia, RobotBind, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::lidar::LidarSpec;
 use convoy_sim::lockstep::{self, SimConfig};
@@ -42,6 +42,10 @@ pub(crate) struct ServeArgs {
     /// (a virtual ulmsserver per robot on TCP).
     #[arg(long, value_enum, default_value = "pty")]
     lidar_via: LidarViaArg,
+    /// A TOML file binding robots' devices where the real robots have them, e.g.
+    /// `smr8 = { host = "127.0.8.1", mrc = 31008, ulms = 24919 }` (docs/smr-programs.md).
+    #[arg(long)]
+    endpoints: Option<PathBuf>,
     /// Print the endpoints as JSON lines (the default is a readable table).
     #[arg(long)]
     json: bool,
@@ -165,6 +169,40 @@ fn link_dir() -> PathBuf {
     std::env::temp_dir().join(format!("convoy-sim-{}", std::process::id()))
 }
 
+/// One robot's line of an endpoints file.
+#[derive(Debug, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct EndpointLine {
+    host: std::net::IpAddr,
+    mrc: u16,
+    ulms: Option<u16>,
+}
+
+/// An endpoints file: one `ROBOT = { host, mrc, ulms }` per robot, every robot one of `ids`.
+fn read_endpoints(file: &std::path::Path, ids: &[String]) -> anyhow::Result<Vec<RobotBind>> {
+    let text = std::fs::read_to_string(file)
+        .with_context(|| format!("--endpoints {}: cannot read", file.display()))?;
+    let lines: std::collections::BTreeMap<String, EndpointLine> =
+        toml::from_str(&text).with_context(|| format!("--endpoints {}", file.display()))?;
+    let mut binds = Vec::new();
+    for (robot, l) in lines {
+        if !ids.contains(&robot) {
+            bail!(
+                "--endpoints {}: {robot} is not one of the simulated robots ({})",
+                file.display(),
+                ids.join(", ")
+            );
+        }
+        binds.push(RobotBind {
+            robot,
+            host: l.host,
+            mrc: l.mrc,
+            ulms: l.ulms,
+        });
+    }
+    Ok(binds)
+}
+
 /// `convoy sim serve`.
 pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
     check_time_scale(args.time_scale)?;
@@ -174,11 +212,16 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             args.followers
         );
     }
+    let ids = scenario::robot_ids(args.followers);
+    let binds = match &args.endpoints {
+        Some(file) => read_endpoints(file, &ids)?,
+        None => Vec::new(),
+    };
     let rt = crate::runtime()?;
     rt.block_on(async {
         let world = VirtualWorld::start(DeviceConfig {
             engine: EngineConfig {
-                ids: scenario::robot_ids(args.followers),
+                ids: ids.clone(),
                 starts: scenario::start_line(args.followers),
                 world: scenario::thesis_world(args.followers),
                 lidar: LidarSpec::default(),
@@ -189,13 +232,14 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             time_scale: args.time_scale,
             link_dir: link_dir(),
             lidar_via: args.lidar_via.into(),
+            binds,
         })
         .await
         .context("starting the virtual devices")?;
         for ep in world.endpoints() {
             let lidar = convoy_wiring::virtual_convoy::lidar_source(ep).to_string();
             if args.json {
-                println!("{}", serde_json::json!({"robot": ep.robot, "lidar": lidar, "mrc": ep.mrc.to_string()}));
+                println!("{}", serde_json::json!({"robot": ep.robot, "lidar": lidar, "mrc": ep.mrc.to_string(), "ulms": ep.ulms.map(|a| a.to_string())}));
             } else if ep.ulms.is_some() {
                 println!("{:<6} lidar {lidar}  mrc {}", ep.robot, ep.mrc);
             } else {

@@ -168,6 +168,7 @@ pub async fn run(cfg: &SimConfig, opts: &DevicesRun) -> Result<DevicesOutput, De
         time_scale: opts.time_scale,
         link_dir: opts.link_dir.clone(),
         lidar_via: opts.lidar_via,
+        binds: Vec::new(),
     })
     .await?;
     for k in &opts.kills {

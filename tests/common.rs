@@ -182,6 +182,7 @@ pub async fn two_robots(time_scale: f64, name: &str) -> convoy_sim::devices::Vir
         time_scale,
         link_dir: std::env::temp_dir().join(format!("convoy-test-{}-{name}", std::process::id())),
         lidar_via: convoy_sim::devices::LidarVia::Pty,
+        binds: Vec::new(),
     })
     .await
     .unwrap_or_else(|e| panic!("virtual devices: {e}"));

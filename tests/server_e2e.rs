@@ -289,6 +289,7 @@ async fn lab() -> (Lab, ServerProcess) {
         time_scale: 2.0,
         link_dir: dir.join("links"),
         lidar_via: convoy_sim::devices::LidarVia::Pty,
+        binds: Vec::new(),
     })
     .await
     .unwrap_or_else(|e| panic!("{e}"));

@@ -50,6 +50,7 @@ async fn the_virtual_ulmsserver_pushes_pose_and_512_beams_ten_times_a_second() {
         time_scale: 1.0,
         link_dir: common::temp_dir("ulms-world"),
         lidar_via: LidarVia::Ulms,
+        binds: Vec::new(),
     })
     .await
     .unwrap_or_else(|e| panic!("{e}"));

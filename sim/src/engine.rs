@@ -196,6 +196,7 @@ impl Engine {
         for i in 0..self.robots.len() {
             let s = self.sensors(i);
             let (l, r) = self.mrc[i].step(DT_S, s);
+            self.mrc[i].record_log(s);
             self.robots[i].set_command(l, r);
             if self.mrc[i].take_odometry_reset() {
                 self.robots[i].reset_odometry();

@@ -46,7 +46,12 @@ pub struct Interpreter {
     odometry_reset: bool,
     events: VecDeque<String>,
     pub log_variables: Vec<String>,
+    /// What `log` recorded, one row of the variables' values per sample.
+    log_rows: Vec<Vec<f64>>,
 }
+
+/// mrc's log holds at most this many samples (an hour at 100 Hz); later ones are dropped.
+pub const LOG_CAPACITY: usize = 360_000;
 
 #[derive(Debug, Clone)]
 struct Active {
@@ -81,6 +86,7 @@ impl Interpreter {
             odometry_reset: false,
             events: VecDeque::new(),
             log_variables: Vec::new(),
+            log_rows: Vec::new(),
         }
     }
 
@@ -173,7 +179,10 @@ impl Interpreter {
             self.started += 1;
             match st {
                 Statement::IgnoreObstacles => {}
-                Statement::Log(vars) => self.log_variables = vars,
+                Statement::Log(vars) => {
+                    self.log_variables = vars;
+                    self.log_rows.clear();
+                }
                 Statement::Set { name, value } => {
                     if matches!(name.as_str(), "$odox" | "$odoy" | "$odoth") && value == 0.0 {
                         self.odometry_reset = true;
@@ -216,6 +225,33 @@ impl Interpreter {
             }
         }
         false
+    }
+
+    /// Records one sample of the variables a queued `log` named (mrc logs every 10 ms).
+    pub fn record_log(&mut self, s: Sensors) {
+        if self.log_variables.is_empty() || self.log_rows.len() >= LOG_CAPACITY {
+            return;
+        }
+        let row = self
+            .log_variables
+            .iter()
+            .map(|v| self.variable(v, s).unwrap_or(f64::NAN))
+            .collect();
+        self.log_rows.push(row);
+    }
+
+    /// `control "savelog"`: the log as mrc writes it, space-separated `%lf` columns, one line
+    /// per sample.
+    pub fn saved_log(&self) -> String {
+        use std::fmt::Write as _;
+        let mut out = String::new();
+        for row in &self.log_rows {
+            for v in row {
+                let _ = write!(out, "{v:.6} ");
+            }
+            out.push('\n');
+        }
+        out
     }
 
     /// The value of an mrc variable (`$odox`, `$drivendist`, ...), `None` if unknown.

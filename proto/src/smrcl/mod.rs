@@ -11,7 +11,7 @@ mod session;
 
 pub use deadman::{DEADMAN_HOLD_S, write_drive, write_stop};
 pub use interpreter::{
-    DEFAULT_ACCEL_MPS2, DEFAULT_SPEED_MPS, EVENT_QUEUE_LEN, Interpreter, Sensors,
+    DEFAULT_ACCEL_MPS2, DEFAULT_SPEED_MPS, EVENT_QUEUE_LEN, Interpreter, LOG_CAPACITY, Sensors,
 };
 pub use lines::{LineSplitter, LineTooLong, MAX_LINE_BYTES};
 

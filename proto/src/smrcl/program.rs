@@ -135,11 +135,23 @@ pub fn parse_statement(line: &str) -> Result<Statement, String> {
     let mut words = Vec::new();
     let mut speed = None;
     let mut accel = None;
-    for tok in tokenize(body)? {
+    let mut tokens = tokenize(body)?.into_iter();
+    while let Some(tok) = tokens.next() {
+        // `@v0.3` and `@v 0.3` both occur in SMR programs.
+        let mut value = |rest: &str, what: &str| -> Result<f64, String> {
+            if rest.is_empty() {
+                let next = tokens
+                    .next()
+                    .ok_or_else(|| format!("{what} needs a value"))?;
+                number(&next, what)
+            } else {
+                number(rest, what)
+            }
+        };
         if let Some(v) = tok.strip_prefix("@v") {
-            speed = Some(number(v, "@v")?);
+            speed = Some(value(v, "@v")?);
         } else if let Some(a) = tok.strip_prefix("@a") {
-            accel = Some(number(a, "@a")?);
+            accel = Some(value(a, "@a")?);
         } else {
             words.push(tok);
         }
@@ -314,6 +326,11 @@ mod tests {
 
     #[test]
     fn parses_the_thesis_route() {
+        assert_eq!(
+            parse_statement("fwd 1 @v 0.3 @a 0.2"),
+            parse_statement("fwd 1 @v0.3 @a0.2")
+        );
+        assert!(parse_statement("fwd 1 @v").is_err());
         let prog = parse_program(THESIS_ROUTE).unwrap();
         assert_eq!(prog.len(), 18);
         assert_eq!(

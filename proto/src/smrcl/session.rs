@@ -25,6 +25,8 @@ pub enum Request {
     FlushCmds,
     /// `logoff` or `exit`: mrc says `ok` and closes.
     Logoff,
+    /// `control "savelog" "file"` and mrc's other control words, taken at once.
+    Control(Vec<String>),
     /// `motorcmds vl vr`, the follower's one command per control step (m/s).
     MotorCmds { left_mps: f64, right_mps: f64 },
     /// Any other statement for the command queue (`drive`, `turnr`, `set`, ...), with the text
@@ -65,6 +67,11 @@ pub fn parse_request(line: &str) -> Request {
         }
         "flushcmds" => Request::FlushCmds,
         "logoff" | "exit" => Request::Logoff,
+        "control" => Request::Control(
+            rest.split_whitespace()
+                .map(|a| a.trim_matches('"').to_string())
+                .collect(),
+        ),
         _ => match parse_statement(line) {
             Ok(Statement::Move {
                 motion:
@@ -133,6 +140,10 @@ impl fmt::Display for Request {
             }
             Request::FlushCmds => f.write_str("flushcmds"),
             Request::Logoff => f.write_str("logoff"),
+            Request::Control(args) => {
+                f.write_str("control")?;
+                args.iter().try_for_each(|a| write!(f, " \"{a}\""))
+            }
             Request::MotorCmds {
                 left_mps,
                 right_mps,

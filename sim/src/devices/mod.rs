@@ -33,6 +33,31 @@ pub struct DeviceConfig {
     pub link_dir: PathBuf,
     /// How the LiDAR is reached.
     pub lidar_via: LidarVia,
+    /// Robots whose devices listen at given addresses (an endpoints file); the others on
+    /// free ports of 127.0.0.1.
+    pub binds: Vec<RobotBind>,
+}
+
+/// Where one robot's virtual mrc and virtual ulmsserver listen, as on the real robot.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct RobotBind {
+    pub robot: String,
+    pub host: std::net::IpAddr,
+    pub mrc: u16,
+    /// With a port, the robot's LiDAR is served by ulmsserver there (no pseudo-terminal).
+    pub ulms: Option<u16>,
+}
+
+async fn bind(addr: SocketAddr, robot: &str, what: &str) -> io::Result<TcpListener> {
+    TcpListener::bind(addr).await.map_err(|e| {
+        io::Error::new(
+            e.kind(),
+            format!(
+                "{robot}'s {what} cannot listen on {addr}: {e} (is the address on this machine, or \
+                 in the namespace scripts/smr-netns.sh made?)"
+            ),
+        )
+    })
 }
 
 /// How a robot's LiDAR is reached.
@@ -196,22 +221,32 @@ impl VirtualWorld {
             link_dir: cfg.link_dir.clone(),
             tasks: Vec::new(),
         };
+        let loopback = SocketAddr::from(([127, 0, 0, 1], 0));
         for (i, id) in ids.iter().enumerate() {
             let lidar = cfg.link_dir.join(format!("{id}-lidar"));
-            let ulms = match cfg.lidar_via {
-                LidarVia::Pty => {
+            let fixed = cfg.binds.iter().find(|b| &b.robot == id);
+            let ulms_at = match (fixed, cfg.lidar_via) {
+                (Some(b), _) if b.ulms.is_some() => {
+                    Some(SocketAddr::new(b.host, b.ulms.unwrap_or_default()))
+                }
+                (_, LidarVia::Ulms) => Some(loopback),
+                (_, LidarVia::Pty) => None,
+            };
+            let ulms = match ulms_at {
+                None => {
                     me.plug_lidar(i)?;
                     None
                 }
-                LidarVia::Ulms => {
-                    let listener = TcpListener::bind("127.0.0.1:0").await?;
+                Some(at) => {
+                    let listener = bind(at, id, "ulmsserver").await?;
                     let addr = listener.local_addr()?;
                     me.tasks
                         .push(tokio::spawn(ulms_server(listener, shared.clone(), i)));
                     Some(addr)
                 }
             };
-            let listener = TcpListener::bind("127.0.0.1:0").await?;
+            let mrc_at = fixed.map_or(loopback, |b| SocketAddr::new(b.host, b.mrc));
+            let listener = bind(mrc_at, id, "mrc").await?;
             let mrc = listener.local_addr()?;
             me.tasks
                 .push(tokio::spawn(mrc_server(listener, shared.clone(), i)));
@@ -606,6 +641,12 @@ async fn mrc_connection(sock: TcpStream, shared: Arc<Shared>, i: usize) {
                             Vec::new()
                         }
                         Action::GetEvent { timeout_s } => vec![next_event(&shared, i, timeout_s).await],
+                        Action::SaveLog { path, text } => {
+                            if let Err(e) = std::fs::write(&path, text) {
+                                tracing::warn!(robot = i, path = %path, error = %e, "savelog failed");
+                            }
+                            Vec::new()
+                        }
                     };
                     let mut bytes = String::new();
                     for l in out {

@@ -14,6 +14,9 @@ pub enum Action {
     Stream { every: u32, variables: Vec<String> },
     /// `logoff` / `exit`: say this and close.
     Close(String),
+    /// `control "savelog" "file"`: write this text to the file (relative to where the
+    /// simulator runs, as mrc writes relative to where it runs).
+    SaveLog { path: String, text: String },
 }
 
 /// Evaluates an mrc variable of robot `i`; `$time` is `epoch_s` plus simulated time.
@@ -50,6 +53,16 @@ pub fn handle_line(line: &str, engine: &mut Engine, i: usize, epoch_s: f64) -> A
             Action::Reply(vec![Reply::Flushed(id).to_string()])
         }
         Request::Logoff => Action::Close(Reply::Ok.to_string()),
+        Request::Control(args) => match (args.first().map(String::as_str), args.get(1)) {
+            (Some("savelog"), Some(path)) => match engine.mrc.get(i) {
+                Some(mrc) => Action::SaveLog {
+                    path: path.clone(),
+                    text: mrc.saved_log(),
+                },
+                None => Action::Reply(Vec::new()),
+            },
+            _ => Action::Reply(Vec::new()),
+        },
         Request::MotorCmds {
             left_mps,
             right_mps,

@@ -1,0 +1,145 @@
+//! Any SMR program runs against the simulator unchanged: two C clients of our own, written to
+//! docs/protocols.md with the robots' real addresses compiled in, run inside a network
+//! namespace that holds those addresses (scripts/smr-netns.sh), against `convoy sim serve
+//! --endpoints`. The leader's client queues a route (fwd, turn, drive with a stop condition)
+//! with `log` and `control "savelog"`; the follower's reads poses and scans from the virtual
+//! ulmsserver and drives with `motorcmds`. No packet goes to a robot address outside the
+//! namespace. Skipped with a message only where CI is unset and no namespace can be made.
+
+use std::path::Path;
+use std::process::Command;
+
+const ENDPOINTS: &str = "\
+# The thesis's robots: 192.38.66.80 + robot number; the leader's mrc on 31004, a follower's on 31008.
+smr11 = { host = \"192.38.66.91\", mrc = 31004, ulms = 24919 }
+smr8 = { host = \"192.38.66.88\", mrc = 31008, ulms = 24919 }
+";
+
+fn netns_script() -> std::path::PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("scripts/smr-netns.sh")
+}
+
+/// Whether a namespace can be made here; in CI it must.
+fn namespace_available() -> bool {
+    let ok = Command::new(netns_script())
+        .arg("--check")
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok && std::env::var_os("CI").is_some() {
+        panic!("scripts/smr-netns.sh --check failed, and CI must run this test");
+    }
+    ok
+}
+
+fn compile(dir: &Path, source: &str, out: &str, defines: &[&str]) {
+    let status = Command::new("cc")
+        .args(["-Wall", "-Werror", "-O1", "-o"])
+        .arg(dir.join(out))
+        .args(defines)
+        .arg(
+            Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("tests/c")
+                .join(source),
+        )
+        .status()
+        .unwrap_or_else(|e| panic!("cc: {e} (scripts/install-test-deps.sh installs gcc)"));
+    assert!(status.success(), "compiling {source}");
+}
+
+/// `KEY v1 v2 ...` from the clients' output.
+fn figures(text: &str, key: &str) -> Vec<f64> {
+    text.lines()
+        .find_map(|l| l.strip_prefix(key))
+        .map(|rest| {
+            rest.split_whitespace()
+                .filter_map(|w| w.parse().ok())
+                .collect()
+        })
+        .unwrap_or_else(|| panic!("no `{key}` line in: {text}"))
+}
+
+#[test]
+fn c_clients_drive_the_simulated_robots_at_their_real_addresses() {
+    if !namespace_available() {
+        eprintln!("SKIPPED: no network namespace can be made here (scripts/smr-netns.sh --check)");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("convoy-smr-programs-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+    let log = dir.join("leader.log");
+    compile(
+        &dir,
+        "smr_route.c",
+        "route",
+        &[
+            "-DROBOT_HOST=\"192.38.66.91\"",
+            "-DMRC_PORT=31004",
+            &format!("-DLOG_FILE=\"{}\"", log.display()),
+        ],
+    );
+    compile(
+        &dir,
+        "smr_follower.c",
+        "follower",
+        &[
+            "-DROBOT_HOST=\"192.38.66.88\"",
+            "-DMRC_PORT=31008",
+            "-DULMS_PORT=24919",
+        ],
+    );
+    let endpoints = dir.join("endpoints.toml");
+    std::fs::write(&endpoints, ENDPOINTS).unwrap_or_else(|e| panic!("{e}"));
+    // Inside the namespace: the simulator, then the leader's program, then the follower's.
+    let inner = format!(
+        "\"{convoy}\" sim serve --followers 1 --endpoints \"{ep}\" >/dev/null 2>\"{dir}/serve.err\" & S=$!; \
+         timeout 90 \"{dir}/route\"; R=$?; timeout 30 \"{dir}/follower\"; F=$?; kill $S; wait $S; \
+         exit $((R | F))",
+        convoy = env!("CARGO_BIN_EXE_convoy"),
+        ep = endpoints.display(),
+        dir = dir.display(),
+    );
+    let out = Command::new(netns_script())
+        .arg(&endpoints)
+        .args(["--", "sh", "-c", &inner])
+        .output()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let text = String::from_utf8_lossy(&out.stdout).to_string();
+    let serve_err = std::fs::read_to_string(dir.join("serve.err")).unwrap_or_default();
+    assert!(
+        out.status.success(),
+        "{text}\n{}\nsimulator: {serve_err}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+
+    // The leader drove fwd 0.5, turn 90, drive 0.3: it ends near (0.5, 0.3) facing +y.
+    let end = figures(&text, "end ");
+    let (x, y, th) = (end[0], end[1], end[2]);
+    assert!((x - 0.5).abs() < 0.12 && (y - 0.3).abs() < 0.12, "{text}");
+    assert!((th - std::f64::consts::FRAC_PI_2).abs() < 0.15, "{text}");
+    // Its mrc logged $time $odox $odoy $odoth every 10 ms and saved them.
+    let saved = std::fs::read_to_string(&log).unwrap_or_else(|e| panic!("{e}"));
+    let rows: Vec<&str> = saved.lines().collect();
+    assert!(rows.len() > 300, "{} rows", rows.len());
+    assert!(rows.iter().all(|r| r.split_whitespace().count() == 4));
+
+    // The follower saw 512 beams with its pose at zero, drove 2 s at 0.2 m/s and stopped.
+    assert_eq!(figures(&text, "beams ")[0], 512.0, "{text}");
+    let start = figures(&text, "start ");
+    assert!(start.iter().all(|v| v.abs() < 1e-3), "{text}");
+    let follower_end: Vec<f64> = text
+        .lines()
+        .filter(|l| l.starts_with("end "))
+        .nth(1)
+        .map(|l| {
+            l[4..]
+                .split_whitespace()
+                .filter_map(|w| w.parse().ok())
+                .collect()
+        })
+        .unwrap_or_else(|| panic!("no follower end in {text}"));
+    assert!(
+        (0.3..0.5).contains(&follower_end[0]) && follower_end[1].abs() < 0.02,
+        "{text}"
+    );
+}
