@@ -166,6 +166,15 @@ impl Drop for Killed {
 /// A world with a leader and one follower on a straight line; the leader's mrc gets a slow
 /// 8 m drive. The devices tests' robots.
 pub async fn two_robots(time_scale: f64, name: &str) -> convoy_sim::devices::VirtualWorld {
+    two_robots_via(time_scale, name, convoy_sim::devices::LidarVia::Pty).await
+}
+
+/// [`two_robots`] with the LiDARs reached as `via` says.
+pub async fn two_robots_via(
+    time_scale: f64,
+    name: &str,
+    via: convoy_sim::devices::LidarVia,
+) -> convoy_sim::devices::VirtualWorld {
     use convoy_sim::devices::{DeviceConfig, VirtualWorld};
     use convoy_sim::engine::EngineConfig;
     use convoy_sim::scenario;
@@ -181,7 +190,7 @@ pub async fn two_robots(time_scale: f64, name: &str) -> convoy_sim::devices::Vir
         },
         time_scale,
         link_dir: std::env::temp_dir().join(format!("convoy-test-{}-{name}", std::process::id())),
-        lidar_via: convoy_sim::devices::LidarVia::Pty,
+        lidar_via: via,
         binds: Vec::new(),
     })
     .await

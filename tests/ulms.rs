@@ -137,3 +137,65 @@ fn a_convoy_reading_ulmsserver_follows_as_the_lockstep_run_does() {
         );
     }
 }
+
+/// An agent reading ulmsserver stops its robot when the server goes silent, and follows again
+/// when it speaks; a dropped connection is made again. The serial URG's watchdog and reconnect.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_silent_or_dropped_ulmsserver_stops_the_robot_and_the_agent_comes_back() {
+    use convoy_agent::runtime;
+    use convoy_sim::devices::LidarVia;
+    let world = common::two_robots_via(1.0, "ulms-silent", LidarVia::Ulms).await;
+    let cfg = convoy_wiring::virtual_convoy::agent_config(
+        &world.endpoints()[1],
+        false,
+        convoy_proto::Preset::Thesis.params(),
+    );
+    assert!(matches!(
+        cfg.lidar,
+        Some(convoy_agent::lidar::LidarSource::Ulms(_))
+    ));
+    let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
+    let agent = tokio::spawn(runtime::run(cfg, async move {
+        let _ = stop_rx.changed().await;
+    }));
+    let command = || world.with_engine(|e| e.robots[1].command());
+    let driving = || command().0 > 0.05;
+    assert!(
+        common::wait_for(Duration::from_secs(30), driving).await,
+        "never drove"
+    );
+    world.mute_ulms(1, true);
+    assert!(
+        common::wait_for(Duration::from_secs(5), || command() == (0.0, 0.0)).await,
+        "still driving with a silent ulmsserver"
+    );
+    // Stays stopped while blind, through 1.5 s of simulated time (past the watchdog).
+    let blind_from = world.time_s();
+    let mut moved = false;
+    let passed = common::wait_for(Duration::from_secs(30), || {
+        moved |= command() != (0.0, 0.0);
+        world.time_s() - blind_from >= 1.5
+    })
+    .await;
+    assert!(passed && !moved, "drove while ulmsserver was silent");
+    world.mute_ulms(1, false);
+    assert!(
+        common::wait_for(Duration::from_secs(30), driving).await,
+        "did not follow again after ulmsserver spoke"
+    );
+    world.drop_ulms_connections(1);
+    assert!(
+        common::wait_for(Duration::from_secs(5), || command() == (0.0, 0.0)).await,
+        "still driving after the connection dropped"
+    );
+    assert!(
+        common::wait_for(Duration::from_secs(30), driving).await,
+        "did not reconnect"
+    );
+    let _ = stop_tx.send(true);
+    let report = agent
+        .await
+        .unwrap_or_else(|e| panic!("{e}"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(report.lidar_losses >= 2, "{report:?}");
+}

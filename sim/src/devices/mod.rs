@@ -137,6 +137,9 @@ struct State {
     streams: Vec<Vec<StreamSub>>,
     /// Per robot, the ulmsserver clients and whether each wants every scan (else one).
     ulms_subs: Vec<Vec<(mpsc::Sender<std::sync::Arc<str>>, bool)>>,
+    /// Per robot, a silent ulmsserver: connected, pushing nothing (a sensor that died under it).
+    ulms_muted: Vec<bool>,
+    ulms_conns: Vec<Vec<AbortHandle>>,
     mrc_conns: Vec<Vec<AbortHandle>>,
     ptys: Vec<PathBuf>,
 }
@@ -208,6 +211,8 @@ impl VirtualWorld {
                 urg_tasks: (0..n).map(|_| None).collect(),
                 streams: (0..n).map(|_| Vec::new()).collect(),
                 ulms_subs: (0..n).map(|_| Vec::new()).collect(),
+                ulms_muted: vec![false; n],
+                ulms_conns: (0..n).map(|_| Vec::new()).collect(),
                 mrc_conns: (0..n).map(|_| Vec::new()).collect(),
                 ptys: vec![PathBuf::new(); n],
             }),
@@ -356,6 +361,29 @@ impl VirtualWorld {
         self.shared.lock().watches.get(k).copied()
     }
 
+    /// Robot `i`'s ulmsserver stops (or resumes) pushing scans, its clients still connected.
+    pub fn mute_ulms(&self, i: usize, muted: bool) {
+        if let Some(m) = self.shared.lock().ulms_muted.get_mut(i) {
+            *m = muted;
+        }
+    }
+
+    /// Drops every open connection to robot `i`'s ulmsserver (the listener stays).
+    pub fn drop_ulms_connections(&self, i: usize) {
+        let mut st = self.shared.lock();
+        for c in st
+            .ulms_conns
+            .get_mut(i)
+            .map(std::mem::take)
+            .unwrap_or_default()
+        {
+            c.abort();
+        }
+        if let Some(subs) = st.ulms_subs.get_mut(i) {
+            subs.clear();
+        }
+    }
+
     /// The current link directory.
     pub fn link_dir(&self) -> &Path {
         &self.link_dir
@@ -420,7 +448,7 @@ async fn stepper(shared: Arc<Shared>, time_scale: f64) {
                         if let Some(tx) = &st.urg_tx[i] {
                             let _ = tx.try_send((ts, ranges.clone()));
                         }
-                        if !st.ulms_subs[i].is_empty() {
+                        if !st.ulms_subs[i].is_empty() && !st.ulms_muted[i] {
                             let reply =
                                 ulms_reply(&st.engine, i, &ranges, &resample, shared.epoch_s);
                             // A client that does not read loses scans; a closed one, or one
@@ -536,7 +564,8 @@ async fn ulms_server(listener: TcpListener, shared: Arc<Shared>, i: usize) {
             continue;
         };
         let _ = sock.set_nodelay(true);
-        tokio::spawn(ulms_connection(sock, shared.clone(), i));
+        let task = tokio::spawn(ulms_connection(sock, shared.clone(), i));
+        shared.lock().ulms_conns[i].push(task.abort_handle());
     }
 }
 
