@@ -32,6 +32,10 @@ if ! rustup target list --installed | grep -qx "$triple"; then
   echo "adding the Rust target $triple (once)" >&2
   rustup target add "$triple"
 fi
+# A plain static executable (not static-pie), which `file` calls "statically linked" and any
+# loader runs; the price is no address randomisation of the binary itself.
+flags_var="CARGO_TARGET_$(echo "$triple" | tr 'a-z-' 'A-Z_')_RUSTFLAGS"
+export "$flags_var"="-C relocation-model=static -C target-feature=+crt-static"
 start=$(date +%s)
 cargo build --release --locked --no-default-features --target "$triple" --bin convoy
 bin="target/$triple/release/convoy"
