@@ -3,7 +3,7 @@
 
 use std::fmt::{self, Write};
 
-use super::Request;
+use super::session::Request;
 
 /// How long a wheel command runs before mrc's queued zero stops it: over two 10 Hz control
 /// periods, so one late or lost command does not jerk the robot, and short enough that a dead
