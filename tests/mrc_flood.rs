@@ -153,8 +153,15 @@ async fn a_600_mb_mrc_line_stops_the_robot_and_the_link_is_reopened_in_little_me
             .filter(|(c, _)| *c == conn)
             .map(|(_, l)| l.as_str())
             .collect();
-        on.windows(2)
-            .any(|w| w[0].starts_with("motorcmds 0") && w[1] == "flushcmds")
+        // A stop is `flushcmds` then `motorcmds 0 0` with no `wait` behind it (a dead-man
+        // wheel command at zero has one).
+        (0..on.len()).any(|i| {
+            on[i] == "flushcmds"
+                && on
+                    .get(i + 1)
+                    .is_some_and(|l| l.starts_with("motorcmds 0.0000 0.0000"))
+                && on.get(i + 2).is_none_or(|l| !l.starts_with("wait"))
+        })
     };
     assert!(stops(1), "no stop on the flooded link: {lines:?}");
     assert!(
