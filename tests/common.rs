@@ -213,3 +213,51 @@ pub fn step_body(i: u64) -> convoy_proto::wire::RecordBody {
         },
     }
 }
+
+/// `convoy sim` over the devices (with `devices_extra`) and in lockstep, both with `args`:
+/// the devices run must complete without a collision, and each follower's mean cross-track
+/// error be within 30 % of the lockstep run's. Returns the devices run's followers.
+pub fn assert_devices_follow_as_lockstep(devices_extra: &[&str], args: &[&str]) -> Vec<Value> {
+    let mut devices_args = vec!["sim", "--transport", "devices"];
+    devices_args.extend(devices_extra);
+    devices_args.extend(args);
+    let devices = convoy_json(&devices_args);
+    let mut lockstep_args = vec!["sim"];
+    lockstep_args.extend(args);
+    let lockstep = convoy_json(&lockstep_args);
+    assert_eq!(devices["completed"], true, "{devices}");
+    assert_eq!(devices["collisions"], 0, "{devices}");
+    let followers = |v: &Value| v["followers"].as_array().cloned().unwrap_or_default();
+    let (d, l) = (followers(&devices), followers(&lockstep));
+    assert_eq!(d.len(), l.len(), "{devices}");
+    for (a, b) in d.iter().zip(&l) {
+        let (x, y) = (
+            f(a, &["cross_track_m", "mean"]),
+            f(b, &["cross_track_m", "mean"]),
+        );
+        assert!(
+            (x - y).abs() <= 0.3 * y,
+            "{}: cross-track {x:.4} m over the devices ({devices_extra:?}), {y:.4} m in lockstep",
+            a["robot"]
+        );
+    }
+    d
+}
+
+/// `convoy server` on `addr` with its data in `data` (and `CONVOY_TOKEN` if given), killed
+/// when dropped.
+pub fn convoy_server(
+    data: &std::path::Path,
+    addr: std::net::SocketAddr,
+    operator_token: Option<&str>,
+) -> Killed {
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_convoy"));
+    cmd.args(["server", "--bind", &addr.to_string(), "--data"])
+        .arg(data)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null());
+    if let Some(t) = operator_token {
+        cmd.env("CONVOY_TOKEN", t);
+    }
+    Killed(cmd.spawn().unwrap_or_else(|e| panic!("{e}")))
+}

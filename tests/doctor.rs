@@ -112,15 +112,7 @@ fn the_server_check_accepts_the_robots_token_and_refuses_another_robot() {
     let addr = std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .unwrap_or_else(|e| panic!("{e}"));
-    let _server = common::Killed(
-        Command::new(env!("CARGO_BIN_EXE_convoy"))
-            .args(["server", "--bind", &addr.to_string(), "--data"])
-            .arg(&data)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap_or_else(|e| panic!("{e}")),
-    );
+    let _server = common::convoy_server(&data, addr, None);
     let url = format!("ws://{addr}");
     let tf = token_file.to_string_lossy().to_string();
     // The server takes a moment to listen: the doctor's own reachability check says when.

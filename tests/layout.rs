@@ -7,18 +7,12 @@ use std::process::Command;
 
 const ROOT: &str = env!("CARGO_MANIFEST_DIR");
 
-#[test]
-fn the_follower_core_has_no_io_dependencies() {
+/// `cargo tree` of one package's normal dependencies, one crate a line.
+fn cargo_tree(args: &[&str]) -> String {
     let out = Command::new(env!("CARGO"))
-        .args([
-            "tree",
-            "-p",
-            "convoy-follower",
-            "-e",
-            "normal",
-            "--prefix",
-            "none",
-        ])
+        .arg("tree")
+        .args(args)
+        .args(["-e", "normal", "--prefix", "none"])
         .current_dir(ROOT)
         .output()
         .unwrap_or_else(|e| panic!("cargo tree: {e}"));
@@ -27,7 +21,12 @@ fn the_follower_core_has_no_io_dependencies() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    let tree = String::from_utf8_lossy(&out.stdout);
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn the_follower_core_has_no_io_dependencies() {
+    let tree = cargo_tree(&["-p", "convoy-follower"]);
     assert!(tree.contains("convoy-proto"), "{tree}");
     for banned in [
         "tokio",
@@ -44,26 +43,7 @@ fn the_follower_core_has_no_io_dependencies() {
 
 #[test]
 fn the_robot_build_has_no_server_sqlite_or_zip() {
-    let out = Command::new(env!("CARGO"))
-        .args([
-            "tree",
-            "-p",
-            "convoy",
-            "--no-default-features",
-            "-e",
-            "normal",
-            "--prefix",
-            "none",
-        ])
-        .current_dir(ROOT)
-        .output()
-        .unwrap_or_else(|e| panic!("cargo tree: {e}"));
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let tree = String::from_utf8_lossy(&out.stdout);
+    let tree = cargo_tree(&["-p", "convoy", "--no-default-features"]);
     assert!(tree.contains("convoy-agent"), "{tree}");
     for banned in ["axum", "rusqlite", "zip", "convoy-server", "convoy-sim"] {
         let found: Vec<&str> = tree

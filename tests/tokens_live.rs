@@ -6,7 +6,7 @@ mod common;
 
 use std::net::SocketAddr;
 use std::path::Path;
-use std::process::{Command, Stdio};
+use std::process::Command;
 use std::time::Duration;
 
 use convoy_wiring::http;
@@ -45,16 +45,7 @@ async fn tokens_added_and_revoked_on_a_running_server_take_effect_at_once() {
     let addr: SocketAddr = std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .unwrap_or_else(|e| panic!("{e}"));
-    let _server = common::Killed(
-        Command::new(env!("CARGO_BIN_EXE_convoy"))
-            .args(["server", "--bind", &addr.to_string(), "--data"])
-            .arg(&data)
-            .env("CONVOY_TOKEN", TOKEN)
-            .stdout(Stdio::null())
-            .stderr(Stdio::null())
-            .spawn()
-            .unwrap_or_else(|e| panic!("{e}")),
-    );
+    let _server = common::convoy_server(&data, addr, Some(TOKEN));
     let up = tokio::time::timeout(DEADLINE, async {
         while status(addr, TOKEN).await != 200 {
             tokio::time::sleep(Duration::from_millis(20)).await;

@@ -6,7 +6,6 @@ mod common;
 
 use std::time::{Duration, Instant};
 
-use common::{convoy_json, f};
 use convoy_proto::ulms::{PUSH_REQUEST, UlmsDecoder, UlmsScan};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
@@ -34,26 +33,8 @@ async fn read_scans(sock: &mut tokio::net::TcpStream, n: usize) -> Vec<UlmsScan>
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn the_virtual_ulmsserver_pushes_pose_and_512_beams_ten_times_a_second() {
-    use convoy_sim::devices::{DeviceConfig, LidarVia, VirtualWorld};
-    use convoy_sim::engine::EngineConfig;
-    use convoy_sim::scenario;
-    let world = VirtualWorld::start(DeviceConfig {
-        engine: EngineConfig {
-            ids: scenario::robot_ids(1),
-            starts: scenario::start_line(1),
-            world: scenario::straight_world(1),
-            lidar: convoy_sim::lidar::LidarSpec::default(),
-            seed: 5,
-            wheel_slip: 0.0,
-            record: false,
-        },
-        time_scale: 1.0,
-        link_dir: common::temp_dir("ulms-world"),
-        lidar_via: LidarVia::Ulms,
-        binds: Vec::new(),
-    })
-    .await
-    .unwrap_or_else(|e| panic!("{e}"));
+    let world =
+        common::two_robots_via(1.0, "ulms-world", convoy_sim::devices::LidarVia::Ulms).await;
     let ep = world.endpoints()[1].clone();
     assert!(
         !ep.lidar.exists(),
@@ -100,42 +81,19 @@ async fn the_virtual_ulmsserver_pushes_pose_and_512_beams_ten_times_a_second() {
 
 #[test]
 fn a_convoy_reading_ulmsserver_follows_as_the_lockstep_run_does() {
-    let common_args = [
-        "--followers",
-        "3",
-        "--preset",
-        "thesis",
-        "--seed",
-        "1",
-        "--json",
-    ];
-    let mut ulms = vec!["sim", "--transport", "devices", "--lidar-via", "ulms"];
-    ulms.extend(common_args);
-    let devices = convoy_json(&ulms);
-    let mut lock = vec!["sim"];
-    lock.extend(common_args);
-    let lockstep = convoy_json(&lock);
-    assert_eq!(devices["completed"], true, "{devices}");
-    assert_eq!(devices["collisions"], 0, "{devices}");
-    let (d, l) = (
-        devices["followers"].as_array().cloned().unwrap_or_default(),
-        lockstep["followers"]
-            .as_array()
-            .cloned()
-            .unwrap_or_default(),
+    let followers = common::assert_devices_follow_as_lockstep(
+        &["--lidar-via", "ulms"],
+        &[
+            "--followers",
+            "3",
+            "--preset",
+            "thesis",
+            "--seed",
+            "1",
+            "--json",
+        ],
     );
-    assert_eq!(d.len(), 3);
-    for (a, b) in d.iter().zip(&l) {
-        let (x, y) = (
-            f(a, &["cross_track_m", "mean"]),
-            f(b, &["cross_track_m", "mean"]),
-        );
-        assert!(
-            (x - y).abs() <= 0.3 * y,
-            "{}: cross-track {x:.4} m over ulmsserver, {y:.4} m in lockstep",
-            a["robot"]
-        );
-    }
+    assert_eq!(followers.len(), 3);
 }
 
 /// An agent reading ulmsserver stops its robot when the server goes silent, and follows again

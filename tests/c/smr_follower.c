@@ -3,33 +3,15 @@
  * and drives with motorcmds on mrc. The robot's address is compiled in (-DROBOT_HOST=...),
  * as in the thesis's programs; run it inside the namespace scripts/smr-netns.sh makes.
  * Prints: "start x y h", "beams N front_mm V", "end x y h". */
-#include <arpa/inet.h>
+#include "smr_net.h"
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/socket.h>
-#include <time.h>
 #include <unistd.h>
 
 #ifndef ROBOT_HOST
 #error "compile with -DROBOT_HOST=\"a.b.c.d\" -DMRC_PORT=n -DULMS_PORT=n"
 #endif
-
-static int connect_to(const char *host, int port) {
-    for (int attempt = 0; attempt < 200; attempt++) { /* up to 10 s while the simulator starts */
-        int fd = socket(AF_INET, SOCK_STREAM, 0);
-        struct sockaddr_in a;
-        memset(&a, 0, sizeof a);
-        a.sin_family = AF_INET;
-        a.sin_port = htons((unsigned short)port);
-        inet_pton(AF_INET, host, &a.sin_addr);
-        if (connect(fd, (struct sockaddr *)&a, sizeof a) == 0) return fd;
-        close(fd);
-        usleep(50000);
-    }
-    fprintf(stderr, "cannot connect to %s:%d\n", host, port);
-    exit(2);
-}
 
 static void say(int fd, const char *line) {
     if (write(fd, line, strlen(line)) < 0) { perror("write"); exit(2); }

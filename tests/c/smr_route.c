@@ -3,32 +3,15 @@
  * `control "savelog"`, waits for the route's end through mrc's events, and prints where the
  * robot ended: "end x y th". Robot address compiled in (-DROBOT_HOST, -DMRC_PORT), log file
  * from -DLOG_FILE. */
-#include <arpa/inet.h>
+#include "smr_net.h"
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
-#include <sys/socket.h>
 #include <unistd.h>
 
 #ifndef ROBOT_HOST
 #error "compile with -DROBOT_HOST=\"a.b.c.d\" -DMRC_PORT=n -DLOG_FILE=\"path\""
 #endif
-
-static int connect_to(const char *host, int port) {
-    for (int attempt = 0; attempt < 200; attempt++) {
-        int fd = socket(AF_INET, SOCK_STREAM, 0);
-        struct sockaddr_in a;
-        memset(&a, 0, sizeof a);
-        a.sin_family = AF_INET;
-        a.sin_port = htons((unsigned short)port);
-        inet_pton(AF_INET, host, &a.sin_addr);
-        if (connect(fd, (struct sockaddr *)&a, sizeof a) == 0) return fd;
-        close(fd);
-        usleep(50000);
-    }
-    fprintf(stderr, "cannot connect to %s:%d\n", host, port);
-    exit(2);
-}
 
 static FILE *in;
 static int out;
