@@ -331,15 +331,10 @@ impl VirtualWorld {
     /// Drops every open connection to robot `i`'s mrc (the listener stays).
     pub fn drop_mrc_connections(&self, i: usize) {
         let mut st = self.shared.lock();
-        for c in st
-            .mrc_conns
-            .get_mut(i)
-            .map(std::mem::take)
-            .unwrap_or_default()
-        {
-            c.abort();
+        abort_all(st.mrc_conns.get_mut(i));
+        if let Some(subs) = st.streams.get_mut(i) {
+            subs.clear();
         }
-        st.streams[i].clear();
     }
 
     /// Starts timing how robot `i` comes to rest from now; returns the watch's number.
@@ -371,14 +366,7 @@ impl VirtualWorld {
     /// Drops every open connection to robot `i`'s ulmsserver (the listener stays).
     pub fn drop_ulms_connections(&self, i: usize) {
         let mut st = self.shared.lock();
-        for c in st
-            .ulms_conns
-            .get_mut(i)
-            .map(std::mem::take)
-            .unwrap_or_default()
-        {
-            c.abort();
-        }
+        abort_all(st.ulms_conns.get_mut(i));
         if let Some(subs) = st.ulms_subs.get_mut(i) {
             subs.clear();
         }
@@ -405,6 +393,13 @@ impl Drop for VirtualWorld {
         for e in &self.endpoints {
             let _ = std::fs::remove_file(&e.lidar);
         }
+    }
+}
+
+/// Aborts every connection task in the list and empties it.
+fn abort_all(conns: Option<&mut Vec<AbortHandle>>) {
+    for c in conns.map(std::mem::take).unwrap_or_default() {
+        c.abort();
     }
 }
 
