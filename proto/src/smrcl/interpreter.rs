@@ -48,6 +48,8 @@ pub struct Interpreter {
     pub log_variables: Vec<String>,
     /// What `log` recorded, one row of the variables' values per sample.
     log_rows: Vec<Vec<f64>>,
+    /// Which stop condition ended the last command (1-based; 0 before any): `$condition`.
+    last_condition: usize,
 }
 
 /// mrc's log holds at most this many samples (an hour at 100 Hz); later ones are dropped.
@@ -87,6 +89,7 @@ impl Interpreter {
             events: VecDeque::new(),
             log_variables: Vec::new(),
             log_rows: Vec::new(),
+            last_condition: 0,
         }
     }
 
@@ -265,6 +268,7 @@ impl Interpreter {
             "$odovelocity" => s.velocity_mps,
             "$time" => s.time_s,
             "$ododist" => self.odo_dist_m,
+            "$condition" => self.last_condition as f64,
             _ => return None,
         })
     }
@@ -301,6 +305,7 @@ impl Interpreter {
         a.turned_rad += wrap_angle(s.odom.heading_rad - (a.start_heading_rad + a.turned_rad));
         let fired = self.condition_met(&a, s);
         if let Some(k) = fired {
+            self.last_condition = k;
             self.event(format!("ID{} stopcond {k}", a.id));
         }
         let condition = fired.is_some();
@@ -484,6 +489,7 @@ mod tests {
         assert!(m.is_done());
         assert_eq!(m.next_event(), Some(format!("ID{id} started")));
         assert_eq!(m.next_event(), Some(format!("ID{id} stopcond 1")));
+        assert_eq!(m.variable("$condition", still(0.2)), Some(1.0));
         m.push(parse_statement("set \"$odox\" 0").unwrap());
         m.step(0.01, still(0.2));
         assert!(m.take_odometry_reset());
