@@ -49,7 +49,10 @@ fn assert_stopped_by_mrc(spec: &str, report: &Value, k: &Value) {
     let zero = num(k, "zero_commanded_after_s");
     let stopped = num(k, "stopped_after_s");
     assert!(zero > 0.0 && zero <= ZERO_WITHIN_S, "{spec}: {k}");
-    assert!(stopped >= zero && stopped <= STOPPED_WITHIN_S, "{spec}: {k}");
+    assert!(
+        stopped >= zero && stopped <= STOPPED_WITHIN_S,
+        "{spec}: {k}"
+    );
     // Stopped for good: what is left is the wheels' own undershoot, not driving.
     assert!(num(k, "max_speed_after_stop_mps") < 0.05, "{spec}: {k}");
     assert_eq!(report["completed"], true, "{spec}: {report}");
