@@ -8,6 +8,8 @@ mod bench_cmd;
 #[cfg(feature = "lab")]
 mod demo_cmd;
 mod doctor_cmd;
+#[cfg(feature = "lab")]
+mod identify_cmd;
 mod params_file;
 mod scip_cmd;
 #[cfg(feature = "lab")]
@@ -45,6 +47,10 @@ enum Command {
     #[cfg(feature = "lab")]
     #[command(subcommand)]
     Analyze(analyze_cmd::AnalyzeCmd),
+    /// Wheel models (2 poles, 0 or 1 zero, with and without dead time) fitted to an mrc step
+    /// log, with their fit and the lag a follower must preview.
+    #[cfg(feature = "lab")]
+    Identify(identify_cmd::IdentifyArgs),
     /// Measurements that print figures (load generator for the server).
     #[cfg(feature = "lab")]
     #[command(subcommand)]
@@ -110,6 +116,8 @@ fn main() -> ExitCode {
         #[cfg(feature = "lab")]
         Command::Analyze(cmd) => analyze_cmd::run(&cmd),
         Command::Scip(cmd) => scip_cmd::run(&cmd),
+        #[cfg(feature = "lab")]
+        Command::Identify(args) => identify_cmd::run(&args),
         Command::Agent(args) => agent_cmd::run(&args),
         Command::Doctor(args) => doctor_cmd::run(&args),
         #[cfg(feature = "lab")]

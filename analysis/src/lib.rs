@@ -2,12 +2,14 @@
 //!
 //! # Layout
 //! - [`stats`]: summary statistics (mean, std, quartiles, percentiles).
+//! - [`identify`]: wheel models fitted to mrc step logs (the thesis's tfest), with dead time.
 //! - [`path`]: polylines, nearest-point distances and index resampling.
 //! - [`run`]: `RunData`, everything a run produced that the report needs.
 //! - [`report`]: the per-follower report of `convoy sim --json` and `convoy analyze run`.
 //! - [`rundir`]: writing and reading a run directory (`--out`).
 //! - [`video`]: the LoggerPro overhead-video importer and the thesis tables (section 8).
 
+pub mod identify;
 pub mod path;
 pub mod report;
 pub mod run;
