@@ -8,28 +8,65 @@ use crate::poly::{self, Complex, roots};
 pub const PLANT_NUM: f64 = 21.1;
 pub const PLANT_DEN: [f64; 2] = [5.705, 20.58];
 
-/// The plant discretised by zero-order hold at a fixed step: x[k+1] = Ad x[k] + Bd u[k].
+/// A continuous model of one wheel, commanded to measured speed:
+/// (b1 s + b0) / (s^2 + a1 s + a0) with a pure dead time (`convoy identify` fits these).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct WheelModel {
+    /// [b1, b0].
+    pub num: [f64; 2],
+    /// [a1, a0] (the s^2 coefficient is 1).
+    pub den: [f64; 2],
+    pub dead_time_s: f64,
+}
+
+impl WheelModel {
+    /// The thesis's G(s), without dead time (docs/thesis.md section 2).
+    pub const THESIS: WheelModel = WheelModel {
+        num: [0.0, PLANT_NUM],
+        den: PLANT_DEN,
+        dead_time_s: 0.0,
+    };
+
+    /// The dead time in whole steps of `dt_s`.
+    pub fn delay_steps(&self, dt_s: f64) -> usize {
+        (self.dead_time_s / dt_s).round().max(0.0) as usize
+    }
+}
+
+/// A wheel model's rational part discretised by zero-order hold at a fixed step:
+/// x[k+1] = Ad x[k] + Bd u[k], y = C x (its dead time is the caller's delay line).
 #[derive(Debug, Clone, Copy)]
 pub struct WheelPlant {
     pub ad: [[f64; 2]; 2],
     pub bd: [f64; 2],
-    pub c: f64,
+    /// y = c[0] x1 + c[1] x2.
+    pub c: [f64; 2],
 }
 
 impl WheelPlant {
-    /// Controllable canonical form of G(s), discretised with exp([[A, B], [0, 0]] dt).
+    /// The thesis's G(s) at step `dt_s`.
     pub fn new(dt_s: f64) -> Self {
+        Self::from_model(&WheelModel::THESIS, dt_s)
+    }
+
+    /// Controllable canonical form of the model, discretised with exp([[A, B], [0, 0]] dt).
+    pub fn from_model(m: &WheelModel, dt_s: f64) -> Self {
         let a = [
             [0.0, 1.0, 0.0],
-            [-PLANT_DEN[1], -PLANT_DEN[0], 1.0],
+            [-m.den[1], -m.den[0], 1.0],
             [0.0, 0.0, 0.0],
         ];
-        let m = expm3(a, dt_s);
+        let e = expm3(a, dt_s);
         Self {
-            ad: [[m[0][0], m[0][1]], [m[1][0], m[1][1]]],
-            bd: [m[0][2], m[1][2]],
-            c: PLANT_NUM,
+            ad: [[e[0][0], e[0][1]], [e[1][0], e[1][1]]],
+            bd: [e[0][2], e[1][2]],
+            c: [m.num[1], m.num[0]],
         }
+    }
+
+    /// The output for state `x`.
+    pub fn output(&self, x: [f64; 2]) -> f64 {
+        self.c[0] * x[0] + self.c[1] * x[1]
     }
 }
 
@@ -74,8 +111,12 @@ impl WheelPlant {
     pub fn transfer_function(&self) -> ([f64; 2], [f64; 3]) {
         let [[a11, a12], [a21, a22]] = self.ad;
         let [b1, b2] = self.bd;
-        let _ = a21;
-        let num = [self.c * b1, self.c * (a12 * b2 - a22 * b1)];
+        let [c0, c1] = self.c;
+        // C adj(zI - A) B.
+        let num = [
+            c0 * b1 + c1 * b2,
+            c0 * (a12 * b2 - a22 * b1) + c1 * (a21 * b1 - a11 * b2),
+        ];
         let den = [1.0, -(a11 + a22), a11 * a22 - a12 * a21];
         (num, den)
     }
@@ -136,6 +177,20 @@ pub fn check_distance_loop(p: &FollowerParams) -> Result<(), ParamError> {
 mod tests {
     use super::*;
     use crate::params::Preset;
+
+    #[test]
+    fn a_model_with_a_zero_keeps_its_dc_gain_when_discretised() {
+        let m = WheelModel {
+            num: [7.0, 22.7],
+            den: [8.42, 22.14],
+            dead_time_s: 0.274,
+        };
+        let (n, d) = WheelPlant::from_model(&m, 0.01).transfer_function();
+        let dc = (n[0] + n[1]) / (d[0] + d[1] + d[2]);
+        assert!((dc - 22.7 / 22.14).abs() < 1e-9, "{dc}");
+        assert_eq!(m.delay_steps(0.01), 27);
+        assert_eq!(WheelModel::THESIS.delay_steps(0.01), 0);
+    }
 
     #[test]
     fn discrete_plant_keeps_the_dc_gain() {

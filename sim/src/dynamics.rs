@@ -8,7 +8,7 @@ use convoy_proto::geom::wrap_angle;
 /// 0.065 m wheels, 2000 ticks per revolution.
 pub const METRES_PER_TICK: f64 = std::f64::consts::PI * 0.065 / 2000.0;
 
-pub use convoy_proto::plant::{PLANT_DEN, PLANT_NUM, WheelPlant};
+pub use convoy_proto::plant::{PLANT_DEN, PLANT_NUM, WheelModel, WheelPlant};
 
 /// One wheel's speed loop state.
 #[derive(Debug, Clone, Copy, Default)]
@@ -26,7 +26,7 @@ impl WheelState {
         self.speed(plant)
     }
     fn speed(&self, plant: &WheelPlant) -> f64 {
-        plant.c * self.x[0]
+        plant.output(self.x)
     }
 }
 
@@ -40,6 +40,8 @@ pub struct RobotSpec {
     /// Fraction of wheel surface travel lost to slip, per wheel (ground = wheel * (1 - slip)).
     pub slip_left: f64,
     pub slip_right: f64,
+    /// How each wheel follows its command (the thesis's G(s) by default).
+    pub wheel: WheelModel,
 }
 
 impl Default for RobotSpec {
@@ -49,6 +51,7 @@ impl Default for RobotSpec {
             odometry_wheel_base_m: convoy_proto::robot::SMR.wheel_base_m,
             slip_left: 0.0,
             slip_right: 0.0,
+            wheel: WheelModel::THESIS,
         }
     }
 }
@@ -62,6 +65,8 @@ pub struct Robot {
     left: WheelState,
     right: WheelState,
     command: (f64, f64),
+    /// Commands on their way through the wheel model's dead time, oldest first.
+    in_flight: std::collections::VecDeque<(f64, f64)>,
     /// Ground truth in the world frame.
     pub world_from_robot: Pose2,
     ticks: (i64, i64),
@@ -76,11 +81,12 @@ impl Robot {
     pub fn new(spec: RobotSpec, start: Pose2, dt_s: f64) -> Self {
         Self {
             spec,
-            plant: WheelPlant::new(dt_s),
+            plant: WheelPlant::from_model(&spec.wheel, dt_s),
             dt_s,
             left: WheelState::default(),
             right: WheelState::default(),
             command: (0.0, 0.0),
+            in_flight: std::iter::repeat_n((0.0, 0.0), spec.wheel.delay_steps(dt_s)).collect(),
             world_from_robot: start,
             ticks: (0, 0),
             tick_residual_m: (0.0, 0.0),
@@ -126,8 +132,15 @@ impl Robot {
     /// Advances one step: plants, ground truth (midpoint rule), encoders, odometry.
     pub fn step(&mut self) {
         let (l0, r0) = self.wheel_speeds_mps();
-        let l1 = self.left.step(&self.plant, self.command.0);
-        let r1 = self.right.step(&self.plant, self.command.1);
+        // The command reaches the wheels after the model's dead time.
+        let applied = if self.in_flight.is_empty() {
+            self.command
+        } else {
+            self.in_flight.push_back(self.command);
+            self.in_flight.pop_front().unwrap_or(self.command)
+        };
+        let l1 = self.left.step(&self.plant, applied.0);
+        let r1 = self.right.step(&self.plant, applied.1);
         let wheel_l = 0.5 * (l0 + l1) * self.dt_s;
         let wheel_r = 0.5 * (r0 + r1) * self.dt_s;
 
@@ -191,6 +204,25 @@ mod tests {
         // DC gain 21.1 / 20.58 = 1.025; damping 0.63 gives about 8 % overshoot.
         assert!((v - 0.5 * 1.0253).abs() < 1e-3, "{v}");
         assert!(peak > v * 1.04 && peak < v * 1.12, "{peak}");
+    }
+
+    #[test]
+    fn a_dead_time_delays_the_wheels_by_whole_steps() {
+        let spec = RobotSpec {
+            wheel: WheelModel {
+                dead_time_s: 0.3,
+                ..WheelModel::THESIS
+            },
+            ..RobotSpec::default()
+        };
+        let mut r = Robot::new(spec, Pose2::default(), 0.01);
+        r.set_command(0.5, 0.5);
+        for _ in 0..30 {
+            r.step();
+        }
+        assert_eq!(r.wheel_speeds_mps(), (0.0, 0.0));
+        r.step();
+        assert!(r.wheel_speeds_mps().0 > 0.0);
     }
 
     #[test]
