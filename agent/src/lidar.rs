@@ -234,9 +234,8 @@ impl LidarLink {
                         Ok(0) => return Err(LidarError::Disconnected(self.source.clone())),
                         Err(e) => return Err(self.io_err(e)),
                         Ok(n) => {
-                            let bytes = self.buf[..n].to_vec();
                             if let Some(d) = self.ulms.as_mut() {
-                                d.push(&bytes);
+                                d.push(&self.buf[..n]);
                             }
                         }
                     }

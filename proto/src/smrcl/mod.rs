@@ -19,6 +19,4 @@ pub use program::{
     CompareOp, Condition, Motion, ParseError, Statement, THESIS_ROUTE, parse_program,
     parse_statement,
 };
-pub use session::{
-    OdoSample, Reply, Request, STREAM_VARIABLES, parse_reply, parse_request, route_requests,
-};
+pub use session::{OdoSample, Reply, Request, STREAM_VARIABLES, parse_reply, parse_request};

@@ -3,7 +3,7 @@
 
 use std::fmt;
 
-use super::program::{Motion, ParseError, Statement, parse_statement, statement_lines};
+use super::program::{Motion, Statement, parse_statement};
 use crate::Pose2;
 
 /// The odometry stream the agent subscribes to, in the order of [`OdoSample`]'s fields after
@@ -115,16 +115,6 @@ impl Request {
             variables: STREAM_VARIABLES.iter().map(|v| (*v).to_string()).collect(),
         }
     }
-}
-
-/// A route as the requests that queue it on mrc, one per statement, each validated and sent as
-/// written (comments dropped).
-pub fn route_requests(text: &str) -> Result<Vec<Request>, ParseError> {
-    statement_lines(text)
-        .map(|(line, text)| {
-            Request::statement(text).map_err(|message| ParseError { line, message })
-        })
-        .collect()
 }
 
 /// Formats the line without its newline; wheel speeds with 4 decimals (0.1 mm/s).
