@@ -8,10 +8,12 @@ use anyhow::{Context, bail};
 use clap::Args;
 use convoy_analysis::report;
 use convoy_analysis::rundir::{self, RunMeta};
+use convoy_proto::profile::LabProfile;
 use convoy_sim::devices::{DeviceConfig, LidarVia, RobotBind, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::lidar::LidarSpec;
 use convoy_sim::lockstep::{self, SimConfig};
+use convoy_sim::profile::Robots;
 use convoy_sim::scenario;
 use convoy_wiring::virtual_convoy::{DevicesRun, Kill, KillReport};
 
@@ -103,9 +105,22 @@ pub(crate) struct SimArgs {
     /// Leader speed on the straight route, m/s.
     #[arg(long, default_value_t = 0.2)]
     leader_speed: f64,
-    /// Mean fraction of wheel travel lost to slip.
+    /// Mean fraction of wheel travel lost to slip (ideal robots; a profile has its own).
     #[arg(long, default_value_t = 0.0)]
     wheel_slip: f64,
+    /// Robot profiles: `thesis-lab` (the thesis's four robots, docs/lab-profile.md) or a
+    /// profile JSON file; by default identical ideal robots.
+    #[arg(long, value_name = "FILE.json|thesis-lab")]
+    robots: Option<String>,
+    /// Draw each robot's numbers around its profile, differently per seed (with --robots).
+    #[arg(long)]
+    robot_spread: bool,
+    /// The convoy order, leader first, as robot names: `smr8,smr11,smr6,smr15`.
+    #[arg(long, value_delimiter = ',')]
+    order: Vec<String>,
+    /// Keep the preset's v2 preview instead of taking it from each robot's profile.
+    #[arg(long)]
+    untuned: bool,
     /// Hold an obstacle between follower K and the robot ahead: `K@START_S[+DURATION_S]`,
     /// e.g. `2@30+1` hides follower 2's predecessor from 30 s for 1 s (lockstep only).
     #[arg(long)]
@@ -226,7 +241,7 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
                 world: scenario::thesis_world(args.followers),
                 lidar: LidarSpec::default(),
                 seed: args.seed,
-                wheel_slip: 0.0,
+                robots: vec![convoy_sim::dynamics::RobotSpec::default(); ids.len()],
                 record: false,
             },
             time_scale: args.time_scale,
@@ -321,6 +336,60 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// The robots `--robots`, `--robot-spread` and `--wheel-slip` describe.
+fn robots(args: &SimArgs) -> anyhow::Result<Robots> {
+    let Some(name) = &args.robots else {
+        if args.robot_spread {
+            bail!("--robot-spread needs --robots (a profile to spread around)");
+        }
+        return Ok(Robots::Ideal {
+            wheel_slip: args.wheel_slip,
+        });
+    };
+    if args.wheel_slip != 0.0 {
+        bail!(
+            "--wheel-slip is for the ideal robots; with --robots each profile has its encoder_slip"
+        );
+    }
+    Ok(Robots::Lab {
+        lab: Box::new(load_lab(name)?),
+        spread: args.robot_spread,
+    })
+}
+
+/// `thesis-lab` or a profile file.
+pub(crate) fn load_lab(name: &str) -> anyhow::Result<LabProfile> {
+    if name == "thesis-lab" {
+        return Ok(LabProfile::thesis_lab());
+    }
+    let text = std::fs::read_to_string(name)
+        .with_context(|| format!("--robots {name}: not `thesis-lab` or a readable profile file"))?;
+    LabProfile::from_json(&text).with_context(|| format!("--robots {name}"))
+}
+
+/// `--order`: every name once, `followers + 1` of them.
+fn order(args: &SimArgs) -> anyhow::Result<Vec<String>> {
+    if args.order.is_empty() {
+        return Ok(scenario::robot_ids(args.followers));
+    }
+    let names: Vec<String> = args.order.iter().map(|s| s.trim().to_string()).collect();
+    if names.len() != args.followers + 1 {
+        bail!(
+            "--order names {} robots; {} followers and the leader are {}",
+            names.len(),
+            args.followers,
+            args.followers + 1
+        );
+    }
+    let mut seen = std::collections::BTreeSet::new();
+    for n in &names {
+        if n.is_empty() || !seen.insert(n.as_str()) {
+            bail!("--order: {n:?} is empty or named twice");
+        }
+    }
+    Ok(names)
+}
+
 /// The simulation the flags describe, checked.
 fn sim_config(args: &SimArgs) -> anyhow::Result<SimConfig> {
     check_time_scale(args.time_scale)?;
@@ -353,7 +422,9 @@ fn sim_config(args: &SimArgs) -> anyhow::Result<SimConfig> {
     };
     let mut cfg = SimConfig::new(route, args.followers, params, world);
     cfg.seed = args.seed;
-    cfg.wheel_slip = args.wheel_slip;
+    cfg.robots = robots(args)?;
+    cfg.ids = order(args)?;
+    cfg.tune_to_profile = !args.untuned;
     cfg.relay = !args.no_relay;
     if let Some(spec) = &args.occlude {
         if args.transport != Transport::Lockstep {

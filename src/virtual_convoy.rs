@@ -116,6 +116,14 @@ impl Drop for ChildGuard {
     }
 }
 
+/// The parameters robot `id` runs with: its follower's tuned ones, or the preset's.
+fn params_of(cfg: &SimConfig, id: &str) -> convoy_proto::FollowerParams {
+    let k = cfg.ids.iter().position(|x| x == id);
+    k.and_then(|k| k.checked_sub(1))
+        .and_then(|k| cfg.follower_params().get(k).cloned())
+        .unwrap_or_else(|| cfg.params.clone())
+}
+
 /// Starts robot `ep`'s agent as its own `convoy agent` process, its route and parameters in
 /// files under `dir`.
 fn spawn_agent_process(
@@ -131,7 +139,8 @@ fn spawn_agent_process(
     };
     std::fs::create_dir_all(dir)?;
     let params = dir.join(format!("{}-params.json", ep.robot));
-    let json = serde_json::to_string(&cfg.params).map_err(|e| process(e.to_string()))?;
+    let json =
+        serde_json::to_string(&params_of(cfg, &ep.robot)).map_err(|e| process(e.to_string()))?;
     std::fs::write(&params, json)?;
     let mut cmd = std::process::Command::new(&opts.agent_exe);
     cmd.arg("agent")
@@ -250,7 +259,7 @@ fn start_agents(
             route: (i == 0).then(|| cfg.route.clone()),
             log_dir: opts.log_dir.as_ref().map(|d| d.join(&ep.robot)),
             keep_records: true,
-            ..agent_config(ep, i == 0, cfg.params.clone())
+            ..agent_config(ep, i == 0, params_of(cfg, &ep.robot))
         };
         let mut stop = stop_rx.clone();
         handles.push(AgentRun::Task(tokio::spawn(async move {

@@ -185,7 +185,7 @@ pub async fn two_robots_via(
             world: scenario::straight_world(1),
             lidar: convoy_sim::lidar::LidarSpec::default(),
             seed: 5,
-            wheel_slip: 0.0,
+            robots: vec![convoy_sim::dynamics::RobotSpec::default(); 3],
             record: false,
         },
         time_scale,

@@ -283,7 +283,7 @@ async fn lab() -> (Lab, ServerProcess) {
             world: scenario::straight_world(2),
             lidar: LidarSpec::default(),
             seed: 2,
-            wheel_slip: 0.0,
+            robots: vec![convoy_sim::dynamics::RobotSpec::default(); 3],
             record: false,
         },
         time_scale: 2.0,

@@ -429,7 +429,12 @@ impl PathFollower {
             .path
             .last()
             .zip(self.path.tangent_at(self.path.end_s()));
-        scan_points(scan, &mut self.beam_table, &mut self.points);
+        scan_points(
+            scan,
+            &mut self.beam_table,
+            v2.lidar_yaw_deg.to_radians(),
+            &mut self.points,
+        );
         let path = &self.path;
         Self::sightings(&mut self.segments, &self.points, scan, odom, p, v2)
             .filter_map(|s| match predicted {
@@ -733,7 +738,7 @@ mod tests {
         let p = convoy_proto::Preset::V2.params();
         let v2 = p.v2.clone().unwrap_or_else(V2Params::defaults);
         let (mut segs, mut points) = (Vec::new(), Vec::new());
-        scan_points(&scan, &mut BeamTable::default(), &mut points);
+        scan_points(&scan, &mut BeamTable::default(), 0.0, &mut points);
         let seen: Vec<Sighting> =
             PathFollower::sightings(&mut segs, &points, &scan, Pose2::default(), &p, &v2).collect();
         // The robot (and, further out, a piece of wall the range window now takes in).

@@ -49,30 +49,38 @@ pub fn segments(
 /// Each beam's direction for one scan geometry, so a scan's points need no trigonometry.
 #[derive(Debug, Clone, Default)]
 pub struct BeamTable {
-    key: (u64, u64, usize),
+    key: (u64, u64, usize, u64),
     unit: Vec<Vec2>,
 }
 
 impl BeamTable {
-    fn for_geometry(&mut self, g: &convoy_proto::ScanGeometry) -> &[Vec2] {
+    fn for_geometry(&mut self, g: &convoy_proto::ScanGeometry, yaw_rad: f64) -> &[Vec2] {
         let key = (
             g.angle_min_rad.to_bits(),
             g.angle_increment_rad.to_bits(),
             g.count,
+            yaw_rad.to_bits(),
         );
         if key != self.key || self.unit.len() != g.count {
             self.key = key;
             self.unit = (0..g.count)
-                .map(|i| Vec2::from_polar(1.0, g.angle_rad(i)))
+                .map(|i| Vec2::from_polar(1.0, g.angle_rad(i) + yaw_rad))
                 .collect();
         }
         &self.unit
     }
 }
 
-/// Every beam's end point in the LiDAR frame (None for an error code), computed once a scan.
-pub fn scan_points(scan: &ScanView<'_>, table: &mut BeamTable, out: &mut Vec<Option<Vec2>>) {
-    let unit = table.for_geometry(scan.geometry);
+/// Every beam's end point in the LiDAR frame (None for an error code), computed once a scan;
+/// `yaw_rad` is how far the sensor's zero direction is turned from the robot's forward
+/// (its mounting calibration), so the points come out aligned with the robot.
+pub fn scan_points(
+    scan: &ScanView<'_>,
+    table: &mut BeamTable,
+    yaw_rad: f64,
+    out: &mut Vec<Option<Vec2>>,
+) {
+    let unit = table.for_geometry(scan.geometry, yaw_rad);
     out.clear();
     out.extend((0..scan.len()).map(|i| Some(unit.get(i)?.scale(scan.range_m(i)?))));
 }
@@ -247,7 +255,7 @@ mod tests {
             let first = mm.iter().position(|r| *r > 0).unwrap_or(0);
             let count = mm.iter().filter(|r| **r > 0).count();
             let mut points = Vec::new();
-            scan_points(&scan, &mut BeamTable::default(), &mut points);
+            scan_points(&scan, &mut BeamTable::default(), 0.0, &mut points);
             let fit = fit_plate(&points[first..first + count]).unwrap_or_else(|| panic!("no fit"));
             assert!(fit.center_lidar_m.dist(c) < 0.004, "{c:?} {deg}: {fit:?}");
             assert!(

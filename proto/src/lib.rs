@@ -3,6 +3,7 @@
 //! # Layout
 //! - [`params`]: `FollowerParams`, the presets and their validation.
 //! - [`plant`]: the SMR wheel plant G(s), discretised, and the distance-loop stability check.
+//! - [`profile`]: robot profiles: how each real SMR differs from the ideal one.
 //! - [`poly`]: polynomial roots, used to check controller poles.
 //! - [`robot`]: the robot's geometry (footprint, wheel base, LiDAR mount), once.
 //! - [`scan`]: scan geometry (from the sensor's PP values) and one scan's ranges.
@@ -22,6 +23,7 @@ pub mod log;
 pub mod params;
 pub mod plant;
 pub mod poly;
+pub mod profile;
 pub mod robot;
 pub mod scan;
 pub mod scip;

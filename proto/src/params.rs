@@ -103,6 +103,10 @@ pub struct FollowerParams {
 pub struct V2Params {
     /// The LiDAR's position ahead of the wheel axle (URG-04LX on an SMR: 0.255 m).
     pub lidar_x_m: f64,
+    /// How far the LiDAR's zero direction is turned (counter-clockwise) from the robot's
+    /// forward: its mounting calibration, from the robot's profile.
+    #[serde(default)]
+    pub lidar_yaw_deg: f64,
     /// The robot ahead's visible rear plate lies this far behind its axle.
     pub rear_offset_m: f64,
     /// Time headway h of the spacing policy d = d0 + h v (own speed).
@@ -147,6 +151,7 @@ impl V2Params {
     pub fn defaults() -> Self {
         Self {
             lidar_x_m: crate::robot::SMR.lidar_x_m,
+            lidar_yaw_deg: 0.0,
             rear_offset_m: crate::robot::SMR.footprint.rear_m,
             time_headway_s: 0.5,
             spacing_gain_per_s: 1.0,
@@ -185,6 +190,7 @@ impl V2Params {
         within("lateral_gain_per_m2", self.lateral_gain_per_m2, 0.0, 100.0)?;
         within("heading_gain_per_m", self.heading_gain_per_m, 0.0, 50.0)?;
         within("preview_s", self.preview_s, 0.0, 2.0)?;
+        within("lidar_yaw_deg", self.lidar_yaw_deg, -10.0, 10.0)?;
         within("accel_noise_mps2", self.accel_noise_mps2, 0.001, 100.0)?;
         within("measurement_sd_m", self.measurement_sd_m, 0.0001, 1.0)?;
         within("gate_m", self.gate_m, 0.01, 2.0)?;

@@ -9,6 +9,7 @@ use convoy_proto::geom::wrap_angle;
 pub const METRES_PER_TICK: f64 = std::f64::consts::PI * 0.065 / 2000.0;
 
 pub use convoy_proto::plant::{PLANT_DEN, PLANT_NUM, WheelModel, WheelPlant};
+pub use convoy_proto::profile::MountOffset;
 
 /// One wheel's speed loop state.
 #[derive(Debug, Clone, Copy, Default)]
@@ -40,8 +41,36 @@ pub struct RobotSpec {
     /// Fraction of wheel surface travel lost to slip, per wheel (ground = wheel * (1 - slip)).
     pub slip_left: f64,
     pub slip_right: f64,
+    /// Fractional wheel radius error, left and right: the ground travels (1 + error) times
+    /// what the encoders count.
+    pub radius_error: [f64; 2],
     /// How each wheel follows its command (the thesis's G(s) by default).
     pub wheel: WheelModel,
+    /// This robot's URG-04LX: where it really sits, and how it errs.
+    pub lidar: LidarUnit,
+    /// From a follower's command to mrc's queue, and its random part (uniform in [0, jitter]).
+    pub command_latency_s: f64,
+    pub command_jitter_s: f64,
+}
+
+/// One robot's LiDAR as mounted.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct LidarUnit {
+    /// Offset from the nominal mount the software assumes.
+    pub offset: MountOffset,
+    pub noise_sd_mm: f64,
+    /// Chance that a beam with a range returns an error code instead.
+    pub error_code_rate: f64,
+}
+
+impl Default for LidarUnit {
+    fn default() -> Self {
+        Self {
+            offset: MountOffset::default(),
+            noise_sd_mm: 10.0,
+            error_code_rate: 0.0,
+        }
+    }
 }
 
 impl Default for RobotSpec {
@@ -51,7 +80,11 @@ impl Default for RobotSpec {
             odometry_wheel_base_m: convoy_proto::robot::SMR.wheel_base_m,
             slip_left: 0.0,
             slip_right: 0.0,
+            radius_error: [0.0; 2],
             wheel: WheelModel::THESIS,
+            lidar: LidarUnit::default(),
+            command_latency_s: 0.0,
+            command_jitter_s: 0.0,
         }
     }
 }
@@ -120,7 +153,17 @@ impl Robot {
     /// Speed of the axle midpoint over the ground.
     pub fn ground_speed_mps(&self) -> f64 {
         let (l, r) = self.wheel_speeds_mps();
-        (l * (1.0 - self.spec.slip_left) + r * (1.0 - self.spec.slip_right)) / 2.0
+        let (gl, gr) = self.ground_factors();
+        (l * gl + r * gr) / 2.0
+    }
+
+    /// Ground travel per unit of encoder-counted travel, left and right.
+    fn ground_factors(&self) -> (f64, f64) {
+        let s = &self.spec;
+        (
+            (1.0 + s.radius_error[0]) * (1.0 - s.slip_left),
+            (1.0 + s.radius_error[1]) * (1.0 - s.slip_right),
+        )
     }
 
     /// Resets odometry to zero (mrc `set "$odox" 0` ...).
@@ -144,8 +187,8 @@ impl Robot {
         let wheel_l = 0.5 * (l0 + l1) * self.dt_s;
         let wheel_r = 0.5 * (r0 + r1) * self.dt_s;
 
-        let ground_l = wheel_l * (1.0 - self.spec.slip_left);
-        let ground_r = wheel_r * (1.0 - self.spec.slip_right);
+        let (gl, gr) = self.ground_factors();
+        let (ground_l, ground_r) = (wheel_l * gl, wheel_r * gr);
         self.world_from_robot = integrate(
             self.world_from_robot,
             ground_l,

@@ -9,7 +9,7 @@ use crate::dynamics::{Robot, RobotSpec};
 use crate::lidar::{LidarSpec, scan};
 use crate::rng::Rng;
 use crate::world::{SMR_LIDAR_SILHOUETTE, World, quads_overlap, segment_hits_quad};
-use convoy_proto::smrcl::{Interpreter, Sensors};
+use convoy_proto::smrcl::{Interpreter, Sensors, Statement};
 
 /// mrc's sample period.
 pub const DT_S: f64 = 0.01;
@@ -24,15 +24,16 @@ pub struct EngineConfig {
     pub world: World,
     pub lidar: LidarSpec,
     pub seed: u64,
-    /// Mean fraction of wheel travel lost to slip (each wheel of each robot drawn around it).
-    pub wheel_slip: f64,
+    /// Each robot's body, wheels, LiDAR and command link, in `ids` order (see
+    /// [`crate::profile`]).
+    pub robots: Vec<RobotSpec>,
     /// Keep ground truth and odometry of every sample (for reports and logs).
     pub record: bool,
 }
 
 impl EngineConfig {
     /// The convoy on the start line in `world`: robot names in convoy order, default LiDAR,
-    /// seed 1, no slip, nothing recorded.
+    /// seed 1, ideal robots without slip, nothing recorded.
     pub fn start_line(followers: usize, world: World) -> Self {
         Self {
             ids: crate::scenario::robot_ids(followers),
@@ -40,7 +41,7 @@ impl EngineConfig {
             world,
             lidar: LidarSpec::default(),
             seed: 1,
-            wheel_slip: 0.0,
+            robots: vec![RobotSpec::default(); followers + 1],
             record: false,
         }
     }
@@ -63,6 +64,9 @@ pub struct Engine {
     pub robots: Vec<Robot>,
     /// Each robot's mrc: its command queue.
     pub mrc: Vec<Interpreter>,
+    /// Statements on their way to each robot's mrc: (sample they arrive at, statement).
+    in_transit: Vec<std::collections::VecDeque<(u64, Statement)>>,
+    link_rngs: Vec<Rng>,
     pub footprint: Footprint,
     lidar_rngs: Vec<Rng>,
     poses: Vec<Pose2>,
@@ -85,13 +89,7 @@ impl Engine {
             .iter()
             .enumerate()
             .map(|(i, start)| {
-                let mut rng = Rng::derive(cfg.seed, 1000 + i as u64);
-                let mut slip = || (cfg.wheel_slip * (1.0 + 0.2 * rng.normal())).clamp(0.0, 0.5);
-                let spec = RobotSpec {
-                    slip_left: slip(),
-                    slip_right: slip(),
-                    ..RobotSpec::default()
-                };
+                let spec = cfg.robots.get(i).copied().unwrap_or_default();
                 Robot::new(spec, *start, DT_S)
             })
             .collect();
@@ -104,6 +102,10 @@ impl Engine {
                 .map(|r| Interpreter::new(r.spec.odometry_wheel_base_m))
                 .collect(),
             robots,
+            in_transit: vec![std::collections::VecDeque::new(); n],
+            link_rngs: (0..n)
+                .map(|i| Rng::derive(cfg.seed, 2000 + i as u64))
+                .collect(),
             footprint: convoy_proto::robot::SMR.footprint,
             lidar_rngs: (0..n).map(|i| Rng::derive(cfg.seed, i as u64)).collect(),
             poses: Vec::with_capacity(n),
@@ -124,6 +126,36 @@ impl Engine {
         }
     }
 
+    /// Sends `statement` to robot `i`'s mrc over its command link: it joins the queue after
+    /// the link's latency and jitter (in whole samples, in the order sent).
+    pub fn send(&mut self, i: usize, statement: Statement) {
+        let Some(robot) = self.robots.get(i) else {
+            return;
+        };
+        let (latency, jitter) = (robot.spec.command_latency_s, robot.spec.command_jitter_s);
+        if latency <= 0.0 && jitter <= 0.0 && self.in_transit[i].is_empty() {
+            self.mrc[i].push(statement);
+            return;
+        }
+        let delay_s = latency + jitter * self.link_rngs[i].uniform();
+        let mut at = self.tick + (delay_s / DT_S).round() as u64;
+        if let Some(&(last, _)) = self.in_transit[i].back() {
+            at = at.max(last);
+        }
+        self.in_transit[i].push_back((at, statement));
+    }
+
+    /// Statements whose time has come join their mrc's queue.
+    fn deliver(&mut self) {
+        for (queue, mrc) in self.in_transit.iter_mut().zip(&mut self.mrc) {
+            while queue.front().is_some_and(|(at, _)| *at <= self.tick) {
+                if let Some((_, st)) = queue.pop_front() {
+                    mrc.push(st);
+                }
+            }
+        }
+    }
+
     /// Puts every robot back at `starts`, standing, with its command queue flushed and its
     /// odometry at zero (someone carried the robots back to the start line).
     pub fn reset_robots(&mut self, starts: &[Pose2]) {
@@ -131,6 +163,7 @@ impl Engine {
             *robot = Robot::new(robot.spec, *start, DT_S);
             mrc.flush();
         }
+        self.in_transit.iter_mut().for_each(|q| q.clear());
         self.touching.iter_mut().for_each(|t| *t = false);
     }
 
@@ -154,9 +187,9 @@ impl Engine {
         self.poses.clear();
         self.poses
             .extend(self.robots.iter().map(|r| r.world_from_robot));
-        if let Some(rng) = self.lidar_rngs.get_mut(i) {
+        if let (Some(rng), Some(robot)) = (self.lidar_rngs.get_mut(i), self.robots.get(i)) {
             scan(
-                &self.lidar,
+                (&self.lidar, &robot.spec.lidar),
                 &self.world,
                 &self.poses,
                 &SMR_LIDAR_SILHOUETTE,
@@ -193,6 +226,7 @@ impl Engine {
                 });
             }
         }
+        self.deliver();
         for i in 0..self.robots.len() {
             let s = self.sensors(i);
             let (l, r) = self.mrc[i].step(DT_S, s);

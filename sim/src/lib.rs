@@ -5,6 +5,7 @@
 //! - [`world`]: walls, robot bodies, ray casting, collisions.
 //! - [`dynamics`]: wheel plant G(s), ground truth, encoders and odometry.
 //! - [`lidar`]: the URG-04LX model.
+//! - [`profile`]: robot profiles (`--robots`) into simulated robots, with their spread.
 //! - [`scenario`]: the thesis route and world, the straight route, the start line.
 //! - [`engine`]: the world stepping at 100 Hz with every robot's mrc queue; shared by both runners.
 //! - [`devices`]: the virtual URG-04LX (PTY) and mrc (TCP) behind which the engine runs in real time.
@@ -15,6 +16,7 @@ pub mod dynamics;
 pub mod engine;
 pub mod lidar;
 pub mod lockstep;
+pub mod profile;
 pub mod rng;
 pub mod scenario;
 pub mod world;

@@ -3,6 +3,7 @@
 use convoy_proto::geom::wrap_angle;
 use convoy_proto::{Footprint, Pose2, ScanGeometry, Vec2};
 
+use crate::dynamics::LidarUnit;
 use crate::rng::Rng;
 use crate::world::{World, ray_segment};
 
@@ -18,7 +19,6 @@ pub struct LidarSpec {
     pub mount_x_m: f64,
     pub range_min_mm: u32,
     pub range_max_mm: u32,
-    pub noise_sd_mm: f64,
     /// Beams this close to grazing (cosine of incidence below this) return a weak echo.
     pub grazing_cos: f64,
 }
@@ -30,19 +30,18 @@ impl Default for LidarSpec {
             mount_x_m: convoy_proto::robot::SMR.lidar_x_m,
             range_min_mm: 20,
             range_max_mm: 5600,
-            noise_sd_mm: 10.0,
             grazing_cos: 0.05,
         }
     }
 }
 
-/// Casts one scan from robot `me` into `ranges_mm` (resized to the geometry's beam count);
-/// other robots appear as `silhouette` (see [`crate::world::SMR_LIDAR_SILHOUETTE`]).
+/// Casts one scan from robot `me`'s LiDAR `unit` into `ranges_mm` (resized to the geometry's
+/// beam count); other robots appear as `silhouette` (see [`crate::world::SMR_LIDAR_SILHOUETTE`]).
 ///
 /// Each segment is rasterised over the beams whose directions it spans, so the cost grows
 /// with the beams each segment covers rather than with beams times segments.
 pub fn scan(
-    spec: &LidarSpec,
+    (spec, unit): (&LidarSpec, &LidarUnit),
     world: &World,
     robots: &[Pose2],
     silhouette: &Footprint,
@@ -55,12 +54,14 @@ pub fn scan(
         return;
     };
     let g = &spec.geometry;
-    let origin = pose.transform(Vec2::new(spec.mount_x_m, 0.0));
+    let origin = pose.transform(Vec2::new(spec.mount_x_m + unit.offset.x_m, unit.offset.y_m));
+    // The direction the sensor calls zero.
+    let heading = pose.heading_rad + unit.offset.yaw_deg.to_radians();
     let max_m = f64::from(spec.range_max_mm) / 1000.0;
-    // Nearest hit per beam: (distance, |cos| between beam and face normal).
-    let mut hits = vec![(f64::INFINITY, 1.0f64); g.count];
-    let mut cast = |a: Vec2, b: Vec2| {
-        let rel_a = (a - origin).angle_rad() - pose.heading_rad;
+    // Nearest hit per beam: (distance, |cos| between beam and face normal, a robot's plate).
+    let mut hits = vec![(f64::INFINITY, 1.0f64, false); g.count];
+    let mut cast = |a: Vec2, b: Vec2, plate: bool| {
+        let rel_a = (a - origin).angle_rad() - heading;
         let span = wrap_angle((b - origin).angle_rad() - (a - origin).angle_rad());
         let first = wrap_angle(rel_a);
         let (lo, hi) = if span >= 0.0 {
@@ -80,34 +81,37 @@ pub fn scan(
             }
             let (i0, i1) = (i0 as usize, i1 as usize);
             for (i, hit) in hits.iter_mut().enumerate().take(i1 + 1).skip(i0) {
-                let dir = Vec2::from_polar(1.0, pose.heading_rad + g.angle_rad(i));
+                let dir = Vec2::from_polar(1.0, heading + g.angle_rad(i));
                 if let Some(t) = ray_segment(origin, dir, a, b)
                     && t < hit.0
                 {
                     let face = b - a;
-                    *hit = (t, (dir.cross(face) / face.norm()).abs());
+                    *hit = (t, (dir.cross(face) / face.norm()).abs(), plate);
                 }
             }
         }
     };
     for w in &world.walls {
-        cast(w.a, w.b);
+        cast(w.a, w.b, false);
     }
     let reach = max_m + silhouette.bounding_radius();
     for (i, other) in robots.iter().enumerate() {
         if i != me && other.position().dist(origin) < reach {
             let c = silhouette.corners(*other);
             for k in 0..4 {
-                cast(c[k], c[(k + 1) % 4]);
+                cast(c[k], c[(k + 1) % 4], true);
             }
         }
     }
-    ranges_mm.extend(hits.iter().map(|&(t, normal_cos)| {
+    ranges_mm.extend(hits.iter().map(|&(t, normal_cos, plate)| {
         if !t.is_finite() {
             return NO_ECHO_CODE;
         }
-        let mm = t * 1000.0 + spec.noise_sd_mm * rng.normal();
-        if normal_cos < spec.grazing_cos {
+        let mm = t * 1000.0 + unit.noise_sd_mm * rng.normal();
+        // Error codes come from the room's dark and oblique surfaces, not the robots' white
+        // plates; drawn only where the rate is set, so ideal robots see the same noise as before.
+        let dropped = !plate && unit.error_code_rate > 0.0 && rng.uniform() < unit.error_code_rate;
+        if normal_cos < spec.grazing_cos || dropped {
             WEAK_ECHO_CODE
         } else if mm > f64::from(spec.range_max_mm) {
             NO_ECHO_CODE
@@ -123,6 +127,16 @@ pub fn scan(
 mod tests {
     use super::*;
     use crate::world::{SMR_LIDAR_SILHOUETTE, Segment};
+
+    const NOISELESS: LidarUnit = LidarUnit {
+        offset: crate::dynamics::MountOffset {
+            x_m: 0.0,
+            y_m: 0.0,
+            yaw_deg: 0.0,
+        },
+        noise_sd_mm: 0.0,
+        error_code_rate: 0.0,
+    };
 
     /// The straightforward version: every beam against every segment.
     fn brute_force(
@@ -145,10 +159,10 @@ mod tests {
         #[test]
         fn rasterised_scan_equals_brute_force(heading in -3.2..3.2f64, walls in proptest::collection::vec((-4.0..4.0f64, -4.0..4.0f64, -4.0..4.0f64, -4.0..4.0f64), 1..12)) {
             let world = World { walls: walls.iter().map(|&(ax, ay, bx, by)| Segment::new(ax, ay, bx, by)).collect() };
-            let spec = LidarSpec { noise_sd_mm: 0.0, grazing_cos: 0.0, range_max_mm: 100_000, ..LidarSpec::default() };
+            let spec = LidarSpec { grazing_cos: 0.0, range_max_mm: 100_000, ..LidarSpec::default() };
             let pose = Pose2::new(0.1, -0.2, heading);
             let mut out = Vec::new();
-            scan(&spec, &world, &[pose], &SMR_LIDAR_SILHOUETTE, 0, &mut Rng::new(1), &mut out);
+            scan((&spec, &NOISELESS), &world, &[pose], &SMR_LIDAR_SILHOUETTE, 0, &mut Rng::new(1), &mut out);
             let origin = pose.transform(Vec2::new(spec.mount_x_m, 0.0));
             let segs: Vec<(Vec2, Vec2)> = world.walls.iter().map(|w| (w.a, w.b)).collect();
             let want = brute_force(origin, heading, &spec.geometry, &segs);
@@ -170,12 +184,17 @@ mod tests {
         };
         let robots = [Pose2::new(0.0, 0.0, 0.0), Pose2::new(0.875, 0.0, 0.0)];
         let body = SMR_LIDAR_SILHOUETTE;
-        let spec = LidarSpec {
-            noise_sd_mm: 0.0,
-            ..LidarSpec::default()
-        };
+        let spec = LidarSpec::default();
         let mut out = Vec::new();
-        scan(&spec, &world, &robots, &body, 0, &mut Rng::new(1), &mut out);
+        scan(
+            (&spec, &NOISELESS),
+            &world,
+            &robots,
+            &body,
+            0,
+            &mut Rng::new(1),
+            &mut out,
+        );
         assert_eq!(out.len(), 682);
         let front = 384 - 44;
         // Robot rear edge at 0.875 - 0.12 = 0.755, LiDAR at 0.255: 0.5 m.

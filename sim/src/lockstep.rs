@@ -12,6 +12,7 @@ use convoy_proto::{FollowerParams, FollowerRecord, ScanView};
 pub use crate::engine::{DT_S, SAMPLES_PER_SCAN};
 use crate::engine::{Engine, EngineConfig};
 use crate::lidar::LidarSpec;
+use crate::profile::Robots;
 use crate::world::World;
 use convoy_proto::smrcl::{ParseError, Statement, parse_program};
 
@@ -24,8 +25,13 @@ pub struct SimConfig {
     pub seed: u64,
     pub world: World,
     pub lidar: LidarSpec,
-    /// Mean fraction of wheel travel lost to slip (each wheel of each robot drawn around it).
-    pub wheel_slip: f64,
+    /// The robots in convoy order, the leader first (`followers + 1` names).
+    pub ids: Vec<String>,
+    /// What the robots are like: ideal copies, or a lab's profiles.
+    pub robots: Robots,
+    /// Each follower takes its v2 preview from its own robot's profile (the wheels' lag and
+    /// the command link), not the preset's constant.
+    pub tune_to_profile: bool,
     /// Give up after this much simulated time.
     pub max_sim_s: f64,
     /// The run is over once every robot has been still this long after the route ended.
@@ -64,7 +70,9 @@ impl SimConfig {
             seed: 1,
             world,
             lidar: LidarSpec::default(),
-            wheel_slip: 0.0,
+            ids: crate::scenario::robot_ids(followers),
+            robots: Robots::default(),
+            tune_to_profile: true,
             max_sim_s: 600.0,
             settle_s: 2.0,
             occlusion: None,
@@ -75,12 +83,30 @@ impl SimConfig {
     /// The world of this run, recording ground truth and odometry.
     pub fn engine_config(&self) -> EngineConfig {
         EngineConfig {
+            ids: self.ids.clone(),
             lidar: self.lidar,
             seed: self.seed,
-            wheel_slip: self.wheel_slip,
+            robots: self.robots.specs(&self.ids, self.seed),
             record: true,
             ..EngineConfig::start_line(self.followers, self.world.clone())
         }
+    }
+
+    /// The parameters each follower runs with (position 1 first): the preset's, with v2's
+    /// preview taken from that robot's profile when `tune_to_profile`.
+    pub fn follower_params(&self) -> Vec<FollowerParams> {
+        let profiles = self.robots.profiles(&self.ids, self.seed);
+        profiles
+            .iter()
+            .skip(1)
+            .map(|p| {
+                if self.tune_to_profile {
+                    p.tune(&self.params)
+                } else {
+                    self.params.clone()
+                }
+            })
+            .collect()
     }
 }
 
@@ -111,6 +137,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         engine.mrc[0].push(st);
     }
     let mut followers: Vec<Follower> = (0..cfg.followers).map(|_| Follower::new()).collect();
+    let params = cfg.follower_params();
     let fixed_walls = engine.world.walls.len();
     let mut records: Vec<Vec<FollowerRecord>> = vec![Vec::new(); cfg.followers + 1];
     let mut ranges_mm: Vec<u32> = Vec::with_capacity(cfg.lidar.geometry.count);
@@ -154,8 +181,8 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     received_s: at,
                 });
                 let (cmd, rec) =
-                    follower.step(t, &view, engine.robots[me].odom, &cfg.params, relayed);
-                engine.mrc[me].push(motorcmds(cmd.left_mps, cmd.right_mps));
+                    follower.step(t, &view, engine.robots[me].odom, &params[k], relayed);
+                engine.send(me, motorcmds(cmd.left_mps, cmd.right_mps));
                 relay_next_mps[me] = rec.velocity_cmd_mps;
                 records[me].push(rec);
             }
