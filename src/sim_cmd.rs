@@ -84,7 +84,8 @@ pub(crate) struct SimArgs {
     /// or a virtual ulmsserver (`ulms`, 512 beams of 0.36 deg).
     #[arg(long, value_enum, default_value = "pty")]
     lidar_via: LidarViaArg,
-    /// `thesis`, `straight`, or an SMR-CL file for the leader.
+    /// `thesis`, `straight`, `loop:LENGTH_M` (one lap of a closed loop in a hall, e.g.
+    /// `loop:40`; `loop:auto` fits the line), or an SMR-CL file for the leader.
     #[arg(long, default_value = "thesis")]
     route: String,
     /// The walls around the route: `thesis` (doorway, corridor, walls near the legs) or `hall`
@@ -406,9 +407,26 @@ fn sim_config(args: &SimArgs) -> anyhow::Result<SimConfig> {
         bail!("--wheel-slip {} is outside [0, 0.5]", args.wheel_slip);
     }
     let params = load_params(&args.preset, args.params.as_ref())?;
+    let mut loop_m = None;
     let (route, default_world) = match args.route.as_str() {
         "thesis" => (scenario::THESIS_ROUTE.to_string(), WorldKind::Thesis),
         "straight" => (scenario::straight_route(args.leader_speed), WorldKind::Hall),
+        r if r.starts_with("loop:") => {
+            let len = &r["loop:".len()..];
+            let length_m = if len == "auto" {
+                scenario::loop_length_for(args.followers)
+            } else {
+                len.parse::<f64>().map_err(|_| {
+                    anyhow::anyhow!(
+                        "--route {r}: expected loop:LENGTH_M, e.g. loop:40, or loop:auto"
+                    )
+                })?
+            };
+            let route =
+                scenario::loop_route(length_m).map_err(|e| anyhow::anyhow!("--route {e}"))?;
+            loop_m = Some(length_m);
+            (route, WorldKind::Hall)
+        }
         file => {
             let text = std::fs::read_to_string(file).with_context(|| {
                 format!("--route {file}: not `thesis`, `straight` or a readable SMR-CL file")
@@ -416,9 +434,10 @@ fn sim_config(args: &SimArgs) -> anyhow::Result<SimConfig> {
             (text, WorldKind::Thesis)
         }
     };
-    let world = match args.world.unwrap_or(default_world) {
-        WorldKind::Thesis => scenario::thesis_world(args.followers),
-        WorldKind::Hall => scenario::straight_world(args.followers),
+    let world = match (args.world.unwrap_or(default_world), loop_m) {
+        (WorldKind::Thesis, _) => scenario::thesis_world(args.followers),
+        (WorldKind::Hall, Some(length_m)) => scenario::loop_world(args.followers, length_m),
+        (WorldKind::Hall, None) => scenario::straight_world(args.followers),
     };
     let mut cfg = SimConfig::new(route, args.followers, params, world);
     cfg.seed = args.seed;

@@ -128,6 +128,29 @@ pub struct Model {
 }
 
 impl Model {
+    /// The thesis's G(s) = 21.1 / (s^2 + 5.705 s + 20.58), no dead time (docs/thesis.md
+    /// section 2), for comparison.
+    pub fn thesis() -> Self {
+        let wn = 20.58f64.sqrt();
+        Model {
+            gain: 21.1 / 20.58,
+            wn_rad_s: wn,
+            zeta: 5.705 / (2.0 * wn),
+            zero_s: 0.0,
+            dead_time_s: 0.0,
+        }
+    }
+
+    /// The model as the simulator and robot profiles hold it.
+    pub fn wheel_model(&self) -> convoy_proto::plant::WheelModel {
+        let (num, den) = self.coefficients();
+        convoy_proto::plant::WheelModel {
+            num,
+            den: [den[1], den[2]],
+            dead_time_s: self.dead_time_s,
+        }
+    }
+
     /// Numerator and denominator in descending powers of s, denominator monic (as tfest prints
     /// them): num = [b1, b0], den = [1, a1, a0].
     pub fn coefficients(&self) -> ([f64; 2], [f64; 3]) {
@@ -342,16 +365,8 @@ pub fn identify(log: &StepLog, validation: Option<&StepLog>, input: f64) -> Vec<
 mod tests {
     use super::*;
 
-    /// The thesis's G(s) = 21.1 / (s^2 + 5.705 s + 20.58) as a `Model`.
     fn thesis() -> Model {
-        let wn = 20.58f64.sqrt();
-        Model {
-            gain: 21.1 / 20.58,
-            wn_rad_s: wn,
-            zeta: 5.705 / (2.0 * wn),
-            zero_s: 0.0,
-            dead_time_s: 0.0,
-        }
+        Model::thesis()
     }
 
     #[test]

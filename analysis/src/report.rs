@@ -80,6 +80,10 @@ pub struct RunReport {
     /// none with fewer than two followers.
     #[serde(default)]
     pub string_gain: Option<f64>,
+    /// String stability as the field defines it (L-infinity): the largest peak spacing error
+    /// of followers 2..N over follower 1's; above 1, a disturbance grew down the line.
+    #[serde(default)]
+    pub string_gain_vs_first: Option<f64>,
     /// Followers that could not stand in line behind the leader's final pose: the route
     /// crosses itself closer behind its end than the line is long (see [`standstill_overlaps`]).
     #[serde(default)]
@@ -393,6 +397,8 @@ pub fn compute(run: &RunData) -> RunReport {
         .windows(2)
         .map(|w: &[FollowerReport]| w[1].spacing_error_m.max / w[0].spacing_error_m.max.max(1e-9))
         .reduce(f64::max);
+    let peaks: Vec<f64> = followers.iter().map(|f| f.spacing_error_m.max).collect();
+    let string_gain_vs_first = string_gain_vs_first(&peaks);
     let body = &run.summary.body;
     let standstill_overlaps = standstill_overlaps(
         &path,
@@ -402,6 +408,7 @@ pub fn compute(run: &RunData) -> RunReport {
     );
     RunReport {
         string_gain,
+        string_gain_vs_first,
         standstill_overlaps,
         completed: run.summary.completed,
         collisions: run.summary.collisions,
@@ -411,16 +418,24 @@ pub fn compute(run: &RunData) -> RunReport {
     }
 }
 
+/// The largest of the followers' peak spacing errors behind the first, over the first's.
+fn string_gain_vs_first(peaks_m: &[f64]) -> Option<f64> {
+    let (first, rest) = peaks_m.split_first()?;
+    rest.iter().map(|p| p / first.max(1e-9)).reduce(f64::max)
+}
+
 impl RunReport {
     /// A readable table for the terminal.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "completed: {}   collisions: {}   simulated {:.1} s in {:.2} s   string gain: {}\n",
+            "completed: {}   collisions: {}   simulated {:.1} s in {:.2} s   string gain: {} (vs the first follower: {})\n",
             self.completed,
             self.collisions,
             self.sim_seconds,
             self.wall_seconds,
             self.string_gain
+                .map_or("-".to_string(), |g| format!("{g:.2}")),
+            self.string_gain_vs_first
                 .map_or("-".to_string(), |g| format!("{g:.2}"))
         );
         s.push_str("pos robot  cross-track mean/p95/max (m)  thesis metric mean/median (m)  gap mean/min (m)  e0 mean/steady (m)  spacing err steady/max (m)  sat   fallback lost estops\n");
@@ -504,6 +519,19 @@ mod tests {
         }
         // One follower: no pair to compare.
         assert_eq!(compute(&straight_pair(0.3, wanted)).string_gain, None);
+        assert_eq!(
+            compute(&straight_pair(0.3, wanted)).string_gain_vs_first,
+            None
+        );
+    }
+
+    #[test]
+    fn string_gain_vs_first_is_the_worst_follower_over_the_first() {
+        // Consecutive ratios all below 1.2, but the last is 1.44 times the first.
+        let peaks = [0.10, 0.12, 0.144, 0.09];
+        assert!((string_gain_vs_first(&peaks).unwrap() - 1.44).abs() < 1e-12);
+        assert_eq!(string_gain_vs_first(&[0.1]), None);
+        assert_eq!(string_gain_vs_first(&[0.2, 0.1]), Some(0.5));
     }
 
     #[test]

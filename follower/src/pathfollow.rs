@@ -299,7 +299,7 @@ impl PathFollower {
                 let plate_ok = (PLATE_EXTENT_M.0..=PLATE_EXTENT_M.1).contains(&fit.extent_m)
                     && fit.residual_m <= PLATE_RESIDUAL_M;
                 plate_ok.then(|| {
-                    let lidar = Vec2::new(v2.lidar_x_m, 0.0);
+                    let lidar = v2.lidar_position_m();
                     let axle = fit.center_lidar_m + fit.normal_lidar.scale(v2.rear_offset_m);
                     Sighting {
                         axle_odom: odom.transform(lidar + axle),
@@ -366,7 +366,7 @@ impl PathFollower {
         let speed = self.speed(dt, &track, seen, p, v2);
         let (left, right) = wheel_speeds(speed.v_cmd_mps, steer.kappa_per_m, p.wheel_base_m);
 
-        let lidar = Vec2::new(v2.lidar_x_m, 0.0);
+        let lidar = v2.lidar_position_m();
         let bearing = odom.inverse_transform(track.position()) - lidar;
         rec.state = if coasting {
             FollowerState::Fallback
@@ -528,7 +528,7 @@ impl PathFollower {
             skip,
             ahead_robot,
             &self.lane_robot_m,
-            v2.lidar_x_m,
+            v2.lidar_position_m(),
         )
     }
 
@@ -546,7 +546,7 @@ impl PathFollower {
             - v2.heading_gain_per_m * heading_err.sin())
         .clamp(-MAX_CURVATURE_PER_M, MAX_CURVATURE_PER_M);
         if let Some(aim) = self.path.point_at(self.s_self_m + 0.3) {
-            self.aim_lidar_m = Some(odom.inverse_transform(aim) - Vec2::new(v2.lidar_x_m, 0.0));
+            self.aim_lidar_m = Some(odom.inverse_transform(aim) - v2.lidar_position_m());
         }
         Some(Steer {
             kappa_per_m: kappa,
@@ -679,7 +679,7 @@ fn lane_blocked(
     skip: std::ops::Range<usize>,
     ahead_robot: Vec2,
     lane: &[Vec2],
-    lidar_x_m: f64,
+    lidar_m: Vec2,
 ) -> bool {
     let reach = lane.iter().map(|q| q.norm()).fold(0.0, f64::max) + LANE_HALF_WIDTH_M;
     let in_lane = |p: Vec2| match lane {
@@ -694,7 +694,7 @@ fn lane_blocked(
         let Some(beam) = beam.filter(|b| b.norm() > 0.02) else {
             continue;
         };
-        let p = beam + Vec2::new(lidar_x_m, 0.0);
+        let p = beam + lidar_m;
         if p.x <= FRONT_M || p.norm() > reach || p.dist(ahead_robot) < AHEAD_ROBOT_RADIUS_M {
             continue;
         }
@@ -781,38 +781,86 @@ mod tests {
         let near = points_of(&[(0.15, -2.0), (0.15, 0.0), (0.15, 2.0)]);
         let far_ahead = Vec2::new(5.0, 0.0);
         let straight = arc_lane(0.0, 0.3);
-        assert!(lane_blocked(&near, 0..0, far_ahead, &straight, 0.255));
+        assert!(lane_blocked(
+            &near,
+            0..0,
+            far_ahead,
+            &straight,
+            Vec2::new(0.255, 0.0)
+        ));
         // Skipped (they are the robot ahead's beams), or next to the robot ahead: not blocked.
-        assert!(!lane_blocked(&near, 0..3, far_ahead, &straight, 0.255));
+        assert!(!lane_blocked(
+            &near,
+            0..3,
+            far_ahead,
+            &straight,
+            Vec2::new(0.255, 0.0)
+        ));
         assert!(!lane_blocked(
             &near,
             0..0,
             Vec2::new(0.45, 0.0),
             &straight,
-            0.255
+            Vec2::new(0.255, 0.0)
         ));
         // Beside the lane, or beyond its length, or only two beams, or no lane: not blocked.
         let beside = points_of(&[(0.4, 60.0), (0.4, 61.0), (0.4, 62.0)]);
-        assert!(!lane_blocked(&beside, 0..0, far_ahead, &straight, 0.255));
+        assert!(!lane_blocked(
+            &beside,
+            0..0,
+            far_ahead,
+            &straight,
+            Vec2::new(0.255, 0.0)
+        ));
         let beyond = points_of(&[(0.8, -1.0), (0.8, 0.0), (0.8, 1.0)]);
-        assert!(!lane_blocked(&beyond, 0..0, far_ahead, &straight, 0.255));
-        assert!(!lane_blocked(&near[..2], 0..0, far_ahead, &straight, 0.255));
-        assert!(!lane_blocked(&near, 0..0, far_ahead, &[], 0.255));
+        assert!(!lane_blocked(
+            &beyond,
+            0..0,
+            far_ahead,
+            &straight,
+            Vec2::new(0.255, 0.0)
+        ));
+        assert!(!lane_blocked(
+            &near[..2],
+            0..0,
+            far_ahead,
+            &straight,
+            Vec2::new(0.255, 0.0)
+        ));
+        assert!(!lane_blocked(
+            &near,
+            0..0,
+            far_ahead,
+            &[],
+            Vec2::new(0.255, 0.0)
+        ));
         // On a left curve the lane bends left: a point ahead-left is in it.
         let left = points_of(&[(0.34, 35.2), (0.34, 36.0), (0.34, 36.8)]);
-        assert!(!lane_blocked(&left, 0..0, far_ahead, &straight, 0.255));
+        assert!(!lane_blocked(
+            &left,
+            0..0,
+            far_ahead,
+            &straight,
+            Vec2::new(0.255, 0.0)
+        ));
         assert!(lane_blocked(
             &left,
             0..0,
             far_ahead,
             &arc_lane(2.0, 0.3),
-            0.255
+            Vec2::new(0.255, 0.0)
         ));
         // A robot on a parallel leg 0.35 m to the side (its near edge 0.21 m out) is not in it.
         let parallel: Vec<Option<Vec2>> = (0..5)
             .map(|k| Some(Vec2::new(0.1 + 0.04 * f64::from(k), 0.21)))
             .collect();
-        assert!(!lane_blocked(&parallel, 0..0, far_ahead, &straight, 0.255));
+        assert!(!lane_blocked(
+            &parallel,
+            0..0,
+            far_ahead,
+            &straight,
+            Vec2::new(0.255, 0.0)
+        ));
     }
 
     /// A plate 0.26 m wide facing the LiDAR at `range_m` straight ahead.

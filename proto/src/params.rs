@@ -103,6 +103,9 @@ pub struct FollowerParams {
 pub struct V2Params {
     /// The LiDAR's position ahead of the wheel axle (URG-04LX on an SMR: 0.255 m).
     pub lidar_x_m: f64,
+    /// The LiDAR's position to the left of the robot's centre line (its mounting calibration).
+    #[serde(default)]
+    pub lidar_y_m: f64,
     /// How far the LiDAR's zero direction is turned (counter-clockwise) from the robot's
     /// forward: its mounting calibration, from the robot's profile.
     #[serde(default)]
@@ -148,9 +151,15 @@ fn default_relay_max_age_s() -> f64 {
 }
 
 impl V2Params {
+    /// Where the LiDAR sits in the robot's frame (x forward of the axle, y left).
+    pub fn lidar_position_m(&self) -> crate::geom::Vec2 {
+        crate::geom::Vec2::new(self.lidar_x_m, self.lidar_y_m)
+    }
+
     pub fn defaults() -> Self {
         Self {
             lidar_x_m: crate::robot::SMR.lidar_x_m,
+            lidar_y_m: 0.0,
             lidar_yaw_deg: 0.0,
             rear_offset_m: crate::robot::SMR.footprint.rear_m,
             time_headway_s: 0.5,
@@ -191,6 +200,7 @@ impl V2Params {
         within("heading_gain_per_m", self.heading_gain_per_m, 0.0, 50.0)?;
         within("preview_s", self.preview_s, 0.0, 2.0)?;
         within("lidar_yaw_deg", self.lidar_yaw_deg, -10.0, 10.0)?;
+        within("lidar_y_m", self.lidar_y_m, -0.2, 0.2)?;
         within("accel_noise_mps2", self.accel_noise_mps2, 0.001, 100.0)?;
         within("measurement_sd_m", self.measurement_sd_m, 0.0001, 1.0)?;
         within("gate_m", self.gate_m, 0.01, 2.0)?;

@@ -206,6 +206,7 @@ impl RobotProfile {
             let extra_s = self.actuation_lag_s() - WheelModel::THESIS.equivalent_lag_s();
             v2.preview_s = (v2.preview_s + extra_s).clamp(0.0, 2.0);
             v2.lidar_x_m += self.lidar_offset.x_m;
+            v2.lidar_y_m += self.lidar_offset.y_m;
             v2.lidar_yaw_deg = self.lidar_offset.yaw_deg;
         }
         p

@@ -64,6 +64,59 @@ pub fn thesis_world(followers: usize) -> World {
     World { walls }
 }
 
+/// The loop's turns: 180 degrees on this radius, so its two straights are 2 m apart.
+pub const LOOP_TURN_RADIUS_M: f64 = 1.0;
+/// The shortest loop: its two turns and 1 m of straight each side.
+pub const LOOP_MIN_LENGTH_M: f64 = 2.0 * std::f64::consts::PI * LOOP_TURN_RADIUS_M + 2.0;
+
+/// One lap of a closed loop `length_m` long in the hall, back to the start: a straight along
+/// +x, a left half-turn, the straight back, a left half-turn down to the start. The leader
+/// changes speed on the way (0.3, then 0.4 and 0.2 m/s on the way back), so a disturbance
+/// travels down the line.
+pub fn loop_route(length_m: f64) -> Result<String, String> {
+    if !(length_m.is_finite() && (LOOP_MIN_LENGTH_M..=1000.0).contains(&length_m)) {
+        return Err(format!(
+            "loop:{length_m} is outside [{LOOP_MIN_LENGTH_M:.1}, 1000] m"
+        ));
+    }
+    let straight = (length_m - 2.0 * std::f64::consts::PI * LOOP_TURN_RADIUS_M) / 2.0;
+    let half = straight / 2.0;
+    let r = LOOP_TURN_RADIUS_M;
+    Ok(format!(
+        "ignoreobstacles\n\
+         drive @v0.3 :($drivendist > {straight:.3})\n\
+         turnr {r} 180\n\
+         drive @v0.4 :($drivendist > {half:.3})\n\
+         drive @v0.2 :($drivendist > {half:.3})\n\
+         drive @v0.3 :($drivendist > 0.01)\n\
+         turnr {r} 180\n\
+         stop\n"
+    ))
+}
+
+/// The smallest loop a line of `followers` fits: the line standing behind the leader, plus
+/// a 4 m margin so the leader never comes up behind the last robot.
+pub fn loop_length_for(followers: usize) -> f64 {
+    ((followers as f64 + 1.0) * START_SPACING_M + 4.0).max(LOOP_MIN_LENGTH_M)
+}
+
+/// The hall around a loop `length_m` long: walls 1.5 m beyond the loop and the start line.
+pub fn loop_world(followers: usize, length_m: f64) -> World {
+    let straight = (length_m - 2.0 * std::f64::consts::PI * LOOP_TURN_RADIUS_M) / 2.0;
+    let back = -(followers as f64 + 1.0) * START_SPACING_M - 1.5;
+    let left = back.min(-LOOP_TURN_RADIUS_M - 1.5);
+    let right = straight + LOOP_TURN_RADIUS_M + 1.5;
+    let (bottom, top) = (-1.5, 2.0 * LOOP_TURN_RADIUS_M + 1.5);
+    World {
+        walls: vec![
+            Segment::new(left, bottom, right, bottom),
+            Segment::new(right, bottom, right, top),
+            Segment::new(right, top, left, top),
+            Segment::new(left, top, left, bottom),
+        ],
+    }
+}
+
 /// A long empty hall for the straight route, with one wall far to the side.
 pub fn straight_world(followers: usize) -> World {
     let back = -(followers as f64 + 1.0) * START_SPACING_M - 1.0;
@@ -75,6 +128,15 @@ pub fn straight_world(followers: usize) -> World {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_loop_is_as_long_as_asked_and_refuses_what_cannot_be_driven() {
+        let program = convoy_proto::smrcl::parse_program(&loop_route(40.0).unwrap()).unwrap();
+        assert_eq!(program.len(), 8);
+        assert!(loop_route(3.0).is_err());
+        assert!(loop_route(f64::NAN).is_err());
+        assert!(loop_length_for(20) > 20.0 * START_SPACING_M);
+    }
 
     #[test]
     fn robot_ids_follow_the_thesis_order() {
