@@ -6,6 +6,8 @@ mod analyze_cmd;
 #[cfg(feature = "lab")]
 mod bench_cmd;
 #[cfg(feature = "lab")]
+mod bench_sim_cmd;
+#[cfg(feature = "lab")]
 mod demo_cmd;
 mod doctor_cmd;
 #[cfg(feature = "lab")]
@@ -16,6 +18,8 @@ mod scip_cmd;
 mod server_cmd;
 #[cfg(feature = "lab")]
 mod sim_cmd;
+#[cfg(feature = "lab")]
+mod sweep_cmd;
 
 use std::process::ExitCode;
 
@@ -55,6 +59,10 @@ enum Command {
     #[cfg(feature = "lab")]
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// Many simulations at once on every core: `orderings` runs every order of the robots.
+    #[cfg(feature = "lab")]
+    #[command(subcommand)]
+    Sweep(sweep_cmd::SweepCmd),
     /// The coordinator: runs, live parameters, run logs, tokens.
     #[cfg(feature = "lab")]
     Server(server_cmd::ServerArgs),
@@ -102,6 +110,9 @@ enum BenchCmd {
     /// N agents at R Hz against a real server: telemetry latency to a live socket, server CPU,
     /// and e-stop latency to the simulated robots' wheels.
     Server(bench_cmd::BenchServerArgs),
+    /// The lockstep engine on one core: robot-seconds simulated per wall second at each robot
+    /// count, and how the cost per robot-second grows.
+    Sim(bench_sim_cmd::BenchSimArgs),
 }
 
 fn main() -> ExitCode {
@@ -124,6 +135,10 @@ fn main() -> ExitCode {
         Command::Server(args) => server_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Bench(BenchCmd::Server(args)) => bench_cmd::run(&args),
+        #[cfg(feature = "lab")]
+        Command::Bench(BenchCmd::Sim(args)) => bench_sim_cmd::run(&args),
+        #[cfg(feature = "lab")]
+        Command::Sweep(cmd) => sweep_cmd::run(&cmd),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -691,11 +691,14 @@ fn lane_blocked(
     };
     let mut hits = 0;
     for (_, beam) in points.iter().enumerate().filter(|(i, _)| !skip.contains(i)) {
-        let Some(beam) = beam.filter(|b| b.norm() > 0.02) else {
+        // Squared lengths: this runs for every beam of every scan.
+        let Some(beam) = beam.filter(|b| b.dot(*b) > 0.02 * 0.02) else {
             continue;
         };
         let p = beam + lidar_m;
-        if p.x <= FRONT_M || p.norm() > reach || p.dist(ahead_robot) < AHEAD_ROBOT_RADIUS_M {
+        let near_ahead =
+            (p - ahead_robot).dot(p - ahead_robot) < AHEAD_ROBOT_RADIUS_M * AHEAD_ROBOT_RADIUS_M;
+        if p.x <= FRONT_M || p.dot(p) > reach * reach || near_ahead {
             continue;
         }
         if in_lane(p) {

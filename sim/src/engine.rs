@@ -6,7 +6,7 @@ use convoy_analysis::{PoseSample, RobotRun};
 use convoy_proto::{Footprint, Pose2};
 
 use crate::dynamics::{Robot, RobotSpec};
-use crate::lidar::{LidarSpec, scan};
+use crate::lidar::{BeamDirections, LidarSpec, scan};
 use crate::rng::Rng;
 use crate::world::{SMR_LIDAR_SILHOUETTE, World, quads_overlap, segment_hits_quad};
 use convoy_proto::smrcl::{Interpreter, Sensors, Statement};
@@ -61,6 +61,7 @@ pub struct Contact {
 pub struct Engine {
     pub world: World,
     pub lidar: LidarSpec,
+    beams: BeamDirections,
     pub robots: Vec<Robot>,
     /// Each robot's mrc: its command queue.
     pub mrc: Vec<Interpreter>,
@@ -96,6 +97,7 @@ impl Engine {
         let n = robots.len();
         Self {
             world: cfg.world,
+            beams: BeamDirections::new(&cfg.lidar.geometry),
             lidar: cfg.lidar,
             mrc: robots
                 .iter()
@@ -189,7 +191,7 @@ impl Engine {
             .extend(self.robots.iter().map(|r| r.world_from_robot));
         if let (Some(rng), Some(robot)) = (self.lidar_rngs.get_mut(i), self.robots.get(i)) {
             scan(
-                (&self.lidar, &robot.spec.lidar),
+                (&self.lidar, &robot.spec.lidar, &self.beams),
                 &self.world,
                 &self.poses,
                 &SMR_LIDAR_SILHOUETTE,

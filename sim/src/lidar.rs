@@ -35,13 +35,27 @@ impl Default for LidarSpec {
     }
 }
 
+/// Each beam's direction in the sensor's frame, computed once per geometry.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BeamDirections(Vec<Vec2>);
+
+impl BeamDirections {
+    pub fn new(g: &ScanGeometry) -> Self {
+        Self(
+            (0..g.count)
+                .map(|i| Vec2::from_polar(1.0, g.angle_rad(i)))
+                .collect(),
+        )
+    }
+}
+
 /// Casts one scan from robot `me`'s LiDAR `unit` into `ranges_mm` (resized to the geometry's
 /// beam count); other robots appear as `silhouette` (see [`crate::world::SMR_LIDAR_SILHOUETTE`]).
 ///
 /// Each segment is rasterised over the beams whose directions it spans, so the cost grows
 /// with the beams each segment covers rather than with beams times segments.
 pub fn scan(
-    (spec, unit): (&LidarSpec, &LidarUnit),
+    (spec, unit, beams): (&LidarSpec, &LidarUnit, &BeamDirections),
     world: &World,
     robots: &[Pose2],
     silhouette: &Footprint,
@@ -60,7 +74,17 @@ pub fn scan(
     let max_m = f64::from(spec.range_max_mm) / 1000.0;
     // Nearest hit per beam: (distance, |cos| between beam and face normal, a robot's plate).
     let mut hits = vec![(f64::INFINITY, 1.0f64, false); g.count];
+    // Each beam's direction in the world: the sensor's table turned by the heading, once per
+    // scan (one sine and cosine, not one per beam and segment).
+    let (sin_h, cos_h) = heading.sin_cos();
+    let dirs: Vec<Vec2> = beams
+        .0
+        .iter()
+        .map(|u| Vec2::new(cos_h * u.x - sin_h * u.y, sin_h * u.x + cos_h * u.y))
+        .collect();
     let mut cast = |a: Vec2, b: Vec2, plate: bool| {
+        let face = b - a;
+        let face_norm = face.norm();
         let rel_a = (a - origin).angle_rad() - heading;
         let span = wrap_angle((b - origin).angle_rad() - (a - origin).angle_rad());
         let first = wrap_angle(rel_a);
@@ -80,13 +104,11 @@ pub fn scan(
                 continue;
             }
             let (i0, i1) = (i0 as usize, i1 as usize);
-            for (i, hit) in hits.iter_mut().enumerate().take(i1 + 1).skip(i0) {
-                let dir = Vec2::from_polar(1.0, heading + g.angle_rad(i));
+            for (hit, &dir) in hits[i0..=i1].iter_mut().zip(&dirs[i0..=i1]) {
                 if let Some(t) = ray_segment(origin, dir, a, b)
                     && t < hit.0
                 {
-                    let face = b - a;
-                    *hit = (t, (dir.cross(face) / face.norm()).abs(), plate);
+                    *hit = (t, (dir.cross(face) / face_norm).abs(), plate);
                 }
             }
         }
@@ -94,12 +116,19 @@ pub fn scan(
     for w in &world.walls {
         cast(w.a, w.b, false);
     }
+    // Broad phase: only robots whose bounding circle is within range; of those, only the faces
+    // turned towards the sensor (the corners run counter-clockwise, so a face is seen from
+    // its right; a ray reaching a back face has crossed a nearer front face first).
     let reach = max_m + silhouette.bounding_radius();
     for (i, other) in robots.iter().enumerate() {
-        if i != me && other.position().dist(origin) < reach {
+        let d = other.position() - origin;
+        if i != me && d.dot(d) < reach * reach {
             let c = silhouette.corners(*other);
             for k in 0..4 {
-                cast(c[k], c[(k + 1) % 4], true);
+                let (a, b) = (c[k], c[(k + 1) % 4]);
+                if (b - a).cross(origin - a) < 0.0 {
+                    cast(a, b, true);
+                }
             }
         }
     }
@@ -118,7 +147,8 @@ pub fn scan(
         } else if mm < f64::from(spec.range_min_mm) {
             WEAK_ECHO_CODE
         } else {
-            mm.round() as u32
+            // Nearest millimetre (mm >= range_min_mm > 0 here).
+            (mm + 0.5) as u32
         }
     }));
 }
@@ -162,7 +192,7 @@ mod tests {
             let spec = LidarSpec { grazing_cos: 0.0, range_max_mm: 100_000, ..LidarSpec::default() };
             let pose = Pose2::new(0.1, -0.2, heading);
             let mut out = Vec::new();
-            scan((&spec, &NOISELESS), &world, &[pose], &SMR_LIDAR_SILHOUETTE, 0, &mut Rng::new(1), &mut out);
+            scan((&spec, &NOISELESS, &BeamDirections::new(&spec.geometry)), &world, &[pose], &SMR_LIDAR_SILHOUETTE, 0, &mut Rng::new(1), &mut out);
             let origin = pose.transform(Vec2::new(spec.mount_x_m, 0.0));
             let segs: Vec<(Vec2, Vec2)> = world.walls.iter().map(|w| (w.a, w.b)).collect();
             let want = brute_force(origin, heading, &spec.geometry, &segs);
@@ -187,7 +217,7 @@ mod tests {
         let spec = LidarSpec::default();
         let mut out = Vec::new();
         scan(
-            (&spec, &NOISELESS),
+            (&spec, &NOISELESS, &BeamDirections::new(&spec.geometry)),
             &world,
             &robots,
             &body,
