@@ -11,6 +11,8 @@ mod bench_sim_cmd;
 mod demo_cmd;
 mod doctor_cmd;
 #[cfg(feature = "lab")]
+mod fidelity_cmd;
+#[cfg(feature = "lab")]
 mod identify_cmd;
 mod params_file;
 mod scip_cmd;
@@ -55,6 +57,9 @@ enum Command {
     /// log, with their fit and the lag a follower must preview.
     #[cfg(feature = "lab")]
     Identify(identify_cmd::IdentifyArgs),
+    /// The simulator with robot profiles against the real convoy's logs (docs/fidelity.md).
+    #[cfg(feature = "lab")]
+    Fidelity(fidelity_cmd::FidelityArgs),
     /// Measurements that print figures (load generator for the server).
     #[cfg(feature = "lab")]
     #[command(subcommand)]
@@ -129,6 +134,8 @@ fn main() -> ExitCode {
         Command::Scip(cmd) => scip_cmd::run(&cmd),
         #[cfg(feature = "lab")]
         Command::Identify(args) => identify_cmd::run(&args),
+        #[cfg(feature = "lab")]
+        Command::Fidelity(args) => fidelity_cmd::run(&args),
         Command::Agent(args) => agent_cmd::run(&args),
         Command::Doctor(args) => doctor_cmd::run(&args),
         #[cfg(feature = "lab")]

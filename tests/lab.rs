@@ -131,3 +131,58 @@ fn bad_profiles_orders_and_loops_are_refused_with_the_reason() {
         assert!(err.contains(want), "{args:?}: {err}");
     }
 }
+
+#[test]
+fn fidelity_compares_the_thesis_lab_with_the_real_logs() {
+    let v = convoy_json(&[
+        "fidelity",
+        "--real",
+        "analysis/tests/fixtures/thesis-logs",
+        "--seeds",
+        "1",
+        "--json",
+    ]);
+    // Computed from the real wheel-oscillations log, not typed in.
+    let real_sat = f(&v, &["unscaled_saturation_real"]);
+    assert!((real_sat - 0.814).abs() < 0.001, "{real_sat}");
+    let at = |key: &str, i: usize| {
+        v[key][i]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{key}[{i}] in {v}"))
+    };
+    let e0 = at("steady_e0_m", 0);
+    assert!(((e0 - 0.2217) / 0.2217).abs() <= 0.15, "{e0}");
+    assert!(at("unscaled_saturation", 0) >= 0.6);
+    let first = v["thesis_metric_m"][0][0].as_f64().unwrap_or(f64::NAN);
+    assert!(((first - 0.192) / 0.192).abs() <= 0.3, "{first}");
+    assert_eq!(v["series"].as_array().map(Vec::len), Some(3));
+
+    let out = convoy(&["fidelity", "--real", "/nonexistent"]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("cannot read"));
+}
+
+#[test]
+fn sweep_orderings_runs_every_order_and_ranks_them() {
+    let v = convoy_json(&[
+        "sweep",
+        "orderings",
+        "--ids",
+        "smr11,smr8,smr15",
+        "--seeds",
+        "1",
+        "--preset",
+        "v2",
+        "--json",
+    ]);
+    let ranking = v["ranking"].as_array().cloned().unwrap_or_default();
+    assert_eq!(ranking.len(), 6);
+    let keys: Vec<f64> = ranking
+        .iter()
+        .map(|r| f(r, &["mean_worst_cross_track_m"]))
+        .collect();
+    assert!(keys.windows(2).all(|w| w[0] <= w[1]), "{keys:?}");
+    let rank = f(&v, &["thesis_order_rank"]);
+    assert!((1.0..=6.0).contains(&rank));
+    assert!(ranking.iter().all(|r| f(r, &["collisions"]) == 0.0));
+}

@@ -2,6 +2,7 @@
 //!
 //! # Layout
 //! - [`stats`]: summary statistics (mean, std, quartiles, percentiles).
+//! - [`fidelity`]: a simulated follower's series against the thesis's real logs.
 //! - [`identify`]: wheel models fitted to mrc step logs (the thesis's tfest), with dead time.
 //! - [`path`]: polylines, nearest-point distances and index resampling.
 //! - [`run`]: `RunData`, everything a run produced that the report needs.
@@ -9,6 +10,7 @@
 //! - [`rundir`]: writing and reading a run directory (`--out`).
 //! - [`video`]: the LoggerPro overhead-video importer and the thesis tables (section 8).
 
+pub mod fidelity;
 pub mod identify;
 pub mod path;
 pub mod report;

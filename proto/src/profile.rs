@@ -30,6 +30,9 @@ pub struct MountOffset {
 pub struct RobotProfile {
     /// How each wheel's measured speed follows its command (mrc's speed loop and the motor).
     pub wheel: WheelModel,
+    /// Stiction: a robot at rest starts to move this long after it is commanded to; a
+    /// moving robot's wheels follow `wheel` at once.
+    pub breakaway_s: f64,
     /// Fractional error of the left and right wheel radius: the ground travels
     /// (1 + error) times what the encoders count.
     pub radius_error: [f64; 2],
@@ -54,6 +57,7 @@ impl Default for RobotProfile {
     fn default() -> Self {
         Self {
             wheel: WheelModel::THESIS,
+            breakaway_s: 0.0,
             radius_error: [0.0; 2],
             wheel_base_error: 0.0,
             encoder_slip: [0.0; 2],
@@ -75,6 +79,7 @@ pub struct Spread {
     pub wheel_speed_rel: f64,
     pub wheel_damping_rel: f64,
     pub dead_time_s: f64,
+    pub breakaway_s: f64,
     pub radius_error: f64,
     pub wheel_base_error: f64,
     pub encoder_slip: f64,
@@ -145,6 +150,7 @@ impl LabProfile {
             s.wheel_speed_rel,
             s.wheel_damping_rel,
             s.dead_time_s,
+            s.breakaway_s,
             s.radius_error,
             s.wheel_base_error,
             s.encoder_slip,
@@ -168,7 +174,8 @@ impl LabProfile {
 impl RobotProfile {
     fn check(&self) -> Result<(), (&'static str, String)> {
         self.wheel.check().map_err(|m| ("wheel", m))?;
-        let ranges: [(&'static str, f64, f64, f64); 13] = [
+        let ranges: [(&'static str, f64, f64, f64); 14] = [
+            ("breakaway_s", self.breakaway_s, 0.0, 1.0),
             ("radius_error", self.radius_error[0], -0.1, 0.1),
             ("radius_error", self.radius_error[1], -0.1, 0.1),
             ("wheel_base_error", self.wheel_base_error, -0.2, 0.2),
@@ -262,16 +269,30 @@ mod tests {
 
     #[test]
     fn a_slower_robot_previews_further_and_v2_takes_its_lidar_calibration() {
-        let lab = LabProfile::thesis_lab();
-        let smr15 = lab.robot("smr15");
+        let slow = RobotProfile {
+            wheel: WheelModel {
+                dead_time_s: 0.2,
+                ..WheelModel::THESIS
+            },
+            command_latency_s: 0.02,
+            lidar_offset: MountOffset {
+                x_m: 0.01,
+                y_m: -0.005,
+                yaw_deg: 2.5,
+            },
+            ..RobotProfile::default()
+        };
         let v2 = crate::params::Preset::V2.params();
-        let tuned = smr15.tune(&v2);
+        let tuned = slow.tune(&v2);
         let (before, after) = (v2.v2.as_ref().unwrap(), tuned.v2.as_ref().unwrap());
-        let extra = smr15.actuation_lag_s() - 5.705 / 20.58;
-        assert!(extra > 0.05, "{extra}");
-        assert!((after.preview_s - before.preview_s - extra).abs() < 1e-12);
-        assert_eq!(after.lidar_yaw_deg, smr15.lidar_offset.yaw_deg);
+        assert!((after.preview_s - before.preview_s - 0.22).abs() < 1e-12);
+        assert_eq!(after.lidar_yaw_deg, 2.5);
+        assert!((after.lidar_x_m - before.lidar_x_m - 0.01).abs() < 1e-12);
+        assert_eq!(after.lidar_y_m, -0.005);
         let thesis = crate::params::Preset::Thesis.params();
-        assert_eq!(smr15.tune(&thesis), thesis);
+        assert_eq!(slow.tune(&thesis), thesis);
+        // The thesis lab's wheels follow a ramp faster than G(s) once moving.
+        let smr15 = LabProfile::thesis_lab().robots["smr15"];
+        assert!(smr15.actuation_lag_s() < WheelModel::THESIS.equivalent_lag_s());
     }
 }

@@ -46,6 +46,9 @@ pub struct RobotSpec {
     pub radius_error: [f64; 2],
     /// How each wheel follows its command (the thesis's G(s) by default).
     pub wheel: WheelModel,
+    /// Stiction: a robot at rest starts to move this long after it is commanded to
+    /// (0: at once); a moving robot's wheels follow `wheel` without it.
+    pub breakaway_s: f64,
     /// This robot's URG-04LX: where it really sits, and how it errs.
     pub lidar: LidarUnit,
     /// From a follower's command to mrc's queue, and its random part (uniform in [0, jitter]).
@@ -82,6 +85,7 @@ impl Default for RobotSpec {
             slip_right: 0.0,
             radius_error: [0.0; 2],
             wheel: WheelModel::THESIS,
+            breakaway_s: 0.0,
             lidar: LidarUnit::default(),
             command_latency_s: 0.0,
             command_jitter_s: 0.0,
@@ -100,6 +104,8 @@ pub struct Robot {
     command: (f64, f64),
     /// Commands on their way through the wheel model's dead time, oldest first.
     in_flight: std::collections::VecDeque<(f64, f64)>,
+    /// Samples a robot at rest still holds still after it was commanded to move.
+    breakaway_left: usize,
     /// Ground truth in the world frame.
     pub world_from_robot: Pose2,
     ticks: (i64, i64),
@@ -120,6 +126,8 @@ impl Robot {
             right: WheelState::default(),
             command: (0.0, 0.0),
             in_flight: std::iter::repeat_n((0.0, 0.0), spec.wheel.delay_steps(dt_s)).collect(),
+            // A new robot stands still: its first move breaks away late.
+            breakaway_left: (spec.breakaway_s / dt_s).round() as usize,
             world_from_robot: start,
             ticks: (0, 0),
             tick_residual_m: (0.0, 0.0),
@@ -182,6 +190,7 @@ impl Robot {
             self.in_flight.push_back(self.command);
             self.in_flight.pop_front().unwrap_or(self.command)
         };
+        let applied = self.break_away(applied);
         let l1 = self.left.step(&self.plant, applied.0);
         let r1 = self.right.step(&self.plant, applied.1);
         let wheel_l = 0.5 * (l0 + l1) * self.dt_s;
@@ -202,6 +211,25 @@ impl Robot {
         self.odom = integrate(self.odom, dl_m, dr_m, self.spec.odometry_wheel_base_m);
         self.odo_velocity_mps = (dl_m + dr_m) / 2.0 / self.dt_s;
         self.driven_dist_m += (dl_m + dr_m) / 2.0;
+    }
+
+    /// Stiction: at rest and commanded to stay, the breakaway delay is armed; commanded to
+    /// move while still at rest, the wheels hold until it has run out.
+    fn break_away(&mut self, applied: (f64, f64)) -> (f64, f64) {
+        if self.spec.breakaway_s <= 0.0 {
+            return applied;
+        }
+        let (l, r) = self.wheel_speeds_mps();
+        let resting = l.abs() < 1e-3 && r.abs() < 1e-3;
+        let commanded = applied.0 != 0.0 || applied.1 != 0.0;
+        if resting && !commanded {
+            self.breakaway_left = (self.spec.breakaway_s / self.dt_s).round() as usize;
+        }
+        if resting && commanded && self.breakaway_left > 0 {
+            self.breakaway_left -= 1;
+            return (0.0, 0.0);
+        }
+        applied
     }
 
     fn count(&mut self, travel_m: f64, left: bool) -> i64 {
@@ -266,6 +294,31 @@ mod tests {
         assert_eq!(r.wheel_speeds_mps(), (0.0, 0.0));
         r.step();
         assert!(r.wheel_speeds_mps().0 > 0.0);
+    }
+
+    #[test]
+    fn a_robot_at_rest_breaks_away_late_but_a_moving_one_follows_at_once() {
+        let spec = RobotSpec {
+            breakaway_s: 0.2,
+            ..RobotSpec::default()
+        };
+        let mut r = Robot::new(spec, Pose2::default(), 0.01);
+        r.step();
+        r.set_command(0.3, 0.3);
+        for _ in 0..20 {
+            r.step();
+        }
+        assert_eq!(r.wheel_speeds_mps(), (0.0, 0.0));
+        r.step();
+        assert!(r.wheel_speeds_mps().0 > 0.0);
+        for _ in 0..200 {
+            r.step();
+        }
+        // Moving: a new command acts in the very next sample.
+        let before = r.wheel_speeds_mps().0;
+        r.set_command(0.5, 0.5);
+        r.step();
+        assert!(r.wheel_speeds_mps().0 > before, "{before}");
     }
 
     #[test]

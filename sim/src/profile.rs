@@ -86,6 +86,7 @@ pub fn spec(p: &RobotProfile) -> RobotSpec {
         slip_right: p.encoder_slip[1],
         radius_error: p.radius_error,
         wheel: p.wheel,
+        breakaway_s: p.breakaway_s,
         lidar: LidarUnit {
             offset: p.lidar_offset,
             noise_sd_mm: p.range_noise_mm,
@@ -108,6 +109,7 @@ pub fn spread_profile(p: &RobotProfile, s: &Spread, rng: &mut Rng) -> RobotProfi
     );
     RobotProfile {
         wheel,
+        breakaway_s: (p.breakaway_s + n(s.breakaway_s)).clamp(0.0, 1.0),
         radius_error: [
             (p.radius_error[0] + n(s.radius_error)).clamp(-0.1, 0.1),
             (p.radius_error[1] + n(s.radius_error)).clamp(-0.1, 0.1),

@@ -1,0 +1,306 @@
+//! `convoy fidelity`: the simulator with a lab profile against the real convoy's data, as the
+//! table in docs/fidelity.md.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use convoy_analysis::fidelity::{
+    self, Distribution, STEADY_E0_AT_0_2_M, SeriesStats, TABLE_10_MEAN_ABC_M, TABLE_10_TEST_A_M,
+};
+use convoy_analysis::report;
+use convoy_sim::lockstep::{self, SimConfig};
+use convoy_sim::profile::Robots;
+use convoy_sim::scenario;
+
+#[derive(Debug, Args)]
+pub(crate) struct FidelityArgs {
+    /// The thesis's logs: `testA/full_logN.csv`, `control_logN.csv` and
+    /// `wheel-oscillations/control_log15.csv` (analysis/tests/fixtures/thesis-logs).
+    #[arg(long)]
+    real: PathBuf,
+    /// Robot profiles to simulate.
+    #[arg(long, default_value = "thesis-lab")]
+    robots: String,
+    /// Seeds 1..=K.
+    #[arg(long, default_value_t = 5)]
+    seeds: u64,
+    /// Print one JSON object instead of the Markdown report.
+    #[arg(long)]
+    json: bool,
+}
+
+/// The followers of test A, in convoy order.
+const TEST_A: [(&str, &str); 3] = [("smr8", "8"), ("smr15", "15"), ("smr6", "6")];
+
+fn read(dir: &Path, name: &str) -> anyhow::Result<String> {
+    let p = dir.join(name);
+    std::fs::read_to_string(&p).with_context(|| format!("{}: cannot read", p.display()))
+}
+
+/// Every figure the report holds.
+#[derive(Debug, serde::Serialize)]
+struct Fidelity {
+    robots: String,
+    seeds: u64,
+    /// Per seed, the thesis metric mean per position.
+    thesis_metric_m: Vec<[f64; 3]>,
+    table_10_test_a_m: [f64; 3],
+    table_10_mean_abc_m: [f64; 3],
+    steady_e0_m: Vec<f64>,
+    steady_e0_real_m: f64,
+    unscaled_saturation: Vec<f64>,
+    unscaled_saturation_real: f64,
+    /// Per follower: (robot, real series, simulated series over all seeds).
+    series: Vec<(String, SeriesStats, SeriesStats)>,
+}
+
+pub(crate) fn run(args: &FidelityArgs) -> anyhow::Result<()> {
+    if !(1..=50).contains(&args.seeds) {
+        bail!("--seeds {} is outside 1..=50", args.seeds);
+    }
+    let lab = crate::sim_cmd::load_lab(&args.robots)?;
+    let robots = Robots::Lab {
+        lab: Box::new(lab),
+        spread: false,
+    };
+    let real_dir = args.real.join("testA");
+    let mut real = Vec::new();
+    for (robot, n) in TEST_A {
+        let steps = fidelity::read_thesis_logs(
+            &read(&real_dir, &format!("full_log{n}.csv"))?,
+            &read(&real_dir, &format!("control_log{n}.csv"))?,
+        )
+        .with_context(|| format!("test A, {robot}"))?;
+        real.push(steps);
+    }
+    let osc = read(&args.real.join("wheel-oscillations"), "control_log15.csv")?;
+    let osc_u: Vec<f64> = osc
+        .lines()
+        .skip(1)
+        .filter_map(|l| l.split(',').nth(3)?.trim().parse().ok())
+        .collect();
+    let unscaled_saturation_real = fidelity::saturated_fraction(&osc_u, 0.0, 0.4);
+
+    let mut out = Fidelity {
+        robots: args.robots.clone(),
+        seeds: args.seeds,
+        thesis_metric_m: Vec::new(),
+        table_10_test_a_m: TABLE_10_TEST_A_M,
+        table_10_mean_abc_m: TABLE_10_MEAN_ABC_M,
+        steady_e0_m: Vec::new(),
+        steady_e0_real_m: STEADY_E0_AT_0_2_M,
+        unscaled_saturation: Vec::new(),
+        unscaled_saturation_real,
+        series: Vec::new(),
+    };
+    let mut sim_steps: Vec<Vec<fidelity::Step>> = vec![Vec::new(); 3];
+    for seed in 1..=args.seeds {
+        let thesis = sim(
+            &robots,
+            seed,
+            "thesis",
+            scenario::THESIS_ROUTE.to_string(),
+            3,
+        )?;
+        let rep = report::compute(&thesis.run);
+        let mut metric = [f64::NAN; 3];
+        for (m, f) in metric.iter_mut().zip(&rep.followers) {
+            *m = f.thesis_metric_m.mean;
+        }
+        out.thesis_metric_m.push(metric);
+        for (k, steps) in sim_steps.iter_mut().enumerate() {
+            if let Some(r) = thesis.run.robots.get(k + 1) {
+                steps.extend(fidelity::from_records(&r.records));
+            }
+        }
+        for (preset, into) in [
+            ("thesis", &mut out.steady_e0_m),
+            ("thesis-unscaled", &mut out.unscaled_saturation),
+        ] {
+            let s = sim(&robots, seed, preset, scenario::straight_route(0.2), 1)?;
+            let rep = report::compute(&s.run);
+            if let Some(f) = rep.followers.first() {
+                into.push(if preset == "thesis" {
+                    f.e0_m.steady_mean
+                } else {
+                    f.saturated_fraction
+                });
+            }
+        }
+    }
+    for (((robot, _), real), simulated) in TEST_A.iter().zip(&real).zip(&sim_steps) {
+        out.series.push((
+            robot.to_string(),
+            SeriesStats::of(real),
+            SeriesStats::of(simulated),
+        ));
+    }
+    if args.json {
+        println!("{}", serde_json::to_string(&out)?);
+    } else {
+        print!("{}", markdown(&out));
+    }
+    Ok(())
+}
+
+/// One lockstep run of `followers` behind the leader, thesis world or the hall.
+fn sim(
+    robots: &Robots,
+    seed: u64,
+    preset: &str,
+    route: String,
+    followers: usize,
+) -> anyhow::Result<lockstep::SimOutput> {
+    let world = if followers == 3 {
+        scenario::thesis_world(followers)
+    } else {
+        scenario::straight_world(followers)
+    };
+    let mut cfg = SimConfig::new(
+        route,
+        followers,
+        crate::params_file::load_params(preset, None)?,
+        world,
+    );
+    cfg.seed = seed;
+    cfg.robots = robots.clone();
+    Ok(lockstep::run(&cfg, |_| {})?)
+}
+
+fn within(sim: f64, real: f64, rel: f64) -> &'static str {
+    if ((sim - real) / real).abs() <= rel {
+        "yes"
+    } else {
+        "**no**"
+    }
+}
+
+fn mean(v: &[f64]) -> f64 {
+    v.iter().sum::<f64>() / v.len().max(1) as f64
+}
+
+fn markdown(f: &Fidelity) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# Fidelity: the simulator with `--robots {}` against the real convoy\n",
+        f.robots
+    );
+    let _ = writeln!(
+        s,
+        "Produced by `convoy fidelity --real analysis/tests/fixtures/thesis-logs --seeds {}` \
+         (lockstep, thesis route, thesis preset, seeds 1-{}).\n",
+        f.seeds, f.seeds
+    );
+    let _ = writeln!(s, "## The thesis metric per position (Table 10)\n");
+    let _ = writeln!(
+        s,
+        "| position | sim, per seed (m) | sim mean | test A | within 30 % of A | mean of A-C |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    for p in 0..3 {
+        let per: Vec<f64> = f.thesis_metric_m.iter().map(|m| m[p]).collect();
+        let seeds_in = per
+            .iter()
+            .filter(|m| within(**m, f.table_10_test_a_m[p], 0.3) == "yes")
+            .count();
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.3} | {:.3} | {} of {} seeds | {:.3} |",
+            p + 1,
+            per.iter()
+                .map(|m| format!("{m:.3}"))
+                .collect::<Vec<_>>()
+                .join(" "),
+            mean(&per),
+            f.table_10_test_a_m[p],
+            seeds_in,
+            per.len(),
+            f.table_10_mean_abc_m[p]
+        );
+    }
+    speed_loop(&mut s, f);
+    series(&mut s, f);
+    s
+}
+
+/// The steady error and the unscaled controller's saturation.
+fn speed_loop(s: &mut String, f: &Fidelity) {
+    let e0 = mean(&f.steady_e0_m);
+    let sat = f
+        .unscaled_saturation
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    let _ = writeln!(
+        s,
+        "\n## The speed loop (straight route at 0.2 m/s, one follower)\n"
+    );
+    let _ = writeln!(s, "| figure | sim | real | holds |");
+    let _ = writeln!(s, "|---|---|---|---|");
+    let _ = writeln!(
+        s,
+        "| steady e0, scaled controller (m) | {e0:.4} (seeds: {}) | {:.4} (section 6.1.2) | within 15 %: {} |",
+        f.steady_e0_m
+            .iter()
+            .map(|v| format!("{v:.4}"))
+            .collect::<Vec<_>>()
+            .join(" "),
+        f.steady_e0_real_m,
+        within(e0, f.steady_e0_real_m, 0.15)
+    );
+    let _ = writeln!(
+        s,
+        "| saturated share, unscaled controller | {} | {:.3} (wheel-oscillations log) | >= 0.6 in every seed: {} |",
+        f.unscaled_saturation
+            .iter()
+            .map(|v| format!("{v:.3}"))
+            .collect::<Vec<_>>()
+            .join(" "),
+        f.unscaled_saturation_real,
+        if sat >= 0.6 { "yes" } else { "**no**" }
+    );
+}
+
+/// Each follower's series, real against simulated.
+fn series(s: &mut String, f: &Fidelity) {
+    let _ = writeln!(s, "\n## Each follower's series against test A's logs\n");
+    let _ = writeln!(
+        s,
+        "mean / sd / p5 / p50 / p95; the simulated series pool all seeds.\n"
+    );
+    let _ = writeln!(s, "| robot | series | real | sim |");
+    let _ = writeln!(s, "|---|---|---|---|");
+    for (robot, real, sim) in &f.series {
+        let rows: [(&str, Distribution, Distribution); 6] = [
+            ("distance (m)", real.distance_m, sim.distance_m),
+            ("angle (deg)", real.angle_deg, sim.angle_deg),
+            ("cluster size", real.cluster_size, sim.cluster_size),
+            (
+                "speed command (m/s)",
+                real.velocity_cmd_mps,
+                sim.velocity_cmd_mps,
+            ),
+            ("v_l (m/s)", real.v_left_mps, sim.v_left_mps),
+            ("v_r (m/s)", real.v_right_mps, sim.v_right_mps),
+        ];
+        for (name, r, m) in rows {
+            let _ = writeln!(s, "| {robot} | {name} | {} | {} |", dist(&r), dist(&m));
+        }
+        let _ = writeln!(
+            s,
+            "| {robot} | steps without a target | {:.1} % | {:.1} % |",
+            100.0 * real.unseen_fraction,
+            100.0 * sim.unseen_fraction
+        );
+    }
+}
+
+fn dist(d: &Distribution) -> String {
+    format!(
+        "{:.3} / {:.3} / {:.3} / {:.3} / {:.3}",
+        d.mean, d.sd, d.p5, d.p50, d.p95
+    )
+}
