@@ -46,6 +46,8 @@ struct Fidelity {
     seeds: u64,
     /// Per seed, the thesis metric mean per position.
     thesis_metric_m: Vec<[f64; 3]>,
+    /// The same runs with each robot's camera track ending where that robot stopped.
+    thesis_metric_own_end_m: Vec<[f64; 3]>,
     table_10_test_a_m: [f64; 3],
     table_10_mean_abc_m: [f64; 3],
     steady_e0_m: Vec<f64>,
@@ -87,6 +89,7 @@ pub(crate) fn run(args: &FidelityArgs) -> anyhow::Result<()> {
         robots: args.robots.clone(),
         seeds: args.seeds,
         thesis_metric_m: Vec::new(),
+        thesis_metric_own_end_m: Vec::new(),
         table_10_test_a_m: TABLE_10_TEST_A_M,
         table_10_mean_abc_m: TABLE_10_MEAN_ABC_M,
         steady_e0_m: Vec::new(),
@@ -110,6 +113,12 @@ pub(crate) fn run(args: &FidelityArgs) -> anyhow::Result<()> {
             *m = f.thesis_metric_m.mean;
         }
         out.thesis_metric_m.push(metric);
+        let own = report::thesis_metric_means(&thesis.run, report::CameraEnd::Own);
+        let mut own_end = [f64::NAN; 3];
+        for (m, v) in own_end.iter_mut().zip(own) {
+            *m = v;
+        }
+        out.thesis_metric_own_end_m.push(own_end);
         for (k, steps) in sim_steps.iter_mut().enumerate() {
             if let Some(r) = thesis.run.robots.get(k + 1) {
                 steps.extend(fidelity::from_records(&r.records));
@@ -228,6 +237,27 @@ fn markdown(f: &Fidelity) -> String {
 
 /// The steady error and the unscaled controller's saturation.
 fn speed_loop(s: &mut String, f: &Fidelity) {
+    let own: Vec<String> = (0..3)
+        .map(|p| {
+            format!(
+                "{:.3}",
+                mean(
+                    &f.thesis_metric_own_end_m
+                        .iter()
+                        .map(|m| m[p])
+                        .collect::<Vec<_>>()
+                )
+            )
+        })
+        .collect();
+    let _ = writeln!(
+        s,
+        "\nThe metric depends on where the camera's tracks end, which the thesis does not give. \
+         Above, every robot is scored on the stretch of path all of them drove (the simulator's \
+         report). Scoring each robot to where it stopped, the same runs give {} m at positions \
+         1-3 (means over the seeds): test A lies between the two.",
+        own.join(" / ")
+    );
     let e0 = mean(&f.steady_e0_m);
     let sat = f
         .unscaled_saturation

@@ -200,6 +200,60 @@ fn virtual_camera(path: &Polyline, tracks: &[Vec<Vec2>]) -> Vec<Vec<Vec2>> {
         .collect()
 }
 
+/// Where an overhead camera's tracks end, for the thesis metric.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum CameraEnd {
+    /// Where the last robot stopped: every robot is scored on the stretch all of them drove
+    /// (what `convoy sim` reports).
+    Shared,
+    /// Where each robot stopped: the followers' tracks end behind the leader's, by their place
+    /// in the line (a camera that sees the whole line at rest).
+    Own,
+}
+
+/// The thesis metric's mean per follower with the camera's tracks ending as `end` says (all
+/// begin where the leader started).
+pub fn thesis_metric_means(run: &RunData, end: CameraEnd) -> Vec<f64> {
+    let path = leader_path(run);
+    let tracks: Vec<Vec<Vec2>> = (0..run.robots.len())
+        .map(|i| scored_track(run, i))
+        .collect();
+    let camera = match end {
+        CameraEnd::Shared => virtual_camera(&path, &tracks),
+        CameraEnd::Own => {
+            let start = tracks
+                .first()
+                .map(|t| path.arc_positions_along(t, 0.3, 1.0))
+                .and_then(|a| a.first().copied())
+                .unwrap_or(0.0);
+            tracks
+                .iter()
+                .map(|t| {
+                    let arcs = path.arc_positions_along(t, 0.3, 1.0);
+                    t.iter()
+                        .zip(arcs)
+                        .filter(|(_, s)| *s >= start)
+                        .map(|(p, _)| *p)
+                        .collect()
+                })
+                .collect()
+        }
+    };
+    let leader = resample_by_index(
+        camera.first().map_or(&[][..], |t| t.as_slice()),
+        THESIS_RESAMPLE_POINTS,
+    );
+    camera
+        .iter()
+        .skip(1)
+        .map(|t| {
+            let r = resample_by_index(t, THESIS_RESAMPLE_POINTS);
+            let d: Vec<f64> = r.iter().zip(&leader).map(|(a, b)| a.dist(*b)).collect();
+            stats::mean(&d)
+        })
+        .collect()
+}
+
 fn controller_ran(state: FollowerState) -> bool {
     matches!(state, FollowerState::Tracking | FollowerState::Fallback)
 }
@@ -523,6 +577,16 @@ mod tests {
             compute(&straight_pair(0.3, wanted)).string_gain_vs_first,
             None
         );
+    }
+
+    #[test]
+    fn a_camera_that_sees_each_robot_stop_scores_the_line_behind_the_leader() {
+        let run = straight_pair(0.3, 0.5);
+        let shared = thesis_metric_means(&run, CameraEnd::Shared);
+        let own = thesis_metric_means(&run, CameraEnd::Own);
+        let reported = compute(&run).followers[0].thesis_metric_m.mean;
+        assert!((shared[0] - reported).abs() < 1e-12, "{shared:?} {reported}");
+        assert!(own[0] > shared[0], "{own:?} vs {shared:?}");
     }
 
     #[test]
