@@ -31,6 +31,9 @@ pub(crate) struct FidelityArgs {
     json: bool,
 }
 
+/// Where the scored camera sections end, in metres of path before the leader's stop.
+const CAMERA_ENDS_M: [f64; 8] = [0.0, 0.25, 0.5, 0.75, 1.0, 2.0, 3.0, 4.0];
+
 /// The followers of test A, in convoy order.
 const TEST_A: [(&str, &str); 3] = [("smr8", "8"), ("smr15", "15"), ("smr6", "6")];
 
@@ -46,8 +49,9 @@ struct Fidelity {
     seeds: u64,
     /// Per seed, the thesis metric mean per position.
     thesis_metric_m: Vec<[f64; 3]>,
-    /// The same runs with each robot's camera track ending where that robot stopped.
-    thesis_metric_own_end_m: Vec<[f64; 3]>,
+    /// The same runs with the camera's section ending `CAMERA_ENDS_M[j]` before the leader's
+    /// stop (each robot's track at most to its own stop): [j][seed][position].
+    thesis_metric_sections_m: Vec<Vec<[f64; 3]>>,
     table_10_test_a_m: [f64; 3],
     table_10_mean_abc_m: [f64; 3],
     steady_e0_m: Vec<f64>,
@@ -89,7 +93,7 @@ pub(crate) fn run(args: &FidelityArgs) -> anyhow::Result<()> {
         robots: args.robots.clone(),
         seeds: args.seeds,
         thesis_metric_m: Vec::new(),
-        thesis_metric_own_end_m: Vec::new(),
+        thesis_metric_sections_m: vec![Vec::new(); CAMERA_ENDS_M.len()],
         table_10_test_a_m: TABLE_10_TEST_A_M,
         table_10_mean_abc_m: TABLE_10_MEAN_ABC_M,
         steady_e0_m: Vec::new(),
@@ -113,12 +117,19 @@ pub(crate) fn run(args: &FidelityArgs) -> anyhow::Result<()> {
             *m = f.thesis_metric_m.mean;
         }
         out.thesis_metric_m.push(metric);
-        let own = report::thesis_metric_means(&thesis.run, report::CameraEnd::Own);
-        let mut own_end = [f64::NAN; 3];
-        for (m, v) in own_end.iter_mut().zip(own) {
-            *m = v;
+        for (j, before_m) in CAMERA_ENDS_M.iter().enumerate() {
+            let means = report::thesis_metric_means(
+                &thesis.run,
+                report::CameraEnd::Section {
+                    before_m: *before_m,
+                },
+            );
+            let mut m3 = [f64::NAN; 3];
+            for (m, v) in m3.iter_mut().zip(means) {
+                *m = v;
+            }
+            out.thesis_metric_sections_m[j].push(m3);
         }
-        out.thesis_metric_own_end_m.push(own_end);
         for (k, steps) in sim_steps.iter_mut().enumerate() {
             if let Some(r) = thesis.run.robots.get(k + 1) {
                 steps.extend(fidelity::from_records(&r.records));
@@ -237,27 +248,29 @@ fn markdown(f: &Fidelity) -> String {
 
 /// The steady error and the unscaled controller's saturation.
 fn speed_loop(s: &mut String, f: &Fidelity) {
-    let own: Vec<String> = (0..3)
-        .map(|p| {
-            format!(
-                "{:.3}",
-                mean(
-                    &f.thesis_metric_own_end_m
-                        .iter()
-                        .map(|m| m[p])
-                        .collect::<Vec<_>>()
-                )
-            )
-        })
-        .collect();
     let _ = writeln!(
         s,
-        "\nThe metric depends on where the camera's tracks end, which the thesis does not give. \
+        "\nThe thesis filmed \"a section of the route\" (section 7.1.2) and does not say which. \
          Above, every robot is scored on the stretch of path all of them drove (the simulator's \
-         report). Scoring each robot to where it stopped, the same runs give {} m at positions \
-         1-3 (means over the seeds): test A lies between the two.",
-        own.join(" / ")
+         report). The same runs scored on a section that ends D m of path before the leader's \
+         stop (each robot at most to its own stop), means over the seeds:\n"
     );
+    let _ = writeln!(
+        s,
+        "| section ends D before the leader's stop | position 1 | 2 | 3 |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|");
+    for (d, runs) in CAMERA_ENDS_M.iter().zip(&f.thesis_metric_sections_m) {
+        let m: Vec<String> = (0..3)
+            .map(|p| {
+                format!(
+                    "{:.3}",
+                    mean(&runs.iter().map(|r| r[p]).collect::<Vec<_>>())
+                )
+            })
+            .collect();
+        let _ = writeln!(s, "| {d:.2} m | {} |", m.join(" | "));
+    }
     let e0 = mean(&f.steady_e0_m);
     let sat = f
         .unscaled_saturation

@@ -201,14 +201,14 @@ fn virtual_camera(path: &Polyline, tracks: &[Vec<Vec2>]) -> Vec<Vec<Vec2>> {
 }
 
 /// Where an overhead camera's tracks end, for the thesis metric.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq)]
 pub enum CameraEnd {
     /// Where the last robot stopped: every robot is scored on the stretch all of them drove
     /// (what `convoy sim` reports).
     Shared,
-    /// Where each robot stopped: the followers' tracks end behind the leader's, by their place
-    /// in the line (a camera that sees the whole line at rest).
-    Own,
+    /// `before_m` of path before where the leader stopped, or where the robot itself stopped
+    /// if that is sooner (0: each robot to its own stop, a camera that sees the line at rest).
+    Section { before_m: f64 },
 }
 
 /// The thesis metric's mean per follower with the camera's tracks ending as `end` says (all
@@ -220,19 +220,25 @@ pub fn thesis_metric_means(run: &RunData, end: CameraEnd) -> Vec<f64> {
         .collect();
     let camera = match end {
         CameraEnd::Shared => virtual_camera(&path, &tracks),
-        CameraEnd::Own => {
+        CameraEnd::Section { before_m } => {
             let start = tracks
                 .first()
                 .map(|t| path.arc_positions_along(t, 0.3, 1.0))
                 .and_then(|a| a.first().copied())
                 .unwrap_or(0.0);
+            let leader_end = tracks
+                .first()
+                .map(|t| path.arc_positions_along(t, 0.3, 1.0))
+                .and_then(|a| a.last().copied())
+                .unwrap_or(0.0);
+            let end = leader_end - before_m;
             tracks
                 .iter()
                 .map(|t| {
                     let arcs = path.arc_positions_along(t, 0.3, 1.0);
                     t.iter()
                         .zip(arcs)
-                        .filter(|(_, s)| *s >= start)
+                        .filter(|(_, s)| *s >= start && *s <= end)
                         .map(|(p, _)| *p)
                         .collect()
                 })
@@ -583,9 +589,12 @@ mod tests {
     fn a_camera_that_sees_each_robot_stop_scores_the_line_behind_the_leader() {
         let run = straight_pair(0.3, 0.5);
         let shared = thesis_metric_means(&run, CameraEnd::Shared);
-        let own = thesis_metric_means(&run, CameraEnd::Own);
+        let own = thesis_metric_means(&run, CameraEnd::Section { before_m: 0.0 });
         let reported = compute(&run).followers[0].thesis_metric_m.mean;
-        assert!((shared[0] - reported).abs() < 1e-12, "{shared:?} {reported}");
+        assert!(
+            (shared[0] - reported).abs() < 1e-12,
+            "{shared:?} {reported}"
+        );
         assert!(own[0] > shared[0], "{own:?} vs {shared:?}");
     }
 
