@@ -780,90 +780,43 @@ mod tests {
 
     #[test]
     fn the_lane_is_blocked_by_what_is_in_it_but_not_by_the_robot_ahead() {
+        const LIDAR: Vec2 = Vec2::new(0.255, 0.0);
         // Three beams 0.15 m ahead of the LiDAR, straight ahead: the front is at 0.25 - 0.255.
         let near = points_of(&[(0.15, -2.0), (0.15, 0.0), (0.15, 2.0)]);
         let far_ahead = Vec2::new(5.0, 0.0);
         let straight = arc_lane(0.0, 0.3);
-        assert!(lane_blocked(
-            &near,
-            0..0,
-            far_ahead,
-            &straight,
-            Vec2::new(0.255, 0.0)
-        ));
+        assert!(lane_blocked(&near, 0..0, far_ahead, &straight, LIDAR));
         // Skipped (they are the robot ahead's beams), or next to the robot ahead: not blocked.
-        assert!(!lane_blocked(
-            &near,
-            0..3,
-            far_ahead,
-            &straight,
-            Vec2::new(0.255, 0.0)
-        ));
+        assert!(!lane_blocked(&near, 0..3, far_ahead, &straight, LIDAR));
         assert!(!lane_blocked(
             &near,
             0..0,
             Vec2::new(0.45, 0.0),
             &straight,
-            Vec2::new(0.255, 0.0)
+            LIDAR
         ));
         // Beside the lane, or beyond its length, or only two beams, or no lane: not blocked.
         let beside = points_of(&[(0.4, 60.0), (0.4, 61.0), (0.4, 62.0)]);
-        assert!(!lane_blocked(
-            &beside,
-            0..0,
-            far_ahead,
-            &straight,
-            Vec2::new(0.255, 0.0)
-        ));
+        assert!(!lane_blocked(&beside, 0..0, far_ahead, &straight, LIDAR));
         let beyond = points_of(&[(0.8, -1.0), (0.8, 0.0), (0.8, 1.0)]);
-        assert!(!lane_blocked(
-            &beyond,
-            0..0,
-            far_ahead,
-            &straight,
-            Vec2::new(0.255, 0.0)
-        ));
-        assert!(!lane_blocked(
-            &near[..2],
-            0..0,
-            far_ahead,
-            &straight,
-            Vec2::new(0.255, 0.0)
-        ));
-        assert!(!lane_blocked(
-            &near,
-            0..0,
-            far_ahead,
-            &[],
-            Vec2::new(0.255, 0.0)
-        ));
+        assert!(!lane_blocked(&beyond, 0..0, far_ahead, &straight, LIDAR));
+        assert!(!lane_blocked(&near[..2], 0..0, far_ahead, &straight, LIDAR));
+        assert!(!lane_blocked(&near, 0..0, far_ahead, &[], LIDAR));
         // On a left curve the lane bends left: a point ahead-left is in it.
         let left = points_of(&[(0.34, 35.2), (0.34, 36.0), (0.34, 36.8)]);
-        assert!(!lane_blocked(
-            &left,
-            0..0,
-            far_ahead,
-            &straight,
-            Vec2::new(0.255, 0.0)
-        ));
+        assert!(!lane_blocked(&left, 0..0, far_ahead, &straight, LIDAR));
         assert!(lane_blocked(
             &left,
             0..0,
             far_ahead,
             &arc_lane(2.0, 0.3),
-            Vec2::new(0.255, 0.0)
+            LIDAR
         ));
         // A robot on a parallel leg 0.35 m to the side (its near edge 0.21 m out) is not in it.
         let parallel: Vec<Option<Vec2>> = (0..5)
             .map(|k| Some(Vec2::new(0.1 + 0.04 * f64::from(k), 0.21)))
             .collect();
-        assert!(!lane_blocked(
-            &parallel,
-            0..0,
-            far_ahead,
-            &straight,
-            Vec2::new(0.255, 0.0)
-        ));
+        assert!(!lane_blocked(&parallel, 0..0, far_ahead, &straight, LIDAR));
     }
 
     /// A plate 0.26 m wide facing the LiDAR at `range_m` straight ahead.
