@@ -10,6 +10,7 @@ use convoy_analysis::fidelity::{
     self, Distribution, STEADY_E0_AT_0_2_M, SeriesStats, TABLE_10_MEAN_ABC_M, TABLE_10_TEST_A_M,
 };
 use convoy_analysis::report;
+use convoy_analysis::stats::mean;
 use convoy_sim::lockstep::{self, SimConfig};
 use convoy_sim::profile::Robots;
 use convoy_sim::scenario;
@@ -62,6 +63,31 @@ struct Fidelity {
     series: Vec<(String, SeriesStats, SeriesStats)>,
 }
 
+/// Test A's three followers as steps, and the unscaled controller's saturated share in the
+/// wheel-oscillations log.
+fn read_real(dir: &Path) -> anyhow::Result<(Vec<Vec<fidelity::Step>>, f64)> {
+    let read_pair = |sub: &str, n: &str| -> anyhow::Result<Vec<fidelity::Step>> {
+        let d = dir.join(sub);
+        fidelity::read_thesis_logs(
+            &read(&d, &format!("full_log{n}.csv"))?,
+            &read(&d, &format!("control_log{n}.csv"))?,
+        )
+        .with_context(|| format!("{sub}, smr{n}"))
+    };
+    let real = TEST_A
+        .iter()
+        .map(|(_, n)| read_pair("testA", n))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let osc_u: Vec<f64> = read_pair("wheel-oscillations", "15")?
+        .iter()
+        .map(|s| s.velocity_cmd_mps)
+        .collect();
+    let unscaled = crate::params_file::load_params("thesis-unscaled", None)?.controller;
+    let saturation =
+        convoy_analysis::stats::share_at_limits(&osc_u, unscaled.u_min, unscaled.u_max);
+    Ok((real, saturation))
+}
+
 pub(crate) fn run(args: &FidelityArgs) -> anyhow::Result<()> {
     if !(1..=50).contains(&args.seeds) {
         bail!("--seeds {} is outside 1..=50", args.seeds);
@@ -71,23 +97,7 @@ pub(crate) fn run(args: &FidelityArgs) -> anyhow::Result<()> {
         lab: Box::new(lab),
         spread: false,
     };
-    let real_dir = args.real.join("testA");
-    let mut real = Vec::new();
-    for (robot, n) in TEST_A {
-        let steps = fidelity::read_thesis_logs(
-            &read(&real_dir, &format!("full_log{n}.csv"))?,
-            &read(&real_dir, &format!("control_log{n}.csv"))?,
-        )
-        .with_context(|| format!("test A, {robot}"))?;
-        real.push(steps);
-    }
-    let osc = read(&args.real.join("wheel-oscillations"), "control_log15.csv")?;
-    let osc_u: Vec<f64> = osc
-        .lines()
-        .skip(1)
-        .filter_map(|l| l.split(',').nth(3)?.trim().parse().ok())
-        .collect();
-    let unscaled_saturation_real = fidelity::saturated_fraction(&osc_u, 0.0, 0.4);
+    let (real, unscaled_saturation_real) = read_real(&args.real)?;
 
     let mut out = Fidelity {
         robots: args.robots.clone(),
@@ -189,16 +199,13 @@ fn sim(
     Ok(lockstep::run(&cfg, |_| {})?)
 }
 
-fn within(sim: f64, real: f64, rel: f64) -> &'static str {
-    if ((sim - real) / real).abs() <= rel {
-        "yes"
-    } else {
-        "**no**"
-    }
+/// `sim` is within `rel` (a fraction) of `real`.
+fn within(sim: f64, real: f64, rel: f64) -> bool {
+    ((sim - real) / real).abs() <= rel
 }
 
-fn mean(v: &[f64]) -> f64 {
-    v.iter().sum::<f64>() / v.len().max(1) as f64
+fn verdict(holds: bool) -> &'static str {
+    if holds { "yes" } else { "**no**" }
 }
 
 fn markdown(f: &Fidelity) -> String {
@@ -224,16 +231,13 @@ fn markdown(f: &Fidelity) -> String {
         let per: Vec<f64> = f.thesis_metric_m.iter().map(|m| m[p]).collect();
         let seeds_in = per
             .iter()
-            .filter(|m| within(**m, f.table_10_test_a_m[p], 0.3) == "yes")
+            .filter(|m| within(**m, f.table_10_test_a_m[p], 0.3))
             .count();
         let _ = writeln!(
             s,
             "| {} | {} | {:.3} | {:.3} | {} of {} seeds | {:.3} |",
             p + 1,
-            per.iter()
-                .map(|m| format!("{m:.3}"))
-                .collect::<Vec<_>>()
-                .join(" "),
+            joined(&per, 3),
             mean(&per),
             f.table_10_test_a_m[p],
             seeds_in,
@@ -286,24 +290,16 @@ fn speed_loop(s: &mut String, f: &Fidelity) {
     let _ = writeln!(
         s,
         "| steady e0, scaled controller (m) | {e0:.4} (seeds: {}) | {:.4} (section 6.1.2) | within 15 %: {} |",
-        f.steady_e0_m
-            .iter()
-            .map(|v| format!("{v:.4}"))
-            .collect::<Vec<_>>()
-            .join(" "),
+        joined(&f.steady_e0_m, 4),
         f.steady_e0_real_m,
-        within(e0, f.steady_e0_real_m, 0.15)
+        verdict(within(e0, f.steady_e0_real_m, 0.15))
     );
     let _ = writeln!(
         s,
         "| saturated share, unscaled controller | {} | {:.3} (wheel-oscillations log) | >= 0.6 in every seed: {} |",
-        f.unscaled_saturation
-            .iter()
-            .map(|v| format!("{v:.3}"))
-            .collect::<Vec<_>>()
-            .join(" "),
+        joined(&f.unscaled_saturation, 3),
         f.unscaled_saturation_real,
-        if sat >= 0.6 { "yes" } else { "**no**" }
+        verdict(sat >= 0.6)
     );
 }
 
@@ -339,6 +335,12 @@ fn series(s: &mut String, f: &Fidelity) {
             100.0 * sim.unseen_fraction
         );
     }
+}
+
+/// The numbers with `decimals` decimals, space-separated.
+fn joined(values: &[f64], decimals: usize) -> String {
+    let cells: Vec<String> = values.iter().map(|v| format!("{v:.decimals$}")).collect();
+    cells.join(" ")
 }
 
 fn dist(d: &Distribution) -> String {

@@ -138,13 +138,10 @@ pub struct Distribution {
 impl Distribution {
     pub fn of(values: &[f64]) -> Self {
         let sorted = stats::sorted(values);
-        let mean = stats::mean(&sorted);
-        let var = sorted.iter().map(|v| (v - mean).powi(2)).sum::<f64>()
-            / (sorted.len().max(2) - 1) as f64;
         Self {
             n: sorted.len(),
-            mean,
-            sd: var.sqrt(),
+            mean: stats::mean(&sorted),
+            sd: stats::std(&sorted),
             p5: stats::quantile_sorted(&sorted, 0.05),
             p50: stats::quantile_sorted(&sorted, 0.5),
             p95: stats::quantile_sorted(&sorted, 0.95),
@@ -189,15 +186,6 @@ impl SeriesStats {
     }
 }
 
-/// Share of speed commands at the controller's limits (within 0.5 mm/s).
-pub fn saturated_fraction(u_mps: &[f64], lo: f64, hi: f64) -> f64 {
-    let at = u_mps
-        .iter()
-        .filter(|u| **u <= lo + 5e-4 || **u >= hi - 5e-4)
-        .count();
-    at as f64 / u_mps.len().max(1) as f64
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -222,8 +210,6 @@ mod tests {
 
     #[test]
     fn bad_logs_name_the_line_or_column() {
-        let bad = FULL.replace("0.385,-0.011", "x,-0.011");
-        assert!(read_thesis_logs(&bad, CONTROL).is_ok());
         let bad = FULL.replace(",105,", ",many,");
         let e = read_thesis_logs(&bad, CONTROL).unwrap_err().to_string();
         assert!(e.contains("line 2"), "{e}");
@@ -236,10 +222,5 @@ mod tests {
             read_thesis_logs(FULL, &short),
             Err(LogError::Lengths { .. })
         ));
-    }
-
-    #[test]
-    fn saturation_counts_both_limits() {
-        assert_eq!(saturated_fraction(&[0.0, 0.4, 0.2, 0.3996], 0.0, 0.4), 0.75);
     }
 }

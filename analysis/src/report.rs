@@ -368,16 +368,8 @@ fn controller_stats(
         .filter(|r| r.time_s >= steady_from_s)
         .map(|r| r.e[0])
         .collect();
-    let tol = 5e-4;
-    let saturated = active
-        .iter()
-        .filter(|r| r.u[0] <= c.u_min + tol || r.u[0] >= c.u_max - tol)
-        .count();
-    let fraction = if active.is_empty() {
-        0.0
-    } else {
-        saturated as f64 / active.len() as f64
-    };
+    let u: Vec<f64> = active.iter().map(|r| r.u[0]).collect();
+    let fraction = stats::share_at_limits(&u, c.u_min, c.u_max);
     (
         ErrorE0 {
             mean: stats::mean(&e0),

@@ -21,6 +21,16 @@ pub fn mean(xs: &[f64]) -> f64 {
     xs.iter().sum::<f64>() / xs.len() as f64
 }
 
+/// Share of speed commands at a controller's limits `lo` or `hi` (within 0.5 mm/s), 0 for none.
+pub fn share_at_limits(u_mps: &[f64], lo: f64, hi: f64) -> f64 {
+    const TOL_MPS: f64 = 5e-4;
+    let at = u_mps
+        .iter()
+        .filter(|u| **u <= lo + TOL_MPS || **u >= hi - TOL_MPS)
+        .count();
+    at as f64 / u_mps.len().max(1) as f64
+}
+
 /// Sample standard deviation (N - 1), 0 for fewer than two values.
 pub fn std(xs: &[f64]) -> f64 {
     if xs.len() < 2 {

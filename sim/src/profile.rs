@@ -28,35 +28,26 @@ impl Robots {
     pub fn specs(&self, ids: &[String], seed: u64) -> Vec<RobotSpec> {
         match self {
             Robots::Ideal { wheel_slip } => ideal_with_slip(ids.len(), seed, *wheel_slip),
-            Robots::Lab { lab, spread } => ids
-                .iter()
-                .enumerate()
-                .map(|(i, id)| {
-                    let p = lab.robot(id);
-                    if *spread {
-                        let mut rng = Rng::derive(seed, 3000 + i as u64);
-                        spec(&spread_profile(p, &lab.spread, &mut rng))
-                    } else {
-                        spec(p)
-                    }
-                })
-                .collect(),
+            Robots::Lab { .. } => self.profiles(ids, seed).iter().map(spec).collect(),
         }
     }
 
     /// The profile each robot in `ids` drives with (for tuning and reports).
     pub fn profiles(&self, ids: &[String], seed: u64) -> Vec<RobotProfile> {
         match self {
-            Robots::Lab { lab, spread: true } => ids
+            Robots::Lab { lab, spread } => ids
                 .iter()
                 .enumerate()
                 .map(|(i, id)| {
-                    let mut rng = Rng::derive(seed, 3000 + i as u64);
-                    spread_profile(lab.robot(id), &lab.spread, &mut rng)
+                    let p = lab.robot(id);
+                    if *spread {
+                        spread_profile(p, &lab.spread, &mut Rng::derive(seed, 3000 + i as u64))
+                    } else {
+                        *p
+                    }
                 })
                 .collect(),
-            Robots::Lab { lab, spread: false } => ids.iter().map(|id| *lab.robot(id)).collect(),
-            _ => vec![RobotProfile::default(); ids.len()],
+            Robots::Ideal { .. } => vec![RobotProfile::default(); ids.len()],
         }
     }
 }
