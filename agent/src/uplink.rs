@@ -219,11 +219,8 @@ fn existing_spools(dir: &Path) -> Vec<(String, StreamKind)> {
         .filter_map(|e| {
             let name = e.file_name().to_string_lossy().into_owned();
             let stem = name.strip_suffix(".jsonl")?.to_string();
-            match stem.rsplit_once('.') {
-                Some((r, "step")) => Some((r.to_string(), StreamKind::Step)),
-                Some((r, "odometry")) => Some((r.to_string(), StreamKind::Odometry)),
-                _ => None,
-            }
+            let (run, stream) = stem.rsplit_once('.')?;
+            Some((run.to_string(), StreamKind::from_name(stream)?))
         })
         .collect()
 }
@@ -432,11 +429,10 @@ fn text(m: &AgentMsg) -> Message {
     Message::Text(serde_json::to_string(m).unwrap_or_default().into())
 }
 
-/// Records per message.
-const BATCH: usize = 200;
-/// Records sent and not yet acknowledged, at most (five batches): past it the uplink waits for
-/// acknowledgements, or for the server to ask again.
-const WINDOW: u64 = 5 * BATCH as u64;
+/// Records sent and not yet acknowledged, at most, in batches of the stream
+/// ([`StreamKind::batch_len`]): past it the uplink waits for acknowledgements, or for the
+/// server to ask again.
+const WINDOW_BATCHES: usize = 5;
 
 /// Makes every record written so far durable (fsync) on a blocking thread, so neither the
 /// uplink's socket nor the control loop waits on the disk. Called once per flush tick (100 ms):
@@ -618,18 +614,19 @@ impl UplinkTask {
             let next_unsent = sp.sent.map_or(0, |s| s + 1);
             let next_unacked = sp.acked.map_or(0, |a| a + 1);
             let in_flight = next_unsent.saturating_sub(next_unacked);
-            if in_flight >= WINDOW {
+            let batch = stream.batch_len();
+            if in_flight >= (WINDOW_BATCHES * batch) as u64 {
                 continue;
             }
             // A full batch goes at once (a backlog after a reconnect drains fast).
-            if !flush_due && sp.pending.iter().filter(sendable).take(BATCH).count() < BATCH {
+            if !flush_due && sp.pending.iter().filter(sendable).take(batch).count() < batch {
                 continue;
             }
             let unsent: Vec<SeqRecord> = sp
                 .pending
                 .iter()
                 .filter(sendable)
-                .take(BATCH)
+                .take(batch)
                 .cloned()
                 .collect();
             if let Some(last) = unsent.last().map(|r| r.seq) {
@@ -728,6 +725,9 @@ impl UplinkTask {
                     velocity_mps: o.velocity_mps,
                 });
             }
+            // The local logs are the thesis's CSVs; raw scans live in the spool and on the
+            // server only.
+            RecordBody::Scan { .. } => {}
         }
         if let Some(sp) = self.spools.get_mut(&key) {
             sp.written = Some(sp.written.map_or(rec.seq, |w| w.max(rec.seq)));

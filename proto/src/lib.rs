@@ -8,6 +8,7 @@
 //! - [`robot`]: the robot's geometry (footprint, wheel base, LiDAR mount), once.
 //! - [`scan`]: scan geometry (from the sensor's PP values) and one scan's ranges.
 //! - [`log`]: the follower's per-step record and the thesis CSV columns.
+//! - [`rawscan`]: a step's recorded inputs (raw scan, pose, relayed speed) for replay.
 //! - [`scip`]: the SCIP 2.0 codec of the URG-04LX: commands and replies, both directions.
 //! - [`smrcl`]: SMR-CL statements, the parser, and the thesis route.
 //! - [`ulms`]: DTU's laser server (`ulmsserver`): the push request and its XML scans, both directions.
@@ -24,6 +25,7 @@ pub mod params;
 pub mod plant;
 pub mod poly;
 pub mod profile;
+pub mod rawscan;
 pub mod robot;
 pub mod scan;
 pub mod scip;
@@ -36,4 +38,5 @@ pub use log::{FollowerRecord, FollowerState};
 pub use params::{
     ControllerParams, FollowerParams, ParamError, Preset, Projection, Selection, V2Params,
 };
+pub use rawscan::{RangesMm, Relayed, ScanRecord};
 pub use scan::{ScanGeometry, ScanView};

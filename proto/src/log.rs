@@ -45,6 +45,7 @@ impl FollowerState {
 }
 
 /// Everything one follower step decided, covering every column of the thesis logs.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct FollowerRecord {
     pub time_s: f64,

@@ -6,6 +6,7 @@ use serde::{Deserialize, Serialize};
 pub const ERROR_CODE_LIMIT_MM: u32 = 20;
 
 /// Where each beam of a scan points, in the LiDAR frame (0 rad straight ahead, counter-clockwise).
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct ScanGeometry {
     /// Angle of the first beam of the scan.

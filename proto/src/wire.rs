@@ -2,6 +2,7 @@
 
 use serde::{Deserialize, Serialize};
 
+use crate::rawscan::ScanRecord;
 use crate::{FollowerParams, FollowerRecord, Pose2, Vec2};
 
 /// The two lossless record streams of a robot in a run, each with its own gap-free `seq`.
@@ -93,6 +94,8 @@ pub enum StreamKind {
     Step,
     /// One odometry sample (mrc log).
     Odometry,
+    /// One follower step's inputs: the raw scan, the pose and relayed speed it used.
+    Scan,
 }
 
 impl StreamKind {
@@ -100,11 +103,29 @@ impl StreamKind {
         match self {
             StreamKind::Step => "step",
             StreamKind::Odometry => "odometry",
+            StreamKind::Scan => "scan",
+        }
+    }
+
+    /// The stream of a stored name.
+    pub fn from_name(name: &str) -> Option<Self> {
+        [Self::Step, Self::Odometry, Self::Scan]
+            .into_iter()
+            .find(|k| k.as_str() == name)
+    }
+
+    /// Records sent in one message: a scan is a hundred times the size of the others, and a
+    /// message stays well under the 1 MiB WebSocket cap.
+    pub fn batch_len(self) -> usize {
+        match self {
+            StreamKind::Step | StreamKind::Odometry => 200,
+            StreamKind::Scan => 40,
         }
     }
 }
 
 /// One odometry sample on the robot's (mrc) clock.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 pub struct OdometryRecord {
     pub time_s: f64,
@@ -126,9 +147,11 @@ pub struct SeqRecord {
 pub enum RecordBody {
     Step { step: FollowerRecord },
     Odometry { odometry: OdometryRecord },
+    Scan { scan: Box<ScanRecord> },
 }
 
 /// Latest state of a robot, sent at scan rate (lossy: the newest wins).
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct Telemetry {
     /// The agent's clock (Unix seconds).

@@ -11,7 +11,9 @@ use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyRecorder;
 use convoy_proto::smrcl::Reply;
 use convoy_proto::wire::{AgentMsg, EventKind, RecordBody, StreamKind, Telemetry};
-use convoy_proto::{FollowerParams, FollowerRecord, ScanGeometry, ScanView, Vec2};
+use convoy_proto::{
+    FollowerParams, FollowerRecord, RangesMm, ScanGeometry, ScanRecord, ScanView, Vec2,
+};
 use tokio::sync::{mpsc, watch};
 
 use super::versions::{Offer, VersionGate};
@@ -69,6 +71,8 @@ struct FollowerLoop {
     params: FollowerParams,
     versions: VersionGate,
     follower: Follower,
+    /// The follower was started afresh and has not stepped since (recorded with the next scan).
+    follower_fresh: bool,
     odo: OdometryBuffer,
     clock: ClockMap,
     report: AgentReport,
@@ -143,9 +147,33 @@ impl FollowerLoop {
             self.latencies
                 .record_ms(scan.received.elapsed().as_secs_f64() * 1000.0);
         }
+        let fresh = std::mem::take(&mut self.follower_fresh);
         self.logs.record(&rec);
         let telemetry = self.telemetry(&rec, pose, latest.velocity_mps, version, scan_hz);
         if let Some(u) = &mut self.uplink {
+            // What the step consumed, for replay; after the command is on its way.
+            let host_time_s = unix_now_s() - scan.received.elapsed().as_secs_f64();
+            let input = ScanRecord {
+                time_s: t,
+                sensor_ms: scan.timestamp_ms,
+                host_time_s,
+                geometry: self.geometry,
+                ranges_mm: RangesMm(scan.ranges_mm),
+                pose,
+                relayed,
+                fresh,
+            };
+            if beams {
+                u.send(beams_msg(&self.geometry, &input.ranges_mm.0));
+            }
+            u.record(
+                run_id,
+                StreamKind::Scan,
+                version,
+                RecordBody::Scan {
+                    scan: Box::new(input),
+                },
+            );
             u.record(
                 run_id,
                 StreamKind::Step,
@@ -153,9 +181,6 @@ impl FollowerLoop {
                 RecordBody::Step { step: rec },
             );
             u.telemetry(telemetry);
-            if beams {
-                u.send(beams_msg(&self.geometry, &scan.ranges_mm));
-            }
         }
         if self.cfg.keep_records {
             self.report.records.push(rec);
@@ -242,6 +267,7 @@ impl FollowerLoop {
                 if !(resume && same_run) {
                     self.versions.clear();
                     self.follower = Follower::new();
+                    self.follower_fresh = true;
                     self.ahead_speed = None;
                 }
                 tracing::info!(robot = %self.cfg.robot, run = %run, param_version = version, resume, "run started");
@@ -400,6 +426,7 @@ async fn open(cfg: AgentConfig) -> Result<(FollowerLoop, LidarLink, LidarSource)
         run,
         versions: VersionGate::default(),
         follower: Follower::new(),
+        follower_fresh: true,
         odo: OdometryBuffer::default(),
         clock: ClockMap::default(),
         latencies: LatencyRecorder::new(),

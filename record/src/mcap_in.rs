@@ -1,0 +1,88 @@
+//! A recording read back from its MCAP: the run's description from the metadata record, the
+//! raw inputs, records, odometry, parameter versions and events from the JSON channels.
+
+use std::collections::HashMap;
+
+use serde::de::DeserializeOwned;
+
+use crate::RecordError;
+use crate::channels::METADATA_NAME;
+use crate::model::{Recording, RobotRecording, RunInfo};
+
+fn parse<T: DeserializeOwned>(topic: &str, data: &[u8]) -> Result<T, RecordError> {
+    serde_json::from_slice(data).map_err(|e| RecordError::Format(format!("{topic}: {e}")))
+}
+
+/// The run's description from the `convoy` metadata record.
+fn run_info(bytes: &[u8]) -> Result<RunInfo, RecordError> {
+    let summary = mcap::Summary::read(bytes)?
+        .ok_or_else(|| RecordError::Format("no summary section: not a finished MCAP".into()))?;
+    for index in &summary.metadata_indexes {
+        if index.name == METADATA_NAME {
+            let m = mcap::read::metadata(bytes, index)?;
+            let run = m.metadata.get("run").ok_or_else(|| {
+                RecordError::Format(format!("metadata {METADATA_NAME} has no run"))
+            })?;
+            return parse("metadata", run.as_bytes());
+        }
+    }
+    Err(RecordError::Format(format!(
+        "no {METADATA_NAME} metadata: not a convoy recording"
+    )))
+}
+
+/// Reads a convoy MCAP (as written by [`crate::mcap_out::write`]).
+pub fn read(bytes: &[u8]) -> Result<Recording, RecordError> {
+    let info = run_info(bytes)?;
+    let mut robots: Vec<RobotRecording> = info
+        .robots
+        .iter()
+        .map(|r| RobotRecording {
+            id: r.id.clone(),
+            role: r.role,
+            to_log_clock_s: r.to_log_clock_s,
+            world_from_odom: r.world_from_odom,
+            ..RobotRecording::default()
+        })
+        .collect();
+    let index: HashMap<String, usize> = robots
+        .iter()
+        .enumerate()
+        .map(|(k, r)| (r.id.clone(), k))
+        .collect();
+    let mut rec = Recording {
+        footprint: info.footprint,
+        lidar_x_m: info.lidar_x_m,
+        ..Recording::new(info.run, info.route)
+    };
+    for message in mcap::MessageStream::new(bytes)? {
+        let m = message?;
+        let topic = m.channel.topic.as_str();
+        let data = m.data.as_ref();
+        match topic {
+            "/params" => rec.params.push(parse(topic, data)?),
+            "/events" => rec.events.push(parse(topic, data)?),
+            _ => {
+                let Some((robot, name)) = topic.trim_start_matches('/').split_once('/') else {
+                    continue;
+                };
+                let Some(r) = index.get(robot).and_then(|&k| robots.get_mut(k)) else {
+                    continue;
+                };
+                match name {
+                    "input" => r.scans.push(parse(topic, data)?),
+                    "record" => r.steps.push(parse(topic, data)?),
+                    "odometry" => r.odometry.push(parse(topic, data)?),
+                    _ => {}
+                }
+            }
+        }
+    }
+    // Log-time order is not seq order where two records share a time.
+    for r in &mut robots {
+        r.scans.sort_by_key(|s| s.seq);
+        r.steps.sort_by_key(|s| s.seq);
+    }
+    rec.robots = robots;
+    Ok(rec)
+}

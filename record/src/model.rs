@@ -1,0 +1,145 @@
+//! A run's recording: per robot what its follower consumed and produced, the odometry, and the
+//! run's parameter versions and events; the one input of the MCAP writer and of replay.
+
+use convoy_proto::wire::{EventKind, OdometryRecord, Role};
+use convoy_proto::{FollowerParams, FollowerRecord, Footprint, Pose2, ScanRecord};
+use serde::{Deserialize, Serialize};
+
+/// A record with its stream's sequence number and the parameter version in force.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Versioned<T> {
+    pub seq: u64,
+    pub param_version: u32,
+    #[serde(flatten)]
+    pub value: T,
+}
+
+/// One parameter version of the run, from the time it was pushed (log clock).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ParamVersion {
+    pub version: u32,
+    pub time_s: f64,
+    pub params: FollowerParams,
+}
+
+/// One event of the run (log clock).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct RecordedEvent {
+    pub time_s: f64,
+    pub robot: Option<String>,
+    pub kind: EventKind,
+    pub detail: String,
+}
+
+/// A ground-truth pose (simulation only), world frame, on the robot's clock.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct TruePose {
+    pub time_s: f64,
+    pub pose: Pose2,
+}
+
+/// One robot's part of a run.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub struct RobotRecording {
+    pub id: String,
+    pub role: Option<Role>,
+    /// Added to this robot's times (its mrc clock) to put them on the log clock: minus the
+    /// agent's measured clock offset on a server, 0 in a lockstep simulation.
+    pub to_log_clock_s: f64,
+    /// Where the robot's odometry frame lies in the world: the start-line alignment (the leader
+    /// at the origin, each follower behind the robot ahead by its first fix), or the true start
+    /// in a simulation.
+    pub world_from_odom: Pose2,
+    pub scans: Vec<Versioned<ScanRecord>>,
+    pub steps: Vec<Versioned<FollowerRecord>>,
+    pub odometry: Vec<OdometryRecord>,
+    pub ground_truth: Vec<TruePose>,
+}
+
+impl RobotRecording {
+    /// A time of this robot's on the log clock, in nanoseconds (clamped at 0).
+    pub fn log_time_ns(&self, time_s: f64) -> u64 {
+        seconds_to_ns(time_s + self.to_log_clock_s)
+    }
+}
+
+/// Seconds to whole nanoseconds, clamped at 0.
+pub fn seconds_to_ns(time_s: f64) -> u64 {
+    (time_s * 1e9).round().max(0.0) as u64
+}
+
+/// What a run left: robots in convoy order (the leader first).
+#[derive(Debug, Clone, PartialEq)]
+pub struct Recording {
+    pub run: String,
+    pub route: String,
+    pub footprint: Footprint,
+    /// The LiDAR's position ahead of the axle.
+    pub lidar_x_m: f64,
+    pub robots: Vec<RobotRecording>,
+    pub params: Vec<ParamVersion>,
+    pub events: Vec<RecordedEvent>,
+}
+
+impl Recording {
+    /// A recording of an SMR convoy with nothing in it yet.
+    pub fn new(run: String, route: String) -> Self {
+        Self {
+            run,
+            route,
+            footprint: convoy_proto::robot::SMR.footprint,
+            lidar_x_m: convoy_proto::robot::SMR.lidar_x_m,
+            robots: Vec::new(),
+            params: Vec::new(),
+            events: Vec::new(),
+        }
+    }
+
+    /// The parameters of a version, if the recording holds it.
+    pub fn params_of(&self, version: u32) -> Option<&FollowerParams> {
+        self.params
+            .iter()
+            .find(|p| p.version == version)
+            .map(|p| &p.params)
+    }
+}
+
+/// What an MCAP's metadata record says of the run: what the channels do not.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RunInfo {
+    pub run: String,
+    pub route: String,
+    pub footprint: Footprint,
+    pub lidar_x_m: f64,
+    /// Per robot, in convoy order.
+    pub robots: Vec<RobotInfo>,
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct RobotInfo {
+    pub id: String,
+    pub role: Option<Role>,
+    pub to_log_clock_s: f64,
+    pub world_from_odom: Pose2,
+}
+
+impl Recording {
+    pub fn info(&self) -> RunInfo {
+        RunInfo {
+            run: self.run.clone(),
+            route: self.route.clone(),
+            footprint: self.footprint,
+            lidar_x_m: self.lidar_x_m,
+            robots: self
+                .robots
+                .iter()
+                .map(|r| RobotInfo {
+                    id: r.id.clone(),
+                    role: r.role,
+                    to_log_clock_s: r.to_log_clock_s,
+                    world_from_odom: r.world_from_odom,
+                })
+                .collect(),
+        }
+    }
+}

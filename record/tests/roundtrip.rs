@@ -1,0 +1,81 @@
+//! A recording written as MCAP reads back to the same raw inputs, records and odometry.
+
+use convoy_proto::wire::{EventKind, OdometryRecord, Role};
+use convoy_proto::{FollowerParams, FollowerRecord, Pose2, RangesMm, ScanGeometry, ScanRecord};
+use convoy_record::{ParamVersion, RecordedEvent, Recording, RobotRecording, Versioned};
+
+fn robot(id: &str, k: u64) -> RobotRecording {
+    let time = |i: u64| 1_797_000_000.0 + i as f64 * 0.1 + k as f64 * 1e-4;
+    RobotRecording {
+        id: id.into(),
+        role: Some(if k == 0 { Role::Leader } else { Role::Follower }),
+        to_log_clock_s: -0.25,
+        world_from_odom: Pose2::new(-0.6 * k as f64, 0.0, 0.0),
+        scans: (0..30)
+            .map(|i| Versioned {
+                seq: i,
+                param_version: 1 + u32::from(i > 20),
+                value: ScanRecord {
+                    time_s: time(i),
+                    sensor_ms: 1000 + i as u32 * 100,
+                    host_time_s: time(i) + 0.003,
+                    geometry: ScanGeometry::urg04lx(),
+                    ranges_mm: RangesMm((0..682).map(|b| (b * 7 + i as u32) % 5600).collect()),
+                    pose: Pose2::new(0.01 * i as f64, 0.0, 0.001),
+                    relayed: None,
+                    fresh: i == 0,
+                },
+            })
+            .collect(),
+        steps: (0..30)
+            .map(|i| Versioned {
+                seq: i,
+                param_version: 1,
+                value: FollowerRecord {
+                    time_s: time(i),
+                    distance_m: 0.5,
+                    velocity_cmd_mps: 0.1 + 1e-9 * i as f64,
+                    ..FollowerRecord::default()
+                },
+            })
+            .collect(),
+        odometry: (0..300)
+            .map(|i| OdometryRecord {
+                time_s: 1_797_000_000.0 + i as f64 * 0.01,
+                pose: Pose2::new(0.001 * i as f64, 0.0, 0.0),
+                velocity_mps: 0.1,
+            })
+            .collect(),
+        ground_truth: Vec::new(),
+    }
+}
+
+#[test]
+fn what_is_written_reads_back_exactly() {
+    let mut rec = Recording::new("run-1".into(), "fwd 1".into());
+    rec.robots = vec![robot("smr11", 0), robot("smr8", 1)];
+    rec.params = vec![ParamVersion {
+        version: 1,
+        time_s: 1_797_000_000.0,
+        params: FollowerParams::thesis(),
+    }];
+    rec.events = vec![RecordedEvent {
+        time_s: 1_797_000_001.0,
+        robot: Some("smr8".into()),
+        kind: EventKind::Estop,
+        detail: "test".into(),
+    }];
+    let bytes = convoy_record::mcap_out::write(&rec, std::io::Cursor::new(Vec::new()))
+        .map(std::io::Cursor::into_inner)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let back = convoy_record::mcap_in::read(&bytes).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(back, rec);
+}
+
+#[test]
+fn garbage_is_refused_with_a_reason() {
+    for bytes in [&b""[..], b"not an mcap at all", b"\x89MCAP0\r\n"] {
+        let e = convoy_record::mcap_in::read(bytes).map(|_| ());
+        assert!(e.is_err(), "{bytes:?}");
+    }
+}
