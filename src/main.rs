@@ -15,6 +15,8 @@ mod fidelity_cmd;
 #[cfg(feature = "lab")]
 mod identify_cmd;
 mod params_file;
+#[cfg(feature = "lab")]
+mod replay_cmd;
 mod scip_cmd;
 #[cfg(feature = "lab")]
 mod server_cmd;
@@ -60,6 +62,10 @@ enum Command {
     /// The simulator with robot profiles against the real convoy's logs (docs/fidelity.md).
     #[cfg(feature = "lab")]
     Fidelity(fidelity_cmd::FidelityArgs),
+    /// A recorded run through the follower core again, open loop, with the recorded or other
+    /// parameters: how the commands differ.
+    #[cfg(feature = "lab")]
+    Replay(replay_cmd::ReplayArgs),
     /// Measurements that print figures (load generator for the server).
     #[cfg(feature = "lab")]
     #[command(subcommand)]
@@ -136,6 +142,8 @@ fn main() -> ExitCode {
         Command::Identify(args) => identify_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Fidelity(args) => fidelity_cmd::run(&args),
+        #[cfg(feature = "lab")]
+        Command::Replay(args) => replay_cmd::run(&args),
         Command::Agent(args) => agent_cmd::run(&args),
         Command::Doctor(args) => doctor_cmd::run(&args),
         #[cfg(feature = "lab")]

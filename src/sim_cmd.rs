@@ -1,7 +1,7 @@
 //! `convoy sim`: lockstep simulation with a JSON report and optional run logs.
 
 use std::io::{IsTerminal, Write};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use anyhow::{Context, bail};
@@ -274,7 +274,9 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     if let Some(SimSub::Serve(s)) = &args.serve {
         return serve(s);
     }
-    let cfg = sim_config(args)?;
+    let mut cfg = sim_config(args)?;
+    // A run directory gets run.mcap, with what every follower saw.
+    cfg.record_inputs = args.out.is_some();
     let mut killed = Vec::new();
     let (out, agents) = match args.transport {
         Transport::Lockstep => (run_lockstep(&cfg, args)?, Vec::new()),
@@ -299,6 +301,10 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
             summary: out.run.summary.clone(),
         };
         rundir::write(dir, &meta, &out.run, &out.odometry)?;
+        write_mcap(
+            &dir.join("run.mcap"),
+            &convoy_sim::recording::recording(&cfg, &out),
+        )?;
     }
     // Contacts go to stderr, so --json stays one object on stdout.
     let name = |i: usize| out.run.robots.get(i).map_or("?", |r| r.id.as_str());
@@ -335,6 +341,17 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Writes a recording to `path` as MCAP (replacing it).
+pub(crate) fn write_mcap(path: &Path, rec: &convoy_record::Recording) -> anyhow::Result<()> {
+    let file = std::fs::File::create(path).with_context(|| path.display().to_string())?;
+    let w = convoy_record::mcap_out::write(rec, std::io::BufWriter::new(file))
+        .with_context(|| path.display().to_string())?;
+    w.into_inner()
+        .map_err(|e| e.into_error())
+        .and_then(|f| f.sync_all())
+        .with_context(|| path.display().to_string())
 }
 
 /// The robots `--robots`, `--robot-spread` and `--wheel-slip` describe.

@@ -228,6 +228,8 @@ pub async fn run(cfg: &SimConfig, opts: &DevicesRun) -> Result<DevicesOutput, De
             run,
             odometry,
             contacts,
+            // The agents send their inputs to a server; here there is none.
+            inputs: Vec::new(),
         },
         agents,
         killed,

@@ -56,7 +56,7 @@ pub struct Channels {
 }
 
 /// A JSON channel whose schema is `T`'s, with `extra` integer fields (seq, param_version).
-fn json_channel<T: ToSchema>(
+pub(crate) fn json_channel<T: ToSchema>(
     ctx: &Arc<Context>,
     topic: &str,
     extra: &[&str],
@@ -86,7 +86,7 @@ fn stamp(log_ns: u64) -> Option<Timestamp> {
     Some(Timestamp::new(sec, (log_ns % 1_000_000_000) as u32))
 }
 
-fn log_json(channel: &RawChannel, log_ns: u64, value: &impl Serialize) {
+pub(crate) fn log_json(channel: &RawChannel, log_ns: u64, value: &impl Serialize) {
     if let Ok(bytes) = serde_json::to_vec(value) {
         channel.log_with_meta(&bytes, meta(log_ns));
     }

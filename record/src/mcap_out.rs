@@ -4,7 +4,7 @@ use std::io::{Seek, Write};
 
 use convoy_proto::wire::{OdometryRecord, Telemetry};
 use convoy_proto::{FollowerRecord, Pose2, ScanRecord, Vec2};
-use foxglove::Context;
+use foxglove::{Context, McapCompression, McapWriteOptions};
 
 use crate::RecordError;
 use crate::channels::{Channels, METADATA_NAME, metadata};
@@ -162,7 +162,9 @@ fn log_item(
 /// Writes the recording to `w` as MCAP and gives `w` back.
 pub fn write<W: Write + Seek + Send + 'static>(rec: &Recording, w: W) -> Result<W, RecordError> {
     let ctx = Context::new();
-    let writer = ctx.mcap_writer().create(w)?;
+    // LZ4 chunks: a scan's ranges compress about threefold, at little CPU.
+    let options = McapWriteOptions::new().compression(Some(McapCompression::Lz4));
+    let writer = ctx.mcap_writer_with_options(options).create(w)?;
     let ids: Vec<String> = rec.robots.iter().map(|r| r.id.clone()).collect();
     let ch = Channels::new(&ctx, &ids, rec.lidar_x_m)?;
     let info = serde_json::to_value(rec.info()).map_err(|e| RecordError::Format(e.to_string()))?;
@@ -175,5 +177,32 @@ pub fn write<W: Write + Seek + Send + 'static>(rec: &Recording, w: W) -> Result<
         log_item(&ch, &rec.robots, t, item, &mut speed_mps);
     }
     drop(ch);
+    Ok(writer.close()?)
+}
+
+/// Writes JSON series to `w` as MCAP, one channel per `(topic, messages)` with `T`'s schema,
+/// each message at its log time (ns): e.g. recorded and replayed commands to plot together.
+pub fn write_series<W, T>(w: W, series: &[(String, Vec<(u64, T)>)]) -> Result<W, RecordError>
+where
+    W: Write + Seek + Send + 'static,
+    T: serde::Serialize + utoipa::ToSchema,
+{
+    let ctx = Context::new();
+    let options = McapWriteOptions::new().compression(Some(McapCompression::Lz4));
+    let writer = ctx.mcap_writer_with_options(options).create(w)?;
+    let channels = series
+        .iter()
+        .map(|(topic, _)| crate::channels::json_channel::<T>(&ctx, topic, &[]))
+        .collect::<Result<Vec<_>, _>>()?;
+    let mut items: Vec<(u64, usize, &T)> = series
+        .iter()
+        .enumerate()
+        .flat_map(|(c, (_, msgs))| msgs.iter().map(move |(t, m)| (*t, c, m)))
+        .collect();
+    items.sort_by_key(|(t, _, _)| *t);
+    for (t, c, m) in items {
+        crate::channels::log_json(&channels[c], t, m);
+    }
+    drop(channels);
     Ok(writer.close()?)
 }

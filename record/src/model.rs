@@ -18,6 +18,9 @@ pub struct Versioned<T> {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct ParamVersion {
     pub version: u32,
+    /// Pushed to this robot only; to every robot when absent.
+    #[serde(default)]
+    pub robot: Option<String>,
     pub time_s: f64,
     pub params: FollowerParams,
 }
@@ -95,12 +98,15 @@ impl Recording {
         }
     }
 
-    /// The parameters of a version, if the recording holds it.
-    pub fn params_of(&self, version: u32) -> Option<&FollowerParams> {
-        self.params
-            .iter()
-            .find(|p| p.version == version)
-            .map(|p| &p.params)
+    /// The parameters robot `robot` ran with at `version`: the version pushed to it alone,
+    /// else the one pushed to every robot.
+    pub fn params_of(&self, version: u32, robot: &str) -> Option<&FollowerParams> {
+        let of = |to: Option<&str>| {
+            self.params
+                .iter()
+                .find(|p| p.version == version && p.robot.as_deref() == to)
+        };
+        of(Some(robot)).or_else(|| of(None)).map(|p| &p.params)
     }
 }
 

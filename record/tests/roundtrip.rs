@@ -56,6 +56,7 @@ fn what_is_written_reads_back_exactly() {
     rec.robots = vec![robot("smr11", 0), robot("smr8", 1)];
     rec.params = vec![ParamVersion {
         version: 1,
+        robot: None,
         time_s: 1_797_000_000.0,
         params: FollowerParams::thesis(),
     }];

@@ -8,15 +8,16 @@ use axum::extract::{Path, State};
 use axum::http::header;
 use axum::response::{IntoResponse, Response};
 use convoy_analysis::{BodyDims, PoseSample, RobotRun, RunData, RunSummary, report};
+use convoy_proto::FollowerParams;
+use convoy_proto::FollowerRecord;
 use convoy_proto::log::{CONTROL_LOG_HEADER, FULL_LOG_HEADER, mrc_log_line};
 use convoy_proto::wire::{RecordBody, SeqRecord, StreamKind};
-use convoy_proto::{FollowerParams, Pose2, Vec2};
 use serde_json::{Value, json};
 
 use crate::error::ApiError;
 use crate::model::RunRow;
 use crate::model::RunState;
-use crate::{Shared, runs};
+use crate::{Shared, recording, runs};
 
 fn step_rows(records: &[SeqRecord], control: bool) -> String {
     let header = if control {
@@ -155,7 +156,7 @@ pub async fn run_json(s: &Shared, run: &RunRow) -> Result<Value, ApiError> {
     }))
 }
 
-/// Every log of a run in one zip: run.json, events.jsonl and each robot's files.
+/// Every log of a run in one zip: run.json, events.jsonl, each robot's files and run.mcap.
 #[utoipa::path(get, path = "/api/runs/{id}/logs.zip", tag = "logs", params(("id" = String, Path)),
     responses((status = 200, content_type = "application/zip", body = Vec<u8>),
         (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody)))]
@@ -167,16 +168,25 @@ pub async fn logs_zip(
     let mut files = vec![
         (
             "run.json".to_string(),
-            serde_json::to_string_pretty(&run_json(&s, &run).await?).unwrap_or_default(),
+            serde_json::to_string_pretty(&run_json(&s, &run).await?)
+                .unwrap_or_default()
+                .into_bytes(),
         ),
-        ("events.jsonl".to_string(), events_text(&s, &id).await?),
+        (
+            "events.jsonl".to_string(),
+            events_text(&s, &id).await?.into_bytes(),
+        ),
     ];
     for robot in &run.order {
         for file in ["full_log.csv", "control_log.csv", "odometry.log"] {
             let text = robot_file_text(&s, &id, robot, file).await?;
-            files.push((format!("{robot}/{file}"), text));
+            files.push((format!("{robot}/{file}"), text.into_bytes()));
         }
     }
+    files.push((
+        "run.mcap".to_string(),
+        recording::mcap_bytes(&s, &run).await?,
+    ));
     // Deflating is CPU work: off the async threads.
     let zipped = tokio::task::spawn_blocking(move || zip_files(files))
         .await
@@ -188,7 +198,7 @@ pub async fn logs_zip(
     ))
 }
 
-fn zip_files(files: Vec<(String, String)>) -> Result<Vec<u8>, ApiError> {
+fn zip_files(files: Vec<(String, Vec<u8>)>) -> Result<Vec<u8>, ApiError> {
     let internal = |e: &dyn std::fmt::Display| ApiError::Internal(e.to_string());
     let mut buf = std::io::Cursor::new(Vec::new());
     let mut zip = zip::ZipWriter::new(&mut buf);
@@ -196,7 +206,7 @@ fn zip_files(files: Vec<(String, String)>) -> Result<Vec<u8>, ApiError> {
         .compression_method(zip::CompressionMethod::Deflated);
     for (name, text) in files {
         zip.start_file(name, opts).map_err(|e| internal(&e))?;
-        zip.write_all(text.as_bytes()).map_err(|e| internal(&e))?;
+        zip.write_all(&text).map_err(|e| internal(&e))?;
     }
     zip.finish().map_err(|e| internal(&e))?;
     Ok(buf.into_inner())
@@ -207,61 +217,30 @@ fn zip_files(files: Vec<(String, String)>) -> Result<Vec<u8>, ApiError> {
 /// fix of the robot ahead puts it. Times are moved onto the server's clock by the offsets.
 pub async fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError> {
     let (_, params): (u32, FollowerParams) = runs::current_params(s, &run.id, None).await?;
-    let body = BodyDims::default();
-    let offsets: std::collections::HashMap<String, f64> = s
-        .store
-        .robots()
-        .await?
+    let rec = recording::recording(s, run, false).await?;
+    let mut robots: Vec<RobotRun> = rec
+        .robots
         .into_iter()
-        .filter_map(|r| Some((r.id, r.clock_offset_s?)))
+        .map(|r| RobotRun {
+            ground_truth: r
+                .odometry
+                .iter()
+                .map(|o| PoseSample {
+                    t_s: o.time_s + r.to_log_clock_s,
+                    pose: r.world_from_odom.compose(o.pose),
+                })
+                .collect(),
+            records: r
+                .steps
+                .into_iter()
+                .map(|s| FollowerRecord {
+                    time_s: s.value.time_s + r.to_log_clock_s,
+                    ..s.value
+                })
+                .collect(),
+            id: r.id,
+        })
         .collect();
-    let mut robots = Vec::new();
-    let mut start = Pose2::default();
-    for (i, id) in run.order.iter().enumerate() {
-        let steps = s
-            .store
-            .records(run.id.clone(), id.clone(), StreamKind::Step)
-            .await?;
-        let records: Vec<_> = steps
-            .iter()
-            .filter_map(|r| match &r.body {
-                RecordBody::Step { step } => Some(*step),
-                _ => None,
-            })
-            .collect();
-        if i > 0 {
-            // Predecessor rear edge seen at (centroid x, y) from our LiDAR.
-            if let Some(first) = records.iter().find(|r| r.cluster_size > 0) {
-                start = body.start_behind(start, Vec2::new(first.centroid_x_m, first.centroid_y_m));
-            }
-        }
-        let offset = offsets.get(id).copied().unwrap_or(0.0);
-        let ground_truth: Vec<PoseSample> = s
-            .store
-            .records(run.id.clone(), id.clone(), StreamKind::Odometry)
-            .await?
-            .iter()
-            .filter_map(|r| match &r.body {
-                RecordBody::Odometry { odometry: o } => Some(PoseSample {
-                    t_s: o.time_s - offset,
-                    pose: start.compose(o.pose),
-                }),
-                _ => None,
-            })
-            .collect();
-        let records = records
-            .into_iter()
-            .map(|mut r| {
-                r.time_s -= offset;
-                r
-            })
-            .collect();
-        robots.push(RobotRun {
-            id: id.clone(),
-            ground_truth,
-            records,
-        });
-    }
     let t0 = robots
         .iter()
         .filter_map(|r| r.ground_truth.first().map(|g| g.t_s))
@@ -279,7 +258,10 @@ pub async fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError
         robots,
         summary: RunSummary {
             params,
-            body,
+            body: BodyDims {
+                footprint: rec.footprint,
+                lidar_x_m: rec.lidar_x_m,
+            },
             route_done_s: None,
             completed: run.state == RunState::Finished,
             collisions: 0,
@@ -290,6 +272,20 @@ pub async fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError
                 .map_or(0.0, |(f, st)| f - st),
         },
     })
+}
+
+/// The run as MCAP (Foxglove schemas): every robot's scans, transforms, records, the
+/// parameter versions and events on the server's clock.
+#[utoipa::path(get, path = "/api/runs/{id}/run.mcap", tag = "logs", params(("id" = String, Path)),
+    responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>),
+        (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody)))]
+pub async fn run_mcap(
+    State(s): State<Shared>,
+    Path(id): Path<String>,
+) -> Result<Response, ApiError> {
+    let run = runs::find_run(&s, &id).await?;
+    let bytes = recording::mcap_bytes(&s, &run).await?;
+    Ok(attachment("run.mcap", "application/octet-stream", bytes))
 }
 
 /// The analysis tables of a run (cross-track and the thesis metric per convoy position), from

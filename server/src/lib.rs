@@ -9,7 +9,8 @@
 //! - [`ws`]: the agent uplink and the live WebSocket.
 //! - [`session`]: one agent's session: scoped to its runs, bounded by [`intake`].
 //! - [`intake`]: an agent's record ceiling, the holes it owes, its refusals (pure).
-//! - [`export`]: CSV, mrc log, zip and analysis downloads.
+//! - [`export`]: CSV, mrc log, zip, MCAP and analysis downloads.
+//! - [`recording`]: a run's recording from the store (raw scans, steps, odometry, versions, events).
 //! - [`layers`]: the HTTP middleware (request ids, tracing, body limit, timeout, panics).
 //! - [`model`]: the server's own types: run state, live messages.
 //! - [`openapi`]: the generated OpenAPI document and its docs page.
@@ -29,6 +30,7 @@ pub mod intake;
 pub mod layers;
 pub mod model;
 pub mod openapi;
+pub mod recording;
 pub mod runs;
 pub mod session;
 pub mod store;
@@ -210,6 +212,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(api::sim_reset))
         .routes(routes!(api::put_params, api::get_params))
         .routes(routes!(export::logs_zip))
+        .routes(routes!(export::run_mcap))
         .routes(routes!(ws::live_ws))
         .routes(routes!(export::events_jsonl))
         .routes(routes!(export::analysis))

@@ -10,6 +10,7 @@
 //! - [`engine`]: the world stepping at 100 Hz with every robot's mrc queue; shared by both runners.
 //! - [`devices`]: the virtual URG-04LX (PTY) and mrc (TCP) behind which the engine runs in real time.
 //! - [`lockstep`]: the runner that calls the follower core directly every 100 ms.
+//! - [`recording`]: a lockstep run as a recording (run.mcap), ground truth included.
 //! - [`sweep`]: every ordering of the robots over several seeds, in parallel (rayon).
 
 pub mod devices;
@@ -18,6 +19,7 @@ pub mod engine;
 pub mod lidar;
 pub mod lockstep;
 pub mod profile;
+pub mod recording;
 pub mod rng;
 pub mod scenario;
 pub mod sweep;

@@ -7,7 +7,7 @@ use convoy_analysis::rundir::OdoSample;
 use convoy_analysis::{BodyDims, RunData, RunSummary};
 use convoy_follower::Follower;
 use convoy_follower::Relayed;
-use convoy_proto::{FollowerParams, FollowerRecord, ScanView};
+use convoy_proto::{FollowerParams, FollowerRecord, RangesMm, ScanRecord, ScanView};
 
 pub use crate::engine::{DT_S, SAMPLES_PER_SCAN};
 use crate::engine::{Engine, EngineConfig};
@@ -41,6 +41,8 @@ pub struct SimConfig {
     /// Relay each robot's speed to the follower behind it, one scan late, as the server does
     /// (false: LiDAR alone).
     pub relay: bool,
+    /// Keep every follower step's inputs (the raw scan, pose, relayed speed) for a recording.
+    pub record_inputs: bool,
 }
 
 /// A 0.3 m wide board held across the line of sight from follower `follower` (1 = first) to
@@ -77,6 +79,7 @@ impl SimConfig {
             settle_s: 2.0,
             occlusion: None,
             relay: true,
+            record_inputs: false,
         }
     }
 
@@ -118,6 +121,8 @@ pub struct SimOutput {
     pub odometry: Vec<Vec<OdoSample>>,
     /// Every contact that began (robot with robot, or with a wall).
     pub contacts: Vec<crate::engine::Contact>,
+    /// Per robot, each step's inputs (with `record_inputs`; empty for the leader).
+    pub inputs: Vec<Vec<ScanRecord>>,
 }
 
 /// Progress of a run, for long runs' progress lines.
@@ -131,15 +136,15 @@ pub struct Progress {
 /// Runs the convoy; `progress` is called about once per simulated second.
 pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOutput, ParseError> {
     let started = Instant::now();
-    let program = parse_program(&cfg.route)?;
     let mut engine = Engine::new(cfg.engine_config());
-    for st in program {
+    for st in parse_program(&cfg.route)? {
         engine.mrc[0].push(st);
     }
     let mut followers: Vec<Follower> = (0..cfg.followers).map(|_| Follower::new()).collect();
     let params = cfg.follower_params();
     let fixed_walls = engine.world.walls.len();
     let mut records: Vec<Vec<FollowerRecord>> = vec![Vec::new(); cfg.followers + 1];
+    let mut inputs: Vec<Vec<ScanRecord>> = vec![Vec::new(); cfg.followers + 1];
     let mut ranges_mm: Vec<u32> = Vec::with_capacity(cfg.lidar.geometry.count);
     let mut route_done_s = None;
     let mut settle = Settle::default();
@@ -149,7 +154,6 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     let mut relay_mps = vec![0.0; cfg.followers + 1];
     let mut relay_next_mps = relay_mps.clone();
     let mut relay_at_s: Option<f64> = None;
-
     let max_ticks = (cfg.max_sim_s / DT_S).ceil() as u64;
     while engine.tick() <= max_ticks {
         let t = engine.time_s();
@@ -180,9 +184,13 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     commanded: k > 0,
                     received_s: at,
                 });
-                let (cmd, rec) =
-                    follower.step(t, &view, engine.robots[me].odom, &params[k], relayed);
+                let pose = engine.robots[me].odom;
+                let (cmd, rec) = follower.step(t, &view, pose, &params[k], relayed);
                 engine.send(me, motorcmds(cmd.left_mps, cmd.right_mps));
+                if cfg.record_inputs {
+                    let fresh = inputs[me].is_empty();
+                    inputs[me].push(step_input(cfg, t, &ranges_mm, pose, relayed, fresh));
+                }
                 relay_next_mps[me] = rec.velocity_cmd_mps;
                 records[me].push(rec);
             }
@@ -229,7 +237,29 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         run,
         odometry: std::mem::take(&mut engine.odometry),
         contacts: std::mem::take(&mut engine.contacts),
+        inputs,
     })
+}
+
+/// What a follower step was given, as an agent records it (simulated time for the host's).
+fn step_input(
+    cfg: &SimConfig,
+    t_s: f64,
+    ranges_mm: &[u32],
+    pose: convoy_proto::Pose2,
+    relayed: Option<Relayed>,
+    fresh: bool,
+) -> ScanRecord {
+    ScanRecord {
+        time_s: t_s,
+        sensor_ms: ((t_s * 1000.0).round() as u64 & 0xFF_FFFF) as u32,
+        host_time_s: t_s,
+        geometry: cfg.lidar.geometry,
+        ranges_mm: RangesMm(ranges_mm.to_vec()),
+        pose,
+        relayed,
+        fresh,
+    }
 }
 
 /// The board of an [`Occlusion`]: across the line from follower `k`'s LiDAR to the robot

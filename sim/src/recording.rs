@@ -1,0 +1,74 @@
+//! A lockstep run as a recording: each follower's inputs and records, every robot's odometry
+//! and ground truth, on simulated time; each follower's parameters as version 1.
+
+use convoy_proto::wire::{OdometryRecord, Role};
+use convoy_record::{ParamVersion, Recording, RobotRecording, TruePose, Versioned};
+
+use crate::lockstep::{SimConfig, SimOutput};
+
+fn numbered<T: Clone>(items: &[T]) -> Vec<Versioned<T>> {
+    items
+        .iter()
+        .enumerate()
+        .map(|(i, v)| Versioned {
+            seq: i as u64,
+            param_version: 1,
+            value: v.clone(),
+        })
+        .collect()
+}
+
+/// The recording of `out`, the run `cfg` described (run `cfg` with `record_inputs` for the
+/// followers' raw scans).
+pub fn recording(cfg: &SimConfig, out: &SimOutput) -> Recording {
+    let mut rec = Recording::new(format!("sim-seed{}", cfg.seed), cfg.route.clone());
+    rec.footprint = out.run.summary.body.footprint;
+    rec.lidar_x_m = out.run.summary.body.lidar_x_m;
+    for (k, robot) in out.run.robots.iter().enumerate() {
+        rec.robots.push(RobotRecording {
+            id: robot.id.clone(),
+            role: Some(if k == 0 { Role::Leader } else { Role::Follower }),
+            to_log_clock_s: 0.0,
+            world_from_odom: robot
+                .ground_truth
+                .first()
+                .map(|g| g.pose)
+                .unwrap_or_default(),
+            scans: out.inputs.get(k).map(|s| numbered(s)).unwrap_or_default(),
+            steps: numbered(&robot.records),
+            odometry: out
+                .odometry
+                .get(k)
+                .map(|o| {
+                    o.iter()
+                        .map(|s| OdometryRecord {
+                            time_s: s.t_s,
+                            pose: s.odom,
+                            velocity_mps: s.velocity_mps,
+                        })
+                        .collect()
+                })
+                .unwrap_or_default(),
+            ground_truth: robot
+                .ground_truth
+                .iter()
+                .map(|g| TruePose {
+                    time_s: g.t_s,
+                    pose: g.pose,
+                })
+                .collect(),
+        });
+    }
+    rec.params = cfg
+        .follower_params()
+        .into_iter()
+        .zip(cfg.ids.iter().skip(1))
+        .map(|(params, id)| ParamVersion {
+            version: 1,
+            robot: Some(id.clone()),
+            time_s: 0.0,
+            params,
+        })
+        .collect();
+    rec
+}
