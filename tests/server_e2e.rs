@@ -401,6 +401,25 @@ async fn logs_match(lab: &Lab, run: &str) {
     let (st, zip) = http(lab.addr, "GET", &format!("/api/runs/{run}/logs.zip"), None).await;
     assert_eq!(st, 200);
     assert!(zip.starts_with(b"PK"));
+    replays_exactly(lab, run).await;
+}
+
+/// Across the server's restart, smr15's agent restart and the parameter push, the replay of
+/// run.mcap with the recorded parameters gives every recorded command again.
+async fn replays_exactly(lab: &Lab, run: &str) {
+    let (st, mcap) = http(lab.addr, "GET", &format!("/api/runs/{run}/run.mcap"), None).await;
+    assert_eq!(st, 200);
+    let path = lab.dir.join("run.mcap");
+    std::fs::write(&path, mcap).unwrap_or_else(|e| panic!("{e}"));
+    let file = path.display().to_string();
+    let out = common::convoy_json(&["replay", &file, "--json"]);
+    let robots = out["robots"].as_array().cloned().unwrap_or_default();
+    assert_eq!(robots.len(), lab.ids.len() - 1, "{out}");
+    for r in robots {
+        assert!(r["scans"].as_u64().unwrap_or(0) > 50, "{r}");
+        assert_eq!(r["compared"], r["scans"], "{r}");
+        assert_eq!(r["max_abs_diff_mps"].as_f64(), Some(0.0), "{r}");
+    }
 }
 
 /// E-stop latency: POST to every wheel command at zero, over several runs.

@@ -1,0 +1,115 @@
+//! `convoy demo` in a test: started on a free port with its own data, asked over plain HTTP,
+//! stopped with SIGINT.
+
+use std::io::{BufRead, BufReader, Read, Write};
+use std::time::{Duration, Instant};
+
+/// One HTTP/1.1 request on a fresh connection: status and body bytes (0 if it failed).
+pub fn request(port: u16, path: &str, token: &str, method: &str, body: &str) -> (u16, Vec<u8>) {
+    let Ok(mut s) = std::net::TcpStream::connect(("127.0.0.1", port)) else {
+        return (0, Vec::new());
+    };
+    let req = format!(
+        "{method} {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
+        body.len()
+    );
+    if s.write_all(req.as_bytes()).is_err() {
+        return (0, Vec::new());
+    }
+    let mut out = Vec::new();
+    let _ = s.read_to_end(&mut out);
+    let Some(split) = out.windows(4).position(|w| w == b"\r\n\r\n") else {
+        return (0, Vec::new());
+    };
+    let status = String::from_utf8_lossy(&out[..split])
+        .split_whitespace()
+        .nth(1)
+        .and_then(|c| c.parse().ok())
+        .unwrap_or(0);
+    (status, out[split + 4..].to_vec())
+}
+
+/// [`request`] with the body as text.
+pub fn get(port: u16, path: &str, token: &str, method: &str, body: &str) -> (u16, String) {
+    let (status, bytes) = request(port, path, token, method, body);
+    (status, String::from_utf8_lossy(&bytes).into_owned())
+}
+
+/// How many robots in `/api/robots` satisfy `pred`, polled until `want` do or `secs` pass.
+pub fn robots_where(
+    port: u16,
+    want: usize,
+    secs: u64,
+    pred: impl Fn(&serde_json::Value) -> bool,
+) -> usize {
+    let until = Instant::now() + Duration::from_secs(secs);
+    loop {
+        let (_, robots) = get(port, "/api/robots", "demo-token", "GET", "");
+        let v: serde_json::Value = serde_json::from_str(&robots).unwrap_or_default();
+        let n = v
+            .as_array()
+            .map_or(0, |a| a.iter().filter(|r| pred(r)).count());
+        if n == want || Instant::now() > until {
+            return n;
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+/// `convoy demo` on a free port with its own data; it has printed the dashboard's URL.
+pub fn start_demo(dir: &std::path::Path) -> (super::Killed, u16) {
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .unwrap_or(0);
+    let mut child = std::process::Command::new(env!("CARGO_BIN_EXE_convoy"))
+        .args([
+            "demo",
+            "--port",
+            &port.to_string(),
+            "--token",
+            "demo-token",
+            "--time-scale",
+            "2",
+            "--data",
+        ])
+        .arg(dir.join("data"))
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let stdout = child.stdout.take().unwrap_or_else(|| panic!("no stdout"));
+    let demo = super::Killed(child);
+    let mut lines = BufReader::new(stdout).lines();
+    let url = lines
+        .by_ref()
+        .map_while(Result::ok)
+        .find(|l| l.starts_with("dashboard:"))
+        .unwrap_or_default();
+    assert_eq!(
+        url,
+        format!("dashboard: http://127.0.0.1:{port}/?token=demo-token")
+    );
+    (demo, port)
+}
+
+/// SIGINT, and the demo exits cleanly within 10 s.
+pub fn stop_demo(mut demo: super::Killed) {
+    let child = &mut demo.0;
+    let _ = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let until = Instant::now() + Duration::from_secs(10);
+    let status = loop {
+        if let Ok(Some(s)) = child.try_wait() {
+            break Some(s);
+        }
+        if Instant::now() > until {
+            let _ = child.kill();
+            let _ = child.wait();
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    assert!(status.is_some_and(|s| s.success()), "{status:?}");
+}
