@@ -130,7 +130,7 @@ fn a_sim_runs_mcap_reads_back_whole_and_replays_exactly() {
         assert_eq!(count(&s, &format!("/{r}/scan")), steps, "{r}");
         assert_eq!(count(&s, &format!("/{r}/input")), steps, "{r}");
         assert_eq!(count(&s, &format!("/{r}/record")), steps, "{r}");
-        assert_eq!(count(&s, &format!("/{r}/ground_truth")) > 0, true, "{r}");
+        assert!(count(&s, &format!("/{r}/ground_truth")) > 0, "{r}");
         scans.push((r.to_string(), steps));
     }
     for r in ["smr11", "smr8", "smr15", "smr6"] {
