@@ -7,12 +7,18 @@ use anyhow::{Context, bail};
 use clap::Args;
 use convoy_record::Recording;
 use convoy_replay::run::{Command, ParamsChoice, RobotReplay, replay};
+use convoy_replay::thesis::{self, ThesisReplay};
 
 #[derive(Debug, Args)]
 pub(crate) struct ReplayArgs {
     /// A run's `run.mcap`, or a directory holding one (`convoy sim --out DIR`, an unpacked
     /// logs.zip).
-    run: PathBuf,
+    #[arg(required_unless_present = "thesis_log")]
+    run: Option<PathBuf>,
+    /// Instead: a directory with the thesis program's `full_logN.csv` and `control_logN.csv`
+    /// (one follower or several), replayed through the thesis preset.
+    #[arg(long, conflicts_with_all = ["run", "robot", "preset", "params", "out"])]
+    thesis_log: Option<PathBuf>,
     /// Only this robot.
     #[arg(long)]
     robot: Option<String>,
@@ -99,8 +105,104 @@ fn print_table(what: &str, robots: &[RobotReplay]) {
     }
 }
 
+/// Every `full_logN.csv` in `dir` with its `control_logN.csv`, by N.
+fn thesis_pairs(dir: &Path) -> anyhow::Result<Vec<(String, PathBuf, PathBuf)>> {
+    let entries =
+        std::fs::read_dir(dir).with_context(|| format!("{}: cannot read", dir.display()))?;
+    let mut pairs = Vec::new();
+    for e in entries.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        let Some(n) = name
+            .strip_prefix("full_log")
+            .and_then(|r| r.strip_suffix(".csv"))
+        else {
+            continue;
+        };
+        let control = dir.join(format!("control_log{n}.csv"));
+        if !control.is_file() {
+            bail!("{} has no {}", e.path().display(), control.display());
+        }
+        pairs.push((format!("smr{n}"), e.path(), control));
+    }
+    if pairs.is_empty() {
+        bail!(
+            "{}: no full_logN.csv with its control_logN.csv",
+            dir.display()
+        );
+    }
+    pairs.sort();
+    Ok(pairs)
+}
+
+fn print_thesis(r: &ThesisReplay) {
+    println!(
+        "{}: {} rows, {} controller steps; within {} m/s: u0 {:.2} %, v_l {:.2} %, v_r {:.2} %",
+        r.name,
+        r.rows,
+        r.steps,
+        thesis::TOLERANCE_MPS,
+        100.0 * r.u0_share,
+        100.0 * r.v_l_share,
+        100.0 * r.v_r_share
+    );
+    for (kind, n) in &r.kinds {
+        if *kind != thesis::RowKind::Step {
+            let line = r.first_non_step_lines.get(kind).copied().unwrap_or(0);
+            println!(
+                "  {n:>4} rows not steps (first at line {line}): {}",
+                kind.reason()
+            );
+        }
+    }
+    for m in &r.mismatches {
+        println!(
+            "  line {}: logged u0 {:.3} v_l {:.3} v_r {:.3}, recomputed {:.4} {:.4} {:.4}: {}",
+            m.line,
+            m.logged[0],
+            m.logged[1],
+            m.logged[2],
+            m.recomputed[0],
+            m.recomputed[1],
+            m.recomputed[2],
+            m.reason
+        );
+    }
+}
+
+fn run_thesis(dir: &Path, json: bool) -> anyhow::Result<()> {
+    let p = convoy_proto::FollowerParams::thesis();
+    let mut out = Vec::new();
+    for (name, full, control) in thesis_pairs(dir)? {
+        let read = |f: &Path| {
+            std::fs::read_to_string(f).with_context(|| format!("{}: cannot read", f.display()))
+        };
+        let rows = thesis::read(&read(&full)?, &read(&control)?)
+            .with_context(|| format!("{} / {}", full.display(), control.display()))?;
+        out.push(thesis::replay(&name, &rows, &p));
+    }
+    if json {
+        println!(
+            "{}",
+            serde_json::json!({"preset": "thesis", "tolerance_mps": thesis::TOLERANCE_MPS, "followers": out})
+        );
+    } else {
+        println!(
+            "the thesis preset over the thesis program's logs in {}",
+            dir.display()
+        );
+        out.iter().for_each(print_thesis);
+    }
+    Ok(())
+}
+
 pub(crate) fn run(args: &ReplayArgs) -> anyhow::Result<()> {
-    let rec = load(&args.run)?;
+    if let Some(dir) = &args.thesis_log {
+        return run_thesis(dir, args.json);
+    }
+    let Some(path) = &args.run else {
+        bail!("give a run.mcap (or its directory), or --thesis-log DIR");
+    };
+    let rec = load(path)?;
     if let Some(r) = &args.robot
         && !rec.robots.iter().any(|x| &x.id == r)
     {

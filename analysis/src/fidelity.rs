@@ -72,7 +72,7 @@ pub fn read_thesis_logs(full_csv: &str, control_csv: &str) -> Result<Vec<Step>, 
 }
 
 /// The named columns of a CSV with a header, as numbers.
-fn columns(text: &str, names: &[&str]) -> Result<Vec<Vec<f64>>, LogError> {
+pub fn columns(text: &str, names: &[&str]) -> Result<Vec<Vec<f64>>, LogError> {
     let mut lines = text.lines();
     let header: Vec<&str> = lines
         .next()

@@ -47,6 +47,14 @@ impl SpeedController {
         u
     }
 
+    /// Sets the history as a log shows it after a step: `u = [u[k], u[k-1]]`,
+    /// `e = [e[k], e[k-1]]`, older taps zero (a replay taking over the logged state).
+    pub fn seed(&mut self, u: [f64; 2], e: [f64; 2]) {
+        *self = Self::default();
+        self.u_hist[..2].copy_from_slice(&u);
+        self.e_hist[..2].copy_from_slice(&e);
+    }
+
     /// u[k], u[k-1], u[k-2] after the last step.
     pub fn u_history(&self) -> [f64; 3] {
         [self.u_hist[0], self.u_hist[1], self.u_hist[2]]

@@ -4,5 +4,7 @@
 //!
 //! # Layout
 //! - [`run`]: a convoy recording replayed, per robot, with the recorded or other parameters.
+//! - [`thesis`]: the thesis program's full and control logs replayed through the thesis preset.
 
 pub mod run;
+pub mod thesis;
