@@ -6,6 +6,8 @@ use anyhow::Context;
 use clap::Subcommand;
 use convoy_analysis::{report, rundir, video};
 
+use crate::odometry_cmd::OdometryMethod;
+
 #[derive(Debug, Subcommand)]
 pub(crate) enum AnalyzeCmd {
     /// Score LoggerPro overhead-video tracks as the thesis did.
@@ -20,6 +22,22 @@ pub(crate) enum AnalyzeCmd {
     /// The `sim --json` report from a directory written by `sim --out`.
     Run {
         dir: PathBuf,
+        #[arg(long)]
+        json: bool,
+    },
+    /// The thesis's odometry tables from a run's own logs (no ground truth): E^robot,
+    /// E^centroid, E^{r->c} per follower (Tables 5-7), or each robot against the first when
+    /// none has a follower log (Table 8). DIR: a `sim --out` directory, a logs.zip (or its
+    /// unpacked directory), or the thesis's layout (SMRn/full_logn.csv, SMRn/logn, or logn).
+    Odometry {
+        dir: PathBuf,
+        /// `thesis`: the thesis script's rules; `time`: matched by timestamp against the
+        /// leader's path (docs/odometry.md).
+        #[arg(long, value_enum, default_value = "thesis")]
+        method: OdometryMethod,
+        /// Convoy order, leader first, for logs without a run.json.
+        #[arg(long, value_delimiter = ',', default_value = "smr11,smr8,smr15,smr6")]
+        order: Vec<String>,
         #[arg(long)]
         json: bool,
     },
@@ -61,6 +79,12 @@ pub(crate) fn run(cmd: &AnalyzeCmd) -> anyhow::Result<()> {
                 }
             }
         }
+        AnalyzeCmd::Odometry {
+            dir,
+            method,
+            order,
+            json,
+        } => crate::odometry_cmd::run(dir, *method, order, *json)?,
         AnalyzeCmd::Run { dir, json } => {
             let (_, run) = rundir::read_dir(dir)?;
             let r = report::compute(&run);

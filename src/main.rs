@@ -6,6 +6,8 @@ mod analyze_cmd;
 #[cfg(feature = "lab")]
 mod bench_cmd;
 #[cfg(feature = "lab")]
+mod bench_record_cmd;
+#[cfg(feature = "lab")]
 mod bench_sim_cmd;
 #[cfg(feature = "lab")]
 mod demo_cmd;
@@ -14,6 +16,8 @@ mod doctor_cmd;
 mod fidelity_cmd;
 #[cfg(feature = "lab")]
 mod identify_cmd;
+#[cfg(feature = "lab")]
+mod odometry_cmd;
 mod params_file;
 #[cfg(feature = "lab")]
 mod replay_cmd;
@@ -124,6 +128,8 @@ enum BenchCmd {
     /// The lockstep engine on one core: robot-seconds simulated per wall second at each robot
     /// count, and how the cost per robot-second grows.
     Sim(bench_sim_cmd::BenchSimArgs),
+    /// What recording costs: bytes per robot-hour of each stream and of run.mcap.
+    Record(bench_record_cmd::BenchRecordArgs),
 }
 
 fn main() -> ExitCode {
@@ -152,6 +158,8 @@ fn main() -> ExitCode {
         Command::Bench(BenchCmd::Server(args)) => bench_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Bench(BenchCmd::Sim(args)) => bench_sim_cmd::run(&args),
+        #[cfg(feature = "lab")]
+        Command::Bench(BenchCmd::Record(args)) => bench_record_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Sweep(cmd) => sweep_cmd::run(&cmd),
     };

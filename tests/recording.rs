@@ -291,6 +291,12 @@ fn a_demo_runs_mcap_holds_what_the_server_stored_and_replays_exactly() {
     let zipped = dir.join("zipped.mcap");
     std::fs::write(&zipped, &inner).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(summary(&zipped)["topics"], s["topics"]);
+    // The thesis's odometry tables from the zip as downloaded.
+    let zip_path = dir.join("logs.zip");
+    std::fs::write(&zip_path, archive.into_inner().into_inner()).unwrap_or_else(|e| panic!("{e}"));
+    let zip_s = zip_path.display().to_string();
+    let tables = common::convoy_json(&["analyze", "odometry", &zip_s, "--json"]);
+    assert_eq!(tables["rows"].as_array().map(Vec::len), Some(9), "{tables}");
     stop_demo(demo);
     check_replay(&mcap, &scans);
     let _ = std::fs::remove_dir_all(&dir);

@@ -4,6 +4,7 @@
 //! - [`stats`]: summary statistics (mean, std, quartiles, percentiles).
 //! - [`fidelity`]: a simulated follower's series against the thesis's real logs.
 //! - [`identify`]: wheel models fitted to mrc step logs (the thesis's tfest), with dead time.
+//! - [`odometry`]: the thesis's odometry tables (Tables 5-8) from a run's logs, by its rules or by time.
 //! - [`path`]: polylines, nearest-point distances and index resampling.
 //! - [`run`]: `RunData`, everything a run produced that the report needs.
 //! - [`report`]: the per-follower report of `convoy sim --json` and `convoy analyze run`.
@@ -12,6 +13,7 @@
 
 pub mod fidelity;
 pub mod identify;
+pub mod odometry;
 pub mod path;
 pub mod report;
 pub mod run;
