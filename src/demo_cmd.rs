@@ -33,6 +33,13 @@ pub(crate) struct DemoArgs {
     /// Operator token (default: CONVOY_TOKEN, or the one stored in --data, or a new one).
     #[arg(long)]
     token: Option<String>,
+    /// Also serve the convoy live over the Foxglove WebSocket protocol on this port (off by
+    /// default; docs/recording.md says how to connect).
+    #[arg(long)]
+    foxglove_port: Option<u16>,
+    /// The address the Foxglove server listens on (loopback unless told otherwise).
+    #[arg(long, default_value = "127.0.0.1")]
+    foxglove_bind: String,
 }
 
 pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
@@ -70,6 +77,12 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(addr)
             .await
             .with_context(|| format!("port {} is busy or not allowed; try --port", args.port))?;
+        if let Some(port) = args.foxglove_port {
+            let bound = convoy_server::foxglove::serve(&state, &args.foxglove_bind, port)
+                .await
+                .map_err(anyhow::Error::msg)?;
+            println!("foxglove: ws://{}:{bound}", args.foxglove_bind);
+        }
         let server = tokio::spawn(convoy_server::serve(
             listener,
             state.clone(),

@@ -21,6 +21,13 @@ pub(crate) struct ServerArgs {
     /// (10 Hz): past it the server stops acknowledging and the agent's spool holds the rest.
     #[arg(long, default_value_t = 30.0, value_parser = positive)]
     intake_multiple: f64,
+    /// Also serve the convoy live over the Foxglove WebSocket protocol on this port (off by
+    /// default; docs/recording.md says how to connect).
+    #[arg(long)]
+    foxglove_port: Option<u16>,
+    /// The address the Foxglove server listens on (loopback unless told otherwise).
+    #[arg(long, default_value = "127.0.0.1")]
+    foxglove_bind: String,
 }
 
 fn positive(s: &str) -> Result<f64, String> {
@@ -132,6 +139,12 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("cannot listen on {}", args.bind))?;
         println!("convoy server on http://{}", listener.local_addr()?);
+        if let Some(port) = args.foxglove_port {
+            let bound = convoy_server::foxglove::serve(&state, &args.foxglove_bind, port)
+                .await
+                .map_err(anyhow::Error::msg)?;
+            println!("foxglove: ws://{}:{bound}", args.foxglove_bind);
+        }
         convoy_server::serve(listener, state, crate::shutdown_signal()).await?;
         Ok(())
     })

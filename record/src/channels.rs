@@ -44,9 +44,10 @@ struct RobotChannels {
     telemetry: Arc<RawChannel>,
 }
 
-/// Every channel of a convoy, robots in convoy order.
+/// Every channel of a convoy, robots in convoy order (the live server adds them as they come).
 #[derive(Debug)]
 pub struct Channels {
+    ctx: Arc<Context>,
     robots: Vec<RobotChannels>,
     tf: Channel<FrameTransforms>,
     scene: Channel<SceneUpdate>,
@@ -127,34 +128,45 @@ impl Channels {
         robots: &[String],
         lidar_x_m: f64,
     ) -> Result<Self, foxglove::FoxgloveError> {
-        let mut per_robot = Vec::new();
-        for id in robots {
-            let topic = |name: &str| format!("/{id}/{name}");
-            per_robot.push(RobotChannels {
-                id: id.clone(),
-                scan: ChannelBuilder::new(topic("scan")).context(ctx).build(),
-                target: ChannelBuilder::new(topic("target")).context(ctx).build(),
-                ground_truth: ChannelBuilder::new(topic("ground_truth"))
-                    .context(ctx)
-                    .build(),
-                input: json_channel::<ScanRecord>(ctx, &topic("input"), &["seq", "param_version"])?,
-                record: json_channel::<FollowerRecord>(
-                    ctx,
-                    &topic("record"),
-                    &["seq", "param_version"],
-                )?,
-                odometry: json_channel::<OdometryRecord>(ctx, &topic("odometry"), &[])?,
-                telemetry: json_channel::<Telemetry>(ctx, &topic("telemetry"), &[])?,
-            });
-        }
-        Ok(Self {
-            robots: per_robot,
+        let mut channels = Self {
+            ctx: ctx.clone(),
+            robots: Vec::new(),
             tf: ChannelBuilder::new("/tf").context(ctx).build(),
             scene: ChannelBuilder::new("/scene").context(ctx).build(),
             params: json_channel::<ParamVersion>(ctx, "/params", &[])?,
             events: json_channel::<RecordedEvent>(ctx, "/events", &[])?,
             lidar_x_m,
-        })
+        };
+        for id in robots {
+            channels.index(id)?;
+        }
+        Ok(channels)
+    }
+
+    /// Robot `id`'s index, its channels made if it has none yet.
+    pub fn index(&mut self, id: &str) -> Result<usize, foxglove::FoxgloveError> {
+        if let Some(k) = self.robots.iter().position(|r| r.id == id) {
+            return Ok(k);
+        }
+        let ctx = &self.ctx;
+        let topic = |name: &str| format!("/{id}/{name}");
+        self.robots.push(RobotChannels {
+            id: id.to_string(),
+            scan: ChannelBuilder::new(topic("scan")).context(ctx).build(),
+            target: ChannelBuilder::new(topic("target")).context(ctx).build(),
+            ground_truth: ChannelBuilder::new(topic("ground_truth"))
+                .context(ctx)
+                .build(),
+            input: json_channel::<ScanRecord>(ctx, &topic("input"), &["seq", "param_version"])?,
+            record: json_channel::<FollowerRecord>(
+                ctx,
+                &topic("record"),
+                &["seq", "param_version"],
+            )?,
+            odometry: json_channel::<OdometryRecord>(ctx, &topic("odometry"), &[])?,
+            telemetry: json_channel::<Telemetry>(ctx, &topic("telemetry"), &[])?,
+        });
+        Ok(self.robots.len() - 1)
     }
 
     fn robot(&self, k: usize) -> Option<&RobotChannels> {

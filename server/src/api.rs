@@ -9,7 +9,6 @@ use axum::extract::{Path, Query, State};
 use axum::http::StatusCode;
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::params::{FollowerParams, Preset};
-use convoy_proto::plant::check_distance_loop;
 use convoy_proto::robot::RobotGeometry;
 use convoy_proto::wire::{EventKind, Role, ServerMsg};
 
@@ -21,7 +20,9 @@ use crate::model::{
     CreateRun, Created, ErrorBody, Estopped, Health, HealthStatus, LiveMsg, ParamVersionView,
     ParamsPatch, ParamsView, Pushed, RobotQuery, RobotView, RunState, RunStateView, SimReset,
 };
-use crate::runs::{current_params, find_run, role_in, route_text, running_runs, set_state};
+use crate::runs::{
+    checked, current_params, find_run, role_in, route_text, running_runs, set_state,
+};
 use crate::store::RobotRow;
 
 /// Is the server up (no token needed).
@@ -125,15 +126,6 @@ pub async fn get_run(
     Path(id): Path<String>,
 ) -> Result<Json<RunRow>, ApiError> {
     Ok(Json(find_run(&s, &id).await?))
-}
-
-/// Parameters validated as in `proto`, plus closed-loop stability with the SMR plant.
-fn checked(
-    p: Result<FollowerParams, convoy_proto::ParamError>,
-) -> Result<FollowerParams, ApiError> {
-    let p = p.map_err(|e| ApiError::invalid(e.to_string(), Some(&e.field)))?;
-    check_distance_loop(&p).map_err(|e| ApiError::invalid(e.to_string(), Some(&e.field)))?;
-    Ok(p)
 }
 
 /// The order names known, online robots, each once: 422 for an order that cannot be (empty,
@@ -338,49 +330,7 @@ pub async fn put_params(
         ));
     }
     let patch = serde_json::Value::Object(patch);
-    let run = find_run(&s, &id).await?;
-    if run.state.is_over() {
-        return Err(ApiError::Conflict(format!(
-            "run {id} is {}",
-            run.state.as_str()
-        )));
-    }
-    if let Some(r) = &q.robot
-        && !run.order.contains(r)
-    {
-        return Err(ApiError::invalid(
-            format!("robot {r} is not in run {id}"),
-            Some("robot"),
-        ));
-    }
-    let (_, base) = current_params(&s, &id, q.robot.as_deref()).await?;
-    let params = checked(base.with_overrides(&patch))?;
-    let version = s
-        .store
-        .add_params(id.clone(), q.robot.clone(), params.clone(), unix_now_s())
-        .await?;
-    if run.state == RunState::Running {
-        for robot in run
-            .order
-            .iter()
-            .filter(|r| q.robot.as_ref().is_none_or(|x| x == *r))
-        {
-            s.hub.send(
-                robot,
-                ServerMsg::Params {
-                    run: id.clone(),
-                    version,
-                    params: params.clone(),
-                },
-            );
-        }
-    }
-    tracing::info!(run = %id, version, robot = q.robot.as_deref().unwrap_or("all"), pushed_by = "operator", "parameters pushed");
-    s.hub.publish(&LiveMsg::Params {
-        run: id,
-        version,
-        robot: q.robot,
-    });
+    let version = crate::runs::push_params(&s, &id, q.robot, &patch, "operator").await?;
     Ok(Json(Pushed { version }))
 }
 

@@ -77,7 +77,7 @@ pub struct Hub {
     live_run: Mutex<LiveRun>,
     /// Live clients that asked for LiDAR beams.
     beam_viewers: AtomicUsize,
-    body: BodyDims,
+    pub body: BodyDims,
     /// Messages refused per robot (see [`crate::intake`]).
     refused: Mutex<HashMap<String, u64>>,
     /// When each robot last went offline; robots not seen since the start count from then.
@@ -234,7 +234,7 @@ impl Hub {
         self.agents().keys().cloned().collect()
     }
 
-    pub fn set_telemetry(&self, robot: &str, t: Telemetry) {
+    pub fn set_telemetry(&self, robot: &str, t: Telemetry) -> Option<Pose2> {
         if let Some(c) = self.agents().get_mut(robot) {
             c.telemetry = Some(t);
         }
@@ -246,6 +246,7 @@ impl Hub {
             aligned_pose: aligned,
             lidar_x_m: self.body.lidar_x_m,
         });
+        aligned
     }
 
     /// Passes a robot's speed on to the robot behind it in the running convoy.

@@ -9,6 +9,7 @@
 //! - [`ws`]: the agent uplink and the live WebSocket.
 //! - [`session`]: one agent's session: scoped to its runs, bounded by [`intake`].
 //! - [`intake`]: an agent's record ceiling, the holes it owes, its refusals (pure).
+//! - [`foxglove`]: the convoy live over the Foxglove WebSocket protocol (`--foxglove-port`).
 //! - [`export`]: CSV, mrc log, zip, MCAP and analysis downloads.
 //! - [`recording`]: a run's recording from the store (raw scans, steps, odometry, versions, events).
 //! - [`layers`]: the HTTP middleware (request ids, tracing, body limit, timeout, panics).
@@ -25,6 +26,7 @@ pub mod auth;
 pub mod error;
 pub mod export;
 pub mod extract;
+pub mod foxglove;
 pub mod hub;
 pub mod intake;
 pub mod layers;
@@ -79,6 +81,8 @@ pub struct AppState {
     /// The running runs and their orders, kept with every change of state: the supervisor
     /// watches their robots without asking the store.
     pub running: std::sync::Mutex<std::collections::HashMap<String, Vec<String>>>,
+    /// The Foxglove live feed, when one was started.
+    pub foxglove: std::sync::OnceLock<Arc<foxglove::FoxgloveLive>>,
 }
 
 /// How a server is set up beyond its data directory.
@@ -142,6 +146,7 @@ impl AppState {
                 intake: options.intake,
                 offline_abort: options.offline_abort,
                 running: Default::default(),
+                foxglove: std::sync::OnceLock::new(),
             }),
             fresh,
         ))

@@ -114,3 +114,68 @@ pub fn note_state(s: &Shared, run: &RunRow, state: RunState) {
         running.remove(&run.id);
     }
 }
+
+/// Parameters validated as in `proto`, plus closed-loop stability with the SMR plant.
+pub fn checked(
+    p: Result<FollowerParams, convoy_proto::ParamError>,
+) -> Result<FollowerParams, ApiError> {
+    let p = p.map_err(|e| ApiError::invalid(e.to_string(), Some(&e.field)))?;
+    convoy_proto::plant::check_distance_loop(&p)
+        .map_err(|e| ApiError::invalid(e.to_string(), Some(&e.field)))?;
+    Ok(p)
+}
+
+/// A new parameter version of run `id` (a partial FollowerParams over the one in force),
+/// stored and sent to every robot of the run (or to `robot`) while it runs; its number.
+pub async fn push_params(
+    s: &Shared,
+    id: &str,
+    robot: Option<String>,
+    patch: &serde_json::Value,
+    pushed_by: &str,
+) -> Result<u32, ApiError> {
+    let run = find_run(s, id).await?;
+    if run.state.is_over() {
+        return Err(ApiError::Conflict(format!(
+            "run {id} is {}",
+            run.state.as_str()
+        )));
+    }
+    if let Some(r) = &robot
+        && !run.order.contains(r)
+    {
+        return Err(ApiError::invalid(
+            format!("robot {r} is not in run {id}"),
+            Some("robot"),
+        ));
+    }
+    let (_, base) = current_params(s, id, robot.as_deref()).await?;
+    let params = checked(base.with_overrides(patch))?;
+    let version = s
+        .store
+        .add_params(id.to_string(), robot.clone(), params.clone(), unix_now_s())
+        .await?;
+    if run.state == RunState::Running {
+        for r in run
+            .order
+            .iter()
+            .filter(|r| robot.as_ref().is_none_or(|x| x == *r))
+        {
+            s.hub.send(
+                r,
+                convoy_proto::wire::ServerMsg::Params {
+                    run: id.to_string(),
+                    version,
+                    params: params.clone(),
+                },
+            );
+        }
+    }
+    tracing::info!(run = %id, version, robot = robot.as_deref().unwrap_or("all"), pushed_by, "parameters pushed");
+    s.hub.publish(&LiveMsg::Params {
+        run: id.to_string(),
+        version,
+        robot,
+    });
+    Ok(version)
+}

@@ -156,6 +156,9 @@ async fn write_to_agent(
             Some(m) = inbox.rx.recv() => m,
             Some((id, agent_t)) = inbox.pong_rx.recv() => {
                 if let Some(o) = clock.pong(id, agent_t) {
+                    if let Some(f) = s.foxglove.get() {
+                        f.set_clock_offset(&robot, o);
+                    }
                     let _ = s.store.set_clock_offset(robot.clone(), o).await;
                 }
                 continue;
@@ -250,7 +253,10 @@ impl Session {
         match msg {
             AgentMsg::Hello { .. } => {}
             AgentMsg::Telemetry { telemetry } => {
-                self.s.hub.set_telemetry(&self.robot, telemetry);
+                let aligned = self.s.hub.set_telemetry(&self.robot, telemetry);
+                if let Some(f) = self.s.foxglove.get() {
+                    f.telemetry(&self.robot, &telemetry, aligned);
+                }
                 if self.s.route_done.lock().is_ok_and(|d| !d.is_empty()) {
                     self.s.wake.poke();
                 }
@@ -344,6 +350,9 @@ impl Session {
             return;
         };
         self.intake.seen(&run, stream, last);
+        if let Some(f) = self.s.foxglove.get() {
+            f.records(&self.robot, stream, &records);
+        }
         let stored = self
             .s
             .store

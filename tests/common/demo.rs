@@ -58,6 +58,12 @@ pub fn robots_where(
 
 /// `convoy demo` on a free port with its own data; it has printed the dashboard's URL.
 pub fn start_demo(dir: &std::path::Path) -> (super::Killed, u16) {
+    let (demo, port, _) = start_demo_with(dir, &["--time-scale", "2"]);
+    (demo, port)
+}
+
+/// `convoy demo` with `extra` arguments; also the lines it printed before the dashboard's URL.
+pub fn start_demo_with(dir: &std::path::Path, extra: &[&str]) -> (super::Killed, u16, Vec<String>) {
     let port = std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
         .map(|a| a.port())
@@ -69,28 +75,30 @@ pub fn start_demo(dir: &std::path::Path) -> (super::Killed, u16) {
             &port.to_string(),
             "--token",
             "demo-token",
-            "--time-scale",
-            "2",
             "--data",
         ])
         .arg(dir.join("data"))
+        .args(extra)
         .stdout(std::process::Stdio::piped())
         .stderr(std::process::Stdio::null())
         .spawn()
         .unwrap_or_else(|e| panic!("{e}"));
     let stdout = child.stdout.take().unwrap_or_else(|| panic!("no stdout"));
     let demo = super::Killed(child);
-    let mut lines = BufReader::new(stdout).lines();
-    let url = lines
-        .by_ref()
-        .map_while(Result::ok)
-        .find(|l| l.starts_with("dashboard:"))
-        .unwrap_or_default();
+    let mut before = Vec::new();
+    let mut url = String::new();
+    for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+        if line.starts_with("dashboard:") {
+            url = line;
+            break;
+        }
+        before.push(line);
+    }
     assert_eq!(
         url,
         format!("dashboard: http://127.0.0.1:{port}/?token=demo-token")
     );
-    (demo, port)
+    (demo, port, before)
 }
 
 /// SIGINT, and the demo exits cleanly within 10 s.

@@ -1,0 +1,283 @@
+//! The convoy live in Foxglove: the Foxglove SDK's WebSocket server carries the same channels
+//! as run.mcap, fed from the agents' records and telemetry as they arrive. The running runs'
+//! parameters are the protocol's parameters (`RUN.field`, numbers), read-only until the
+//! client sets the parameter `operator_token` to an operator token.
+
+use std::collections::{HashMap, HashSet};
+use std::sync::{Arc, Mutex, Weak};
+
+use convoy_proto::wire::{RecordBody, SeqRecord, StreamKind, Telemetry};
+use convoy_proto::{FollowerParams, Pose2};
+use convoy_record::Versioned;
+use convoy_record::channels::Channels;
+use convoy_record::model::seconds_to_ns;
+use foxglove::websocket::{
+    AnyClient, Capability, ClientId, GetParametersResponder, Parameter, ParameterHandler,
+    ParameterValue, SetParametersResponder,
+};
+use foxglove::{Context, WebSocketServer, WebSocketServerHandle};
+use serde_json::Value;
+
+use crate::AppState;
+
+/// The parameter a client sets to an operator token to be allowed to change parameters.
+pub const TOKEN_PARAMETER: &str = "operator_token";
+
+/// The live feed: its channels, and each robot's clock offset (agent minus server).
+#[derive(Debug)]
+pub struct FoxgloveLive {
+    channels: Mutex<Channels>,
+    offsets_s: Mutex<HashMap<String, f64>>,
+    server: Mutex<Option<WebSocketServerHandle>>,
+}
+
+impl FoxgloveLive {
+    /// Serves the live channels on `host:port`; the bound port.
+    pub async fn start(
+        state: &Arc<AppState>,
+        host: &str,
+        port: u16,
+    ) -> Result<(Arc<Self>, u16), foxglove::FoxgloveError> {
+        let ctx = Context::new();
+        let channels = Channels::new(&ctx, &[], state.hub.body.lidar_x_m)?;
+        let handler = Arc::new(LiveParameters {
+            state: Arc::downgrade(state),
+            operators: Mutex::new(HashSet::new()),
+            runtime: tokio::runtime::Handle::current(),
+        });
+        let handle = WebSocketServer::new()
+            .name("convoy")
+            .context(&ctx)
+            .bind(host, port)
+            .capabilities([Capability::Parameters])
+            .parameter_handler(handler)
+            .start()
+            .await?;
+        let bound = handle.port();
+        let live = Arc::new(Self {
+            channels: Mutex::new(channels),
+            offsets_s: Mutex::new(HashMap::new()),
+            server: Mutex::new(Some(handle)),
+        });
+        Ok((live, bound))
+    }
+
+    /// Stops the WebSocket server (clients are disconnected).
+    pub fn stop(&self) {
+        let handle = self.server.lock().ok().and_then(|mut s| s.take());
+        if let Some(h) = handle {
+            drop(h.stop());
+        }
+    }
+
+    pub fn set_clock_offset(&self, robot: &str, offset_s: f64) {
+        if let Ok(mut o) = self.offsets_s.lock() {
+            o.insert(robot.to_string(), offset_s);
+        }
+    }
+
+    /// A robot's time on the server's clock, in nanoseconds.
+    fn log_ns(&self, robot: &str, time_s: f64) -> u64 {
+        let offset = self
+            .offsets_s
+            .lock()
+            .ok()
+            .and_then(|o| o.get(robot).copied())
+            .unwrap_or(0.0);
+        seconds_to_ns(time_s - offset)
+    }
+
+    /// A batch of records as it arrives: scans and steps on their channels, odometry too.
+    pub fn records(&self, robot: &str, stream: StreamKind, records: &[SeqRecord]) {
+        let Ok(mut ch) = self.channels.lock() else {
+            return;
+        };
+        let Ok(k) = ch.index(robot) else { return };
+        for r in records {
+            match &r.body {
+                RecordBody::Scan { scan } => {
+                    let t = self.log_ns(robot, scan.time_s);
+                    let v = Versioned {
+                        seq: r.seq,
+                        param_version: r.param_version,
+                        value: (**scan).clone(),
+                    };
+                    ch.scan(k, t, &v);
+                }
+                RecordBody::Step { step } => {
+                    let t = self.log_ns(robot, step.time_s);
+                    let v = Versioned {
+                        seq: r.seq,
+                        param_version: r.param_version,
+                        value: *step,
+                    };
+                    ch.step(k, t, &v);
+                }
+                RecordBody::Odometry { odometry } if stream == StreamKind::Odometry => {
+                    ch.odometry_json(k, self.log_ns(robot, odometry.time_s), odometry);
+                }
+                RecordBody::Odometry { .. } => {}
+            }
+        }
+    }
+
+    /// A robot's telemetry (agent's clock), and its transforms from the pose the hub placed
+    /// at the start line.
+    pub fn telemetry(&self, robot: &str, t: &Telemetry, aligned: Option<Pose2>) {
+        let Ok(mut ch) = self.channels.lock() else {
+            return;
+        };
+        let Ok(k) = ch.index(robot) else { return };
+        let ns = self.log_ns(robot, t.time_s);
+        ch.telemetry(k, ns, t);
+        if let Some(p) = aligned {
+            ch.transforms(k, ns, p);
+        }
+    }
+}
+
+/// Starts the live feed on `host:port` for this server (once); the bound port.
+pub async fn serve(state: &Arc<AppState>, host: &str, port: u16) -> Result<u16, String> {
+    let (live, bound) = FoxgloveLive::start(state, host, port)
+        .await
+        .map_err(|e| format!("foxglove server on {host}:{port}: {e}"))?;
+    state
+        .foxglove
+        .set(live)
+        .map_err(|_| "the foxglove server was started already".to_string())?;
+    tracing::info!(host, port = bound, "foxglove live feed listening");
+    Ok(bound)
+}
+
+/// The protocol's parameters: the running runs' parameters, numbers by dotted name.
+#[derive(Debug)]
+struct LiveParameters {
+    state: Weak<AppState>,
+    /// Clients that gave an operator token.
+    operators: Mutex<HashSet<ClientId>>,
+    runtime: tokio::runtime::Handle,
+}
+
+/// Every number in `v` by its dotted path under `prefix`.
+fn flatten(prefix: &str, v: &Value, out: &mut Vec<Parameter>) {
+    match v {
+        Value::Object(m) => m
+            .iter()
+            .for_each(|(k, x)| flatten(&format!("{prefix}.{k}"), x, out)),
+        Value::Number(n) => {
+            if let Some(f) = n.as_f64() {
+                out.push(Parameter::float64(prefix, f));
+            }
+        }
+        _ => {}
+    }
+}
+
+/// The running runs' parameters in force, flattened.
+async fn current(state: &Arc<AppState>) -> Vec<Parameter> {
+    let mut out = Vec::new();
+    let Ok(runs) = crate::runs::running_runs(state).await else {
+        return out;
+    };
+    for run in runs {
+        if let Ok((_, p)) = crate::runs::current_params(state, &run.id, None).await {
+            let v: Value = serde_json::to_value::<&FollowerParams>(&p).unwrap_or(Value::Null);
+            flatten(&run.id, &v, &mut out);
+        }
+    }
+    out
+}
+
+/// A set request's numbers as one partial FollowerParams per run.
+fn patches(params: &[Parameter]) -> HashMap<String, Value> {
+    let mut by_run: HashMap<String, Value> = HashMap::new();
+    for p in params {
+        let Some(ParameterValue::Float64(x)) = &p.value else {
+            continue;
+        };
+        let mut parts = p.name.split('.');
+        let Some(run) = parts.next() else { continue };
+        let path: Vec<&str> = parts.collect();
+        let Some((last, parents)) = path.split_last() else {
+            continue;
+        };
+        let mut node = by_run
+            .entry(run.to_string())
+            .or_insert_with(|| Value::Object(serde_json::Map::new()));
+        for part in parents {
+            node = &mut node[*part];
+        }
+        node[*last] = serde_json::json!(x);
+    }
+    by_run
+}
+
+impl ParameterHandler for LiveParameters {
+    fn get(
+        &self,
+        _client: AnyClient,
+        names: Vec<String>,
+        _request_id: Option<String>,
+        responder: GetParametersResponder,
+    ) {
+        let Some(state) = self.state.upgrade() else {
+            responder.respond(Vec::new());
+            return;
+        };
+        self.runtime.spawn(async move {
+            let mut all = current(&state).await;
+            if !names.is_empty() {
+                all.retain(|p| names.contains(&p.name));
+            }
+            responder.respond(all);
+        });
+    }
+
+    fn set(
+        &self,
+        client: AnyClient,
+        parameters: Vec<Parameter>,
+        _request_id: Option<String>,
+        responder: SetParametersResponder,
+    ) {
+        let Some(state) = self.state.upgrade() else {
+            responder.respond(Vec::new());
+            return;
+        };
+        let id = client.id();
+        let token = parameters.iter().find(|p| p.name == TOKEN_PARAMETER);
+        if let Some(Parameter {
+            value: Some(ParameterValue::String(t)),
+            ..
+        }) = token
+        {
+            if state.tokens().is_operator(t)
+                && let Ok(mut ops) = self.operators.lock()
+            {
+                ops.insert(id);
+                tracing::info!(client = ?id, "foxglove client gave an operator token");
+            } else {
+                tracing::warn!(client = ?id, "foxglove client gave a token that is not an operator's");
+            }
+        }
+        let allowed = self.operators.lock().is_ok_and(|o| o.contains(&id));
+        let patches = patches(&parameters);
+        self.runtime.spawn(async move {
+            if allowed {
+                for (run, patch) in patches {
+                    if let Err(e) =
+                        crate::runs::push_params(&state, &run, None, &patch, "foxglove").await
+                    {
+                        tracing::warn!(run = %run, error = %e, "foxglove parameter change refused");
+                    }
+                }
+            } else if !patches.is_empty() {
+                tracing::warn!(client = ?id, "foxglove parameters are read-only without an operator token");
+            }
+            // What is in force now, changed or not.
+            let now = current(&state).await;
+            let asked: Vec<&str> = parameters.iter().map(|p| p.name.as_str()).collect();
+            responder.respond(now.into_iter().filter(|p| asked.contains(&p.name.as_str())).collect());
+        });
+    }
+}
