@@ -234,18 +234,19 @@ impl Page {
     }
 }
 
-/// Each file in a zip with its line count; None while the file is missing or incomplete.
+/// Each file in a zip with its line count (newlines, for run.mcap too); None while the file is
+/// missing or incomplete.
 fn zip_names(path: &Path) -> Option<Vec<(String, usize)>> {
     let file = std::fs::File::open(path).ok()?;
     let mut z = zip::ZipArchive::new(file).ok()?;
     (0..z.len())
         .map(|i| {
             let mut f = z.by_index(i).ok()?;
-            let mut text = String::new();
-            f.read_to_string(&mut text).ok()?;
+            let mut bytes = Vec::new();
+            f.read_to_end(&mut bytes).ok()?;
             Some((
                 f.name().map(|n| n.to_string()).unwrap_or_default(),
-                text.lines().count(),
+                bytes.iter().filter(|b| **b == b'\n').count(),
             ))
         })
         .collect()
@@ -492,6 +493,60 @@ async fn analysis_shows(page: &Page, run_id: &str, shots: &Path) {
     page.screenshot(&shots.join("analysis.png")).await;
 }
 
+/// Step 7: the finished run played back on the map: the robots move, the timeline has marks.
+async fn replay_moves_the_robots(page: &Page, run_id: &str, shots: &Path) {
+    page.click(&format!("button.replay[data-run=\"{run_id}\"]"))
+        .await;
+    let map = "document.getElementById('map').dataset";
+    page.wait_for(
+        &format!("{map}.mode === 'replay'"),
+        20,
+        "the replay to load",
+    )
+    .await;
+    let start = page.eval(&format!("{map}.poses")).await;
+    page.click("#replayspeed").await;
+    page.eval("(document.getElementById('replayspeed').value = '4', document.getElementById('replayspeed').dispatchEvent(new Event('change')), true)")
+        .await;
+    page.click("#replayplay").await;
+    page.wait_for(
+        &format!("Number({map}.replayT) > 2"),
+        20,
+        "the replay to play",
+    )
+    .await;
+    page.wait_for(
+        &format!("{map}.poses !== {start}"),
+        20,
+        "the robots to move in the replay",
+    )
+    .await;
+    // Every robot of the run is drawn, and somewhere else than at the start.
+    let moved = page
+        .eval(&format!(
+            "(() => {{ const a = JSON.parse({start}), b = JSON.parse({map}.poses); \
+             return Object.keys(a).length === 4 && Object.keys(a).every(k => b[k] && Math.hypot(b[k].x - a[k].x, b[k].y - a[k].y) > 0.05); }})()"
+        ))
+        .await;
+    assert_eq!(moved, json!(true), "every robot moves in the replay");
+    let marks = page
+        .eval("document.querySelectorAll('#replaymarklist li').length")
+        .await;
+    assert!(
+        marks.as_u64().unwrap_or(0) >= 1,
+        "the timeline has marks: {marks}"
+    );
+    page.click("#replayplay").await;
+    page.screenshot(&shots.join("replay.png")).await;
+    page.click("#replayexit").await;
+    page.wait_for(
+        &format!("{map}.mode === 'live'"),
+        10,
+        "the map to be live again",
+    )
+    .await;
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_drives_a_convoy_in_headless_chromium() {
     let Some(exe) = chromium().filter(|_| Path::new(CHROMEDRIVER).exists()) else {
@@ -528,6 +583,7 @@ async fn dashboard_drives_a_convoy_in_headless_chromium() {
     let sent = estop_stops_everyone(&page, &shots).await;
     let files = logs_download(&page, &run_id, &downloads).await;
     analysis_shows(&page, &run_id, &shots).await;
+    replay_moves_the_robots(&page, &run_id, &shots).await;
     eprintln!(
         "browser test: run {run_id}; {acks}; {sent}; logs.zip has {files} files; screenshots in {}",
         shots.display()

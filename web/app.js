@@ -1,6 +1,7 @@
 // The convoy dashboard: live view, run control, live parameters and run history.
 import { drawMap, setGeometry } from "./map.js";
 import { drawSeries, drawByPosition } from "./plot.js";
+import { sampleAt, trailUntil, seriesUntil, drawMarks, markerLines } from "./replay.js";
 
 const token = new URLSearchParams(location.search).get("token") || "";
 const api = (path, opts = {}) =>
@@ -119,9 +120,15 @@ async function refreshRuns() {
     return `<tr data-run="${esc(run.id)}" data-state="${esc(run.state)}"><td>${esc(run.id)}</td><td>${esc(run.state)}</td>` +
       `<td>${run.order.map(esc).join(" → ")}</td><td>${route} · ${esc(run.preset)}</td><td>${fmtDuration(run)}</td>` +
       `<td><a class="zip" href="${base}/logs.zip${t}" download>logs.zip</a> <a href="${base}/events.jsonl${t}" download>events.jsonl</a>${files}</td>` +
-      `<td>${run.started_at ? `<button class="analyze" data-run="${esc(run.id)}">analysis</button>` : ""}</td></tr>`;
+      `<td>${run.started_at ? `<button class="analyze" data-run="${esc(run.id)}">analysis</button>` : ""}` +
+      `${run.started_at && ["finished", "aborted"].includes(run.state) ? ` <button class="replay" data-run="${esc(run.id)}">replay</button>` : ""}</td></tr>`;
   }).join("");
   document.querySelectorAll("button.analyze").forEach((b) => { b.onclick = () => showAnalysis(b.dataset.run); });
+  document.querySelectorAll("button.replay").forEach((b) => { b.onclick = () => startReplay(b.dataset.run); });
+  const over = runs.filter((r) => r.started_at && ["finished", "aborted"].includes(r.state));
+  const cmp = $("replaycompare"), keep = cmp.value;
+  cmp.innerHTML = `<option value="">none</option>` + over.map((r) => `<option value="${esc(r.id)}">${esc(r.id)}</option>`).join("");
+  cmp.value = keep;
   // The newest run's order is the best default (the demo prepares one in the thesis order).
   if (!orderEdited && runs.length) $("order").value = runs[0].order.join(",");
   const cur = runs.find((x) => x.id === currentRun());
@@ -222,6 +229,8 @@ function drawCards() {
 }
 
 function drawLive() {
+  if (replay) { drawReplay(); return; }
+  $("map").dataset.mode = "live";
   const sim = Date.now() - truthAt < 1500;
   $("source").textContent = sim ? "positions: simulation ground truth"
     : "positions: odometry aligned at the start line (chained from each follower's first LiDAR fix)";
@@ -239,6 +248,76 @@ function drawLive() {
   const followers = list.filter((r) => r.role !== "leader");
   drawSeries($("gapplot"), followers.map((r) => ({ label: r.id, color: r.color, points: robot(r.id).gap })), { ylabel: "gap (m)", window_s: WINDOW_S, now_s: now });
   drawSeries($("speedplot"), list.map((r) => ({ label: r.id, color: r.color, points: robot(r.id).speed })), { ylabel: "speed (m/s)", window_s: WINDOW_S, now_s: now });
+}
+
+// ---- replay of a finished run on the same map ----
+let replay = null; // {pb, t, playing, speed, wallAt, compare}
+
+async function fetchPlayback(id) {
+  const r = await api(`/api/runs/${q(id)}/playback`);
+  if (!r.ok) { say(`replay of ${id} failed: ${await errorText(r)}`, true); return null; }
+  return r.json();
+}
+
+async function startReplay(id) {
+  const pb = await fetchPlayback(id);
+  if (!pb) return;
+  replay = { pb, t: 0, playing: false, speed: Number($("replayspeed").value), wallAt: Date.now(), compare: null };
+  $("replaybar").hidden = false;
+  $("replaytitle").textContent = `replay of ${id}`;
+  $("replaytime").max = pb.duration_s.toFixed(1);
+  $("replaytime").value = 0;
+  $("replaymarklist").innerHTML = markerLines(pb).map((l) => `<li>${esc(l)}</li>`).join("");
+  $("replayplay").textContent = "Play";
+  $("live").scrollIntoView({ block: "start" });
+}
+
+function setPlaying(on) {
+  if (!replay) return;
+  if (on && replay.t >= replay.pb.duration_s) replay.t = 0;
+  replay.playing = on; replay.wallAt = Date.now();
+  $("replayplay").textContent = on ? "Pause" : "Play";
+}
+$("replayplay").onclick = () => setPlaying(!(replay && replay.playing));
+$("replayspeed").onchange = () => { if (replay) { replay.speed = Number($("replayspeed").value); replay.wallAt = Date.now(); } };
+$("replaytime").oninput = () => { if (replay) { replay.t = Number($("replaytime").value); replay.wallAt = Date.now(); } };
+$("replayexit").onclick = () => { replay = null; $("replaybar").hidden = true; };
+$("replaycompare").onchange = async () => {
+  if (!replay) return;
+  const id = $("replaycompare").value;
+  replay.compare = id ? await fetchPlayback(id) : null;
+};
+
+function drawReplay() {
+  const now = Date.now();
+  if (replay.playing) {
+    replay.t = Math.min(replay.pb.duration_s, replay.t + ((now - replay.wallAt) / 1000) * replay.speed);
+    if (replay.t >= replay.pb.duration_s) setPlaying(false);
+  }
+  replay.wallAt = now;
+  const { pb, t } = replay;
+  $("replaytime").value = t.toFixed(1);
+  $("replayclock").textContent = `${t.toFixed(1)} / ${pb.duration_s.toFixed(1)} s`;
+  $("source").textContent = `replay: odometry placed at the start line, ${pb.run}`;
+  const list = pb.robots.map((r, k) => {
+    const s = sampleAt(r.samples, t);
+    return { id: r.id, role: k === 0 ? "leader" : "follower", color: colorOf(r.id), pose: s && s.pose, trail: trailUntil(r.samples, t) };
+  });
+  const canvas = $("map");
+  drawMap(canvas, list, { showBeams: false });
+  canvas.dataset.mode = "replay";
+  canvas.dataset.replayT = t.toFixed(2);
+  canvas.dataset.poses = JSON.stringify(Object.fromEntries(list.filter((r) => r.pose).map((r) => [r.id, r.pose])));
+  drawMarks($("replaymarks"), pb, t);
+  const window_s = Math.max(pb.duration_s, replay.compare ? replay.compare.duration_s : 0, 1);
+  const series = (p, key, dim) => p.robots.filter((r, k) => key !== "gap_m" || k > 0).map((r) => ({
+    label: dim ? `${r.id} (${p.run})` : r.id, color: colorOf(r.id) + (dim ? "66" : ""), points: seriesUntil(r.samples, key, dim ? Infinity : t),
+  }));
+  for (const [id, key, ylabel] of [["gapplot", "gap_m", "gap (m)"], ["speedplot", "speed_mps", "speed (m/s)"]]) {
+    const all = series(pb, key, false).concat(replay.compare ? series(replay.compare, key, true) : []);
+    const xlabel = `0-${window_s.toFixed(1)} s of the run${replay.compare ? `; faint: ${replay.compare.run}` : ""}`;
+    drawSeries($(id), all, { ylabel, window_s, now_s: window_s, xlabel });
+  }
 }
 
 // ---- parameters: grouped as in docs/thesis.md (perception, speed control, steering) ----

@@ -20,10 +20,10 @@ function frame(canvas, { x0, x1, y0, y1, xlabel, ylabel }) {
 }
 
 /** `series`: [{label, color, points: [[t_s, value], ...]}] over the last `window_s` seconds. */
-export function drawSeries(canvas, series, { ylabel, window_s, now_s }) {
+export function drawSeries(canvas, series, { ylabel, window_s, now_s, xlabel }) {
   const vals = series.flatMap((s) => s.points.map((p) => p[1]));
   const y0 = Math.min(0, ...vals), y1 = Math.max(0.1, ...vals) * 1.1;
-  const { g, sx, sy } = frame(canvas, { x0: now_s - window_s, x1: now_s, y0, y1, xlabel: `last ${window_s} s`, ylabel });
+  const { g, sx, sy } = frame(canvas, { x0: now_s - window_s, x1: now_s, y0, y1, xlabel: xlabel ?? `last ${window_s} s`, ylabel });
   series.forEach((s, i) => {
     g.strokeStyle = s.color; g.lineWidth = 1.5; g.beginPath();
     s.points.forEach(([t, v], k) => (k ? g.lineTo(sx(t), sy(v)) : g.moveTo(sx(t), sy(v))));

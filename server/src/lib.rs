@@ -11,6 +11,7 @@
 //! - [`intake`]: an agent's record ceiling, the holes it owes, its refusals (pure).
 //! - [`foxglove`]: the convoy live over the Foxglove WebSocket protocol (`--foxglove-port`).
 //! - [`export`]: CSV, mrc log, zip, MCAP and analysis downloads.
+//! - [`playback`]: a run's tracks and timeline markers for the dashboard's replay.
 //! - [`recording`]: a run's recording from the store (raw scans, steps, odometry, versions, events).
 //! - [`layers`]: the HTTP middleware (request ids, tracing, body limit, timeout, panics).
 //! - [`model`]: the server's own types: run state, live messages.
@@ -32,6 +33,7 @@ pub mod intake;
 pub mod layers;
 pub mod model;
 pub mod openapi;
+pub mod playback;
 pub mod recording;
 pub mod runs;
 pub mod session;
@@ -218,6 +220,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(api::put_params, api::get_params))
         .routes(routes!(export::logs_zip))
         .routes(routes!(export::run_mcap))
+        .routes(routes!(playback::playback))
         .routes(routes!(ws::live_ws))
         .routes(routes!(export::events_jsonl))
         .routes(routes!(export::analysis))

@@ -11,6 +11,7 @@ const FILES: &[(&str, &str, &str)] = &[
     ("app.js", JS, include_str!("../../web/app.js")),
     ("map.js", JS, include_str!("../../web/map.js")),
     ("plot.js", JS, include_str!("../../web/plot.js")),
+    ("replay.js", JS, include_str!("../../web/replay.js")),
     (
         "style.css",
         "text/css; charset=utf-8",
