@@ -725,9 +725,9 @@ impl UplinkTask {
                     velocity_mps: o.velocity_mps,
                 });
             }
-            // The local logs are the thesis's CSVs; raw scans live in the spool and on the
-            // server only.
-            RecordBody::Scan { .. } => {}
+            // The local logs are the thesis's CSVs; raw scans and events live in the spool
+            // and on the server only.
+            RecordBody::Scan { .. } | RecordBody::Event { .. } => {}
         }
         if let Some(sp) = self.spools.get_mut(&key) {
             sp.written = Some(sp.written.map_or(rec.seq, |w| w.max(rec.seq)));

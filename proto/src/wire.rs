@@ -96,6 +96,9 @@ pub enum StreamKind {
     Odometry,
     /// One follower step's inputs: the raw scan, the pose and relayed speed it used.
     Scan,
+    /// Something that happened to the robot during a run (an e-stop, an error), kept like
+    /// the records so a restart loses none.
+    Event,
 }
 
 impl StreamKind {
@@ -104,12 +107,13 @@ impl StreamKind {
             StreamKind::Step => "step",
             StreamKind::Odometry => "odometry",
             StreamKind::Scan => "scan",
+            StreamKind::Event => "event",
         }
     }
 
     /// The stream of a stored name.
     pub fn from_name(name: &str) -> Option<Self> {
-        [Self::Step, Self::Odometry, Self::Scan]
+        [Self::Step, Self::Odometry, Self::Scan, Self::Event]
             .into_iter()
             .find(|k| k.as_str() == name)
     }
@@ -118,7 +122,7 @@ impl StreamKind {
     /// message stays well under the 1 MiB WebSocket cap.
     pub fn batch_len(self) -> usize {
         match self {
-            StreamKind::Step | StreamKind::Odometry => 200,
+            StreamKind::Step | StreamKind::Odometry | StreamKind::Event => 200,
             StreamKind::Scan => 40,
         }
     }
@@ -148,6 +152,15 @@ pub enum RecordBody {
     Step { step: FollowerRecord },
     Odometry { odometry: OdometryRecord },
     Scan { scan: Box<ScanRecord> },
+    Event { event: EventRecord },
+}
+
+/// An agent's event of a run, on the agent's clock (Unix seconds).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EventRecord {
+    pub time_s: f64,
+    pub kind: EventKind,
+    pub detail: String,
 }
 
 /// Latest state of a robot, sent at scan rate (lossy: the newest wins).

@@ -117,6 +117,15 @@ impl FoxgloveLive {
                     ch.odometry_json(k, self.log_ns(robot, odometry.time_s), odometry);
                 }
                 RecordBody::Odometry { .. } => {}
+                RecordBody::Event { event } => {
+                    let e = convoy_record::RecordedEvent {
+                        time_s: event.time_s,
+                        robot: Some(robot.to_string()),
+                        kind: event.kind,
+                        detail: event.detail.clone(),
+                    };
+                    ch.event(self.log_ns(robot, event.time_s), &e);
+                }
             }
         }
     }

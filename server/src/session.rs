@@ -7,7 +7,7 @@ use std::time::{Duration, Instant};
 
 use axum::extract::ws::{Message, WebSocket};
 use convoy_proto::clock::unix_now_s;
-use convoy_proto::wire::{AgentMsg, EventKind, Role, SeqRecord, ServerMsg, StreamKind};
+use convoy_proto::wire::{AgentMsg, EventKind, RecordBody, Role, SeqRecord, ServerMsg, StreamKind};
 use futures_util::stream::{SplitSink, SplitStream};
 use futures_util::{SinkExt, StreamExt};
 use tokio::sync::mpsc;
@@ -352,6 +352,17 @@ impl Session {
         self.intake.seen(&run, stream, last);
         if let Some(f) = self.s.foxglove.get() {
             f.records(&self.robot, stream, &records);
+        }
+        // Events go to the dashboard as they arrive (a resent one again: the store keeps it once).
+        for r in &records {
+            if let RecordBody::Event { event } = &r.body {
+                tracing::info!(robot = %self.robot, run = %run, seq = r.seq, kind = event.kind.as_str(), detail = %event.detail, "agent event");
+                self.s.hub.publish(&LiveMsg::Event {
+                    robot: self.robot.clone(),
+                    kind: event.kind,
+                    detail: event.detail.clone(),
+                });
+            }
         }
         let stored = self
             .s

@@ -7,7 +7,7 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::sync::{Arc, Mutex};
 
-use convoy_proto::wire::{EventKind, Role, SeqRecord, StreamKind};
+use convoy_proto::wire::{EventKind, RecordBody, Role, SeqRecord, StreamKind};
 use convoy_proto::{FollowerParams, Preset};
 
 use crate::model::{RunRow, RunState};
@@ -549,9 +549,12 @@ impl Db {
             let mut st = tx.prepare_cached(
                 "INSERT OR IGNORE INTO records (run_id, robot, stream, seq, param_version, body) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
             )?;
+            let mut ev = tx.prepare_cached(
+                "INSERT INTO events (run_id, robot, t, kind, detail) VALUES (?1, ?2, ?3, ?4, ?5)",
+            )?;
             for r in records {
                 let body = serde_json::to_string(&r.body).unwrap_or_default();
-                st.execute(params![
+                let inserted = st.execute(params![
                     run,
                     robot,
                     stream.as_str(),
@@ -559,6 +562,16 @@ impl Db {
                     r.param_version,
                     body
                 ])?;
+                // An agent's event enters the run's events once, however often it is resent.
+                if let (1, RecordBody::Event { event }) = (inserted, &r.body) {
+                    ev.execute(params![
+                        run,
+                        robot,
+                        event.time_s,
+                        event.kind.as_str(),
+                        event.detail
+                    ])?;
+                }
             }
         }
         let key = (run.to_string(), robot.to_string(), stream);
@@ -656,5 +669,40 @@ fn contiguous_upto(
             }
             Ok(upto)
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use convoy_proto::wire::EventRecord;
+
+    #[test]
+    fn a_resent_event_enters_the_runs_events_once() {
+        let dir = std::env::temp_dir().join(format!("convoy-store-events-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+        let mut db = Db::open(&dir.join("convoy.sqlite")).unwrap_or_else(|e| panic!("{e}"));
+        let rec = |seq| SeqRecord {
+            seq,
+            param_version: 1,
+            body: RecordBody::Event {
+                event: EventRecord {
+                    time_s: 1_797_000_000.5 + seq as f64,
+                    kind: EventKind::Estop,
+                    detail: format!("e-stop {seq}"),
+                },
+            },
+        };
+        for batch in [vec![rec(0)], vec![rec(0), rec(1)], vec![rec(1)]] {
+            db.insert_records("run-1", "smr8", StreamKind::Event, &batch)
+                .unwrap_or_else(|e| panic!("{e}"));
+        }
+        let events = db.events("run-1").unwrap_or_else(|e| panic!("{e}"));
+        let details: Vec<&str> = events.iter().map(|e| e.detail.as_str()).collect();
+        assert_eq!(details, ["e-stop 0", "e-stop 1"]);
+        assert_eq!(events[0].robot.as_deref(), Some("smr8"));
+        assert_eq!(events[0].kind, EventKind::Estop);
+        let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -6,7 +6,9 @@ use std::time::Duration;
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyMs;
 use convoy_proto::smrcl::{OdoSample, Request};
-use convoy_proto::wire::{AgentMsg, OdometryRecord, RecordBody, Role};
+use convoy_proto::wire::{
+    AgentMsg, EventKind, EventRecord, OdometryRecord, RecordBody, Role, StreamKind,
+};
 use convoy_proto::{FollowerParams, FollowerRecord, ScanGeometry, ScanView, Vec2};
 use serde_json::json;
 
@@ -85,6 +87,36 @@ pub(crate) async fn next_control(uplink: &mut Option<Uplink>) -> Control {
 pub(crate) fn tell(uplink: &mut Option<Uplink>, msg: AgentMsg) {
     if let Some(u) = uplink {
         u.send(msg);
+    }
+}
+
+/// An event of a run, spooled and acknowledged like the records (so a restart loses none);
+/// without a run it goes as a message.
+pub(crate) fn record_event(
+    uplink: &mut Option<Uplink>,
+    run: Option<(&str, u32)>,
+    kind: EventKind,
+    detail: String,
+) {
+    let Some(u) = uplink else { return };
+    match run {
+        Some((r, version)) => u.record(
+            r,
+            StreamKind::Event,
+            version,
+            RecordBody::Event {
+                event: EventRecord {
+                    time_s: unix_now_s(),
+                    kind,
+                    detail,
+                },
+            },
+        ),
+        None => u.send(AgentMsg::Event {
+            run: None,
+            kind,
+            detail,
+        }),
     }
 }
 

@@ -20,7 +20,7 @@ use super::versions::{Offer, VersionGate};
 
 use super::config::{
     AgentConfig, AgentError, AgentReport, LIDAR_TIMEOUT_S, beams_msg, next_control, odometry_body,
-    reset_odometry, tell,
+    record_event, reset_odometry, tell,
 };
 use crate::lidar::{LidarEvent, LidarLink, LidarSource, Scan, stream_scans};
 use crate::logs::{LogSink, Logs};
@@ -303,15 +303,16 @@ impl FollowerLoop {
             Control::EStop => {
                 self.mrc.stop_robot().await;
                 tracing::warn!(robot = %self.cfg.robot, "e-stop");
-                let run = self.run.take().map(|(r, _)| r);
+                let run = self.run.take();
                 if let Some(u) = &self.uplink {
                     u.set_current_run(None);
                 }
-                self.tell(AgentMsg::Event {
-                    run,
-                    kind: EventKind::Estop,
-                    detail: "motorcmds 0 0, flushcmds".into(),
-                });
+                record_event(
+                    &mut self.uplink,
+                    run.as_ref().map(|(r, v)| (r.as_str(), *v)),
+                    EventKind::Estop,
+                    "motorcmds 0 0, flushcmds".into(),
+                );
             }
             Control::Beams { on } => self.beams_on = on,
             // The uplink's own business.

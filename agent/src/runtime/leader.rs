@@ -11,7 +11,7 @@ use convoy_proto::wire::{AgentMsg, EventKind, StreamKind, Telemetry};
 
 use super::config::{
     AgentConfig, AgentError, AgentReport, SERVER_LOSS_STOP, next_control, odometry_body,
-    reset_odometry, tell,
+    record_event, reset_odometry, tell,
 };
 use super::route::{RoutePlayer, RouteStep};
 use crate::logs::{LogSink, Logs};
@@ -75,7 +75,7 @@ pub(crate) async fn run_leader(
                         let player = match route.as_deref().map(route_player) {
                             Some(Ok(l)) => l,
                             Some(Err(e)) => {
-                                tell(&mut uplink, AgentMsg::Event { run: Some(run), kind: EventKind::Error, detail: e.to_string() });
+                                record_event(&mut uplink, Some((&run, version)), EventKind::Error, e.to_string());
                                 continue;
                             }
                             None => continue,
@@ -173,9 +173,7 @@ async fn play_route(
                 let lost = uplink.as_ref().and_then(Uplink::disconnected_for).is_some_and(|d| d > SERVER_LOSS_STOP);
                 if run.is_some() && lost {
                     mrc.stop_robot().await;
-                    if let Some((r, _)) = run {
-                        tell(uplink, AgentMsg::Event { run: Some(r.to_string()), kind: EventKind::ServerLost, detail: "route stopped after 2 s without the server".into() });
-                    }
+                    record_event(uplink, run, EventKind::ServerLost, "route stopped after 2 s without the server".into());
                     tracing::warn!(robot = %cfg.robot, "server unreachable for 2 s; route stopped");
                     return Ok(RouteEnd::Aborted);
                 }
