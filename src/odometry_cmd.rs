@@ -163,7 +163,16 @@ fn print(rows: &[Row], method: Method) {
         for r in of {
             println!(
                 "  {:<7} {:<13} {:>6} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3} {:>6.3}",
-                r.robot, r.reference, r.points, r.mean, r.std, r.min, r.max, r.median, r.q1, r.q3
+                r.robot,
+                r.reference,
+                r.points,
+                r.summary.mean,
+                r.summary.std,
+                r.summary.min,
+                r.summary.max,
+                r.summary.median,
+                r.summary.q1,
+                r.summary.q3
             );
         }
     }

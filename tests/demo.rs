@@ -3,7 +3,7 @@
 
 mod common;
 
-use common::demo::{get, robots_where, start_demo, stop_demo};
+use common::demo::{get, robots_where, start_demo, start_run, stop_demo};
 
 #[test]
 fn demo_serves_the_dashboard_and_runs_a_convoy() {
@@ -16,26 +16,10 @@ fn demo_serves_the_dashboard_and_runs_a_convoy() {
     assert!(st == 200 && js.contains("/api/live/ws"));
     let online = robots_where(port, 4, 30, |r| r["online"] == true);
     assert_eq!(online, 4, "smr11, smr8, smr15 and smr6 register");
-    let (st, created) = get(
+    let id = start_run(
         port,
-        "/api/runs",
-        "demo-token",
-        "POST",
         r#"{"order": ["smr11", "smr8", "smr15", "smr6"], "preset": "v2"}"#,
     );
-    assert_eq!(st, 201, "{created}");
-    let id = serde_json::from_str::<serde_json::Value>(&created).unwrap_or_default()["id"]
-        .as_str()
-        .unwrap_or_default()
-        .to_string();
-    let (st, _) = get(
-        port,
-        &format!("/api/runs/{id}/start"),
-        "demo-token",
-        "POST",
-        "",
-    );
-    assert_eq!(st, 200);
     let moving = robots_where(port, 4, 30, |r| {
         r["speed_mps"].as_f64().unwrap_or(0.0) > 0.05
     });

@@ -154,20 +154,7 @@ fn finished_demo_run(port: u16) -> String {
     });
     let online = common::demo::robots_where(port, 4, 30, |r| r["online"] == true);
     assert_eq!(online, 4);
-    let (st, created) = get(port, "/api/runs", "demo-token", "POST", &body.to_string());
-    assert_eq!(st, 201, "{created}");
-    let id = serde_json::from_str::<Value>(&created).unwrap_or_default()["id"]
-        .as_str()
-        .unwrap_or_default()
-        .to_string();
-    let (st, _) = get(
-        port,
-        &format!("/api/runs/{id}/start"),
-        "demo-token",
-        "POST",
-        "",
-    );
-    assert_eq!(st, 200);
+    let id = common::demo::start_run(port, &body.to_string());
     let until = Instant::now() + Duration::from_secs(60);
     loop {
         let (_, run) = get(port, &format!("/api/runs/{id}"), "demo-token", "GET", "");

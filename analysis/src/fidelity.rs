@@ -41,22 +41,38 @@ pub enum LogError {
     Column(String),
 }
 
-/// The thesis program's two logs of one follower, row by row.
-pub fn read_thesis_logs(full_csv: &str, control_csv: &str) -> Result<Vec<Step>, LogError> {
-    let full = columns(
-        full_csv,
-        &["Angle", "Distance", "ClusterSize", "Velocity_cmd"],
-    )?;
-    let control = columns(control_csv, &["v_l", "v_r"])?;
+/// One row of both logs: the full log's named columns, then the control log's.
+pub type PairedRow = (Vec<f64>, Vec<f64>);
+
+/// The named columns of both of a follower's logs (full and control), row by row; the two
+/// must have as many rows.
+pub fn paired_columns(
+    full_csv: &str,
+    full_names: &[&str],
+    control_csv: &str,
+    control_names: &[&str],
+) -> Result<Vec<PairedRow>, LogError> {
+    let full = columns(full_csv, full_names)?;
+    let control = columns(control_csv, control_names)?;
     if full.len() != control.len() {
         return Err(LogError::Lengths {
             full: full.len(),
             control: control.len(),
         });
     }
-    Ok(full
+    Ok(full.into_iter().zip(control).collect())
+}
+
+/// The thesis program's two logs of one follower, row by row.
+pub fn read_thesis_logs(full_csv: &str, control_csv: &str) -> Result<Vec<Step>, LogError> {
+    let rows = paired_columns(
+        full_csv,
+        &["Angle", "Distance", "ClusterSize", "Velocity_cmd"],
+        control_csv,
+        &["v_l", "v_r"],
+    )?;
+    Ok(rows
         .iter()
-        .zip(&control)
         .map(|(f, c)| {
             let (angle, distance, cluster) = (f[0], f[1], f[2]);
             let lost = distance == -1.0 || cluster == -1.0;

@@ -8,7 +8,7 @@ use serde::Serialize;
 use crate::fidelity::{LogError, columns};
 use crate::path::{Polyline, resample_by_index};
 use crate::run::BodyDims;
-use crate::stats::{mean, std};
+use crate::stats::{Summary, mean, quantile_hazen, std};
 
 /// The thesis resamples the second and third followers' tracks to this many points.
 pub const THESIS_POINTS: usize = 500;
@@ -140,7 +140,8 @@ pub enum Table {
     LeaderProgram,
 }
 
-/// mean, std (N - 1), min, max, median, Q1, Q3 (MATLAB's quantile), rounded to 3 decimals.
+/// One table row: mean, std (N - 1), min, max, median, Q1, Q3 (MATLAB's quantile), rounded to
+/// 3 decimals.
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct Row {
     pub table: Table,
@@ -148,13 +149,8 @@ pub struct Row {
     /// What it was compared with.
     pub reference: String,
     pub points: usize,
-    pub mean: f64,
-    pub std: f64,
-    pub min: f64,
-    pub max: f64,
-    pub median: f64,
-    pub q1: f64,
-    pub q3: f64,
+    #[serde(flatten)]
+    pub summary: Summary,
 }
 
 /// Why the tables cannot be computed.
@@ -166,24 +162,6 @@ pub enum OdometryError {
     Empty(String),
 }
 
-/// Rounds half away from zero to 3 decimals.
-pub fn round3(x: f64) -> f64 {
-    (x * 1000.0).round() / 1000.0
-}
-
-/// MATLAB's `quantile` (numpy's "hazen"): sorted values at positions (i - 0.5) / n, linear
-/// between them, clamped at the ends.
-pub fn quantile_hazen(sorted: &[f64], q: f64) -> f64 {
-    let n = sorted.len();
-    if n == 0 {
-        return 0.0;
-    }
-    let pos = (q * n as f64 - 0.5).clamp(0.0, (n - 1) as f64);
-    let lo = pos.floor() as usize;
-    let hi = (lo + 1).min(n - 1);
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
-}
-
 fn row(table: Table, robot: &str, reference: &str, errors: &[f64]) -> Row {
     let mut s: Vec<f64> = errors.iter().copied().filter(|e| e.is_finite()).collect();
     s.sort_by(f64::total_cmp);
@@ -192,13 +170,16 @@ fn row(table: Table, robot: &str, reference: &str, errors: &[f64]) -> Row {
         robot: robot.to_string(),
         reference: reference.to_string(),
         points: s.len(),
-        mean: round3(mean(&s)),
-        std: round3(std(&s)),
-        min: round3(s.first().copied().unwrap_or(0.0)),
-        max: round3(s.last().copied().unwrap_or(0.0)),
-        median: round3(quantile_hazen(&s, 0.5)),
-        q1: round3(quantile_hazen(&s, 0.25)),
-        q3: round3(quantile_hazen(&s, 0.75)),
+        summary: Summary {
+            mean: mean(&s),
+            std: std(&s),
+            min: s.first().copied().unwrap_or(0.0),
+            max: s.last().copied().unwrap_or(0.0),
+            median: quantile_hazen(&s, 0.5),
+            q1: quantile_hazen(&s, 0.25),
+            q3: quantile_hazen(&s, 0.75),
+        }
+        .rounded(),
     }
 }
 
@@ -388,8 +369,8 @@ mod tests {
 
     #[test]
     fn rounding_is_half_away_from_zero() {
-        assert_eq!(round3(0.0125), 0.013);
-        assert_eq!(round3(-0.0125), -0.013);
+        assert_eq!(crate::stats::round3(0.0125), 0.013);
+        assert_eq!(crate::stats::round3(-0.0125), -0.013);
     }
 
     #[test]

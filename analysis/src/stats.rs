@@ -54,6 +54,19 @@ pub fn quantile_sorted(sorted: &[f64], q: f64) -> f64 {
     }
 }
 
+/// MATLAB's `quantile` (numpy's "hazen"): sorted values at positions (i - 0.5) / n, linear
+/// between them, clamped at the ends.
+pub fn quantile_hazen(sorted: &[f64], q: f64) -> f64 {
+    let n = sorted.len();
+    if n == 0 {
+        return 0.0;
+    }
+    let pos = (q * n as f64 - 0.5).clamp(0.0, (n - 1) as f64);
+    let lo = pos.floor() as usize;
+    let hi = (lo + 1).min(n - 1);
+    sorted[lo] + (sorted[hi] - sorted[lo]) * (pos - lo as f64)
+}
+
 pub fn sorted(xs: &[f64]) -> Vec<f64> {
     let mut v: Vec<f64> = xs.iter().copied().filter(|x| x.is_finite()).collect();
     v.sort_by(f64::total_cmp);
@@ -73,7 +86,7 @@ pub fn summarize(xs: &[f64]) -> Summary {
     }
 }
 
-/// Rounds to 3 decimals, as the thesis tables do.
+/// Rounds half away from zero to 3 decimals, as the thesis tables do.
 pub fn round3(x: f64) -> f64 {
     (x * 1000.0).round() / 1000.0
 }

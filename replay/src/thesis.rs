@@ -12,7 +12,7 @@
 
 use std::collections::BTreeMap;
 
-use convoy_analysis::fidelity::{LogError, columns};
+use convoy_analysis::fidelity::{LogError, paired_columns};
 use convoy_follower::control::SpeedController;
 use convoy_follower::steering::{filtered_curvature, wheel_speeds};
 use convoy_proto::FollowerParams;
@@ -40,20 +40,14 @@ pub struct LogRow {
 
 /// Both logs of one follower, row by row.
 pub fn read(full_csv: &str, control_csv: &str) -> Result<Vec<LogRow>, LogError> {
-    let full = columns(full_csv, &["Time", "Angle", "Distance", "ClusterSize"])?;
-    let control = columns(
+    let rows = paired_columns(
+        full_csv,
+        &["Time", "Angle", "Distance", "ClusterSize"],
         control_csv,
         &["v_l", "v_r", "u0", "u1", "u2", "e0", "e1", "e2"],
     )?;
-    if full.len() != control.len() {
-        return Err(LogError::Lengths {
-            full: full.len(),
-            control: control.len(),
-        });
-    }
-    Ok(full
+    Ok(rows
         .iter()
-        .zip(&control)
         .enumerate()
         .map(|(i, (f, c))| LogRow {
             line: i + 2,

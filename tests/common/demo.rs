@@ -121,3 +121,22 @@ pub fn stop_demo(mut demo: super::Killed) {
     };
     assert!(status.is_some_and(|s| s.success()), "{status:?}");
 }
+
+/// Creates a run with `body` (CreateRun JSON) and starts it; its id.
+pub fn start_run(port: u16, body: &str) -> String {
+    let (st, created) = get(port, "/api/runs", "demo-token", "POST", body);
+    assert_eq!(st, 201, "{created}");
+    let id = serde_json::from_str::<serde_json::Value>(&created).unwrap_or_default()["id"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    let (st, started) = get(
+        port,
+        &format!("/api/runs/{id}/start"),
+        "demo-token",
+        "POST",
+        "",
+    );
+    assert_eq!(st, 200, "{started}");
+    id
+}
