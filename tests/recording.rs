@@ -58,7 +58,7 @@ fn check_channels(s: &Value, robots: &[&str]) {
         assert_eq!(t["messages"], t["decoded"], "{topic}");
         assert!(t["messages"].as_u64().unwrap_or(0) > 0, "{topic}");
     }
-    assert_eq!(s["topics"]["/tf"]["schema"], "foxglove.FrameTransforms");
+    assert_eq!(s["topics"]["/tf"]["schema"], "foxglove.FrameTransform");
     assert_eq!(s["topics"]["/scene"]["schema"], "foxglove.SceneUpdate");
     assert_eq!(s["topics"]["/params"]["schema_encoding"], "jsonschema");
     for r in robots {

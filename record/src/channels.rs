@@ -7,7 +7,7 @@ use std::sync::Arc;
 use convoy_proto::wire::{OdometryRecord, Telemetry};
 use convoy_proto::{FollowerRecord, Footprint, Pose2, ScanRecord, Vec2};
 use foxglove::schemas::{
-    Color, CubePrimitive, FrameTransform, FrameTransforms, LaserScan, LinePrimitive, Point3, Pose,
+    Color, CubePrimitive, FrameTransform, LaserScan, LinePrimitive, Point3, Pose,
     PoseInFrame, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
 use foxglove::{Channel, ChannelBuilder, Context, PartialMetadata, RawChannel, Schema};
@@ -49,7 +49,7 @@ struct RobotChannels {
 pub struct Channels {
     ctx: Arc<Context>,
     robots: Vec<RobotChannels>,
-    tf: Channel<FrameTransforms>,
+    tf: Channel<FrameTransform>,
     scene: Channel<SceneUpdate>,
     params: Arc<RawChannel>,
     events: Arc<RawChannel>,
@@ -256,7 +256,7 @@ impl Channels {
     pub fn transforms(&self, k: usize, log_ns: u64, world_pose: Pose2) {
         let Some(r) = self.robot(k) else { return };
         let base = base_frame(&r.id);
-        let transforms = vec![
+        let transforms = [
             FrameTransform {
                 timestamp: stamp(log_ns),
                 parent_frame_id: WORLD_FRAME.into(),
@@ -272,8 +272,9 @@ impl Channels {
                 rotation: yaw(0.0),
             },
         ];
-        self.tf
-            .log_with_meta(&FrameTransforms { transforms }, meta(log_ns));
+        for t in &transforms {
+            self.tf.log_with_meta(t, meta(log_ns));
+        }
     }
 
     /// Robot `k`'s state as the dashboard sees it.
