@@ -7,8 +7,8 @@ use std::sync::Arc;
 use convoy_proto::wire::{OdometryRecord, Telemetry};
 use convoy_proto::{FollowerRecord, Footprint, Pose2, ScanRecord, Vec2};
 use foxglove::schemas::{
-    Color, CubePrimitive, FrameTransform, LaserScan, LinePrimitive, Point3, Pose,
-    PoseInFrame, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
+    Color, CubePrimitive, FrameTransform, LaserScan, LinePrimitive, Point3, Pose, PoseInFrame,
+    Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
 use foxglove::{Channel, ChannelBuilder, Context, PartialMetadata, RawChannel, Schema};
 use serde::Serialize;
