@@ -115,7 +115,9 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
             args.time_scale
         );
         println!("data: {}", data.display());
-        println!("dashboard: http://{addr}/?token={operator}");
+        // In the fragment, which a browser never sends: the page signs in with it, trades it
+        // for a session cookie and takes it out of the address bar.
+        println!("dashboard: http://{addr}/#token={operator}");
         let truth = publish_truth(&state, &world, &ids);
         // The dashboard's "back to the start line" (refused by the server while a run goes).
         let (reset_tx, mut reset_rx) = tokio::sync::mpsc::channel::<()>(1);

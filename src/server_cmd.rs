@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use convoy_server::AppState;
+use convoy_server::auth::Role;
 
 #[derive(Debug, Args)]
 #[command(args_conflicts_with_subcommands = true)]
@@ -28,6 +29,11 @@ pub(crate) struct ServerArgs {
     /// The address the Foxglove server listens on (loopback unless told otherwise).
     #[arg(long, default_value = "127.0.0.1")]
     foxglove_bind: String,
+    /// Another origin whose pages may change things (repeatable): the public address of a
+    /// reverse proxy in front of this server, e.g. `https://convoy.lab.example`. The
+    /// server's own address is always allowed.
+    #[arg(long = "allow-origin")]
+    allow_origin: Vec<String>,
 }
 
 fn positive(s: &str) -> Result<f64, String> {
@@ -39,7 +45,7 @@ fn positive(s: &str) -> Result<f64, String> {
 
 #[derive(Debug, Subcommand)]
 enum ServerSub {
-    /// Agent tokens.
+    /// People's and agents' tokens.
     #[command(subcommand)]
     Token(TokenCmd),
 }
@@ -47,18 +53,19 @@ enum ServerSub {
 #[derive(Debug, Subcommand)]
 enum TokenCmd {
     /// Create (or replace) a named token and print it; a running server takes it at once.
-    /// Say what it is for: `--agent ROBOT` (that robot's agent, nothing else) or `--operator`.
+    /// Say what it is for: `--role viewer|operator|admin` (a person) or `--agent ROBOT`.
     Add {
-        /// The token's name (for `revoke`), e.g. the robot's id or a person's.
+        /// The token's name (for `revoke` and the audit trail), e.g. a person's or the robot's.
         name: String,
+        /// A person's token: `viewer` (sees everything, may press E-STOP), `operator` (also
+        /// runs, parameters, clearing an e-stop) or `admin` (also tokens).
+        #[arg(long, value_parser = role, conflicts_with_all = ["agent", "operator"],
+            required_unless_present_any = ["agent", "operator"])]
+        role: Option<Role>,
         /// An agent token for this robot: it connects as this robot and no other.
-        #[arg(
-            long,
-            conflicts_with = "operator",
-            required_unless_present = "operator"
-        )]
+        #[arg(long, conflicts_with = "operator")]
         agent: Option<String>,
-        /// An operator token: runs, parameters, e-stop, downloads.
+        /// The same as `--role operator`.
         #[arg(long)]
         operator: bool,
         #[arg(long, default_value = "./convoy-data")]
@@ -77,6 +84,10 @@ enum TokenCmd {
     },
 }
 
+fn role(s: &str) -> Result<Role, String> {
+    Role::from_name(s).ok_or_else(|| format!("{s:?} is not a role: viewer, operator or admin"))
+}
+
 fn token_cmd(cmd: &TokenCmd) -> anyhow::Result<()> {
     use convoy_server::auth::{Scope, Tokens};
     let data = match cmd {
@@ -88,16 +99,14 @@ fn token_cmd(cmd: &TokenCmd) -> anyhow::Result<()> {
     let mut tokens = Tokens::named_only(data)?;
     match cmd {
         TokenCmd::Add {
-            name,
-            agent,
-            operator: _,
-            ..
+            name, agent, role, ..
         } => {
-            let scope = match agent {
-                Some(robot) => Scope::Agent {
+            let scope = match (agent, role) {
+                (Some(robot), _) => Scope::Agent {
                     robot: robot.clone(),
                 },
-                None => Scope::Operator,
+                (None, Some(role)) => Scope::of_role(*role),
+                (None, None) => Scope::Operator,
             };
             println!("{}", tokens.add(name, scope)?);
         }
@@ -107,9 +116,13 @@ fn token_cmd(cmd: &TokenCmd) -> anyhow::Result<()> {
         }
         TokenCmd::List { .. } => {
             for (name, scope) in tokens.list() {
-                match scope {
-                    Scope::Operator => println!("{name}\toperator"),
-                    Scope::Agent { robot } => println!("{name}\tagent of {robot}"),
+                match scope.role() {
+                    Some(role) => println!("{name}\t{role}"),
+                    None => {
+                        if let Scope::Agent { robot } = scope {
+                            println!("{name}\tagent of {robot}");
+                        }
+                    }
                 }
             }
         }
@@ -124,12 +137,13 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
     let options = convoy_server::ServerOptions {
         operator_token: std::env::var("CONVOY_TOKEN").ok(),
         intake: convoy_server::intake::IntakeConfig::scan_multiple(args.intake_multiple),
+        allowed_origins: args.allow_origin.clone(),
         ..convoy_server::ServerOptions::default()
     };
     let (state, fresh) = AppState::open_with(&args.data, options).map_err(anyhow::Error::msg)?;
     if let Some(t) = fresh {
         println!(
-            "operator token (stored in {}/operator.token): {t}",
+            "admin token (stored in {}/operator.token): {t}",
             args.data.display()
         );
     }
@@ -138,7 +152,9 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(&args.bind)
             .await
             .with_context(|| format!("cannot listen on {}", args.bind))?;
-        println!("convoy server on http://{}", listener.local_addr()?);
+        let addr = listener.local_addr()?;
+        println!("convoy server on http://{addr}");
+        println!("dashboard: http://{addr}/ (sign in with a token from `convoy server token add NAME --role ROLE`)");
         if let Some(port) = args.foxglove_port {
             let bound = convoy_server::foxglove::serve(&state, &args.foxglove_bind, port)
                 .await

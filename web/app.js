@@ -3,9 +3,10 @@ import { drawMap, setGeometry } from "./map.js";
 import { drawSeries, drawByPosition } from "./plot.js";
 import { sampleAt, trailUntil, seriesUntil, drawMarks, markerLines } from "./replay.js";
 
-const token = new URLSearchParams(location.search).get("token") || "";
+// Signed in by an HttpOnly session cookie: the page never holds a token after login, and no
+// URL it requests carries one.
 const api = (path, opts = {}) =>
-  fetch(path, { ...opts, headers: { "Authorization": `Bearer ${token}`, "Content-Type": "application/json", ...(opts.headers || {}) } });
+  fetch(path, { credentials: "same-origin", ...opts, headers: { "Content-Type": "application/json", ...(opts.headers || {}) } });
 const $ = (id) => document.getElementById(id);
 const esc = (s) => String(s).replace(/[&<>"']/g, (c) => `&#${c.charCodeAt(0)};`);
 const q = (s) => encodeURIComponent(s);
@@ -110,7 +111,7 @@ async function refreshRuns() {
   const r = await api("/api/runs");
   if (!r.ok) return;
   runs = await r.json();
-  const t = `?token=${q(token)}`;
+  const t = "";
   $("runlist").innerHTML = runs.map((run) => {
     const base = `/api/runs/${q(run.id)}`;
     const files = `<details><summary>each robot's files</summary>` + run.order.map((id) => `<div class="files">${esc(id)}: ` +
@@ -171,7 +172,7 @@ function pushPose(r, pose) {
 }
 
 function connectLive() {
-  ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/api/live/ws?token=${q(token)}`);
+  ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/api/live/ws`);
   ws.onopen = () => { $("link").textContent = "server: live"; setBeams(); refreshRobots(); refreshRuns(); };
   ws.onclose = () => { $("link").textContent = "server: reconnecting…"; setTimeout(connectLive, 1000); };
   ws.onmessage = (m) => {
@@ -456,5 +457,44 @@ async function loadGeometry() {
   if (r.ok) setGeometry(await r.json());
 }
 
-loadGeometry().then(loadPresets).then(refreshRuns).then(refreshRobots).then(() => loadParams(true));
-connectLive();
+// ---- sign-in: a token in the address's fragment (`/#token=...`, which browsers never send)
+// or typed into the form is traded for the session cookie, then taken out of the address bar.
+async function signIn(token) {
+  const r = await api("/api/login", { method: "POST", body: JSON.stringify({ token }) });
+  return r.ok ? r.json() : null;
+}
+
+async function whoAmI() {
+  const r = await api("/api/me");
+  return r.ok ? r.json() : null;
+}
+
+async function boot() {
+  const frag = new URLSearchParams(location.hash.slice(1));
+  if (frag.has("token")) {
+    const t = frag.get("token");
+    history.replaceState(null, "", location.pathname + location.search);
+    await signIn(t);
+  }
+  const me = await whoAmI();
+  if (!me) { showLogin(); return; }
+  document.body.dataset.role = me.role;
+  $("whoami").textContent = `${me.name} (${me.role})`;
+  $("login").hidden = true;
+  await loadGeometry(); await loadPresets(); await refreshRuns(); await refreshRobots(); loadParams(true);
+  connectLive();
+}
+
+function showLogin() {
+  $("login").hidden = false;
+  $("logintoken").focus();
+}
+$("loginform").onsubmit = async (e) => {
+  e.preventDefault();
+  const me = await signIn($("logintoken").value.trim());
+  $("logintoken").value = "";
+  if (!me) { $("loginerror").textContent = "That token was refused."; return; }
+  location.reload();
+};
+$("logout").onclick = async () => { await api("/api/logout", { method: "POST" }); location.reload(); };
+boot();

@@ -45,12 +45,16 @@ pub enum EventKind {
     Stopped,
     ServerLost,
     Error,
+    /// A person's action (`by` names them): the audit trail.
+    Audit,
+    /// An alarm raised, cleared or acknowledged.
+    Alarm,
     #[serde(other)]
     Other,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 10] = [
+    pub const ALL: [EventKind; 12] = [
         EventKind::Created,
         EventKind::Running,
         EventKind::Finished,
@@ -60,6 +64,8 @@ impl EventKind {
         EventKind::Stopped,
         EventKind::ServerLost,
         EventKind::Error,
+        EventKind::Audit,
+        EventKind::Alarm,
         EventKind::Other,
     ];
 
@@ -74,6 +80,8 @@ impl EventKind {
             EventKind::Stopped => "stopped",
             EventKind::ServerLost => "server_lost",
             EventKind::Error => "error",
+            EventKind::Audit => "audit",
+            EventKind::Alarm => "alarm",
             EventKind::Other => "other",
         }
     }

@@ -4,25 +4,30 @@
 
 use std::collections::BTreeMap;
 
-use axum::Json;
 use axum::extract::{Path, Query, State};
 use axum::http::StatusCode;
+use axum::{Extension, Json};
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::params::{FollowerParams, Preset};
 use convoy_proto::robot::RobotGeometry;
 use convoy_proto::wire::{EventKind, Role, ServerMsg};
 
 use crate::Shared;
+use crate::audit;
+use crate::auth::{Principal, Scope};
 use crate::error::ApiError;
 use crate::extract::{BodyError, JsonBody};
+use crate::latch::EstopSource;
 use crate::model::RunRow;
 use crate::model::{
-    CreateRun, Created, ErrorBody, Estopped, Health, HealthStatus, LiveMsg, ParamVersionView,
-    ParamsPatch, ParamsView, Pushed, RobotQuery, RobotView, RunState, RunStateView, SimReset,
+    AddToken, CreateRun, Created, ErrorBody, EstopRequest, EstopView, Estopped, Health,
+    HealthStatus, LiveMsg, NewToken, ParamVersionView, ParamsPatch, ParamsView, Pushed, RobotQuery,
+    RobotView, RunState, RunStateView, SimReset, TokenKind, TokenView,
 };
 use crate::runs::{
     checked, current_params, find_run, role_in, route_text, running_runs, set_state,
 };
+use crate::store::EventRow;
 use crate::store::RobotRow;
 
 /// Is the server up (no token needed).
@@ -48,7 +53,10 @@ pub async fn health(State(s): State<Shared>) -> Json<Health> {
 #[utoipa::path(post, path = "/api/sim/reset", tag = "control",
     responses((status = 200, body = SimReset), (status = 401, body = ErrorBody),
         (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
-pub async fn sim_reset(State(s): State<Shared>) -> Result<Json<SimReset>, ApiError> {
+pub async fn sim_reset(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+) -> Result<Json<SimReset>, ApiError> {
     let Some(tx) = s.sim_reset.get() else {
         return Err(ApiError::NotFound(
             "this server drives real robots, not a simulation".into(),
@@ -64,6 +72,7 @@ pub async fn sim_reset(State(s): State<Shared>) -> Result<Json<SimReset>, ApiErr
     if let Err(tokio::sync::mpsc::error::TrySendError::Closed(())) = tx.try_send(()) {
         return Err(ApiError::Internal("the simulation has stopped".into()));
     }
+    audit::record(&s, &who, None, "reset the simulation", String::new()).await;
     s.hub.publish(&LiveMsg::SimReset);
     Ok(Json(SimReset { reset: true }))
 }
@@ -162,6 +171,7 @@ fn check_order(order: &[String], known: &[String], s: &Shared) -> Result<(), Api
         (status = 422, body = ErrorBody)))]
 pub async fn create_run(
     State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
     body: Result<JsonBody<CreateRun>, BodyError>,
 ) -> Result<(StatusCode, Json<Created>), ApiError> {
     let JsonBody(req) = body.map_err(|e| e.invalid("invalid run"))?;
@@ -195,14 +205,17 @@ pub async fn create_run(
     s.store.add_params(id.clone(), None, params, now).await?;
     s.store
         .add_event(
-            Some(id.clone()),
-            None,
-            now,
-            EventKind::Created,
-            String::new(),
+            EventRow::new(Some(id.clone()), EventKind::Created, "")
+                .at(now)
+                .by(who.name.clone()),
         )
         .await?;
-    tracing::info!(run = %id, order = ?run.order, preset = run.preset.name(), "run created");
+    let what = format!(
+        "order {}, preset {}",
+        run.order.join(","),
+        run.preset.name()
+    );
+    audit::record(&s, &who, Some(&id), "create run", what).await;
     s.hub.publish(&LiveMsg::Run { run });
     Ok((StatusCode::CREATED, Json(Created { id })))
 }
@@ -214,8 +227,10 @@ pub async fn create_run(
         (status = 422, body = ErrorBody)))]
 pub async fn start_run(
     State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
     Path(id): Path<String>,
 ) -> Result<Json<RunStateView>, ApiError> {
+    crate::estop::refuse_while_latched(&s)?;
     let run = find_run(&s, &id).await?;
     if run.state != RunState::Created {
         return Err(ApiError::Conflict(format!(
@@ -246,6 +261,7 @@ pub async fn start_run(
         );
     }
     set_state(&s, &run, RunState::Running).await?;
+    audit::record(&s, &who, Some(&id), "start run", String::new()).await;
     Ok(Json(RunStateView {
         id,
         state: RunState::Running,
@@ -258,6 +274,7 @@ pub async fn start_run(
         (status = 404, body = ErrorBody)))]
 pub async fn stop_run(
     State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
     Path(id): Path<String>,
 ) -> Result<Json<RunStateView>, ApiError> {
     let run = find_run(&s, &id).await?;
@@ -271,35 +288,60 @@ pub async fn stop_run(
         s.hub.send(robot, ServerMsg::StopRun { run: id.clone() });
     }
     set_state(&s, &run, RunState::Aborted).await?;
+    audit::record(&s, &who, Some(&id), "stop run", String::new()).await;
     Ok(Json(RunStateView {
         id,
         state: RunState::Aborted,
     }))
 }
 
-/// E-stop: every connected robot stops at once, ahead of anything queued; running runs abort.
-#[utoipa::path(post, path = "/api/estop", tag = "control",
+/// E-stop: every connected robot stops at once, ahead of anything queued; running runs
+/// abort; the hall stays stopped (the latch) until an operator clears it. A viewer may press
+/// it. The body may say where it came from: `{"source": "button"}`.
+#[utoipa::path(post, path = "/api/estop", tag = "control", request_body(content = Option<EstopRequest>),
     responses((status = 200, body = Estopped), (status = 401, body = ErrorBody)))]
-pub async fn estop(State(s): State<Shared>) -> Result<Json<Estopped>, ApiError> {
-    let robots = s.hub.estop_all();
-    tracing::warn!(robots = ?robots, "e-stop");
-    let now = unix_now_s();
-    for run in running_runs(&s).await? {
-        s.store
-            .add_event(
-                Some(run.id.clone()),
-                None,
-                now,
-                EventKind::Estop,
-                String::new(),
-            )
-            .await?;
-        set_state(&s, &run, RunState::Aborted).await?;
-    }
-    s.hub.publish(&LiveMsg::Estop {
-        robots: robots.clone(),
-    });
-    Ok(Json(Estopped { estopped: robots }))
+pub async fn estop(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+    body: Result<JsonBody<EstopRequest>, BodyError>,
+) -> Json<Estopped> {
+    // A press is never refused for its body: a bad or missing one is an API press.
+    let source = body
+        .ok()
+        .and_then(|JsonBody(b)| b.source)
+        .unwrap_or(EstopSource::Api);
+    let before = s.hub.online();
+    let latch = crate::estop::trigger(&s, source, &who.name).await;
+    let detail = format!(
+        "from the {}, sent to {}",
+        source.as_str(),
+        before.join(", ")
+    );
+    audit::record(&s, &who, None, "e-stop", detail).await;
+    let estopped = latch.robots.keys().cloned().collect();
+    Json(Estopped { estopped, latch })
+}
+
+/// The e-stop latch in force, if any, with each robot's confirmation.
+#[utoipa::path(get, path = "/api/estop", tag = "control",
+    responses((status = 200, body = EstopView), (status = 401, body = ErrorBody)))]
+pub async fn estop_state(State(s): State<Shared>) -> Json<EstopView> {
+    Json(EstopView {
+        latch: s.estop.get(),
+    })
+}
+
+/// Clears the e-stop (an operator's action, audited): runs may be started again.
+#[utoipa::path(post, path = "/api/estop/clear", tag = "control",
+    responses((status = 200, body = EstopView, description = "cleared; `latch` is the one cleared"),
+        (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 409, body = ErrorBody, description = "not e-stopped")))]
+pub async fn estop_clear(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+) -> Result<Json<EstopView>, ApiError> {
+    let latch = crate::estop::clear(&s, &who).await?;
+    Ok(Json(EstopView { latch: Some(latch) }))
 }
 
 /// Pushes a new parameter version (a partial FollowerParams over the current one) to every
@@ -312,6 +354,7 @@ pub async fn estop(State(s): State<Shared>) -> Result<Json<Estopped>, ApiError> 
         (status = 422, body = ErrorBody)))]
 pub async fn put_params(
     State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
     Path(id): Path<String>,
     Query(q): Query<RobotQuery>,
     body: Result<JsonBody<ParamsPatch>, BodyError>,
@@ -330,7 +373,7 @@ pub async fn put_params(
         ));
     }
     let patch = serde_json::Value::Object(patch);
-    let version = crate::runs::push_params(&s, &id, q.robot, &patch, "operator").await?;
+    let version = crate::runs::push_params(&s, &id, q.robot, &patch, &who).await?;
     Ok(Json(Pushed { version }))
 }
 
@@ -388,4 +431,89 @@ pub async fn presets() -> Json<BTreeMap<String, FollowerParams>> {
             .map(|p| (p.name().to_string(), p.params()))
             .collect(),
     )
+}
+
+/// Every named token: its name and what it is for (never the token itself).
+#[utoipa::path(get, path = "/api/tokens", tag = "access",
+    responses((status = 200, body = Vec<TokenView>), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody)))]
+pub async fn list_tokens(State(s): State<Shared>) -> Json<Vec<TokenView>> {
+    Json(s.tokens().list().into_iter().map(TokenView::from).collect())
+}
+
+/// Adds (or replaces) a named token; the token is in this answer only. Audited.
+#[utoipa::path(post, path = "/api/tokens", tag = "access", request_body = AddToken,
+    responses((status = 201, body = NewToken), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody), (status = 422, body = ErrorBody)))]
+pub async fn add_token(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+    body: Result<JsonBody<AddToken>, BodyError>,
+) -> Result<(StatusCode, Json<NewToken>), ApiError> {
+    let JsonBody(req) = body.map_err(|e| e.invalid("invalid token"))?;
+    let scope = match (req.role, req.robot) {
+        (TokenKind::Agent, Some(robot)) => Scope::Agent { robot },
+        (TokenKind::Agent, None) => {
+            return Err(ApiError::invalid(
+                "an agent token names its robot",
+                Some("robot"),
+            ));
+        }
+        (kind, None) => Scope::of_role(kind.person().unwrap_or(crate::auth::Role::Viewer)),
+        (_, Some(_)) => {
+            return Err(ApiError::invalid(
+                "only an agent token names a robot",
+                Some("robot"),
+            ));
+        }
+    };
+    let token = s
+        .tokens
+        .write()
+        .unwrap_or_else(|e| e.into_inner())
+        .add(&req.name, scope.clone())
+        .map_err(|e| match e {
+            crate::auth::TokenError::BadName(_) | crate::auth::TokenError::Reserved(_) => {
+                ApiError::invalid(e.to_string(), Some("name"))
+            }
+            e => ApiError::Internal(e.to_string()),
+        })?;
+    let view = TokenView::from((req.name.clone(), scope));
+    let what = format!("{} ({})", view.name, view.role.as_str());
+    audit::record(&s, &who, None, "add token", what).await;
+    Ok((
+        StatusCode::CREATED,
+        Json(NewToken {
+            name: view.name,
+            role: view.role,
+            robot: view.robot,
+            token,
+        }),
+    ))
+}
+
+/// Revokes a named token: a running server refuses it at once. Audited.
+#[utoipa::path(delete, path = "/api/tokens/{name}", tag = "access", params(("name" = String, Path)),
+    responses((status = 204, description = "revoked"), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn revoke_token(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+    Path(name): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    let revoked = s
+        .tokens
+        .write()
+        .unwrap_or_else(|e| e.into_inner())
+        .revoke(&name);
+    match revoked {
+        Ok(()) => {}
+        Err(crate::auth::TokenError::Unknown(_)) => {
+            return Err(ApiError::NotFound(format!("no token named {name}")));
+        }
+        Err(e) => return Err(ApiError::Internal(e.to_string())),
+    }
+    s.refresh_tokens();
+    audit::record(&s, &who, None, "revoke token", name).await;
+    Ok(StatusCode::NO_CONTENT)
 }

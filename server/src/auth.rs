@@ -1,23 +1,96 @@
-//! Tokens: the operator token (env `CONVOY_TOKEN`, or generated on first start and stored in
-//! `operator.token`), and named tokens in `tokens.json`, each either an operator's or one
-//! robot's agent's. The file is re-read when it changes, so `convoy server token add` and
-//! `revoke` take effect on a running server. Compared in constant time.
+//! Tokens: the server's own admin token (env `CONVOY_TOKEN`, or generated on first start and
+//! stored in `operator.token`), and named tokens in `tokens.json`, each a person's (viewer,
+//! operator or admin) or one robot's agent's. The file is re-read when it changes, so
+//! `convoy server token add` and `revoke` take effect on a running server. Compared in
+//! constant time.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
 use std::time::SystemTime;
 
 use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+/// What a person may do; each role may do everything the ones before it may.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, ToSchema,
+)]
+#[serde(rename_all = "snake_case")]
+pub enum Role {
+    /// Sees everything and may press E-STOP: anyone who sees the convoy may stop it.
+    Viewer,
+    /// Also starts and stops runs, pushes parameters, clears an e-stop, acknowledges alarms.
+    Operator,
+    /// Also adds and revokes tokens.
+    Admin,
+}
+
+impl Role {
+    pub const ALL: [Role; 3] = [Role::Viewer, Role::Operator, Role::Admin];
+
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Role::Viewer => "viewer",
+            Role::Operator => "operator",
+            Role::Admin => "admin",
+        }
+    }
+
+    pub fn from_name(name: &str) -> Option<Self> {
+        Self::ALL.into_iter().find(|r| r.as_str() == name)
+    }
+}
+
+impl std::fmt::Display for Role {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.as_str())
+    }
+}
 
 /// What a token lets its holder do.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(tag = "role", rename_all = "snake_case")]
 pub enum Scope {
-    /// Everything an operator does: runs, parameters, e-stop, downloads.
+    Viewer,
     Operator,
+    Admin,
     /// One robot's agent: its own uplink, nothing else.
-    Agent { robot: String },
+    Agent {
+        robot: String,
+    },
 }
+
+impl Scope {
+    /// A person's scope as a role (None for an agent's).
+    pub fn role(&self) -> Option<Role> {
+        match self {
+            Scope::Viewer => Some(Role::Viewer),
+            Scope::Operator => Some(Role::Operator),
+            Scope::Admin => Some(Role::Admin),
+            Scope::Agent { .. } => None,
+        }
+    }
+
+    pub fn of_role(role: Role) -> Self {
+        match role {
+            Role::Viewer => Scope::Viewer,
+            Role::Operator => Scope::Operator,
+            Role::Admin => Scope::Admin,
+        }
+    }
+}
+
+/// A person whose token was checked: who they are (the token's name, for the audit trail)
+/// and what they may do.
+#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+pub struct Principal {
+    pub name: String,
+    pub role: Role,
+}
+
+/// The name the server's own token (`operator.token` or `CONVOY_TOKEN`) goes by in the audit
+/// trail; it is an admin's.
+pub const SERVER_TOKEN_NAME: &str = "server-token";
 
 /// One named token.
 #[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
@@ -31,8 +104,8 @@ pub struct NamedToken {
 /// Who a token belongs to, once checked.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum Holder {
-    /// The operator token of the server (env or `operator.token`).
-    Operator,
+    /// The server's own token (env or `operator.token`).
+    Server,
     Named {
         name: String,
         scope: Scope,
@@ -69,6 +142,8 @@ pub enum TokenError {
     Unknown(String),
     #[error("a token name is 1 to 64 letters, digits, '-', '_' or '.', not {0:?}")]
     BadName(String),
+    #[error("{0:?} is the server's own token's name")]
+    Reserved(String),
 }
 
 /// A fresh random token (128 bits from the OS, hex).
@@ -201,6 +276,9 @@ impl Tokens {
         if !valid_name(name) {
             return Err(TokenError::BadName(name.to_string()));
         }
+        if name == SERVER_TOKEN_NAME {
+            return Err(TokenError::Reserved(name.to_string()));
+        }
         let token = generate().map_err(|e| TokenError::Io("/dev/urandom".into(), e))?;
         self.named.retain(|t| t.name != name);
         self.named.push(NamedToken {
@@ -246,9 +324,7 @@ impl Tokens {
         let io = |e| TokenError::Io(self.file.display().to_string(), e);
         let text = serde_json::to_string_pretty(&self.named)
             .map_err(|e| TokenError::Parse(self.file.display().to_string(), e))?;
-        let tmp = self.file.with_extension("json.new");
-        write_private(&tmp, &text).map_err(io)?;
-        std::fs::rename(&tmp, &self.file).map_err(io)?;
+        write_private_atomic(&self.file, &text).map_err(io)?;
         self.stamp = stamp(&self.file);
         Ok(())
     }
@@ -260,7 +336,7 @@ impl Tokens {
             .operator
             .as_deref()
             .is_some_and(|op| constant_time_eq(token, op))
-            .then_some(Holder::Operator);
+            .then_some(Holder::Server);
         for t in &self.named {
             if constant_time_eq(token, &t.token) && found.is_none() {
                 found = Some(Holder::Named {
@@ -272,15 +348,36 @@ impl Tokens {
         found
     }
 
-    pub fn is_operator(&self, token: &str) -> bool {
-        matches!(
-            self.holder(token),
-            Some(Holder::Operator)
-                | Some(Holder::Named {
-                    scope: Scope::Operator,
-                    ..
-                })
-        )
+    /// The person holding `token` (None for an agent's token or no token).
+    pub fn person(&self, token: &str) -> Option<Principal> {
+        match self.holder(token)? {
+            Holder::Server => Some(Principal {
+                name: SERVER_TOKEN_NAME.into(),
+                role: Role::Admin,
+            }),
+            Holder::Named { name, scope } => scope.role().map(|role| Principal { name, role }),
+        }
+    }
+
+    /// The person a named token (or the server's own) belongs to now: a session checks this on
+    /// every request, so a revoked token or a changed role takes effect at once.
+    pub fn person_named(&self, name: &str) -> Option<Principal> {
+        if name == SERVER_TOKEN_NAME {
+            return self.operator.as_ref().map(|_| Principal {
+                name: name.into(),
+                role: Role::Admin,
+            });
+        }
+        let t = self.named.iter().find(|t| t.name == name)?;
+        t.scope.role().map(|role| Principal {
+            name: name.into(),
+            role,
+        })
+    }
+
+    /// Whether `token` is a person's with at least `role`.
+    pub fn allows(&self, token: &str, role: Role) -> bool {
+        self.person(token).is_some_and(|p| p.role >= role)
     }
 
     /// The robot an agent token belongs to, and the token's name.
@@ -304,6 +401,15 @@ impl Tokens {
                     }
         })
     }
+}
+
+/// Written whole (mode 0600) to a new file and renamed over `path`.
+pub fn write_private_atomic(path: &Path, text: &str) -> std::io::Result<()> {
+    let mut tmp = path.as_os_str().to_owned();
+    tmp.push(".new");
+    let tmp = PathBuf::from(tmp);
+    write_private(&tmp, text)?;
+    std::fs::rename(&tmp, path)
 }
 
 fn write_private(path: &Path, text: &str) -> std::io::Result<()> {
@@ -348,13 +454,15 @@ mod tests {
             server.agent_for(&agent),
             Some(("smr8".into(), "smr8".into()))
         );
-        assert!(server.is_operator(&alice) && server.is_operator("op"));
-        // An agent token is no operator token, and an operator's no agent's.
-        assert!(!server.is_operator(&agent));
+        assert!(server.allows(&alice, Role::Operator) && server.allows("op", Role::Admin));
+        assert!(!server.allows(&alice, Role::Admin));
+        // An agent token is no person's, and an operator's no agent's.
+        assert_eq!(server.person(&agent), None);
         assert_eq!(server.agent_for(&alice), None);
         cli.revoke("alice").unwrap_or_else(|e| panic!("{e}"));
         assert!(server.refresh());
-        assert!(!server.is_operator(&alice));
+        assert_eq!(server.person(&alice), None);
+        assert_eq!(server.person_named("alice"), None);
         assert!(!server.refresh(), "nothing changed since");
         assert!(matches!(cli.revoke("alice"), Err(TokenError::Unknown(_))));
         assert!(matches!(

@@ -116,7 +116,7 @@ pub async fn robot_file(
 
 async fn events_text(s: &Shared, id: &str) -> Result<String, ApiError> {
     Ok(s.store
-        .events(id.to_string())
+        .events(Some(id.to_string()))
         .await?
         .into_iter()
         .map(|e| serde_json::to_string(&e).unwrap_or_default() + "\n")
@@ -136,6 +136,26 @@ pub async fn events_jsonl(
         "events.jsonl",
         "application/x-ndjson",
         events_text(&s, &id).await?.into_bytes(),
+    ))
+}
+
+/// Every event of the hall and of every run, one JSON object a line: the whole audit trail
+/// (logins, e-stops and their clearing, tokens added) with each run's own events.
+#[utoipa::path(get, path = "/api/events.jsonl", tag = "logs",
+    responses((status = 200, content_type = "application/x-ndjson", body = String),
+        (status = 401, body = crate::model::ErrorBody)))]
+pub async fn hall_events_jsonl(State(s): State<Shared>) -> Result<Response, ApiError> {
+    let text: String = s
+        .store
+        .events(None)
+        .await?
+        .into_iter()
+        .map(|e| serde_json::to_string(&e).unwrap_or_default() + "\n")
+        .collect();
+    Ok(attachment(
+        "events.jsonl",
+        "application/x-ndjson",
+        text.into_bytes(),
     ))
 }
 

@@ -3,7 +3,7 @@
 //! parameters are the protocol's parameters (`RUN.field`, numbers), read-only until the
 //! client sets the parameter `operator_token` to an operator token.
 
-use std::collections::{HashMap, HashSet};
+use std::collections::HashMap;
 use std::sync::{Arc, Mutex, Weak};
 
 use convoy_proto::wire::{RecordBody, SeqRecord, StreamKind, Telemetry};
@@ -42,7 +42,7 @@ impl FoxgloveLive {
         let channels = Channels::new(&ctx, &[], state.hub.body.lidar_x_m)?;
         let handler = Arc::new(LiveParameters {
             state: Arc::downgrade(state),
-            operators: Mutex::new(HashSet::new()),
+            operators: Mutex::new(HashMap::new()),
             runtime: tokio::runtime::Handle::current(),
         });
         let handle = WebSocketServer::new()
@@ -163,7 +163,7 @@ pub async fn serve(state: &Arc<AppState>, host: &str, port: u16) -> Result<u16, 
 struct LiveParameters {
     state: Weak<AppState>,
     /// Clients that gave an operator token.
-    operators: Mutex<HashSet<ClientId>>,
+    operators: Mutex<HashMap<ClientId, crate::auth::Principal>>,
     runtime: tokio::runtime::Handle,
 }
 
@@ -260,22 +260,23 @@ impl ParameterHandler for LiveParameters {
             ..
         }) = token
         {
-            if state.tokens().is_operator(t)
+            let person = state.tokens().person(t);
+            if let Some(who) = person.filter(|p| p.role >= crate::auth::Role::Operator)
                 && let Ok(mut ops) = self.operators.lock()
             {
-                ops.insert(id);
+                ops.insert(id, who);
                 tracing::info!(client = ?id, "foxglove client gave an operator token");
             } else {
                 tracing::warn!(client = ?id, "foxglove client gave a token that is not an operator's");
             }
         }
-        let allowed = self.operators.lock().is_ok_and(|o| o.contains(&id));
+        let allowed = self.operators.lock().ok().and_then(|o| o.get(&id).cloned());
         let patches = patches(&parameters);
         self.runtime.spawn(async move {
-            if allowed {
+            if let Some(who) = &allowed {
                 for (run, patch) in patches {
                     if let Err(e) =
-                        crate::runs::push_params(&state, &run, None, &patch, "foxglove").await
+                        crate::runs::push_params(&state, &run, None, &patch, who).await
                     {
                         tracing::warn!(run = %run, error = %e, "foxglove parameter change refused");
                     }

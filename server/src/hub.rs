@@ -355,6 +355,17 @@ impl Hub {
             .collect()
     }
 
+    /// Sends the e-stop to one robot, ahead of anything queued; whether it is connected.
+    pub fn estop_one(&self, robot: &str) -> bool {
+        self.agents().iter().any(|(r, c)| {
+            r == robot
+                && matches!(
+                    c.priority.try_send(ServerMsg::EStop),
+                    Ok(()) | Err(TrySendError::Full(_))
+                )
+        })
+    }
+
     /// Sends to the live feed (lossy: slow browsers miss messages, never block anyone).
     pub fn publish(&self, msg: &LiveMsg) {
         if self.live.receiver_count() > 0 {

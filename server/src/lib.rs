@@ -3,8 +3,12 @@
 //!
 //! # Layout
 //! - [`store`]: the SQLite run store, on a thread of its own.
-//! - [`auth`]: operator and agent tokens.
+//! - [`auth`]: people's tokens (viewer, operator, admin) and agents' tokens.
+//! - [`access`]: the role each route needs, the login session cookie, Origin checks.
+//! - [`audit`]: the audit trail of people's actions.
 //! - [`hub`]: connected agents and the live feed.
+//! - [`estop`]: the latched e-stop at work: pressing, confirming, keeping, clearing.
+//! - [`latch`]: the e-stop latch itself and each robot's confirmation (pure).
 //! - [`api`]: the REST routes.
 //! - [`ws`]: the agent uplink and the live WebSocket.
 //! - [`session`]: one agent's session: scoped to its runs, bounded by [`intake`].
@@ -22,14 +26,18 @@
 //! - [`runs`]: looking runs up and changing their state, in one place.
 //! - [`supervisor`]: finishes runs once the route is done and everyone is still.
 
+pub mod access;
 pub mod api;
+pub mod audit;
 pub mod auth;
 pub mod error;
+pub mod estop;
 pub mod export;
 pub mod extract;
 pub mod foxglove;
 pub mod hub;
 pub mod intake;
+pub mod latch;
 pub mod layers;
 pub mod model;
 pub mod openapi;
@@ -46,16 +54,13 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, RwLock};
 
 use axum::Router;
-use axum::extract::{Request, State};
-use axum::http::header::AUTHORIZATION;
-use axum::middleware::{self, Next};
-use axum::response::Response;
+use axum::middleware;
 use axum::routing::get;
 use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use crate::auth::Tokens;
+use crate::auth::{Role, Tokens};
 use crate::error::ApiError;
 use crate::hub::Hub;
 use crate::store::Store;
@@ -85,6 +90,13 @@ pub struct AppState {
     pub running: std::sync::Mutex<std::collections::HashMap<String, Vec<String>>>,
     /// The Foxglove live feed, when one was started.
     pub foxglove: std::sync::OnceLock<Arc<foxglove::FoxgloveLive>>,
+    /// Browsers signed in (the session cookie's ids).
+    pub sessions: access::Sessions,
+    /// Origins besides this server's own whose pages may change things (a reverse proxy's
+    /// public address).
+    pub allowed_origins: Vec<String>,
+    /// The hall's e-stop latch.
+    pub estop: estop::EstopState,
 }
 
 /// How a server is set up beyond its data directory.
@@ -94,6 +106,8 @@ pub struct ServerOptions {
     pub operator_token: Option<String>,
     pub intake: intake::IntakeConfig,
     pub offline_abort: std::time::Duration,
+    /// See [`AppState::allowed_origins`].
+    pub allowed_origins: Vec<String>,
 }
 
 impl Default for ServerOptions {
@@ -102,6 +116,7 @@ impl Default for ServerOptions {
             operator_token: None,
             intake: intake::IntakeConfig::default(),
             offline_abort: supervisor::OFFLINE_ABORT,
+            allowed_origins: Vec::new(),
         }
     }
 }
@@ -149,6 +164,9 @@ impl AppState {
                 offline_abort: options.offline_abort,
                 running: Default::default(),
                 foxglove: std::sync::OnceLock::new(),
+                sessions: access::Sessions::open(data_dir),
+                allowed_origins: options.allowed_origins,
+                estop: estop::EstopState::default(),
             }),
             fresh,
         ))
@@ -175,68 +193,53 @@ impl AppState {
     }
 }
 
-/// The bearer token of a request, from `Authorization: Bearer T` or, for WebSocket upgrades
-/// from browsers, `?token=T`.
-pub fn request_token(req: &Request) -> Option<String> {
-    let header = req
-        .headers()
-        .get(AUTHORIZATION)
-        .and_then(|v| v.to_str().ok())
-        .and_then(|v| v.strip_prefix("Bearer "))
-        .map(|t| t.trim().to_string());
-    header.or_else(|| {
-        req.uri()
-            .query()?
-            .split('&')
-            .find_map(|kv| kv.strip_prefix("token="))
-            .map(String::from)
-    })
-}
-
-async fn require_operator(
-    State(state): State<Shared>,
-    req: Request,
-    next: Next,
-) -> Result<Response, ApiError> {
-    match request_token(&req) {
-        Some(t) if state.tokens().is_operator(&t) => Ok(next.run(req).await),
-        _ => Err(ApiError::Unauthorized),
-    }
-}
-
 /// Every API route, each with its OpenAPI operation: a route cannot be added here without
-/// being documented. The operator's routes need the operator token.
+/// being documented. Each group needs a role (a viewer sees everything and may e-stop; an
+/// operator runs the convoy; an admin manages tokens).
 pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
-    let operator = OpenApiRouter::new()
+    let needs = |role| middleware::from_fn_with_state((state.clone(), role), access::require);
+    let viewer = OpenApiRouter::new()
+        .routes(routes!(access::me))
         .routes(routes!(api::robots))
         .routes(routes!(api::robot_geometry))
-        .routes(routes!(api::list_runs, api::create_run))
+        .routes(routes!(api::list_runs))
         .routes(routes!(api::get_run))
-        .routes(routes!(api::start_run))
-        .routes(routes!(api::stop_run))
-        .routes(routes!(api::estop))
+        .routes(routes!(api::estop, api::estop_state))
         .routes(routes!(api::presets))
-        .routes(routes!(api::sim_reset))
-        .routes(routes!(api::put_params, api::get_params))
+        .routes(routes!(api::get_params))
         .routes(routes!(export::logs_zip))
         .routes(routes!(export::run_mcap))
         .routes(routes!(playback::playback))
         .routes(routes!(ws::live_ws))
         .routes(routes!(export::events_jsonl))
+        .routes(routes!(export::hall_events_jsonl))
         .routes(routes!(export::analysis))
         .routes(routes!(export::robot_file))
-        .route_layer(middleware::from_fn_with_state(
-            state.clone(),
-            require_operator,
-        ));
+        .route_layer(needs(Role::Viewer));
+    let operator = OpenApiRouter::new()
+        .routes(routes!(api::create_run))
+        .routes(routes!(api::start_run))
+        .routes(routes!(api::stop_run))
+        .routes(routes!(api::sim_reset))
+        .routes(routes!(api::put_params))
+        .routes(routes!(api::estop_clear))
+        .route_layer(needs(Role::Operator));
+    let admin = OpenApiRouter::new()
+        .routes(routes!(api::list_tokens, api::add_token))
+        .routes(routes!(api::revoke_token))
+        .route_layer(needs(Role::Admin));
     let public = OpenApiRouter::new()
         .routes(routes!(api::health))
+        .routes(routes!(access::login))
+        .routes(routes!(access::logout))
         .routes(routes!(ws::agent_ws))
         .routes(routes!(openapi::document))
         .routes(routes!(openapi::docs_index))
         .routes(routes!(openapi::docs_file));
     OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
+        .merge(viewer)
         .merge(operator)
+        .merge(admin)
         .merge(public)
 }
 
@@ -256,6 +259,10 @@ pub fn app(state: Shared) -> Router {
         .route("/{file}", get(web::file))
         .merge(api)
         .fallback(no_route)
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            access::check_origin,
+        ))
         .with_state(state);
     layers::with_layers(router)
 }
@@ -274,6 +281,7 @@ pub async fn serve(
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
     runs::load_running(&state).await;
+    estop::load(&state).await;
     let supervisor = tokio::spawn(supervisor::run(state.clone(), state.wake.clone()));
     let watch = tokio::spawn(watch_tokens(state.clone()));
     let probe = tokio::spawn(watch_store(state.clone()));

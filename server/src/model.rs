@@ -8,6 +8,8 @@ use convoy_proto::{FollowerParams, FollowerState, Pose2, Preset};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
+use crate::auth::{Role as PersonRole, Scope};
+
 /// Where a run is in its life: created, then running, then finished (route done and everyone
 /// still) or aborted (stopped, e-stopped).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, ToSchema)]
@@ -125,8 +127,11 @@ pub enum LiveMsg {
         kind: EventKind,
         detail: String,
     },
+    /// The hall's e-stop changed: pressed (`robots` it was sent to), a robot confirmed, or
+    /// cleared (`latch` None).
     Estop {
         robots: Vec<String>,
+        latch: Option<crate::latch::Latch>,
     },
     /// The simulated robots are back on the start line (`convoy demo`).
     SimReset,
@@ -217,10 +222,25 @@ pub struct RunStateView {
     pub state: RunState,
 }
 
-/// `POST /api/estop`: who was sent the e-stop.
+/// `POST /api/estop`: who was sent the e-stop, and the latch now in force.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct Estopped {
     pub estopped: Vec<String>,
+    pub latch: crate::latch::Latch,
+}
+
+/// `POST /api/estop` (the body is optional): where the press came from.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct EstopRequest {
+    #[serde(default)]
+    pub source: Option<crate::latch::EstopSource>,
+}
+
+/// `GET /api/estop`: the latch in force, if any.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct EstopView {
+    pub latch: Option<crate::latch::Latch>,
 }
 
 /// `POST /api/sim/reset`.
@@ -287,3 +307,77 @@ impl utoipa::PartialSchema for ParamsPatch {
 }
 
 impl utoipa::ToSchema for ParamsPatch {}
+
+/// What a token is for, as the tokens API names it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum TokenKind {
+    Viewer,
+    Operator,
+    Admin,
+    /// One robot's agent (`robot` names it).
+    Agent,
+}
+
+impl TokenKind {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            TokenKind::Viewer => "viewer",
+            TokenKind::Operator => "operator",
+            TokenKind::Admin => "admin",
+            TokenKind::Agent => "agent",
+        }
+    }
+
+    /// A person's role (None for an agent token).
+    pub fn person(self) -> Option<PersonRole> {
+        match self {
+            TokenKind::Viewer => Some(PersonRole::Viewer),
+            TokenKind::Operator => Some(PersonRole::Operator),
+            TokenKind::Admin => Some(PersonRole::Admin),
+            TokenKind::Agent => None,
+        }
+    }
+}
+
+/// One named token as `GET /api/tokens` lists it (the token itself is never shown again).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct TokenView {
+    pub name: String,
+    pub role: TokenKind,
+    /// The robot of an agent token.
+    pub robot: Option<String>,
+}
+
+impl From<(String, Scope)> for TokenView {
+    fn from((name, scope): (String, Scope)) -> Self {
+        let (role, robot) = match scope {
+            Scope::Viewer => (TokenKind::Viewer, None),
+            Scope::Operator => (TokenKind::Operator, None),
+            Scope::Admin => (TokenKind::Admin, None),
+            Scope::Agent { robot } => (TokenKind::Agent, Some(robot)),
+        };
+        Self { name, role, robot }
+    }
+}
+
+/// `POST /api/tokens`.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct AddToken {
+    /// 1 to 64 letters, digits, '-', '_' or '.': a person's or a robot's name.
+    pub name: String,
+    pub role: TokenKind,
+    /// For an agent token: its robot.
+    #[serde(default)]
+    pub robot: Option<String>,
+}
+
+/// A token just made: shown once.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct NewToken {
+    pub name: String,
+    pub role: TokenKind,
+    pub robot: Option<String>,
+    pub token: String,
+}

@@ -96,7 +96,7 @@ pub async fn recording(s: &Shared, run: &RunRow, with_scans: bool) -> Result<Rec
         .collect();
     rec.events = s
         .store
-        .events(run.id.clone())
+        .events(Some(run.id.clone()))
         .await?
         .into_iter()
         .map(|e| RecordedEvent {

@@ -10,6 +10,7 @@ use convoy_proto::wire::Role;
 use crate::Shared;
 use crate::error::ApiError;
 use crate::model::{LiveMsg, RunRow, RunState};
+use crate::store::EventRow;
 
 /// The run `id`, or 404.
 pub async fn find_run(s: &Shared, id: &str) -> Result<RunRow, ApiError> {
@@ -66,13 +67,7 @@ pub async fn set_state_because(
     s.store.set_run_state(run.id.clone(), state, now).await?;
     note_state(s, run, state);
     s.store
-        .add_event(
-            Some(run.id.clone()),
-            None,
-            now,
-            state.event(),
-            reason.to_string(),
-        )
+        .add_event(EventRow::new(Some(run.id.clone()), state.event(), reason).at(now))
         .await?;
     tracing::info!(run = %run.id, state = state.as_str(), reason, "run state");
     s.hub.publish(&LiveMsg::RunState {
@@ -132,7 +127,7 @@ pub async fn push_params(
     id: &str,
     robot: Option<String>,
     patch: &serde_json::Value,
-    pushed_by: &str,
+    who: &crate::auth::Principal,
 ) -> Result<u32, ApiError> {
     let run = find_run(s, id).await?;
     if run.state.is_over() {
@@ -171,7 +166,9 @@ pub async fn push_params(
             );
         }
     }
-    tracing::info!(run = %id, version, robot = robot.as_deref().unwrap_or("all"), pushed_by, "parameters pushed");
+    let to = robot.as_deref().unwrap_or("all robots");
+    let what = format!("version {version} to {to}: {patch}");
+    crate::audit::record(s, who, Some(id), "push parameters", what).await;
     s.hub.publish(&LiveMsg::Params {
         run: id.to_string(),
         version,

@@ -48,6 +48,7 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
         priority: ptx,
     });
     crate::supervisor::reconcile(&s, &robot, carrying.as_deref(), &tx).await;
+    crate::estop::on_connect(&s, &robot);
     drop(tx);
     let (pong_tx, pong_rx) = mpsc::channel::<(u64, f64)>(PONG_QUEUE);
     let writer = tokio::spawn(write_to_agent(
@@ -253,6 +254,7 @@ impl Session {
         match msg {
             AgentMsg::Hello { .. } => {}
             AgentMsg::Telemetry { telemetry } => {
+                crate::estop::observe(&self.s, &self.robot, &telemetry);
                 let aligned = self.s.hub.set_telemetry(&self.robot, telemetry);
                 if let Some(f) = self.s.foxglove.get() {
                     f.telemetry(&self.robot, &telemetry, aligned);
@@ -467,7 +469,7 @@ impl Session {
         let stored = self
             .s
             .store
-            .add_event(run, Some(self.robot.clone()), unix_now_s(), kind, detail)
+            .add_event(crate::store::EventRow::new(run, kind, detail).robot(self.robot.clone()))
             .await;
         if let Err(e) = stored
             && crate::store::unwritable(&e).is_none()

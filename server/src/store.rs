@@ -33,13 +33,51 @@ pub struct RobotRow {
     pub clock_offset_s: Option<f64>,
 }
 
-/// One event of a run.
+/// One event: of a run, or of the hall (`run` None: a login, an e-stop cleared, a token
+/// added).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct EventRow {
     pub t: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run: Option<String>,
     pub robot: Option<String>,
     pub kind: EventKind,
     pub detail: String,
+    /// The person whose action this was (the token's name): the audit trail.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub by: Option<String>,
+}
+
+impl EventRow {
+    /// An event of `run` (or the hall) now, by nobody in particular.
+    pub fn new(run: Option<String>, kind: EventKind, detail: impl Into<String>) -> Self {
+        Self {
+            t: convoy_proto::clock::unix_now_s(),
+            run,
+            robot: None,
+            kind,
+            detail: detail.into(),
+            by: None,
+        }
+    }
+
+    pub fn robot(self, robot: impl Into<String>) -> Self {
+        Self {
+            robot: Some(robot.into()),
+            ..self
+        }
+    }
+
+    pub fn at(self, t: f64) -> Self {
+        Self { t, ..self }
+    }
+
+    pub fn by(self, by: impl Into<String>) -> Self {
+        Self {
+            by: Some(by.into()),
+            ..self
+        }
+    }
 }
 
 /// One parameter version of a run.
@@ -251,20 +289,28 @@ impl Store {
         self.call(move |db| db.param_acks(&run)).await
     }
 
-    pub async fn add_event(
-        &self,
-        run: Option<String>,
-        robot: Option<String>,
-        t: f64,
-        kind: EventKind,
-        detail: String,
-    ) -> Result<(), StoreError> {
-        self.call_write(move |db| db.add_event(run.as_deref(), robot.as_deref(), t, kind, &detail))
-            .await
+    pub async fn add_event(&self, event: EventRow) -> Result<(), StoreError> {
+        self.call_write(move |db| db.add_event(&event)).await
     }
 
-    pub async fn events(&self, run: String) -> Result<Vec<EventRow>, StoreError> {
-        self.call(move |db| db.events(&run)).await
+    /// A run's events in order; with None, every event of the hall and of every run.
+    pub async fn events(&self, run: Option<String>) -> Result<Vec<EventRow>, StoreError> {
+        self.call(move |db| db.events(run.as_deref())).await
+    }
+
+    /// A value kept under `key` (JSON), e.g. the e-stop latch.
+    pub async fn meta(&self, key: &'static str) -> Result<Option<String>, StoreError> {
+        self.call(move |db| db.meta(key)).await
+    }
+
+    /// Sets (or with None, removes) the value under `key`.
+    pub async fn set_meta(
+        &self,
+        key: &'static str,
+        value: Option<String>,
+    ) -> Result<(), StoreError> {
+        self.call_write(move |db| db.set_meta(key, value.as_deref()))
+            .await
     }
 
     /// Stores a batch (duplicates ignored) and returns the highest seq stored without a gap:
@@ -326,7 +372,8 @@ CREATE TABLE IF NOT EXISTS param_acks (
     PRIMARY KEY (run_id, version, robot)
 );
 CREATE TABLE IF NOT EXISTS events (
-    id INTEGER PRIMARY KEY AUTOINCREMENT, run_id TEXT, robot TEXT, t REAL NOT NULL, kind TEXT NOT NULL, detail TEXT NOT NULL
+    id INTEGER PRIMARY KEY AUTOINCREMENT, run_id TEXT, robot TEXT, t REAL NOT NULL, kind TEXT NOT NULL, detail TEXT NOT NULL,
+    by_name TEXT
 );
 CREATE TABLE IF NOT EXISTS records (
     run_id TEXT NOT NULL, robot TEXT NOT NULL, stream TEXT NOT NULL, seq INTEGER NOT NULL,
@@ -335,10 +382,22 @@ CREATE TABLE IF NOT EXISTS records (
 ) WITHOUT ROWID;
 ";
 
+/// Brings a database made by an older convoy up to [`SCHEMA`]: columns added since.
+fn migrate(conn: &Connection) -> Result<(), StoreError> {
+    let has_by: bool = conn
+        .prepare("SELECT 1 FROM pragma_table_info('events') WHERE name = 'by_name'")?
+        .exists([])?;
+    if !has_by {
+        conn.execute_batch("ALTER TABLE events ADD COLUMN by_name TEXT")?;
+    }
+    Ok(())
+}
+
 impl Db {
     fn open(path: &Path) -> Result<Self, StoreError> {
         let conn = Connection::open(path)?;
         conn.execute_batch(SCHEMA)?;
+        migrate(&conn)?;
         Ok(Self {
             conn,
             watermarks: HashMap::new(),
@@ -503,35 +562,53 @@ impl Db {
         Ok(rows.collect::<Result<_, _>>()?)
     }
 
-    pub fn add_event(
-        &self,
-        run: Option<&str>,
-        robot: Option<&str>,
-        t: f64,
-        kind: EventKind,
-        detail: &str,
-    ) -> Result<(), StoreError> {
+    pub fn add_event(&self, e: &EventRow) -> Result<(), StoreError> {
         self.conn.execute(
-            "INSERT INTO events (run_id, robot, t, kind, detail) VALUES (?1, ?2, ?3, ?4, ?5)",
-            params![run, robot, t, kind.as_str(), detail],
+            "INSERT INTO events (run_id, robot, t, kind, detail, by_name) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
+            params![e.run, e.robot, e.t, e.kind.as_str(), e.detail, e.by],
         )?;
         Ok(())
     }
 
-    /// Events of a run, in order.
-    pub fn events(&self, run: &str) -> Result<Vec<EventRow>, StoreError> {
+    /// Events of a run (or, with None, all of them), in order.
+    pub fn events(&self, run: Option<&str>) -> Result<Vec<EventRow>, StoreError> {
         let c = &self.conn;
-        let mut st =
-            c.prepare("SELECT t, robot, kind, detail FROM events WHERE run_id = ?1 ORDER BY id")?;
+        let mut st = c.prepare(
+            "SELECT t, run_id, robot, kind, detail, by_name FROM events WHERE ?1 IS NULL OR run_id = ?1 ORDER BY id",
+        )?;
         let rows = st.query_map(params![run], |r| {
             Ok(EventRow {
                 t: r.get(0)?,
-                robot: r.get(1)?,
-                kind: EventKind::from_name(&r.get::<_, String>(2)?),
-                detail: r.get(3)?,
+                run: r.get(1)?,
+                robot: r.get(2)?,
+                kind: EventKind::from_name(&r.get::<_, String>(3)?),
+                detail: r.get(4)?,
+                by: r.get(5)?,
             })
         })?;
         Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    pub fn meta(&self, key: &str) -> Result<Option<String>, StoreError> {
+        Ok(self
+            .conn
+            .query_row("SELECT value FROM meta WHERE key = ?1", params![key], |r| {
+                r.get(0)
+            })
+            .optional()?)
+    }
+
+    pub fn set_meta(&self, key: &str, value: Option<&str>) -> Result<(), StoreError> {
+        match value {
+            Some(v) => self.conn.execute(
+                "INSERT INTO meta (key, value) VALUES (?1, ?2) ON CONFLICT(key) DO UPDATE SET value = ?2",
+                params![key, v],
+            )?,
+            None => self
+                .conn
+                .execute("DELETE FROM meta WHERE key = ?1", params![key])?,
+        };
+        Ok(())
     }
 
     /// Stores a batch (duplicates ignored) and returns the highest seq up to which the stream is
@@ -698,7 +775,7 @@ mod tests {
             db.insert_records("run-1", "smr8", StreamKind::Event, &batch)
                 .unwrap_or_else(|e| panic!("{e}"));
         }
-        let events = db.events("run-1").unwrap_or_else(|e| panic!("{e}"));
+        let events = db.events(Some("run-1")).unwrap_or_else(|e| panic!("{e}"));
         let details: Vec<&str> = events.iter().map(|e| e.detail.as_str()).collect();
         assert_eq!(details, ["e-stop 0", "e-stop 1"]);
         assert_eq!(events[0].robot.as_deref(), Some("smr8"));

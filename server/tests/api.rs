@@ -111,11 +111,13 @@ async fn agents_connect(
     addr: std::net::SocketAddr,
     tokens: &[String],
 ) -> (LiveWs, FakeAgent, FakeAgent) {
-    // The live feed (browsers pass the token as a query parameter).
-    let (live, _) =
-        tokio_tungstenite::connect_async(format!("ws://{addr}/api/live/ws?token={TOKEN}"))
-            .await
-            .unwrap_or_else(|e| panic!("{e}"));
+    // The live feed (browsers sign in by cookie; here the bearer header).
+    let (live, _) = tokio_tungstenite::connect_async(common::bearer_request(
+        &format!("ws://{addr}/api/live/ws"),
+        TOKEN,
+    ))
+    .await
+    .unwrap_or_else(|e| panic!("{e}"));
     let leader = FakeAgent::connect(addr, &tokens[0], "smr11", "leader").await;
     let follower = FakeAgent::connect(addr, &tokens[1], "smr8", "follower").await;
     // smr15 is known but goes offline.

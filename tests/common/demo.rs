@@ -96,7 +96,7 @@ pub fn start_demo_with(dir: &std::path::Path, extra: &[&str]) -> (super::Killed,
     }
     assert_eq!(
         url,
-        format!("dashboard: http://127.0.0.1:{port}/?token=demo-token")
+        format!("dashboard: http://127.0.0.1:{port}/#token=demo-token")
     );
     (demo, port, before)
 }

@@ -53,6 +53,36 @@ pub async fn call(
     (status, bytes.to_vec())
 }
 
+/// A request with any headers; the status, the response's headers and its body.
+pub async fn call_with(
+    state: &Shared,
+    method: &str,
+    uri: &str,
+    headers: &[(&str, &str)],
+    body: Option<Value>,
+) -> (StatusCode, axum::http::HeaderMap, Vec<u8>) {
+    let mut req = Request::builder().method(method).uri(uri);
+    for (k, v) in headers {
+        req = req.header(*k, *v);
+    }
+    let req = match body {
+        Some(b) => req
+            .header("content-type", "application/json")
+            .body(Body::from(b.to_string())),
+        None => req.body(Body::empty()),
+    }
+    .unwrap_or_else(|e| panic!("{e}"));
+    let resp = app(state.clone())
+        .oneshot(req)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let (status, headers) = (resp.status(), resp.headers().clone());
+    let bytes = axum::body::to_bytes(resp.into_body(), 1 << 26)
+        .await
+        .unwrap_or_default();
+    (status, headers, bytes.to_vec())
+}
+
 pub async fn json_call(
     state: &Shared,
     method: &str,
@@ -61,6 +91,17 @@ pub async fn json_call(
 ) -> (StatusCode, Value) {
     let (st, b) = call(state, method, uri, Some(TOKEN), body).await;
     (st, serde_json::from_slice(&b).unwrap_or(Value::Null))
+}
+
+/// A WebSocket request with the bearer token in its header (never in the URL).
+pub fn bearer_request(url: &str, token: &str) -> tokio_tungstenite::tungstenite::http::Request<()> {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut req = url.into_client_request().unwrap_or_else(|e| panic!("{e}"));
+    let value = format!("Bearer {token}")
+        .parse()
+        .unwrap_or_else(|e| panic!("{e:?}"));
+    req.headers_mut().insert("authorization", value);
+    req
 }
 
 pub type Ws =

@@ -1,0 +1,327 @@
+//! Who may do what: a person's role per route group, the login that trades a token for an
+//! HttpOnly session cookie (so no token travels in a URL), and the Origin check on every
+//! state-changing request.
+
+use std::collections::HashMap;
+use std::path::{Path, PathBuf};
+use std::sync::Mutex;
+
+use axum::Json;
+use axum::extract::{Request, State};
+use axum::http::header::{AUTHORIZATION, COOKIE, HOST, ORIGIN, SET_COOKIE};
+use axum::http::{HeaderMap, HeaderValue, Method};
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::Shared;
+use crate::auth::{Principal, Role};
+use crate::error::ApiError;
+use crate::extract::{BodyError, JsonBody};
+
+/// The session cookie's name.
+pub const COOKIE_NAME: &str = "convoy_session";
+/// A session lasts this long from its login.
+pub const SESSION_TTL_S: f64 = 12.0 * 3600.0;
+
+/// One login: the token's name it was made with (its role is looked up on every request) and
+/// when it ends.
+#[derive(Debug, Clone, Serialize, Deserialize)]
+struct Session {
+    name: String,
+    expires_s: f64,
+}
+
+/// The logged-in sessions, by their random id, kept in `sessions.json` (mode 0600) so a server
+/// restart logs nobody out.
+#[derive(Debug)]
+pub struct Sessions {
+    file: PathBuf,
+    map: Mutex<HashMap<String, Session>>,
+}
+
+impl Sessions {
+    /// The sessions of `dir`; an unreadable file starts empty (everyone logs in again), with a
+    /// warning.
+    pub fn open(dir: &Path) -> Self {
+        let file = dir.join("sessions.json");
+        let map = match std::fs::read_to_string(&file) {
+            Ok(text) => serde_json::from_str(&text).unwrap_or_else(|e| {
+                tracing::warn!(file = %file.display(), error = %e, "sessions unreadable; everyone logs in again");
+                HashMap::new()
+            }),
+            Err(_) => HashMap::new(),
+        };
+        Self {
+            file,
+            map: Mutex::new(map),
+        }
+    }
+
+    /// A new session for the token named `name`; its id.
+    pub fn create(&self, name: &str, now_s: f64) -> Result<String, ApiError> {
+        let id = crate::auth::generate().map_err(|e| ApiError::Internal(e.to_string()))?
+            + &crate::auth::generate().map_err(|e| ApiError::Internal(e.to_string()))?;
+        let mut map = self.map.lock().unwrap_or_else(|e| e.into_inner());
+        map.retain(|_, s| s.expires_s > now_s);
+        map.insert(
+            id.clone(),
+            Session {
+                name: name.to_string(),
+                expires_s: now_s + SESSION_TTL_S,
+            },
+        );
+        self.save(&map);
+        Ok(id)
+    }
+
+    /// The token name of a live session.
+    pub fn lookup(&self, id: &str, now_s: f64) -> Option<String> {
+        let map = self.map.lock().unwrap_or_else(|e| e.into_inner());
+        map.iter()
+            .find(|(k, _)| crate::auth::constant_time_eq(k, id))
+            .filter(|(_, s)| s.expires_s > now_s)
+            .map(|(_, s)| s.name.clone())
+    }
+
+    pub fn remove(&self, id: &str) {
+        let mut map = self.map.lock().unwrap_or_else(|e| e.into_inner());
+        if map.remove(id).is_some() {
+            self.save(&map);
+        }
+    }
+
+    fn save(&self, map: &HashMap<String, Session>) {
+        let text = serde_json::to_string(map).unwrap_or_default();
+        if let Err(e) = crate::auth::write_private_atomic(&self.file, &text) {
+            tracing::warn!(file = %self.file.display(), error = %e, "sessions not saved; a restart logs them out");
+        }
+    }
+}
+
+/// The session id in a request's cookies.
+fn session_cookie(headers: &HeaderMap) -> Option<String> {
+    headers
+        .get_all(COOKIE)
+        .iter()
+        .filter_map(|v| v.to_str().ok())
+        .flat_map(|v| v.split(';'))
+        .find_map(|kv| kv.trim().strip_prefix(&format!("{COOKIE_NAME}=")))
+        .map(String::from)
+}
+
+fn bearer(headers: &HeaderMap) -> Option<String> {
+    headers
+        .get(AUTHORIZATION)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.strip_prefix("Bearer "))
+        .map(|t| t.trim().to_string())
+}
+
+/// How a request proved who it is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Via {
+    Bearer,
+    Cookie,
+}
+
+/// The person behind a request: its `Authorization: Bearer` token, else its session cookie.
+fn authenticate(s: &Shared, headers: &HeaderMap) -> Option<(Principal, Via)> {
+    let tokens = s.tokens();
+    if let Some(t) = bearer(headers) {
+        return tokens.person(&t).map(|p| (p, Via::Bearer));
+    }
+    let name = s
+        .sessions
+        .lookup(&session_cookie(headers)?, convoy_proto::clock::unix_now_s())?;
+    tokens.person_named(&name).map(|p| (p, Via::Cookie))
+}
+
+/// A request that changes something: not a GET/HEAD/OPTIONS, or a WebSocket upgrade (which a
+/// page on another site could otherwise open with the user's cookie).
+fn changes_state(req: &Request) -> bool {
+    let upgrade = req
+        .headers()
+        .get(axum::http::header::UPGRADE)
+        .is_some_and(|v| v.as_bytes().eq_ignore_ascii_case(b"websocket"));
+    upgrade || !matches!(*req.method(), Method::GET | Method::HEAD | Method::OPTIONS)
+}
+
+/// Whether the request's Origin is this server itself (scheme aside, its host and port are
+/// the Host the request was sent to) or one of `allowed`.
+fn same_origin(headers: &HeaderMap, allowed: &[String]) -> Option<bool> {
+    // Present but unreadable, or `null` (a sandboxed frame, a file): not this server.
+    let origin = headers
+        .get(ORIGIN)?
+        .to_str()
+        .unwrap_or("")
+        .trim_end_matches('/');
+    if allowed.iter().any(|a| a.trim_end_matches('/') == origin) {
+        return Some(true);
+    }
+    let authority = origin
+        .strip_prefix("http://")
+        .or_else(|| origin.strip_prefix("https://"));
+    let host = headers.get(HOST).and_then(|h| h.to_str().ok());
+    Some(
+        authority
+            .zip(host)
+            .is_some_and(|(a, h)| a.eq_ignore_ascii_case(h)),
+    )
+}
+
+/// Refuses a state-changing request from another site: one whose Origin is not this server's
+/// (or an allowed one), and one that proves itself by the session cookie without an Origin at
+/// all. Requests without an Origin and without a cookie (agents, curl, scripts) pass.
+pub async fn check_origin(State(s): State<Shared>, req: Request, next: Next) -> Response {
+    if changes_state(&req) {
+        let cookie = session_cookie(req.headers()).is_some();
+        match same_origin(req.headers(), &s.allowed_origins) {
+            Some(true) => {}
+            Some(false) => {
+                let origin = req.headers().get(ORIGIN).cloned();
+                tracing::warn!(path = %req.uri().path(), origin = ?origin, "cross-origin request refused");
+                return ApiError::Forbidden(
+                    "cross-origin request refused: this server only takes changes from its own pages".into(),
+                )
+                .into_response();
+            }
+            None if cookie => {
+                return ApiError::Forbidden(
+                    "a request signed in by cookie must carry an Origin header".into(),
+                )
+                .into_response();
+            }
+            None => {}
+        }
+    }
+    next.run(req).await
+}
+
+/// Lets a request through if its person has at least the role the route group needs; puts
+/// the [`Principal`] in the request's extensions for the audit trail.
+pub async fn require(
+    State((s, needed)): State<(Shared, Role)>,
+    mut req: Request,
+    next: Next,
+) -> Result<Response, ApiError> {
+    let Some((who, _via)) = authenticate(&s, req.headers()) else {
+        return Err(ApiError::Unauthorized);
+    };
+    if who.role < needed {
+        return Err(ApiError::Forbidden(format!(
+            "this needs the {needed} role; {} is a {}",
+            who.name, who.role
+        )));
+    }
+    req.extensions_mut().insert(who);
+    Ok(next.run(req).await)
+}
+
+/// `POST /api/login`.
+#[derive(Debug, Clone, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct Login {
+    /// A person's token (viewer, operator or admin), as `convoy server token add` printed it.
+    pub token: String,
+}
+
+fn cookie(id: &str, max_age_s: f64) -> Result<HeaderValue, ApiError> {
+    HeaderValue::from_str(&format!(
+        "{COOKIE_NAME}={id}; HttpOnly; SameSite=Strict; Path=/; Max-Age={max_age_s:.0}"
+    ))
+    .map_err(|e| ApiError::Internal(e.to_string()))
+}
+
+/// Trades a person's token for a session cookie (HttpOnly, SameSite=Strict): the page keeps
+/// no token, and none travels in a URL. Audited.
+#[utoipa::path(post, path = "/api/login", tag = "access", security(()), request_body = Login,
+    responses((status = 200, body = Principal, description = "signed in; the session cookie is set"),
+        (status = 401, body = crate::model::ErrorBody), (status = 403, body = crate::model::ErrorBody),
+        (status = 422, body = crate::model::ErrorBody)))]
+pub async fn login(
+    State(s): State<Shared>,
+    body: Result<JsonBody<Login>, BodyError>,
+) -> Result<Response, ApiError> {
+    let JsonBody(Login { token }) = body.map_err(|e| e.invalid("invalid login"))?;
+    let Some(who) = s.tokens().person(token.trim()) else {
+        tracing::warn!(target: "convoy::audit", "login refused: not a person's token");
+        return Err(ApiError::Unauthorized);
+    };
+    let now = convoy_proto::clock::unix_now_s();
+    let id = s.sessions.create(&who.name, now)?;
+    crate::audit::record(&s, &who, None, "login", String::new()).await;
+    let mut res = Json(who).into_response();
+    res.headers_mut()
+        .insert(SET_COOKIE, cookie(&id, SESSION_TTL_S)?);
+    Ok(res)
+}
+
+/// Ends this browser's session and clears its cookie.
+#[utoipa::path(post, path = "/api/logout", tag = "access", security(()),
+    responses((status = 204, description = "signed out")))]
+pub async fn logout(State(s): State<Shared>, headers: HeaderMap) -> Result<Response, ApiError> {
+    if let Some(id) = session_cookie(&headers) {
+        s.sessions.remove(&id);
+    }
+    let mut res = axum::http::StatusCode::NO_CONTENT.into_response();
+    res.headers_mut().insert(SET_COOKIE, cookie("", 0.0)?);
+    Ok(res)
+}
+
+/// Who this request is signed in as.
+#[utoipa::path(get, path = "/api/me", tag = "access",
+    responses((status = 200, body = Principal), (status = 401, body = crate::model::ErrorBody)))]
+pub async fn me(axum::Extension(who): axum::Extension<Principal>) -> Json<Principal> {
+    Json(who)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn headers(pairs: &[(&'static str, &str)]) -> HeaderMap {
+        let mut h = HeaderMap::new();
+        for (k, v) in pairs {
+            h.append(
+                *k,
+                HeaderValue::from_str(v).unwrap_or_else(|e| panic!("{e}")),
+            );
+        }
+        h
+    }
+
+    #[test]
+    fn origin_must_be_the_host_it_was_sent_to() {
+        let h = headers(&[
+            ("host", "127.0.0.1:8080"),
+            ("origin", "http://127.0.0.1:8080"),
+        ]);
+        assert_eq!(same_origin(&h, &[]), Some(true));
+        let h = headers(&[
+            ("host", "127.0.0.1:8080"),
+            ("origin", "http://evil.example"),
+        ]);
+        assert_eq!(same_origin(&h, &[]), Some(false));
+        assert_eq!(
+            same_origin(&h, &["http://evil.example".into()]),
+            Some(true),
+            "an allowed origin (a reverse proxy's) passes"
+        );
+        let h = headers(&[("host", "127.0.0.1:8080"), ("origin", "null")]);
+        assert_eq!(
+            same_origin(&h, &[]),
+            Some(false),
+            "a null origin is not this server"
+        );
+        assert_eq!(same_origin(&headers(&[("host", "a")]), &[]), None);
+    }
+
+    #[test]
+    fn the_session_cookie_is_found_among_others() {
+        let h = headers(&[("cookie", "a=1; convoy_session=abc; b=2")]);
+        assert_eq!(session_cookie(&h).as_deref(), Some("abc"));
+        assert_eq!(session_cookie(&headers(&[("cookie", "a=1")])), None);
+    }
+}

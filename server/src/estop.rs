@@ -1,0 +1,222 @@
+//! The latched e-stop at work: pressing it (button, key, API, or a robot stopping itself),
+//! robots' confirmations as their telemetry comes in, keeping it in the store so a restart
+//! does not clear it, and an operator's clearing. The latch itself is [`crate::latch`].
+
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use convoy_proto::clock::unix_now_s;
+use convoy_proto::wire::EventKind;
+
+use crate::Shared;
+use crate::auth::Principal;
+use crate::error::ApiError;
+pub use crate::latch::{Confirmation, EstopSource, Latch, STILL_MPS};
+use crate::model::{LiveMsg, RunState};
+use crate::store::EventRow;
+
+/// The store's key for the latch.
+const META_KEY: &str = "estop";
+
+/// The latch as the server holds it: a flag for the telemetry path to test without a lock.
+#[derive(Debug, Default)]
+pub struct EstopState {
+    latched: AtomicBool,
+    latch: std::sync::Mutex<Option<Latch>>,
+}
+
+impl EstopState {
+    pub fn get(&self) -> Option<Latch> {
+        self.latch.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    pub fn is_latched(&self) -> bool {
+        self.latched.load(Ordering::Acquire)
+    }
+
+    fn set(&self, latch: Option<Latch>) {
+        let mut held = self.latch.lock().unwrap_or_else(|e| e.into_inner());
+        self.latched.store(latch.is_some(), Ordering::Release);
+        *held = latch;
+    }
+
+    /// Changes the latch (if any) under the lock; the changed latch when `f` changed it.
+    fn update(&self, f: impl FnOnce(&mut Latch) -> bool) -> Option<Latch> {
+        let mut held = self.latch.lock().unwrap_or_else(|e| e.into_inner());
+        let latch = held.as_mut()?;
+        f(latch).then(|| latch.clone())
+    }
+}
+
+/// Reads the latch from the store at start: an e-stop survives a restart.
+pub async fn load(s: &Shared) {
+    match s.store.meta(META_KEY).await {
+        Ok(Some(text)) => match serde_json::from_str::<Latch>(&text) {
+            Ok(latch) => {
+                tracing::warn!(since_s = latch.since_s, by = %latch.by, "the hall is e-stopped (from before the restart); an operator clears it");
+                s.estop.set(Some(latch));
+            }
+            Err(e) => {
+                // Unreadable: stay stopped rather than forget it.
+                tracing::error!(error = %e, "e-stop latch unreadable; kept as an e-stop");
+                s.estop
+                    .set(Some(Latch::new(unix_now_s(), EstopSource::Api, "unknown")));
+            }
+        },
+        Ok(None) => {}
+        Err(e) => tracing::error!(error = %e, "cannot read the e-stop latch"),
+    }
+}
+
+async fn save(s: &Shared, latch: Option<&Latch>) {
+    let text = latch.map(|l| serde_json::to_string(l).unwrap_or_default());
+    if let Err(e) = s.store.set_meta(META_KEY, text).await {
+        // The latch in memory holds the hall stopped; only a restart before the store
+        // writes again could lose it.
+        tracing::error!(error = %e, "e-stop latch not stored");
+    }
+}
+
+/// E-stops the hall: every connected robot is sent the stop ahead of anything queued, every
+/// running run aborts, and the latch is set (or, if set, keeps its first press and adds the
+/// robots). Works while the store cannot write: the robots stop first.
+pub async fn trigger(s: &Shared, source: EstopSource, by: &str) -> Latch {
+    let robots = s.hub.estop_all();
+    let now = unix_now_s();
+    tracing::warn!(target: "convoy::audit", robots = ?robots, source = source.as_str(), by, "e-stop");
+    let mut latch = s.estop.get().map_or_else(
+        || Latch::new(now, source, by),
+        |mut l| {
+            l.again += 1;
+            l
+        },
+    );
+    for r in &robots {
+        latch.sent(r, now);
+    }
+    let running: Vec<_> = s
+        .running
+        .lock()
+        .map(|r| r.keys().cloned().collect())
+        .unwrap_or_default();
+    for id in running {
+        if !latch.runs.contains(&id) {
+            latch.runs.push(id.clone());
+        }
+        let detail = format!("{} by {by}", source.as_str());
+        let event = EventRow::new(Some(id.clone()), EventKind::Estop, detail)
+            .at(now)
+            .by(by);
+        if let Err(e) = s.store.add_event(event).await {
+            tracing::error!(run = %id, error = %e, "e-stop event not stored");
+        }
+        match crate::runs::find_run(s, &id).await {
+            Ok(run) => {
+                if let Err(e) = crate::runs::set_state(s, &run, RunState::Aborted).await {
+                    tracing::error!(run = %id, error = %e, "run not marked aborted");
+                }
+            }
+            Err(e) => tracing::error!(run = %id, error = %e, "e-stopped run not found"),
+        }
+        // Whatever the store said, the run is over for the supervisor.
+        if let Ok(mut r) = s.running.lock() {
+            r.remove(&id);
+        }
+    }
+    s.estop.set(Some(latch.clone()));
+    save(s, Some(&latch)).await;
+    s.hub.publish(&LiveMsg::Estop {
+        robots,
+        latch: Some(latch.clone()),
+    });
+    latch
+}
+
+/// A robot's telemetry: confirms its stop once its wheels are at zero; a follower that
+/// stopped itself (its emergency zone) e-stops the hall. Cheap when not latched.
+pub fn observe(s: &Shared, robot: &str, t: &convoy_proto::wire::Telemetry) {
+    if t.state == convoy_proto::FollowerState::Estop
+        && !s.estop.is_latched()
+        && s.running
+            .lock()
+            .is_ok_and(|r| r.values().any(|order| order.iter().any(|x| x == robot)))
+    {
+        let (s, robot) = (s.clone(), robot.to_string());
+        tokio::spawn(async move {
+            trigger(&s, EstopSource::Robot, &robot).await;
+        });
+        return;
+    }
+    if !s.estop.is_latched() {
+        return;
+    }
+    if let Some(latch) = s
+        .estop
+        .update(|l| l.observe(robot, t.speed_mps, unix_now_s()))
+    {
+        tracing::info!(robot, "e-stop confirmed: wheels at zero");
+        s.hub.publish(&LiveMsg::Estop {
+            robots: Vec::new(),
+            latch: Some(latch.clone()),
+        });
+        let s = s.clone();
+        tokio::spawn(async move { save(&s, Some(&latch)).await });
+    }
+}
+
+/// An agent connected: while latched it is sent the stop too, and must confirm.
+pub fn on_connect(s: &Shared, robot: &str) {
+    if !s.estop.is_latched() {
+        return;
+    }
+    s.hub.estop_one(robot);
+    if let Some(latch) = s.estop.update(|l| {
+        let known = l.robots.contains_key(robot);
+        l.sent(robot, unix_now_s());
+        !known
+    }) {
+        let s = s.clone();
+        tokio::spawn(async move { save(&s, Some(&latch)).await });
+    }
+}
+
+/// Clears the latch (an operator's action, audited with what the latch was): runs may start
+/// again; nothing moves until one does.
+pub async fn clear(s: &Shared, who: &Principal) -> Result<Latch, ApiError> {
+    let Some(latch) = s.estop.get() else {
+        return Err(ApiError::Conflict("the hall is not e-stopped".into()));
+    };
+    s.store.set_meta(META_KEY, None).await?;
+    s.estop.set(None);
+    let unconfirmed: Vec<&str> = latch
+        .robots
+        .iter()
+        .filter(|(_, c)| c.stopped_s.is_none())
+        .map(|(r, _)| r.as_str())
+        .collect();
+    let detail = format!(
+        "{}; unconfirmed: {}",
+        latch.describe(),
+        if unconfirmed.is_empty() {
+            "none".to_string()
+        } else {
+            unconfirmed.join(", ")
+        }
+    );
+    crate::audit::record(s, who, None, "clear e-stop", detail).await;
+    s.hub.publish(&LiveMsg::Estop {
+        robots: Vec::new(),
+        latch: None,
+    });
+    Ok(latch)
+}
+
+/// 409 while the hall is e-stopped: nothing starts before an operator clears it.
+pub fn refuse_while_latched(s: &Shared) -> Result<(), ApiError> {
+    match s.estop.get() {
+        Some(latch) => Err(ApiError::Conflict(format!(
+            "{}; an operator clears the e-stop first",
+            latch.describe()
+        ))),
+        None => Ok(()),
+    }
+}
