@@ -18,6 +18,7 @@ mod fidelity_cmd;
 mod identify_cmd;
 #[cfg(feature = "lab")]
 mod odometry_cmd;
+mod params_cmd;
 mod params_file;
 #[cfg(feature = "lab")]
 mod replay_cmd;
@@ -87,6 +88,9 @@ enum Command {
     /// check with its figure, exit 0 only if all pass. Run it with the robot's agent stopped
     /// and no run going (it opens the LiDAR and says hello to the server as the robot).
     Doctor(doctor_cmd::DoctorArgs),
+    /// Every follower parameter: unit, range, which preset uses it, meaning (`--markdown`:
+    /// docs/parameters.md).
+    Params(params_cmd::ParamsArgs),
     /// Talk SCIP 2.0 (Hokuyo URG): decode captures.
     #[command(subcommand)]
     Scip(scip_cmd::ScipCmd),
@@ -144,6 +148,7 @@ fn main() -> ExitCode {
         #[cfg(feature = "lab")]
         Command::Analyze(cmd) => analyze_cmd::run(&cmd),
         Command::Scip(cmd) => scip_cmd::run(&cmd),
+        Command::Params(args) => params_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Identify(args) => identify_cmd::run(&args),
         #[cfg(feature = "lab")]

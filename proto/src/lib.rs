@@ -2,6 +2,8 @@
 //!
 //! # Layout
 //! - [`params`]: `FollowerParams`, the presets and their validation.
+//! - [`fields`]: every parameter's name, group, unit, range and meaning, in one table, and
+//!   the validation that reads it.
 //! - [`plant`]: the SMR wheel plant G(s), discretised, and the distance-loop stability check.
 //! - [`profile`]: robot profiles: how each real SMR differs from the ideal one.
 //! - [`poly`]: polynomial roots, used to check controller poles.
@@ -18,6 +20,7 @@
 //! - [`geom`]: 2-D poses and the small amount of geometry every crate shares.
 
 pub mod clock;
+pub mod fields;
 pub mod geom;
 pub mod latency;
 pub mod log;

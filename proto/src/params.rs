@@ -180,37 +180,6 @@ impl V2Params {
             relay_max_age_s: default_relay_max_age_s(),
         }
     }
-
-    fn validate(&self) -> Result<(), ParamError> {
-        let within =
-            |field: &str, v: f64, lo: f64, hi: f64| within(&format!("v2.{field}"), v, lo, hi);
-        within("lidar_x_m", self.lidar_x_m, -1.0, 1.0)?;
-        within("rear_offset_m", self.rear_offset_m, -1.0, 1.0)?;
-        within("time_headway_s", self.time_headway_s, 0.0, 5.0)?;
-        within("spacing_gain_per_s", self.spacing_gain_per_s, 0.0, 10.0)?;
-        within(
-            "spacing_integral_per_s2",
-            self.spacing_integral_per_s2,
-            0.0,
-            10.0,
-        )?;
-        within("integral_limit_mps", self.integral_limit_mps, 0.0, 1.0)?;
-        within("speed_feedforward", self.speed_feedforward, 0.0, 1.0)?;
-        within("lateral_gain_per_m2", self.lateral_gain_per_m2, 0.0, 100.0)?;
-        within("heading_gain_per_m", self.heading_gain_per_m, 0.0, 50.0)?;
-        within("preview_s", self.preview_s, 0.0, 2.0)?;
-        within("lidar_yaw_deg", self.lidar_yaw_deg, -10.0, 10.0)?;
-        within("lidar_y_m", self.lidar_y_m, -0.2, 0.2)?;
-        within("accel_noise_mps2", self.accel_noise_mps2, 0.001, 100.0)?;
-        within("measurement_sd_m", self.measurement_sd_m, 0.0001, 1.0)?;
-        within("gate_m", self.gate_m, 0.01, 2.0)?;
-        within("coast_s", self.coast_s, 0.0, 10.0)?;
-        within("coast_speed_fraction", self.coast_speed_fraction, 0.0, 1.0)?;
-        within("accel_limit_mps2", self.accel_limit_mps2, 0.01, 10.0)?;
-        within("relay_feedforward", self.relay_feedforward, 0.0, 1.0)?;
-        within("relay_max_age_s", self.relay_max_age_s, 0.0, 5.0)?;
-        Ok(())
-    }
 }
 
 /// The named parameter sets; on the wire by [`Preset::name`].
@@ -309,23 +278,17 @@ pub struct ParamError {
     pub message: String,
 }
 
-/// `v` is a finite number in `[lo, hi]`, or the error names `field` and the range.
-fn within(field: &str, v: f64, lo: f64, hi: f64) -> Result<(), ParamError> {
-    if !v.is_finite() {
-        return Err(err(field, "must be a finite number"));
-    }
-    if v < lo || v > hi {
-        Err(err(field, format!("{v} is outside [{lo}, {hi}]")))
-    } else {
-        Ok(())
+impl ParamError {
+    pub fn new(field: &str, message: impl Into<String>) -> Self {
+        Self {
+            field: field.into(),
+            message: message.into(),
+        }
     }
 }
 
 fn err(field: &str, message: impl Into<String>) -> ParamError {
-    ParamError {
-        field: field.into(),
-        message: message.into(),
-    }
+    ParamError::new(field, message)
 }
 
 impl FollowerParams {
@@ -402,78 +365,6 @@ impl FollowerParams {
             })
             .map_or_else(|| "params".to_string(), |(path, _)| path.join("."))
     }
-
-    /// Checks every range and the controller's stability; the error names the field and the limit.
-    pub fn validate(&self) -> Result<(), ParamError> {
-        within("range_min_m", self.range_min_m, 0.02, 5.6)?;
-        within("range_max_m", self.range_max_m, 0.02, 5.6)?;
-        if self.range_max_m <= self.range_min_m {
-            return Err(err(
-                "range_max_m",
-                format!(
-                    "{} must be greater than range_min_m ({})",
-                    self.range_max_m, self.range_min_m
-                ),
-            ));
-        }
-        if self.cluster_min < 1 || self.cluster_min > 1024 {
-            return Err(err(
-                "cluster_min",
-                format!("{} is outside [1, 1024]", self.cluster_min),
-            ));
-        }
-        if self.cluster_max < self.cluster_min || self.cluster_max > 1024 {
-            return Err(err(
-                "cluster_max",
-                format!(
-                    "{} must be in [cluster_min ({}), 1024]",
-                    self.cluster_max, self.cluster_min
-                ),
-            ));
-        }
-        within("search_window_deg", self.search_window_deg, 0.0, 180.0)?;
-        within("score_weight_angle", self.score_weight_angle, 0.0, 100.0)?;
-        within("score_weight_count", self.score_weight_count, 0.0, 100.0)?;
-        within("target_half_width_m", self.target_half_width_m, 0.01, 1.0)?;
-        within("phi_threshold_deg", self.phi_threshold_deg, 0.0, 90.0)?;
-        within("phi_gain_turning", self.phi_gain_turning, 0.0, 1.0)?;
-        within("phi_gain_straight", self.phi_gain_straight, 0.0, 1.0)?;
-        if self.fallback_frames > 100 {
-            return Err(err(
-                "fallback_frames",
-                format!("{} is outside [0, 100]", self.fallback_frames),
-            ));
-        }
-        within("estop_half_angle_deg", self.estop_half_angle_deg, 0.0, 90.0)?;
-        within("estop_range_min_m", self.estop_range_min_m, 0.0, 1.0)?;
-        within("estop_range_max_m", self.estop_range_max_m, 0.0, 1.0)?;
-        if self.estop_range_max_m < self.estop_range_min_m {
-            return Err(err(
-                "estop_range_max_m",
-                "must not be less than estop_range_min_m",
-            ));
-        }
-        within("desired_distance_m", self.desired_distance_m, 0.05, 5.0)?;
-        within("lookahead_m", self.lookahead_m, 0.05, 10.0)?;
-        within(
-            "curvature_threshold_deg",
-            self.curvature_threshold_deg,
-            0.0,
-            90.0,
-        )?;
-        within("curvature_gain", self.curvature_gain, 0.0, 1.0)?;
-        within("wheel_base_m", self.wheel_base_m, 0.05, 2.0)?;
-        if self.delay_frames > 50 {
-            return Err(err(
-                "delay_frames",
-                format!("{} is outside [0, 50]", self.delay_frames),
-            ));
-        }
-        if let Some(v2) = &self.v2 {
-            v2.validate()?;
-        }
-        self.controller.validate()
-    }
 }
 
 impl ControllerParams {
@@ -519,19 +410,8 @@ impl ControllerParams {
         if self.a[0].abs() < 1e-9 {
             return Err(err("controller.a", "a[0] must not be zero"));
         }
-        if !self.scale.is_finite() || self.scale <= 0.0 || self.scale > 10.0 {
-            return Err(err(
-                "controller.scale",
-                format!("{} is outside (0, 10]", self.scale),
-            ));
-        }
-        if !self.u_min.is_finite() || !(-1.0..=1.0).contains(&self.u_min) {
-            return Err(err(
-                "controller.u_min",
-                format!("{} is outside [-1, 1] m/s", self.u_min),
-            ));
-        }
-        if !self.u_max.is_finite() || self.u_max <= self.u_min || self.u_max > 1.0 {
+        // The ranges of scale, u_min and u_max are checked with the other fields'.
+        if self.u_max <= self.u_min {
             return Err(err(
                 "controller.u_max",
                 format!("{} must be in (u_min ({}), 1] m/s", self.u_max, self.u_min),

@@ -517,3 +517,11 @@ pub async fn revoke_token(
     audit::record(&s, &who, None, "revoke token", name).await;
     Ok(StatusCode::NO_CONTENT)
 }
+
+/// Every parameter's name, group, unit, range and meaning, and which preset uses which: the
+/// one description the dashboard's form, the validation and docs/parameters.md share.
+#[utoipa::path(get, path = "/api/params/schema", tag = "params",
+    responses((status = 200, body = crate::model::ParamSchema), (status = 401, body = ErrorBody)))]
+pub async fn param_schema() -> Json<crate::model::ParamSchema> {
+    Json(crate::model::ParamSchema::new())
+}

@@ -206,6 +206,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(api::get_run))
         .routes(routes!(api::estop, api::estop_state))
         .routes(routes!(api::presets))
+        .routes(routes!(api::param_schema))
         .routes(routes!(api::get_params))
         .routes(routes!(export::logs_zip))
         .routes(routes!(export::run_mcap))

@@ -381,3 +381,55 @@ pub struct NewToken {
     pub robot: Option<String>,
     pub token: String,
 }
+
+/// One parameter group, in the form's order.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct ParamGroup {
+    pub id: convoy_proto::fields::Group,
+    pub title: &'static str,
+}
+
+/// `GET /api/params/schema`: every FollowerParams field (name, group, unit, range, meaning,
+/// which follower reads it) and, per preset, the fields it uses. The dashboard's form and
+/// its messages are built from this; the OpenAPI document's FollowerParams carries the same.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct ParamSchema {
+    pub groups: Vec<ParamGroup>,
+    pub fields: Vec<convoy_proto::fields::Field>,
+    /// Per preset name, the fields its follower reads.
+    pub used_by_preset: BTreeMap<String, Vec<&'static str>>,
+}
+
+impl ParamSchema {
+    pub fn new() -> Self {
+        use convoy_proto::fields::{FIELDS, Group};
+        Self {
+            groups: [
+                Group::Perception,
+                Group::SpeedControl,
+                Group::Steering,
+                Group::V2,
+            ]
+            .into_iter()
+            .map(|id| ParamGroup {
+                id,
+                title: id.title(),
+            })
+            .collect(),
+            fields: FIELDS.to_vec(),
+            used_by_preset: Preset::ALL
+                .into_iter()
+                .map(|p| {
+                    let used = FIELDS.iter().filter(|f| f.used_by.by(p)).map(|f| f.name);
+                    (p.name().to_string(), used.collect())
+                })
+                .collect(),
+        }
+    }
+}
+
+impl Default for ParamSchema {
+    fn default() -> Self {
+        Self::new()
+    }
+}

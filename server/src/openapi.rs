@@ -83,7 +83,50 @@ pub fn finish(mut doc: utoipa::openapi::OpenApi) -> utoipa::openapi::OpenApi {
             }
         }
     }
-    doc
+    with_param_fields(doc)
+}
+
+/// The FollowerParams schemas (and the controller's and v2's) with each field's range, unit
+/// (`x-unit`), group (`x-group`) and meaning from [`convoy_proto::fields::FIELDS`], the same
+/// table the server validates with.
+fn with_param_fields(doc: utoipa::openapi::OpenApi) -> utoipa::openapi::OpenApi {
+    let Ok(mut v) = serde_json::to_value(&doc) else {
+        return doc;
+    };
+    for f in convoy_proto::fields::FIELDS {
+        let (component, key) = match f.name.split_once('.') {
+            Some(("v2", k)) => ("V2Params", k),
+            Some(("controller", k)) => ("ControllerParams", k),
+            _ => ("FollowerParams", f.name),
+        };
+        let Some(prop) = v
+            .pointer_mut(&format!("/components/schemas/{component}/properties/{key}"))
+            .and_then(|p| p.as_object_mut())
+        else {
+            continue;
+        };
+        let range = f.range_text();
+        let mut text = f.description.to_string();
+        if !range.is_empty() {
+            text = format!("{text} Range {range}.");
+        }
+        prop.insert("description".into(), text.into());
+        if !f.unit.is_empty() {
+            prop.insert("x-unit".into(), f.unit.into());
+        }
+        prop.insert("x-group".into(), serde_json::json!(f.group));
+        prop.insert("x-used-by".into(), serde_json::json!(f.used_by));
+        if let (Some(lo), Some(hi)) = (f.min, f.max) {
+            let low = if f.min_exclusive {
+                "exclusiveMinimum"
+            } else {
+                "minimum"
+            };
+            prop.insert(low.into(), lo.into());
+            prop.insert("maximum".into(), hi.into());
+        }
+    }
+    serde_json::from_value(v).unwrap_or(doc)
 }
 
 /// This document (no token needed).

@@ -73,7 +73,29 @@ async fn the_document_matches_the_router() {
             "FollowerParams.{field}"
         );
     }
-    assert!(schemas["V2Params"]["properties"]["time_headway_s"].is_object());
+    // Each field's unit, range and meaning, from the table the server validates with.
+    let headway = &schemas["V2Params"]["properties"]["time_headway_s"];
+    assert_eq!(
+        (
+            headway["x-unit"].as_str(),
+            headway["minimum"].as_f64(),
+            headway["maximum"].as_f64()
+        ),
+        (Some("s"), Some(0.0), Some(5.0)),
+        "{headway}"
+    );
+    assert!(
+        headway["description"]
+            .as_str()
+            .is_some_and(|d| d.contains("Range [0, 5] s")),
+        "{headway}"
+    );
+    let scale = &schemas["ControllerParams"]["properties"]["scale"];
+    assert_eq!(scale["exclusiveMinimum"].as_f64(), Some(0.0), "{scale}");
+    assert_eq!(
+        schemas["FollowerParams"]["properties"]["lookahead_m"]["x-group"],
+        "steering"
+    );
 
     let mut operations = 0;
     for (path, item) in paths {
