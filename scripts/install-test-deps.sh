@@ -2,7 +2,7 @@
 # Installs what the tests need beyond the Rust toolchain: Debian's Chromium and ChromeDriver
 # for the dashboard's browser test (tests/browser.rs), schemathesis (PyPI) for the API fuzz
 # test (tests/api_fuzz.rs), the mcap readers (PyPI) for the recording test
-# (tests/recording.rs), and a C compiler, iproute2 and util-linux for the SMR-program test
+# (tests/recording.rs), prometheus_client (PyPI) for the metrics test (tests/metrics.rs), and a C compiler, iproute2 and util-linux for the SMR-program test
 # (tests/smr_programs.rs: C clients in a network namespace). Safe to run again.
 set -euo pipefail
 if ! command -v schemathesis >/dev/null; then
@@ -14,6 +14,11 @@ if ! python3 -c "import mcap, mcap_protobuf" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check mcap mcap-protobuf-support
 fi
 echo "mcap (Python): $(python3 -c 'import importlib.metadata as m; print(m.version("mcap"), m.version("mcap-protobuf-support"))' 2>/dev/null || echo missing)"
+# The reference Prometheus parser of tests/metrics.rs (scripts/metrics-parse.py).
+if ! python3 -c "import prometheus_client" 2>/dev/null; then
+  python3 -m pip install --quiet --disable-pip-version-check prometheus-client
+fi
+echo "prometheus_client: $(python3 -c 'import importlib.metadata as m; print(m.version("prometheus-client"))' 2>/dev/null || echo missing)"
 missing=()
 [ -x /usr/bin/chromium ] || missing+=(chromium)
 [ -x /usr/bin/chromedriver ] || missing+=(chromium-driver)

@@ -40,6 +40,9 @@ pub(crate) struct DemoArgs {
     /// The address the Foxglove server listens on (loopback unless told otherwise).
     #[arg(long, default_value = "127.0.0.1")]
     foxglove_bind: String,
+    /// Also serve `/metrics` without a token on this address (e.g. 127.0.0.1:9100).
+    #[arg(long)]
+    metrics_bind: Option<String>,
 }
 
 pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
@@ -77,6 +80,9 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         let listener = tokio::net::TcpListener::bind(addr)
             .await
             .with_context(|| format!("port {} is busy or not allowed; try --port", args.port))?;
+        if let Some(bind) = &args.metrics_bind {
+            crate::server_cmd::metrics_on(bind, &state).await?;
+        }
         if let Some(port) = args.foxglove_port {
             let bound = convoy_server::foxglove::serve(&state, &args.foxglove_bind, port)
                 .await

@@ -34,6 +34,10 @@ pub(crate) struct ServerArgs {
     /// server's own address is always allowed.
     #[arg(long = "allow-origin")]
     allow_origin: Vec<String>,
+    /// Also serve `/metrics` without a token on this address (e.g. 127.0.0.1:9100); on the
+    /// main address it needs a viewer's token.
+    #[arg(long)]
+    metrics_bind: Option<String>,
 }
 
 fn positive(s: &str) -> Result<f64, String> {
@@ -155,6 +159,9 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
         let addr = listener.local_addr()?;
         println!("convoy server on http://{addr}");
         println!("dashboard: http://{addr}/ (sign in with a token from `convoy server token add NAME --role ROLE`)");
+        if let Some(bind) = &args.metrics_bind {
+            crate::server_cmd::metrics_on(bind, &state).await?;
+        }
         if let Some(port) = args.foxglove_port {
             let bound = convoy_server::foxglove::serve(&state, &args.foxglove_bind, port)
                 .await
@@ -164,4 +171,14 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
         convoy_server::serve(listener, state, crate::shutdown_signal()).await?;
         Ok(())
     })
+}
+
+/// `--metrics-bind`: `/metrics` without a token on a listener of its own.
+pub(crate) async fn metrics_on(bind: &str, state: &convoy_server::Shared) -> anyhow::Result<()> {
+    let l = tokio::net::TcpListener::bind(bind)
+        .await
+        .with_context(|| format!("--metrics-bind: cannot listen on {bind}"))?;
+    println!("metrics: http://{}/metrics", l.local_addr()?);
+    tokio::spawn(convoy_server::serve_metrics(l, state.clone()));
+    Ok(())
 }

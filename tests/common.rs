@@ -264,3 +264,21 @@ pub fn convoy_server(
     }
     Killed(cmd.spawn().unwrap_or_else(|e| panic!("{e}")))
 }
+
+/// Whether python3 can import `modules` (e.g. "mcap, mcap_protobuf"); without them a test
+/// skips with the reason printed, only outside CI: in CI they are required (installed by
+/// scripts/install-test-deps.sh).
+pub fn python_has(modules: &str) -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", &format!("import {modules}")])
+        .status()
+        .is_ok_and(|s| s.success());
+    if !ok {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI: python3 with {modules} is required (scripts/install-test-deps.sh)"
+        );
+        eprintln!("SKIPPED: python3 with {modules} not found (scripts/install-test-deps.sh)");
+    }
+    ok
+}

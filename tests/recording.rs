@@ -16,21 +16,7 @@ const FOLLOWERS: [&str; 3] = ["smr8", "smr15", "smr6"];
 
 /// Python with the mcap readers, or None (only outside CI) with the reason printed.
 fn python_readers() -> Option<()> {
-    let ok = std::process::Command::new("python3")
-        .args(["-c", "import mcap, mcap_protobuf"])
-        .status()
-        .is_ok_and(|s| s.success());
-    if ok {
-        return Some(());
-    }
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI: python3 with mcap and mcap-protobuf-support is required (scripts/install-test-deps.sh)"
-    );
-    eprintln!(
-        "SKIPPED: python3 with mcap and mcap-protobuf-support not found (scripts/install-test-deps.sh)"
-    );
-    None
+    common::python_has("mcap, mcap_protobuf").then_some(())
 }
 
 /// scripts/mcap-summary.py's view of the file.

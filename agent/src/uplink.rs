@@ -639,7 +639,8 @@ impl UplinkTask {
                 sp.sent = Some(last);
             }
         }
-        if flush_due && let Some(t) = self.telemetry.take() {
+        if flush_due && let Some(mut t) = self.telemetry.take() {
+            t.spool_records = self.spools.values().map(|sp| sp.pending.len() as u64).sum();
             let msg = AgentMsg::Telemetry { telemetry: t };
             sink.send(text(&msg)).await.map_err(|_| ())?;
         }

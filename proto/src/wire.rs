@@ -200,6 +200,16 @@ pub struct Telemetry {
     /// The robot ahead as perceived this scan (cluster target), LiDAR frame.
     #[serde(default)]
     pub ahead_lidar_m: Option<Vec2>,
+    /// This step's wheel command was written this long after its scan arrived (followers).
+    #[serde(default)]
+    pub scan_to_command_ms: Option<f64>,
+    /// Scans the LiDAR reader dropped (it fell behind) since the agent started.
+    #[serde(default)]
+    pub dropped_frames: u64,
+    /// Records in the agent's spool the server has not yet acknowledged (set by the uplink
+    /// as it sends the telemetry).
+    #[serde(default)]
+    pub spool_records: u64,
 }
 
 /// Agent to server.

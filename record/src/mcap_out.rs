@@ -110,6 +110,7 @@ fn step_telemetry(log_s: f64, s: &Versioned<FollowerRecord>, speed_mps: f64) -> 
         scan_hz: 0.0,
         target_lidar_m: None,
         ahead_lidar_m: (r.cluster_size > 0).then_some(Vec2::new(r.centroid_x_m, r.centroid_y_m)),
+        ..Telemetry::default()
     }
 }
 

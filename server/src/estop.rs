@@ -81,6 +81,7 @@ async fn save(s: &Shared, latch: Option<&Latch>) {
 /// robots). Works while the store cannot write: the robots stop first.
 pub async fn trigger(s: &Shared, source: EstopSource, by: &str) -> Latch {
     let robots = s.hub.estop_all();
+    s.metrics.estop();
     let now = unix_now_s();
     tracing::warn!(target: "convoy::audit", robots = ?robots, source = source.as_str(), by, "e-stop");
     let mut latch = s.estop.get().map_or_else(

@@ -39,8 +39,24 @@ pub struct AgentConn {
     pub tx: mpsc::Sender<ServerMsg>,
     pub priority: mpsc::Sender<ServerMsg>,
     pub telemetry: Option<Telemetry>,
+    /// When anything (a pong, telemetry, records) last came from it.
+    pub heard_at: Instant,
+    /// When its telemetry last came (a follower's: its last scan).
+    pub telemetry_at: Option<Instant>,
     /// Told when the hub drops the connection (stalled, token revoked): its socket closes.
     pub kick: Arc<Notify>,
+}
+
+/// An online robot at one moment.
+#[derive(Debug, Clone)]
+pub struct LiveRobot {
+    pub id: String,
+    pub role: Role,
+    pub telemetry: Option<Telemetry>,
+    /// Seconds since anything came from its agent.
+    pub link_age_s: f64,
+    /// Seconds since its last telemetry, if any came.
+    pub telemetry_age_s: Option<f64>,
 }
 
 /// What a connection is given when it registers.
@@ -124,6 +140,8 @@ impl Hub {
                 tx: c.tx,
                 priority: c.priority,
                 telemetry: None,
+                heard_at: Instant::now(),
+                telemetry_at: None,
                 kick: kicked.clone(),
             },
         );
@@ -234,9 +252,40 @@ impl Hub {
         self.agents().keys().cloned().collect()
     }
 
+    /// Something came from `robot`'s agent: its link is alive.
+    pub fn heard(&self, robot: &str) {
+        if let Some(c) = self.agents().get_mut(robot) {
+            c.heard_at = Instant::now();
+        }
+    }
+
+    /// Every online robot as it stands now: for the robots table, the alarms and /metrics.
+    pub fn snapshot(&self) -> Vec<LiveRobot> {
+        let now = Instant::now();
+        self.agents()
+            .iter()
+            .map(|(id, c)| LiveRobot {
+                id: id.clone(),
+                role: c.role,
+                telemetry: c.telemetry,
+                link_age_s: now.saturating_duration_since(c.heard_at).as_secs_f64(),
+                telemetry_age_s: c
+                    .telemetry_at
+                    .map(|t| now.saturating_duration_since(t).as_secs_f64()),
+            })
+            .collect()
+    }
+
+    /// Live browsers connected to the feed.
+    pub fn live_clients(&self) -> usize {
+        self.live.receiver_count()
+    }
+
     pub fn set_telemetry(&self, robot: &str, t: Telemetry) -> Option<Pose2> {
         if let Some(c) = self.agents().get_mut(robot) {
             c.telemetry = Some(t);
+            c.telemetry_at = Some(Instant::now());
+            c.heard_at = Instant::now();
         }
         self.relay_speed(robot, &t);
         let aligned = self.align_pose(robot, &t);

@@ -8,6 +8,7 @@
 //! - [`audit`]: the audit trail of people's actions.
 //! - [`hub`]: connected agents and the live feed.
 //! - [`estop`]: the latched e-stop at work: pressing, confirming, keeping, clearing.
+//! - [`metrics`]: `/metrics` in the Prometheus text format.
 //! - [`latch`]: the e-stop latch itself and each robot's confirmation (pure).
 //! - [`api`]: the REST routes.
 //! - [`ws`]: the agent uplink and the live WebSocket.
@@ -39,6 +40,7 @@ pub mod hub;
 pub mod intake;
 pub mod latch;
 pub mod layers;
+pub mod metrics;
 pub mod model;
 pub mod openapi;
 pub mod playback;
@@ -97,6 +99,7 @@ pub struct AppState {
     pub allowed_origins: Vec<String>,
     /// The hall's e-stop latch.
     pub estop: estop::EstopState,
+    pub metrics: metrics::Metrics,
 }
 
 /// How a server is set up beyond its data directory.
@@ -167,6 +170,7 @@ impl AppState {
                 sessions: access::Sessions::open(data_dir),
                 allowed_origins: options.allowed_origins,
                 estop: estop::EstopState::default(),
+                metrics: metrics::Metrics::new(),
             }),
             fresh,
         ))
@@ -216,6 +220,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(export::hall_events_jsonl))
         .routes(routes!(export::analysis))
         .routes(routes!(export::robot_file))
+        .routes(routes!(metrics::metrics))
         .route_layer(needs(Role::Viewer));
     let operator = OpenApiRouter::new()
         .routes(routes!(api::create_run))
@@ -263,6 +268,10 @@ pub fn app(state: Shared) -> Router {
         .layer(middleware::from_fn_with_state(
             state.clone(),
             access::check_origin,
+        ))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            metrics::time_requests,
         ))
         .with_state(state);
     layers::with_layers(router)
@@ -320,4 +329,16 @@ async fn watch_tokens(state: Shared) {
         every.tick().await;
         state.refresh_tokens();
     }
+}
+
+/// `/metrics` alone, without a token, on a listener of its own (`--metrics-bind`): for a
+/// Prometheus on the lab network that should not hold a token.
+pub async fn serve_metrics(
+    listener: tokio::net::TcpListener,
+    state: Shared,
+) -> std::io::Result<()> {
+    let router = Router::new()
+        .route("/metrics", get(metrics::metrics))
+        .with_state(state);
+    axum::serve(listener, router).await
 }

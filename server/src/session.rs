@@ -243,6 +243,9 @@ impl Session {
             tracing::debug!(robot = %self.robot, "unreadable agent message dropped");
             return;
         };
+        if !matches!(msg, AgentMsg::Telemetry { .. }) {
+            self.s.hub.heard(&self.robot);
+        }
         let cost = match &msg {
             AgentMsg::Records { records, .. } => records.len().max(1),
             _ => 1,
@@ -255,6 +258,7 @@ impl Session {
             AgentMsg::Hello { .. } => {}
             AgentMsg::Telemetry { telemetry } => {
                 crate::estop::observe(&self.s, &self.robot, &telemetry);
+                self.s.metrics.telemetry(&self.robot, &telemetry);
                 let aligned = self.s.hub.set_telemetry(&self.robot, telemetry);
                 if let Some(f) = self.s.foxglove.get() {
                     f.telemetry(&self.robot, &telemetry, aligned);

@@ -123,6 +123,7 @@ impl FollowerLoop {
                     pose,
                     speed_mps: latest.velocity_mps,
                     scan_hz,
+                    dropped_frames: self.report.dropped_frames,
                     ..Telemetry::default()
                 });
                 if beams {
@@ -143,13 +144,17 @@ impl FollowerLoop {
             received_s: t - scan.received.saturating_duration_since(at).as_secs_f64(),
         });
         let (cmd, rec) = self.follower.step(t, &view, pose, &self.params, relayed);
-        if self.mrc.drive(cmd.left_mps, cmd.right_mps).await {
-            self.latencies
-                .record_ms(scan.received.elapsed().as_secs_f64() * 1000.0);
+        let written = self.mrc.drive(cmd.left_mps, cmd.right_mps).await;
+        let latency_ms = written.then(|| scan.received.elapsed().as_secs_f64() * 1000.0);
+        if let Some(ms) = latency_ms {
+            self.latencies.record_ms(ms);
         }
         let fresh = std::mem::take(&mut self.follower_fresh);
         self.logs.record(&rec);
-        let telemetry = self.telemetry(&rec, pose, latest.velocity_mps, version, scan_hz);
+        let telemetry = Telemetry {
+            scan_to_command_ms: latency_ms,
+            ..self.telemetry(&rec, pose, latest.velocity_mps, version, scan_hz)
+        };
         if let Some(u) = &mut self.uplink {
             // What the step consumed, for replay; after the command is on its way.
             let host_time_s = unix_now_s() - scan.received.elapsed().as_secs_f64();
@@ -209,6 +214,8 @@ impl FollowerLoop {
             target_lidar_m: self.follower.aim_lidar_m(),
             ahead_lidar_m: (rec.cluster_size > 0)
                 .then_some(Vec2::new(rec.centroid_x_m, rec.centroid_y_m)),
+            dropped_frames: self.report.dropped_frames,
+            ..Telemetry::default()
         }
     }
 

@@ -1,0 +1,210 @@
+//! `/metrics` in the Prometheus text format: per robot its link age, scan rate,
+//! scan-to-command latency, dropped frames, spool depth and parameter version; the server's
+//! request latency by route, live WebSocket clients and e-stops. A registry per server (no
+//! global state); robot gauges are read from the hub at each scrape.
+
+use std::time::Instant;
+
+use axum::extract::{MatchedPath, Request, State};
+use axum::http::header;
+use axum::middleware::Next;
+use axum::response::{IntoResponse, Response};
+use prometheus::{
+    Encoder, GaugeVec, HistogramOpts, HistogramVec, IntCounter, IntGauge, Opts, Registry,
+    TextEncoder,
+};
+
+use crate::Shared;
+
+/// Latency buckets in seconds: 1 ms to 10 s.
+const LATENCY_BUCKETS_S: &[f64] = &[
+    0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0,
+];
+
+/// The server's metrics.
+#[derive(Debug)]
+pub struct Metrics {
+    registry: Registry,
+    link_age_s: GaugeVec,
+    scan_rate_hz: GaugeVec,
+    dropped_frames: GaugeVec,
+    spool_records: GaugeVec,
+    param_version: GaugeVec,
+    online: GaugeVec,
+    scan_to_command_s: HistogramVec,
+    request_s: HistogramVec,
+    live_clients: IntGauge,
+    estops: IntCounter,
+    estop_latched: IntGauge,
+}
+
+fn gauge(registry: &Registry, name: &str, help: &str) -> GaugeVec {
+    let g = GaugeVec::new(Opts::new(name, help), &["robot"]).unwrap_or_else(|e| {
+        unreachable!("metric {name}: {e}");
+    });
+    let _ = registry.register(Box::new(g.clone()));
+    g
+}
+
+impl Default for Metrics {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Metrics {
+    pub fn new() -> Self {
+        let registry = Registry::new_custom(Some("convoy".into()), None).unwrap_or_default();
+        let histogram = |name: &str, help: &str, labels: &[&str]| {
+            let opts = HistogramOpts::new(name, help).buckets(LATENCY_BUCKETS_S.to_vec());
+            let h = HistogramVec::new(opts, labels)
+                .unwrap_or_else(|e| unreachable!("metric {name}: {e}"));
+            let _ = registry.register(Box::new(h.clone()));
+            h
+        };
+        let int_gauge = |name: &str, help: &str| {
+            let g = IntGauge::new(name, help).unwrap_or_else(|e| unreachable!("{name}: {e}"));
+            let _ = registry.register(Box::new(g.clone()));
+            g
+        };
+        let estops = IntCounter::new(
+            "estops_total",
+            "E-stops pressed (or robots that stopped themselves) since the server started",
+        )
+        .unwrap_or_else(|e| unreachable!("estops_total: {e}"));
+        let _ = registry.register(Box::new(estops.clone()));
+        Self {
+            link_age_s: gauge(
+                &registry,
+                "robot_link_age_seconds",
+                "Seconds since anything came from the robot's agent",
+            ),
+            scan_rate_hz: gauge(
+                &registry,
+                "robot_scan_rate_hz",
+                "LiDAR scans per second the robot's agent reports",
+            ),
+            dropped_frames: gauge(
+                &registry,
+                "robot_dropped_frames",
+                "Scans the agent's LiDAR reader dropped since the agent started",
+            ),
+            spool_records: gauge(
+                &registry,
+                "robot_spool_records",
+                "Records in the agent's spool not yet acknowledged by the server",
+            ),
+            param_version: gauge(
+                &registry,
+                "robot_param_version",
+                "The parameter version the robot runs with",
+            ),
+            online: gauge(
+                &registry,
+                "robot_online",
+                "1 while the robot's agent is connected",
+            ),
+            scan_to_command_s: histogram(
+                "robot_scan_to_command_seconds",
+                "From a scan's arrival to its wheel command written, per follower step",
+                &["robot"],
+            ),
+            request_s: histogram(
+                "http_request_duration_seconds",
+                "HTTP request latency by route, method and status class",
+                &["method", "route", "status"],
+            ),
+            live_clients: int_gauge("live_clients", "Browsers on the live WebSocket"),
+            estop_latched: int_gauge(
+                "estop_latched",
+                "1 while the hall is e-stopped (until an operator clears it)",
+            ),
+            estops,
+            registry,
+        }
+    }
+
+    /// A robot's telemetry: its step latency goes into the histogram.
+    pub fn telemetry(&self, robot: &str, t: &convoy_proto::wire::Telemetry) {
+        if let Some(ms) = t.scan_to_command_ms {
+            self.scan_to_command_s
+                .with_label_values(&[robot])
+                .observe(ms / 1000.0);
+        }
+    }
+
+    pub fn estop(&self) {
+        self.estops.inc();
+    }
+
+    /// The text exposition, with the robot gauges read from `s` now.
+    pub fn render(&self, s: &Shared) -> String {
+        for g in [
+            &self.link_age_s,
+            &self.scan_rate_hz,
+            &self.dropped_frames,
+            &self.spool_records,
+            &self.param_version,
+            &self.online,
+        ] {
+            g.reset();
+        }
+        for r in s.hub.snapshot() {
+            let l = [r.id.as_str()];
+            self.online.with_label_values(&l).set(1.0);
+            self.link_age_s.with_label_values(&l).set(r.link_age_s);
+            if let Some(t) = r.telemetry {
+                self.scan_rate_hz.with_label_values(&l).set(t.scan_hz);
+                self.dropped_frames
+                    .with_label_values(&l)
+                    .set(t.dropped_frames as f64);
+                self.spool_records
+                    .with_label_values(&l)
+                    .set(t.spool_records as f64);
+                self.param_version
+                    .with_label_values(&l)
+                    .set(f64::from(t.param_version));
+            }
+        }
+        self.live_clients.set(s.hub.live_clients() as i64);
+        self.estop_latched.set(i64::from(s.estop.is_latched()));
+        let mut out = Vec::new();
+        if let Err(e) = TextEncoder::new().encode(&self.registry.gather(), &mut out) {
+            tracing::error!(error = %e, "metrics not encoded");
+        }
+        String::from_utf8(out).unwrap_or_default()
+    }
+}
+
+/// Times every request by its route (the matched pattern, never the raw path: bounded labels).
+pub async fn time_requests(State(s): State<Shared>, req: Request, next: Next) -> Response {
+    let route = req
+        .extensions()
+        .get::<MatchedPath>()
+        .map_or("unmatched", MatchedPath::as_str)
+        .to_string();
+    let method = req.method().as_str().to_string();
+    let start = Instant::now();
+    let res = next.run(req).await;
+    let class = format!("{}xx", res.status().as_u16() / 100);
+    s.metrics
+        .request_s
+        .with_label_values(&[method.as_str(), route.as_str(), class.as_str()])
+        .observe(start.elapsed().as_secs_f64());
+    res
+}
+
+/// The metrics (a viewer's token, or the `--metrics-bind` listener with none).
+#[utoipa::path(get, path = "/metrics", tag = "meta",
+    responses((status = 200, content_type = "text/plain; version=0.0.4", body = String),
+        (status = 401, body = crate::model::ErrorBody)))]
+pub async fn metrics(State(s): State<Shared>) -> Response {
+    (
+        [(
+            header::CONTENT_TYPE,
+            TextEncoder::new().format_type().to_string(),
+        )],
+        s.metrics.render(&s),
+    )
+        .into_response()
+}
