@@ -177,8 +177,8 @@ fn server_log(data: &std::path::Path) -> std::path::PathBuf {
     data.with_extension("log")
 }
 
-/// The server's log: every line one JSON object, the parameter push logged with its version
-/// and who pushed it, and no token anywhere.
+/// The server's log: every line one JSON object, the parameter push and the e-stops in the
+/// audit trail with who did them, and no token anywhere.
 fn check_server_log(data: &std::path::Path, tokens: &[String]) {
     let text = std::fs::read_to_string(server_log(data)).unwrap_or_default();
     let lines: Vec<Value> = text
@@ -187,12 +187,26 @@ fn check_server_log(data: &std::path::Path, tokens: &[String]) {
         .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("not JSON ({e}): {l}")))
         .collect();
     assert!(lines.iter().all(Value::is_object));
-    let push = lines
-        .iter()
-        .find(|v| v["message"] == "parameters pushed")
+    let audit = |action: &str| {
+        lines
+            .iter()
+            .filter(|v| v["message"] == "audit" && v["action"] == action)
+            .cloned()
+            .collect::<Vec<_>>()
+    };
+    let push = audit("push parameters");
+    let push = push
+        .first()
         .unwrap_or_else(|| panic!("no parameter push in {} log lines", lines.len()));
-    assert_eq!(push["version"], 2, "{push}");
-    assert_eq!(push["pushed_by"], "operator", "{push}");
+    assert!(
+        push["detail"]
+            .as_str()
+            .is_some_and(|d| d.starts_with("version 2 to all robots")),
+        "{push}"
+    );
+    assert_eq!(push["by"], "server-token", "{push}");
+    assert_eq!(audit("e-stop").len(), 5, "every e-stop is audited");
+    assert_eq!(audit("clear e-stop").len(), 5, "every clearing is audited");
     for t in tokens.iter().map(String::as_str).chain([TOKEN]) {
         assert!(!text.contains(t), "a token is in the server's log");
     }
@@ -446,6 +460,26 @@ async fn estop_latencies_ms(lab: &Lab) -> Vec<f64> {
         })
         .await;
         assert!(standing, "robots still moving after the e-stop");
+        // The latch holds the hall: every robot has confirmed its wheels at zero, a start is
+        // refused, and an operator's clear lets the next run start.
+        let confirmed = until(Duration::from_secs(5), || async {
+            let (_, v) = json_http(lab.addr, "GET", "/api/estop", None).await;
+            v["latch"]["robots"].as_object().is_some_and(|r| {
+                r.len() == lab.ids.len() && r.values().all(|c| c["stopped_s"].is_number())
+            })
+        })
+        .await;
+        assert!(confirmed, "not every robot confirmed the e-stop");
+        let (st, _) = json_http(
+            lab.addr,
+            "POST",
+            "/api/runs",
+            Some(json!({"order": lab.ids})),
+        )
+        .await;
+        assert_eq!(st, 201, "a run may be prepared while e-stopped");
+        let (st, _) = json_http(lab.addr, "POST", "/api/estop/clear", None).await;
+        assert_eq!(st, 200);
     }
     latencies_ms
 }

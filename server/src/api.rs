@@ -16,13 +16,13 @@ use crate::Shared;
 use crate::audit;
 use crate::auth::{Principal, Scope};
 use crate::error::ApiError;
-use crate::extract::{BodyError, JsonBody};
+use crate::extract::{BodyError, JsonBody, OptionalJsonBody};
 use crate::latch::EstopSource;
 use crate::model::RunRow;
 use crate::model::{
     AddToken, CreateRun, Created, ErrorBody, EstopRequest, EstopView, Estopped, Health,
     HealthStatus, LiveMsg, NewToken, ParamVersionView, ParamsPatch, ParamsView, Pushed, RobotQuery,
-    RobotView, RunState, RunStateView, SimReset, TokenKind, TokenView,
+    RobotView, RunState, RunStateView, SimReset, TokenView,
 };
 use crate::runs::{
     checked, current_params, find_run, role_in, route_text, running_runs, set_state,
@@ -299,17 +299,17 @@ pub async fn stop_run(
 /// abort; the hall stays stopped (the latch) until an operator clears it. A viewer may press
 /// it. The body may say where it came from: `{"source": "button"}`.
 #[utoipa::path(post, path = "/api/estop", tag = "control", request_body(content = Option<EstopRequest>),
-    responses((status = 200, body = Estopped), (status = 401, body = ErrorBody)))]
+    responses((status = 200, body = Estopped), (status = 401, body = ErrorBody),
+        (status = 422, body = ErrorBody, description = "a body that is not an EstopRequest (nothing was stopped)")))]
 pub async fn estop(
     State(s): State<Shared>,
     Extension(who): Extension<Principal>,
-    body: Result<JsonBody<EstopRequest>, BodyError>,
-) -> Json<Estopped> {
-    // A press is never refused for its body: a bad or missing one is an API press.
-    let source = body
-        .ok()
-        .and_then(|JsonBody(b)| b.source)
-        .unwrap_or(EstopSource::Api);
+    body: Result<OptionalJsonBody<Option<EstopRequest>>, BodyError>,
+) -> Result<Json<Estopped>, ApiError> {
+    // No body is an API press; a body that is not an EstopRequest is refused like any other
+    // bad input (nothing is stopped: the client hears at once that its request was wrong).
+    let OptionalJsonBody(req) = body.map_err(|e| e.invalid("invalid e-stop"))?;
+    let source = req.and_then(|r| r.source).unwrap_or(EstopSource::Api);
     let before = s.hub.online();
     let latch = crate::estop::trigger(&s, source, &who.name).await;
     let detail = format!(
@@ -319,7 +319,7 @@ pub async fn estop(
     );
     audit::record(&s, &who, None, "e-stop", detail).await;
     let estopped = latch.robots.keys().cloned().collect();
-    Json(Estopped { estopped, latch })
+    Ok(Json(Estopped { estopped, latch }))
 }
 
 /// The e-stop latch in force, if any, with each robot's confirmation.
@@ -444,41 +444,33 @@ pub async fn list_tokens(State(s): State<Shared>) -> Json<Vec<TokenView>> {
 /// Adds (or replaces) a named token; the token is in this answer only. Audited.
 #[utoipa::path(post, path = "/api/tokens", tag = "access", request_body = AddToken,
     responses((status = 201, body = NewToken), (status = 401, body = ErrorBody),
-        (status = 403, body = ErrorBody), (status = 422, body = ErrorBody)))]
+        (status = 403, body = ErrorBody), (status = 409, body = ErrorBody, description = "the name is the server's own token's"),
+        (status = 422, body = ErrorBody)))]
 pub async fn add_token(
     State(s): State<Shared>,
     Extension(who): Extension<Principal>,
     body: Result<JsonBody<AddToken>, BodyError>,
 ) -> Result<(StatusCode, Json<NewToken>), ApiError> {
     let JsonBody(req) = body.map_err(|e| e.invalid("invalid token"))?;
-    let scope = match (req.role, req.robot) {
-        (TokenKind::Agent, Some(robot)) => Scope::Agent { robot },
-        (TokenKind::Agent, None) => {
-            return Err(ApiError::invalid(
-                "an agent token names its robot",
-                Some("robot"),
-            ));
-        }
-        (kind, None) => Scope::of_role(kind.person().unwrap_or(crate::auth::Role::Viewer)),
-        (_, Some(_)) => {
-            return Err(ApiError::invalid(
-                "only an agent token names a robot",
-                Some("robot"),
-            ));
-        }
-    };
+    let (name, scope) = req.into_parts();
+    if let Scope::Agent { robot } = &scope
+        && !crate::auth::valid_name(robot)
+    {
+        let problem =
+            format!("a robot id is 1 to 64 letters, digits, '-', '_' or '.', not {robot:?}");
+        return Err(ApiError::invalid(problem, Some("robot")));
+    }
     let token = s
         .tokens
         .write()
         .unwrap_or_else(|e| e.into_inner())
-        .add(&req.name, scope.clone())
+        .add(&name, scope.clone())
         .map_err(|e| match e {
-            crate::auth::TokenError::BadName(_) | crate::auth::TokenError::Reserved(_) => {
-                ApiError::invalid(e.to_string(), Some("name"))
-            }
+            crate::auth::TokenError::BadName(_) => ApiError::invalid(e.to_string(), Some("name")),
+            crate::auth::TokenError::Reserved(_) => ApiError::Conflict(e.to_string()),
             e => ApiError::Internal(e.to_string()),
         })?;
-    let view = TokenView::from((req.name.clone(), scope));
+    let view = TokenView::from((name, scope));
     let what = format!("{} ({})", view.name, view.role.as_str());
     audit::record(&s, &who, None, "add token", what).await;
     Ok((

@@ -16,6 +16,7 @@ use utoipa::ToSchema;
     Debug, Clone, Copy, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize, ToSchema,
 )]
 #[serde(rename_all = "snake_case")]
+#[schema(as = AccessRole)]
 pub enum Role {
     /// Sees everything and may press E-STOP: anyone who sees the convoy may stop it.
     Viewer,
@@ -169,7 +170,8 @@ fn read_named(file: &Path) -> Result<Vec<NamedToken>, TokenError> {
     }
 }
 
-fn valid_name(name: &str) -> bool {
+/// 1 to 64 letters, digits, '-', '_' or '.'.
+pub fn valid_name(name: &str) -> bool {
     (1..=64).contains(&name.len())
         && name
             .chars()

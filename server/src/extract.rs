@@ -48,34 +48,63 @@ impl IntoResponse for BodyError {
     }
 }
 
+/// A JSON body that may be left out: an empty body is `T::default()`; one that is there is
+/// checked as strictly as a [`JsonBody`].
+#[derive(Debug)]
+pub struct OptionalJsonBody<T>(pub T);
+
+fn is_json(req: &Request) -> bool {
+    req.headers()
+        .get(CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .is_some_and(|v| v.starts_with("application/json"))
+}
+
+async fn read_body<S: Send + Sync>(req: Request, state: &S) -> Result<Bytes, BodyError> {
+    Bytes::from_request(req, state).await.map_err(|e| {
+        let too_large = e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE;
+        BodyError {
+            too_large,
+            ..BodyError::new(e.body_text(), None)
+        }
+    })
+}
+
+fn parse<T: DeserializeOwned>(bytes: &[u8]) -> Result<T, BodyError> {
+    let mut de = serde_json::Deserializer::from_slice(bytes);
+    let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
+        let path = e.path().to_string();
+        BodyError::new(e.inner().to_string(), (path != ".").then_some(path))
+    })?;
+    de.end().map_err(|e| BodyError::new(e.to_string(), None))?;
+    Ok(value)
+}
+
+const NOT_JSON: &str = "expected Content-Type: application/json";
+
 impl<S: Send + Sync, T: DeserializeOwned> FromRequest<S> for JsonBody<T> {
     type Rejection = BodyError;
 
     async fn from_request(req: Request, state: &S) -> Result<Self, BodyError> {
-        let json = req
-            .headers()
-            .get(CONTENT_TYPE)
-            .and_then(|v| v.to_str().ok())
-            .is_some_and(|v| v.starts_with("application/json"));
-        if !json {
-            return Err(BodyError::new(
-                "expected Content-Type: application/json",
-                None,
-            ));
+        if !is_json(&req) {
+            return Err(BodyError::new(NOT_JSON, None));
         }
-        let bytes = Bytes::from_request(req, state).await.map_err(|e| {
-            let too_large = e.status() == axum::http::StatusCode::PAYLOAD_TOO_LARGE;
-            BodyError {
-                too_large,
-                ..BodyError::new(e.body_text(), None)
-            }
-        })?;
-        let mut de = serde_json::Deserializer::from_slice(&bytes);
-        let value = serde_path_to_error::deserialize(&mut de).map_err(|e| {
-            let path = e.path().to_string();
-            BodyError::new(e.inner().to_string(), (path != ".").then_some(path))
-        })?;
-        de.end().map_err(|e| BodyError::new(e.to_string(), None))?;
-        Ok(JsonBody(value))
+        Ok(JsonBody(parse(&read_body(req, state).await?)?))
+    }
+}
+
+impl<S: Send + Sync, T: DeserializeOwned + Default> FromRequest<S> for OptionalJsonBody<T> {
+    type Rejection = BodyError;
+
+    async fn from_request(req: Request, state: &S) -> Result<Self, BodyError> {
+        let json = is_json(&req);
+        let bytes = read_body(req, state).await?;
+        if bytes.is_empty() {
+            return Ok(OptionalJsonBody(T::default()));
+        }
+        if !json {
+            return Err(BodyError::new(NOT_JSON, None));
+        }
+        Ok(OptionalJsonBody(parse(&bytes)?))
     }
 }

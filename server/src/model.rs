@@ -8,7 +8,7 @@ use convoy_proto::{FollowerParams, FollowerState, Pose2, Preset};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use crate::auth::{Role as PersonRole, Scope};
+use crate::auth::Scope;
 
 /// Where a run is in its life: created, then running, then finished (route done and everyone
 /// still) or aborted (stopped, e-stopped).
@@ -328,16 +328,6 @@ impl TokenKind {
             TokenKind::Agent => "agent",
         }
     }
-
-    /// A person's role (None for an agent token).
-    pub fn person(self) -> Option<PersonRole> {
-        match self {
-            TokenKind::Viewer => Some(PersonRole::Viewer),
-            TokenKind::Operator => Some(PersonRole::Operator),
-            TokenKind::Admin => Some(PersonRole::Admin),
-            TokenKind::Agent => None,
-        }
-    }
 }
 
 /// One named token as `GET /api/tokens` lists it (the token itself is never shown again).
@@ -361,16 +351,42 @@ impl From<(String, Scope)> for TokenView {
     }
 }
 
-/// `POST /api/tokens`.
+/// `POST /api/tokens`: a person's token by role, or a robot's agent's. A name is 1 to 64
+/// letters, digits, '-', '_' or '.'.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
-#[serde(deny_unknown_fields)]
-pub struct AddToken {
-    /// 1 to 64 letters, digits, '-', '_' or '.': a person's or a robot's name.
-    pub name: String,
-    pub role: TokenKind,
-    /// For an agent token: its robot.
-    #[serde(default)]
-    pub robot: Option<String>,
+#[serde(tag = "role", rename_all = "snake_case", deny_unknown_fields)]
+pub enum AddToken {
+    Viewer {
+        #[schema(pattern = r"^[A-Za-z0-9._-]{1,64}$")]
+        name: String,
+    },
+    Operator {
+        #[schema(pattern = r"^[A-Za-z0-9._-]{1,64}$")]
+        name: String,
+    },
+    Admin {
+        #[schema(pattern = r"^[A-Za-z0-9._-]{1,64}$")]
+        name: String,
+    },
+    /// One robot's agent: it connects as `robot` and no other.
+    Agent {
+        #[schema(pattern = r"^[A-Za-z0-9._-]{1,64}$")]
+        name: String,
+        #[schema(pattern = r"^[A-Za-z0-9._-]{1,64}$")]
+        robot: String,
+    },
+}
+
+impl AddToken {
+    /// Its name and what it is for.
+    pub fn into_parts(self) -> (String, Scope) {
+        match self {
+            AddToken::Viewer { name } => (name, Scope::Viewer),
+            AddToken::Operator { name } => (name, Scope::Operator),
+            AddToken::Admin { name } => (name, Scope::Admin),
+            AddToken::Agent { name, robot } => (name, Scope::Agent { robot }),
+        }
+    }
 }
 
 /// A token just made: shown once.

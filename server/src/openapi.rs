@@ -126,8 +126,23 @@ fn with_param_fields(doc: utoipa::openapi::OpenApi) -> utoipa::openapi::OpenApi 
             prop.insert("maximum".into(), hi.into());
         }
     }
+    // utoipa does not carry serde's `deny_unknown_fields` of a tagged enum into its variants'
+    // schemas: the server refuses unknown fields, so the document says so.
+    for tagged in TAGGED_STRICT {
+        let members = v
+            .pointer_mut(&format!("/components/schemas/{tagged}/oneOf"))
+            .and_then(|m| m.as_array_mut());
+        for m in members.into_iter().flatten() {
+            if let Some(o) = m.as_object_mut() {
+                o.insert("additionalProperties".into(), false.into());
+            }
+        }
+    }
     serde_json::from_value(v).unwrap_or(doc)
 }
+
+/// Request bodies that are internally tagged enums with `deny_unknown_fields`.
+const TAGGED_STRICT: &[&str] = &["AddToken"];
 
 /// This document (no token needed).
 #[utoipa::path(get, path = "/api/openapi.json", tag = "meta", security(()),

@@ -172,7 +172,6 @@ async fn an_admin_adds_tokens_over_the_api_and_an_operator_cannot() {
         json!({"name": "a b", "role": "viewer"}),
         json!({"name": "r", "role": "agent"}),
         json!({"name": "x", "role": "root"}),
-        json!({"name": "server-token", "role": "admin"}),
     ] {
         let (st, body) = call(&state, "POST", "/api/tokens", Some(&ada), Some(bad.clone())).await;
         assert_eq!(
@@ -182,6 +181,13 @@ async fn an_admin_adds_tokens_over_the_api_and_an_operator_cannot() {
             text(&body)
         );
     }
+    let reserved = json!({"name": "server-token", "role": "admin"});
+    let (st, _) = call(&state, "POST", "/api/tokens", Some(&ada), Some(reserved)).await;
+    assert_eq!(
+        st,
+        StatusCode::CONFLICT,
+        "the server's own token's name is taken"
+    );
     let (_, list) = call(&state, "GET", "/api/tokens", Some(&ada), None).await;
     let names: Vec<String> = serde_json::from_slice::<Vec<Value>>(&list)
         .unwrap_or_default()
