@@ -517,3 +517,32 @@ pub async fn revoke_token(
 pub async fn param_schema() -> Json<crate::model::ParamSchema> {
     Json(crate::model::ParamSchema::new())
 }
+
+/// Every alarm: the active ones and the last cleared, newest first, with their raise, clear
+/// and acknowledge times.
+#[utoipa::path(get, path = "/api/alarms", tag = "control",
+    responses((status = 200, body = Vec<crate::alarms::Alarm>), (status = 401, body = ErrorBody)))]
+pub async fn alarms(State(s): State<Shared>) -> Json<Vec<crate::alarms::Alarm>> {
+    Json(s.alarms.lock().map(|a| a.list()).unwrap_or_default())
+}
+
+/// Acknowledges an alarm (an operator's action, audited; it stays until its condition clears).
+#[utoipa::path(post, path = "/api/alarms/{id}/ack", tag = "control", params(("id" = u64, Path)),
+    responses((status = 200, body = crate::alarms::Alarm), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody), (status = 404, body = ErrorBody)))]
+pub async fn ack_alarm(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+    Path(id): Path<u64>,
+) -> Result<Json<crate::alarms::Alarm>, ApiError> {
+    let acked = s
+        .alarms
+        .lock()
+        .map_err(|_| ApiError::Internal("alarms poisoned".into()))?
+        .ack(id, &who.name, unix_now_s())
+        .ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
+    crate::monitor::record(&s, "acknowledged", &acked).await;
+    let what = format!("{} #{id}", acked.kind.as_str());
+    audit::record(&s, &who, None, "acknowledge alarm", what).await;
+    Ok(Json(acked))
+}

@@ -6,6 +6,8 @@
 //! - [`auth`]: people's tokens (viewer, operator, admin) and agents' tokens.
 //! - [`access`]: the role each route needs, the login session cookie, Origin checks.
 //! - [`audit`]: the audit trail of people's actions.
+//! - [`alarms`]: alarm conditions to alarms with raise, clear and acknowledge times (pure).
+//! - [`monitor`]: watches the hall for alarm conditions and records each alarm's changes.
 //! - [`hub`]: connected agents and the live feed.
 //! - [`estop`]: the latched e-stop at work: pressing, confirming, keeping, clearing.
 //! - [`metrics`]: `/metrics` in the Prometheus text format.
@@ -28,6 +30,7 @@
 //! - [`supervisor`]: finishes runs once the route is done and everyone is still.
 
 pub mod access;
+pub mod alarms;
 pub mod api;
 pub mod audit;
 pub mod auth;
@@ -42,6 +45,7 @@ pub mod latch;
 pub mod layers;
 pub mod metrics;
 pub mod model;
+pub mod monitor;
 pub mod openapi;
 pub mod playback;
 pub mod recording;
@@ -100,6 +104,7 @@ pub struct AppState {
     /// The hall's e-stop latch.
     pub estop: estop::EstopState,
     pub metrics: metrics::Metrics,
+    pub alarms: std::sync::Mutex<alarms::Alarms>,
 }
 
 /// How a server is set up beyond its data directory.
@@ -171,6 +176,7 @@ impl AppState {
                 allowed_origins: options.allowed_origins,
                 estop: estop::EstopState::default(),
                 metrics: metrics::Metrics::new(),
+                alarms: Default::default(),
             }),
             fresh,
         ))
@@ -221,6 +227,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(export::analysis))
         .routes(routes!(export::robot_file))
         .routes(routes!(metrics::metrics))
+        .routes(routes!(api::alarms))
         .route_layer(needs(Role::Viewer));
     let operator = OpenApiRouter::new()
         .routes(routes!(api::create_run))
@@ -229,6 +236,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(api::sim_reset))
         .routes(routes!(api::put_params))
         .routes(routes!(api::estop_clear))
+        .routes(routes!(api::ack_alarm))
         .route_layer(needs(Role::Operator));
     let admin = OpenApiRouter::new()
         .routes(routes!(api::list_tokens, api::add_token))
@@ -295,12 +303,14 @@ pub async fn serve(
     let supervisor = tokio::spawn(supervisor::run(state.clone(), state.wake.clone()));
     let watch = tokio::spawn(watch_tokens(state.clone()));
     let probe = tokio::spawn(watch_store(state.clone()));
+    let monitor = tokio::spawn(monitor::run(state.clone()));
     let result = axum::serve(listener, app(state))
         .with_graceful_shutdown(shutdown)
         .await;
     supervisor.abort();
     watch.abort();
     probe.abort();
+    monitor.abort();
     result
 }
 

@@ -133,6 +133,10 @@ pub enum LiveMsg {
         robots: Vec<String>,
         latch: Option<crate::latch::Latch>,
     },
+    /// An alarm was raised, cleared or acknowledged.
+    Alarm {
+        alarm: crate::alarms::Alarm,
+    },
     /// The simulated robots are back on the start line (`convoy demo`).
     SimReset,
     /// The simulation's ground truth, world frame (`convoy demo`).

@@ -30,6 +30,10 @@ const ROUTES: &[(&str, &str, Role)] = &[
     ("GET", "/api/runs/x/analysis", Role::Viewer),
     ("GET", "/api/runs/x/robots/smr8/full_log.csv", Role::Viewer),
     ("GET", "/api/estop", Role::Viewer),
+    ("GET", "/api/alarms", Role::Viewer),
+    ("GET", "/api/params/schema", Role::Viewer),
+    ("GET", "/metrics", Role::Viewer),
+    ("POST", "/api/alarms/1/ack", Role::Operator),
     ("POST", "/api/estop", Role::Viewer),
     ("POST", "/api/runs", Role::Operator),
     ("POST", "/api/runs/x/start", Role::Operator),
@@ -322,6 +326,18 @@ async fn login_gives_a_cookie_and_changes_need_this_servers_origin() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// Polls `uri` (as the admin) until `pick` finds something in its JSON.
+async fn until_json(state: &Shared, uri: &str, pick: impl Fn(&Value) -> Option<Value>) -> Value {
+    for _ in 0..500 {
+        let (_, v) = json_call(state, "GET", uri, None).await;
+        if let Some(x) = pick(&v) {
+            return x;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    panic!("{uri} never had it");
+}
+
 /// Waits for the server's latch to satisfy `done`.
 async fn latch_until(
     state: &Shared,
@@ -421,6 +437,34 @@ async fn the_estop_latches_until_cleared_and_each_robot_confirms() {
     let again = open(&dir);
     convoy_server::estop::load(&again).await;
     assert_eq!(again.estop.get().map(|l| l.since_s), Some(l.since_s));
+    // The e-stop is an alarm too; an operator acknowledges it, and that is kept.
+    let alarm = until_json(&state, "/api/alarms", |v| {
+        v.as_array()
+            .and_then(|a| a.iter().find(|x| x["kind"] == "estop"))
+            .cloned()
+    })
+    .await;
+    let (st, _) = call(
+        &state,
+        "POST",
+        &format!("/api/alarms/{}/ack", alarm["id"]),
+        Some(&vic),
+        None,
+    )
+    .await;
+    assert_eq!(st, StatusCode::FORBIDDEN, "a viewer does not acknowledge");
+    let (st, acked) = json_call(
+        &state,
+        "POST",
+        &format!("/api/alarms/{}/ack", alarm["id"]),
+        None,
+    )
+    .await;
+    assert_eq!(
+        (st, acked["acked_by"].clone()),
+        (StatusCode::OK, json!("server-token")),
+        "{acked}"
+    );
     // A viewer may not clear it; an operator does, and runs may start again.
     let (st, _) = call(&state, "POST", "/api/estop/clear", Some(&vic), None).await;
     assert_eq!(st, StatusCode::FORBIDDEN);
@@ -438,6 +482,28 @@ async fn the_estop_latches_until_cleared_and_each_robot_confirms() {
     let id2 = created["id"].as_str().unwrap_or_default();
     let (st, started) = json_call(&state, "POST", &format!("/api/runs/{id2}/start"), None).await;
     assert_eq!(st, StatusCode::OK, "{started}");
+    // Cleared, the e-stop alarm clears; raised, acknowledged and cleared are in the events.
+    let cleared = until_json(&state, "/api/alarms", |v| {
+        v.as_array()
+            .and_then(|a| {
+                a.iter()
+                    .find(|x| x["kind"] == "estop" && x["cleared_s"].is_number())
+            })
+            .cloned()
+    })
+    .await;
+    assert!(cleared["cleared_s"].as_f64() > cleared["raised_s"].as_f64());
+    let (_, _, body) = call_with(
+        &state,
+        "GET",
+        "/api/events.jsonl",
+        &[("authorization", &format!("Bearer {TOKEN}"))],
+        None,
+    )
+    .await;
+    for what in ["raised estop", "acknowledged estop", "cleared estop"] {
+        assert!(text(&body).contains(what), "{what} in {}", text(&body));
+    }
     server.abort();
     let _ = std::fs::remove_dir_all(&dir);
 }
