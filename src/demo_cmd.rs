@@ -128,6 +128,15 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         // The dashboard's "back to the start line" (refused by the server while a run goes).
         let (reset_tx, mut reset_rx) = tokio::sync::mpsc::channel::<()>(1);
         let _ = state.sim_reset.set(reset_tx);
+        let walls = scenario::thesis_world(args.followers)
+            .walls
+            .iter()
+            .map(|w| [w.a.x, w.a.y, w.b.x, w.b.y])
+            .collect();
+        let _ = state.world.set(convoy_server::model::WorldView {
+            walls,
+            source: "simulation".into(),
+        });
         let starts = scenario::start_line(args.followers);
         let resets = async {
             while reset_rx.recv().await.is_some() {

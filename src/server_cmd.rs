@@ -38,6 +38,10 @@ pub(crate) struct ServerArgs {
     /// main address it needs a viewer's token.
     #[arg(long)]
     metrics_bind: Option<String>,
+    /// The hall's map for the dashboard: a JSON file `{"walls": [[x0, y0, x1, y1], ...]}`,
+    /// metres in the start-line frame (the leader's start at the origin, facing +x).
+    #[arg(long)]
+    world: Option<PathBuf>,
 }
 
 fn positive(s: &str) -> Result<f64, String> {
@@ -145,6 +149,20 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
         ..convoy_server::ServerOptions::default()
     };
     let (state, fresh) = AppState::open_with(&args.data, options).map_err(anyhow::Error::msg)?;
+    if let Some(file) = &args.world {
+        let text =
+            std::fs::read_to_string(file).with_context(|| format!("--world {}", file.display()))?;
+        let mut world: convoy_server::model::WorldView = serde_json::from_str(&text)
+            .with_context(|| format!("--world {}: not a map", file.display()))?;
+        if world.walls.iter().flatten().any(|v| !v.is_finite()) {
+            anyhow::bail!(
+                "--world {}: every wall coordinate must be a finite number",
+                file.display()
+            );
+        }
+        world.source = file.display().to_string();
+        let _ = state.world.set(world);
+    }
     if let Some(t) = fresh {
         println!(
             "admin token (stored in {}/operator.token): {t}",

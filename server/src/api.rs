@@ -546,3 +546,32 @@ pub async fn ack_alarm(
     audit::record(&s, &who, None, "acknowledge alarm", what).await;
     Ok(Json(acked))
 }
+
+/// The hall's map: walls in the start-line frame (from the simulation, or `--world FILE`).
+#[utoipa::path(get, path = "/api/world", tag = "robots",
+    responses((status = 200, body = crate::model::WorldView), (status = 401, body = ErrorBody)))]
+pub async fn world(State(s): State<Shared>) -> Json<crate::model::WorldView> {
+    Json(s.world.get().cloned().unwrap_or_default())
+}
+
+/// The path a route drives on an ideal robot from the leader's start, for drawing it before
+/// a run: `?route=thesis` or SMR-CL text.
+#[utoipa::path(get, path = "/api/plan", tag = "runs", params(crate::model::PlanQuery),
+    responses((status = 200, body = crate::model::PlanView), (status = 401, body = ErrorBody),
+        (status = 422, body = ErrorBody)))]
+pub async fn plan(
+    Query(q): Query<crate::model::PlanQuery>,
+) -> Result<Json<crate::model::PlanView>, ApiError> {
+    let program = convoy_proto::smrcl::parse_program(route_text(&q.route))
+        .map_err(|e| ApiError::invalid(format!("route does not parse: {e}"), Some("route")))?;
+    let wheel_base = convoy_proto::robot::SMR.wheel_base_m;
+    let p = tokio::task::spawn_blocking(move || convoy_proto::smrcl::plan(program, wheel_base))
+        .await
+        .map_err(|e| ApiError::Internal(e.to_string()))?;
+    Ok(Json(crate::model::PlanView {
+        points_m: p.points.iter().map(|v| [v.x, v.y]).collect(),
+        length_m: p.length_m,
+        duration_s: p.duration_s,
+        complete: p.complete,
+    }))
+}

@@ -105,6 +105,8 @@ pub struct AppState {
     pub estop: estop::EstopState,
     pub metrics: metrics::Metrics,
     pub alarms: std::sync::Mutex<alarms::Alarms>,
+    /// The hall's map, when one is known (the simulation's walls, or `--world FILE`).
+    pub world: std::sync::OnceLock<model::WorldView>,
 }
 
 /// How a server is set up beyond its data directory.
@@ -177,6 +179,7 @@ impl AppState {
                 estop: estop::EstopState::default(),
                 metrics: metrics::Metrics::new(),
                 alarms: Default::default(),
+                world: std::sync::OnceLock::new(),
             }),
             fresh,
         ))
@@ -228,6 +231,8 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(export::robot_file))
         .routes(routes!(metrics::metrics))
         .routes(routes!(api::alarms))
+        .routes(routes!(api::world))
+        .routes(routes!(api::plan))
         .route_layer(needs(Role::Viewer));
     let operator = OpenApiRouter::new()
         .routes(routes!(api::create_run))

@@ -453,3 +453,32 @@ impl Default for ParamSchema {
         Self::new()
     }
 }
+
+/// The hall as the dashboard draws it, in the start-line frame (the leader's start at the
+/// origin facing +x, metres): its walls, and where it came from.
+#[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct WorldView {
+    /// Wall segments `[x0, y0, x1, y1]`.
+    pub walls: Vec<[f64; 4]>,
+    /// What drew them: "simulation", a file name; empty when no map was given.
+    #[serde(default)]
+    pub source: String,
+}
+
+/// Which route to plan (`thesis`, or SMR-CL text).
+#[derive(Debug, Clone, Deserialize, IntoParams)]
+pub struct PlanQuery {
+    pub route: String,
+}
+
+/// `GET /api/plan`: the path the route drives on an ideal robot from the leader's start.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct PlanView {
+    /// `[x, y]` every 2 cm, start-line frame.
+    pub points_m: Vec<[f64; 2]>,
+    pub length_m: f64,
+    pub duration_s: f64,
+    /// The route ends by itself (else it was cut off after 600 s).
+    pub complete: bool,
+}

@@ -6,6 +6,7 @@
 mod deadman;
 mod interpreter;
 mod lines;
+mod plan;
 mod program;
 mod session;
 
@@ -14,6 +15,7 @@ pub use interpreter::{
     DEFAULT_ACCEL_MPS2, DEFAULT_SPEED_MPS, EVENT_QUEUE_LEN, Interpreter, LOG_CAPACITY, Sensors,
 };
 pub use lines::{LineSplitter, LineTooLong, MAX_LINE_BYTES};
+pub use plan::{MAX_PLAN_S, Plan, plan};
 
 pub use program::{
     CompareOp, Condition, Motion, ParseError, Statement, THESIS_ROUTE, parse_program,
