@@ -1,8 +1,12 @@
 //! The dashboard in a real headless Chromium against `convoy demo`, driven through WebDriver
-//! (fantoccini and Debian's chromedriver) with real clicks and keys: start a convoy, see four
-//! robots move, push a parameter and see every acknowledgement, E-STOP, download logs.zip.
-//! Screenshots go to `target/browser-test/`. Skips (and says so) only when no Chromium exists
-//! and CI is unset.
+//! (fantoccini and Debian's chromedriver) with real clicks and keys: sign in, the hall's walls
+//! and route before the start, start a convoy and see four robots move at a fixed map scale, a
+//! plot's cursor value, push a parameter with its unit and range shown and see every
+//! acknowledgement, the diff of two versions, a parameter file exported and imported, E-STOP
+//! latched with every robot's confirmation until cleared, logs.zip by cookie, two runs
+//! compared, a replay; the page at 400 px without sideways scrolling, and no token in any URL
+//! the browser requested (Chromium's own network log). Screenshots at 1440 and 400 px go to
+//! `target/browser-test/`. Skips (and says so) only when no Chromium exists and CI is unset.
 
 mod common;
 
@@ -120,8 +124,9 @@ async fn open_browser(exe: &Path, webdriver: &str, profile: &Path, downloads: &P
                 "--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic",
                 "--no-first-run", "--disable-background-networking",
                 "--disable-component-update", "--disable-sync", "--disable-extensions",
-                "--window-size=1400,1800",
+                "--window-size=1440,1800",
                 format!("--user-data-dir={}", profile.display()),
+                format!("--log-net-log={}", profile.with_extension("netlog.json").display()),
             ],
             "prefs": {
                 "download.default_directory": downloads.display().to_string(),
@@ -202,11 +207,9 @@ impl Page {
             .find(Locator::Css(selector))
             .await
             .unwrap_or_else(|e| panic!("no {selector}: {e}"));
-        let arg = serde_json::to_value(&e).unwrap_or_default();
-        self.c
-            .execute("arguments[0].select();", vec![arg])
+        e.clear()
             .await
-            .unwrap_or_else(|e| panic!("select {selector}: {e}"));
+            .unwrap_or_else(|e| panic!("clear {selector}: {e}"));
         e.send_keys(text)
             .await
             .unwrap_or_else(|e| panic!("type into {selector}: {e}"));
@@ -221,6 +224,49 @@ impl Page {
             .send_keys(&char::from(key).to_string())
             .await
             .unwrap_or_else(|e| panic!("key: {e}"));
+    }
+
+    /// Screenshots at 1440 and 400 px wide (`NAME-1440.png`, `NAME-400.png`); at 400 px the
+    /// page must not scroll sideways.
+    async fn shots(&self, dir: &Path, name: &str, section: &str) {
+        for width in [1440, 400] {
+            self.c
+                .set_window_size(width, 1800)
+                .await
+                .unwrap_or_else(|e| panic!("window size: {e}"));
+            self.wait_for(
+                &format!("window.innerWidth <= {width}"),
+                10,
+                "the window to resize",
+            )
+            .await;
+            // Wait for the page to lay itself out again (the plots resize every half second).
+            tokio::time::sleep(Duration::from_millis(700)).await;
+            // The section at the top, below the sticky header (and the banner, if any).
+            self.eval(&format!(
+                "(() => {{ const e = document.querySelector('{section}'), top = e.getBoundingClientRect().top + window.scrollY; \
+                 const over = document.querySelector('header').offsetHeight + (document.getElementById('estopbanner').hidden ? 0 : document.getElementById('estopbanner').offsetHeight); \
+                 window.scrollTo(0, Math.max(0, top - over - 8)); return true; }})()"
+            ))
+            .await;
+            let fits = self
+                .eval("document.documentElement.scrollWidth <= window.innerWidth")
+                .await;
+            let sizes = self
+                .eval("[document.documentElement.scrollWidth, window.innerWidth]")
+                .await;
+            assert_eq!(
+                fits,
+                json!(true),
+                "{name} at {width} px scrolls sideways: {sizes}"
+            );
+            self.screenshot(&dir.join(format!("{name}-{width}.png")))
+                .await;
+        }
+        self.c
+            .set_window_size(1440, 1800)
+            .await
+            .unwrap_or_else(|e| panic!("window size: {e}"));
     }
 
     async fn screenshot(&self, path: &Path) {
@@ -252,15 +298,45 @@ fn zip_names(path: &Path) -> Option<Vec<(String, usize)>> {
         .collect()
 }
 
-const CARDS: &str = "[...document.querySelectorAll('#cards .card')]";
+const ROWS: &str = "[...document.querySelectorAll('#robotrows tr')]";
 const ROBOTS: [&str; 4] = ["smr11", "smr8", "smr15", "smr6"];
+const TOKEN: &str = "browser-token";
 
-/// Step 1: The dashboard with the token: four robots online and live, the thesis order offered.
-async fn dashboard_is_live(page: &Page) {
+/// Step 1: sign in with the token typed into the form (so it is in no URL); the URL the demo
+/// printed signs in from its fragment too. Four robots online; the hall's walls and the route
+/// drawn before any run; the map's scale.
+async fn signed_in_and_live(page: &Page, url: &str) -> String {
+    let base = url.split('#').next().unwrap_or(url).to_string();
+    page.c
+        .goto(&base)
+        .await
+        .unwrap_or_else(|e| panic!("{base}: {e}"));
     page.wait_for(
-        &format!("{CARDS}.length === 4 && {CARDS}.every(c => c.textContent.includes('link live'))"),
+        "!document.getElementById('login').hidden",
+        15,
+        "the sign-in form",
+    )
+    .await;
+    page.type_into("#logintoken", "wrong").await;
+    page.click("#loginform button[type=submit]").await;
+    page.wait_for(
+        "document.getElementById('loginerror').textContent.includes('refused')",
+        10,
+        "a wrong token refused",
+    )
+    .await;
+    page.type_into("#logintoken", TOKEN).await;
+    page.click("#loginform button[type=submit]").await;
+    page.wait_for(
+        "document.getElementById('whoami').textContent.includes('admin')",
+        15,
+        "signed in",
+    )
+    .await;
+    page.wait_for(
+        &format!("{ROWS}.length === 4 && {ROWS}.every(r => r.querySelector('.c-link').textContent.endsWith(' s'))"),
         30,
-        "four live robot cards",
+        "four robots in the table with their link age",
     )
     .await;
     page.wait_for(
@@ -269,11 +345,24 @@ async fn dashboard_is_live(page: &Page) {
         "the thesis order",
     )
     .await;
+    let map = "document.getElementById('map').dataset";
+    page.wait_for(
+        &format!("Number({map}.walls) > 5 && Number({map}.plan) > 100"),
+        10,
+        "the walls and the route on the map before the start",
+    )
+    .await;
+    page.eval(&format!("{map}.scale"))
+        .await
+        .as_str()
+        .unwrap_or_default()
+        .to_string()
 }
 
-/// Step 2: Start a convoy with the preset the page offers: four robots move on the map, followers
-/// use the relayed speed, target points and beams show. The run's id.
-async fn convoy_drives(page: &Page, shots: &Path) -> String {
+/// Step 2: start a convoy: four robots move on the map, the followers use the relayed speed,
+/// target points and beams show; over 30 s of driving the map's scale does not change; a
+/// cursor on the gap plot shows values. The run's id.
+async fn convoy_drives(page: &Page, scale: &str, shots: &Path) -> String {
     page.click("#create").await;
     page.wait_for(
         "document.getElementById('message').textContent.includes('running')",
@@ -287,6 +376,7 @@ async fn convoy_drives(page: &Page, shots: &Path) -> String {
         .as_str()
         .unwrap_or_default()
         .to_string();
+    let driving_since = Instant::now();
     let poses_at = "JSON.parse(document.getElementById('map').dataset.poses || '{}')";
     page.wait_for(
         &format!("Object.keys({poses_at}).length === 4"),
@@ -304,16 +394,15 @@ async fn convoy_drives(page: &Page, shots: &Path) -> String {
     )
     .await;
     page.wait_for(
-        &format!("{CARDS}.every(c => Number(c.dataset.speed) > 0.05)"),
+        &format!("{ROWS}.every(r => Number(r.dataset.speed) > 0.05)"),
         20,
-        "all four cards to show speed",
+        "all four rows to show speed",
     )
     .await;
-    // v2 followers use the speed the server relays from the robot ahead, and say so. On a
-    // starved machine a relay can arrive too late and a follower falls back to LiDAR alone for
-    // a while (and says that): each card must show the relay in use at some point.
+    // v2 followers use the speed the server relays from the robot ahead, and say so (on a
+    // starved machine a relay can come late: each row must show it in use at some point).
     let relaying = format!(
-        "{CARDS}.filter(c => c.textContent.includes('speed of the robot ahead: relayed')).map(c => c.dataset.robot)"
+        "{ROWS}.filter(r => r.querySelector('.c-relay').textContent === 'relayed').map(r => r.dataset.robot)"
     );
     let mut seen = std::collections::BTreeSet::new();
     let until = Instant::now() + Duration::from_secs(30);
@@ -323,11 +412,10 @@ async fn convoy_drives(page: &Page, shots: &Path) -> String {
         }
         assert!(
             Instant::now() < until,
-            "follower cards showing the relayed speed in use: {seen:?}"
+            "followers showing the relayed speed in use: {seen:?}"
         );
         tokio::time::sleep(Duration::from_millis(200)).await;
     }
-    // Each follower's target point, and the LiDAR beams once asked for.
     page.wait_for(
         "Number(document.getElementById('map').dataset.targets) === 3",
         10,
@@ -341,31 +429,58 @@ async fn convoy_drives(page: &Page, shots: &Path) -> String {
         "three followers' LiDAR beams",
     )
     .await;
-    page.screenshot(&shots.join("live.png")).await;
+    // Labels never cover a robot.
+    let clear = page
+        .eval("(() => { const d = document.getElementById('map').dataset, ls = JSON.parse(d.labels), bs = JSON.parse(d.bodies); \
+               return ls.length === 4 && ls.every(l => bs.every(b => !(l[0] < b[2] && b[0] < l[2] && l[1] < b[3] && b[1] < l[3]))); })()")
+        .await;
+    assert_eq!(clear, json!(true), "a label covers a robot");
+    page.shots(shots, "live", "#live").await;
     page.click("#beams").await;
+    // A cursor on the gap plot: the legend shows each series' value there.
+    page.click("#gapplot .u-over").await;
+    page.wait_for(
+        "[...document.querySelectorAll('#gapplot .u-legend .u-series .u-value')].some(v => /^\\d+\\.\\d{3}$/.test(v.textContent))",
+        10,
+        "a value under the plot's cursor",
+    )
+    .await;
+    // 30 s of driving, the view's scale unchanged.
+    let left = Duration::from_secs(30).saturating_sub(driving_since.elapsed());
+    tokio::time::sleep(left).await;
+    let now = page
+        .eval("document.getElementById('map').dataset.scale")
+        .await;
+    assert_eq!(now, json!(scale), "the map's scale changed while driving");
     run_id
 }
 
-/// Step 3: A parameter change, pushed to all, acknowledged by every robot; an invalid value is
-/// refused beside its field. The acknowledgements as the page shows them.
-async fn parameters_are_pushed(page: &Page, shots: &Path) -> String {
-    let field = "#paramform input[name=desired_distance_m]";
+/// Step 3: the form gives v2.time_headway_s's unit and range; a change pushed to all is
+/// acknowledged by every robot; versions 1 and 2 are diffed; the set is exported, changed as a
+/// file, imported and pushed; an invalid value is refused beside its field.
+async fn parameters_are_pushed(page: &Page, shots: &Path, downloads: &Path) -> String {
+    let headway = "#paramform .field[data-field='v2.time_headway_s']";
     page.wait_for(
-        &format!("!!document.querySelector('{field}')"),
+        &format!("!!document.querySelector(\"{headway}\")"),
         10,
         "the parameter form",
     )
     .await;
+    let hint = page
+        .eval(&format!(
+            "document.querySelector(\"{headway}\").textContent"
+        ))
+        .await;
+    let hint = hint.as_str().unwrap_or_default();
+    assert!(
+        hint.contains("[0, 5] s") && hint.contains("Time headway"),
+        "unit and range: {hint}"
+    );
+    let field = "#paramform input[name=desired_distance_m]";
     page.type_into(field, "0.55").await;
-    page.wait_for(
-        "document.querySelector('#diff').textContent.includes('desired_distance_m')",
-        5,
-        "the diff to show the edit",
-    )
-    .await;
     page.click("#push").await;
     page.wait_for(
-        "document.getElementById('pushresult').textContent.startsWith('pushed as version')",
+        "document.getElementById('pushresult').textContent.startsWith('pushed as version 2')",
         10,
         "the push to be accepted",
     )
@@ -379,22 +494,95 @@ async fn parameters_are_pushed(page: &Page, shots: &Path) -> String {
     let acks = page
         .eval("document.getElementById('acks').textContent")
         .await;
-    page.screenshot(&shots.join("params.png")).await;
+    // The diff between versions 1 and 2 names the field and both values.
+    page.eval("(() => { for (const [id, v] of [['diffa', '1'], ['diffb', '2']]) { const s = document.getElementById(id); s.value = v; s.dispatchEvent(new Event('change')); } return true; })()")
+        .await;
+    page.wait_for(
+        "(() => { const r = document.querySelector('#difftable tr[data-field=desired_distance_m]'); return !!r && r.textContent.includes('0.385') && r.textContent.includes('0.55'); })()",
+        10,
+        "the diff of versions 1 and 2",
+    )
+    .await;
+    // Export, change the file, import it, push it.
+    page.click("#export").await;
+    let exported = wait_file(downloads, "params-", 20).await;
+    let mut set: Value =
+        serde_json::from_str(&std::fs::read_to_string(&exported).unwrap_or_default())
+            .unwrap_or_else(|e| panic!("{}: {e}", exported.display()));
+    assert_eq!(
+        set["desired_distance_m"],
+        json!(0.55),
+        "the export is version 2"
+    );
+    set["v2"]["time_headway_s"] = json!(0.6);
+    let import = downloads.join("edited.json");
+    std::fs::write(&import, set.to_string()).unwrap_or_else(|e| panic!("{e}"));
+    let input = page
+        .c
+        .find(Locator::Css("#import"))
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    input
+        .send_keys(&import.display().to_string())
+        .await
+        .unwrap_or_else(|e| panic!("import: {e}"));
+    page.wait_for(
+        "document.getElementById('pushresult').textContent.includes('1 field(s) differ')",
+        10,
+        "the imported file to fill the form",
+    )
+    .await;
+    page.click("#push").await;
+    page.wait_for(
+        "document.getElementById('pushresult').textContent.startsWith('pushed as version 3')",
+        10,
+        "the imported set pushed",
+    )
+    .await;
+    page.shots(shots, "params", "#params").await;
     page.type_into(field, "-3").await;
     page.click("#push").await;
     page.wait_for(
-        "!!document.querySelector('#paramform label[data-field=desired_distance_m] .fielderror')",
+        "(document.querySelector('#paramform .field[data-field=desired_distance_m] .fielderror') || {}).textContent === 'desired_distance_m: -3 is outside [0.05, 5] m'",
         10,
-        "the validation message beside the field",
+        "the range message beside the field",
     )
     .await;
     page.click("#revert").await;
     acks.as_str().unwrap_or_default().to_string()
 }
 
-/// Step 4: E-STOP by the Escape key, then by the button: every robot stops; then back to the start
-/// line. What the page said.
-async fn estop_stops_everyone(page: &Page, shots: &Path) -> String {
+/// The first file in `dir` whose name starts with `prefix`, once complete.
+async fn wait_file(dir: &Path, prefix: &str, secs: u64) -> PathBuf {
+    let until = Instant::now() + Duration::from_secs(secs);
+    loop {
+        let found = std::fs::read_dir(dir)
+            .into_iter()
+            .flatten()
+            .flatten()
+            .map(|e| e.path())
+            .find(|p| {
+                let name = p.file_name().and_then(|n| n.to_str()).unwrap_or_default();
+                name.starts_with(prefix) && name.ends_with(".json")
+            });
+        if let Some(p) =
+            found.filter(|p| std::fs::read_to_string(p).is_ok_and(|t| t.ends_with("}\n")))
+        {
+            return p;
+        }
+        assert!(
+            Instant::now() < until,
+            "no {prefix}* downloaded in {}",
+            dir.display()
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+}
+
+/// Step 4: E-STOP by the Escape key: the banner stays with each robot's confirmation; the
+/// button does the same; a start is refused until an operator clears it; cleared, the banner
+/// goes; the robots go back to the start line and a run starts again. What the page said.
+async fn estop_latches_until_cleared(page: &Page, shots: &Path) -> String {
     let sent = "document.getElementById('message').textContent.startsWith('E-STOP sent to')";
     page.key(Key::Escape).await;
     page.wait_for(sent, 10, "the e-stop to be sent").await;
@@ -402,23 +590,61 @@ async fn estop_stops_everyone(page: &Page, shots: &Path) -> String {
         .eval("document.getElementById('message').textContent")
         .await;
     page.wait_for(
-        &format!("{CARDS}.every(c => Math.abs(Number(c.dataset.speed)) < 0.005)"),
+        "!document.getElementById('estopbanner').hidden && document.querySelectorAll('#estoprobots li[data-confirmed=true]').length === 4",
+        15,
+        "the banner with all four robots' confirmations",
+    )
+    .await;
+    let banner = page
+        .eval("document.getElementById('estopwhat').textContent")
+        .await;
+    assert!(
+        banner
+            .as_str()
+            .is_some_and(|b| b.contains("from the key") && b.contains("4/4")),
+        "{banner}"
+    );
+    page.wait_for(
+        &format!("{ROWS}.every(r => Math.abs(Number(r.dataset.speed)) < 0.005)"),
         10,
         "every robot to stop",
     )
     .await;
-    // The button does the same as the key.
     page.eval("(document.getElementById('message').textContent = '', true)")
         .await;
     page.click("#estop").await;
     page.wait_for(sent, 10, "the button's e-stop to be sent")
         .await;
-    page.screenshot(&shots.join("estopped.png")).await;
-    // The demo can carry the robots back to the start line for the next run.
+    page.shots(shots, "estopped", "#live").await;
+    // The reload keeps the banner: the latch is the server's.
+    page.c
+        .refresh()
+        .await
+        .unwrap_or_else(|e| panic!("reload: {e}"));
+    page.wait_for(
+        "!document.getElementById('estopbanner').hidden",
+        15,
+        "the banner after a reload",
+    )
+    .await;
     page.wait_for(
         "!document.getElementById('simreset').hidden",
-        5,
+        10,
         "the start-line button",
+    )
+    .await;
+    page.click("#create").await;
+    page.wait_for(
+        "document.getElementById('message').textContent.startsWith('start refused') && document.getElementById('message').textContent.includes('e-stop')",
+        10,
+        "the start refused while e-stopped",
+    )
+    .await;
+    page.click("#clearestop").await;
+    page.wait_for(
+        "document.getElementById('estopbanner').hidden",
+        10,
+        "the banner to go",
     )
     .await;
     page.click("#simreset").await;
@@ -428,15 +654,31 @@ async fn estop_stops_everyone(page: &Page, shots: &Path) -> String {
         "the robots to be back on the start line",
     )
     .await;
+    page.click("#create").await;
+    page.wait_for(
+        "document.getElementById('message').textContent.includes('running')",
+        15,
+        "the run to start again once cleared",
+    )
+    .await;
+    page.wait_for(
+        &format!("{ROWS}.every(r => Number(r.dataset.speed) > 0.05)"),
+        30,
+        "the robots to drive again",
+    )
+    .await;
+    page.click("#stop").await;
+    page.wait_for(
+        "document.getElementById('message').textContent.includes('stopped')",
+        10,
+        "the second run stopped",
+    )
+    .await;
     said.as_str().unwrap_or_default().to_string()
 }
 
-/// Step 5: logs.zip from the run list holds every robot's files; their number.
+/// Step 5: logs.zip from the run list (by the session cookie) holds every robot's files.
 async fn logs_download(page: &Page, run_id: &str, downloads: &Path) -> usize {
-    page.c
-        .refresh()
-        .await
-        .unwrap_or_else(|e| panic!("reload: {e}"));
     let link = format!("tr[data-run=\"{run_id}\"] a.zip");
     page.wait_for(
         &format!("!!document.querySelector('{}')", link.replace('\'', "\\'")),
@@ -478,8 +720,16 @@ async fn logs_download(page: &Page, run_id: &str, downloads: &Path) -> usize {
     names.len()
 }
 
-/// Step 6: The run's analysis tables and the error-by-position plot.
-async fn analysis_shows(page: &Page, run_id: &str, shots: &Path) {
+/// Step 6: the runs are named by time and order and found by search; one run's analysis, then
+/// two side by side with grouped headers.
+async fn analysis_compares(page: &Page, run_id: &str, shots: &Path) {
+    page.type_into("#runsearch", "smr11 › smr8").await;
+    page.wait_for(
+        "document.querySelectorAll('#runlist tr[data-run]').length >= 2 && [...document.querySelectorAll('#runlist .runname')].every(n => /\\d\\d:\\d\\d:\\d\\d · smr11 › smr8 › smr15 › smr6/.test(n.textContent))",
+        10,
+        "the runs by name",
+    )
+    .await;
     page.click(&format!("button.analyze[data-run=\"{run_id}\"]"))
         .await;
     page.wait_for(
@@ -488,13 +738,36 @@ async fn analysis_shows(page: &Page, run_id: &str, shots: &Path) {
         "the analysis table",
     )
     .await;
+    let picks = page
+        .eval("[...document.querySelectorAll('#runlist input.pick')].map(i => i.value)")
+        .await;
+    let picks: Vec<String> = picks
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|v| v.as_str().map(String::from))
+        .collect();
+    assert!(picks.len() >= 2, "two runs to compare: {picks:?}");
+    for id in &picks[..2] {
+        page.click(&format!("#runlist input.pick[value=\"{id}\"]"))
+            .await;
+    }
+    page.click("#compare").await;
+    page.wait_for(
+        "document.querySelectorAll('#analysistable1 tbody tr').length === 3 && document.querySelectorAll('#analysistable2 tbody tr').length === 3 \
+         && document.querySelector('#analysistable1 thead th[colspan]').textContent.includes('cross-track')",
+        30,
+        "two runs side by side with grouped headers",
+    )
+    .await;
     page.eval("(document.getElementById('analysis').scrollIntoView(), true)")
         .await;
-    page.screenshot(&shots.join("analysis.png")).await;
+    page.shots(shots, "analysis", "#analysis").await;
 }
 
 /// Step 7: the finished run played back on the map: the robots move, the timeline has marks.
 async fn replay_moves_the_robots(page: &Page, run_id: &str, shots: &Path) {
+    page.type_into("#runsearch", "").await;
     page.click(&format!("button.replay[data-run=\"{run_id}\"]"))
         .await;
     let map = "document.getElementById('map').dataset";
@@ -505,7 +778,6 @@ async fn replay_moves_the_robots(page: &Page, run_id: &str, shots: &Path) {
     )
     .await;
     let start = page.eval(&format!("{map}.poses")).await;
-    page.click("#replayspeed").await;
     page.eval("(document.getElementById('replayspeed').value = '4', document.getElementById('replayspeed').dispatchEvent(new Event('change')), true)")
         .await;
     page.click("#replayplay").await;
@@ -521,7 +793,6 @@ async fn replay_moves_the_robots(page: &Page, run_id: &str, shots: &Path) {
         "the robots to move in the replay",
     )
     .await;
-    // Every robot of the run is drawn, and somewhere else than at the start.
     let moved = page
         .eval(&format!(
             "(() => {{ const a = JSON.parse({start}), b = JSON.parse({map}.poses); \
@@ -547,6 +818,55 @@ async fn replay_moves_the_robots(page: &Page, run_id: &str, shots: &Path) {
     .await;
 }
 
+/// Chromium's own network log: every URL it requested (pages, scripts, fetches, the live
+/// WebSocket, downloads) and every request line it sent. The token is in no request line,
+/// and in no URL but the demo's sign-in link, whose `#token=` fragment stays in the browser
+/// (the request line of that navigation is `GET /`). The URLs and request lines counted.
+fn no_token_in_any_request(netlog: &Path) -> (usize, usize) {
+    let text =
+        std::fs::read_to_string(netlog).unwrap_or_else(|e| panic!("{}: {e}", netlog.display()));
+    let field = |name: &str| -> Vec<String> {
+        text.split(&format!("\"{name}\":\""))
+            .skip(1)
+            .filter_map(|s| s.split('"').next().map(String::from))
+            .collect()
+    };
+    let link = format!("/#token={TOKEN}");
+    let urls: Vec<String> = field("url")
+        .into_iter()
+        .filter(|u| u.starts_with("http://127.0.0.1") || u.starts_with("ws://127.0.0.1"))
+        .collect();
+    let lines = field("line");
+    for needed in [
+        "/api/live/ws",
+        "/api/runs",
+        "/logs.zip",
+        "/app.js",
+        "/api/login",
+    ] {
+        assert!(
+            urls.iter().any(|u| u.contains(needed)),
+            "the network log has no {needed}: {} URLs",
+            urls.len()
+        );
+    }
+    assert!(
+        lines.len() > 20,
+        "request lines in the network log: {}",
+        lines.len()
+    );
+    for l in &lines {
+        assert!(!l.contains(TOKEN), "a request line carries the token: {l}");
+    }
+    for u in urls.iter().filter(|u| !u.ends_with(&link)) {
+        assert!(
+            !u.contains(TOKEN) && !u.contains("token="),
+            "a URL carries the token: {u}"
+        );
+    }
+    (urls.len(), lines.len())
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dashboard_drives_a_convoy_in_headless_chromium() {
     let Some(exe) = chromium().filter(|_| Path::new(CHROMEDRIVER).exists()) else {
@@ -569,25 +889,49 @@ async fn dashboard_drives_a_convoy_in_headless_chromium() {
         .map(|a| a.port())
         .unwrap_or(0);
     let (_demo, url) = start_demo(port, &dir.join("data"));
+    assert!(url.ends_with(&format!("/#token={TOKEN}")), "{url}");
     let (_driver, webdriver) = start_chromedriver().await;
-    let client = open_browser(&exe, &webdriver, &dir.join("profile"), &downloads).await;
+    let profile = dir.join("profile");
+    let client = open_browser(&exe, &webdriver, &profile, &downloads).await;
     let page = Page { c: client };
+
+    let scale = signed_in_and_live(&page, &url).await;
+    let run_id = convoy_drives(&page, &scale, &shots).await;
+    let acks = parameters_are_pushed(&page, &shots, &downloads).await;
+    let sent = estop_latches_until_cleared(&page, &shots).await;
+    let files = logs_download(&page, &run_id, &downloads).await;
+    analysis_compares(&page, &run_id, &shots).await;
+    replay_moves_the_robots(&page, &run_id, &shots).await;
+    // The demo's link signs in from its fragment, and takes the token out of the address bar.
+    page.click("#logout").await;
+    page.wait_for("!document.getElementById('login').hidden", 15, "signed out")
+        .await;
+    // From another page, so the link loads the dashboard afresh (not just a new fragment).
+    page.c
+        .goto("about:blank")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
     page.c
         .goto(&url)
         .await
         .unwrap_or_else(|e| panic!("{url}: {e}"));
-
-    dashboard_is_live(&page).await;
-    let run_id = convoy_drives(&page, &shots).await;
-    let acks = parameters_are_pushed(&page, &shots).await;
-    let sent = estop_stops_everyone(&page, &shots).await;
-    let files = logs_download(&page, &run_id, &downloads).await;
-    analysis_shows(&page, &run_id, &shots).await;
-    replay_moves_the_robots(&page, &run_id, &shots).await;
-    eprintln!(
-        "browser test: run {run_id}; {acks}; {sent}; logs.zip has {files} files; screenshots in {}",
-        shots.display()
+    page.wait_for(
+        "document.getElementById('whoami').textContent.includes('admin')",
+        15,
+        "signed in by the link",
+    )
+    .await;
+    let address = page.eval("location.href").await;
+    assert!(
+        !address.as_str().unwrap_or_default().contains(TOKEN),
+        "the token stays in the address bar: {address}"
     );
     let _ = page.c.close().await;
+    drop(_driver);
+    let (urls, lines) = no_token_in_any_request(&profile.with_extension("netlog.json"));
+    eprintln!(
+        "browser test: run {run_id}; {acks}; {sent}; logs.zip has {files} files; {urls} URLs and {lines} request lines in Chromium's network log, none with the token; screenshots in {}",
+        shots.display()
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,48 +1,79 @@
-// Small canvas plots: time series per robot, and values against convoy position.
+// Plots on uPlot (vendored in web/vendor/uplot, MIT): live time series with a time axis, a
+// cursor whose values show in the legend, drag-to-zoom (double-click resets), the target gap
+// as dashed lines, and vertical markers where parameters changed or an e-stop happened; and
+// values against convoy position for the analysis.
+import uPlot from "./vendor/uplot/uPlot.esm.js";
 
-function frame(canvas, { x0, x1, y0, y1, xlabel, ylabel }) {
-  const g = canvas.getContext("2d");
-  g.clearRect(0, 0, canvas.width, canvas.height);
-  const m = { l: 44, r: 8, t: 8, b: 26 };
-  const W = canvas.width - m.l - m.r, H = canvas.height - m.t - m.b;
-  const sx = (x) => m.l + ((x - x0) / (x1 - x0 || 1)) * W;
-  const sy = (y) => m.t + H - ((y - y0) / (y1 - y0 || 1)) * H;
-  g.strokeStyle = "#999"; g.strokeRect(m.l, m.t, W, H);
-  g.fillStyle = "#444"; g.font = "11px system-ui";
-  for (let k = 0; k <= 4; k++) {
-    const y = y0 + ((y1 - y0) * k) / 4;
-    g.fillText(y.toFixed(2), 2, sy(y) + 4);
-    g.strokeStyle = "#eee"; g.beginPath(); g.moveTo(m.l, sy(y)); g.lineTo(m.l + W, sy(y)); g.stroke();
+const MARK_COLORS = { params: "#0d47a1", estop: "#b71c1c" };
+
+/** Draws the markers ([{t_s, kind}]) as vertical lines across the plot. */
+function markerHook(getMarks) {
+  return (u) => {
+    const g = u.ctx, { top, height } = u.bbox;
+    for (const m of getMarks()) {
+      const x = Math.round(u.valToPos(m.t_s, "x", true));
+      if (x < u.bbox.left || x > u.bbox.left + u.bbox.width) continue;
+      g.save(); g.strokeStyle = MARK_COLORS[m.kind] || "#555"; g.lineWidth = 2 * devicePixelRatio;
+      g.setLineDash(m.kind === "estop" ? [] : [6, 4]);
+      g.beginPath(); g.moveTo(x, top); g.lineTo(x, top + height); g.stroke(); g.restore();
+    }
+  };
+}
+
+/**
+ * A live time-series plot in `el`. `series()` gives [{label, color, dash, points: [[t_s, v]]}];
+ * `marks()` the markers. Call `update(window_s)` to redraw with the newest data.
+ */
+export function timePlot(el, { ylabel, series, marks }) {
+  let plot = null, labels = "";
+  const width = () => Math.max(260, el.clientWidth || 320);
+  function build(list) {
+    if (plot) plot.destroy();
+    el.innerHTML = "";
+    plot = new uPlot({
+      width: width(), height: 240,
+      scales: { x: { time: true } },
+      axes: [{ label: "time" }, { label: ylabel, size: 56 }],
+      cursor: { drag: { x: true, y: false } },
+      legend: { live: true },
+      series: [{ label: "time", value: "{HH}:{mm}:{ss}" }, ...list.map((s) => ({
+        label: s.label, stroke: s.color, width: s.dash ? 1.5 : 2, dash: s.dash ? [6, 4] : undefined,
+        value: (u, v) => (v == null ? "–" : v.toFixed(3)), spanGaps: true,
+      }))],
+      hooks: { draw: [markerHook(marks)], setSelect: [(u) => { if (u.select.width > 0) zoomed = true; }] },
+    }, [[]], el);
+    labels = list.map((s) => s.label).join("|");
   }
-  g.fillText(xlabel, m.l, canvas.height - 6);
-  g.fillText(ylabel, m.l + 4, m.t + 12);
-  return { g, sx, sy };
+  // A drag zooms in and holds the view; a double-click goes back to following the newest data.
+  let zoomed = false;
+  el.addEventListener("dblclick", () => { zoomed = false; });
+  return {
+    update(window_s, now_s) {
+      const list = series();
+      if (!plot || list.map((s) => s.label).join("|") !== labels) build(list);
+      if (plot.width !== width()) plot.setSize({ width: width(), height: 240 });
+      const tables = list.map((s) => [s.points.map((p) => p[0]), s.points.map((p) => p[1])]);
+      const data = tables.length ? uPlot.join(tables) : [[]];
+      plot.setData(data, false);
+      if (!zoomed && now_s) plot.setScale("x", { min: now_s - window_s, max: now_s });
+    },
+    get plot() { return plot; },
+  };
 }
 
-/** `series`: [{label, color, points: [[t_s, value], ...]}] over the last `window_s` seconds. */
-export function drawSeries(canvas, series, { ylabel, window_s, now_s, xlabel }) {
-  const vals = series.flatMap((s) => s.points.map((p) => p[1]));
-  const y0 = Math.min(0, ...vals), y1 = Math.max(0.1, ...vals) * 1.1;
-  const { g, sx, sy } = frame(canvas, { x0: now_s - window_s, x1: now_s, y0, y1, xlabel: xlabel ?? `last ${window_s} s`, ylabel });
-  series.forEach((s, i) => {
-    g.strokeStyle = s.color; g.lineWidth = 1.5; g.beginPath();
-    s.points.forEach(([t, v], k) => (k ? g.lineTo(sx(t), sy(v)) : g.moveTo(sx(t), sy(v))));
-    g.stroke(); g.lineWidth = 1;
-    g.fillStyle = s.color; g.fillText(s.label, canvas.width - 60, 20 + 13 * i);
-  });
-}
-
-/** `series`: [{label, color, values: [per position 1..n]}] as lines with markers. */
-export function drawByPosition(canvas, series, { ylabel }) {
+/** Values against convoy position: `series` [{label, color, values: [per position]}]. */
+export function positionPlot(el, series, { ylabel }) {
+  el.innerHTML = "";
   const n = Math.max(1, ...series.map((s) => s.values.length));
-  const vals = series.flatMap((s) => s.values);
-  const { g, sx, sy } = frame(canvas, { x0: 0.5, x1: n + 0.5, y0: 0, y1: Math.max(0.05, ...vals) * 1.15, xlabel: "convoy position (1 = first follower)", ylabel });
-  for (let k = 1; k <= n; k++) g.fillText(String(k), sx(k) - 3, canvas.height - 14);
-  series.forEach((s, i) => {
-    g.strokeStyle = s.color; g.fillStyle = s.color; g.beginPath();
-    s.values.forEach((v, k) => (k ? g.lineTo(sx(k + 1), sy(v)) : g.moveTo(sx(k + 1), sy(v))));
-    g.stroke();
-    s.values.forEach((v, k) => g.fillRect(sx(k + 1) - 3, sy(v) - 3, 6, 6));
-    g.fillText(s.label, canvas.width - 150, 20 + 13 * i);
-  });
+  const x = Array.from({ length: n }, (_, i) => i + 1);
+  const width = () => Math.max(240, Math.min(560, el.clientWidth || 520));
+  const u = new uPlot({
+    width: width(), height: 220,
+    scales: { x: { time: false, range: [0.5, n + 0.5] } },
+    axes: [{ label: "convoy position (1 = first follower)", values: (u, ticks) => ticks.map((t) => (Number.isInteger(t) ? t : "")) }, { label: ylabel, size: 56 }],
+    series: [{ label: "position" }, ...series.map((s) => ({ label: s.label, stroke: s.color, width: 2, points: { size: 8 } }))],
+  }, [x, ...series.map((s) => s.values)], el);
+  // Follows the page's width (a phone turned, a window resized).
+  new ResizeObserver(() => { if (u.width !== width()) u.setSize({ width: width(), height: 220 }); }).observe(el);
+  return u;
 }

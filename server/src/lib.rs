@@ -276,6 +276,7 @@ pub fn app(state: Shared) -> Router {
     let router = Router::new()
         .route("/", get(web::index))
         .route("/{file}", get(web::file))
+        .route("/vendor/{dir}/{file}", get(web::vendor))
         .merge(api)
         .fallback(no_route)
         .layer(middleware::from_fn_with_state(

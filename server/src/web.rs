@@ -12,6 +12,9 @@ const FILES: &[(&str, &str, &str)] = &[
     ("map.js", JS, include_str!("../../web/map.js")),
     ("plot.js", JS, include_str!("../../web/plot.js")),
     ("replay.js", JS, include_str!("../../web/replay.js")),
+    ("params.js", JS, include_str!("../../web/params.js")),
+    ("runs.js", JS, include_str!("../../web/runs.js")),
+    ("util.js", JS, include_str!("../../web/util.js")),
     (
         "style.css",
         "text/css; charset=utf-8",
@@ -22,6 +25,33 @@ const JS: &str = "text/javascript; charset=utf-8";
 
 pub async fn index() -> Response {
     ([(header::CONTENT_TYPE, "text/html; charset=utf-8")], INDEX).into_response()
+}
+
+/// The vendored uPlot (web/vendor/uplot, MIT, its LICENSE beside it).
+const VENDOR: &[(&str, &str, &str)] = &[
+    (
+        "uplot/uPlot.esm.js",
+        JS,
+        include_str!("../../web/vendor/uplot/uPlot.esm.js"),
+    ),
+    (
+        "uplot/uPlot.min.css",
+        "text/css; charset=utf-8",
+        include_str!("../../web/vendor/uplot/uPlot.min.css"),
+    ),
+    (
+        "uplot/LICENSE",
+        "text/plain; charset=utf-8",
+        include_str!("../../web/vendor/uplot/LICENSE"),
+    ),
+];
+
+pub async fn vendor(Path((dir, name)): Path<(String, String)>) -> Response {
+    let path = format!("{dir}/{name}");
+    match VENDOR.iter().find(|(n, _, _)| *n == path) {
+        Some((_, kind, body)) => ([(header::CONTENT_TYPE, *kind)], *body).into_response(),
+        None => (StatusCode::NOT_FOUND, "no such file").into_response(),
+    }
 }
 
 pub async fn file(Path(name): Path<String>) -> Response {
