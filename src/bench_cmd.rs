@@ -177,8 +177,11 @@ async fn measure_telemetry(
     pid: u32,
     args: &BenchServerArgs,
 ) -> anyhow::Result<TelemetryFigures> {
-    let (live, _) =
-        tokio_tungstenite::connect_async(format!("ws://{addr}/api/live/ws?token={TOKEN}")).await?;
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let mut req = format!("ws://{addr}/api/live/ws").into_client_request()?;
+    req.headers_mut()
+        .insert("authorization", format!("Bearer {TOKEN}").parse()?);
+    let (live, _) = tokio_tungstenite::connect_async(req).await?;
     let (_, mut live) = live.split();
     // A second for the load to connect and settle before the window opens.
     tokio::time::sleep(Duration::from_secs(1)).await;
@@ -262,6 +265,11 @@ async fn measure_estops(
         }
         estop_ms.record_ms(t0.elapsed().as_secs_f64() * 1000.0);
         tokio::time::sleep(Duration::from_millis(300)).await;
+        // The e-stop latches the hall: cleared (as an operator would) before the next run.
+        let (st, v) = http(addr, "POST", "/api/estop/clear", None).await?;
+        if st != 200 {
+            bail!("clearing the e-stop: {v}");
+        }
     }
     Ok(estop_ms)
 }

@@ -128,15 +128,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         // The dashboard's "back to the start line" (refused by the server while a run goes).
         let (reset_tx, mut reset_rx) = tokio::sync::mpsc::channel::<()>(1);
         let _ = state.sim_reset.set(reset_tx);
-        let walls = scenario::thesis_world(args.followers)
-            .walls
-            .iter()
-            .map(|w| [w.a.x, w.a.y, w.b.x, w.b.y])
-            .collect();
-        let _ = state.world.set(convoy_server::model::WorldView {
-            walls,
-            source: "simulation".into(),
-        });
+        show_world(&state, args.followers);
         let starts = scenario::start_line(args.followers);
         let resets = async {
             while reset_rx.recv().await.is_some() {
@@ -218,4 +210,17 @@ fn default_data_dir() -> anyhow::Result<PathBuf> {
         .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".local/share")))
         .ok_or_else(|| anyhow::anyhow!("neither XDG_DATA_HOME nor HOME is set; pass --data DIR"))?;
     Ok(base.join("convoy").join("demo"))
+}
+
+/// The simulated hall's walls, for the dashboard's map.
+fn show_world(state: &Shared, followers: usize) {
+    let walls = scenario::thesis_world(followers)
+        .walls
+        .iter()
+        .map(|w| [w.a.x, w.a.y, w.b.x, w.b.y])
+        .collect();
+    let _ = state.world.set(convoy_server::model::WorldView {
+        walls,
+        source: "simulation".into(),
+    });
 }

@@ -163,12 +163,12 @@ mod tests {
         let mut a = Alarms::default();
         let fb = c(AlarmKind::Fallback, "smr8");
         assert!(matches!(
-            a.evaluate(&[fb.clone()], 10.0)[..],
+            a.evaluate(std::slice::from_ref(&fb), 10.0)[..],
             [Change::Raised(_)]
         ));
         assert!(a.evaluate(&[], 10.5).is_empty(), "gone 0.5 s: still active");
         assert!(
-            a.evaluate(&[fb.clone()], 11.0).is_empty(),
+            a.evaluate(std::slice::from_ref(&fb), 11.0).is_empty(),
             "back: the same alarm"
         );
         assert!(a.evaluate(&[], 12.9).is_empty());

@@ -437,6 +437,33 @@ async fn the_estop_latches_until_cleared_and_each_robot_confirms() {
     let again = open(&dir);
     convoy_server::estop::load(&again).await;
     assert_eq!(again.estop.get().map(|l| l.since_s), Some(l.since_s));
+    estop_alarm_is_acknowledged(&state, &vic).await;
+    // A viewer may not clear it; an operator does, and runs may start again.
+    let (st, _) = call(&state, "POST", "/api/estop/clear", Some(&vic), None).await;
+    assert_eq!(st, StatusCode::FORBIDDEN);
+    let (st, cleared) = json_call(&state, "POST", "/api/estop/clear", None).await;
+    assert_eq!(st, StatusCode::OK, "{cleared}");
+    assert!(state.estop.get().is_none());
+    let (st, created) = json_call(
+        &state,
+        "POST",
+        "/api/runs",
+        Some(json!({"order": ["smr11", "smr8"]})),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{created}");
+    let id2 = created["id"].as_str().unwrap_or_default();
+    let (st, started) = json_call(&state, "POST", &format!("/api/runs/{id2}/start"), None).await;
+    assert_eq!(st, StatusCode::OK, "{started}");
+    estop_alarm_clears_into_the_events(&state).await;
+    server.abort();
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The e-stop is an alarm too; an operator (not a viewer) acknowledges it, and that is kept.
+async fn estop_alarm_is_acknowledged(state: &Shared, vic: &str) {
+    let state = state.clone();
+    let vic = vic.to_string();
     // The e-stop is an alarm too; an operator acknowledges it, and that is kept.
     let alarm = until_json(&state, "/api/alarms", |v| {
         v.as_array()
@@ -465,23 +492,11 @@ async fn the_estop_latches_until_cleared_and_each_robot_confirms() {
         (StatusCode::OK, json!("server-token")),
         "{acked}"
     );
-    // A viewer may not clear it; an operator does, and runs may start again.
-    let (st, _) = call(&state, "POST", "/api/estop/clear", Some(&vic), None).await;
-    assert_eq!(st, StatusCode::FORBIDDEN);
-    let (st, cleared) = json_call(&state, "POST", "/api/estop/clear", None).await;
-    assert_eq!(st, StatusCode::OK, "{cleared}");
-    assert!(state.estop.get().is_none());
-    let (st, created) = json_call(
-        &state,
-        "POST",
-        "/api/runs",
-        Some(json!({"order": ["smr11", "smr8"]})),
-    )
-    .await;
-    assert_eq!(st, StatusCode::CREATED, "{created}");
-    let id2 = created["id"].as_str().unwrap_or_default();
-    let (st, started) = json_call(&state, "POST", &format!("/api/runs/{id2}/start"), None).await;
-    assert_eq!(st, StatusCode::OK, "{started}");
+}
+
+/// Cleared, the e-stop alarm clears; raised, acknowledged and cleared are in the events.
+async fn estop_alarm_clears_into_the_events(state: &Shared) {
+    let state = state.clone();
     // Cleared, the e-stop alarm clears; raised, acknowledged and cleared are in the events.
     let cleared = until_json(&state, "/api/alarms", |v| {
         v.as_array()
@@ -504,6 +519,4 @@ async fn the_estop_latches_until_cleared_and_each_robot_confirms() {
     for what in ["raised estop", "acknowledged estop", "cleared estop"] {
         assert!(text(&body).contains(what), "{what} in {}", text(&body));
     }
-    server.abort();
-    let _ = std::fs::remove_dir_all(&dir);
 }
