@@ -21,6 +21,8 @@ const META_KEY: &str = "estop";
 #[derive(Debug, Default)]
 pub struct EstopState {
     latched: AtomicBool,
+    /// A robot's own stop is being latched: further reports wait for it.
+    robot_pending: AtomicBool,
     latch: std::sync::Mutex<Option<Latch>>,
 }
 
@@ -141,10 +143,14 @@ pub fn observe(s: &Shared, robot: &str, t: &convoy_proto::wire::Telemetry) {
             .lock()
             .is_ok_and(|r| r.values().any(|order| order.iter().any(|x| x == robot)))
     {
-        let (s, robot) = (s.clone(), robot.to_string());
-        tokio::spawn(async move {
-            trigger(&s, EstopSource::Robot, &robot).await;
-        });
+        // One latch for a burst of reports (several robots, several scans).
+        if !s.estop.robot_pending.swap(true, Ordering::AcqRel) {
+            let (s, robot) = (s.clone(), robot.to_string());
+            tokio::spawn(async move {
+                trigger(&s, EstopSource::Robot, &robot).await;
+                s.estop.robot_pending.store(false, Ordering::Release);
+            });
+        }
         return;
     }
     if !s.estop.is_latched() {

@@ -43,6 +43,7 @@ pub struct AgentConn {
     pub heard_at: Instant,
     /// When its telemetry last came (a follower's: its last scan).
     pub telemetry_at: Option<Instant>,
+    pub connected_at: Instant,
     /// Told when the hub drops the connection (stalled, token revoked): its socket closes.
     pub kick: Arc<Notify>,
 }
@@ -55,8 +56,8 @@ pub struct LiveRobot {
     pub telemetry: Option<Telemetry>,
     /// Seconds since anything came from its agent.
     pub link_age_s: f64,
-    /// Seconds since its last telemetry, if any came.
-    pub telemetry_age_s: Option<f64>,
+    /// Seconds since its last telemetry, or since it connected if none came yet.
+    pub telemetry_age_s: f64,
 }
 
 /// What a connection is given when it registers.
@@ -142,6 +143,7 @@ impl Hub {
                 telemetry: None,
                 heard_at: Instant::now(),
                 telemetry_at: None,
+                connected_at: Instant::now(),
                 kick: kicked.clone(),
             },
         );
@@ -269,9 +271,9 @@ impl Hub {
                 role: c.role,
                 telemetry: c.telemetry,
                 link_age_s: now.saturating_duration_since(c.heard_at).as_secs_f64(),
-                telemetry_age_s: c
-                    .telemetry_at
-                    .map(|t| now.saturating_duration_since(t).as_secs_f64()),
+                telemetry_age_s: now
+                    .saturating_duration_since(c.telemetry_at.unwrap_or(c.connected_at))
+                    .as_secs_f64(),
             })
             .collect()
     }

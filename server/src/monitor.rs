@@ -45,7 +45,7 @@ fn conditions(
                 &r.id,
                 format!("nothing from its agent for {:.1} s", r.link_age_s),
             ));
-        } else if r.role == Role::Follower && r.telemetry_age_s.is_none_or(|a| a > LIDAR_LOST_S) {
+        } else if r.role == Role::Follower && r.telemetry_age_s > LIDAR_LOST_S {
             out.push(on(
                 AlarmKind::LidarLost,
                 &r.id,

@@ -114,14 +114,7 @@ async fn each_role_against_each_route() {
         }
     }
     // What the roles did is in the audit trail under their names.
-    let (_, _, body) = call_with(
-        &state,
-        "GET",
-        "/api/events.jsonl",
-        &[("authorization", &format!("Bearer {TOKEN}"))],
-        None,
-    )
-    .await;
+    let body = hall_events(&state).await;
     let events: Vec<Value> = text(&body)
         .lines()
         .map(|l| serde_json::from_str(l).unwrap_or_default())
@@ -456,6 +449,7 @@ async fn the_estop_latches_until_cleared_and_each_robot_confirms() {
     let (st, started) = json_call(&state, "POST", &format!("/api/runs/{id2}/start"), None).await;
     assert_eq!(st, StatusCode::OK, "{started}");
     estop_alarm_clears_into_the_events(&state).await;
+    a_robots_own_stop_latches(&state, &mut follower).await;
     server.abort();
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -508,15 +502,36 @@ async fn estop_alarm_clears_into_the_events(state: &Shared) {
     })
     .await;
     assert!(cleared["cleared_s"].as_f64() > cleared["raised_s"].as_f64());
-    let (_, _, body) = call_with(
-        &state,
-        "GET",
-        "/api/events.jsonl",
-        &[("authorization", &format!("Bearer {TOKEN}"))],
-        None,
-    )
-    .await;
+    let body = hall_events(&state).await;
     for what in ["raised estop", "acknowledged estop", "cleared estop"] {
         assert!(text(&body).contains(what), "{what} in {}", text(&body));
     }
+}
+
+/// Every event of the hall and its runs, as the admin downloads them.
+async fn hall_events(state: &Shared) -> Vec<u8> {
+    call(state, "GET", "/api/events.jsonl", Some(TOKEN), None)
+        .await
+        .1
+}
+
+/// A follower of the running run that stops itself (something in its e-stop zone) e-stops
+/// the hall: the latch names the robot, once however many reports come.
+async fn a_robots_own_stop_latches(state: &Shared, follower: &mut FakeAgent) {
+    assert!(state.estop.get().is_none());
+    let stopped = Telemetry {
+        state: convoy_proto::FollowerState::Estop,
+        ..Telemetry::default()
+    };
+    for _ in 0..3 {
+        follower
+            .send(AgentMsg::Telemetry { telemetry: stopped })
+            .await;
+    }
+    let l = latch_until(state, |_| true).await;
+    assert_eq!(
+        (l.source, l.by.as_str()),
+        (convoy_server::estop::EstopSource::Robot, "smr8")
+    );
+    assert_eq!(l.again, 0, "three reports, one press");
 }
