@@ -192,17 +192,18 @@ export function wire(currentRun) {
     try { set = JSON.parse(await file.text()); } catch (e) { $("pushresult").textContent = `${file.name}: not JSON (${e.message})`; return; }
     if (!set || typeof set !== "object" || Array.isArray(set)) { $("pushresult").textContent = `${file.name}: not a parameter set`; return; }
     let n = 0;
-    const unknown = [];
+    const unknown = [], hidden = [];
     const walk = (o, prefix) => Object.entries(o).forEach(([k, v]) => {
       const name = prefix ? `${prefix}.${k}` : k;
       if (v && typeof v === "object" && !Array.isArray(v)) { walk(v, name); return; }
       const i = document.querySelector(`#paramform [name="${CSS.escape(name)}"]`);
       if (!schema.fields.some((f) => f.name === name)) { unknown.push(name); return; }
-      if (!i) return;
+      if (!i) { if (shown(getPath(running, name)) !== shown(v)) hidden.push(name); return; }
       if (i.value !== shown(v)) { i.value = shown(v); i.dispatchEvent(new Event("input")); n += 1; }
     });
     walk(set, "");
     $("import").value = "";
-    $("pushresult").textContent = `${file.name}: ${n} field(s) differ from the running set; review and push` + (unknown.length ? `; unknown fields ignored: ${unknown.join(", ")}` : "");
+    $("pushresult").textContent = `${file.name}: ${n} field(s) differ from the running set; review and push` + (unknown.length ? `; unknown fields ignored: ${unknown.join(", ")}` : "") +
+      (hidden.length ? `; differing but not shown (tick "show all fields" and import again): ${hidden.join(", ")}` : "");
   };
 }
