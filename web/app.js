@@ -152,13 +152,20 @@ async function refreshRuns() {
   if (!orderEdited && runs.length) $("order").value = runs[0].order.join(",");
   const cur = runs.find((x) => x.id === currentRun());
   setText($("runbadge"), cur ? `${runName(cur)}: ${cur.state}` : "no run");
+  loadPlan();
 }
 
+/** The route to draw: the current run's (created or running), else the chosen named route. */
 async function loadPlan() {
-  const r = await api(`/api/plan?route=${q(routeChosen())}`);
-  plan = r.ok ? (await r.json()).points_m : null;
+  const run = runs.find((x) => x.id === currentRun() && !["finished", "aborted"].includes(x.state));
+  const path = run ? `/api/runs/${q(run.id)}/plan` : routeChosen() === "thesis" ? "/api/plan?route=thesis" : null;
+  if (path === planPath) return;
+  planPath = path;
+  const r = path ? await api(path) : null;
+  plan = r && r.ok ? (await r.json()).points_m : null;
   $("map").dataset.plan = plan ? plan.length : 0;
 }
+let planPath;
 
 // ---- live ----
 function setBeams() { if (ws && ws.readyState === 1) ws.send(JSON.stringify({ type: "beams", on: $("beams").checked })); }
@@ -395,10 +402,10 @@ async function boot() {
   $("preset").innerHTML = Object.keys(presets).map((n) => `<option>${esc(n)}</option>`).join("");
   $("preset").value = Object.keys(presets).includes("v2") ? "v2" : "thesis";
   wireParams(currentRun);
-  await loadPlan();
+  await refreshRuns(); await loadPlan();
   fitHall();
   attach($("map"));
-  await refreshRuns(); await refreshRobots(); await refreshEstop(); await refreshAlarms();
+  await refreshRobots(); await refreshEstop(); await refreshAlarms();
   loadParams(currentRun(), true);
   connectLive();
   setInterval(() => loadParams(currentRun(), false), 2000);

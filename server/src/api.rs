@@ -554,24 +554,42 @@ pub async fn world(State(s): State<Shared>) -> Json<crate::model::WorldView> {
     Json(s.world.get().cloned().unwrap_or_default())
 }
 
-/// The path a route drives on an ideal robot from the leader's start, for drawing it before
-/// a run: `?route=thesis` or SMR-CL text.
+/// The path a named route drives on an ideal robot from the leader's start, for drawing it
+/// before any run exists.
 #[utoipa::path(get, path = "/api/plan", tag = "runs", params(crate::model::PlanQuery),
-    responses((status = 200, body = crate::model::PlanView), (status = 401, body = ErrorBody),
-        (status = 422, body = ErrorBody)))]
+    responses((status = 200, body = crate::model::PlanView), (status = 401, body = ErrorBody)))]
 pub async fn plan(
     Query(q): Query<crate::model::PlanQuery>,
 ) -> Result<Json<crate::model::PlanView>, ApiError> {
-    let program = convoy_proto::smrcl::parse_program(route_text(&q.route))
-        .map_err(|e| ApiError::invalid(format!("route does not parse: {e}"), Some("route")))?;
+    let crate::model::RouteName::Thesis = q.route;
+    plan_of("thesis").await.map(Json)
+}
+
+/// The path a run's route drives on an ideal robot from the leader's start (the dashboard
+/// draws it before the run starts).
+#[utoipa::path(get, path = "/api/runs/{id}/plan", tag = "runs", params(("id" = String, Path)),
+    responses((status = 200, body = crate::model::PlanView), (status = 401, body = ErrorBody),
+        (status = 404, body = ErrorBody)))]
+pub async fn run_plan(
+    State(s): State<Shared>,
+    Path(id): Path<String>,
+) -> Result<Json<crate::model::PlanView>, ApiError> {
+    let run = find_run(&s, &id).await?;
+    plan_of(&run.route).await.map(Json)
+}
+
+/// mrc's interpreter on an ideal unicycle over `route` (a name or SMR-CL text).
+async fn plan_of(route: &str) -> Result<crate::model::PlanView, ApiError> {
+    let program = convoy_proto::smrcl::parse_program(route_text(route))
+        .map_err(|e| ApiError::Internal(format!("a stored route does not parse: {e}")))?;
     let wheel_base = convoy_proto::robot::SMR.wheel_base_m;
     let p = tokio::task::spawn_blocking(move || convoy_proto::smrcl::plan(program, wheel_base))
         .await
         .map_err(|e| ApiError::Internal(e.to_string()))?;
-    Ok(Json(crate::model::PlanView {
+    Ok(crate::model::PlanView {
         points_m: p.points.iter().map(|v| [v.x, v.y]).collect(),
         length_m: p.length_m,
         duration_s: p.duration_s,
         complete: p.complete,
-    }))
+    })
 }

@@ -233,6 +233,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(api::alarms))
         .routes(routes!(api::world))
         .routes(routes!(api::plan))
+        .routes(routes!(api::run_plan))
         .route_layer(needs(Role::Viewer));
     let operator = OpenApiRouter::new()
         .routes(routes!(api::create_run))

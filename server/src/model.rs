@@ -466,10 +466,20 @@ pub struct WorldView {
     pub source: String,
 }
 
-/// Which route to plan (`thesis`, or SMR-CL text).
+/// A route the server knows by name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, ToSchema)]
+#[serde(rename_all = "snake_case")]
+pub enum RouteName {
+    /// The thesis's route (docs/thesis.md).
+    Thesis,
+}
+
+/// Which named route to plan (a run's own route: `GET /api/runs/{id}/plan`).
 #[derive(Debug, Clone, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
 pub struct PlanQuery {
-    pub route: String,
+    #[param(inline)]
+    pub route: RouteName,
 }
 
 /// `GET /api/plan`: the path the route drives on an ideal robot from the leader's start.
