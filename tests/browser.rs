@@ -240,8 +240,14 @@ impl Page {
                 "the window to resize",
             )
             .await;
-            // Wait for the page to lay itself out again (the plots resize every half second).
-            tokio::time::sleep(Duration::from_millis(700)).await;
+            // The page has laid itself out again: every plot fits its frame (they resize on
+            // the next redraw).
+            self.wait_for(
+                "[...document.querySelectorAll('.uplot')].every(u => u.offsetWidth <= u.parentElement.clientWidth + 1)",
+                10,
+                "the plots to fit the new width",
+            )
+            .await;
             // The section at the top, below the sticky header (and the banner, if any).
             self.eval(&format!(
                 "(() => {{ const e = document.querySelector('{section}'), top = e.getBoundingClientRect().top + window.scrollY; \

@@ -224,36 +224,15 @@ async fn login_gives_a_cookie_and_changes_need_this_servers_origin() {
     let host = ("host", "127.0.0.1:8080");
     let ours = ("origin", "http://127.0.0.1:8080");
     let theirs = ("origin", "http://evil.example");
-    let (st, _, _) = call_with(
-        &state,
-        "POST",
-        "/api/login",
-        &[host, ours],
-        Some(json!({"token": "wrong"})),
-    )
-    .await;
+    let (st, _, _) = login(&state, &[host, ours], "wrong").await;
     assert_eq!(st, StatusCode::UNAUTHORIZED);
-    let (st, _, _) = call_with(
-        &state,
-        "POST",
-        "/api/login",
-        &[host, theirs],
-        Some(json!({"token": olga})),
-    )
-    .await;
+    let (st, _, _) = login(&state, &[host, theirs], &olga).await;
     assert_eq!(
         st,
         StatusCode::FORBIDDEN,
         "a login from another site is refused"
     );
-    let (st, headers, body) = call_with(
-        &state,
-        "POST",
-        "/api/login",
-        &[host, ours],
-        Some(json!({"token": olga})),
-    )
-    .await;
+    let (st, headers, body) = login(&state, &[host, ours], &olga).await;
     assert_eq!(st, StatusCode::OK, "{}", text(&body));
     let cookie = session_cookie(&headers);
     let c = ("cookie", cookie.as_str());
@@ -534,4 +513,20 @@ async fn a_robots_own_stop_latches(state: &Shared, follower: &mut FakeAgent) {
         (convoy_server::estop::EstopSource::Robot, "smr8")
     );
     assert_eq!(l.again, 0, "three reports, one press");
+}
+
+/// `POST /api/login` with `token`, sent with `headers`.
+async fn login(
+    state: &Shared,
+    headers: &[(&str, &str)],
+    token: &str,
+) -> (StatusCode, axum::http::HeaderMap, Vec<u8>) {
+    call_with(
+        state,
+        "POST",
+        "/api/login",
+        headers,
+        Some(json!({ "token": token })),
+    )
+    .await
 }
