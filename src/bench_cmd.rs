@@ -1,23 +1,21 @@
-//! `convoy bench server`: a load generator speaking the agent protocol against a real
-//! `convoy server` process, plus three simulated robots with real agents for e-stop timing.
-//! It prints figures; it asserts nothing.
+//! `convoy bench server`: load agents (in a process of their own, `convoy bench load`)
+//! against a real `convoy server` process, plus two simulated robots with real agents for
+//! e-stop timing to the wheels. It prints figures; it asserts nothing.
 
 use std::net::SocketAddr;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Args;
-use convoy_agent::runtime::Role;
+use convoy_proto::Preset;
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyRecorder;
-use convoy_proto::wire::{AgentMsg, RecordBody, SeqRecord, ServerMsg, StreamKind, Telemetry};
-use convoy_proto::{FollowerRecord, Preset};
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::scenario;
 use convoy_wiring::virtual_convoy::{AgentFiles, spawn_server_agents};
-use futures_util::{SinkExt, StreamExt};
+use futures_util::StreamExt;
 use serde_json::{Value, json};
 use tokio::sync::watch;
 use tokio_tungstenite::tungstenite::Message;
@@ -59,87 +57,104 @@ fn cpu_ticks(pid: u32) -> Option<u64> {
     Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
 }
 
-struct Server(std::process::Child);
+/// Resident memory of a process now, in MB.
+fn rss_mb(pid: u32) -> Option<f64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kb / 1024.0)
+}
 
-impl Drop for Server {
+/// A child process, killed when dropped.
+struct Child(std::process::Child);
+
+impl Drop for Child {
     fn drop(&mut self) {
         let _ = self.0.kill();
         let _ = self.0.wait();
     }
 }
 
-fn add_tokens(exe: &Path, data: &Path, robots: &[String]) -> anyhow::Result<Vec<String>> {
-    robots
-        .iter()
-        .map(|r| {
-            let out = std::process::Command::new(exe)
-                .args(["server", "token", "add", r, "--agent", r, "--data"])
-                .arg(data)
-                .output()?;
-            Ok(String::from_utf8_lossy(&out.stdout).trim().to_string())
-        })
-        .collect()
-}
-
-/// A run of the load agent's own (created, never started), for its records: the server takes
-/// records only from robots in the run. Retried while the server has not seen it online yet.
-async fn own_run(addr: SocketAddr, robot: &str) -> anyhow::Result<String> {
-    let deadline = Instant::now() + Duration::from_secs(10);
-    loop {
-        let body = json!({"order": [robot], "route": "thesis"});
-        let (status, v) = http(addr, "POST", "/api/runs", Some(body)).await?;
-        if status == 201 {
-            return v["id"].as_str().map(String::from).context("run id");
+/// Agent tokens for `robots`, added over the admin API (the bench's token is the server's).
+async fn add_tokens(addr: SocketAddr, robots: &[String]) -> anyhow::Result<Vec<String>> {
+    let mut tokens = Vec::with_capacity(robots.len());
+    for r in robots {
+        let body = json!({"role": "agent", "name": r, "robot": r});
+        let (status, v) = http(addr, "POST", "/api/tokens", Some(body)).await?;
+        if status != 201 {
+            bail!("adding a token for {r}: {status} {v}");
         }
-        if Instant::now() > deadline {
-            bail!("cannot create a run for {robot}: {status} {v}");
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
+        tokens.push(v["token"].as_str().unwrap_or_default().to_string());
     }
+    Ok(tokens)
 }
 
-/// One load agent: telemetry and a step record per tick; answers pings; counts e-stops.
-async fn load_agent(
-    addr: SocketAddr,
-    robot: String,
-    token: String,
-    rate: f64,
-    stop: watch::Receiver<bool>,
-) -> anyhow::Result<()> {
-    let url = format!("ws://{addr}/api/agents/ws?token={token}");
-    let (ws, _) = tokio_tungstenite::connect_async_with_config(url, None, true).await?;
-    let (mut sink, mut stream) = ws.split();
-    let send = |m: &AgentMsg| Message::Text(serde_json::to_string(m).unwrap_or_default().into());
-    sink.send(send(&AgentMsg::Hello {
-        robot: robot.clone(),
-        role: Role::Follower,
-        version: "bench".into(),
-        lidar: Value::Null,
-        run: None,
-    }))
-    .await?;
-    let run = own_run(addr, &robot).await?;
-    let mut tick = tokio::time::interval(Duration::from_secs_f64(1.0 / rate));
-    let mut seq = 0u64;
-    loop {
-        tokio::select! {
-            _ = tick.tick() => {
-                if *stop.borrow() {
-                    return Ok(());
+/// The load process: its questions and answers over stdin/stdout (see `convoy bench load`).
+struct Load {
+    child: Child,
+    stdin: std::process::ChildStdin,
+    lines: std::sync::mpsc::Receiver<String>,
+}
+
+impl Load {
+    fn start(exe: &Path, servers: &[SocketAddr], tokens: &Path, rate: f64) -> anyhow::Result<Self> {
+        use std::process::Stdio;
+        let list: Vec<String> = servers.iter().map(ToString::to_string).collect();
+        let mut child = std::process::Command::new(exe)
+            .args([
+                "bench",
+                "load",
+                "--server",
+                &list.join(","),
+                "--rate",
+                &rate.to_string(),
+                "--tokens",
+            ])
+            .arg(tokens)
+            .env("CONVOY_TOKEN", TOKEN)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .spawn()
+            .context("starting the load process")?;
+        let stdin = child.stdin.take().context("load stdin")?;
+        let stdout = child.stdout.take().context("load stdout")?;
+        let (tx, lines) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            use std::io::BufRead;
+            for line in std::io::BufReader::new(stdout)
+                .lines()
+                .map_while(Result::ok)
+            {
+                if tx.send(line).is_err() {
+                    return;
                 }
-                let t = Telemetry { time_s: unix_now_s(), speed_mps: 0.2, ..Telemetry::default() };
-                sink.send(send(&AgentMsg::Telemetry { telemetry: t })).await?;
-                let rec = SeqRecord { seq, param_version: 1, body: RecordBody::Step { step: FollowerRecord { time_s: t.time_s, ..FollowerRecord::default() } } };
-                seq += 1;
-                sink.send(send(&AgentMsg::Records { run: run.clone(), stream: StreamKind::Step, records: vec![rec] })).await?;
             }
-            msg = stream.next() => {
-                let Some(Ok(Message::Text(t))) = msg else { return Ok(()) };
-                if let Ok(ServerMsg::Ping { id, .. }) = serde_json::from_str(&t) {
-                    sink.send(send(&AgentMsg::Pong { id, agent_time_s: unix_now_s() })).await?;
-                }
-            }
-        }
+        });
+        Ok(Self {
+            child: Child(child),
+            stdin,
+            lines,
+        })
+    }
+
+    fn pid(&self) -> u32 {
+        self.child.0.id()
+    }
+
+    /// The next line it says, within `wait`.
+    fn next(&self, wait: Duration) -> anyhow::Result<Value> {
+        let line = self
+            .lines
+            .recv_timeout(wait)
+            .context("the load process did not answer")?;
+        Ok(serde_json::from_str(&line)?)
+    }
+
+    fn ask(&mut self, question: &str) -> anyhow::Result<Value> {
+        use std::io::Write;
+        writeln!(self.stdin, "{question}")?;
+        self.stdin.flush()?;
+        self.next(Duration::from_secs(45))
     }
 }
 
@@ -164,18 +179,31 @@ pub(crate) fn run(args: &BenchServerArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Telemetry latency from the load agents to a live socket, and the server's CPU meanwhile.
+/// Telemetry latency from the load agents to a live socket, what was lost, and the server's
+/// and the load's CPU and the server's memory meanwhile.
 struct TelemetryFigures {
     latencies: LatencyRecorder,
-    cpu_cores: Option<f64>,
-    expected: f64,
+    sent: u64,
+    server_cpu_cores: Option<f64>,
+    load_cpu_cores: Option<f64>,
+    server_rss_mb: Option<f64>,
 }
 
-/// A live socket measures telemetry latency: agent send time to arrival here.
+/// Cores used by `pid` since `ticks0`, over `wall_s`.
+fn cores(pid: u32, ticks0: Option<u64>, wall_s: f64) -> Option<f64> {
+    let ticks_per_s = 100.0; // USER_HZ on Linux
+    ticks0
+        .zip(cpu_ticks(pid))
+        .map(|(a, b)| (b - a) as f64 / ticks_per_s / wall_s)
+}
+
+/// A live socket measures telemetry latency: agent send time to arrival here. Frames sent in
+/// the window are counted against what the load says it sent then.
 async fn measure_telemetry(
     addr: SocketAddr,
-    pid: u32,
-    args: &BenchServerArgs,
+    server_pid: u32,
+    load: &mut Load,
+    seconds: f64,
 ) -> anyhow::Result<TelemetryFigures> {
     use tokio_tungstenite::tungstenite::client::IntoClientRequest;
     let mut req = format!("ws://{addr}/api/live/ws").into_client_request()?;
@@ -183,16 +211,33 @@ async fn measure_telemetry(
         .insert("authorization", format!("Bearer {TOKEN}").parse()?);
     let (live, _) = tokio_tungstenite::connect_async(req).await?;
     let (_, mut live) = live.split();
-    // A second for the load to connect and settle before the window opens.
+    // A second for the load to settle after connecting before the window opens.
     tokio::time::sleep(Duration::from_secs(1)).await;
-    let cpu0 = cpu_ticks(pid);
+    let (server0, load0) = (cpu_ticks(server_pid), cpu_ticks(load.pid()));
     let started = Instant::now();
-    // Telemetry that queued on the socket before the window opened is not counted.
     let window_start_s = unix_now_s();
+    let window_end_s = window_start_s + seconds;
     let mut latencies = LatencyRecorder::new();
-    while started.elapsed().as_secs_f64() < args.seconds {
+    let mut rss_max: Option<f64> = None;
+    let mut sampled_at = Instant::now();
+    let mut cpu = (None, None);
+    // Frames sent in the window may arrive up to 2 s after it closes.
+    while unix_now_s() < window_end_s + 2.0 {
+        if cpu.0.is_none() && unix_now_s() >= window_end_s {
+            let wall = started.elapsed().as_secs_f64();
+            cpu = (
+                cores(server_pid, server0, wall),
+                cores(load.pid(), load0, wall),
+            );
+        }
+        if sampled_at.elapsed() >= Duration::from_millis(500) {
+            sampled_at = Instant::now();
+            if let Some(now) = rss_mb(server_pid) {
+                rss_max = Some(rss_max.map_or(now, |m| m.max(now)));
+            }
+        }
         let Ok(Some(Ok(Message::Text(t)))) =
-            tokio::time::timeout(Duration::from_secs(1), live.next()).await
+            tokio::time::timeout(Duration::from_millis(200), live.next()).await
         else {
             continue;
         };
@@ -202,33 +247,42 @@ async fn measure_telemetry(
         if from_load
             && let Some(sent) = v["telemetry"]["time_s"]
                 .as_f64()
-                .filter(|t| *t >= window_start_s)
+                .filter(|t| (window_start_s..window_end_s).contains(t))
         {
             latencies.record_ms((unix_now_s() - sent) * 1000.0);
         }
     }
-    let wall = started.elapsed().as_secs_f64();
-    let ticks_per_s = 100.0; // USER_HZ on Linux
-    let cpu_cores = cpu0
-        .zip(cpu_ticks(pid))
-        .map(|(a, b)| (b - a) as f64 / ticks_per_s / wall);
+    let sent = load.ask(&format!("count {window_start_s} {window_end_s}"))?;
     Ok(TelemetryFigures {
         latencies,
-        cpu_cores,
-        expected: args.agents as f64 * args.rate * wall,
+        sent: sent["sent"].as_u64().unwrap_or(0),
+        server_cpu_cores: cpu.0,
+        load_cpu_cores: cpu.1,
+        server_rss_mb: rss_max,
     })
 }
 
-/// E-stops under the load, each on a freshly started run: POST to every wheel command at zero.
+/// E-stop latencies: POST to every simulated robot's wheel command at zero, and POST to the
+/// last of the load agents having it.
+struct EstopFigures {
+    wheels_ms: LatencyRecorder,
+    all_agents_ms: LatencyRecorder,
+}
+
+/// E-stops under the load, each on a freshly started run of the simulated robots.
 async fn measure_estops(
     addr: SocketAddr,
     world: &VirtualWorld,
     ids: &[String],
-    n: usize,
-) -> anyhow::Result<LatencyRecorder> {
-    let mut estop_ms = LatencyRecorder::new();
-    for k in 0..n {
-        eprint!("\re-stop {}/{}", k + 1, n);
+    load: &mut Load,
+    (n, agents): (usize, usize),
+) -> anyhow::Result<EstopFigures> {
+    let mut f = EstopFigures {
+        wheels_ms: LatencyRecorder::new(),
+        all_agents_ms: LatencyRecorder::new(),
+    };
+    for k in 1..=n {
+        eprint!("\re-stop {k}/{n}");
         let (st, created) = http(
             addr,
             "POST",
@@ -246,24 +300,43 @@ async fn measure_estops(
             if Instant::now() > until {
                 let cmds =
                     world.with_engine(|e| e.robots.iter().map(|r| r.command()).collect::<Vec<_>>());
-                bail!(
-                    "the convoy did not move on run {} (wheel commands {cmds:?})",
-                    k + 1
-                );
+                bail!("the convoy did not move on run {k} (wheel commands {cmds:?})");
             }
             tokio::time::sleep(Duration::from_millis(5)).await;
         }
         // Let the followers close up to their steady gap before stopping everyone again.
         tokio::time::sleep(Duration::from_secs(2)).await;
         let t0 = Instant::now();
-        http(addr, "POST", "/api/estop", None).await?;
+        let t0_s = unix_now_s();
+        // The robots stop before the server has logged the press: the wheels are watched while
+        // the request is still being answered.
+        let press = tokio::spawn(http(addr, "POST", "/api/estop", None));
         while !world.with_engine(|e| e.robots.iter().all(|r| r.command() == (0.0, 0.0))) {
             if t0.elapsed() > Duration::from_secs(5) {
                 bail!("not every robot stopped within 5 s");
             }
             tokio::time::sleep(Duration::from_millis(1)).await;
         }
-        estop_ms.record_ms(t0.elapsed().as_secs_f64() * 1000.0);
+        f.wheels_ms.record_ms(t0.elapsed().as_secs_f64() * 1000.0);
+        let (st, v) = press.await??;
+        if st != 200 {
+            bail!("the e-stop was refused: {st} {v}");
+        }
+        loop {
+            let got = load.ask(&format!("estop {k}"))?;
+            if got["got"].as_u64() == Some(agents as u64) {
+                let last = got["last_s"].as_f64().unwrap_or(t0_s);
+                f.all_agents_ms.record_ms((last - t0_s) * 1000.0);
+                break;
+            }
+            if t0.elapsed() > Duration::from_secs(5) {
+                bail!(
+                    "e-stop {k} reached {} of {agents} load agents in 5 s",
+                    got["got"]
+                );
+            }
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
         tokio::time::sleep(Duration::from_millis(300)).await;
         // The e-stop latches the hall: cleared (as an operator would) before the next run.
         let (st, v) = http(addr, "POST", "/api/estop/clear", None).await?;
@@ -271,21 +344,13 @@ async fn measure_estops(
             bail!("clearing the e-stop: {v}");
         }
     }
-    Ok(estop_ms)
+    Ok(f)
 }
 
-async fn bench(
-    args: &BenchServerArgs,
-    exe: &Path,
-    dir: &Path,
-    data: &PathBuf,
-) -> anyhow::Result<Value> {
-    let ids = scenario::robot_ids(2);
-    let load_ids: Vec<String> = (0..args.agents).map(|i| format!("load{i}")).collect();
-    let all: Vec<String> = ids.iter().chain(&load_ids).cloned().collect();
-    let tokens = add_tokens(exe, data, &all)?;
+/// Starts `convoy server` on a free port and waits until it listens.
+async fn start_server(exe: &Path, data: &Path) -> anyhow::Result<(Child, SocketAddr)> {
     let addr = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
-    let server = Server(
+    let server = Child(
         std::process::Command::new(exe)
             .args(["server", "--bind", &addr.to_string(), "--data"])
             .arg(data)
@@ -294,14 +359,42 @@ async fn bench(
             .spawn()
             .context("starting convoy server")?,
     );
-    for _ in 0..500 {
-        if tokio::net::TcpStream::connect(addr).await.is_ok() {
-            break;
+    let deadline = Instant::now() + Duration::from_secs(20);
+    while tokio::net::TcpStream::connect(addr).await.is_err() {
+        if Instant::now() > deadline {
+            bail!("convoy server did not listen on {addr} within 20 s");
         }
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
+    Ok((server, addr))
+}
 
-    // Three simulated robots with real agents, for the e-stop.
+fn summary(l: &LatencyRecorder) -> Value {
+    let s = l.summary();
+    json!({"n": l.len(), "p50": s.map(|e| e.p50), "p99": s.map(|e| e.p99), "max": s.map(|e| e.max)})
+}
+
+async fn bench(
+    args: &BenchServerArgs,
+    exe: &Path,
+    dir: &Path,
+    data: &Path,
+) -> anyhow::Result<Value> {
+    let (server, addr) = start_server(exe, data).await?;
+    let ids = scenario::robot_ids(2);
+    let load_ids: Vec<String> = (0..args.agents).map(|i| format!("load{i}")).collect();
+    eprintln!("adding {} agent tokens", ids.len() + load_ids.len());
+    let tokens = add_tokens(addr, &ids).await?;
+    let load_tokens = add_tokens(addr, &load_ids).await?;
+    let token_file = dir.join("load-tokens");
+    let lines: Vec<String> = load_ids
+        .iter()
+        .zip(&load_tokens)
+        .map(|(r, t)| format!("{r} {t}\n"))
+        .collect();
+    std::fs::write(&token_file, lines.concat())?;
+
+    // Two simulated robots with real agents, for the e-stop to the wheels.
     let world = VirtualWorld::start(DeviceConfig {
         engine: EngineConfig::start_line(2, scenario::straight_world(2)),
         time_scale: 1.0,
@@ -318,38 +411,41 @@ async fn bench(
     let params = Preset::Thesis.params();
     let tasks = spawn_server_agents(&world, addr, &tokens, &files, &params, &stop_rx);
 
-    // The load.
-    let mut load = Vec::new();
-    for (i, r) in load_ids.iter().enumerate() {
-        load.push(tokio::spawn(load_agent(
-            addr,
-            r.clone(),
-            tokens[ids.len() + i].clone(),
-            args.rate,
-            stop_rx.clone(),
-        )));
+    eprintln!("starting {} load agents in their own process", args.agents);
+    let mut load = Load::start(exe, &[addr], &token_file, args.rate)?;
+    let ready = load.next(Duration::from_secs(180))?;
+    if ready["ready"].as_u64() != Some(args.agents as u64) {
+        bail!("the load process did not start: {ready}");
     }
-
-    let telemetry = measure_telemetry(addr, server.0.id(), args).await?;
-
-    let estop_ms = measure_estops(addr, &world, &ids, args.estops).await?;
+    eprintln!(
+        "{} load agents connected; measuring for {} s",
+        args.agents, args.seconds
+    );
+    let telemetry = measure_telemetry(addr, server.0.id(), &mut load, args.seconds).await?;
+    let estops = measure_estops(addr, &world, &ids, &mut load, (args.estops, args.agents)).await?;
     eprintln!();
+    let end = load.ask("end")?;
     let _ = stop_tx.send(true);
     for t in tasks {
         let _ = t.await;
     }
-    for l in load {
-        l.abort();
-    }
+    drop(load);
     drop(server);
-    let estop = estop_ms.summary();
+    let received = telemetry.latencies.len() as u64;
     Ok(json!({
         "load_agents": args.agents,
         "rate_hz": args.rate,
-        "telemetry_expected": telemetry.expected.round(),
-        "telemetry_received": telemetry.latencies.len(),
+        "seconds": args.seconds,
+        "telemetry_sent": telemetry.sent,
+        "telemetry_received": received,
+        "telemetry_lost": telemetry.sent.saturating_sub(received),
         "telemetry_latency_ms": telemetry.latencies.summary(),
-        "server_cpu_cores": telemetry.cpu_cores,
-        "estop_ms": {"n": estop_ms.len(), "p50": estop.map(|e| e.p50), "p99": estop.map(|e| e.p99), "max": estop.map(|e| e.max)},
+        "records_sent": end["records_sent"],
+        "records_acked": end["records_acked"],
+        "server_cpu_cores": telemetry.server_cpu_cores,
+        "server_rss_mb": telemetry.server_rss_mb,
+        "load_cpu_cores": telemetry.load_cpu_cores,
+        "estop_all_agents_ms": summary(&estops.all_agents_ms),
+        "estop_wheels_ms": summary(&estops.wheels_ms),
     }))
 }

@@ -13,7 +13,7 @@ use convoy_server::{AppState, Shared};
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::scenario;
-use convoy_wiring::virtual_convoy::{AgentFiles, spawn_server_agents};
+use convoy_wiring::virtual_convoy::{AgentFiles, spawn_convoy_agents};
 use serde_json::json;
 use tokio::sync::watch;
 
@@ -25,8 +25,13 @@ pub(crate) struct DemoArgs {
     /// `$XDG_DATA_HOME/convoy/demo` or `~/.local/share/convoy/demo`.
     #[arg(long, visible_alias = "data-dir")]
     data: Option<PathBuf>,
+    /// Followers per convoy.
     #[arg(long, default_value_t = 3)]
     followers: usize,
+    /// Convoys side by side in one hall, each on its own lane 8 m from the next, each with a
+    /// run of its own ready to start (they run at once).
+    #[arg(long, default_value_t = 1)]
+    convoys: usize,
     /// Simulated seconds per wall-clock second.
     #[arg(long, default_value_t = 1.0)]
     time_scale: f64,
@@ -45,15 +50,39 @@ pub(crate) struct DemoArgs {
     metrics_bind: Option<String>,
 }
 
-pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
+/// An agent token for each simulated robot.
+fn agent_tokens(state: &Shared, ids: &[String]) -> anyhow::Result<Vec<String>> {
+    let mut t = state
+        .tokens
+        .write()
+        .map_err(|_| anyhow::anyhow!("token store poisoned"))?;
+    Ok(ids
+        .iter()
+        .map(|r| t.add_agent(r))
+        .collect::<Result<_, _>>()?)
+}
+
+/// The demo's numbers, checked before anything starts.
+fn check(args: &DemoArgs) -> anyhow::Result<()> {
     anyhow::ensure!(
         (1..=20).contains(&args.followers),
         "--followers must be in 1..=20"
     );
     anyhow::ensure!(
+        (1..=scenario::MAX_CONVOYS).contains(&args.convoys)
+            && args.convoys * (args.followers + 1) <= 51,
+        "--convoys must be in 1..={} with at most 51 robots in all",
+        scenario::MAX_CONVOYS
+    );
+    anyhow::ensure!(
         args.time_scale.is_finite() && (0.05..=20.0).contains(&args.time_scale),
         "--time-scale must be in [0.05, 20]"
     );
+    Ok(())
+}
+
+pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
+    check(args)?;
     let token = args
         .token
         .clone()
@@ -63,16 +92,8 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         None => default_data_dir()?,
     };
     let (state, _) = AppState::open(&data, token).map_err(anyhow::Error::msg)?;
-    let ids = scenario::robot_ids(args.followers);
-    let agent_tokens: Vec<String> = {
-        let mut t = state
-            .tokens
-            .write()
-            .map_err(|_| anyhow::anyhow!("token store poisoned"))?;
-        ids.iter()
-            .map(|r| t.add_agent(r))
-            .collect::<Result<_, _>>()?
-    };
+    let (ids, starts, hall) = scenario::lanes(args.convoys, args.followers);
+    let agent_tokens = agent_tokens(&state, &ids)?;
     let operator = state.tokens().operator().to_string();
     let rt = crate::runtime()?;
     rt.block_on(async {
@@ -96,10 +117,12 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         ));
         let link_dir = std::env::temp_dir().join(format!("convoy-demo-{}", std::process::id()));
         let world = VirtualWorld::start(DeviceConfig {
-            engine: EngineConfig::start_line(
-                args.followers,
-                scenario::thesis_world(args.followers),
-            ),
+            engine: EngineConfig {
+                ids: ids.clone(),
+                starts: starts.clone(),
+                robots: vec![convoy_sim::dynamics::RobotSpec::default(); ids.len()],
+                ..EngineConfig::start_line(args.followers, hall.clone())
+            },
             time_scale: args.time_scale,
             link_dir: link_dir.clone(),
             lidar_via: convoy_sim::devices::LidarVia::Pty,
@@ -113,8 +136,18 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
             local_logs: true,
         };
         let params = Preset::V2.params();
-        let agents = spawn_server_agents(&world, addr, &agent_tokens, &files, &params, &stop_rx);
-        prepare_run(&state, addr, &operator, &ids).await;
+        let agents = spawn_convoy_agents(
+            &world,
+            addr,
+            &agent_tokens,
+            &files,
+            &params,
+            &stop_rx,
+            args.followers + 1,
+        );
+        for convoy in ids.chunks(args.followers + 1) {
+            prepare_run(&state, addr, &operator, convoy).await;
+        }
         println!(
             "convoy demo: {} robots in simulation ({}x real time)",
             ids.len(),
@@ -128,8 +161,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         // The dashboard's "back to the start line" (refused by the server while a run goes).
         let (reset_tx, mut reset_rx) = tokio::sync::mpsc::channel::<()>(1);
         let _ = state.sim_reset.set(reset_tx);
-        show_world(&state, args.followers);
-        let starts = scenario::start_line(args.followers);
+        show_world(&state, &hall);
         let resets = async {
             while reset_rx.recv().await.is_some() {
                 world.with_engine(|e| e.reset_robots(&starts));
@@ -187,9 +219,11 @@ async fn prepare_run(state: &Shared, addr: std::net::SocketAddr, operator: &str,
     }
 }
 
-/// The simulation's ground truth for the map, at 10 Hz, forever.
+/// The simulation's ground truth for the map, at 10 Hz, forever; each new contact (a robot
+/// touching a wall or another robot) is logged.
 async fn publish_truth(state: &Shared, world: &VirtualWorld, ids: &[String]) {
     let mut tick = tokio::time::interval(Duration::from_millis(100));
+    let mut contacts_seen = 0;
     loop {
         tick.tick().await;
         let poses = world.with_engine(|e| {
@@ -198,6 +232,7 @@ async fn publish_truth(state: &Shared, world: &VirtualWorld, ids: &[String]) {
                 .map(|(id, r)| (id.clone(), r.world_from_robot))
                 .collect()
         });
+        contacts_seen = convoy_wiring::virtual_convoy::log_new_contacts(world, ids, contacts_seen);
         state.hub.publish(&LiveMsg::Truth { poses });
     }
 }
@@ -213,8 +248,8 @@ fn default_data_dir() -> anyhow::Result<PathBuf> {
 }
 
 /// The simulated hall's walls, for the dashboard's map.
-fn show_world(state: &Shared, followers: usize) {
-    let walls = scenario::thesis_world(followers)
+fn show_world(state: &Shared, hall: &convoy_sim::world::World) {
+    let walls = hall
         .walls
         .iter()
         .map(|w| [w.a.x, w.a.y, w.b.x, w.b.y])

@@ -6,6 +6,8 @@ mod analyze_cmd;
 #[cfg(feature = "lab")]
 mod bench_cmd;
 #[cfg(feature = "lab")]
+mod bench_load_cmd;
+#[cfg(feature = "lab")]
 mod bench_record_cmd;
 #[cfg(feature = "lab")]
 mod bench_sim_cmd;
@@ -134,6 +136,9 @@ enum BenchCmd {
     Sim(bench_sim_cmd::BenchSimArgs),
     /// What recording costs: bytes per robot-hour of each stream and of run.mcap.
     Record(bench_record_cmd::BenchRecordArgs),
+    /// The load agents of `bench server`, in their own process (driven over stdin/stdout).
+    #[command(hide = true)]
+    Load(bench_load_cmd::BenchLoadArgs),
 }
 
 fn main() -> ExitCode {
@@ -165,6 +170,8 @@ fn main() -> ExitCode {
         Command::Bench(BenchCmd::Sim(args)) => bench_sim_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Bench(BenchCmd::Record(args)) => bench_record_cmd::run(&args),
+        #[cfg(feature = "lab")]
+        Command::Bench(BenchCmd::Load(args)) => bench_load_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Sweep(cmd) => sweep_cmd::run(&cmd),
     };

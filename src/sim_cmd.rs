@@ -33,8 +33,13 @@ pub(crate) enum SimSub {
 
 #[derive(Debug, Args)]
 pub(crate) struct ServeArgs {
+    /// Followers per convoy.
     #[arg(long, default_value_t = 3)]
     followers: usize,
+    /// Convoys side by side in one hall, each on its own lane 8 m from the next (each the
+    /// thesis world); its robots are named in order, lane 0 first.
+    #[arg(long, default_value_t = 1)]
+    convoys: usize,
     /// Simulated seconds per wall-clock second.
     #[arg(long, default_value_t = 1.0)]
     time_scale: f64,
@@ -228,7 +233,21 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             args.followers
         );
     }
-    let ids = scenario::robot_ids(args.followers);
+    if !(1..=scenario::MAX_CONVOYS).contains(&args.convoys) {
+        bail!(
+            "--convoys {} is outside 1..={}",
+            args.convoys,
+            scenario::MAX_CONVOYS
+        );
+    }
+    if args.convoys * (args.followers + 1) > 51 {
+        bail!(
+            "{} convoys of {} robots are more than the 51 robots the simulator supports",
+            args.convoys,
+            args.followers + 1
+        );
+    }
+    let (ids, starts, world) = scenario::lanes(args.convoys, args.followers);
     let binds = match &args.endpoints {
         Some(file) => read_endpoints(file, &ids)?,
         None => Vec::new(),
@@ -238,8 +257,8 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         let world = VirtualWorld::start(DeviceConfig {
             engine: EngineConfig {
                 ids: ids.clone(),
-                starts: scenario::start_line(args.followers),
-                world: scenario::thesis_world(args.followers),
+                starts,
+                world,
                 lidar: LidarSpec::default(),
                 seed: args.seed,
                 robots: vec![convoy_sim::dynamics::RobotSpec::default(); ids.len()],
@@ -252,10 +271,14 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
         })
         .await
         .context("starting the virtual devices")?;
-        for ep in world.endpoints() {
+        for (i, ep) in world.endpoints().iter().enumerate() {
+            let lane = i / (args.followers + 1);
+            if !args.json && args.convoys > 1 && i % (args.followers + 1) == 0 {
+                println!("convoy {lane} (lane y = {:.0} m):", lane as f64 * scenario::LANE_SPACING_M);
+            }
             let lidar = convoy_wiring::virtual_convoy::lidar_source(ep).to_string();
             if args.json {
-                println!("{}", serde_json::json!({"robot": ep.robot, "lidar": lidar, "mrc": ep.mrc.to_string(), "ulms": ep.ulms.map(|a| a.to_string())}));
+                println!("{}", serde_json::json!({"robot": ep.robot, "convoy": lane, "lidar": lidar, "mrc": ep.mrc.to_string(), "ulms": ep.ulms.map(|a| a.to_string())}));
             } else if ep.ulms.is_some() {
                 println!("{:<6} lidar {lidar}  mrc {}", ep.robot, ep.mrc);
             } else {
@@ -263,7 +286,18 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             }
         }
         let _ = std::io::stdout().flush();
-        crate::shutdown_signal().await;
+        let contacts = async {
+            let mut tick = tokio::time::interval(std::time::Duration::from_millis(100));
+            let mut seen = 0;
+            loop {
+                tick.tick().await;
+                seen = convoy_wiring::virtual_convoy::log_new_contacts(&world, &ids, seen);
+            }
+        };
+        tokio::select! {
+            () = crate::shutdown_signal() => {}
+            () = contacts => {}
+        }
         drop(world);
         let _ = std::fs::remove_dir(link_dir());
         Ok(())

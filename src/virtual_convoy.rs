@@ -456,9 +456,23 @@ pub fn spawn_server_agents(
     params: &FollowerParams,
     stop: &watch::Receiver<bool>,
 ) -> Vec<tokio::task::JoinHandle<()>> {
+    spawn_convoy_agents(world, addr, tokens, files, params, stop, usize::MAX)
+}
+
+/// [`spawn_server_agents`] for convoys of `convoy_len` robots side by side: the first robot
+/// of each is its leader.
+pub fn spawn_convoy_agents(
+    world: &VirtualWorld,
+    addr: std::net::SocketAddr,
+    tokens: &[String],
+    files: &AgentFiles,
+    params: &FollowerParams,
+    stop: &watch::Receiver<bool>,
+    convoy_len: usize,
+) -> Vec<tokio::task::JoinHandle<()>> {
     let mut agents = Vec::new();
     for (i, (ep, token)) in world.endpoints().iter().zip(tokens).enumerate() {
-        let leader = i == 0;
+        let leader = i % convoy_len.max(1) == 0;
         let cfg = AgentConfig {
             log_dir: files
                 .local_logs
@@ -486,4 +500,26 @@ pub fn spawn_server_agents(
         }));
     }
     agents
+}
+
+/// Logs every contact in the simulated hall (a robot touching a wall or another robot) that
+/// began after the first `seen` of them; the new count.
+pub fn log_new_contacts(world: &VirtualWorld, ids: &[String], seen: usize) -> usize {
+    let (new, total) = world.with_engine(|e| {
+        (
+            e.contacts[seen.min(e.contacts.len())..].to_vec(),
+            e.contacts.len(),
+        )
+    });
+    for c in &new {
+        let name = |i: usize| ids.get(i).map_or("?", String::as_str);
+        let with = c.b.map_or("a wall", name);
+        tracing::warn!(
+            robot = name(c.a),
+            with,
+            time_s = c.time_s,
+            "collision in the simulated hall"
+        );
+    }
+    total
 }

@@ -19,7 +19,9 @@ let truthAt = 0;
 let ws = null;
 const estopMarks = [];
 
-const currentRun = () => (runs.find((r) => r.state === "running") || runs[0] || {}).id || null;
+let opened = null; // the convoy the operator opened (null: the first running one)
+const currentRun = () =>
+  (runs.find((r) => r.id === opened) || runs.find((r) => r.state === "running") || runs[0] || {}).id || null;
 const may = (role) => ["viewer", "operator", "admin"].indexOf(me.role) >= ["viewer", "operator", "admin"].indexOf(role);
 
 function robot(id) {
@@ -152,7 +154,29 @@ async function refreshRuns() {
   if (!orderEdited && runs.length) $("order").value = runs[0].order.join(",");
   const cur = runs.find((x) => x.id === currentRun());
   setText($("runbadge"), cur ? `${runName(cur)}: ${cur.state}` : "no run");
+  renderConvoys();
   loadPlan();
+}
+
+/** The running convoys: each opens (the map's route, the plots' targets and the parameters
+ * follow it) or e-stops alone; the hall's e-stop stays at the top. */
+function renderConvoys() {
+  const running = runs.filter((r) => r.state === "running");
+  setText($("convoycount"), running.length ? `${running.length} running` : "");
+  $("convoylist").innerHTML = running.map((r) =>
+    `<li data-run="${esc(r.id)}"${r.id === currentRun() ? ' class="opened"' : ""}><span class="runname">${esc(runName(r))}</span> ` +
+    `<button class="openrun" data-run="${esc(r.id)}" type="button"${r.id === currentRun() ? " aria-pressed=\"true\"" : ""}>open</button> ` +
+    `<button class="estoprun" data-run="${esc(r.id)}" type="button">e-stop this convoy</button></li>`).join("") || "<li>none running</li>";
+  document.querySelectorAll("#convoylist button.openrun").forEach((b) => {
+    b.onclick = () => { opened = b.dataset.run; refreshRuns(); loadParams(currentRun(), true); };
+  });
+  document.querySelectorAll("#convoylist button.estoprun").forEach((b) => {
+    b.onclick = async () => {
+      const r = await api(`/api/runs/${q(b.dataset.run)}/estop`, { method: "POST" });
+      if (r.ok) { const v = await r.json(); say(`E-STOP of ${v.run} sent to ${(v.estopped || []).join(", ") || "no robot (none online)"}`); refreshRuns(); }
+      else say(`E-STOP of the convoy failed: ${await errorText(r)}`, true);
+    };
+  });
 }
 
 /** The route to draw: the current run's (created or running), else the chosen named route. */

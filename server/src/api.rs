@@ -22,7 +22,7 @@ use crate::model::RunRow;
 use crate::model::{
     AddToken, CreateRun, Created, ErrorBody, EstopRequest, EstopView, Estopped, Health,
     HealthStatus, LiveMsg, NewToken, ParamVersionView, ParamsPatch, ParamsView, Pushed, RobotQuery,
-    RobotView, RunState, RunStateView, SimReset, TokenView,
+    RobotView, RunEstopped, RunState, RunStateView, SimReset, TokenView,
 };
 use crate::runs::{
     checked, current_params, find_run, role_in, route_text, running_runs, set_state,
@@ -244,10 +244,29 @@ pub async fn start_run(
             Some("order"),
         ));
     }
-    s.hub.begin_run(&run.order);
+    crate::runs::hold(&s, &run)?;
+    let armed = arm(&s, &run).await;
+    if armed.is_err()
+        && let Ok(mut running) = s.running.lock()
+    {
+        running.remove(&id);
+    }
+    armed?;
+    set_state(&s, &run, RunState::Running).await?;
+    audit::record(&s, &who, Some(&id), "start run", String::new()).await;
+    Ok(Json(RunStateView {
+        id,
+        state: RunState::Running,
+    }))
+}
+
+/// Sends the run's robots their start, followers first, each with its parameters in force.
+async fn arm(s: &Shared, run: &RunRow) -> Result<(), ApiError> {
+    let id = &run.id;
+    s.hub.begin_run(id, &run.order);
     for robot in run.order.iter().rev() {
-        let (version, params) = current_params(&s, &id, Some(robot)).await?;
-        let role = role_in(&run, robot);
+        let (version, params) = current_params(s, id, Some(robot)).await?;
+        let role = role_in(run, robot);
         s.hub.send(
             robot,
             ServerMsg::StartRun {
@@ -260,12 +279,7 @@ pub async fn start_run(
             },
         );
     }
-    set_state(&s, &run, RunState::Running).await?;
-    audit::record(&s, &who, Some(&id), "start run", String::new()).await;
-    Ok(Json(RunStateView {
-        id,
-        state: RunState::Running,
-    }))
+    Ok(())
 }
 
 /// Stops a run: every robot stops; the run is aborted (a run already over stays as it is).
@@ -315,11 +329,29 @@ pub async fn estop(
     let detail = format!(
         "from the {}, sent to {}",
         source.as_str(),
-        before.join(", ")
+        crate::estop::few(&before)
     );
     audit::record(&s, &who, None, "e-stop", detail).await;
     let estopped = latch.robots.keys().cloned().collect();
     Ok(Json(Estopped { estopped, latch }))
+}
+
+/// E-stops one run: its robots stop at once, ahead of anything queued, and the run aborts.
+/// The rest of the hall drives on, and nothing is latched (the run is over; a new run of the
+/// same robots may start). A viewer may press it.
+#[utoipa::path(post, path = "/api/runs/{id}/estop", tag = "control", params(("id" = String, Path)),
+    responses((status = 200, body = RunEstopped), (status = 401, body = ErrorBody),
+        (status = 404, body = ErrorBody)))]
+pub async fn estop_run(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+    Path(id): Path<String>,
+) -> Result<Json<RunEstopped>, ApiError> {
+    let run = find_run(&s, &id).await?;
+    let estopped = crate::estop::trigger_run(&s, &run, &who.name).await;
+    let detail = format!("sent to {}", crate::estop::few(&estopped));
+    audit::record(&s, &who, Some(&id), "e-stop run", detail).await;
+    Ok(Json(RunEstopped { run: id, estopped }))
 }
 
 /// The e-stop latch in force, if any, with each robot's confirmation.

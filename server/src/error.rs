@@ -25,6 +25,9 @@ pub enum ApiError {
     /// The request is well formed but names something in the wrong state (a robot offline).
     #[error("{message}")]
     ConflictField { message: String, field: String },
+    /// A robot the request needs is in another run, which is named.
+    #[error("{message}")]
+    Held { message: String, run: String },
     #[error("request body over {limit_bytes} bytes")]
     TooLarge { limit_bytes: usize },
     /// The store cannot write (disk full, failing): nothing was changed; try again later.
@@ -59,7 +62,9 @@ impl IntoResponse for ApiError {
             ApiError::Forbidden(_) => StatusCode::FORBIDDEN,
             ApiError::NotFound(_) => StatusCode::NOT_FOUND,
             ApiError::Invalid { .. } => StatusCode::UNPROCESSABLE_ENTITY,
-            ApiError::Conflict(_) | ApiError::ConflictField { .. } => StatusCode::CONFLICT,
+            ApiError::Conflict(_) | ApiError::ConflictField { .. } | ApiError::Held { .. } => {
+                StatusCode::CONFLICT
+            }
             ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
@@ -72,6 +77,7 @@ impl IntoResponse for ApiError {
             | ApiError::ConflictField { message, field: f } => {
                 json!({"error": message, "field": f})
             }
+            ApiError::Held { message, run } => json!({"error": message, "run": run}),
             ApiError::Internal(detail) => {
                 // Logged here, once, inside the request's span; the client gets the request id.
                 tracing::error!(error = %detail, "internal error");

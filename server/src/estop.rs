@@ -78,6 +78,21 @@ async fn save(s: &Shared, latch: Option<&Latch>) {
     }
 }
 
+/// Robots named in a log line: the first few and how many more (a hall has a thousand).
+pub fn few(robots: &[String]) -> String {
+    const NAMED: usize = 8;
+    let mut s = robots
+        .iter()
+        .take(NAMED)
+        .map(String::as_str)
+        .collect::<Vec<_>>()
+        .join(", ");
+    if robots.len() > NAMED {
+        s.push_str(&format!(" and {} more", robots.len() - NAMED));
+    }
+    s
+}
+
 /// E-stops the hall: every connected robot is sent the stop ahead of anything queued, every
 /// running run aborts, and the latch is set (or, if set, keeps its first press and adds the
 /// robots). Works while the store cannot write: the robots stop first.
@@ -85,7 +100,8 @@ pub async fn trigger(s: &Shared, source: EstopSource, by: &str) -> Latch {
     let robots = s.hub.estop_all();
     s.metrics.estop();
     let now = unix_now_s();
-    tracing::warn!(target: "convoy::audit", robots = ?robots, source = source.as_str(), by, "e-stop");
+    tracing::warn!(target: "convoy::audit", robots = robots.len(), names = %few(&robots),
+        source = source.as_str(), by, "e-stop");
     let mut latch = s.estop.get().map_or_else(
         || Latch::new(now, source, by),
         |mut l| {
@@ -168,6 +184,39 @@ pub fn observe(s: &Shared, robot: &str, t: &convoy_proto::wire::Telemetry) {
         let s = s.clone();
         tokio::spawn(async move { save(&s, Some(&latch)).await });
     }
+}
+
+/// E-stops one run: its connected robots are sent the stop ahead of anything queued, then
+/// the run is aborted (if it was not over). Works while the store cannot write: the robots
+/// stop first. The robots sent it.
+pub async fn trigger_run(s: &Shared, run: &crate::model::RunRow, by: &str) -> Vec<String> {
+    let robots: Vec<String> = run
+        .order
+        .iter()
+        .filter(|r| s.hub.estop_one(r))
+        .cloned()
+        .collect();
+    s.metrics.estop();
+    tracing::warn!(target: "convoy::audit", run = %run.id, robots = %few(&robots), by, "run e-stop");
+    if !run.state.is_over() {
+        let event = EventRow::new(
+            Some(run.id.clone()),
+            EventKind::Estop,
+            format!("run e-stop by {by}"),
+        )
+        .at(unix_now_s())
+        .by(by);
+        if let Err(e) = s.store.add_event(event).await {
+            tracing::error!(run = %run.id, error = %e, "e-stop event not stored");
+        }
+        if let Err(e) = crate::runs::set_state(s, run, RunState::Aborted).await {
+            tracing::error!(run = %run.id, error = %e, "run not marked aborted");
+        }
+        if let Ok(mut r) = s.running.lock() {
+            r.remove(&run.id);
+        }
+    }
+    robots
 }
 
 /// An agent connected: while latched it is sent the stop too, and must confirm.

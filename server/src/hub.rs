@@ -12,6 +12,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
+use axum::extract::ws::Utf8Bytes;
 use convoy_analysis::BodyDims;
 use convoy_proto::Pose2;
 use convoy_proto::wire::{ServerMsg, Telemetry};
@@ -78,7 +79,7 @@ pub struct Connect {
     pub priority: mpsc::Sender<ServerMsg>,
 }
 
-/// The running convoy: its order (whose speed is relayed to whom) and each robot's start pose,
+/// A running convoy: its order (whose speed is relayed to whom) and each robot's start pose,
 /// for aligning odometry at the start line (see [`BodyDims::start_behind`]).
 #[derive(Debug, Default)]
 struct LiveRun {
@@ -86,12 +87,27 @@ struct LiveRun {
     starts: HashMap<String, Pose2>,
 }
 
+/// The running convoys, and which one each robot is in.
+#[derive(Debug, Default)]
+struct LiveRuns {
+    runs: HashMap<String, LiveRun>,
+    of_robot: HashMap<String, String>,
+}
+
+impl LiveRuns {
+    fn of(&mut self, robot: &str) -> Option<&mut LiveRun> {
+        let run = self.of_robot.get(robot)?;
+        self.runs.get_mut(run)
+    }
+}
+
 #[derive(Debug)]
 pub struct Hub {
     agents: Mutex<HashMap<String, AgentConn>>,
-    live: broadcast::Sender<String>,
+    /// Each live message encoded once; every browser's copy shares its bytes.
+    live: broadcast::Sender<Utf8Bytes>,
     next_conn: Mutex<u64>,
-    live_run: Mutex<LiveRun>,
+    live_runs: Mutex<LiveRuns>,
     /// Live clients that asked for LiDAR beams.
     beam_viewers: AtomicUsize,
     pub body: BodyDims,
@@ -108,7 +124,7 @@ impl Default for Hub {
             agents: Mutex::new(HashMap::new()),
             live: broadcast::channel(LIVE_QUEUE).0,
             next_conn: Mutex::new(1),
-            live_run: Mutex::new(LiveRun::default()),
+            live_runs: Mutex::new(LiveRuns::default()),
             beam_viewers: AtomicUsize::new(0),
             body: BodyDims::default(),
             refused: Mutex::default(),
@@ -303,9 +319,11 @@ impl Hub {
     /// Passes a robot's speed on to the robot behind it in the running convoy.
     fn relay_speed(&self, robot: &str, t: &Telemetry) {
         let behind = {
-            let a = self.live_run.lock().unwrap_or_else(|e| e.into_inner());
-            let pos = a.order.iter().position(|r| r == robot);
-            pos.and_then(|p| a.order.get(p + 1)).cloned()
+            let mut live = self.live_runs.lock().unwrap_or_else(|e| e.into_inner());
+            live.of(robot).and_then(|a| {
+                let pos = a.order.iter().position(|r| r == robot)?;
+                a.order.get(pos + 1).cloned()
+            })
         };
         if let Some(behind) = behind {
             self.send(
@@ -319,18 +337,35 @@ impl Hub {
     }
 
     /// A run starts in this order: speeds are relayed down it, and alignment starts over
-    /// (odometry is reset).
-    pub fn begin_run(&self, order: &[String]) {
-        let mut a = self.live_run.lock().unwrap_or_else(|e| e.into_inner());
-        a.order = order.to_vec();
-        a.starts.clear();
+    /// (odometry is reset). Its robots leave the run they were in last (kept until then, so
+    /// a finished convoy stays drawn where it stopped); a run left by all is forgotten.
+    pub fn begin_run(&self, run: &str, order: &[String]) {
+        let mut live = self.live_runs.lock().unwrap_or_else(|e| e.into_inner());
+        for robot in order {
+            if let Some(old) = live.of_robot.insert(robot.clone(), run.to_string())
+                && old != run
+                && let Some(r) = live.runs.get_mut(&old)
+            {
+                r.order.retain(|x| x != robot);
+                if r.order.is_empty() {
+                    live.runs.remove(&old);
+                }
+            }
+        }
+        live.runs.insert(
+            run.to_string(),
+            LiveRun {
+                order: order.to_vec(),
+                starts: HashMap::new(),
+            },
+        );
     }
 
-    /// The robot's odometry pose on the start-line frame (leader's start at the origin), once
-    /// its start is known: the leader at once, a follower from its first fix of the robot
-    /// ahead once that robot's start is known.
+    /// The robot's pose in its convoy's start-line frame (the leader's start), once the
+    /// robots ahead of it are placed.
     fn align_pose(&self, robot: &str, t: &Telemetry) -> Option<Pose2> {
-        let mut a = self.live_run.lock().unwrap_or_else(|e| e.into_inner());
+        let mut live = self.live_runs.lock().unwrap_or_else(|e| e.into_inner());
+        let a = live.of(robot)?;
         let pos = a.order.iter().position(|r| r == robot)?;
         if !a.starts.contains_key(robot) {
             let start = if pos == 0 {
@@ -420,13 +455,12 @@ impl Hub {
     /// Sends to the live feed (lossy: slow browsers miss messages, never block anyone).
     pub fn publish(&self, msg: &LiveMsg) {
         if self.live.receiver_count() > 0 {
-            let _ = self
-                .live
-                .send(serde_json::to_string(msg).unwrap_or_default());
+            let text = serde_json::to_string(msg).unwrap_or_default();
+            let _ = self.live.send(Utf8Bytes::from(text));
         }
     }
 
-    pub fn subscribe(&self) -> broadcast::Receiver<String> {
+    pub fn subscribe(&self) -> broadcast::Receiver<Utf8Bytes> {
         self.live.subscribe()
     }
 }
@@ -436,8 +470,8 @@ mod tests {
     use super::*;
     use convoy_proto::Vec2;
 
-    fn aligned(rx: &mut broadcast::Receiver<String>) -> Option<Pose2> {
-        let v: serde_json::Value = serde_json::from_str(&rx.try_recv().ok()?).ok()?;
+    fn aligned(rx: &mut broadcast::Receiver<Utf8Bytes>) -> Option<Pose2> {
+        let v: serde_json::Value = serde_json::from_str(rx.try_recv().ok()?.as_str()).ok()?;
         serde_json::from_value(v["aligned_pose"].clone()).ok()
     }
 
@@ -445,7 +479,7 @@ mod tests {
     fn live_positions_chain_from_the_first_fix_of_the_robot_ahead() {
         let hub = Hub::default();
         let mut rx = hub.subscribe();
-        hub.begin_run(&["lead".to_string(), "f1".to_string()]);
+        hub.begin_run("r1", &["lead".to_string(), "f1".to_string()]);
         // The follower reports before the leader: nothing to chain to yet.
         let fix = Vec2::new(0.385, 0.0);
         let t = |x: f64, ahead: Option<Vec2>| Telemetry {
@@ -487,7 +521,7 @@ mod tests {
         }
         let mut next = |r: &str| inbox.get_mut(r).and_then(|rx| rx.try_recv().ok());
         let order: Vec<String> = ["lead", "f1", "f2"].map(String::from).to_vec();
-        hub.begin_run(&order);
+        hub.begin_run("r1", &order);
         let t = |speed_mps: f64, speed_cmd_mps: Option<f64>| Telemetry {
             speed_mps,
             speed_cmd_mps,
@@ -517,5 +551,17 @@ mod tests {
         assert_eq!(next("f2"), None);
         assert_eq!(next("lead"), None);
         assert_eq!(next("other"), None);
+        // A second convoy at once: its speeds stay in it. f2 leaves run r1 for it.
+        hub.begin_run("r2", &["other".to_string(), "f2".to_string()]);
+        hub.set_telemetry("other", t(0.2, None));
+        hub.set_telemetry("f1", t(0.29, Some(0.31)));
+        assert_eq!(
+            next("f2"),
+            Some(ServerMsg::AheadSpeed {
+                speed_mps: 0.2,
+                commanded: false
+            })
+        );
+        assert_eq!(next("f2"), None, "f1 is no longer ahead of f2");
     }
 }

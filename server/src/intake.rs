@@ -70,6 +70,9 @@ struct Marks {
     seen: Option<u64>,
     /// When a resend was last asked for.
     asked_at_ms: Option<u64>,
+    /// Batches handed to the store and not yet committed: while any are, what was seen is
+    /// not missing, only on its way.
+    storing: u32,
 }
 
 /// How often a resend of the same stream may be asked for: the agent gets half a second to
@@ -129,10 +132,18 @@ impl Intake {
         m.seen = m.seen.max(Some(last));
     }
 
-    /// The store holds the stream without a gap up to `upto`.
-    pub fn acked(&mut self, run: &str, stream: StreamKind, upto: u64) {
+    /// A batch of the stream was handed to the store.
+    pub fn storing(&mut self, run: &str, stream: StreamKind) {
         let m = self.marks.entry((run.to_string(), stream)).or_default();
-        m.acked = m.acked.max(Some(upto));
+        m.storing += 1;
+    }
+
+    /// A batch handed to the store is done with: the store holds the stream without a gap up
+    /// to `upto` (None: it failed, or holds no new seq in order).
+    pub fn stored(&mut self, run: &str, stream: StreamKind, upto: Option<u64>) {
+        let m = self.marks.entry((run.to_string(), stream)).or_default();
+        m.storing = m.storing.saturating_sub(1);
+        m.acked = m.acked.max(upto);
     }
 
     /// Streams with records sent but not stored, and the seq to resend from; each stream at
@@ -142,7 +153,7 @@ impl Intake {
         let every_ms = (RESEND_EVERY_S * 1000.0) as u64;
         let mut due = Vec::new();
         for ((run, stream), m) in &mut self.marks {
-            let behind = m.seen.is_some() && m.seen > m.acked;
+            let behind = m.seen.is_some() && m.seen > m.acked && m.storing == 0;
             let quiet = m
                 .asked_at_ms
                 .is_none_or(|t| now_ms.saturating_sub(t) >= every_ms);
@@ -182,7 +193,9 @@ mod tests {
     fn a_hole_is_asked_for_from_the_acknowledged_seq_twice_a_second() {
         let mut i = Intake::new(IntakeConfig::default());
         i.seen("r", StreamKind::Step, 99);
-        i.acked("r", StreamKind::Step, 99);
+        i.storing("r", StreamKind::Step);
+        assert!(i.resends_due(0.0).is_empty(), "on its way to the disk");
+        i.stored("r", StreamKind::Step, Some(99));
         assert!(i.resends_due(0.0).is_empty());
         // 100..199 were refused (disk full), 200..299 stored past the hole.
         i.seen("r", StreamKind::Step, 299);
@@ -196,7 +209,8 @@ mod tests {
             1,
             "still missing half a second later"
         );
-        i.acked("r", StreamKind::Step, 299);
+        i.storing("r", StreamKind::Step);
+        i.stored("r", StreamKind::Step, Some(299));
         assert!(i.resends_due(5.0).is_empty());
         // Nothing acknowledged yet: from the start.
         i.seen("r", StreamKind::Odometry, 10);

@@ -62,6 +62,7 @@ use std::sync::{Arc, RwLock};
 use axum::Router;
 use axum::middleware;
 use axum::routing::get;
+use axum::serve::ListenerExt;
 use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
@@ -218,6 +219,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(api::list_runs))
         .routes(routes!(api::get_run))
         .routes(routes!(api::estop, api::estop_state))
+        .routes(routes!(api::estop_run))
         .routes(routes!(api::presets))
         .routes(routes!(api::param_schema))
         .routes(routes!(api::get_params))
@@ -311,6 +313,13 @@ pub async fn serve(
     let watch = tokio::spawn(watch_tokens(state.clone()));
     let probe = tokio::spawn(watch_store(state.clone()));
     let monitor = tokio::spawn(monitor::run(state.clone()));
+    // Live frames and commands are small writes: sent at once, not held for the peer's
+    // delayed acknowledgement (Nagle's algorithm cost a viewer 40 ms a frame).
+    let listener = listener.tap_io(|tcp| {
+        if let Err(e) = tcp.set_nodelay(true) {
+            tracing::debug!(error = %e, "TCP_NODELAY not set on a connection");
+        }
+    });
     let result = axum::serve(listener, app(state))
         .with_graceful_shutdown(shutdown)
         .await;

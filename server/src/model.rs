@@ -233,6 +233,13 @@ pub struct Estopped {
     pub latch: crate::latch::Latch,
 }
 
+/// `POST /api/runs/{id}/estop`: the run's robots that were sent the e-stop (connected ones).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RunEstopped {
+    pub run: String,
+    pub estopped: Vec<String>,
+}
+
 /// `POST /api/estop` (the body is optional): where the press came from.
 #[derive(Debug, Clone, Default, Serialize, Deserialize, ToSchema)]
 #[serde(deny_unknown_fields)]
@@ -291,6 +298,8 @@ pub struct ErrorBody {
     pub error: String,
     pub field: Option<String>,
     pub request_id: Option<String>,
+    /// The run that holds a robot the request needs (a start refused with 409).
+    pub run: Option<String>,
 }
 
 /// A parameter push: the FollowerParams fields to change (at least one; objects merge), over

@@ -100,6 +100,25 @@ pub async fn load_running(s: &Shared) {
     }
 }
 
+/// Takes the run's robots for it, refused (with the run that holds it) if another running run
+/// has any of them. The check and the taking are one step, so two starts cannot share a robot.
+pub fn hold(s: &Shared, run: &RunRow) -> Result<(), ApiError> {
+    let mut running = s.running.lock().unwrap_or_else(|e| e.into_inner());
+    for r in &run.order {
+        let holder = running
+            .iter()
+            .find(|(id, order)| **id != run.id && order.contains(r));
+        if let Some((id, _)) = holder {
+            return Err(ApiError::Held {
+                message: format!("robot {r} is in run {id}, which is running"),
+                run: id.clone(),
+            });
+        }
+    }
+    running.insert(run.id.clone(), run.order.clone());
+    Ok(())
+}
+
 /// Keeps [`crate::AppState::running`] in step with a change of state.
 pub fn note_state(s: &Shared, run: &RunRow, state: RunState) {
     let mut running = s.running.lock().unwrap_or_else(|e| e.into_inner());

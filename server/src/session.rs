@@ -8,8 +8,11 @@ use std::time::{Duration, Instant};
 use axum::extract::ws::{Message, WebSocket};
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::wire::{AgentMsg, EventKind, RecordBody, Role, SeqRecord, ServerMsg, StreamKind};
-use futures_util::stream::{SplitSink, SplitStream};
-use futures_util::{SinkExt, StreamExt};
+use std::future::Future;
+use std::pin::Pin;
+
+use futures_util::stream::{FuturesOrdered, SplitSink, SplitStream};
+use futures_util::{FutureExt, SinkExt, StreamExt};
 use tokio::sync::mpsc;
 
 use crate::Shared;
@@ -26,6 +29,20 @@ const RESEND_CHECK: Duration = Duration::from_millis(250);
 
 /// Pongs waiting for the writer; a pong beyond these is dropped (one offset sample less).
 const PONG_QUEUE: usize = 16;
+
+/// Record batches a session has queued on the store and not yet seen committed; past this it
+/// waits for the oldest before it reads on (the store's backpressure reaches the agent).
+const STORING_MAX: usize = 32;
+
+/// A batch's stream and what the store made of it.
+type Stored = (
+    String,
+    StreamKind,
+    Result<Option<u64>, crate::store::StoreError>,
+);
+
+/// Messages queued for an agent that go out in one flush, at most.
+const WRITE_BATCH: usize = 32;
 
 /// Runs whose order a session remembers; past this it forgets them all (a forged agent
 /// naming new run ids cannot grow it).
@@ -63,6 +80,14 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
         tokio::select! {
             () = reg.kicked.notified() => break,
             _ = check.tick() => session.ask_resends(),
+            Some(done) = session.storing.next(), if !session.storing.is_empty() => {
+                session.on_stored(done);
+                // The rest of the same commit: one acknowledgement per stream for them all.
+                while let Some(Some(done)) = session.storing.next().now_or_never() {
+                    session.on_stored(done);
+                }
+                session.send_acks();
+            }
             msg = stream.next() => match msg {
                 Some(Ok(Message::Text(text))) => session.on_text(&text).await,
                 Some(Ok(_)) => {}
@@ -160,14 +185,26 @@ async fn write_to_agent(
                     if let Some(f) = s.foxglove.get() {
                         f.set_clock_offset(&robot, o);
                     }
-                    let _ = s.store.set_clock_offset(robot.clone(), o).await;
+                    s.store.note_clock_offset(robot.clone(), o);
                 }
                 continue;
             }
             _ = ping.tick() => clock.ping(unix_now_s()),
             else => return,
         };
-        if sink.send(send_json(&msg)).await.is_err() {
+        // What else is queued goes in the same flush (e-stops first).
+        if sink.feed(send_json(&msg)).await.is_err() {
+            return;
+        }
+        for _ in 0..WRITE_BATCH {
+            let Ok(more) = inbox.prx.try_recv().or_else(|_| inbox.rx.try_recv()) else {
+                break;
+            };
+            if sink.feed(send_json(&more)).await.is_err() {
+                return;
+            }
+        }
+        if sink.flush().await.is_err() {
             return;
         }
     }
@@ -221,6 +258,10 @@ struct Session {
     refusals: Refusals,
     /// Whether this robot is in each run it named (None: no such run).
     member_of: HashMap<String, bool>,
+    /// Record batches queued on the store, oldest first: acknowledged in order as they commit.
+    storing: FuturesOrdered<Pin<Box<dyn Future<Output = Stored> + Send + Sync>>>,
+    /// Per stream, the highest seq committed and not yet acknowledged.
+    acks: HashMap<(String, StreamKind), u64>,
 }
 
 impl Session {
@@ -233,6 +274,8 @@ impl Session {
             intake,
             refusals: Refusals::default(),
             member_of: HashMap::new(),
+            storing: FuturesOrdered::new(),
+            acks: HashMap::new(),
         }
     }
 
@@ -370,17 +413,45 @@ impl Session {
                 });
             }
         }
-        let stored = self
+        while self.storing.len() >= STORING_MAX {
+            let Some(done) = self.storing.next().await else {
+                break;
+            };
+            self.on_stored(done);
+        }
+        self.send_acks();
+        let queued = self
             .s
             .store
-            .insert_records(run.clone(), self.robot.clone(), stream, records)
+            .queue_records(run.clone(), self.robot.clone(), stream, records)
             .await;
+        self.intake.storing(&run, stream);
+        match queued {
+            Ok(commit) => self
+                .storing
+                .push_back(Box::pin(async move { (run, stream, commit.await) })),
+            Err(e) => self.on_stored((run, stream, Err(e))),
+        }
+    }
+
+    /// Acknowledges each stream up to the highest seq committed since the last call.
+    fn send_acks(&mut self) {
+        for ((run, stream), upto) in self.acks.drain() {
+            self.s
+                .hub
+                .send(&self.robot, ServerMsg::Ack { run, stream, upto });
+        }
+    }
+
+    /// A batch committed (or not): to be acknowledged up to the highest seq stored without a
+    /// gap ([`Self::send_acks`]).
+    fn on_stored(&mut self, (run, stream, stored): Stored) {
+        self.intake
+            .stored(&run, stream, stored.as_ref().ok().copied().flatten());
         match stored {
             Ok(Some(upto)) => {
-                self.intake.acked(&run, stream, upto);
-                self.s
-                    .hub
-                    .send(&self.robot, ServerMsg::Ack { run, stream, upto });
+                let acked = self.acks.entry((run, stream)).or_insert(upto);
+                *acked = (*acked).max(upto);
             }
             Ok(None) => {}
             // Not acknowledged: the agent keeps them, and they are asked for again. The store

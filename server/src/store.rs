@@ -1,7 +1,9 @@
 //! The run store: one SQLite file (WAL, synchronous FULL) holding robots, runs, parameter
 //! versions, events and every log record. The connection lives on a thread of its own
-//! ([`Store`] is the async handle to it), so no async task ever waits on SQLite; each call is
-//! one short transaction, and a committed one is on disk.
+//! ([`Store`] is the async handle to it), so no async task ever waits on SQLite. Calls are
+//! committed in groups: the thread takes every call queued, runs each in a savepoint of one
+//! transaction and answers them all after its commit (one disk sync for the group), so a call
+//! answered Ok is on disk, and the sync cost is shared by as many calls as wait for it.
 
 use std::collections::HashMap;
 use std::path::Path;
@@ -23,6 +25,22 @@ pub enum StoreError {
     Closed,
     #[error("store: cannot start its thread: {0}")]
     Thread(std::io::Error),
+    /// The group's commit failed (the same failure given to every call of the group).
+    #[error("store: the commit failed: {0}")]
+    Commit(String),
+}
+
+impl StoreError {
+    /// The same failure for another caller of a group (SQLite's code kept, so
+    /// [`unwritable`] still tells a full disk).
+    fn again(&self) -> Self {
+        match self {
+            Self::Sql(rusqlite::Error::SqliteFailure(f, m)) => {
+                Self::Sql(rusqlite::Error::SqliteFailure(*f, m.clone()))
+            }
+            other => Self::Commit(other.to_string()),
+        }
+    }
 }
 
 /// A robot as registered: the role it said in its last hello, its clock's offset.
@@ -91,9 +109,57 @@ pub struct ParamVersion {
 }
 
 /// Calls waiting for the store's thread; past this, callers wait their turn (backpressure).
-const QUEUE: usize = 256;
+/// Also the most calls one commit takes. A thousand agents send ten record batches a second
+/// each: a [`RECORD_WINDOW`] of them fits.
+const QUEUE: usize = 8192;
 
-type Job = Box<dyn FnOnce(&mut Db) + Send>;
+/// How long record writes gather before their commit (any other call commits at once, with
+/// the records gathered so far). At 10 Hz a robot's stream gets a few records per commit, so
+/// each page of the records table is written once for several records rather than once per
+/// record; a record is acknowledged at most this much later (the agent keeps it meanwhile).
+const RECORD_WINDOW: std::time::Duration = std::time::Duration::from_millis(250);
+
+/// A call run on the store's thread: whether it succeeded (else its savepoint is rolled
+/// back), and its answer, given the group's commit outcome.
+struct Done {
+    /// Its failure (a copy), if it failed.
+    failure: Option<StoreError>,
+    reply: Reply,
+}
+
+/// A call's answer, given the outcome of its group's commit.
+type Reply = Box<dyn FnOnce(Option<&StoreError>) + Send>;
+
+/// A call as the store's thread runs it.
+type Work = Box<dyn FnOnce(&mut Db) -> Done + Send>;
+
+/// The transaction a group's writes are in.
+#[derive(Default)]
+struct Open {
+    /// A transaction was asked for.
+    began: bool,
+    /// It began (else each write runs on its own).
+    grouped: bool,
+    /// The calls in it, answered at its commit.
+    replies: Vec<Reply>,
+}
+
+/// What a call does, for how the store's thread groups it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Kind {
+    /// Reads only: runs outside any group's transaction, after the writes before it commit.
+    Read,
+    /// Writes, committed at once (with what is gathered).
+    Write,
+    /// Writes whose commit may wait up to [`RECORD_WINDOW`] for company.
+    Gathered,
+}
+
+/// A call for the store's thread.
+struct Job {
+    run: Work,
+    kind: Kind,
+}
 
 /// The handle to the store's thread. Cloning it is cheap; the thread ends when the last
 /// handle is dropped, after the calls already queued.
@@ -127,6 +193,36 @@ pub fn unwritable(e: &StoreError) -> Option<&'static str> {
     }
 }
 
+/// Waits for the next group of calls: false once every handle is dropped and the queue is
+/// empty. Record writes wait up to [`RECORD_WINDOW`] for company; any other call ends the
+/// group at once.
+async fn gather(rx: &mut mpsc::Receiver<Job>, group: &mut Vec<Job>) -> bool {
+    let Some(first) = rx.recv().await else {
+        return false;
+    };
+    let mut urgent = first.kind != Kind::Gathered;
+    group.push(first);
+    let deadline = tokio::time::Instant::now() + RECORD_WINDOW;
+    while group.len() < QUEUE {
+        let next = if urgent {
+            // What is already queued goes in the same commit.
+            match rx.try_recv() {
+                Ok(job) => Some(job),
+                Err(_) => break,
+            }
+        } else {
+            tokio::select! {
+                job = rx.recv() => job,
+                () = tokio::time::sleep_until(deadline) => break,
+            }
+        };
+        let Some(job) = next else { break };
+        urgent |= job.kind != Kind::Gathered;
+        group.push(job);
+    }
+    true
+}
+
 impl Store {
     /// Opens (or creates) the database and starts its thread.
     pub fn open(path: &Path) -> Result<Self, StoreError> {
@@ -135,9 +231,20 @@ impl Store {
         std::thread::Builder::new()
             .name("convoy-store".into())
             .spawn(move || {
-                while let Some(job) = rx.blocking_recv() {
-                    job(&mut db);
-                }
+                // The thread's own clock, for the window; no other task runs here.
+                let Ok(rt) = tokio::runtime::Builder::new_current_thread()
+                    .enable_time()
+                    .build()
+                else {
+                    tracing::error!("the store's thread cannot start its timer");
+                    return;
+                };
+                rt.block_on(async move {
+                    let mut group = Vec::with_capacity(QUEUE);
+                    while gather(&mut rx, &mut group).await {
+                        db.run_group(group.drain(..));
+                    }
+                });
             })
             .map_err(StoreError::Thread)?;
         Ok(Self {
@@ -184,7 +291,8 @@ impl Store {
         &self,
         f: impl FnOnce(&mut Db) -> Result<R, StoreError> + Send + 'static,
     ) -> Result<R, StoreError> {
-        let result = self.call(f).await;
+        let answer = self.enqueue(f, Kind::Write).await?;
+        let result = answer.await.map_err(|_| StoreError::Closed)?;
         self.note_write(&result);
         result
     }
@@ -202,17 +310,37 @@ impl Store {
         .await
     }
 
-    /// Runs `f` on the store's thread and waits for its result.
+    /// Runs `f`, which only reads, on the store's thread and waits for its result.
     pub async fn call<R: Send + 'static>(
         &self,
         f: impl FnOnce(&mut Db) -> Result<R, StoreError> + Send + 'static,
     ) -> Result<R, StoreError> {
+        let answer = self.enqueue(f, Kind::Read).await?;
+        answer.await.map_err(|_| StoreError::Closed)?
+    }
+
+    /// Queues `f` (waiting only for room in the queue); its result comes on the receiver.
+    async fn enqueue<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut Db) -> Result<R, StoreError> + Send + 'static,
+        kind: Kind,
+    ) -> Result<oneshot::Receiver<Result<R, StoreError>>, StoreError> {
         let (tx, rx) = oneshot::channel();
-        let job: Job = Box::new(move |db| {
-            let _ = tx.send(f(db));
+        let run: Work = Box::new(move |db| {
+            let result = f(db);
+            Done {
+                failure: result.as_ref().err().map(StoreError::again),
+                reply: Box::new(move |commit| {
+                    let _ = tx.send(match (commit, result) {
+                        (Some(e), Ok(_)) => Err(e.again()),
+                        (_, r) => r,
+                    });
+                }),
+            }
         });
+        let job = Job { run, kind };
         self.jobs.send(job).await.map_err(|_| StoreError::Closed)?;
-        rx.await.map_err(|_| StoreError::Closed)?
+        Ok(rx)
     }
 
     pub async fn upsert_robot(
@@ -227,9 +355,24 @@ impl Store {
             .await
     }
 
-    pub async fn set_clock_offset(&self, id: String, offset_s: f64) -> Result<(), StoreError> {
-        self.call_write(move |db| db.set_clock_offset(&id, offset_s))
-            .await
+    /// Notes a robot's clock offset without waiting: it joins the records' next commit (a
+    /// thousand agents refine theirs many times a second). With the queue full it is
+    /// skipped: a better estimate follows.
+    pub fn note_clock_offset(&self, id: String, offset_s: f64) {
+        let run: Work = Box::new(move |db| {
+            let result = db.set_clock_offset(&id, offset_s);
+            Done {
+                failure: result.err(),
+                reply: Box::new(|_| {}),
+            }
+        });
+        let job = Job {
+            run,
+            kind: Kind::Gathered,
+        };
+        if self.jobs.try_send(job).is_err() {
+            tracing::debug!("the store's queue is full; a clock offset skipped");
+        }
     }
 
     /// (id, role, clock offset) of every robot that ever registered.
@@ -315,15 +458,31 @@ impl Store {
 
     /// Stores a batch (duplicates ignored) and returns the highest seq stored without a gap:
     /// what may be acknowledged. It is on disk when this returns.
-    pub async fn insert_records(
+    /// Queues a batch of records (waiting only for room in the queue, the backpressure) and
+    /// gives what resolves, once they are durable, to the highest seq of the stream stored
+    /// without a gap: a caller can queue the next batch before this one is committed.
+    pub async fn queue_records(
         &self,
         run: String,
         robot: String,
         stream: StreamKind,
         records: Vec<SeqRecord>,
-    ) -> Result<Option<u64>, StoreError> {
-        self.call_write(move |db| db.insert_records(&run, &robot, stream, &records))
-            .await
+    ) -> Result<
+        impl Future<Output = Result<Option<u64>, StoreError>> + Send + Sync + 'static,
+        StoreError,
+    > {
+        let answer = self
+            .enqueue(
+                move |db| db.insert_records(&run, &robot, stream, &records),
+                Kind::Gathered,
+            )
+            .await?;
+        let store = self.clone();
+        Ok(async move {
+            let result = answer.await.map_err(|_| StoreError::Closed)?;
+            store.note_write(&result);
+            result
+        })
     }
 
     pub async fn records(
@@ -355,6 +514,8 @@ struct Watermark {
 const SCHEMA: &str = "
 PRAGMA journal_mode = WAL;
 PRAGMA synchronous = FULL;
+PRAGMA cache_size = -32768;
+PRAGMA wal_autocheckpoint = 8192;
 CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value);
 CREATE TABLE IF NOT EXISTS robots (
     id TEXT PRIMARY KEY, role TEXT, version TEXT, lidar TEXT, last_seen REAL, clock_offset_s REAL
@@ -394,9 +555,89 @@ fn migrate(conn: &Connection) -> Result<(), StoreError> {
 }
 
 impl Db {
+    /// One statement without parameters, prepared once (a thousand agents' batches make tens
+    /// of thousands of savepoints a second).
+    fn exec_cached(&self, sql: &str) -> Result<(), StoreError> {
+        self.conn.prepare_cached(sql)?.execute([])?;
+        Ok(())
+    }
+
+    /// Runs a group of calls: the writes in one transaction, each in a savepoint (a failing
+    /// call undoes only its own writes), answered after the commit; a read after the writes
+    /// before it are committed, outside any transaction. If a transaction cannot begin, each
+    /// write runs on its own.
+    fn run_group(&mut self, jobs: impl Iterator<Item = Job>) {
+        let mut open = Open::default();
+        for job in jobs {
+            if job.kind == Kind::Read {
+                self.commit(&mut open);
+                let done = (job.run)(self);
+                (done.reply)(None);
+                continue;
+            }
+            if !open.began {
+                open.began = true;
+                open.grouped = self.conn.execute_batch("BEGIN IMMEDIATE").is_ok();
+            }
+            let _ = self.exec_cached("SAVEPOINT call");
+            let done = (job.run)(self);
+            let ended = match done.failure {
+                None => self.exec_cached("RELEASE call"),
+                Some(_) => self
+                    .exec_cached("ROLLBACK TO call")
+                    .and_then(|()| self.exec_cached("RELEASE call")),
+            };
+            if !open.grouped {
+                // Outside a transaction the savepoint was the call's own transaction.
+                self.forget_if_failed(ended.as_ref().err());
+                (done.reply)(ended.as_ref().err());
+                continue;
+            }
+            open.replies.push(done.reply);
+            if self.conn.is_autocommit() {
+                // SQLite rolled the whole transaction back (a full disk, an I/O error): the
+                // calls before lost their writes too, and are told so; a new group begins.
+                let lost = done
+                    .failure
+                    .unwrap_or_else(|| StoreError::Commit("transaction rolled back".into()));
+                self.forget_if_failed(Some(&lost));
+                for reply in open.replies.drain(..) {
+                    reply(Some(&lost));
+                }
+                open.began = false;
+            }
+        }
+        self.commit(&mut open);
+    }
+
+    /// Commits the open transaction, if any, and answers its calls.
+    fn commit(&mut self, open: &mut Open) {
+        let was = std::mem::take(open);
+        if !was.grouped || self.conn.is_autocommit() {
+            return;
+        }
+        let committed = self.conn.execute_batch("COMMIT").map_err(StoreError::from);
+        if committed.is_err() {
+            let _ = self.conn.execute_batch("ROLLBACK");
+        }
+        self.forget_if_failed(committed.as_ref().err());
+        for reply in was.replies {
+            reply(committed.as_ref().err());
+        }
+    }
+
+    /// After a failed commit, what is known of stored streams may be wrong: worked out from
+    /// the table again.
+    fn forget_if_failed(&mut self, failed: Option<&StoreError>) {
+        if failed.is_some() {
+            self.watermarks.clear();
+        }
+    }
+
     fn open(path: &Path) -> Result<Self, StoreError> {
         let conn = Connection::open(path)?;
         conn.execute_batch(SCHEMA)?;
+        conn.set_prepared_statement_cache_capacity(64);
         migrate(&conn)?;
         Ok(Self {
             conn,
@@ -504,8 +745,7 @@ impl Db {
         params: &FollowerParams,
         now: f64,
     ) -> Result<u32, StoreError> {
-        let c = &mut self.conn;
-        let tx = c.transaction()?;
+        let tx = &self.conn;
         let next: u32 = tx.query_row(
             "SELECT COALESCE(MAX(version), 0) + 1 FROM param_versions WHERE run_id = ?1",
             params![run],
@@ -515,7 +755,6 @@ impl Db {
             "INSERT INTO param_versions (run_id, version, robot, params, created_at) VALUES (?1, ?2, ?3, ?4, ?5)",
             params![run, next, robot, serde_json::to_string(params).unwrap_or_default(), now],
         )?;
-        tx.commit()?;
         Ok(next)
     }
 
@@ -620,8 +859,7 @@ impl Db {
         stream: StreamKind,
         records: &[SeqRecord],
     ) -> Result<Option<u64>, StoreError> {
-        let c = &mut self.conn;
-        let tx = c.transaction()?;
+        let tx = &self.conn;
         {
             let mut st = tx.prepare_cached(
                 "INSERT OR IGNORE INTO records (run_id, robot, stream, seq, param_version, body) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
@@ -667,9 +905,8 @@ impl Db {
             {
                 Some(mark.upto.map_or(last, |m| m.max(last)))
             }
-            _ => contiguous_upto(&tx, run, robot, stream)?,
+            _ => contiguous_upto(tx, run, robot, stream)?,
         };
-        tx.commit()?;
         let max = known.and_then(|k| k.max).max(last_seq);
         marks.insert(key, Watermark { upto, max });
         Ok(upto)

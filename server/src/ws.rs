@@ -1,11 +1,12 @@
 //! WebSockets: the agent uplink (`/api/agents/ws`, agent token; the session itself is in
 //! [`crate::session`]) and the live feed for browsers (`/api/live/ws`, operator token).
 
-use axum::extract::ws::{Message, WebSocket, WebSocketUpgrade};
+use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
 use axum::http::HeaderMap;
 use axum::http::header::AUTHORIZATION;
 use axum::response::{IntoResponse, Response};
+use futures_util::SinkExt;
 
 use crate::Shared;
 use crate::error::ApiError;
@@ -28,23 +29,52 @@ async fn live(mut socket: WebSocket, s: Shared) {
     }
 }
 
-/// Forwards the live feed; the client may send `{"type": "beams", "on": bool}`.
+/// Frames written to a browser before one flush: what queued while the last write went out.
+const LIVE_WRITE_BATCH: usize = 64;
+
+/// Forwards the live feed; the client may send `{"type": "beams", "on": bool}`. Frames that
+/// queued while the socket was busy are written together and flushed once; a browser that
+/// falls [`crate::hub::LIVE_QUEUE`] frames behind loses the oldest (counted in the log).
 async fn live_loop(
     socket: &mut WebSocket,
     s: &Shared,
-    rx: &mut tokio::sync::broadcast::Receiver<String>,
+    rx: &mut tokio::sync::broadcast::Receiver<Utf8Bytes>,
     beams: &mut bool,
 ) {
+    use tokio::sync::broadcast::error::{RecvError, TryRecvError};
+    let mut lost = 0u64;
     loop {
         tokio::select! {
-            msg = rx.recv() => match msg {
-                Ok(text) => {
-                    if socket.send(Message::Text(text.into())).await.is_err() {
-                        return;
+            msg = rx.recv() => {
+                let mut next = msg;
+                let mut fed = 0;
+                loop {
+                    match next {
+                        Ok(text) => {
+                            if socket.feed(Message::Text(text)).await.is_err() {
+                                return;
+                            }
+                            fed += 1;
+                        }
+                        Err(RecvError::Lagged(n)) => {
+                            lost += n;
+                            tracing::debug!(lost = n, total = lost, "a live client fell behind; oldest frames dropped");
+                        }
+                        Err(RecvError::Closed) => return,
                     }
+                    if fed >= LIVE_WRITE_BATCH {
+                        break;
+                    }
+                    next = match rx.try_recv() {
+                        Ok(t) => Ok(t),
+                        Err(TryRecvError::Lagged(n)) => Err(RecvError::Lagged(n)),
+                        Err(TryRecvError::Empty) => break,
+                        Err(TryRecvError::Closed) => Err(RecvError::Closed),
+                    };
                 }
-                Err(tokio::sync::broadcast::error::RecvError::Lagged(_)) => {}
-                Err(_) => return,
+                if socket.flush().await.is_err() {
+                    return;
+                }
             },
             incoming = socket.recv() => match incoming {
                 Some(Ok(Message::Text(t))) => {
@@ -60,6 +90,12 @@ async fn live_loop(
         }
     }
 }
+
+/// The read buffer of an agent's socket. Its messages are small (telemetry ~400 B, a batch
+/// of records up to tens of KB, which grows the buffer as needed); the default 128 KiB was
+/// zeroed on every read (a tenth of the server's CPU with 1000 agents, `perf`) and held
+/// 128 MB for 1000 agents.
+const AGENT_READ_BUFFER_BYTES: usize = 8 * 1024;
 
 /// An agent's token, for clients that cannot set the Authorization header.
 #[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
@@ -91,6 +127,7 @@ pub async fn agent_ws(
     match ws {
         Ok(ws) => ws
             .max_message_size(crate::session::AGENT_MESSAGE_MAX_BYTES)
+            .read_buffer_size(AGENT_READ_BUFFER_BYTES)
             .on_upgrade(move |socket| crate::session::run(socket, s, robot, token_name)),
         Err(e) => e.into_response(),
     }

@@ -37,30 +37,7 @@ async fn setup() -> (
     std::path::PathBuf,
 ) {
     let dir = temp_dir("routes");
-    let (state, fresh) = AppState::open(&dir, Some(TOKEN.into())).unwrap_or_else(|e| panic!("{e}"));
-    assert!(
-        fresh.is_none(),
-        "the env token is used, not a generated one"
-    );
-    let tokens: Vec<String> = ["smr11", "smr8", "smr15"]
-        .iter()
-        .map(|r| {
-            state
-                .tokens
-                .write()
-                .map(|mut t| t.add_agent(r).unwrap_or_default())
-                .unwrap_or_default()
-        })
-        .collect();
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .unwrap_or_else(|e| panic!("{e}"));
-    let addr = listener.local_addr().unwrap_or_else(|e| panic!("{e}"));
-    tokio::spawn(convoy_server::serve(
-        listener,
-        state.clone(),
-        std::future::pending(),
-    ));
+    let (state, addr, tokens) = common::serve_agents(&dir, &["smr11", "smr8", "smr15"]).await;
     (state, addr, tokens, dir)
 }
 

@@ -9,7 +9,9 @@ use std::time::Duration;
 
 use axum::http::StatusCode;
 use common::{FakeAgent, TOKEN, call, json_call, step, temp_dir, wait_online};
+use convoy_proto::clock::unix_now_s;
 use convoy_proto::wire::{AgentMsg, ServerMsg, StreamKind};
+use convoy_server::model::RunState;
 use convoy_server::{AppState, ServerOptions, Shared};
 use futures_util::StreamExt;
 use serde_json::{Value, json};
@@ -244,26 +246,38 @@ async fn after_a_restart_every_running_run_resumes_or_ends_aborted() {
     // leader never comes back.
     let mut smr11 = FakeAgent::connect(addr, &tokens[0], "smr11", "leader").await;
     let mut smr8 = FakeAgent::connect(addr, &tokens[1], "smr8", "follower").await;
-    let mut smr15 = FakeAgent::connect(addr, &tokens[2], "smr15", "leader").await;
+    let smr15 = FakeAgent::connect(addr, &tokens[2], "smr15", "leader").await;
     wait_online(&state, &["smr11", "smr8", "smr15"]).await;
-    let mut runs = Vec::new();
-    for leader in ["smr11", "smr11", "smr15"] {
-        let id = started_run(&state, &[leader, "smr8"]).await;
-        assert!(matches!(
-            next_order(&mut smr8).await,
-            ServerMsg::StartRun { .. }
-        ));
-        let agent = if leader == "smr11" {
-            &mut smr11
-        } else {
-            &mut smr15
-        };
-        assert!(matches!(
-            next_order(agent).await,
-            ServerMsg::StartRun { .. }
-        ));
+    // The first is started; the other two share its robots, which a start refuses now, so
+    // they are marked running in the store as an older convoy (which let runs share robots)
+    // may have left them.
+    let mut runs = vec![started_run(&state, &["smr11", "smr8"]).await];
+    assert!(matches!(
+        next_order(&mut smr8).await,
+        ServerMsg::StartRun { .. }
+    ));
+    assert!(matches!(
+        next_order(&mut smr11).await,
+        ServerMsg::StartRun { .. }
+    ));
+    for leader in ["smr11", "smr15"] {
+        let (st, created) = json_call(
+            &state,
+            "POST",
+            "/api/runs",
+            Some(json!({"order": [leader, "smr8"], "route": "thesis"})),
+        )
+        .await;
+        assert_eq!(st, StatusCode::CREATED, "{created}");
+        let id = created["id"].as_str().unwrap_or_default().to_string();
+        let marked = state
+            .store
+            .set_run_state(id.clone(), RunState::Running, unix_now_s())
+            .await;
+        assert!(marked.is_ok(), "{marked:?}");
         runs.push(id);
     }
+
     drop((smr11, smr8, smr15));
     // The server goes away and comes back on the same data.
     let _ = stop.send(());

@@ -64,6 +64,38 @@ pub fn thesis_world(followers: usize) -> World {
     World { walls }
 }
 
+/// Lanes of the hall for many convoys side by side: this far apart (the thesis world spans
+/// y from -1.6 to 4.85 m around its start line, so neighbours' walls never meet).
+pub const LANE_SPACING_M: f64 = 8.0;
+
+/// The most convoys one hall holds.
+pub const MAX_CONVOYS: usize = 12;
+
+/// `convoys` convoys of `followers` followers each, side by side on lanes [`LANE_SPACING_M`]
+/// apart (lane c at y = c x spacing): the robots in convoy order (lane 0's first), their
+/// start poses, and the world (the thesis world on every lane).
+pub fn lanes(convoys: usize, followers: usize) -> (Vec<String>, Vec<Pose2>, World) {
+    let per = followers + 1;
+    let ids = robot_ids(convoys * per - 1);
+    let mut starts = Vec::with_capacity(ids.len());
+    let mut walls = Vec::new();
+    for c in 0..convoys {
+        let dy = c as f64 * LANE_SPACING_M;
+        starts.extend(
+            start_line(followers)
+                .into_iter()
+                .map(|p| Pose2::new(p.x, p.y + dy, p.heading_rad)),
+        );
+        walls.extend(
+            thesis_world(followers)
+                .walls
+                .into_iter()
+                .map(|w| Segment::new(w.a.x, w.a.y + dy, w.b.x, w.b.y + dy)),
+        );
+    }
+    (ids, starts, World { walls })
+}
+
 /// The loop's turns: 180 degrees on this radius, so its two straights are 2 m apart.
 pub const LOOP_TURN_RADIUS_M: f64 = 1.0;
 /// The shortest loop: its two turns and 1 m of straight each side.
@@ -136,6 +168,21 @@ mod tests {
         assert!(loop_route(3.0).is_err());
         assert!(loop_route(f64::NAN).is_err());
         assert!(loop_length_for(20) > 20.0 * START_SPACING_M);
+    }
+
+    #[test]
+    fn lanes_hold_each_convoy_on_its_own_line() {
+        let (ids, starts, world) = lanes(3, 3);
+        assert_eq!(ids.len(), 12);
+        assert_eq!(&ids[..4], robot_ids(3).as_slice());
+        assert_eq!(starts.len(), 12);
+        assert_eq!(starts[4].y, LANE_SPACING_M);
+        assert_eq!(starts[4].x, 0.0, "lane 1's leader at its start line");
+        assert_eq!(world.walls.len(), 3 * thesis_world(3).walls.len());
+        let mut unique = ids.clone();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), 12);
     }
 
     #[test]

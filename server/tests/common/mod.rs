@@ -24,6 +24,40 @@ pub fn temp_dir(name: &str) -> std::path::PathBuf {
     d
 }
 
+/// A server on a fresh store in `dir` with [`TOKEN`] as its operator token, on a loopback
+/// port, with an agent token for each of `robots` (in that order).
+pub async fn serve_agents(
+    dir: &std::path::Path,
+    robots: &[&str],
+) -> (Shared, std::net::SocketAddr, Vec<String>) {
+    let (state, fresh) =
+        convoy_server::AppState::open(dir, Some(TOKEN.into())).unwrap_or_else(|e| panic!("{e}"));
+    assert!(
+        fresh.is_none(),
+        "the given token is used, not a generated one"
+    );
+    let tokens = robots
+        .iter()
+        .map(|r| {
+            state
+                .tokens
+                .write()
+                .map(|mut t| t.add_agent(r).unwrap_or_default())
+                .unwrap_or_default()
+        })
+        .collect();
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let addr = listener.local_addr().unwrap_or_else(|e| panic!("{e}"));
+    tokio::spawn(convoy_server::serve(
+        listener,
+        state.clone(),
+        std::future::pending(),
+    ));
+    (state, addr, tokens)
+}
+
 pub async fn call(
     state: &Shared,
     method: &str,
