@@ -7,6 +7,8 @@
 #   url=$(scripts/dev-postgres.sh)            # start; its directory is $TMPDIR/convoy-pg-PORT
 #   scripts/dev-postgres.sh stop "$url"       # stop it and remove its directory
 #   scripts/dev-postgres.sh restart "$url"    # stop and start it again on the same port
+#   scripts/dev-postgres.sh down "$url"       # stop it, keeping its data (the store away)
+#   scripts/dev-postgres.sh up "$url"         # start it again after `down`
 set -euo pipefail
 
 bin_dir() {
@@ -63,8 +65,18 @@ restart)
     dir=$(dir_of "${2:?usage: dev-postgres.sh restart URL}")
     run "$BIN/pg_ctl" -D "$dir/data" -l "$dir/log" -m fast -w restart >/dev/null
     ;;
+down)
+    dir=$(dir_of "${2:?usage: dev-postgres.sh down URL}")
+    run "$BIN/pg_ctl" -D "$dir/data" -m fast -w stop >/dev/null
+    ;;
+up)
+    dir=$(dir_of "${2:?usage: dev-postgres.sh up URL}")
+    port=${dir##*-}
+    run "$BIN/pg_ctl" -D "$dir/data" -l "$dir/log" -w \
+        -o "-p $port -k $dir -c listen_addresses=127.0.0.1 -c fsync=on" start >/dev/null
+    ;;
 *)
-    echo "usage: dev-postgres.sh [start | stop URL | restart URL]" >&2
+    echo "usage: dev-postgres.sh [start | stop URL | restart URL | down URL | up URL]" >&2
     exit 2
     ;;
 esac

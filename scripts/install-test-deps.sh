@@ -3,7 +3,9 @@
 # for the dashboard's browser test (tests/browser.rs), schemathesis (PyPI) for the API fuzz
 # test (tests/api_fuzz.rs), the mcap readers (PyPI) for the recording test
 # (tests/recording.rs), prometheus_client (PyPI) for the metrics test (tests/metrics.rs), and a C compiler, iproute2 and util-linux for the SMR-program test
-# (tests/smr_programs.rs: C clients in a network namespace). Safe to run again.
+# (tests/smr_programs.rs: C clients in a network namespace), and Debian's postgresql for the
+# PostgreSQL store's tests (server/tests/store.rs, through scripts/dev-postgres.sh). Safe to
+# run again.
 set -euo pipefail
 if ! command -v schemathesis >/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check schemathesis
@@ -25,8 +27,9 @@ missing=()
 command -v cc >/dev/null || missing+=(gcc libc6-dev)
 command -v ip >/dev/null || missing+=(iproute2)
 command -v unshare >/dev/null || missing+=(util-linux)
+compgen -G "/usr/lib/postgresql/*/bin/initdb" >/dev/null || missing+=(postgresql)
 if [ ${#missing[@]} -eq 0 ]; then
-  echo "chromium, chromedriver, cc, ip, unshare: installed ($(/usr/bin/chromium --version 2>/dev/null || true))"
+  echo "chromium, chromedriver, cc, ip, unshare, postgresql: installed ($(/usr/bin/chromium --version 2>/dev/null || true))"
   exit 0
 fi
 SUDO=""

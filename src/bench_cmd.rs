@@ -11,6 +11,7 @@ use clap::Args;
 use convoy_proto::Preset;
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyRecorder;
+use convoy_server::store::StoreUrl;
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::scenario;
@@ -34,6 +35,10 @@ pub(crate) struct BenchServerArgs {
     /// E-stops to time under that load.
     #[arg(long, default_value_t = 10)]
     estops: usize,
+    /// The server's store: a PostgreSQL URL (`scripts/dev-postgres.sh` prints one); without
+    /// it, SQLite in a temporary data directory.
+    #[arg(long, value_parser = crate::server_cmd::store_url)]
+    store: Option<convoy_server::store::StoreUrl>,
     #[arg(long)]
     json: bool,
 }
@@ -348,13 +353,20 @@ async fn measure_estops(
 }
 
 /// Starts `convoy server` on a free port and waits until it listens.
-async fn start_server(exe: &Path, data: &Path) -> anyhow::Result<(Child, SocketAddr)> {
+async fn start_server(
+    exe: &Path,
+    data: &Path,
+    store: Option<&StoreUrl>,
+) -> anyhow::Result<(Child, SocketAddr)> {
     let addr = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
+    let mut cmd = std::process::Command::new(exe);
+    cmd.args(["server", "--bind", &addr.to_string(), "--data"])
+        .arg(data);
+    if let Some(StoreUrl::Postgres(url)) = store {
+        cmd.args(["--store", url]);
+    }
     let server = Child(
-        std::process::Command::new(exe)
-            .args(["server", "--bind", &addr.to_string(), "--data"])
-            .arg(data)
-            .env("CONVOY_TOKEN", TOKEN)
+        cmd.env("CONVOY_TOKEN", TOKEN)
             .stdout(std::process::Stdio::null())
             .spawn()
             .context("starting convoy server")?,
@@ -380,7 +392,7 @@ async fn bench(
     dir: &Path,
     data: &Path,
 ) -> anyhow::Result<Value> {
-    let (server, addr) = start_server(exe, data).await?;
+    let (server, addr) = start_server(exe, data, args.store.as_ref()).await?;
     let ids = scenario::robot_ids(2);
     let load_ids: Vec<String> = (0..args.agents).map(|i| format!("load{i}")).collect();
     eprintln!("adding {} agent tokens", ids.len() + load_ids.len());
@@ -433,6 +445,7 @@ async fn bench(
     drop(server);
     let received = telemetry.latencies.len() as u64;
     Ok(json!({
+        "store": args.store.as_ref().map_or("sqlite", |_| "postgres"),
         "load_agents": args.agents,
         "rate_hz": args.rate,
         "seconds": args.seconds,

@@ -6,6 +6,7 @@ use anyhow::Context;
 use clap::{Args, Subcommand};
 use convoy_server::AppState;
 use convoy_server::auth::Role;
+use convoy_server::store::{Store, StoreUrl};
 
 #[derive(Debug, Args)]
 #[command(args_conflicts_with_subcommands = true)]
@@ -18,6 +19,10 @@ pub(crate) struct ServerArgs {
     /// Database and tokens.
     #[arg(long, default_value = "./convoy-data")]
     data: PathBuf,
+    /// Keep runs, records, parameters and events in this PostgreSQL database instead of
+    /// `convoy.sqlite` in --data: `postgres://USER@HOST:PORT/DATABASE` (replicas share one).
+    #[arg(long, value_parser = store_url)]
+    store: Option<StoreUrl>,
     /// Each agent's ceiling on records per second, as a multiple of the LiDAR's scan rate
     /// (10 Hz): past it the server stops acknowledging and the agent's spool holds the rest.
     #[arg(long, default_value_t = 30.0, value_parser = positive)]
@@ -42,6 +47,10 @@ pub(crate) struct ServerArgs {
     /// metres in the start-line frame (the leader's start at the origin, facing +x).
     #[arg(long)]
     world: Option<PathBuf>,
+}
+
+pub(crate) fn store_url(s: &str) -> Result<StoreUrl, String> {
+    StoreUrl::parse(s)
 }
 
 fn positive(s: &str) -> Result<f64, String> {
@@ -142,10 +151,19 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
     if let Some(ServerSub::Token(cmd)) = &args.cmd {
         return token_cmd(cmd);
     }
+    let rt = crate::runtime()?;
+    let store = match &args.store {
+        Some(url) => Some(
+            rt.block_on(Store::connect(url))
+                .with_context(|| format!("--store {}", url.shown()))?,
+        ),
+        None => None,
+    };
     let options = convoy_server::ServerOptions {
         operator_token: std::env::var("CONVOY_TOKEN").ok(),
         intake: convoy_server::intake::IntakeConfig::scan_multiple(args.intake_multiple),
         allowed_origins: args.allow_origin.clone(),
+        store,
         ..convoy_server::ServerOptions::default()
     };
     let (state, fresh) = AppState::open_with(&args.data, options).map_err(anyhow::Error::msg)?;
@@ -169,7 +187,6 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
             args.data.display()
         );
     }
-    let rt = crate::runtime()?;
     rt.block_on(async {
         let listener = tokio::net::TcpListener::bind(&args.bind)
             .await

@@ -119,6 +119,9 @@ pub struct ServerOptions {
     pub offline_abort: std::time::Duration,
     /// See [`AppState::allowed_origins`].
     pub allowed_origins: Vec<String>,
+    /// The store, opened by the caller (a PostgreSQL database, [`Store::connect`]); None:
+    /// `convoy.sqlite` in the data directory.
+    pub store: Option<Store>,
 }
 
 impl Default for ServerOptions {
@@ -128,6 +131,7 @@ impl Default for ServerOptions {
             intake: intake::IntakeConfig::default(),
             offline_abort: supervisor::OFFLINE_ABORT,
             allowed_origins: Vec::new(),
+            store: None,
         }
     }
 }
@@ -157,7 +161,10 @@ impl AppState {
     ) -> Result<(Shared, Option<String>), String> {
         let env_token = options.operator_token;
         std::fs::create_dir_all(data_dir).map_err(|e| format!("{}: {e}", data_dir.display()))?;
-        let store = Store::open(&data_dir.join("convoy.sqlite")).map_err(|e| e.to_string())?;
+        let store = match options.store {
+            Some(store) => store,
+            None => Store::open(&data_dir.join("convoy.sqlite")).map_err(|e| e.to_string())?,
+        };
         let (tokens, generated) =
             Tokens::load(data_dir, env_token).map_err(|e| format!("tokens: {e}"))?;
         let fresh = generated.then(|| tokens.operator().to_string());

@@ -1,112 +1,16 @@
-//! The run store: one SQLite file (WAL, synchronous FULL) holding robots, runs, parameter
-//! versions, events and every log record. The connection lives on a thread of its own
-//! ([`Store`] is the async handle to it), so no async task ever waits on SQLite. Calls are
-//! committed in groups: the thread takes every call queued, runs each in a savepoint of one
-//! transaction and answers them all after its commit (one disk sync for the group), so a call
-//! answered Ok is on disk, and the sync cost is shared by as many calls as wait for it.
+//! The SQLite store: one file (WAL, synchronous FULL) on a thread of its own ([`Handle`] is the async handle to it), so no async task ever waits on SQLite. Calls are committed in groups: the thread takes every call queued, runs each in a savepoint of one transaction and answers them all after its commit (one disk sync for the group), so a call answered Ok is on disk, and the sync cost is shared by as many calls as wait for it.
 
-use std::collections::HashMap;
 use std::path::Path;
-use std::sync::{Arc, Mutex};
 
 use convoy_proto::wire::{EventKind, RecordBody, Role, SeqRecord, StreamKind};
 use convoy_proto::{FollowerParams, Preset};
-
-use crate::model::{RunRow, RunState};
 use rusqlite::{Connection, OptionalExtension, params};
-use serde::{Deserialize, Serialize};
 use tokio::sync::{mpsc, oneshot};
 
-#[derive(Debug, thiserror::Error)]
-pub enum StoreError {
-    #[error("store: {0}")]
-    Sql(#[from] rusqlite::Error),
-    #[error("store: its thread has stopped")]
-    Closed,
-    #[error("store: cannot start its thread: {0}")]
-    Thread(std::io::Error),
-    /// The group's commit failed (the same failure given to every call of the group).
-    #[error("store: the commit failed: {0}")]
-    Commit(String),
-}
-
-impl StoreError {
-    /// The same failure for another caller of a group (SQLite's code kept, so
-    /// [`unwritable`] still tells a full disk).
-    fn again(&self) -> Self {
-        match self {
-            Self::Sql(rusqlite::Error::SqliteFailure(f, m)) => {
-                Self::Sql(rusqlite::Error::SqliteFailure(*f, m.clone()))
-            }
-            other => Self::Commit(other.to_string()),
-        }
-    }
-}
-
-/// A robot as registered: the role it said in its last hello, its clock's offset.
-#[derive(Debug, Clone, PartialEq)]
-pub struct RobotRow {
-    pub id: String,
-    pub role: Option<Role>,
-    pub clock_offset_s: Option<f64>,
-}
-
-/// One event: of a run, or of the hall (`run` None: a login, an e-stop cleared, a token
-/// added).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct EventRow {
-    pub t: f64,
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub run: Option<String>,
-    pub robot: Option<String>,
-    pub kind: EventKind,
-    pub detail: String,
-    /// The person whose action this was (the token's name): the audit trail.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub by: Option<String>,
-}
-
-impl EventRow {
-    /// An event of `run` (or the hall) now, by nobody in particular.
-    pub fn new(run: Option<String>, kind: EventKind, detail: impl Into<String>) -> Self {
-        Self {
-            t: convoy_proto::clock::unix_now_s(),
-            run,
-            robot: None,
-            kind,
-            detail: detail.into(),
-            by: None,
-        }
-    }
-
-    pub fn robot(self, robot: impl Into<String>) -> Self {
-        Self {
-            robot: Some(robot.into()),
-            ..self
-        }
-    }
-
-    pub fn at(self, t: f64) -> Self {
-        Self { t, ..self }
-    }
-
-    pub fn by(self, by: impl Into<String>) -> Self {
-        Self {
-            by: Some(by.into()),
-            ..self
-        }
-    }
-}
-
-/// One parameter version of a run.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-pub struct ParamVersion {
-    pub version: u32,
-    /// The robot it was pushed to, or None for all.
-    pub robot: Option<String>,
-    pub params: FollowerParams,
-    pub created_at: f64,
-}
+use super::migrations;
+use super::types::{EventRow, ParamVersion, RecordsAnswer, RobotRow, StoreError};
+use super::watermark::{StreamKey, Watermarks, upto_of};
+use crate::model::{RunRow, RunState};
 
 /// Calls waiting for the store's thread; past this, callers wait their turn (backpressure).
 /// Also the most calls one commit takes. A thousand agents send ten record batches a second
@@ -161,38 +65,6 @@ struct Job {
     kind: Kind,
 }
 
-/// The handle to the store's thread. Cloning it is cheap; the thread ends when the last
-/// handle is dropped, after the calls already queued.
-#[derive(Debug, Clone)]
-pub struct Store {
-    jobs: mpsc::Sender<Job>,
-    health: Arc<Mutex<Option<Degraded>>>,
-}
-
-/// The store cannot write: why (short, for the operator), and since when.
-#[derive(Debug, Clone, PartialEq)]
-pub struct Degraded {
-    pub reason: String,
-    pub since_s: f64,
-}
-
-/// Why SQLite could not write, in the operator's words, if the failure is the disk's (full,
-/// failing, read-only) rather than the request's.
-pub fn unwritable(e: &StoreError) -> Option<&'static str> {
-    use rusqlite::ErrorCode as C;
-    let StoreError::Sql(rusqlite::Error::SqliteFailure(f, _)) = e else {
-        return None;
-    };
-    match f.code {
-        C::DiskFull => Some("disk full"),
-        C::SystemIoFailure => Some("disk I/O error"),
-        C::ReadOnly => Some("database is read-only"),
-        C::CannotOpen => Some("cannot open the database file"),
-        C::DatabaseCorrupt => Some("database file is corrupt"),
-        _ => None,
-    }
-}
-
 /// Waits for the next group of calls: false once every handle is dropped and the queue is
 /// empty. Record writes wait up to [`RECORD_WINDOW`] for company; any other call ends the
 /// group at once.
@@ -223,9 +95,16 @@ async fn gather(rx: &mut mpsc::Receiver<Job>, group: &mut Vec<Job>) -> bool {
     true
 }
 
-impl Store {
+/// The handle to the store's thread. Cloning it is cheap; the thread ends when the last
+/// handle is dropped, after the calls already queued.
+#[derive(Debug, Clone)]
+pub(super) struct Handle {
+    jobs: mpsc::Sender<Job>,
+}
+
+impl Handle {
     /// Opens (or creates) the database and starts its thread.
-    pub fn open(path: &Path) -> Result<Self, StoreError> {
+    pub(super) fn open(path: &Path) -> Result<Self, StoreError> {
         let mut db = Db::open(path)?;
         let (jobs, mut rx) = mpsc::channel::<Job>(QUEUE);
         std::thread::Builder::new()
@@ -247,71 +126,20 @@ impl Store {
                 });
             })
             .map_err(StoreError::Thread)?;
-        Ok(Self {
-            jobs,
-            health: Arc::default(),
-        })
+        Ok(Self { jobs })
     }
 
-    /// None while the store writes; else why it cannot.
-    pub fn degraded(&self) -> Option<Degraded> {
-        self.health.lock().ok().and_then(|h| h.clone())
-    }
-
-    /// Notes the outcome of a write: the first failure of the disk is logged (once, not per
-    /// record), and so is the first success after it.
-    fn note_write<R>(&self, result: &Result<R, StoreError>) {
-        let Ok(mut h) = self.health.lock() else {
-            return;
-        };
-        match result {
-            Ok(_) => {
-                if let Some(d) = h.take() {
-                    let down_s = convoy_proto::clock::unix_now_s() - d.since_s;
-                    tracing::warn!(down_s, "the store writes again");
-                }
-            }
-            Err(e) => {
-                if let Some(reason) = unwritable(e)
-                    && h.is_none()
-                {
-                    tracing::error!(reason, error = %e,
-                        "the store cannot write; records are not acknowledged until it can");
-                    *h = Some(Degraded {
-                        reason: reason.to_string(),
-                        since_s: convoy_proto::clock::unix_now_s(),
-                    });
-                }
-            }
-        }
-    }
-
-    /// [`Self::call`] for a write: its outcome says whether the store is healthy.
-    pub async fn call_write<R: Send + 'static>(
+    /// Runs `f`, a write, on the store's thread and waits until it is committed.
+    pub(super) async fn write<R: Send + 'static>(
         &self,
         f: impl FnOnce(&mut Db) -> Result<R, StoreError> + Send + 'static,
     ) -> Result<R, StoreError> {
         let answer = self.enqueue(f, Kind::Write).await?;
-        let result = answer.await.map_err(|_| StoreError::Closed)?;
-        self.note_write(&result);
-        result
-    }
-
-    /// A small write that changes nothing visible, to see whether the disk takes writes again.
-    pub async fn probe(&self) -> Result<(), StoreError> {
-        self.call_write(|db| {
-            db.conn.execute(
-                "INSERT INTO meta (key, value) VALUES ('probe', ?1)
-                 ON CONFLICT(key) DO UPDATE SET value = ?1",
-                params![convoy_proto::clock::unix_now_s()],
-            )?;
-            Ok(())
-        })
-        .await
+        answer.await.map_err(|_| StoreError::Closed)?
     }
 
     /// Runs `f`, which only reads, on the store's thread and waits for its result.
-    pub async fn call<R: Send + 'static>(
+    pub(super) async fn read<R: Send + 'static>(
         &self,
         f: impl FnOnce(&mut Db) -> Result<R, StoreError> + Send + 'static,
     ) -> Result<R, StoreError> {
@@ -343,22 +171,8 @@ impl Store {
         Ok(rx)
     }
 
-    pub async fn upsert_robot(
-        &self,
-        id: String,
-        role: Role,
-        version: String,
-        lidar: String,
-        now: f64,
-    ) -> Result<(), StoreError> {
-        self.call_write(move |db| db.upsert_robot(&id, role, &version, &lidar, now))
-            .await
-    }
-
-    /// Notes a robot's clock offset without waiting: it joins the records' next commit (a
-    /// thousand agents refine theirs many times a second). With the queue full it is
-    /// skipped: a better estimate follows.
-    pub fn note_clock_offset(&self, id: String, offset_s: f64) {
+    /// See `Store::note_clock_offset`.
+    pub(super) fn note_clock_offset(&self, id: String, offset_s: f64) {
         let run: Work = Box::new(move |db| {
             let result = db.set_clock_offset(&id, offset_s);
             Done {
@@ -375,176 +189,62 @@ impl Store {
         }
     }
 
-    /// (id, role, clock offset) of every robot that ever registered.
-    pub async fn robots(&self) -> Result<Vec<RobotRow>, StoreError> {
-        self.call(|db| db.robots()).await
-    }
-
-    pub async fn insert_run(&self, run: RunRow) -> Result<(), StoreError> {
-        self.call_write(move |db| db.insert_run(&run)).await
-    }
-
-    pub async fn set_run_state(
-        &self,
-        id: String,
-        state: RunState,
-        now: f64,
-    ) -> Result<(), StoreError> {
-        self.call_write(move |db| db.set_run_state(&id, state, now))
-            .await
-    }
-
-    pub async fn runs(&self) -> Result<Vec<RunRow>, StoreError> {
-        self.call(|db| db.runs()).await
-    }
-
-    pub async fn run(&self, id: String) -> Result<Option<RunRow>, StoreError> {
-        self.call(move |db| db.run(&id)).await
-    }
-
-    pub async fn add_params(
-        &self,
-        run: String,
-        robot: Option<String>,
-        params: FollowerParams,
-        now: f64,
-    ) -> Result<u32, StoreError> {
-        self.call_write(move |db| db.add_params(&run, robot.as_deref(), &params, now))
-            .await
-    }
-
-    pub async fn params_history(&self, run: String) -> Result<Vec<ParamVersion>, StoreError> {
-        self.call(move |db| db.params_history(&run)).await
-    }
-
-    pub async fn ack_params(
-        &self,
-        run: String,
-        version: u32,
-        robot: String,
-        now: f64,
-    ) -> Result<(), StoreError> {
-        self.call_write(move |db| db.ack_params(&run, version, &robot, now))
-            .await
-    }
-
-    pub async fn param_acks(&self, run: String) -> Result<Vec<(u32, String)>, StoreError> {
-        self.call(move |db| db.param_acks(&run)).await
-    }
-
-    pub async fn add_event(&self, event: EventRow) -> Result<(), StoreError> {
-        self.call_write(move |db| db.add_event(&event)).await
-    }
-
-    /// A run's events in order; with None, every event of the hall and of every run.
-    pub async fn events(&self, run: Option<String>) -> Result<Vec<EventRow>, StoreError> {
-        self.call(move |db| db.events(run.as_deref())).await
-    }
-
-    /// A value kept under `key` (JSON), e.g. the e-stop latch.
-    pub async fn meta(&self, key: &'static str) -> Result<Option<String>, StoreError> {
-        self.call(move |db| db.meta(key)).await
-    }
-
-    /// Sets (or with None, removes) the value under `key`.
-    pub async fn set_meta(
-        &self,
-        key: &'static str,
-        value: Option<String>,
-    ) -> Result<(), StoreError> {
-        self.call_write(move |db| db.set_meta(key, value.as_deref()))
-            .await
-    }
-
-    /// Stores a batch (duplicates ignored) and returns the highest seq stored without a gap:
-    /// what may be acknowledged. It is on disk when this returns.
-    /// Queues a batch of records (waiting only for room in the queue, the backpressure) and
-    /// gives what resolves, once they are durable, to the highest seq of the stream stored
-    /// without a gap: a caller can queue the next batch before this one is committed.
-    pub async fn queue_records(
+    /// See `Store::queue_records`.
+    pub(super) async fn queue_records(
         &self,
         run: String,
         robot: String,
         stream: StreamKind,
         records: Vec<SeqRecord>,
-    ) -> Result<
-        impl Future<Output = Result<Option<u64>, StoreError>> + Send + Sync + 'static,
-        StoreError,
-    > {
-        let answer = self
-            .enqueue(
-                move |db| db.insert_records(&run, &robot, stream, &records),
-                Kind::Gathered,
-            )
-            .await?;
-        let store = self.clone();
-        Ok(async move {
-            let result = answer.await.map_err(|_| StoreError::Closed)?;
-            store.note_write(&result);
-            result
-        })
-    }
-
-    pub async fn records(
-        &self,
-        run: String,
-        robot: String,
-        stream: StreamKind,
-    ) -> Result<Vec<SeqRecord>, StoreError> {
-        self.call(move |db| db.records(&run, &robot, stream)).await
+    ) -> Result<RecordsAnswer, StoreError> {
+        self.enqueue(
+            move |db| db.insert_records(&run, &robot, stream, &records),
+            Kind::Gathered,
+        )
+        .await
     }
 }
 
 /// The database itself, owned by the store's thread.
 #[derive(Debug)]
-pub struct Db {
+pub(super) struct Db {
     conn: Connection,
-    /// Per (run, robot, stream): what is stored, so a batch that continues it is acknowledged
-    /// without counting the table.
-    watermarks: HashMap<(String, String, StreamKind), Watermark>,
+    /// What each stream has stored, so a batch that continues it is acknowledged without
+    /// counting the table.
+    watermarks: Watermarks,
 }
 
-/// One stream's highest seq stored without a gap, and highest stored.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-struct Watermark {
-    upto: Option<u64>,
-    max: Option<u64>,
-}
-
-const SCHEMA: &str = "
+/// How the connection is set up (not part of the schema, so not a migration).
+const PRAGMAS: &str = "
 PRAGMA journal_mode = WAL;
 PRAGMA synchronous = FULL;
 PRAGMA cache_size = -32768;
 PRAGMA wal_autocheckpoint = 8192;
-CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value);
-CREATE TABLE IF NOT EXISTS robots (
-    id TEXT PRIMARY KEY, role TEXT, version TEXT, lidar TEXT, last_seen REAL, clock_offset_s REAL
-);
-CREATE TABLE IF NOT EXISTS runs (
-    id TEXT PRIMARY KEY, state TEXT NOT NULL, order_json TEXT NOT NULL, route TEXT NOT NULL,
-    preset TEXT NOT NULL, created_at REAL NOT NULL, started_at REAL, finished_at REAL
-);
-CREATE TABLE IF NOT EXISTS param_versions (
-    run_id TEXT NOT NULL, version INTEGER NOT NULL, robot TEXT, params TEXT NOT NULL, created_at REAL NOT NULL,
-    PRIMARY KEY (run_id, version)
-);
-CREATE TABLE IF NOT EXISTS param_acks (
-    run_id TEXT NOT NULL, version INTEGER NOT NULL, robot TEXT NOT NULL, acked_at REAL NOT NULL,
-    PRIMARY KEY (run_id, version, robot)
-);
-CREATE TABLE IF NOT EXISTS events (
-    id INTEGER PRIMARY KEY AUTOINCREMENT, run_id TEXT, robot TEXT, t REAL NOT NULL, kind TEXT NOT NULL, detail TEXT NOT NULL,
-    by_name TEXT
-);
-CREATE TABLE IF NOT EXISTS records (
-    run_id TEXT NOT NULL, robot TEXT NOT NULL, stream TEXT NOT NULL, seq INTEGER NOT NULL,
-    param_version INTEGER NOT NULL, body TEXT NOT NULL,
-    PRIMARY KEY (run_id, robot, stream, seq)
-) WITHOUT ROWID;
 ";
 
-/// Brings a database made by an older convoy up to [`SCHEMA`]: columns added since.
-fn migrate(conn: &Connection) -> Result<(), StoreError> {
+/// Applies the migrations not yet applied, each in its own transaction. A database made
+/// before migrations were numbered has the tables of migration 1 (which creates them only if
+/// absent) and may lack a column added later: that is added after.
+fn migrate(conn: &mut Connection) -> Result<(), StoreError> {
+    conn.execute_batch(migrations::HISTORY_TABLE)?;
+    let applied: Option<i64> =
+        conn.query_row("SELECT MAX(version) FROM schema_migrations", [], |r| {
+            r.get(0)
+        })?;
+    for m in migrations::pending(applied)? {
+        let tx = conn.transaction()?;
+        tx.execute_batch(m.sqlite)?;
+        tx.execute(
+            "INSERT INTO schema_migrations (version, name, applied_at) VALUES (?1, ?2, ?3)",
+            params![m.version, m.name, convoy_proto::clock::unix_now_s()],
+        )?;
+        tx.commit()?;
+        tracing::info!(
+            version = m.version,
+            name = m.name,
+            "store: migration applied"
+        );
+    }
     let has_by: bool = conn
         .prepare("SELECT 1 FROM pragma_table_info('events') WHERE name = 'by_name'")?
         .exists([])?;
@@ -635,17 +335,17 @@ impl Db {
     }
 
     fn open(path: &Path) -> Result<Self, StoreError> {
-        let conn = Connection::open(path)?;
-        conn.execute_batch(SCHEMA)?;
+        let mut conn = Connection::open(path)?;
+        conn.execute_batch(PRAGMAS)?;
         conn.set_prepared_statement_cache_capacity(64);
-        migrate(&conn)?;
+        migrate(&mut conn)?;
         Ok(Self {
             conn,
-            watermarks: HashMap::new(),
+            watermarks: Watermarks::default(),
         })
     }
 
-    pub fn upsert_robot(
+    pub(super) fn upsert_robot(
         &self,
         id: &str,
         role: Role,
@@ -661,7 +361,17 @@ impl Db {
         Ok(())
     }
 
-    pub fn set_clock_offset(&self, id: &str, offset_s: f64) -> Result<(), StoreError> {
+    /// A write that changes nothing visible (see `Store::probe`).
+    pub(super) fn probe(&self, now: f64) -> Result<(), StoreError> {
+        self.conn.execute(
+            "INSERT INTO meta (key, value) VALUES ('probe', ?1)
+             ON CONFLICT(key) DO UPDATE SET value = ?1",
+            params![now],
+        )?;
+        Ok(())
+    }
+
+    pub(super) fn set_clock_offset(&self, id: &str, offset_s: f64) -> Result<(), StoreError> {
         self.conn.execute(
             "UPDATE robots SET clock_offset_s = ?2 WHERE id = ?1",
             params![id, offset_s],
@@ -670,7 +380,7 @@ impl Db {
     }
 
     /// (id, role, clock offset) of every robot ever registered.
-    pub fn robots(&self) -> Result<Vec<RobotRow>, StoreError> {
+    pub(super) fn robots(&self) -> Result<Vec<RobotRow>, StoreError> {
         let c = &self.conn;
         let mut st = c.prepare("SELECT id, role, clock_offset_s FROM robots ORDER BY id")?;
         let rows = st.query_map([], |r| {
@@ -686,7 +396,7 @@ impl Db {
         Ok(rows.collect::<Result<_, _>>()?)
     }
 
-    pub fn insert_run(&self, run: &RunRow) -> Result<(), StoreError> {
+    pub(super) fn insert_run(&self, run: &RunRow) -> Result<(), StoreError> {
         self.conn.execute(
             "INSERT INTO runs (id, state, order_json, route, preset, created_at) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
             params![run.id, run.state.as_str(), serde_json::to_string(&run.order).unwrap_or_default(), run.route, run.preset.name(), run.created_at],
@@ -694,7 +404,12 @@ impl Db {
         Ok(())
     }
 
-    pub fn set_run_state(&self, id: &str, state: RunState, now: f64) -> Result<(), StoreError> {
+    pub(super) fn set_run_state(
+        &self,
+        id: &str,
+        state: RunState,
+        now: f64,
+    ) -> Result<(), StoreError> {
         let column = match state {
             RunState::Created | RunState::Running => "started_at",
             RunState::Finished | RunState::Aborted => "finished_at",
@@ -720,14 +435,14 @@ impl Db {
         })
     }
 
-    pub fn runs(&self) -> Result<Vec<RunRow>, StoreError> {
+    pub(super) fn runs(&self) -> Result<Vec<RunRow>, StoreError> {
         let c = &self.conn;
         let mut st = c.prepare("SELECT id, state, order_json, route, preset, created_at, started_at, finished_at FROM runs ORDER BY created_at DESC")?;
         let rows = st.query_map([], Self::run_from_row)?;
         Ok(rows.collect::<Result<_, _>>()?)
     }
 
-    pub fn run(&self, id: &str) -> Result<Option<RunRow>, StoreError> {
+    pub(super) fn run(&self, id: &str) -> Result<Option<RunRow>, StoreError> {
         let c = &self.conn;
         Ok(c.query_row(
             "SELECT id, state, order_json, route, preset, created_at, started_at, finished_at FROM runs WHERE id = ?1",
@@ -738,7 +453,7 @@ impl Db {
     }
 
     /// Adds the next parameter version of a run; returns its number.
-    pub fn add_params(
+    pub(super) fn add_params(
         &mut self,
         run: &str,
         robot: Option<&str>,
@@ -758,7 +473,7 @@ impl Db {
         Ok(next)
     }
 
-    pub fn params_history(&self, run: &str) -> Result<Vec<ParamVersion>, StoreError> {
+    pub(super) fn params_history(&self, run: &str) -> Result<Vec<ParamVersion>, StoreError> {
         let c = &self.conn;
         let mut st = c.prepare("SELECT version, robot, params, created_at FROM param_versions WHERE run_id = ?1 ORDER BY version")?;
         let rows = st.query_map(params![run], |r| {
@@ -779,7 +494,7 @@ impl Db {
         Ok(rows.collect::<Result<_, _>>()?)
     }
 
-    pub fn ack_params(
+    pub(super) fn ack_params(
         &self,
         run: &str,
         version: u32,
@@ -794,14 +509,14 @@ impl Db {
     }
 
     /// (version, robot) pairs acknowledged in a run.
-    pub fn param_acks(&self, run: &str) -> Result<Vec<(u32, String)>, StoreError> {
+    pub(super) fn param_acks(&self, run: &str) -> Result<Vec<(u32, String)>, StoreError> {
         let c = &self.conn;
         let mut st = c.prepare("SELECT version, robot FROM param_acks WHERE run_id = ?1")?;
         let rows = st.query_map(params![run], |r| Ok((r.get(0)?, r.get(1)?)))?;
         Ok(rows.collect::<Result<_, _>>()?)
     }
 
-    pub fn add_event(&self, e: &EventRow) -> Result<(), StoreError> {
+    pub(super) fn add_event(&self, e: &EventRow) -> Result<(), StoreError> {
         self.conn.execute(
             "INSERT INTO events (run_id, robot, t, kind, detail, by_name) VALUES (?1, ?2, ?3, ?4, ?5, ?6)",
             params![e.run, e.robot, e.t, e.kind.as_str(), e.detail, e.by],
@@ -810,7 +525,7 @@ impl Db {
     }
 
     /// Events of a run (or, with None, all of them), in order.
-    pub fn events(&self, run: Option<&str>) -> Result<Vec<EventRow>, StoreError> {
+    pub(super) fn events(&self, run: Option<&str>) -> Result<Vec<EventRow>, StoreError> {
         let c = &self.conn;
         let mut st = c.prepare(
             "SELECT t, run_id, robot, kind, detail, by_name FROM events WHERE ?1 IS NULL OR run_id = ?1 ORDER BY id",
@@ -828,7 +543,7 @@ impl Db {
         Ok(rows.collect::<Result<_, _>>()?)
     }
 
-    pub fn meta(&self, key: &str) -> Result<Option<String>, StoreError> {
+    pub(super) fn meta(&self, key: &str) -> Result<Option<String>, StoreError> {
         Ok(self
             .conn
             .query_row("SELECT value FROM meta WHERE key = ?1", params![key], |r| {
@@ -837,7 +552,7 @@ impl Db {
             .optional()?)
     }
 
-    pub fn set_meta(&self, key: &str, value: Option<&str>) -> Result<(), StoreError> {
+    pub(super) fn set_meta(&self, key: &str, value: Option<&str>) -> Result<(), StoreError> {
         match value {
             Some(v) => self.conn.execute(
                 "INSERT INTO meta (key, value) VALUES (?1, ?2) ON CONFLICT(key) DO UPDATE SET value = ?2",
@@ -852,7 +567,7 @@ impl Db {
 
     /// Stores a batch (duplicates ignored) and returns the highest seq up to which the stream is
     /// stored without a gap, if any.
-    pub fn insert_records(
+    pub(super) fn insert_records(
         &mut self,
         run: &str,
         robot: &str,
@@ -889,31 +604,17 @@ impl Db {
                 }
             }
         }
-        let key = (run.to_string(), robot.to_string(), stream);
-        let marks = &mut self.watermarks;
-        let known = marks.get(&key).copied();
-        // Records arrive in seq order: a batch that starts at or before the watermark's next
-        // seq, has no hole and reaches the highest seq stored extends it; anything else (a
-        // hole being filled below records stored past it) is worked out from the table.
-        let contiguous = records.windows(2).all(|w| w[1].seq == w[0].seq + 1);
-        let last_seq = records.last().map(|r| r.seq);
-        let upto = match (known, records.first(), last_seq) {
-            (Some(mark), Some(first), Some(last))
-                if contiguous
-                    && first.seq <= mark.upto.map_or(0, |m| m + 1)
-                    && mark.max.is_none_or(|m| last >= m) =>
-            {
-                Some(mark.upto.map_or(last, |m| m.max(last)))
-            }
-            _ => contiguous_upto(tx, run, robot, stream)?,
+        let key: StreamKey = (run.to_string(), robot.to_string(), stream);
+        let upto = match self.watermarks.extended(&key, records) {
+            Some(upto) => upto,
+            None => contiguous_upto(tx, run, robot, stream)?,
         };
-        let max = known.and_then(|k| k.max).max(last_seq);
-        marks.insert(key, Watermark { upto, max });
+        self.watermarks.note(key, upto, records);
         Ok(upto)
     }
 
     /// Every stored record of one robot's stream, in seq order.
-    pub fn records(
+    pub(super) fn records(
         &self,
         run: &str,
         robot: &str,
@@ -973,15 +674,10 @@ fn contiguous_upto(
         Some(m) if m + 1 == count => Ok(Some(m as u64)),
         Some(_) => {
             let mut st = c.prepare("SELECT seq FROM records WHERE run_id = ?1 AND robot = ?2 AND stream = ?3 ORDER BY seq")?;
-            let mut upto: Option<u64> = None;
-            for seq in st.query_map(params![run, robot, stream.as_str()], |r| r.get::<_, i64>(0))? {
-                let seq = seq? as u64;
-                if seq != upto.map_or(0, |u| u + 1) {
-                    break;
-                }
-                upto = Some(seq);
-            }
-            Ok(upto)
+            let seqs = st
+                .query_map(params![run, robot, stream.as_str()], |r| r.get::<_, i64>(0))?
+                .collect::<Result<Vec<_>, _>>()?;
+            Ok(upto_of(seqs.into_iter().map(|s| s as u64)))
         }
     }
 }

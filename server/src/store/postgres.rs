@@ -1,0 +1,696 @@
+//! The PostgreSQL store: one connection for the API's reads and writes (queries pipelined), and a writer task of its own that gathers record batches and clock offsets and commits them in one transaction, many records per statement; both reconnect when the database comes back.
+
+use std::collections::{HashMap, HashSet};
+use std::sync::Arc;
+use std::time::Duration;
+
+use convoy_proto::wire::{EventKind, RecordBody, Role, SeqRecord, StreamKind};
+use convoy_proto::{FollowerParams, Preset};
+use tokio::sync::{Mutex, mpsc, oneshot};
+use tokio_postgres::error::SqlState;
+use tokio_postgres::{Client, Config, NoTls, Row};
+
+use super::migrations;
+use super::postgres_errors::redacted;
+use super::types::{EventRow, ParamVersion, RecordsAnswer, RobotRow, StoreError};
+use super::watermark::{StreamKey, Watermarks, upto_of};
+use crate::model::{RunRow, RunState};
+
+/// How long a connection attempt may take before the database counts as unreachable.
+const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
+
+/// Record batches and clock offsets waiting for the writer; past this, callers wait their
+/// turn (backpressure). Also the most one commit takes.
+const QUEUE: usize = 8192;
+
+/// How long record writes gather before their commit (as the SQLite store's).
+const RECORD_WINDOW: Duration = Duration::from_millis(250);
+
+/// The lock that serialises replicas migrating one database at once.
+const MIGRATION_LOCK: i64 = 0x636f_6e76_6f79; // "convoy"
+
+/// Connects, with the connection's task on the current runtime.
+async fn open_client(config: &Config) -> Result<Client, StoreError> {
+    let (client, connection) = tokio::time::timeout(CONNECT_TIMEOUT, config.connect(NoTls))
+        .await
+        .map_err(|_| StoreError::PgUnavailable {
+            reason: "database unreachable",
+            detail: format!("no answer in {} s", CONNECT_TIMEOUT.as_secs()),
+        })??;
+    tokio::spawn(async move {
+        if let Err(e) = connection.await {
+            tracing::warn!(error = %e, "store: the PostgreSQL connection ended");
+        }
+    });
+    Ok(client)
+}
+
+/// Applies the migrations not yet applied, in one transaction, holding a lock so replicas
+/// starting together take turns.
+async fn migrate(client: &mut Client) -> Result<(), StoreError> {
+    let tx = client.transaction().await?;
+    tx.query("SELECT pg_advisory_xact_lock($1)", &[&MIGRATION_LOCK])
+        .await?;
+    tx.batch_execute(migrations::HISTORY_TABLE).await?;
+    let applied: Option<i64> = tx
+        .query_one("SELECT MAX(version) FROM schema_migrations", &[])
+        .await?
+        .get(0);
+    let now = convoy_proto::clock::unix_now_s();
+    for m in migrations::pending(applied)? {
+        tx.batch_execute(m.postgres).await?;
+        tx.execute(
+            "INSERT INTO schema_migrations (version, name, applied_at) VALUES ($1, $2, $3)",
+            &[&m.version, &m.name, &now],
+        )
+        .await?;
+        tracing::info!(
+            version = m.version,
+            name = m.name,
+            "store: migration applied"
+        );
+    }
+    tx.commit().await?;
+    Ok(())
+}
+
+/// A write for the writer task.
+enum Gathered {
+    Records {
+        key: StreamKey,
+        records: Vec<SeqRecord>,
+        reply: oneshot::Sender<Result<Option<u64>, StoreError>>,
+    },
+    ClockOffset {
+        id: String,
+        offset_s: f64,
+    },
+}
+
+/// The PostgreSQL store's handle.
+pub(super) struct Pg {
+    config: Config,
+    /// The API's connection; replaced when it closes.
+    client: Mutex<Option<Arc<Client>>>,
+    writer: mpsc::Sender<Gathered>,
+}
+
+impl std::fmt::Debug for Pg {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Pg")
+            .field("hosts", &self.config.get_hosts())
+            .field("dbname", &self.config.get_dbname())
+            .finish_non_exhaustive()
+    }
+}
+
+impl Pg {
+    /// Connects to `url`, applies the migrations and starts the writer.
+    pub(super) async fn connect(url: &str) -> Result<Self, StoreError> {
+        let config: Config = url.parse().map_err(StoreError::from)?;
+        let mut client = open_client(&config).await?;
+        migrate(&mut client).await?;
+        let writer_client = open_client(&config).await?;
+        let (writer, rx) = mpsc::channel(QUEUE);
+        tokio::spawn(write_loop(config.clone(), Some(writer_client), rx));
+        tracing::info!(url = %redacted(url), "store: PostgreSQL");
+        Ok(Self {
+            config,
+            client: Mutex::new(Some(Arc::new(client))),
+            writer,
+        })
+    }
+
+    /// The API's connection, connected again if it closed.
+    async fn client(&self) -> Result<Arc<Client>, StoreError> {
+        let mut slot = self.client.lock().await;
+        if let Some(c) = slot.as_ref()
+            && !c.is_closed()
+        {
+            return Ok(c.clone());
+        }
+        *slot = None;
+        let c = Arc::new(open_client(&self.config).await?);
+        *slot = Some(c.clone());
+        Ok(c)
+    }
+
+    async fn execute(
+        &self,
+        sql: &str,
+        params: &[&(dyn tokio_postgres::types::ToSql + Sync)],
+    ) -> Result<u64, StoreError> {
+        Ok(self.client().await?.execute(sql, params).await?)
+    }
+
+    async fn query(
+        &self,
+        sql: &str,
+        params: &[&(dyn tokio_postgres::types::ToSql + Sync)],
+    ) -> Result<Vec<Row>, StoreError> {
+        Ok(self.client().await?.query(sql, params).await?)
+    }
+
+    pub(super) async fn probe(&self, now: f64) -> Result<(), StoreError> {
+        self.execute(
+            "INSERT INTO meta (key, value) VALUES ('probe', $1)
+             ON CONFLICT (key) DO UPDATE SET value = EXCLUDED.value",
+            &[&now.to_string()],
+        )
+        .await?;
+        Ok(())
+    }
+
+    pub(super) async fn upsert_robot(
+        &self,
+        id: &str,
+        role: Role,
+        version: &str,
+        lidar: &str,
+        now: f64,
+    ) -> Result<(), StoreError> {
+        self.execute(
+            "INSERT INTO robots (id, role, version, lidar, last_seen) VALUES ($1, $2, $3, $4, $5)
+             ON CONFLICT (id) DO UPDATE SET role = EXCLUDED.role, version = EXCLUDED.version,
+             lidar = EXCLUDED.lidar, last_seen = EXCLUDED.last_seen",
+            &[&id, &role.as_str(), &version, &lidar, &now],
+        )
+        .await?;
+        Ok(())
+    }
+
+    pub(super) fn note_clock_offset(&self, id: String, offset_s: f64) {
+        if self
+            .writer
+            .try_send(Gathered::ClockOffset { id, offset_s })
+            .is_err()
+        {
+            tracing::debug!("the store's queue is full; a clock offset skipped");
+        }
+    }
+
+    pub(super) async fn robots(&self) -> Result<Vec<RobotRow>, StoreError> {
+        let rows = self
+            .query(
+                "SELECT id, role, clock_offset_s FROM robots ORDER BY id",
+                &[],
+            )
+            .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(RobotRow {
+                    id: r.try_get(0)?,
+                    role: r.try_get::<_, Option<&str>>(1)?.and_then(Role::from_name),
+                    clock_offset_s: r.try_get(2)?,
+                })
+            })
+            .collect()
+    }
+
+    pub(super) async fn insert_run(&self, run: &RunRow) -> Result<(), StoreError> {
+        let order = serde_json::to_string(&run.order).unwrap_or_default();
+        self.execute(
+            "INSERT INTO runs (id, state, order_json, route, preset, created_at)
+             VALUES ($1, $2, $3, $4, $5, $6)",
+            &[
+                &run.id,
+                &run.state.as_str(),
+                &order,
+                &run.route,
+                &run.preset.name(),
+                &run.created_at,
+            ],
+        )
+        .await?;
+        Ok(())
+    }
+
+    pub(super) async fn set_run_state(
+        &self,
+        id: &str,
+        state: RunState,
+        now: f64,
+    ) -> Result<(), StoreError> {
+        let column = match state {
+            RunState::Created | RunState::Running => "started_at",
+            RunState::Finished | RunState::Aborted => "finished_at",
+        };
+        self.execute(
+            &format!("UPDATE runs SET state = $2, {column} = $3 WHERE id = $1"),
+            &[&id, &state.as_str(), &now],
+        )
+        .await?;
+        Ok(())
+    }
+
+    pub(super) async fn runs(&self) -> Result<Vec<RunRow>, StoreError> {
+        let rows = self
+            .query(
+                "SELECT id, state, order_json, route, preset, created_at, started_at, finished_at
+                 FROM runs ORDER BY created_at DESC",
+                &[],
+            )
+            .await?;
+        rows.iter().map(run_from_row).collect()
+    }
+
+    pub(super) async fn run(&self, id: &str) -> Result<Option<RunRow>, StoreError> {
+        let rows = self
+            .query(
+                "SELECT id, state, order_json, route, preset, created_at, started_at, finished_at
+                 FROM runs WHERE id = $1",
+                &[&id],
+            )
+            .await?;
+        rows.first().map(run_from_row).transpose()
+    }
+
+    /// Adds the next parameter version of a run. Two replicas adding one at once may pick the
+    /// same number: the loser tries again with the next.
+    pub(super) async fn add_params(
+        &self,
+        run: &str,
+        robot: Option<&str>,
+        params: &FollowerParams,
+        now: f64,
+    ) -> Result<u32, StoreError> {
+        let json = serde_json::to_string(params).unwrap_or_default();
+        let mut tries = 0;
+        loop {
+            let result = self
+                .query(
+                    "INSERT INTO param_versions (run_id, version, robot, params, created_at)
+                     SELECT $1, COALESCE(MAX(version), 0) + 1, $2, $3, $4
+                     FROM param_versions WHERE run_id = $1
+                     RETURNING version",
+                    &[&run, &robot, &json, &now],
+                )
+                .await;
+            match result {
+                Ok(rows) => {
+                    let v: i64 = rows
+                        .first()
+                        .ok_or_else(|| StoreError::Corrupt("no parameter version made".into()))?
+                        .try_get(0)?;
+                    return u32::try_from(v)
+                        .map_err(|_| StoreError::Corrupt(format!("parameter version {v}")));
+                }
+                Err(StoreError::Pg(e))
+                    if tries < 5 && e.code() == Some(&SqlState::UNIQUE_VIOLATION) =>
+                {
+                    tries += 1;
+                }
+                Err(e) => return Err(e),
+            }
+        }
+    }
+
+    pub(super) async fn params_history(&self, run: &str) -> Result<Vec<ParamVersion>, StoreError> {
+        let rows = self
+            .query(
+                "SELECT version, robot, params, created_at FROM param_versions
+                 WHERE run_id = $1 ORDER BY version",
+                &[&run],
+            )
+            .await?;
+        rows.iter()
+            .map(|r| {
+                let params: &str = r.try_get(2)?;
+                Ok(ParamVersion {
+                    version: version(r, 0)?,
+                    robot: r.try_get(1)?,
+                    params: serde_json::from_str(params)
+                        .map_err(|e| StoreError::Corrupt(format!("parameters of {run}: {e}")))?,
+                    created_at: r.try_get(3)?,
+                })
+            })
+            .collect()
+    }
+
+    pub(super) async fn ack_params(
+        &self,
+        run: &str,
+        version: u32,
+        robot: &str,
+        now: f64,
+    ) -> Result<(), StoreError> {
+        self.execute(
+            "INSERT INTO param_acks (run_id, version, robot, acked_at) VALUES ($1, $2, $3, $4)
+             ON CONFLICT DO NOTHING",
+            &[&run, &i64::from(version), &robot, &now],
+        )
+        .await?;
+        Ok(())
+    }
+
+    pub(super) async fn param_acks(&self, run: &str) -> Result<Vec<(u32, String)>, StoreError> {
+        let rows = self
+            .query(
+                "SELECT version, robot FROM param_acks WHERE run_id = $1",
+                &[&run],
+            )
+            .await?;
+        rows.iter()
+            .map(|r| Ok((version(r, 0)?, r.try_get(1)?)))
+            .collect()
+    }
+
+    pub(super) async fn add_event(&self, e: &EventRow) -> Result<(), StoreError> {
+        self.execute(
+            "INSERT INTO events (run_id, robot, t, kind, detail, by_name)
+             VALUES ($1, $2, $3, $4, $5, $6)",
+            &[&e.run, &e.robot, &e.t, &e.kind.as_str(), &e.detail, &e.by],
+        )
+        .await?;
+        Ok(())
+    }
+
+    pub(super) async fn events(&self, run: Option<&str>) -> Result<Vec<EventRow>, StoreError> {
+        let rows = self
+            .query(
+                "SELECT t, run_id, robot, kind, detail, by_name FROM events
+                 WHERE $1::text IS NULL OR run_id = $1::text ORDER BY id",
+                &[&run],
+            )
+            .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(EventRow {
+                    t: r.try_get(0)?,
+                    run: r.try_get(1)?,
+                    robot: r.try_get(2)?,
+                    kind: EventKind::from_name(r.try_get(3)?),
+                    detail: r.try_get(4)?,
+                    by: r.try_get(5)?,
+                })
+            })
+            .collect()
+    }
+
+    pub(super) async fn meta(&self, key: &str) -> Result<Option<String>, StoreError> {
+        let rows = self
+            .query("SELECT value FROM meta WHERE key = $1", &[&key])
+            .await?;
+        Ok(match rows.first() {
+            Some(r) => r.try_get(0)?,
+            None => None,
+        })
+    }
+
+    pub(super) async fn set_meta(&self, key: &str, value: Option<&str>) -> Result<(), StoreError> {
+        match value {
+            Some(v) => {
+                self.execute(
+                    "INSERT INTO meta (key, value) VALUES ($1, $2)
+                     ON CONFLICT (key) DO UPDATE SET value = EXCLUDED.value",
+                    &[&key, &v],
+                )
+                .await?
+            }
+            None => {
+                self.execute("DELETE FROM meta WHERE key = $1", &[&key])
+                    .await?
+            }
+        };
+        Ok(())
+    }
+
+    pub(super) async fn queue_records(
+        &self,
+        run: String,
+        robot: String,
+        stream: StreamKind,
+        records: Vec<SeqRecord>,
+    ) -> Result<RecordsAnswer, StoreError> {
+        let (reply, answer) = oneshot::channel();
+        self.writer
+            .send(Gathered::Records {
+                key: (run, robot, stream),
+                records,
+                reply,
+            })
+            .await
+            .map_err(|_| StoreError::Closed)?;
+        Ok(answer)
+    }
+
+    pub(super) async fn records(
+        &self,
+        run: &str,
+        robot: &str,
+        stream: StreamKind,
+    ) -> Result<Vec<SeqRecord>, StoreError> {
+        let rows = self
+            .query(
+                "SELECT seq, param_version, body FROM records
+                 WHERE run_id = $1 AND robot = $2 AND stream = $3 ORDER BY seq",
+                &[&run, &robot, &stream.as_str()],
+            )
+            .await?;
+        let mut out = Vec::with_capacity(rows.len());
+        for r in &rows {
+            let body: &str = r.try_get(2)?;
+            if let Ok(body) = serde_json::from_str(body) {
+                out.push(SeqRecord {
+                    seq: r.try_get::<_, i64>(0)? as u64,
+                    param_version: version(r, 1)?,
+                    body,
+                });
+            }
+        }
+        Ok(out)
+    }
+}
+
+/// A version column (BIGINT) as the u32 it was written from.
+fn version(r: &Row, idx: usize) -> Result<u32, StoreError> {
+    let v: i64 = r.try_get(idx)?;
+    u32::try_from(v).map_err(|_| StoreError::Corrupt(format!("version {v}")))
+}
+
+fn run_from_row(r: &Row) -> Result<RunRow, StoreError> {
+    let state: &str = r.try_get(1)?;
+    let preset: &str = r.try_get(4)?;
+    let order: &str = r.try_get(2)?;
+    Ok(RunRow {
+        id: r.try_get(0)?,
+        state: RunState::from_name(state)
+            .ok_or_else(|| StoreError::Corrupt(format!("unknown run state {state:?}")))?,
+        order: serde_json::from_str(order).unwrap_or_default(),
+        route: r.try_get(3)?,
+        preset: Preset::from_name(preset)
+            .map_err(|_| StoreError::Corrupt(format!("unknown preset {preset:?}")))?,
+        created_at: r.try_get(5)?,
+        started_at: r.try_get(6)?,
+        finished_at: r.try_get(7)?,
+    })
+}
+
+/// Waits for the next group of writes: false once every handle is dropped and the queue is
+/// empty. The group gathers for up to [`RECORD_WINDOW`].
+async fn gather(rx: &mut mpsc::Receiver<Gathered>, group: &mut Vec<Gathered>) -> bool {
+    let Some(first) = rx.recv().await else {
+        return false;
+    };
+    group.push(first);
+    let deadline = tokio::time::Instant::now() + RECORD_WINDOW;
+    while group.len() < QUEUE {
+        tokio::select! {
+            job = rx.recv() => match job {
+                Some(job) => group.push(job),
+                None => break,
+            },
+            () = tokio::time::sleep_until(deadline) => break,
+        }
+    }
+    true
+}
+
+/// The writer: each group in one transaction; on a failure every batch of the group is told
+/// (the agents keep them and send them again), and the connection is made again if it closed.
+async fn write_loop(config: Config, mut client: Option<Client>, mut rx: mpsc::Receiver<Gathered>) {
+    let mut marks = Watermarks::default();
+    let mut group = Vec::with_capacity(QUEUE);
+    while gather(&mut rx, &mut group).await {
+        if client.as_ref().is_none_or(Client::is_closed) {
+            client = open_client(&config).await.ok();
+        }
+        let t0 = std::time::Instant::now();
+        let result = match client.as_mut() {
+            Some(c) => write_group(c, &mut marks, &group).await,
+            None => Err(StoreError::PgUnavailable {
+                reason: "database unreachable",
+                detail: "cannot connect".into(),
+            }),
+        };
+        let took_ms = t0.elapsed().as_secs_f64() * 1e3;
+        if took_ms > 100.0 {
+            tracing::info!(took_ms, batches = group.len(), "store: a slow commit");
+        }
+        let uptos = match result {
+            Ok(uptos) => uptos.into_iter().map(Ok).collect::<Vec<_>>(),
+            Err(e) => {
+                marks.clear();
+                group.iter().map(|_| Err(e.again())).collect()
+            }
+        };
+        let mut uptos = uptos.into_iter();
+        for job in group.drain(..) {
+            if let Gathered::Records { reply, .. } = job {
+                let _ = reply.send(uptos.next().unwrap_or(Err(StoreError::Closed)));
+            }
+        }
+    }
+}
+
+/// The columns of a group's records, one array per column (one statement for them all).
+#[derive(Default)]
+struct Columns {
+    run: Vec<String>,
+    robot: Vec<String>,
+    stream: Vec<&'static str>,
+    seq: Vec<i64>,
+    version: Vec<i64>,
+    body: Vec<String>,
+}
+
+/// Writes one group; gives each batch's highest seq stored without a gap, in order.
+async fn write_group(
+    client: &mut Client,
+    marks: &mut Watermarks,
+    group: &[Gathered],
+) -> Result<Vec<Option<u64>>, StoreError> {
+    let mut cols = Columns::default();
+    let mut offsets: HashMap<&str, f64> = HashMap::new();
+    for job in group {
+        match job {
+            Gathered::Records { key, records, .. } => {
+                for r in records {
+                    cols.run.push(key.0.clone());
+                    cols.robot.push(key.1.clone());
+                    cols.stream.push(key.2.as_str());
+                    cols.seq.push(r.seq as i64);
+                    cols.version.push(i64::from(r.param_version));
+                    cols.body
+                        .push(serde_json::to_string(&r.body).unwrap_or_default());
+                }
+            }
+            Gathered::ClockOffset { id, offset_s } => {
+                offsets.insert(id, *offset_s);
+            }
+        }
+    }
+    let tx = client.transaction().await?;
+    let inserted: HashSet<(String, String, String, i64)> = tx
+        .query(
+            "INSERT INTO records (run_id, robot, stream, seq, param_version, body)
+             SELECT * FROM UNNEST($1::text[], $2::text[], $3::text[], $4::int8[], $5::int8[], $6::text[])
+             ON CONFLICT DO NOTHING
+             RETURNING run_id, robot, stream, seq",
+            &[&cols.run, &cols.robot, &cols.stream, &cols.seq, &cols.version, &cols.body],
+        )
+        .await?
+        .iter()
+        .map(|r| Ok((r.try_get(0)?, r.try_get(1)?, r.try_get(2)?, r.try_get(3)?)))
+        .collect::<Result<_, StoreError>>()?;
+    insert_new_events(&tx, group, &inserted).await?;
+    if !offsets.is_empty() {
+        let (ids, values): (Vec<&str>, Vec<f64>) = offsets.into_iter().unzip();
+        tx.execute(
+            "UPDATE robots SET clock_offset_s = u.o
+             FROM UNNEST($1::text[], $2::float8[]) AS u(id, o) WHERE robots.id = u.id",
+            &[&ids, &values],
+        )
+        .await?;
+    }
+    let mut uptos = Vec::new();
+    for job in group {
+        let Gathered::Records { key, records, .. } = job else {
+            continue;
+        };
+        let upto = match marks.extended(key, records) {
+            Some(upto) => upto,
+            None => contiguous_upto(&tx, key).await?,
+        };
+        marks.note(key.clone(), upto, records);
+        uptos.push(upto);
+    }
+    tx.commit().await?;
+    Ok(uptos)
+}
+
+/// An agent's event enters the run's events once, however often it is resent: those of the
+/// records just inserted.
+async fn insert_new_events(
+    tx: &tokio_postgres::Transaction<'_>,
+    group: &[Gathered],
+    inserted: &HashSet<(String, String, String, i64)>,
+) -> Result<(), StoreError> {
+    let (mut run, mut robot, mut t, mut kind, mut detail) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new(), Vec::new());
+    for job in group {
+        let Gathered::Records { key, records, .. } = job else {
+            continue;
+        };
+        for r in records {
+            let RecordBody::Event { event } = &r.body else {
+                continue;
+            };
+            let id = (
+                key.0.clone(),
+                key.1.clone(),
+                key.2.as_str().to_string(),
+                r.seq as i64,
+            );
+            if inserted.contains(&id) {
+                run.push(key.0.as_str());
+                robot.push(key.1.as_str());
+                t.push(event.time_s);
+                kind.push(event.kind.as_str());
+                detail.push(event.detail.as_str());
+            }
+        }
+    }
+    if !run.is_empty() {
+        tx.execute(
+            "INSERT INTO events (run_id, robot, t, kind, detail)
+             SELECT * FROM UNNEST($1::text[], $2::text[], $3::float8[], $4::text[], $5::text[])",
+            &[&run, &robot, &t, &kind, &detail],
+        )
+        .await?;
+    }
+    Ok(())
+}
+
+/// A stream's highest seq without a gap, counted from the table.
+async fn contiguous_upto(
+    tx: &tokio_postgres::Transaction<'_>,
+    key: &StreamKey,
+) -> Result<Option<u64>, StoreError> {
+    let (run, robot, stream) = (key.0.as_str(), key.1.as_str(), key.2.as_str());
+    let row = tx
+        .query_one(
+            "SELECT COUNT(*), MAX(seq) FROM records WHERE run_id = $1 AND robot = $2 AND stream = $3",
+            &[&run, &robot, &stream],
+        )
+        .await?;
+    let (count, max): (i64, Option<i64>) = (row.try_get(0)?, row.try_get(1)?);
+    match max {
+        None => Ok(None),
+        Some(m) if m + 1 == count => Ok(Some(m as u64)),
+        Some(_) => {
+            let rows = tx
+                .query(
+                    "SELECT seq FROM records WHERE run_id = $1 AND robot = $2 AND stream = $3
+                     ORDER BY seq",
+                    &[&run, &robot, &stream],
+                )
+                .await?;
+            let seqs = rows
+                .iter()
+                .map(|r| r.try_get::<_, i64>(0).map(|s| s as u64))
+                .collect::<Result<Vec<_>, _>>()?;
+            Ok(upto_of(seqs))
+        }
+    }
+}

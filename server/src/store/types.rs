@@ -1,0 +1,162 @@
+//! What the store's API speaks: its error, and the rows it gives and takes (both backends write the same).
+
+use convoy_proto::FollowerParams;
+use convoy_proto::wire::{EventKind, Role};
+use serde::{Deserialize, Serialize};
+
+use super::postgres_errors;
+
+#[derive(Debug, thiserror::Error)]
+pub enum StoreError {
+    #[error("store: {0}")]
+    Sql(#[from] rusqlite::Error),
+    #[error("store (PostgreSQL): {0}")]
+    Pg(tokio_postgres::Error),
+    /// PostgreSQL cannot take writes now (unreachable, disk full, read-only): why, in the
+    /// operator's words, and what it said.
+    #[error("store (PostgreSQL): {reason}: {detail}")]
+    PgUnavailable {
+        reason: &'static str,
+        detail: String,
+    },
+    #[error("store: its thread has stopped")]
+    Closed,
+    #[error("store: cannot start its thread: {0}")]
+    Thread(std::io::Error),
+    /// The group's commit failed (the same failure given to every call of the group).
+    #[error("store: the commit failed: {0}")]
+    Commit(String),
+    /// The database's schema is not one this convoy can use.
+    #[error("store: {0}")]
+    Schema(String),
+    /// A stored value this convoy cannot read.
+    #[error("store: {0}")]
+    Corrupt(String),
+}
+
+impl From<tokio_postgres::Error> for StoreError {
+    fn from(e: tokio_postgres::Error) -> Self {
+        match postgres_errors::unavailable(&e) {
+            Some(reason) => Self::PgUnavailable {
+                reason,
+                detail: e.to_string(),
+            },
+            None => Self::Pg(e),
+        }
+    }
+}
+
+impl StoreError {
+    /// The same failure for another caller of a group (the cause kept, so [`unwritable`]
+    /// still tells a full disk).
+    pub(super) fn again(&self) -> Self {
+        match self {
+            Self::Sql(rusqlite::Error::SqliteFailure(f, m)) => {
+                Self::Sql(rusqlite::Error::SqliteFailure(*f, m.clone()))
+            }
+            Self::PgUnavailable { reason, detail } => Self::PgUnavailable {
+                reason,
+                detail: detail.clone(),
+            },
+            other => Self::Commit(other.to_string()),
+        }
+    }
+}
+
+/// Why the store could not write, in the operator's words, if the failure is the storage's
+/// (full, failing, read-only, unreachable) rather than the request's.
+pub fn unwritable(e: &StoreError) -> Option<&'static str> {
+    match e {
+        StoreError::Sql(rusqlite::Error::SqliteFailure(f, _)) => sqlite_unwritable(f.code),
+        StoreError::PgUnavailable { reason, .. } => Some(reason),
+        _ => None,
+    }
+}
+
+/// A robot as registered: the role it said in its last hello, its clock's offset.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RobotRow {
+    pub id: String,
+    pub role: Option<Role>,
+    pub clock_offset_s: Option<f64>,
+}
+
+/// One event: of a run, or of the hall (`run` None: a login, an e-stop cleared, a token
+/// added).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct EventRow {
+    pub t: f64,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub run: Option<String>,
+    pub robot: Option<String>,
+    pub kind: EventKind,
+    pub detail: String,
+    /// The person whose action this was (the token's name): the audit trail.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub by: Option<String>,
+}
+
+impl EventRow {
+    /// An event of `run` (or the hall) now, by nobody in particular.
+    pub fn new(run: Option<String>, kind: EventKind, detail: impl Into<String>) -> Self {
+        Self {
+            t: convoy_proto::clock::unix_now_s(),
+            run,
+            robot: None,
+            kind,
+            detail: detail.into(),
+            by: None,
+        }
+    }
+
+    pub fn robot(self, robot: impl Into<String>) -> Self {
+        Self {
+            robot: Some(robot.into()),
+            ..self
+        }
+    }
+
+    pub fn at(self, t: f64) -> Self {
+        Self { t, ..self }
+    }
+
+    pub fn by(self, by: impl Into<String>) -> Self {
+        Self {
+            by: Some(by.into()),
+            ..self
+        }
+    }
+}
+
+/// One parameter version of a run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ParamVersion {
+    pub version: u32,
+    /// The robot it was pushed to, or None for all.
+    pub robot: Option<String>,
+    pub params: FollowerParams,
+    pub created_at: f64,
+}
+
+/// The store cannot write: why (short, for the operator), and since when.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Degraded {
+    pub reason: String,
+    pub since_s: f64,
+}
+
+/// The answer to a queued batch of records.
+pub(super) type RecordsAnswer = tokio::sync::oneshot::Receiver<Result<Option<u64>, StoreError>>;
+
+/// Why SQLite could not write, in the operator's words, if the failure is the disk's.
+fn sqlite_unwritable(code: rusqlite::ErrorCode) -> Option<&'static str> {
+    use rusqlite::ErrorCode as C;
+    match code {
+        C::DiskFull => Some("disk full"),
+        C::SystemIoFailure => Some("disk I/O error"),
+        C::ReadOnly => Some("database is read-only"),
+        C::CannotOpen => Some("cannot open the database file"),
+        C::DatabaseCorrupt => Some("database file is corrupt"),
+        _ => None,
+    }
+}

@@ -1,0 +1,246 @@
+//! The store's contract, run alike on SQLite and on PostgreSQL (a throwaway cluster from scripts/dev-postgres.sh): what is written is read back, duplicates are stored once, gaps hold the acknowledgement back, and a reopened store has it all.
+
+mod common;
+
+use common::DevPostgres;
+use convoy_proto::Preset;
+use convoy_proto::wire::{EventKind, EventRecord, RecordBody, Role, SeqRecord, StreamKind};
+use convoy_server::model::{RunRow, RunState};
+use convoy_server::store::{EventRow, Store, StoreUrl};
+
+fn ok<T, E: std::fmt::Display>(r: Result<T, E>) -> T {
+    r.unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn event(seq: u64) -> SeqRecord {
+    SeqRecord {
+        seq,
+        param_version: 1,
+        body: RecordBody::Event {
+            event: EventRecord {
+                time_s: 1_797_000_000.0 + seq as f64,
+                kind: EventKind::Estop,
+                detail: format!("stop {seq}"),
+            },
+        },
+    }
+}
+
+/// Queues a batch and waits until it is durable: the highest seq without a gap.
+async fn store_batch(store: &Store, seqs: &[u64]) -> Option<u64> {
+    let batch = seqs.iter().map(|&s| event(s)).collect();
+    let answer = ok(store
+        .queue_records("run-a".into(), "smr8".into(), StreamKind::Event, batch)
+        .await);
+    ok(answer.await)
+}
+
+fn run_row() -> RunRow {
+    RunRow {
+        id: "run-a".into(),
+        state: RunState::Created,
+        order: vec!["smr8".into(), "smr15".into()],
+        route: "drive @v0.2 :($drivendist > 1)".into(),
+        preset: Preset::V2,
+        created_at: 1_797_000_000.0,
+        started_at: None,
+        finished_at: None,
+    }
+}
+
+/// Writes one of everything and reads it back.
+async fn writes_and_reads(store: &Store) {
+    ok(store
+        .upsert_robot(
+            "smr8".into(),
+            Role::Leader,
+            "0.1".into(),
+            "URG-04LX".into(),
+            1.0,
+        )
+        .await);
+    ok(store.insert_run(run_row()).await);
+    ok(store
+        .set_run_state("run-a".into(), RunState::Running, 2.0)
+        .await);
+    let run = ok(store.run("run-a".into()).await).unwrap_or_else(|| panic!("run-a not stored"));
+    assert_eq!((run.state, run.started_at), (RunState::Running, Some(2.0)));
+    assert_eq!(run.order, ["smr8", "smr15"]);
+    assert_eq!(ok(store.runs().await).len(), 1);
+    assert!(ok(store.run("run-none".into()).await).is_none());
+
+    let p = Preset::V2.params();
+    assert_eq!(
+        ok(store.add_params("run-a".into(), None, p.clone(), 3.0).await),
+        1
+    );
+    let to = Some("smr15".to_string());
+    assert_eq!(ok(store.add_params("run-a".into(), to, p, 4.0).await), 2);
+    let history = ok(store.params_history("run-a".into()).await);
+    assert_eq!(
+        history.iter().map(|v| v.version).collect::<Vec<_>>(),
+        [1, 2]
+    );
+    assert_eq!(history[1].robot.as_deref(), Some("smr15"));
+    for _ in 0..2 {
+        ok(store
+            .ack_params("run-a".into(), 2, "smr15".into(), 5.0)
+            .await);
+    }
+    assert_eq!(
+        ok(store.param_acks("run-a".into()).await),
+        [(2, "smr15".to_string())]
+    );
+
+    let hall = EventRow::new(None, EventKind::Estop, "hall stop").by("ana");
+    ok(store.add_event(hall).await);
+    ok(store
+        .set_meta("estop", Some("{\"latched\":true}".into()))
+        .await);
+    assert_eq!(
+        ok(store.meta("estop").await).as_deref(),
+        Some("{\"latched\":true}")
+    );
+    ok(store.set_meta("estop", None).await);
+    assert_eq!(ok(store.meta("estop").await), None);
+
+    // A clock offset noted before a batch is committed with it (or before it).
+    store.note_clock_offset("smr8".into(), 0.25);
+    assert_eq!(store_batch(store, &[0, 1, 2]).await, Some(2));
+    assert_eq!(
+        store_batch(store, &[2, 3]).await,
+        Some(3),
+        "a resent record"
+    );
+    assert_eq!(
+        store_batch(store, &[5, 6]).await,
+        Some(3),
+        "a gap holds the ack"
+    );
+    assert_eq!(store_batch(store, &[4]).await, Some(6), "the gap filled");
+    let robots = ok(store.robots().await);
+    assert_eq!(robots[0].clock_offset_s, Some(0.25));
+    assert_eq!(robots[0].role, Some(Role::Leader));
+}
+
+/// What a reopened store holds.
+async fn still_there(store: &Store) {
+    let seqs: Vec<u64> = ok(store
+        .records("run-a".into(), "smr8".into(), StreamKind::Event)
+        .await)
+    .iter()
+    .map(|r| r.seq)
+    .collect();
+    assert_eq!(seqs, [0, 1, 2, 3, 4, 5, 6], "each record once");
+    let events = ok(store.events(Some("run-a".into())).await);
+    let details: Vec<&str> = events.iter().map(|e| e.detail.as_str()).collect();
+    assert_eq!(
+        details,
+        [
+            "stop 0", "stop 1", "stop 2", "stop 3", "stop 5", "stop 6", "stop 4"
+        ],
+        "an agent's event enters the run's events once, in the order stored"
+    );
+    let all = ok(store.events(None).await);
+    assert_eq!(all.len(), 8);
+    assert!(
+        all.iter()
+            .any(|e| e.run.is_none() && e.by.as_deref() == Some("ana"))
+    );
+    // The next batch continues from what is stored (the watermark worked out again).
+    assert_eq!(store_batch(store, &[7]).await, Some(7));
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sqlite_keeps_what_it_is_given() {
+    let dir = common::temp_dir("store-sqlite");
+    ok(std::fs::create_dir_all(&dir));
+    let url = StoreUrl::Sqlite(dir.join("convoy.sqlite"));
+    writes_and_reads(&ok(Store::connect(&url).await)).await;
+    still_there(&ok(Store::connect(&url).await)).await;
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_keeps_what_it_is_given() {
+    let Some(pg) = DevPostgres::start("postgres_keeps_what_it_is_given") else {
+        return;
+    };
+    let url = ok(StoreUrl::parse(&pg.url));
+    writes_and_reads(&ok(Store::connect(&url).await)).await;
+    // A second server on the same database (a replica) finds the schema in place.
+    still_there(&ok(Store::connect(&url).await)).await;
+}
+
+/// Queues a batch of `seqs` again and again until it is stored (each failure a storage
+/// failure the store names), within 30 s.
+async fn store_until_stored(store: &Store, seqs: &[u64]) -> Option<u64> {
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(30);
+    loop {
+        let batch = seqs.iter().map(|&s| event(s)).collect();
+        let answer = ok(store
+            .queue_records("run-a".into(), "smr8".into(), StreamKind::Event, batch)
+            .await);
+        match answer.await {
+            Ok(upto) => return upto,
+            Err(e) => assert!(
+                convoy_server::store::unwritable(&e).is_some(),
+                "a failure of the store's own: {e}"
+            ),
+        }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "not stored within 30 s"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(100)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn postgres_away_is_said_and_written_again_when_back() {
+    let Some(pg) = DevPostgres::start("postgres_away_is_said_and_written_again_when_back") else {
+        return;
+    };
+    let store = ok(Store::connect(&ok(StoreUrl::parse(&pg.url))).await);
+    ok(store.insert_run(run_row()).await);
+    assert_eq!(store_batch(&store, &[0, 1]).await, Some(1));
+
+    pg.control("down");
+    let batch = vec![event(2), event(3)];
+    let answer = ok(store
+        .queue_records("run-a".into(), "smr8".into(), StreamKind::Event, batch)
+        .await);
+    let failed = answer
+        .await
+        .err()
+        .unwrap_or_else(|| panic!("stored with the database down"));
+    assert_eq!(
+        convoy_server::store::unwritable(&failed),
+        Some("database unreachable")
+    );
+    let away = store
+        .degraded()
+        .unwrap_or_else(|| panic!("the store does not say it is away"));
+    assert_eq!(away.reason, "database unreachable");
+    assert!(store.runs().await.is_err(), "a read fails, and says so");
+
+    pg.control("up");
+    assert_eq!(store_until_stored(&store, &[2, 3]).await, Some(3));
+    assert!(store.degraded().is_none(), "written again: no longer away");
+    assert_eq!(
+        ok(store.runs().await).len(),
+        1,
+        "the API's connection is made again"
+    );
+
+    // A restart between two writes: the connections are made again.
+    pg.control("restart");
+    assert_eq!(store_until_stored(&store, &[4]).await, Some(4));
+    let seqs: Vec<u64> = ok(store
+        .records("run-a".into(), "smr8".into(), StreamKind::Event)
+        .await)
+    .iter()
+    .map(|r| r.seq)
+    .collect();
+    assert_eq!(seqs, [0, 1, 2, 3, 4], "each record once");
+}
