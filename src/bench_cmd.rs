@@ -39,6 +39,10 @@ pub(crate) struct BenchServerArgs {
     /// it, SQLite in a temporary data directory.
     #[arg(long, value_parser = crate::server_cmd::store_url)]
     store: Option<convoy_server::store::StoreUrl>,
+    /// Server processes on the one --store (PostgreSQL), the load agents split between them
+    /// in turn; e-stops are pressed on the first.
+    #[arg(long, default_value_t = 1, requires = "store")]
+    replicas: usize,
     #[arg(long)]
     json: bool,
 }
@@ -205,20 +209,26 @@ fn cores(pid: u32, ticks0: Option<u64>, wall_s: f64) -> Option<f64> {
 /// A live socket measures telemetry latency: agent send time to arrival here. Frames sent in
 /// the window are counted against what the load says it sent then.
 async fn measure_telemetry(
-    addr: SocketAddr,
-    server_pid: u32,
+    addrs: &[SocketAddr],
+    server_pids: &[u32],
     load: &mut Load,
     seconds: f64,
 ) -> anyhow::Result<TelemetryFigures> {
     use tokio_tungstenite::tungstenite::client::IntoClientRequest;
-    let mut req = format!("ws://{addr}/api/live/ws").into_client_request()?;
-    req.headers_mut()
-        .insert("authorization", format!("Bearer {TOKEN}").parse()?);
-    let (live, _) = tokio_tungstenite::connect_async(req).await?;
-    let (_, mut live) = live.split();
+    // One live socket per replica: each shows the frames of the agents connected to it.
+    let mut feeds = Vec::new();
+    for addr in addrs {
+        let mut req = format!("ws://{addr}/api/live/ws").into_client_request()?;
+        req.headers_mut()
+            .insert("authorization", format!("Bearer {TOKEN}").parse()?);
+        let (live, _) = tokio_tungstenite::connect_async(req).await?;
+        feeds.push(live.split().1);
+    }
+    let mut live = futures_util::stream::select_all(feeds);
     // A second for the load to settle after connecting before the window opens.
     tokio::time::sleep(Duration::from_secs(1)).await;
-    let (server0, load0) = (cpu_ticks(server_pid), cpu_ticks(load.pid()));
+    let server0: Vec<Option<u64>> = server_pids.iter().map(|p| cpu_ticks(*p)).collect();
+    let load0 = cpu_ticks(load.pid());
     let started = Instant::now();
     let window_start_s = unix_now_s();
     let window_end_s = window_start_s + seconds;
@@ -230,14 +240,20 @@ async fn measure_telemetry(
     while unix_now_s() < window_end_s + 2.0 {
         if cpu.0.is_none() && unix_now_s() >= window_end_s {
             let wall = started.elapsed().as_secs_f64();
+            let servers: Option<Vec<f64>> = server_pids
+                .iter()
+                .zip(&server0)
+                .map(|(p, t0)| cores(*p, *t0, wall))
+                .collect();
             cpu = (
-                cores(server_pid, server0, wall),
+                servers.map(|c| c.iter().sum()),
                 cores(load.pid(), load0, wall),
             );
         }
         if sampled_at.elapsed() >= Duration::from_millis(500) {
             sampled_at = Instant::now();
-            if let Some(now) = rss_mb(server_pid) {
+            let rss: Option<f64> = server_pids.iter().map(|p| rss_mb(*p)).sum();
+            if let Some(now) = rss {
                 rss_max = Some(rss_max.map_or(now, |m| m.max(now)));
             }
         }
@@ -272,6 +288,8 @@ async fn measure_telemetry(
 struct EstopFigures {
     wheels_ms: LatencyRecorder,
     all_agents_ms: LatencyRecorder,
+    /// To the last load agent on each replica (pressed on the first).
+    by_replica_ms: Vec<LatencyRecorder>,
 }
 
 /// E-stops under the load, each on a freshly started run of the simulated robots.
@@ -280,11 +298,12 @@ async fn measure_estops(
     world: &VirtualWorld,
     ids: &[String],
     load: &mut Load,
-    (n, agents): (usize, usize),
+    (n, agents, replicas): (usize, usize, usize),
 ) -> anyhow::Result<EstopFigures> {
     let mut f = EstopFigures {
         wheels_ms: LatencyRecorder::new(),
         all_agents_ms: LatencyRecorder::new(),
+        by_replica_ms: (0..replicas).map(|_| LatencyRecorder::new()).collect(),
     };
     for k in 1..=n {
         eprint!("\re-stop {k}/{n}");
@@ -332,6 +351,15 @@ async fn measure_estops(
             if got["got"].as_u64() == Some(agents as u64) {
                 let last = got["last_s"].as_f64().unwrap_or(t0_s);
                 f.all_agents_ms.record_ms((last - t0_s) * 1000.0);
+                for (r, at) in f
+                    .by_replica_ms
+                    .iter_mut()
+                    .zip(got["last_s_by_server"].as_array().into_iter().flatten())
+                {
+                    if let Some(at) = at.as_f64() {
+                        r.record_ms((at - t0_s) * 1000.0);
+                    }
+                }
                 break;
             }
             if t0.elapsed() > Duration::from_secs(5) {
@@ -392,7 +420,16 @@ async fn bench(
     dir: &Path,
     data: &Path,
 ) -> anyhow::Result<Value> {
-    let (server, addr) = start_server(exe, data, args.store.as_ref()).await?;
+    if args.replicas == 0 {
+        bail!("--replicas must be at least 1");
+    }
+    let mut servers = Vec::new();
+    for _ in 0..args.replicas {
+        servers.push(start_server(exe, data, args.store.as_ref()).await?);
+    }
+    let addrs: Vec<SocketAddr> = servers.iter().map(|(_, a)| *a).collect();
+    let pids: Vec<u32> = servers.iter().map(|(c, _)| c.0.id()).collect();
+    let addr = addrs[0];
     let ids = scenario::robot_ids(2);
     let load_ids: Vec<String> = (0..args.agents).map(|i| format!("load{i}")).collect();
     eprintln!("adding {} agent tokens", ids.len() + load_ids.len());
@@ -424,7 +461,7 @@ async fn bench(
     let tasks = spawn_server_agents(&world, addr, &tokens, &files, &params, &stop_rx);
 
     eprintln!("starting {} load agents in their own process", args.agents);
-    let mut load = Load::start(exe, &[addr], &token_file, args.rate)?;
+    let mut load = Load::start(exe, &addrs, &token_file, args.rate)?;
     let ready = load.next(Duration::from_secs(180))?;
     if ready["ready"].as_u64() != Some(args.agents as u64) {
         bail!("the load process did not start: {ready}");
@@ -433,8 +470,9 @@ async fn bench(
         "{} load agents connected; measuring for {} s",
         args.agents, args.seconds
     );
-    let telemetry = measure_telemetry(addr, server.0.id(), &mut load, args.seconds).await?;
-    let estops = measure_estops(addr, &world, &ids, &mut load, (args.estops, args.agents)).await?;
+    let telemetry = measure_telemetry(&addrs, &pids, &mut load, args.seconds).await?;
+    let counts = (args.estops, args.agents, args.replicas);
+    let estops = measure_estops(addr, &world, &ids, &mut load, counts).await?;
     eprintln!();
     let end = load.ask("end")?;
     let _ = stop_tx.send(true);
@@ -442,7 +480,7 @@ async fn bench(
         let _ = t.await;
     }
     drop(load);
-    drop(server);
+    drop(servers);
     let received = telemetry.latencies.len() as u64;
     Ok(json!({
         "store": args.store.as_ref().map_or("sqlite", |_| "postgres"),
@@ -460,5 +498,7 @@ async fn bench(
         "load_cpu_cores": telemetry.load_cpu_cores,
         "estop_all_agents_ms": summary(&estops.all_agents_ms),
         "estop_wheels_ms": summary(&estops.wheels_ms),
+        "replicas": args.replicas,
+        "estop_by_replica_ms": estops.by_replica_ms.iter().map(summary).collect::<Vec<_>>(),
     }))
 }

@@ -2,7 +2,7 @@
 //! the server's CPU and memory are measured apart from the load's. Driven over stdin/stdout,
 //! one JSON object a line: it says `{"ready": N}` once every agent is connected with a run of
 //! its own, then answers `count A B` (telemetry sent with a send time in [A, B)), `estop K`
-//! (how many agents got their K-th e-stop and when the last did), and `end` (records sent
+//! (how many agents got their K-th e-stop and when the last did, of all and of each server's), and `end` (records sent
 //! and acknowledged, then it exits).
 
 use std::io::{BufRead, Write};
@@ -38,8 +38,9 @@ pub(crate) struct BenchLoadArgs {
 struct Tally {
     /// Send time of every telemetry message.
     sent_s: Vec<f64>,
-    /// Arrival times of the K-th e-stop (index K-1), one per agent that got it.
-    estops: Vec<Vec<f64>>,
+    /// Arrival times of the K-th e-stop (index K-1), one per agent that got it, with the
+    /// agent's index.
+    estops: Vec<Vec<(f64, usize)>>,
     records_sent: u64,
     /// Per agent, records acknowledged (highest `upto` + 1).
     acked: Vec<u64>,
@@ -102,7 +103,8 @@ pub(crate) fn run(args: &BenchLoadArgs) -> anyhow::Result<()> {
         }
         say(&json!({"ready": agents.len()}))?;
         let t2 = t.clone();
-        tokio::task::spawn_blocking(move || answer(&t2, &stop_tx)).await??;
+        let servers = args.server.len();
+        tokio::task::spawn_blocking(move || answer(&t2, &stop_tx, servers)).await??;
         Ok(())
     })
 }
@@ -115,7 +117,11 @@ fn say(v: &Value) -> anyhow::Result<()> {
 }
 
 /// Answers the driver's questions until `end` (or its stdin closes).
-fn answer(t: &Shared, stop: &tokio::sync::watch::Sender<bool>) -> anyhow::Result<()> {
+fn answer(
+    t: &Shared,
+    stop: &tokio::sync::watch::Sender<bool>,
+    servers: usize,
+) -> anyhow::Result<()> {
     for line in std::io::stdin().lock().lines() {
         let line = line?;
         let words: Vec<&str> = line.split_whitespace().collect();
@@ -136,11 +142,18 @@ fn answer(t: &Shared, stop: &tokio::sync::watch::Sender<bool>) -> anyhow::Result
                     .estops
                     .get(k.wrapping_sub(1))
                     .map_or(&[][..], Vec::as_slice);
-                let last = got
-                    .iter()
-                    .copied()
-                    .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))));
-                say(&json!({"got": got.len(), "last_s": last}))?;
+                let last = |on: &dyn Fn(usize) -> bool| {
+                    got.iter()
+                        .filter(|(_, i)| on(*i))
+                        .map(|(at, _)| *at)
+                        .fold(None, |m: Option<f64>, x| Some(m.map_or(x, |m| m.max(x))))
+                };
+                // Agent i is on server i % servers.
+                let by_server: Vec<Option<f64>> =
+                    (0..servers).map(|n| last(&|i| i % servers == n)).collect();
+                say(
+                    &json!({"got": got.len(), "last_s": last(&|_| true), "last_s_by_server": by_server}),
+                )?;
             }
             ["end"] => {
                 // No more records; the ones in flight are acknowledged within moments.
@@ -231,7 +244,7 @@ impl Agent {
                             if g.estops.len() < estops {
                                 g.estops.resize(estops, Vec::new());
                             }
-                            g.estops[estops - 1].push(at);
+                            g.estops[estops - 1].push((at, self.i));
                         }
                         Ok(ServerMsg::Ack { upto, .. }) => {
                             tally(&self.t).acked[self.i] = upto + 1;

@@ -12,6 +12,7 @@ use crate::auth::Principal;
 use crate::error::ApiError;
 pub use crate::latch::{Confirmation, EstopSource, Latch, STILL_MPS};
 use crate::model::{LiveMsg, RunState};
+use crate::peers::PeerNews;
 use crate::store::EventRow;
 
 /// The store's key for the latch.
@@ -98,6 +99,11 @@ pub fn few(robots: &[String]) -> String {
 /// robots). Works while the store cannot write: the robots stop first.
 pub async fn trigger(s: &Shared, source: EstopSource, by: &str) -> Latch {
     let robots = s.hub.estop_all();
+    let news = PeerNews::HallEstop {
+        source,
+        by: by.to_string(),
+    };
+    crate::peers::tell(&s.store, s.replica, news);
     s.metrics.estop();
     let now = unix_now_s();
     tracing::warn!(target: "convoy::audit", robots = robots.len(), names = %few(&robots),
@@ -112,33 +118,10 @@ pub async fn trigger(s: &Shared, source: EstopSource, by: &str) -> Latch {
     for r in &robots {
         latch.sent(r, now);
     }
-    let running: Vec<_> = s
-        .running
-        .lock()
-        .map(|r| r.keys().cloned().collect())
-        .unwrap_or_default();
-    for id in running {
+    let detail = format!("{} by {by}", source.as_str());
+    for id in abort_running(s, &detail, by, now).await {
         if !latch.runs.contains(&id) {
-            latch.runs.push(id.clone());
-        }
-        let detail = format!("{} by {by}", source.as_str());
-        let event = EventRow::new(Some(id.clone()), EventKind::Estop, detail)
-            .at(now)
-            .by(by);
-        if let Err(e) = s.store.add_event(event).await {
-            tracing::error!(run = %id, error = %e, "e-stop event not stored");
-        }
-        match crate::runs::find_run(s, &id).await {
-            Ok(run) => {
-                if let Err(e) = crate::runs::set_state(s, &run, RunState::Aborted).await {
-                    tracing::error!(run = %id, error = %e, "run not marked aborted");
-                }
-            }
-            Err(e) => tracing::error!(run = %id, error = %e, "e-stopped run not found"),
-        }
-        // Whatever the store said, the run is over for the supervisor.
-        if let Ok(mut r) = s.running.lock() {
-            r.remove(&id);
+            latch.runs.push(id);
         }
     }
     s.estop.set(Some(latch.clone()));
@@ -148,6 +131,36 @@ pub async fn trigger(s: &Shared, source: EstopSource, by: &str) -> Latch {
         latch: Some(latch.clone()),
     });
     latch
+}
+
+/// Aborts every run this server runs, each with an e-stop event; gives their ids.
+async fn abort_running(s: &Shared, detail: &str, by: &str, now: f64) -> Vec<String> {
+    let running: Vec<_> = s
+        .running
+        .lock()
+        .map(|r| r.keys().cloned().collect())
+        .unwrap_or_default();
+    for id in &running {
+        let event = EventRow::new(Some(id.clone()), EventKind::Estop, detail)
+            .at(now)
+            .by(by);
+        if let Err(e) = s.store.add_event(event).await {
+            tracing::error!(run = %id, error = %e, "e-stop event not stored");
+        }
+        match crate::runs::find_run(s, id).await {
+            Ok(run) => {
+                if let Err(e) = crate::runs::set_state(s, &run, RunState::Aborted).await {
+                    tracing::error!(run = %id, error = %e, "run not marked aborted");
+                }
+            }
+            Err(e) => tracing::error!(run = %id, error = %e, "e-stopped run not found"),
+        }
+        // Whatever the store said, the run is over for the supervisor.
+        if let Ok(mut r) = s.running.lock() {
+            r.remove(id);
+        }
+    }
+    running
 }
 
 /// A robot's telemetry: confirms its stop once its wheels are at zero; a follower that
@@ -196,6 +209,12 @@ pub async fn trigger_run(s: &Shared, run: &crate::model::RunRow, by: &str) -> Ve
         .filter(|r| s.hub.estop_one(r))
         .cloned()
         .collect();
+    let news = PeerNews::RunEstop {
+        run: run.id.clone(),
+        robots: run.order.clone(),
+        by: by.to_string(),
+    };
+    crate::peers::tell(&s.store, s.replica, news);
     s.metrics.estop();
     tracing::warn!(target: "convoy::audit", run = %run.id, robots = %few(&robots), by, "run e-stop");
     if !run.state.is_over() {
@@ -243,6 +262,10 @@ pub async fn clear(s: &Shared, who: &Principal) -> Result<Latch, ApiError> {
     };
     s.store.set_meta(META_KEY, None).await?;
     s.estop.set(None);
+    let news = PeerNews::EstopCleared {
+        by: who.name.clone(),
+    };
+    crate::peers::tell(&s.store, s.replica, news);
     let unconfirmed: Vec<&str> = latch
         .robots
         .iter()
@@ -274,5 +297,59 @@ pub fn refuse_while_latched(s: &Shared) -> Result<(), ApiError> {
             latch.describe()
         ))),
         None => Ok(()),
+    }
+}
+
+/// Acts on the other replicas' e-stops until the server stops (nothing to do without
+/// replicas). The replica where it was pressed stores it (events, runs aborted, the latch);
+/// here the robots connected to this replica are stopped, and the latch held in memory and
+/// shown to this replica's viewers.
+pub async fn follow_peers(s: Shared) {
+    let Some(mut news) = crate::peers::news(&s.store, s.replica) else {
+        return;
+    };
+    while let Some(n) = news.recv().await {
+        match n {
+            PeerNews::HallEstop { source, by } => {
+                let robots = s.hub.estop_all();
+                tracing::warn!(robots = robots.len(), names = %few(&robots), by,
+                    "e-stop from another replica");
+                let now = unix_now_s();
+                let mut latch = s
+                    .estop
+                    .get()
+                    .unwrap_or_else(|| Latch::new(now, source, &by));
+                for r in &robots {
+                    latch.sent(r, now);
+                }
+                s.estop.set(Some(latch.clone()));
+                let detail = format!("{} by {by} on another replica", source.as_str());
+                for id in abort_running(&s, &detail, &by, now).await {
+                    if !latch.runs.contains(&id) {
+                        latch.runs.push(id);
+                    }
+                }
+                s.estop.set(Some(latch.clone()));
+                s.hub.publish(&LiveMsg::Estop {
+                    robots,
+                    latch: Some(latch),
+                });
+            }
+            PeerNews::RunEstop { run, robots, by } => {
+                let sent: Vec<String> = robots.into_iter().filter(|r| s.hub.estop_one(r)).collect();
+                tracing::warn!(run, robots = %few(&sent), by, "run e-stop from another replica");
+                if let Ok(mut r) = s.running.lock() {
+                    r.remove(&run);
+                }
+            }
+            PeerNews::EstopCleared { by } => {
+                tracing::info!(by, "e-stop cleared on another replica");
+                s.estop.set(None);
+                s.hub.publish(&LiveMsg::Estop {
+                    robots: Vec::new(),
+                    latch: None,
+                });
+            }
+        }
     }
 }

@@ -47,6 +47,7 @@ pub mod metrics;
 pub mod model;
 pub mod monitor;
 pub mod openapi;
+pub mod peers;
 pub mod playback;
 pub mod recording;
 pub mod runs;
@@ -104,6 +105,8 @@ pub struct AppState {
     pub allowed_origins: Vec<String>,
     /// The hall's e-stop latch.
     pub estop: estop::EstopState,
+    /// This server's name among replicas on one store ([`peers`]).
+    pub replica: u64,
     pub metrics: metrics::Metrics,
     pub alarms: std::sync::Mutex<alarms::Alarms>,
     /// The hall's map, when one is known (the simulation's walls, or `--world FILE`).
@@ -185,6 +188,7 @@ impl AppState {
                 sessions: access::Sessions::open(data_dir),
                 allowed_origins: options.allowed_origins,
                 estop: estop::EstopState::default(),
+                replica: peers::replica_id(),
                 metrics: metrics::Metrics::new(),
                 alarms: Default::default(),
                 world: std::sync::OnceLock::new(),
@@ -316,6 +320,7 @@ pub async fn serve(
 ) -> std::io::Result<()> {
     runs::load_running(&state).await;
     estop::load(&state).await;
+    let peers = tokio::spawn(estop::follow_peers(state.clone()));
     let supervisor = tokio::spawn(supervisor::run(state.clone(), state.wake.clone()));
     let watch = tokio::spawn(watch_tokens(state.clone()));
     let probe = tokio::spawn(watch_store(state.clone()));
@@ -331,6 +336,7 @@ pub async fn serve(
         .with_graceful_shutdown(shutdown)
         .await;
     supervisor.abort();
+    peers.abort();
     watch.abort();
     probe.abort();
     monitor.abort();

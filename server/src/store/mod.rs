@@ -93,6 +93,31 @@ impl Store {
         }
     }
 
+    /// Tells every replica on this store (PostgreSQL's NOTIFY; itself included). A SQLite
+    /// store has no replicas: nothing is sent.
+    pub async fn notify_peers(&self, payload: &str) -> Result<(), StoreError> {
+        match &self.backend {
+            Backend::Sqlite(_) => Ok(()),
+            Backend::Postgres(pg) => pg.notify(payload).await,
+        }
+    }
+
+    /// What replicas on this store notify; None for a SQLite store (no replicas).
+    pub fn listen_peers(&self) -> Option<tokio::sync::mpsc::Receiver<String>> {
+        match &self.backend {
+            Backend::Sqlite(_) => None,
+            Backend::Postgres(pg) => Some(pg.listen()),
+        }
+    }
+
+    /// Whether this server hears the other replicas now (false for SQLite: no replicas).
+    pub fn peers_listening(&self) -> bool {
+        match &self.backend {
+            Backend::Sqlite(_) => false,
+            Backend::Postgres(pg) => pg.listening(),
+        }
+    }
+
     /// None while the store writes; else why it cannot.
     pub fn degraded(&self) -> Option<Degraded> {
         self.health.lock().ok().and_then(|h| h.clone())

@@ -24,7 +24,7 @@ const CONNECT_TIMEOUT: Duration = Duration::from_secs(5);
 const QUEUE: usize = 8192;
 
 /// How long record writes gather before their commit (as the SQLite store's).
-const RECORD_WINDOW: Duration = Duration::from_millis(250);
+const RECORD_WINDOW: Duration = Duration::from_millis(100);
 
 /// The lock that serialises replicas migrating one database at once.
 const MIGRATION_LOCK: i64 = 0x636f_6e76_6f79; // "convoy"
@@ -93,6 +93,8 @@ pub(super) struct Pg {
     /// The API's connection; replaced when it closes.
     client: Mutex<Option<Arc<Client>>>,
     writer: mpsc::Sender<Gathered>,
+    /// A connection listens for the other replicas' news now.
+    listening: Arc<std::sync::atomic::AtomicBool>,
 }
 
 impl std::fmt::Debug for Pg {
@@ -118,6 +120,7 @@ impl Pg {
             config,
             client: Mutex::new(Some(Arc::new(client))),
             writer,
+            listening: Arc::default(),
         })
     }
 
@@ -693,4 +696,102 @@ async fn contiguous_upto(
             Ok(upto_of(seqs))
         }
     }
+}
+
+/// The channel replicas speak on (`NOTIFY convoy_peers`).
+pub(super) const PEER_CHANNEL: &str = "convoy_peers";
+
+impl Pg {
+    /// Tells every server listening on this database (`pg_notify`, delivered after this
+    /// returns; to this server too).
+    pub(super) async fn notify(&self, payload: &str) -> Result<(), StoreError> {
+        self.query("SELECT pg_notify($1, $2)", &[&PEER_CHANNEL, &payload])
+            .await?;
+        Ok(())
+    }
+
+    /// What servers on this database notify, from a connection of its own that listens
+    /// (made again, and listening again, when it closes; what was notified meanwhile is
+    /// lost, as PostgreSQL keeps no notification for a listener that is away).
+    pub(super) fn listen(&self) -> mpsc::Receiver<String> {
+        let (tx, rx) = mpsc::channel(1024);
+        tokio::spawn(listen_loop(self.config.clone(), tx, self.listening.clone()));
+        rx
+    }
+
+    /// Whether a connection listens for the other replicas' news now.
+    pub(super) fn listening(&self) -> bool {
+        self.listening.load(std::sync::atomic::Ordering::Acquire)
+    }
+}
+
+/// See [`Pg::listen`]: until the receiver is dropped.
+async fn listen_loop(
+    config: Config,
+    tx: mpsc::Sender<String>,
+    listening: Arc<std::sync::atomic::AtomicBool>,
+) {
+    let mut said_away = false;
+    while !tx.is_closed() && listen_once(&config, &tx, &mut said_away, &listening).await {
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// One listening connection, until it ends: false once the receiver is dropped.
+async fn listen_once(
+    config: &Config,
+    tx: &mpsc::Sender<String>,
+    said_away: &mut bool,
+    listening: &std::sync::atomic::AtomicBool,
+) -> bool {
+    use futures_util::StreamExt;
+    use std::sync::atomic::Ordering;
+    let connected = tokio::time::timeout(CONNECT_TIMEOUT, config.connect(NoTls)).await;
+    let Ok(Ok((client, mut connection))) = connected else {
+        if !*said_away {
+            tracing::warn!("replicas: cannot listen on the store; trying again");
+            *said_away = true;
+        }
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        return true;
+    };
+    let sql = format!("LISTEN {PEER_CHANNEL}");
+    let mut messages = futures_util::stream::poll_fn(move |cx| connection.poll_message(cx));
+    let answered = {
+        // The connection is polled (by `messages`) for LISTEN to be answered.
+        let mut listen = std::pin::pin!(client.batch_execute(&sql));
+        loop {
+            tokio::select! {
+                r = &mut listen => break r.is_ok(),
+                m = messages.next() => if m.is_none() { break false },
+            }
+        }
+    };
+    if !answered {
+        return true;
+    }
+    if *said_away {
+        tracing::info!("replicas: listening on the store again");
+        *said_away = false;
+    }
+    listening.store(true, Ordering::Release);
+    while let Some(m) = messages.next().await {
+        match m {
+            Ok(tokio_postgres::AsyncMessage::Notification(n)) => {
+                if tx.send(n.payload().to_string()).await.is_err() {
+                    listening.store(false, Ordering::Release);
+                    return false;
+                }
+            }
+            Ok(_) => {}
+            Err(e) => {
+                tracing::warn!(error = %e, "replicas: the listening connection ended");
+                break;
+            }
+        }
+    }
+    listening.store(false, Ordering::Release);
+    *said_away = true;
+    drop(client);
+    true
 }
