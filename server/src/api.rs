@@ -216,7 +216,7 @@ pub async fn create_run(
         run.preset.name()
     );
     audit::record(&s, &who, Some(&id), "create run", what).await;
-    s.hub.publish(&LiveMsg::Run { run });
+    crate::peers::share(&s, &LiveMsg::Run { run });
     Ok((StatusCode::CREATED, Json(Created { id })))
 }
 

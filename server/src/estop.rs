@@ -300,56 +300,47 @@ pub fn refuse_while_latched(s: &Shared) -> Result<(), ApiError> {
     }
 }
 
-/// Acts on the other replicas' e-stops until the server stops (nothing to do without
-/// replicas). The replica where it was pressed stores it (events, runs aborted, the latch);
-/// here the robots connected to this replica are stopped, and the latch held in memory and
-/// shown to this replica's viewers.
-pub async fn follow_peers(s: Shared) {
-    let Some(mut news) = crate::peers::news(&s.store, s.replica) else {
-        return;
-    };
-    while let Some(n) = news.recv().await {
-        match n {
-            PeerNews::HallEstop { source, by } => {
-                let robots = s.hub.estop_all();
-                tracing::warn!(robots = robots.len(), names = %few(&robots), by,
-                    "e-stop from another replica");
-                let now = unix_now_s();
-                let mut latch = s
-                    .estop
-                    .get()
-                    .unwrap_or_else(|| Latch::new(now, source, &by));
-                for r in &robots {
-                    latch.sent(r, now);
-                }
-                s.estop.set(Some(latch.clone()));
-                let detail = format!("{} by {by} on another replica", source.as_str());
-                for id in abort_running(&s, &detail, &by, now).await {
-                    if !latch.runs.contains(&id) {
-                        latch.runs.push(id);
-                    }
-                }
-                s.estop.set(Some(latch.clone()));
-                s.hub.publish(&LiveMsg::Estop {
-                    robots,
-                    latch: Some(latch),
-                });
-            }
-            PeerNews::RunEstop { run, robots, by } => {
-                let sent: Vec<String> = robots.into_iter().filter(|r| s.hub.estop_one(r)).collect();
-                tracing::warn!(run, robots = %few(&sent), by, "run e-stop from another replica");
-                if let Ok(mut r) = s.running.lock() {
-                    r.remove(&run);
-                }
-            }
-            PeerNews::EstopCleared { by } => {
-                tracing::info!(by, "e-stop cleared on another replica");
-                s.estop.set(None);
-                s.hub.publish(&LiveMsg::Estop {
-                    robots: Vec::new(),
-                    latch: None,
-                });
-            }
+/// Another replica's hall e-stop: the robots connected here are stopped, the runs this
+/// replica runs aborted, and the latch held in memory and shown to this replica's viewers
+/// (the replica where it was pressed stores the latch).
+pub async fn on_peer_hall(s: &Shared, source: EstopSource, by: &str) {
+    let robots = s.hub.estop_all();
+    tracing::warn!(robots = robots.len(), names = %few(&robots), by,
+        "e-stop from another replica");
+    let now = unix_now_s();
+    let mut latch = s.estop.get().unwrap_or_else(|| Latch::new(now, source, by));
+    for r in &robots {
+        latch.sent(r, now);
+    }
+    s.estop.set(Some(latch.clone()));
+    let detail = format!("{} by {by} on another replica", source.as_str());
+    for id in abort_running(s, &detail, by, now).await {
+        if !latch.runs.contains(&id) {
+            latch.runs.push(id);
         }
     }
+    s.estop.set(Some(latch.clone()));
+    s.hub.publish(&LiveMsg::Estop {
+        robots,
+        latch: Some(latch),
+    });
+}
+
+/// Another replica's e-stop of a run: its robots connected here are stopped.
+pub fn on_peer_run(s: &Shared, run: &str, robots: Vec<String>, by: &str) {
+    let sent: Vec<String> = robots.into_iter().filter(|r| s.hub.estop_one(r)).collect();
+    tracing::warn!(run, robots = %few(&sent), by, "run e-stop from another replica");
+    if let Ok(mut r) = s.running.lock() {
+        r.remove(run);
+    }
+}
+
+/// Another replica's operator cleared the hall's e-stop.
+pub fn on_peer_cleared(s: &Shared, by: &str) {
+    tracing::info!(by, "e-stop cleared on another replica");
+    s.estop.set(None);
+    s.hub.publish(&LiveMsg::Estop {
+        robots: Vec::new(),
+        latch: None,
+    });
 }

@@ -460,6 +460,13 @@ impl Hub {
         }
     }
 
+    /// Sends a frame already encoded (another replica's) to every viewer.
+    pub fn publish_text(&self, text: String) {
+        if self.live.receiver_count() > 0 {
+            let _ = self.live.send(Utf8Bytes::from(text));
+        }
+    }
+
     pub fn subscribe(&self) -> broadcast::Receiver<Utf8Bytes> {
         self.live.subscribe()
     }

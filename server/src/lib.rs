@@ -50,6 +50,7 @@ pub mod openapi;
 pub mod peers;
 pub mod playback;
 pub mod recording;
+pub mod replicas;
 pub mod runs;
 pub mod session;
 pub mod store;
@@ -320,7 +321,7 @@ pub async fn serve(
 ) -> std::io::Result<()> {
     runs::load_running(&state).await;
     estop::load(&state).await;
-    let peers = tokio::spawn(estop::follow_peers(state.clone()));
+    let peers = tokio::spawn(replicas::follow(state.clone()));
     let supervisor = tokio::spawn(supervisor::run(state.clone(), state.wake.clone()));
     let watch = tokio::spawn(watch_tokens(state.clone()));
     let probe = tokio::spawn(watch_store(state.clone()));

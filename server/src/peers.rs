@@ -1,9 +1,16 @@
-//! What replicas on one PostgreSQL store tell each other (NOTIFY on the store): e-stops of the hall and of a run, and the hall's e-stop cleared, so a stop pressed on any replica reaches the robots connected to every one.
+//! What replicas on one PostgreSQL store tell each other (NOTIFY on the store): e-stops of the hall and of a run, the hall's e-stop cleared, parameter pushes, and the live feed's news of runs, so each replica's robots and viewers hear what happened on any other.
 
+use convoy_proto::FollowerParams;
 use serde::{Deserialize, Serialize};
 
+use crate::Shared;
 use crate::latch::EstopSource;
+use crate::model::LiveMsg;
 use crate::store::Store;
+
+/// NOTIFY carries at most 8000 bytes; news longer than this is not sent (the other
+/// replicas' viewers see it at their next look at the API).
+const MAX_PAYLOAD: usize = 7900;
 
 /// News for the other replicas.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -19,6 +26,17 @@ pub enum PeerNews {
     },
     /// An operator cleared the hall's e-stop.
     EstopCleared { by: String },
+    /// A parameter version pushed to these robots of a run (those connected to another
+    /// replica are sent it there).
+    Params {
+        run: String,
+        version: u32,
+        robots: Vec<String>,
+        params: Box<FollowerParams>,
+    },
+    /// A frame of the live feed (a run created or changing state, parameters pushed or
+    /// acknowledged), encoded, for the other replicas' viewers.
+    Live { frame: String },
 }
 
 /// News as it travels: which replica it is from (a replica hears its own too).
@@ -43,12 +61,28 @@ pub fn tell(store: &Store, from: u64, news: PeerNews) {
     let Ok(payload) = serde_json::to_string(&Envelope { from, news }) else {
         return;
     };
+    if payload.len() > MAX_PAYLOAD {
+        tracing::debug!(
+            bytes = payload.len(),
+            "replicas: news too long for NOTIFY, not sent"
+        );
+        return;
+    }
     let store = store.clone();
     tokio::spawn(async move {
         if let Err(e) = store.notify_peers(&payload).await {
             tracing::error!(error = %e, "replicas: news not sent to the other replicas");
         }
     });
+}
+
+/// Shows `msg` to this replica's viewers and to every other replica's.
+pub fn share(s: &Shared, msg: &LiveMsg) {
+    let frame = serde_json::to_string(msg).unwrap_or_default();
+    s.hub.publish_text(frame.clone());
+    if s.store.listen_peers_possible() {
+        tell(&s.store, s.replica, PeerNews::Live { frame });
+    }
 }
 
 /// The other replicas' news, decoded, as it comes; None for a store without replicas.

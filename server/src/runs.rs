@@ -70,10 +70,13 @@ pub async fn set_state_because(
         .add_event(EventRow::new(Some(run.id.clone()), state.event(), reason).at(now))
         .await?;
     tracing::info!(run = %run.id, state = state.as_str(), reason, "run state");
-    s.hub.publish(&LiveMsg::RunState {
-        run: run.id.clone(),
-        state,
-    });
+    crate::peers::share(
+        s,
+        &LiveMsg::RunState {
+            run: run.id.clone(),
+            state,
+        },
+    );
     Ok(())
 }
 
@@ -170,28 +173,51 @@ pub async fn push_params(
         .add_params(id.to_string(), robot.clone(), params.clone(), unix_now_s())
         .await?;
     if run.state == RunState::Running {
-        for r in run
+        let robots: Vec<String> = run
             .order
             .iter()
             .filter(|r| robot.as_ref().is_none_or(|x| x == *r))
-        {
-            s.hub.send(
-                r,
-                convoy_proto::wire::ServerMsg::Params {
-                    run: id.to_string(),
-                    version,
-                    params: params.clone(),
-                },
-            );
-        }
+            .cloned()
+            .collect();
+        send_params(s, id, version, &robots, &params);
+        let news = crate::peers::PeerNews::Params {
+            run: id.to_string(),
+            version,
+            robots,
+            params: Box::new(params),
+        };
+        crate::peers::tell(&s.store, s.replica, news);
     }
     let to = robot.as_deref().unwrap_or("all robots");
     let what = format!("version {version} to {to}: {patch}");
     crate::audit::record(s, who, Some(id), "push parameters", what).await;
-    s.hub.publish(&LiveMsg::Params {
-        run: id.to_string(),
-        version,
-        robot,
-    });
+    crate::peers::share(
+        s,
+        &LiveMsg::Params {
+            run: id.to_string(),
+            version,
+            robot,
+        },
+    );
     Ok(version)
+}
+
+/// Sends a parameter version to those of `robots` connected here.
+pub fn send_params(
+    s: &Shared,
+    run: &str,
+    version: u32,
+    robots: &[String],
+    params: &FollowerParams,
+) {
+    for r in robots {
+        s.hub.send(
+            r,
+            convoy_proto::wire::ServerMsg::Params {
+                run: run.to_string(),
+                version,
+                params: params.clone(),
+            },
+        );
+    }
 }

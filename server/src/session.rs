@@ -488,11 +488,12 @@ impl Session {
             .await;
         if acked.is_ok() {
             tracing::info!(robot = %self.robot, run = %run, version, "parameters acknowledged");
-            self.s.hub.publish(&LiveMsg::ParamsAck {
+            let ack = LiveMsg::ParamsAck {
                 run,
                 version,
                 robot: self.robot.clone(),
-            });
+            };
+            crate::peers::share(&self.s, &ack);
         }
     }
 

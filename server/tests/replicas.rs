@@ -1,13 +1,14 @@
-//! Two servers on one PostgreSQL store (a throwaway cluster from scripts/dev-postgres.sh): an e-stop pressed on one reaches a robot connected to the other, and so does its clearing.
+//! Two servers on one PostgreSQL store (a throwaway cluster from scripts/dev-postgres.sh): a run started on one is seen starting on the other, a parameter push on one reaches a robot connected to the other and its acknowledgement is shown on both, and an e-stop pressed on one stops that robot, and so does its clearing.
 
 mod common;
 
 use std::time::{Duration, Instant};
 
 use common::{DevPostgres, FakeAgent, TOKEN, json_call};
-use convoy_proto::wire::ServerMsg;
+use convoy_proto::wire::{AgentMsg, ServerMsg};
 use convoy_server::store::{Store, StoreUrl};
 use convoy_server::{AppState, ServerOptions, Shared};
+use serde_json::{Value, json};
 
 /// A replica on `url`, its tokens in `dir` (shared by the replicas), on a loopback port.
 async fn replica(dir: &std::path::Path, url: &str) -> (Shared, std::net::SocketAddr) {
@@ -40,10 +41,28 @@ async fn until(what: &str, cond: impl Fn() -> bool) {
     }
 }
 
+/// The first frame of a live feed that `wanted`, within 10 s.
+async fn frame(
+    feed: &mut tokio::sync::broadcast::Receiver<axum::extract::ws::Utf8Bytes>,
+    wanted: impl Fn(&Value) -> bool,
+) -> Value {
+    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        let got = tokio::time::timeout_at(deadline, feed.recv())
+            .await
+            .unwrap_or_else(|_| panic!("no such frame within 10 s"));
+        if let Ok(text) = got {
+            let v: Value = serde_json::from_str(text.as_str()).unwrap_or(Value::Null);
+            if wanted(&v) {
+                return v;
+            }
+        }
+    }
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn an_estop_on_one_replica_stops_the_robots_on_the_other() {
-    let Some(pg) = DevPostgres::start("an_estop_on_one_replica_stops_the_robots_on_the_other")
-    else {
+async fn replicas_share_runs_parameter_pushes_and_estops() {
+    let Some(pg) = DevPostgres::start("replicas_share_runs_parameter_pushes_and_estops") else {
         return;
     };
     let dir = common::temp_dir("replicas");
@@ -59,6 +78,44 @@ async fn an_estop_on_one_replica_stops_the_robots_on_the_other() {
         .unwrap_or_default();
     let mut agent = FakeAgent::connect(b_addr, &token, "smr8", "leader").await;
     common::wait_online(&b, &["smr8"]).await;
+    let mut a_feed = a.hub.subscribe();
+
+    // A run started on B: A's viewers see it start, A's API shows it running.
+    let body = json!({"order": ["smr8"], "route": "drive @v0.1 :($drivendist > 5)\nstop\n"});
+    let (st, created) = json_call(&b, "POST", "/api/runs", Some(body)).await;
+    assert_eq!(st, axum::http::StatusCode::CREATED, "{created}");
+    let id = created["id"].as_str().unwrap_or_default().to_string();
+    let (st, v) = json_call(&b, "POST", &format!("/api/runs/{id}/start"), None).await;
+    assert_eq!(st, axum::http::StatusCode::OK, "{v}");
+    let ServerMsg::StartRun { .. } = agent.next().await else {
+        panic!("no start for the robot on B")
+    };
+    let started = frame(&mut a_feed, |f| {
+        f["type"] == "run_state" && f["run"] == id.as_str()
+    })
+    .await;
+    assert_eq!(started["state"], "running");
+    let (_, run) = json_call(&a, "GET", &format!("/api/runs/{id}"), None).await;
+    assert_eq!(run["state"], "running", "{run}");
+
+    // Parameters pushed on A reach the robot on B; its acknowledgement shows on A.
+    let push = json!({"lookahead_m": 1.0});
+    let (st, v) = json_call(&a, "PUT", &format!("/api/runs/{id}/params"), Some(push)).await;
+    assert_eq!(st, axum::http::StatusCode::OK, "{v}");
+    let ServerMsg::Params {
+        run,
+        version,
+        params,
+    } = agent.next().await
+    else {
+        panic!("no parameters for the robot on B")
+    };
+    assert_eq!((version, params.lookahead_m), (2, 1.0));
+    let mut b_feed = b.hub.subscribe();
+    agent.send(AgentMsg::ParamsAck { run, version }).await;
+    let is_ack = |f: &Value| f["type"] == "params_ack" && f["version"] == 2 && f["robot"] == "smr8";
+    frame(&mut a_feed, is_ack).await;
+    frame(&mut b_feed, is_ack).await;
 
     let (st, v) = json_call(&a, "POST", "/api/estop", None).await;
     assert_eq!(st, axum::http::StatusCode::OK, "{v}");

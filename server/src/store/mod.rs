@@ -110,6 +110,11 @@ impl Store {
         }
     }
 
+    /// Whether this store can have replicas (PostgreSQL).
+    pub fn listen_peers_possible(&self) -> bool {
+        matches!(self.backend, Backend::Postgres(_))
+    }
+
     /// Whether this server hears the other replicas now (false for SQLite: no replicas).
     pub fn peers_listening(&self) -> bool {
         match &self.backend {
