@@ -50,6 +50,8 @@ pub(crate) struct AgentArgs {
     #[arg(long)]
     stats_json: Option<PathBuf>,
     /// The coordinator, `ws://HOST:PORT`: the agent registers, waits for runs and uploads logs.
+    /// Replicas of one server comma-separated (`ws://a:8080,ws://b:8080`): when one fails
+    /// the next is tried at once.
     #[arg(long)]
     server: Option<String>,
     /// File holding this robot's agent token (`convoy server token add ROBOT --agent ROBOT`);
@@ -179,8 +181,18 @@ fn uplink(s: &Settings) -> anyhow::Result<Option<UplinkConfig>> {
         .context("--server needs --token-file (the token is never given on the command line)")?;
     let token = std::fs::read_to_string(file)
         .with_context(|| format!("--token-file {}: cannot read", file.display()))?;
+    // Replicas of one server: `ws://a:8080,ws://b:8080`, tried in turn.
+    let mut urls = url
+        .split(',')
+        .map(str::trim)
+        .filter(|u| !u.is_empty())
+        .map(String::from);
+    let first = urls
+        .next()
+        .context("--server: give ws://HOST:PORT (or several, comma-separated)")?;
     Ok(Some(UplinkConfig {
-        url: url.clone(),
+        url: first,
+        also: urls.collect(),
         token: token.trim().to_string(),
         robot: s.robot.clone(),
         role: s.role,

@@ -93,7 +93,12 @@ async fn checks(t: &Targets) -> Vec<Check> {
     }
     if let Some((url, token_file, robot, role)) = &t.server {
         match std::fs::read_to_string(token_file) {
-            Ok(token) => out.extend(doctor::server_checks(url, token.trim(), robot, *role).await),
+            Ok(token) => {
+                // Each replica of the server, when several are given.
+                for url in url.split(',').map(str::trim).filter(|u| !u.is_empty()) {
+                    out.extend(doctor::server_checks(url, token.trim(), robot, *role).await);
+                }
+            }
             Err(e) => out.push(Check {
                 check: "server token file".into(),
                 ok: false,

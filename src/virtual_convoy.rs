@@ -479,6 +479,7 @@ pub fn spawn_convoy_agents(
                 .then(|| files.dir.join("agents").join(&ep.robot)),
             server: Some(convoy_agent::uplink::UplinkConfig {
                 url: format!("ws://{addr}"),
+                also: Vec::new(),
                 token: token.clone(),
                 robot: ep.robot.clone(),
                 role: if leader { Role::Leader } else { Role::Follower },

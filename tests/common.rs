@@ -144,6 +144,7 @@ pub fn uplink(
     convoy_agent::uplink::Uplink::start(
         convoy_agent::uplink::UplinkConfig {
             url: format!("ws://{addr}"),
+            also: Vec::new(),
             token,
             robot: "smr8".into(),
             role: convoy_proto::wire::Role::Follower,
@@ -282,3 +283,6 @@ pub fn python_has(modules: &str) -> bool {
     }
     ok
 }
+
+#[path = "../server/tests/support/dev_postgres.rs"]
+pub mod dev_postgres;

@@ -113,6 +113,7 @@ fn spawn_agent(
         keep_records: false,
         server: Some(UplinkConfig {
             url: format!("ws://{addr}"),
+            also: Vec::new(),
             token: token.to_string(),
             robot: ep.robot.clone(),
             role: if i == 0 { Role::Leader } else { Role::Follower },

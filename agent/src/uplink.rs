@@ -25,6 +25,9 @@ pub type Control = ServerMsg;
 pub struct UplinkConfig {
     /// `ws://HOST:PORT` (the path `/api/agents/ws` is added).
     pub url: String,
+    /// Other replicas of the same server, `ws://HOST:PORT` each: when a connection fails the
+    /// next address is tried at once, and a round of failures waits out the backoff.
+    pub also: Vec<String>,
     pub token: String,
     pub robot: String,
     pub role: Role,
@@ -232,10 +235,14 @@ impl Uplink {
     pub fn start(cfg: UplinkConfig, logs: Logs) -> Result<Self, UplinkError> {
         std::fs::create_dir_all(&cfg.spool_dir)
             .map_err(|e| UplinkError::Spool(cfg.spool_dir.display().to_string(), e))?;
-        let url = agent_socket_url(&cfg.url);
-        url.as_str()
-            .into_client_request()
-            .map_err(|e| UplinkError::Url(cfg.url.clone(), e.to_string()))?;
+        let mut urls = Vec::new();
+        for server in std::iter::once(&cfg.url).chain(&cfg.also) {
+            let url = agent_socket_url(server);
+            url.as_str()
+                .into_client_request()
+                .map_err(|e| UplinkError::Url(server.clone(), e.to_string()))?;
+            urls.push(url);
+        }
         let mut spools = HashMap::new();
         let mut next_seq = HashMap::new();
         for (run, stream) in existing_spools(&cfg.spool_dir) {
@@ -252,7 +259,8 @@ impl Uplink {
         let task = tokio::spawn(
             UplinkTask {
                 cfg,
-                url,
+                urls,
+                at: 0,
                 spools,
                 rx,
                 control: ctl_tx,
@@ -480,7 +488,10 @@ enum Ended {
 /// The uplink task's state: the spools, what waits to be sent, and the way to the runtime.
 struct UplinkTask {
     cfg: UplinkConfig,
-    url: String,
+    /// The server's addresses (its replicas), tried in turn.
+    urls: Vec<String>,
+    /// The one to try first: the last that answered.
+    at: usize,
     spools: HashMap<(String, StreamKind), Spool>,
     rx: mpsc::Receiver<UpItem>,
     control: mpsc::Sender<Control>,
@@ -526,16 +537,33 @@ impl UplinkTask {
     /// None once the runtime has closed.
     async fn connect(&mut self, backoff: &mut Duration) -> Option<WsStream> {
         // The attempts hold their own copy, so the spool can be written meanwhile.
-        let (cfg, url) = (self.cfg.clone(), self.url.clone());
-        let mut attempt = Box::pin(delayed_connect(&cfg, &url, Duration::ZERO));
+        let (cfg, urls) = (self.cfg.clone(), self.urls.clone());
+        let mut at = self.at % urls.len().max(1);
+        let mut failed = 0usize;
+        let mut attempt = Box::pin(delayed_connect(&cfg, &urls[at], Duration::ZERO));
         loop {
             tokio::select! {
                 item = self.rx.recv() => self.absorb(item?),
                 ws = &mut attempt => match ws {
-                    Some(ws) => return Some(ws),
+                    Some(ws) => {
+                        if at != self.at {
+                            tracing::info!(server = %urls[at], "connected to another of the server's addresses");
+                        }
+                        self.at = at;
+                        return Some(ws);
+                    }
                     None => {
-                        attempt = Box::pin(delayed_connect(&cfg, &url, *backoff));
-                        *backoff = (*backoff * 2).min(Duration::from_secs(2));
+                        failed += 1;
+                        at = (at + 1) % urls.len();
+                        // The next address at once; after a round of failures, the backoff.
+                        let delay = if failed.is_multiple_of(urls.len()) {
+                            let d = *backoff;
+                            *backoff = (*backoff * 2).min(Duration::from_secs(2));
+                            d
+                        } else {
+                            Duration::ZERO
+                        };
+                        attempt = Box::pin(delayed_connect(&cfg, &urls[at], delay));
                     }
                 },
             }

@@ -157,7 +157,7 @@ fn check_order(order: &[String], known: &[String], s: &Shared) -> Result<(), Api
             return Err(ApiError::invalid(problem, Some("order")));
         } else if !known.contains(r) {
             return Err(conflict(format!("unknown robot {r}")));
-        } else if !s.hub.is_online(r) {
+        } else if !s.hub.is_reachable(r) {
             return Err(conflict(format!("robot {r} is offline")));
         }
     }
@@ -238,7 +238,7 @@ pub async fn start_run(
             run.state.as_str()
         )));
     }
-    if let Some(r) = run.order.iter().find(|r| !s.hub.is_online(r)) {
+    if let Some(r) = run.order.iter().find(|r| !s.hub.is_reachable(r)) {
         return Err(ApiError::invalid(
             format!("robot {r} is offline"),
             Some("order"),

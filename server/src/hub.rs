@@ -116,6 +116,21 @@ pub struct Hub {
     /// When each robot last went offline; robots not seen since the start count from then.
     offline_since: Mutex<HashMap<String, Instant>>,
     started: Instant,
+    /// Robots connected to other replicas on the same store.
+    pub elsewhere: crate::elsewhere::Elsewhere,
+    /// Hands a command for a robot on another replica to it ([`crate::replicas`]).
+    forward: std::sync::OnceLock<Forwarder>,
+}
+
+/// See [`Hub::set_forward`].
+pub type Forward = Box<dyn Fn(&str, &ServerMsg) + Send + Sync>;
+
+struct Forwarder(Forward);
+
+impl std::fmt::Debug for Forwarder {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("Forwarder")
+    }
 }
 
 impl Default for Hub {
@@ -130,6 +145,8 @@ impl Default for Hub {
             refused: Mutex::default(),
             offline_since: Mutex::default(),
             started: Instant::now(),
+            elsewhere: crate::elsewhere::Elsewhere::default(),
+            forward: std::sync::OnceLock::new(),
         }
     }
 }
@@ -248,8 +265,24 @@ impl Hub {
         if self.is_online(robot) {
             return None;
         }
+        let now = Instant::now();
+        match self.elsewhere.state(robot, now) {
+            Some(Ok(())) => return None,
+            Some(Err(last_heard)) => return Some(now.duration_since(last_heard)),
+            None => {}
+        }
         let since = self.offline_since.lock().unwrap_or_else(|e| e.into_inner());
         Some(since.get(robot).copied().unwrap_or(self.started).elapsed())
+    }
+
+    /// Connected here, or to another replica that is alive.
+    pub fn is_reachable(&self, robot: &str) -> bool {
+        self.is_online(robot) || self.elsewhere.state(robot, Instant::now()) == Some(Ok(()))
+    }
+
+    /// How commands for robots on other replicas reach them; set once.
+    pub fn set_forward(&self, forward: Forward) {
+        let _ = self.forward.set(Forwarder(forward));
     }
 
     /// The id of `robot`'s current connection (a new one after every reconnect).
@@ -399,9 +432,17 @@ impl Hub {
 
     /// Queues a command; false if the robot is not connected, or stalled (its queue full: it
     /// is disconnected, see the module's policy).
+    /// Queues a command for `robot`: here if it is connected here, else handed to the
+    /// replica it is on. False if it is on none (or its queue overflowed).
     pub fn send(&self, robot: &str, msg: ServerMsg) -> bool {
         let mut agents = self.agents();
         let Some(c) = agents.get(robot) else {
+            drop(agents);
+            let elsewhere = self.elsewhere.state(robot, Instant::now()) == Some(Ok(()));
+            if let (true, Some(forward)) = (elsewhere, self.forward.get()) {
+                (forward.0)(robot, &msg);
+                return true;
+            }
             return false;
         };
         match c.tx.try_send(msg) {

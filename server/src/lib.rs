@@ -34,6 +34,7 @@ pub mod alarms;
 pub mod api;
 pub mod audit;
 pub mod auth;
+pub mod elsewhere;
 pub mod error;
 pub mod estop;
 pub mod export;

@@ -1,6 +1,6 @@
 //! What replicas on one PostgreSQL store tell each other (NOTIFY on the store): e-stops of the hall and of a run, the hall's e-stop cleared, parameter pushes, and the live feed's news of runs, so each replica's robots and viewers hear what happened on any other.
 
-use convoy_proto::FollowerParams;
+use convoy_proto::wire::ServerMsg;
 use serde::{Deserialize, Serialize};
 
 use crate::Shared;
@@ -26,14 +26,13 @@ pub enum PeerNews {
     },
     /// An operator cleared the hall's e-stop.
     EstopCleared { by: String },
-    /// A parameter version pushed to these robots of a run (those connected to another
-    /// replica are sent it there).
-    Params {
-        run: String,
-        version: u32,
-        robots: Vec<String>,
-        params: Box<FollowerParams>,
-    },
+    /// A command for a robot connected to another replica (a run's start, parameters, a
+    /// stop): the replica it is on sends it.
+    Deliver { robot: String, msg: Box<ServerMsg> },
+    /// A robot connected to the sending replica (or left it).
+    Presence { robot: String, online: bool },
+    /// The sending replica is alive (every second).
+    Alive,
     /// A frame of the live feed (a run created or changing state, parameters pushed or
     /// acknowledged), encoded, for the other replicas' viewers.
     Live { frame: String },
@@ -85,8 +84,20 @@ pub fn share(s: &Shared, msg: &LiveMsg) {
     }
 }
 
-/// The other replicas' news, decoded, as it comes; None for a store without replicas.
-pub fn news(store: &Store, me: u64) -> Option<tokio::sync::mpsc::Receiver<PeerNews>> {
+/// Tells the other replicas that `robot` connected here (or left).
+pub fn tell_presence(s: &Shared, robot: &str, online: bool) {
+    if s.store.listen_peers_possible() {
+        let news = PeerNews::Presence {
+            robot: robot.to_string(),
+            online,
+        };
+        tell(&s.store, s.replica, news);
+    }
+}
+
+/// The other replicas' news, decoded, as it comes, with the replica it is from; None for a
+/// store without replicas.
+pub fn news(store: &Store, me: u64) -> Option<tokio::sync::mpsc::Receiver<(u64, PeerNews)>> {
     let mut raw = store.listen_peers()?;
     let (tx, rx) = tokio::sync::mpsc::channel(256);
     tokio::spawn(async move {
@@ -94,7 +105,7 @@ pub fn news(store: &Store, me: u64) -> Option<tokio::sync::mpsc::Receiver<PeerNe
             match serde_json::from_str::<Envelope>(&payload) {
                 Ok(e) if e.from == me => {}
                 Ok(e) => {
-                    if tx.send(e.news).await.is_err() {
+                    if tx.send((e.from, e.news)).await.is_err() {
                         return;
                     }
                 }

@@ -180,13 +180,6 @@ pub async fn push_params(
             .cloned()
             .collect();
         send_params(s, id, version, &robots, &params);
-        let news = crate::peers::PeerNews::Params {
-            run: id.to_string(),
-            version,
-            robots,
-            params: Box::new(params),
-        };
-        crate::peers::tell(&s.store, s.replica, news);
     }
     let to = robot.as_deref().unwrap_or("all robots");
     let what = format!("version {version} to {to}: {patch}");
@@ -202,7 +195,7 @@ pub async fn push_params(
     Ok(version)
 }
 
-/// Sends a parameter version to those of `robots` connected here.
+/// Sends a parameter version to `robots` (here, or on the replica each is on).
 pub fn send_params(
     s: &Shared,
     run: &str,

@@ -64,6 +64,8 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
         tx: tx.clone(),
         priority: ptx,
     });
+    s.hub.elsewhere.forget(&robot);
+    crate::peers::tell_presence(&s, &robot, true);
     crate::supervisor::reconcile(&s, &robot, carrying.as_deref(), &tx).await;
     crate::estop::on_connect(&s, &robot);
     drop(tx);
@@ -96,6 +98,9 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
         }
     }
     s.hub.disconnect(&robot, reg.conn_id);
+    if !s.hub.is_online(&robot) {
+        crate::peers::tell_presence(&s, &robot, false);
+    }
     s.wake.poke();
     writer.abort();
 }

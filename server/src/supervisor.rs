@@ -112,6 +112,25 @@ pub async fn abort(s: &Shared, run: &RunRow, reason: &str) {
     forget(s, &run.id);
 }
 
+/// A robot carrying out a run this server does not run (another replica started it, and
+/// the robot came here, say because that replica went away): if the store has the run
+/// running with the robot in it, this server runs it from now on.
+async fn adopt(s: &Shared, robot: &str, id: &str) {
+    let known = s.running.lock().map(|r| r.contains_key(id)).unwrap_or(true);
+    if known {
+        return;
+    }
+    match find_run(s, id).await {
+        Ok(run) if run.state == RunState::Running && run.order.iter().any(|r| r == robot) => {
+            tracing::info!(run = %run.id, robot, "run taken over from another replica");
+            if let Ok(mut r) = s.running.lock() {
+                r.entry(run.id.clone()).or_insert(run.order);
+            }
+        }
+        _ => {}
+    }
+}
+
 /// A robot connected, saying which run it is carrying out: each running run it is in resumes
 /// (it gets the run's current parameters), unless it is the leader and not driving that run's
 /// route, which ends the run.
@@ -121,6 +140,9 @@ pub async fn reconcile(
     carrying: Option<&str>,
     tx: &mpsc::Sender<ServerMsg>,
 ) {
+    if let Some(id) = carrying {
+        adopt(s, robot, id).await;
+    }
     let ids: Vec<String> = {
         let running = s.running.lock().unwrap_or_else(|e| e.into_inner());
         running
