@@ -45,7 +45,14 @@ fn the_follower_core_has_no_io_dependencies() {
 fn the_robot_build_has_no_server_sqlite_or_zip() {
     let tree = cargo_tree(&["-p", "convoy", "--no-default-features"]);
     assert!(tree.contains("convoy-agent"), "{tree}");
-    for banned in ["axum", "rusqlite", "zip", "convoy-server", "convoy-sim"] {
+    for banned in [
+        "axum",
+        "rusqlite",
+        "tokio-postgres",
+        "zip",
+        "convoy-server",
+        "convoy-sim",
+    ] {
         let found: Vec<&str> = tree
             .lines()
             .filter(|l| l.split_whitespace().next() == Some(banned))
