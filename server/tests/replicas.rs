@@ -20,15 +20,7 @@ async fn replica(dir: &std::path::Path, url: &str) -> (Shared, std::net::SocketA
         ..ServerOptions::default()
     };
     let (state, _) = AppState::open_with(dir, options).unwrap_or_else(|e| panic!("{e}"));
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .unwrap_or_else(|e| panic!("{e}"));
-    let addr = listener.local_addr().unwrap_or_else(|e| panic!("{e}"));
-    tokio::spawn(convoy_server::serve(
-        listener,
-        state.clone(),
-        std::future::pending(),
-    ));
+    let addr = common::serve(&state).await;
     (state, addr)
 }
 

@@ -48,6 +48,14 @@ fn run_row() -> RunRow {
     }
 }
 
+/// The seqs stored of smr8's event stream in run-a.
+async fn stored_seqs(store: &Store) -> Vec<u64> {
+    let records = ok(store
+        .records("run-a".into(), "smr8".into(), StreamKind::Event)
+        .await);
+    records.iter().map(|r| r.seq).collect()
+}
+
 /// Writes one of everything and reads it back.
 async fn writes_and_reads(store: &Store) {
     ok(store
@@ -125,12 +133,7 @@ async fn writes_and_reads(store: &Store) {
 
 /// What a reopened store holds.
 async fn still_there(store: &Store) {
-    let seqs: Vec<u64> = ok(store
-        .records("run-a".into(), "smr8".into(), StreamKind::Event)
-        .await)
-    .iter()
-    .map(|r| r.seq)
-    .collect();
+    let seqs = stored_seqs(store).await;
     assert_eq!(seqs, [0, 1, 2, 3, 4, 5, 6], "each record once");
     let events = ok(store.events(Some("run-a".into())).await);
     let details: Vec<&str> = events.iter().map(|e| e.detail.as_str()).collect();
@@ -236,11 +239,6 @@ async fn postgres_away_is_said_and_written_again_when_back() {
     // A restart between two writes: the connections are made again.
     pg.control("restart");
     assert_eq!(store_until_stored(&store, &[4]).await, Some(4));
-    let seqs: Vec<u64> = ok(store
-        .records("run-a".into(), "smr8".into(), StreamKind::Event)
-        .await)
-    .iter()
-    .map(|r| r.seq)
-    .collect();
+    let seqs = stored_seqs(&store).await;
     assert_eq!(seqs, [0, 1, 2, 3, 4], "each record once");
 }

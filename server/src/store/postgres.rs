@@ -12,7 +12,9 @@ use tokio_postgres::{Client, Config, NoTls, Row};
 
 use super::migrations;
 use super::postgres_errors::redacted;
-use super::types::{EventRow, ParamVersion, RecordsAnswer, RobotRow, StoreError};
+use super::types::{
+    EventRow, ParamVersion, RecordsAnswer, RobotRow, StoreError, state_time_column,
+};
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
 
@@ -234,10 +236,7 @@ impl Pg {
         state: RunState,
         now: f64,
     ) -> Result<(), StoreError> {
-        let column = match state {
-            RunState::Created | RunState::Running => "started_at",
-            RunState::Finished | RunState::Aborted => "finished_at",
-        };
+        let column = state_time_column(state);
         self.execute(
             &format!("UPDATE runs SET state = $2, {column} = $3 WHERE id = $1"),
             &[&id, &state.as_str(), &now],

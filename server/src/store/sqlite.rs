@@ -8,7 +8,9 @@ use rusqlite::{Connection, OptionalExtension, params};
 use tokio::sync::{mpsc, oneshot};
 
 use super::migrations;
-use super::types::{EventRow, ParamVersion, RecordsAnswer, RobotRow, StoreError};
+use super::types::{
+    EventRow, ParamVersion, RecordsAnswer, RobotRow, StoreError, state_time_column,
+};
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
 
@@ -410,10 +412,7 @@ impl Db {
         state: RunState,
         now: f64,
     ) -> Result<(), StoreError> {
-        let column = match state {
-            RunState::Created | RunState::Running => "started_at",
-            RunState::Finished | RunState::Aborted => "finished_at",
-        };
+        let column = state_time_column(state);
         self.conn.execute(
             &format!("UPDATE runs SET state = ?2, {column} = ?3 WHERE id = ?1"),
             params![id, state.as_str(), now],

@@ -145,6 +145,15 @@ pub struct Degraded {
     pub since_s: f64,
 }
 
+/// The runs table's column that a move to `state` sets the time of.
+pub(super) fn state_time_column(state: crate::model::RunState) -> &'static str {
+    use crate::model::RunState;
+    match state {
+        RunState::Created | RunState::Running => "started_at",
+        RunState::Finished | RunState::Aborted => "finished_at",
+    }
+}
+
 /// The answer to a queued batch of records.
 pub(super) type RecordsAnswer = tokio::sync::oneshot::Receiver<Result<Option<u64>, StoreError>>;
 

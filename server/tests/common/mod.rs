@@ -46,6 +46,12 @@ pub async fn serve_agents(
                 .unwrap_or_default()
         })
         .collect();
+    let addr = serve(&state).await;
+    (state, addr, tokens)
+}
+
+/// Serves `state` on a loopback port until the test ends; its address.
+pub async fn serve(state: &Shared) -> std::net::SocketAddr {
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
         .unwrap_or_else(|e| panic!("{e}"));
@@ -55,7 +61,7 @@ pub async fn serve_agents(
         state.clone(),
         std::future::pending(),
     ));
-    (state, addr, tokens)
+    addr
 }
 
 pub async fn call(
