@@ -230,30 +230,30 @@ fn agent(
 }
 
 /// Every robot's streams of the run (a leader has no control steps): seqs from 0 without a
-/// gap, each once; the run's state changes once each.
+/// gap, each once (what an outage held back is resent when the server asks: given 30 s to
+/// arrive); the run's state changes once each.
 async fn all_stored_once(store: &Store, id: &str, order: &[String]) {
-    for (i, robot) in order.iter().enumerate() {
-        let streams: &[StreamKind] = if i == 0 {
-            &[StreamKind::Odometry]
-        } else {
-            &[StreamKind::Step, StreamKind::Odometry]
-        };
-        for &stream in streams {
-            let recs = store
-                .records(id.to_string(), robot.clone(), stream)
-                .await
-                .unwrap_or_else(|e| panic!("{e}"));
-            let seqs: Vec<u64> = recs.iter().map(|r| r.seq).collect();
-            let expected: Vec<u64> = (0..seqs.len() as u64).collect();
-            assert!(!seqs.is_empty(), "{robot} {stream:?}: nothing stored");
-            assert_eq!(seqs, expected, "{robot} {stream:?}: a gap or a duplicate");
-            eprintln!(
-                "{robot} {}: {} records, seq 0..={}",
-                stream.as_str(),
-                seqs.len(),
-                seqs.len() - 1
-            );
+    let deadline = Instant::now() + Duration::from_secs(30);
+    let streams = loop {
+        let streams = stored_streams(store, id, order).await;
+        let whole = streams
+            .iter()
+            .all(|(_, _, seqs)| *seqs == (0..seqs.len() as u64).collect::<Vec<_>>());
+        if whole || Instant::now() > deadline {
+            break streams;
         }
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    };
+    for (robot, stream, seqs) in &streams {
+        let expected: Vec<u64> = (0..seqs.len() as u64).collect();
+        assert!(!seqs.is_empty(), "{robot} {stream:?}: nothing stored");
+        assert_eq!(*seqs, expected, "{robot} {stream:?}: a gap or a duplicate");
+        eprintln!(
+            "{robot} {}: {} records, seq 0..={}",
+            stream.as_str(),
+            seqs.len(),
+            seqs.len() - 1
+        );
     }
     let events = store
         .events(Some(id.to_string()))
@@ -265,6 +265,30 @@ async fn all_stored_once(store: &Store, id: &str, order: &[String]) {
         (1, 1, 1),
         "{events:?}"
     );
+}
+
+/// The seqs stored of each robot's streams (a leader has no control steps), in order.
+async fn stored_streams(
+    store: &Store,
+    id: &str,
+    order: &[String],
+) -> Vec<(String, StreamKind, Vec<u64>)> {
+    let mut out = Vec::new();
+    for (i, robot) in order.iter().enumerate() {
+        let streams: &[StreamKind] = if i == 0 {
+            &[StreamKind::Odometry]
+        } else {
+            &[StreamKind::Step, StreamKind::Odometry]
+        };
+        for &stream in streams {
+            let recs = store
+                .records(id.to_string(), robot.clone(), stream)
+                .await
+                .unwrap_or_else(|e| panic!("{e}"));
+            out.push((robot.clone(), stream, recs.iter().map(|r| r.seq).collect()));
+        }
+    }
+    out
 }
 
 async fn store_of(pg: &DevPostgres) -> Store {
