@@ -46,6 +46,32 @@ async fn act(s: &Shared, from: u64, news: PeerNews) {
         }
         PeerNews::Presence { robot, online } => s.hub.elsewhere.note(&robot, from, online),
         PeerNews::Alive => {}
-        PeerNews::Live { frame } => s.hub.publish_text(frame),
+        PeerNews::Live { frame } => {
+            forget_if_over(s, &frame);
+            s.hub.publish_text(frame);
+        }
+    }
+}
+
+/// A run that ended on another replica (finished, aborted) no longer holds its robots here
+/// (this replica may have run it before, or taken it over).
+fn forget_if_over(s: &Shared, frame: &str) {
+    #[derive(serde::Deserialize)]
+    struct RunStateFrame {
+        #[serde(rename = "type")]
+        kind: String,
+        run: String,
+        state: crate::model::RunState,
+    }
+    let Ok(f) = serde_json::from_str::<RunStateFrame>(frame) else {
+        return;
+    };
+    if f.kind == "run_state" && f.state.is_over() {
+        if let Ok(mut running) = s.running.lock() {
+            running.remove(&f.run);
+        }
+        if let Ok(mut done) = s.route_done.lock() {
+            done.remove(&f.run);
+        }
     }
 }

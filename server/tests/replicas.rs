@@ -126,5 +126,30 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
     let (st, v) = json_call(&a, "POST", "/api/estop/clear", None).await;
     assert_eq!(st, axum::http::StatusCode::OK, "{v}");
     until("B's latch cleared", || !b.estop.is_latched()).await;
+
+    // A run started on A for the robot on B: its start is handed to B; stopped on B, the run
+    // no longer holds the robot on A, so A starts the next one.
+    let route = "drive @v0.1 :($drivendist > 5)\nstop\n";
+    for k in 0..2 {
+        let body = json!({"order": ["smr8"], "route": route});
+        let (st, created) = json_call(&a, "POST", "/api/runs", Some(body)).await;
+        assert_eq!(st, axum::http::StatusCode::CREATED, "{created}");
+        let id = created["id"].as_str().unwrap_or_default().to_string();
+        let (st, v) = json_call(&a, "POST", &format!("/api/runs/{id}/start"), None).await;
+        assert_eq!(st, axum::http::StatusCode::OK, "run {k} on A: {v}");
+        // (Orders about the runs before may come first.)
+        let started = loop {
+            match agent.next().await {
+                ServerMsg::StartRun { run, .. } => break run,
+                ServerMsg::StopRun { .. } | ServerMsg::Params { .. } => {}
+                other => panic!("the robot on B got {other:?}, not a start"),
+            }
+        };
+        assert_eq!(started, id, "the start handed to the robot on B");
+        let (st, v) = json_call(&b, "POST", &format!("/api/runs/{id}/stop"), None).await;
+        assert_eq!(st, axum::http::StatusCode::OK, "{v}");
+        let held = || a.running.lock().is_ok_and(|r| r.contains_key(&id));
+        until("A lets go of the run stopped on B", || !held()).await;
+    }
     let _ = std::fs::remove_dir_all(&dir);
 }
