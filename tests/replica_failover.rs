@@ -14,6 +14,10 @@ use serde_json::{Value, json};
 
 const TOKEN: &str = "failover-operator-token";
 
+/// The two halls (each four agents, a simulator, servers and a database) take turns: on two
+/// cores, two at once starve the convoys' control loops.
+static ONE_HALL_AT_A_TIME: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
 fn free_addr() -> SocketAddr {
     std::net::TcpListener::bind("127.0.0.1:0")
         .and_then(|l| l.local_addr())
@@ -298,6 +302,7 @@ async fn store_of(pg: &DevPostgres) -> Store {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_replica_killed_mid_run_loses_no_record() {
+    let _turn = ONE_HALL_AT_A_TIME.lock().await;
     let Some(pg) = DevPostgres::start("a_replica_killed_mid_run_loses_no_record") else {
         return;
     };
@@ -330,6 +335,7 @@ async fn a_replica_killed_mid_run_loses_no_record() {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn postgres_stopped_mid_run_the_convoy_drives_on_and_catches_up() {
+    let _turn = ONE_HALL_AT_A_TIME.lock().await;
     let Some(pg) = DevPostgres::start("postgres_stopped_mid_run_the_convoy_drives_on") else {
         return;
     };
