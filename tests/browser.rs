@@ -68,7 +68,7 @@ fn start_demo(port: u16, data: &Path) -> (Reaper, String) {
             "--token",
             "browser-token",
             "--time-scale",
-            "2",
+            "1",
             "--data",
         ])
         .arg(data)
