@@ -5,6 +5,8 @@ use serde::{Deserialize, Serialize};
 use crate::rawscan::ScanRecord;
 use crate::{FollowerParams, FollowerRecord, Pose2, Vec2};
 
+mod decode;
+
 /// The two lossless record streams of a robot in a run, each with its own gap-free `seq`.
 /// What a robot does in the convoy.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -145,8 +147,9 @@ pub struct OdometryRecord {
     pub velocity_mps: f64,
 }
 
-/// A record with its sequence number and the parameter version it was computed with.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// A record with its sequence number and the parameter version it was computed with. Read
+/// by hand (`decode`): the body's key says which it is.
+#[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct SeqRecord {
     pub seq: u64,
     pub param_version: u32,
@@ -154,7 +157,9 @@ pub struct SeqRecord {
     pub body: RecordBody,
 }
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// A record's body, written as one key (`step`, `odometry`, `scan`, `event`); read by hand
+/// (`decode`).
+#[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(untagged)]
 pub enum RecordBody {
     Step { step: FollowerRecord },
@@ -260,6 +265,14 @@ pub enum AgentMsg {
         /// Beam end points in the LiDAR frame, millimetres.
         points_mm: Vec<[i32; 2]>,
     },
+}
+
+impl AgentMsg {
+    /// One message from its JSON text, as `serde_json::from_str` reads it but without
+    /// buffering the whole message first (the server reads twenty thousand a second).
+    pub fn from_json(text: &str) -> Result<Self, serde_json::Error> {
+        decode::agent_msg(text)
+    }
 }
 
 #[cfg(test)]

@@ -24,7 +24,11 @@ use crate::model::{LiveMsg, RunState};
 /// one closes its connection.
 pub const AGENT_MESSAGE_MAX_BYTES: usize = 1024 * 1024;
 
-/// How often a session looks for holes to ask for again.
+/// How often a session takes in its committed batches, acknowledges them and looks for holes
+/// to ask for again. Commits are not waited on: a commit completes the batches of every
+/// agent at once, and a thousand sessions woken at that moment to acknowledge held up the
+/// live frames queued behind them. A session takes in what has committed whenever its agent
+/// sends (at 10 Hz, well within this), and acknowledges with the agent's next batch.
 const RESEND_CHECK: Duration = Duration::from_millis(250);
 
 /// Pongs waiting for the writer; a pong beyond these is dropped (one offset sample less).
@@ -81,17 +85,16 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
     loop {
         tokio::select! {
             () = reg.kicked.notified() => break,
-            _ = check.tick() => session.ask_resends(),
-            Some(done) = session.storing.next(), if !session.storing.is_empty() => {
-                session.on_stored(done);
-                // The rest of the same commit: one acknowledgement per stream for them all.
-                while let Some(Some(done)) = session.storing.next().now_or_never() {
-                    session.on_stored(done);
-                }
+            _ = check.tick() => {
+                session.take_stored();
                 session.send_acks();
+                session.ask_resends();
             }
             msg = stream.next() => match msg {
-                Some(Ok(Message::Text(text))) => session.on_text(&text).await,
+                Some(Ok(Message::Text(text))) => {
+                    session.take_stored();
+                    session.on_text(&text).await;
+                }
                 Some(Ok(_)) => {}
                 _ => break,
             },
@@ -136,7 +139,7 @@ async fn hello(
         version,
         lidar,
         run,
-    }) = serde_json::from_str::<AgentMsg>(&text)
+    }) = AgentMsg::from_json(&text)
     else {
         let _ = sink.send(error_frame("expected hello")).await;
         return None;
@@ -178,8 +181,10 @@ async fn write_to_agent(
     mut sink: SplitSink<WebSocket, Message>,
     mut inbox: Inbox,
 ) {
-    let mut ping = tokio::time::interval(Duration::from_millis(500));
     let mut clock = ClockOffset::default();
+    // One timer, reset after each ping (not a new one per message).
+    let ping = tokio::time::sleep(Duration::ZERO);
+    tokio::pin!(ping);
     loop {
         let msg = tokio::select! {
             biased;
@@ -194,7 +199,10 @@ async fn write_to_agent(
                 }
                 continue;
             }
-            _ = ping.tick() => clock.ping(unix_now_s()),
+            () = &mut ping => {
+                ping.as_mut().reset(tokio::time::Instant::now() + clock.ping_every());
+                clock.ping(unix_now_s())
+            }
             else => return,
         };
         // What else is queued goes in the same flush (e-stops first).
@@ -227,6 +235,18 @@ struct ClockOffset {
 impl ClockOffset {
     /// Sent pings kept for matching their pongs.
     const KEEP: usize = 16;
+    /// Pings sent quickly after the connection opens, for a good first estimate.
+    const FIRST_PINGS: u64 = 8;
+
+    /// How long until the next ping: every 500 ms for the first few, then every 5 s (a
+    /// thousand agents' pings and pongs were a tenth of the server's messages).
+    fn ping_every(&self) -> Duration {
+        if self.next_id < Self::FIRST_PINGS {
+            Duration::from_millis(500)
+        } else {
+            Duration::from_secs(5)
+        }
+    }
 
     fn ping(&mut self, server_time_s: f64) -> ServerMsg {
         self.next_id += 1;
@@ -287,7 +307,7 @@ impl Session {
     /// One message. Bad input changes nothing; every message counts against the ceiling (a
     /// batch by its records), so no agent can make the server work without bound.
     async fn on_text(&mut self, text: &str) {
-        let Ok(msg) = serde_json::from_str::<AgentMsg>(text) else {
+        let Ok(msg) = AgentMsg::from_json(text) else {
             tracing::debug!(robot = %self.robot, "unreadable agent message dropped");
             return;
         };
@@ -436,6 +456,14 @@ impl Session {
                 .storing
                 .push_back(Box::pin(async move { (run, stream, commit.await) })),
             Err(e) => self.on_stored((run, stream, Err(e))),
+        }
+    }
+
+    /// Takes in the batches committed so far, without waiting (and without the store waking
+    /// this session).
+    fn take_stored(&mut self) {
+        while let Some(Some(done)) = self.storing.next().now_or_never() {
+            self.on_stored(done);
         }
     }
 

@@ -17,13 +17,15 @@ use crate::model::{RunRow, RunState};
 /// Calls waiting for the store's thread; past this, callers wait their turn (backpressure).
 /// Also the most calls one commit takes. A thousand agents send ten record batches a second
 /// each: a [`RECORD_WINDOW`] of them fits.
-const QUEUE: usize = 8192;
+const QUEUE: usize = 16384;
 
 /// How long record writes gather before their commit (any other call commits at once, with
-/// the records gathered so far). At 10 Hz a robot's stream gets a few records per commit, so
-/// each page of the records table is written once for several records rather than once per
-/// record; a record is acknowledged at most this much later (the agent keeps it meanwhile).
-const RECORD_WINDOW: std::time::Duration = std::time::Duration::from_millis(250);
+/// the records gathered so far). At 10 Hz a robot's stream gets about ten records per commit,
+/// so each page of the records table is written once for a page's worth of records rather
+/// than once per record (with a thousand streams, a page per stream per commit is most of
+/// the store's work); a record is acknowledged at most this much later (the agent's spool
+/// keeps it meanwhile, and its window holds several seconds of records).
+const RECORD_WINDOW: std::time::Duration = std::time::Duration::from_millis(1000);
 
 /// A call run on the store's thread: whether it succeeded (else its savepoint is rolled
 /// back), and its answer, given the group's commit outcome.
