@@ -267,14 +267,6 @@ pub enum AgentMsg {
     },
 }
 
-impl AgentMsg {
-    /// One message from its JSON text, as `serde_json::from_str` reads it but without
-    /// buffering the whole message first (the server reads twenty thousand a second).
-    pub fn from_json(text: &str) -> Result<Self, serde_json::Error> {
-        decode::agent_msg(text)
-    }
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -2,6 +2,7 @@
 //! robots' confirmations as their telemetry comes in, keeping it in the store so a restart
 //! does not clear it, and an operator's clearing. The latch itself is [`crate::latch`].
 
+use std::collections::HashSet;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use convoy_proto::clock::unix_now_s;
@@ -98,39 +99,62 @@ pub fn few(robots: &[String]) -> String {
 /// running run aborts, and the latch is set (or, if set, keeps its first press and adds the
 /// robots). Works while the store cannot write: the robots stop first.
 pub async fn trigger(s: &Shared, source: EstopSource, by: &str) -> Latch {
-    let robots = s.hub.estop_all();
     let news = PeerNews::HallEstop {
         source,
         by: by.to_string(),
     };
     crate::peers::tell(&s.store, s.replica, news);
-    s.metrics.estop();
-    let now = unix_now_s();
-    tracing::warn!(target: "convoy::audit", robots = robots.len(), names = %few(&robots),
-        source = source.as_str(), by, "e-stop");
-    let mut latch = s.estop.get().map_or_else(
-        || Latch::new(now, source, by),
-        |mut l| {
-            l.again += 1;
-            l
-        },
-    );
-    for r in &robots {
-        latch.sent(r, now);
-    }
     let detail = format!("{} by {by}", source.as_str());
-    for id in abort_running(s, &detail, by, now).await {
-        if !latch.runs.contains(&id) {
-            latch.runs.push(id);
-        }
-    }
-    s.estop.set(Some(latch.clone()));
+    let said = |robots: &[String]| {
+        s.metrics.estop();
+        tracing::warn!(target: "convoy::audit", robots = robots.len(), names = %few(robots),
+            source = source.as_str(), by, "e-stop");
+    };
+    let (robots, latch) = stop_here(s, (source, by), &detail, true, said).await;
     save(s, Some(&latch)).await;
     s.hub.publish(&LiveMsg::Estop {
         robots,
         latch: Some(latch.clone()),
     });
     latch
+}
+
+/// Stops every robot connected here (those driving a run first) and says so (`said`, before
+/// anything waits), latches (a new latch, or the one held with these robots added; `again`
+/// counts the press) and aborts the runs this replica runs. The robots sent it, and the latch.
+async fn stop_here(
+    s: &Shared,
+    (source, by): (EstopSource, &str),
+    detail: &str,
+    again: bool,
+    said: impl FnOnce(&[String]),
+) -> (Vec<String>, Latch) {
+    let driving: HashSet<String> = s
+        .running
+        .lock()
+        .map(|r| r.values().flatten().cloned().collect())
+        .unwrap_or_default();
+    let robots = s.hub.estop_all(&driving);
+    said(&robots);
+    let now = unix_now_s();
+    let mut latch = s.estop.get().map_or_else(
+        || Latch::new(now, source, by),
+        |mut l| {
+            l.again += u32::from(again);
+            l
+        },
+    );
+    for r in &robots {
+        latch.sent(r, now);
+    }
+    s.estop.set(Some(latch.clone()));
+    for id in abort_running(s, detail, by, now).await {
+        if !latch.runs.contains(&id) {
+            latch.runs.push(id);
+        }
+    }
+    s.estop.set(Some(latch.clone()));
+    (robots, latch)
 }
 
 /// Aborts every run this server runs, each with an e-stop event; gives their ids.
@@ -304,22 +328,12 @@ pub fn refuse_while_latched(s: &Shared) -> Result<(), ApiError> {
 /// replica runs aborted, and the latch held in memory and shown to this replica's viewers
 /// (the replica where it was pressed stores the latch).
 pub async fn on_peer_hall(s: &Shared, source: EstopSource, by: &str) {
-    let robots = s.hub.estop_all();
-    tracing::warn!(robots = robots.len(), names = %few(&robots), by,
-        "e-stop from another replica");
-    let now = unix_now_s();
-    let mut latch = s.estop.get().unwrap_or_else(|| Latch::new(now, source, by));
-    for r in &robots {
-        latch.sent(r, now);
-    }
-    s.estop.set(Some(latch.clone()));
     let detail = format!("{} by {by} on another replica", source.as_str());
-    for id in abort_running(s, &detail, by, now).await {
-        if !latch.runs.contains(&id) {
-            latch.runs.push(id);
-        }
-    }
-    s.estop.set(Some(latch.clone()));
+    let said = |robots: &[String]| {
+        tracing::warn!(robots = robots.len(), names = %few(robots), by,
+            "e-stop from another replica");
+    };
+    let (robots, latch) = stop_here(s, (source, by), &detail, false, said).await;
     s.hub.publish(&LiveMsg::Estop {
         robots,
         latch: Some(latch),

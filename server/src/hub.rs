@@ -7,7 +7,7 @@
 //! already on its way. The live feed keeps [`LIVE_QUEUE`] messages per browser: a browser that
 //! falls behind skips the oldest (latest wins).
 
-use std::collections::HashMap;
+use std::collections::{HashMap, HashSet};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -469,17 +469,30 @@ impl Hub {
         }
     }
 
-    /// E-stop to every connected agent, ahead of anything queued; returns who got it.
-    pub fn estop_all(&self) -> Vec<String> {
-        self.agents()
+    /// E-stop to every connected agent, ahead of anything queued: the robots in `first` (those
+    /// driving a run) before the rest, so that a hall of idle agents does not delay the ones
+    /// that move. Returns who got it.
+    pub fn estop_all(&self, first: &HashSet<String>) -> Vec<String> {
+        // Full: an e-stop is already queued for it.
+        let stop = |c: &AgentConn| {
+            matches!(
+                c.priority.try_send(ServerMsg::EStop),
+                Ok(()) | Err(TrySendError::Full(_))
+            )
+        };
+        let agents = self.agents();
+        let mut got: Vec<String> = first
             .iter()
-            .filter(|(_, c)| match c.priority.try_send(ServerMsg::EStop) {
-                // Full: an e-stop is already queued for it.
-                Ok(()) | Err(TrySendError::Full(_)) => true,
-                Err(TrySendError::Closed(_)) => false,
-            })
-            .map(|(r, _)| r.clone())
-            .collect()
+            .filter(|r| agents.get(r.as_str()).is_some_and(stop))
+            .cloned()
+            .collect();
+        got.extend(
+            agents
+                .iter()
+                .filter(|(r, c)| !first.contains(r.as_str()) && stop(c))
+                .map(|(r, _)| r.clone()),
+        );
+        got
     }
 
     /// Sends the e-stop to one robot, ahead of anything queued; whether it is connected.

@@ -28,9 +28,17 @@ struct RecordsFields {
     records: Vec<SeqRecord>,
 }
 
+impl AgentMsg {
+    /// One message from its JSON text, as `serde_json::from_str` reads it but without
+    /// buffering the whole message first (the server reads twenty thousand a second).
+    pub fn from_json(text: &str) -> Result<Self, serde_json::Error> {
+        agent_msg(text)
+    }
+}
+
 /// One message from its JSON text: telemetry and record batches (nearly every message) are
 /// read straight into their fields; the rest as the derived `Deserialize` reads them.
-pub(super) fn agent_msg(text: &str) -> Result<AgentMsg, serde_json::Error> {
+fn agent_msg(text: &str) -> Result<AgentMsg, serde_json::Error> {
     let tag: Tag<'_> = serde_json::from_str(text)?;
     match &*tag.kind {
         "telemetry" => {
