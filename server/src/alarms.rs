@@ -10,7 +10,7 @@ use utoipa::ToSchema;
 
 /// A condition gone for this long clears its alarm.
 pub const CLEAR_AFTER_S: f64 = 2.0;
-/// A link with nothing for this long is silent (the server pings every second).
+/// A link with nothing for this long is silent (the server pings a link quiet for a second).
 pub const LINK_SILENT_S: f64 = 2.5;
 /// A follower whose link is alive but that sent no telemetry (no scan) for this long has lost
 /// its LiDAR.

@@ -3,6 +3,8 @@
 //! records acknowledged once durable and holes asked for again; pings for its clock offset.
 
 use std::collections::HashMap;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use axum::extract::ws::{Message, WebSocket};
@@ -74,11 +76,18 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
     crate::estop::on_connect(&s, &robot);
     drop(tx);
     let (pong_tx, pong_rx) = mpsc::channel::<(u64, f64)>(PONG_QUEUE);
+    // When the agent was last heard (Unix s, as f64 bits): the writer pings a quiet link.
+    let heard = Arc::new(AtomicU64::new(unix_now_s().to_bits()));
     let writer = tokio::spawn(write_to_agent(
         s.clone(),
         robot.clone(),
         sink,
-        Inbox { rx, prx, pong_rx },
+        Inbox {
+            rx,
+            prx,
+            pong_rx,
+            heard: heard.clone(),
+        },
     ));
     let mut session = Session::new(s.clone(), robot.clone(), pong_tx);
     let mut check = tokio::time::interval(RESEND_CHECK);
@@ -92,6 +101,7 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
             }
             msg = stream.next() => match msg {
                 Some(Ok(Message::Text(text))) => {
+                    heard.store(unix_now_s().to_bits(), Ordering::Relaxed);
                     session.take_stored();
                     session.on_text(&text).await;
                 }
@@ -172,6 +182,8 @@ struct Inbox {
     rx: mpsc::Receiver<ServerMsg>,
     prx: mpsc::Receiver<ServerMsg>,
     pong_rx: mpsc::Receiver<(u64, f64)>,
+    /// When the agent was last heard (Unix s, as f64 bits).
+    heard: Arc<AtomicU64>,
 }
 
 /// Writes to the agent: e-stop first, then commands, then pings for the clock offset.
@@ -201,7 +213,12 @@ async fn write_to_agent(
             }
             () = &mut ping => {
                 ping.as_mut().reset(tokio::time::Instant::now() + clock.ping_every());
-                clock.ping(unix_now_s())
+                let now_s = unix_now_s();
+                let heard_s = f64::from_bits(inbox.heard.load(Ordering::Relaxed));
+                if !clock.wants_ping(now_s, heard_s) {
+                    continue;
+                }
+                clock.ping(now_s)
             }
             else => return,
         };
@@ -230,6 +247,8 @@ struct ClockOffset {
     next_id: u64,
     sent: Vec<(u64, Instant, f64)>,
     best_rtt_s: Option<f64>,
+    /// When the last ping went (server clock, Unix s).
+    last_ping_s: Option<f64>,
 }
 
 impl ClockOffset {
@@ -237,19 +256,36 @@ impl ClockOffset {
     const KEEP: usize = 16;
     /// Pings sent quickly after the connection opens, for a good first estimate.
     const FIRST_PINGS: u64 = 8;
+    /// A link quiet this long is pinged: the pong keeps it alive, so an agent that stopped
+    /// sending telemetry (its LiDAR lost) is not taken for a silent link
+    /// ([`crate::alarms::LINK_SILENT_S`]).
+    const QUIET_S: f64 = 1.0;
+    /// The offset is sampled at least this often.
+    const REFRESH_S: f64 = 5.0;
 
-    /// How long until the next ping: every 500 ms for the first few, then every 5 s (a
-    /// thousand agents' pings and pongs were a tenth of the server's messages).
+    /// How long until the next look: every 500 ms for the first few pings, then every second.
     fn ping_every(&self) -> Duration {
         if self.next_id < Self::FIRST_PINGS {
             Duration::from_millis(500)
         } else {
-            Duration::from_secs(5)
+            Duration::from_secs(1)
         }
+    }
+
+    /// Whether to ping now: the first few; then only a link quiet for [`Self::QUIET_S`], or
+    /// every [`Self::REFRESH_S`] (a thousand agents' pings and pongs every 500 ms were a tenth
+    /// of the server's messages).
+    fn wants_ping(&self, now_s: f64, heard_s: f64) -> bool {
+        self.next_id < Self::FIRST_PINGS
+            || now_s - heard_s >= Self::QUIET_S
+            || self
+                .last_ping_s
+                .is_none_or(|at_s| now_s - at_s >= Self::REFRESH_S)
     }
 
     fn ping(&mut self, server_time_s: f64) -> ServerMsg {
         self.next_id += 1;
+        self.last_ping_s = Some(server_time_s);
         self.sent
             .push((self.next_id, Instant::now(), server_time_s));
         if self.sent.len() > Self::KEEP {
@@ -585,5 +621,26 @@ impl Session {
         {
             tracing::error!(robot = %self.robot, error = %e, "event not stored");
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_busy_link_is_pinged_for_its_offset_only_and_a_quiet_one_every_second() {
+        let mut c = ClockOffset::default();
+        for i in 0..ClockOffset::FIRST_PINGS {
+            let t = i as f64 * 0.5;
+            assert!(c.wants_ping(t, t), "ping {i} of the first few");
+            c.ping(t);
+        }
+        assert_eq!(c.ping_every(), Duration::from_secs(1));
+        let last = 3.5;
+        assert!(!c.wants_ping(last + 1.0, last + 0.9), "heard 0.1 s ago");
+        assert!(!c.wants_ping(last + 4.9, last + 4.8), "heard, offset fresh");
+        assert!(c.wants_ping(last + 5.0, last + 4.9), "the offset is 5 s old");
+        assert!(c.wants_ping(last + 2.0, last + 1.0), "quiet for a second");
     }
 }
