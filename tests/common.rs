@@ -122,15 +122,7 @@ pub async fn server_with_run(
         })
         .await
         .unwrap_or_else(|e| panic!("{e}"));
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .unwrap_or_else(|e| panic!("{e}"));
-    let addr = listener.local_addr().unwrap_or_else(|e| panic!("{e}"));
-    tokio::spawn(convoy_server::serve(
-        listener,
-        state.clone(),
-        std::future::pending(),
-    ));
+    let addr = loopback::serve(&state).await;
     (state, addr, token)
 }
 
@@ -286,3 +278,6 @@ pub fn python_has(modules: &str) -> bool {
 
 #[path = "../server/tests/support/dev_postgres.rs"]
 pub mod dev_postgres;
+
+#[path = "../server/tests/support/serve.rs"]
+mod loopback;

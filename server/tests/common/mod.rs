@@ -50,19 +50,9 @@ pub async fn serve_agents(
     (state, addr, tokens)
 }
 
-/// Serves `state` on a loopback port until the test ends; its address.
-pub async fn serve(state: &Shared) -> std::net::SocketAddr {
-    let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
-        .await
-        .unwrap_or_else(|e| panic!("{e}"));
-    let addr = listener.local_addr().unwrap_or_else(|e| panic!("{e}"));
-    tokio::spawn(convoy_server::serve(
-        listener,
-        state.clone(),
-        std::future::pending(),
-    ));
-    addr
-}
+#[path = "../support/serve.rs"]
+mod loopback;
+pub use loopback::serve;
 
 pub async fn call(
     state: &Shared,
