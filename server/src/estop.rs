@@ -25,6 +25,10 @@ pub struct EstopState {
     latched: AtomicBool,
     /// A robot's own stop is being latched: further reports wait for it.
     robot_pending: AtomicBool,
+    /// A change (a confirmation, a robot connecting) waits to be shown and stored.
+    change_pending: AtomicBool,
+    /// Stores of the latch take turns, so the last stored is the newest.
+    saving: tokio::sync::Mutex<()>,
     latch: std::sync::Mutex<Option<Latch>>,
 }
 
@@ -43,11 +47,10 @@ impl EstopState {
         *held = latch;
     }
 
-    /// Changes the latch (if any) under the lock; the changed latch when `f` changed it.
-    fn update(&self, f: impl FnOnce(&mut Latch) -> bool) -> Option<Latch> {
+    /// Changes the latch (if any) under the lock; whether `f` changed it.
+    fn update(&self, f: impl FnOnce(&mut Latch) -> bool) -> bool {
         let mut held = self.latch.lock().unwrap_or_else(|e| e.into_inner());
-        let latch = held.as_mut()?;
-        f(latch).then(|| latch.clone())
+        held.as_mut().is_some_and(f)
     }
 }
 
@@ -71,8 +74,36 @@ pub async fn load(s: &Shared) {
     }
 }
 
-async fn save(s: &Shared, latch: Option<&Latch>) {
-    let text = latch.map(|l| serde_json::to_string(l).unwrap_or_default());
+/// How long a changed latch waits before it is shown and stored, gathering the changes behind
+/// it: a hall of a thousand robots confirming their stops is a few writes of the latch, not a
+/// thousand.
+const SETTLE: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// The latch changed (a robot confirmed, one connected while latched): shown to the viewers
+/// and stored within [`SETTLE`], with whatever else changed meanwhile.
+fn changed(s: &Shared) {
+    if s.estop.change_pending.swap(true, Ordering::AcqRel) {
+        return;
+    }
+    let s = s.clone();
+    tokio::spawn(async move {
+        tokio::time::sleep(SETTLE).await;
+        s.estop.change_pending.store(false, Ordering::Release);
+        if let Some(latch) = s.estop.get() {
+            s.hub.publish(&LiveMsg::Estop {
+                robots: Vec::new(),
+                latch: Some(latch),
+            });
+        }
+        save(&s).await;
+    });
+}
+
+/// Stores the latch as it is now (none once cleared).
+async fn save(s: &Shared) {
+    let _turn = s.estop.saving.lock().await;
+    let latch = s.estop.get();
+    let text = latch.map(|l| serde_json::to_string(&l).unwrap_or_default());
     if let Err(e) = s.store.set_meta(META_KEY, text).await {
         // The latch in memory holds the hall stopped; only a restart before the store
         // writes again could lose it.
@@ -111,7 +142,7 @@ pub async fn trigger(s: &Shared, source: EstopSource, by: &str) -> Latch {
             source = source.as_str(), by, "e-stop");
     };
     let (robots, latch) = stop_here(s, (source, by), &detail, true, said).await;
-    save(s, Some(&latch)).await;
+    save(s).await;
     s.hub.publish(&LiveMsg::Estop {
         robots,
         latch: Some(latch.clone()),
@@ -209,17 +240,11 @@ pub fn observe(s: &Shared, robot: &str, t: &convoy_proto::wire::Telemetry) {
     if !s.estop.is_latched() {
         return;
     }
-    if let Some(latch) = s
-        .estop
+    if s.estop
         .update(|l| l.observe(robot, t.speed_mps, unix_now_s()))
     {
         tracing::info!(robot, "e-stop confirmed: wheels at zero");
-        s.hub.publish(&LiveMsg::Estop {
-            robots: Vec::new(),
-            latch: Some(latch.clone()),
-        });
-        let s = s.clone();
-        tokio::spawn(async move { save(&s, Some(&latch)).await });
+        changed(s);
     }
 }
 
@@ -268,13 +293,12 @@ pub fn on_connect(s: &Shared, robot: &str) {
         return;
     }
     s.hub.estop_one(robot);
-    if let Some(latch) = s.estop.update(|l| {
+    if s.estop.update(|l| {
         let known = l.robots.contains_key(robot);
         l.sent(robot, unix_now_s());
         !known
     }) {
-        let s = s.clone();
-        tokio::spawn(async move { save(&s, Some(&latch)).await });
+        changed(s);
     }
 }
 
@@ -284,8 +308,12 @@ pub async fn clear(s: &Shared, who: &Principal) -> Result<Latch, ApiError> {
     let Some(latch) = s.estop.get() else {
         return Err(ApiError::Conflict("the hall is not e-stopped".into()));
     };
-    s.store.set_meta(META_KEY, None).await?;
-    s.estop.set(None);
+    {
+        // Not between a pending store of the latch and its clearing.
+        let _turn = s.estop.saving.lock().await;
+        s.store.set_meta(META_KEY, None).await?;
+        s.estop.set(None);
+    }
     let news = PeerNews::EstopCleared {
         by: who.name.clone(),
     };
