@@ -310,6 +310,11 @@ impl Hub {
         }
     }
 
+    /// How long since anything came from `robot`'s agent; None when it is not connected here.
+    pub fn link_age(&self, robot: &str) -> Option<Duration> {
+        self.agents().get(robot).map(|c| c.heard_at.elapsed())
+    }
+
     /// Every online robot as it stands now: for the robots table, the alarms and /metrics.
     pub fn snapshot(&self) -> Vec<LiveRobot> {
         let now = Instant::now();

@@ -3,8 +3,6 @@
 //! records acknowledged once durable and holes asked for again; pings for its clock offset.
 
 use std::collections::HashMap;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use axum::extract::ws::{Message, WebSocket};
@@ -76,18 +74,11 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
     crate::estop::on_connect(&s, &robot);
     drop(tx);
     let (pong_tx, pong_rx) = mpsc::channel::<(u64, f64)>(PONG_QUEUE);
-    // When the agent was last heard (Unix s, as f64 bits): the writer pings a quiet link.
-    let heard = Arc::new(AtomicU64::new(unix_now_s().to_bits()));
     let writer = tokio::spawn(write_to_agent(
         s.clone(),
         robot.clone(),
         sink,
-        Inbox {
-            rx,
-            prx,
-            pong_rx,
-            heard: heard.clone(),
-        },
+        Inbox { rx, prx, pong_rx },
     ));
     let mut session = Session::new(s.clone(), robot.clone(), pong_tx);
     let mut check = tokio::time::interval(RESEND_CHECK);
@@ -101,7 +92,6 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
             }
             msg = stream.next() => match msg {
                 Some(Ok(Message::Text(text))) => {
-                    heard.store(unix_now_s().to_bits(), Ordering::Relaxed);
                     session.take_stored();
                     session.on_text(&text).await;
                 }
@@ -182,8 +172,6 @@ struct Inbox {
     rx: mpsc::Receiver<ServerMsg>,
     prx: mpsc::Receiver<ServerMsg>,
     pong_rx: mpsc::Receiver<(u64, f64)>,
-    /// When the agent was last heard (Unix s, as f64 bits).
-    heard: Arc<AtomicU64>,
 }
 
 /// Writes to the agent: e-stop first, then commands, then pings for the clock offset.
@@ -214,8 +202,9 @@ async fn write_to_agent(
             () = &mut ping => {
                 ping.as_mut().reset(tokio::time::Instant::now() + clock.ping_every());
                 let now_s = unix_now_s();
-                let heard_s = f64::from_bits(inbox.heard.load(Ordering::Relaxed));
-                if !clock.wants_ping(now_s, heard_s) {
+                // The hub knows when the agent was last heard (any message).
+                let quiet_s = s.hub.link_age(&robot).map_or(f64::INFINITY, |d| d.as_secs_f64());
+                if !clock.wants_ping(now_s, quiet_s) {
                     continue;
                 }
                 clock.ping(now_s)
@@ -275,9 +264,9 @@ impl ClockOffset {
     /// Whether to ping now: the first few; then only a link quiet for [`Self::QUIET_S`], or
     /// every [`Self::REFRESH_S`] (a thousand agents' pings and pongs every 500 ms were a tenth
     /// of the server's messages).
-    fn wants_ping(&self, now_s: f64, heard_s: f64) -> bool {
+    fn wants_ping(&self, now_s: f64, quiet_s: f64) -> bool {
         self.next_id < Self::FIRST_PINGS
-            || now_s - heard_s >= Self::QUIET_S
+            || quiet_s >= Self::QUIET_S
             || self
                 .last_ping_s
                 .is_none_or(|at_s| now_s - at_s >= Self::REFRESH_S)
@@ -633,7 +622,7 @@ mod tests {
         let mut c = ClockOffset::default();
         for i in 0..ClockOffset::FIRST_PINGS {
             let t = i as f64 * 0.5;
-            assert!(c.wants_ping(t, t), "ping {i} of the first few");
+            assert!(c.wants_ping(t, 0.0), "ping {i} of the first few");
             c.ping(t);
         }
         assert_eq!(c.ping_every(), Duration::from_secs(1));
