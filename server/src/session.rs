@@ -627,12 +627,9 @@ mod tests {
         }
         assert_eq!(c.ping_every(), Duration::from_secs(1));
         let last = 3.5;
-        assert!(!c.wants_ping(last + 1.0, last + 0.9), "heard 0.1 s ago");
-        assert!(!c.wants_ping(last + 4.9, last + 4.8), "heard, offset fresh");
-        assert!(
-            c.wants_ping(last + 5.0, last + 4.9),
-            "the offset is 5 s old"
-        );
-        assert!(c.wants_ping(last + 2.0, last + 1.0), "quiet for a second");
+        assert!(!c.wants_ping(last + 1.0, 0.1), "heard 0.1 s ago");
+        assert!(!c.wants_ping(last + 4.9, 0.1), "heard, offset fresh");
+        assert!(c.wants_ping(last + 5.0, 0.1), "the offset is 5 s old");
+        assert!(c.wants_ping(last + 2.0, 1.0), "quiet for a second");
     }
 }
