@@ -244,15 +244,12 @@ pub async fn start_run(
             Some("order"),
         ));
     }
-    crate::runs::hold(&s, &run)?;
-    let armed = arm(&s, &run).await;
-    if armed.is_err()
-        && let Ok(mut running) = s.running.lock()
-    {
-        running.remove(&id);
+    crate::runs::start(&s, &run).await?;
+    if let Err(e) = arm(&s, &run).await {
+        let why = format!("its robots could not be started: {e}");
+        crate::runs::set_state_because(&s, &run, RunState::Aborted, &why).await?;
+        return Err(e);
     }
-    armed?;
-    set_state(&s, &run, RunState::Running).await?;
     audit::record(&s, &who, Some(&id), "start run", String::new()).await;
     Ok(Json(RunStateView {
         id,

@@ -65,6 +65,35 @@ pub async fn set_state_because(
 ) -> Result<(), ApiError> {
     let now = unix_now_s();
     s.store.set_run_state(run.id.clone(), state, now).await?;
+    announce(s, run, state, reason, now).await
+}
+
+/// Starts a run: its robots taken for it in the store, or refused with the run that holds
+/// one (whichever replica started that); then logged and told as `running`.
+pub async fn start(s: &Shared, run: &RunRow) -> Result<(), ApiError> {
+    let now = unix_now_s();
+    let held = s
+        .store
+        .start_run(run.id.clone(), run.order.clone(), now)
+        .await?;
+    if let Some(h) = held {
+        return Err(ApiError::Held {
+            message: format!("robot {} is in run {}, which is running", h.robot, h.run),
+            run: h.run,
+        });
+    }
+    announce(s, run, RunState::Running, "", now).await
+}
+
+/// A change of state already stored: kept in [`crate::AppState::running`], its event, the
+/// log and the live feed.
+async fn announce(
+    s: &Shared,
+    run: &RunRow,
+    state: RunState,
+    reason: &str,
+    now: f64,
+) -> Result<(), ApiError> {
     note_state(s, run, state);
     s.store
         .add_event(EventRow::new(Some(run.id.clone()), state.event(), reason).at(now))
@@ -101,25 +130,6 @@ pub async fn load_running(s: &Shared) {
         }
         Err(e) => tracing::error!(error = %e, "cannot read the runs"),
     }
-}
-
-/// Takes the run's robots for it, refused (with the run that holds it) if another running run
-/// has any of them. The check and the taking are one step, so two starts cannot share a robot.
-pub fn hold(s: &Shared, run: &RunRow) -> Result<(), ApiError> {
-    let mut running = s.running.lock().unwrap_or_else(|e| e.into_inner());
-    for r in &run.order {
-        let holder = running
-            .iter()
-            .find(|(id, order)| **id != run.id && order.contains(r));
-        if let Some((id, _)) = holder {
-            return Err(ApiError::Held {
-                message: format!("robot {r} is in run {id}, which is running"),
-                run: id.clone(),
-            });
-        }
-    }
-    running.insert(run.id.clone(), run.order.clone());
-    Ok(())
 }
 
 /// Keeps [`crate::AppState::running`] in step with a change of state.

@@ -1,4 +1,4 @@
-//! Two servers on one PostgreSQL store (a throwaway cluster from scripts/dev-postgres.sh): a run started on one is seen starting on the other, a parameter push on one reaches a robot connected to the other and its acknowledgement is shown on both, and an e-stop pressed on one stops that robot, and so does its clearing.
+//! Two servers on one PostgreSQL store (a throwaway cluster from scripts/dev-postgres.sh): a run started on one is seen starting on the other (and holds its robots there too), a parameter push on one reaches a robot connected to the other and its acknowledgement is shown on both, and an e-stop pressed on one stops that robot, and so does its clearing.
 
 mod common;
 
@@ -146,6 +146,17 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
             }
         };
         assert_eq!(started, id, "the start handed to the robot on B");
+        // B cannot start another run with that robot: the store says A's run holds it.
+        let body = json!({"order": ["smr8"], "route": route});
+        let (_, other) = json_call(&b, "POST", "/api/runs", Some(body)).await;
+        let other = other["id"].as_str().unwrap_or_default().to_string();
+        let (st, v) = json_call(&b, "POST", &format!("/api/runs/{other}/start"), None).await;
+        assert_eq!(st, axum::http::StatusCode::CONFLICT, "{v}");
+        assert_eq!(
+            v["run"],
+            id.as_str(),
+            "refused with the run that holds smr8: {v}"
+        );
         let (st, v) = json_call(&b, "POST", &format!("/api/runs/{id}/stop"), None).await;
         assert_eq!(st, axum::http::StatusCode::OK, "{v}");
         let held = || a.running.lock().is_ok_and(|r| r.contains_key(&id));

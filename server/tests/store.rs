@@ -6,7 +6,7 @@ use common::DevPostgres;
 use convoy_proto::Preset;
 use convoy_proto::wire::{EventKind, EventRecord, RecordBody, Role, SeqRecord, StreamKind};
 use convoy_server::model::{RunRow, RunState};
-use convoy_server::store::{EventRow, Store, StoreUrl};
+use convoy_server::store::{EventRow, Held, Store, StoreUrl};
 
 fn ok<T, E: std::fmt::Display>(r: Result<T, E>) -> T {
     r.unwrap_or_else(|e| panic!("{e}"))
@@ -154,6 +154,68 @@ async fn still_there(store: &Store) {
     assert_eq!(store_batch(store, &[7]).await, Some(7));
 }
 
+/// A run in `created` with `robots`.
+async fn created(store: &Store, id: &str, robots: &[&str]) {
+    let run = RunRow {
+        id: id.into(),
+        order: robots.iter().map(|r| r.to_string()).collect(),
+        ..run_row()
+    };
+    ok(store.insert_run(run).await);
+}
+
+async fn start(store: &Store, id: &str, robots: &[&str]) -> Option<Held> {
+    let robots = robots.iter().map(|r| r.to_string()).collect();
+    ok(store.start_run(id.into(), robots, 10.0).await)
+}
+
+fn held(robot: &str, run: &str) -> Option<Held> {
+    Some(Held {
+        robot: robot.into(),
+        run: run.into(),
+    })
+}
+
+/// A run holds its robots from its start until it is over; a start needing one is refused
+/// with the holder and changes nothing (not even the robots it could have had).
+async fn holds(store: &Store) {
+    created(store, "run-h1", &["hx", "hy"]).await;
+    created(store, "run-h2", &["hy", "hz"]).await;
+    created(store, "run-h3", &["hz"]).await;
+    assert_eq!(start(store, "run-h1", &["hx", "hy"]).await, None);
+    assert_eq!(
+        start(store, "run-h2", &["hz", "hy"]).await,
+        held("hy", "run-h1")
+    );
+    let h2 = ok(store.run("run-h2".into()).await).map(|r| r.state);
+    assert_eq!(
+        h2,
+        Some(RunState::Created),
+        "a refused start changes nothing"
+    );
+    assert_eq!(
+        start(store, "run-h3", &["hz"]).await,
+        None,
+        "hz was not kept"
+    );
+    ok(store
+        .set_run_state("run-h1".into(), RunState::Finished, 11.0)
+        .await);
+    assert_eq!(
+        start(store, "run-h2", &["hy", "hz"]).await,
+        held("hz", "run-h3")
+    );
+    ok(store
+        .set_run_state("run-h3".into(), RunState::Aborted, 12.0)
+        .await);
+    assert_eq!(start(store, "run-h2", &["hy", "hz"]).await, None);
+    let h2 = ok(store.run("run-h2".into()).await).map(|r| (r.state, r.started_at));
+    assert_eq!(h2, Some((RunState::Running, Some(10.0))));
+    ok(store
+        .set_run_state("run-h2".into(), RunState::Finished, 13.0)
+        .await);
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sqlite_keeps_what_it_is_given() {
     let dir = common::temp_dir("store-sqlite");
@@ -161,6 +223,7 @@ async fn sqlite_keeps_what_it_is_given() {
     let url = StoreUrl::Sqlite(dir.join("convoy.sqlite"));
     writes_and_reads(&ok(Store::connect(&url).await)).await;
     still_there(&ok(Store::connect(&url).await)).await;
+    holds(&ok(Store::connect(&url).await)).await;
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -173,6 +236,42 @@ async fn postgres_keeps_what_it_is_given() {
     writes_and_reads(&ok(Store::connect(&url).await)).await;
     // A second server on the same database (a replica) finds the schema in place.
     still_there(&ok(Store::connect(&url).await)).await;
+    holds(&ok(Store::connect(&url).await)).await;
+    // Two replicas starting runs that share a robot at the same moment: one of them starts.
+    let (a, b) = (
+        ok(Store::connect(&url).await),
+        ok(Store::connect(&url).await),
+    );
+    for i in 0..20 {
+        let (ra, rb) = (format!("run-ra{i}"), format!("run-rb{i}"));
+        created(&a, &ra, &["r1", "r2"]).await;
+        created(&a, &rb, &["r2", "r3"]).await;
+        let (sa, sb) = tokio::join!(start(&a, &ra, &["r1", "r2"]), start(&b, &rb, &["r2", "r3"]));
+        let winner = match (&sa, &sb) {
+            (None, Some(h)) => {
+                assert_eq!(
+                    h,
+                    &Held {
+                        robot: "r2".into(),
+                        run: ra.clone()
+                    }
+                );
+                ra
+            }
+            (Some(h), None) => {
+                assert_eq!(
+                    h,
+                    &Held {
+                        robot: "r2".into(),
+                        run: rb.clone()
+                    }
+                );
+                rb
+            }
+            _ => panic!("round {i}: both or neither started: {sa:?} {sb:?}"),
+        };
+        ok(a.set_run_state(winner, RunState::Finished, 20.0).await);
+    }
 }
 
 /// Queues a batch of `seqs` again and again until it is stored (each failure a storage

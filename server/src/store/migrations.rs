@@ -12,12 +12,20 @@ pub struct Migration {
 }
 
 /// Every step, in order (docs/scale.md, "Migrations").
-pub const MIGRATIONS: &[Migration] = &[Migration {
-    version: 1,
-    name: "init",
-    sqlite: include_str!("../../migrations/0001_init.sqlite.sql"),
-    postgres: include_str!("../../migrations/0001_init.postgres.sql"),
-}];
+pub const MIGRATIONS: &[Migration] = &[
+    Migration {
+        version: 1,
+        name: "init",
+        sqlite: include_str!("../../migrations/0001_init.sqlite.sql"),
+        postgres: include_str!("../../migrations/0001_init.postgres.sql"),
+    },
+    Migration {
+        version: 2,
+        name: "robot_holds",
+        sqlite: include_str!("../../migrations/0002_robot_holds.sqlite.sql"),
+        postgres: include_str!("../../migrations/0002_robot_holds.postgres.sql"),
+    },
+];
 
 /// The table that records the steps applied; the same SQL in both stores.
 pub const HISTORY_TABLE: &str = "CREATE TABLE IF NOT EXISTS schema_migrations (

@@ -12,7 +12,7 @@ use std::sync::{Arc, Mutex};
 use convoy_proto::FollowerParams;
 use convoy_proto::wire::{Role, SeqRecord, StreamKind};
 
-pub use types::{Degraded, EventRow, ParamVersion, RobotRow, StoreError, unwritable};
+pub use types::{Degraded, EventRow, Held, ParamVersion, RobotRow, StoreError, unwritable};
 
 use crate::model::{RunRow, RunState};
 
@@ -201,6 +201,34 @@ impl Store {
         let r = match &self.backend {
             Backend::Sqlite(h) => h.write(move |db| db.set_run_state(&id, state, now)).await,
             Backend::Postgres(pg) => pg.set_run_state(&id, state, now).await,
+        };
+        self.note_write(&r);
+        r
+    }
+
+    /// Marks run `id` running with `robots` held for it, unless another run holds one of
+    /// them: then nothing changes and the answer names that robot and run. The store decides,
+    /// so replicas sharing it cannot start two runs with one robot. A run that is over gives
+    /// its robots back ([`Store::set_run_state`]).
+    pub async fn start_run(
+        &self,
+        id: String,
+        robots: Vec<String>,
+        now: f64,
+    ) -> Result<Option<Held>, StoreError> {
+        let r = match &self.backend {
+            Backend::Sqlite(h) => h.write(move |db| db.start_run(&id, &robots, now)).await,
+            Backend::Postgres(pg) => pg.start_run(&id, &robots, now).await,
+        };
+        self.note_write(&r);
+        r
+    }
+
+    /// Gives back the robots run `id` held (a start that could not go on).
+    pub async fn release_robots(&self, id: String) -> Result<(), StoreError> {
+        let r = match &self.backend {
+            Backend::Sqlite(h) => h.write(move |db| db.release_robots(&id)).await,
+            Backend::Postgres(pg) => pg.release_robots(&id).await,
         };
         self.note_write(&r);
         r

@@ -13,7 +13,7 @@ use tokio_postgres::{Client, Config, NoTls, Row};
 use super::migrations;
 use super::postgres_errors::redacted;
 use super::types::{
-    EventRow, ParamVersion, RecordsAnswer, RobotRow, StoreError, state_time_column,
+    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, state_time_column,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -237,11 +237,66 @@ impl Pg {
         now: f64,
     ) -> Result<(), StoreError> {
         let column = state_time_column(state);
+        // Over, the run gives its robots back in the same statement.
         self.execute(
-            &format!("UPDATE runs SET state = $2, {column} = $3 WHERE id = $1"),
-            &[&id, &state.as_str(), &now],
+            &format!(
+                "WITH released AS (DELETE FROM robot_holds WHERE run_id = $1 AND $4)
+                 UPDATE runs SET state = $2, {column} = $3 WHERE id = $1"
+            ),
+            &[&id, &state.as_str(), &now, &state.is_over()],
         )
         .await?;
+        Ok(())
+    }
+
+    /// As `Store::start_run` says. The robot is the holds' primary key: of two replicas
+    /// taking one robot at once, the second's insert waits for the first's and then finds it
+    /// taken; a start that got only some of its robots gives them back.
+    pub(super) async fn start_run(
+        &self,
+        id: &str,
+        robots: &[String],
+        now: f64,
+    ) -> Result<Option<Held>, StoreError> {
+        for _ in 0..3 {
+            let taken = self
+                .query(
+                    "INSERT INTO robot_holds (robot, run_id) SELECT unnest($2::text[]), $1
+                     ON CONFLICT (robot) DO UPDATE SET run_id = EXCLUDED.run_id
+                         WHERE robot_holds.run_id = EXCLUDED.run_id
+                     RETURNING robot",
+                    &[&id, &robots],
+                )
+                .await?;
+            if taken.len() == robots.len() {
+                self.set_run_state(id, RunState::Running, now).await?;
+                return Ok(None);
+            }
+            self.release_robots(id).await?;
+            let rows = self
+                .query(
+                    "SELECT robot, run_id FROM robot_holds
+                     WHERE robot = ANY($2::text[]) AND run_id <> $1 LIMIT 1",
+                    &[&id, &robots],
+                )
+                .await?;
+            if let Some(r) = rows.first() {
+                return Ok(Some(Held {
+                    robot: r.try_get(0)?,
+                    run: r.try_get(1)?,
+                }));
+            }
+            // The holder ended in between: try again.
+        }
+        Err(StoreError::Commit(format!(
+            "run {id}: its robots kept changing hands; try again"
+        )))
+    }
+
+    /// Gives back the robots run `id` held.
+    pub(super) async fn release_robots(&self, id: &str) -> Result<(), StoreError> {
+        self.execute("DELETE FROM robot_holds WHERE run_id = $1", &[&id])
+            .await?;
         Ok(())
     }
 

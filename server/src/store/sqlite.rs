@@ -9,7 +9,7 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::migrations;
 use super::types::{
-    EventRow, ParamVersion, RecordsAnswer, RobotRow, StoreError, state_time_column,
+    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, state_time_column,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -419,6 +419,49 @@ impl Db {
             &format!("UPDATE runs SET state = ?2, {column} = ?3 WHERE id = ?1"),
             params![id, state.as_str(), now],
         )?;
+        if state.is_over() {
+            self.release_robots(id)?;
+        }
+        Ok(())
+    }
+
+    /// As `Store::start_run` says; the store's one thread makes the look and the taking
+    /// one step.
+    pub(super) fn start_run(
+        &self,
+        id: &str,
+        robots: &[String],
+        now: f64,
+    ) -> Result<Option<Held>, StoreError> {
+        let mut holder = self
+            .conn
+            .prepare_cached("SELECT run_id FROM robot_holds WHERE robot = ?1 AND run_id <> ?2")?;
+        for robot in robots {
+            if let Some(run) = holder
+                .query_row(params![robot, id], |r| r.get(0))
+                .optional()?
+            {
+                return Ok(Some(Held {
+                    robot: robot.clone(),
+                    run,
+                }));
+            }
+        }
+        let mut take = self
+            .conn
+            .prepare_cached("INSERT OR REPLACE INTO robot_holds (robot, run_id) VALUES (?1, ?2)")?;
+        for robot in robots {
+            take.execute(params![robot, id])?;
+        }
+        self.set_run_state(id, RunState::Running, now)?;
+        Ok(None)
+    }
+
+    /// Gives back the robots run `id` held.
+    pub(super) fn release_robots(&self, id: &str) -> Result<(), StoreError> {
+        self.conn
+            .prepare_cached("DELETE FROM robot_holds WHERE run_id = ?1")?
+            .execute(params![id])?;
         Ok(())
     }
 

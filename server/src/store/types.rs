@@ -34,6 +34,13 @@ pub enum StoreError {
     Corrupt(String),
 }
 
+/// A robot another run holds: the answer to a start that needs it.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Held {
+    pub robot: String,
+    pub run: String,
+}
+
 impl From<tokio_postgres::Error> for StoreError {
     fn from(e: tokio_postgres::Error) -> Self {
         match postgres_errors::unavailable(&e) {
