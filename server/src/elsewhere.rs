@@ -1,4 +1,4 @@
-//! Which robots are connected to another replica, and whether that replica is still heard from: a robot on a live replica counts as reachable, one whose replica went silent as offline since it was last heard.
+//! Which robots are connected to another replica, whether that replica is still heard from (a robot on a live replica counts as reachable, one whose replica went silent as offline since it was last heard) and whether it has viewers.
 
 use std::collections::HashMap;
 use std::sync::Mutex;
@@ -15,6 +15,8 @@ pub struct Elsewhere {
     robots: Mutex<HashMap<String, u64>>,
     /// Replica to when it was last heard.
     heard: Mutex<HashMap<u64, Instant>>,
+    /// Replicas that said they have viewers.
+    watching: Mutex<HashMap<u64, bool>>,
 }
 
 impl Elsewhere {
@@ -24,6 +26,28 @@ impl Elsewhere {
             .lock()
             .unwrap_or_else(|e| e.into_inner())
             .insert(replica, now);
+    }
+
+    /// `replica` said whether it has viewers of the live feed.
+    pub fn watched(&self, replica: u64, viewers: bool) {
+        self.watching
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .insert(replica, viewers);
+    }
+
+    /// Whether a replica heard from lately has viewers.
+    pub fn anyone_watching(&self, now: Instant) -> bool {
+        let heard = self.heard.lock().unwrap_or_else(|e| e.into_inner());
+        self.watching
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .any(|(r, &v)| {
+                v && heard
+                    .get(r)
+                    .is_some_and(|&t| now.duration_since(t) < PEER_SILENT)
+            })
     }
 
     /// `robot` connected to `replica` (or, with `online` false, left it).
@@ -89,5 +113,21 @@ mod tests {
         e.note("smr8", 7, true);
         e.forget("smr8");
         assert_eq!(e.state("smr8", t0), None);
+    }
+
+    #[test]
+    fn frames_go_out_while_a_replica_heard_lately_has_viewers() {
+        let e = Elsewhere::default();
+        let t0 = Instant::now();
+        assert!(!e.anyone_watching(t0));
+        e.heard(7, t0);
+        e.watched(7, false);
+        assert!(!e.anyone_watching(t0));
+        e.watched(7, true);
+        assert!(e.anyone_watching(t0 + Duration::from_secs(1)));
+        assert!(!e.anyone_watching(t0 + PEER_SILENT), "gone silent");
+        e.heard(9, t0 + PEER_SILENT);
+        e.watched(9, true);
+        assert!(e.anyone_watching(t0 + PEER_SILENT));
     }
 }

@@ -120,6 +120,10 @@ pub struct Hub {
     pub elsewhere: crate::elsewhere::Elsewhere,
     /// Hands a command for a robot on another replica to it ([`crate::replicas`]).
     forward: std::sync::OnceLock<Forwarder>,
+    /// Frames about robots here, for the other replicas' viewers ([`crate::replicas`]).
+    to_peers: std::sync::OnceLock<mpsc::Sender<Utf8Bytes>>,
+    /// Some other replica has viewers now: frames go to `to_peers`.
+    peers_watching: std::sync::atomic::AtomicBool,
 }
 
 /// See [`Hub::set_forward`].
@@ -147,6 +151,8 @@ impl Default for Hub {
             started: Instant::now(),
             elsewhere: crate::elsewhere::Elsewhere::default(),
             forward: std::sync::OnceLock::new(),
+            to_peers: std::sync::OnceLock::new(),
+            peers_watching: std::sync::atomic::AtomicBool::new(false),
         }
     }
 }
@@ -283,6 +289,16 @@ impl Hub {
     /// How commands for robots on other replicas reach them; set once.
     pub fn set_forward(&self, forward: Forward) {
         let _ = self.forward.set(Forwarder(forward));
+    }
+
+    /// Where frames about robots here go for the other replicas' viewers; set once.
+    pub fn set_to_peers(&self, to_peers: mpsc::Sender<Utf8Bytes>) {
+        let _ = self.to_peers.set(to_peers);
+    }
+
+    /// Whether some other replica has viewers (frames about robots here are passed on then).
+    pub fn set_peers_watching(&self, watching: bool) {
+        self.peers_watching.store(watching, Ordering::Relaxed);
     }
 
     /// The id of `robot`'s current connection (a new one after every reconnect).
@@ -511,11 +527,24 @@ impl Hub {
         })
     }
 
-    /// Sends to the live feed (lossy: slow browsers miss messages, never block anyone).
+    /// Sends to the live feed (lossy: slow browsers miss messages, never block anyone), and
+    /// news of a robot here to the other replicas while they have viewers (lossy too: a full
+    /// queue drops the frame). Encoded once for all.
     pub fn publish(&self, msg: &LiveMsg) {
-        if self.live.receiver_count() > 0 {
-            let text = serde_json::to_string(msg).unwrap_or_default();
-            let _ = self.live.send(Utf8Bytes::from(text));
+        let here = self.live.receiver_count() > 0;
+        let peers = self
+            .to_peers
+            .get()
+            .filter(|_| self.peers_watching.load(Ordering::Relaxed) && msg.is_of_a_robot_here());
+        if !here && peers.is_none() {
+            return;
+        }
+        let text = Utf8Bytes::from(serde_json::to_string(msg).unwrap_or_default());
+        if let Some(p) = peers {
+            let _ = p.try_send(text.clone());
+        }
+        if here {
+            let _ = self.live.send(text);
         }
     }
 

@@ -145,6 +145,21 @@ pub enum LiveMsg {
     },
 }
 
+impl LiveMsg {
+    /// News of a robot connected to this server (its link, telemetry, events, route's end),
+    /// which the other replicas' viewers see only if it is passed on to them; the rest is
+    /// each replica's own (e-stops, alarms) or already told to the others as it happens.
+    pub fn is_of_a_robot_here(&self) -> bool {
+        matches!(
+            self,
+            LiveMsg::Robot { .. }
+                | LiveMsg::Telemetry { .. }
+                | LiveMsg::Event { .. }
+                | LiveMsg::RouteDone { .. }
+        )
+    }
+}
+
 /// `GET /api/health`.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct Health {

@@ -1,4 +1,4 @@
-//! What replicas on one PostgreSQL store tell each other (NOTIFY on the store): e-stops of the hall and of a run, the hall's e-stop cleared, parameter pushes, and the live feed's news of runs, so each replica's robots and viewers hear what happened on any other.
+//! What replicas on one PostgreSQL store tell each other (NOTIFY on the store): e-stops of the hall and of a run, the hall's e-stop cleared, parameter pushes, the live feed's news of runs and of their robots, so each replica's robots and viewers hear what happened on any other.
 
 use convoy_proto::wire::ServerMsg;
 use serde::{Deserialize, Serialize};
@@ -10,7 +10,7 @@ use crate::store::Store;
 
 /// NOTIFY carries at most 8000 bytes; news longer than this is not sent (the other
 /// replicas' viewers see it at their next look at the API).
-const MAX_PAYLOAD: usize = 7900;
+pub const MAX_PAYLOAD: usize = 7900;
 
 /// News for the other replicas.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -31,11 +31,18 @@ pub enum PeerNews {
     Deliver { robot: String, msg: Box<ServerMsg> },
     /// A robot connected to the sending replica (or left it).
     Presence { robot: String, online: bool },
-    /// The sending replica is alive (every second).
-    Alive,
+    /// The sending replica is alive (every second), and whether it has live viewers (the
+    /// others pass it frames about their robots only then).
+    Alive {
+        #[serde(default)]
+        viewers: bool,
+    },
     /// A frame of the live feed (a run created or changing state, parameters pushed or
     /// acknowledged), encoded, for the other replicas' viewers.
     Live { frame: String },
+    /// Frames about the sending replica's robots (telemetry, links, events), gathered for up
+    /// to 50 ms, for the others' viewers.
+    Frames { frames: Vec<String> },
 }
 
 /// News as it travels: which replica it is from (a replica hears its own too).

@@ -1,4 +1,4 @@
-//! Acting on the other replicas' news ([`crate::peers`]): their e-stops reach the robots connected here, commands for robots here are sent on, their robots count as reachable while they are alive, and their live news reaches this replica's viewers.
+//! Acting on the other replicas' news ([`crate::peers`]): their e-stops reach the robots connected here, commands for robots here are sent on, their robots count as reachable while they are alive, and their live news reaches this replica's viewers; frames about robots here go to them while they have viewers.
 
 use std::time::{Duration, Instant};
 
@@ -7,6 +7,13 @@ use crate::peers::PeerNews;
 
 /// How often this replica says it is alive (see [`crate::elsewhere::PEER_SILENT`]).
 const ALIVE_EVERY: Duration = Duration::from_secs(1);
+
+/// How long frames for the other replicas' viewers gather into one NOTIFY.
+pub const FRAMES_WINDOW: Duration = Duration::from_millis(50);
+
+/// Frames waiting to go to the other replicas; past this they are dropped (the viewers there
+/// miss a frame, the server's memory does not grow).
+const FRAMES_QUEUE: usize = 4096;
 
 /// Until the server stops; nothing to do without replicas (a SQLite store).
 pub async fn follow(s: Shared) {
@@ -21,10 +28,17 @@ pub async fn follow(s: Shared) {
         };
         crate::peers::tell(&store, me, news);
     }));
+    let (to_peers, frames) = tokio::sync::mpsc::channel(FRAMES_QUEUE);
+    s.hub.set_to_peers(to_peers);
+    tokio::spawn(pass_on(s.clone(), frames));
     let mut alive = tokio::time::interval(ALIVE_EVERY);
     loop {
         tokio::select! {
-            _ = alive.tick() => crate::peers::tell(&s.store, s.replica, PeerNews::Alive),
+            _ = alive.tick() => {
+                let viewers = s.hub.live_clients() > 0;
+                crate::peers::tell(&s.store, s.replica, PeerNews::Alive { viewers });
+                s.hub.set_peers_watching(s.hub.elsewhere.anyone_watching(Instant::now()));
+            }
             n = news.recv() => {
                 let Some((from, n)) = n else { return };
                 s.hub.elsewhere.heard(from, Instant::now());
@@ -45,11 +59,49 @@ async fn act(s: &Shared, from: u64, news: PeerNews) {
             }
         }
         PeerNews::Presence { robot, online } => s.hub.elsewhere.note(&robot, from, online),
-        PeerNews::Alive => {}
+        PeerNews::Alive { viewers } => {
+            s.hub.elsewhere.watched(from, viewers);
+            s.hub
+                .set_peers_watching(s.hub.elsewhere.anyone_watching(Instant::now()));
+        }
+        PeerNews::Frames { frames } => {
+            for f in frames {
+                s.hub.publish_text(f);
+            }
+        }
         PeerNews::Live { frame } => {
             forget_if_over(s, &frame);
             s.hub.publish_text(frame);
         }
+    }
+}
+
+/// Frames about robots here, gathered for up to [`FRAMES_WINDOW`] (or as many as one NOTIFY
+/// carries) and told to the other replicas together.
+async fn pass_on(s: Shared, mut frames: tokio::sync::mpsc::Receiver<axum::extract::ws::Utf8Bytes>) {
+    // Room for the envelope and for the escaping of quotes inside frames.
+    let budget = crate::peers::MAX_PAYLOAD * 3 / 4;
+    let mut next = None;
+    loop {
+        let first = match next.take() {
+            Some(f) => f,
+            None => match frames.recv().await {
+                Some(f) => f,
+                None => return,
+            },
+        };
+        let deadline = tokio::time::Instant::now() + FRAMES_WINDOW;
+        let mut size = first.len();
+        let mut group = vec![first.as_str().to_string()];
+        while let Ok(Some(f)) = tokio::time::timeout_at(deadline, frames.recv()).await {
+            if size + f.len() > budget {
+                next = Some(f);
+                break;
+            }
+            size += f.len();
+            group.push(f.as_str().to_string());
+        }
+        crate::peers::tell(&s.store, s.replica, PeerNews::Frames { frames: group });
     }
 }
 

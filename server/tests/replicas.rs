@@ -1,11 +1,11 @@
-//! Two servers on one PostgreSQL store (a throwaway cluster from scripts/dev-postgres.sh): a run started on one is seen starting on the other (and holds its robots there too), a parameter push on one reaches a robot connected to the other and its acknowledgement is shown on both, and an e-stop pressed on one stops that robot, and so does its clearing.
+//! Two servers on one PostgreSQL store (a throwaway cluster from scripts/dev-postgres.sh): a run started on one is seen starting on the other (and holds its robots there too), a parameter push on one reaches a robot connected to the other and its acknowledgement is shown on both, an e-stop pressed on one stops that robot, and so does its clearing, and the robot's telemetry reaches the other's viewers.
 
 mod common;
 
 use std::time::{Duration, Instant};
 
 use common::{DevPostgres, FakeAgent, TOKEN, json_call};
-use convoy_proto::wire::{AgentMsg, ServerMsg};
+use convoy_proto::wire::{AgentMsg, ServerMsg, Telemetry};
 use convoy_server::store::{Store, StoreUrl};
 use convoy_server::{AppState, ServerOptions, Shared};
 use serde_json::{Value, json};
@@ -162,5 +162,39 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
         let held = || a.running.lock().is_ok_and(|r| r.contains_key(&id));
         until("A lets go of the run stopped on B", || !held()).await;
     }
+
+    telemetry_reaches(&a, &mut agent).await;
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The robot on B's telemetry reaches A's viewers: B passes frames on once A has said (in its
+/// next "alive", within a second) that it has viewers.
+async fn telemetry_reaches(a: &Shared, agent: &mut FakeAgent) {
+    let mut a_feed = a.hub.subscribe();
+    let deadline = Instant::now() + Duration::from_secs(10);
+    let seen = loop {
+        assert!(
+            Instant::now() < deadline,
+            "no telemetry of smr8 on A within 10 s"
+        );
+        let telemetry = Telemetry {
+            speed_mps: 0.125,
+            ..Telemetry::default()
+        };
+        agent.send(AgentMsg::Telemetry { telemetry }).await;
+        let next = tokio::time::timeout(Duration::from_millis(200), async {
+            loop {
+                if let Ok(text) = a_feed.recv().await {
+                    let v: Value = serde_json::from_str(text.as_str()).unwrap_or(Value::Null);
+                    if v["type"] == "telemetry" && v["robot"] == "smr8" {
+                        return v;
+                    }
+                }
+            }
+        });
+        if let Ok(v) = next.await {
+            break v;
+        }
+    };
+    assert_eq!(seen["telemetry"]["speed_mps"], 0.125, "{seen}");
 }
