@@ -51,15 +51,12 @@ pub(crate) struct DemoArgs {
 }
 
 /// An agent token for each simulated robot.
-fn agent_tokens(state: &Shared, ids: &[String]) -> anyhow::Result<Vec<String>> {
-    let mut t = state
-        .tokens
-        .write()
-        .map_err(|_| anyhow::anyhow!("token store poisoned"))?;
-    Ok(ids
-        .iter()
-        .map(|r| t.add_agent(r))
-        .collect::<Result<_, _>>()?)
+async fn agent_tokens(state: &Shared, ids: &[String]) -> anyhow::Result<Vec<String>> {
+    let mut tokens = Vec::with_capacity(ids.len());
+    for r in ids {
+        tokens.push(state.add_agent_token(r).await?);
+    }
+    Ok(tokens)
 }
 
 /// The demo's numbers, checked before anything starts.
@@ -93,10 +90,10 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
     };
     let (state, _) = AppState::open(&data, token).map_err(anyhow::Error::msg)?;
     let (ids, starts, hall) = scenario::lanes(args.convoys, args.followers);
-    let agent_tokens = agent_tokens(&state, &ids)?;
     let operator = state.tokens().operator().to_string();
     let rt = crate::runtime()?;
     rt.block_on(async {
+        let agent_tokens = agent_tokens(&state, &ids).await?;
         let addr = std::net::SocketAddr::from(([127, 0, 0, 1], args.port));
         let listener = tokio::net::TcpListener::bind(addr)
             .await

@@ -85,20 +85,31 @@ enum TokenCmd {
         /// The same as `--role operator`.
         #[arg(long)]
         operator: bool,
-        #[arg(long, default_value = "./convoy-data")]
-        data: PathBuf,
+        #[command(flatten)]
+        at: TokenStore,
     },
     /// Remove a named token; a running server refuses it at once and drops an agent using it.
     Revoke {
         name: String,
-        #[arg(long, default_value = "./convoy-data")]
-        data: PathBuf,
+        #[command(flatten)]
+        at: TokenStore,
     },
     /// The named tokens and what each is for (never the tokens themselves).
     List {
-        #[arg(long, default_value = "./convoy-data")]
-        data: PathBuf,
+        #[command(flatten)]
+        at: TokenStore,
     },
+}
+
+/// Where the tokens are kept: the server's store.
+#[derive(Debug, Args)]
+struct TokenStore {
+    /// The server's data directory (its `convoy.sqlite` holds the tokens).
+    #[arg(long, default_value = "./convoy-data")]
+    data: PathBuf,
+    /// The server's PostgreSQL store instead, as given to `convoy server --store`.
+    #[arg(long, value_parser = store_url)]
+    store: Option<StoreUrl>,
 }
 
 fn role(s: &str) -> Result<Role, String> {
@@ -106,14 +117,27 @@ fn role(s: &str) -> Result<Role, String> {
 }
 
 fn token_cmd(cmd: &TokenCmd) -> anyhow::Result<()> {
-    use convoy_server::auth::{Scope, Tokens};
-    let data = match cmd {
-        TokenCmd::Add { data, .. } | TokenCmd::Revoke { data, .. } | TokenCmd::List { data } => {
-            data
-        }
+    let at = match cmd {
+        TokenCmd::Add { at, .. } | TokenCmd::Revoke { at, .. } | TokenCmd::List { at } => at,
     };
-    std::fs::create_dir_all(data).with_context(|| data.display().to_string())?;
-    let mut tokens = Tokens::named_only(data)?;
+    crate::runtime()?.block_on(async {
+        let data = &at.data;
+        std::fs::create_dir_all(data).with_context(|| data.display().to_string())?;
+        let url = at
+            .store
+            .clone()
+            .unwrap_or_else(|| StoreUrl::Sqlite(data.join("convoy.sqlite")));
+        let store = Store::connect(&url)
+            .await
+            .with_context(|| format!("the tokens' store {}", url.shown()))?;
+        convoy_server::token_book::import_files(&store, data).await?;
+        token_in(&store, cmd).await
+    })
+}
+
+async fn token_in(store: &Store, cmd: &TokenCmd) -> anyhow::Result<()> {
+    use convoy_server::auth::Scope;
+    use convoy_server::token_book;
     match cmd {
         TokenCmd::Add {
             name, agent, role, ..
@@ -125,19 +149,19 @@ fn token_cmd(cmd: &TokenCmd) -> anyhow::Result<()> {
                 (None, Some(role)) => Scope::of_role(*role),
                 (None, None) => Scope::Operator,
             };
-            println!("{}", tokens.add(name, scope)?);
+            println!("{}", token_book::add(store, name, scope).await?);
         }
         TokenCmd::Revoke { name, .. } => {
-            tokens.revoke(name)?;
+            token_book::revoke(store, name).await?;
             println!("revoked {name}");
         }
         TokenCmd::List { .. } => {
-            for (name, scope) in tokens.list() {
-                match scope.role() {
-                    Some(role) => println!("{name}\t{role}"),
-                    None => {
-                        if let Scope::Agent { robot } = scope {
-                            println!("{name}\tagent of {robot}");
+            for t in token_book::load(store).await? {
+                match t.scope {
+                    Scope::Agent { robot } => println!("{}\tagent of {robot}", t.name),
+                    person => {
+                        if let Some(role) = person.role() {
+                            println!("{}\t{role}", t.name);
                         }
                     }
                 }

@@ -104,10 +104,9 @@ pub async fn server_with_run(
     let (state, _) =
         convoy_server::AppState::open_with(data, options).unwrap_or_else(|e| panic!("{e}"));
     let token = state
-        .tokens
-        .write()
-        .map(|mut t| t.add_agent("smr8").unwrap_or_default())
-        .unwrap_or_default();
+        .add_agent_token("smr8")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
     state
         .store
         .insert_run(RunRow {

@@ -97,7 +97,7 @@ impl Hall {
         let agents = robots
             .iter()
             .enumerate()
-            .map(|(i, r)| agent(&dir, &data, r, i == 0, &list.join(",")))
+            .map(|(i, r)| agent(&dir, url, r, i == 0, &list.join(",")))
             .collect();
         let order: Vec<String> = robots
             .iter()
@@ -194,18 +194,13 @@ fn simulator() -> (Killed, Vec<Value>) {
     (sim, robots)
 }
 
-/// `convoy agent` for the simulated robot `r`, its token added to `data`, given `servers`.
-fn agent(
-    dir: &std::path::Path,
-    data: &std::path::Path,
-    r: &Value,
-    leader: bool,
-    servers: &str,
-) -> Killed {
+/// `convoy agent` for the simulated robot `r`, its token added to the replicas' store `url`,
+/// given `servers`.
+fn agent(dir: &std::path::Path, url: &str, r: &Value, leader: bool, servers: &str) -> Killed {
     let robot = r["robot"].as_str().unwrap_or_default().to_string();
-    let data = data.display().to_string();
+    let data = dir.join("cli").display().to_string();
     let token = common::convoy(&[
-        "server", "token", "add", &robot, "--agent", &robot, "--data", &data,
+        "server", "token", "add", &robot, "--agent", &robot, "--data", &data, "--store", url,
     ]);
     assert!(token.status.success(), "token for {robot}");
     let token_file = dir.join(format!("{robot}.token"));

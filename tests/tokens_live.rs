@@ -1,6 +1,7 @@
 //! Tokens change on a running server: `convoy server token add` and `revoke`, run as a user
-//! would while `convoy server` runs on the same data, take effect at once. A revoked operator's
-//! next request is refused; a revoked agent is disconnected.
+//! would while `convoy server` runs on the same data (the tokens are in its store). An added
+//! token works on its first request; a revoked operator is refused and a revoked agent
+//! disconnected within the server's token watch (0.5 s).
 
 mod common;
 
@@ -95,7 +96,13 @@ async fn tokens_added_and_revoked_on_a_running_server_take_effect_at_once() {
 
     // Revoked: the operator's next request is refused, the agent is dropped and cannot return.
     token_cmd(&data, &["revoke", "alice"]);
-    assert_eq!(status(addr, &alice).await, 401);
+    let refused = tokio::time::timeout(DEADLINE, async {
+        while status(addr, &alice).await != 401 {
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+    })
+    .await;
+    assert!(refused.is_ok(), "the revoked operator is still let in");
     token_cmd(&data, &["revoke", "smr8"]);
     let closed = tokio::time::timeout(DEADLINE, async {
         loop {
@@ -109,7 +116,7 @@ async fn tokens_added_and_revoked_on_a_running_server_take_effect_at_once() {
     assert!(closed.is_ok(), "the revoked agent is still connected");
     let again = tokio_tungstenite::connect_async(url).await;
     assert!(again.is_err(), "a revoked agent token still connects");
-    // The operator token of the server itself is not in the file and stays.
+    // The operator token of the server itself is not in the store and stays.
     assert_eq!(status(addr, TOKEN).await, 200);
     let _ = std::fs::remove_dir_all(&dir);
 }

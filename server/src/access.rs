@@ -3,7 +3,6 @@
 //! state-changing request.
 
 use std::collections::HashMap;
-use std::path::{Path, PathBuf};
 use std::sync::Mutex;
 
 use axum::Json;
@@ -12,91 +11,108 @@ use axum::http::header::{AUTHORIZATION, COOKIE, HOST, ORIGIN, SET_COOKIE};
 use axum::http::{HeaderMap, HeaderValue, Method};
 use axum::middleware::Next;
 use axum::response::{IntoResponse, Response};
-use serde::{Deserialize, Serialize};
+use serde::Deserialize;
 use utoipa::ToSchema;
 
 use crate::Shared;
 use crate::auth::{Principal, Role};
 use crate::error::ApiError;
 use crate::extract::{BodyError, JsonBody};
+use crate::store::Store;
 
 /// The session cookie's name.
 pub const COOKIE_NAME: &str = "convoy_session";
 /// A session lasts this long from its login.
 pub const SESSION_TTL_S: f64 = 12.0 * 3600.0;
 
-/// One login: the token's name it was made with (its role is looked up on every request) and
-/// when it ends.
-#[derive(Debug, Clone, Serialize, Deserialize)]
-struct Session {
+/// A session looked up lately: its token's name, when it ends, and when the store was last
+/// asked about it.
+#[derive(Debug, Clone)]
+struct Cached {
     name: String,
     expires_s: f64,
+    checked: std::time::Instant,
 }
 
-/// The logged-in sessions, by their random id, kept in `sessions.json` (mode 0600) so a server
-/// restart logs nobody out.
-#[derive(Debug)]
+/// A session known here is asked about in the store again after this long, so a logout on
+/// another replica ends it here too.
+pub const SESSION_RECHECK: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// The logged-in sessions: kept in the store (by their random id's SHA-256 digest), so a
+/// restart logs nobody out and every replica knows them; the ones in use are remembered here
+/// for [`SESSION_RECHECK`], and while the store cannot answer.
+#[derive(Debug, Default)]
 pub struct Sessions {
-    file: PathBuf,
-    map: Mutex<HashMap<String, Session>>,
+    cache: Mutex<HashMap<String, Cached>>,
 }
 
 impl Sessions {
-    /// The sessions of `dir`; an unreadable file starts empty (everyone logs in again), with a
-    /// warning.
-    pub fn open(dir: &Path) -> Self {
-        let file = dir.join("sessions.json");
-        let map = match std::fs::read_to_string(&file) {
-            Ok(text) => serde_json::from_str(&text).unwrap_or_else(|e| {
-                tracing::warn!(file = %file.display(), error = %e, "sessions unreadable; everyone logs in again");
-                HashMap::new()
-            }),
-            Err(_) => HashMap::new(),
-        };
-        Self {
-            file,
-            map: Mutex::new(map),
-        }
+    fn cache(&self) -> std::sync::MutexGuard<'_, HashMap<String, Cached>> {
+        self.cache.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// A new session for the token named `name`; its id.
-    pub fn create(&self, name: &str, now_s: f64) -> Result<String, ApiError> {
+    pub async fn create(&self, store: &Store, name: &str, now_s: f64) -> Result<String, ApiError> {
         let id = crate::auth::generate().map_err(|e| ApiError::Internal(e.to_string()))?
             + &crate::auth::generate().map_err(|e| ApiError::Internal(e.to_string()))?;
-        let mut map = self.map.lock().unwrap_or_else(|e| e.into_inner());
-        map.retain(|_, s| s.expires_s > now_s);
-        map.insert(
-            id.clone(),
-            Session {
-                name: name.to_string(),
-                expires_s: now_s + SESSION_TTL_S,
+        let digest = crate::auth::sha256_hex(&id);
+        let expires_s = now_s + SESSION_TTL_S;
+        store
+            .add_session(digest.clone(), name.to_string(), expires_s, now_s)
+            .await?;
+        let mut cache = self.cache();
+        cache.retain(|_, s| s.expires_s > now_s);
+        let checked = std::time::Instant::now();
+        let name = name.to_string();
+        cache.insert(
+            digest,
+            Cached {
+                name,
+                expires_s,
+                checked,
             },
         );
-        self.save(&map);
         Ok(id)
     }
 
-    /// The token name of a live session.
-    pub fn lookup(&self, id: &str, now_s: f64) -> Option<String> {
-        let map = self.map.lock().unwrap_or_else(|e| e.into_inner());
-        map.iter()
-            .find(|(k, _)| crate::auth::constant_time_eq(k, id))
-            .filter(|(_, s)| s.expires_s > now_s)
-            .map(|(_, s)| s.name.clone())
-    }
-
-    pub fn remove(&self, id: &str) {
-        let mut map = self.map.lock().unwrap_or_else(|e| e.into_inner());
-        if map.remove(id).is_some() {
-            self.save(&map);
+    /// The token name of a live session: as remembered if asked lately, else as the store
+    /// says (or, while it cannot answer, as remembered).
+    pub async fn lookup(&self, store: &Store, id: &str, now_s: f64) -> Option<String> {
+        let digest = crate::auth::sha256_hex(id);
+        let known = self.cache().get(&digest).cloned();
+        if let Some(c) = &known
+            && c.checked.elapsed() < SESSION_RECHECK
+        {
+            return (c.expires_s > now_s).then(|| c.name.clone());
+        }
+        match store.session(digest.clone(), now_s).await {
+            Ok(Some((name, expires_s))) => {
+                let checked = std::time::Instant::now();
+                let c = Cached {
+                    name: name.clone(),
+                    expires_s,
+                    checked,
+                };
+                self.cache().insert(digest, c);
+                Some(name)
+            }
+            Ok(None) => {
+                self.cache().remove(&digest);
+                None
+            }
+            Err(e) => {
+                tracing::debug!(error = %e, "session not looked up in the store; as remembered");
+                known.filter(|c| c.expires_s > now_s).map(|c| c.name)
+            }
         }
     }
 
-    fn save(&self, map: &HashMap<String, Session>) {
-        let text = serde_json::to_string(map).unwrap_or_default();
-        if let Err(e) = crate::auth::write_private_atomic(&self.file, &text) {
-            tracing::warn!(file = %self.file.display(), error = %e, "sessions not saved; a restart logs them out");
-        }
+    /// Ends a session (here at once; on other replicas within [`SESSION_RECHECK`]).
+    pub async fn remove(&self, store: &Store, id: &str) -> Result<(), ApiError> {
+        let digest = crate::auth::sha256_hex(id);
+        self.cache().remove(&digest);
+        store.remove_session(digest).await?;
+        Ok(())
     }
 }
 
@@ -127,15 +143,16 @@ enum Via {
 }
 
 /// The person behind a request: its `Authorization: Bearer` token, else its session cookie.
-fn authenticate(s: &Shared, headers: &HeaderMap) -> Option<(Principal, Via)> {
-    let tokens = s.tokens();
+async fn authenticate(s: &Shared, headers: &HeaderMap) -> Option<(Principal, Via)> {
     if let Some(t) = bearer(headers) {
-        return tokens.person(&t).map(|p| (p, Via::Bearer));
+        let who = s.look_up_token(|tokens| tokens.person(&t)).await;
+        return who.map(|p| (p, Via::Bearer));
     }
-    let name = s
-        .sessions
-        .lookup(&session_cookie(headers)?, convoy_proto::clock::unix_now_s())?;
-    tokens.person_named(&name).map(|p| (p, Via::Cookie))
+    let id = session_cookie(headers)?;
+    let now = convoy_proto::clock::unix_now_s();
+    let name = s.sessions.lookup(&s.store, &id, now).await?;
+    let who = s.look_up_token(|tokens| tokens.person_named(&name)).await;
+    who.map(|p| (p, Via::Cookie))
 }
 
 /// A request that changes something: not a GET/HEAD/OPTIONS, or a WebSocket upgrade (which a
@@ -206,7 +223,7 @@ pub async fn require(
     mut req: Request,
     next: Next,
 ) -> Result<Response, ApiError> {
-    let Some((who, _via)) = authenticate(&s, req.headers()) else {
+    let Some((who, _via)) = authenticate(&s, req.headers()).await else {
         return Err(ApiError::Unauthorized);
     };
     if who.role < needed {
@@ -245,12 +262,12 @@ pub async fn login(
     body: Result<JsonBody<Login>, BodyError>,
 ) -> Result<Response, ApiError> {
     let JsonBody(Login { token }) = body.map_err(|e| e.invalid("invalid login"))?;
-    let Some(who) = s.tokens().person(token.trim()) else {
+    let Some(who) = s.look_up_token(|t| t.person(token.trim())).await else {
         tracing::warn!(target: "convoy::audit", "login refused: not a person's token");
         return Err(ApiError::Unauthorized);
     };
     let now = convoy_proto::clock::unix_now_s();
-    let id = s.sessions.create(&who.name, now)?;
+    let id = s.sessions.create(&s.store, &who.name, now).await?;
     crate::audit::record(&s, &who, None, "login", String::new()).await;
     let mut res = Json(who).into_response();
     res.headers_mut()
@@ -263,7 +280,7 @@ pub async fn login(
     responses((status = 204, description = "signed out")))]
 pub async fn logout(State(s): State<Shared>, headers: HeaderMap) -> Result<Response, ApiError> {
     if let Some(id) = session_cookie(&headers) {
-        s.sessions.remove(&id);
+        s.sessions.remove(&s.store, &id).await?;
     }
     let mut res = axum::http::StatusCode::NO_CONTENT.into_response();
     res.headers_mut().insert(SET_COOKIE, cookie("", 0.0)?);

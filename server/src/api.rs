@@ -14,7 +14,7 @@ use convoy_proto::wire::{EventKind, Role, ServerMsg};
 
 use crate::Shared;
 use crate::audit;
-use crate::auth::{Principal, Scope};
+use crate::auth::{Principal, Scope, TokenError};
 use crate::error::ApiError;
 use crate::extract::{BodyError, JsonBody, OptionalJsonBody};
 use crate::latch::EstopSource;
@@ -29,6 +29,7 @@ use crate::runs::{
 };
 use crate::store::EventRow;
 use crate::store::RobotRow;
+use crate::token_book::BookError;
 
 /// Is the server up (no token needed).
 #[utoipa::path(get, path = "/api/health", tag = "meta", security(()),
@@ -490,13 +491,14 @@ pub async fn add_token(
         return Err(ApiError::invalid(problem, Some("robot")));
     }
     let token = s
-        .tokens
-        .write()
-        .unwrap_or_else(|e| e.into_inner())
-        .add(&name, scope.clone())
+        .add_token(&name, scope.clone())
+        .await
         .map_err(|e| match e {
-            crate::auth::TokenError::BadName(_) => ApiError::invalid(e.to_string(), Some("name")),
-            crate::auth::TokenError::Reserved(_) => ApiError::Conflict(e.to_string()),
+            BookError::Token(e @ TokenError::BadName(_)) => {
+                ApiError::invalid(e.to_string(), Some("name"))
+            }
+            BookError::Token(e @ TokenError::Reserved(_)) => ApiError::Conflict(e.to_string()),
+            BookError::Store(e) => ApiError::from(e),
             e => ApiError::Internal(e.to_string()),
         })?;
     let view = TokenView::from((name, scope));
@@ -522,19 +524,14 @@ pub async fn revoke_token(
     Extension(who): Extension<Principal>,
     Path(name): Path<String>,
 ) -> Result<StatusCode, ApiError> {
-    let revoked = s
-        .tokens
-        .write()
-        .unwrap_or_else(|e| e.into_inner())
-        .revoke(&name);
-    match revoked {
+    match s.revoke_token(&name).await {
         Ok(()) => {}
-        Err(crate::auth::TokenError::Unknown(_)) => {
+        Err(BookError::Token(TokenError::Unknown(_))) => {
             return Err(ApiError::NotFound(format!("no token named {name}")));
         }
+        Err(BookError::Store(e)) => return Err(ApiError::from(e)),
         Err(e) => return Err(ApiError::Internal(e.to_string())),
     }
-    s.refresh_tokens();
     audit::record(&s, &who, None, "revoke token", name).await;
     Ok(StatusCode::NO_CONTENT)
 }

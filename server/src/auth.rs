@@ -1,12 +1,10 @@
 //! Tokens: the server's own admin token (env `CONVOY_TOKEN`, or generated on first start and
-//! stored in `operator.token`), and named tokens in `tokens.json`, each a person's (viewer,
-//! operator or admin) or one robot's agent's. The file is re-read when it changes, so
-//! `convoy server token add` and `revoke` take effect on a running server. Compared in
-//! constant time.
+//! stored in `operator.token`), and named tokens, each a person's (viewer, operator or admin)
+//! or one robot's agent's, known by their SHA-256 digests (kept in the
+//! store). Compared in constant time.
 
 use std::io::Read;
 use std::path::{Path, PathBuf};
-use std::time::SystemTime;
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -93,13 +91,45 @@ pub struct Principal {
 /// trail; it is an admin's.
 pub const SERVER_TOKEN_NAME: &str = "server-token";
 
-/// One named token.
-#[derive(Debug, Clone, PartialEq, Eq, Serialize, Deserialize)]
+/// One named token as the server holds it: the SHA-256 digest of the token (hex), never the
+/// token itself.
+#[derive(Debug, Clone, PartialEq, Eq)]
 pub struct NamedToken {
     pub name: String,
-    #[serde(flatten)]
     pub scope: Scope,
-    pub token: String,
+    pub token_sha256: String,
+}
+
+impl NamedToken {
+    /// A new random token named `name` for `scope`: the entry to keep and the token, to hand
+    /// out once.
+    pub fn fresh(name: &str, scope: Scope) -> Result<(Self, String), TokenError> {
+        if !valid_name(name) {
+            return Err(TokenError::BadName(name.to_string()));
+        }
+        if name == SERVER_TOKEN_NAME {
+            return Err(TokenError::Reserved(name.to_string()));
+        }
+        let token = generate().map_err(|e| TokenError::Io("/dev/urandom".into(), e))?;
+        Ok((Self::of(name, scope, &token), token))
+    }
+
+    fn of(name: &str, scope: Scope, token: &str) -> Self {
+        Self {
+            name: name.to_string(),
+            scope,
+            token_sha256: sha256_hex(token),
+        }
+    }
+}
+
+/// The SHA-256 digest of `text`, hex.
+pub fn sha256_hex(text: &str) -> String {
+    use sha2::Digest;
+    sha2::Sha256::digest(text.as_bytes())
+        .iter()
+        .map(|b| format!("{b:02x}"))
+        .collect()
 }
 
 /// Who a token belongs to, once checked.
@@ -113,24 +143,13 @@ pub enum Holder {
     },
 }
 
-/// What identifies a version of the tokens file, to see that it changed.
-type Stamp = Option<(SystemTime, u64, u64)>;
-
-fn stamp(path: &Path) -> Stamp {
-    use std::os::unix::fs::MetadataExt;
-    let m = std::fs::metadata(path).ok()?;
-    Some((m.modified().ok()?, m.len(), m.ino()))
-}
-
-/// Where the tokens live and what they are.
-#[derive(Debug, Clone)]
+/// The tokens in force: the server's own, and the named ones as last read from the store
+/// (kept in step by the server).
+#[derive(Debug, Clone, Default)]
 pub struct Tokens {
-    /// The server's operator token; None when only the named tokens were loaded (by the
-    /// `convoy server token` commands, which never make one).
+    /// The server's operator token; None where only the named tokens matter.
     operator: Option<String>,
     named: Vec<NamedToken>,
-    file: PathBuf,
-    stamp: Stamp,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -161,15 +180,6 @@ pub fn constant_time_eq(a: &str, b: &str) -> bool {
     a.as_bytes().ct_eq(b.as_bytes()).into()
 }
 
-fn read_named(file: &Path) -> Result<Vec<NamedToken>, TokenError> {
-    match std::fs::read_to_string(file) {
-        Ok(text) => serde_json::from_str(&text)
-            .map_err(|e| TokenError::Parse(file.display().to_string(), e)),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Vec::new()),
-        Err(e) => Err(TokenError::Io(file.display().to_string(), e)),
-    }
-}
-
 /// 1 to 64 letters, digits, '-', '_' or '.'.
 pub fn valid_name(name: &str) -> bool {
     (1..=64).contains(&name.len())
@@ -178,138 +188,93 @@ pub fn valid_name(name: &str) -> bool {
             .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
 }
 
+/// The server's own token: `from_env` if given, else `operator.token` in `dir`, else a new
+/// one written there; and whether it was made just now (so the caller prints it, once).
+pub fn operator_token(dir: &Path, from_env: Option<String>) -> Result<(String, bool), TokenError> {
+    let op_file = dir.join("operator.token");
+    let io = |e| TokenError::Io(op_file.display().to_string(), e);
+    if let Some(t) = from_env.filter(|t| !t.trim().is_empty()) {
+        return Ok((t.trim().to_string(), false));
+    }
+    match std::fs::read_to_string(&op_file) {
+        Ok(t) if !t.trim().is_empty() => Ok((t.trim().to_string(), false)),
+        _ => {
+            let t = generate().map_err(io)?;
+            write_private(&op_file, &t).map_err(io)?;
+            Ok((t, true))
+        }
+    }
+}
+
+/// A named token as an older convoy kept it in `tokens.json`: the token itself.
+#[derive(Debug, Deserialize)]
+struct FileToken {
+    name: String,
+    #[serde(flatten)]
+    scope: Scope,
+    token: String,
+}
+
+/// The named tokens an older convoy kept in files of `dir` (`tokens.json`, and before it
+/// `agent-tokens.json`, robot to token), as digests, with the files they came from.
+pub fn tokens_in_files(dir: &Path) -> Result<(Vec<NamedToken>, Vec<PathBuf>), TokenError> {
+    let read = |p: &Path| match std::fs::read_to_string(p) {
+        Ok(text) => Ok(Some(text)),
+        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(e) => Err(TokenError::Io(p.display().to_string(), e)),
+    };
+    let parse = |p: &Path| {
+        let p = p.display().to_string();
+        move |e| TokenError::Parse(p, e)
+    };
+    let (mut named, mut files) = (Vec::<NamedToken>::new(), Vec::new());
+    let file = dir.join("tokens.json");
+    if let Some(text) = read(&file)? {
+        let old: Vec<FileToken> = serde_json::from_str(&text).map_err(parse(&file))?;
+        named.extend(
+            old.into_iter()
+                .map(|t| NamedToken::of(&t.name, t.scope, &t.token)),
+        );
+        files.push(file);
+    }
+    let legacy = dir.join("agent-tokens.json");
+    if let Some(text) = read(&legacy)? {
+        let old: std::collections::BTreeMap<String, String> =
+            serde_json::from_str(&text).map_err(parse(&legacy))?;
+        for (robot, token) in old {
+            if !named.iter().any(|t| t.name == robot) {
+                let scope = Scope::Agent {
+                    robot: robot.clone(),
+                };
+                named.push(NamedToken::of(&robot, scope, &token));
+            }
+        }
+        files.push(legacy);
+    }
+    Ok((named, files))
+}
+
 impl Tokens {
-    /// Loads the tokens from `dir`; returns whether the operator token was generated just now
-    /// (so the caller prints it, once).
-    pub fn load(dir: &Path, from_env: Option<String>) -> Result<(Self, bool), TokenError> {
-        let io = |p: &Path| {
-            let p = p.display().to_string();
-            move |e| TokenError::Io(p, e)
-        };
-        let op_file = dir.join("operator.token");
-        let (operator, generated) = match from_env.filter(|t| !t.trim().is_empty()) {
-            Some(t) => (t.trim().to_string(), false),
-            None => match std::fs::read_to_string(&op_file) {
-                Ok(t) if !t.trim().is_empty() => (t.trim().to_string(), false),
-                _ => {
-                    let t = generate().map_err(io(&op_file))?;
-                    write_private(&op_file, &t).map_err(io(&op_file))?;
-                    (t, true)
-                }
-            },
-        };
-        let mut tokens = Self::named_only(dir)?;
-        tokens.operator = Some(operator);
-        Ok((tokens, generated))
+    /// The server's own token and no named ones yet.
+    pub fn with_operator(operator: String) -> Self {
+        Self {
+            operator: Some(operator),
+            named: Vec::new(),
+        }
     }
 
-    /// The named tokens of `dir` alone, for adding, revoking and listing them: the operator
-    /// token is neither read nor made.
-    pub fn named_only(dir: &Path) -> Result<Self, TokenError> {
-        let file = dir.join("tokens.json");
-        let mut tokens = Self {
-            operator: None,
-            named: read_named(&file)?,
-            stamp: stamp(&file),
-            file,
-        };
-        tokens.import_legacy(&dir.join("agent-tokens.json"))?;
-        Ok(tokens)
-    }
-
-    /// The server's operator token ("" when not loaded).
+    /// The server's operator token ("" when there is none).
     pub fn operator(&self) -> &str {
         self.operator.as_deref().unwrap_or("")
     }
 
-    /// Agent tokens of an older convoy (`agent-tokens.json`, robot to token) become named
-    /// agent tokens, once; the old file is removed.
-    fn import_legacy(&mut self, legacy: &Path) -> Result<(), TokenError> {
-        let Ok(text) = std::fs::read_to_string(legacy) else {
-            return Ok(());
-        };
-        let old: std::collections::BTreeMap<String, String> = serde_json::from_str(&text)
-            .map_err(|e| TokenError::Parse(legacy.display().to_string(), e))?;
-        for (robot, token) in old {
-            if !self.named.iter().any(|t| t.name == robot) {
-                self.named.push(NamedToken {
-                    name: robot.clone(),
-                    scope: Scope::Agent { robot },
-                    token,
-                });
-            }
-        }
-        self.save()?;
-        std::fs::remove_file(legacy)
-            .map_err(|e| TokenError::Io(legacy.display().to_string(), e))?;
-        tracing::info!(file = %self.file.display(), "agent tokens moved to the named tokens file");
-        Ok(())
-    }
-
-    /// Whether the tokens file changed since it was read (one `stat`).
-    pub fn changed(&self) -> bool {
-        stamp(&self.file) != self.stamp
-    }
-
-    /// Re-reads the tokens file if it changed since it was read; true if it did. A file that
-    /// does not parse (mid-edit by hand) leaves the tokens as they were, and says so.
-    pub fn refresh(&mut self) -> bool {
-        let now = stamp(&self.file);
-        if now == self.stamp {
+    /// Puts `named` in force; whether anything changed.
+    pub fn set_named(&mut self, named: Vec<NamedToken>) -> bool {
+        if named == self.named {
             return false;
         }
-        match read_named(&self.file) {
-            Ok(named) => {
-                self.named = named;
-                self.stamp = now;
-                tracing::info!(file = %self.file.display(), tokens = self.named.len(), "tokens reloaded");
-                true
-            }
-            Err(e) => {
-                tracing::error!(error = %e, "tokens file unreadable; the tokens in force stay");
-                self.stamp = now;
-                false
-            }
-        }
-    }
-
-    /// Adds (or replaces) a named token and saves the file; returns the token.
-    pub fn add(&mut self, name: &str, scope: Scope) -> Result<String, TokenError> {
-        if !valid_name(name) {
-            return Err(TokenError::BadName(name.to_string()));
-        }
-        if name == SERVER_TOKEN_NAME {
-            return Err(TokenError::Reserved(name.to_string()));
-        }
-        let token = generate().map_err(|e| TokenError::Io("/dev/urandom".into(), e))?;
-        self.named.retain(|t| t.name != name);
-        self.named.push(NamedToken {
-            name: name.to_string(),
-            scope,
-            token: token.clone(),
-        });
-        self.save()?;
-        Ok(token)
-    }
-
-    /// An agent token for `robot`, named after it.
-    pub fn add_agent(&mut self, robot: &str) -> Result<String, TokenError> {
-        self.add(
-            robot,
-            Scope::Agent {
-                robot: robot.to_string(),
-            },
-        )
-    }
-
-    /// Removes a named token and saves the file.
-    pub fn revoke(&mut self, name: &str) -> Result<(), TokenError> {
-        let before = self.named.len();
-        self.named.retain(|t| t.name != name);
-        if self.named.len() == before {
-            return Err(TokenError::Unknown(name.to_string()));
-        }
-        self.save()
+        self.named = named;
+        true
     }
 
     /// The named tokens (name and scope; the token itself is not shown again).
@@ -320,17 +285,6 @@ impl Tokens {
             .collect()
     }
 
-    /// Written whole to a new file and renamed over the old one, so a server reading it never
-    /// sees half a file.
-    fn save(&mut self) -> Result<(), TokenError> {
-        let io = |e| TokenError::Io(self.file.display().to_string(), e);
-        let text = serde_json::to_string_pretty(&self.named)
-            .map_err(|e| TokenError::Parse(self.file.display().to_string(), e))?;
-        write_private_atomic(&self.file, &text).map_err(io)?;
-        self.stamp = stamp(&self.file);
-        Ok(())
-    }
-
     /// Who holds `token`, if anyone. Every entry is compared, so the time taken does not
     /// say which one matched.
     pub fn holder(&self, token: &str) -> Option<Holder> {
@@ -339,8 +293,9 @@ impl Tokens {
             .as_deref()
             .is_some_and(|op| constant_time_eq(token, op))
             .then_some(Holder::Server);
+        let digest = sha256_hex(token);
         for t in &self.named {
-            if constant_time_eq(token, &t.token) && found.is_none() {
+            if constant_time_eq(&digest, &t.token_sha256) && found.is_none() {
                 found = Some(Holder::Named {
                     name: t.name.clone(),
                     scope: t.scope.clone(),
@@ -405,15 +360,7 @@ impl Tokens {
     }
 }
 
-/// Written whole (mode 0600) to a new file and renamed over `path`.
-pub fn write_private_atomic(path: &Path, text: &str) -> std::io::Result<()> {
-    let mut tmp = path.as_os_str().to_owned();
-    tmp.push(".new");
-    let tmp = PathBuf::from(tmp);
-    write_private(&tmp, text)?;
-    std::fs::rename(&tmp, path)
-}
-
+/// Written (mode 0600) to `path`.
 fn write_private(path: &Path, text: &str) -> std::io::Result<()> {
     use std::os::unix::fs::OpenOptionsExt;
     let mut f = std::fs::OpenOptions::new()
@@ -439,38 +386,51 @@ mod tests {
     }
 
     #[test]
-    fn another_process_adding_and_revoking_is_seen_on_refresh() {
-        let dir = std::env::temp_dir().join(format!("convoy-tokens-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
-        let (mut server, _) =
-            Tokens::load(&dir, Some("op".into())).unwrap_or_else(|e| panic!("{e}"));
-        let (mut cli, _) = Tokens::load(&dir, Some("op".into())).unwrap_or_else(|e| panic!("{e}"));
-        let agent = cli.add_agent("smr8").unwrap_or_else(|e| panic!("{e}"));
-        let alice = cli
-            .add("alice", Scope::Operator)
-            .unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(server.agent_for(&agent), None);
-        assert!(server.refresh());
+    fn tokens_are_known_by_their_digest_and_scope() {
+        let (agent, agent_token) = NamedToken::fresh(
+            "smr8",
+            Scope::Agent {
+                robot: "smr8".into(),
+            },
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let (alice, alice_token) =
+            NamedToken::fresh("alice", Scope::Operator).unwrap_or_else(|e| panic!("{e}"));
+        assert_ne!(
+            agent.token_sha256, agent_token,
+            "the token itself is not kept"
+        );
+        let mut t = Tokens::with_operator("op".into());
+        assert_eq!(t.agent_for(&agent_token), None);
+        assert!(t.set_named(vec![agent.clone(), alice]));
+        assert!(!t.set_named(t.named.clone()), "nothing changed");
         assert_eq!(
-            server.agent_for(&agent),
+            t.agent_for(&agent_token),
             Some(("smr8".into(), "smr8".into()))
         );
-        assert!(server.allows(&alice, Role::Operator) && server.allows("op", Role::Admin));
-        assert!(!server.allows(&alice, Role::Admin));
+        assert!(t.allows(&alice_token, Role::Operator) && t.allows("op", Role::Admin));
+        assert!(!t.allows(&alice_token, Role::Admin));
         // An agent token is no person's, and an operator's no agent's.
-        assert_eq!(server.person(&agent), None);
-        assert_eq!(server.agent_for(&alice), None);
-        cli.revoke("alice").unwrap_or_else(|e| panic!("{e}"));
-        assert!(server.refresh());
-        assert_eq!(server.person(&alice), None);
-        assert_eq!(server.person_named("alice"), None);
-        assert!(!server.refresh(), "nothing changed since");
-        assert!(matches!(cli.revoke("alice"), Err(TokenError::Unknown(_))));
+        assert_eq!(t.person(&agent_token), None);
+        assert_eq!(t.agent_for(&alice_token), None);
+        assert!(t.set_named(vec![agent]));
+        assert_eq!(t.person(&alice_token), None);
+        assert_eq!(t.person_named("alice"), None);
         assert!(matches!(
-            cli.add("a b", Scope::Operator),
+            NamedToken::fresh("a b", Scope::Operator),
             Err(TokenError::BadName(_))
         ));
-        let _ = std::fs::remove_dir_all(&dir);
+        assert!(matches!(
+            NamedToken::fresh(SERVER_TOKEN_NAME, Scope::Operator),
+            Err(TokenError::Reserved(_))
+        ));
+    }
+
+    #[test]
+    fn sha256_of_a_known_text() {
+        assert_eq!(
+            sha256_hex("abc"),
+            "ba7816bf8f01cfea414140de5dae2223b00361a396177a9cb410ff61f20015ad"
+        );
     }
 }

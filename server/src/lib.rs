@@ -56,6 +56,7 @@ pub mod runs;
 pub mod session;
 pub mod store;
 pub mod supervisor;
+pub mod token_book;
 pub mod web;
 pub mod ws;
 
@@ -80,6 +81,10 @@ use crate::store::Store;
 pub struct AppState {
     pub store: Store,
     pub tokens: RwLock<Tokens>,
+    /// When the named tokens were last read from the store.
+    tokens_read_at: std::sync::Mutex<Option<std::time::Instant>>,
+    /// Token misses take turns reading the store ([`AppState::look_up_token`]).
+    token_miss_turn: tokio::sync::Mutex<()>,
     pub hub: Hub,
     pub data_dir: PathBuf,
     /// Runs whose leader reported its route done.
@@ -170,13 +175,16 @@ impl AppState {
             Some(store) => store,
             None => Store::open(&data_dir.join("convoy.sqlite")).map_err(|e| e.to_string())?,
         };
-        let (tokens, generated) =
-            Tokens::load(data_dir, env_token).map_err(|e| format!("tokens: {e}"))?;
-        let fresh = generated.then(|| tokens.operator().to_string());
+        let (operator, generated) =
+            auth::operator_token(data_dir, env_token).map_err(|e| format!("tokens: {e}"))?;
+        let fresh = generated.then(|| operator.clone());
+        let tokens = Tokens::with_operator(operator);
         Ok((
             Arc::new(Self {
                 store,
                 tokens: RwLock::new(tokens),
+                tokens_read_at: std::sync::Mutex::new(None),
+                token_miss_turn: tokio::sync::Mutex::new(()),
                 hub: Hub::default(),
                 data_dir: data_dir.to_path_buf(),
                 route_done: Default::default(),
@@ -187,7 +195,7 @@ impl AppState {
                 offline_abort: options.offline_abort,
                 running: Default::default(),
                 foxglove: std::sync::OnceLock::new(),
-                sessions: access::Sessions::open(data_dir),
+                sessions: access::Sessions::default(),
                 allowed_origins: options.allowed_origins,
                 estop: estop::EstopState::default(),
                 replica: peers::replica_id(),
@@ -199,24 +207,70 @@ impl AppState {
         ))
     }
 
-    /// The tokens in force, re-read first if the file changed (a token added or revoked by
-    /// `convoy server token` while the server runs).
+    /// The tokens in force (the named ones as last read from the store).
     pub fn tokens(&self) -> std::sync::RwLockReadGuard<'_, Tokens> {
-        self.refresh_tokens();
         self.tokens.read().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// Re-reads the tokens file if it changed, and disconnects agents whose token is gone.
-    pub fn refresh_tokens(&self) {
-        let changed = self.tokens.read().map(|t| t.changed()).unwrap_or(false);
-        if !changed {
-            return;
+    /// `look` in the tokens in force; finding nothing, once more after they are next read
+    /// from the store, so a token just added by another process (or replica) works on its
+    /// first request. Misses share reads, at most one per [`TOKEN_MISS_RELOAD`], so a stream
+    /// of wrong tokens costs the store little.
+    pub async fn look_up_token<T>(&self, look: impl Fn(&Tokens) -> Option<T>) -> Option<T> {
+        if let Some(found) = look(&self.tokens()) {
+            return Some(found);
         }
+        let missed = std::time::Instant::now();
+        let _turn = self.token_miss_turn.lock().await;
+        let read_at = self.tokens_read_at.lock().ok().and_then(|at| *at);
+        if read_at.is_none_or(|at| at < missed) {
+            let since = read_at.map_or(TOKEN_MISS_RELOAD, |at| at.elapsed());
+            tokio::time::sleep(TOKEN_MISS_RELOAD.saturating_sub(since)).await;
+            if self.reload_tokens().await.is_err() {
+                return None;
+            }
+        }
+        look(&self.tokens())
+    }
+
+    /// Reads the named tokens from the store into force, and disconnects agents whose token
+    /// is gone.
+    pub async fn reload_tokens(&self) -> Result<(), token_book::BookError> {
+        if let Ok(mut at) = self.tokens_read_at.lock() {
+            *at = Some(std::time::Instant::now());
+        }
+        let named = token_book::load(&self.store).await?;
         let mut tokens = self.tokens.write().unwrap_or_else(|e| e.into_inner());
-        if tokens.refresh() {
+        if tokens.set_named(named) {
             self.hub
                 .kick_revoked(|name, robot| tokens.agent_token_valid(name, robot));
         }
+        Ok(())
+    }
+
+    /// Adds (or replaces) a named token, in force at once; the token, to hand out once.
+    pub async fn add_token(
+        &self,
+        name: &str,
+        scope: auth::Scope,
+    ) -> Result<String, token_book::BookError> {
+        let token = token_book::add(&self.store, name, scope).await?;
+        self.reload_tokens().await?;
+        Ok(token)
+    }
+
+    /// An agent token for `robot`, named after it.
+    pub async fn add_agent_token(&self, robot: &str) -> Result<String, token_book::BookError> {
+        let scope = auth::Scope::Agent {
+            robot: robot.to_string(),
+        };
+        self.add_token(robot, scope).await
+    }
+
+    /// Revokes a named token: refused at once, and an agent using it is disconnected.
+    pub async fn revoke_token(&self, name: &str) -> Result<(), token_book::BookError> {
+        token_book::revoke(&self.store, name).await?;
+        self.reload_tokens().await
     }
 }
 
@@ -320,6 +374,12 @@ pub async fn serve(
     state: Shared,
     shutdown: impl std::future::Future<Output = ()> + Send + 'static,
 ) -> std::io::Result<()> {
+    if let Err(e) = token_book::import_files(&state.store, &state.data_dir).await {
+        tracing::error!(error = %e, "the token files of an older convoy were not moved into the store");
+    }
+    if let Err(e) = state.reload_tokens().await {
+        tracing::error!(error = %e, "cannot read the named tokens; only the server's own is in force");
+    }
     runs::load_running(&state).await;
     estop::load(&state).await;
     let peers = tokio::spawn(replicas::follow(state.clone()));
@@ -360,15 +420,30 @@ async fn watch_store(state: Shared) {
     }
 }
 
-/// How often the tokens file is checked for changes, besides on every request: the longest a
-/// revoked agent stays connected.
+/// Token misses read the store at most this often.
+pub const TOKEN_MISS_RELOAD: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// How often the named tokens are read from the store again: the longest a token added or
+/// revoked elsewhere (another replica, `convoy server token`) takes to be in force here.
 pub const TOKEN_WATCH: std::time::Duration = std::time::Duration::from_millis(500);
 
 async fn watch_tokens(state: Shared) {
     let mut every = tokio::time::interval(TOKEN_WATCH);
+    let mut failing = false;
     loop {
         every.tick().await;
-        state.refresh_tokens();
+        match state.reload_tokens().await {
+            Ok(()) if failing => {
+                failing = false;
+                tracing::info!("the named tokens are read from the store again");
+            }
+            Ok(()) => {}
+            Err(e) if !failing => {
+                failing = true;
+                tracing::warn!(error = %e, "cannot read the named tokens; those in force stay");
+            }
+            Err(_) => {}
+        }
     }
 }
 

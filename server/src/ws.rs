@@ -121,7 +121,11 @@ pub async fn agent_ws(
         .map(|t| t.trim().to_string())
         .or(q.token);
     // The token is checked before anything else, so a bad one is always a 401.
-    let Some((robot, token_name)) = token.and_then(|t| s.tokens().agent_for(&t)) else {
+    let found = match token {
+        Some(t) => s.look_up_token(|tokens| tokens.agent_for(&t)).await,
+        None => None,
+    };
+    let Some((robot, token_name)) = found else {
         return ApiError::Unauthorized.into_response();
     };
     match ws {

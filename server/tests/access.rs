@@ -52,11 +52,10 @@ fn open(dir: &std::path::Path) -> Shared {
         .0
 }
 
-fn add(state: &Shared, name: &str, scope: Scope) -> String {
+async fn add(state: &Shared, name: &str, scope: Scope) -> String {
     state
-        .tokens
-        .write()
-        .map(|mut t| t.add(name, scope).unwrap_or_else(|e| panic!("{e}")))
+        .add_token(name, scope)
+        .await
         .unwrap_or_else(|e| panic!("{e}"))
 }
 
@@ -69,9 +68,9 @@ async fn each_role_against_each_route() {
     let dir = temp_dir("access-roles");
     let state = open(&dir);
     let people = [
-        (Role::Viewer, add(&state, "vic", Scope::Viewer)),
-        (Role::Operator, add(&state, "olga", Scope::Operator)),
-        (Role::Admin, add(&state, "ada", Scope::Admin)),
+        (Role::Viewer, add(&state, "vic", Scope::Viewer).await),
+        (Role::Operator, add(&state, "olga", Scope::Operator).await),
+        (Role::Admin, add(&state, "ada", Scope::Admin).await),
     ];
     let agent = add(
         &state,
@@ -79,7 +78,8 @@ async fn each_role_against_each_route() {
         Scope::Agent {
             robot: "smr8".into(),
         },
-    );
+    )
+    .await;
     for &(method, uri, least) in ROUTES {
         for token in [None, Some("wrong"), Some(agent.as_str())] {
             let (st, _) = call(&state, method, uri, token, None).await;
@@ -142,8 +142,8 @@ async fn each_role_against_each_route() {
 async fn an_admin_adds_tokens_over_the_api_and_an_operator_cannot() {
     let dir = temp_dir("access-tokens");
     let state = open(&dir);
-    let olga = add(&state, "olga", Scope::Operator);
-    let ada = add(&state, "ada", Scope::Admin);
+    let olga = add(&state, "olga", Scope::Operator).await;
+    let ada = add(&state, "ada", Scope::Admin).await;
     let new = json!({"name": "walt", "role": "viewer"});
     let (st, _) = call(
         &state,
@@ -191,7 +191,7 @@ async fn an_admin_adds_tokens_over_the_api_and_an_operator_cannot() {
         .iter()
         .map(|t| t["name"].as_str().unwrap_or_default().to_string())
         .collect();
-    assert_eq!(names, ["olga", "ada", "walt"]);
+    assert_eq!(names, ["ada", "olga", "walt"], "by name");
     assert!(!text(&list).contains(&walt), "the list never shows a token");
     let (st, _) = call(&state, "DELETE", "/api/tokens/walt", Some(&ada), None).await;
     assert_eq!(st, StatusCode::NO_CONTENT);
@@ -220,7 +220,7 @@ fn session_cookie(headers: &axum::http::HeaderMap) -> String {
 async fn login_gives_a_cookie_and_changes_need_this_servers_origin() {
     let dir = temp_dir("access-login");
     let state = open(&dir);
-    let olga = add(&state, "olga", Scope::Operator);
+    let olga = add(&state, "olga", Scope::Operator).await;
     let host = ("host", "127.0.0.1:8080");
     let ours = ("origin", "http://127.0.0.1:8080");
     let theirs = ("origin", "http://evil.example");
@@ -328,11 +328,11 @@ async fn latch_until(
 async fn the_estop_latches_until_cleared_and_each_robot_confirms() {
     let dir = temp_dir("access-latch");
     let state = open(&dir);
-    let tokens: Vec<String> = ["smr11", "smr8"]
-        .iter()
-        .map(|r| add(&state, r, Scope::Agent { robot: (*r).into() }))
-        .collect();
-    let vic = add(&state, "vic", Scope::Viewer);
+    let mut tokens = Vec::new();
+    for r in ["smr11", "smr8"] {
+        tokens.push(add(&state, r, Scope::Agent { robot: r.into() }).await);
+    }
+    let vic = add(&state, "vic", Scope::Viewer).await;
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
         .unwrap_or_else(|e| panic!("{e}"));

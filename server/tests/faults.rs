@@ -33,13 +33,15 @@ async fn serve(
         ..options
     };
     let (state, _) = AppState::open_with(dir, options).unwrap_or_else(|e| panic!("{e}"));
-    let tokens = ["smr11", "smr8", "smr15"]
-        .iter()
-        .map(|r| {
-            let mut t = state.tokens.write().unwrap_or_else(|e| e.into_inner());
-            t.add_agent(r).unwrap_or_default()
-        })
-        .collect();
+    let mut tokens = Vec::new();
+    for r in ["smr11", "smr8", "smr15"] {
+        tokens.push(
+            state
+                .add_agent_token(r)
+                .await
+                .unwrap_or_else(|e| panic!("{e}")),
+        );
+    }
     let listener = tokio::net::TcpListener::bind("127.0.0.1:0")
         .await
         .unwrap_or_else(|e| panic!("{e}"));

@@ -1,4 +1,4 @@
-//! Two servers on one PostgreSQL store (a throwaway cluster from scripts/dev-postgres.sh): a run started on one is seen starting on the other (and holds its robots there too), a parameter push on one reaches a robot connected to the other and its acknowledgement is shown on both, an e-stop pressed on one stops that robot, and so does its clearing, and the robot's telemetry reaches the other's viewers.
+//! Two servers on one PostgreSQL store (a throwaway cluster from scripts/dev-postgres.sh): a run started on one is seen starting on the other (and holds its robots there too), a parameter push on one reaches a robot connected to the other and its acknowledgement is shown on both, an e-stop pressed on one stops that robot, and so does its clearing, the robot's telemetry reaches the other's viewers, and a browser's session is good on both.
 
 mod common;
 
@@ -64,10 +64,9 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
     until("replica A listens", || a.store.peers_listening()).await;
 
     let token = a
-        .tokens
-        .write()
-        .map(|mut t| t.add_agent("smr8").unwrap_or_default())
-        .unwrap_or_default();
+        .add_agent_token("smr8")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
     let mut agent = FakeAgent::connect(b_addr, &token, "smr8", "leader").await;
     common::wait_online(&b, &["smr8"]).await;
     let mut a_feed = a.hub.subscribe();
@@ -164,6 +163,7 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
     }
 
     telemetry_reaches(&a, &mut agent).await;
+    signed_in_on_one_signed_in_on_both(&a, &b).await;
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -197,4 +197,36 @@ async fn telemetry_reaches(a: &Shared, agent: &mut FakeAgent) {
         }
     };
     assert_eq!(seen["telemetry"]["speed_mps"], 0.125, "{seen}");
+}
+
+/// A browser signed in on A is signed in on B (the session is in the store); signed out on B,
+/// it is out on A once A asks the store again.
+async fn signed_in_on_one_signed_in_on_both(a: &Shared, b: &Shared) {
+    let now = convoy_proto::clock::unix_now_s();
+    let id = a
+        .sessions
+        .create(&a.store, "ana", now)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(
+        b.sessions.lookup(&b.store, &id, now).await.as_deref(),
+        Some("ana")
+    );
+    b.sessions
+        .remove(&b.store, &id)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(b.sessions.lookup(&b.store, &id, now).await, None);
+    let later = std::time::Instant::now() + convoy_server::access::SESSION_RECHECK;
+    loop {
+        let on_a = a.sessions.lookup(&a.store, &id, now).await;
+        if on_a.is_none() {
+            break;
+        }
+        assert!(
+            std::time::Instant::now() < later + Duration::from_secs(5),
+            "still signed in on A"
+        );
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
 }

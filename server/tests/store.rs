@@ -216,6 +216,96 @@ async fn holds(store: &Store) {
         .await);
 }
 
+/// Named tokens and sessions: kept as digests, replaced by name, gone when revoked or over.
+async fn tokens_and_sessions(store: &Store) {
+    use convoy_server::auth::{Scope, sha256_hex};
+    use convoy_server::token_book;
+    let alice = ok(token_book::add(store, "alice", Scope::Operator).await);
+    let agent = ok(token_book::add(
+        store,
+        "smr8",
+        Scope::Agent {
+            robot: "smr8".into(),
+        },
+    )
+    .await);
+    let rows = ok(store.tokens().await);
+    assert_eq!(rows.len(), 2);
+    assert!(
+        rows.iter()
+            .all(|r| r.token_sha256 != alice && r.token_sha256 != agent),
+        "no token itself is stored"
+    );
+    assert!(
+        rows.iter()
+            .any(|r| r.name == "alice" && r.token_sha256 == sha256_hex(&alice))
+    );
+    let again = ok(token_book::add(store, "alice", Scope::Viewer).await);
+    let named = ok(token_book::load(store).await);
+    let a = named.iter().find(|t| t.name == "alice");
+    assert_eq!(
+        a.map(|t| (&t.scope, t.token_sha256 == sha256_hex(&again))),
+        Some((&Scope::Viewer, true))
+    );
+    ok(token_book::revoke(store, "alice").await);
+    assert!(
+        token_book::revoke(store, "alice").await.is_err(),
+        "revoked twice"
+    );
+    assert_eq!(ok(token_book::load(store).await).len(), 1);
+
+    ok(store
+        .add_session("s1".into(), "ana".into(), 100.0, 10.0)
+        .await);
+    ok(store
+        .add_session("s2".into(), "bo".into(), 20.0, 10.0)
+        .await);
+    assert_eq!(
+        ok(store.session("s1".into(), 50.0).await),
+        Some(("ana".to_string(), 100.0))
+    );
+    assert_eq!(ok(store.session("s2".into(), 50.0).await), None, "over");
+    ok(store.remove_session("s1".into()).await);
+    assert_eq!(
+        ok(store.session("s1".into(), 50.0).await),
+        None,
+        "logged out"
+    );
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn tokens_of_an_older_convoy_move_from_their_file_into_the_store() {
+    use convoy_server::token_book;
+    let dir = common::temp_dir("store-token-files");
+    ok(std::fs::create_dir_all(&dir));
+    let file = r#"[{"name":"ana","role":"operator","token":"t-ana"},{"name":"smr8","role":"agent","robot":"smr8","token":"t-smr8"}]"#;
+    ok(std::fs::write(dir.join("tokens.json"), file));
+    ok(std::fs::write(
+        dir.join("agent-tokens.json"),
+        r#"{"smr15":"t-smr15","smr8":"t-old"}"#,
+    ));
+    let store = ok(Store::connect(&StoreUrl::Sqlite(dir.join("convoy.sqlite"))).await);
+    assert_eq!(ok(token_book::import_files(&store, &dir).await), 3);
+    assert!(!dir.join("tokens.json").exists() && dir.join("tokens.json.imported").exists());
+    assert_eq!(ok(token_book::import_files(&store, &dir).await), 0, "once");
+    let mut tokens = convoy_server::auth::Tokens::default();
+    tokens.set_named(ok(token_book::load(&store).await));
+    assert_eq!(
+        tokens.person("t-ana").map(|p| p.name),
+        Some("ana".to_string())
+    );
+    assert_eq!(
+        tokens.agent_for("t-smr15"),
+        Some(("smr15".into(), "smr15".into()))
+    );
+    assert_eq!(
+        tokens.agent_for("t-smr8"),
+        Some(("smr8".into(), "smr8".into()))
+    );
+    assert_eq!(tokens.agent_for("t-old"), None, "tokens.json's smr8 wins");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sqlite_keeps_what_it_is_given() {
     let dir = common::temp_dir("store-sqlite");
@@ -224,6 +314,7 @@ async fn sqlite_keeps_what_it_is_given() {
     writes_and_reads(&ok(Store::connect(&url).await)).await;
     still_there(&ok(Store::connect(&url).await)).await;
     holds(&ok(Store::connect(&url).await)).await;
+    tokens_and_sessions(&ok(Store::connect(&url).await)).await;
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -237,6 +328,7 @@ async fn postgres_keeps_what_it_is_given() {
     // A second server on the same database (a replica) finds the schema in place.
     still_there(&ok(Store::connect(&url).await)).await;
     holds(&ok(Store::connect(&url).await)).await;
+    tokens_and_sessions(&ok(Store::connect(&url).await)).await;
     // Two replicas starting runs that share a robot at the same moment: one of them starts.
     let (a, b) = (
         ok(Store::connect(&url).await),

@@ -25,6 +25,12 @@ pub const MIGRATIONS: &[Migration] = &[
         sqlite: include_str!("../../migrations/0002_robot_holds.sqlite.sql"),
         postgres: include_str!("../../migrations/0002_robot_holds.postgres.sql"),
     },
+    Migration {
+        version: 3,
+        name: "tokens_sessions",
+        sqlite: include_str!("../../migrations/0003_tokens_sessions.sqlite.sql"),
+        postgres: include_str!("../../migrations/0003_tokens_sessions.postgres.sql"),
+    },
 ];
 
 /// The table that records the steps applied; the same SQL in both stores.

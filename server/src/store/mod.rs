@@ -1,4 +1,4 @@
-//! The run store: robots, runs, parameter versions, events and every log record, in one SQLite file (the default, [`sqlite`]) or a PostgreSQL database shared by replicas ([`postgres`]), behind one typed async API ([`Store`]).
+//! The run store: robots, runs, parameter versions, events, every log record, named tokens and browser sessions, in one SQLite file (the default, [`sqlite`]) or a PostgreSQL database shared by replicas ([`postgres`]), behind one typed async API ([`Store`]).
 
 pub mod migrations;
 mod postgres;
@@ -12,7 +12,9 @@ use std::sync::{Arc, Mutex};
 use convoy_proto::FollowerParams;
 use convoy_proto::wire::{Role, SeqRecord, StreamKind};
 
-pub use types::{Degraded, EventRow, Held, ParamVersion, RobotRow, StoreError, unwritable};
+pub use types::{
+    Degraded, EventRow, Held, ParamVersion, RobotRow, StoreError, TokenRow, unwritable,
+};
 
 use crate::model::{RunRow, RunState};
 
@@ -229,6 +231,75 @@ impl Store {
         let r = match &self.backend {
             Backend::Sqlite(h) => h.write(move |db| db.release_robots(&id)).await,
             Backend::Postgres(pg) => pg.release_robots(&id).await,
+        };
+        self.note_write(&r);
+        r
+    }
+
+    /// Every named token, by name.
+    pub async fn tokens(&self) -> Result<Vec<TokenRow>, StoreError> {
+        match &self.backend {
+            Backend::Sqlite(h) => h.read(|db| db.tokens()).await,
+            Backend::Postgres(pg) => pg.tokens().await,
+        }
+    }
+
+    /// Adds a named token, or replaces the one of that name.
+    pub async fn put_token(&self, token: TokenRow, now: f64) -> Result<(), StoreError> {
+        let r = match &self.backend {
+            Backend::Sqlite(h) => h.write(move |db| db.put_token(&token, now)).await,
+            Backend::Postgres(pg) => pg.put_token(&token, now).await,
+        };
+        self.note_write(&r);
+        r
+    }
+
+    /// Removes the token named `name`; false if there was none.
+    pub async fn remove_token(&self, name: String) -> Result<bool, StoreError> {
+        let r = match &self.backend {
+            Backend::Sqlite(h) => h.write(move |db| db.remove_token(&name)).await,
+            Backend::Postgres(pg) => pg.remove_token(&name).await,
+        };
+        self.note_write(&r);
+        r
+    }
+
+    /// A browser session (by its id's digest) for the token named `name`, until
+    /// `expires_at`; sessions already over are removed.
+    pub async fn add_session(
+        &self,
+        id_sha256: String,
+        name: String,
+        expires_at: f64,
+        now: f64,
+    ) -> Result<(), StoreError> {
+        let r = match &self.backend {
+            Backend::Sqlite(h) => {
+                h.write(move |db| db.add_session(&id_sha256, &name, expires_at, now))
+                    .await
+            }
+            Backend::Postgres(pg) => pg.add_session(&id_sha256, &name, expires_at, now).await,
+        };
+        self.note_write(&r);
+        r
+    }
+
+    /// The token name and end of a session that has not ended by `now`.
+    pub async fn session(
+        &self,
+        id_sha256: String,
+        now: f64,
+    ) -> Result<Option<(String, f64)>, StoreError> {
+        match &self.backend {
+            Backend::Sqlite(h) => h.read(move |db| db.session(&id_sha256, now)).await,
+            Backend::Postgres(pg) => pg.session(&id_sha256, now).await,
+        }
+    }
+
+    pub async fn remove_session(&self, id_sha256: String) -> Result<(), StoreError> {
+        let r = match &self.backend {
+            Backend::Sqlite(h) => h.write(move |db| db.remove_session(&id_sha256)).await,
+            Backend::Postgres(pg) => pg.remove_session(&id_sha256).await,
         };
         self.note_write(&r);
         r

@@ -13,7 +13,7 @@ use tokio_postgres::{Client, Config, NoTls, Row};
 use super::migrations;
 use super::postgres_errors::redacted;
 use super::types::{
-    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, state_time_column,
+    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, TokenRow, state_time_column,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -291,6 +291,82 @@ impl Pg {
         Err(StoreError::Commit(format!(
             "run {id}: its robots kept changing hands; try again"
         )))
+    }
+
+    pub(super) async fn tokens(&self) -> Result<Vec<TokenRow>, StoreError> {
+        let rows = self
+            .query(
+                "SELECT name, scope, token_sha256 FROM tokens ORDER BY name",
+                &[],
+            )
+            .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(TokenRow {
+                    name: r.try_get(0)?,
+                    scope: r.try_get(1)?,
+                    token_sha256: r.try_get(2)?,
+                })
+            })
+            .collect()
+    }
+
+    pub(super) async fn put_token(&self, t: &TokenRow, now: f64) -> Result<(), StoreError> {
+        self.execute(
+            "INSERT INTO tokens (name, scope, token_sha256, created_at) VALUES ($1, $2, $3, $4)
+             ON CONFLICT (name) DO UPDATE SET scope = EXCLUDED.scope,
+                 token_sha256 = EXCLUDED.token_sha256, created_at = EXCLUDED.created_at",
+            &[&t.name, &t.scope, &t.token_sha256, &now],
+        )
+        .await?;
+        Ok(())
+    }
+
+    pub(super) async fn remove_token(&self, name: &str) -> Result<bool, StoreError> {
+        Ok(self
+            .execute("DELETE FROM tokens WHERE name = $1", &[&name])
+            .await?
+            > 0)
+    }
+
+    pub(super) async fn add_session(
+        &self,
+        id_sha256: &str,
+        name: &str,
+        expires_at: f64,
+        now: f64,
+    ) -> Result<(), StoreError> {
+        self.execute(
+            "WITH expired AS (DELETE FROM sessions WHERE expires_at <= $4)
+             INSERT INTO sessions (id_sha256, name, expires_at) VALUES ($1, $2, $3)
+             ON CONFLICT (id_sha256) DO UPDATE SET name = EXCLUDED.name,
+                 expires_at = EXCLUDED.expires_at",
+            &[&id_sha256, &name, &expires_at, &now],
+        )
+        .await?;
+        Ok(())
+    }
+
+    pub(super) async fn session(
+        &self,
+        id_sha256: &str,
+        now: f64,
+    ) -> Result<Option<(String, f64)>, StoreError> {
+        let rows = self
+            .query(
+                "SELECT name, expires_at FROM sessions WHERE id_sha256 = $1 AND expires_at > $2",
+                &[&id_sha256, &now],
+            )
+            .await?;
+        rows.first()
+            .map(|r| Ok((r.try_get(0)?, r.try_get(1)?)))
+            .transpose()
+    }
+
+    pub(super) async fn remove_session(&self, id_sha256: &str) -> Result<(), StoreError> {
+        self.execute("DELETE FROM sessions WHERE id_sha256 = $1", &[&id_sha256])
+            .await?;
+        Ok(())
     }
 
     /// Gives back the robots run `id` held.

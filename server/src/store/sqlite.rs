@@ -9,7 +9,7 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::migrations;
 use super::types::{
-    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, state_time_column,
+    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, TokenRow, state_time_column,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -455,6 +455,75 @@ impl Db {
         }
         self.set_run_state(id, RunState::Running, now)?;
         Ok(None)
+    }
+
+    pub(super) fn tokens(&self) -> Result<Vec<TokenRow>, StoreError> {
+        let mut st = self
+            .conn
+            .prepare_cached("SELECT name, scope, token_sha256 FROM tokens ORDER BY name")?;
+        let rows = st.query_map([], |r| {
+            Ok(TokenRow {
+                name: r.get(0)?,
+                scope: r.get(1)?,
+                token_sha256: r.get(2)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<_, _>>()?)
+    }
+
+    pub(super) fn put_token(&self, t: &TokenRow, now: f64) -> Result<(), StoreError> {
+        self.conn.execute(
+            "INSERT INTO tokens (name, scope, token_sha256, created_at) VALUES (?1, ?2, ?3, ?4)
+             ON CONFLICT (name) DO UPDATE SET scope = excluded.scope,
+                 token_sha256 = excluded.token_sha256, created_at = excluded.created_at",
+            params![t.name, t.scope, t.token_sha256, now],
+        )?;
+        Ok(())
+    }
+
+    pub(super) fn remove_token(&self, name: &str) -> Result<bool, StoreError> {
+        Ok(self
+            .conn
+            .execute("DELETE FROM tokens WHERE name = ?1", params![name])?
+            > 0)
+    }
+
+    pub(super) fn add_session(
+        &self,
+        id_sha256: &str,
+        name: &str,
+        expires_at: f64,
+        now: f64,
+    ) -> Result<(), StoreError> {
+        self.conn
+            .execute("DELETE FROM sessions WHERE expires_at <= ?1", params![now])?;
+        self.conn.execute(
+            "INSERT OR REPLACE INTO sessions (id_sha256, name, expires_at) VALUES (?1, ?2, ?3)",
+            params![id_sha256, name, expires_at],
+        )?;
+        Ok(())
+    }
+
+    pub(super) fn session(
+        &self,
+        id_sha256: &str,
+        now: f64,
+    ) -> Result<Option<(String, f64)>, StoreError> {
+        Ok(self
+            .conn
+            .prepare_cached(
+                "SELECT name, expires_at FROM sessions WHERE id_sha256 = ?1 AND expires_at > ?2",
+            )?
+            .query_row(params![id_sha256, now], |r| Ok((r.get(0)?, r.get(1)?)))
+            .optional()?)
+    }
+
+    pub(super) fn remove_session(&self, id_sha256: &str) -> Result<(), StoreError> {
+        self.conn.execute(
+            "DELETE FROM sessions WHERE id_sha256 = ?1",
+            params![id_sha256],
+        )?;
+        Ok(())
     }
 
     /// Gives back the robots run `id` held.

@@ -34,6 +34,15 @@ pub enum StoreError {
     Corrupt(String),
 }
 
+/// A named token as stored: its scope as JSON and the SHA-256 digest of the token (hex), never
+/// the token itself.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TokenRow {
+    pub name: String,
+    pub scope: String,
+    pub token_sha256: String,
+}
+
 /// A robot another run holds: the answer to a start that needs it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Held {

@@ -36,16 +36,15 @@ pub async fn serve_agents(
         fresh.is_none(),
         "the given token is used, not a generated one"
     );
-    let tokens = robots
-        .iter()
-        .map(|r| {
+    let mut tokens = Vec::new();
+    for r in robots {
+        tokens.push(
             state
-                .tokens
-                .write()
-                .map(|mut t| t.add_agent(r).unwrap_or_default())
-                .unwrap_or_default()
-        })
-        .collect();
+                .add_agent_token(r)
+                .await
+                .unwrap_or_else(|e| panic!("{e}")),
+        );
+    }
     let addr = serve(&state).await;
     (state, addr, tokens)
 }
