@@ -191,7 +191,10 @@ pub(crate) fn run(args: &BenchServerArgs) -> anyhow::Result<()> {
 /// Telemetry latency from the load agents to a live socket, what was lost, and the server's
 /// and the load's CPU and the server's memory meanwhile.
 struct TelemetryFigures {
+    /// Frames of the agents on the viewer's own server.
     latencies: LatencyRecorder,
+    /// With replicas: frames passed on from the other replica.
+    relayed: LatencyRecorder,
     sent: u64,
     server_cpu_cores: Option<f64>,
     load_cpu_cores: Option<f64>,
@@ -215,14 +218,15 @@ async fn measure_telemetry(
     seconds: f64,
 ) -> anyhow::Result<TelemetryFigures> {
     use tokio_tungstenite::tungstenite::client::IntoClientRequest;
-    // One live socket per replica: each shows the frames of the agents connected to it.
+    // One live socket per replica: each shows the frames of the agents connected to it (load
+    // agent i is on replica i mod R), and those the other replicas pass on.
     let mut feeds = Vec::new();
-    for addr in addrs {
+    for (n, addr) in addrs.iter().enumerate() {
         let mut req = format!("ws://{addr}/api/live/ws").into_client_request()?;
         req.headers_mut()
             .insert("authorization", format!("Bearer {TOKEN}").parse()?);
         let (live, _) = tokio_tungstenite::connect_async(req).await?;
-        feeds.push(live.split().1);
+        feeds.push(live.split().1.map(move |m| (n, m)));
     }
     let mut live = futures_util::stream::select_all(feeds);
     // A second for the load to settle after connecting before the window opens.
@@ -232,7 +236,7 @@ async fn measure_telemetry(
     let started = Instant::now();
     let window_start_s = unix_now_s();
     let window_end_s = window_start_s + seconds;
-    let mut latencies = LatencyRecorder::new();
+    let (mut latencies, mut relayed) = (LatencyRecorder::new(), LatencyRecorder::new());
     let mut rss_max: Option<f64> = None;
     let mut sampled_at = Instant::now();
     let mut cpu = (None, None);
@@ -257,25 +261,38 @@ async fn measure_telemetry(
                 rss_max = Some(rss_max.map_or(now, |m| m.max(now)));
             }
         }
-        let Ok(Some(Ok(Message::Text(t)))) =
+        let Ok(Some((feed, Ok(Message::Text(t))))) =
             tokio::time::timeout(Duration::from_millis(200), live.next()).await
         else {
             continue;
         };
         let v: Value = serde_json::from_str(&t).unwrap_or(Value::Null);
-        let from_load =
-            v["type"] == "telemetry" && v["robot"].as_str().is_some_and(|r| r.starts_with("load"));
-        if from_load
+        let load_agent = (v["type"] == "telemetry")
+            .then(|| {
+                v["robot"]
+                    .as_str()?
+                    .strip_prefix("load")?
+                    .parse::<usize>()
+                    .ok()
+            })
+            .flatten();
+        if let Some(i) = load_agent
             && let Some(sent) = v["telemetry"]["time_s"]
                 .as_f64()
                 .filter(|t| (window_start_s..window_end_s).contains(t))
         {
-            latencies.record_ms((unix_now_s() - sent) * 1000.0);
+            let ms = (unix_now_s() - sent) * 1000.0;
+            if i % addrs.len() == feed {
+                latencies.record_ms(ms);
+            } else {
+                relayed.record_ms(ms);
+            }
         }
     }
     let sent = load.ask(&format!("count {window_start_s} {window_end_s}"))?;
     Ok(TelemetryFigures {
         latencies,
+        relayed,
         sent: sent["sent"].as_u64().unwrap_or(0),
         server_cpu_cores: cpu.0,
         load_cpu_cores: cpu.1,
@@ -491,6 +508,8 @@ async fn bench(
         "telemetry_received": received,
         "telemetry_lost": telemetry.sent.saturating_sub(received),
         "telemetry_latency_ms": telemetry.latencies.summary(),
+        "relayed_telemetry_latency_ms": (args.replicas > 1).then(|| telemetry.relayed.summary()),
+        "relayed_telemetry_received": telemetry.relayed.len(),
         "records_sent": end["records_sent"],
         "records_acked": end["records_acked"],
         "server_cpu_cores": telemetry.server_cpu_cores,

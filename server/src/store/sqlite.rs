@@ -1,4 +1,4 @@
-//! The SQLite store: one file (WAL, synchronous FULL) on a thread of its own ([`Handle`] is the async handle to it), so no async task ever waits on SQLite. Calls are committed in groups: the thread takes every call queued, runs each in a savepoint of one transaction and answers them all after its commit (one disk sync for the group), so a call answered Ok is on disk, and the sync cost is shared by as many calls as wait for it.
+//! The SQLite store: one file (WAL, synchronous FULL) with a thread of its own for writes and one for reads ([`Handle`] is the async handle to them), so no async task ever waits on SQLite. Writes are committed in groups: the thread takes every call queued, runs each in a savepoint of one transaction and answers them all after its commit (one disk sync for the group), so a call answered Ok is on disk, and the sync cost is shared by as many calls as wait for it; reads, on their own connection, see what is committed and never end a group early.
 
 use std::path::Path;
 
@@ -55,7 +55,7 @@ struct Open {
 /// What a call does, for how the store's thread groups it.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Kind {
-    /// Reads only: runs outside any group's transaction, after the writes before it commit.
+    /// Reads only: run on the reading thread, on what is committed.
     Read,
     /// Writes, committed at once (with what is gathered).
     Write,
@@ -104,6 +104,10 @@ async fn gather(rx: &mut mpsc::Receiver<Job>, group: &mut Vec<Job>) -> bool {
 #[derive(Debug, Clone)]
 pub(super) struct Handle {
     jobs: mpsc::Sender<Job>,
+    /// Reads, for the reading thread: they never end a group of writes early (a thousand
+    /// agents' records wait [`RECORD_WINDOW`] for company; a read every half second would
+    /// halve their groups) and never wait for its commit.
+    reads: mpsc::Sender<Work>,
 }
 
 impl Handle {
@@ -130,7 +134,18 @@ impl Handle {
                 });
             })
             .map_err(StoreError::Thread)?;
-        Ok(Self { jobs })
+        let mut reader = Db::open_reader(path)?;
+        let (reads, mut read_rx) = mpsc::channel::<Work>(QUEUE);
+        std::thread::Builder::new()
+            .name("convoy-store-read".into())
+            .spawn(move || {
+                while let Some(work) = read_rx.blocking_recv() {
+                    let done = work(&mut reader);
+                    (done.reply)(None);
+                }
+            })
+            .map_err(StoreError::Thread)?;
+        Ok(Self { jobs, reads })
     }
 
     /// Runs `f`, a write, on the store's thread and waits until it is committed.
@@ -142,7 +157,8 @@ impl Handle {
         answer.await.map_err(|_| StoreError::Closed)?
     }
 
-    /// Runs `f`, which only reads, on the store's thread and waits for its result.
+    /// Runs `f`, which only reads, on the reading thread (its own connection: it sees what is
+    /// committed) and waits for its result.
     pub(super) async fn read<R: Send + 'static>(
         &self,
         f: impl FnOnce(&mut Db) -> Result<R, StoreError> + Send + 'static,
@@ -170,8 +186,14 @@ impl Handle {
                 }),
             }
         });
-        let job = Job { run, kind };
-        self.jobs.send(job).await.map_err(|_| StoreError::Closed)?;
+        let sent = if kind == Kind::Read {
+            self.reads.send(run).await.is_ok()
+        } else {
+            self.jobs.send(Job { run, kind }).await.is_ok()
+        };
+        if !sent {
+            return Err(StoreError::Closed);
+        }
         Ok(rx)
     }
 
@@ -266,19 +288,12 @@ impl Db {
         Ok(())
     }
 
-    /// Runs a group of calls: the writes in one transaction, each in a savepoint (a failing
-    /// call undoes only its own writes), answered after the commit; a read after the writes
-    /// before it are committed, outside any transaction. If a transaction cannot begin, each
+    /// Runs a group of writes in one transaction, each in a savepoint (a failing call undoes
+    /// only its own writes), answered after the commit. If a transaction cannot begin, each
     /// write runs on its own.
     fn run_group(&mut self, jobs: impl Iterator<Item = Job>) {
         let mut open = Open::default();
         for job in jobs {
-            if job.kind == Kind::Read {
-                self.commit(&mut open);
-                let done = (job.run)(self);
-                (done.reply)(None);
-                continue;
-            }
             if !open.began {
                 open.began = true;
                 open.grouped = self.conn.execute_batch("BEGIN IMMEDIATE").is_ok();
@@ -336,6 +351,17 @@ impl Db {
         if failed.is_some() {
             self.watermarks.clear();
         }
+    }
+
+    /// A second connection, for reads only (after [`Db::open`] has migrated the file).
+    fn open_reader(path: &Path) -> Result<Self, StoreError> {
+        let conn = Connection::open(path)?;
+        conn.execute_batch("PRAGMA query_only = 1; PRAGMA cache_size = -16384;")?;
+        conn.set_prepared_statement_cache_capacity(64);
+        Ok(Self {
+            conn,
+            watermarks: Watermarks::default(),
+        })
     }
 
     fn open(path: &Path) -> Result<Self, StoreError> {
