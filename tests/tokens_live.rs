@@ -38,7 +38,7 @@ async fn status(addr: SocketAddr, token: &str) -> u16 {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn tokens_added_and_revoked_on_a_running_server_take_effect_at_once() {
+async fn tokens_added_and_revoked_on_a_running_server_take_effect_within_the_watch() {
     let dir = std::env::temp_dir().join(format!("convoy-tokens-live-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let data = dir.join("server");
