@@ -296,8 +296,10 @@ impl Hub {
         let _ = self.to_peers.set(to_peers);
     }
 
-    /// Whether some other replica has viewers (frames about robots here are passed on then).
-    pub fn set_peers_watching(&self, watching: bool) {
+    /// Works out again whether a replica heard from lately has viewers (frames about robots
+    /// here are passed on then): after news of one, and every second.
+    pub fn note_peers_watching(&self) {
+        let watching = self.elsewhere.anyone_watching(Instant::now());
         self.peers_watching.store(watching, Ordering::Relaxed);
     }
 

@@ -37,7 +37,7 @@ pub async fn follow(s: Shared) {
             _ = alive.tick() => {
                 let viewers = s.hub.live_clients() > 0;
                 crate::peers::tell(&s.store, s.replica, PeerNews::Alive { viewers });
-                s.hub.set_peers_watching(s.hub.elsewhere.anyone_watching(Instant::now()));
+                s.hub.note_peers_watching();
             }
             n = news.recv() => {
                 let Some((from, n)) = n else { return };
@@ -61,8 +61,7 @@ async fn act(s: &Shared, from: u64, news: PeerNews) {
         PeerNews::Presence { robot, online } => s.hub.elsewhere.note(&robot, from, online),
         PeerNews::Alive { viewers } => {
             s.hub.elsewhere.watched(from, viewers);
-            s.hub
-                .set_peers_watching(s.hub.elsewhere.anyone_watching(Instant::now()));
+            s.hub.note_peers_watching();
         }
         PeerNews::Frames { frames } => {
             for f in frames {
