@@ -1,4 +1,4 @@
-//! Faults of the shared store's servers, with real processes: `convoy server`s on one PostgreSQL store (scripts/dev-postgres.sh), a simulated convoy of four (`convoy sim serve`) and its `convoy agent`s given every server's address. A replica killed with SIGKILL mid-run: the agents reconnect to the other, resend what was not acknowledged, and the run finishes there. PostgreSQL stopped mid-run: the convoy drives on, the server says the store is away, an e-stop still reaches the robots, and once the store is back everything is stored. Either way every record is stored once and none is missing.
+//! Faults of the shared store's servers, with real processes: `convoy server`s on one PostgreSQL store (scripts/dev-postgres.sh), a simulated convoy of four (`convoy sim serve`) and its `convoy agent`s given every server's address. A replica killed with SIGKILL mid-run: the agents reconnect to the other, resend what was not acknowledged, and the run finishes there. PostgreSQL stopped mid-run until the leader's route is over: the convoy drives on, the route done is taken and its event held, the server says the store is away, an e-stop still reaches the robots, and once the store is back everything is stored. Either way every record is stored once and none is missing.
 
 mod common;
 
@@ -164,6 +164,13 @@ impl Hall {
         })
         .await
     }
+}
+
+/// The last lines of a server's log, for a failure's message.
+fn tail(log: &std::path::Path) -> String {
+    let text = std::fs::read_to_string(log).unwrap_or_default();
+    let lines: Vec<&str> = text.lines().collect();
+    lines[lines.len().saturating_sub(30)..].join("\n")
 }
 
 impl Drop for Hall {
@@ -351,12 +358,23 @@ async fn postgres_stopped_mid_run_the_convoy_drives_on_and_catches_up() {
     })
     .await;
     assert!(said, "the server did not say the store is away");
-    // Three seconds of the run (a tenth of it) with the store away: the scenario, not a wait.
-    tokio::time::sleep(Duration::from_secs(3)).await;
+    // The store stays away until the leader's route is over: the server takes the route
+    // done (it says it once) and holds its event, with nothing to read or write it in.
+    let log = hall.dir.join("server-0.log");
+    let done = common::wait_for(Duration::from_secs(90), || {
+        std::fs::read_to_string(&log).is_ok_and(|l| l.contains("route done"))
+    })
+    .await;
+    assert!(
+        done,
+        "no route done while the store was away: {}",
+        tail(&log)
+    );
     pg.control("up");
     assert!(
         hall.run_is(0, &id, "finished").await,
-        "the run did not finish"
+        "the run did not finish: {}",
+        tail(&log)
     );
     let back = common::until(Duration::from_secs(20), || async move {
         http(addr, "GET", "/api/health", None).await.1["status"] == "ok"

@@ -161,16 +161,11 @@ async fn start_server(data: &std::path::Path, addr: std::net::SocketAddr) -> Ser
         .stderr(log)
         .spawn()
         .unwrap_or_else(|e| panic!("server: {e}"));
-    let up = async {
-        for _ in 0..500 {
-            if tokio::net::TcpStream::connect(addr).await.is_ok() {
-                return true;
-            }
-            tokio::time::sleep(Duration::from_millis(10)).await;
-        }
-        false
-    };
-    assert!(up.await, "server did not start");
+    let up = until(Duration::from_secs(60), || async move {
+        tokio::net::TcpStream::connect(addr).await.is_ok()
+    })
+    .await;
+    assert!(up, "server did not start");
     ServerProcess(child)
 }
 
@@ -219,7 +214,7 @@ fn free_addr() -> std::net::SocketAddr {
 }
 
 async fn all_online(addr: std::net::SocketAddr, ids: &[String]) -> bool {
-    for _ in 0..500 {
+    until(Duration::from_secs(30), || async move {
         let (_, robots) = json_http(addr, "GET", "/api/robots", None).await;
         let online = robots
             .as_array()
@@ -230,12 +225,9 @@ async fn all_online(addr: std::net::SocketAddr, ids: &[String]) -> bool {
                     .collect::<Vec<_>>()
             })
             .unwrap_or_default();
-        if ids.iter().all(|i| online.contains(i)) {
-            return true;
-        }
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
-    false
+        ids.iter().all(|i| online.contains(i))
+    })
+    .await
 }
 
 fn data_rows(csv: &str) -> Vec<String> {

@@ -412,12 +412,29 @@ impl Session {
         }
     }
 
-    /// Whether this robot is in `run` (refused and counted if not, or if there is no such run).
+    /// The order of `run` if this server runs it now (no store read).
+    fn running_order(&self, run: &str) -> Option<Vec<String>> {
+        self.s
+            .running
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .get(run)
+            .cloned()
+    }
+
+    /// Whether this robot is in `run` (refused and counted if not, or if there is no such
+    /// run): this server's running runs answer first, then the store.
     async fn member(&mut self, run: &str, what: &str) -> bool {
         if !self.member_of.contains_key(run) {
             if self.member_of.len() >= RUNS_KEPT {
                 self.member_of.clear();
             }
+            if let Some(order) = self.running_order(run) {
+                let mine = order.contains(&self.robot);
+                self.member_of.insert(run.to_string(), mine);
+            }
+        }
+        if !self.member_of.contains_key(run) {
             let found = match self.s.store.run(run.to_string()).await {
                 Ok(found) => found,
                 Err(e) => {
@@ -555,16 +572,29 @@ impl Session {
         }
     }
 
-    /// A route done: taken only from the run's leader while the run is running.
+    /// A route done: taken only from the run's leader while the run is running. This
+    /// server's running runs answer first, so a route that ends while the store is away is
+    /// still taken (the agent says it once); the store answers for a run not run here.
     async fn on_route_done(&mut self, run: String) {
-        let found = self.s.store.run(run.clone()).await.ok().flatten();
-        let why = match &found {
-            None => Some("no such run"),
-            Some(r) if r.order.first() != Some(&self.robot) => {
+        let order = match self.running_order(&run) {
+            Some(order) => Ok(Some(order)),
+            None => self.s.store.run(run.clone()).await.map(|found| {
+                found
+                    .filter(|r| r.state == RunState::Running)
+                    .map(|r| r.order)
+            }),
+        };
+        let why = match &order {
+            Err(e) => {
+                tracing::error!(robot = %self.robot, run = %run, error = %e,
+                    "route done of a run neither running here nor readable in the store");
+                return;
+            }
+            Ok(None) => Some("run is not running"),
+            Ok(Some(order)) if order.first() != Some(&self.robot) => {
                 Some("robot is not the run's leader")
             }
-            Some(r) if r.state != RunState::Running => Some("run is not running"),
-            Some(_) => None,
+            Ok(Some(_)) => None,
         };
         if let Some(why) = why {
             self.refuse("route_done", &run, why);

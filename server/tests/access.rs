@@ -11,7 +11,7 @@ use serde_json::{Value, json};
 
 mod common;
 
-use common::{FakeAgent, TOKEN, call, call_with, json_call, temp_dir, wait_online};
+use common::{FakeAgent, PATIENCE, TOKEN, call, call_with, json_call, temp_dir, wait_online};
 
 /// Each route and the least role that may use it.
 const ROUTES: &[(&str, &str, Role)] = &[
@@ -300,14 +300,18 @@ async fn login_gives_a_cookie_and_changes_need_this_servers_origin() {
 
 /// Polls `uri` (as the admin) until `pick` finds something in its JSON.
 async fn until_json(state: &Shared, uri: &str, pick: impl Fn(&Value) -> Option<Value>) -> Value {
-    for _ in 0..500 {
+    let deadline = std::time::Instant::now() + PATIENCE;
+    loop {
         let (_, v) = json_call(state, "GET", uri, None).await;
         if let Some(x) = pick(&v) {
             return x;
         }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{uri} never had it: {v}"
+        );
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
-    panic!("{uri} never had it");
 }
 
 /// Waits for the server's latch to satisfy `done`.
@@ -315,13 +319,18 @@ async fn latch_until(
     state: &Shared,
     done: impl Fn(&convoy_server::estop::Latch) -> bool,
 ) -> convoy_server::estop::Latch {
-    for _ in 0..500 {
+    let deadline = std::time::Instant::now() + PATIENCE;
+    loop {
         if let Some(l) = state.estop.get().filter(|l| done(l)) {
             return l;
         }
+        assert!(
+            std::time::Instant::now() < deadline,
+            "latch not reached: {:?}",
+            state.estop.get()
+        );
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
-    panic!("latch not reached: {:?}", state.estop.get());
 }
 
 #[tokio::test]

@@ -2,8 +2,6 @@
 //! 401s, 422s naming the problem, a run's lifecycle, a parameter push acknowledged by every
 //! agent, lossless records with duplicates ignored, downloads, and a restart.
 
-use std::time::Duration;
-
 use axum::http::StatusCode;
 use convoy_proto::wire::{AgentMsg, Role, ServerMsg, StreamKind};
 use convoy_server::{AppState, Shared};
@@ -102,17 +100,13 @@ async fn agents_connect(
     wait_online(state, &["smr11", "smr8", "smr15"]).await;
     drop(gone);
     // Registered (its hello stored) and gone again.
-    let mut known_offline = false;
-    for _ in 0..500 {
+    let known_offline = common::until(|| async {
         let (_, robots) = json_call(state, "GET", "/api/robots", None).await;
-        known_offline = robots
+        robots
             .as_array()
-            .is_some_and(|a| a.iter().any(|r| r["id"] == "smr15" && r["online"] == false));
-        if known_offline {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
+            .is_some_and(|a| a.iter().any(|r| r["id"] == "smr15" && r["online"] == false))
+    })
+    .await;
     assert!(known_offline, "smr15 registered and went offline");
 
     let (st, robots) = json_call(state, "GET", "/api/robots", None).await;
@@ -213,7 +207,7 @@ async fn run_is_created(c: &mut Ctx) {
         .iter()
         .any(|v: &Value| v["type"] == "run" && v["run"]["id"] == id.as_str())
     {
-        let msg = tokio::time::timeout(Duration::from_secs(5), live.next())
+        let msg = tokio::time::timeout(common::PATIENCE, live.next())
             .await
             .unwrap_or_else(|_| panic!("live feed silent: {seen:?}"));
         if let Some(Ok(Message::Text(t))) = msg {
@@ -373,16 +367,14 @@ async fn live_parameters_are_pushed(c: &mut Ctx) {
         (3, 0.3, 1.1)
     );
     follower.send(AgentMsg::ParamsAck { run, version }).await;
-    let mut p = Value::Null;
-    for _ in 0..500 {
-        p = json_call(state, "GET", &format!("/api/runs/{id}/params"), None)
-            .await
-            .1;
-        if p["history"][2]["acked"] == json!({"smr8": true}) {
-            break;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
+    let params_uri = format!("/api/runs/{id}/params");
+    let acked = common::until(|| async {
+        let p = json_call(state, "GET", &params_uri, None).await.1;
+        p["history"][2]["acked"] == json!({"smr8": true})
+    })
+    .await;
+    assert!(acked, "version 3 not acknowledged");
+    let p = json_call(state, "GET", &params_uri, None).await.1;
     assert_eq!(p["current"]["desired_distance_m"], 0.3);
     let history = p["history"].as_array().cloned().unwrap_or_default();
     assert_eq!(history.len(), 3);

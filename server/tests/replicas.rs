@@ -24,25 +24,29 @@ async fn replica(dir: &std::path::Path, url: &str) -> (Shared, std::net::SocketA
     (state, addr)
 }
 
-/// Waits until `cond` holds, for at most 10 s.
+/// Waits until `cond` holds, for at most `PATIENCE`.
 async fn until(what: &str, cond: impl Fn() -> bool) {
-    let deadline = Instant::now() + Duration::from_secs(10);
+    let deadline = Instant::now() + common::PATIENCE;
     while !cond() {
-        assert!(Instant::now() < deadline, "{what}: not within 10 s");
+        assert!(
+            Instant::now() < deadline,
+            "{what}: not within {:?}",
+            common::PATIENCE
+        );
         tokio::time::sleep(Duration::from_millis(20)).await;
     }
 }
 
-/// The first frame of a live feed that `wanted`, within 10 s.
+/// The first frame of a live feed that `wanted`, within `PATIENCE`.
 async fn frame(
     feed: &mut tokio::sync::broadcast::Receiver<axum::extract::ws::Utf8Bytes>,
     wanted: impl Fn(&Value) -> bool,
 ) -> Value {
-    let deadline = tokio::time::Instant::now() + Duration::from_secs(10);
+    let deadline = tokio::time::Instant::now() + common::PATIENCE;
     loop {
         let got = tokio::time::timeout_at(deadline, feed.recv())
             .await
-            .unwrap_or_else(|_| panic!("no such frame within 10 s"));
+            .unwrap_or_else(|_| panic!("no such frame within {:?}", common::PATIENCE));
         if let Ok(text) = got {
             let v: Value = serde_json::from_str(text.as_str()).unwrap_or(Value::Null);
             if wanted(&v) {
@@ -171,11 +175,12 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
 /// next "alive", within a second) that it has viewers.
 async fn telemetry_reaches(a: &Shared, agent: &mut FakeAgent) {
     let mut a_feed = a.hub.subscribe();
-    let deadline = Instant::now() + Duration::from_secs(10);
+    let deadline = Instant::now() + common::PATIENCE;
     let seen = loop {
         assert!(
             Instant::now() < deadline,
-            "no telemetry of smr8 on A within 10 s"
+            "no telemetry of smr8 on A within {:?}",
+            common::PATIENCE
         );
         let telemetry = Telemetry {
             speed_mps: 0.125,

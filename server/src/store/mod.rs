@@ -371,10 +371,20 @@ impl Store {
         }
     }
 
+    /// Adds an event. PostgreSQL away (unreachable, restarting, full): the event is held
+    /// and stored with the first commit once it is back, and this answers Ok; the store
+    /// still counts as away.
     pub async fn add_event(&self, event: EventRow) -> Result<(), StoreError> {
         let r = match &self.backend {
             Backend::Sqlite(h) => h.write(move |db| db.add_event(&event)).await,
-            Backend::Postgres(pg) => pg.add_event(&event).await,
+            Backend::Postgres(pg) => {
+                let r = pg.add_event(&event).await;
+                self.note_write(&r);
+                return match r {
+                    Err(e) if unwritable(&e).is_some() && pg.hold_event(event) => Ok(()),
+                    other => other,
+                };
+            }
         };
         self.note_write(&r);
         r

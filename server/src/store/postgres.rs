@@ -87,7 +87,12 @@ enum Gathered {
         id: String,
         offset_s: f64,
     },
+    /// An event the database could not take when it came: kept until it can.
+    Held(EventRow),
 }
+
+/// How often the writer tries again to store held events while nothing else comes.
+const HELD_RETRY: Duration = Duration::from_secs(1);
 
 /// The PostgreSQL store's handle.
 pub(super) struct Pg {
@@ -498,6 +503,12 @@ impl Pg {
         Ok(())
     }
 
+    /// Keeps an event the database could not take for the writer, which stores it with the
+    /// first commit that succeeds (its time kept). False if the writer's queue is full.
+    pub(super) fn hold_event(&self, e: EventRow) -> bool {
+        self.writer.try_send(Gathered::Held(e)).is_ok()
+    }
+
     pub(super) async fn events(&self, run: Option<&str>) -> Result<Vec<EventRow>, StoreError> {
         let rows = self
             .query(
@@ -621,9 +632,25 @@ fn run_from_row(r: &Row) -> Result<RunRow, StoreError> {
 
 /// Waits for the next group of writes: false once every handle is dropped and the queue is
 /// empty. The group gathers for up to [`RECORD_WINDOW`].
-async fn gather(rx: &mut mpsc::Receiver<Gathered>, group: &mut Vec<Gathered>) -> bool {
-    let Some(first) = rx.recv().await else {
-        return false;
+async fn gather(
+    rx: &mut mpsc::Receiver<Gathered>,
+    group: &mut Vec<Gathered>,
+    holding: bool,
+) -> bool {
+    let first = if holding {
+        match tokio::time::timeout(HELD_RETRY, rx.recv()).await {
+            Ok(Some(job)) => Some(job),
+            Ok(None) => return false,
+            Err(_) => None,
+        }
+    } else {
+        match rx.recv().await {
+            Some(job) => Some(job),
+            None => return false,
+        }
+    };
+    let Some(first) = first else {
+        return true;
     };
     group.push(first);
     let deadline = tokio::time::Instant::now() + RECORD_WINDOW;
@@ -644,13 +671,15 @@ async fn gather(rx: &mut mpsc::Receiver<Gathered>, group: &mut Vec<Gathered>) ->
 async fn write_loop(config: Config, mut client: Option<Client>, mut rx: mpsc::Receiver<Gathered>) {
     let mut marks = Watermarks::default();
     let mut group = Vec::with_capacity(QUEUE);
-    while gather(&mut rx, &mut group).await {
+    let mut held: Vec<EventRow> = Vec::new();
+    while gather(&mut rx, &mut group, !held.is_empty()).await {
+        take_held(&mut group, &mut held);
         if client.as_ref().is_none_or(Client::is_closed) {
             client = open_client(&config).await.ok();
         }
         let t0 = std::time::Instant::now();
         let result = match client.as_mut() {
-            Some(c) => write_group(c, &mut marks, &group).await,
+            Some(c) => write_group(c, &mut marks, &group, &held).await,
             None => Err(StoreError::PgUnavailable {
                 reason: "database unreachable",
                 detail: "cannot connect".into(),
@@ -661,7 +690,16 @@ async fn write_loop(config: Config, mut client: Option<Client>, mut rx: mpsc::Re
             tracing::info!(took_ms, batches = group.len(), "store: a slow commit");
         }
         let uptos = match result {
-            Ok(uptos) => uptos.into_iter().map(Ok).collect::<Vec<_>>(),
+            Ok(uptos) => {
+                if !held.is_empty() {
+                    tracing::warn!(
+                        events = held.len(),
+                        "store: events held while it was away stored"
+                    );
+                    held.clear();
+                }
+                uptos.into_iter().map(Ok).collect::<Vec<_>>()
+            }
             Err(e) => {
                 marks.clear();
                 group.iter().map(|_| Err(e.again())).collect()
@@ -673,6 +711,26 @@ async fn write_loop(config: Config, mut client: Option<Client>, mut rx: mpsc::Re
                 let _ = reply.send(uptos.next().unwrap_or(Err(StoreError::Closed)));
             }
         }
+    }
+}
+
+/// Moves the group's held events to `held`, kept across failed commits (past [`QUEUE`] the
+/// oldest are dropped, said in the log).
+fn take_held(group: &mut Vec<Gathered>, held: &mut Vec<EventRow>) {
+    let jobs = std::mem::take(group);
+    for job in jobs {
+        match job {
+            Gathered::Held(e) => held.push(e),
+            other => group.push(other),
+        }
+    }
+    if held.len() > QUEUE {
+        let dropped = held.len() - QUEUE;
+        held.drain(..dropped);
+        tracing::error!(
+            dropped,
+            "store: away too long; the oldest held events are lost"
+        );
     }
 }
 
@@ -692,6 +750,7 @@ async fn write_group(
     client: &mut Client,
     marks: &mut Watermarks,
     group: &[Gathered],
+    held: &[EventRow],
 ) -> Result<Vec<Option<u64>>, StoreError> {
     let mut cols = Columns::default();
     let mut offsets: HashMap<&str, f64> = HashMap::new();
@@ -711,9 +770,11 @@ async fn write_group(
             Gathered::ClockOffset { id, offset_s } => {
                 offsets.insert(id, *offset_s);
             }
+            Gathered::Held(_) => {}
         }
     }
     let tx = client.transaction().await?;
+    insert_held(&tx, held).await?;
     let inserted: HashSet<(String, String, String, i64)> = tx
         .query(
             "INSERT INTO records (run_id, robot, stream, seq, param_version, body)
@@ -750,6 +811,29 @@ async fn write_group(
     }
     tx.commit().await?;
     Ok(uptos)
+}
+
+/// The events held while the database was away, with their own times.
+async fn insert_held(
+    tx: &tokio_postgres::Transaction<'_>,
+    held: &[EventRow],
+) -> Result<(), StoreError> {
+    if held.is_empty() {
+        return Ok(());
+    }
+    let run: Vec<Option<&str>> = held.iter().map(|e| e.run.as_deref()).collect();
+    let robot: Vec<Option<&str>> = held.iter().map(|e| e.robot.as_deref()).collect();
+    let t: Vec<f64> = held.iter().map(|e| e.t).collect();
+    let kind: Vec<&str> = held.iter().map(|e| e.kind.as_str()).collect();
+    let detail: Vec<&str> = held.iter().map(|e| e.detail.as_str()).collect();
+    let by: Vec<Option<&str>> = held.iter().map(|e| e.by.as_deref()).collect();
+    tx.execute(
+        "INSERT INTO events (run_id, robot, t, kind, detail, by_name)
+         SELECT * FROM UNNEST($1::text[], $2::text[], $3::float8[], $4::text[], $5::text[], $6::text[])",
+        &[&run, &robot, &t, &kind, &detail, &by],
+    )
+    .await?;
+    Ok(())
 }
 
 /// An agent's event enters the run's events once, however often it is resent: those of the

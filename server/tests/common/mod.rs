@@ -18,6 +18,26 @@ use tower::ServiceExt;
 
 pub const TOKEN: &str = "operator-secret";
 
+/// How long a test waits for what should come before it fails: generous, for a busy
+/// machine; it costs nothing when the thing comes at once.
+pub const PATIENCE: Duration = Duration::from_secs(30);
+
+/// Polls `cond` (every 10 ms) until it holds or `PATIENCE` passes; whether it held.
+pub async fn until<F, Fut>(mut cond: F) -> bool
+where
+    F: FnMut() -> Fut,
+    Fut: std::future::Future<Output = bool>,
+{
+    let deadline = std::time::Instant::now() + PATIENCE;
+    while std::time::Instant::now() < deadline {
+        if cond().await {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    cond().await
+}
+
 pub fn temp_dir(name: &str) -> std::path::PathBuf {
     let d = std::env::temp_dir().join(format!("convoy-server-test-{}-{name}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
@@ -174,7 +194,7 @@ impl FakeAgent {
     /// The next server message that is not a ping (pings are answered).
     pub async fn next(&mut self) -> ServerMsg {
         loop {
-            let msg = tokio::time::timeout(Duration::from_secs(5), self.ws.next())
+            let msg = tokio::time::timeout(PATIENCE, self.ws.next())
                 .await
                 .unwrap_or_else(|_| panic!("no message"));
             let Some(Ok(Message::Text(t))) = msg else {
@@ -222,13 +242,8 @@ pub fn odo(seq: u64) -> SeqRecord {
 }
 
 pub async fn wait_online(state: &Shared, robots: &[&str]) {
-    for _ in 0..200 {
-        if robots.iter().all(|r| state.hub.is_online(r)) {
-            return;
-        }
-        tokio::time::sleep(Duration::from_millis(10)).await;
-    }
-    panic!("robots not online");
+    let online = until(|| async { robots.iter().all(|r| state.hub.is_online(r)) }).await;
+    assert!(online, "robots not online");
 }
 
 #[path = "../support/dev_postgres.rs"]
