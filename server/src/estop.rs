@@ -2,7 +2,7 @@
 //! robots' confirmations as their telemetry comes in, keeping it in the store so a restart
 //! does not clear it, and an operator's clearing. The latch itself is [`crate::latch`].
 
-use std::collections::HashSet;
+use std::collections::{BTreeMap, HashSet};
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use convoy_proto::clock::unix_now_s;
@@ -30,6 +30,9 @@ pub struct EstopState {
     /// Stores of the latch take turns, so the last stored is the newest.
     saving: tokio::sync::Mutex<()>,
     latch: std::sync::Mutex<Option<Latch>>,
+    /// Each robot's entry as last told to the other replicas or heard from them: what
+    /// differs from it is news for them.
+    told: std::sync::Mutex<BTreeMap<String, Confirmation>>,
 }
 
 impl EstopState {
@@ -44,7 +47,20 @@ impl EstopState {
     fn set(&self, latch: Option<Latch>) {
         let mut held = self.latch.lock().unwrap_or_else(|e| e.into_inner());
         self.latched.store(latch.is_some(), Ordering::Release);
+        if latch.is_none() {
+            self.told.lock().unwrap_or_else(|e| e.into_inner()).clear();
+        }
         *held = latch;
+    }
+
+    /// The latch's entries not yet told to the other replicas (noted as told now), and its
+    /// first press's time.
+    fn untold(&self) -> Option<(f64, BTreeMap<String, Confirmation>)> {
+        let latch = self.get()?;
+        let mut told = self.told.lock().unwrap_or_else(|e| e.into_inner());
+        let news = latch.changed_since(&told);
+        told.extend(news.iter().map(|(r, c)| (r.clone(), *c)));
+        Some((latch.since_s, news))
     }
 
     /// Changes the latch (if any) under the lock; whether `f` changed it.
@@ -95,8 +111,45 @@ fn changed(s: &Shared) {
                 latch: Some(latch),
             });
         }
+        tell_peers(&s);
         save(&s).await;
     });
+}
+
+/// Tells the other replicas what changed in the latch here (robots sent the stop, their
+/// confirmations), in as many notices as it takes to keep each under NOTIFY's limit.
+fn tell_peers(s: &Shared) {
+    if !s.store.listen_peers_possible() {
+        return;
+    }
+    let Some((since_s, news)) = s.estop.untold() else {
+        return;
+    };
+    // A robot's entry is its name and two times: well under this many bytes in JSON.
+    const ENTRY_BYTES: usize = 80;
+    let mut part = BTreeMap::new();
+    let mut bytes = 0;
+    for (robot, c) in news {
+        bytes += robot.len() + ENTRY_BYTES;
+        part.insert(robot, c);
+        if bytes > crate::peers::MAX_PAYLOAD - 500 {
+            let robots = std::mem::take(&mut part);
+            crate::peers::tell(
+                &s.store,
+                s.replica,
+                PeerNews::EstopRobots { since_s, robots },
+            );
+            bytes = 0;
+        }
+    }
+    if !part.is_empty() {
+        let robots = part;
+        crate::peers::tell(
+            &s.store,
+            s.replica,
+            PeerNews::EstopRobots { since_s, robots },
+        );
+    }
 }
 
 /// Stores the latch as it is now (none once cleared).
@@ -142,6 +195,7 @@ pub async fn trigger(s: &Shared, source: EstopSource, by: &str) -> Latch {
             source = source.as_str(), by, "e-stop");
     };
     let (robots, latch) = stop_here(s, (source, by), &detail, true, said).await;
+    tell_peers(s);
     save(s).await;
     s.hub.publish(&LiveMsg::Estop {
         robots,
@@ -362,10 +416,31 @@ pub async fn on_peer_hall(s: &Shared, source: EstopSource, by: &str) {
             "e-stop from another replica");
     };
     let (robots, latch) = stop_here(s, (source, by), &detail, false, said).await;
+    tell_peers(s);
     s.hub.publish(&LiveMsg::Estop {
         robots,
         latch: Some(latch),
     });
+}
+
+/// Another replica's latch, in part: merged into this one's (shown and stored if it
+/// changed anything), so each replica's latch has every robot's confirmation.
+pub fn on_peer_latch(s: &Shared, since_s: f64, robots: &BTreeMap<String, Confirmation>) {
+    if !s.estop.is_latched() {
+        tracing::debug!(
+            robots = robots.len(),
+            "latch news from another replica while not latched; ignored"
+        );
+        return;
+    }
+    s.estop
+        .told
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .extend(robots.iter().map(|(r, c)| (r.clone(), *c)));
+    if s.estop.update(|l| l.merge(since_s, robots)) {
+        changed(s);
+    }
 }
 
 /// Another replica's e-stop of a run: its robots connected here are stopped.

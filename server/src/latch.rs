@@ -95,6 +95,51 @@ impl Latch {
         }
     }
 
+    /// Takes in what another replica's latch says (its first press's time and its robots'
+    /// sends and confirmations): the earliest press, each robot's first send and first
+    /// confirmation. True when this changed anything. Merging is order-free and idempotent,
+    /// so replicas telling each other in any order agree.
+    pub fn merge(&mut self, since_s: f64, robots: &BTreeMap<String, Confirmation>) -> bool {
+        let mut changed = false;
+        if since_s < self.since_s {
+            self.since_s = since_s;
+            changed = true;
+        }
+        for (robot, theirs) in robots {
+            let Some(mine) = self.robots.get_mut(robot) else {
+                self.robots.insert(robot.clone(), *theirs);
+                changed = true;
+                continue;
+            };
+            if theirs.sent_s < mine.sent_s {
+                mine.sent_s = theirs.sent_s;
+                changed = true;
+            }
+            let stopped = match (mine.stopped_s, theirs.stopped_s) {
+                (Some(a), Some(b)) => Some(a.min(b)),
+                (a, b) => a.or(b),
+            };
+            if stopped != mine.stopped_s {
+                mine.stopped_s = stopped;
+                changed = true;
+            }
+        }
+        changed
+    }
+
+    /// The robots whose entries differ from `told` (what was last told to, or heard from,
+    /// the other replicas).
+    pub fn changed_since(
+        &self,
+        told: &BTreeMap<String, Confirmation>,
+    ) -> BTreeMap<String, Confirmation> {
+        self.robots
+            .iter()
+            .filter(|(r, c)| told.get(*r) != Some(c))
+            .map(|(r, c)| (r.clone(), *c))
+            .collect()
+    }
+
     /// Every robot it was sent to has confirmed.
     pub fn all_confirmed(&self) -> bool {
         self.robots.values().all(|c| c.stopped_s.is_some())
@@ -132,5 +177,38 @@ mod tests {
         l.sent("smr8", 11.0);
         assert_eq!(l.robots["smr8"].sent_s, 10.0);
         assert_eq!(l.robots["smr8"].stopped_s, Some(10.3));
+    }
+
+    #[test]
+    fn replicas_latches_merged_in_either_order_agree() {
+        let mut a = Latch::new(10.0, EstopSource::Button, "ana");
+        a.sent("smr8", 10.0);
+        a.sent("smr6", 10.0);
+        assert!(a.observe("smr8", 0.0, 10.4));
+        let mut b = Latch::new(10.02, EstopSource::Button, "ana");
+        b.sent("smr11", 10.02);
+        b.sent("smr6", 10.03);
+        assert!(b.observe("smr11", 0.0, 10.2));
+        assert!(b.observe("smr6", 0.0, 10.3));
+        let told = a.changed_since(&BTreeMap::new());
+        let (mut ab, mut ba) = (a.clone(), b.clone());
+        assert!(ab.merge(b.since_s, &b.robots));
+        assert!(ba.merge(a.since_s, &told));
+        assert_eq!(ab.robots, ba.robots);
+        assert_eq!((ab.since_s, ba.since_s), (10.0, 10.0), "the first press");
+        assert_eq!(ab.robots["smr6"].sent_s, 10.0, "the first send");
+        assert_eq!(ab.robots["smr6"].stopped_s, Some(10.3));
+        assert!(ab.all_confirmed());
+        assert!(
+            !ab.merge(b.since_s, &b.robots),
+            "merging again changes nothing"
+        );
+        assert!(ab.changed_since(&ab.robots.clone()).is_empty());
+        let mut told = ab.robots.clone();
+        told.remove("smr11");
+        assert_eq!(
+            ab.changed_since(&told).keys().collect::<Vec<_>>(),
+            ["smr11"]
+        );
     }
 }

@@ -4,7 +4,7 @@ use convoy_proto::wire::ServerMsg;
 use serde::{Deserialize, Serialize};
 
 use crate::Shared;
-use crate::latch::EstopSource;
+use crate::latch::{Confirmation, EstopSource};
 use crate::model::LiveMsg;
 use crate::store::Store;
 
@@ -26,6 +26,13 @@ pub enum PeerNews {
     },
     /// An operator cleared the hall's e-stop.
     EstopCleared { by: String },
+    /// What the sender's e-stop latch says of some robots (sent the stop, confirmed), and
+    /// its first press's time: each replica merges them into its own, so every replica's
+    /// latch (and the one stored) has every robot's confirmation, whichever replica it is on.
+    EstopRobots {
+        since_s: f64,
+        robots: std::collections::BTreeMap<String, Confirmation>,
+    },
     /// A command for a robot connected to another replica (a run's start, parameters, a
     /// stop): the replica it is on sends it.
     Deliver { robot: String, msg: Box<ServerMsg> },
@@ -61,8 +68,9 @@ pub fn replica_id() -> u64 {
     ))
 }
 
-/// Tells the other replicas, without waiting (the caller has robots to stop). A store that
-/// cannot take it logs why; the replicas' own agents are not reached then.
+/// Tells the other replicas, without waiting (the caller has robots to stop); news told
+/// by one replica arrives in the order told. A store that cannot take it logs why; the
+/// other replicas' agents are not reached then.
 pub fn tell(store: &Store, from: u64, news: PeerNews) {
     let Ok(payload) = serde_json::to_string(&Envelope { from, news }) else {
         return;
@@ -74,12 +82,9 @@ pub fn tell(store: &Store, from: u64, news: PeerNews) {
         );
         return;
     }
-    let store = store.clone();
-    tokio::spawn(async move {
-        if let Err(e) = store.notify_peers(&payload).await {
-            tracing::error!(error = %e, "replicas: news not sent to the other replicas");
-        }
-    });
+    if let Err(e) = store.notify_peers(payload) {
+        tracing::error!(error = %e, "replicas: news not sent to the other replicas");
+    }
 }
 
 /// Shows `msg` to this replica's viewers and to every other replica's.

@@ -53,6 +53,9 @@ async fn act(s: &Shared, from: u64, news: PeerNews) {
         PeerNews::HallEstop { source, by } => crate::estop::on_peer_hall(s, source, &by).await,
         PeerNews::RunEstop { run, robots, by } => crate::estop::on_peer_run(s, &run, robots, &by),
         PeerNews::EstopCleared { by } => crate::estop::on_peer_cleared(s, &by),
+        PeerNews::EstopRobots { since_s, robots } => {
+            crate::estop::on_peer_latch(s, since_s, &robots);
+        }
         PeerNews::Deliver { robot, msg } => {
             if s.hub.is_online(&robot) {
                 s.hub.send(&robot, *msg);

@@ -125,6 +125,7 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
         latch["latch"].is_object(),
         "B's API shows the e-stop: {latch}"
     );
+    a_robot_on_b_confirms_on_a(&a, &mut agent).await;
 
     let (st, v) = json_call(&a, "POST", "/api/estop/clear", None).await;
     assert_eq!(st, axum::http::StatusCode::OK, "{v}");
@@ -169,6 +170,33 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
     telemetry_reaches(&a, &mut agent).await;
     signed_in_on_one_signed_in_on_both(&a, &b).await;
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The robot on B, stopped, confirms its e-stop: A's latch (pressed on A) has it, and so
+/// does the latch stored, as each replica merges the other's.
+async fn a_robot_on_b_confirms_on_a(a: &Shared, agent: &mut FakeAgent) {
+    agent
+        .send(AgentMsg::Telemetry {
+            telemetry: Telemetry::default(),
+        })
+        .await;
+    let confirmed = |l: &convoy_server::estop::Latch| {
+        l.robots.get("smr8").is_some_and(|c| c.stopped_s.is_some())
+    };
+    until("A's latch has smr8 on B confirmed", || {
+        a.estop.get().is_some_and(|l| confirmed(&l))
+    })
+    .await;
+    let deadline = Instant::now() + common::PATIENCE;
+    loop {
+        let stored = a.store.meta("estop").await.ok().flatten();
+        let latch = stored.and_then(|t| serde_json::from_str(&t).ok());
+        if latch.as_ref().is_some_and(confirmed) {
+            break;
+        }
+        assert!(Instant::now() < deadline, "stored latch: {latch:?}");
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
 }
 
 /// The robot on B's telemetry reaches A's viewers: B passes frames on once A has said (in its

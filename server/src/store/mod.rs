@@ -95,12 +95,13 @@ impl Store {
         }
     }
 
-    /// Tells every replica on this store (PostgreSQL's NOTIFY; itself included). A SQLite
-    /// store has no replicas: nothing is sent.
-    pub async fn notify_peers(&self, payload: &str) -> Result<(), StoreError> {
+    /// Queues news for every replica on this store (PostgreSQL's NOTIFY; itself included),
+    /// sent in the order queued, without waiting. A SQLite store has no replicas: nothing
+    /// is sent.
+    pub fn notify_peers(&self, payload: String) -> Result<(), StoreError> {
         match &self.backend {
             Backend::Sqlite(_) => Ok(()),
-            Backend::Postgres(pg) => pg.notify(payload).await,
+            Backend::Postgres(pg) => pg.notify(payload),
         }
     }
 

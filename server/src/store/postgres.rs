@@ -100,6 +100,8 @@ pub(super) struct Pg {
     /// The API's connection; replaced when it closes.
     client: Mutex<Option<Arc<Client>>>,
     writer: mpsc::Sender<Gathered>,
+    /// News for the other replicas, sent in order from a connection of its own.
+    notices: mpsc::Sender<String>,
     /// A connection listens for the other replicas' news now.
     listening: Arc<std::sync::atomic::AtomicBool>,
 }
@@ -122,11 +124,14 @@ impl Pg {
         let writer_client = open_client(&config).await?;
         let (writer, rx) = mpsc::channel(QUEUE);
         tokio::spawn(write_loop(config.clone(), Some(writer_client), rx));
+        let (notices, notices_rx) = mpsc::channel(NOTICES);
+        tokio::spawn(notify_loop(config.clone(), notices_rx));
         tracing::info!(url = %redacted(url), "store: PostgreSQL");
         Ok(Self {
             config,
             client: Mutex::new(Some(Arc::new(client))),
             writer,
+            notices,
             listening: Arc::default(),
         })
     }
@@ -916,12 +921,16 @@ async fn contiguous_upto(
 pub(super) const PEER_CHANNEL: &str = "convoy_peers";
 
 impl Pg {
-    /// Tells every server listening on this database (`pg_notify`, delivered after this
-    /// returns; to this server too).
-    pub(super) async fn notify(&self, payload: &str) -> Result<(), StoreError> {
-        self.query("SELECT pg_notify($1, $2)", &[&PEER_CHANNEL, &payload])
-            .await?;
-        Ok(())
+    /// Queues news for every server listening on this database (to this server too): sent
+    /// in the order queued (`pg_notify`, from the notices' own connection). Refused when
+    /// [`NOTICES`] wait already (the database is away or slow).
+    pub(super) fn notify(&self, payload: String) -> Result<(), StoreError> {
+        self.notices
+            .try_send(payload)
+            .map_err(|_| StoreError::PgUnavailable {
+                reason: "database unreachable",
+                detail: format!("{NOTICES} notices for the other replicas wait already"),
+            })
     }
 
     /// What servers on this database notify, from a connection of its own that listens
@@ -936,6 +945,50 @@ impl Pg {
     /// Whether a connection listens for the other replicas' news now.
     pub(super) fn listening(&self) -> bool {
         self.listening.load(std::sync::atomic::Ordering::Acquire)
+    }
+}
+
+/// News for the other replicas waiting to be sent; past this, news is refused.
+const NOTICES: usize = 4096;
+
+/// Sends the queued notices in order: what waits goes in one statement (PostgreSQL
+/// delivers a transaction's notifications in the order they were made). Notices that cannot
+/// be sent (the database away) are dropped, as a listener that is away loses them too.
+async fn notify_loop(config: Config, mut rx: mpsc::Receiver<String>) {
+    let mut client: Option<Client> = None;
+    let mut said_away = false;
+    let mut batch = Vec::new();
+    while rx.recv_many(&mut batch, 256).await > 0 {
+        if client.as_ref().is_none_or(Client::is_closed) {
+            client = open_client(&config).await.ok();
+        }
+        let sent = match &client {
+            Some(c) => c
+                .execute(
+                    "SELECT pg_notify($1, n) FROM UNNEST($2::text[]) AS n",
+                    &[&PEER_CHANNEL, &batch],
+                )
+                .await
+                .map_err(StoreError::from),
+            None => Err(StoreError::PgUnavailable {
+                reason: "database unreachable",
+                detail: "cannot connect".into(),
+            }),
+        };
+        match sent {
+            Ok(_) if said_away => {
+                tracing::info!("replicas: news reaches the other replicas again");
+                said_away = false;
+            }
+            Ok(_) => {}
+            Err(e) if !said_away => {
+                tracing::error!(error = %e, lost = batch.len(),
+                    "replicas: news not sent to the other replicas");
+                said_away = true;
+            }
+            Err(_) => {}
+        }
+        batch.clear();
     }
 }
 
