@@ -91,11 +91,12 @@ async fn live_loop(
     }
 }
 
-/// The read buffer of an agent's socket. Its messages are small (telemetry ~400 B, a batch
-/// of records up to tens of KB, which grows the buffer as needed); the default 128 KiB was
-/// zeroed on every read (a tenth of the server's CPU with 1000 agents, `perf`) and held
-/// 128 MB for 1000 agents.
-const AGENT_READ_BUFFER_BYTES: usize = 8 * 1024;
+/// The read buffer of an agent's socket, and the most one read takes. Its messages are
+/// small (telemetry ~400 B, a batch of records up to tens of KB, which grows the buffer as
+/// needed and takes several reads); tungstenite zeroes this much on every read, including
+/// the one that finds nothing more: the default 128 KiB was a tenth of the server's CPU with
+/// 1000 agents (`perf`) and held 128 MB, 8 KiB still 3.4 %.
+const AGENT_READ_BUFFER_BYTES: usize = 2 * 1024;
 
 /// An agent's token, for clients that cannot set the Authorization header.
 #[derive(Debug, serde::Deserialize, utoipa::IntoParams)]

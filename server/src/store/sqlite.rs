@@ -69,34 +69,48 @@ struct Job {
     kind: Kind,
 }
 
-/// Waits for the next group of calls: false once every handle is dropped and the queue is
-/// empty. Record writes wait up to [`RECORD_WINDOW`] for company; any other call ends the
-/// group at once.
-async fn gather(rx: &mut mpsc::Receiver<Job>, group: &mut Vec<Job>) -> bool {
-    let Some(first) = rx.recv().await else {
-        return false;
+/// What the store's thread takes calls from: writes that commit at once, and record writes
+/// that gather (queued without waking the thread: ten thousand batches a second would be ten
+/// thousand wake-ups), with a nudge for when those are crowding their queue.
+struct Queues {
+    urgent: mpsc::Receiver<Job>,
+    gathered: mpsc::Receiver<Job>,
+    crowded: std::sync::Arc<tokio::sync::Notify>,
+}
+
+/// Waits for the next group of calls: false once every handle is dropped and both queues
+/// are empty. A record write starts a group that waits up to [`RECORD_WINDOW`] for company
+/// (sleeping, not woken by each); any other call, or the record queue a quarter from full,
+/// ends it at once. The group is then what is queued.
+async fn gather(q: &mut Queues, group: &mut Vec<Job>) -> bool {
+    let first = tokio::select! {
+        biased;
+        job = q.urgent.recv() => job,
+        job = q.gathered.recv() => job,
     };
-    let mut urgent = first.kind != Kind::Gathered;
-    group.push(first);
-    let deadline = tokio::time::Instant::now() + RECORD_WINDOW;
-    while group.len() < QUEUE {
-        let next = if urgent {
-            // What is already queued goes in the same commit.
-            match rx.try_recv() {
-                Ok(job) => Some(job),
-                Err(_) => break,
-            }
-        } else {
+    if let Some(first) = first {
+        let gathering = first.kind == Kind::Gathered;
+        group.push(first);
+        if gathering {
+            let deadline = tokio::time::Instant::now() + RECORD_WINDOW;
             tokio::select! {
-                job = rx.recv() => job,
-                () = tokio::time::sleep_until(deadline) => break,
+                job = q.urgent.recv() => group.extend(job),
+                () = q.crowded.notified() => {}
+                () = tokio::time::sleep_until(deadline) => {}
             }
-        };
-        let Some(job) = next else { break };
-        urgent |= job.kind != Kind::Gathered;
-        group.push(job);
+        }
     }
-    true
+    // Every handle is gone once a queue says so: what is left is the last group.
+    while group.len() < QUEUE {
+        match q.urgent.try_recv() {
+            Ok(job) => group.push(job),
+            Err(_) => match q.gathered.try_recv() {
+                Ok(job) => group.push(job),
+                Err(_) => break,
+            },
+        }
+    }
+    !group.is_empty()
 }
 
 /// The handle to the store's thread. Cloning it is cheap; the thread ends when the last
@@ -104,6 +118,10 @@ async fn gather(rx: &mut mpsc::Receiver<Job>, group: &mut Vec<Job>) -> bool {
 #[derive(Debug, Clone)]
 pub(super) struct Handle {
     jobs: mpsc::Sender<Job>,
+    /// Record writes (and clock offsets): they wait for the group's window.
+    gathered: mpsc::Sender<Job>,
+    /// Told when `gathered` is a quarter from full: the group commits without waiting.
+    crowded: std::sync::Arc<tokio::sync::Notify>,
     /// Reads, for the reading thread: they never end a group of writes early (a thousand
     /// agents' records wait [`RECORD_WINDOW`] for company; a read every half second would
     /// halve their groups) and never wait for its commit.
@@ -114,7 +132,14 @@ impl Handle {
     /// Opens (or creates) the database and starts its thread.
     pub(super) fn open(path: &Path) -> Result<Self, StoreError> {
         let mut db = Db::open(path)?;
-        let (jobs, mut rx) = mpsc::channel::<Job>(QUEUE);
+        let (jobs, urgent) = mpsc::channel::<Job>(QUEUE);
+        let (gathered, gathered_rx) = mpsc::channel::<Job>(QUEUE);
+        let crowded = std::sync::Arc::new(tokio::sync::Notify::new());
+        let mut queues = Queues {
+            urgent,
+            gathered: gathered_rx,
+            crowded: crowded.clone(),
+        };
         std::thread::Builder::new()
             .name("convoy-store".into())
             .spawn(move || {
@@ -128,7 +153,7 @@ impl Handle {
                 };
                 rt.block_on(async move {
                     let mut group = Vec::with_capacity(QUEUE);
-                    while gather(&mut rx, &mut group).await {
+                    while gather(&mut queues, &mut group).await {
                         db.run_group(group.drain(..));
                     }
                 });
@@ -145,7 +170,12 @@ impl Handle {
                 }
             })
             .map_err(StoreError::Thread)?;
-        Ok(Self { jobs, reads })
+        Ok(Self {
+            jobs,
+            gathered,
+            crowded,
+            reads,
+        })
     }
 
     /// Runs `f`, a write, on the store's thread and waits until it is committed.
@@ -186,10 +216,16 @@ impl Handle {
                 }),
             }
         });
-        let sent = if kind == Kind::Read {
-            self.reads.send(run).await.is_ok()
-        } else {
-            self.jobs.send(Job { run, kind }).await.is_ok()
+        let sent = match kind {
+            Kind::Read => self.reads.send(run).await.is_ok(),
+            Kind::Write => self.jobs.send(Job { run, kind }).await.is_ok(),
+            Kind::Gathered => {
+                let sent = self.gathered.send(Job { run, kind }).await.is_ok();
+                if self.gathered.capacity() < QUEUE / 4 {
+                    self.crowded.notify_one();
+                }
+                sent
+            }
         };
         if !sent {
             return Err(StoreError::Closed);
@@ -210,7 +246,7 @@ impl Handle {
             run,
             kind: Kind::Gathered,
         };
-        if self.jobs.try_send(job).is_err() {
+        if self.gathered.try_send(job).is_err() {
             tracing::debug!("the store's queue is full; a clock offset skipped");
         }
     }
@@ -288,9 +324,9 @@ impl Db {
         Ok(())
     }
 
-    /// Runs a group of writes in one transaction, each in a savepoint (a failing call undoes
-    /// only its own writes), answered after the commit. If a transaction cannot begin, each
-    /// write runs on its own.
+    /// Runs a group of writes in one transaction, each but the record writes in a savepoint
+    /// (a failing call undoes only its own writes), answered after the commit. If a
+    /// transaction cannot begin, each write runs on its own.
     fn run_group(&mut self, jobs: impl Iterator<Item = Job>) {
         let mut open = Open::default();
         for job in jobs {
@@ -298,11 +334,18 @@ impl Db {
                 open.began = true;
                 open.grouped = self.conn.execute_batch("BEGIN IMMEDIATE").is_ok();
             }
-            let _ = self.exec_cached("SAVEPOINT call");
+            // Record writes go without a savepoint of their own (a savepoint per batch made
+            // SQLite copy each page it touched again, ten thousand times a commit): one that
+            // fails part way keeps the records it stored, and its agent's resend skips them.
+            let own = job.kind != Kind::Gathered || !open.grouped;
+            if own {
+                let _ = self.exec_cached("SAVEPOINT call");
+            }
             let done = (job.run)(self);
-            let ended = match done.failure {
-                None => self.exec_cached("RELEASE call"),
-                Some(_) => self
+            let ended = match (own, &done.failure) {
+                (false, _) => Ok(()),
+                (true, None) => self.exec_cached("RELEASE call"),
+                (true, Some(_)) => self
                     .exec_cached("ROLLBACK TO call")
                     .and_then(|()| self.exec_cached("RELEASE call")),
             };
