@@ -170,7 +170,7 @@ impl Hall {
 fn tail(log: &std::path::Path) -> String {
     let text = std::fs::read_to_string(log).unwrap_or_default();
     let lines: Vec<&str> = text.lines().collect();
-    lines[lines.len().saturating_sub(30)..].join("\n")
+    lines[lines.len().saturating_sub(60)..].join("\n")
 }
 
 impl Drop for Hall {
@@ -235,16 +235,21 @@ fn agent(dir: &std::path::Path, url: &str, r: &Value, leader: bool, servers: &st
     Killed(child)
 }
 
+/// A follower's control steps in a run of the hall's route (6 m at 0.3 m/s: 20 s or more at
+/// 10 Hz, 200 steps), with room for a slow start.
+const MIN_STEPS: usize = 150;
+
 /// Every robot's streams of the run (a leader has no control steps): seqs from 0 without a
-/// gap, each once (what an outage held back is resent when the server asks: given 30 s to
+/// gap, each once, the followers' control steps all there (what an outage held back is resent when the server asks: given 60 s to
 /// arrive); the run's state changes once each.
-async fn all_stored_once(store: &Store, id: &str, order: &[String]) {
-    let deadline = Instant::now() + Duration::from_secs(30);
+async fn all_stored_once(store: &Store, id: &str, order: &[String], log: &std::path::Path) {
+    let deadline = Instant::now() + Duration::from_secs(60);
     let streams = loop {
         let streams = stored_streams(store, id, order).await;
-        let whole = streams
-            .iter()
-            .all(|(_, _, seqs)| *seqs == (0..seqs.len() as u64).collect::<Vec<_>>());
+        let whole = streams.iter().all(|(_, stream, seqs)| {
+            *seqs == (0..seqs.len() as u64).collect::<Vec<_>>()
+                && (*stream != StreamKind::Step || seqs.len() >= MIN_STEPS)
+        });
         if whole || Instant::now() > deadline {
             break streams;
         }
@@ -253,6 +258,12 @@ async fn all_stored_once(store: &Store, id: &str, order: &[String]) {
     for (robot, stream, seqs) in &streams {
         let expected: Vec<u64> = (0..seqs.len() as u64).collect();
         assert!(!seqs.is_empty(), "{robot} {stream:?}: nothing stored");
+        assert!(
+            *stream != StreamKind::Step || seqs.len() >= MIN_STEPS,
+            "{robot}: {} control steps stored of a run of 20 s or more: {}",
+            seqs.len(),
+            tail(log)
+        );
         assert_eq!(*seqs, expected, "{robot} {stream:?}: a gap or a duplicate");
         eprintln!(
             "{robot} {}: {} records, seq 0..={}",
@@ -269,7 +280,8 @@ async fn all_stored_once(store: &Store, id: &str, order: &[String]) {
     assert_eq!(
         (count("running"), count("route_done"), count("finished")),
         (1, 1, 1),
-        "{events:?}"
+        "{events:?}\n{}",
+        tail(log)
     );
 }
 
@@ -332,7 +344,7 @@ async fn a_replica_killed_mid_run_loses_no_record() {
         hall.run_is(1, &id, "finished").await,
         "the run did not finish on B"
     );
-    all_stored_once(&store, &id, &hall.order).await;
+    all_stored_once(&store, &id, &hall.order, &hall.dir.join("server-1.log")).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -381,7 +393,7 @@ async fn postgres_stopped_mid_run_the_convoy_drives_on_and_catches_up() {
     })
     .await;
     assert!(back, "the server still says the store is away");
-    all_stored_once(&store, &id, &hall.order).await;
+    all_stored_once(&store, &id, &hall.order, &log).await;
 
     // An e-stop with the store away still reaches every robot.
     pg.control("down");

@@ -14,6 +14,7 @@ use super::migrations;
 use super::postgres_errors::redacted;
 use super::types::{
     EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, TokenRow, state_time_column,
+    unwritable,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -677,6 +678,8 @@ async fn write_loop(config: Config, mut client: Option<Client>, mut rx: mpsc::Re
     let mut marks = Watermarks::default();
     let mut group = Vec::with_capacity(QUEUE);
     let mut held: Vec<EventRow> = Vec::new();
+    // The last failure logged, so one that repeats is said once.
+    let mut said: Option<String> = None;
     while gather(&mut rx, &mut group, !held.is_empty()).await {
         take_held(&mut group, &mut held);
         if client.as_ref().is_none_or(Client::is_closed) {
@@ -684,7 +687,7 @@ async fn write_loop(config: Config, mut client: Option<Client>, mut rx: mpsc::Re
         }
         let t0 = std::time::Instant::now();
         let result = match client.as_mut() {
-            Some(c) => write_group(c, &mut marks, &group, &held).await,
+            Some(c) => write_group(c, &mut marks, &group).await,
             None => Err(StoreError::PgUnavailable {
                 reason: "database unreachable",
                 detail: "cannot connect".into(),
@@ -694,19 +697,25 @@ async fn write_loop(config: Config, mut client: Option<Client>, mut rx: mpsc::Re
         if took_ms > 100.0 {
             tracing::info!(took_ms, batches = group.len(), "store: a slow commit");
         }
+        if result.is_ok()
+            && !held.is_empty()
+            && let Some(c) = client.as_ref()
+        {
+            store_held(c, &mut held).await;
+        }
         let uptos = match result {
             Ok(uptos) => {
-                if !held.is_empty() {
-                    tracing::warn!(
-                        events = held.len(),
-                        "store: events held while it was away stored"
-                    );
-                    held.clear();
-                }
+                said = None;
                 uptos.into_iter().map(Ok).collect::<Vec<_>>()
             }
             Err(e) => {
                 marks.clear();
+                let message = e.to_string();
+                if unwritable(&e).is_none() && said.as_deref() != Some(message.as_str()) {
+                    tracing::error!(error = %e, batches = group.len(),
+                        "store: records not stored; their agents send them again");
+                    said = Some(message);
+                }
                 group.iter().map(|_| Err(e.again())).collect()
             }
         };
@@ -755,7 +764,6 @@ async fn write_group(
     client: &mut Client,
     marks: &mut Watermarks,
     group: &[Gathered],
-    held: &[EventRow],
 ) -> Result<Vec<Option<u64>>, StoreError> {
     let mut cols = Columns::default();
     let mut offsets: HashMap<&str, f64> = HashMap::new();
@@ -779,7 +787,6 @@ async fn write_group(
         }
     }
     let tx = client.transaction().await?;
-    insert_held(&tx, held).await?;
     let inserted: HashSet<(String, String, String, i64)> = tx
         .query(
             "INSERT INTO records (run_id, robot, stream, seq, param_version, body)
@@ -818,27 +825,38 @@ async fn write_group(
     Ok(uptos)
 }
 
-/// The events held while the database was away, with their own times.
-async fn insert_held(
-    tx: &tokio_postgres::Transaction<'_>,
-    held: &[EventRow],
-) -> Result<(), StoreError> {
-    if held.is_empty() {
-        return Ok(());
-    }
+/// Stores the events held while the database was away, with their own times, apart from
+/// the records (a failure of theirs never holds records back): kept for the next try while
+/// the database is away, dropped (and said) on any other failure.
+async fn store_held(client: &Client, held: &mut Vec<EventRow>) {
     let run: Vec<Option<&str>> = held.iter().map(|e| e.run.as_deref()).collect();
     let robot: Vec<Option<&str>> = held.iter().map(|e| e.robot.as_deref()).collect();
     let t: Vec<f64> = held.iter().map(|e| e.t).collect();
     let kind: Vec<&str> = held.iter().map(|e| e.kind.as_str()).collect();
     let detail: Vec<&str> = held.iter().map(|e| e.detail.as_str()).collect();
     let by: Vec<Option<&str>> = held.iter().map(|e| e.by.as_deref()).collect();
-    tx.execute(
-        "INSERT INTO events (run_id, robot, t, kind, detail, by_name)
-         SELECT * FROM UNNEST($1::text[], $2::text[], $3::float8[], $4::text[], $5::text[], $6::text[])",
-        &[&run, &robot, &t, &kind, &detail, &by],
-    )
-    .await?;
-    Ok(())
+    let stored = client
+        .execute(
+            "INSERT INTO events (run_id, robot, t, kind, detail, by_name)
+             SELECT * FROM UNNEST($1::text[], $2::text[], $3::float8[], $4::text[], $5::text[], $6::text[])",
+            &[&run, &robot, &t, &kind, &detail, &by],
+        )
+        .await
+        .map_err(StoreError::from);
+    match stored {
+        Ok(_) => {
+            tracing::warn!(
+                events = held.len(),
+                "store: events held while it was away stored"
+            );
+            held.clear();
+        }
+        Err(e) if unwritable(&e).is_some() => {}
+        Err(e) => {
+            tracing::error!(error = %e, lost = held.len(), "store: events held while it was away cannot be stored");
+            held.clear();
+        }
+    }
 }
 
 /// An agent's event enters the run's events once, however often it is resent: those of the
