@@ -127,23 +127,19 @@ fn tell_peers(s: &Shared) {
     };
     // A robot's entry is its name and two times: well under this many bytes in JSON.
     const ENTRY_BYTES: usize = 80;
-    let mut part = BTreeMap::new();
+    let mut parts = vec![BTreeMap::new()];
     let mut bytes = 0;
     for (robot, c) in news {
         bytes += robot.len() + ENTRY_BYTES;
-        part.insert(robot, c);
         if bytes > crate::peers::MAX_PAYLOAD - 500 {
-            let robots = std::mem::take(&mut part);
-            crate::peers::tell(
-                &s.store,
-                s.replica,
-                PeerNews::EstopRobots { since_s, robots },
-            );
-            bytes = 0;
+            parts.push(BTreeMap::new());
+            bytes = robot.len() + ENTRY_BYTES;
+        }
+        if let Some(part) = parts.last_mut() {
+            part.insert(robot, c);
         }
     }
-    if !part.is_empty() {
-        let robots = part;
+    for robots in parts.into_iter().filter(|p| !p.is_empty()) {
         crate::peers::tell(
             &s.store,
             s.replica,

@@ -372,8 +372,9 @@ impl Store {
         }
     }
 
-    /// Adds an event. PostgreSQL away (unreachable, restarting, full): the event is held
-    /// and stored with the first commit once it is back, and this answers Ok; the store
+    /// Adds an event. PostgreSQL away (unreachable, restarting, full): the event is held by
+    /// the writer and stored, with its time, after its first commit of records once the
+    /// database is back (or within a second when none come), and this answers Ok; the store
     /// still counts as away.
     pub async fn add_event(&self, event: EventRow) -> Result<(), StoreError> {
         let r = match &self.backend {
