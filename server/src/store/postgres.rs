@@ -509,8 +509,9 @@ impl Pg {
         Ok(())
     }
 
-    /// Keeps an event the database could not take for the writer, which stores it with the
-    /// first commit that succeeds (its time kept). False if the writer's queue is full.
+    /// Keeps an event the database could not take for the writer, which stores it (its time
+    /// kept) after its first commit of records that succeeds, or within [`HELD_RETRY`] when
+    /// no records come. False if the writer's queue is full.
     pub(super) fn hold_event(&self, e: EventRow) -> bool {
         self.writer.try_send(Gathered::Held(e)).is_ok()
     }
