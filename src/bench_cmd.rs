@@ -198,6 +198,8 @@ struct TelemetryFigures {
     sent: u64,
     server_cpu_cores: Option<f64>,
     load_cpu_cores: Option<f64>,
+    /// This process: the simulated robots, their agents and the viewer.
+    bench_cpu_cores: Option<f64>,
     server_rss_mb: Option<f64>,
 }
 
@@ -217,29 +219,26 @@ async fn measure_telemetry(
     load: &mut Load,
     seconds: f64,
 ) -> anyhow::Result<TelemetryFigures> {
-    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
-    // One live socket per replica: each shows the frames of the agents connected to it (load
-    // agent i is on replica i mod R), and those the other replicas pass on.
-    let mut feeds = Vec::new();
-    for (n, addr) in addrs.iter().enumerate() {
-        let mut req = format!("ws://{addr}/api/live/ws").into_client_request()?;
-        req.headers_mut()
-            .insert("authorization", format!("Bearer {TOKEN}").parse()?);
-        let (live, _) = tokio_tungstenite::connect_async(req).await?;
-        feeds.push(live.split().1.map(move |m| (n, m)));
-    }
-    let mut live = futures_util::stream::select_all(feeds);
-    // A second for the load to settle after connecting before the window opens.
-    tokio::time::sleep(Duration::from_secs(1)).await;
+    let (window_tx, window_rx) = tokio::sync::oneshot::channel();
+    let viewer = {
+        let addrs = addrs.to_vec();
+        std::thread::Builder::new()
+            .name("bench-viewer".into())
+            .spawn(move || watch_live(&addrs, seconds, window_tx))?
+    };
+    let Ok(window_start_s) = window_rx.await else {
+        return match viewer.join() {
+            Ok(Err(e)) => Err(e),
+            _ => bail!("the bench's viewer ended before the window opened"),
+        };
+    };
     let server0: Vec<Option<u64>> = server_pids.iter().map(|p| cpu_ticks(*p)).collect();
     let load0 = cpu_ticks(load.pid());
+    let bench0 = cpu_ticks(std::process::id());
     let started = Instant::now();
-    let window_start_s = unix_now_s();
     let window_end_s = window_start_s + seconds;
-    let (mut latencies, mut relayed) = (LatencyRecorder::new(), LatencyRecorder::new());
     let mut rss_max: Option<f64> = None;
-    let mut sampled_at = Instant::now();
-    let mut cpu = (None, None);
+    let mut cpu = (None, None, None);
     // Frames sent in the window may arrive up to 2 s after it closes.
     while unix_now_s() < window_end_s + 2.0 {
         if cpu.0.is_none() && unix_now_s() >= window_end_s {
@@ -252,43 +251,18 @@ async fn measure_telemetry(
             cpu = (
                 servers.map(|c| c.iter().sum()),
                 cores(load.pid(), load0, wall),
+                cores(std::process::id(), bench0, wall),
             );
         }
-        if sampled_at.elapsed() >= Duration::from_millis(500) {
-            sampled_at = Instant::now();
-            let rss: Option<f64> = server_pids.iter().map(|p| rss_mb(*p)).sum();
-            if let Some(now) = rss {
-                rss_max = Some(rss_max.map_or(now, |m| m.max(now)));
-            }
+        let rss: Option<f64> = server_pids.iter().map(|p| rss_mb(*p)).sum();
+        if let Some(now) = rss {
+            rss_max = Some(rss_max.map_or(now, |m| m.max(now)));
         }
-        let Ok(Some((feed, Ok(Message::Text(t))))) =
-            tokio::time::timeout(Duration::from_millis(200), live.next()).await
-        else {
-            continue;
-        };
-        let v: Value = serde_json::from_str(&t).unwrap_or(Value::Null);
-        let load_agent = (v["type"] == "telemetry")
-            .then(|| {
-                v["robot"]
-                    .as_str()?
-                    .strip_prefix("load")?
-                    .parse::<usize>()
-                    .ok()
-            })
-            .flatten();
-        if let Some(i) = load_agent
-            && let Some(sent) = v["telemetry"]["time_s"]
-                .as_f64()
-                .filter(|t| (window_start_s..window_end_s).contains(t))
-        {
-            let ms = (unix_now_s() - sent) * 1000.0;
-            if i % addrs.len() == feed {
-                latencies.record_ms(ms);
-            } else {
-                relayed.record_ms(ms);
-            }
-        }
+        tokio::time::sleep(Duration::from_millis(500)).await;
     }
+    let (latencies, relayed) = tokio::task::spawn_blocking(move || viewer.join())
+        .await?
+        .map_err(|_| anyhow::anyhow!("the bench's viewer panicked"))??;
     let sent = load.ask(&format!("count {window_start_s} {window_end_s}"))?;
     Ok(TelemetryFigures {
         latencies,
@@ -296,7 +270,85 @@ async fn measure_telemetry(
         sent: sent["sent"].as_u64().unwrap_or(0),
         server_cpu_cores: cpu.0,
         load_cpu_cores: cpu.1,
+        bench_cpu_cores: cpu.2,
         server_rss_mb: rss_max,
+    })
+}
+
+/// What the viewer reads of a live frame (the rest is skipped unread).
+#[derive(Debug, Default, serde::Deserialize)]
+struct LiveFrame<'a> {
+    #[serde(rename = "type", borrow, default)]
+    kind: std::borrow::Cow<'a, str>,
+    #[serde(borrow, default)]
+    robot: Option<std::borrow::Cow<'a, str>>,
+    #[serde(default)]
+    telemetry: Option<SentAt>,
+}
+
+/// A telemetry frame's send time on the load agent's clock.
+#[derive(Debug, serde::Deserialize)]
+struct SentAt {
+    time_s: f64,
+}
+
+/// The browser-like viewer, on a thread and runtime of its own (the bench's simulated robots
+/// and their agents never hold up its clock): one live socket per replica, a second to settle,
+/// then the window (its start sent on `window`), each load agent's telemetry frame timed from
+/// its send to its arrival. Returns the frames of each agent's own replica and those passed on.
+fn watch_live(
+    addrs: &[SocketAddr],
+    seconds: f64,
+    window: tokio::sync::oneshot::Sender<f64>,
+) -> anyhow::Result<(LatencyRecorder, LatencyRecorder)> {
+    use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()?;
+    rt.block_on(async move {
+        // Load agent i is on replica i mod R: each socket shows its own replica's agents and
+        // those the other replicas pass on.
+        let mut feeds = Vec::new();
+        for (n, addr) in addrs.iter().enumerate() {
+            let mut req = format!("ws://{addr}/api/live/ws").into_client_request()?;
+            req.headers_mut()
+                .insert("authorization", format!("Bearer {TOKEN}").parse()?);
+            let (live, _) = tokio_tungstenite::connect_async(req).await?;
+            feeds.push(live.split().1.map(move |m| (n, m)));
+        }
+        let mut live = futures_util::stream::select_all(feeds);
+        // A second for the load to settle after connecting before the window opens.
+        tokio::time::sleep(Duration::from_secs(1)).await;
+        let window_start_s = unix_now_s();
+        let window_end_s = window_start_s + seconds;
+        let _ = window.send(window_start_s);
+        let (mut latencies, mut relayed) = (LatencyRecorder::new(), LatencyRecorder::new());
+        while unix_now_s() < window_end_s + 2.0 {
+            let Ok(Some((feed, Ok(Message::Text(t))))) =
+                tokio::time::timeout(Duration::from_millis(200), live.next()).await
+            else {
+                continue;
+            };
+            let arrived_s = unix_now_s();
+            let frame: LiveFrame<'_> = serde_json::from_str(&t).unwrap_or_default();
+            let load_agent = (frame.kind == "telemetry")
+                .then(|| frame.robot?.strip_prefix("load")?.parse::<usize>().ok())
+                .flatten();
+            if let Some(i) = load_agent
+                && let Some(sent) = frame
+                    .telemetry
+                    .map(|t| t.time_s)
+                    .filter(|t| (window_start_s..window_end_s).contains(t))
+            {
+                let ms = (arrived_s - sent) * 1000.0;
+                if i % addrs.len() == feed {
+                    latencies.record_ms(ms);
+                } else {
+                    relayed.record_ms(ms);
+                }
+            }
+        }
+        Ok((latencies, relayed))
     })
 }
 
@@ -515,6 +567,7 @@ async fn bench(
         "server_cpu_cores": telemetry.server_cpu_cores,
         "server_rss_mb": telemetry.server_rss_mb,
         "load_cpu_cores": telemetry.load_cpu_cores,
+        "bench_cpu_cores": telemetry.bench_cpu_cores,
         "estop_all_agents_ms": summary(&estops.all_agents_ms),
         "estop_wheels_ms": summary(&estops.wheels_ms),
         "replicas": args.replicas,

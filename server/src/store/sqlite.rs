@@ -1,4 +1,4 @@
-//! The SQLite store: one file (WAL, synchronous FULL) with a thread of its own for writes and one for reads ([`Handle`] is the async handle to them), so no async task ever waits on SQLite. Writes are committed in groups: the thread takes every call queued, runs each in a savepoint of one transaction and answers them all after its commit (one disk sync for the group), so a call answered Ok is on disk, and the sync cost is shared by as many calls as wait for it; reads, on their own connection, see what is committed and never end a group early.
+//! The SQLite store: one file (WAL, synchronous FULL) with a thread of its own for writes and one for reads ([`Handle`] is the async handle to them), so no async task ever waits on SQLite. Writes are committed in groups: the thread takes every call queued, runs each in a savepoint of one transaction (record writes as they queue, every 100 ms, without one) and answers them all after its commit (one disk sync for the group), so a call answered Ok is on disk, and the sync cost is shared by as many calls as wait for it; reads, on their own connection, see what is committed and never end a group early.
 
 use std::path::Path;
 
@@ -78,39 +78,75 @@ struct Queues {
     crowded: std::sync::Arc<tokio::sync::Notify>,
 }
 
-/// Waits for the next group of calls: false once every handle is dropped and both queues
-/// are empty. A record write starts a group that waits up to [`RECORD_WINDOW`] for company
-/// (sleeping, not woken by each); any other call, or the record queue a quarter from full,
-/// ends it at once. The group is then what is queued.
-async fn gather(q: &mut Queues, group: &mut Vec<Job>) -> bool {
-    let first = tokio::select! {
-        biased;
-        job = q.urgent.recv() => job,
-        job = q.gathered.recv() => job,
-    };
-    if let Some(first) = first {
-        let gathering = first.kind == Kind::Gathered;
-        group.push(first);
-        if gathering {
-            let deadline = tokio::time::Instant::now() + RECORD_WINDOW;
-            tokio::select! {
-                job = q.urgent.recv() => group.extend(job),
-                () = q.crowded.notified() => {}
-                () = tokio::time::sleep_until(deadline) => {}
-            }
-        }
-    }
-    // Every handle is gone once a queue says so: what is left is the last group.
-    while group.len() < QUEUE {
+/// How often a gathering group takes in the record writes queued: their inserts are spread
+/// over the window in slices rather than run in one burst at its end (a thousand agents'
+/// second of records took the store's thread a whole core for a quarter of a second, and the
+/// sessions' live frames waited behind it for the other).
+const RECORD_SLICE: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// Takes every call queued (up to a commit's worth), urgent ones first; false once both
+/// queues are empty and every handle is gone.
+fn take_queued(q: &mut Queues, group: &mut Vec<Job>, room: usize) -> bool {
+    let mut connected = false;
+    while group.len() < room {
         match q.urgent.try_recv() {
             Ok(job) => group.push(job),
-            Err(_) => match q.gathered.try_recv() {
+            Err(e) => match q.gathered.try_recv() {
                 Ok(job) => group.push(job),
-                Err(_) => break,
+                Err(f) => {
+                    use mpsc::error::TryRecvError::Disconnected;
+                    connected = !(e == Disconnected && f == Disconnected);
+                    break;
+                }
             },
         }
     }
-    !group.is_empty()
+    connected || group.len() >= room
+}
+
+/// The store's thread: runs groups of calls until every handle is dropped and the queues are
+/// empty. A group that begins with a record write stays open up to [`RECORD_WINDOW`] for
+/// company (sleeping, not woken by each), taking in what has queued every [`RECORD_SLICE`];
+/// any other call, a commit's worth of calls, or the record queue a quarter from full, ends it
+/// at once. Every call of a group is answered after its commit.
+async fn serve(q: &mut Queues, db: &mut Db) {
+    let mut group = Vec::with_capacity(QUEUE);
+    loop {
+        let first = tokio::select! {
+            biased;
+            job = q.urgent.recv() => job,
+            job = q.gathered.recv() => job,
+        };
+        let gathering = first.as_ref().is_some_and(|j| j.kind == Kind::Gathered);
+        group.extend(first);
+        let mut open = Open::default();
+        let mut going = take_queued(q, &mut group, QUEUE);
+        db.run_jobs(&mut open, group.drain(..));
+        if gathering {
+            let deadline = tokio::time::Instant::now() + RECORD_WINDOW;
+            loop {
+                let slice = (tokio::time::Instant::now() + RECORD_SLICE).min(deadline);
+                let ended = tokio::select! {
+                    job = q.urgent.recv() => {
+                        group.extend(job);
+                        true
+                    }
+                    () = q.crowded.notified() => true,
+                    () = tokio::time::sleep_until(slice) => slice >= deadline,
+                };
+                let room = QUEUE.saturating_sub(open.replies.len()).max(1);
+                going = take_queued(q, &mut group, room);
+                db.run_jobs(&mut open, group.drain(..));
+                if ended || open.replies.len() >= QUEUE || !going {
+                    break;
+                }
+            }
+        }
+        db.commit(&mut open);
+        if !going {
+            return;
+        }
+    }
 }
 
 /// The handle to the store's thread. Cloning it is cheap; the thread ends when the last
@@ -151,12 +187,7 @@ impl Handle {
                     tracing::error!("the store's thread cannot start its timer");
                     return;
                 };
-                rt.block_on(async move {
-                    let mut group = Vec::with_capacity(QUEUE);
-                    while gather(&mut queues, &mut group).await {
-                        db.run_group(group.drain(..));
-                    }
-                });
+                rt.block_on(serve(&mut queues, &mut db));
             })
             .map_err(StoreError::Thread)?;
         let mut reader = Db::open_reader(path)?;
@@ -324,11 +355,11 @@ impl Db {
         Ok(())
     }
 
-    /// Runs a group of writes in one transaction, each but the record writes in a savepoint
-    /// (a failing call undoes only its own writes), answered after the commit. If a
-    /// transaction cannot begin, each write runs on its own.
-    fn run_group(&mut self, jobs: impl Iterator<Item = Job>) {
-        let mut open = Open::default();
+    /// Runs writes in the group's transaction (begun by the first), each but the record
+    /// writes in a savepoint (a failing call undoes only its own writes), to be answered at
+    /// [`Self::commit`]. If a transaction cannot begin, each write runs on its own and is
+    /// answered at once.
+    fn run_jobs(&mut self, open: &mut Open, jobs: impl Iterator<Item = Job>) {
         for job in jobs {
             if !open.began {
                 open.began = true;
@@ -369,7 +400,6 @@ impl Db {
                 open.began = false;
             }
         }
-        self.commit(&mut open);
     }
 
     /// Commits the open transaction, if any, and answers its calls.
