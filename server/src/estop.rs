@@ -125,6 +125,17 @@ fn tell_peers(s: &Shared) {
     let Some((since_s, news)) = s.estop.untold() else {
         return;
     };
+    for robots in notices(news) {
+        crate::peers::tell(
+            &s.store,
+            s.replica,
+            PeerNews::EstopRobots { since_s, robots },
+        );
+    }
+}
+
+/// The latch's news split into parts that each fit in one notice to the other replicas.
+fn notices(news: BTreeMap<String, Confirmation>) -> Vec<BTreeMap<String, Confirmation>> {
     // A robot's entry is its name and two times: well under this many bytes in JSON.
     const ENTRY_BYTES: usize = 80;
     let mut parts = vec![BTreeMap::new()];
@@ -139,13 +150,8 @@ fn tell_peers(s: &Shared) {
             part.insert(robot, c);
         }
     }
-    for robots in parts.into_iter().filter(|p| !p.is_empty()) {
-        crate::peers::tell(
-            &s.store,
-            s.replica,
-            PeerNews::EstopRobots { since_s, robots },
-        );
-    }
+    parts.retain(|p| !p.is_empty());
+    parts
 }
 
 /// Stores the latch as it is now (none once cleared).
@@ -456,4 +462,41 @@ pub fn on_peer_cleared(s: &Shared, by: &str) {
         robots: Vec::new(),
         latch: None,
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_thousand_robots_news_goes_in_notices_that_each_fit_and_together_hold_it_all() {
+        // Long names and times at full precision: the largest entries a hall sends.
+        let news: BTreeMap<String, Confirmation> = (0..1000)
+            .map(|i| {
+                let sent_s = 1_798_055_242.871_512_3 + f64::from(i) * 1e-7;
+                let stopped_s = (i % 3 != 0).then_some(sent_s + 0.123_456_789);
+                (
+                    format!("hall-7-robot-{i:04}"),
+                    Confirmation { sent_s, stopped_s },
+                )
+            })
+            .collect();
+        let parts = notices(news.clone());
+        assert!(parts.len() > 1, "a thousand robots fit in one notice?");
+        let mut together = BTreeMap::new();
+        for robots in parts {
+            let news = PeerNews::EstopRobots {
+                since_s: 1_798_055_242.5,
+                robots: robots.clone(),
+            };
+            assert!(
+                crate::peers::payload(u64::MAX, news).is_some(),
+                "a notice of {} robots is over NOTIFY's limit",
+                robots.len()
+            );
+            together.extend(robots);
+        }
+        assert_eq!(together, news);
+        assert!(notices(BTreeMap::new()).is_empty());
+    }
 }

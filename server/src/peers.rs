@@ -72,19 +72,25 @@ pub fn replica_id() -> u64 {
 /// by one replica arrives in the order told. A store that cannot take it logs why; the
 /// other replicas' agents are not reached then.
 pub fn tell(store: &Store, from: u64, news: PeerNews) {
-    let Ok(payload) = serde_json::to_string(&Envelope { from, news }) else {
+    let Some(payload) = payload(from, news) else {
         return;
     };
+    if let Err(e) = store.notify_peers(payload) {
+        tracing::error!(error = %e, "replicas: news not sent to the other replicas");
+    }
+}
+
+/// News as NOTIFY carries it, if it fits ([`MAX_PAYLOAD`]).
+pub fn payload(from: u64, news: PeerNews) -> Option<String> {
+    let payload = serde_json::to_string(&Envelope { from, news }).ok()?;
     if payload.len() > MAX_PAYLOAD {
         tracing::debug!(
             bytes = payload.len(),
             "replicas: news too long for NOTIFY, not sent"
         );
-        return;
+        return None;
     }
-    if let Err(e) = store.notify_peers(payload) {
-        tracing::error!(error = %e, "replicas: news not sent to the other replicas");
-    }
+    Some(payload)
 }
 
 /// Shows `msg` to this replica's viewers and to every other replica's.
