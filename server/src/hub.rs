@@ -496,26 +496,25 @@ impl Hub {
     /// driving a run) before the rest, so that a hall of idle agents does not delay the ones
     /// that move. Returns who got it.
     pub fn estop_all(&self, first: &HashSet<String>) -> Vec<String> {
-        // Full: an e-stop is already queued for it.
-        let stop = |c: &AgentConn| {
-            matches!(
-                c.priority.try_send(ServerMsg::EStop),
-                Ok(()) | Err(TrySendError::Full(_))
-            )
-        };
-        let agents = self.agents();
-        let mut got: Vec<String> = first
+        // The queues are taken under the lock and sent to after it: each send wakes a writer,
+        // a thousand of them take milliseconds, and every session waits on this lock.
+        let (mut driving, mut rest): (Vec<_>, Vec<_>) = self
+            .agents()
             .iter()
-            .filter(|r| agents.get(r.as_str()).is_some_and(stop))
-            .cloned()
-            .collect();
-        got.extend(
-            agents
-                .iter()
-                .filter(|(r, c)| !first.contains(r.as_str()) && stop(c))
-                .map(|(r, _)| r.clone()),
-        );
-        got
+            .map(|(r, c)| (r.clone(), c.priority.clone()))
+            .partition(|(r, _)| first.contains(r.as_str()));
+        driving.append(&mut rest);
+        driving
+            .into_iter()
+            // Full: an e-stop is already queued for it.
+            .filter(|(_, q)| {
+                matches!(
+                    q.try_send(ServerMsg::EStop),
+                    Ok(()) | Err(TrySendError::Full(_))
+                )
+            })
+            .map(|(r, _)| r)
+            .collect()
     }
 
     /// Sends the e-stop to one robot, ahead of anything queued; whether it is connected.
@@ -598,6 +597,36 @@ mod tests {
         // A robot not in the run gets no aligned pose.
         hub.set_telemetry("other", t(1.0, None));
         assert_eq!(aligned(&mut rx), None);
+    }
+
+    #[test]
+    fn the_estop_goes_to_the_driving_robots_first_then_every_other_once() {
+        let hub = Hub::default();
+        let mut stops = HashMap::new();
+        for r in ["idle1", "lead", "idle2", "f1", "gone"] {
+            let (tx, _rx) = mpsc::channel(COMMAND_QUEUE);
+            let (ptx, prx) = mpsc::channel(ESTOP_QUEUE);
+            hub.connect(Connect {
+                robot: r.into(),
+                role: Role::Follower,
+                token_name: r.into(),
+                tx,
+                priority: ptx,
+            });
+            stops.insert(r, prx);
+        }
+        // An agent whose writer is gone is not told it was stopped.
+        drop(stops.remove("gone"));
+        let driving: HashSet<String> = ["lead", "f1"].map(String::from).into();
+        let got = hub.estop_all(&driving);
+        assert_eq!(got.len(), 4, "{got:?}");
+        let first: HashSet<String> = got[..2].iter().cloned().collect();
+        assert_eq!(first, driving, "{got:?}");
+        // Pressed again while the first is still queued: each robot still counted once.
+        assert_eq!(hub.estop_all(&driving).len(), 4);
+        for (r, rx) in &mut stops {
+            assert_eq!(rx.try_recv().ok(), Some(ServerMsg::EStop), "{r}");
+        }
     }
 
     #[test]
