@@ -599,22 +599,34 @@ mod tests {
         assert_eq!(aligned(&mut rx), None);
     }
 
+    /// A connected robot's commands' and e-stops' receiving ends.
+    type Inboxes = (mpsc::Receiver<ServerMsg>, mpsc::Receiver<ServerMsg>);
+
+    /// Connects each robot as a follower.
+    fn connect_all<'a>(hub: &Hub, robots: &[&'a str]) -> HashMap<&'a str, Inboxes> {
+        let mut queues = HashMap::new();
+        for r in robots {
+            let (tx, rx) = mpsc::channel(COMMAND_QUEUE);
+            let (priority, stops) = mpsc::channel(ESTOP_QUEUE);
+            hub.connect(Connect {
+                robot: (*r).into(),
+                role: Role::Follower,
+                token_name: (*r).into(),
+                tx,
+                priority,
+            });
+            queues.insert(*r, (rx, stops));
+        }
+        queues
+    }
+
     #[test]
     fn the_estop_goes_to_the_driving_robots_first_then_every_other_once() {
         let hub = Hub::default();
-        let mut stops = HashMap::new();
-        for r in ["idle1", "lead", "idle2", "f1", "gone"] {
-            let (tx, _rx) = mpsc::channel(COMMAND_QUEUE);
-            let (ptx, prx) = mpsc::channel(ESTOP_QUEUE);
-            hub.connect(Connect {
-                robot: r.into(),
-                role: Role::Follower,
-                token_name: r.into(),
-                tx,
-                priority: ptx,
-            });
-            stops.insert(r, prx);
-        }
+        let mut stops: HashMap<_, _> = connect_all(&hub, &["idle1", "lead", "idle2", "f1", "gone"])
+            .into_iter()
+            .map(|(r, (_, stops))| (r, stops))
+            .collect();
         // An agent whose writer is gone is not told it was stopped.
         drop(stops.remove("gone"));
         let driving: HashSet<String> = ["lead", "f1"].map(String::from).into();
@@ -632,19 +644,8 @@ mod tests {
     #[test]
     fn each_robots_speed_goes_to_the_robot_behind_it() {
         let hub = Hub::default();
-        let mut inbox = HashMap::new();
-        for r in ["lead", "f1", "f2", "other"] {
-            let (tx, rx) = mpsc::channel(COMMAND_QUEUE);
-            let (ptx, _prx) = mpsc::channel(ESTOP_QUEUE);
-            hub.connect(Connect {
-                robot: r.into(),
-                role: Role::Follower,
-                token_name: r.into(),
-                tx,
-                priority: ptx,
-            });
-            inbox.insert(r, rx);
-        }
+        let mut queues = connect_all(&hub, &["lead", "f1", "f2", "other"]);
+        let mut inbox: HashMap<_, _> = queues.iter_mut().map(|(r, (rx, _))| (*r, rx)).collect();
         let mut next = |r: &str| inbox.get_mut(r).and_then(|rx| rx.try_recv().ok());
         let order: Vec<String> = ["lead", "f1", "f2"].map(String::from).to_vec();
         hub.begin_run("r1", &order);
