@@ -79,6 +79,15 @@ pub struct Connect {
     pub priority: mpsc::Sender<ServerMsg>,
 }
 
+/// Queues the e-stop for an agent's writer, ahead of anything else; whether it is connected
+/// (a full queue has an e-stop in it already).
+fn stop(priority: &mpsc::Sender<ServerMsg>) -> bool {
+    matches!(
+        priority.try_send(ServerMsg::EStop),
+        Ok(()) | Err(TrySendError::Full(_))
+    )
+}
+
 /// A running convoy: its order (whose speed is relayed to whom) and each robot's start pose,
 /// for aligning odometry at the start line (see [`BodyDims::start_behind`]).
 #[derive(Debug, Default)]
@@ -506,26 +515,14 @@ impl Hub {
         driving.append(&mut rest);
         driving
             .into_iter()
-            // Full: an e-stop is already queued for it.
-            .filter(|(_, q)| {
-                matches!(
-                    q.try_send(ServerMsg::EStop),
-                    Ok(()) | Err(TrySendError::Full(_))
-                )
-            })
+            .filter(|(_, q)| stop(q))
             .map(|(r, _)| r)
             .collect()
     }
 
     /// Sends the e-stop to one robot, ahead of anything queued; whether it is connected.
     pub fn estop_one(&self, robot: &str) -> bool {
-        self.agents().iter().any(|(r, c)| {
-            r == robot
-                && matches!(
-                    c.priority.try_send(ServerMsg::EStop),
-                    Ok(()) | Err(TrySendError::Full(_))
-                )
-        })
+        self.agents().get(robot).is_some_and(|c| stop(&c.priority))
     }
 
     /// Sends to the live feed (lossy: slow browsers miss messages, never block anyone), and

@@ -79,29 +79,24 @@ struct Queues {
 }
 
 /// How often a gathering group takes in the record writes queued: their inserts are spread
-/// over the window in slices rather than run in one burst at its end (a thousand agents'
-/// second of records took the store's thread a whole core for a quarter of a second, and the
-/// sessions' live frames waited behind it for the other).
+/// over the window in slices rather than run in one burst at its end (at 1000 agents a
+/// second's 12 000 inserts took the store's thread 150-250 ms in one go, logged beside the
+/// live frames that waited meanwhile).
 const RECORD_SLICE: std::time::Duration = std::time::Duration::from_millis(100);
 
-/// Takes every call queued (up to a commit's worth), urgent ones first; false once both
-/// queues are empty and every handle is gone.
-fn take_queued(q: &mut Queues, group: &mut Vec<Job>, room: usize) -> bool {
-    let mut connected = false;
+/// Takes the calls queued, urgent ones first, until `group` holds `room`.
+fn take_queued(q: &mut Queues, group: &mut Vec<Job>, room: usize) {
     while group.len() < room {
-        match q.urgent.try_recv() {
-            Ok(job) => group.push(job),
-            Err(e) => match q.gathered.try_recv() {
-                Ok(job) => group.push(job),
-                Err(f) => {
-                    use mpsc::error::TryRecvError::Disconnected;
-                    connected = !(e == Disconnected && f == Disconnected);
-                    break;
-                }
-            },
-        }
+        let Ok(job) = q.urgent.try_recv().or_else(|_| q.gathered.try_recv()) else {
+            break;
+        };
+        group.push(job);
     }
-    connected || group.len() >= room
+}
+
+/// Every handle is gone and nothing is left queued.
+fn finished(q: &Queues) -> bool {
+    q.urgent.is_closed() && q.gathered.is_closed() && q.urgent.is_empty() && q.gathered.is_empty()
 }
 
 /// The store's thread: runs groups of calls until every handle is dropped and the queues are
@@ -120,7 +115,7 @@ async fn serve(q: &mut Queues, db: &mut Db) {
         let gathering = first.as_ref().is_some_and(|j| j.kind == Kind::Gathered);
         group.extend(first);
         let mut open = Open::default();
-        let mut going = take_queued(q, &mut group, QUEUE);
+        take_queued(q, &mut group, QUEUE);
         db.run_jobs(&mut open, group.drain(..));
         if gathering {
             let deadline = tokio::time::Instant::now() + RECORD_WINDOW;
@@ -135,15 +130,15 @@ async fn serve(q: &mut Queues, db: &mut Db) {
                     () = tokio::time::sleep_until(slice) => slice >= deadline,
                 };
                 let room = QUEUE.saturating_sub(open.replies.len()).max(1);
-                going = take_queued(q, &mut group, room);
+                take_queued(q, &mut group, room);
                 db.run_jobs(&mut open, group.drain(..));
-                if ended || open.replies.len() >= QUEUE || !going {
+                if ended || open.replies.len() >= QUEUE || finished(q) {
                     break;
                 }
             }
         }
         db.commit(&mut open);
-        if !going {
+        if finished(q) {
             return;
         }
     }
