@@ -195,7 +195,12 @@ impl Agent {
         let mut req = format!("ws://{}/api/agents/ws", self.server).into_client_request()?;
         req.headers_mut()
             .insert("authorization", format!("Bearer {}", self.token).parse()?);
-        let (ws, _) = tokio_tungstenite::connect_async_with_config(req, None, true).await?;
+        let (ws, _) = tokio_tungstenite::connect_async_with_config(
+            req,
+            Some(convoy_agent::uplink::ws_config()),
+            true,
+        )
+        .await?;
         let (mut sink, mut stream) = ws.split();
         let send =
             |m: &AgentMsg| Message::Text(serde_json::to_string(m).unwrap_or_default().into());

@@ -422,10 +422,19 @@ pub async fn open_socket(url: &str, token: &str) -> Result<WsStream, SocketError
 /// one fails the connection, which is then made again.
 pub const SERVER_MESSAGE_MAX_BYTES: usize = 1024 * 1024;
 
-fn ws_config() -> tokio_tungstenite::tungstenite::protocol::WebSocketConfig {
+/// Bytes read from the socket at a time. The server's messages are small (an e-stop 16 B,
+/// an acknowledgement ~60 B, a start with its route a few KB, which grows the buffer and
+/// takes several reads); tungstenite zeroes this much on every read, including the one that
+/// finds nothing more, so its default of 128 KiB cost a load agent more than reading did
+/// (`perf`: memset a third of `convoy bench load`'s CPU) and held 128 KiB of memory.
+pub const READ_BUFFER_BYTES: usize = 2 * 1024;
+
+/// The uplink's WebSocket settings (also the bench's load agents', which stand in for it).
+pub fn ws_config() -> tokio_tungstenite::tungstenite::protocol::WebSocketConfig {
     tokio_tungstenite::tungstenite::protocol::WebSocketConfig::default()
         .max_message_size(Some(SERVER_MESSAGE_MAX_BYTES))
         .max_frame_size(Some(SERVER_MESSAGE_MAX_BYTES))
+        .read_buffer_size(READ_BUFFER_BYTES)
 }
 
 async fn delayed_connect(cfg: &UplinkConfig, url: &str, delay: Duration) -> Option<WsStream> {
