@@ -359,6 +359,9 @@ struct EstopFigures {
     all_agents_ms: LatencyRecorder,
     /// To the last load agent on each replica (pressed on the first).
     by_replica_ms: Vec<LatencyRecorder>,
+    /// Each press in turn: (to the wheels, to the last load agent), ms. With ten presses the
+    /// p99 is the worst of them; these say whether it was one or several.
+    each_ms: Vec<(f64, f64)>,
 }
 
 /// E-stops under the load, each on a freshly started run of the simulated robots.
@@ -373,6 +376,7 @@ async fn measure_estops(
         wheels_ms: LatencyRecorder::new(),
         all_agents_ms: LatencyRecorder::new(),
         by_replica_ms: (0..replicas).map(|_| LatencyRecorder::new()).collect(),
+        each_ms: Vec::with_capacity(n),
     };
     for k in 1..=n {
         eprint!("\re-stop {k}/{n}");
@@ -410,7 +414,8 @@ async fn measure_estops(
             }
             tokio::time::sleep(Duration::from_millis(1)).await;
         }
-        f.wheels_ms.record_ms(t0.elapsed().as_secs_f64() * 1000.0);
+        let wheels_ms = t0.elapsed().as_secs_f64() * 1000.0;
+        f.wheels_ms.record_ms(wheels_ms);
         let (st, v) = press.await??;
         if st != 200 {
             bail!("the e-stop was refused: {st} {v}");
@@ -419,7 +424,9 @@ async fn measure_estops(
             let got = load.ask(&format!("estop {k}"))?;
             if got["got"].as_u64() == Some(agents as u64) {
                 let last = got["last_s"].as_f64().unwrap_or(t0_s);
-                f.all_agents_ms.record_ms((last - t0_s) * 1000.0);
+                let all_ms = (last - t0_s) * 1000.0;
+                f.all_agents_ms.record_ms(all_ms);
+                f.each_ms.push((wheels_ms, all_ms));
                 for (r, at) in f
                     .by_replica_ms
                     .iter_mut()
@@ -476,6 +483,11 @@ async fn start_server(
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     Ok((server, addr))
+}
+
+/// To a tenth of a millisecond.
+fn round_ms(ms: f64) -> f64 {
+    (ms * 10.0).round() / 10.0
 }
 
 fn summary(l: &LatencyRecorder) -> Value {
@@ -570,6 +582,9 @@ async fn bench(
         "bench_cpu_cores": telemetry.bench_cpu_cores,
         "estop_all_agents_ms": summary(&estops.all_agents_ms),
         "estop_wheels_ms": summary(&estops.wheels_ms),
+        "estop_presses_ms": estops.each_ms.iter()
+            .map(|(w, a)| json!({"wheels": round_ms(*w), "all_agents": round_ms(*a)}))
+            .collect::<Vec<_>>(),
         "replicas": args.replicas,
         "estop_by_replica_ms": estops.by_replica_ms.iter().map(summary).collect::<Vec<_>>(),
     }))

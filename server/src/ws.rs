@@ -7,6 +7,8 @@ use axum::http::HeaderMap;
 use axum::http::header::AUTHORIZATION;
 use axum::response::{IntoResponse, Response};
 use futures_util::SinkExt;
+use std::time::Duration;
+use tokio::time::Instant;
 
 use crate::Shared;
 use crate::error::ApiError;
@@ -29,12 +31,20 @@ async fn live(mut socket: WebSocket, s: Shared) {
     }
 }
 
-/// Frames written to a browser before one flush: what queued while the last write went out.
-const LIVE_WRITE_BATCH: usize = 64;
+/// Frames written to a browser before one flush, at most.
+const LIVE_WRITE_BATCH: usize = 256;
+
+/// A browser's socket is flushed at most this often: a frame waits at most this long for the
+/// ones that follow it. A hall of a thousand robots makes ten thousand frames a second, and a
+/// flush per frame was a system call each (with the viewer's read on the other end): 8 % of
+/// the server's CPU for one viewer at 1000 agents (`perf`). A screen shows a frame every
+/// 16 ms; a frame alone (the last flush longer ago) goes at once.
+const LIVE_FLUSH_EVERY: Duration = Duration::from_millis(4);
 
 /// Forwards the live feed; the client may send `{"type": "beams", "on": bool}`. Frames that
-/// queued while the socket was busy are written together and flushed once; a browser that
-/// falls [`crate::hub::LIVE_QUEUE`] frames behind loses the oldest (counted in the log).
+/// come within [`LIVE_FLUSH_EVERY`] of the last flush are written together and flushed once;
+/// a browser that falls [`crate::hub::LIVE_QUEUE`] frames behind loses the oldest (counted
+/// in the log).
 async fn live_loop(
     socket: &mut WebSocket,
     s: &Shared,
@@ -43,9 +53,15 @@ async fn live_loop(
 ) {
     use tokio::sync::broadcast::error::{RecvError, TryRecvError};
     let mut lost = 0u64;
+    let mut flushed_at: Option<Instant> = None;
     loop {
         tokio::select! {
             msg = rx.recv() => {
+                if let Some(wait) = flushed_at
+                    .and_then(|at| (at + LIVE_FLUSH_EVERY).checked_duration_since(Instant::now()))
+                {
+                    tokio::time::sleep(wait).await;
+                }
                 let mut next = msg;
                 let mut fed = 0;
                 loop {
@@ -75,6 +91,7 @@ async fn live_loop(
                 if socket.flush().await.is_err() {
                     return;
                 }
+                flushed_at = Some(Instant::now());
             },
             incoming = socket.recv() => match incoming {
                 Some(Ok(Message::Text(t))) => {
