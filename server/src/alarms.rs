@@ -3,7 +3,7 @@
 //! times; an alarm clears only after its condition has been gone a while, so a flickering
 //! condition is one alarm, not many. Acknowledging is an operator's action on one alarm.
 
-use std::collections::VecDeque;
+use std::collections::{HashMap, HashSet, VecDeque};
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -88,30 +88,27 @@ impl Alarms {
     /// condition has been gone [`CLEAR_AFTER_S`]; what changed.
     pub fn evaluate(&mut self, now: &[Condition], now_s: f64) -> Vec<Change> {
         let mut changes = Vec::new();
-        for c in now {
-            let active = self
-                .list
-                .iter_mut()
-                .find(|a| a.cleared_s.is_none() && a.kind == c.kind && a.robot == c.robot);
-            match active {
-                Some(a) => a.seen_s = now_s,
-                None => {
-                    self.next_id += 1;
-                    let a = Alarm {
-                        id: self.next_id,
-                        kind: c.kind,
-                        robot: c.robot.clone(),
-                        detail: c.detail.clone(),
-                        raised_s: now_s,
-                        cleared_s: None,
-                        acked_by: None,
-                        acked_s: None,
-                        seen_s: now_s,
-                    };
-                    changes.push(Change::Raised(a.clone()));
-                    self.list.push_front(a);
-                }
+        let (seen, new) = self.match_active(now);
+        for i in seen {
+            if let Some(a) = self.list.get_mut(i) {
+                a.seen_s = now_s;
             }
+        }
+        for c in new {
+            self.next_id += 1;
+            let a = Alarm {
+                id: self.next_id,
+                kind: c.kind,
+                robot: c.robot.clone(),
+                detail: c.detail.clone(),
+                raised_s: now_s,
+                cleared_s: None,
+                acked_by: None,
+                acked_s: None,
+                seen_s: now_s,
+            };
+            changes.push(Change::Raised(a.clone()));
+            self.list.push_front(a);
         }
         for a in self.list.iter_mut().filter(|a| a.cleared_s.is_none()) {
             if now_s - a.seen_s >= CLEAR_AFTER_S {
@@ -119,15 +116,52 @@ impl Alarms {
                 changes.push(Change::Cleared(a.clone()));
             }
         }
-        while self.list.len() > KEPT {
-            match self.list.iter().rposition(|a| a.cleared_s.is_some()) {
-                Some(i) => {
-                    self.list.remove(i);
-                }
-                None => break,
+        self.forget_oldest_cleared();
+        changes
+    }
+
+    /// The active alarms (their places in the list) that conditions now still hold, and the
+    /// conditions that have none (each once). Matched through a map, in one pass: a scan of
+    /// the list for each condition was a million comparisons every evaluation in a hall of a
+    /// thousand robots with an alarm each.
+    fn match_active<'c>(&self, now: &'c [Condition]) -> (Vec<usize>, Vec<&'c Condition>) {
+        let active: HashMap<(AlarmKind, Option<&str>), usize> = self
+            .list
+            .iter()
+            .enumerate()
+            .filter(|(_, a)| a.cleared_s.is_none())
+            .map(|(i, a)| ((a.kind, a.robot.as_deref()), i))
+            .collect();
+        let mut raised = HashSet::new();
+        let (mut seen, mut new) = (Vec::new(), Vec::new());
+        for c in now {
+            let key = (c.kind, c.robot.as_deref());
+            match active.get(&key) {
+                Some(&i) => seen.push(i),
+                None if raised.insert(key) => new.push(c),
+                None => {}
             }
         }
-        changes
+        (seen, new)
+    }
+
+    /// Past [`KEPT`], the oldest cleared alarms go (in one pass over the list).
+    fn forget_oldest_cleared(&mut self) {
+        let excess = self.list.len().saturating_sub(KEPT);
+        if excess == 0 {
+            return;
+        }
+        let cleared = self.list.iter().filter(|a| a.cleared_s.is_some()).count();
+        let keep = cleared.saturating_sub(excess);
+        let mut kept = 0;
+        // Newest first: the first `keep` cleared ones stay.
+        self.list.retain(|a| {
+            if a.cleared_s.is_none() {
+                return true;
+            }
+            kept += 1;
+            kept <= keep
+        });
     }
 
     /// Acknowledges alarm `id`; the alarm, or None if there is no such alarm.
@@ -179,6 +213,47 @@ mod tests {
         // A new occurrence is a new alarm.
         assert!(matches!(&a.evaluate(&[fb], 20.0)[..], [Change::Raised(x)] if x.id == 2));
         assert_eq!(a.list().len(), 2);
+    }
+
+    #[test]
+    fn a_thousand_robots_conditions_each_hold_their_own_alarm() {
+        let mut a = Alarms::default();
+        let names: Vec<String> = (0..1000).map(|i| format!("load{i}")).collect();
+        let all: Vec<Condition> = names.iter().map(|r| c(AlarmKind::LidarLost, r)).collect();
+        // The same condition twice in one look is one alarm.
+        let mut twice = all.clone();
+        twice.push(c(AlarmKind::LidarLost, "load7"));
+        assert_eq!(a.evaluate(&twice, 1.0).len(), 1000);
+        assert!(
+            a.evaluate(&all, 2.0).is_empty(),
+            "still held: nothing changes"
+        );
+        // Half go away and clear; the other half stay, each still its own alarm.
+        let half = &all[..500];
+        assert!(a.evaluate(half, 3.0).is_empty());
+        let cleared = a.evaluate(half, 4.0);
+        assert_eq!(cleared.len(), 500);
+        assert!(cleared.iter().all(|ch| matches!(ch,
+            Change::Cleared(x) if x.robot.as_deref().is_some_and(|r| names[500..].iter().any(|n| n == r)))));
+        // Past KEPT alarms the cleared ones go, never an active one: with 500 active, none
+        // of the cleared stays.
+        assert_eq!(a.list().len(), 500);
+        assert!(a.list().iter().all(|x| x.cleared_s.is_none()));
+    }
+
+    #[test]
+    fn past_the_limit_the_oldest_cleared_alarms_are_forgotten() {
+        let mut a = Alarms::default();
+        let many: Vec<Condition> = (0..300)
+            .map(|i| c(AlarmKind::Fallback, &format!("r{i}")))
+            .collect();
+        a.evaluate(&many, 1.0);
+        a.evaluate(&[], 3.0);
+        let ids: Vec<u64> = a.list().iter().map(|x| x.id).collect();
+        assert_eq!(ids.len(), KEPT);
+        // Newest first: ids 300 down to 101 stay.
+        assert_eq!(ids.first(), Some(&300));
+        assert_eq!(ids.last(), Some(&101));
     }
 
     #[test]

@@ -2,7 +2,7 @@
 //! through [`crate::alarms`]; a raised, cleared or acknowledged alarm is an event (the run's
 //! events.jsonl, or the hall's), a log line and a live message.
 
-use std::collections::{HashMap, VecDeque};
+use std::collections::{HashMap, HashSet, VecDeque};
 use std::time::Duration;
 
 use convoy_proto::FollowerState;
@@ -29,16 +29,17 @@ fn conditions(
 ) -> Vec<Condition> {
     let running: HashMap<String, Vec<String>> =
         s.running.lock().map(|r| r.clone()).unwrap_or_default();
-    let in_run = |robot: &str| running.values().any(|o| o.iter().any(|r| r == robot));
+    // Sets, not scans: a hall of a thousand robots in runs made these a million comparisons.
+    let in_runs: HashSet<&str> = running.values().flatten().map(String::as_str).collect();
     let mut out = Vec::new();
-    let mut seen = Vec::new();
+    let mut seen = HashSet::new();
     let on = |kind, robot: &str, detail: String| Condition {
         kind,
         robot: Some(robot.to_string()),
         detail,
     };
     for r in s.hub.snapshot() {
-        seen.push(r.id.clone());
+        seen.insert(r.id.clone());
         if r.link_age_s > LINK_SILENT_S {
             out.push(on(
                 AlarmKind::LinkSilent,
@@ -53,7 +54,7 @@ fn conditions(
             ));
         }
         if let Some(t) = r.telemetry {
-            if in_run(&r.id) {
+            if in_runs.contains(r.id.as_str()) {
                 match t.state {
                     FollowerState::Fallback => out.push(on(
                         AlarmKind::Fallback,
@@ -90,7 +91,7 @@ fn conditions(
         }
     }
     for (run, order) in &running {
-        for robot in order.iter().filter(|r| !seen.contains(r)) {
+        for robot in order.iter().filter(|r| !seen.contains(r.as_str())) {
             out.push(on(
                 AlarmKind::LinkSilent,
                 robot,
