@@ -308,12 +308,7 @@ pub fn observe(s: &Shared, robot: &str, t: &convoy_proto::wire::Telemetry) {
 /// the run is aborted (if it was not over). Works while the store cannot write: the robots
 /// stop first. The robots sent it.
 pub async fn trigger_run(s: &Shared, run: &crate::model::RunRow, by: &str) -> Vec<String> {
-    let robots: Vec<String> = run
-        .order
-        .iter()
-        .filter(|r| s.hub.estop_one(r))
-        .cloned()
-        .collect();
+    let robots = s.hub.estop_these(&run.order);
     let news = PeerNews::RunEstop {
         run: run.id.clone(),
         robots: run.order.clone(),
@@ -348,7 +343,7 @@ pub fn on_connect(s: &Shared, robot: &str) {
     if !s.estop.is_latched() {
         return;
     }
-    s.hub.estop_one(robot);
+    s.hub.estop_these(&[robot.to_string()]);
     if s.estop.update(|l| {
         let known = l.robots.contains_key(robot);
         l.sent(robot, unix_now_s());
@@ -447,7 +442,7 @@ pub fn on_peer_latch(s: &Shared, since_s: f64, robots: &BTreeMap<String, Confirm
 
 /// Another replica's e-stop of a run: its robots connected here are stopped.
 pub fn on_peer_run(s: &Shared, run: &str, robots: Vec<String>, by: &str) {
-    let sent: Vec<String> = robots.into_iter().filter(|r| s.hub.estop_one(r)).collect();
+    let sent = s.hub.estop_these(&robots);
     tracing::warn!(run, robots = %few(&sent), by, "run e-stop from another replica");
     if let Ok(mut r) = s.running.lock() {
         r.remove(run);

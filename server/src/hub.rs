@@ -38,7 +38,7 @@ pub struct AgentConn {
     /// The name of the token it connected with: revoking it disconnects the agent.
     pub token_name: String,
     pub tx: mpsc::Sender<ServerMsg>,
-    pub priority: mpsc::Sender<ServerMsg>,
+    pub priority: mpsc::Sender<Stop>,
     pub telemetry: Option<Telemetry>,
     /// When anything (a pong, telemetry, records) last came from it.
     pub heard_at: Instant,
@@ -76,16 +76,66 @@ pub struct Connect {
     pub role: Role,
     pub token_name: String,
     pub tx: mpsc::Sender<ServerMsg>,
-    pub priority: mpsc::Sender<ServerMsg>,
+    pub priority: mpsc::Sender<Stop>,
+}
+
+/// One press's e-stop on its way to the agents' writers, shared by every agent it went to.
+/// When the last writer has put it on its socket (or is gone), the log says how long the
+/// whole fan-out took: the figure that matters in a hall of a thousand robots.
+#[derive(Debug)]
+pub struct FanOut {
+    pressed: Instant,
+    agents: AtomicUsize,
+}
+
+impl FanOut {
+    fn new() -> Arc<Self> {
+        Arc::new(Self {
+            pressed: Instant::now(),
+            agents: AtomicUsize::new(0),
+        })
+    }
+}
+
+impl Drop for FanOut {
+    fn drop(&mut self) {
+        let agents = *self.agents.get_mut();
+        if agents > 0 {
+            let ms = self.pressed.elapsed().as_secs_f64() * 1000.0;
+            tracing::info!(
+                agents,
+                ms = format!("{ms:.1}"),
+                "e-stop on the sockets of every agent it was sent to"
+            );
+        }
+    }
+}
+
+/// An e-stop queued for one agent's writer, dropped once written to the agent's socket.
+#[derive(Debug)]
+pub struct Stop(Arc<FanOut>);
+
+impl Stop {
+    /// Agents this press was queued for (so far), and how many stops of it are still unwritten.
+    pub fn fanout(&self) -> (usize, usize) {
+        (
+            self.0.agents.load(Ordering::Relaxed),
+            Arc::strong_count(&self.0),
+        )
+    }
 }
 
 /// Queues the e-stop for an agent's writer, ahead of anything else; whether it is connected
 /// (a full queue has an e-stop in it already).
-fn stop(priority: &mpsc::Sender<ServerMsg>) -> bool {
-    matches!(
-        priority.try_send(ServerMsg::EStop),
-        Ok(()) | Err(TrySendError::Full(_))
-    )
+fn stop(priority: &mpsc::Sender<Stop>, fanout: &Arc<FanOut>) -> bool {
+    match priority.try_send(Stop(fanout.clone())) {
+        Ok(()) => {
+            fanout.agents.fetch_add(1, Ordering::Relaxed);
+            true
+        }
+        Err(TrySendError::Full(_)) => true,
+        Err(TrySendError::Closed(_)) => false,
+    }
 }
 
 /// A running convoy: its order (whose speed is relayed to whom) and each robot's start pose,
@@ -513,16 +563,27 @@ impl Hub {
             .map(|(r, c)| (r.clone(), c.priority.clone()))
             .partition(|(r, _)| first.contains(r.as_str()));
         driving.append(&mut rest);
+        let fanout = FanOut::new();
         driving
             .into_iter()
-            .filter(|(_, q)| stop(q))
+            .filter(|(_, q)| stop(q, &fanout))
             .map(|(r, _)| r)
             .collect()
     }
 
-    /// Sends the e-stop to one robot, ahead of anything queued; whether it is connected.
-    pub fn estop_one(&self, robot: &str) -> bool {
-        self.agents().get(robot).is_some_and(|c| stop(&c.priority))
+    /// Sends the e-stop to these robots, ahead of anything queued; those connected.
+    pub fn estop_these(&self, robots: &[String]) -> Vec<String> {
+        let fanout = FanOut::new();
+        let agents = self.agents();
+        robots
+            .iter()
+            .filter(|r| {
+                agents
+                    .get(r.as_str())
+                    .is_some_and(|c| stop(&c.priority, &fanout))
+            })
+            .cloned()
+            .collect()
     }
 
     /// Sends to the live feed (lossy: slow browsers miss messages, never block anyone), and
@@ -597,7 +658,7 @@ mod tests {
     }
 
     /// A connected robot's commands' and e-stops' receiving ends.
-    type Inboxes = (mpsc::Receiver<ServerMsg>, mpsc::Receiver<ServerMsg>);
+    type Inboxes = (mpsc::Receiver<ServerMsg>, mpsc::Receiver<Stop>);
 
     /// Connects each robot as a follower.
     fn connect_all<'a>(hub: &Hub, robots: &[&'a str]) -> HashMap<&'a str, Inboxes> {
@@ -633,9 +694,16 @@ mod tests {
         assert_eq!(first, driving, "{got:?}");
         // Pressed again while the first is still queued: each robot still counted once.
         assert_eq!(hub.estop_all(&driving).len(), 4);
-        for (r, rx) in &mut stops {
-            assert_eq!(rx.try_recv().ok(), Some(ServerMsg::EStop), "{r}");
-        }
+        // Each queue has the first press's stop, then the second's. The first press's
+        // fan-out counts the four, and is over when the last of them is written (dropped).
+        let mut got: Vec<Stop> = stops
+            .values_mut()
+            .filter_map(|rx| rx.try_recv().ok())
+            .collect();
+        assert_eq!(got.len(), 4);
+        assert!(got.iter().all(|s| s.fanout() == (4, 4)));
+        got.truncate(1);
+        assert_eq!(got[0].fanout(), (4, 1));
     }
 
     #[test]

@@ -16,7 +16,7 @@ use futures_util::{FutureExt, SinkExt, StreamExt};
 use tokio::sync::mpsc;
 
 use crate::Shared;
-use crate::hub::{COMMAND_QUEUE, Connect, ESTOP_QUEUE};
+use crate::hub::{COMMAND_QUEUE, Connect, ESTOP_QUEUE, Stop};
 use crate::intake::{Intake, Refusals};
 use crate::model::{LiveMsg, RunState};
 
@@ -60,7 +60,7 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
         return;
     };
     let (tx, rx) = mpsc::channel::<ServerMsg>(COMMAND_QUEUE);
-    let (ptx, prx) = mpsc::channel::<ServerMsg>(ESTOP_QUEUE);
+    let (ptx, prx) = mpsc::channel::<Stop>(ESTOP_QUEUE);
     let reg = s.hub.connect(Connect {
         robot: robot.clone(),
         role,
@@ -170,7 +170,7 @@ async fn hello(
 /// What the writer sends: e-stops first, then commands; pongs feed the clock offset.
 struct Inbox {
     rx: mpsc::Receiver<ServerMsg>,
-    prx: mpsc::Receiver<ServerMsg>,
+    prx: mpsc::Receiver<Stop>,
     pong_rx: mpsc::Receiver<(u64, f64)>,
 }
 
@@ -185,10 +185,16 @@ async fn write_to_agent(
     // One timer, reset after each ping (not a new one per message).
     let ping = tokio::time::sleep(Duration::ZERO);
     tokio::pin!(ping);
+    // The e-stops in this flush: dropped once it is on the socket (see [`crate::hub::FanOut`]).
+    let mut stops: Vec<Stop> = Vec::new();
     loop {
+        stops.clear();
         let msg = tokio::select! {
             biased;
-            Some(m) = inbox.prx.recv() => m,
+            Some(stop) = inbox.prx.recv() => {
+                stops.push(stop);
+                ServerMsg::EStop
+            }
             Some(m) = inbox.rx.recv() => m,
             Some((id, agent_t)) = inbox.pong_rx.recv() => {
                 if let Some(o) = clock.pong(id, agent_t) {
@@ -216,8 +222,15 @@ async fn write_to_agent(
             return;
         }
         for _ in 0..WRITE_BATCH {
-            let Ok(more) = inbox.prx.try_recv().or_else(|_| inbox.rx.try_recv()) else {
-                break;
+            let more = match inbox.prx.try_recv() {
+                Ok(stop) => {
+                    stops.push(stop);
+                    ServerMsg::EStop
+                }
+                Err(_) => match inbox.rx.try_recv() {
+                    Ok(m) => m,
+                    Err(_) => break,
+                },
             };
             if sink.feed(send_json(&more)).await.is_err() {
                 return;
