@@ -425,8 +425,8 @@ pub const SERVER_MESSAGE_MAX_BYTES: usize = 1024 * 1024;
 /// Bytes read from the socket at a time. The server's messages are small (an e-stop 16 B,
 /// an acknowledgement ~60 B, a start with its route a few KB, which grows the buffer and
 /// takes several reads); tungstenite zeroes this much on every read, including the one that
-/// finds nothing more, so its default of 128 KiB cost a load agent more than reading did
-/// (`perf`: memset a third of `convoy bench load`'s CPU) and held 128 KiB of memory.
+/// finds nothing more: with tungstenite's default of 128 KiB, memset was a third of the bench's
+/// load agents' CPU samples (`perf`, 1000 agents at 0.2 Hz), and each held 128 KiB.
 pub const READ_BUFFER_BYTES: usize = 2 * 1024;
 
 /// The uplink's WebSocket settings (also the bench's load agents', which stand in for it).
