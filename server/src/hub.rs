@@ -111,16 +111,20 @@ impl Drop for FanOut {
     }
 }
 
-/// An e-stop queued for one agent's writer, dropped once written to the agent's socket.
+/// An e-stop queued for one agent's writer, dropped once written to the agent's socket: it
+/// is only held, never read (its drop is what counts).
 #[derive(Debug)]
-pub struct Stop(Arc<FanOut>);
+pub struct Stop {
+    _fanout: Arc<FanOut>,
+}
 
+#[cfg(test)]
 impl Stop {
     /// Agents this press was queued for (so far), and how many stops of it are still unwritten.
-    pub fn fanout(&self) -> (usize, usize) {
+    fn fanout(&self) -> (usize, usize) {
         (
-            self.0.agents.load(Ordering::Relaxed),
-            Arc::strong_count(&self.0),
+            self._fanout.agents.load(Ordering::Relaxed),
+            Arc::strong_count(&self._fanout),
         )
     }
 }
@@ -128,7 +132,9 @@ impl Stop {
 /// Queues the e-stop for an agent's writer, ahead of anything else; whether it is connected
 /// (a full queue has an e-stop in it already).
 fn stop(priority: &mpsc::Sender<Stop>, fanout: &Arc<FanOut>) -> bool {
-    match priority.try_send(Stop(fanout.clone())) {
+    match priority.try_send(Stop {
+        _fanout: fanout.clone(),
+    }) {
         Ok(()) => {
             fanout.agents.fetch_add(1, Ordering::Relaxed);
             true

@@ -174,6 +174,17 @@ struct Inbox {
     pong_rx: mpsc::Receiver<(u64, f64)>,
 }
 
+impl Inbox {
+    /// The next message already queued, an e-stop before any command (kept in `stops`).
+    fn queued(&mut self, stops: &mut Vec<Stop>) -> Option<ServerMsg> {
+        if let Ok(stop) = self.prx.try_recv() {
+            stops.push(stop);
+            return Some(ServerMsg::EStop);
+        }
+        self.rx.try_recv().ok()
+    }
+}
+
 /// Writes to the agent: e-stop first, then commands, then pings for the clock offset.
 async fn write_to_agent(
     s: Shared,
@@ -188,7 +199,6 @@ async fn write_to_agent(
     // The e-stops in this flush: dropped once it is on the socket (see [`crate::hub::FanOut`]).
     let mut stops: Vec<Stop> = Vec::new();
     loop {
-        stops.clear();
         let msg = tokio::select! {
             biased;
             Some(stop) = inbox.prx.recv() => {
@@ -222,15 +232,8 @@ async fn write_to_agent(
             return;
         }
         for _ in 0..WRITE_BATCH {
-            let more = match inbox.prx.try_recv() {
-                Ok(stop) => {
-                    stops.push(stop);
-                    ServerMsg::EStop
-                }
-                Err(_) => match inbox.rx.try_recv() {
-                    Ok(m) => m,
-                    Err(_) => break,
-                },
+            let Some(more) = inbox.queued(&mut stops) else {
+                break;
             };
             if sink.feed(send_json(&more)).await.is_err() {
                 return;
@@ -239,6 +242,7 @@ async fn write_to_agent(
         if sink.flush().await.is_err() {
             return;
         }
+        stops.clear();
     }
 }
 
