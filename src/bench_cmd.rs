@@ -1,5 +1,5 @@
 //! `convoy bench server`: load agents (in a process of their own, `convoy bench load`)
-//! against a real `convoy server` process, plus two simulated robots with real agents for
+//! against a real `convoy server` process, plus three simulated robots with real agents for
 //! e-stop timing to the wheels. It prints figures; it asserts nothing.
 
 use std::net::SocketAddr;
@@ -352,16 +352,29 @@ fn watch_live(
     })
 }
 
-/// E-stop latencies: POST to every simulated robot's wheel command at zero, and POST to the
-/// last of the load agents having it.
+/// E-stop latencies of each press in turn, ms: POST to every simulated robot's wheel command
+/// at zero, and POST to the last of the load agents having it. With ten presses the p99 is
+/// the worst of them; the list says whether it was one or several.
 struct EstopFigures {
-    wheels_ms: LatencyRecorder,
-    all_agents_ms: LatencyRecorder,
+    presses: Vec<Press>,
     /// To the last load agent on each replica (pressed on the first).
     by_replica_ms: Vec<LatencyRecorder>,
-    /// Each press in turn: (to the wheels, to the last load agent), ms. With ten presses the
-    /// p99 is the worst of them; these say whether it was one or several.
-    each_ms: Vec<(f64, f64)>,
+}
+
+/// One press's times, ms.
+struct Press {
+    wheels_ms: f64,
+    all_agents_ms: f64,
+}
+
+impl EstopFigures {
+    fn summary(&self, of: impl Fn(&Press) -> f64) -> Value {
+        let mut l = LatencyRecorder::new();
+        for p in &self.presses {
+            l.record_ms(of(p));
+        }
+        summary(&l)
+    }
 }
 
 /// E-stops under the load, each on a freshly started run of the simulated robots.
@@ -373,10 +386,8 @@ async fn measure_estops(
     (n, agents, replicas): (usize, usize, usize),
 ) -> anyhow::Result<EstopFigures> {
     let mut f = EstopFigures {
-        wheels_ms: LatencyRecorder::new(),
-        all_agents_ms: LatencyRecorder::new(),
+        presses: Vec::with_capacity(n),
         by_replica_ms: (0..replicas).map(|_| LatencyRecorder::new()).collect(),
-        each_ms: Vec::with_capacity(n),
     };
     for k in 1..=n {
         eprint!("\re-stop {k}/{n}");
@@ -415,7 +426,6 @@ async fn measure_estops(
             tokio::time::sleep(Duration::from_millis(1)).await;
         }
         let wheels_ms = t0.elapsed().as_secs_f64() * 1000.0;
-        f.wheels_ms.record_ms(wheels_ms);
         let (st, v) = press.await??;
         if st != 200 {
             bail!("the e-stop was refused: {st} {v}");
@@ -424,9 +434,10 @@ async fn measure_estops(
             let got = load.ask(&format!("estop {k}"))?;
             if got["got"].as_u64() == Some(agents as u64) {
                 let last = got["last_s"].as_f64().unwrap_or(t0_s);
-                let all_ms = (last - t0_s) * 1000.0;
-                f.all_agents_ms.record_ms(all_ms);
-                f.each_ms.push((wheels_ms, all_ms));
+                f.presses.push(Press {
+                    wheels_ms,
+                    all_agents_ms: (last - t0_s) * 1000.0,
+                });
                 for (r, at) in f
                     .by_replica_ms
                     .iter_mut()
@@ -524,7 +535,8 @@ async fn bench(
         .collect();
     std::fs::write(&token_file, lines.concat())?;
 
-    // Two simulated robots with real agents, for the e-stop to the wheels.
+    // Three simulated robots (a leader, two followers) with real agents, for the e-stop to the
+    // wheels.
     let world = VirtualWorld::start(DeviceConfig {
         engine: EngineConfig::start_line(2, scenario::straight_world(2)),
         time_scale: 1.0,
@@ -580,10 +592,10 @@ async fn bench(
         "server_rss_mb": telemetry.server_rss_mb,
         "load_cpu_cores": telemetry.load_cpu_cores,
         "bench_cpu_cores": telemetry.bench_cpu_cores,
-        "estop_all_agents_ms": summary(&estops.all_agents_ms),
-        "estop_wheels_ms": summary(&estops.wheels_ms),
-        "estop_presses_ms": estops.each_ms.iter()
-            .map(|(w, a)| json!({"wheels": round_ms(*w), "all_agents": round_ms(*a)}))
+        "estop_all_agents_ms": estops.summary(|p| p.all_agents_ms),
+        "estop_wheels_ms": estops.summary(|p| p.wheels_ms),
+        "estop_presses_ms": estops.presses.iter()
+            .map(|p| json!({"wheels": round_ms(p.wheels_ms), "all_agents": round_ms(p.all_agents_ms)}))
             .collect::<Vec<_>>(),
         "replicas": args.replicas,
         "estop_by_replica_ms": estops.by_replica_ms.iter().map(summary).collect::<Vec<_>>(),
