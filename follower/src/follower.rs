@@ -7,6 +7,7 @@ use convoy_proto::{FollowerParams, FollowerRecord, FollowerState, Pose2, ScanVie
 
 use crate::command::{Relayed, WheelCommand};
 use crate::control::SpeedController;
+use crate::guard::{Body, Guard};
 use crate::pathfollow::PathFollower;
 use crate::perception::{Perception, estop_triggered};
 use crate::steering::{filtered_curvature, wheel_speeds};
@@ -18,42 +19,90 @@ struct Target {
     range_m: f64,
 }
 
-/// One robot's follower: the thesis one, or v2 when the parameters carry a `v2` section. A
-/// parameter push that switches between them starts the other afresh.
+/// One robot's follower: the thesis one, or v2 when the parameters carry a `v2` section (a
+/// parameter push that switches between them starts the other afresh), with the collision
+/// guard beneath either while the parameters carry a `guard` section.
+#[derive(Debug, Clone, Default)]
+pub struct Follower {
+    core: Core,
+    guard: Guard,
+}
+
 #[derive(Debug, Clone)]
-pub enum Follower {
+enum Core {
     Thesis(ThesisFollower),
     V2(PathFollower),
 }
 
-impl Default for Follower {
+impl Default for Core {
     fn default() -> Self {
-        Self::new()
+        Self::Thesis(ThesisFollower::new())
     }
 }
 
 impl Follower {
     /// Waiting for its first step (the thesis follower until parameters say otherwise).
     pub fn new() -> Self {
-        Self::Thesis(ThesisFollower::new())
+        Self::default()
     }
 
     /// The point the last step steered towards, LiDAR frame (None unless it drove).
     pub fn aim_lidar_m(&self) -> Option<Vec2> {
-        match self {
-            Self::Thesis(f) => f.aim_lidar_m,
-            Self::V2(f) => f.aim_lidar_m(),
+        match &self.core {
+            Core::Thesis(f) => f.aim_lidar_m,
+            Core::V2(f) => f.aim_lidar_m(),
         }
     }
 
     /// Whether the last step fed the robot ahead's relayed speed forward (v2 only).
     pub fn relayed(&self) -> bool {
-        matches!(self, Self::V2(f) if f.relayed())
+        matches!(&self.core, Core::V2(f) if f.relayed())
+    }
+
+    /// Interventions of the collision guard so far.
+    pub fn guard_interventions(&self) -> u64 {
+        self.guard.interventions()
     }
 
     /// One control step at scan time `time_s`, with the odometry pose at that time and the
-    /// robot ahead's speed as the server last relayed it (used by the v2 follower while fresh).
+    /// robot ahead's speed as the server last relayed it (used by the v2 follower while fresh);
+    /// the command is the guard's when it limited the controller's (the record says so).
     pub fn step(
+        &mut self,
+        time_s: f64,
+        scan: &ScanView<'_>,
+        odom: Pose2,
+        p: &FollowerParams,
+        relayed: Option<Relayed>,
+    ) -> (WheelCommand, FollowerRecord) {
+        let (cmd, mut rec) = self.core.step(time_s, scan, odom, p, relayed);
+        let Some(g) = &p.guard else {
+            return (cmd, rec);
+        };
+        let out = self.guard.check(time_s, scan, cmd, g, &body_of(p));
+        if let Some(note) = out.note {
+            rec.guard = Some(note);
+            rec.velocity_cmd_mps = note.speed_after_mps;
+            rec.v_left_mps = out.command.left_mps;
+            rec.v_right_mps = out.command.right_mps;
+        }
+        (out.command, rec)
+    }
+}
+
+/// The robot a follower's guard protects: an SMR, its LiDAR where v2's calibration puts it.
+pub fn body_of(p: &FollowerParams) -> Body {
+    let mut body = Body::smr();
+    body.wheel_base_m = p.wheel_base_m;
+    if let Some(v2) = &p.v2 {
+        body.lidar_m = v2.lidar_position_m();
+        body.lidar_yaw_rad = v2.lidar_yaw_deg.to_radians();
+    }
+    body
+}
+
+impl Core {
+    fn step(
         &mut self,
         time_s: f64,
         scan: &ScanView<'_>,

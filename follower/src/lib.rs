@@ -10,12 +10,14 @@
 //! - [`steering`]: look-ahead curvature, its filter and the wheel-speed split.
 //! - [`follower`]: the follower state machine (delay buffer, fallback, lost, e-stop) calling the
 //!   above, and the choice between the thesis follower and v2.
+//! - [`guard`]: the collision guard beneath every follower and the leader's route.
 //! - [`tracking`], [`pathfollow`]: the v2 follower (rear-plate fit, Kalman track, breadcrumb
 //!   path with curvature feedforward, time-headway spacing with integral action).
 
 pub mod command;
 pub mod control;
 pub mod follower;
+pub mod guard;
 pub mod pathfollow;
 pub mod perception;
 pub mod steering;

@@ -19,6 +19,8 @@ pub enum Group {
     Steering,
     /// The v2 follower: tracking, path following, time-headway spacing.
     V2,
+    /// The collision guard beneath every follower and the leader.
+    Guard,
 }
 
 impl Group {
@@ -28,6 +30,7 @@ impl Group {
             Group::SpeedControl => "Speed control",
             Group::Steering => "Steering",
             Group::V2 => "v2 follower",
+            Group::Guard => "Collision guard",
         }
     }
 }
@@ -170,6 +173,11 @@ impl FollowerParams {
                 "must not be less than estop_range_min_m",
             ));
         }
+        if let Some(g) = &self.guard {
+            g.wheel()
+                .check()
+                .map_err(|m| ParamError::new("guard.wheel_num", m))?;
+        }
         self.controller.validate()
     }
 }
@@ -183,13 +191,15 @@ pub fn markdown() -> String {
          server validates pushes with, the OpenAPI document describes `FollowerParams` with, \
          and the dashboard builds its form from. Section numbers are those of docs/thesis.md. \
          \"Used by\" says which follower reads the field: `thesis` (presets thesis, \
-         thesis-text, thesis-unscaled), `v2`, or `all`.\n",
+         thesis-text, thesis-unscaled), `v2`, or `all`. The guard's fields are absent when \
+         it is off (`\"guard\": null`, `convoy sim --no-guard`).\n",
     );
     for group in [
         Group::Perception,
         Group::SpeedControl,
         Group::Steering,
         Group::V2,
+        Group::Guard,
     ] {
         out.push_str(&format!(
             "\n## {}\n\n| field | unit | range | used by | meaning |\n|---|---|---|---|---|\n",
@@ -282,12 +292,17 @@ const fn other(
     }
 }
 
+/// A guard field's value (none when the guard is off).
+fn guard(p: &FollowerParams, f: fn(&crate::GuardParams) -> f64) -> Option<f64> {
+    p.guard.as_ref().map(f)
+}
+
 /// A v2 field's value.
 fn v2(p: &FollowerParams, f: fn(&crate::V2Params) -> f64) -> Option<f64> {
     p.v2.as_ref().map(f)
 }
 
-use Group::{Perception, SpeedControl, Steering, V2 as V2Group};
+use Group::{Guard, Perception, SpeedControl, Steering, V2 as V2Group};
 use UsedBy::{All, Thesis, V2};
 
 /// Every field, in the order of the form and the docs.
@@ -725,6 +740,67 @@ pub const FIELDS: &[Field] = &[
         V2,
         "A relayed speed older than this is not used.",
         |p| v2(p, |v| v.relay_max_age_s),
+    ),
+    num(
+        "guard.margin_m",
+        Guard,
+        "m",
+        (0.0, 1.0),
+        All,
+        "The robot stops at least this far short of anything its LiDAR sees (footprint to return).",
+        |p| guard(p, |g| g.margin_m),
+    ),
+    int(
+        "guard.clear_scans",
+        Guard,
+        "scans",
+        (1.0, 100.0),
+        All,
+        "After an intervention the limit holds until the commanded motion is clear this many scans in a row.",
+        |p| guard(p, |g| f64::from(g.clear_scans)),
+    ),
+    num(
+        "guard.ramp_mps2",
+        Guard,
+        "m/s²",
+        (0.01, 10.0),
+        All,
+        "Then the limit rises at this rate back to the controller's command.",
+        |p| guard(p, |g| g.ramp_mps2),
+    ),
+    other(
+        "guard.wheel_num",
+        Guard,
+        Kind::Numbers,
+        &[],
+        All,
+        "Wheel model it stops with, numerator [b1, b0] of (b1 s + b0) / (s² + a1 s + a0): the robot's profile's (the thesis G(s): [0, 21.1]).",
+    ),
+    other(
+        "guard.wheel_den",
+        Guard,
+        Kind::Numbers,
+        &[],
+        All,
+        "Wheel model's denominator [a1, a0] (the thesis G(s): [5.705, 20.58]).",
+    ),
+    num(
+        "guard.dead_time_s",
+        Guard,
+        "s",
+        (0.0, 1.0),
+        All,
+        "Wheel model's dead time.",
+        |p| guard(p, |g| g.dead_time_s),
+    ),
+    num(
+        "guard.command_latency_s",
+        Guard,
+        "s",
+        (0.0, 1.0),
+        All,
+        "The command link's worst latency to mrc (mean plus jitter).",
+        |p| guard(p, |g| g.command_latency_s),
     ),
 ];
 

@@ -37,9 +37,9 @@ pub mod ulms;
 pub mod wire;
 
 pub use geom::{Footprint, Pose2, Vec2};
-pub use log::{FollowerRecord, FollowerState};
+pub use log::{FollowerRecord, FollowerState, GuardNote};
 pub use params::{
-    ControllerParams, FollowerParams, ParamError, Preset, Projection, Selection, V2Params,
+    ControllerParams, FollowerParams, GuardParams, ParamError, Preset, Projection, Selection, V2Params,
 };
 pub use rawscan::{RangesMm, Relayed, ScanRecord};
 pub use scan::{ScanGeometry, ScanView};

@@ -70,6 +70,32 @@ pub struct FollowerRecord {
     pub state: FollowerState,
     pub phi_deg: f64,
     pub curvature_per_m: f64,
+    /// The collision guard limited this step's command (the speeds above are the limited
+    /// ones, the ones written); None when it let the controller's command through.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub guard: Option<GuardNote>,
+}
+
+/// What the collision guard did in one step: what limited the motion, and the speed before
+/// and after (`convoy_follower::guard`).
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct GuardNote {
+    pub time_s: f64,
+    /// The return that limits the motion, robot frame (x ahead of the axle, y left).
+    pub nearest_x_m: f64,
+    pub nearest_y_m: f64,
+    /// How far the footprint could move along the commanded arc before it came within the
+    /// margin of that return.
+    pub free_m: f64,
+    /// When the controller's command, held one scan and then stopped, would have brought it
+    /// within the margin: seconds after the scan.
+    pub contact_in_s: Option<f64>,
+    /// Forward speed the controller (or the route) asked for, and the one written.
+    pub speed_before_mps: f64,
+    pub speed_after_mps: f64,
+    /// This step began an intervention (the guard was not limiting at the step before).
+    pub began: bool,
 }
 
 pub const FULL_LOG_HEADER: &str = "Time,Angle,Distance,Robot_X,Robot_Y,Robot_Heading_deg,Centroid_X,Centroid_Y,ClusterSize,Velocity_cmd,state,phi_deg,curvature";
@@ -166,6 +192,7 @@ impl FollowerRecord {
             state,
             phi_deg: f.get(11).map(|s| num(s)).transpose()?.unwrap_or(0.0),
             curvature_per_m: f.get(12).map(|s| num(s)).transpose()?.unwrap_or(0.0),
+            guard: None,
         })
     }
 }

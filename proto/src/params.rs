@@ -92,6 +92,65 @@ pub struct FollowerParams {
     /// `desired_distance_m` is the standstill gap d0 and `controller.u_max` the top speed.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub v2: Option<V2Params>,
+
+    /// The collision guard beneath the follower (and the leader's route): on in every preset;
+    /// `null` (`--no-guard`) turns it off, for exact reproduction of the thesis program.
+    #[serde(default = "GuardParams::on")]
+    pub guard: Option<GuardParams>,
+}
+
+/// The collision guard (`convoy_follower::guard`): from every beam of a scan and the command
+/// about to be written, the largest forward speed after which the robot, commanded to zero at
+/// the next scan, stops with its wheels' identified dynamics at least `margin_m` short of every
+/// return. The wheel model is the robot's profile's (the thesis G(s) by default).
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct GuardParams {
+    /// The robot stops at least this far short of anything its LiDAR sees.
+    pub margin_m: f64,
+    /// After an intervention, the limit holds until the proposed motion is clear this many
+    /// scans in a row...
+    pub clear_scans: u32,
+    /// ...and then rises at this rate back to the controller's command.
+    pub ramp_mps2: f64,
+    /// The wheel model commanded to measured speed, (b1 s + b0) / (s^2 + a1 s + a0):
+    /// [b1, b0] and [a1, a0], with its dead time.
+    pub wheel_num: [f64; 2],
+    pub wheel_den: [f64; 2],
+    pub dead_time_s: f64,
+    /// The command link's worst latency (mean plus jitter) to mrc.
+    pub command_latency_s: f64,
+}
+
+impl GuardParams {
+    /// The default guard for the thesis's G(s) without dead time or link latency.
+    pub fn defaults() -> Self {
+        let wheel = crate::plant::WheelModel::THESIS;
+        Self {
+            margin_m: 0.05,
+            clear_scans: 3,
+            ramp_mps2: 0.5,
+            wheel_num: wheel.num,
+            wheel_den: wheel.den,
+            dead_time_s: wheel.dead_time_s,
+            command_latency_s: 0.0,
+        }
+    }
+
+    /// On, with the defaults (what a set without a `guard` field gets).
+    pub fn on() -> Option<Self> {
+        Some(Self::defaults())
+    }
+
+    /// The wheel model it stops with.
+    pub fn wheel(&self) -> crate::plant::WheelModel {
+        crate::plant::WheelModel {
+            num: self.wheel_num,
+            den: self.wheel_den,
+            dead_time_s: self.dead_time_s,
+        }
+    }
 }
 
 /// The v2 follower: the predecessor tracked by a Kalman filter in the follower's odometry
@@ -326,6 +385,7 @@ impl FollowerParams {
             wheel_base_m: crate::robot::SMR.wheel_base_m,
             delay_frames: 5,
             v2: None,
+            guard: GuardParams::on(),
         }
     }
 

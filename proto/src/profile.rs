@@ -209,6 +209,12 @@ impl RobotProfile {
     /// as the thesis ran them; the ideal robot's parameters come back unchanged.
     pub fn tune(&self, params: &FollowerParams) -> FollowerParams {
         let mut p = params.clone();
+        if let Some(g) = p.guard.as_mut() {
+            g.wheel_num = self.wheel.num;
+            g.wheel_den = self.wheel.den;
+            g.dead_time_s = self.wheel.dead_time_s;
+            g.command_latency_s = self.command_latency_s + self.command_jitter_s;
+        }
         if let Some(v2) = p.v2.as_mut() {
             let extra_s = self.actuation_lag_s() - WheelModel::THESIS.equivalent_lag_s();
             v2.preview_s = (v2.preview_s + extra_s).clamp(0.0, 2.0);

@@ -215,6 +215,11 @@ pub struct Telemetry {
     /// as it sends the telemetry).
     #[serde(default)]
     pub spool_records: u64,
+    /// Interventions of the collision guard since the agent started, and the latest one.
+    #[serde(default)]
+    pub guard_interventions: u64,
+    #[serde(default)]
+    pub guard_last: Option<crate::GuardNote>,
 }
 
 /// Agent to server.
