@@ -140,6 +140,10 @@ pub(crate) struct SimArgs {
     /// stopped that robot. May be given more than once.
     #[arg(long, value_name = "ROBOT@T")]
     kill_agent: Vec<String>,
+    /// Turn the collision guard off (every follower's and the leader's), for exact
+    /// reproduction of the thesis program; the same as `"guard": null` in `--params`.
+    #[arg(long)]
+    no_guard: bool,
     /// Write per-robot logs and run.json here.
     #[arg(long)]
     out: Option<PathBuf>,
@@ -346,6 +350,17 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         let other = c.b.map_or("a wall".to_string(), |b| name(b).to_string());
         eprintln!("contact at {:.1} s: {} with {}", c.time_s, name(c.a), other);
     }
+    for n in out.leader_guard.iter().filter(|n| n.began) {
+        eprintln!(
+            "guard at {:.1} s: {} held from {:.2} to {:.2} m/s, a return at ({:.2}, {:.2}) m",
+            n.time_s,
+            name(0),
+            n.speed_before_mps,
+            n.speed_after_mps,
+            n.nearest_x_m,
+            n.nearest_y_m
+        );
+    }
     if let Some(o) = report.standstill_overlaps.first() {
         eprintln!(
             "warning: {} followers do not fit this route: standing in line behind the leader, {} \
@@ -362,6 +377,10 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     print_kills(&killed);
     if args.json {
         let mut json = serde_json::to_value(&report)?;
+        if let Some(o) = json.as_object_mut() {
+            let leader = out.leader_guard.iter().filter(|n| n.began).count();
+            o.insert("leader_guard_interventions".into(), leader.into());
+        }
         if args.transport == Transport::Devices
             && let Some(o) = json.as_object_mut()
         {
@@ -457,7 +476,10 @@ fn sim_config(args: &SimArgs) -> anyhow::Result<SimConfig> {
     if !(0.0..=0.5).contains(&args.wheel_slip) {
         bail!("--wheel-slip {} is outside [0, 0.5]", args.wheel_slip);
     }
-    let params = load_params(&args.preset, args.params.as_ref())?;
+    let mut params = load_params(&args.preset, args.params.as_ref())?;
+    if args.no_guard {
+        params.guard = None;
+    }
     let mut loop_m = None;
     let (route, default_world) = match args.route.as_str() {
         "thesis" => (scenario::THESIS_ROUTE.to_string(), WorldKind::Thesis),

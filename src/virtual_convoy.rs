@@ -230,6 +230,8 @@ pub async fn run(cfg: &SimConfig, opts: &DevicesRun) -> Result<DevicesOutput, De
             contacts,
             // The agents send their inputs to a server; here there is none.
             inputs: Vec::new(),
+            // The leader's agent has no LiDAR over the virtual devices yet.
+            leader_guard: Vec::new(),
         },
         agents,
         killed,

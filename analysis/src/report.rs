@@ -59,6 +59,13 @@ pub struct FollowerReport {
     pub fallback_frames: u32,
     pub lost_frames: u32,
     pub estops: u32,
+    /// Interventions of the collision guard (steps that began one).
+    #[serde(default)]
+    pub guard_interventions: u32,
+    /// Smallest footprint-to-footprint distance to any other robot, by ground truth at scan
+    /// rate (0 in contact); none without ground truth.
+    #[serde(default)]
+    pub min_clearance_m: Option<f64>,
     /// Over real links only: scan received to `motorcmds` written.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub latency_ms: Option<LatencyMs>,
@@ -393,6 +400,41 @@ fn estop_entries(records: &[convoy_proto::FollowerRecord]) -> u32 {
         )
 }
 
+/// Smallest distance between robot `i`'s footprint and any other's over the run, by ground
+/// truth every 10th sample (the scan rate of the simulator's 100 Hz truth).
+pub fn min_clearance(run: &RunData, i: usize) -> Option<f64> {
+    let body = run.summary.body.footprint;
+    let me = run.robots.get(i)?;
+    let reach_m = 2.0 * body.bounding_radius();
+    let mut best: Option<f64> = None;
+    for (j, other) in run.robots.iter().enumerate() {
+        if j == i {
+            continue;
+        }
+        for (a, b) in me.ground_truth.iter().zip(&other.ground_truth).step_by(10) {
+            let d = a.pose.position().dist(b.pose.position());
+            if d - reach_m > best.unwrap_or(f64::INFINITY) {
+                continue;
+            }
+            let c = footprint_clearance(&body, a.pose, b.pose);
+            best = Some(best.map_or(c, |m| m.min(c)));
+        }
+    }
+    best
+}
+
+/// Distance between two robots' footprints (0 when they overlap): for two convex outlines
+/// that do not overlap it is reached at a corner of one of them.
+pub fn footprint_clearance(body: &convoy_proto::Footprint, a: Pose2, b: Pose2) -> f64 {
+    let (ca, cb) = (body.corners(a), body.corners(b));
+    if convoy_proto::geom::quads_overlap(&ca, &cb) {
+        return 0.0;
+    }
+    let ab = cb.iter().map(|&p| body.distance_to(a, p));
+    let ba = ca.iter().map(|&p| body.distance_to(b, p));
+    ab.chain(ba).fold(f64::INFINITY, f64::min)
+}
+
 pub fn compute(run: &RunData) -> RunReport {
     let path = leader_path(run);
     let tracks: Vec<Vec<Vec2>> = (0..run.robots.len())
@@ -440,6 +482,12 @@ pub fn compute(run: &RunData) -> RunReport {
                 fallback_frames: count(FollowerState::Fallback),
                 lost_frames: count(FollowerState::Lost),
                 estops: estop_entries(&robot.records),
+                guard_interventions: robot
+                    .records
+                    .iter()
+                    .filter(|r| r.guard.is_some_and(|g| g.began))
+                    .count() as u32,
+                min_clearance_m: min_clearance(run, i),
                 latency_ms: None,
                 dropped_frames: None,
             }

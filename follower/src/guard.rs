@@ -88,13 +88,17 @@ impl StopModel {
 
     fn new(p: &GuardParams) -> Self {
         let plant = WheelPlant::from_model(&p.wheel(), STEP_S);
-        let delay_steps = (((p.dead_time_s + p.command_latency_s) / STEP_S).ceil().max(0.0)
-            as usize)
+        let delay_steps = (((p.dead_time_s + p.command_latency_s) / STEP_S)
+            .ceil()
+            .max(0.0) as usize)
             .min(MAX_DELAY);
         let mut unit_m = [0.0; HORIZON];
-        predict(&plant, [0.0; 2], |j| {
-            f64::from(u8::from(j >= delay_steps && j < delay_steps + HOLD_STEPS))
-        }, &mut unit_m);
+        predict(
+            &plant,
+            [0.0; 2],
+            |j| f64::from(u8::from(j >= delay_steps && j < delay_steps + HOLD_STEPS)),
+            &mut unit_m,
+        );
         Self {
             key: Self::key(p),
             plant,
@@ -198,7 +202,11 @@ impl Guard {
         p: &GuardParams,
         body: &Body,
     ) -> Guarded {
-        if self.model.as_ref().is_none_or(|m| m.key != StopModel::key(p)) {
+        if self
+            .model
+            .as_ref()
+            .is_none_or(|m| m.key != StopModel::key(p))
+        {
             self.model = Some(StopModel::new(p));
         }
         self.advance(time_s);
@@ -279,7 +287,9 @@ impl Guard {
         let (free_m, nearest_m) = [kappa_per_m, self.in_force_per_m]
             .into_iter()
             .map(|k| free_distance(scan, body, p.margin_m, k, reach_m))
-            .fold((f64::INFINITY, Vec2::default()), |a, b| if b.0 < a.0 { b } else { a });
+            .fold((f64::INFINITY, Vec2::default()), |a, b| {
+                if b.0 < a.0 { b } else { a }
+            });
         let allowed_mps = allowed_speed(&self.coast_m, &model.unit_m, free_m);
         let clear = allowed_mps >= v_mps;
         // When the proposed command would first come within the margin.
@@ -385,7 +395,10 @@ impl Rect {
     }
 
     fn radius(&self) -> f64 {
-        self.x_lo.abs().max(self.x_hi.abs()).hypot(self.y_hi.max(-self.y_lo))
+        self.x_lo
+            .abs()
+            .max(self.x_hi.abs())
+            .hypot(self.y_hi.max(-self.y_lo))
     }
 }
 
@@ -443,7 +456,11 @@ fn first_contact_m(p: Vec2, rect: &Rect, kappa: f64) -> f64 {
     }
     if kappa.abs() < STRAIGHT_PER_M {
         let ahead = p.x > rect.x_hi && p.y >= rect.y_lo && p.y <= rect.y_hi;
-        return if ahead { p.x - rect.x_hi } else { f64::INFINITY };
+        return if ahead {
+            p.x - rect.x_hi
+        } else {
+            f64::INFINITY
+        };
     }
     let c = Vec2::new(0.0, 1.0 / kappa);
     let rel = p - c;

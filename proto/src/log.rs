@@ -76,6 +76,23 @@ pub struct FollowerRecord {
     pub guard: Option<GuardNote>,
 }
 
+impl GuardNote {
+    /// One line for a run's events and an operator's log.
+    pub fn describe(&self) -> String {
+        let contact = self.contact_in_s.map_or(String::new(), |s| {
+            format!(", contact predicted in {s:.2} s")
+        });
+        format!(
+            "guard: {:.2} -> {:.2} m/s, a return at ({:.2}, {:.2}) m, {:.2} m free{contact}",
+            self.speed_before_mps,
+            self.speed_after_mps,
+            self.nearest_x_m,
+            self.nearest_y_m,
+            self.free_m
+        )
+    }
+}
+
 /// What the collision guard did in one step: what limited the motion, and the speed before
 /// and after (`convoy_follower::guard`).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]

@@ -51,12 +51,14 @@ pub enum EventKind {
     Audit,
     /// An alarm raised, cleared or acknowledged.
     Alarm,
+    /// A robot's collision guard began to hold it back (what it saw, speeds before and after).
+    Guard,
     #[serde(other)]
     Other,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 12] = [
+    pub const ALL: [EventKind; 13] = [
         EventKind::Created,
         EventKind::Running,
         EventKind::Finished,
@@ -68,6 +70,7 @@ impl EventKind {
         EventKind::Error,
         EventKind::Audit,
         EventKind::Alarm,
+        EventKind::Guard,
         EventKind::Other,
     ];
 
@@ -84,6 +87,7 @@ impl EventKind {
             EventKind::Error => "error",
             EventKind::Audit => "audit",
             EventKind::Alarm => "alarm",
+            EventKind::Guard => "guard",
             EventKind::Other => "other",
         }
     }

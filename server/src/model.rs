@@ -453,6 +453,7 @@ impl ParamSchema {
                 Group::SpeedControl,
                 Group::Steering,
                 Group::V2,
+                Group::Guard,
             ]
             .into_iter()
             .map(|id| ParamGroup {

@@ -56,6 +56,18 @@ pub struct Contact {
     pub b: Option<usize>,
 }
 
+/// Wheel speeds scaled down (same curvature) so the forward speed is at most `cap_mps`.
+fn limited((l, r): (f64, f64), cap_mps: Option<f64>) -> (f64, f64) {
+    let v = (l + r) / 2.0;
+    match cap_mps {
+        Some(cap) if v > cap => {
+            let k = (cap.max(0.0) / v).clamp(0.0, 1.0);
+            (l * k, r * k)
+        }
+        _ => (l, r),
+    }
+}
+
 /// The running world.
 #[derive(Debug)]
 pub struct Engine {
@@ -69,6 +81,10 @@ pub struct Engine {
     in_transit: Vec<std::collections::VecDeque<(u64, Statement)>>,
     link_rngs: Vec<Rng>,
     pub footprint: Footprint,
+    /// A forward-speed limit between each robot's mrc and its wheels (a guard's, m/s).
+    pub speed_caps: Vec<Option<f64>>,
+    /// What each mrc commanded at the last sample, before any limit.
+    pub wanted: Vec<(f64, f64)>,
     lidar_rngs: Vec<Rng>,
     poses: Vec<Pose2>,
     touching: Vec<bool>,
@@ -109,6 +125,8 @@ impl Engine {
                 .map(|i| Rng::derive(cfg.seed, 2000 + i as u64))
                 .collect(),
             footprint: convoy_proto::robot::SMR.footprint,
+            speed_caps: vec![None; n],
+            wanted: vec![(0.0, 0.0); n],
             lidar_rngs: (0..n).map(|i| Rng::derive(cfg.seed, i as u64)).collect(),
             poses: Vec::with_capacity(n),
             touching: vec![false; n * (n + 1)],
@@ -233,6 +251,8 @@ impl Engine {
             let s = self.sensors(i);
             let (l, r) = self.mrc[i].step(DT_S, s);
             self.mrc[i].record_log(s);
+            self.wanted[i] = (l, r);
+            let (l, r) = limited((l, r), self.speed_caps[i]);
             self.robots[i].set_command(l, r);
             if self.mrc[i].take_odometry_reset() {
                 self.robots[i].reset_odometry();

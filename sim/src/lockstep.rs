@@ -5,9 +5,13 @@ use std::time::Instant;
 
 use convoy_analysis::rundir::OdoSample;
 use convoy_analysis::{BodyDims, RunData, RunSummary};
-use convoy_follower::Follower;
-use convoy_follower::Relayed;
-use convoy_proto::{FollowerParams, FollowerRecord, RangesMm, ScanRecord, ScanView};
+use convoy_follower::follower::body_of;
+use convoy_follower::guard::{Body, Guard};
+use convoy_follower::{Follower, Relayed, WheelCommand};
+use convoy_proto::{
+    FollowerParams, FollowerRecord, GuardNote, GuardParams, RangesMm, ScanGeometry, ScanRecord,
+    ScanView,
+};
 
 pub use crate::engine::{DT_S, SAMPLES_PER_SCAN};
 use crate::engine::{Engine, EngineConfig};
@@ -123,6 +127,69 @@ pub struct SimOutput {
     pub contacts: Vec<crate::engine::Contact>,
     /// Per robot, each step's inputs (with `record_inputs`; empty for the leader).
     pub inputs: Vec<Vec<ScanRecord>>,
+    /// Every scan at which the leader's guard limited its route.
+    pub leader_guard: Vec<GuardNote>,
+}
+
+/// The collision guard between the leader's route (its mrc's interpreter) and its wheels, as
+/// the leader's agent runs it: checked on each of the leader's scans with the route's latest
+/// command, told every command written between scans.
+#[derive(Debug)]
+struct LeaderGuard {
+    guard: Guard,
+    params: Option<GuardParams>,
+    body: Body,
+    notes: Vec<GuardNote>,
+}
+
+impl LeaderGuard {
+    fn new(cfg: &SimConfig) -> Self {
+        let profile = cfg.robots.profiles(&cfg.ids, cfg.seed).into_iter().next();
+        let params = match (&profile, cfg.tune_to_profile) {
+            (Some(p), true) => p.tune(&cfg.params),
+            _ => cfg.params.clone(),
+        };
+        Self {
+            guard: Guard::new(),
+            params: params.guard,
+            body: body_of(&params),
+            notes: Vec::new(),
+        }
+    }
+
+    /// The leader's scan at `t_s`: the limit its wheels are held to until the next.
+    fn check(&mut self, engine: &mut Engine, t_s: f64, ranges_mm: &mut Vec<u32>, g: &ScanGeometry) {
+        let Some(p) = &self.params else {
+            return;
+        };
+        engine.scan(0, ranges_mm);
+        let view = ScanView {
+            geometry: g,
+            ranges_mm,
+        };
+        let (l, r) = engine.wanted[0];
+        let proposed = WheelCommand {
+            left_mps: l,
+            right_mps: r,
+        };
+        let out = self.guard.check(t_s, &view, proposed, p, &self.body);
+        engine.speed_caps[0] = self.guard.limit_mps();
+        if let Some(n) = out.note {
+            self.notes.push(n);
+        }
+    }
+
+    /// The command the leader's wheels were given at sample `t_s`.
+    fn commanded(&mut self, engine: &Engine, t_s: f64) {
+        if self.params.is_some() {
+            let (l, r) = engine.robots[0].command();
+            let cmd = WheelCommand {
+                left_mps: l,
+                right_mps: r,
+            };
+            self.guard.commanded(t_s, cmd, &self.body);
+        }
+    }
 }
 
 /// Progress of a run, for long runs' progress lines.
@@ -142,6 +209,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     }
     let mut followers: Vec<Follower> = (0..cfg.followers).map(|_| Follower::new()).collect();
     let params = cfg.follower_params();
+    let mut leader = LeaderGuard::new(cfg);
     let fixed_walls = engine.world.walls.len();
     let mut records: Vec<Vec<FollowerRecord>> = vec![Vec::new(); cfg.followers + 1];
     let mut inputs: Vec<Vec<ScanRecord>> = vec![Vec::new(); cfg.followers + 1];
@@ -172,6 +240,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     .walls
                     .push(occluder(&engine, o.follower, cfg.lidar.mount_x_m));
             }
+            leader.check(&mut engine, t, &mut ranges_mm, &cfg.lidar.geometry);
             for (k, follower) in followers.iter_mut().enumerate() {
                 let me = k + 1;
                 engine.scan(me, &mut ranges_mm);
@@ -207,6 +276,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
             }
         }
         engine.step();
+        leader.commanded(&engine, t);
 
         if route_done_s.is_some() && settle.settled(engine.all_still(), t, cfg.settle_s) {
             completed = true;
@@ -234,6 +304,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         },
     };
     Ok(SimOutput {
+        leader_guard: leader.notes,
         run,
         odometry: std::mem::take(&mut engine.odometry),
         contacts: std::mem::take(&mut engine.contacts),

@@ -85,6 +85,10 @@ struct FollowerLoop {
     beams_on: bool,
     /// The robot ahead's speed as last relayed (speed, commanded, when it arrived).
     ahead_speed: Option<(f64, bool, Instant)>,
+    /// The guard's interventions in followers this agent started before the current one,
+    /// and its latest intervention.
+    guard_before: u64,
+    guard_last: Option<convoy_proto::GuardNote>,
 }
 
 impl FollowerLoop {
@@ -151,6 +155,18 @@ impl FollowerLoop {
         }
         let fresh = std::mem::take(&mut self.follower_fresh);
         self.logs.record(&rec);
+        if let Some(note) = rec.guard {
+            self.guard_last = Some(note);
+            if note.began {
+                tracing::warn!(robot = %self.cfg.robot, run = %run_id, "{}", note.describe());
+                record_event(
+                    &mut self.uplink,
+                    Some((run_id.as_str(), version)),
+                    EventKind::Guard,
+                    note.describe(),
+                );
+            }
+        }
         let telemetry = Telemetry {
             scan_to_command_ms: latency_ms,
             ..self.telemetry(&rec, pose, latest.velocity_mps, version, scan_hz)
@@ -215,6 +231,8 @@ impl FollowerLoop {
             ahead_lidar_m: (rec.cluster_size > 0)
                 .then_some(Vec2::new(rec.centroid_x_m, rec.centroid_y_m)),
             dropped_frames: self.report.dropped_frames,
+            guard_interventions: self.follower.guard_interventions() + self.guard_before,
+            guard_last: self.guard_last,
             ..Telemetry::default()
         }
     }
@@ -273,6 +291,7 @@ impl FollowerLoop {
                 let same_run = self.run.as_ref().is_some_and(|(r, _)| *r == run);
                 if !(resume && same_run) {
                     self.versions.clear();
+                    self.guard_before += self.follower.guard_interventions();
                     self.follower = Follower::new();
                     self.follower_fresh = true;
                     self.ahead_speed = None;
@@ -444,6 +463,8 @@ async fn open(cfg: AgentConfig) -> Result<(FollowerLoop, LidarLink, LidarSource)
         scan_rate: ScanRate::default(),
         beams_on: false,
         ahead_speed: None,
+        guard_before: 0,
+        guard_last: None,
     };
     Ok((lp, link, source))
 }

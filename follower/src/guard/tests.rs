@@ -207,13 +207,17 @@ fn drive_at_standing_robot(
     let mut worst = f64::INFINITY;
     for k in 0..800 {
         if k % 10 == 0 {
-            let lidar = robot.pose.compose(Pose2::new(body.lidar_m.x, body.lidar_m.y, 0.0));
+            let lidar = robot
+                .pose
+                .compose(Pose2::new(body.lidar_m.x, body.lidar_m.y, 0.0));
             scan_of(&g, lidar, &fp, other, &mut mm);
             let view = ScanView {
                 geometry: &g,
                 ranges_mm: &mm,
             };
-            cmd = guard.check(k as f64 * STEP_S, &view, proposed, p, &body).command;
+            cmd = guard
+                .check(k as f64 * STEP_S, &view, proposed, p, &body)
+                .command;
         }
         robot.step(cmd);
         worst = worst.min(clearance(&fp, robot.pose, other));
@@ -297,7 +301,13 @@ fn the_scan_path_does_not_allocate() {
     let p = thesis_lab_like();
     let other = Pose2::new(0.6, 0.05, 0.3);
     let mut mm = vec![0u32; g.count];
-    scan_of(&g, Pose2::new(body.lidar_m.x, 0.0, 0.0), &body.footprint, other, &mut mm);
+    scan_of(
+        &g,
+        Pose2::new(body.lidar_m.x, 0.0, 0.0),
+        &body.footprint,
+        other,
+        &mut mm,
+    );
     let view = ScanView {
         geometry: &g,
         ranges_mm: &mm,
@@ -319,7 +329,10 @@ fn the_scan_path_does_not_allocate() {
         }
     });
     let allocations = assert_no_alloc::violation_count();
-    assert!(limited > 0, "the guard never had to limit: the test shows nothing");
+    assert!(
+        limited > 0,
+        "the guard never had to limit: the test shows nothing"
+    );
     assert_eq!(allocations, 0, "allocations on the scan path");
 }
 
@@ -331,7 +344,13 @@ fn an_intervention_is_counted_once_and_ramps_back() {
     let mut mm = vec![0u32; g.count];
     // A robot whose rear is 0.2 m ahead of our front: 0.15 m of free run inside the margin,
     // more than enough from a standstill, too little at a steady 0.4 m/s.
-    scan_of(&g, Pose2::new(body.lidar_m.x, 0.0, 0.0), &body.footprint, Pose2::new(0.45 + 0.12, 0.0, 0.0), &mut mm);
+    scan_of(
+        &g,
+        Pose2::new(body.lidar_m.x, 0.0, 0.0),
+        &body.footprint,
+        Pose2::new(0.45 + 0.12, 0.0, 0.0),
+        &mut mm,
+    );
     let blocked = mm.clone();
     let proposed = WheelCommand {
         left_mps: 0.4,
@@ -341,7 +360,16 @@ fn an_intervention_is_counted_once_and_ramps_back() {
     let mut t = 0.0;
     let mut check = |guard: &mut Guard, mm: &[u32]| {
         t += 0.1;
-        guard.check(t, &ScanView { geometry: &g, ranges_mm: mm }, proposed, &p, &body)
+        guard.check(
+            t,
+            &ScanView {
+                geometry: &g,
+                ranges_mm: mm,
+            },
+            proposed,
+            &p,
+            &body,
+        )
     };
     let clear = vec![0u32; g.count];
     for _ in 0..30 {
