@@ -374,12 +374,20 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
             report.standstill_overlaps.len()
         );
     }
+    if let Some(t) = out.leader_held_s {
+        eprintln!(
+            "the run ended at {t:.1} s: {}'s guard held it standing for {} s before something in its way",
+            name(0),
+            convoy_sim::lockstep::LEADER_HELD_S
+        );
+    }
     print_kills(&killed);
     if args.json {
         let mut json = serde_json::to_value(&report)?;
         if let Some(o) = json.as_object_mut() {
             let leader = out.leader_guard.iter().filter(|n| n.began).count();
             o.insert("leader_guard_interventions".into(), leader.into());
+            o.insert("leader_held_by_guard_s".into(), out.leader_held_s.into());
         }
         if args.transport == Transport::Devices
             && let Some(o) = json.as_object_mut()
@@ -512,6 +520,10 @@ fn sim_config(args: &SimArgs) -> anyhow::Result<SimConfig> {
         (WorldKind::Hall, Some(length_m)) => scenario::loop_world(args.followers, length_m),
         (WorldKind::Hall, None) => scenario::straight_world(args.followers),
     };
+    let margin_m = params.guard.map_or(0.0, |g| g.margin_m);
+    let start = scenario::start_line(args.followers)[0];
+    scenario::check_route_fits(&route, start, &world, margin_m)
+        .map_err(|e| anyhow::anyhow!("--route {}: {e}", args.route))?;
     let mut cfg = SimConfig::new(route, args.followers, params, world);
     cfg.seed = args.seed;
     cfg.robots = robots(args)?;

@@ -232,6 +232,7 @@ pub async fn run(cfg: &SimConfig, opts: &DevicesRun) -> Result<DevicesOutput, De
             inputs: Vec::new(),
             // The leader's agent has no LiDAR over the virtual devices yet.
             leader_guard: Vec::new(),
+            leader_held_s: None,
         },
         agents,
         killed,

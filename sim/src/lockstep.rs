@@ -129,7 +129,13 @@ pub struct SimOutput {
     pub inputs: Vec<Vec<ScanRecord>>,
     /// Every scan at which the leader's guard limited its route.
     pub leader_guard: Vec<GuardNote>,
+    /// The run ended here because the leader's guard had held it standing for
+    /// [`LEADER_HELD_S`] (something in its way).
+    pub leader_held_s: Option<f64>,
 }
+
+/// A leader its guard holds standing this long ends a lockstep run.
+pub const LEADER_HELD_S: f64 = 5.0;
 
 /// The collision guard between the leader's route (its mrc's interpreter) and its wheels, as
 /// the leader's agent runs it: checked on each of the leader's scans with the route's latest
@@ -140,9 +146,21 @@ struct LeaderGuard {
     params: Option<GuardParams>,
     body: Body,
     notes: Vec<GuardNote>,
+    held_since_s: Option<f64>,
 }
 
 impl LeaderGuard {
+    /// Whether the guard has held the leader standing for [`LEADER_HELD_S`] by `t_s`.
+    fn held(&mut self, engine: &Engine, t_s: f64) -> bool {
+        let standing = engine.robots[0].ground_speed_mps().abs() <= 0.005;
+        let holding = self.guard.limit_mps().is_some_and(|v| v <= 0.01);
+        if !(standing && holding && !engine.mrc[0].is_done()) {
+            self.held_since_s = None;
+            return false;
+        }
+        t_s - *self.held_since_s.get_or_insert(t_s) >= LEADER_HELD_S
+    }
+
     fn new(cfg: &SimConfig) -> Self {
         let profile = cfg.robots.profiles(&cfg.ids, cfg.seed).into_iter().next();
         let params = match (&profile, cfg.tune_to_profile) {
@@ -154,6 +172,7 @@ impl LeaderGuard {
             params: params.guard,
             body: body_of(&params),
             notes: Vec::new(),
+            held_since_s: None,
         }
     }
 
@@ -210,6 +229,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     let mut followers: Vec<Follower> = (0..cfg.followers).map(|_| Follower::new()).collect();
     let params = cfg.follower_params();
     let mut leader = LeaderGuard::new(cfg);
+    let mut leader_held_s = None;
     let fixed_walls = engine.world.walls.len();
     let mut records: Vec<Vec<FollowerRecord>> = vec![Vec::new(); cfg.followers + 1];
     let mut inputs: Vec<Vec<ScanRecord>> = vec![Vec::new(); cfg.followers + 1];
@@ -277,6 +297,12 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         }
         engine.step();
         leader.commanded(&engine, t);
+        // The leader's guard holds it before something on its route: the convoy stops with
+        // it, and the run ends there (an operator would end or resume it).
+        if leader.held(&engine, t) {
+            leader_held_s = Some(t);
+            break;
+        }
 
         if route_done_s.is_some() && settle.settled(engine.all_still(), t, cfg.settle_s) {
             completed = true;
@@ -305,6 +331,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     };
     Ok(SimOutput {
         leader_guard: leader.notes,
+        leader_held_s,
         run,
         odometry: std::mem::take(&mut engine.odometry),
         contacts: std::mem::take(&mut engine.contacts),

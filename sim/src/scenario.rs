@@ -149,6 +149,32 @@ pub fn loop_world(followers: usize, length_m: f64) -> World {
     }
 }
 
+/// Refuses a route whose plan brings the leader's footprint (at `start`) within `margin_m` of
+/// a wall of `world`, naming the statement and the wall.
+pub fn check_route_fits(
+    route: &str,
+    start: Pose2,
+    world: &World,
+    margin_m: f64,
+) -> Result<(), String> {
+    use convoy_proto::smrcl::{first_misfit, parse_program, plan, statement_text};
+    let program = parse_program(route).map_err(|e| e.to_string())?;
+    let walls: Vec<_> = world.walls.iter().map(|w| (w.a, w.b)).collect();
+    let robot = convoy_proto::robot::SMR;
+    let planned = plan(program, robot.wheel_base_m);
+    let Some(m) = first_misfit(&planned, start, &walls, &robot.footprint, margin_m) else {
+        return Ok(());
+    };
+    let what = statement_text(route, m.statement).map_or_else(
+        || "the start".to_string(),
+        |(line, text)| format!("statement {} (line {line}, `{text}`)", m.statement),
+    );
+    Err(format!(
+        "the route does not fit the walls: at {what} the robot would pass {:.2} m from wall {} ({:.2}, {:.2})-({:.2}, {:.2}), at ({:.2}, {:.2}); the footprint needs {margin_m:.2} m",
+        m.clearance_m, m.wall, m.wall_a.x, m.wall_a.y, m.wall_b.x, m.wall_b.y, m.at.x, m.at.y
+    ))
+}
+
 /// A long empty hall for the straight route, with one wall far to the side.
 pub fn straight_world(followers: usize) -> World {
     let back = -(followers as f64 + 1.0) * START_SPACING_M - 1.0;

@@ -4,6 +4,7 @@
 //! parses or formats a line on its own.
 
 mod deadman;
+mod fit;
 mod interpreter;
 mod lines;
 mod plan;
@@ -11,6 +12,7 @@ mod program;
 mod session;
 
 pub use deadman::{DEADMAN_HOLD_S, write_drive, write_stop};
+pub use fit::{Misfit, first_misfit};
 pub use interpreter::{
     DEFAULT_ACCEL_MPS2, DEFAULT_SPEED_MPS, EVENT_QUEUE_LEN, Interpreter, LOG_CAPACITY, Sensors,
 };
@@ -19,6 +21,6 @@ pub use plan::{MAX_PLAN_S, Plan, plan};
 
 pub use program::{
     CompareOp, Condition, Motion, ParseError, Statement, THESIS_ROUTE, parse_program,
-    parse_statement,
+    parse_statement, statement_text,
 };
 pub use session::{OdoSample, Reply, Request, STREAM_VARIABLES, parse_reply, parse_request};

@@ -17,6 +17,9 @@ const SPACING_M: f64 = 0.02;
 #[derive(Debug, Clone, PartialEq)]
 pub struct Plan {
     pub points: Vec<Vec2>,
+    /// Per point: the heading there and the route's statement running (1-based).
+    pub headings_rad: Vec<f64>,
+    pub statements: Vec<usize>,
     pub length_m: f64,
     pub duration_s: f64,
     /// The route ended by itself (not cut off at [`MAX_PLAN_S`]).
@@ -28,6 +31,8 @@ pub fn plan(program: Vec<Statement>, wheel_base_m: f64) -> Plan {
     let mut pose = Pose2::default();
     let mut velocity_mps = 0.0;
     let mut points = vec![pose.position()];
+    let mut headings_rad = vec![pose.heading_rad];
+    let mut statements = vec![0];
     let mut length_m = 0.0;
     let mut t = 0.0;
     let mut last_moving_s = 0.0;
@@ -58,12 +63,18 @@ pub fn plan(program: Vec<Statement>, wheel_base_m: f64) -> Plan {
             .is_some_and(|p| p.dist(pose.position()) >= SPACING_M)
         {
             points.push(pose.position());
+            headings_rad.push(pose.heading_rad);
+            statements.push(mrc.current_statement());
         }
         t += DT_S;
     }
     points.push(pose.position());
+    headings_rad.push(pose.heading_rad);
+    statements.push(mrc.current_statement());
     Plan {
         points,
+        headings_rad,
+        statements,
         length_m,
         duration_s: last_moving_s,
         complete: mrc.is_done(),

@@ -118,6 +118,11 @@ pub fn parse_program(text: &str) -> Result<Vec<Statement>, ParseError> {
         .collect()
 }
 
+/// Statement `n` (1-based) of a program's text: its line number and text.
+pub fn statement_text(text: &str, n: usize) -> Option<(usize, &str)> {
+    statement_lines(text).nth(n.checked_sub(1)?)
+}
+
 /// The lines of a program that hold a statement, comments dropped: (1-based number, text).
 pub(super) fn statement_lines(text: &str) -> impl Iterator<Item = (usize, &str)> {
     text.lines().enumerate().filter_map(|(i, raw)| {
