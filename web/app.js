@@ -246,7 +246,13 @@ function linkAge(r) {
   return `${((Date.now() - r.seenAt) / 1000).toFixed(1)} s`;
 }
 
-const COLUMNS = ["robot", "role", "state", "link", "scans", "speed", "gap", "target", "cluster", "relay", "params", "alarms"];
+// The collision guard's interventions and the latest (speeds before and after, when).
+function guardText(t) {
+  const n = t.guard_interventions || 0, g = t.guard_last;
+  if (!n || !g) return "–";
+  return `${n}: ${g.speed_before_mps.toFixed(2)} → ${g.speed_after_mps.toFixed(2)} m/s, ${g.free_m.toFixed(2)} m free`;
+}
+const COLUMNS = ["robot", "role", "state", "link", "scans", "speed", "gap", "target", "cluster", "relay", "guard", "params", "alarms"];
 
 /** The robots table: one row per robot, cells updated in place (text stays selectable). */
 function drawTable() {
@@ -264,7 +270,7 @@ function drawTable() {
       robot: id, role: r.role || "–", state, link: linkAge(r), scans: t.scan_hz ? `${t.scan_hz.toFixed(0)} Hz` : "–",
       speed: `${(t.speed_mps || 0).toFixed(2)} m/s`, gap: t.distance_m == null ? "–" : `${t.distance_m.toFixed(3)} m`,
       target: target == null ? "–" : `${target.toFixed(3)} m`, cluster: leader ? "–" : String(t.cluster_size ?? "–"),
-      relay: leader ? "–" : t.relayed ? "relayed" : "LiDAR only", params: `v${t.param_version ?? 0}`, alarms: mine.join(", ") || "–",
+      relay: leader ? "–" : t.relayed ? "relayed" : "LiDAR only", guard: guardText(t), params: `v${t.param_version ?? 0}`, alarms: mine.join(", ") || "–",
     };
     for (const c of COLUMNS) setText(row.querySelector(`.c-${c}`), cells[c]);
     row.querySelector(".c-robot").style.borderLeft = `6px solid ${colorOf(id)}`;

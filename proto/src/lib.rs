@@ -4,6 +4,7 @@
 //! - [`params`]: `FollowerParams`, the presets and their validation.
 //! - [`fields`]: every parameter's name, group, unit, range and meaning, in one table, and
 //!   the validation that reads it.
+//! - [`wheel`]: a wheel's continuous model (the thesis's G(s), or an identified one).
 //! - [`plant`]: the SMR wheel plant G(s), discretised, and the distance-loop stability check.
 //! - [`profile`]: robot profiles: how each real SMR differs from the ideal one.
 //! - [`poly`]: polynomial roots, used to check controller poles.
@@ -34,6 +35,7 @@ pub mod scan;
 pub mod scip;
 pub mod smrcl;
 pub mod ulms;
+pub mod wheel;
 pub mod wire;
 
 pub use geom::{Footprint, Pose2, Vec2};

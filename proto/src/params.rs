@@ -126,7 +126,7 @@ pub struct GuardParams {
 impl GuardParams {
     /// The default guard for the thesis's G(s) without dead time or link latency.
     pub fn defaults() -> Self {
-        let wheel = crate::plant::WheelModel::THESIS;
+        let wheel = crate::wheel::WheelModel::THESIS;
         Self {
             margin_m: 0.05,
             clear_scans: 3,
@@ -144,8 +144,8 @@ impl GuardParams {
     }
 
     /// The wheel model it stops with.
-    pub fn wheel(&self) -> crate::plant::WheelModel {
-        crate::plant::WheelModel {
+    pub fn wheel(&self) -> crate::wheel::WheelModel {
+        crate::wheel::WheelModel {
             num: self.wheel_num,
             den: self.wheel_den,
             dead_time_s: self.dead_time_s,

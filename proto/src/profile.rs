@@ -295,8 +295,18 @@ mod tests {
         assert_eq!(after.lidar_yaw_deg, 2.5);
         assert!((after.lidar_x_m - before.lidar_x_m - 0.01).abs() < 1e-12);
         assert_eq!(after.lidar_y_m, -0.005);
+        // The thesis follower keeps its numbers; only its guard takes the robot's wheels.
         let thesis = crate::params::Preset::Thesis.params();
-        assert_eq!(slow.tune(&thesis), thesis);
+        let tuned = slow.tune(&thesis);
+        let guard = tuned.guard.unwrap_or_else(crate::GuardParams::defaults);
+        assert_eq!((guard.dead_time_s, guard.command_latency_s), (0.2, 0.02));
+        assert_eq!(
+            crate::FollowerParams {
+                guard: thesis.guard,
+                ..tuned
+            },
+            thesis
+        );
         // The thesis lab's wheels follow a ramp faster than G(s) once moving.
         let smr15 = LabProfile::thesis_lab().robots["smr15"];
         assert!(smr15.actuation_lag_s() < WheelModel::THESIS.equivalent_lag_s());

@@ -310,6 +310,35 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         }
     }
     let sim_seconds = engine.tick().min(max_ticks) as f64 * DT_S;
+    let ends = Ends {
+        route_done_s,
+        completed,
+        sim_seconds,
+        wall_seconds: started.elapsed().as_secs_f64(),
+        leader_held_s,
+    };
+    Ok(output(cfg, engine, records, inputs, leader.notes, ends))
+}
+
+/// How a run ended.
+#[derive(Debug, Clone, Copy)]
+struct Ends {
+    route_done_s: Option<f64>,
+    completed: bool,
+    sim_seconds: f64,
+    wall_seconds: f64,
+    leader_held_s: Option<f64>,
+}
+
+/// The run's recording from the engine, the followers' records and inputs.
+fn output(
+    cfg: &SimConfig,
+    mut engine: Engine,
+    records: Vec<Vec<FollowerRecord>>,
+    inputs: Vec<Vec<ScanRecord>>,
+    leader_guard: Vec<GuardNote>,
+    ends: Ends,
+) -> SimOutput {
     let mut runs = std::mem::take(&mut engine.runs);
     for (run, recs) in runs.iter_mut().zip(records) {
         run.records = recs;
@@ -322,21 +351,21 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                 footprint: engine.footprint,
                 lidar_x_m: cfg.lidar.mount_x_m,
             },
-            route_done_s,
-            completed,
+            route_done_s: ends.route_done_s,
+            completed: ends.completed,
             collisions: engine.collisions,
-            sim_seconds,
-            wall_seconds: started.elapsed().as_secs_f64(),
+            sim_seconds: ends.sim_seconds,
+            wall_seconds: ends.wall_seconds,
         },
     };
-    Ok(SimOutput {
-        leader_guard: leader.notes,
-        leader_held_s,
+    SimOutput {
+        leader_guard,
+        leader_held_s: ends.leader_held_s,
         run,
         odometry: std::mem::take(&mut engine.odometry),
         contacts: std::mem::take(&mut engine.contacts),
         inputs,
-    })
+    }
 }
 
 /// What a follower step was given, as an agent records it (simulated time for the host's).
