@@ -66,7 +66,10 @@ fn peaks(r: &serde_json::Value) -> Vec<f64> {
 
 #[test]
 fn ten_followers_finish_the_route_and_the_relayed_speed_shrinks_their_spacing_errors() {
-    let run = |extra: &[&str]| sim_json("thesis", 10, "v2", extra);
+    // The relay's own effect, without the guard: with ten the route brings followers 6-10
+    // past robots of the line where it crosses itself, and their guards each hold them once
+    // (0.2 m of spacing error, measured 2026-12-24), which says nothing of the relay.
+    let run = |extra: &[&str]| sim_json("thesis", 10, "v2", &[extra, &["--no-guard"]].concat());
     let (relayed, lidar) = (run(&[]), run(&["--no-relay"]));
     for r in [&relayed, &lidar] {
         assert_eq!(
