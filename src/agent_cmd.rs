@@ -29,7 +29,8 @@ pub(crate) struct AgentArgs {
     /// follower (default) or leader.
     #[arg(long, value_enum)]
     role: Option<RoleArg>,
-    /// Serial device of the URG, `tcp:HOST:PORT` (default /dev/ttyACM0).
+    /// Serial device of the URG, `tcp:HOST:PORT` or `ulms:HOST:PORT` (a follower's default
+    /// /dev/ttyACM0; a leader's feeds its collision guard, and without one it drives unguarded).
     #[arg(long)]
     lidar: Option<String>,
     /// mrc's SMR-CL port (default 127.0.0.1:31001).
@@ -86,7 +87,8 @@ pub(crate) struct AgentFile {
 struct Settings {
     robot: String,
     role: Role,
-    lidar: String,
+    /// As given (a follower without one reads /dev/ttyACM0; a leader without one is unguarded).
+    lidar: Option<String>,
     mrc: String,
     route: Option<String>,
     preset: String,
@@ -146,11 +148,7 @@ fn settings(args: &AgentArgs) -> anyhow::Result<Settings> {
     Ok(Settings {
         robot,
         role,
-        lidar: args
-            .lidar
-            .clone()
-            .or(file.lidar)
-            .unwrap_or_else(|| "/dev/ttyACM0".into()),
+        lidar: args.lidar.clone().or(file.lidar),
         mrc: args
             .mrc
             .clone()
@@ -221,7 +219,12 @@ pub(crate) fn run(args: &AgentArgs) -> anyhow::Result<()> {
     let cfg = AgentConfig {
         robot: s.robot.clone(),
         role: s.role,
-        lidar: (s.role == Role::Follower).then(|| LidarSource::parse(&s.lidar)),
+        // A follower needs its LiDAR; a leader's, when given, feeds its collision guard.
+        lidar: match (s.role, &s.lidar) {
+            (_, Some(l)) => Some(LidarSource::parse(l)),
+            (Role::Follower, None) => Some(LidarSource::parse("/dev/ttyACM0")),
+            (Role::Leader, None) => None,
+        },
         mrc_addr: s.mrc.clone(),
         route,
         params,

@@ -153,9 +153,8 @@ fn spawn_agent_process(
         let route = dir.join(format!("{}-route.smr", ep.robot));
         std::fs::write(&route, &cfg.route)?;
         cmd.arg("--route").arg(&route);
-    } else {
-        cmd.arg("--lidar").arg(lidar_source(ep).to_string());
     }
+    cmd.arg("--lidar").arg(lidar_source(ep).to_string());
     if let Some(d) = &opts.log_dir {
         cmd.arg("--log-dir").arg(d.join(&ep.robot));
     }
@@ -190,7 +189,7 @@ pub async fn run(cfg: &SimConfig, opts: &DevicesRun) -> Result<DevicesOutput, De
     let watched = watch_run(&world, cfg, &mut handles).await;
     let _ = stop_tx.send(true);
     let (mut agents, mut killed) = finish_agents(&world, handles).await?;
-    let (route_done_s, completed) = watched?;
+    let (route_done_s, completed, stalled_s) = watched?;
     let epoch = world.epoch_s();
     let (mut runs, odometry, collisions, contacts, sim_seconds) = world.with_engine(|e| {
         (
@@ -230,9 +229,9 @@ pub async fn run(cfg: &SimConfig, opts: &DevicesRun) -> Result<DevicesOutput, De
             contacts,
             // The agents send their inputs to a server; here there is none.
             inputs: Vec::new(),
-            // The leader's agent has no LiDAR over the virtual devices yet.
+            // The leader's agent reports its guard in its own log and events.
             leader_guard: Vec::new(),
-            leader_held_s: None,
+            leader_held_s: stalled_s,
         },
         agents,
         killed,
@@ -312,18 +311,33 @@ fn kill_due(world: &VirtualWorld, handles: &mut [AgentRun], t_s: f64) -> Result<
     Ok(())
 }
 
-/// Watches the run until it settles after the route (or fails, or runs out of time): when
-/// the route ended, and whether the run completed.
+/// A convoy standing this long (simulated seconds) with its route unfinished ends the run.
+pub const STALLED_S: f64 = 10.0;
+
+/// Watches the run until it settles after the route (or fails, or runs out of time, or stalls):
+/// when the route ended, whether the run completed, and when it was found stalled.
 async fn watch_run(
     world: &VirtualWorld,
     cfg: &SimConfig,
     handles: &mut [AgentRun],
-) -> Result<(Option<f64>, bool), DevicesError> {
+) -> Result<(Option<f64>, bool, Option<f64>), DevicesError> {
     let mut route_done_s = None;
     let mut settle = Settle::default();
+    let mut stalled = Settle::default();
+    let mut moved = false;
     loop {
         tokio::time::sleep(Duration::from_millis(20)).await;
         let (t, still) = world.with_engine(|e| (e.time_s(), e.all_still()));
+        moved |= !still;
+        // Standing still with the route unfinished: something holds the convoy (a guard
+        // before a robot that will not move again); nobody here would resume it.
+        if moved && route_done_s.is_none() && stalled.settled(still, t, STALLED_S) {
+            tracing::warn!(
+                at_s = t,
+                "the convoy has stood still for {STALLED_S} s with the leader's route unfinished; the run ends here"
+            );
+            return Ok((route_done_s, false, Some(t)));
+        }
         kill_due(world, handles, t)?;
         // The leader's agent returns once its route is done (or it failed, or was killed).
         let leader_done = handles.first_mut().is_some_and(AgentRun::ended);
@@ -332,16 +346,16 @@ async fn watch_run(
             .skip(1)
             .any(|h| matches!(h, AgentRun::Task(t) if t.is_finished()))
         {
-            return Ok((route_done_s, false)); // A follower failed; its error is reported later.
+            return Ok((route_done_s, false, None)); // A follower failed; its error is reported later.
         }
         if leader_done && route_done_s.is_none() {
             route_done_s = Some(t);
         }
         if route_done_s.is_some() && settle.settled(still, t, cfg.settle_s) {
-            return Ok((route_done_s, true));
+            return Ok((route_done_s, true, None));
         }
         if t > cfg.max_sim_s {
-            return Ok((route_done_s, false));
+            return Ok((route_done_s, false, None));
         }
     }
 }
@@ -415,14 +429,15 @@ fn note_contacts_after_kills(
     }
 }
 
-/// An agent for this robot reaching the world as on a real robot: a follower reads the LiDAR's
-/// pseudo-terminal, the leader has none; both talk to this robot's mrc. No server, logs or
+/// An agent for this robot reaching the world as on a real robot: each reads its LiDAR (the
+/// leader's for its guard) and talks to this robot's mrc. No server, logs or
 /// route; set those on the result.
 pub fn agent_config(ep: &Endpoint, leader: bool, params: FollowerParams) -> AgentConfig {
     AgentConfig {
         robot: ep.robot.clone(),
         role: if leader { Role::Leader } else { Role::Follower },
-        lidar: (!leader).then(|| lidar_source(ep)),
+        // Every SMR has its URG: the leader's feeds its collision guard.
+        lidar: Some(lidar_source(ep)),
         mrc_addr: ep.mrc.to_string(),
         route: None,
         params,

@@ -55,7 +55,13 @@ fn assert_stopped_by_mrc(spec: &str, report: &Value, k: &Value) {
     );
     // Stopped for good: what is left is the wheels' own undershoot, not driving.
     assert!(num(k, "max_speed_after_stop_mps") < 0.05, "{spec}: {k}");
-    assert_eq!(report["completed"], true, "{spec}: {report}");
+    // The route is driven to its end, unless the leader's guard holds it before a robot that
+    // stopped in its way (with smr8 dead, the thesis route comes back past smr6 behind it).
+    assert!(
+        report["completed"] == true || report["leader_held_by_guard_s"].is_number(),
+        "{spec}: {report}"
+    );
+    assert_eq!(report["collisions"], 0, "{spec}: {report}");
 }
 
 /// The robots behind `robot` in the report's line.

@@ -130,7 +130,8 @@ pub struct SimOutput {
     /// Every scan at which the leader's guard limited its route.
     pub leader_guard: Vec<GuardNote>,
     /// The run ended here because the leader's guard had held it standing for
-    /// [`LEADER_HELD_S`] (something in its way).
+    /// [`LEADER_HELD_S`] (something in its way); over the devices, because the convoy stood
+    /// still that long with the route unfinished.
     pub leader_held_s: Option<f64>,
 }
 

@@ -13,7 +13,9 @@ use super::config::{
     AgentConfig, AgentError, AgentReport, SERVER_LOSS_STOP, next_control, odometry_body,
     record_event, reset_odometry, tell,
 };
+use super::eyes::{Eyes, next_event};
 use super::route::{RoutePlayer, RouteStep};
+use crate::lidar::LidarEvent;
 use crate::logs::{LogSink, Logs};
 use crate::mrc::{MrcError, MrcLink};
 use crate::uplink::{Control, Uplink};
@@ -36,6 +38,7 @@ pub(crate) async fn run_leader(
     shutdown: impl Future<Output = ()>,
 ) -> Result<AgentReport, AgentError> {
     let mut mrc = MrcLink::connect(&cfg.mrc_addr).await?;
+    let mut eyes = Eyes::open(&cfg).await?;
     let local_logs = Logs::open(cfg.log_dir.as_ref(), false)?;
     let (mut logs, mut uplink) = match cfg.server.clone() {
         Some(u) => (LogSink::disabled(), Some(Uplink::start(u, local_logs)?)),
@@ -54,10 +57,13 @@ pub(crate) async fn run_leader(
         let player = route_player(&route)?;
         let end = play_route(
             &cfg,
-            &mut mrc,
-            &mut logs,
+            Links {
+                mrc: &mut mrc,
+                eyes: &mut eyes,
+                logs: &mut logs,
+                uplink: &mut uplink,
+            },
             player,
-            &mut uplink,
             None,
             &mut shutdown,
         )
@@ -71,7 +77,7 @@ pub(crate) async fn run_leader(
                     // Only a leader still playing the route is resumed (the server aborts the
                     // run of one that comes back without it); that one is inside play_route.
                     Control::StartRun { resume: true, .. } => {}
-                    Control::StartRun { run, route, version, .. } => {
+                    Control::StartRun { run, route, version, params, .. } => {
                         let player = match route.as_deref().map(route_player) {
                             Some(Ok(l)) => l,
                             Some(Err(e)) => {
@@ -82,7 +88,12 @@ pub(crate) async fn run_leader(
                         };
                         tell(&mut uplink, AgentMsg::ParamsAck { run: run.clone(), version });
                         set_current_run(&uplink, Some(&run));
-                        let end = play_route(&cfg, &mut mrc, &mut logs, player, &mut uplink, Some((&run, version)), &mut shutdown).await;
+                        if let Some(e) = eyes.as_mut() {
+                            e.set_params(&params);
+                            e.restart();
+                        }
+                        let links = Links { mrc: &mut mrc, eyes: &mut eyes, logs: &mut logs, uplink: &mut uplink };
+                        let end = play_route(&cfg, links, player, Some((&run, version)), &mut shutdown).await;
                         set_current_run(&uplink, None);
                         let end = end?;
                         if end == RouteEnd::Done {
@@ -106,15 +117,20 @@ pub(crate) async fn run_leader(
                 line = mrc.recv() => match line {
                     Some(Reply::Odometry(s)) => {
                         if let Some(u) = &uplink {
-                            u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, ..Telemetry::default() });
+                            u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, ..guard_telemetry(&eyes) });
                         }
                     }
                     Some(_) => {}
                     None => mrc.lost(),
                 },
+                // Between runs the scans only keep the stream fresh.
+                _ = next_event(&mut eyes) => {}
             }
         }
         mrc.stop_robot().await;
+    }
+    if let Some(e) = eyes {
+        e.close().await;
     }
     logs.finish().await;
     if let Some(u) = uplink {
@@ -122,6 +138,24 @@ pub(crate) async fn run_leader(
     }
     report.mrc_reconnects = mrc.reconnects;
     Ok(report)
+}
+
+/// The leader's links a route is played on.
+struct Links<'a> {
+    mrc: &'a mut MrcLink,
+    eyes: &'a mut Option<Eyes>,
+    logs: &'a mut LogSink,
+    uplink: &'a mut Option<Uplink>,
+}
+
+/// Telemetry's guard fields, the rest default.
+fn guard_telemetry(eyes: &Option<Eyes>) -> Telemetry {
+    let (guard_interventions, guard_last) = eyes.as_ref().map_or((0, None), Eyes::interventions);
+    Telemetry {
+        guard_interventions,
+        guard_last,
+        ..Telemetry::default()
+    }
 }
 
 /// Tells the uplink which run the leader is driving (for the hello after a reconnect).
@@ -135,13 +169,17 @@ fn set_current_run(uplink: &Option<Uplink>, run: Option<&str>) {
 /// the robot has been still for 0.5 s.
 async fn play_route(
     cfg: &AgentConfig,
-    mrc: &mut MrcLink,
-    logs: &mut LogSink,
+    links: Links<'_>,
     mut player: RoutePlayer,
-    uplink: &mut Option<Uplink>,
     run: Option<(&str, u32)>,
     shutdown: &mut (impl Future<Output = ()> + Unpin),
 ) -> Result<RouteEnd, AgentError> {
+    let Links {
+        mrc,
+        eyes,
+        logs,
+        uplink,
+    } = links;
     reset_odometry(mrc).await;
     let mut poll = tokio::time::interval(Duration::from_millis(500));
     loop {
@@ -158,7 +196,10 @@ async fn play_route(
                     }
                     return Ok(RouteEnd::Aborted);
                 }
-                Control::Params { run, version, .. } => {
+                Control::Params { run, version, params } => {
+                    if let Some(e) = eyes.as_mut() {
+                        e.set_params(&params);
+                    }
                     tell(uplink, AgentMsg::ParamsAck { run, version });
                 }
                 Control::StartRun { .. }
@@ -178,14 +219,18 @@ async fn play_route(
                     return Ok(RouteEnd::Aborted);
                 }
             }
+            ev = next_event(eyes) => on_lidar(cfg, mrc, eyes, uplink, run, ev).await,
             line = mrc.recv() => match line {
                 Some(Reply::Odometry(s)) => {
                     logs.odometry(&s);
+                    if let Some(e) = eyes.as_mut() {
+                        e.tick(s.time_s);
+                    }
                     if let Some(u) = uplink.as_mut() {
                         if let Some((r, v)) = run {
                             u.record(r, StreamKind::Odometry, v, odometry_body(&s));
                         }
-                        u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), ..Telemetry::default() });
+                        u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), ..guard_telemetry(eyes) });
                     }
                     let step = player.on_odometry(s);
                     while let Some(e) = player.next_event() {
@@ -195,7 +240,11 @@ async fn play_route(
                     match step {
                         RouteStep::Hold => {}
                         RouteStep::Drive(l, r) => {
-                            if !mrc.drive(l, r).await {
+                            let cmd = eyes.as_mut().map_or((l, r), |e| {
+                                let c = e.drive(s.time_s, l, r);
+                                (c.left_mps, c.right_mps)
+                            });
+                            if !mrc.drive(cmd.0, cmd.1).await {
                                 return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
                             }
                         }
@@ -219,5 +268,44 @@ async fn play_route(
                 }
             }
         }
+    }
+}
+
+/// The leader's LiDAR during a route: a scan through the guard (the held-back command written
+/// at once, an intervention told), or the LiDAR lost (the route held at zero) or back.
+async fn on_lidar(
+    cfg: &AgentConfig,
+    mrc: &mut MrcLink,
+    eyes: &mut Option<Eyes>,
+    uplink: &mut Option<Uplink>,
+    run: Option<(&str, u32)>,
+    ev: LidarEvent,
+) {
+    let Some(e) = eyes.as_mut() else {
+        return;
+    };
+    match ev {
+        LidarEvent::Scan(scan, _) => {
+            let Some((cmd, note)) = e.on_scan(&scan) else {
+                return;
+            };
+            mrc.drive(cmd.left_mps, cmd.right_mps).await;
+            if let Some(n) = note.filter(|n| n.began) {
+                tracing::warn!(robot = %cfg.robot, "{}", n.describe());
+                record_event(uplink, run, EventKind::Guard, n.describe());
+            }
+        }
+        LidarEvent::Lost => {
+            e.set_blind(true);
+            mrc.stop_robot().await;
+            tracing::warn!(robot = %cfg.robot, "leader's LiDAR lost: the route is held until it is back");
+            record_event(
+                uplink,
+                run,
+                EventKind::Error,
+                "LiDAR lost: route held at zero".into(),
+            );
+        }
+        LidarEvent::Back => e.set_blind(false),
     }
 }

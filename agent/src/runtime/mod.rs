@@ -6,11 +6,12 @@
 //! # Layout
 //! - [`config`]: what an agent is given and reports, and what both loops share.
 //! - [`follower`]: the follower's loop, one method per event.
-//! - [`leader`]: the leader's loop.
+//! - [`leader`]: the leader's loop; `eyes`: its LiDAR and collision guard.
 //! - [`route`]: the route played as dead-man wheel commands (pure).
 //! - [`versions`]: which parameter version is in force (newer ones only, each acknowledged once).
 
 pub mod config;
+mod eyes;
 pub mod follower;
 pub mod leader;
 pub mod route;
