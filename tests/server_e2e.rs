@@ -1,6 +1,7 @@
 //! The coordinator with real agents on the virtual devices: a run started over REST, a
 //! parameter push acknowledged by every agent, the server and one agent killed and restarted
-//! mid-run without losing or duplicating a record, and e-stop latency measured.
+//! mid-run without losing or duplicating a record (the convoy stopping together when the agent
+//! dies, and resumed by an operator once it is back), and e-stop latency measured.
 
 mod common;
 
@@ -239,13 +240,6 @@ fn data_rows(csv: &str) -> Vec<String> {
 }
 
 /// Whether `robot` is listed online by the server.
-async fn online(addr: std::net::SocketAddr, robot: &str) -> bool {
-    let (_, robots) = json_http(addr, "GET", "/api/robots", None).await;
-    robots
-        .as_array()
-        .is_some_and(|a| a.iter().any(|r| r["id"] == robot && r["online"] == true))
-}
-
 fn moving(w: &VirtualWorld) -> bool {
     w.with_engine(|e| e.robots.iter().all(|r| r.command().0 > 0.02))
 }
@@ -268,7 +262,7 @@ async fn lab() -> (Lab, ServerProcess) {
     let dir = std::env::temp_dir().join(format!("convoy-e2e-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let data = dir.join("server");
-    let ids = scenario::robot_ids(2);
+    let ids = scenario::robot_ids(3);
     let tokens: Vec<String> = ids
         .iter()
         .map(|r| {
@@ -286,11 +280,11 @@ async fn lab() -> (Lab, ServerProcess) {
     let world = VirtualWorld::start(DeviceConfig {
         engine: EngineConfig {
             ids: ids.clone(),
-            starts: scenario::start_line(2),
-            world: scenario::straight_world(2),
+            starts: scenario::start_line(3),
+            world: scenario::straight_world(3),
             lidar: LidarSpec::default(),
             seed: 2,
-            robots: vec![convoy_sim::dynamics::RobotSpec::default(); 3],
+            robots: vec![convoy_sim::dynamics::RobotSpec::default(); 4],
             record: false,
         },
         time_scale: 2.0,
@@ -309,6 +303,57 @@ async fn lab() -> (Lab, ServerProcess) {
         world,
     };
     (lab, server)
+}
+
+/// After a robot's agent died: every other robot of the run at zero by its own odometry (the
+/// world's time then), and the run held with that robot and the cause.
+async fn stop_together_after_kill(lab: &Lab, run: &str) -> f64 {
+    let others = [0, 1, 3];
+    let mut stopped_s = None;
+    let standing = wait_for(Duration::from_secs(10), || {
+        let (t, still) = lab.world.with_engine(|e| {
+            let still = others
+                .iter()
+                .all(|&i| e.robots[i].odo_velocity_mps.abs() < 1e-9);
+            (e.time_s(), still)
+        });
+        if still {
+            stopped_s = Some(t);
+        }
+        still
+    })
+    .await;
+    assert!(standing, "the others kept driving after smr15's agent died");
+    let (st, hold) = json_http(lab.addr, "GET", &format!("/api/runs/{run}/hold"), None).await;
+    assert_eq!(st, 200, "{hold}");
+    assert_eq!(hold["held"]["robot"], "smr15", "{hold}");
+    assert!(
+        hold["held"]["cause"]
+            .as_str()
+            .is_some_and(|c| c.contains("agent was lost")),
+        "{hold}"
+    );
+    let (_, r) = json_http(lab.addr, "GET", &format!("/api/runs/{run}"), None).await;
+    assert_eq!(r["state"], "running", "held, not ended: {r}");
+    stopped_s.unwrap_or(f64::INFINITY)
+}
+
+/// The held run, its robot back: still standing until an operator resumes it, then driving.
+async fn resume_held_run(lab: &Lab, run: &str) {
+    assert!(
+        lab.world
+            .with_engine(|e| e.robots.iter().all(|r| r.command() == (0.0, 0.0))),
+        "a robot drove before the run was resumed"
+    );
+    let (st, body) = json_http(lab.addr, "POST", &format!("/api/runs/{run}/resume"), None).await;
+    assert_eq!(st, 200, "{body}");
+    assert_eq!(body["held"]["robot"], "smr15", "{body}");
+    assert!(
+        wait_for(Duration::from_secs(20), || moving(&lab.world)).await,
+        "the convoy did not drive again after the resume"
+    );
+    let (st, again) = json_http(lab.addr, "POST", &format!("/api/runs/{run}/resume"), None).await;
+    assert_eq!(st, 409, "resuming a run that is not held: {again}");
 }
 
 /// Creates and starts a run; its id once every robot moves.
@@ -335,7 +380,7 @@ async fn push_is_acknowledged_by_all(addr: std::net::SocketAddr, run: &str) {
     )
     .await;
     assert_eq!((st, v["version"].clone()), (200, json!(2)), "{v}");
-    let all = json!({"smr11": true, "smr8": true, "smr15": true});
+    let all = json!({"smr11": true, "smr8": true, "smr15": true, "smr6": true});
     let acked = until(Duration::from_secs(10), || async {
         let (_, p) = json_http(addr, "GET", &format!("/api/runs/{run}/params"), None).await;
         p["history"][1]["acked"] == all
@@ -498,8 +543,10 @@ async fn leader_stops_without_the_server(lab: &Lab, server: ServerProcess) {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn run_from_the_server_with_restarts_and_estop() {
     let (lab, server) = lab().await;
-    // smr11 and smr8 run in this process; smr15 is a separate `convoy agent` process.
-    let agents: Vec<Agent> = (0..2)
+    // smr11, smr8 and smr6 run in this process; smr15 (the second follower) is a separate
+    // `convoy agent` process.
+    let agents: Vec<Agent> = [0, 1, 3]
+        .into_iter()
         .map(|i| spawn_agent(&lab.world, i, lab.addr, &lab.tokens[i], &lab.dir))
         .collect();
     let victim = spawn_agent_process(&lab.world, 2, lab.addr, &lab.tokens[2], &lab.dir);
@@ -526,15 +573,28 @@ async fn run_from_the_server_with_restarts_and_estop() {
         "agents did not come back"
     );
 
-    // Kill one follower's agent process (SIGKILL) and start it again with the same spool and logs.
+    // Kill the second follower's agent process (SIGKILL): the convoy stops together.
     assert!(wait_for(Duration::from_secs(10), || moving(&lab.world)).await);
+    let killed_s = lab.world.time_s();
     drop(victim);
-    let offline = until(Duration::from_secs(10), || async {
-        !online(lab.addr, "smr15").await
-    })
-    .await;
-    assert!(offline, "the server did not see smr15 go");
+    let stopped_s = stop_together_after_kill(&lab, &run).await;
+    eprintln!(
+        "smr15's agent killed: smr11, smr8 and smr6 at zero by their own odometry {:.2} s later (simulated)",
+        stopped_s - killed_s
+    );
+    assert!(
+        stopped_s - killed_s <= 1.5,
+        "the others stood only {:.2} s after the kill",
+        stopped_s - killed_s
+    );
+    // Start it again with the same spool and logs: the run stays held until an operator
+    // resumes it; then the robots drive again.
     let victim = spawn_agent_process(&lab.world, 2, lab.addr, &lab.tokens[2], &lab.dir);
+    assert!(
+        all_online(lab.addr, &lab.ids).await,
+        "smr15 did not come back"
+    );
+    resume_held_run(&lab, &run).await;
 
     // The run finishes by itself: route done and everyone still.
     let finished = until(Duration::from_secs(60), || async {
@@ -561,7 +621,7 @@ async fn run_from_the_server_with_restarts_and_estop() {
     logs_match(&lab, &run).await;
 
     // E-stop latency and the leader's stop without the server, with fresh agents.
-    let agents: Vec<Agent> = (0..3)
+    let agents: Vec<Agent> = (0..4)
         .map(|i| {
             spawn_agent(
                 &lab.world,

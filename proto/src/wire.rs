@@ -53,12 +53,14 @@ pub enum EventKind {
     Alarm,
     /// A robot's collision guard began to hold it back (what it saw, speeds before and after).
     Guard,
+    /// The run was held (the convoy stopped together, with the cause) or released.
+    Held,
     #[serde(other)]
     Other,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 13] = [
+    pub const ALL: [EventKind; 14] = [
         EventKind::Created,
         EventKind::Running,
         EventKind::Finished,
@@ -71,6 +73,7 @@ impl EventKind {
         EventKind::Audit,
         EventKind::Alarm,
         EventKind::Guard,
+        EventKind::Held,
         EventKind::Other,
     ];
 
@@ -88,6 +91,7 @@ impl EventKind {
             EventKind::Audit => "audit",
             EventKind::Alarm => "alarm",
             EventKind::Guard => "guard",
+            EventKind::Held => "held",
             EventKind::Other => "other",
         }
     }
@@ -220,6 +224,12 @@ pub struct Telemetry {
     #[serde(default)]
     pub spool_records: u64,
     /// Interventions of the collision guard since the agent started, and the latest one.
+    /// The guard limits this step's command.
+    #[serde(default)]
+    pub guard_holding: bool,
+    /// The run is held: the robot stands until it is released.
+    #[serde(default)]
+    pub held: bool,
     #[serde(default)]
     pub guard_interventions: u64,
     #[serde(default)]
@@ -362,6 +372,12 @@ pub enum ServerMsg {
     },
     StopRun {
         run: String,
+    },
+    /// The run is held (`on`): the robot stands, keeping the run, until it is released; the
+    /// convoy stops together when one of its robots stops.
+    Hold {
+        run: String,
+        on: bool,
     },
     EStop,
     /// Start or stop sending [`AgentMsg::Beams`] (a dashboard shows the LiDAR beams).

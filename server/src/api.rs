@@ -307,6 +307,53 @@ pub async fn stop_run(
     }))
 }
 
+/// Whether a run is held, and why.
+#[utoipa::path(get, path = "/api/runs/{id}/hold", tag = "runs", params(("id" = String, Path)),
+    responses((status = 200, body = crate::model::RunHoldView), (status = 401, body = ErrorBody),
+        (status = 404, body = ErrorBody)))]
+pub async fn run_hold(
+    State(s): State<Shared>,
+    Path(id): Path<String>,
+) -> Result<Json<crate::model::RunHoldView>, ApiError> {
+    let run = find_run(&s, &id).await?;
+    Ok(Json(crate::model::RunHoldView {
+        held: s.holds.get(&run.id),
+        run: run.id,
+    }))
+}
+
+/// Resumes a held run once every robot of it is online again: the convoy drives on (an
+/// operator's action, audited). 409 when it is not held or a robot is still offline.
+#[utoipa::path(post, path = "/api/runs/{id}/resume", tag = "runs", params(("id" = String, Path)),
+    responses((status = 200, body = crate::model::RunHoldView, description = "released; `held` is the hold that was lifted"),
+        (status = 401, body = ErrorBody), (status = 403, body = ErrorBody),
+        (status = 404, body = ErrorBody), (status = 409, body = ErrorBody)))]
+pub async fn resume_run(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+    Path(id): Path<String>,
+) -> Result<Json<crate::model::RunHoldView>, ApiError> {
+    let run = find_run(&s, &id).await?;
+    if run.state != RunState::Running {
+        return Err(ApiError::Conflict(format!(
+            "run {id} is {}, not running",
+            run.state.as_str()
+        )));
+    }
+    let hold = crate::halt::resume(&s, &run.id, &run.order)
+        .await
+        .map_err(|e| ApiError::Conflict(e.to_string()))?;
+    let detail = format!(
+        "held since {:.1} ({}: {})",
+        hold.since_s, hold.robot, hold.cause
+    );
+    audit::record(&s, &who, Some(&id), "resume run", detail).await;
+    Ok(Json(crate::model::RunHoldView {
+        run: id,
+        held: Some(hold),
+    }))
+}
+
 /// E-stop: every connected robot stops at once, ahead of anything queued; running runs
 /// abort; the hall stays stopped (the latch) until an operator clears it. A viewer may press
 /// it. The body may say where it came from: `{"source": "button"}`.

@@ -28,6 +28,7 @@
 //! - [`extract`]: JSON bodies whose errors name the field.
 //! - [`runs`]: looking runs up and changing their state, in one place.
 //! - [`supervisor`]: finishes runs once the route is done and everyone is still.
+//! - [`halt`]: the convoy stops together: a run held when one of its robots stops.
 
 pub mod access;
 pub mod alarms;
@@ -40,6 +41,7 @@ pub mod estop;
 pub mod export;
 pub mod extract;
 pub mod foxglove;
+pub mod halt;
 pub mod hub;
 pub mod intake;
 pub mod latch;
@@ -112,6 +114,8 @@ pub struct AppState {
     pub allowed_origins: Vec<String>,
     /// The hall's e-stop latch.
     pub estop: estop::EstopState,
+    /// Runs held because one of their robots stopped ([`halt`]).
+    pub holds: halt::Holds,
     /// This server's name among replicas on one store ([`peers`]).
     pub replica: u64,
     pub metrics: metrics::Metrics,
@@ -198,6 +202,7 @@ impl AppState {
                 sessions: access::Sessions::default(),
                 allowed_origins: options.allowed_origins,
                 estop: estop::EstopState::default(),
+                holds: halt::Holds::default(),
                 replica: peers::replica_id(),
                 metrics: metrics::Metrics::new(),
                 alarms: Default::default(),
@@ -285,6 +290,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(api::robot_geometry))
         .routes(routes!(api::list_runs))
         .routes(routes!(api::get_run))
+        .routes(routes!(api::run_hold))
         .routes(routes!(api::estop, api::estop_state))
         .routes(routes!(api::estop_run))
         .routes(routes!(api::presets))
@@ -308,6 +314,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(api::create_run))
         .routes(routes!(api::start_run))
         .routes(routes!(api::stop_run))
+        .routes(routes!(api::resume_run))
         .routes(routes!(api::sim_reset))
         .routes(routes!(api::put_params))
         .routes(routes!(api::estop_clear))

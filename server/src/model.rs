@@ -73,6 +73,24 @@ pub struct RunRow {
     pub finished_at: Option<f64>,
 }
 
+/// A run's hold: when one of its robots stopped, the convoy stopped together (the cause, the
+/// robot, since when); none while it drives.
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct RunHoldView {
+    pub run: String,
+    pub held: Option<Hold>,
+}
+
+/// Why and since when a run is held (the convoy stopped together with one of its robots).
+#[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
+pub struct Hold {
+    /// The robot that stopped.
+    pub robot: String,
+    pub cause: String,
+    /// Server time (Unix seconds).
+    pub since_s: f64,
+}
+
 /// What the live WebSocket (`/api/live/ws`) sends to browsers, one JSON object per message
 /// with its `type`.
 #[derive(Debug, Clone, PartialEq, Serialize)]

@@ -160,6 +160,7 @@ pub async fn run(s: Shared) {
     loop {
         every.tick().await;
         let now_s = unix_now_s();
+        crate::halt::check_standing(&s, now_s).await;
         let now = conditions(&s, &mut spools, now_s);
         let changes = s
             .alarms

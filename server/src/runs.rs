@@ -134,6 +134,9 @@ pub async fn load_running(s: &Shared) {
 
 /// Keeps [`crate::AppState::running`] in step with a change of state.
 pub fn note_state(s: &Shared, run: &RunRow, state: RunState) {
+    if state != RunState::Running {
+        crate::halt::forget(s, &run.id);
+    }
     let mut running = s.running.lock().unwrap_or_else(|e| e.into_inner());
     if state == RunState::Running {
         running.insert(run.id.clone(), run.order.clone());

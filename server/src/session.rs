@@ -103,6 +103,8 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
     s.hub.disconnect(&robot, reg.conn_id);
     if !s.hub.is_online(&robot) {
         crate::peers::tell_presence(&s, &robot, false);
+        // The convoy stops together: nobody drives this robot now.
+        crate::halt::hold_runs_of(&s, &robot, "its agent was lost").await;
     }
     s.wake.poke();
     writer.abort();

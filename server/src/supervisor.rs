@@ -174,6 +174,13 @@ pub async fn reconcile(
                     version,
                     resume: true,
                 });
+                // Into a held run: it stands with the others until an operator resumes it.
+                if s.holds.get(&run.id).is_some() {
+                    let _ = tx.try_send(ServerMsg::Hold {
+                        run: run.id.clone(),
+                        on: true,
+                    });
+                }
             }
             Err(e) => tracing::error!(run = %run.id, error = %e, "cannot resume run"),
         }

@@ -99,6 +99,11 @@ impl Eyes {
         out
     }
 
+    /// Whether the guard holds the route back now.
+    pub(crate) fn holding(&self) -> bool {
+        self.guard.limit_mps().is_some()
+    }
+
     /// mrc's clock moved on (an odometry sample).
     pub(crate) fn tick(&mut self, t_s: f64) {
         self.time_s = t_s;

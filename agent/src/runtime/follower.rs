@@ -6,7 +6,7 @@ use std::collections::VecDeque;
 use std::future::Future;
 use std::time::{Duration, Instant};
 
-use convoy_follower::{Follower, Relayed};
+use convoy_follower::{Follower, Relayed, WheelCommand};
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyRecorder;
 use convoy_proto::smrcl::Reply;
@@ -89,6 +89,8 @@ struct FollowerLoop {
     /// and its latest intervention.
     guard_before: u64,
     guard_last: Option<convoy_proto::GuardNote>,
+    /// The run is held by the server: the robot stands until released.
+    held: bool,
 }
 
 impl FollowerLoop {
@@ -148,6 +150,8 @@ impl FollowerLoop {
             received_s: t - scan.received.saturating_duration_since(at).as_secs_f64(),
         });
         let (cmd, rec) = self.follower.step(t, &view, pose, &self.params, relayed);
+        // Held with its run, the robot stands (the follower keeps tracking for the release).
+        let cmd = if self.held { WheelCommand::STOP } else { cmd };
         let written = self.mrc.drive(cmd.left_mps, cmd.right_mps).await;
         let latency_ms = written.then(|| scan.received.elapsed().as_secs_f64() * 1000.0);
         if let Some(ms) = latency_ms {
@@ -231,6 +235,8 @@ impl FollowerLoop {
             ahead_lidar_m: (rec.cluster_size > 0)
                 .then_some(Vec2::new(rec.centroid_x_m, rec.centroid_y_m)),
             dropped_frames: self.report.dropped_frames,
+            guard_holding: rec.guard.is_some(),
+            held: self.held,
             guard_interventions: self.follower.guard_interventions() + self.guard_before,
             guard_last: self.guard_last,
             ..Telemetry::default()
@@ -291,6 +297,7 @@ impl FollowerLoop {
                 let same_run = self.run.as_ref().is_some_and(|(r, _)| *r == run);
                 if !(resume && same_run) {
                     self.versions.clear();
+                    self.held = false;
                     self.guard_before += self.follower.guard_interventions();
                     self.follower = Follower::new();
                     self.follower_fresh = true;
@@ -339,6 +346,15 @@ impl FollowerLoop {
                     EventKind::Estop,
                     "motorcmds 0 0, flushcmds".into(),
                 );
+            }
+            Control::Hold { run, on } => {
+                if self.run.as_ref().is_some_and(|(r, _)| *r == run) {
+                    self.held = on;
+                    if on {
+                        self.mrc.stop_robot().await;
+                    }
+                    tracing::warn!(robot = %self.cfg.robot, run = %run, held = on, "run hold");
+                }
             }
             Control::Beams { on } => self.beams_on = on,
             // The uplink's own business.
@@ -465,6 +481,7 @@ async fn open(cfg: AgentConfig) -> Result<(FollowerLoop, LidarLink, LidarSource)
         ahead_speed: None,
         guard_before: 0,
         guard_last: None,
+        held: false,
     };
     Ok((lp, link, source))
 }

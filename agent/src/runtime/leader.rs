@@ -108,7 +108,8 @@ pub(crate) async fn run_leader(
                         tell(&mut uplink, AgentMsg::ParamsAck { run, version });
                     }
                     Control::StopRun { .. } | Control::EStop => mrc.stop_robot().await,
-                    Control::Beams { .. }
+                    Control::Hold { .. }
+                    | Control::Beams { .. }
                     | Control::AheadSpeed { .. }
                     | Control::Ack { .. }
                     | Control::Resend { .. }
@@ -152,6 +153,7 @@ struct Links<'a> {
 fn guard_telemetry(eyes: &Option<Eyes>) -> Telemetry {
     let (guard_interventions, guard_last) = eyes.as_ref().map_or((0, None), Eyes::interventions);
     Telemetry {
+        guard_holding: eyes.as_ref().is_some_and(Eyes::holding),
         guard_interventions,
         guard_last,
         ..Telemetry::default()
@@ -182,6 +184,8 @@ async fn play_route(
     } = links;
     reset_odometry(mrc).await;
     let mut poll = tokio::time::interval(Duration::from_millis(500));
+    // Held with its run, the route stands (its statements wait on the odometry).
+    let mut held = false;
     loop {
         tokio::select! {
             () = &mut *shutdown => {
@@ -202,6 +206,14 @@ async fn play_route(
                     }
                     tell(uplink, AgentMsg::ParamsAck { run, version });
                 }
+                Control::Hold { run: r, on } if run.is_some_and(|(id, _)| id == r) => {
+                    held = on;
+                    if on {
+                        mrc.stop_robot().await;
+                    }
+                    tracing::warn!(robot = %cfg.robot, run = %r, held = on, "run hold: the route {}", if on { "stands" } else { "goes on" });
+                }
+                Control::Hold { .. } => {}
                 Control::StartRun { .. }
                 | Control::Beams { .. }
                 | Control::AheadSpeed { .. }
@@ -230,7 +242,7 @@ async fn play_route(
                         if let Some((r, v)) = run {
                             u.record(r, StreamKind::Odometry, v, odometry_body(&s));
                         }
-                        u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), ..guard_telemetry(eyes) });
+                        u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), held, ..guard_telemetry(eyes) });
                     }
                     let step = player.on_odometry(s);
                     while let Some(e) = player.next_event() {
@@ -240,6 +252,7 @@ async fn play_route(
                     match step {
                         RouteStep::Hold => {}
                         RouteStep::Drive(l, r) => {
+                            let (l, r) = if held { (0.0, 0.0) } else { (l, r) };
                             let cmd = eyes.as_mut().map_or((l, r), |e| {
                                 let c = e.drive(s.time_s, l, r);
                                 (c.left_mps, c.right_mps)
