@@ -50,24 +50,15 @@ pub(crate) async fn run_leader(
     };
     tokio::pin!(shutdown);
     if uplink.is_none() {
-        let route = cfg
-            .route
-            .clone()
-            .ok_or_else(|| AgentError::Config("a leader needs --route".into()))?;
-        let player = route_player(&route)?;
-        let end = play_route(
-            &cfg,
-            Links {
-                mrc: &mut mrc,
-                eyes: &mut eyes,
-                logs: &mut logs,
-                uplink: &mut uplink,
-            },
-            player,
-            None,
-            &mut shutdown,
-        )
-        .await?;
+        let route = cfg.route.as_deref().map(route_player).transpose()?;
+        let player = route.ok_or_else(|| AgentError::Config("a leader needs --route".into()))?;
+        let links = Links {
+            mrc: &mut mrc,
+            eyes: &mut eyes,
+            logs: &mut logs,
+            uplink: &mut uplink,
+        };
+        let end = play_route(&cfg, links, player, None, &mut shutdown).await?;
         report.route_done = end == RouteEnd::Done;
     } else {
         loop {
@@ -249,27 +240,8 @@ async fn play_route(
                         let (k, of) = player.progress();
                         tracing::debug!(robot = %cfg.robot, event = %e, statement = k, of, "route");
                     }
-                    match step {
-                        RouteStep::Hold => {}
-                        RouteStep::Drive(l, r) => {
-                            let (l, r) = if held { (0.0, 0.0) } else { (l, r) };
-                            let cmd = eyes.as_mut().map_or((l, r), |e| {
-                                let c = e.drive(s.time_s, l, r);
-                                (c.left_mps, c.right_mps)
-                            });
-                            if !mrc.drive(cmd.0, cmd.1).await {
-                                return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
-                            }
-                        }
-                        RouteStep::ResetOdometry => reset_odometry(mrc).await,
-                        RouteStep::Done => {
-                            mrc.stop_robot().await;
-                            return Ok(RouteEnd::Done);
-                        }
-                        RouteStep::ResetFailed => {
-                            mrc.stop_robot().await;
-                            return Err(AgentError::Config(format!("mrc at {} did not zero the odometry within 2 s of `set \"$odox\" 0`", cfg.mrc_addr)));
-                        }
+                    if let Some(end) = on_step(cfg, mrc, eyes, held, s.time_s, step).await? {
+                        return Ok(end);
                     }
                 }
                 Some(_) => {}
@@ -282,6 +254,44 @@ async fn play_route(
             }
         }
     }
+}
+
+/// One step of the route player: the wheel command written (held at zero while the run is
+/// held, through the guard), the odometry reset, or the route's end.
+async fn on_step(
+    cfg: &AgentConfig,
+    mrc: &mut MrcLink,
+    eyes: &mut Option<Eyes>,
+    held: bool,
+    time_s: f64,
+    step: RouteStep,
+) -> Result<Option<RouteEnd>, AgentError> {
+    match step {
+        RouteStep::Hold => {}
+        RouteStep::Drive(l, r) => {
+            let (l, r) = if held { (0.0, 0.0) } else { (l, r) };
+            let cmd = eyes.as_mut().map_or((l, r), |e| {
+                let c = e.drive(time_s, l, r);
+                (c.left_mps, c.right_mps)
+            });
+            if !mrc.drive(cmd.0, cmd.1).await {
+                return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
+            }
+        }
+        RouteStep::ResetOdometry => reset_odometry(mrc).await,
+        RouteStep::Done => {
+            mrc.stop_robot().await;
+            return Ok(Some(RouteEnd::Done));
+        }
+        RouteStep::ResetFailed => {
+            mrc.stop_robot().await;
+            return Err(AgentError::Config(format!(
+                "mrc at {} did not zero the odometry within 2 s of `set \"$odox\" 0`",
+                cfg.mrc_addr
+            )));
+        }
+    }
+    Ok(None)
 }
 
 /// The leader's LiDAR during a route: a scan through the guard (the held-back command written
