@@ -158,7 +158,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         // The dashboard's "back to the start line" (refused by the server while a run goes).
         let (reset_tx, mut reset_rx) = tokio::sync::mpsc::channel::<()>(1);
         let _ = state.sim_reset.set(reset_tx);
-        show_world(&state, &hall);
+        show_world(&state, &hall, &ids, &starts);
         let resets = async {
             while reset_rx.recv().await.is_some() {
                 world.with_engine(|e| e.reset_robots(&starts));
@@ -245,14 +245,25 @@ fn default_data_dir() -> anyhow::Result<PathBuf> {
 }
 
 /// The simulated hall's walls, for the dashboard's map.
-fn show_world(state: &Shared, hall: &convoy_sim::world::World) {
+fn show_world(
+    state: &Shared,
+    hall: &convoy_sim::world::World,
+    ids: &[String],
+    starts: &[convoy_proto::Pose2],
+) {
     let walls = hall
         .walls
         .iter()
         .map(|w| [w.a.x, w.a.y, w.b.x, w.b.y])
         .collect();
+    let starts = ids
+        .iter()
+        .zip(starts)
+        .map(|(id, p)| (id.clone(), [p.x, p.y, p.heading_rad]))
+        .collect();
     let _ = state.world.set(convoy_server::model::WorldView {
         walls,
         source: "simulation".into(),
+        starts,
     });
 }

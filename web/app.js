@@ -160,13 +160,40 @@ async function refreshRuns() {
 
 /** The running convoys: each opens (the map's route, the plots' targets and the parameters
  * follow it) or e-stops alone; the hall's e-stop stays at the top. */
+const holds = new Map(); // run id -> {robot, cause, since_s} while the convoy is held
+/** Each running run's hold (the convoy stopped together when one of its robots stopped). */
+async function refreshHolds() {
+  const running = runs.filter((r) => r.state === "running");
+  let changed = false;
+  for (const r of running) {
+    const h = await api(`/api/runs/${q(r.id)}/hold`);
+    if (!h.ok) continue;
+    const held = (await h.json()).held;
+    if (JSON.stringify(held) !== JSON.stringify(holds.get(r.id) || null)) changed = true;
+    if (held) holds.set(r.id, held); else holds.delete(r.id);
+  }
+  if (changed) renderConvoys();
+}
+setInterval(() => { if (runs.some((r) => r.state === "running")) refreshHolds(); }, 1000);
+function heldText(r) {
+  const h = holds.get(r.id);
+  return h ? ` <span class="held" role="status">HELD: ${esc(h.robot)} stopped (${esc(h.cause)})</span>` +
+    (may("operator") ? ` <button class="resumerun" data-run="${esc(r.id)}" type="button">resume</button>` : "") : "";
+}
 function renderConvoys() {
   const running = runs.filter((r) => r.state === "running");
   setText($("convoycount"), running.length ? `${running.length} running` : "");
   $("convoylist").innerHTML = running.map((r) =>
     `<li data-run="${esc(r.id)}"${r.id === currentRun() ? ' class="opened"' : ""}><span class="runname">${esc(runName(r))}</span> ` +
     `<button class="openrun" data-run="${esc(r.id)}" type="button"${r.id === currentRun() ? " aria-pressed=\"true\"" : ""}>open</button> ` +
-    `<button class="estoprun" data-run="${esc(r.id)}" type="button">e-stop this convoy</button></li>`).join("") || "<li>none running</li>";
+    `<button class="estoprun" data-run="${esc(r.id)}" type="button">e-stop this convoy</button>${heldText(r)}</li>`).join("") || "<li>none running</li>";
+  document.querySelectorAll("#convoylist button.resumerun").forEach((b) => {
+    b.onclick = async () => {
+      const r = await api(`/api/runs/${q(b.dataset.run)}/resume`, { method: "POST" });
+      say(r.ok ? `run ${b.dataset.run} resumed: the convoy drives on` : `resume refused: ${await errorText(r)}`, !r.ok);
+      refreshHolds();
+    };
+  });
   document.querySelectorAll("#convoylist button.openrun").forEach((b) => {
     b.onclick = () => { opened = b.dataset.run; refreshRuns(); loadParams(currentRun(), true); };
   });

@@ -165,6 +165,62 @@ fn check_order(order: &[String], known: &[String], s: &Shared) -> Result<(), Api
     Ok(())
 }
 
+/// 422 when the hall's map is known and the route's plan (from the leader's start, when the
+/// map knows it) brings the robot's footprint within `margin_m` of a wall: the statement and the wall
+/// named, before any robot moves.
+async fn route_fits(
+    s: &Shared,
+    route: &str,
+    leader: Option<&String>,
+    margin_m: f64,
+) -> Result<(), ApiError> {
+    let Some(world) = s.world.get() else {
+        return Ok(());
+    };
+    let start = leader
+        .and_then(|l| world.starts.get(l))
+        .map_or_else(convoy_proto::Pose2::default, |p| {
+            convoy_proto::Pose2::new(p[0], p[1], p[2])
+        });
+    let walls: Vec<_> = world
+        .walls
+        .iter()
+        .map(|w| {
+            (
+                convoy_proto::Vec2::new(w[0], w[1]),
+                convoy_proto::Vec2::new(w[2], w[3]),
+            )
+        })
+        .collect();
+    let text = route.to_string();
+    let misfit = tokio::task::spawn_blocking(move || {
+        let program = convoy_proto::smrcl::parse_program(&text).ok()?;
+        let robot = convoy_proto::robot::SMR;
+        let plan = convoy_proto::smrcl::plan(program, robot.wheel_base_m);
+        let m = convoy_proto::smrcl::first_misfit(
+            &plan,
+            start,
+            &walls,
+            &robot.footprint,
+            margin_m,
+        )?;
+        let what = convoy_proto::smrcl::statement_text(&text, m.statement).map_or_else(
+            || "the start".to_string(),
+            |(line, t)| format!("statement {} (line {line}, `{t}`)", m.statement),
+        );
+        Some(format!(
+            "the route does not fit the hall: at {what} the robot would pass {:.2} m from wall {} ({:.2}, {:.2})-({:.2}, {:.2}); the footprint needs {margin_m:.2} m",
+            m.clearance_m, m.wall, m.wall_a.x, m.wall_a.y, m.wall_b.x, m.wall_b.y
+        ))
+    })
+    .await
+    .map_err(|e| ApiError::Internal(e.to_string()))?;
+    match misfit {
+        Some(message) => Err(ApiError::invalid(message, Some("route"))),
+        None => Ok(()),
+    }
+}
+
 /// Creates a run: order, route and parameters are checked; it waits to be started.
 #[utoipa::path(post, path = "/api/runs", tag = "runs", request_body = CreateRun,
     responses((status = 201, body = Created), (status = 401, body = ErrorBody),
@@ -184,6 +240,8 @@ pub async fn create_run(
         req.preset,
         &req.params,
     ))?;
+    let margin_m = params.guard.map_or(0.0, |g| g.margin_m);
+    route_fits(&s, route_text(&req.route), req.order.first(), margin_m).await?;
     let id = format!(
         "run-{}",
         crate::auth::generate()

@@ -507,6 +507,11 @@ pub struct WorldView {
     /// What drew them: "simulation", a file name; empty when no map was given.
     #[serde(default)]
     pub source: String,
+    /// Where robots stand at their start (`[x, y, heading_rad]`), when known (a simulation's
+    /// lanes): a run's route is checked against the walls from its leader's; else from the
+    /// origin.
+    #[serde(default, skip_serializing_if = "std::collections::BTreeMap::is_empty")]
+    pub starts: BTreeMap<String, [f64; 3]>,
 }
 
 /// A route the server knows by name.

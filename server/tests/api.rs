@@ -132,8 +132,19 @@ async fn agents_connect(
 }
 
 async fn bad_runs_are_refused(state: &Shared) {
+    // The hall's map: one short wall 25 m ahead of the start line, far from the thesis route.
+    let _ = state.world.set(convoy_server::model::WorldView {
+        walls: vec![[25.0, -0.5, 25.0, 0.5]],
+        source: "test".into(),
+        starts: Default::default(),
+    });
     // 422s (and 409s) naming the problem.
     let bad = [
+        (
+            json!({"order": ["smr11", "smr8"], "route": "fwd 1 @v0.3\ndrive @v0.3 :($drivendist > 30)\nstop\n"}),
+            "the route does not fit the hall: at statement 2 (line 2, `drive @v0.3 :($drivendist > 30)`) the robot would pass 0.03 m from wall 0 (25.00, -0.50)-(25.00, 0.50); the footprint needs 0.05 m",
+            Some("route"),
+        ),
         (json!({"order": []}), "order is empty", Some("order")),
         (
             json!({"order": ["smr11", "smr99"]}),
