@@ -29,6 +29,10 @@ pub enum AlarmKind {
     LostTrack,
     Estop,
     SpoolGrowing,
+    /// A robot's collision guard holds it back.
+    Guard,
+    /// A run is held: its convoy stopped together.
+    Held,
 }
 
 impl AlarmKind {
@@ -40,6 +44,8 @@ impl AlarmKind {
             AlarmKind::LostTrack => "lost_track",
             AlarmKind::Estop => "estop",
             AlarmKind::SpoolGrowing => "spool_growing",
+            AlarmKind::Guard => "guard",
+            AlarmKind::Held => "held",
         }
     }
 }

@@ -69,6 +69,13 @@ fn conditions(
                     _ => {}
                 }
             }
+            if t.guard_holding {
+                let what = t.guard_last.map_or_else(
+                    || "its collision guard holds it back".to_string(),
+                    |n| n.describe(),
+                );
+                out.push(on(AlarmKind::Guard, &r.id, what));
+            }
             let history = spools.entry(r.id.clone()).or_default();
             history.push_back((now_s, t.spool_records));
             while history
@@ -96,6 +103,15 @@ fn conditions(
                 AlarmKind::LinkSilent,
                 robot,
                 format!("offline during run {run}"),
+            ));
+        }
+    }
+    for run in running.keys() {
+        if let Some(h) = s.holds.get(run) {
+            out.push(on(
+                AlarmKind::Held,
+                &h.robot,
+                format!("run {run} held: {} stopped ({})", h.robot, h.cause),
             ));
         }
     }

@@ -1,8 +1,8 @@
 //! A lockstep run as a recording: each follower's inputs and records, every robot's odometry
 //! and ground truth, on simulated time; each follower's parameters as version 1.
 
-use convoy_proto::wire::{OdometryRecord, Role};
-use convoy_record::{ParamVersion, Recording, RobotRecording, TruePose, Versioned};
+use convoy_proto::wire::{EventKind, OdometryRecord, Role};
+use convoy_record::{ParamVersion, RecordedEvent, Recording, RobotRecording, TruePose, Versioned};
 
 use crate::lockstep::{SimConfig, SimOutput};
 
@@ -70,5 +70,36 @@ pub fn recording(cfg: &SimConfig, out: &SimOutput) -> Recording {
             params,
         })
         .collect();
+    rec.events = guard_events(out);
     rec
+}
+
+/// Every intervention of a guard (the followers' from their records, the leader's from the
+/// run) as a `guard` event of that robot, in time order.
+fn guard_events(out: &SimOutput) -> Vec<RecordedEvent> {
+    let mut events: Vec<RecordedEvent> = out
+        .run
+        .robots
+        .iter()
+        .flat_map(|r| {
+            r.records
+                .iter()
+                .filter_map(|rec| rec.guard.filter(|g| g.began))
+                .map(|g| (r.id.clone(), g))
+        })
+        .chain(
+            out.leader_guard
+                .iter()
+                .filter(|g| g.began)
+                .filter_map(|g| Some((out.run.robots.first()?.id.clone(), *g))),
+        )
+        .map(|(robot, g)| RecordedEvent {
+            time_s: g.time_s,
+            robot: Some(robot),
+            kind: EventKind::Guard,
+            detail: g.describe(),
+        })
+        .collect();
+    events.sort_by(|a, b| a.time_s.total_cmp(&b.time_s));
+    events
 }
