@@ -41,6 +41,10 @@ pub struct Body {
     /// The LiDAR in the robot frame (origin at the axle midpoint, x forward), and its yaw.
     pub lidar_m: Vec2,
     pub lidar_yaw_rad: f64,
+    /// How far another robot's outline reaches beyond what a LiDAR sees of it (an SMR's body
+    /// is 0.01 m wider each side than the rear plate that returns at the laser's height): the
+    /// guard adds it to the margin, so the margin holds to the body, not to its returns.
+    pub unseen_m: f64,
 }
 
 impl Body {
@@ -52,6 +56,7 @@ impl Body {
             wheel_base_m: smr.wheel_base_m,
             lidar_m: Vec2::new(smr.lidar_x_m, 0.0),
             lidar_yaw_rad: 0.0,
+            unseen_m: (smr.footprint.half_width_m - smr.plate.half_width_m).max(0.0),
         }
     }
 }
@@ -286,7 +291,7 @@ impl Guard {
         // The sweep along the proposed arc, and along the one under way.
         let (free_m, nearest_m) = [kappa_per_m, self.in_force_per_m]
             .into_iter()
-            .map(|k| free_distance(scan, body, p.margin_m, k, reach_m))
+            .map(|k| free_distance(scan, body, p.margin_m + body.unseen_m, k, reach_m))
             .fold((f64::INFINITY, Vec2::default()), |a, b| {
                 if b.0 < a.0 { b } else { a }
             });
