@@ -416,23 +416,11 @@ pub fn min_clearance(run: &RunData, i: usize) -> Option<f64> {
             if d - reach_m > best.unwrap_or(f64::INFINITY) {
                 continue;
             }
-            let c = footprint_clearance(&body, a.pose, b.pose);
+            let c = body.clearance(a.pose, b.pose);
             best = Some(best.map_or(c, |m| m.min(c)));
         }
     }
     best
-}
-
-/// Distance between two robots' footprints (0 when they overlap): for two convex outlines
-/// that do not overlap it is reached at a corner of one of them.
-pub fn footprint_clearance(body: &convoy_proto::Footprint, a: Pose2, b: Pose2) -> f64 {
-    let (ca, cb) = (body.corners(a), body.corners(b));
-    if convoy_proto::geom::quads_overlap(&ca, &cb) {
-        return 0.0;
-    }
-    let ab = cb.iter().map(|&p| body.distance_to(a, p));
-    let ba = ca.iter().map(|&p| body.distance_to(b, p));
-    ab.chain(ba).fold(f64::INFINITY, f64::min)
 }
 
 pub fn compute(run: &RunData) -> RunReport {

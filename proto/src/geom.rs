@@ -139,6 +139,18 @@ impl Footprint {
             .hypot(self.half_width_m)
     }
 
+    /// Distance between two robots of this outline at `a` and `b` (0 when they overlap): for
+    /// two convex outlines that do not overlap it is reached at a corner of one of them.
+    pub fn clearance(&self, a: Pose2, b: Pose2) -> f64 {
+        let (ca, cb) = (self.corners(a), self.corners(b));
+        if quads_overlap(&ca, &cb) {
+            return 0.0;
+        }
+        let ab = cb.iter().map(|&p| self.distance_to(a, p));
+        let ba = ca.iter().map(|&p| self.distance_to(b, p));
+        ab.chain(ba).fold(f64::INFINITY, f64::min)
+    }
+
     /// Distance from a parent-frame point to the outline (0 inside).
     pub fn distance_to(&self, parent_from_robot: Pose2, point_in_parent: Vec2) -> f64 {
         let p = parent_from_robot.inverse_transform(point_in_parent);

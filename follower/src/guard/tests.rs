@@ -154,17 +154,6 @@ fn scan_of(g: &ScanGeometry, lidar: Pose2, body: &Footprint, other: Pose2, out: 
     }
 }
 
-/// Smallest distance between two rectangles (0 when they overlap).
-fn clearance(body: &Footprint, a: Pose2, b: Pose2) -> f64 {
-    let (ca, cb) = (body.corners(a), body.corners(b));
-    if convoy_proto::geom::quads_overlap(&ca, &cb) {
-        return 0.0;
-    }
-    let ab = cb.iter().map(|&p| body.distance_to(a, p));
-    let ba = ca.iter().map(|&p| body.distance_to(b, p));
-    ab.chain(ba).fold(f64::INFINITY, f64::min)
-}
-
 /// Drives at `speed_mps` on an arc of `kappa_per_m` towards a robot standing `ahead_m` along
 /// that arc (turned by `yaw_rad`), the guard between command and wheels, for 8 s; the smallest
 /// clearance seen (NaN when the other robot stands within 0.1 m of the start).
@@ -190,7 +179,7 @@ fn drive_at_standing_robot(
         y + lateral_m * th.cos(),
         th + yaw_rad,
     );
-    if clearance(&fp, Pose2::default(), other) < 0.1 {
+    if fp.clearance(Pose2::default(), other) < 0.1 {
         // Placed on top of (or against) the robot: not a case of driving into it.
         return f64::NAN;
     }
@@ -220,7 +209,7 @@ fn drive_at_standing_robot(
                 .command;
         }
         robot.step(cmd);
-        worst = worst.min(clearance(&fp, robot.pose, other));
+        worst = worst.min(fp.clearance(robot.pose, other));
     }
     worst
 }
