@@ -133,7 +133,9 @@ impl Hall {
 
     /// A run of the convoy on server `i`, started: its id.
     async fn start_run(&self, i: usize) -> String {
-        let route = "drive @v0.3 :($drivendist > 6)\nstop\n";
+        // 4 m: the thesis world that `sim serve` puts around each lane has a wall 5.05 m
+        // ahead of the start line, which the leader's guard would stop it before.
+        let route = "drive @v0.2 :($drivendist > 4)\nstop\n";
         let body = json!({"order": self.order, "route": route, "preset": "v2"});
         let (st, created) = http(self.addr(i), "POST", "/api/runs", Some(body)).await;
         assert_eq!(st, 201, "{created}");
@@ -235,7 +237,7 @@ fn agent(dir: &std::path::Path, url: &str, r: &Value, leader: bool, servers: &st
     Killed(child)
 }
 
-/// A follower's control steps in a run of the hall's route (6 m at 0.3 m/s: 20 s or more at
+/// A follower's control steps in a run of the hall's route (4 m at 0.2 m/s: 20 s or more at
 /// 10 Hz, 200 steps), with room for a slow start.
 const MIN_STEPS: usize = 150;
 

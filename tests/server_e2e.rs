@@ -363,10 +363,15 @@ async fn start_moving_run(lab: &Lab, body: Value) -> String {
     let run = created["id"].as_str().unwrap_or_default().to_string();
     let (st, _) = json_http(lab.addr, "POST", &format!("/api/runs/{run}/start"), None).await;
     assert_eq!(st, 200);
-    assert!(
-        wait_for(Duration::from_secs(20), || moving(&lab.world)).await,
-        "the convoy did not move"
-    );
+    let moved = wait_for(Duration::from_secs(20), || moving(&lab.world)).await;
+    if !moved {
+        let (_, hold) = json_http(lab.addr, "GET", &format!("/api/runs/{run}/hold"), None).await;
+        let (_, robots) = json_http(lab.addr, "GET", "/api/robots", None).await;
+        let commands = lab
+            .world
+            .with_engine(|e| e.robots.iter().map(|r| r.command()).collect::<Vec<_>>());
+        panic!("the convoy did not move: commands {commands:?}, hold {hold}, robots {robots}");
+    }
     run
 }
 

@@ -1,6 +1,6 @@
 //! The convoy stops together: when a robot of a running run stops (its agent is lost, or its
-//! e-stop zone, lost track or collision guard holds it standing for longer than a grace), the
-//! whole run is held, latched with the cause, like the hall's e-stop but for that run. Every
+//! e-stop zone, lost track or collision guard holds it standing for longer than a grace while
+//! the robot ahead of it moves), the whole run is held, latched with the cause, like the hall's e-stop but for that run. Every
 //! robot of it stands, keeping the run, until an operator resumes it (once every robot is back
 //! online) or ends it. A robot offline for the server's `offline_abort` still aborts it.
 
@@ -16,6 +16,8 @@ use convoy_proto::wire::{EventKind, ServerMsg, Telemetry};
 
 /// A robot standing this long for one of its own reasons holds its run.
 pub const GRACE_S: f64 = 1.0;
+/// The robot ahead moves at this speed or more (m/s).
+const AHEAD_MOVING_MPS: f64 = 0.02;
 
 /// The runs held now, and since when each robot has been standing for its own reasons.
 #[derive(Debug, Default)]
@@ -152,12 +154,14 @@ pub fn forget(s: &Shared, id: &str) {
 }
 
 /// The monitor's look: a robot of a running run standing of its own accord for [`GRACE_S`]
-/// holds its run.
+/// holds its run. A follower counts only while the robot ahead of it moves (one waiting for
+/// the robot ahead to start, or standing behind it at the end, has not stopped the convoy).
 pub async fn check_standing(s: &Shared, now_s: f64) {
-    let in_runs: Vec<String> = {
+    let runs: Vec<Vec<String>> = {
         let running = s.running.lock().unwrap_or_else(|e| e.into_inner());
-        running.values().flatten().cloned().collect()
+        running.values().cloned().collect()
     };
+    let telemetry = |robot: &str| s.hub.state(robot).and_then(|(_, t)| t);
     let mut due = Vec::new();
     {
         let mut since = s
@@ -165,21 +169,26 @@ pub async fn check_standing(s: &Shared, now_s: f64) {
             .standing_since
             .lock()
             .unwrap_or_else(|e| e.into_inner());
-        for robot in in_runs {
-            let cause = s
-                .hub
-                .state(&robot)
-                .and_then(|(_, t)| t)
-                .and_then(|t| standing_cause(&t));
-            match cause {
-                Some(c) => {
-                    let from = *since.entry(robot.clone()).or_insert(now_s);
-                    if now_s - from >= GRACE_S {
-                        due.push((robot, c));
+        for order in &runs {
+            for (k, robot) in order.iter().enumerate() {
+                let ahead_moves = k == 0
+                    || order
+                        .get(k - 1)
+                        .and_then(|a| telemetry(a))
+                        .is_some_and(|t| t.speed_mps.abs() >= AHEAD_MOVING_MPS);
+                let cause = telemetry(robot)
+                    .and_then(|t| standing_cause(&t))
+                    .filter(|_| ahead_moves);
+                match cause {
+                    Some(c) => {
+                        let from = *since.entry(robot.clone()).or_insert(now_s);
+                        if now_s - from >= GRACE_S {
+                            due.push((robot.clone(), c));
+                        }
                     }
-                }
-                None => {
-                    since.remove(&robot);
+                    None => {
+                        since.remove(robot);
+                    }
                 }
             }
         }
