@@ -365,6 +365,16 @@ fn scale(cmd: WheelCommand, k: f64) -> WheelCommand {
     }
 }
 
+/// Both wheels scaled down (the same curvature) to a forward speed of at most `cap_mps`: a
+/// guard's limit applied to commands written between its scans (a leader's route).
+pub fn capped(cmd: WheelCommand, cap_mps: Option<f64>) -> WheelCommand {
+    let v = (cmd.left_mps + cmd.right_mps) / 2.0;
+    match cap_mps {
+        Some(cap) if v > cap => scale(cmd, cap.max(0.0) / v),
+        _ => cmd,
+    }
+}
+
 /// Forward speed of the axle midpoint and the arc's curvature.
 fn speed_and_curvature(cmd: WheelCommand, wheel_base_m: f64) -> (f64, f64) {
     let v = (cmd.left_mps + cmd.right_mps) / 2.0;

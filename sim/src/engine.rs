@@ -56,18 +56,6 @@ pub struct Contact {
     pub b: Option<usize>,
 }
 
-/// Wheel speeds scaled down (same curvature) so the forward speed is at most `cap_mps`.
-fn limited((l, r): (f64, f64), cap_mps: Option<f64>) -> (f64, f64) {
-    let v = (l + r) / 2.0;
-    match cap_mps {
-        Some(cap) if v > cap => {
-            let k = (cap.max(0.0) / v).clamp(0.0, 1.0);
-            (l * k, r * k)
-        }
-        _ => (l, r),
-    }
-}
-
 /// The running world.
 #[derive(Debug)]
 pub struct Engine {
@@ -252,7 +240,14 @@ impl Engine {
             let (l, r) = self.mrc[i].step(DT_S, s);
             self.mrc[i].record_log(s);
             self.wanted[i] = (l, r);
-            let (l, r) = limited((l, r), self.speed_caps[i]);
+            let capped = convoy_follower::guard::capped(
+                convoy_follower::WheelCommand {
+                    left_mps: l,
+                    right_mps: r,
+                },
+                self.speed_caps[i],
+            );
+            let (l, r) = (capped.left_mps, capped.right_mps);
             self.robots[i].set_command(l, r);
             if self.mrc[i].take_odometry_reset() {
                 self.robots[i].reset_odometry();

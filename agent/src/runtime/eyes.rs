@@ -4,7 +4,7 @@
 
 use convoy_follower::WheelCommand;
 use convoy_follower::follower::body_of;
-use convoy_follower::guard::{Body, Guard};
+use convoy_follower::guard::{Body, Guard, capped};
 use convoy_proto::{FollowerParams, GuardNote, GuardParams, ScanGeometry, ScanView};
 use tokio::sync::{mpsc, watch};
 
@@ -151,20 +151,5 @@ pub(crate) async fn next_event(eyes: &mut Option<Eyes>) -> LidarEvent {
     match eyes {
         Some(e) => e.next().await,
         None => std::future::pending().await,
-    }
-}
-
-/// Both wheels scaled down (same curvature) to a forward speed of at most `cap_mps`.
-fn capped(cmd: WheelCommand, cap_mps: Option<f64>) -> WheelCommand {
-    let v = (cmd.left_mps + cmd.right_mps) / 2.0;
-    match cap_mps {
-        Some(cap) if v > cap => {
-            let k = (cap.max(0.0) / v).clamp(0.0, 1.0);
-            WheelCommand {
-                left_mps: cmd.left_mps * k,
-                right_mps: cmd.right_mps * k,
-            }
-        }
-        _ => cmd,
     }
 }

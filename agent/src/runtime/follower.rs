@@ -162,12 +162,13 @@ impl FollowerLoop {
         if let Some(note) = rec.guard {
             self.guard_last = Some(note);
             if note.began {
-                tracing::warn!(robot = %self.cfg.robot, run = %run_id, "{}", note.describe());
+                let what = note.describe();
+                tracing::warn!(robot = %self.cfg.robot, run = %run_id, "{what}");
                 record_event(
                     &mut self.uplink,
                     Some((run_id.as_str(), version)),
                     EventKind::Guard,
-                    note.describe(),
+                    what,
                 );
             }
         }

@@ -314,8 +314,9 @@ async fn on_lidar(
             };
             mrc.drive(cmd.left_mps, cmd.right_mps).await;
             if let Some(n) = note.filter(|n| n.began) {
-                tracing::warn!(robot = %cfg.robot, "{}", n.describe());
-                record_event(uplink, run, EventKind::Guard, n.describe());
+                let what = n.describe();
+                tracing::warn!(robot = %cfg.robot, "{what}");
+                record_event(uplink, run, EventKind::Guard, what);
             }
         }
         LidarEvent::Lost => {

@@ -70,8 +70,9 @@ fn stopping_distance_is_the_wheel_models() {
     let (end_m, peak_m, still_s) = coast_from_steady(&p, 0.3);
     let expected_m = 0.3 * dc * p.wheel().equivalent_lag_s();
     assert!((end_m - expected_m).abs() < 1e-3, "{end_m} vs {expected_m}");
-    // Underdamped: the wheels overshoot backwards; the guard keeps the peak.
-    assert!(peak_m >= end_m, "{peak_m} {end_m}");
+    // Underdamped (zeta 0.63): the wheels overshoot backwards, so the peak the guard keeps
+    // lies beyond where they come to rest.
+    assert!(peak_m > end_m + 1e-4, "{peak_m} {end_m}");
     // "From 0.3 m/s the thesis plant needs about 0.6 s to stop" (the safety issue's figure).
     assert!((0.5..=0.8).contains(&still_s), "stopped after {still_s} s");
 
@@ -387,4 +388,21 @@ fn an_intervention_is_counted_once_and_ramps_back() {
     assert_eq!(speeds.last().copied(), Some(0.4));
     assert_eq!(guard.limit_mps(), None);
     assert_eq!(guard.interventions(), 1);
+}
+
+#[test]
+fn a_cap_keeps_the_curvature_and_passes_what_is_below_it() {
+    let cmd = WheelCommand {
+        left_mps: 0.2,
+        right_mps: 0.4,
+    };
+    let c = capped(cmd, Some(0.15));
+    assert!(
+        ((c.left_mps + c.right_mps) / 2.0 - 0.15).abs() < 1e-12,
+        "{c:?}"
+    );
+    assert!((c.right_mps / c.left_mps - 2.0).abs() < 1e-12, "{c:?}");
+    assert_eq!(capped(cmd, Some(0.5)), cmd);
+    assert_eq!(capped(cmd, None), cmd);
+    assert_eq!(capped(cmd, Some(-0.1)), WheelCommand::STOP);
 }
