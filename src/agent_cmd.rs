@@ -221,8 +221,8 @@ pub(crate) fn run(args: &AgentArgs) -> anyhow::Result<()> {
         role: s.role,
         // A follower needs its LiDAR; a leader's, when given, feeds its collision guard.
         lidar: match (s.role, &s.lidar) {
-            (_, Some(l)) => Some(LidarSource::parse(l)),
-            (Role::Follower, None) => Some(LidarSource::parse("/dev/ttyACM0")),
+            (_, Some(l)) => Some(LidarSource::parse(l).map_err(anyhow::Error::msg)?),
+            (Role::Follower, None) => Some(LidarSource::Serial("/dev/ttyACM0".into())),
             (Role::Leader, None) => None,
         },
         mrc_addr: s.mrc.clone(),

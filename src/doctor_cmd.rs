@@ -40,7 +40,7 @@ pub(crate) struct DoctorArgs {
 
 /// What to check, from the flags over the file; with neither, the agent's defaults.
 struct Targets {
-    lidar: Option<String>,
+    lidar: Option<LidarSource>,
     mrc: Option<String>,
     server: Option<(String, PathBuf, String, Role)>,
 }
@@ -80,13 +80,17 @@ fn targets(args: &DoctorArgs) -> anyhow::Result<Targets> {
             Some((url, token_file, robot, role))
         }
     };
+    let lidar = lidar
+        .map(|l| LidarSource::parse(&l))
+        .transpose()
+        .map_err(anyhow::Error::msg)?;
     Ok(Targets { lidar, mrc, server })
 }
 
 async fn checks(t: &Targets) -> Vec<Check> {
     let mut out = Vec::new();
     if let Some(l) = &t.lidar {
-        out.extend(doctor::lidar_checks(&LidarSource::parse(l)).await);
+        out.extend(doctor::lidar_checks(l).await);
     }
     if let Some(m) = &t.mrc {
         out.extend(doctor::mrc_checks(m).await);

@@ -22,8 +22,9 @@ pub(crate) enum ScipCmd {
 
 fn probe(device: &str) -> anyhow::Result<()> {
     let rt = crate::runtime()?;
+    let source = LidarSource::parse(device).map_err(anyhow::Error::msg)?;
     let info = rt.block_on(async {
-        let mut link = LidarLink::open(&LidarSource::parse(device)).await?;
+        let mut link = LidarLink::open(&source).await?;
         link.stop().await;
         Ok::<_, convoy_agent::lidar::LidarError>(link.info)
     })?;

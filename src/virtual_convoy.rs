@@ -451,7 +451,7 @@ pub fn agent_config(ep: &Endpoint, leader: bool, params: FollowerParams) -> Agen
 /// else the URG's pseudo-terminal.
 pub fn lidar_source(ep: &Endpoint) -> LidarSource {
     match ep.ulms {
-        Some(addr) => LidarSource::Ulms(addr.to_string()),
+        Some(addr) => LidarSource::Ulms(addr.to_string(), convoy_proto::ulms::Codec::Hex),
         None => LidarSource::Serial(ep.lidar.clone()),
     }
 }

@@ -19,10 +19,11 @@ fn doctor(args: &[&str]) -> Output {
         .unwrap_or_else(|e| panic!("{e}"))
 }
 
-/// `convoy sim serve --followers 1 --json` and its two robots' endpoints.
-fn sim_serve() -> (common::Killed, Vec<Value>) {
+/// `convoy sim serve --followers 1 --json` (and `extra`) and its two robots' endpoints.
+fn sim_serve(extra: &[&str]) -> (common::Killed, Vec<Value>) {
     let mut child = Command::new(env!("CARGO_BIN_EXE_convoy"))
         .args(["sim", "serve", "--followers", "1", "--json"])
+        .args(extra)
         .stdout(Stdio::piped())
         .stderr(Stdio::null())
         .spawn()
@@ -49,7 +50,7 @@ fn sim_serve() -> (common::Killed, Vec<Value>) {
 
 #[test]
 fn every_check_passes_against_the_simulator_and_a_closed_mrc_port_fails() {
-    let (_serve, endpoints) = sim_serve();
+    let (_serve, endpoints) = sim_serve(&[]);
     let follower = &endpoints[1];
     let lidar = follower["lidar"].as_str().unwrap_or_default();
     let mrc = follower["mrc"].as_str().unwrap_or_default();
@@ -92,6 +93,48 @@ fn every_check_passes_against_the_simulator_and_a_closed_mrc_port_fails() {
         line.starts_with("FAIL") && line.contains(&port.to_string()),
         "{line}"
     );
+}
+
+/// The share of error codes `convoy doctor --lidar SOURCE` reports, from its check's line.
+fn error_code_share(source: &str) -> (f64, Value) {
+    let out = doctor(&["--lidar", source, "--json"]);
+    let report: Value = serde_json::from_slice(&out.stdout)
+        .unwrap_or_else(|e| panic!("{e}: {}", String::from_utf8_lossy(&out.stdout)));
+    let checks = report["checks"].as_array().cloned().unwrap_or_default();
+    let detail = checks
+        .iter()
+        .find(|c| c["check"] == "lidar error codes")
+        .and_then(|c| c["figure"].as_str())
+        .unwrap_or_else(|| panic!("no error-code check: {report}"))
+        .to_string();
+    let share = detail
+        .split_whitespace()
+        .next()
+        .and_then(|w| w.parse().ok())
+        .unwrap_or_else(|| panic!("{detail}"));
+    (share, report)
+}
+
+/// The same scans in HEX and in BIN: the same share of error codes (the beams ulmsserver
+/// flags invalid), within 1 %.
+#[test]
+fn doctor_reads_ulmsserver_alike_in_hex_and_bin() {
+    let (_serve, endpoints) = sim_serve(&["--lidar-via", "ulms"]);
+    let lidar = endpoints[1]["lidar"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string();
+    assert!(lidar.starts_with("ulms:"), "{lidar}");
+    let (hex, hex_report) = error_code_share(&lidar);
+    let (bin, bin_report) = error_code_share(&format!("{lidar}?codec=BIN"));
+    println!("error codes: HEX {hex:.1} %, BIN {bin:.1} %");
+    assert!(hex > 1.0, "no beam read as an error code: {hex_report}");
+    assert!(
+        (hex - bin).abs() <= 1.0,
+        "HEX {hex_report}\nBIN {bin_report}"
+    );
+    let pushes = |r: &Value| r.to_string().contains("codec BIN");
+    assert!(pushes(&bin_report) && !pushes(&hex_report), "{bin_report}");
 }
 
 #[test]

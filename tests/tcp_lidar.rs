@@ -47,7 +47,7 @@ async fn tcp_source_handshakes_and_streams() {
             }
         }
     });
-    let source = LidarSource::parse(&format!("tcp:{addr}"));
+    let source = LidarSource::parse(&format!("tcp:{addr}")).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(source, LidarSource::Tcp(addr.to_string()));
     let mut link = LidarLink::open(&source)
         .await

@@ -1,12 +1,14 @@
 //! The lab's laser server as the LiDAR source: the virtual ulmsserver answers a plain TCP
-//! client as protocols.md describes it (pose and hex `<bin>`, ten times a second, or once), and
-//! a whole convoy reading it through `--lidar ulms:HOST:PORT` follows as the lockstep run does.
+//! client byte for byte as Mobotware's ulmsserver does (docs/protocols.md: pose and mount when
+//! asked, HEX or BIN `<bin>` right after its tag, ten times a second, or once), a strict
+//! reader taking `size` characters after the tag gets every beam, and a whole convoy reading
+//! it through `--lidar ulms:HOST:PORT` follows as the lockstep run does.
 
 mod common;
 
 use std::time::{Duration, Instant};
 
-use convoy_proto::ulms::{PUSH_REQUEST, UlmsDecoder, UlmsScan};
+use convoy_proto::ulms::{Codec, ScanRequest, UlmsDecoder, UlmsScan};
 use tokio::io::{AsyncReadExt, AsyncWriteExt};
 
 async fn read_scans(sock: &mut tokio::net::TcpStream, n: usize) -> Vec<UlmsScan> {
@@ -44,7 +46,11 @@ async fn the_virtual_ulmsserver_pushes_pose_and_512_beams_ten_times_a_second() {
     let mut sock = tokio::net::TcpStream::connect(addr)
         .await
         .unwrap_or_else(|e| panic!("{e}"));
-    sock.write_all(format!("{PUSH_REQUEST}\n").as_bytes())
+    let request = ScanRequest {
+        codec: Codec::Hex,
+        pose: true,
+    };
+    sock.write_all(format!("{}\n", request.push_line()).as_bytes())
         .await
         .unwrap_or_else(|e| panic!("{e}"));
     let scans = read_scans(&mut sock, 11).await;
@@ -70,13 +76,206 @@ async fn the_virtual_ulmsserver_pushes_pose_and_512_beams_ten_times_a_second() {
     let mut once = tokio::net::TcpStream::connect(addr)
         .await
         .unwrap_or_else(|e| panic!("{e}"));
-    once.write_all(b"scanget\n")
+    once.write_all(b"scanget pose\n")
         .await
         .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(read_scans(&mut once, 1).await.len(), 1);
     let mut buf = [0u8; 64];
     let more = tokio::time::timeout(Duration::from_millis(400), once.read(&mut buf)).await;
     assert!(more.is_err(), "a second scan came after a single scanget");
+}
+
+/// Bytes from `sock` until `n` whole replies (each to `</scanget>\n`, BIN by its size) are in.
+async fn read_replies(sock: &mut tokio::net::TcpStream, n: usize) -> Vec<Vec<u8>> {
+    let mut buf = Vec::new();
+    let mut chunk = vec![0u8; 8192];
+    let until = Instant::now() + Duration::from_secs(20);
+    loop {
+        let replies = split_replies(&buf);
+        if replies.len() >= n {
+            return replies;
+        }
+        let left = until.saturating_duration_since(Instant::now());
+        match tokio::time::timeout(left, sock.read(&mut chunk)).await {
+            Ok(Ok(k)) if k > 0 => buf.extend_from_slice(&chunk[..k]),
+            other => panic!("after {} bytes: {other:?}", buf.len()),
+        }
+    }
+}
+
+/// Whole replies as a strict client cuts them: `size` bytes after the `<bin ...>` tag's `>`,
+/// then `</bin>\n</scanget>\n`.
+fn split_replies(mut buf: &[u8]) -> Vec<Vec<u8>> {
+    let mut out = Vec::new();
+    while let Some(bin) = find(buf, b"<bin size=\"") {
+        let Some(gt) = find(&buf[bin..], b">").map(|g| bin + g) else {
+            break;
+        };
+        let tag = String::from_utf8_lossy(&buf[bin..gt]).to_string();
+        let size: usize = tag["<bin size=\"".len()..]
+            .split('"')
+            .next()
+            .and_then(|s| s.parse().ok())
+            .unwrap_or_else(|| panic!("{tag}"));
+        let end = gt + 1 + size + "</bin>\n</scanget>\n".len();
+        if buf.len() < end {
+            break;
+        }
+        out.push(buf[..end].to_vec());
+        buf = &buf[end..];
+    }
+    out
+}
+
+fn find(hay: &[u8], needle: &[u8]) -> Option<usize> {
+    hay.windows(needle.len()).position(|w| w == needle)
+}
+
+/// The attribute `name="..."` of the first tag `tag` in `text`.
+fn attr<'a>(text: &'a str, tag: &str, name: &str) -> &'a str {
+    let at = text
+        .find(tag)
+        .unwrap_or_else(|| panic!("no {tag} in {text}"));
+    let key = format!(" {name}=\"");
+    let from = at
+        + text[at..]
+            .find(&key)
+            .unwrap_or_else(|| panic!("no {name} in {text}"))
+        + key.len();
+    &text[from..from + text[from..].find('"').unwrap_or(0)]
+}
+
+/// One reply as docs/protocols.md gives ulmsserver's layout, from the numbers in `reply`: the
+/// header, pose and mount, then the `<bin>` with `beams` (written by this test, not the
+/// project's encoder).
+fn golden(reply: &str, codec: &str, beams: &[u8]) -> Vec<u8> {
+    // The numbers taken from the reply are in the layout's formats: tod seconds.microseconds,
+    // the pose with %.3f.
+    let decimals = |v: &str| v.split_once('.').map_or(0, |(_, f)| f.len());
+    let tod = attr(reply, "<scanget", "tod");
+    assert!(
+        decimals(tod) == 6 && tod.parse::<f64>().is_ok(),
+        "tod {tod}"
+    );
+    for k in ["x", "y", "h"] {
+        let v = attr(reply, "<pose", k);
+        assert!(decimals(v) == 3 && v.parse::<f64>().is_ok(), "pose {k}={v}");
+    }
+    let mut g = format!(
+        "<scanget serial=\"{}\" interval=\"0.36\" count=\"512\" tod=\"{}\" unit=\"mm\" min=\"-90.00\" max=\"93.96\" codec=\"{codec}\" maxValidRange=\"4\">\n\
+         <pose name=\"robot\" x=\"{}\" y=\"{}\" h=\"{}\"/>\n\
+         <pos3d name=\"device\" x=\"0.255\" y=\"0\" z=\"0\"/>\n\
+         <rot3d name=\"device\" Omega=\"0\" Phi=\"0\" Kappa=\"0\"/>\n\
+         <bin size=\"{}\" codec=\"{codec}\">",
+        attr(reply, "<scanget", "serial"),
+        attr(reply, "<scanget", "tod"),
+        attr(reply, "<pose", "x"),
+        attr(reply, "<pose", "y"),
+        attr(reply, "<pose", "h"),
+        beams.len(),
+    )
+    .into_bytes();
+    g.extend_from_slice(beams);
+    g.extend_from_slice(b"</bin>\n</scanget>\n");
+    g
+}
+
+/// The beams of `reply` as `size` characters right after the `<bin>` tag's `>`.
+fn bin_data(reply: &[u8]) -> &[u8] {
+    let bin = find(reply, b"<bin size=\"").unwrap_or_else(|| panic!("no <bin"));
+    let gt = bin + find(&reply[bin..], b">").unwrap_or(0);
+    let size: usize = String::from_utf8_lossy(&reply[bin + 11..gt])
+        .split('"')
+        .next()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(0);
+    &reply[gt + 1..gt + 1 + size]
+}
+
+/// The virtual ulmsserver's replies are ulmsserver's, byte for byte, in HEX and BIN; a strict
+/// reader takes `size` characters after the tag and gets all 512 beams, beam i at 4i..4i+3.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn the_virtual_ulmsserver_writes_ulmsservers_layout_byte_for_byte() {
+    let world =
+        common::two_robots_via(1.0, "ulms-golden", convoy_sim::devices::LidarVia::Ulms).await;
+    let addr = world.endpoints()[1]
+        .ulms
+        .unwrap_or_else(|| panic!("no ulmsserver endpoint"));
+    let mut hex = tokio::net::TcpStream::connect(addr)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    hex.write_all(b"scanpush cmd='scanget pose codec=HEX'\n")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let replies = read_replies(&mut hex, 3).await;
+    let mut serials = Vec::new();
+    for reply in &replies {
+        let text = String::from_utf8_lossy(reply).to_string();
+        let data = bin_data(reply);
+        assert_eq!(
+            data.len(),
+            4 * 512,
+            "size counts the characters that follow"
+        );
+        assert!(
+            data.iter()
+                .all(|c| c.is_ascii_digit() || (b'a'..=b'f').contains(c)),
+            "lowercase hex, nothing else: {text}"
+        );
+        assert_eq!(reply, &golden(&text, "HEX", data), "{text}");
+        serials.push(
+            attr(&text, "<scanget", "serial")
+                .parse::<u64>()
+                .unwrap_or(0),
+        );
+        // Beam i at characters 4i..4i+3: straight ahead (beam 250) reads the leader.
+        let beam = |i: usize| {
+            let q = std::str::from_utf8(&data[4 * i..4 * i + 4]).unwrap_or("0000");
+            u16::from_str_radix(&q[..2], 16).unwrap_or(0)
+                | u16::from_str_radix(&q[2..], 16).unwrap_or(0) << 8
+        };
+        assert!(
+            (300..2000).contains(&beam(250)),
+            "beam 250 reads {}",
+            beam(250)
+        );
+        // Every beam is a range or a flagged (invalid) one: nothing reads past the URG's 5.6 m
+        // unless flagged.
+        assert!((0..512).all(|i| beam(i) & 0x8000 != 0 || beam(i) <= 5600));
+    }
+    assert!(serials.windows(2).all(|w| w[1] == w[0] + 1), "{serials:?}");
+
+    let mut bin = tokio::net::TcpStream::connect(addr)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    bin.write_all(b"scanget pose codec=BIN\n")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let reply = read_replies(&mut bin, 1).await.remove(0);
+    let head_end = find(&reply, b"<bin").unwrap_or(0);
+    let text = String::from_utf8_lossy(&reply[..head_end]).to_string();
+    let data = bin_data(&reply);
+    assert_eq!(data.len(), 2 * 512);
+    assert_eq!(reply, golden(&text, "BIN", data), "{text}");
+    // Without `pose`: no pose and no mount.
+    let mut plain = tokio::net::TcpStream::connect(addr)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    plain
+        .write_all(b"scanget\n")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let reply = read_replies(&mut plain, 1).await.remove(0);
+    let text = String::from_utf8_lossy(&reply).to_string();
+    assert!(
+        !text.contains("<pose") && !text.contains("<pos3d"),
+        "{text}"
+    );
+    assert!(
+        text.contains("><bin size=\"2048\" codec=\"HEX\">")
+            || text.contains(">\n<bin size=\"2048\" codec=\"HEX\">"),
+        "{text}"
+    );
 }
 
 #[test]
@@ -110,7 +309,7 @@ async fn a_silent_or_dropped_ulmsserver_stops_the_robot_and_the_agent_comes_back
     );
     assert!(matches!(
         cfg.lidar,
-        Some(convoy_agent::lidar::LidarSource::Ulms(_))
+        Some(convoy_agent::lidar::LidarSource::Ulms(..))
     ));
     let (stop_tx, mut stop_rx) = tokio::sync::watch::channel(false);
     let agent = tokio::spawn(runtime::run(cfg, async move {

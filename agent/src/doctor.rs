@@ -95,12 +95,13 @@ pub async fn lidar_checks(source: &LidarSource) -> Vec<Check> {
         }
     };
     out.push(Check::pass("lidar opens", name.clone()));
-    if matches!(source, LidarSource::Ulms(_)) {
+    if let LidarSource::Ulms(_, codec) = source {
         let g = link.geometry();
         out.push(Check::pass(
             "lidar pushes scans",
             format!(
-                "ulmsserver: {} beams from {:.2} deg, {:.3} deg apart",
+                "ulmsserver, codec {}: {} beams from {:.2} deg, {:.3} deg apart",
+                codec.name(),
                 g.count,
                 g.angle_min_rad.to_degrees(),
                 g.angle_increment_rad.to_degrees()

@@ -13,7 +13,7 @@ use tokio::sync::{mpsc, watch};
 use tokio_serial::SerialPortBuilderExt;
 
 use convoy_proto::scip::{Command, Decoder, Encoding, Reply, ScanRange};
-use convoy_proto::ulms::UlmsDecoder;
+use convoy_proto::ulms::{Codec, ScanRequest, UlmsDecoder};
 
 /// Where the LiDAR is.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -22,19 +22,27 @@ pub enum LidarSource {
     Serial(PathBuf),
     /// An Ethernet model (SCIP 2.2, port 10940), or anything speaking SCIP over TCP.
     Tcp(String),
-    /// DTU's `ulmsserver` (TCP 24919), which owns the sensor and pushes scans.
-    Ulms(String),
+    /// DTU's `ulmsserver` (TCP 24919), which owns the sensor and pushes scans in this codec.
+    Ulms(String, Codec),
 }
 
 impl LidarSource {
-    pub fn parse(s: &str) -> Self {
+    /// `/dev/ttyACM0`, `tcp:HOST:PORT`, `ulms:HOST:PORT` or `ulms:HOST:PORT?codec=BIN`.
+    pub fn parse(s: &str) -> Result<Self, String> {
         if let Some(addr) = s.strip_prefix("tcp:") {
-            LidarSource::Tcp(addr.to_string())
-        } else if let Some(addr) = s.strip_prefix("ulms:") {
-            LidarSource::Ulms(addr.to_string())
-        } else {
-            LidarSource::Serial(PathBuf::from(s))
+            return Ok(LidarSource::Tcp(addr.to_string()));
         }
+        let Some(rest) = s.strip_prefix("ulms:") else {
+            return Ok(LidarSource::Serial(PathBuf::from(s)));
+        };
+        let Some((addr, query)) = rest.split_once('?') else {
+            return Ok(LidarSource::Ulms(rest.to_string(), Codec::Hex));
+        };
+        query
+            .strip_prefix("codec=")
+            .and_then(Codec::parse)
+            .map(|c| LidarSource::Ulms(addr.to_string(), c))
+            .ok_or_else(|| format!("--lidar {s}: after `?` expected codec=HEX or codec=BIN"))
     }
 }
 
@@ -43,7 +51,8 @@ impl std::fmt::Display for LidarSource {
         match self {
             LidarSource::Serial(p) => write!(f, "{}", p.display()),
             LidarSource::Tcp(a) => write!(f, "tcp:{a}"),
-            LidarSource::Ulms(a) => write!(f, "ulms:{a}"),
+            LidarSource::Ulms(a, Codec::Hex) => write!(f, "ulms:{a}"),
+            LidarSource::Ulms(a, c) => write!(f, "ulms:{a}?codec={}", c.name()),
         }
     }
 }
@@ -156,7 +165,7 @@ impl LidarLink {
                     })?;
                 Box::pin(port)
             }
-            LidarSource::Tcp(addr) | LidarSource::Ulms(addr) => {
+            LidarSource::Tcp(addr) | LidarSource::Ulms(addr, _) => {
                 let sock =
                     tokio::time::timeout(REPLY_TIMEOUT, tokio::net::TcpStream::connect(addr))
                         .await
@@ -166,28 +175,32 @@ impl LidarLink {
                 Box::pin(sock)
             }
         };
-        let ulms = matches!(source, LidarSource::Ulms(_));
+        let ulms = match source {
+            LidarSource::Ulms(_, codec) => Some(*codec),
+            _ => None,
+        };
         let mut link = Self {
             source: name,
             io,
             decoder: Decoder::new(),
-            ulms: ulms.then(UlmsDecoder::default),
+            ulms: ulms.map(|_| UlmsDecoder::default()),
             pending: None,
             buf: vec![0; 8192],
             dropped_frames: 0,
             info: SensorInfo::default(),
         };
-        if ulms {
-            link.ulms_handshake().await?;
+        if let Some(codec) = ulms {
+            link.ulms_handshake(codec).await?;
         } else {
             link.handshake().await?;
         }
         Ok(link)
     }
 
-    /// Asks ulmsserver to push every scan and takes the beam layout from the first.
-    async fn ulms_handshake(&mut self) -> Result<(), LidarError> {
-        self.write_line(convoy_proto::ulms::PUSH_REQUEST).await?;
+    /// Asks ulmsserver to push every scan in `codec` and takes the beam layout from the first.
+    async fn ulms_handshake(&mut self, codec: Codec) -> Result<(), LidarError> {
+        let request = ScanRequest { codec, pose: false };
+        self.write_line(&request.push_line()).await?;
         let first = self.next_ulms_scan(Instant::now() + REPLY_TIMEOUT).await?;
         self.info.pp = vec![("MODL".into(), "ulmsserver".into())];
         self.info.first_step = 0;
@@ -259,7 +272,11 @@ impl LidarLink {
             }
             other => return Err(LidarError::Scip11(self.source.clone(), other.to_string())),
         }
-        // A sensor left streaming by an earlier session stops here.
+        // A sensor left streaming by an earlier session stops here; one left in time-adjust
+        // mode answers QT with 0E (as urg_c reads it) and leaves the mode with TM2.
+        if self.request_raw(&Command::Qt.line()).await?.status == "0E" {
+            self.request(&Command::Tm(2)).await?;
+        }
         self.request(&Command::Qt).await?;
         self.info.vv = kv(&self.request(&Command::Vv).await?);
         let pp = self.request(&Command::Pp).await?;
@@ -498,5 +515,31 @@ pub async fn stream_scans(
                 let _ = tx.send(LidarEvent::Back).await;
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_source_names_its_link_and_ulmsservers_codec() {
+        let parse = |s: &str| LidarSource::parse(s);
+        assert_eq!(
+            parse("/dev/ttyACM0"),
+            Ok(LidarSource::Serial("/dev/ttyACM0".into()))
+        );
+        assert_eq!(parse("tcp:h:1"), Ok(LidarSource::Tcp("h:1".into())));
+        assert_eq!(
+            parse("ulms:h:24919"),
+            Ok(LidarSource::Ulms("h:24919".into(), Codec::Hex))
+        );
+        let bin = parse("ulms:h:24919?codec=bin");
+        assert_eq!(bin, Ok(LidarSource::Ulms("h:24919".into(), Codec::Bin)));
+        assert_eq!(
+            bin.map(|s| s.to_string()),
+            Ok("ulms:h:24919?codec=BIN".into())
+        );
+        assert!(parse("ulms:h:24919?codec=TAG").is_err());
     }
 }

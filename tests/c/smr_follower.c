@@ -1,5 +1,5 @@
 /* A minimal SMR program of the thesis's kind, written to docs/protocols.md: it reads the
- * robot's pose and scans from ulmsserver (scanpush cmd='scanget', <pose .../>, hex <bin>)
+ * robot's pose and scans from ulmsserver (scanpush cmd='scanget pose', <pose .../>, hex <bin>)
  * and drives with motorcmds on mrc. The robot's address is compiled in (-DROBOT_HOST=...),
  * as in the thesis's programs; run it inside the namespace scripts/smr-netns.sh makes.
  * Prints: "start x y h", "beams N front_mm V", "end x y h". */
@@ -66,7 +66,7 @@ static int beams_of(const char *scan, int want, int *value) {
 int main(void) {
     int ulms = connect_to(ROBOT_HOST, ULMS_PORT);
     int mrc = connect_to(ROBOT_HOST, MRC_PORT);
-    say(ulms, "scanpush cmd='scanget'\n");
+    say(ulms, "scanpush cmd='scanget pose'\n");
     double x, y, h;
     size_t n = next_scan(ulms);
     pose_of(buf, &x, &y, &h);

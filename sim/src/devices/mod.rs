@@ -135,8 +135,10 @@ struct State {
     urg_tx: Vec<Option<mpsc::Sender<ScanFrame>>>,
     urg_tasks: Vec<Option<JoinHandle<()>>>,
     streams: Vec<Vec<StreamSub>>,
-    /// Per robot, the ulmsserver clients and whether each wants every scan (else one).
-    ulms_subs: Vec<Vec<(mpsc::Sender<std::sync::Arc<str>>, bool)>>,
+    /// Per robot, the ulmsserver clients, each with how it wants its scans.
+    ulms_subs: Vec<Vec<ulms::Subscriber>>,
+    /// Per robot, the serial number of ulmsserver's last scan.
+    ulms_serial: Vec<u64>,
     /// Per robot, a silent ulmsserver: connected, pushing nothing (a sensor that died under it).
     ulms_muted: Vec<bool>,
     ulms_conns: Vec<Vec<AbortHandle>>,
@@ -168,8 +170,7 @@ impl Shared {
             (st.engine.time_s(), st.dilation_s)
         };
         let wall_s = self.started.elapsed().as_secs_f64() * self.time_scale - dilation_s;
-        let t = engine_s + (wall_s - engine_s).clamp(0.0, 0.01);
-        ((t * 1000.0).floor() as u64 & 0xFF_FFFF) as u32
+        urg::timer_ms(engine_s, wall_s)
     }
 }
 
@@ -211,6 +212,7 @@ impl VirtualWorld {
                 urg_tasks: (0..n).map(|_| None).collect(),
                 streams: (0..n).map(|_| Vec::new()).collect(),
                 ulms_subs: (0..n).map(|_| Vec::new()).collect(),
+                ulms_serial: vec![0; n],
                 ulms_muted: vec![false; n],
                 ulms_conns: (0..n).map(|_| Vec::new()).collect(),
                 mrc_conns: (0..n).map(|_| Vec::new()).collect(),
@@ -444,14 +446,16 @@ async fn stepper(shared: Arc<Shared>, time_scale: f64) {
                             let _ = tx.try_send((ts, ranges.clone()));
                         }
                         if !st.ulms_subs[i].is_empty() && !st.ulms_muted[i] {
-                            let reply =
-                                ulms_reply(&st.engine, i, &ranges, &resample, shared.epoch_s);
-                            // A client that does not read loses scans; a closed one, or one
-                            // that asked for a single scan, is dropped.
-                            st.ulms_subs[i].retain(|(tx, push)| {
-                                let sent = tx.try_send(reply.clone());
-                                *push && !matches!(sent, Err(mpsc::error::TrySendError::Closed(_)))
-                            });
+                            st.ulms_serial[i] += 1;
+                            ulms::publish(
+                                &st.engine,
+                                i,
+                                &ranges,
+                                &resample,
+                                st.ulms_serial[i],
+                                shared.epoch_s,
+                                &mut st.ulms_subs[i],
+                            );
                         }
                     }
                 }
@@ -527,31 +531,6 @@ async fn urg_task(
     }
 }
 
-/// Robot `i`'s scan as the virtual ulmsserver pushes it: 512 beams from the URG's readings,
-/// the robot's odometry pose, the time on mrc's clock.
-fn ulms_reply(
-    engine: &Engine,
-    i: usize,
-    urg_mm: &[u32],
-    resample: &[usize],
-    epoch_s: f64,
-) -> std::sync::Arc<str> {
-    let beams: Vec<u32> = resample
-        .iter()
-        .map(|k| urg_mm.get(*k).copied().unwrap_or(0))
-        .collect();
-    let pose = engine.robots.get(i).map(|r| r.odom).unwrap_or_default();
-    let mut out = String::with_capacity(2600);
-    convoy_proto::ulms::write_scan(
-        &mut out,
-        epoch_s + engine.time_s(),
-        pose,
-        &convoy_proto::ScanGeometry::thesis_512(),
-        &beams,
-    );
-    out.into()
-}
-
 async fn ulms_server(listener: TcpListener, shared: Arc<Shared>, i: usize) {
     loop {
         let Ok((sock, _)) = listener.accept().await else {
@@ -570,26 +549,63 @@ async fn ulms_connection(sock: TcpStream, shared: Arc<Shared>, i: usize) {
     let (line_tx, mut batches) = mpsc::channel::<Vec<String>>(16);
     let reader = tokio::spawn(read_capped_lines(rd, line_tx));
     let _reader = AbortOnDrop(reader.abort_handle());
-    let (scan_tx, mut scans) = mpsc::channel::<std::sync::Arc<str>>(8);
+    let (scan_tx, mut scans) = mpsc::channel::<std::sync::Arc<[u8]>>(8);
     loop {
         tokio::select! {
             batch = batches.recv() => {
                 let Some(batch) = batch else { return };
                 for line in batch {
-                    match ulms::ask(&line) {
-                        ulms::Ask::Push => shared.lock().ulms_subs[i].push((scan_tx.clone(), true)),
-                        ulms::Ask::Once => shared.lock().ulms_subs[i].push((scan_tx.clone(), false)),
-                        ulms::Ask::Other => {}
+                    if let Some(answer) = ulms_request(&shared, i, &scan_tx, &line)
+                        && wr.write_all(answer.as_bytes()).await.is_err()
+                    {
+                        return;
                     }
                 }
             }
             Some(scan) = scans.recv() => {
-                if wr.write_all(scan.as_bytes()).await.is_err() {
+                if wr.write_all(&scan).await.is_err() {
                     return;
                 }
             }
         }
     }
+}
+
+/// Takes one line of a client of robot `i`'s ulmsserver: subscribes it (a new `scanpush`
+/// replaces its last), unsubscribes it, or answers what it asked that is not written here.
+fn ulms_request(
+    shared: &Shared,
+    i: usize,
+    tx: &mpsc::Sender<std::sync::Arc<[u8]>>,
+    line: &str,
+) -> Option<String> {
+    use convoy_proto::ulms::Request;
+    let mut st = shared.lock();
+    let subs = &mut st.ulms_subs[i];
+    let mine = |s: &ulms::Subscriber| s.push && s.tx.same_channel(tx);
+    match convoy_proto::ulms::parse_request(line) {
+        Request::Get(req) => subs.push(ulms::Subscriber {
+            tx: tx.clone(),
+            push: false,
+            req,
+        }),
+        Request::Push(req) => {
+            subs.retain(|s| !mine(s));
+            subs.push(ulms::Subscriber {
+                tx: tx.clone(),
+                push: true,
+                req,
+            });
+        }
+        Request::Flush => subs.retain(|s| !mine(s)),
+        Request::Unsupported(what) => {
+            return Some(format!(
+                "<scanget warning=\"{what} is not served by convoy's virtual ulmsserver (codec=HEX or codec=BIN)\"/>\n"
+            ));
+        }
+        Request::Other => {}
+    }
+    None
 }
 
 async fn mrc_server(listener: TcpListener, shared: Arc<Shared>, i: usize) {

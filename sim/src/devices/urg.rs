@@ -7,6 +7,17 @@ use convoy_proto::scip::{
     encode_info_reply, encode_scan_reply, encode_scip1_reply, encode_time_reply,
 };
 
+/// The URG's millisecond timer when simulated wall time is `wall_s` and the engine, which
+/// steps 10 ms at a time and runs up to a step ahead of the wall or behind it, is at
+/// `engine_s`: the wall's time to the millisecond, kept within one step of the engine's.
+pub fn timer_ms(engine_s: f64, wall_s: f64) -> u32 {
+    const STEP_S: f64 = 0.01;
+    let t_s = wall_s.clamp(engine_s - STEP_S, engine_s + STEP_S).max(0.0);
+    // Whole microseconds first: 1.001 s is 1000.9999... ms in binary.
+    let us = (t_s * 1e6).round() as u64;
+    ((us / 1000) & 0xFF_FFFF) as u32
+}
+
 /// VV of the real unit (the capture in proto/tests/fixtures).
 const VV: [&str; 5] = [
     "VEND:Hokuyo Automatic Co.,Ltd.",
@@ -163,6 +174,9 @@ impl Urg {
                 self.laser_on = true;
                 encode_info_reply(line, status, &[])
             }
+            // In the adjust mode the real unit answers QT with 0E, and urg_c takes that
+            // answer as "the sensor is in time-adjust mode" and sends TM2.
+            "QT" if self.adjusting => encode_info_reply(line, "0E", &[]),
             "QT" => {
                 self.laser_on = false;
                 self.stream = None;
@@ -452,6 +466,31 @@ mod tests {
     }
 
     #[test]
+    fn the_timer_counts_every_millisecond_while_the_engine_steps_ten() {
+        // The engine leads the wall by up to a step (it steps until it has passed it), or
+        // lags it on a busy machine; 40 readings 1 ms apart give 40 times 1 ms apart.
+        let ahead = |wall_s: f64| (wall_s * 100.0).ceil() / 100.0;
+        let behind = |wall_s: f64| (wall_s * 100.0).floor() / 100.0;
+        for (name, engine) in [
+            ("ahead", &ahead as &dyn Fn(f64) -> f64),
+            ("behind", &behind),
+        ] {
+            let times: Vec<u32> = (0..40)
+                .map(|k| {
+                    let wall_s = 12.0 + f64::from(k) * 0.001;
+                    timer_ms(engine(wall_s), wall_s)
+                })
+                .collect();
+            let want: Vec<u32> = (12_000..12_040).collect();
+            assert_eq!(times, want, "engine {name} of the wall");
+        }
+        // Never more than a step from the engine, whatever the wall says.
+        assert_eq!(timer_ms(5.0, 9.0), 5010);
+        assert_eq!(timer_ms(5.0, 0.0), 4990);
+        assert_eq!(timer_ms(0.0, -1.0), 0);
+    }
+
+    #[test]
     fn tm_has_an_adjust_mode_with_the_laser_off_and_a_millisecond_timer() {
         let mut u = scip2();
         assert_eq!(u.handle_line("TM1", 0), b"TM1\n04T\n\n");
@@ -479,7 +518,14 @@ mod tests {
         };
         assert_eq!(t(&mut u, 1001), Some(1001));
         assert_eq!(t(&mut u, 1002), Some(1002));
+        // The reply bytes of TM1, as urg_c reads them: 1001 ms is 00?Y, sum h.
+        assert_eq!(u.handle_line("TM1", 1001), b"TM1\n00P\n00?Yh\n\n");
+        assert_eq!(u.handle_line("TM1", 1002), b"TM1\n00P\n00?Zi\n\n");
+        // QT in the adjust mode: 0E, as urg_c expects of the real unit, and still adjusting.
+        assert_eq!(u.handle_line("QT", 0), b"QT\n0Ee\n\n");
+        assert_eq!(t(&mut u, 1003), Some(1003));
         assert_eq!(u.handle_line("TM2", 0), b"TM2\n00P\n\n");
+        assert_eq!(u.handle_line("QT", 0), b"QT\n00P\n\n");
         assert_eq!(u.handle_line("TM3", 0), b"TM3\n01Q\n\n");
     }
 
