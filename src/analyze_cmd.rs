@@ -19,7 +19,8 @@ pub(crate) enum AnalyzeCmd {
         #[arg(long)]
         json: bool,
     },
-    /// The `sim --json` report from a directory written by `sim --out`.
+    /// The `sim --json` report from a directory written by `sim --out` or `sim serve --out`,
+    /// with the run's contacts.
     Run {
         dir: PathBuf,
         #[arg(long)]
@@ -86,12 +87,30 @@ pub(crate) fn run(cmd: &AnalyzeCmd) -> anyhow::Result<()> {
             json,
         } => crate::odometry_cmd::run(dir, *method, order, *json)?,
         AnalyzeCmd::Run { dir, json } => {
-            let (_, run) = rundir::read_dir(dir)?;
+            let (meta, run) = rundir::read_dir(dir)?;
             let r = report::compute(&run);
             if *json {
-                println!("{}", serde_json::to_string(&r)?);
+                let mut v = serde_json::to_value(&r)?;
+                if let Some(o) = v.as_object_mut() {
+                    o.insert("contacts".into(), serde_json::to_value(&meta.contacts)?);
+                }
+                println!("{v}");
             } else {
                 print!("{}", r.table());
+                for c in &meta.contacts {
+                    println!("{c}");
+                }
+                let clearance = r
+                    .followers
+                    .iter()
+                    .filter_map(|f| f.min_clearance_m.map(|m| format!("{} {m:.3} m", f.robot)))
+                    .collect::<Vec<_>>();
+                if !clearance.is_empty() {
+                    println!(
+                        "smallest clearance to another robot: {}",
+                        clearance.join(", ")
+                    );
+                }
             }
         }
     }

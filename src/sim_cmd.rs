@@ -194,10 +194,14 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
             preset: args.preset.clone(),
             seed: args.seed,
             summary: out.run.summary.clone(),
+            walls_m: walls_m(&cfg.world),
+            contacts: contact_rows(&out.run, &out.contacts),
+            follower_logs: true,
         };
-        rundir::write(dir, &meta, &out.run, &out.odometry)?;
-        write_mcap(
-            &dir.join("run.mcap"),
+        write_run_dir(
+            dir,
+            &meta,
+            &out,
             &convoy_sim::recording::recording(&cfg, &out),
         )?;
     }
@@ -259,6 +263,42 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// The world's walls as run.json keeps them.
+pub(crate) fn walls_m(world: &convoy_sim::world::World) -> Vec<[f64; 4]> {
+    world
+        .walls
+        .iter()
+        .map(|w| [w.a.x, w.a.y, w.b.x, w.b.y])
+        .collect()
+}
+
+/// The engine's contacts with the robots named.
+pub(crate) fn contact_rows(
+    run: &convoy_analysis::run::RunData,
+    contacts: &[convoy_sim::engine::Contact],
+) -> Vec<rundir::ContactRow> {
+    let name = |i: usize| run.robots.get(i).map_or("?".to_string(), |r| r.id.clone());
+    contacts
+        .iter()
+        .map(|c| rundir::ContactRow {
+            time_s: c.time_s,
+            robot: name(c.a),
+            with: c.b.map(name),
+        })
+        .collect()
+}
+
+/// Writes a run directory: run.json, each robot's logs and ground truth, and run.mcap.
+pub(crate) fn write_run_dir(
+    dir: &Path,
+    meta: &RunMeta,
+    out: &convoy_sim::lockstep::SimOutput,
+    rec: &convoy_record::Recording,
+) -> anyhow::Result<()> {
+    rundir::write(dir, meta, &out.run, &out.odometry)?;
+    write_mcap(&dir.join("run.mcap"), rec)
 }
 
 /// Writes a recording to `path` as MCAP (replacing it).

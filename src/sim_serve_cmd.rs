@@ -11,6 +11,10 @@ use convoy_sim::engine::EngineConfig;
 use convoy_sim::lidar::LidarSpec;
 use convoy_sim::scenario;
 
+use convoy_analysis::run::{BodyDims, RobotRun, RunData, RunSummary};
+use convoy_analysis::rundir::RunMeta;
+use convoy_sim::lockstep::SimOutput;
+
 use crate::sim_cmd::{LidarViaArg, check_time_scale, link_dir};
 
 #[derive(Debug, Args)]
@@ -38,6 +42,14 @@ pub(crate) struct ServeArgs {
     /// Print the endpoints as JSON lines (the default is a readable table).
     #[arg(long)]
     json: bool,
+    /// When the world ends (Ctrl-C or `--seconds`), write the run here as `convoy sim --out`
+    /// does: every robot's ground truth and odometry, the world, the contacts, run.mcap. Score
+    /// it with `convoy analyze run DIR` (docs/smr-programs.md). One convoy only.
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// End after this many simulated seconds (else at Ctrl-C).
+    #[arg(long)]
+    seconds: Option<f64>,
 }
 
 /// One robot's line of an endpoints file.
@@ -97,6 +109,14 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             args.followers + 1
         );
     }
+    if args.out.is_some() && args.convoys > 1 {
+        bail!("--out writes one convoy's run: give --convoys 1");
+    }
+    if let Some(s) = args.seconds
+        && !(s.is_finite() && s > 0.0)
+    {
+        bail!("--seconds {s} is not a positive number of simulated seconds");
+    }
     let (ids, starts, world) = scenario::lanes(args.convoys, args.followers);
     let binds = match &args.endpoints {
         Some(file) => read_endpoints(file, &ids)?,
@@ -112,7 +132,7 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
                 lidar: LidarSpec::default(),
                 seed: args.seed,
                 robots: vec![convoy_sim::dynamics::RobotSpec::default(); ids.len()],
-                record: false,
+                record: args.out.is_some(),
             },
             time_scale: args.time_scale,
             link_dir: link_dir(),
@@ -136,17 +156,29 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             }
         }
         let _ = std::io::stdout().flush();
+        let started = std::time::Instant::now();
         let contacts = async {
             let mut tick = tokio::time::interval(std::time::Duration::from_millis(100));
             let mut seen = 0;
             loop {
                 tick.tick().await;
                 seen = convoy_wiring::virtual_convoy::log_new_contacts(&world, &ids, seen);
+                if args.seconds.is_some_and(|s| world.time_s() >= s) {
+                    return;
+                }
             }
         };
         tokio::select! {
             () = crate::shutdown_signal() => {}
             () = contacts => {}
+        }
+        if let Some(dir) = &args.out {
+            let written = write_out(&world, args, dir, started.elapsed().as_secs_f64());
+            drop(world);
+            let _ = std::fs::remove_dir(link_dir());
+            written?;
+            eprintln!("run written to {} (score it: convoy analyze run {0})", dir.display());
+            return Ok(());
         }
         drop(world);
         let _ = std::fs::remove_dir(link_dir());
@@ -154,3 +186,73 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
     })
 }
 
+/// When the leader stopped for good: its last ground-truth sample more than 5 mm from where
+/// it ended (none if it never moved).
+fn leader_done_s(run: &RobotRun) -> Option<f64> {
+    let end = run.ground_truth.last()?.pose.position();
+    run.ground_truth
+        .iter()
+        .rev()
+        .find(|s| s.pose.position().dist(end) > 0.005)
+        .map(|s| s.t_s)
+}
+
+/// The world's run as `convoy sim --out` writes one, the robots driven by whatever programs
+/// connected: their ground truth, odometry, contacts and the world; no follower logs.
+fn write_out(
+    world: &VirtualWorld,
+    args: &ServeArgs,
+    dir: &std::path::Path,
+    wall_s: f64,
+) -> anyhow::Result<()> {
+    let ((runs, odometry), collisions, contacts, sim_seconds, leader_idle, walls) = world
+        .with_engine(|e| {
+            (
+                e.take_record(),
+                e.collisions,
+                std::mem::take(&mut e.contacts),
+                e.time_s(),
+                e.mrc.first().is_some_and(|m| m.is_done()),
+                crate::sim_cmd::walls_m(&e.world),
+            )
+        });
+    let route_done_s = runs.first().and_then(leader_done_s);
+    let run = RunData {
+        robots: runs,
+        summary: RunSummary {
+            // What the programs are scored against: the thesis's desired distance.
+            params: convoy_proto::Preset::Thesis.params(),
+            body: BodyDims::default(),
+            route_done_s,
+            completed: route_done_s.is_some() && leader_idle,
+            collisions,
+            sim_seconds,
+            wall_seconds: wall_s,
+        },
+    };
+    let out = SimOutput {
+        contacts,
+        odometry,
+        inputs: Vec::new(),
+        leader_guard: Vec::new(),
+        leader_held_s: None,
+        run,
+    };
+    let meta = RunMeta {
+        order: out.run.robots.iter().map(|r| r.id.clone()).collect(),
+        route: "sim serve: the leader's own program".into(),
+        preset: "none: programs of their own".into(),
+        seed: args.seed,
+        summary: out.run.summary.clone(),
+        walls_m: walls,
+        contacts: crate::sim_cmd::contact_rows(&out.run, &out.contacts),
+        follower_logs: false,
+    };
+    let rec = convoy_sim::recording::recording_of(
+        format!("sim-serve-seed{}", args.seed),
+        String::new(),
+        &out,
+        Vec::new(),
+    );
+    crate::sim_cmd::write_run_dir(dir, &meta, &out, &rec)
+}

@@ -191,10 +191,9 @@ pub async fn run(cfg: &SimConfig, opts: &DevicesRun) -> Result<DevicesOutput, De
     let (mut agents, mut killed) = finish_agents(&world, handles).await?;
     let (route_done_s, completed, stalled_s) = watched?;
     let epoch = world.epoch_s();
-    let (mut runs, odometry, collisions, contacts, sim_seconds) = world.with_engine(|e| {
+    let ((mut runs, odometry), collisions, contacts, sim_seconds) = world.with_engine(|e| {
         (
-            std::mem::take(&mut e.runs),
-            std::mem::take(&mut e.odometry),
+            e.take_record(),
             e.collisions,
             std::mem::take(&mut e.contacts),
             e.time_s(),

@@ -1,5 +1,6 @@
-//! A run directory (`convoy sim --out DIR`): `run.json` plus per robot `ROBOT/` with
-//! `full_log.csv`, `control_log.csv` (followers), `odometry.log` and `ground_truth.csv`.
+//! A run directory (`convoy sim --out DIR`, `convoy sim serve --out DIR`): `run.json` (with the
+//! world's walls and the contacts) plus per robot `ROBOT/` with `full_log.csv`,
+//! `control_log.csv` (followers run by convoy), `odometry.log` and `ground_truth.csv`.
 
 use std::fs;
 use std::io::{BufWriter, Write};
@@ -32,6 +33,39 @@ pub struct RunMeta {
     pub seed: u64,
     #[serde(flatten)]
     pub summary: RunSummary,
+    /// The world's walls, each `[x0, y0, x1, y1]` in the world frame (m).
+    #[serde(default)]
+    pub walls_m: Vec<[f64; 4]>,
+    /// Every contact that began, in time order.
+    #[serde(default)]
+    pub contacts: Vec<ContactRow>,
+    /// Whether the followers were convoy's, with `full_log.csv` and `control_log.csv`; not
+    /// when programs of their own drove the robots (`sim serve --out`).
+    #[serde(default = "follower_logs_by_default")]
+    pub follower_logs: bool,
+}
+
+fn follower_logs_by_default() -> bool {
+    true
+}
+
+/// A contact that began: `robot` with another robot, or with a wall (`with` none).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ContactRow {
+    pub time_s: f64,
+    pub robot: String,
+    pub with: Option<String>,
+}
+
+impl std::fmt::Display for ContactRow {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let with = self.with.as_deref().unwrap_or("a wall");
+        write!(
+            f,
+            "contact at {:.1} s: {} with {with}",
+            self.time_s, self.robot
+        )
+    }
 }
 
 /// One odometry sample as mrc logs it.
@@ -107,7 +141,7 @@ pub fn write(
                 }),
             )?;
         }
-        if i > 0 {
+        if i > 0 && meta.follower_logs {
             write_lines(
                 &rdir.join("full_log.csv"),
                 Some(FULL_LOG_HEADER),
@@ -167,7 +201,7 @@ pub fn read_dir(dir: &Path) -> Result<(RunMeta, RunData), RunDirError> {
             }
         }
         let mut records = Vec::new();
-        if i > 0 {
+        if i > 0 && meta.follower_logs {
             let full_path = rdir.join("full_log.csv");
             let control_path = rdir.join("control_log.csv");
             let full = read(&full_path)?;

@@ -218,6 +218,24 @@ impl Engine {
         }
     }
 
+    /// What has been recorded (ground truth and odometry per robot), taken out; recording goes
+    /// on from here with empty records, so a world still running is not disturbed.
+    pub fn take_record(&mut self) -> (Vec<RobotRun>, Vec<Vec<OdoSample>>) {
+        let fresh: Vec<RobotRun> = self
+            .runs
+            .iter()
+            .map(|r| RobotRun {
+                id: r.id.clone(),
+                ..RobotRun::default()
+            })
+            .collect();
+        let odometry = vec![Vec::new(); self.odometry.len()];
+        (
+            std::mem::replace(&mut self.runs, fresh),
+            std::mem::replace(&mut self.odometry, odometry),
+        )
+    }
+
     /// One 10 ms sample: record, every mrc steps its queue, contacts (at scan rate), physics.
     pub fn step(&mut self) {
         let t = self.time_s();

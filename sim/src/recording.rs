@@ -21,7 +21,34 @@ fn numbered<T: Clone>(items: &[T]) -> Vec<Versioned<T>> {
 /// The recording of `out`, the run `cfg` described (run `cfg` with `record_inputs` for the
 /// followers' raw scans).
 pub fn recording(cfg: &SimConfig, out: &SimOutput) -> Recording {
-    let mut rec = Recording::new(format!("sim-seed{}", cfg.seed), cfg.route.clone());
+    let params = cfg
+        .follower_params()
+        .into_iter()
+        .zip(cfg.ids.iter().skip(1))
+        .map(|(params, id)| ParamVersion {
+            version: 1,
+            robot: Some(id.clone()),
+            time_s: 0.0,
+            params,
+        })
+        .collect();
+    recording_of(
+        format!("sim-seed{}", cfg.seed),
+        cfg.route.clone(),
+        out,
+        params,
+    )
+}
+
+/// The recording of `out`, named `name`, its leader's route `route` (empty when a program of
+/// its own drove it), its followers' parameters `params` (none when they were not convoy's).
+pub fn recording_of(
+    name: String,
+    route: String,
+    out: &SimOutput,
+    params: Vec<ParamVersion>,
+) -> Recording {
+    let mut rec = Recording::new(name, route);
     rec.footprint = out.run.summary.body.footprint;
     rec.lidar_x_m = out.run.summary.body.lidar_x_m;
     for (k, robot) in out.run.robots.iter().enumerate() {
@@ -59,17 +86,7 @@ pub fn recording(cfg: &SimConfig, out: &SimOutput) -> Recording {
                 .collect(),
         });
     }
-    rec.params = cfg
-        .follower_params()
-        .into_iter()
-        .zip(cfg.ids.iter().skip(1))
-        .map(|(params, id)| ParamVersion {
-            version: 1,
-            robot: Some(id.clone()),
-            time_s: 0.0,
-            params,
-        })
-        .collect();
+    rec.params = params;
     rec.events = guard_events(out);
     rec
 }
