@@ -289,9 +289,9 @@ fn spacing_error(run: &RunData, i: usize, route_end_s: f64) -> SpacingError {
         .iter()
         .position(|r| r.state != FollowerState::Waiting)
         .unwrap_or(robot.records.len());
-    let times: Vec<f64> = robot.records[start..]
-        .iter()
-        .map(|r| r.time_s)
+    let times: Vec<f64> = score_times(robot)
+        .into_iter()
+        .skip(start)
         .filter(|t| robot.pose_at(*t).is_some() && ahead.pose_at(*t).is_some())
         .collect();
     let at = |r: &crate::RobotRun| -> Vec<Vec2> {
@@ -336,16 +336,30 @@ fn spacing_error(run: &RunData, i: usize, route_end_s: f64) -> SpacingError {
     }
 }
 
+/// The times a follower is scored at: its steps, or, for a robot driven by a program of its
+/// own (no records), its ground truth at the scan rate (every 10th of the 100 Hz samples).
+fn score_times(robot: &crate::RobotRun) -> Vec<f64> {
+    if robot.records.is_empty() {
+        robot
+            .ground_truth
+            .iter()
+            .step_by(10)
+            .map(|s| s.t_s)
+            .collect()
+    } else {
+        robot.records.iter().map(|r| r.time_s).collect()
+    }
+}
+
 /// The true gap (our LiDAR to the robot ahead's body) at each step of follower `i`.
 fn gap_stats(run: &RunData, i: usize) -> Gap {
     let robot = &run.robots[i];
     let predecessor = &run.robots[i - 1];
-    let gaps: Vec<f64> = robot
-        .records
-        .iter()
-        .filter_map(|r| {
-            let me = robot.pose_at(r.time_s)?;
-            let ahead = predecessor.pose_at(r.time_s)?;
+    let gaps: Vec<f64> = score_times(robot)
+        .into_iter()
+        .filter_map(|t_s| {
+            let me = robot.pose_at(t_s)?;
+            let ahead = predecessor.pose_at(t_s)?;
             let lidar = me.transform(Vec2::new(run.summary.body.lidar_x_m, 0.0));
             Some(run.summary.body.footprint.distance_to(ahead, lidar))
         })
@@ -591,6 +605,22 @@ mod tests {
                 wall_seconds: 0.0,
             },
         }
+    }
+
+    #[test]
+    fn a_follower_convoy_did_not_drive_is_scored_from_its_ground_truth() {
+        let mut run = straight_pair(0.3, 0.5);
+        let with_records = compute(&run).followers[0].clone();
+        run.robots[1].records.clear();
+        let without = compute(&run).followers[0].clone();
+        assert!(
+            (without.gap_m.mean - 0.5).abs() < 1e-3,
+            "{:?}",
+            without.gap_m
+        );
+        assert!((without.gap_m.mean - with_records.gap_m.mean).abs() < 1e-3);
+        // The first ground-truth sample (t = 0) has no speed before it: a little off the steps'.
+        assert!((without.spacing_error_m.mean - with_records.spacing_error_m.mean).abs() < 0.01);
     }
 
     #[test]
