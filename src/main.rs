@@ -29,6 +29,7 @@ mod scip_cmd;
 mod server_cmd;
 #[cfg(feature = "lab")]
 mod sim_cmd;
+#[cfg(feature = "lab")]
 mod sim_serve_cmd;
 #[cfg(feature = "lab")]
 mod sweep_cmd;

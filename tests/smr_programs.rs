@@ -163,6 +163,32 @@ fn cross_track(report: &serde_json::Value) -> [f64; 3] {
     ["mean", "p95", "max"].map(|k| c[k].as_f64().unwrap_or(f64::NAN))
 }
 
+/// The leader's program queueing the thesis route, and the strict follower, built in `dir`.
+fn build_leader_and_strict_follower(dir: &Path) {
+    let route = dir.join("thesis.smr");
+    std::fs::write(&route, convoy_proto::smrcl::THESIS_ROUTE).unwrap_or_else(|e| panic!("{e}"));
+    compile(
+        dir,
+        "smr_queue.c",
+        "leader",
+        &[
+            "-DROBOT_HOST=\"192.38.66.91\"",
+            "-DMRC_PORT=31004",
+            &format!("-DROUTE_FILE=\"{}\"", route.display()),
+        ],
+    );
+    compile(
+        dir,
+        "smr_strict_follower.c",
+        "follower",
+        &[
+            "-DROBOT_HOST=\"192.38.66.88\"",
+            "-DMRC_PORT=31008",
+            "-DULMS_PORT=24919",
+        ],
+    );
+}
+
 /// The strict follower of tests/c follows a leader's program through the whole thesis route,
 /// seeing the leader in at least 90 % of its steps without a contact; `sim serve --out` keeps
 /// the run and `convoy analyze run` scores it beside convoy's thesis preset on that route.
@@ -175,28 +201,7 @@ fn a_strict_c_follower_follows_the_thesis_route_and_is_scored() {
     let dir = std::env::temp_dir().join(format!("convoy-smr-strict-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
-    let route = dir.join("thesis.smr");
-    std::fs::write(&route, convoy_proto::smrcl::THESIS_ROUTE).unwrap_or_else(|e| panic!("{e}"));
-    compile(
-        &dir,
-        "smr_queue.c",
-        "leader",
-        &[
-            "-DROBOT_HOST=\"192.38.66.91\"",
-            "-DMRC_PORT=31004",
-            &format!("-DROUTE_FILE=\"{}\"", route.display()),
-        ],
-    );
-    compile(
-        &dir,
-        "smr_strict_follower.c",
-        "follower",
-        &[
-            "-DROBOT_HOST=\"192.38.66.88\"",
-            "-DMRC_PORT=31008",
-            "-DULMS_PORT=24919",
-        ],
-    );
+    build_leader_and_strict_follower(&dir);
     let endpoints = dir.join("endpoints.toml");
     std::fs::write(&endpoints, ENDPOINTS).unwrap_or_else(|e| panic!("{e}"));
     let run_dir = dir.join("run");
