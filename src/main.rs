@@ -32,6 +32,8 @@ mod sim_cmd;
 #[cfg(feature = "lab")]
 mod sim_serve_cmd;
 #[cfg(feature = "lab")]
+mod sim_shared;
+#[cfg(feature = "lab")]
 mod sweep_cmd;
 
 use std::process::ExitCode;

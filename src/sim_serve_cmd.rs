@@ -15,7 +15,9 @@ use convoy_analysis::run::{BodyDims, RobotRun, RunData, RunSummary};
 use convoy_analysis::rundir::RunMeta;
 use convoy_sim::lockstep::SimOutput;
 
-use crate::sim_cmd::{LidarViaArg, check_time_scale, link_dir};
+use crate::sim_shared::{
+    LidarViaArg, check_time_scale, contact_rows, link_dir, walls_m, write_run_dir,
+};
 
 #[derive(Debug, Args)]
 pub(crate) struct ServeArgs {
@@ -213,7 +215,7 @@ fn write_out(
                 std::mem::take(&mut e.contacts),
                 e.time_s(),
                 e.mrc.first().is_some_and(|m| m.is_done()),
-                crate::sim_cmd::walls_m(&e.world),
+                walls_m(&e.world),
             )
         });
     let route_done_s = runs.first().and_then(leader_done_s);
@@ -245,7 +247,7 @@ fn write_out(
         seed: args.seed,
         summary: out.run.summary.clone(),
         walls_m: walls,
-        contacts: crate::sim_cmd::contact_rows(&out.run, &out.contacts),
+        contacts: contact_rows(&out.run, &out.contacts),
         follower_logs: false,
     };
     let rec = convoy_sim::recording::recording_of(
@@ -254,5 +256,5 @@ fn write_out(
         &out,
         Vec::new(),
     );
-    crate::sim_cmd::write_run_dir(dir, &meta, &out, &rec)
+    write_run_dir(dir, &meta, &out, &rec)
 }
