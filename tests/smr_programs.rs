@@ -37,6 +37,19 @@ fn namespace_available() -> bool {
     ok
 }
 
+/// A fresh directory for a test's programs and files, or none (with a message) where no
+/// namespace can be made and CI is not set.
+fn scratch_dir(name: &str) -> Option<std::path::PathBuf> {
+    if !namespace_available() {
+        eprintln!("SKIPPED: no network namespace can be made here (scripts/smr-netns.sh --check)");
+        return None;
+    }
+    let dir = std::env::temp_dir().join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+    Some(dir)
+}
+
 fn compile(dir: &Path, source: &str, out: &str, defines: &[&str]) {
     let status = Command::new("cc")
         .args(["-Wall", "-Werror", "-O1", "-o"])
@@ -67,13 +80,9 @@ fn figures(text: &str, key: &str) -> Vec<f64> {
 
 #[test]
 fn c_clients_drive_the_simulated_robots_at_their_real_addresses() {
-    if !namespace_available() {
-        eprintln!("SKIPPED: no network namespace can be made here (scripts/smr-netns.sh --check)");
+    let Some(dir) = scratch_dir("convoy-smr-programs") else {
         return;
-    }
-    let dir = std::env::temp_dir().join(format!("convoy-smr-programs-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+    };
     let log = dir.join("leader.log");
     compile(
         &dir,
@@ -194,13 +203,9 @@ fn build_leader_and_strict_follower(dir: &Path) {
 /// the run and `convoy analyze run` scores it beside convoy's thesis preset on that route.
 #[test]
 fn a_strict_c_follower_follows_the_thesis_route_and_is_scored() {
-    if !namespace_available() {
-        eprintln!("SKIPPED: no network namespace can be made here (scripts/smr-netns.sh --check)");
+    let Some(dir) = scratch_dir("convoy-smr-strict") else {
         return;
-    }
-    let dir = std::env::temp_dir().join(format!("convoy-smr-strict-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
+    };
     build_leader_and_strict_follower(&dir);
     let endpoints = dir.join("endpoints.toml");
     std::fs::write(&endpoints, ENDPOINTS).unwrap_or_else(|e| panic!("{e}"));

@@ -3,7 +3,7 @@
  * and drives with motorcmds on mrc. The robot's address is compiled in (-DROBOT_HOST=...),
  * as in the thesis's programs; run it inside the namespace scripts/smr-netns.sh makes.
  * Prints: "start x y h", "beams N front_mm V", "end x y h". */
-#include "smr_net.h"
+#include "smr_ulms.h"
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -12,30 +12,6 @@
 #ifndef ROBOT_HOST
 #error "compile with -DROBOT_HOST=\"a.b.c.d\" -DMRC_PORT=n -DULMS_PORT=n"
 #endif
-
-static void say(int fd, const char *line) {
-    if (write(fd, line, strlen(line)) < 0) { perror("write"); exit(2); }
-}
-
-/* Reads ulmsserver until one whole <scanget>...</scanget> is in buf; returns its length. */
-static char buf[1 << 16];
-static size_t have = 0;
-static size_t next_scan(int fd) {
-    for (;;) {
-        char *end = have ? strstr(buf, "</scanget>") : NULL;
-        if (end) return (size_t)(end - buf) + strlen("</scanget>");
-        if (have + 4096 >= sizeof buf) have = 0;
-        ssize_t n = read(fd, buf + have, sizeof buf - 1 - have);
-        if (n <= 0) { fprintf(stderr, "ulmsserver closed\n"); exit(2); }
-        have += (size_t)n;
-        buf[have] = 0;
-    }
-}
-static void consume(size_t n) {
-    memmove(buf, buf + n, have - n);
-    have -= n;
-    buf[have] = 0;
-}
 
 static void pose_of(const char *scan, double *x, double *y, double *h) {
     const char *p = strstr(scan, "<pose");
@@ -66,21 +42,21 @@ static int beams_of(const char *scan, int want, int *value) {
 int main(void) {
     int ulms = connect_to(ROBOT_HOST, ULMS_PORT);
     int mrc = connect_to(ROBOT_HOST, MRC_PORT);
-    say(ulms, "scanpush cmd='scanget pose'\n");
+    send_line(ulms, "scanpush cmd='scanget pose'\n");
     double x, y, h;
     size_t n = next_scan(ulms);
-    pose_of(buf, &x, &y, &h);
+    pose_of(scan_buf, &x, &y, &h);
     int front = -1;
-    int beams = beams_of(buf, 250, &front);
+    int beams = beams_of(scan_buf, 250, &front);
     consume(n);
     printf("start %.4f %.4f %.4f\n", x, y, h);
     printf("beams %d front_mm %d\n", beams, front);
-    say(mrc, "motorcmds 0.2 0.2\n");
+    send_line(mrc, "motorcmds 0.2 0.2\n");
     for (int k = 0; k < 20; k++) consume(next_scan(ulms)); /* two seconds at 10 Hz */
-    say(mrc, "motorcmds 0 0\n");
+    send_line(mrc, "motorcmds 0 0\n");
     for (int k = 0; k < 15; k++) consume(next_scan(ulms));
     n = next_scan(ulms);
-    pose_of(buf, &x, &y, &h);
+    pose_of(scan_buf, &x, &y, &h);
     printf("end %.4f %.4f %.4f\n", x, y, h);
     fflush(stdout);
     return 0;

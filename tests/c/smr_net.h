@@ -1,5 +1,5 @@
-/* What both example SMR programs need: a TCP connection to one of the robot's servers,
- * retried for up to 10 s while the simulator starts. */
+/* What every example SMR program needs: a TCP connection to one of the robot's servers,
+ * retried for up to 10 s while the simulator starts, and a line written to it. */
 #ifndef SMR_NET_H
 #define SMR_NET_H
 
@@ -24,6 +24,10 @@ static int connect_to(const char *host, int port) {
     }
     fprintf(stderr, "cannot connect to %s:%d\n", host, port);
     exit(2);
+}
+
+static void send_line(int fd, const char *line) {
+    if (write(fd, line, strlen(line)) < 0) { perror("write"); exit(2); }
 }
 
 #endif

@@ -2,7 +2,7 @@
  * mrc (the thesis's route, in the test), waits for the route's last statement to start
  * through mrc's events and for the robot to stand still, and prints "end x y th".
  * Robot address compiled in (-DROBOT_HOST, -DMRC_PORT), the route from -DROUTE_FILE. */
-#include "smr_net.h"
+#include "smr_mrc.h"
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -12,39 +12,10 @@
 #error "compile with -DROBOT_HOST=\"a.b.c.d\" -DMRC_PORT=n -DROUTE_FILE=\"path\""
 #endif
 
-static FILE *in;
-static int out;
-
-static void say(const char *line) {
-    if (write(out, line, strlen(line)) < 0) { perror("write"); exit(2); }
-}
-
-/* The next line from mrc that is not a stream line. */
-static char *next_line(char *line, int size) {
-    for (;;) {
-        if (!fgets(line, size, in)) { fprintf(stderr, "mrc closed\n"); exit(2); }
-        if (strncmp(line, "stream", 6) != 0) return line;
-    }
-}
-
-/* Queues one statement (a line ending in a newline) and returns its id from "IDnn queued". */
-static int queue(const char *statement) {
-    char line[512];
-    say(statement);
-    for (;;) {
-        int id;
-        next_line(line, sizeof line);
-        if (sscanf(line, "ID%d queued", &id) == 1) return id;
-        if (strstr(line, "error")) { fprintf(stderr, "mrc: %s", line); exit(2); }
-    }
-}
-
 int main(void) {
     FILE *route = fopen(ROUTE_FILE, "r");
     if (!route) { perror(ROUTE_FILE); return 2; }
-    int fd = connect_to(ROBOT_HOST, MRC_PORT);
-    in = fdopen(dup(fd), "r");
-    out = fd;
+    mrc_connect(ROBOT_HOST, MRC_PORT);
     queue("set \"$odox\" 0\n");
     queue("set \"$odoy\" 0\n");
     queue("set \"$odoth\" 0\n");

@@ -3,7 +3,7 @@
  * `control "savelog"`, waits for the route's end through mrc's events, and prints where the
  * robot ended: "end x y th". Robot address compiled in (-DROBOT_HOST, -DMRC_PORT), log file
  * from -DLOG_FILE. */
-#include "smr_net.h"
+#include "smr_mrc.h"
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
@@ -13,36 +13,8 @@
 #error "compile with -DROBOT_HOST=\"a.b.c.d\" -DMRC_PORT=n -DLOG_FILE=\"path\""
 #endif
 
-static FILE *in;
-static int out;
-
-static void say(const char *line) {
-    if (write(out, line, strlen(line)) < 0) { perror("write"); exit(2); }
-}
-
-/* The next line from mrc that is not a stream line. */
-static char *next_line(char *line, int size) {
-    for (;;) {
-        if (!fgets(line, size, in)) { fprintf(stderr, "mrc closed\n"); exit(2); }
-        if (strncmp(line, "stream", 6) != 0) return line;
-    }
-}
-
-/* Queues one statement and returns its id from "IDnn queued". */
-static int queue(const char *statement) {
-    char line[512];
-    say(statement);
-    for (;;) {
-        int id;
-        next_line(line, sizeof line);
-        if (sscanf(line, "ID%d queued", &id) == 1) return id;
-    }
-}
-
 int main(void) {
-    int fd = connect_to(ROBOT_HOST, MRC_PORT);
-    in = fdopen(dup(fd), "r");
-    out = fd;
+    mrc_connect(ROBOT_HOST, MRC_PORT);
     queue("set \"$odox\" 0\n");
     queue("set \"$odoy\" 0\n");
     queue("set \"$odoth\" 0\n");

@@ -7,7 +7,7 @@
  * steer to the robot ahead. It ends once it has driven and then stood behind a standing
  * leader for 3 s. Robot address compiled in (-DROBOT_HOST, -DMRC_PORT, -DULMS_PORT).
  * Prints: "layout size S count N", "start x y h", "steps K seen M", "driven D", "end x y h". */
-#include "smr_net.h"
+#include "smr_ulms.h"
 #include <fcntl.h>
 #include <math.h>
 #include <stdio.h>
@@ -26,32 +26,6 @@
 #define V_MAX_MPS 0.5
 #define DT_S 0.1
 #define GATE_M 0.3         /* the robot ahead moves less than this between scans */
-
-static char buf[1 << 17];
-static size_t have = 0;
-
-static void say(int fd, const char *line) {
-    if (write(fd, line, strlen(line)) < 0) { perror("write"); exit(2); }
-}
-
-/* Reads ulmsserver until one whole <scanget>...</scanget> is in buf; returns its length. */
-static size_t next_scan(int fd) {
-    for (;;) {
-        char *end = have ? strstr(buf, "</scanget>\n") : NULL;
-        if (end) return (size_t)(end - buf) + strlen("</scanget>\n");
-        if (have + 4096 >= sizeof buf) have = 0;
-        ssize_t n = read(fd, buf + have, sizeof buf - 1 - have);
-        if (n <= 0) { fprintf(stderr, "ulmsserver closed\n"); exit(2); }
-        have += (size_t)n;
-        buf[have] = 0;
-    }
-}
-
-static void consume(size_t n) {
-    memmove(buf, buf + n, have - n);
-    have -= n;
-    buf[have] = 0;
-}
 
 /* The number in ` name="..."` of the tag starting at `tag`. */
 static double attr(const char *tag, const char *name) {
@@ -122,13 +96,13 @@ int main(void) {
     int ulms = connect_to(ROBOT_HOST, ULMS_PORT);
     int mrc = connect_to(ROBOT_HOST, MRC_PORT);
     fcntl(mrc, F_SETFL, fcntl(mrc, F_GETFL) | O_NONBLOCK);
-    say(ulms, "scanpush cmd='scanget pose'\n");
+    send_line(ulms, "scanpush cmd='scanget pose'\n");
     double range_m[BEAMS], x, y, h;
     int size;
     /* Wait for the odometry reset: a pose of (0, 0, 0). */
     for (;;) {
         size_t n = next_scan(ulms);
-        read_scan(buf, range_m, &x, &y, &h, &size);
+        read_scan(scan_buf, range_m, &x, &y, &h, &size);
         consume(n);
         if (fabs(x) < 1e-3 && fabs(y) < 1e-3 && fabs(h) < 1e-3) break;
     }
@@ -140,7 +114,7 @@ int main(void) {
     char line[128], drain[4096];
     while (steps < 3000) {
         size_t n = next_scan(ulms);
-        read_scan(buf, range_m, &x, &y, &h, &size);
+        read_scan(scan_buf, range_m, &x, &y, &h, &size);
         consume(n);
         while (read(mrc, drain, sizeof drain) > 0) {} /* mrc's replies are not needed */
         steps++;
@@ -171,14 +145,14 @@ int main(void) {
         }
         double left = v - omega * WHEEL_BASE_M / 2, right = v + omega * WHEEL_BASE_M / 2;
         snprintf(line, sizeof line, "motorcmds %.3f %.3f\n", left, right);
-        say(mrc, line);
+        send_line(mrc, line);
         driven += hypot(x - last_x, y - last_y);
         last_x = x;
         last_y = y;
         still = driven > 5.0 && v < 0.01 ? still + 1 : 0;
         if (still >= 30) break;
     }
-    say(mrc, "motorcmds 0 0\n");
+    send_line(mrc, "motorcmds 0 0\n");
     printf("steps %d seen %d\n", steps, seen);
     printf("driven %.3f\n", driven);
     printf("end %.4f %.4f %.4f\n", x, y, h);
