@@ -30,28 +30,9 @@ int main(void) {
     fclose(route);
     printf("queued %d\n", statements);
     fflush(stdout);
-    char want[64], line[512];
-    snprintf(want, sizeof want, "ID%d started", last);
-    int started = 0;
-    for (int k = 0; k < 3000 && !started; k++) { /* events, or a timeout a second */
-        say("getevent 1\n");
-        for (;;) {
-            next_line(line, sizeof line);
-            if (strncmp(line, "ID", 2) == 0 && strstr(line, "queued")) continue;
-            break;
-        }
-        if (strncmp(line, want, strlen(want)) == 0) started = 1;
-    }
-    if (!started) { fprintf(stderr, "the route's last statement never started\n"); return 1; }
-    double x = 0, y = 0, th = 0, v = 1;
-    for (int k = 0; k < 100 && (v > 0.002 || v < -0.002); k++) {
-        usleep(100000);
-        say("eval $odox;$odoy;$odoth;$odovelocity\n");
-        for (;;) {
-            next_line(line, sizeof line);
-            if (sscanf(line, "%lf %lf %lf %lf", &x, &y, &th, &v) == 4) break;
-        }
-    }
+    if (!wait_started(last, 3000)) { fprintf(stderr, "the route's last statement never started\n"); return 1; }
+    double x = 0, y = 0, th = 0;
+    wait_still(&x, &y, &th);
     printf("end %.4f %.4f %.4f\n", x, y, th);
     fflush(stdout);
     say("logoff\n");

@@ -23,28 +23,10 @@ int main(void) {
     queue("turn 90\n");
     queue("drive @v0.2 :($drivendist > 0.3)\n");
     int last = queue("stop\n");
-    char want[64], line[512];
-    snprintf(want, sizeof want, "ID%d started", last);
-    int started = 0;
-    for (int k = 0; k < 60 && !started; k++) { /* at most a minute */
-        say("getevent 1\n");
-        for (;;) {
-            next_line(line, sizeof line);
-            if (strncmp(line, "ID", 2) == 0 && strstr(line, "queued")) continue;
-            break;
-        }
-        if (strncmp(line, want, strlen(want)) == 0) started = 1;
-    }
-    if (!started) { fprintf(stderr, "the route's stop never started\n"); return 1; }
-    double x, y, th, v = 1;
-    for (int k = 0; k < 100 && (v > 0.002 || v < -0.002); k++) {
-        usleep(100000);
-        say("eval $odox;$odoy;$odoth;$odovelocity\n");
-        for (;;) {
-            next_line(line, sizeof line);
-            if (sscanf(line, "%lf %lf %lf %lf", &x, &y, &th, &v) == 4) break;
-        }
-    }
+    if (!wait_started(last, 60)) { fprintf(stderr, "the route's stop never started\n"); return 1; }
+    double x = 0, y = 0, th = 0;
+    wait_still(&x, &y, &th);
+    char line[512];
     say("control \"savelog\" \"" LOG_FILE "\"\n");
     say("eval $odox\n"); /* answered after savelog: the file is written */
     for (;;) {
