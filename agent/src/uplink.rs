@@ -267,6 +267,7 @@ impl Uplink {
                 logs,
                 down_since: down_since.clone(),
                 telemetry: None,
+                clock: convoy_proto::clock::ClockRate::default(),
                 current_run: current_run.clone(),
                 draining: false,
                 queued_msgs: VecDeque::new(),
@@ -508,6 +509,8 @@ struct UplinkTask {
     down_since: std::sync::Arc<std::sync::Mutex<Option<std::time::Instant>>>,
     /// The newest telemetry not yet sent.
     telemetry: Option<Telemetry>,
+    /// How fast the robot's clock runs, from the telemetry's robot times (sent with it).
+    clock: convoy_proto::clock::ClockRate,
     /// The run the robot is carrying out, for the hello.
     current_run: CurrentRun,
     /// Set once the runtime has closed: send what is left, wait for the acks, then stop.
@@ -678,6 +681,7 @@ impl UplinkTask {
         }
         if flush_due && let Some(mut t) = self.telemetry.take() {
             t.spool_records = self.spools.values().map(|sp| sp.pending.len() as u64).sum();
+            t.clock_rate = self.clock.rate();
             let msg = AgentMsg::Telemetry { telemetry: t };
             sink.send(text(&msg)).await.map_err(|_| ())?;
         }
@@ -727,7 +731,13 @@ impl UplinkTask {
     fn absorb(&mut self, item: UpItem) {
         match item {
             UpItem::Record { run, stream, rec } => self.spool(run, stream, rec),
-            UpItem::Telemetry(t) => self.telemetry = Some(t),
+            UpItem::Telemetry(t) => {
+                if let Some(robot_s) = t.robot_time_s {
+                    self.clock
+                        .observe(robot_s, convoy_proto::clock::unix_now_s());
+                }
+                self.telemetry = Some(t);
+            }
             UpItem::Msg(m) => self.queued_msgs.push_back(m),
         }
     }

@@ -207,6 +207,16 @@ pub struct Telemetry {
     /// Scans per second over the last second.
     #[serde(default)]
     pub scan_hz: f64,
+    /// How fast the robot's own clock (mrc's `$time`, which stamps its odometry) runs against
+    /// the agent's wall clock over the last seconds: 1 on a robot, the time scale in a
+    /// simulated world run faster than real time. None until measured. The server's ceilings
+    /// and rate alarms follow it.
+    #[serde(default)]
+    pub clock_rate: Option<f64>,
+    /// The robot's own time (mrc's `$time`) of the newest odometry when this was made; the
+    /// uplink measures `clock_rate` from it.
+    #[serde(default)]
+    pub robot_time_s: Option<f64>,
     /// The point the steering aims at this step, LiDAR frame (None when not tracking).
     #[serde(default)]
     pub target_lidar_m: Option<Vec2>,

@@ -104,6 +104,7 @@ pub async fn robots(State(s): State<Shared>) -> Result<Json<Vec<RobotView>>, Api
                     relayed: t.is_some_and(|t| t.relayed),
                     pose: t.map(|t| t.pose),
                     clock_offset_s,
+                    clock_rate: t.and_then(|t| t.clock_rate),
                     refused: s.hub.refused(&id),
                     id,
                 }

@@ -430,7 +430,7 @@ impl Hub {
         let aligned = self.align_pose(robot, &t);
         self.publish(&LiveMsg::Telemetry {
             robot: robot.to_string(),
-            telemetry: t,
+            telemetry: Box::new(t),
             aligned_pose: aligned,
             lidar_x_m: self.body.lidar_x_m,
         });

@@ -104,13 +104,22 @@ impl Refusals {
 /// One agent connection's intake.
 #[derive(Debug, Clone)]
 pub struct Intake {
+    /// The ceiling at a robot clock running at wall speed.
+    base: IntakeConfig,
     bucket: Bucket,
     marks: HashMap<(String, StreamKind), Marks>,
+}
+
+/// `rate` held to what a robot's clock can run at: [1, MAX_CLOCK_RATE] (1 for nonsense).
+pub fn held_clock_rate(rate: Option<f64>) -> f64 {
+    rate.filter(|r| r.is_finite())
+        .map_or(1.0, |r| r.clamp(1.0, convoy_proto::clock::MAX_CLOCK_RATE))
 }
 
 impl Intake {
     pub fn new(cfg: IntakeConfig) -> Self {
         Self {
+            base: cfg,
             bucket: Bucket {
                 cfg,
                 tokens: cfg.burst,
@@ -118,6 +127,17 @@ impl Intake {
             },
             marks: HashMap::new(),
         }
+    }
+
+    /// The robot's clock runs `rate` times the wall's (its telemetry says so): the ceiling is
+    /// that many times the base, since the robot writes that many times the records a wall
+    /// second. Held to [1, MAX_CLOCK_RATE], so no agent claims more than the fastest world.
+    pub fn set_clock_rate(&mut self, rate: Option<f64>) {
+        let k = held_clock_rate(rate);
+        self.bucket.cfg = IntakeConfig {
+            records_per_s: self.base.records_per_s * k,
+            burst: self.base.burst * k,
+        };
     }
 
     /// Whether a batch of `n` records is within the ceiling; past it, it is not stored (and
@@ -187,6 +207,41 @@ mod tests {
         }
         let allowed = 200 + 100 * 20;
         assert!((allowed - 100..=allowed).contains(&admitted), "{admitted}");
+    }
+
+    #[test]
+    fn the_ceiling_follows_the_robots_clock_and_no_further_than_the_fastest_world() {
+        let cfg = IntakeConfig {
+            records_per_s: 100.0,
+            burst: 200.0,
+        };
+        let admitted = |rate: Option<f64>| {
+            let mut i = Intake::new(cfg);
+            i.set_clock_rate(rate);
+            // 10 s of 100 000 records a second in batches of 100.
+            (0..10_000)
+                .filter(|k| i.admit(100, f64::from(*k) * 0.001))
+                .count()
+                * 100
+        };
+        let near = |got: usize, want: f64| (got as f64 - want).abs() <= 100.0;
+        // A clock at 4x: four times the rate (the bucket starts with the base's burst); at
+        // wall speed (or unknown): the base.
+        assert!(
+            near(admitted(Some(4.0)), 200.0 + 4.0 * 1000.0),
+            "{}",
+            admitted(Some(4.0))
+        );
+        assert!(near(admitted(None), 1200.0), "{}", admitted(None));
+        assert_eq!(admitted(Some(0.1)), admitted(None));
+        assert_eq!(admitted(Some(f64::NAN)), admitted(None));
+        // An agent claiming a clock a thousand times the wall's gets the fastest world's 50x.
+        assert_eq!(admitted(Some(1000.0)), admitted(Some(50.0)));
+        assert!(
+            near(admitted(Some(50.0)), 200.0 + 50.0 * 1000.0),
+            "{}",
+            admitted(Some(50.0))
+        );
     }
 
     #[test]

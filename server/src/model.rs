@@ -106,7 +106,7 @@ pub enum LiveMsg {
     /// A robot's latest telemetry, with its pose on the start-line frame once known.
     Telemetry {
         robot: String,
-        telemetry: Telemetry,
+        telemetry: Box<Telemetry>,
         aligned_pose: Option<Pose2>,
         lidar_x_m: f64,
     },
@@ -214,6 +214,9 @@ pub struct RobotView {
     pub relayed: bool,
     pub pose: Option<Pose2>,
     pub clock_offset_s: Option<f64>,
+    /// How fast the robot's clock runs against the wall (1 on a robot; a simulated world's
+    /// time scale), as its agent measured it; the server's ceilings follow it.
+    pub clock_rate: Option<f64>,
     /// Messages refused from this robot's agent since the server started: records or
     /// reports for a run it is not in, a route done it may not report, records past its
     /// ceiling.

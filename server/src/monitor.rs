@@ -85,7 +85,10 @@ fn conditions(
                 history.pop_front();
             }
             let before = history.front().map_or(0, |(_, n)| *n);
-            if t.spool_records > SPOOL_GROWING_RECORDS && t.spool_records > before {
+            // A robot whose clock runs k times the wall's writes k times the records: its
+            // in-flight spool is k times as large before anything is wrong.
+            let limit = SPOOL_GROWING_RECORDS as f64 * crate::intake::held_clock_rate(t.clock_rate);
+            if t.spool_records as f64 > limit && t.spool_records > before {
                 out.push(on(
                     AlarmKind::SpoolGrowing,
                     &r.id,

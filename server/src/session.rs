@@ -369,6 +369,7 @@ impl Session {
         match msg {
             AgentMsg::Hello { .. } => {}
             AgentMsg::Telemetry { telemetry } => {
+                self.intake.set_clock_rate(telemetry.clock_rate);
                 crate::estop::observe(&self.s, &self.robot, &telemetry);
                 self.s.metrics.telemetry(&self.robot, &telemetry);
                 let aligned = self.s.hub.set_telemetry(&self.robot, telemetry);

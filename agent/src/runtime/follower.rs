@@ -123,15 +123,9 @@ impl FollowerLoop {
         let beams = self.beams_on && self.report.scans.is_multiple_of(BEAMS_EVERY);
         let Some((run_id, version)) = &self.run else {
             // Not in a run: the robot stays where it is.
+            let idle = self.idle_telemetry(pose, &latest, scan_hz);
             if let Some(u) = &mut self.uplink {
-                u.telemetry(Telemetry {
-                    time_s: unix_now_s(),
-                    pose,
-                    speed_mps: latest.velocity_mps,
-                    scan_hz,
-                    dropped_frames: self.report.dropped_frames,
-                    ..Telemetry::default()
-                });
+                u.telemetry(idle);
                 if beams {
                     u.send(beams_msg(&self.geometry, &scan.ranges_mm));
                 }
@@ -213,6 +207,24 @@ impl FollowerLoop {
         }
     }
 
+    /// What a follower outside a run reports: where it stands, its scan rate, its clock.
+    fn idle_telemetry(
+        &self,
+        pose: convoy_proto::Pose2,
+        latest: &convoy_proto::smrcl::OdoSample,
+        scan_hz: f64,
+    ) -> Telemetry {
+        Telemetry {
+            time_s: unix_now_s(),
+            robot_time_s: Some(latest.time_s),
+            pose,
+            speed_mps: latest.velocity_mps,
+            scan_hz,
+            dropped_frames: self.report.dropped_frames,
+            ..Telemetry::default()
+        }
+    }
+
     fn telemetry(
         &self,
         rec: &FollowerRecord,
@@ -223,6 +235,7 @@ impl FollowerLoop {
     ) -> Telemetry {
         Telemetry {
             time_s: unix_now_s(),
+            robot_time_s: self.odo.latest().map(|o| o.time_s),
             pose,
             speed_mps,
             speed_cmd_mps: Some(rec.velocity_cmd_mps),

@@ -109,7 +109,7 @@ pub(crate) async fn run_leader(
                 line = mrc.recv() => match line {
                     Some(Reply::Odometry(s)) => {
                         if let Some(u) = &uplink {
-                            u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, ..guard_telemetry(&eyes) });
+                            u.telemetry(Telemetry { time_s: unix_now_s(), robot_time_s: Some(s.time_s), pose: s.pose, speed_mps: s.velocity_mps, ..guard_telemetry(&eyes) });
                         }
                     }
                     Some(_) => {}
@@ -233,7 +233,7 @@ async fn play_route(
                         if let Some((r, v)) = run {
                             u.record(r, StreamKind::Odometry, v, odometry_body(&s));
                         }
-                        u.telemetry(Telemetry { time_s: unix_now_s(), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), held, ..guard_telemetry(eyes) });
+                        u.telemetry(Telemetry { time_s: unix_now_s(), robot_time_s: Some(s.time_s), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), held, ..guard_telemetry(eyes) });
                     }
                     let step = player.on_odometry(s);
                     while let Some(e) = player.next_event() {
