@@ -163,6 +163,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         f.latency_ms = a.latency_ms;
         f.dropped_frames = Some(a.dropped_frames);
     }
+    let contacts = contact_rows(&out.run, &out.contacts);
     if let Some(dir) = &args.out {
         let meta = RunMeta {
             order: out.run.robots.iter().map(|r| r.id.clone()).collect(),
@@ -171,7 +172,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
             seed: args.seed,
             summary: out.run.summary.clone(),
             walls_m: walls_m(&cfg.world),
-            contacts: contact_rows(&out.run, &out.contacts),
+            contacts: contacts.clone(),
             follower_logs: true,
         };
         write_run_dir(
@@ -182,11 +183,10 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         )?;
     }
     // Contacts go to stderr, so --json stays one object on stdout.
-    let name = |i: usize| out.run.robots.get(i).map_or("?", |r| r.id.as_str());
-    for c in &out.contacts {
-        let other = c.b.map_or("a wall".to_string(), |b| name(b).to_string());
-        eprintln!("contact at {:.1} s: {} with {}", c.time_s, name(c.a), other);
+    for c in &contacts {
+        eprintln!("{c}");
     }
+    let name = |i: usize| out.run.robots.get(i).map_or("?", |r| r.id.as_str());
     for n in out.leader_guard.iter().filter(|n| n.began) {
         eprintln!(
             "guard at {:.1} s: {} held from {:.2} to {:.2} m/s, a return at ({:.2}, {:.2}) m",

@@ -271,9 +271,10 @@ async fn the_virtual_ulmsserver_writes_ulmsservers_layout_byte_for_byte() {
         !text.contains("<pose") && !text.contains("<pos3d"),
         "{text}"
     );
+    // The header's line, then the <bin> at once.
+    let after_header = text.split_once('\n').map_or("", |(_, rest)| rest);
     assert!(
-        text.contains("><bin size=\"2048\" codec=\"HEX\">")
-            || text.contains(">\n<bin size=\"2048\" codec=\"HEX\">"),
+        after_header.starts_with("<bin size=\"2048\" codec=\"HEX\">"),
         "{text}"
     );
 }
