@@ -11,6 +11,18 @@ function duration(run) {
   return `${((run.finished_at || Date.now() / 1000) - run.started_at).toFixed(1)} s`;
 }
 
+/** The downloads of a run's record, saying whether it is whole: complete, or what is still
+ * missing, with links that wait for the rest (`?wait=60`). */
+function records(run, base) {
+  const rec = run.records || { state: "arriving", text: "unknown" };
+  if (rec.state === "complete") {
+    return `<a class="zip" href="${base}/logs.zip" download>logs.zip</a> <a href="${base}/run.mcap" download>run.mcap</a> `;
+  }
+  return `<span class="records rec-${esc(rec.state)}" title="the downloads hold what is stored so far">records ${esc(rec.text)}</span><br>` +
+    `<a class="zip" href="${base}/logs.zip" download>logs.zip so far</a> <a href="${base}/run.mcap" download>run.mcap so far</a> · ` +
+    `<a class="zipwait" href="${base}/logs.zip?wait=60" download title="held until the record is complete, 60 s at most">logs.zip when complete</a> `;
+}
+
 /** The runs table, filtered by the search box; `actions` wires the buttons. */
 export function renderRuns(runs, { onAnalyze, onReplay }) {
   const needle = $("runsearch").value.trim().toLowerCase();
@@ -25,7 +37,7 @@ export function renderRuns(runs, { onAnalyze, onReplay }) {
       `<td>${run.started_at ? `<input type="checkbox" class="pick" value="${esc(run.id)}" aria-label="compare ${esc(runName(run))}"${picked.has(run.id) ? " checked" : ""}>` : ""}</td>` +
       `<td><span class="runname">${esc(runName(run))}</span><br><small>${esc(run.id)} · ${run.route === "thesis" ? "thesis route" : "custom route"} · ${esc(run.preset)}</small></td>` +
       `<td><span class="badge st-${esc(run.state)}">${esc(run.state)}</span></td><td>${duration(run)}</td>` +
-      `<td><a class="zip" href="${base}/logs.zip" download>logs.zip</a> <a href="${base}/events.jsonl" download>events.jsonl</a> <a href="${base}/run.mcap" download>run.mcap</a>${files}</td>` +
+      `<td>${records(run, base)}<a href="${base}/events.jsonl" download>events.jsonl</a>${files}</td>` +
       `<td>${run.started_at ? `<button class="analyze" data-run="${esc(run.id)}">analysis</button>` : ""}${over ? ` <button class="replay" data-run="${esc(run.id)}">replay</button>` : ""}</td></tr>`;
   }).join("") || `<tr><td colspan="6">no run${needle ? " matches" : " yet"}</td></tr>`;
   document.querySelectorAll("#runlist button.analyze").forEach((b) => { b.onclick = () => onAnalyze([b.dataset.run]); });

@@ -129,11 +129,11 @@ impl StreamKind {
         }
     }
 
+    pub const ALL: [StreamKind; 4] = [Self::Step, Self::Odometry, Self::Scan, Self::Event];
+
     /// The stream of a stored name.
     pub fn from_name(name: &str) -> Option<Self> {
-        [Self::Step, Self::Odometry, Self::Scan, Self::Event]
-            .into_iter()
-            .find(|k| k.as_str() == name)
+        Self::ALL.into_iter().find(|k| k.as_str() == name)
     }
 
     /// Records sent in one message: a scan is a hundred times the size of the others, and a
@@ -246,6 +246,20 @@ pub struct Telemetry {
     pub guard_last: Option<crate::GuardNote>,
 }
 
+/// The last seq an agent gave out in one stream of a run (None: it gave out none).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+pub struct StreamEnd {
+    pub stream: StreamKind,
+    pub last_seq: Option<u64>,
+}
+
+impl StreamEnd {
+    /// Records given out: seqs 0..=last.
+    pub fn produced(&self) -> u64 {
+        self.last_seq.map_or(0, |l| l + 1)
+    }
+}
+
 /// Agent to server.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(tag = "type", rename_all = "snake_case")]
@@ -287,6 +301,14 @@ pub enum AgentMsg {
         run: Option<String>,
         kind: EventKind,
         detail: String,
+    },
+    /// The last seq this agent gave out in each of its streams of `run` (every stream, None
+    /// for one it wrote nothing to): sent when the robot's part in the run ends, and again on every
+    /// connection until the server says it has them ([`ServerMsg::EndsStored`]). The run's
+    /// record is whole once every robot's records up to these are stored.
+    RecordEnds {
+        run: String,
+        ends: Vec<StreamEnd>,
     },
     /// A decimated scan, sent only while the server asks for beams.
     Beams {
@@ -355,6 +377,10 @@ pub enum ServerMsg {
     Ping {
         id: u64,
         server_time_s: f64,
+    },
+    /// The [`AgentMsg::RecordEnds`] of `run` are stored: they need not be sent again.
+    EndsStored {
+        run: String,
     },
     /// Send the stream's records again from seq `from` on: some after the last
     /// acknowledgement were not stored (the store could not write, or the agent was over its

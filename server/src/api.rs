@@ -18,12 +18,12 @@ use crate::auth::{Principal, Scope, TokenError};
 use crate::error::ApiError;
 use crate::extract::{BodyError, JsonBody, OptionalJsonBody};
 use crate::latch::EstopSource;
-use crate::model::RunRow;
 use crate::model::{
     AddToken, CreateRun, Created, ErrorBody, EstopRequest, EstopView, Estopped, Health,
     HealthStatus, LiveMsg, NewToken, ParamVersionView, ParamsPatch, ParamsView, Pushed, RobotQuery,
     RobotView, RunEstopped, RunState, RunStateView, SimReset, TokenView,
 };
+use crate::model::{RunRow, RunView};
 use crate::runs::{
     checked, current_params, find_run, role_in, route_text, running_runs, set_state,
 };
@@ -121,22 +121,27 @@ pub async fn robot_geometry() -> Json<RobotGeometry> {
     Json(convoy_proto::robot::SMR)
 }
 
-/// Every run, newest first.
+/// Every run, newest first, each with whether its record is whole.
 #[utoipa::path(get, path = "/api/runs", tag = "runs",
-    responses((status = 200, body = Vec<RunRow>), (status = 401, body = ErrorBody)))]
-pub async fn list_runs(State(s): State<Shared>) -> Result<Json<Vec<RunRow>>, ApiError> {
-    Ok(Json(s.store.runs().await?))
+    responses((status = 200, body = Vec<RunView>), (status = 401, body = ErrorBody)))]
+pub async fn list_runs(State(s): State<Shared>) -> Result<Json<Vec<RunView>>, ApiError> {
+    let mut out = Vec::new();
+    for run in s.store.runs().await? {
+        out.push(RunView::of(&s, run).await?);
+    }
+    Ok(Json(out))
 }
 
-/// One run.
+/// One run, with whether its record is whole.
 #[utoipa::path(get, path = "/api/runs/{id}", tag = "runs", params(("id" = String, Path)),
-    responses((status = 200, body = RunRow), (status = 401, body = ErrorBody),
+    responses((status = 200, body = RunView), (status = 401, body = ErrorBody),
         (status = 404, body = ErrorBody)))]
 pub async fn get_run(
     State(s): State<Shared>,
     Path(id): Path<String>,
-) -> Result<Json<RunRow>, ApiError> {
-    Ok(Json(find_run(&s, &id).await?))
+) -> Result<Json<RunView>, ApiError> {
+    let run = find_run(&s, &id).await?;
+    Ok(Json(RunView::of(&s, run).await?))
 }
 
 /// The order names known, online robots, each once: 422 for an order that cannot be (empty,

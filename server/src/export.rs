@@ -4,19 +4,23 @@
 
 use std::io::Write;
 
-use axum::extract::{Path, State};
-use axum::http::header;
+use axum::extract::rejection::QueryRejection;
+use axum::extract::{Path, Query, State};
+use axum::http::{HeaderValue, header};
 use axum::response::{IntoResponse, Response};
 use convoy_analysis::{BodyDims, PoseSample, RobotRun, RunData, RunSummary, report};
 use convoy_proto::FollowerParams;
 use convoy_proto::FollowerRecord;
 use convoy_proto::log::{CONTROL_LOG_HEADER, FULL_LOG_HEADER, mrc_log_line};
 use convoy_proto::wire::{RecordBody, SeqRecord, StreamKind};
+use serde::Deserialize;
 use serde_json::{Value, json};
+use utoipa::IntoParams;
 
 use crate::error::ApiError;
 use crate::model::RunRow;
 use crate::model::RunState;
+use crate::record_state::{self, RecordsState, RecordsView};
 use crate::{Shared, recording, runs};
 
 fn step_rows(records: &[SeqRecord], control: bool) -> String {
@@ -159,8 +163,49 @@ pub async fn hall_events_jsonl(State(s): State<Shared>) -> Result<Response, ApiE
     ))
 }
 
-/// `run.json`: order, route, parameter history, clock offsets.
-pub async fn run_json(s: &Shared, run: &RunRow) -> Result<Value, ApiError> {
+/// A download's `?wait=S`: hold it until the run's record is complete, or S seconds.
+#[derive(Debug, Clone, Copy, Default, Deserialize, IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct DownloadQuery {
+    /// Seconds to wait at most for the run's record to be complete (0 to 120).
+    pub wait: Option<f64>,
+}
+
+/// The run's records state for a download, found before anything is read (so a download
+/// that says `complete` holds everything): at once, or after waiting as `?wait=S` asks.
+async fn download_state(
+    s: &Shared,
+    run: &RunRow,
+    q: Result<Query<DownloadQuery>, QueryRejection>,
+) -> Result<RecordsState, ApiError> {
+    let Query(q) =
+        q.map_err(|e| ApiError::invalid(format!("bad query: {}", e.body_text()), Some("wait")))?;
+    match q.wait {
+        None => record_state::of_run(s, run).await,
+        Some(w) if w.is_finite() && (0.0..=record_state::WAIT_MAX_S).contains(&w) => {
+            record_state::wait_complete(s, run, w).await
+        }
+        Some(w) => Err(ApiError::invalid(
+            format!(
+                "wait must be 0 to {} seconds, not {w}",
+                record_state::WAIT_MAX_S
+            ),
+            Some("wait"),
+        )),
+    }
+}
+
+/// A download with its records state in the `X-Convoy-Records` header.
+fn with_records(mut r: Response, state: &RecordsState) -> Response {
+    if let Ok(v) = HeaderValue::from_str(&state.header_value()) {
+        r.headers_mut().insert(record_state::HEADER, v);
+    }
+    r
+}
+
+/// `run.json`: order, route, parameter history, clock offsets, and the records state the
+/// download was made in.
+pub async fn run_json(s: &Shared, run: &RunRow, records: &RecordsState) -> Result<Value, ApiError> {
     let offsets: serde_json::Map<String, Value> = s
         .store
         .robots()
@@ -173,22 +218,29 @@ pub async fn run_json(s: &Shared, run: &RunRow) -> Result<Value, ApiError> {
         "id": run.id, "state": run.state, "order": run.order, "route": runs::route_text(&run.route),
         "preset": run.preset, "created_at": run.created_at, "started_at": run.started_at, "finished_at": run.finished_at,
         "params_history": s.store.params_history(run.id.clone()).await?, "clock_offsets_s": offsets,
+        "records": RecordsView::from(records.clone()),
     }))
 }
 
 /// Every log of a run in one zip: run.json, events.jsonl, each robot's files and run.mcap.
-#[utoipa::path(get, path = "/api/runs/{id}/logs.zip", tag = "logs", params(("id" = String, Path)),
+/// Its records state (complete, or what is still missing) is in run.json and the
+/// `X-Convoy-Records` header; `?wait=S` holds it until complete or S seconds.
+#[utoipa::path(get, path = "/api/runs/{id}/logs.zip", tag = "logs", params(("id" = String, Path), DownloadQuery),
     responses((status = 200, content_type = "application/zip", body = Vec<u8>),
-        (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody)))]
+        (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody),
+        (status = 422, body = crate::model::ErrorBody)))]
 pub async fn logs_zip(
     State(s): State<Shared>,
     Path(id): Path<String>,
+    q: Result<Query<DownloadQuery>, QueryRejection>,
 ) -> Result<Response, ApiError> {
+    let run = runs::find_run(&s, &id).await?;
+    let state = download_state(&s, &run, q).await?;
     let run = runs::find_run(&s, &id).await?;
     let mut files = vec![
         (
             "run.json".to_string(),
-            serde_json::to_string_pretty(&run_json(&s, &run).await?)
+            serde_json::to_string_pretty(&run_json(&s, &run, &state).await?)
                 .unwrap_or_default()
                 .into_bytes(),
         ),
@@ -211,10 +263,9 @@ pub async fn logs_zip(
     let zipped = tokio::task::spawn_blocking(move || zip_files(files))
         .await
         .map_err(|e| ApiError::Internal(e.to_string()))??;
-    Ok(attachment(
-        &format!("{id}-logs.zip"),
-        "application/zip",
-        zipped,
+    Ok(with_records(
+        attachment(&format!("{id}-logs.zip"), "application/zip", zipped),
+        &state,
     ))
 }
 
@@ -295,17 +346,25 @@ pub async fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError
 }
 
 /// The run as MCAP (Foxglove schemas): every robot's scans, transforms, records, the
-/// parameter versions and events on the server's clock.
-#[utoipa::path(get, path = "/api/runs/{id}/run.mcap", tag = "logs", params(("id" = String, Path)),
+/// parameter versions and events on the server's clock. Its records state is in the
+/// `X-Convoy-Records` header; `?wait=S` holds it until complete or S seconds.
+#[utoipa::path(get, path = "/api/runs/{id}/run.mcap", tag = "logs", params(("id" = String, Path), DownloadQuery),
     responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>),
-        (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody)))]
+        (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody),
+        (status = 422, body = crate::model::ErrorBody)))]
 pub async fn run_mcap(
     State(s): State<Shared>,
     Path(id): Path<String>,
+    q: Result<Query<DownloadQuery>, QueryRejection>,
 ) -> Result<Response, ApiError> {
     let run = runs::find_run(&s, &id).await?;
+    let state = download_state(&s, &run, q).await?;
+    let run = runs::find_run(&s, &id).await?;
     let bytes = recording::mcap_bytes(&s, &run).await?;
-    Ok(attachment("run.mcap", "application/octet-stream", bytes))
+    Ok(with_records(
+        attachment("run.mcap", "application/octet-stream", bytes),
+        &state,
+    ))
 }
 
 /// The analysis tables of a run (cross-track and the thesis metric per convoy position), from

@@ -52,6 +52,7 @@ pub mod monitor;
 pub mod openapi;
 pub mod peers;
 pub mod playback;
+pub mod record_state;
 pub mod recording;
 pub mod replicas;
 pub mod runs;
@@ -122,6 +123,8 @@ pub struct AppState {
     pub alarms: std::sync::Mutex<alarms::Alarms>,
     /// The hall's map, when one is known (the simulation's walls, or `--world FILE`).
     pub world: std::sync::OnceLock<model::WorldView>,
+    /// Runs whose record is known to be complete ([`record_state`]): not counted again.
+    pub recorded: std::sync::Mutex<std::collections::HashSet<String>>,
 }
 
 /// How a server is set up beyond its data directory.
@@ -207,6 +210,7 @@ impl AppState {
                 metrics: metrics::Metrics::new(),
                 alarms: Default::default(),
                 world: std::sync::OnceLock::new(),
+                recorded: std::sync::Mutex::default(),
             }),
             fresh,
         ))

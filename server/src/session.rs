@@ -7,7 +7,9 @@ use std::time::{Duration, Instant};
 
 use axum::extract::ws::{Message, WebSocket};
 use convoy_proto::clock::unix_now_s;
-use convoy_proto::wire::{AgentMsg, EventKind, RecordBody, Role, SeqRecord, ServerMsg, StreamKind};
+use convoy_proto::wire::{
+    AgentMsg, EventKind, RecordBody, Role, SeqRecord, ServerMsg, StreamEnd, StreamKind,
+};
 use std::future::Future;
 use std::pin::Pin;
 
@@ -404,6 +406,7 @@ impl Session {
                 });
             }
             AgentMsg::Event { run, kind, detail } => self.on_event(run, kind, detail).await,
+            AgentMsg::RecordEnds { run, ends } => self.on_record_ends(run, ends).await,
         }
     }
 
@@ -569,6 +572,29 @@ impl Session {
             self.s
                 .hub
                 .send(&self.robot, ServerMsg::Resend { run, stream, from });
+        }
+    }
+
+    /// The last seqs the agent gave out in `run`: stored (so the run knows when its record is
+    /// whole), then confirmed so the agent stops sending them.
+    async fn on_record_ends(&mut self, run: String, ends: Vec<StreamEnd>) {
+        if !self.member(&run, "record_ends").await {
+            return;
+        }
+        match self
+            .s
+            .store
+            .put_record_ends(run.clone(), self.robot.clone(), ends)
+            .await
+        {
+            Ok(()) => {
+                tracing::debug!(robot = %self.robot, run = %run, "record ends noted");
+                self.s.hub.send(&self.robot, ServerMsg::EndsStored { run });
+            }
+            // Not confirmed: the agent sends them again on its next connection.
+            Err(e) => {
+                tracing::warn!(robot = %self.robot, run = %run, error = %e, "cannot store record ends");
+            }
         }
     }
 

@@ -4,7 +4,9 @@ mod common;
 
 use common::DevPostgres;
 use convoy_proto::Preset;
-use convoy_proto::wire::{EventKind, EventRecord, RecordBody, Role, SeqRecord, StreamKind};
+use convoy_proto::wire::{
+    EventKind, EventRecord, RecordBody, Role, SeqRecord, StreamEnd, StreamKind,
+};
 use convoy_server::model::{RunRow, RunState};
 use convoy_server::store::{EventRow, Held, Store, StoreUrl};
 
@@ -306,6 +308,53 @@ async fn tokens_of_an_older_convoy_move_from_their_file_into_the_store() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// A run's tally: the ends its robots reported (only ever raised) against the records stored.
+async fn record_ends(store: &Store) {
+    let ends = |step: Option<u64>, event: Option<u64>| {
+        vec![
+            StreamEnd {
+                stream: StreamKind::Step,
+                last_seq: step,
+            },
+            StreamEnd {
+                stream: StreamKind::Event,
+                last_seq: event,
+            },
+        ]
+    };
+    ok(store
+        .put_record_ends("run-e".into(), "smr8".into(), ends(None, Some(5)))
+        .await);
+    // A lower end later (an agent that restarted with less) changes nothing.
+    ok(store
+        .put_record_ends("run-e".into(), "smr8".into(), ends(None, Some(2)))
+        .await);
+    let batch = (0..4).map(event).collect();
+    let answer = ok(store
+        .queue_records("run-e".into(), "smr8".into(), StreamKind::Event, batch)
+        .await);
+    assert_eq!(ok(answer.await), Some(3));
+    let batch = (0..2).map(event).collect();
+    let answer = ok(store
+        .queue_records("run-e".into(), "smr15".into(), StreamKind::Event, batch)
+        .await);
+    assert_eq!(ok(answer.await), Some(1));
+    let mut tally = ok(store.record_tally("run-e".into()).await);
+    tally.sort_by(|a, b| (&a.robot, a.stream.as_str()).cmp(&(&b.robot, b.stream.as_str())));
+    let got: Vec<(&str, StreamKind, Option<u64>, u64)> = tally
+        .iter()
+        .map(|t| (t.robot.as_str(), t.stream, t.produced, t.stored))
+        .collect();
+    assert_eq!(
+        got,
+        [
+            ("smr15", StreamKind::Event, None, 2),
+            ("smr8", StreamKind::Event, Some(6), 4),
+            ("smr8", StreamKind::Step, Some(0), 0),
+        ]
+    );
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sqlite_keeps_what_it_is_given() {
     let dir = common::temp_dir("store-sqlite");
@@ -315,6 +364,7 @@ async fn sqlite_keeps_what_it_is_given() {
     still_there(&ok(Store::connect(&url).await)).await;
     holds(&ok(Store::connect(&url).await)).await;
     tokens_and_sessions(&ok(Store::connect(&url).await)).await;
+    record_ends(&ok(Store::connect(&url).await)).await;
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -329,6 +379,7 @@ async fn postgres_keeps_what_it_is_given() {
     still_there(&ok(Store::connect(&url).await)).await;
     holds(&ok(Store::connect(&url).await)).await;
     tokens_and_sessions(&ok(Store::connect(&url).await)).await;
+    record_ends(&ok(Store::connect(&url).await)).await;
     // Two replicas starting runs that share a robot at the same moment: one of them starts.
     let (a, b) = (
         ok(Store::connect(&url).await),

@@ -6,27 +6,70 @@ use std::time::{Duration, Instant};
 
 /// One HTTP/1.1 request on a fresh connection: status and body bytes (0 if it failed).
 pub fn request(port: u16, path: &str, token: &str, method: &str, body: &str) -> (u16, Vec<u8>) {
+    let (status, _, body) = exchange(port, path, token, method, body);
+    (status, body)
+}
+
+/// [`request`] with the response's head too (status line and headers, as sent).
+pub fn exchange(
+    port: u16,
+    path: &str,
+    token: &str,
+    method: &str,
+    body: &str,
+) -> (u16, String, Vec<u8>) {
     let Ok(mut s) = std::net::TcpStream::connect(("127.0.0.1", port)) else {
-        return (0, Vec::new());
+        return (0, String::new(), Vec::new());
     };
     let req = format!(
         "{method} {path} HTTP/1.1\r\nHost: x\r\nAuthorization: Bearer {token}\r\nContent-Type: application/json\r\nContent-Length: {}\r\nConnection: close\r\n\r\n{body}",
         body.len()
     );
     if s.write_all(req.as_bytes()).is_err() {
-        return (0, Vec::new());
+        return (0, String::new(), Vec::new());
     }
     let mut out = Vec::new();
     let _ = s.read_to_end(&mut out);
     let Some(split) = out.windows(4).position(|w| w == b"\r\n\r\n") else {
-        return (0, Vec::new());
+        return (0, String::new(), Vec::new());
     };
-    let status = String::from_utf8_lossy(&out[..split])
+    let head = String::from_utf8_lossy(&out[..split]).into_owned();
+    let status = head
         .split_whitespace()
         .nth(1)
         .and_then(|c| c.parse().ok())
         .unwrap_or(0);
-    (status, out[split + 4..].to_vec())
+    let body = &out[split + 4..];
+    let chunked = head
+        .to_ascii_lowercase()
+        .contains("transfer-encoding: chunked");
+    let body = if chunked {
+        dechunk(body)
+    } else {
+        body.to_vec()
+    };
+    (status, head, body)
+}
+
+/// A chunked body's bytes (what is cut short ends it).
+fn dechunk(mut rest: &[u8]) -> Vec<u8> {
+    let mut out = Vec::new();
+    while let Some(eol) = rest.windows(2).position(|w| w == b"\r\n") {
+        let size = std::str::from_utf8(&rest[..eol])
+            .ok()
+            .and_then(|t| usize::from_str_radix(t.split(';').next().unwrap_or("").trim(), 16).ok());
+        let Some(size) = size.filter(|&n| n > 0) else {
+            break;
+        };
+        let start = eol + 2;
+        let Some(chunk) = rest.get(start..start + size) else {
+            out.extend_from_slice(&rest[start.min(rest.len())..]);
+            break;
+        };
+        out.extend_from_slice(chunk);
+        rest = rest.get(start + size + 2..).unwrap_or_default();
+    }
+    out
 }
 
 /// [`request`] with the body as text.

@@ -90,6 +90,13 @@ pub(crate) fn tell(uplink: &mut Option<Uplink>, msg: AgentMsg) {
     }
 }
 
+/// The robot's part in `run` is over: the uplink tells the server each stream's last seq.
+pub(crate) fn end_run(uplink: &mut Option<Uplink>, run: &str) {
+    if let Some(u) = uplink {
+        u.end_run(run);
+    }
+}
+
 /// An event of a run, spooled and acknowledged like the records (so a restart loses none);
 /// without a run it goes as a message.
 pub(crate) fn record_event(

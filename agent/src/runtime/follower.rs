@@ -19,8 +19,8 @@ use tokio::sync::{mpsc, watch};
 use super::versions::{Offer, VersionGate};
 
 use super::config::{
-    AgentConfig, AgentError, AgentReport, LIDAR_TIMEOUT_S, beams_msg, next_control, odometry_body,
-    record_event, reset_odometry, tell,
+    AgentConfig, AgentError, AgentReport, LIDAR_TIMEOUT_S, beams_msg, end_run, next_control,
+    odometry_body, record_event, reset_odometry, tell,
 };
 use crate::lidar::{LidarEvent, LidarLink, LidarSource, Scan, stream_scans};
 use crate::logs::{LogSink, Logs};
@@ -309,6 +309,10 @@ impl FollowerLoop {
                     self.odo.clear();
                 }
                 let same_run = self.run.as_ref().is_some_and(|(r, _)| *r == run);
+                if let Some((old, _)) = self.run.as_ref().filter(|_| !same_run) {
+                    let old = old.clone();
+                    end_run(&mut self.uplink, &old);
+                }
                 if !(resume && same_run) {
                     self.versions.clear();
                     self.held = false;
@@ -344,6 +348,7 @@ impl FollowerLoop {
                     if let Some(u) = &self.uplink {
                         u.set_current_run(None);
                     }
+                    end_run(&mut self.uplink, &run);
                     self.tell(AgentMsg::Stopped { run });
                 }
             }
@@ -360,6 +365,9 @@ impl FollowerLoop {
                     EventKind::Estop,
                     "motorcmds 0 0, flushcmds".into(),
                 );
+                if let Some((r, _)) = &run {
+                    end_run(&mut self.uplink, r);
+                }
             }
             Control::Hold { run, on } => {
                 if self.run.as_ref().is_some_and(|(r, _)| *r == run) {
@@ -372,7 +380,10 @@ impl FollowerLoop {
             }
             Control::Beams { on } => self.beams_on = on,
             // The uplink's own business.
-            Control::Ack { .. } | Control::Ping { .. } | Control::Resend { .. } => {}
+            Control::Ack { .. }
+            | Control::Ping { .. }
+            | Control::Resend { .. }
+            | Control::EndsStored { .. } => {}
             Control::AheadSpeed {
                 speed_mps,
                 commanded,

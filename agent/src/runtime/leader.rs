@@ -10,7 +10,7 @@ use convoy_proto::smrcl::Reply;
 use convoy_proto::wire::{AgentMsg, EventKind, StreamKind, Telemetry};
 
 use super::config::{
-    AgentConfig, AgentError, AgentReport, SERVER_LOSS_STOP, next_control, odometry_body,
+    AgentConfig, AgentError, AgentReport, SERVER_LOSS_STOP, end_run, next_control, odometry_body,
     record_event, reset_odometry, tell,
 };
 use super::eyes::{Eyes, next_event};
@@ -86,6 +86,7 @@ pub(crate) async fn run_leader(
                         let links = Links { mrc: &mut mrc, eyes: &mut eyes, logs: &mut logs, uplink: &mut uplink };
                         let end = play_route(&cfg, links, player, Some((&run, version)), &mut shutdown).await;
                         set_current_run(&uplink, None);
+                        end_run(&mut uplink, &run);
                         let end = end?;
                         if end == RouteEnd::Done {
                             report.route_done = true;
@@ -104,7 +105,8 @@ pub(crate) async fn run_leader(
                     | Control::AheadSpeed { .. }
                     | Control::Ack { .. }
                     | Control::Resend { .. }
-                    | Control::Ping { .. } => {}
+                    | Control::Ping { .. }
+                    | Control::EndsStored { .. } => {}
                 },
                 line = mrc.recv() => match line {
                     Some(Reply::Odometry(s)) => {
@@ -210,7 +212,8 @@ async fn play_route(
                 | Control::AheadSpeed { .. }
                 | Control::Ack { .. }
                 | Control::Resend { .. }
-                | Control::Ping { .. } => {}
+                | Control::Ping { .. }
+                    | Control::EndsStored { .. } => {}
             },
             _ = poll.tick() => {
                 // A leader that lost the server for 2 s stops, so the convoy halts behind it.

@@ -31,6 +31,12 @@ pub const MIGRATIONS: &[Migration] = &[
         sqlite: include_str!("../../migrations/0003_tokens_sessions.sqlite.sql"),
         postgres: include_str!("../../migrations/0003_tokens_sessions.postgres.sql"),
     },
+    Migration {
+        version: 4,
+        name: "record_ends",
+        sqlite: include_str!("../../migrations/0004_record_ends.sqlite.sql"),
+        postgres: include_str!("../../migrations/0004_record_ends.postgres.sql"),
+    },
 ];
 
 /// The table that records the steps applied; the same SQL in both stores.

@@ -10,10 +10,10 @@ mod watermark;
 use std::sync::{Arc, Mutex};
 
 use convoy_proto::FollowerParams;
-use convoy_proto::wire::{Role, SeqRecord, StreamKind};
+use convoy_proto::wire::{Role, SeqRecord, StreamEnd, StreamKind};
 
 pub use types::{
-    Degraded, EventRow, Held, ParamVersion, RobotRow, StoreError, TokenRow, unwritable,
+    Degraded, EventRow, Held, ParamVersion, RobotRow, StoreError, StreamTally, TokenRow, unwritable,
 };
 
 use crate::model::{RunRow, RunState};
@@ -446,6 +446,34 @@ impl Store {
             note_write(&health, &result);
             result
         })
+    }
+
+    /// Notes the last seq a robot's agent gave out in each stream of a run (a lower one than
+    /// already noted changes nothing).
+    pub async fn put_record_ends(
+        &self,
+        run: String,
+        robot: String,
+        ends: Vec<StreamEnd>,
+    ) -> Result<(), StoreError> {
+        let r = match &self.backend {
+            Backend::Sqlite(h) => {
+                h.write(move |db| db.put_record_ends(&run, &robot, &ends))
+                    .await
+            }
+            Backend::Postgres(pg) => pg.put_record_ends(&run, &robot, &ends).await,
+        };
+        self.note_write(&r);
+        r
+    }
+
+    /// Per robot and stream of a run: the last seq its agent reported (if it has) and the
+    /// records stored.
+    pub async fn record_tally(&self, run: String) -> Result<Vec<StreamTally>, StoreError> {
+        match &self.backend {
+            Backend::Sqlite(h) => h.read(move |db| db.record_tally(&run)).await,
+            Backend::Postgres(pg) => pg.record_tally(&run).await,
+        }
     }
 
     /// Every stored record of one robot's stream, in seq order.

@@ -4,7 +4,7 @@ use std::collections::{HashMap, HashSet};
 use std::sync::Arc;
 use std::time::Duration;
 
-use convoy_proto::wire::{EventKind, RecordBody, Role, SeqRecord, StreamKind};
+use convoy_proto::wire::{EventKind, RecordBody, Role, SeqRecord, StreamEnd, StreamKind};
 use convoy_proto::{FollowerParams, Preset};
 use tokio::sync::{Mutex, mpsc, oneshot};
 use tokio_postgres::error::SqlState;
@@ -13,8 +13,8 @@ use tokio_postgres::{Client, Config, NoTls, Row};
 use super::migrations;
 use super::postgres_errors::redacted;
 use super::types::{
-    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, TokenRow, state_time_column,
-    unwritable,
+    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, StreamTally, TokenRow,
+    state_time_column, unwritable,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -583,6 +583,49 @@ impl Pg {
             .await
             .map_err(|_| StoreError::Closed)?;
         Ok(answer)
+    }
+
+    pub(super) async fn put_record_ends(
+        &self,
+        run: &str,
+        robot: &str,
+        ends: &[StreamEnd],
+    ) -> Result<(), StoreError> {
+        for e in ends {
+            self.execute(
+                "INSERT INTO record_ends (run_id, robot, stream, produced) VALUES ($1, $2, $3, $4)
+                 ON CONFLICT (run_id, robot, stream)
+                 DO UPDATE SET produced = GREATEST(record_ends.produced, EXCLUDED.produced)",
+                &[&run, &robot, &e.stream.as_str(), &(e.produced() as i64)],
+            )
+            .await?;
+        }
+        Ok(())
+    }
+
+    pub(super) async fn record_tally(&self, run: &str) -> Result<Vec<StreamTally>, StoreError> {
+        let mut sets = Vec::new();
+        for sql in [
+            "SELECT robot, stream, produced FROM record_ends WHERE run_id = $1",
+            "SELECT robot, stream, COUNT(*) FROM records WHERE run_id = $1 GROUP BY robot, stream",
+        ] {
+            let rows = self.query(sql, &[&run]).await?;
+            let mut set = Vec::with_capacity(rows.len());
+            for r in &rows {
+                let stream: &str = r.try_get(1)?;
+                if let Some(stream) = StreamKind::from_name(stream) {
+                    set.push((
+                        r.try_get::<_, String>(0)?,
+                        stream,
+                        r.try_get::<_, i64>(2)? as u64,
+                    ));
+                }
+            }
+            sets.push(set);
+        }
+        let counts = sets.pop().unwrap_or_default();
+        let ends = sets.pop().unwrap_or_default();
+        Ok(super::types::tally(ends, counts))
     }
 
     pub(super) async fn records(

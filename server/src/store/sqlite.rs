@@ -2,14 +2,15 @@
 
 use std::path::Path;
 
-use convoy_proto::wire::{EventKind, RecordBody, Role, SeqRecord, StreamKind};
+use convoy_proto::wire::{EventKind, RecordBody, Role, SeqRecord, StreamEnd, StreamKind};
 use convoy_proto::{FollowerParams, Preset};
 use rusqlite::{Connection, OptionalExtension, params};
 use tokio::sync::{mpsc, oneshot};
 
 use super::migrations;
 use super::types::{
-    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, TokenRow, state_time_column,
+    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, StreamTally, TokenRow,
+    state_time_column,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -818,6 +819,42 @@ impl Db {
         };
         self.watermarks.note(key, upto, records);
         Ok(upto)
+    }
+
+    pub(super) fn put_record_ends(
+        &self,
+        run: &str,
+        robot: &str,
+        ends: &[StreamEnd],
+    ) -> Result<(), StoreError> {
+        let mut st = self.conn.prepare_cached(
+            "INSERT INTO record_ends (run_id, robot, stream, produced) VALUES (?1, ?2, ?3, ?4)
+             ON CONFLICT (run_id, robot, stream) DO UPDATE SET produced = MAX(produced, excluded.produced)",
+        )?;
+        for e in ends {
+            st.execute(params![run, robot, e.stream.as_str(), e.produced() as i64])?;
+        }
+        Ok(())
+    }
+
+    pub(super) fn record_tally(&self, run: &str) -> Result<Vec<StreamTally>, StoreError> {
+        let c = &self.conn;
+        let rows = |sql: &str| -> Result<Vec<(String, StreamKind, u64)>, StoreError> {
+            let mut st = c.prepare(sql)?;
+            let rows = st.query_map(params![run], |r| {
+                Ok((
+                    r.get::<_, String>(0)?,
+                    named(r, 1, StreamKind::from_name)?,
+                    r.get::<_, i64>(2)? as u64,
+                ))
+            })?;
+            Ok(rows.collect::<Result<_, _>>()?)
+        };
+        let ends = rows("SELECT robot, stream, produced FROM record_ends WHERE run_id = ?1")?;
+        let counts = rows(
+            "SELECT robot, stream, COUNT(*) FROM records WHERE run_id = ?1 GROUP BY robot, stream",
+        )?;
+        Ok(super::types::tally(ends, counts))
     }
 
     /// Every stored record of one robot's stream, in seq order.

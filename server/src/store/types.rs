@@ -1,7 +1,7 @@
 //! What the store's API speaks: its error, and the rows it gives and takes (both backends write the same).
 
 use convoy_proto::FollowerParams;
-use convoy_proto::wire::{EventKind, Role};
+use convoy_proto::wire::{EventKind, Role, StreamKind};
 use serde::{Deserialize, Serialize};
 
 use super::postgres_errors;
@@ -95,6 +95,47 @@ pub struct RobotRow {
     pub id: String,
     pub role: Option<Role>,
     pub clock_offset_s: Option<f64>,
+}
+
+/// One robot's stream of a run as the store holds it: how many records its agent reported
+/// giving out (None until it has reported) and how many are stored.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct StreamTally {
+    pub robot: String,
+    pub stream: StreamKind,
+    pub produced: Option<u64>,
+    pub stored: u64,
+}
+
+/// Joins a run's reported ends and stored counts into one tally per robot and stream.
+pub(super) fn tally(
+    ends: Vec<(String, StreamKind, u64)>,
+    counts: Vec<(String, StreamKind, u64)>,
+) -> Vec<StreamTally> {
+    let mut out: std::collections::BTreeMap<(String, &'static str), StreamTally> =
+        std::collections::BTreeMap::new();
+    for (robot, stream, stored) in counts {
+        out.insert(
+            (robot.clone(), stream.as_str()),
+            StreamTally {
+                robot,
+                stream,
+                produced: None,
+                stored,
+            },
+        );
+    }
+    for (robot, stream, produced) in ends {
+        out.entry((robot.clone(), stream.as_str()))
+            .or_insert(StreamTally {
+                robot,
+                stream,
+                produced: None,
+                stored: 0,
+            })
+            .produced = Some(produced);
+    }
+    out.into_values().collect()
 }
 
 /// One event: of a run, or of the hall (`run` None: a login, an e-stop cleared, a token

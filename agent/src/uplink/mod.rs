@@ -4,17 +4,23 @@
 
 use std::collections::{HashMap, VecDeque};
 use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::time::Duration;
 
 use convoy_proto::clock::unix_now_s;
 
 use crate::logs::Logs;
-use convoy_proto::wire::{AgentMsg, RecordBody, Role, SeqRecord, ServerMsg, StreamKind, Telemetry};
+use convoy_proto::wire::{
+    AgentMsg, RecordBody, Role, SeqRecord, ServerMsg, StreamEnd, StreamKind, Telemetry,
+};
 use futures_util::{SinkExt, StreamExt};
 use tokio::sync::mpsc;
 use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+mod spool;
+
+use spool::{EndsFile, Spool, existing_spools, open_spool, sync_spools};
 
 /// What the server asks of the robot: its orders, as they came (acknowledgements and pings
 /// are the uplink's own business and never reach the runtime).
@@ -51,6 +57,11 @@ enum UpItem {
     },
     Telemetry(Telemetry),
     Msg(AgentMsg),
+    /// The robot's part in `run` ended: the last seq of each of its streams.
+    RunEnd {
+        run: String,
+        ends: Vec<StreamEnd>,
+    },
 }
 
 /// Items queued from the loop to the uplink task. The task drains them to the spool file at
@@ -84,150 +95,6 @@ impl std::fmt::Debug for UpItem {
     }
 }
 
-fn stream_name(s: StreamKind) -> &'static str {
-    s.as_str()
-}
-
-/// One stream's spool: an append-only JSONL file and the acknowledged watermark.
-struct Spool {
-    file: std::fs::File,
-    /// The same file, shared with the blocking thread that fsyncs it.
-    sync_handle: std::sync::Arc<std::fs::File>,
-    acked_path: PathBuf,
-    acked: Option<u64>,
-    pending: VecDeque<SeqRecord>,
-    /// Highest seq sent on the current connection.
-    sent: Option<u64>,
-    /// Highest seq written to the file, and highest known to be on the disk (fsynced). Only
-    /// durable records are sent, so whatever the server acknowledged, the agent could resend.
-    written: Option<u64>,
-    durable: Option<u64>,
-}
-
-fn spool_paths(dir: &Path, run: &str, stream: StreamKind) -> (PathBuf, PathBuf) {
-    let safe: String = run
-        .chars()
-        .map(|c| {
-            if c.is_ascii_alphanumeric() || c == '-' || c == '_' {
-                c
-            } else {
-                '_'
-            }
-        })
-        .collect();
-    (
-        dir.join(format!("{safe}.{}.jsonl", stream_name(stream))),
-        dir.join(format!("{safe}.{}.acked", stream_name(stream))),
-    )
-}
-
-/// What a spool file held at startup: its whole records, and what was torn off its end.
-#[derive(Debug, Default, PartialEq)]
-struct SpoolFile {
-    records: Vec<SeqRecord>,
-    /// The highest seq the file ever named: a torn last line's too, if it got that far, so
-    /// no seq is given out twice.
-    last_seq: Option<u64>,
-    /// Bytes past the last whole line (a write cut short by a crash), dropped.
-    torn_bytes: usize,
-    /// Whole lines that did not parse, skipped.
-    bad_lines: usize,
-}
-
-/// The seq a record line starts with (`{"seq":N,...`), even when the rest of it is torn off.
-fn leading_seq(line: &[u8]) -> Option<u64> {
-    let rest = line.strip_prefix(br#"{"seq":"#)?;
-    let digits = rest.iter().take_while(|b| b.is_ascii_digit()).count();
-    std::str::from_utf8(&rest[..digits]).ok()?.parse().ok()
-}
-
-/// Reads a spool file's bytes: whole lines are records; an unterminated tail is torn.
-fn parse_spool(bytes: &[u8]) -> SpoolFile {
-    let whole_len = bytes.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
-    let (whole, tail) = bytes.split_at(whole_len);
-    let mut out = SpoolFile {
-        torn_bytes: tail.len(),
-        last_seq: leading_seq(tail),
-        ..SpoolFile::default()
-    };
-    for line in whole.split(|&b| b == b'\n').filter(|l| !l.is_empty()) {
-        match serde_json::from_slice::<SeqRecord>(line) {
-            Ok(rec) => {
-                out.last_seq = out.last_seq.max(Some(rec.seq));
-                out.records.push(rec);
-            }
-            Err(_) => {
-                out.bad_lines += 1;
-                out.last_seq = out.last_seq.max(leading_seq(line));
-            }
-        }
-    }
-    out
-}
-
-/// Opens a stream's spool: reads what it holds, cuts a torn last line off (reported), keeps
-/// what the server has not acknowledged, and makes it all durable before any is sent again.
-/// Also returns the next seq to give out: past every seq the file or the server has seen.
-fn open_spool(dir: &Path, run: &str, stream: StreamKind) -> std::io::Result<(Spool, u64)> {
-    let (data, acked_path) = spool_paths(dir, run, stream);
-    let acked: Option<u64> = std::fs::read_to_string(&acked_path)
-        .ok()
-        .and_then(|t| t.trim().parse().ok());
-    let bytes = match std::fs::read(&data) {
-        Ok(b) => b,
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Vec::new(),
-        Err(e) => return Err(e),
-    };
-    let found = parse_spool(&bytes);
-    let file = std::fs::OpenOptions::new()
-        .create(true)
-        .append(true)
-        .open(&data)?;
-    if found.torn_bytes > 0 {
-        tracing::warn!(spool = %data.display(), torn_bytes = found.torn_bytes,
-            seq = ?found.last_seq, "spool ends in a torn line (a write cut short); dropped");
-        file.set_len((bytes.len() - found.torn_bytes) as u64)?;
-    }
-    if found.bad_lines > 0 {
-        tracing::warn!(spool = %data.display(), lines = found.bad_lines, "spool lines that do not parse; skipped");
-    }
-    file.sync_data()?;
-    let pending: VecDeque<SeqRecord> = found
-        .records
-        .into_iter()
-        .filter(|r| acked.is_none_or(|a| r.seq > a))
-        .collect();
-    let next_seq = found.last_seq.max(acked).map_or(0, |s| s + 1);
-    let last = pending.back().map(|r| r.seq);
-    let spool = Spool {
-        sync_handle: std::sync::Arc::new(file.try_clone()?),
-        file,
-        acked_path,
-        acked,
-        pending,
-        sent: None,
-        written: last,
-        durable: last,
-    };
-    Ok((spool, next_seq))
-}
-
-/// Which (run, stream) spools exist in `dir`.
-fn existing_spools(dir: &Path) -> Vec<(String, StreamKind)> {
-    let Ok(entries) = std::fs::read_dir(dir) else {
-        return Vec::new();
-    };
-    entries
-        .flatten()
-        .filter_map(|e| {
-            let name = e.file_name().to_string_lossy().into_owned();
-            let stem = name.strip_suffix(".jsonl")?.to_string();
-            let (run, stream) = stem.rsplit_once('.')?;
-            Some((run.to_string(), StreamKind::from_name(stream)?))
-        })
-        .collect()
-}
-
 impl Uplink {
     /// Loads the spool and starts talking to the server in the background.
     /// `logs` are the local thesis-format logs: written here, right after the spool, so both
@@ -251,6 +118,7 @@ impl Uplink {
             next_seq.insert((run.clone(), stream), next);
             spools.insert((run, stream), sp);
         }
+        let ends = spool::unstored_ends(&cfg.spool_dir, &next_seq);
         let (tx, rx) = mpsc::channel(ITEM_QUEUE);
         let (ctl_tx, control) = mpsc::channel(CONTROL_QUEUE);
         let down_since =
@@ -262,6 +130,7 @@ impl Uplink {
                 urls,
                 at: 0,
                 spools,
+                ends,
                 rx,
                 control: ctl_tx,
                 logs,
@@ -291,6 +160,25 @@ impl Uplink {
         if let Ok(mut r) = self.current_run.lock() {
             *r = run.map(String::from);
         }
+    }
+
+    /// The robot's part in `run` is over: no more records of it. The server is told the last
+    /// seq of each stream, so it knows when the run's record is whole.
+    pub fn end_run(&mut self, run: &str) {
+        let ends = StreamKind::ALL
+            .into_iter()
+            .map(|stream| StreamEnd {
+                stream,
+                last_seq: self
+                    .next_seq
+                    .get(&(run.to_string(), stream))
+                    .and_then(|n| n.checked_sub(1)),
+            })
+            .collect();
+        self.push(UpItem::RunEnd {
+            run: run.to_string(),
+            ends,
+        });
     }
 
     /// Queues a log record of `run`; it gets the next seq of its stream.
@@ -452,39 +340,6 @@ fn text(m: &AgentMsg) -> Message {
 /// server to ask again.
 const WINDOW_BATCHES: usize = 5;
 
-/// Makes every record written so far durable (fsync) on a blocking thread, so neither the
-/// uplink's socket nor the control loop waits on the disk. Called once per flush tick (100 ms):
-/// that is the batch interval of the fsyncs.
-async fn sync_spools(spools: &mut HashMap<(String, StreamKind), Spool>) {
-    let dirty: Vec<((String, StreamKind), std::sync::Arc<std::fs::File>, u64)> = spools
-        .iter()
-        .filter(|(_, sp)| sp.written > sp.durable)
-        .filter_map(|(k, sp)| Some((k.clone(), sp.sync_handle.clone(), sp.written?)))
-        .collect();
-    if dirty.is_empty() {
-        return;
-    }
-    let synced = tokio::task::spawn_blocking(move || {
-        dirty
-            .into_iter()
-            .filter_map(|(k, f, upto)| match f.sync_data() {
-                Ok(()) => Some((k, upto)),
-                Err(e) => {
-                    tracing::error!(run = %k.0, error = %e, "spool fsync failed; its records wait");
-                    None
-                }
-            })
-            .collect::<Vec<_>>()
-    })
-    .await
-    .unwrap_or_default();
-    for (k, upto) in synced {
-        if let Some(sp) = spools.get_mut(&k) {
-            sp.durable = Some(upto);
-        }
-    }
-}
-
 type WsSink = futures_util::stream::SplitSink<WsStream, Message>;
 
 /// Why the connection ended.
@@ -503,6 +358,8 @@ struct UplinkTask {
     /// The one to try first: the last that answered.
     at: usize,
     spools: HashMap<(String, StreamKind), Spool>,
+    /// The record ends of runs the server has not confirmed yet, sent on every connection.
+    ends: HashMap<String, Vec<StreamEnd>>,
     rx: mpsc::Receiver<UpItem>,
     control: mpsc::Sender<Control>,
     logs: Logs,
@@ -599,6 +456,12 @@ impl UplinkTask {
         self.set_down(false);
         for sp in self.spools.values_mut() {
             sp.sent = sp.acked;
+        }
+        for (run, ends) in &self.ends {
+            self.queued_msgs.push_back(AgentMsg::RecordEnds {
+                run: run.clone(),
+                ends: ends.clone(),
+            });
         }
         let mut tick = tokio::time::interval(Duration::from_millis(100));
         // Records go out in batches, at most every 100 ms (sooner when a batch is full).
@@ -714,6 +577,18 @@ impl UplinkTask {
                     tracing::info!(run = %run, stream = stream.as_str(), from, "server asked to resend");
                 }
             }
+            ServerMsg::EndsStored { run } => {
+                if let Some(ends) = self.ends.remove(&run) {
+                    let file = EndsFile {
+                        run,
+                        ends,
+                        stored: true,
+                    };
+                    if let Err(e) = spool::write_ends(&self.cfg.spool_dir, &file) {
+                        tracing::warn!(run = %file.run, error = %e, "cannot note the record ends as stored");
+                    }
+                }
+            }
             ServerMsg::Ping { id, .. } => {
                 let pong = AgentMsg::Pong {
                     id,
@@ -739,6 +614,21 @@ impl UplinkTask {
                 self.telemetry = Some(t);
             }
             UpItem::Msg(m) => self.queued_msgs.push_back(m),
+            UpItem::RunEnd { run, ends } => {
+                let file = EndsFile {
+                    run,
+                    ends,
+                    stored: false,
+                };
+                if let Err(e) = spool::write_ends(&self.cfg.spool_dir, &file) {
+                    tracing::error!(run = %file.run, error = %e, "cannot write the record ends; they are sent anyway");
+                }
+                self.queued_msgs.push_back(AgentMsg::RecordEnds {
+                    run: file.run.clone(),
+                    ends: file.ends.clone(),
+                });
+                self.ends.insert(file.run, file.ends);
+            }
         }
     }
 
@@ -781,69 +671,5 @@ impl UplinkTask {
             sp.written = Some(sp.written.map_or(rec.seq, |w| w.max(rec.seq)));
             sp.pending.push_back(rec);
         }
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use convoy_proto::wire::OdometryRecord;
-
-    fn rec(seq: u64) -> SeqRecord {
-        SeqRecord {
-            seq,
-            param_version: 1,
-            body: RecordBody::Odometry {
-                odometry: OdometryRecord {
-                    time_s: 0.1,
-                    pose: convoy_proto::Pose2::default(),
-                    velocity_mps: 0.0,
-                },
-            },
-        }
-    }
-
-    fn line(seq: u64) -> Vec<u8> {
-        let mut l = serde_json::to_vec(&rec(seq)).unwrap_or_default();
-        l.push(b'\n');
-        l
-    }
-
-    #[test]
-    fn a_torn_last_line_is_cut_off_and_its_seq_is_never_given_out_again() {
-        let dir = std::env::temp_dir().join(format!("convoy-spool-torn-{}", std::process::id()));
-        let _ = std::fs::remove_dir_all(&dir);
-        std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{e}"));
-        let (data, _) = spool_paths(&dir, "run-1", StreamKind::Odometry);
-        let mut bytes: Vec<u8> = (0..3).flat_map(line).collect();
-        let torn = line(3);
-        bytes.extend_from_slice(&torn[..torn.len() / 2]);
-        std::fs::write(&data, &bytes).unwrap_or_else(|e| panic!("{e}"));
-
-        let (spool, next) =
-            open_spool(&dir, "run-1", StreamKind::Odometry).unwrap_or_else(|e| panic!("{e}"));
-        let seqs: Vec<u64> = spool.pending.iter().map(|r| r.seq).collect();
-        assert_eq!(seqs, [0, 1, 2]);
-        assert_eq!(next, 4, "seq 3 was torn, but it was given out once");
-        // The file was repaired: the next record lands on a line of its own.
-        let mut file = spool.file;
-        file.write_all(&line(4)).unwrap_or_else(|e| panic!("{e}"));
-        let again = parse_spool(&std::fs::read(&data).unwrap_or_default());
-        let seqs: Vec<u64> = again.records.iter().map(|r| r.seq).collect();
-        assert_eq!(
-            (seqs, again.torn_bytes, again.bad_lines),
-            (vec![0, 1, 2, 4], 0, 0)
-        );
-        let _ = std::fs::remove_dir_all(&dir);
-    }
-
-    #[test]
-    fn the_last_seq_counts_torn_and_unreadable_lines_too() {
-        let f = parse_spool(&[line(0), line(1)].concat());
-        assert_eq!(f.last_seq, Some(1));
-        let torn = parse_spool(br#"{"seq":17,"param_ver"#);
-        assert_eq!((torn.last_seq, torn.records.len()), (Some(17), 0));
-        assert_eq!(parse_spool(b"").last_seq, None);
-        assert_eq!(parse_spool(b"garbage").last_seq, None);
     }
 }
