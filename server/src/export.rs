@@ -12,7 +12,8 @@ use convoy_analysis::{BodyDims, PoseSample, RobotRun, RunData, RunSummary, repor
 use convoy_proto::FollowerParams;
 use convoy_proto::FollowerRecord;
 use convoy_proto::log::{CONTROL_LOG_HEADER, FULL_LOG_HEADER, mrc_log_line};
-use convoy_proto::wire::{RecordBody, SeqRecord, StreamKind};
+use convoy_proto::wire::{OdometryRecord, RecordBody, SeqRecord, StreamKind};
+use convoy_record::Versioned;
 use serde::Deserialize;
 use serde_json::{Value, json};
 use utoipa::IntoParams;
@@ -23,44 +24,63 @@ use crate::model::RunState;
 use crate::record_state::{self, RecordsState, RecordsView};
 use crate::{Shared, recording, runs};
 
-fn step_rows(records: &[SeqRecord], control: bool) -> String {
+fn step_rows(steps: &[Versioned<FollowerRecord>], control: bool) -> String {
     let header = if control {
         CONTROL_LOG_HEADER
     } else {
         FULL_LOG_HEADER
     };
     let mut out = format!("{header},seq,param_version\n");
-    for r in records {
-        if let RecordBody::Step { step } = &r.body {
-            let row = if control {
-                step.control_log_row()
-            } else {
-                step.full_log_row()
-            };
-            out.push_str(&format!("{row},{},{}\n", r.seq, r.param_version));
-        }
+    for r in steps {
+        let row = if control {
+            r.value.control_log_row()
+        } else {
+            r.value.full_log_row()
+        };
+        out.push_str(&format!("{row},{},{}\n", r.seq, r.param_version));
     }
     out
 }
 
-fn odometry_log(records: &[SeqRecord]) -> String {
+fn odometry_log(odometry: &[OdometryRecord]) -> String {
     let mut out = String::new();
-    for r in records {
-        if let RecordBody::Odometry { odometry: o } = &r.body {
-            out.push_str(&mrc_log_line(
-                o.pose.x,
-                o.pose.y,
-                o.pose.heading_rad,
-                o.velocity_mps,
-                o.time_s,
-            ));
-            out.push('\n');
-        }
+    for o in odometry {
+        out.push_str(&mrc_log_line(
+            o.pose.x,
+            o.pose.y,
+            o.pose.heading_rad,
+            o.velocity_mps,
+            o.time_s,
+        ));
+        out.push('\n');
     }
     out
 }
 
-/// The text of one robot file of a run.
+fn odometry_of(records: Vec<SeqRecord>) -> Vec<OdometryRecord> {
+    records
+        .into_iter()
+        .filter_map(|r| match r.body {
+            RecordBody::Odometry { odometry } => Some(odometry),
+            _ => None,
+        })
+        .collect()
+}
+
+/// One of a robot's log files from its steps or odometry.
+fn robot_file_of(
+    file: &str,
+    steps: &[Versioned<FollowerRecord>],
+    odometry: &[OdometryRecord],
+) -> Option<String> {
+    match file {
+        "full_log.csv" => Some(step_rows(steps, false)),
+        "control_log.csv" => Some(step_rows(steps, true)),
+        "odometry.log" => Some(odometry_log(odometry)),
+        _ => None,
+    }
+}
+
 pub async fn robot_file_text(
     s: &Shared,
     run: &str,
@@ -68,14 +88,25 @@ pub async fn robot_file_text(
     file: &str,
 ) -> Result<String, ApiError> {
     let records = |stream| s.store.records(run.to_string(), robot.to_string(), stream);
-    match file {
-        "full_log.csv" => Ok(step_rows(&records(StreamKind::Step).await?, false)),
-        "control_log.csv" => Ok(step_rows(&records(StreamKind::Step).await?, true)),
-        "odometry.log" => Ok(odometry_log(&records(StreamKind::Odometry).await?)),
-        other => Err(ApiError::NotFound(format!(
-            "no file {other}; there are full_log.csv, control_log.csv, odometry.log"
-        ))),
-    }
+    let (steps, odometry) = match file {
+        "full_log.csv" | "control_log.csv" => {
+            let steps = recording::versioned(records(StreamKind::Step).await?, |b| match b {
+                RecordBody::Step { step } => Some(step),
+                _ => None,
+            });
+            (steps, Vec::new())
+        }
+        "odometry.log" => (
+            Vec::new(),
+            odometry_of(records(StreamKind::Odometry).await?),
+        ),
+        _ => (Vec::new(), Vec::new()),
+    };
+    robot_file_of(file, &steps, &odometry).ok_or_else(|| {
+        ApiError::NotFound(format!(
+            "no file {file}; there are full_log.csv, control_log.csv, odometry.log"
+        ))
+    })
 }
 
 fn attachment(name: &str, mime: &'static str, body: Vec<u8>) -> Response {
@@ -249,16 +280,16 @@ pub async fn logs_zip(
             events_text(&s, &id).await?.into_bytes(),
         ),
     ];
-    for robot in &run.order {
+    // Each robot's records are read once, for its files and run.mcap alike: the files of one
+    // download agree with each other even while records still arrive.
+    let rec = recording::recording(&s, &run, true).await?;
+    for robot in &rec.robots {
         for file in ["full_log.csv", "control_log.csv", "odometry.log"] {
-            let text = robot_file_text(&s, &id, robot, file).await?;
-            files.push((format!("{robot}/{file}"), text.into_bytes()));
+            let text = robot_file_of(file, &robot.steps, &robot.odometry).unwrap_or_default();
+            files.push((format!("{}/{file}", robot.id), text.into_bytes()));
         }
     }
-    files.push((
-        "run.mcap".to_string(),
-        recording::mcap_bytes(&s, &run).await?,
-    ));
+    files.push(("run.mcap".to_string(), recording::mcap_of(rec).await?));
     // Deflating is CPU work: off the async threads.
     let zipped = tokio::task::spawn_blocking(move || zip_files(files))
         .await

@@ -12,7 +12,7 @@ use crate::model::RunRow;
 use crate::{Shared, runs};
 
 /// The records of one stream whose body `pick` takes, with their seq and version.
-fn versioned<T>(
+pub(crate) fn versioned<T>(
     records: Vec<SeqRecord>,
     pick: impl Fn(RecordBody) -> Option<T>,
 ) -> Vec<Versioned<T>> {
@@ -111,7 +111,11 @@ pub async fn recording(s: &Shared, run: &RunRow, with_scans: bool) -> Result<Rec
 
 /// The run as MCAP bytes, built off the async threads.
 pub async fn mcap_bytes(s: &Shared, run: &RunRow) -> Result<Vec<u8>, ApiError> {
-    let rec = recording(s, run, true).await?;
+    mcap_of(recording(s, run, true).await?).await
+}
+
+/// A recording as MCAP bytes, built off the async threads.
+pub async fn mcap_of(rec: Recording) -> Result<Vec<u8>, ApiError> {
     tokio::task::spawn_blocking(move || {
         convoy_record::mcap_out::write(&rec, std::io::Cursor::new(Vec::new()))
             .map(std::io::Cursor::into_inner)
