@@ -1,5 +1,5 @@
 //! `convoy bench record`: what recording costs, per robot-hour: the bytes of each stream as
-//! the agent spools and sends it (one JSON line a record, as the server stores its body), and
+//! the agent spools and sends it (one JSON line a record, a scan packed, as the server stores its body), and
 //! of the run's MCAP, measured on a simulated thesis run.
 
 use clap::Args;
@@ -84,7 +84,7 @@ pub(crate) fn run(args: &BenchRecordArgs) -> anyhow::Result<()> {
     } else {
         let f = &figures["follower_mb_per_robot_hour"];
         println!(
-            "one follower, spooled and stored as JSON lines: scans {:.1} MB/h ({:.0} B a scan), steps {:.1} MB/h, odometry {:.1} MB/h, total {:.1} MB per robot-hour",
+            "one follower, spooled and stored as JSON lines (scans packed): scans {:.1} MB/h ({:.0} B a scan), steps {:.1} MB/h, odometry {:.1} MB/h, total {:.1} MB per robot-hour",
             f["scan"].as_f64().unwrap_or(0.0),
             figures["scan_bytes_per_record"].as_f64().unwrap_or(0.0),
             f["step"].as_f64().unwrap_or(0.0),
@@ -92,7 +92,7 @@ pub(crate) fn run(args: &BenchRecordArgs) -> anyhow::Result<()> {
             f["total"].as_f64().unwrap_or(0.0),
         );
         println!(
-            "run.mcap (LZ4, with ground truth): {:.1} MB per robot-hour",
+            "run.mcap (zstd, with ground truth): {:.1} MB per robot-hour",
             figures["mcap_mb_per_robot_hour"].as_f64().unwrap_or(0.0)
         );
     }

@@ -20,6 +20,11 @@ pub const LINE_QUEUE: usize = 1024;
 /// mrc's default port for `mrc -t1`.
 pub const DEFAULT_ADDR: &str = "127.0.0.1:31001";
 
+/// A write to mrc that has not gone out in this long fails, and the link with it (it is made
+/// again): an mrc that stops reading must not hold the robot's loop, which would then neither
+/// read mrc nor steer (the robot's dead-man stops it meanwhile, docs/deadman.md).
+pub const WRITE_TIMEOUT: Duration = Duration::from_millis(250);
+
 /// The recent odometry samples, interpolated to any time between them.
 #[derive(Debug, Clone, Default)]
 pub struct OdometryBuffer {
@@ -192,10 +197,16 @@ impl MrcWriter {
     ) -> Result<(), MrcError> {
         self.line.clear();
         let _ = format(&mut self.line);
-        self.writer
-            .write_all(self.line.as_bytes())
-            .await
-            .map_err(|_| MrcError::Lost(self.addr.clone()))
+        match tokio::time::timeout(WRITE_TIMEOUT, self.writer.write_all(self.line.as_bytes())).await
+        {
+            Ok(Ok(())) => Ok(()),
+            Ok(Err(_)) => Err(MrcError::Lost(self.addr.clone())),
+            Err(_) => {
+                tracing::error!(mrc = %self.addr, timeout_ms = WRITE_TIMEOUT.as_millis() as u64,
+                    "mrc does not take what is written to it; dropping the link");
+                Err(MrcError::Lost(self.addr.clone()))
+            }
+        }
     }
 
     /// Drives at these wheel speeds for at most [`DEADMAN_HOLD_S`], after which mrc's queued

@@ -32,6 +32,7 @@ pub mod profile;
 pub mod rawscan;
 pub mod robot;
 pub mod scan;
+pub mod scan_pack;
 pub mod scip;
 pub mod smrcl;
 pub mod ulms;

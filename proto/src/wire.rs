@@ -165,15 +165,29 @@ pub struct SeqRecord {
     pub body: RecordBody,
 }
 
-/// A record's body, written as one key (`step`, `odometry`, `scan`, `event`); read by hand
-/// (`decode`).
+/// A record's body, written as one key (`step`, `odometry`, `scan_z`, `event`); read by hand
+/// (`decode`), which also takes a scan as plain JSON (`scan`, as older agents wrote it).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 #[serde(untagged)]
 pub enum RecordBody {
-    Step { step: FollowerRecord },
-    Odometry { odometry: OdometryRecord },
-    Scan { scan: Box<ScanRecord> },
-    Event { event: EventRecord },
+    Step {
+        step: FollowerRecord,
+    },
+    Odometry {
+        odometry: OdometryRecord,
+    },
+    /// Written packed (`crate::scan_pack`): about a quarter of its plain JSON.
+    Scan {
+        #[serde(rename = "scan_z", serialize_with = "packed_scan")]
+        scan: Box<ScanRecord>,
+    },
+    Event {
+        event: EventRecord,
+    },
+}
+
+fn packed_scan<S: serde::Serializer>(scan: &ScanRecord, s: S) -> Result<S::Ok, S::Error> {
+    s.serialize_str(&crate::scan_pack::pack(scan))
 }
 
 /// An agent's event of a run, on the agent's clock (Unix seconds).

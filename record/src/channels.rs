@@ -3,6 +3,7 @@
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
+use std::sync::atomic::{AtomicU64, Ordering};
 
 use convoy_proto::wire::{OdometryRecord, Telemetry};
 use convoy_proto::{FollowerRecord, Footprint, Pose2, ScanRecord, Vec2};
@@ -15,7 +16,7 @@ use serde::Serialize;
 use serde_json::Value;
 use utoipa::ToSchema;
 
-use crate::model::{ParamVersion, RecordedEvent, TruePose, Versioned};
+use crate::model::{ParamVersion, RecordedEvent, ScanInput, TruePose, Versioned};
 use crate::schema::json_schema;
 
 /// The frame every robot lives in.
@@ -42,7 +43,13 @@ struct RobotChannels {
     record: Arc<RawChannel>,
     odometry: Arc<RawChannel>,
     telemetry: Arc<RawChannel>,
+    /// When the LiDAR mount (`base_link -> laser`, which never moves) was last logged; it is
+    /// logged once a second, not with every pose.
+    mount_at_ns: AtomicU64,
 }
+
+/// The LiDAR mount's transform is logged this often (and first with the first pose).
+const MOUNT_EVERY_NS: u64 = 1_000_000_000;
 
 /// Every channel of a convoy, robots in convoy order (the live server adds them as they come).
 #[derive(Debug)]
@@ -118,9 +125,6 @@ fn color(r: f64, g: f64, b: f64, a: f64) -> Option<Color> {
     Some(Color { r, g, b, a })
 }
 
-/// Beam readings below this are error codes: drawn as no return (NaN).
-const ERROR_CODE_LIMIT_MM: u32 = convoy_proto::scan::ERROR_CODE_LIMIT_MM;
-
 impl Channels {
     /// The channels of a convoy of `robots` (convoy order) on `ctx`.
     pub fn new(
@@ -157,7 +161,7 @@ impl Channels {
             ground_truth: ChannelBuilder::new(topic("ground_truth"))
                 .context(ctx)
                 .build(),
-            input: json_channel::<ScanRecord>(ctx, &topic("input"), &["seq", "param_version"])?,
+            input: json_channel::<ScanInput>(ctx, &topic("input"), &["seq", "param_version"])?,
             record: json_channel::<FollowerRecord>(
                 ctx,
                 &topic("record"),
@@ -165,6 +169,7 @@ impl Channels {
             )?,
             odometry: json_channel::<OdometryRecord>(ctx, &topic("odometry"), &[])?,
             telemetry: json_channel::<Telemetry>(ctx, &topic("telemetry"), &[])?,
+            mount_at_ns: AtomicU64::new(u64::MAX),
         });
         Ok(self.robots.len() - 1)
     }
@@ -173,23 +178,13 @@ impl Channels {
         self.robots.get(k)
     }
 
-    /// Robot `k`'s scan as a LaserScan in `ROBOT/laser`, and the raw inputs as JSON.
+    /// Robot `k`'s scan as a LaserScan in `ROBOT/laser` (every range exact, in metres; error
+    /// codes NaN), and the rest of its inputs as JSON (with the error codes): read back whole
+    /// by `mcap_in`. The ranges are written once: they are most of a recording's bytes.
     pub fn scan(&self, k: usize, log_ns: u64, scan: &Versioned<ScanRecord>) {
         let Some(r) = self.robot(k) else { return };
         let g = scan.value.geometry;
-        let ranges: Vec<f64> = scan
-            .value
-            .ranges_mm
-            .0
-            .iter()
-            .map(|&mm| {
-                if mm < ERROR_CODE_LIMIT_MM {
-                    f64::NAN
-                } else {
-                    f64::from(mm) / 1000.0
-                }
-            })
-            .collect();
+        let (input, ranges) = ScanInput::split(&scan.value);
         let last = ranges.len().saturating_sub(1) as f64;
         r.scan.log_with_meta(
             &LaserScan {
@@ -203,7 +198,12 @@ impl Channels {
             },
             meta(log_ns),
         );
-        log_json(&r.input, log_ns, scan);
+        let input = Versioned {
+            seq: scan.seq,
+            param_version: scan.param_version,
+            value: input,
+        };
+        log_json(&r.input, log_ns, &input);
     }
 
     /// Robot `k`'s step: its record as JSON and the point it steered to in `ROBOT/laser`.
@@ -238,42 +238,40 @@ impl Channels {
         );
     }
 
-    /// Robot `k`'s odometry sample as JSON, and its transforms: `world -> ROBOT/base_link` from
-    /// the odometry placed in the world, `ROBOT/base_link -> ROBOT/laser` from the mount.
-    pub fn odometry(&self, k: usize, log_ns: u64, o: &OdometryRecord, world_from_odom: Pose2) {
-        self.odometry_json(k, log_ns, o);
-        self.transforms(k, log_ns, world_from_odom.compose(o.pose));
-    }
-
-    /// Robot `k`'s odometry sample as JSON only (its transforms come from elsewhere).
+    /// Robot `k`'s odometry sample as JSON (its transforms go on `/tf`, [`Self::transforms`]).
     pub fn odometry_json(&self, k: usize, log_ns: u64, o: &OdometryRecord) {
         if let Some(r) = self.robot(k) {
             log_json(&r.odometry, log_ns, o);
         }
     }
 
-    /// `world -> ROBOT/base_link` at `world_pose`, and the LiDAR mount.
+    /// `world -> ROBOT/base_link` at `world_pose`, and the LiDAR mount once a second.
     pub fn transforms(&self, k: usize, log_ns: u64, world_pose: Pose2) {
         let Some(r) = self.robot(k) else { return };
         let base = base_frame(&r.id);
-        let transforms = [
-            FrameTransform {
+        self.tf.log_with_meta(
+            &FrameTransform {
                 timestamp: stamp(log_ns),
                 parent_frame_id: WORLD_FRAME.into(),
                 child_frame_id: base.clone(),
                 translation: vec3(world_pose.x, world_pose.y, 0.0),
                 rotation: yaw(world_pose.heading_rad),
             },
-            FrameTransform {
-                timestamp: stamp(log_ns),
-                parent_frame_id: base,
-                child_frame_id: laser_frame(&r.id),
-                translation: vec3(self.lidar_x_m, 0.0, 0.2),
-                rotation: yaw(0.0),
-            },
-        ];
-        for t in &transforms {
-            self.tf.log_with_meta(t, meta(log_ns));
+            meta(log_ns),
+        );
+        let last = r.mount_at_ns.load(Ordering::Relaxed);
+        if last == u64::MAX || log_ns.saturating_sub(last) >= MOUNT_EVERY_NS || log_ns < last {
+            r.mount_at_ns.store(log_ns, Ordering::Relaxed);
+            self.tf.log_with_meta(
+                &FrameTransform {
+                    timestamp: stamp(log_ns),
+                    parent_frame_id: base,
+                    child_frame_id: laser_frame(&r.id),
+                    translation: vec3(self.lidar_x_m, 0.0, 0.2),
+                    rotation: yaw(0.0),
+                },
+                meta(log_ns),
+            );
         }
     }
 

@@ -1,5 +1,6 @@
 //! A recording read back from its MCAP: the run's description from the metadata record, the
-//! raw inputs, records, odometry, parameter versions and events from the JSON channels.
+//! raw inputs (the LaserScan's ranges joined with the JSON inputs), records, odometry,
+//! parameter versions and events from the JSON channels.
 
 use std::collections::HashMap;
 
@@ -7,7 +8,9 @@ use serde::de::DeserializeOwned;
 
 use crate::RecordError;
 use crate::channels::METADATA_NAME;
-use crate::model::{Recording, RobotRecording, RunInfo};
+use foxglove::Decode as _;
+
+use crate::model::{Recording, RobotRecording, RunInfo, ScanInput, Versioned};
 
 fn parse<T: DeserializeOwned>(topic: &str, data: &[u8]) -> Result<T, RecordError> {
     serde_json::from_slice(data).map_err(|e| RecordError::Format(format!("{topic}: {e}")))
@@ -55,6 +58,9 @@ pub fn read(bytes: &[u8]) -> Result<Recording, RecordError> {
         lidar_x_m: info.lidar_x_m,
         ..Recording::new(info.run, info.route)
     };
+    // Each robot's LaserScan ranges and scan inputs by log time, joined at the end.
+    let mut laser: Vec<HashMap<u64, Vec<f64>>> = vec![HashMap::new(); robots.len()];
+    let mut inputs: Vec<Vec<(u64, Versioned<ScanInput>)>> = vec![Vec::new(); robots.len()];
     for message in mcap::MessageStream::new(bytes)? {
         let m = message?;
         let topic = m.channel.topic.as_str();
@@ -66,16 +72,48 @@ pub fn read(bytes: &[u8]) -> Result<Recording, RecordError> {
                 let Some((robot, name)) = topic.trim_start_matches('/').split_once('/') else {
                     continue;
                 };
-                let Some(r) = index.get(robot).and_then(|&k| robots.get_mut(k)) else {
+                let Some((k, r)) = index
+                    .get(robot)
+                    .and_then(|&k| Some((k, robots.get_mut(k)?)))
+                else {
                     continue;
                 };
                 match name {
-                    "input" => r.scans.push(parse(topic, data)?),
+                    "scan" => {
+                        let scan = foxglove::schemas::LaserScan::decode(data)
+                            .map_err(|e| RecordError::Format(format!("{topic}: {e}")))?;
+                        laser[k].insert(m.log_time, scan.ranges);
+                    }
+                    "input" => {
+                        let value: serde_json::Value = parse(topic, data)?;
+                        // Written before the ranges moved to the LaserScan: the whole record.
+                        if value.get("ranges_mm").is_some() {
+                            r.scans.push(parse(topic, data)?);
+                        } else {
+                            inputs[k].push((m.log_time, parse(topic, data)?));
+                        }
+                    }
                     "record" => r.steps.push(parse(topic, data)?),
                     "odometry" => r.odometry.push(parse(topic, data)?),
                     _ => {}
                 }
             }
+        }
+    }
+    for (k, r) in robots.iter_mut().enumerate() {
+        for (t, input) in std::mem::take(&mut inputs[k]) {
+            let topic = format!("/{}/input", r.id);
+            let ranges = laser[k].get(&t).ok_or_else(|| {
+                RecordError::Format(format!("{topic}: no /{}/scan at {t} ns", r.id))
+            })?;
+            let scan = input.value.join(ranges).ok_or_else(|| {
+                RecordError::Format(format!("{topic}: the LaserScan at {t} ns does not fit it"))
+            })?;
+            r.scans.push(Versioned {
+                seq: input.seq,
+                param_version: input.param_version,
+                value: scan,
+            });
         }
     }
     // Log-time order is not seq order where two records share a time.

@@ -16,6 +16,10 @@ use crate::model::{
 const PATH_SPACING_M: f64 = 0.05;
 /// The leader has no steps: its telemetry is every this many odometry samples (10 Hz).
 const LEADER_TELEMETRY_EVERY: usize = 10;
+/// Each robot's `world -> base_link` transform goes with every this many poses (odometry or
+/// ground truth, 100 Hz): 10 Hz, the scan rate, between which Foxglove interpolates. The
+/// poses themselves are all on `/ROBOT/odometry` and `/ROBOT/ground_truth`.
+const TF_EVERY: usize = 10;
 
 /// One message to log, borrowed from the recording.
 #[derive(Debug, Clone, Copy)]
@@ -23,7 +27,7 @@ enum Item<'a> {
     Scan(usize, &'a Versioned<ScanRecord>),
     Step(usize, &'a Versioned<FollowerRecord>),
     Odometry(usize, usize, &'a OdometryRecord),
-    Truth(usize, &'a TruePose),
+    Truth(usize, usize, &'a TruePose),
     Params(&'a ParamVersion),
     Event(&'a RecordedEvent),
 }
@@ -51,7 +55,8 @@ fn items(rec: &Recording) -> Vec<(u64, Item<'_>)> {
         out.extend(
             r.ground_truth
                 .iter()
-                .map(|g| (r.log_time_ns(g.time_s), Item::Truth(k, g))),
+                .enumerate()
+                .map(|(i, g)| (r.log_time_ns(g.time_s), Item::Truth(k, i, g))),
         );
     }
     out.extend(
@@ -142,29 +147,39 @@ fn log_item(
             speed_mps[k] = o.velocity_mps;
             let r = &robots[k];
             // In a simulation the transforms follow the ground truth instead.
-            if r.ground_truth.is_empty() {
-                ch.odometry(k, t, o, r.world_from_odom);
-            } else {
-                ch.odometry_json(k, t, o);
+            ch.odometry_json(k, t, o);
+            if r.ground_truth.is_empty() && i.is_multiple_of(TF_EVERY) {
+                ch.transforms(k, t, r.world_from_odom.compose(o.pose));
             }
             if k == 0 && i.is_multiple_of(LEADER_TELEMETRY_EVERY) {
                 ch.telemetry(k, t, &leader_telemetry(log_s, o));
             }
         }
-        Item::Truth(k, g) => {
+        Item::Truth(k, i, g) => {
             ch.ground_truth(k, t, g);
-            ch.transforms(k, t, g.pose);
+            if i.is_multiple_of(TF_EVERY) {
+                ch.transforms(k, t, g.pose);
+            }
         }
         Item::Params(p) => ch.params(t, p),
         Item::Event(e) => ch.event(t, e),
     }
 }
 
+/// zstd chunks of 4 MiB at level 6 (`convoy bench record`, a simulated thesis run: 76.7 MB per
+/// robot-hour, against 121.6 with zstd's default level in 1 MiB chunks and 173.5 with LZ4).
+/// Foxglove and PyPI's mcap read both codecs.
+fn write_options() -> McapWriteOptions {
+    McapWriteOptions::new()
+        .compression(Some(McapCompression::Zstd))
+        .compression_level(6)
+        .chunk_size(Some(4 * 1024 * 1024))
+}
+
 /// Writes the recording to `w` as MCAP and gives `w` back.
 pub fn write<W: Write + Seek + Send + 'static>(rec: &Recording, w: W) -> Result<W, RecordError> {
     let ctx = Context::new();
-    // LZ4 chunks: a scan's ranges compress about threefold, at little CPU.
-    let options = McapWriteOptions::new().compression(Some(McapCompression::Lz4));
+    let options = write_options();
     let writer = ctx.mcap_writer_with_options(options).create(w)?;
     let ids: Vec<String> = rec.robots.iter().map(|r| r.id.clone()).collect();
     let ch = Channels::new(&ctx, &ids, rec.lidar_x_m)?;
@@ -189,7 +204,7 @@ where
     T: serde::Serialize + utoipa::ToSchema,
 {
     let ctx = Context::new();
-    let options = McapWriteOptions::new().compression(Some(McapCompression::Lz4));
+    let options = write_options();
     let writer = ctx.mcap_writer_with_options(options).create(w)?;
     let channels = series
         .iter()

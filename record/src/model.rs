@@ -34,6 +34,93 @@ pub struct RecordedEvent {
     pub detail: String,
 }
 
+/// A scan's inputs as `/ROBOT/input` carries them: everything of the [`ScanRecord`] but the
+/// ranges, which `/ROBOT/scan` (the LaserScan logged at the same time) holds exactly, in metres
+/// (mm / 1000); the beams it shows as NaN are error codes (below 20 mm), given here in beam
+/// order. The two together read back as the scan record, range for range.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct ScanInput {
+    pub time_s: f64,
+    pub sensor_ms: u32,
+    pub host_time_s: f64,
+    pub geometry: convoy_proto::ScanGeometry,
+    /// The error codes of the beams NaN in `/ROBOT/scan`, in beam order (SCIP's encoding).
+    #[schema(value_type = String)]
+    pub error_codes_mm: convoy_proto::rawscan::RangesMm,
+    pub pose: Pose2,
+    pub relayed: Option<convoy_proto::rawscan::Relayed>,
+    pub fresh: bool,
+}
+
+impl ScanInput {
+    /// The inputs of `scan` without its ranges, and its ranges in metres for the LaserScan
+    /// (NaN for an error code).
+    pub fn split(scan: &ScanRecord) -> (Self, Vec<f64>) {
+        let limit = convoy_proto::scan::ERROR_CODE_LIMIT_MM;
+        let codes = scan
+            .ranges_mm
+            .0
+            .iter()
+            .copied()
+            .filter(|&mm| mm < limit)
+            .collect();
+        let ranges_m = scan
+            .ranges_mm
+            .0
+            .iter()
+            .map(|&mm| {
+                if mm < limit {
+                    f64::NAN
+                } else {
+                    f64::from(mm) / 1000.0
+                }
+            })
+            .collect();
+        let input = Self {
+            time_s: scan.time_s,
+            sensor_ms: scan.sensor_ms,
+            host_time_s: scan.host_time_s,
+            geometry: scan.geometry,
+            error_codes_mm: convoy_proto::rawscan::RangesMm(codes),
+            pose: scan.pose,
+            relayed: scan.relayed,
+            fresh: scan.fresh,
+        };
+        (input, ranges_m)
+    }
+
+    /// The scan record again from these inputs and the LaserScan's ranges; None if they do not
+    /// fit (a NaN without its code, a code left over, a range that is not whole millimetres).
+    pub fn join(self, ranges_m: &[f64]) -> Option<ScanRecord> {
+        let mut codes = self.error_codes_mm.0.into_iter();
+        let mut ranges = Vec::with_capacity(ranges_m.len());
+        for &r in ranges_m {
+            if r.is_nan() {
+                ranges.push(codes.next()?);
+            } else {
+                let mm = (r * 1000.0).round();
+                if !(0.0..=f64::from(u32::MAX)).contains(&mm) || (mm / 1000.0 - r).abs() > 1e-9 {
+                    return None;
+                }
+                ranges.push(mm as u32);
+            }
+        }
+        if codes.next().is_some() {
+            return None;
+        }
+        Some(ScanRecord {
+            time_s: self.time_s,
+            sensor_ms: self.sensor_ms,
+            host_time_s: self.host_time_s,
+            geometry: self.geometry,
+            ranges_mm: convoy_proto::rawscan::RangesMm(ranges),
+            pose: self.pose,
+            relayed: self.relayed,
+            fresh: self.fresh,
+        })
+    }
+}
+
 /// A ground-truth pose (simulation only), world frame, on the robot's clock.
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct TruePose {

@@ -68,6 +68,8 @@ enum Field {
     Step,
     Odometry,
     Scan,
+    /// A scan packed (`scan_pack`): what agents write.
+    ScanZ,
     Event,
     #[serde(other)]
     Other,
@@ -88,6 +90,12 @@ fn body_value<'de, A: MapAccess<'de>>(
         Field::Scan => RecordBody::Scan {
             scan: map.next_value::<Box<ScanRecord>>()?,
         },
+        Field::ScanZ => {
+            let packed = map.next_value::<std::borrow::Cow<'de, str>>()?;
+            RecordBody::Scan {
+                scan: Box::new(crate::scan_pack::unpack(&packed).map_err(de::Error::custom)?),
+            }
+        }
         Field::Event => RecordBody::Event {
             event: map.next_value::<EventRecord>()?,
         },
