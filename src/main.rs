@@ -12,6 +12,8 @@ mod bench_record_cmd;
 #[cfg(feature = "lab")]
 mod bench_sim_cmd;
 #[cfg(feature = "lab")]
+mod bench_spool_cmd;
+#[cfg(feature = "lab")]
 mod demo_cmd;
 mod doctor_cmd;
 #[cfg(feature = "lab")]
@@ -140,6 +142,9 @@ enum BenchCmd {
     Sim(bench_sim_cmd::BenchSimArgs),
     /// What recording costs: bytes per robot-hour of each stream and of run.mcap.
     Record(bench_record_cmd::BenchRecordArgs),
+    /// An agent cut off from its server for H hours: its memory while it spools, and whether
+    /// every record arrives once the server is back.
+    Spool(bench_spool_cmd::BenchSpoolArgs),
     /// The load agents of `bench server`, in their own process (driven over stdin/stdout).
     #[command(hide = true)]
     Load(bench_load_cmd::BenchLoadArgs),
@@ -176,6 +181,8 @@ fn main() -> ExitCode {
         Command::Bench(BenchCmd::Record(args)) => bench_record_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Bench(BenchCmd::Load(args)) => bench_load_cmd::run(&args),
+        #[cfg(feature = "lab")]
+        Command::Bench(BenchCmd::Spool(args)) => bench_spool_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Sweep(cmd) => sweep_cmd::run(&cmd),
     };

@@ -5,8 +5,19 @@ mod common;
 
 use common::demo::{get, robots_where, start_demo, start_run, stop_demo};
 
+/// One demo at a time: each runs four simulated robots and their agents in real time (or four
+/// times it), and two at once on a busy machine would starve each other's control loops.
+static ONE_DEMO: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+fn one_demo() -> std::sync::MutexGuard<'static, ()> {
+    ONE_DEMO
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 #[test]
 fn demo_serves_the_dashboard_and_runs_a_convoy() {
+    let _one = one_demo();
     let dir = common::temp_dir("demo");
     let (child, port) = start_demo(&dir);
     let (st, page) = get(port, "/", "", "GET", "");
@@ -224,6 +235,7 @@ fn check_state(d: &Download, data: &std::path::Path, run: &str) {
 
 #[test]
 fn a_demo_at_four_times_real_time_records_a_run_whole_and_says_when_it_is() {
+    let _one = one_demo();
     let dir = common::temp_dir("demo-records");
     let (demo, port, _) = common::demo::start_demo_with(&dir, &["--time-scale", "4"]);
     // Every robot online, its clock measured at four times the wall's.

@@ -3,7 +3,6 @@
 //! with its sequence number, and resent after any reconnect or restart until acknowledged.
 
 use std::collections::{HashMap, VecDeque};
-use std::io::Write;
 use std::path::PathBuf;
 use std::time::Duration;
 
@@ -78,6 +77,8 @@ pub struct Uplink {
     tx: mpsc::Sender<UpItem>,
     /// What did not fit in the queue, oldest first.
     overflow: VecDeque<UpItem>,
+    /// When the log last said the spool writer is behind.
+    behind_said: Option<std::time::Instant>,
     pub control: mpsc::Receiver<Control>,
     next_seq: HashMap<(String, StreamKind), u64>,
     task: tokio::task::JoinHandle<()>,
@@ -146,6 +147,7 @@ impl Uplink {
         Ok(Self {
             tx,
             overflow: VecDeque::new(),
+            behind_said: None,
             control,
             next_seq,
             task,
@@ -210,15 +212,26 @@ impl Uplink {
 
     /// Queues an item without waiting, keeping the order: the overflow drains first.
     fn push(&mut self, item: UpItem) {
-        use mpsc::error::TrySendError;
         self.overflow.push_back(item);
+        self.flush_backlog();
+    }
+
+    /// Hands what waits in memory on to the spool writer, as far as its queue takes it.
+    pub fn flush_backlog(&mut self) {
+        use mpsc::error::TrySendError;
         while let Some(next) = self.overflow.pop_front() {
             match self.tx.try_send(next) {
                 Ok(()) => {}
                 Err(TrySendError::Full(next)) => {
-                    if self.overflow.is_empty() {
+                    // Said at most every ten seconds: a slow disk must not flood the log.
+                    if self
+                        .behind_said
+                        .is_none_or(|t| t.elapsed() >= Duration::from_secs(10))
+                    {
+                        self.behind_said = Some(std::time::Instant::now());
                         tracing::warn!(
                             queue = ITEM_QUEUE,
+                            waiting = self.overflow.len() + 1,
                             "the spool writer is behind; records wait in memory"
                         );
                     }
@@ -231,6 +244,11 @@ impl Uplink {
                 }
             }
         }
+    }
+
+    /// Items waiting in memory for the spool writer (it fell behind the loop).
+    pub fn backlog(&self) -> usize {
+        self.overflow.len()
     }
 
     /// How long the server has been unreachable, if it is.
@@ -472,7 +490,7 @@ impl UplinkTask {
             }
             flush_due = false;
             let drained =
-                self.queued_msgs.is_empty() && self.spools.values().all(|sp| sp.pending.is_empty());
+                self.queued_msgs.is_empty() && self.spools.values().all(Spool::is_drained);
             if self.draining && drained {
                 return Ended::Drained;
             }
@@ -522,11 +540,11 @@ impl UplinkTask {
                 continue;
             }
             // A full batch goes at once (a backlog after a reconnect drains fast).
-            if !flush_due && sp.pending.iter().filter(sendable).take(batch).count() < batch {
+            if !flush_due && sp.pending().iter().filter(sendable).take(batch).count() < batch {
                 continue;
             }
             let unsent: Vec<SeqRecord> = sp
-                .pending
+                .pending()
                 .iter()
                 .filter(sendable)
                 .take(batch)
@@ -543,7 +561,7 @@ impl UplinkTask {
             }
         }
         if flush_due && let Some(mut t) = self.telemetry.take() {
-            t.spool_records = self.spools.values().map(|sp| sp.pending.len() as u64).sum();
+            t.spool_records = self.spools.values().map(Spool::unacked).sum();
             t.clock_rate = self.clock.rate();
             let msg = AgentMsg::Telemetry { telemetry: t };
             sink.send(text(&msg)).await.map_err(|_| ())?;
@@ -557,11 +575,7 @@ impl UplinkTask {
         match m {
             ServerMsg::Ack { run, stream, upto } => {
                 if let Some(sp) = self.spools.get_mut(&(run, stream)) {
-                    while sp.pending.front().is_some_and(|r| r.seq <= upto) {
-                        sp.pending.pop_front();
-                    }
-                    sp.acked = Some(sp.acked.map_or(upto, |a| a.max(upto)));
-                    let _ = std::fs::write(&sp.acked_path, format!("{upto}\n"));
+                    sp.ack(upto);
                 }
             }
             ServerMsg::Resend { run, stream, from } => {
@@ -645,15 +659,6 @@ impl UplinkTask {
                 }
             }
         }
-        if let Some(sp) = self.spools.get_mut(&key) {
-            // The line is built whole and written with one call (the file is in append mode),
-            // so a crash leaves it whole or torn at the end, never two records interleaved.
-            let mut line = serde_json::to_vec(&rec).unwrap_or_default();
-            line.push(b'\n');
-            if let Err(e) = sp.file.write_all(&line) {
-                tracing::error!(run = %key.0, error = %e, "spool write failed");
-            }
-        }
         match &rec.body {
             RecordBody::Step { step } => self.logs.record(step),
             RecordBody::Odometry { odometry: o } => {
@@ -667,9 +672,10 @@ impl UplinkTask {
             // and on the server only.
             RecordBody::Scan { .. } | RecordBody::Event { .. } => {}
         }
-        if let Some(sp) = self.spools.get_mut(&key) {
-            sp.written = Some(sp.written.map_or(rec.seq, |w| w.max(rec.seq)));
-            sp.pending.push_back(rec);
+        if let Some(sp) = self.spools.get_mut(&key)
+            && let Err(e) = sp.append(rec)
+        {
+            tracing::error!(run = %key.0, error = %e, "spool write failed");
         }
     }
 }
