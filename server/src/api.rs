@@ -18,12 +18,13 @@ use crate::auth::{Principal, Scope, TokenError};
 use crate::error::ApiError;
 use crate::extract::{BodyError, JsonBody, OptionalJsonBody};
 use crate::latch::EstopSource;
+use crate::model::RunRow;
 use crate::model::{
     AddToken, CreateRun, Created, ErrorBody, EstopRequest, EstopView, Estopped, Health,
     HealthStatus, LiveMsg, NewToken, ParamVersionView, ParamsPatch, ParamsView, Pushed, RobotQuery,
     RobotView, RunEstopped, RunState, RunStateView, SimReset, TokenView,
 };
-use crate::model::{RunRow, RunView};
+use crate::record_state::RunView;
 use crate::runs::{
     checked, current_params, find_run, role_in, route_text, running_runs, set_state,
 };

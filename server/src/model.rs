@@ -73,22 +73,6 @@ pub struct RunRow {
     pub finished_at: Option<f64>,
 }
 
-/// A run as the API shows it: its row, and whether its stored record is whole
-/// ([`crate::record_state`]).
-#[derive(Debug, Clone, Serialize, ToSchema)]
-pub struct RunView {
-    #[serde(flatten)]
-    pub run: RunRow,
-    pub records: crate::record_state::RecordsView,
-}
-
-impl RunView {
-    pub async fn of(s: &crate::Shared, run: RunRow) -> Result<Self, crate::error::ApiError> {
-        let records = crate::record_state::of_run(s, &run).await?.into();
-        Ok(Self { run, records })
-    }
-}
-
 /// A run's hold: when one of its robots stopped, the convoy stopped together (the cause, the
 /// robot, since when); none while it drives.
 #[derive(Debug, Clone, Serialize, ToSchema)]

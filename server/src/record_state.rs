@@ -192,6 +192,22 @@ impl From<RecordsState> for RecordsView {
     }
 }
 
+/// A run as the API shows it: its row, and whether its stored record is whole
+
+#[derive(Debug, Clone, Serialize, ToSchema)]
+pub struct RunView {
+    #[serde(flatten)]
+    pub run: RunRow,
+    pub records: RecordsView,
+}
+
+impl RunView {
+    pub async fn of(s: &Shared, run: RunRow) -> Result<Self, ApiError> {
+        let records = of_run(s, &run).await?.into();
+        Ok(Self { run, records })
+    }
+}
+
 /// The records state of a run now: from the store's tally and the robots' links; a run once
 /// complete is remembered and not counted again.
 pub async fn of_run(s: &Shared, run: &RunRow) -> Result<RecordsState, ApiError> {
