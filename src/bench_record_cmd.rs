@@ -26,7 +26,9 @@ fn line_bytes(body: RecordBody) -> usize {
     serde_json::to_vec(&rec).map_or(0, |v| v.len() + 1)
 }
 
-pub(crate) fn run(args: &BenchRecordArgs) -> anyhow::Result<()> {
+/// A simulated thesis run of a leader and three followers with every step's inputs kept:
+/// what the recording benches measure.
+pub(crate) fn thesis_run() -> anyhow::Result<(SimConfig, lockstep::SimOutput)> {
     let mut cfg = SimConfig::new(
         convoy_proto::smrcl::THESIS_ROUTE.to_string(),
         3,
@@ -35,6 +37,11 @@ pub(crate) fn run(args: &BenchRecordArgs) -> anyhow::Result<()> {
     );
     cfg.record_inputs = true;
     let out = lockstep::run(&cfg, |_| {})?;
+    Ok((cfg, out))
+}
+
+pub(crate) fn run(args: &BenchRecordArgs) -> anyhow::Result<()> {
+    let (cfg, out) = thesis_run()?;
     let hours = out.run.summary.sim_seconds / SECONDS_PER_HOUR;
     let follower = 1;
     let scans: usize = out.inputs[follower]

@@ -13,8 +13,6 @@ use convoy_agent::uplink::{Uplink, UplinkConfig};
 use convoy_proto::wire::{OdometryRecord, RecordBody, Role, StreamKind};
 use convoy_proto::{Preset, ScanRecord};
 use convoy_server::model::{RunRow, RunState};
-use convoy_sim::lockstep::{self, SimConfig};
-use convoy_sim::scenario;
 
 #[derive(Debug, Args)]
 pub(crate) struct BenchSpoolArgs {
@@ -51,14 +49,7 @@ struct Sample {
 }
 
 fn sample() -> anyhow::Result<Sample> {
-    let mut cfg = SimConfig::new(
-        convoy_proto::smrcl::THESIS_ROUTE.to_string(),
-        3,
-        Preset::Thesis.params(),
-        scenario::thesis_world(3),
-    );
-    cfg.record_inputs = true;
-    let out = lockstep::run(&cfg, |_| {})?;
+    let (_, out) = crate::bench_record_cmd::thesis_run()?;
     let odometry = out.odometry[1]
         .iter()
         .map(|o| OdometryRecord {

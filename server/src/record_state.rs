@@ -120,13 +120,7 @@ impl RecordsState {
     /// `incomplete; missing=N; robot=R; offline_since=T`, with `; waiting_for=A,B` while
     /// some robot has not reported.
     pub fn header_value(&self) -> String {
-        let waiting = |w: &[String]| {
-            if w.is_empty() {
-                String::new()
-            } else {
-                format!("; waiting_for={}", w.join(","))
-            }
-        };
+        let waiting = |w: &[String]| listed("; waiting_for=", w, ",");
         match self {
             Self::Complete => "complete".into(),
             Self::Arriving {
@@ -146,15 +140,18 @@ impl RecordsState {
     }
 }
 
+/// `prefix` and the names joined by `sep`; nothing for none.
+fn listed(prefix: &str, names: &[String], sep: &str) -> String {
+    if names.is_empty() {
+        String::new()
+    } else {
+        format!("{prefix}{}", names.join(sep))
+    }
+}
+
 impl std::fmt::Display for RecordsState {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        let waiting = |w: &[String]| {
-            if w.is_empty() {
-                String::new()
-            } else {
-                format!(", ends not yet reported by {}", w.join(", "))
-            }
-        };
+        let waiting = |w: &[String]| listed(", ends not yet reported by ", w, ", ");
         match self {
             Self::Complete => f.write_str("complete"),
             Self::Arriving {
@@ -193,7 +190,6 @@ impl From<RecordsState> for RecordsView {
 }
 
 /// A run as the API shows it: its row, and whether its stored record is whole
-
 #[derive(Debug, Clone, Serialize, ToSchema)]
 pub struct RunView {
     #[serde(flatten)]
