@@ -12,7 +12,7 @@ function duration(run) {
 }
 
 /** The downloads of a run's record, saying whether it is whole: complete, or what is still
- * missing, with links that wait for the rest (`?wait=60`). */
+ * missing, with links that wait for the rest (`?wait=20`). */
 function records(run, base) {
   const rec = run.records || { state: "arriving", text: "unknown" };
   if (rec.state === "complete") {
@@ -20,7 +20,7 @@ function records(run, base) {
   }
   return `<span class="records rec-${esc(rec.state)}" title="the downloads hold what is stored so far">records ${esc(rec.text)}</span><br>` +
     `<a class="zip" href="${base}/logs.zip" download>logs.zip so far</a> <a href="${base}/run.mcap" download>run.mcap so far</a> · ` +
-    `<a class="zipwait" href="${base}/logs.zip?wait=60" download title="held until the record is complete, 60 s at most">logs.zip when complete</a> `;
+    `<a class="zipwait" href="${base}/logs.zip?wait=20" download title="held until the record is complete, 20 s at most">logs.zip when complete</a> `;
 }
 
 /** The runs table, filtered by the search box; `actions` wires the buttons. */

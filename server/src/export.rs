@@ -198,7 +198,8 @@ pub async fn hall_events_jsonl(State(s): State<Shared>) -> Result<Response, ApiE
 #[derive(Debug, Clone, Copy, Default, Deserialize, IntoParams)]
 #[into_params(parameter_in = Query)]
 pub struct DownloadQuery {
-    /// Seconds to wait at most for the run's record to be complete (0 to 120).
+    /// Seconds to wait at most for the run's record to be complete (0 to 120; held 20 s at
+    /// most, so the answer comes within the server's 30 s request timeout).
     pub wait: Option<f64>,
 }
 

@@ -19,6 +19,10 @@ pub const HEADER: &str = "x-convoy-records";
 /// The longest `?wait=S` a download may ask for.
 pub const WAIT_MAX_S: f64 = 120.0;
 
+/// The longest a download is held for its record: every answer comes within the server's
+/// request timeout (`layers::REQUEST_TIMEOUT`, 30 s), and building the files takes some of it.
+pub const HOLD_MAX_S: f64 = 20.0;
+
 /// What a run's stored record holds.
 #[derive(Debug, Clone, PartialEq, Serialize, ToSchema)]
 #[serde(tag = "state", rename_all = "snake_case")]
@@ -229,7 +233,7 @@ pub async fn of_run(s: &Shared, run: &RunRow) -> Result<RecordsState, ApiError> 
     Ok(state)
 }
 
-/// Waits up to `wait_s` (at most [`WAIT_MAX_S`]) for the run's record to be complete,
+/// Waits up to `wait_s` (at most [`HOLD_MAX_S`]) for the run's record to be complete,
 /// looking again every 100 ms; the state at the end either way.
 pub async fn wait_complete(
     s: &Shared,
@@ -237,7 +241,7 @@ pub async fn wait_complete(
     wait_s: f64,
 ) -> Result<RecordsState, ApiError> {
     let deadline = tokio::time::Instant::now()
-        + std::time::Duration::from_secs_f64(wait_s.clamp(0.0, WAIT_MAX_S));
+        + std::time::Duration::from_secs_f64(wait_s.clamp(0.0, HOLD_MAX_S));
     loop {
         let run = crate::runs::find_run(s, &run.id).await?;
         let state = of_run(s, &run).await?;
