@@ -295,6 +295,15 @@ fn a_demo_at_four_times_real_time_records_a_run_whole_and_says_when_it_is() {
         json(&format!("/api/runs/{id}"))["records"]["state"],
         "complete"
     );
+    // A wait that cannot be is refused with its reason.
+    for bad in ["-1", "1e9", "soon"] {
+        let path = format!("/api/runs/{id}/run.mcap?wait={bad}");
+        let (st, body) = get(port, &path, "demo-token", "GET", "");
+        assert!(
+            st == 422 && body.contains("wait"),
+            "?wait={bad}: {st} {body}"
+        );
+    }
 
     // No record refused over the intake ceiling and no alarm, at four times real time.
     let started_s = run["started_at"].as_f64().unwrap_or_default();
