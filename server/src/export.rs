@@ -200,6 +200,7 @@ pub async fn hall_events_jsonl(State(s): State<Shared>) -> Result<Response, ApiE
 pub struct DownloadQuery {
     /// Seconds to wait at most for the run's record to be complete (0 to 120; held 20 s at
     /// most, so the answer comes within the server's 30 s request timeout).
+    #[param(minimum = 0, maximum = 120)]
     pub wait: Option<f64>,
 }
 

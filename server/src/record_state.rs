@@ -218,6 +218,10 @@ pub async fn of_run(s: &Shared, run: &RunRow) -> Result<RecordsState, ApiError> 
     {
         return Ok(RecordsState::Complete);
     }
+    // A run that never started gave no robot anything to record.
+    if run.started_at.is_none() && run.state.is_over() {
+        return Ok(RecordsState::Complete);
+    }
     let tally = s.store.record_tally(run.id.clone()).await?;
     let now = convoy_proto::clock::unix_now_s();
     let robots = RecordsState::robots(&run.order, &tally, |r| {
@@ -233,7 +237,8 @@ pub async fn of_run(s: &Shared, run: &RunRow) -> Result<RecordsState, ApiError> 
     Ok(state)
 }
 
-/// Waits up to `wait_s` (at most [`HOLD_MAX_S`]) for the run's record to be complete,
+/// Waits up to `wait_s` (at most [`HOLD_MAX_S`]) for the record of a finished or aborted run
+/// to be complete (a run still going is answered at once),
 /// looking again every 100 ms; the state at the end either way.
 pub async fn wait_complete(
     s: &Shared,
@@ -245,7 +250,9 @@ pub async fn wait_complete(
     loop {
         let run = crate::runs::find_run(s, &run.id).await?;
         let state = of_run(s, &run).await?;
-        if state.is_complete() || tokio::time::Instant::now() >= deadline {
+        // A run still going (or never started) is not whole within a hold: answered at once.
+        if state.is_complete() || !run.state.is_over() || tokio::time::Instant::now() >= deadline
+        {
             return Ok(state);
         }
         tokio::time::sleep(std::time::Duration::from_millis(100)).await;
