@@ -251,8 +251,7 @@ pub async fn wait_complete(
         let run = crate::runs::find_run(s, &run.id).await?;
         let state = of_run(s, &run).await?;
         // A run still going (or never started) is not whole within a hold: answered at once.
-        if state.is_complete() || !run.state.is_over() || tokio::time::Instant::now() >= deadline
-        {
+        if state.is_complete() || !run.state.is_over() || tokio::time::Instant::now() >= deadline {
             return Ok(state);
         }
         tokio::time::sleep(std::time::Duration::from_millis(100)).await;
