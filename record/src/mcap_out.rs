@@ -1,15 +1,17 @@
-//! A recording written as MCAP through the Foxglove SDK, every message in log-time order.
+//! A run written as MCAP through the Foxglove SDK, message by message ([`RunWriter`], to a
+//! file or a stream that cannot seek) or from a whole recording in log-time order.
 
 use std::io::{Seek, Write};
 
 use convoy_proto::wire::{OdometryRecord, Telemetry};
-use convoy_proto::{FollowerRecord, Pose2, ScanRecord, Vec2};
-use foxglove::{Context, McapCompression, McapWriteOptions};
+use convoy_proto::{FollowerRecord, Footprint, Pose2, ScanRecord, Vec2};
+use foxglove::{Context, McapCompression, McapWriteOptions, McapWriterHandle};
+pub use mcap::write::NoSeek;
 
 use crate::RecordError;
 use crate::channels::{Channels, METADATA_NAME, metadata};
 use crate::model::{
-    ParamVersion, RecordedEvent, Recording, RobotRecording, TruePose, Versioned, seconds_to_ns,
+    ParamVersion, RecordedEvent, Recording, RunInfo, TruePose, Versioned, seconds_to_ns,
 };
 
 /// The leader's path is drawn through points this far apart.
@@ -21,13 +23,13 @@ const LEADER_TELEMETRY_EVERY: usize = 10;
 /// poses themselves are all on `/ROBOT/odometry` and `/ROBOT/ground_truth`.
 const TF_EVERY: usize = 10;
 
-/// One message to log, borrowed from the recording.
+/// One message of a run to log, borrowed, with the index of its robot in convoy order.
 #[derive(Debug, Clone, Copy)]
-enum Item<'a> {
+pub enum Item<'a> {
     Scan(usize, &'a Versioned<ScanRecord>),
     Step(usize, &'a Versioned<FollowerRecord>),
-    Odometry(usize, usize, &'a OdometryRecord),
-    Truth(usize, usize, &'a TruePose),
+    Odometry(usize, &'a OdometryRecord),
+    Truth(usize, &'a TruePose),
     Params(&'a ParamVersion),
     Event(&'a RecordedEvent),
 }
@@ -49,14 +51,12 @@ fn items(rec: &Recording) -> Vec<(u64, Item<'_>)> {
         out.extend(
             r.odometry
                 .iter()
-                .enumerate()
-                .map(|(i, o)| (r.log_time_ns(o.time_s), Item::Odometry(k, i, o))),
+                .map(|o| (r.log_time_ns(o.time_s), Item::Odometry(k, o))),
         );
         out.extend(
             r.ground_truth
                 .iter()
-                .enumerate()
-                .map(|(i, g)| (r.log_time_ns(g.time_s), Item::Truth(k, i, g))),
+                .map(|g| (r.log_time_ns(g.time_s), Item::Truth(k, g))),
         );
     }
     out.extend(
@@ -73,30 +73,27 @@ fn items(rec: &Recording) -> Vec<(u64, Item<'_>)> {
     out
 }
 
-/// The leader's path in the world, thinned to points `PATH_SPACING_M` apart.
-fn leader_path(rec: &Recording) -> Vec<Pose2> {
-    let mut path: Vec<Pose2> = Vec::new();
-    if let Some(leader) = rec.robots.first() {
-        let truth = !leader.ground_truth.is_empty();
-        let poses: Vec<Pose2> = if truth {
-            leader.ground_truth.iter().map(|g| g.pose).collect()
-        } else {
-            leader
-                .odometry
-                .iter()
-                .map(|o| leader.world_from_odom.compose(o.pose))
-                .collect()
-        };
-        for p in poses {
-            if path
-                .last()
-                .is_none_or(|l| (p.position() - l.position()).norm() >= PATH_SPACING_M)
-            {
-                path.push(p);
-            }
+/// The leader's path in the world, thinned to points `PATH_SPACING_M` apart as its poses come.
+#[derive(Debug, Clone, Default)]
+pub struct PathThinner {
+    points: Vec<Pose2>,
+}
+
+impl PathThinner {
+    /// Takes the pose if it is `PATH_SPACING_M` from the last one kept.
+    pub fn push(&mut self, p: Pose2) {
+        if self
+            .points
+            .last()
+            .is_none_or(|l| (p.position() - l.position()).norm() >= PATH_SPACING_M)
+        {
+            self.points.push(p);
         }
     }
-    path
+
+    pub fn points(&self) -> &[Pose2] {
+        &self.points
+    }
 }
 
 /// What the dashboard would have shown of a follower at this step.
@@ -128,41 +125,155 @@ fn leader_telemetry(log_s: f64, o: &OdometryRecord) -> Telemetry {
     }
 }
 
-/// Logs one item on the channels; `speed_mps` keeps each robot's last measured speed.
-fn log_item(
-    ch: &Channels,
-    robots: &[RobotRecording],
-    t: u64,
-    item: Item<'_>,
-    speed_mps: &mut [f64],
-) {
-    let log_s = t as f64 / 1e9;
-    match item {
-        Item::Scan(k, s) => ch.scan(k, t, s),
-        Item::Step(k, s) => {
-            ch.step(k, t, s);
-            ch.telemetry(k, t, &step_telemetry(log_s, s, speed_mps[k]));
-        }
-        Item::Odometry(k, i, o) => {
-            speed_mps[k] = o.velocity_mps;
-            let r = &robots[k];
-            // In a simulation the transforms follow the ground truth instead.
-            ch.odometry_json(k, t, o);
-            if r.ground_truth.is_empty() && i.is_multiple_of(TF_EVERY) {
-                ch.transforms(k, t, r.world_from_odom.compose(o.pose));
+/// What the writer keeps of one robot between its messages.
+#[derive(Debug, Clone, Copy)]
+struct RobotState {
+    world_from_odom: Pose2,
+    /// The transforms follow the ground truth (a simulation), else the odometry.
+    has_truth: bool,
+    /// The last measured speed, for the telemetry of its next step.
+    speed_mps: f64,
+    odometry_n: usize,
+    truth_n: usize,
+}
+
+/// A run's MCAP written message by message, as its records come (from a recording, or page by
+/// page from a store): every channel of [`Channels`], the metadata record, and the scene
+/// (footprints and the leader's path, from the leader's poses as they pass) when it finishes,
+/// stamped at the first message's time.
+pub struct RunWriter<W: Write + Seek + Send + 'static> {
+    writer: McapWriterHandle<W>,
+    ch: Channels,
+    robots: Vec<RobotState>,
+    footprint: Footprint,
+    leader_path: PathThinner,
+    first_ns: Option<u64>,
+}
+
+impl<W: Write + Seek + Send + 'static> std::fmt::Debug for RunWriter<W> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("RunWriter")
+            .field("robots", &self.robots.len())
+            .field("first_ns", &self.first_ns)
+            .finish_non_exhaustive()
+    }
+}
+
+impl<W: Write + Seek + Send + 'static> RunWriter<W> {
+    /// A writer of the run `info` describes to `w`, which can seek; `has_truth[k]` says robot
+    /// `k` has ground truth to place it by.
+    pub fn new(w: W, info: &RunInfo, has_truth: &[bool]) -> Result<Self, RecordError> {
+        Self::with_options(w, write_options(), info, has_truth)
+    }
+
+    fn with_options(
+        w: W,
+        options: McapWriteOptions,
+        info: &RunInfo,
+        has_truth: &[bool],
+    ) -> Result<Self, RecordError> {
+        let ctx = Context::new();
+        let writer = ctx.mcap_writer_with_options(options).create(w)?;
+        let ids: Vec<String> = info.robots.iter().map(|r| r.id.clone()).collect();
+        let ch = Channels::new(&ctx, &ids, info.lidar_x_m)?;
+        let meta = serde_json::to_value(info).map_err(|e| RecordError::Format(e.to_string()))?;
+        writer.write_metadata(METADATA_NAME, metadata(&meta))?;
+        let robots = info
+            .robots
+            .iter()
+            .enumerate()
+            .map(|(k, r)| RobotState {
+                world_from_odom: r.world_from_odom,
+                has_truth: has_truth.get(k).copied().unwrap_or(false),
+                speed_mps: 0.0,
+                odometry_n: 0,
+                truth_n: 0,
+            })
+            .collect();
+        Ok(Self {
+            writer,
+            ch,
+            robots,
+            footprint: info.footprint,
+            leader_path: PathThinner::default(),
+            first_ns: None,
+        })
+    }
+
+    /// Logs one message at log time `t` (ns); an item of a robot the run does not have is left
+    /// out.
+    pub fn log(&mut self, t: u64, item: Item<'_>) {
+        self.first_ns.get_or_insert(t);
+        let log_s = t as f64 / 1e9;
+        let ch = &self.ch;
+        match item {
+            Item::Scan(k, s) => ch.scan(k, t, s),
+            Item::Step(k, s) => {
+                let Some(r) = self.robots.get(k) else { return };
+                ch.step(k, t, s);
+                ch.telemetry(k, t, &step_telemetry(log_s, s, r.speed_mps));
             }
-            if k == 0 && i.is_multiple_of(LEADER_TELEMETRY_EVERY) {
-                ch.telemetry(k, t, &leader_telemetry(log_s, o));
+            Item::Odometry(k, o) => {
+                let Some(r) = self.robots.get_mut(k) else {
+                    return;
+                };
+                r.speed_mps = o.velocity_mps;
+                let i = r.odometry_n;
+                r.odometry_n += 1;
+                ch.odometry_json(k, t, o);
+                // In a simulation the transforms and the path follow the ground truth instead.
+                if !r.has_truth {
+                    let world = r.world_from_odom.compose(o.pose);
+                    if i.is_multiple_of(TF_EVERY) {
+                        ch.transforms(k, t, world);
+                    }
+                    if k == 0 {
+                        self.leader_path.push(world);
+                    }
+                }
+                if k == 0 && i.is_multiple_of(LEADER_TELEMETRY_EVERY) {
+                    ch.telemetry(k, t, &leader_telemetry(log_s, o));
+                }
             }
-        }
-        Item::Truth(k, i, g) => {
-            ch.ground_truth(k, t, g);
-            if i.is_multiple_of(TF_EVERY) {
-                ch.transforms(k, t, g.pose);
+            Item::Truth(k, g) => {
+                let Some(r) = self.robots.get_mut(k) else {
+                    return;
+                };
+                let i = r.truth_n;
+                r.truth_n += 1;
+                ch.ground_truth(k, t, g);
+                if i.is_multiple_of(TF_EVERY) {
+                    ch.transforms(k, t, g.pose);
+                }
+                if k == 0 {
+                    self.leader_path.push(g.pose);
+                }
             }
+            Item::Params(p) => ch.params(t, p),
+            Item::Event(e) => ch.event(t, e),
         }
-        Item::Params(p) => ch.params(t, p),
-        Item::Event(e) => ch.event(t, e),
+    }
+
+    /// Logs the scene, writes the summary and gives `w` back.
+    pub fn finish(self) -> Result<W, RecordError> {
+        let t0 = self.first_ns.unwrap_or(0);
+        self.ch
+            .scene(t0, &self.footprint, self.leader_path.points());
+        drop(self.ch);
+        Ok(self.writer.close()?)
+    }
+}
+
+impl<W: Write + Send + 'static> RunWriter<NoSeek<W>> {
+    /// A writer to a stream that cannot seek (a download as it is sent): each chunk is built
+    /// in memory, then written once.
+    pub fn streaming(w: W, info: &RunInfo, has_truth: &[bool]) -> Result<Self, RecordError> {
+        Self::with_options(
+            NoSeek::new(w),
+            write_options().disable_seeking(true),
+            info,
+            has_truth,
+        )
     }
 }
 
@@ -176,24 +287,18 @@ fn write_options() -> McapWriteOptions {
         .chunk_size(Some(4 * 1024 * 1024))
 }
 
-/// Writes the recording to `w` as MCAP and gives `w` back.
+/// Writes the recording to `w` as MCAP, every message in log-time order, and gives `w` back.
 pub fn write<W: Write + Seek + Send + 'static>(rec: &Recording, w: W) -> Result<W, RecordError> {
-    let ctx = Context::new();
-    let options = write_options();
-    let writer = ctx.mcap_writer_with_options(options).create(w)?;
-    let ids: Vec<String> = rec.robots.iter().map(|r| r.id.clone()).collect();
-    let ch = Channels::new(&ctx, &ids, rec.lidar_x_m)?;
-    let info = serde_json::to_value(rec.info()).map_err(|e| RecordError::Format(e.to_string()))?;
-    writer.write_metadata(METADATA_NAME, metadata(&info))?;
-    let items = items(rec);
-    let t0 = items.first().map_or(0, |(t, _)| *t);
-    ch.scene(t0, &rec.footprint, &leader_path(rec));
-    let mut speed_mps = vec![0.0; rec.robots.len()];
-    for (t, item) in items {
-        log_item(&ch, &rec.robots, t, item, &mut speed_mps);
+    let has_truth: Vec<bool> = rec
+        .robots
+        .iter()
+        .map(|r| !r.ground_truth.is_empty())
+        .collect();
+    let mut out = RunWriter::new(w, &rec.info(), &has_truth)?;
+    for (t, item) in items(rec) {
+        out.log(t, item);
     }
-    drop(ch);
-    Ok(writer.close()?)
+    out.finish()
 }
 
 /// Writes JSON series to `w` as MCAP, one channel per `(topic, messages)` with `T`'s schema,

@@ -4,6 +4,7 @@
 
 use std::io::Write;
 
+use axum::body::Body;
 use axum::extract::rejection::QueryRejection;
 use axum::extract::{Path, Query, State};
 use axum::http::{HeaderValue, header};
@@ -11,75 +12,20 @@ use axum::response::{IntoResponse, Response};
 use convoy_analysis::{BodyDims, PoseSample, RobotRun, RunData, RunSummary, report};
 use convoy_proto::FollowerParams;
 use convoy_proto::FollowerRecord;
-use convoy_proto::log::{CONTROL_LOG_HEADER, FULL_LOG_HEADER, mrc_log_line};
-use convoy_proto::wire::{OdometryRecord, RecordBody, SeqRecord, StreamKind};
-use convoy_record::Versioned;
+use convoy_proto::wire::{OdometryRecord, RecordBody, StreamKind};
+use convoy_record::mcap_out::{NoSeek, RunWriter};
 use serde::Deserialize;
 use serde_json::{Value, json};
 use utoipa::IntoParams;
 
+use crate::body_pipe::{self, PipeError};
 use crate::error::ApiError;
 use crate::model::RunRow;
 use crate::model::RunState;
 use crate::record_state::{self, RecordsState, RecordsView};
+use crate::recording::{RunMerge, RunMessage};
+use crate::robot_logs::{LogFile, Spill};
 use crate::{Shared, recording, runs};
-
-fn step_rows(steps: &[Versioned<FollowerRecord>], control: bool) -> String {
-    let header = if control {
-        CONTROL_LOG_HEADER
-    } else {
-        FULL_LOG_HEADER
-    };
-    let mut out = format!("{header},seq,param_version\n");
-    for r in steps {
-        let row = if control {
-            r.value.control_log_row()
-        } else {
-            r.value.full_log_row()
-        };
-        out.push_str(&format!("{row},{},{}\n", r.seq, r.param_version));
-    }
-    out
-}
-
-fn odometry_log(odometry: &[OdometryRecord]) -> String {
-    let mut out = String::new();
-    for o in odometry {
-        out.push_str(&mrc_log_line(
-            o.pose.x,
-            o.pose.y,
-            o.pose.heading_rad,
-            o.velocity_mps,
-            o.time_s,
-        ));
-        out.push('\n');
-    }
-    out
-}
-
-fn odometry_of(records: Vec<SeqRecord>) -> Vec<OdometryRecord> {
-    records
-        .into_iter()
-        .filter_map(|r| match r.body {
-            RecordBody::Odometry { odometry } => Some(odometry),
-            _ => None,
-        })
-        .collect()
-}
-
-/// One of a robot's log files from its steps or odometry.
-fn robot_file_of(
-    file: &str,
-    steps: &[Versioned<FollowerRecord>],
-    odometry: &[OdometryRecord],
-) -> Option<String> {
-    match file {
-        "full_log.csv" => Some(step_rows(steps, false)),
-        "control_log.csv" => Some(step_rows(steps, true)),
-        "odometry.log" => Some(odometry_log(odometry)),
-        _ => None,
-    }
-}
 
 pub async fn robot_file_text(
     s: &Shared,
@@ -87,25 +33,31 @@ pub async fn robot_file_text(
     robot: &str,
     file: &str,
 ) -> Result<String, ApiError> {
+    let Some(file) = LogFile::parse(file) else {
+        return Err(ApiError::NotFound(format!(
+            "no file {file}; there are full_log.csv, control_log.csv, odometry.log"
+        )));
+    };
     let records = |stream| s.store.records(run.to_string(), robot.to_string(), stream);
-    let (steps, odometry) = match file {
-        "full_log.csv" | "control_log.csv" => {
+    Ok(match file {
+        LogFile::Full | LogFile::Control => {
             let steps = recording::versioned(records(StreamKind::Step).await?, |b| match b {
                 RecordBody::Step { step } => Some(step),
                 _ => None,
             });
-            (steps, Vec::new())
+            file.text(&steps, &[])
         }
-        "odometry.log" => (
-            Vec::new(),
-            odometry_of(records(StreamKind::Odometry).await?),
-        ),
-        _ => (Vec::new(), Vec::new()),
-    };
-    robot_file_of(file, &steps, &odometry).ok_or_else(|| {
-        ApiError::NotFound(format!(
-            "no file {file}; there are full_log.csv, control_log.csv, odometry.log"
-        ))
+        LogFile::Odometry => {
+            let odometry: Vec<OdometryRecord> = records(StreamKind::Odometry)
+                .await?
+                .into_iter()
+                .filter_map(|r| match r.body {
+                    RecordBody::Odometry { odometry } => Some(odometry),
+                    _ => None,
+                })
+                .collect();
+            file.text(&[], &odometry)
+        }
     })
 }
 
@@ -228,14 +180,6 @@ async fn download_state(
     }
 }
 
-/// A download with its records state in the `X-Convoy-Records` header.
-fn with_records(mut r: Response, state: &RecordsState) -> Response {
-    if let Ok(v) = HeaderValue::from_str(&state.header_value()) {
-        r.headers_mut().insert(record_state::HEADER, v);
-    }
-    r
-}
-
 /// `run.json`: order, route, parameter history, clock offsets, and the records state the
 /// download was made in.
 pub async fn run_json(s: &Shared, run: &RunRow, records: &RecordsState) -> Result<Value, ApiError> {
@@ -255,9 +199,50 @@ pub async fn run_json(s: &Shared, run: &RunRow, records: &RecordsState) -> Resul
     }))
 }
 
-/// Every log of a run in one zip: run.json, events.jsonl, each robot's files and run.mcap.
-/// Its records state (complete, or what is still missing) is in run.json and the
-/// `X-Convoy-Records` header; `?wait=S` holds it until complete or S seconds.
+/// A download written while it is sent, with its records state in the `X-Convoy-Records`
+/// header.
+fn streamed(name: &str, mime: &'static str, body: Body, state: &RecordsState) -> Response {
+    let mut r = (
+        [
+            (header::CONTENT_TYPE, mime.to_string()),
+            (
+                header::CONTENT_DISPOSITION,
+                format!("attachment; filename=\"{name}\""),
+            ),
+        ],
+        body,
+    )
+        .into_response();
+    if let Ok(v) = HeaderValue::from_str(&state.header_value()) {
+        r.headers_mut().insert(record_state::HEADER, v);
+    }
+    r
+}
+
+/// Every message of the run onto `mcap` in log-time order, each step and odometry sample
+/// also onto `spill` if there is one.
+fn write_run<W: Write + Send + 'static>(
+    merge: &mut RunMerge,
+    mcap: &mut RunWriter<NoSeek<W>>,
+    mut spill: Option<&mut Spill>,
+) -> Result<(), PipeError> {
+    while let Some((t, m)) = merge.next_message()? {
+        mcap.log(t, m.item());
+        if let Some(spill) = spill.as_deref_mut() {
+            match &m {
+                RunMessage::Step(k, step) => spill.step(*k, step)?,
+                RunMessage::Odometry(k, o) => spill.odometry(*k, o)?,
+                _ => {}
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Every log of a run in one zip: run.json, events.jsonl, run.mcap and each robot's files,
+/// written while it is sent. Its records state (complete, or what is still missing) is in
+/// run.json and the `X-Convoy-Records` header; `?wait=S` holds it until complete or S
+/// seconds.
 #[utoipa::path(get, path = "/api/runs/{id}/logs.zip", tag = "logs", params(("id" = String, Path), DownloadQuery),
     responses((status = 200, content_type = "application/zip", body = Vec<u8>),
         (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody),
@@ -270,50 +255,49 @@ pub async fn logs_zip(
     let run = runs::find_run(&s, &id).await?;
     let state = download_state(&s, &run, q).await?;
     let run = runs::find_run(&s, &id).await?;
-    let mut files = vec![
+    let head = vec![
         (
-            "run.json".to_string(),
+            "run.json",
             serde_json::to_string_pretty(&run_json(&s, &run, &state).await?)
                 .unwrap_or_default()
                 .into_bytes(),
         ),
-        (
-            "events.jsonl".to_string(),
-            events_text(&s, &id).await?.into_bytes(),
-        ),
+        ("events.jsonl", events_text(&s, &id).await?.into_bytes()),
     ];
-    // Each robot's records are read once, for its files and run.mcap alike: the files of one
-    // download agree with each other even while records still arrive.
-    let rec = recording::recording(&s, &run, true).await?;
-    for robot in &rec.robots {
-        for file in ["full_log.csv", "control_log.csv", "odometry.log"] {
-            let text = robot_file_of(file, &robot.steps, &robot.odometry).unwrap_or_default();
-            files.push((format!("{}/{file}", robot.id), text.into_bytes()));
+    let plan = recording::plan(&s, &run).await?;
+    let mut merge = RunMerge::new(s.store.clone(), &plan, tokio::runtime::Handle::current());
+    let body = body_pipe::pipe(format!("{id}/logs.zip"), move |out| {
+        let deflated = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Deflated);
+        let mut zip = zip::ZipWriter::new_stream(out);
+        for (name, bytes) in head {
+            zip.start_file(name, deflated)?;
+            zip.write_all(&bytes)?;
         }
-    }
-    files.push(("run.mcap".to_string(), recording::mcap_of(rec).await?));
-    // Deflating is CPU work: off the async threads.
-    let zipped = tokio::task::spawn_blocking(move || zip_files(files))
-        .await
-        .map_err(|e| ApiError::Internal(e.to_string()))??;
-    Ok(with_records(
-        attachment(&format!("{id}-logs.zip"), "application/zip", zipped),
+        // Already zstd-compressed; zip64 in case a long run of many robots passes 4 GiB.
+        let stored = zip::write::SimpleFileOptions::default()
+            .compression_method(zip::CompressionMethod::Stored)
+            .large_file(true);
+        zip.start_file("run.mcap", stored)?;
+        let ids: Vec<String> = plan.info.robots.iter().map(|r| r.id.clone()).collect();
+        // Each robot's records are read once, for its files and run.mcap alike: the files of
+        // one download agree with each other even while records still arrive.
+        let mut spill = Spill::new(&ids)?;
+        let mut mcap = RunWriter::streaming(zip, &plan.info, &[])?;
+        write_run(&mut merge, &mut mcap, Some(&mut spill))?;
+        let mut zip = mcap.finish()?.into_inner();
+        for (name, mut file) in spill.into_files()? {
+            zip.start_file(name, deflated)?;
+            std::io::copy(&mut file, &mut zip)?;
+        }
+        Ok(zip.finish()?.into_inner().finish()?)
+    });
+    Ok(streamed(
+        &format!("{id}-logs.zip"),
+        "application/zip",
+        body,
         &state,
     ))
-}
-
-fn zip_files(files: Vec<(String, Vec<u8>)>) -> Result<Vec<u8>, ApiError> {
-    let internal = |e: &dyn std::fmt::Display| ApiError::Internal(e.to_string());
-    let mut buf = std::io::Cursor::new(Vec::new());
-    let mut zip = zip::ZipWriter::new(&mut buf);
-    let opts = zip::write::SimpleFileOptions::default()
-        .compression_method(zip::CompressionMethod::Deflated);
-    for (name, text) in files {
-        zip.start_file(name, opts).map_err(|e| internal(&e))?;
-        zip.write_all(&text).map_err(|e| internal(&e))?;
-    }
-    zip.finish().map_err(|e| internal(&e))?;
-    Ok(buf.into_inner())
 }
 
 /// The run report from stored odometry and steps. Without ground truth, each robot's odometry
@@ -321,7 +305,7 @@ fn zip_files(files: Vec<(String, Vec<u8>)>) -> Result<Vec<u8>, ApiError> {
 /// fix of the robot ahead puts it. Times are moved onto the server's clock by the offsets.
 pub async fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError> {
     let (_, params): (u32, FollowerParams) = runs::current_params(s, &run.id, None).await?;
-    let rec = recording::recording(s, run, false).await?;
+    let rec = recording::recording(s, run).await?;
     let mut robots: Vec<RobotRun> = rec
         .robots
         .into_iter()
@@ -379,8 +363,8 @@ pub async fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError
 }
 
 /// The run as MCAP (Foxglove schemas): every robot's scans, transforms, records, the
-/// parameter versions and events on the server's clock. Its records state is in the
-/// `X-Convoy-Records` header; `?wait=S` holds it until complete or S seconds.
+/// parameter versions and events on the server's clock, written while it is sent. Its records
+/// state is in the `X-Convoy-Records` header; `?wait=S` holds it until complete or S seconds.
 #[utoipa::path(get, path = "/api/runs/{id}/run.mcap", tag = "logs", params(("id" = String, Path), DownloadQuery),
     responses((status = 200, content_type = "application/octet-stream", body = Vec<u8>),
         (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody),
@@ -393,9 +377,17 @@ pub async fn run_mcap(
     let run = runs::find_run(&s, &id).await?;
     let state = download_state(&s, &run, q).await?;
     let run = runs::find_run(&s, &id).await?;
-    let bytes = recording::mcap_bytes(&s, &run).await?;
-    Ok(with_records(
-        attachment("run.mcap", "application/octet-stream", bytes),
+    let plan = recording::plan(&s, &run).await?;
+    let mut merge = RunMerge::new(s.store.clone(), &plan, tokio::runtime::Handle::current());
+    let body = body_pipe::pipe(format!("{id}/run.mcap"), move |out| {
+        let mut mcap = RunWriter::streaming(out, &plan.info, &[])?;
+        write_run(&mut merge, &mut mcap, None)?;
+        Ok(mcap.finish()?.into_inner().finish()?)
+    });
+    Ok(streamed(
+        "run.mcap",
+        "application/octet-stream",
+        body,
         &state,
     ))
 }

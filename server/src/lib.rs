@@ -18,8 +18,10 @@
 //! - [`intake`]: an agent's record ceiling, the holes it owes, its refusals (pure).
 //! - [`foxglove`]: the convoy live over the Foxglove WebSocket protocol (`--foxglove-port`).
 //! - [`export`]: CSV, mrc log, zip, MCAP and analysis downloads.
+//! - [`robot_logs`]: each robot's log files: their lines, and a download's copies on disk.
+//! - [`body_pipe`]: a download's body written on a blocking thread while it is sent.
 //! - [`playback`]: a run's tracks and timeline markers for the dashboard's replay.
-//! - [`recording`]: a run's recording from the store (raw scans, steps, odometry, versions, events).
+//! - [`recording`]: a run's recording from the store: whole, or merged page by page in log-time order.
 //! - [`layers`]: the HTTP middleware (request ids, tracing, body limit, timeout, panics).
 //! - [`model`]: the server's own types: run state, live messages.
 //! - [`openapi`]: the generated OpenAPI document and its docs page.
@@ -35,6 +37,7 @@ pub mod alarms;
 pub mod api;
 pub mod audit;
 pub mod auth;
+pub mod body_pipe;
 pub mod elsewhere;
 pub mod error;
 pub mod estop;
@@ -55,6 +58,7 @@ pub mod playback;
 pub mod record_state;
 pub mod recording;
 pub mod replicas;
+pub mod robot_logs;
 pub mod runs;
 pub mod session;
 pub mod store;

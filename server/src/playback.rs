@@ -103,7 +103,7 @@ pub async fn playback(
     Path(id): Path<String>,
 ) -> Result<Json<Playback>, ApiError> {
     let run = runs::find_run(&s, &id).await?;
-    let rec = recording::recording(&s, &run, false).await?;
+    let rec = recording::recording(&s, &run).await?;
     let t0 = rec
         .robots
         .iter()

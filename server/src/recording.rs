@@ -1,14 +1,20 @@
-//! A run's recording from the store (for `run.mcap` and the analysis): each robot's raw scans,
-//! steps and odometry with the clock offset to the server and its start-line alignment, and
-//! the run's parameter versions and events.
+//! A run's recording from the store: its description (each robot's clock offset and start-line
+//! alignment), versions and events, and its records either whole in memory (the analysis, the
+//! replay's tracks) or read page by page and merged in log-time order (the downloads, written
+//! while they are sent).
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
 
 use convoy_analysis::BodyDims;
-use convoy_proto::wire::{RecordBody, Role, SeqRecord, StreamKind};
-use convoy_proto::{Pose2, Vec2};
+use convoy_proto::wire::{OdometryRecord, RecordBody, Role, SeqRecord, StreamKind};
+use convoy_proto::{FollowerRecord, Pose2, Vec2};
+use convoy_record::model::{RobotInfo, RunInfo, seconds_to_ns};
 use convoy_record::{ParamVersion, RecordedEvent, Recording, RobotRecording, Versioned};
 
 use crate::error::ApiError;
 use crate::model::RunRow;
+use crate::store::{Page, Store, StoreError};
 use crate::{Shared, runs};
 
 /// The records of one stream whose body `pick` takes, with their seq and version.
@@ -28,8 +34,40 @@ pub(crate) fn versioned<T>(
         .collect()
 }
 
-/// The run's recording; without `with_scans` the raw scans (the bulk of it) are left out.
-pub async fn recording(s: &Shared, run: &RunRow, with_scans: bool) -> Result<Recording, ApiError> {
+/// What a run's recording says besides its records: the run and its robots (clock offsets,
+/// roles, where each one's odometry lies in the world), its parameter versions and events.
+#[derive(Debug, Clone)]
+pub struct RunPlan {
+    pub info: RunInfo,
+    pub params: Vec<ParamVersion>,
+    pub events: Vec<RecordedEvent>,
+}
+
+/// The first step of a robot's run that saw the robot ahead, read page by page until found.
+async fn first_fix(s: &Shared, run: &str, robot: &str) -> Result<Option<Vec2>, ApiError> {
+    let mut page = Some(Page::first());
+    while let Some(p) = page {
+        let got = s
+            .store
+            .records_page(run.to_string(), robot.to_string(), StreamKind::Step, p)
+            .await?;
+        let fix = got.records.into_iter().find_map(|r| match r.body {
+            RecordBody::Step { step } if step.cluster_size > 0 => {
+                Some(Vec2::new(step.centroid_x_m, step.centroid_y_m))
+            }
+            _ => None,
+        });
+        if fix.is_some() {
+            return Ok(fix);
+        }
+        page = got.next;
+    }
+    Ok(None)
+}
+
+/// The run's plan: each robot's clock offset, and its odometry placed on the start line (the
+/// leader at the origin, each follower behind the robot ahead by its first fix).
+pub async fn plan(s: &Shared, run: &RunRow) -> Result<RunPlan, ApiError> {
     let body = BodyDims::default();
     let offsets: std::collections::HashMap<String, f64> = s
         .store
@@ -38,12 +76,67 @@ pub async fn recording(s: &Shared, run: &RunRow, with_scans: bool) -> Result<Rec
         .into_iter()
         .filter_map(|r| Some((r.id, r.clock_offset_s?)))
         .collect();
-    let mut rec = Recording::new(run.id.clone(), runs::route_text(&run.route).to_string());
-    rec.footprint = body.footprint;
-    rec.lidar_x_m = body.lidar_x_m;
+    let mut robots = Vec::with_capacity(run.order.len());
     let mut start = Pose2::default();
     for (i, id) in run.order.iter().enumerate() {
-        let stream = |k| s.store.records(run.id.clone(), id.clone(), k);
+        if i > 0
+            && let Some(fix) = first_fix(s, &run.id, id).await?
+        {
+            // The robot ahead's rear edge as this follower first saw it.
+            start = body.start_behind(start, fix);
+        }
+        robots.push(RobotInfo {
+            id: id.clone(),
+            role: Some(if i == 0 { Role::Leader } else { Role::Follower }),
+            to_log_clock_s: -offsets.get(id).copied().unwrap_or(0.0),
+            world_from_odom: start,
+        });
+    }
+    let params = s
+        .store
+        .params_history(run.id.clone())
+        .await?
+        .into_iter()
+        .map(|p| ParamVersion {
+            version: p.version,
+            robot: p.robot,
+            time_s: p.created_at,
+            params: p.params,
+        })
+        .collect();
+    let events = s
+        .store
+        .events(Some(run.id.clone()))
+        .await?
+        .into_iter()
+        .map(|e| RecordedEvent {
+            time_s: e.t,
+            robot: e.robot,
+            kind: e.kind,
+            detail: e.detail,
+        })
+        .collect();
+    Ok(RunPlan {
+        info: RunInfo {
+            run: run.id.clone(),
+            route: runs::route_text(&run.route).to_string(),
+            footprint: body.footprint,
+            lidar_x_m: body.lidar_x_m,
+            robots,
+        },
+        params,
+        events,
+    })
+}
+
+/// The run's recording in memory without its raw scans (the bulk of it): steps and odometry.
+pub async fn recording(s: &Shared, run: &RunRow) -> Result<Recording, ApiError> {
+    let plan = plan(s, run).await?;
+    let mut rec = Recording::new(plan.info.run.clone(), plan.info.route.clone());
+    rec.footprint = plan.info.footprint;
+    rec.lidar_x_m = plan.info.lidar_x_m;
+    for r in plan.info.robots {
+        let stream = |k| s.store.records(run.id.clone(), r.id.clone(), k);
         let steps = versioned(stream(StreamKind::Step).await?, |b| match b {
             RecordBody::Step { step } => Some(step),
             _ => None,
@@ -56,71 +149,207 @@ pub async fn recording(s: &Shared, run: &RunRow, with_scans: bool) -> Result<Rec
                 _ => None,
             })
             .collect();
-        let scans = if with_scans {
-            versioned(stream(StreamKind::Scan).await?, |b| match b {
-                RecordBody::Scan { scan } => Some(*scan),
-                _ => None,
-            })
-        } else {
-            Vec::new()
-        };
-        if i > 0 {
-            // The robot ahead's rear edge as this follower first saw it.
-            if let Some(first) = steps.iter().find(|r| r.value.cluster_size > 0) {
-                let fix = Vec2::new(first.value.centroid_x_m, first.value.centroid_y_m);
-                start = body.start_behind(start, fix);
-            }
-        }
         rec.robots.push(RobotRecording {
-            id: id.clone(),
-            role: Some(if i == 0 { Role::Leader } else { Role::Follower }),
-            to_log_clock_s: -offsets.get(id).copied().unwrap_or(0.0),
-            world_from_odom: start,
-            scans,
+            id: r.id,
+            role: r.role,
+            to_log_clock_s: r.to_log_clock_s,
+            world_from_odom: r.world_from_odom,
+            scans: Vec::new(),
             steps,
             odometry,
             ground_truth: Vec::new(),
         });
     }
-    rec.params = s
-        .store
-        .params_history(run.id.clone())
-        .await?
-        .into_iter()
-        .map(|p| ParamVersion {
-            version: p.version,
-            robot: p.robot,
-            time_s: p.created_at,
-            params: p.params,
-        })
-        .collect();
-    rec.events = s
-        .store
-        .events(Some(run.id.clone()))
-        .await?
-        .into_iter()
-        .map(|e| RecordedEvent {
-            time_s: e.t,
-            robot: e.robot,
-            kind: e.kind,
-            detail: e.detail,
-        })
-        .collect();
+    rec.params = plan.params;
+    rec.events = plan.events;
     Ok(rec)
 }
 
-/// The run as MCAP bytes, built off the async threads.
-pub async fn mcap_bytes(s: &Shared, run: &RunRow) -> Result<Vec<u8>, ApiError> {
-    mcap_of(recording(s, run, true).await?).await
+/// One message of a run as the merge gives it.
+#[derive(Debug, Clone, PartialEq)]
+pub enum RunMessage {
+    Scan(usize, Box<Versioned<convoy_proto::ScanRecord>>),
+    Step(usize, Versioned<FollowerRecord>),
+    Odometry(usize, OdometryRecord),
+    Params(Box<ParamVersion>),
+    Event(RecordedEvent),
 }
 
-/// A recording as MCAP bytes, built off the async threads.
-pub async fn mcap_of(rec: Recording) -> Result<Vec<u8>, ApiError> {
-    tokio::task::spawn_blocking(move || {
-        convoy_record::mcap_out::write(&rec, std::io::Cursor::new(Vec::new()))
-            .map(std::io::Cursor::into_inner)
-            .map_err(|e| ApiError::Internal(e.to_string()))
-    })
-    .await
-    .map_err(|e| ApiError::Internal(e.to_string()))?
+impl RunMessage {
+    /// The message as the MCAP writer logs it.
+    pub fn item(&self) -> convoy_record::mcap_out::Item<'_> {
+        use convoy_record::mcap_out::Item;
+        match self {
+            Self::Scan(k, s) => Item::Scan(*k, s),
+            Self::Step(k, s) => Item::Step(*k, s),
+            Self::Odometry(k, o) => Item::Odometry(*k, o),
+            Self::Params(p) => Item::Params(p),
+            Self::Event(e) => Item::Event(e),
+        }
+    }
+}
+
+/// One robot's stream of a run, read a page at a time.
+#[derive(Debug)]
+struct Cursor {
+    robot: usize,
+    robot_id: String,
+    stream: StreamKind,
+    to_log_clock_s: f64,
+    page: std::vec::IntoIter<SeqRecord>,
+    next: Option<Page>,
+}
+
+/// A source of the merge: a stream read from the store, or messages already in memory.
+#[derive(Debug)]
+enum Source {
+    Stored(Cursor),
+    Held(std::vec::IntoIter<(u64, RunMessage)>),
+}
+
+/// Every message of a run in log-time order, each stream read from the store a page at a
+/// time: what a download writes from, in memory bounded by a page per stream. Blocking: it
+/// runs on a blocking thread and waits there for each page on the runtime `rt`.
+#[derive(Debug)]
+pub struct RunMerge {
+    store: Store,
+    run: String,
+    rt: tokio::runtime::Handle,
+    sources: Vec<Source>,
+    heads: Vec<Option<(u64, RunMessage)>>,
+    order: BinaryHeap<Reverse<(u64, usize)>>,
+    started: bool,
+}
+
+impl RunMerge {
+    /// The merge of the run `plan` describes: each robot's scans, steps and odometry, and the
+    /// run's versions and events.
+    pub fn new(store: Store, plan: &RunPlan, rt: tokio::runtime::Handle) -> Self {
+        let mut sources = Vec::new();
+        for (k, r) in plan.info.robots.iter().enumerate() {
+            for stream in [StreamKind::Scan, StreamKind::Step, StreamKind::Odometry] {
+                sources.push(Source::Stored(Cursor {
+                    robot: k,
+                    robot_id: r.id.clone(),
+                    stream,
+                    to_log_clock_s: r.to_log_clock_s,
+                    page: Vec::new().into_iter(),
+                    next: Some(Page::first()),
+                }));
+            }
+        }
+        let mut held: Vec<(u64, RunMessage)> = plan
+            .params
+            .iter()
+            .map(|p| {
+                (
+                    seconds_to_ns(p.time_s),
+                    RunMessage::Params(Box::new(p.clone())),
+                )
+            })
+            .chain(
+                plan.events
+                    .iter()
+                    .map(|e| (seconds_to_ns(e.time_s), RunMessage::Event(e.clone()))),
+            )
+            .collect();
+        held.sort_by_key(|(t, _)| *t);
+        sources.push(Source::Held(held.into_iter()));
+        let heads = sources.iter().map(|_| None).collect();
+        Self {
+            store,
+            run: plan.info.run.clone(),
+            rt,
+            sources,
+            heads,
+            order: BinaryHeap::new(),
+            started: false,
+        }
+    }
+
+    /// The next message of source `i`, reading its next page if its page is spent.
+    fn pull(&mut self, i: usize) -> Result<Option<(u64, RunMessage)>, StoreError> {
+        let (store, run, rt) = (&self.store, &self.run, &self.rt);
+        match &mut self.sources[i] {
+            Source::Held(it) => Ok(it.next()),
+            Source::Stored(c) => loop {
+                if let Some(r) = c.page.next() {
+                    if let Some(m) = message_of(c, r) {
+                        return Ok(Some(m));
+                    }
+                    continue;
+                }
+                let Some(page) = c.next.take() else {
+                    return Ok(None);
+                };
+                let got = rt.block_on(store.records_page(
+                    run.clone(),
+                    c.robot_id.clone(),
+                    c.stream,
+                    page,
+                ))?;
+                c.page = got.records.into_iter();
+                c.next = got.next;
+            },
+        }
+    }
+
+    fn refill(&mut self, i: usize) -> Result<(), StoreError> {
+        let head = self.pull(i)?;
+        if let Some((t, _)) = &head {
+            self.order.push(Reverse((*t, i)));
+        }
+        self.heads[i] = head;
+        Ok(())
+    }
+
+    /// The next message in log-time order with its log time (ns), or None once all are given.
+    pub fn next_message(&mut self) -> Result<Option<(u64, RunMessage)>, StoreError> {
+        if !self.started {
+            self.started = true;
+            for i in 0..self.sources.len() {
+                self.refill(i)?;
+            }
+        }
+        let Some(Reverse((_, i))) = self.order.pop() else {
+            return Ok(None);
+        };
+        let head = self.heads[i].take();
+        self.refill(i)?;
+        Ok(head)
+    }
+}
+
+/// A stored record as a message of the merge, at its log time.
+fn message_of(c: &Cursor, r: SeqRecord) -> Option<(u64, RunMessage)> {
+    let at = |time_s: f64| seconds_to_ns(time_s + c.to_log_clock_s);
+    let (seq, param_version, k) = (r.seq, r.param_version, c.robot);
+    match r.body {
+        RecordBody::Scan { scan } => Some((
+            at(scan.time_s),
+            RunMessage::Scan(
+                k,
+                Box::new(Versioned {
+                    seq,
+                    param_version,
+                    value: *scan,
+                }),
+            ),
+        )),
+        RecordBody::Step { step } => Some((
+            at(step.time_s),
+            RunMessage::Step(
+                k,
+                Versioned {
+                    seq,
+                    param_version,
+                    value: step,
+                },
+            ),
+        )),
+        RecordBody::Odometry { odometry } => {
+            Some((at(odometry.time_s), RunMessage::Odometry(k, odometry)))
+        }
+        _ => None,
+    }
 }

@@ -13,7 +13,8 @@ use convoy_proto::FollowerParams;
 use convoy_proto::wire::{Role, SeqRecord, StreamEnd, StreamKind};
 
 pub use types::{
-    Degraded, EventRow, Held, ParamVersion, RobotRow, StoreError, StreamTally, TokenRow, unwritable,
+    Degraded, EventRow, Held, Page, ParamVersion, RecordsPage, RobotRow, StoreError, StreamTally,
+    TokenRow, unwritable,
 };
 
 use crate::model::{RunRow, RunState};
@@ -476,17 +477,42 @@ impl Store {
         }
     }
 
-    /// Every stored record of one robot's stream, in seq order.
+    /// One page of a robot's stream, in seq order: at most `page.limit` records from seq
+    /// `page.from_seq` on.
+    pub async fn records_page(
+        &self,
+        run: String,
+        robot: String,
+        stream: StreamKind,
+        page: Page,
+    ) -> Result<RecordsPage, StoreError> {
+        match &self.backend {
+            Backend::Sqlite(h) => {
+                h.read(move |db| db.records_page(&run, &robot, stream, page))
+                    .await
+            }
+            Backend::Postgres(pg) => pg.records_page(&run, &robot, stream, page).await,
+        }
+    }
+
+    /// Every stored record of one robot's stream, in seq order (read page by page, so a long
+    /// stream does not hold the store's thread from the writers).
     pub async fn records(
         &self,
         run: String,
         robot: String,
         stream: StreamKind,
     ) -> Result<Vec<SeqRecord>, StoreError> {
-        match &self.backend {
-            Backend::Sqlite(h) => h.read(move |db| db.records(&run, &robot, stream)).await,
-            Backend::Postgres(pg) => pg.records(&run, &robot, stream).await,
+        let mut out: Vec<SeqRecord> = Vec::new();
+        let mut page = Some(Page::first());
+        while let Some(p) = page {
+            let got = self
+                .records_page(run.clone(), robot.clone(), stream, p)
+                .await?;
+            out.extend(got.records);
+            page = got.next;
         }
+        Ok(out)
     }
 }
 

@@ -13,8 +13,8 @@ use tokio_postgres::{Client, Config, NoTls, Row};
 use super::migrations;
 use super::postgres_errors::redacted;
 use super::types::{
-    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, StreamTally, TokenRow,
-    state_time_column, unwritable,
+    EventRow, Held, Page, ParamVersion, RecordsAnswer, RecordsPage, RobotRow, StoreError,
+    StreamTally, TokenRow, state_time_column, unwritable,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -628,31 +628,33 @@ impl Pg {
         Ok(super::types::tally(ends, counts))
     }
 
-    pub(super) async fn records(
+    pub(super) async fn records_page(
         &self,
         run: &str,
         robot: &str,
         stream: StreamKind,
-    ) -> Result<Vec<SeqRecord>, StoreError> {
+        page: Page,
+    ) -> Result<RecordsPage, StoreError> {
+        let limit = i64::from(page.limit);
         let rows = self
             .query(
                 "SELECT seq, param_version, body FROM records
-                 WHERE run_id = $1 AND robot = $2 AND stream = $3 ORDER BY seq",
-                &[&run, &robot, &stream.as_str()],
+                 WHERE run_id = $1 AND robot = $2 AND stream = $3 AND seq >= $4
+                 ORDER BY seq LIMIT $5",
+                &[
+                    &run,
+                    &robot,
+                    &stream.as_str(),
+                    &page.first_seq_i64(),
+                    &limit,
+                ],
             )
             .await?;
-        let mut out = Vec::with_capacity(rows.len());
-        for r in &rows {
-            let body: &str = r.try_get(2)?;
-            if let Ok(body) = serde_json::from_str(body) {
-                out.push(SeqRecord {
-                    seq: r.try_get::<_, i64>(0)? as u64,
-                    param_version: version(r, 1)?,
-                    body,
-                });
-            }
-        }
-        Ok(out)
+        let rows = rows
+            .iter()
+            .map(|r| Ok((r.try_get::<_, i64>(0)?, version(r, 1)?, r.try_get(2)?)))
+            .collect::<Result<Vec<_>, StoreError>>()?;
+        Ok(RecordsPage::of_rows(page, rows))
     }
 }
 

@@ -9,8 +9,8 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::migrations;
 use super::types::{
-    EventRow, Held, ParamVersion, RecordsAnswer, RobotRow, StoreError, StreamTally, TokenRow,
-    state_time_column,
+    EventRow, Held, Page, ParamVersion, RecordsAnswer, RecordsPage, RobotRow, StoreError,
+    StreamTally, TokenRow, state_time_column,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -858,30 +858,37 @@ impl Db {
     }
 
     /// Every stored record of one robot's stream, in seq order.
-    pub(super) fn records(
+    pub(super) fn records_page(
         &self,
         run: &str,
         robot: &str,
         stream: StreamKind,
-    ) -> Result<Vec<SeqRecord>, StoreError> {
+        page: Page,
+    ) -> Result<RecordsPage, StoreError> {
         let c = &self.conn;
-        let mut st = c.prepare("SELECT seq, param_version, body FROM records WHERE run_id = ?1 AND robot = ?2 AND stream = ?3 ORDER BY seq")?;
-        let rows = st.query_map(params![run, robot, stream.as_str()], |r| {
-            let body: String = r.get(2)?;
-            Ok((r.get::<_, i64>(0)?, r.get::<_, u32>(1)?, body))
-        })?;
-        let mut out = Vec::new();
-        for row in rows {
-            let (seq, param_version, body) = row?;
-            if let Ok(body) = serde_json::from_str(&body) {
-                out.push(SeqRecord {
-                    seq: seq as u64,
-                    param_version,
-                    body,
-                });
-            }
-        }
-        Ok(out)
+        let mut st = c.prepare_cached(
+            "SELECT seq, param_version, body FROM records
+             WHERE run_id = ?1 AND robot = ?2 AND stream = ?3 AND seq >= ?4 ORDER BY seq LIMIT ?5",
+        )?;
+        let rows = st
+            .query_map(
+                params![
+                    run,
+                    robot,
+                    stream.as_str(),
+                    page.first_seq_i64(),
+                    page.limit
+                ],
+                |r| {
+                    Ok((
+                        r.get::<_, i64>(0)?,
+                        r.get::<_, u32>(1)?,
+                        r.get::<_, String>(2)?,
+                    ))
+                },
+            )?
+            .collect::<Result<Vec<_>, _>>()?;
+        Ok(RecordsPage::of_rows(page, rows))
     }
 }
 

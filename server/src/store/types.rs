@@ -138,6 +138,79 @@ pub(super) fn tally(
     out.into_values().collect()
 }
 
+/// Where a page of a stream's records starts and how many it holds at most.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Page {
+    /// The first seq the page may hold.
+    pub from_seq: u64,
+    pub limit: u32,
+}
+
+impl Page {
+    /// Records a page holds at most when a caller reads a whole stream page by page.
+    pub const LIMIT: u32 = 512;
+
+    /// The first page of a stream.
+    pub fn first() -> Self {
+        Self {
+            from_seq: 0,
+            limit: Self::LIMIT,
+        }
+    }
+
+    /// The page after one whose last record had seq `last`.
+    pub fn after(last: u64) -> Self {
+        Self {
+            from_seq: last + 1,
+            limit: Self::LIMIT,
+        }
+    }
+
+    /// `from_seq` as the store's INTEGER column holds seqs.
+    pub(super) fn first_seq_i64(self) -> i64 {
+        i64::try_from(self.from_seq).unwrap_or(i64::MAX)
+    }
+}
+
+/// A page of a stream's records, and the page after it if there may be one.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RecordsPage {
+    pub records: Vec<convoy_proto::wire::SeqRecord>,
+    pub next: Option<Page>,
+}
+
+impl RecordsPage {
+    /// The page of rows `(seq, param_version, body)` read for `page`: a full page has a next.
+    pub(super) fn of_rows(page: Page, rows: Vec<(i64, u32, String)>) -> Self {
+        let next = (rows.len() >= page.limit as usize)
+            .then(|| rows.last().map(|(seq, _, _)| Page::after(*seq as u64)))
+            .flatten();
+        Self {
+            records: rows
+                .iter()
+                .filter_map(|(seq, v, body)| seq_record(*seq, *v, body))
+                .collect(),
+            next,
+        }
+    }
+}
+
+/// A stored row as a record: None, with a warning, if its body does not parse (a corrupt row
+/// is left out of a download rather than failing all of it).
+fn seq_record(seq: i64, param_version: u32, body: &str) -> Option<convoy_proto::wire::SeqRecord> {
+    match serde_json::from_str(body) {
+        Ok(body) => Some(convoy_proto::wire::SeqRecord {
+            seq: seq as u64,
+            param_version,
+            body,
+        }),
+        Err(e) => {
+            tracing::warn!(seq, error = %e, "a stored record does not parse; left out");
+            None
+        }
+    }
+}
+
 /// One event: of a run, or of the hall (`run` None: a login, an e-stop cleared, a token
 /// added).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
