@@ -6,8 +6,9 @@ mod analyze_cmd;
 #[cfg(feature = "lab")]
 mod bench_cmd;
 #[cfg(feature = "lab")]
-mod bench_load_cmd;
+mod bench_download_cmd;
 #[cfg(feature = "lab")]
+mod bench_load_cmd;
 mod bench_record_cmd;
 #[cfg(feature = "lab")]
 mod bench_sim_cmd;
@@ -145,6 +146,9 @@ enum BenchCmd {
     /// An agent cut off from its server for H hours: its memory while it spools, and whether
     /// every record arrives once the server is back.
     Spool(bench_spool_cmd::BenchSpoolArgs),
+    /// The server's memory while it sends an H-hour run of N robots (run.mcap, logs.zip), and
+    /// whether each download holds every stored record.
+    Download(bench_download_cmd::BenchDownloadArgs),
     /// The load agents of `bench server`, in their own process (driven over stdin/stdout).
     #[command(hide = true)]
     Load(bench_load_cmd::BenchLoadArgs),
@@ -183,6 +187,8 @@ fn main() -> ExitCode {
         Command::Bench(BenchCmd::Load(args)) => bench_load_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Bench(BenchCmd::Spool(args)) => bench_spool_cmd::run(&args),
+        #[cfg(feature = "lab")]
+        Command::Bench(BenchCmd::Download(args)) => bench_download_cmd::run(&args),
         #[cfg(feature = "lab")]
         Command::Sweep(cmd) => sweep_cmd::run(&cmd),
     };

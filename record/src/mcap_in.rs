@@ -34,6 +34,22 @@ fn run_info(bytes: &[u8]) -> Result<RunInfo, RecordError> {
     )))
 }
 
+/// How many messages each topic of an MCAP holds, from its summary (the messages are not read).
+pub fn message_counts(
+    bytes: &[u8],
+) -> Result<std::collections::BTreeMap<String, u64>, RecordError> {
+    let summary = mcap::Summary::read(bytes)?
+        .ok_or_else(|| RecordError::Format("no summary section: not a finished MCAP".into()))?;
+    let stats = summary
+        .stats
+        .ok_or_else(|| RecordError::Format("no statistics in the summary".into()))?;
+    Ok(stats
+        .channel_message_counts
+        .iter()
+        .filter_map(|(id, n)| Some((summary.channels.get(id)?.topic.clone(), *n)))
+        .collect())
+}
+
 /// Reads a convoy MCAP (as written by [`crate::mcap_out::write`]).
 pub fn read(bytes: &[u8]) -> Result<Recording, RecordError> {
     let info = run_info(bytes)?;
