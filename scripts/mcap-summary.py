@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """Reads every message of an MCAP with the independent Python readers (PyPI's `mcap` and
 `mcap-protobuf-support`) and prints one JSON object: per topic its schema name and encoding,
-message encoding, how many messages, and how many decoded. Used by tests/mcap_python.rs."""
+message encoding, how many messages, how many decoded, and how many samples (a JSON message
+with a `samples` list counts its samples, any other one). Used by tests/recording.rs."""
 import json
 import sys
 
@@ -24,16 +25,19 @@ def main(path):
                 "message_encoding": channel.message_encoding,
                 "messages": 0,
                 "decoded": 0,
+                "samples": 0,
                 "first": None,
             })
             t["messages"] += 1
             if channel.message_encoding == "json":
                 value = json.loads(message.data)
+                t["samples"] += len(value["samples"]) if isinstance(value.get("samples"), list) else 1
             else:
                 decode = decoder.decoder_for(channel.message_encoding, schema)
                 proto = decode(message.data)
                 value = {"frame_id": getattr(proto, "frame_id", None),
                          "ranges": len(getattr(proto, "ranges", []))}
+                t["samples"] += 1
             t["decoded"] += 1
             if t["first"] is None:
                 t["first"] = value if channel.message_encoding != "json" else sorted(value)

@@ -312,7 +312,7 @@ fn mcap_counts(
     bytes: &[u8],
     robots: &[String],
 ) -> anyhow::Result<BTreeMap<(String, &'static str), u64>> {
-    let by_topic = convoy_record::mcap_in::message_counts(bytes)?;
+    let by_topic = convoy_record::mcap_in::sample_counts(bytes)?;
     let mut out = BTreeMap::new();
     for id in robots {
         for (stream, topic) in [

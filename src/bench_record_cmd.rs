@@ -69,8 +69,13 @@ pub(crate) fn run(args: &BenchRecordArgs) -> anyhow::Result<()> {
             })
         })
         .sum();
-    let rec = convoy_sim::recording::recording(&cfg, &out);
+    let mut rec = convoy_sim::recording::recording(&cfg, &out);
     let mcap = convoy_record::mcap_out::write(&rec, std::io::Cursor::new(Vec::new()))?
+        .into_inner()
+        .len();
+    // What a server records of the same run: no simulator's ground truth.
+    rec.robots.iter_mut().for_each(|r| r.ground_truth.clear());
+    let mcap_server = convoy_record::mcap_out::write(&rec, std::io::Cursor::new(Vec::new()))?
         .into_inner()
         .len();
     let per_hour_mb = |bytes: usize| bytes as f64 / hours / 1e6;
@@ -85,6 +90,7 @@ pub(crate) fn run(args: &BenchRecordArgs) -> anyhow::Result<()> {
         },
         "scan_bytes_per_record": scans as f64 / out.inputs[follower].len().max(1) as f64,
         "mcap_mb_per_robot_hour": per_hour_mb(mcap) / robots,
+        "mcap_without_ground_truth_mb_per_robot_hour": per_hour_mb(mcap_server) / robots,
     });
     if args.json {
         println!("{figures}");
@@ -99,8 +105,11 @@ pub(crate) fn run(args: &BenchRecordArgs) -> anyhow::Result<()> {
             f["total"].as_f64().unwrap_or(0.0),
         );
         println!(
-            "run.mcap (zstd, with ground truth): {:.1} MB per robot-hour",
-            figures["mcap_mb_per_robot_hour"].as_f64().unwrap_or(0.0)
+            "run.mcap (zstd, with ground truth): {:.1} MB per robot-hour; without the simulator's ground truth, as a server records the run: {:.1}",
+            figures["mcap_mb_per_robot_hour"].as_f64().unwrap_or(0.0),
+            figures["mcap_without_ground_truth_mb_per_robot_hour"]
+                .as_f64()
+                .unwrap_or(0.0)
         );
     }
     Ok(())

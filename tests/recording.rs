@@ -64,6 +64,11 @@ fn count(s: &Value, topic: &str) -> u64 {
     s["topics"][topic]["messages"].as_u64().unwrap_or(0)
 }
 
+/// The samples of a topic: its messages, or on a batched one (odometry) the samples in them.
+fn samples(s: &Value, topic: &str) -> u64 {
+    s["topics"][topic]["samples"].as_u64().unwrap_or(0)
+}
+
 fn data_rows(csv: &str) -> u64 {
     csv.lines().skip(1).filter(|l| !l.trim().is_empty()).count() as u64
 }
@@ -122,7 +127,7 @@ fn a_sim_runs_mcap_reads_back_whole_and_replays_exactly() {
     for r in ["smr11", "smr8", "smr15", "smr6"] {
         let odo = std::fs::read_to_string(out.join(r).join("odometry.log")).unwrap_or_default();
         assert_eq!(
-            count(&s, &format!("/{r}/odometry")),
+            samples(&s, &format!("/{r}/odometry")),
             odo.lines().count() as u64,
             "{r}"
         );
@@ -237,7 +242,7 @@ fn a_demo_runs_mcap_holds_what_the_server_stored_and_replays_exactly() {
             "",
         );
         assert_eq!(
-            count(&s, &format!("/{r}/odometry")),
+            samples(&s, &format!("/{r}/odometry")),
             odo.lines().count() as u64,
             "{r}"
         );

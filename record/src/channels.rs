@@ -8,15 +8,17 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use convoy_proto::wire::{OdometryRecord, Telemetry};
 use convoy_proto::{FollowerRecord, Footprint, Pose2, ScanRecord, Vec2};
 use foxglove::schemas::{
-    Color, CubePrimitive, FrameTransform, LaserScan, LinePrimitive, Point3, Pose, PoseInFrame,
-    Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
+    Color, CubePrimitive, FrameTransform, LaserScan, LinePrimitive, Point3, Pose, Quaternion,
+    SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
 use foxglove::{Channel, ChannelBuilder, Context, PartialMetadata, RawChannel, Schema};
 use serde::Serialize;
 use serde_json::Value;
 use utoipa::ToSchema;
 
-use crate::model::{ParamVersion, RecordedEvent, ScanInput, TruePose, Versioned};
+use crate::model::{
+    OdometryBatch, ParamVersion, RecordedEvent, ScanInput, TruePose, TruthBatch, Versioned,
+};
 use crate::schema::json_schema;
 
 /// The frame every robot lives in.
@@ -38,7 +40,7 @@ struct RobotChannels {
     id: String,
     scan: Channel<LaserScan>,
     target: Channel<SceneUpdate>,
-    ground_truth: Channel<PoseInFrame>,
+    ground_truth: Arc<RawChannel>,
     input: Arc<RawChannel>,
     record: Arc<RawChannel>,
     odometry: Arc<RawChannel>,
@@ -92,6 +94,12 @@ fn meta(log_ns: u64) -> PartialMetadata {
 fn stamp(log_ns: u64) -> Option<Timestamp> {
     let sec = u32::try_from(log_ns / 1_000_000_000).unwrap_or(u32::MAX);
     Some(Timestamp::new(sec, (log_ns % 1_000_000_000) as u32))
+}
+
+/// A batch's JSON ([`OdometryBatch`], [`TruthBatch`]) from borrowed samples.
+#[derive(Serialize)]
+struct Samples<'a, T> {
+    samples: &'a [T],
 }
 
 pub(crate) fn log_json(channel: &RawChannel, log_ns: u64, value: &impl Serialize) {
@@ -158,16 +166,14 @@ impl Channels {
             id: id.to_string(),
             scan: ChannelBuilder::new(topic("scan")).context(ctx).build(),
             target: ChannelBuilder::new(topic("target")).context(ctx).build(),
-            ground_truth: ChannelBuilder::new(topic("ground_truth"))
-                .context(ctx)
-                .build(),
+            ground_truth: json_channel::<TruthBatch>(ctx, &topic("ground_truth"), &[])?,
             input: json_channel::<ScanInput>(ctx, &topic("input"), &["seq", "param_version"])?,
             record: json_channel::<FollowerRecord>(
                 ctx,
                 &topic("record"),
                 &["seq", "param_version"],
             )?,
-            odometry: json_channel::<OdometryRecord>(ctx, &topic("odometry"), &[])?,
+            odometry: json_channel::<OdometryBatch>(ctx, &topic("odometry"), &[])?,
             telemetry: json_channel::<Telemetry>(ctx, &topic("telemetry"), &[])?,
             mount_at_ns: AtomicU64::new(u64::MAX),
         });
@@ -238,10 +244,11 @@ impl Channels {
         );
     }
 
-    /// Robot `k`'s odometry sample as JSON (its transforms go on `/tf`, [`Self::transforms`]).
-    pub fn odometry_json(&self, k: usize, log_ns: u64, o: &OdometryRecord) {
+    /// Robot `k`'s consecutive odometry samples in one message, at the last one's log time
+    /// (its transforms go on `/tf`, [`Self::transforms`]).
+    pub fn odometry(&self, k: usize, log_ns: u64, samples: &[OdometryRecord]) {
         if let Some(r) = self.robot(k) {
-            log_json(&r.odometry, log_ns, o);
+            log_json(&r.odometry, log_ns, &Samples { samples });
         }
     }
 
@@ -282,17 +289,12 @@ impl Channels {
         }
     }
 
-    /// Robot `k`'s true pose (simulation only), in `world`.
-    pub fn ground_truth(&self, k: usize, log_ns: u64, p: &TruePose) {
-        let Some(r) = self.robot(k) else { return };
-        r.ground_truth.log_with_meta(
-            &PoseInFrame {
-                timestamp: stamp(log_ns),
-                frame_id: WORLD_FRAME.into(),
-                pose: pose(p.pose, 0.0),
-            },
-            meta(log_ns),
-        );
+    /// Robot `k`'s consecutive true poses (simulation only, in `world`) in one message, at the
+    /// last one's log time.
+    pub fn ground_truth(&self, k: usize, log_ns: u64, samples: &[TruePose]) {
+        if let Some(r) = self.robot(k) {
+            log_json(&r.ground_truth, log_ns, &Samples { samples });
+        }
     }
 
     pub fn params(&self, log_ns: u64, p: &ParamVersion) {

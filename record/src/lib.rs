@@ -16,7 +16,10 @@ pub mod mcap_out;
 pub mod model;
 pub mod schema;
 
-pub use model::{ParamVersion, RecordedEvent, Recording, RobotRecording, TruePose, Versioned};
+pub use model::{
+    OdometryBatch, ParamVersion, RecordedEvent, Recording, RobotRecording, TruePose, TruthBatch,
+    Versioned,
+};
 
 /// Why a recording could not be written or read.
 #[derive(Debug, thiserror::Error)]

@@ -10,7 +10,9 @@ use crate::RecordError;
 use crate::channels::METADATA_NAME;
 use foxglove::Decode as _;
 
-use crate::model::{Recording, RobotRecording, RunInfo, ScanInput, Versioned};
+use crate::model::{
+    OdometryBatch, Recording, RobotRecording, RunInfo, ScanInput, TruthBatch, Versioned,
+};
 
 fn parse<T: DeserializeOwned>(topic: &str, data: &[u8]) -> Result<T, RecordError> {
     serde_json::from_slice(data).map_err(|e| RecordError::Format(format!("{topic}: {e}")))
@@ -34,20 +36,27 @@ fn run_info(bytes: &[u8]) -> Result<RunInfo, RecordError> {
     )))
 }
 
-/// How many messages each topic of an MCAP holds, from its summary (the messages are not read).
-pub fn message_counts(
-    bytes: &[u8],
-) -> Result<std::collections::BTreeMap<String, u64>, RecordError> {
-    let summary = mcap::Summary::read(bytes)?
-        .ok_or_else(|| RecordError::Format("no summary section: not a finished MCAP".into()))?;
-    let stats = summary
-        .stats
-        .ok_or_else(|| RecordError::Format("no statistics in the summary".into()))?;
-    Ok(stats
-        .channel_message_counts
-        .iter()
-        .filter_map(|(id, n)| Some((summary.channels.get(id)?.topic.clone(), *n)))
-        .collect())
+/// How many records each topic of an MCAP holds: its messages, and on the batched topics
+/// (odometry, ground truth) their samples. Every message is read, one at a time.
+pub fn sample_counts(bytes: &[u8]) -> Result<std::collections::BTreeMap<String, u64>, RecordError> {
+    #[derive(serde::Deserialize)]
+    struct Batched {
+        samples: Vec<serde::de::IgnoredAny>,
+    }
+    let mut out = std::collections::BTreeMap::new();
+    for message in mcap::MessageStream::new(bytes)? {
+        let m = message?;
+        let topic = m.channel.topic.as_str();
+        let batched = m.channel.message_encoding == "json"
+            && (topic.ends_with("/odometry") || topic.ends_with("/ground_truth"));
+        let n = if batched {
+            serde_json::from_slice::<Batched>(&m.data).map_or(1, |b| b.samples.len() as u64)
+        } else {
+            1
+        };
+        *out.entry(topic.to_string()).or_insert(0) += n;
+    }
+    Ok(out)
 }
 
 /// Reads a convoy MCAP (as written by [`crate::mcap_out::write`]).
@@ -110,7 +119,21 @@ pub fn read(bytes: &[u8]) -> Result<Recording, RecordError> {
                         }
                     }
                     "record" => r.steps.push(parse(topic, data)?),
-                    "odometry" => r.odometry.push(parse(topic, data)?),
+                    "odometry" => {
+                        let value: serde_json::Value = parse(topic, data)?;
+                        // Written before odometry went ten samples to a message: one sample.
+                        if value.get("samples").is_some() {
+                            let batch: OdometryBatch = parse(topic, data)?;
+                            r.odometry.extend(batch.samples);
+                        } else {
+                            r.odometry.push(parse(topic, data)?);
+                        }
+                    }
+                    // Written before as foxglove.PoseInFrame, which has no time of its own.
+                    "ground_truth" if m.channel.message_encoding == "json" => {
+                        let batch: TruthBatch = parse(topic, data)?;
+                        r.ground_truth.extend(batch.samples);
+                    }
                     _ => {}
                 }
             }

@@ -125,8 +125,45 @@ fn leader_telemetry(log_s: f64, o: &OdometryRecord) -> Telemetry {
     }
 }
 
+/// Odometry samples and true poses go ten to a message: one message a scan at 100 Hz.
+pub const SAMPLES_PER_MESSAGE: usize = 10;
+
+/// Samples gathered for one message, and the last one's log time.
+#[derive(Debug, Clone)]
+struct Batch<T> {
+    samples: Vec<T>,
+    last_ns: u64,
+}
+
+impl<T> Default for Batch<T> {
+    fn default() -> Self {
+        Self {
+            samples: Vec::with_capacity(SAMPLES_PER_MESSAGE),
+            last_ns: 0,
+        }
+    }
+}
+
+impl<T> Batch<T> {
+    /// Adds a sample; the batch's samples and time once it is full.
+    fn push(&mut self, t: u64, sample: T) -> Option<(u64, &[T])> {
+        if self.samples.len() >= SAMPLES_PER_MESSAGE {
+            self.samples.clear();
+        }
+        self.samples.push(sample);
+        self.last_ns = t;
+        (self.samples.len() >= SAMPLES_PER_MESSAGE).then_some((t, &self.samples))
+    }
+
+    /// What is left of a batch not full yet.
+    fn rest(&self) -> Option<(u64, &[T])> {
+        (!self.samples.is_empty() && self.samples.len() < SAMPLES_PER_MESSAGE)
+            .then_some((self.last_ns, &self.samples))
+    }
+}
+
 /// What the writer keeps of one robot between its messages.
-#[derive(Debug, Clone, Copy)]
+#[derive(Debug, Clone)]
 struct RobotState {
     world_from_odom: Pose2,
     /// The transforms follow the ground truth (a simulation), else the odometry.
@@ -135,6 +172,8 @@ struct RobotState {
     speed_mps: f64,
     odometry_n: usize,
     truth_n: usize,
+    odometry: Batch<OdometryRecord>,
+    truth: Batch<TruePose>,
 }
 
 /// A run's MCAP written message by message, as its records come (from a recording, or page by
@@ -188,6 +227,8 @@ impl<W: Write + Seek + Send + 'static> RunWriter<W> {
                 speed_mps: 0.0,
                 odometry_n: 0,
                 truth_n: 0,
+                odometry: Batch::default(),
+                truth: Batch::default(),
             })
             .collect();
         Ok(Self {
@@ -220,7 +261,9 @@ impl<W: Write + Seek + Send + 'static> RunWriter<W> {
                 r.speed_mps = o.velocity_mps;
                 let i = r.odometry_n;
                 r.odometry_n += 1;
-                ch.odometry_json(k, t, o);
+                if let Some((at, samples)) = r.odometry.push(t, *o) {
+                    ch.odometry(k, at, samples);
+                }
                 // In a simulation the transforms and the path follow the ground truth instead.
                 if !r.has_truth {
                     let world = r.world_from_odom.compose(o.pose);
@@ -241,7 +284,9 @@ impl<W: Write + Seek + Send + 'static> RunWriter<W> {
                 };
                 let i = r.truth_n;
                 r.truth_n += 1;
-                ch.ground_truth(k, t, g);
+                if let Some((at, samples)) = r.truth.push(t, *g) {
+                    ch.ground_truth(k, at, samples);
+                }
                 if i.is_multiple_of(TF_EVERY) {
                     ch.transforms(k, t, g.pose);
                 }
@@ -254,8 +299,16 @@ impl<W: Write + Seek + Send + 'static> RunWriter<W> {
         }
     }
 
-    /// Logs the scene, writes the summary and gives `w` back.
+    /// Logs the batches not full yet and the scene, writes the summary and gives `w` back.
     pub fn finish(self) -> Result<W, RecordError> {
+        for (k, r) in self.robots.iter().enumerate() {
+            if let Some((at, samples)) = r.odometry.rest() {
+                self.ch.odometry(k, at, samples);
+            }
+            if let Some((at, samples)) = r.truth.rest() {
+                self.ch.ground_truth(k, at, samples);
+            }
+        }
         let t0 = self.first_ns.unwrap_or(0);
         self.ch
             .scene(t0, &self.footprint, self.leader_path.points());
@@ -277,13 +330,14 @@ impl<W: Write + Send + 'static> RunWriter<NoSeek<W>> {
     }
 }
 
-/// zstd chunks of 4 MiB at level 6 (`convoy bench record`, a simulated thesis run: 76.7 MB per
-/// robot-hour, against 121.6 with zstd's default level in 1 MiB chunks and 173.5 with LZ4).
-/// Foxglove and PyPI's mcap read both codecs.
+/// zstd chunks of 4 MiB at level 9 (`convoy bench record`, a simulated thesis run with odometry
+/// and ground truth ten samples to a message: 61.3 MB per robot-hour, 63.7 at level 6, and
+/// 76.7 at level 6 with a message per sample; level 12 compresses the chunks 3 % more at a
+/// third of the speed). Foxglove and PyPI's mcap read zstd and LZ4 alike.
 fn write_options() -> McapWriteOptions {
     McapWriteOptions::new()
         .compression(Some(McapCompression::Zstd))
-        .compression_level(6)
+        .compression_level(9)
         .chunk_size(Some(4 * 1024 * 1024))
 }
 

@@ -128,6 +128,19 @@ pub struct TruePose {
     pub pose: Pose2,
 }
 
+/// Consecutive odometry samples of one robot in one message of `/ROBOT/odometry`, each with
+/// its own time (ten at 100 Hz: one message a scan, a tenth of the messages and their index).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct OdometryBatch {
+    pub samples: Vec<OdometryRecord>,
+}
+
+/// Consecutive ground-truth poses (simulation only) in one message of `/ROBOT/ground_truth`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct TruthBatch {
+    pub samples: Vec<TruePose>,
+}
+
 /// One robot's part of a run.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct RobotRecording {

@@ -2,7 +2,7 @@
 
 use convoy_proto::wire::{EventKind, OdometryRecord, Role};
 use convoy_proto::{FollowerParams, FollowerRecord, Pose2, RangesMm, ScanGeometry, ScanRecord};
-use convoy_record::{ParamVersion, RecordedEvent, Recording, RobotRecording, Versioned};
+use convoy_record::{ParamVersion, RecordedEvent, Recording, RobotRecording, TruePose, Versioned};
 
 fn robot(id: &str, k: u64) -> RobotRecording {
     let time = |i: u64| 1_797_000_000.0 + i as f64 * 0.1 + k as f64 * 1e-4;
@@ -39,14 +39,20 @@ fn robot(id: &str, k: u64) -> RobotRecording {
                 },
             })
             .collect(),
-        odometry: (0..300)
+        // Not a whole number of ten-sample messages: the last one holds the rest.
+        odometry: (0..303)
             .map(|i| OdometryRecord {
                 time_s: 1_797_000_000.0 + i as f64 * 0.01,
                 pose: Pose2::new(0.001 * i as f64, 0.0, 0.0),
                 velocity_mps: 0.1,
             })
             .collect(),
-        ground_truth: Vec::new(),
+        ground_truth: (0..27)
+            .map(|i| TruePose {
+                time_s: 1_797_000_000.0 + i as f64 * 0.01,
+                pose: Pose2::new(0.001 * i as f64, 0.5, 0.1),
+            })
+            .collect(),
     }
 }
 

@@ -6,10 +6,11 @@
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, Weak};
 
-use convoy_proto::wire::{RecordBody, SeqRecord, StreamKind, Telemetry};
+use convoy_proto::wire::{OdometryRecord, RecordBody, SeqRecord, StreamKind, Telemetry};
 use convoy_proto::{FollowerParams, Pose2};
 use convoy_record::Versioned;
 use convoy_record::channels::Channels;
+use convoy_record::mcap_out::SAMPLES_PER_MESSAGE;
 use convoy_record::model::seconds_to_ns;
 use foxglove::websocket::{
     AnyClient, Capability, ClientId, GetParametersResponder, Parameter, ParameterHandler,
@@ -113,9 +114,7 @@ impl FoxgloveLive {
                     };
                     ch.step(k, t, &v);
                 }
-                RecordBody::Odometry { odometry } if stream == StreamKind::Odometry => {
-                    ch.odometry_json(k, self.log_ns(robot, odometry.time_s), odometry);
-                }
+                // The batch's odometry goes ten samples to a message, as in run.mcap.
                 RecordBody::Odometry { .. } => {}
                 RecordBody::Event { event } => {
                     let e = convoy_record::RecordedEvent {
@@ -125,6 +124,20 @@ impl FoxgloveLive {
                         detail: event.detail.clone(),
                     };
                     ch.event(self.log_ns(robot, event.time_s), &e);
+                }
+            }
+        }
+        if stream == StreamKind::Odometry {
+            let samples: Vec<OdometryRecord> = records
+                .iter()
+                .filter_map(|r| match &r.body {
+                    RecordBody::Odometry { odometry } => Some(*odometry),
+                    _ => None,
+                })
+                .collect();
+            for batch in samples.chunks(SAMPLES_PER_MESSAGE) {
+                if let Some(last) = batch.last() {
+                    ch.odometry(k, self.log_ns(robot, last.time_s), batch);
                 }
             }
         }
