@@ -9,6 +9,7 @@ mod bench_cmd;
 mod bench_download_cmd;
 #[cfg(feature = "lab")]
 mod bench_load_cmd;
+#[cfg(feature = "lab")]
 mod bench_record_cmd;
 #[cfg(feature = "lab")]
 mod bench_sim_cmd;
