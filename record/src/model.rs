@@ -99,7 +99,8 @@ impl ScanInput {
                 ranges.push(codes.next()?);
             } else {
                 let mm = (r * 1000.0).round();
-                if !(0.0..=f64::from(u32::MAX)).contains(&mm) || (mm / 1000.0 - r).abs() > 1e-9 {
+                // Exactly the metres the LaserScan was written with (mm / 1000), or not ours.
+                if !(0.0..=f64::from(u32::MAX)).contains(&mm) || mm / 1000.0 != r {
                     return None;
                 }
                 ranges.push(mm as u32);

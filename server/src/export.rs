@@ -12,7 +12,6 @@ use axum::response::{IntoResponse, Response};
 use convoy_analysis::{BodyDims, PoseSample, RobotRun, RunData, RunSummary, report};
 use convoy_proto::FollowerParams;
 use convoy_proto::FollowerRecord;
-use convoy_proto::wire::{OdometryRecord, RecordBody, StreamKind};
 use convoy_record::mcap_out::{NoSeek, RunWriter};
 use serde::Deserialize;
 use serde_json::{Value, json};
@@ -38,26 +37,11 @@ pub async fn robot_file_text(
             "no file {file}; there are full_log.csv, control_log.csv, odometry.log"
         )));
     };
-    let records = |stream| s.store.records(run.to_string(), robot.to_string(), stream);
     Ok(match file {
         LogFile::Full | LogFile::Control => {
-            let steps = recording::versioned(records(StreamKind::Step).await?, |b| match b {
-                RecordBody::Step { step } => Some(step),
-                _ => None,
-            });
-            file.text(&steps, &[])
+            file.text(&recording::steps_of(s, run, robot).await?, &[])
         }
-        LogFile::Odometry => {
-            let odometry: Vec<OdometryRecord> = records(StreamKind::Odometry)
-                .await?
-                .into_iter()
-                .filter_map(|r| match r.body {
-                    RecordBody::Odometry { odometry } => Some(odometry),
-                    _ => None,
-                })
-                .collect();
-            file.text(&[], &odometry)
-        }
+        LogFile::Odometry => file.text(&[], &recording::odometry_of(s, run, robot).await?),
     })
 }
 

@@ -18,7 +18,7 @@ use crate::store::{Page, Store, StoreError};
 use crate::{Shared, runs};
 
 /// The records of one stream whose body `pick` takes, with their seq and version.
-pub(crate) fn versioned<T>(
+fn versioned<T>(
     records: Vec<SeqRecord>,
     pick: impl Fn(RecordBody) -> Option<T>,
 ) -> Vec<Versioned<T>> {
@@ -32,6 +32,41 @@ pub(crate) fn versioned<T>(
             })
         })
         .collect()
+}
+
+/// A robot's stored steps of a run, in seq order.
+pub(crate) async fn steps_of(
+    s: &Shared,
+    run: &str,
+    robot: &str,
+) -> Result<Vec<Versioned<FollowerRecord>>, ApiError> {
+    let records = s
+        .store
+        .records(run.to_string(), robot.to_string(), StreamKind::Step)
+        .await?;
+    Ok(versioned(records, |b| match b {
+        RecordBody::Step { step } => Some(step),
+        _ => None,
+    }))
+}
+
+/// A robot's stored odometry of a run, in seq order.
+pub(crate) async fn odometry_of(
+    s: &Shared,
+    run: &str,
+    robot: &str,
+) -> Result<Vec<OdometryRecord>, ApiError> {
+    let records = s
+        .store
+        .records(run.to_string(), robot.to_string(), StreamKind::Odometry)
+        .await?;
+    Ok(records
+        .into_iter()
+        .filter_map(|r| match r.body {
+            RecordBody::Odometry { odometry } => Some(odometry),
+            _ => None,
+        })
+        .collect())
 }
 
 /// What a run's recording says besides its records: the run and its robots (clock offsets,
@@ -136,19 +171,8 @@ pub async fn recording(s: &Shared, run: &RunRow) -> Result<Recording, ApiError> 
     rec.footprint = plan.info.footprint;
     rec.lidar_x_m = plan.info.lidar_x_m;
     for r in plan.info.robots {
-        let stream = |k| s.store.records(run.id.clone(), r.id.clone(), k);
-        let steps = versioned(stream(StreamKind::Step).await?, |b| match b {
-            RecordBody::Step { step } => Some(step),
-            _ => None,
-        });
-        let odometry = stream(StreamKind::Odometry)
-            .await?
-            .into_iter()
-            .filter_map(|r| match r.body {
-                RecordBody::Odometry { odometry } => Some(odometry),
-                _ => None,
-            })
-            .collect();
+        let steps = steps_of(s, &run.id, &r.id).await?;
+        let odometry = odometry_of(s, &run.id, &r.id).await?;
         rec.robots.push(RobotRecording {
             id: r.id,
             role: r.role,

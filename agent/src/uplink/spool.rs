@@ -237,10 +237,13 @@ impl Spool {
             self.pending.pop_front();
         }
         self.acked = Some(self.acked.map_or(upto, |a| a.max(upto)));
-        let _ = std::fs::write(&self.acked_path, format!("{upto}\n"));
-        if self.spilled_at.is_some() && self.pending.len() <= self.window / 2 {
-            self.refill();
-        }
+        let refill = self.spilled_at.is_some() && self.pending.len() <= self.window / 2;
+        off_the_runtime(|| {
+            let _ = std::fs::write(&self.acked_path, format!("{upto}\n"));
+            if refill {
+                self.refill();
+            }
+        });
     }
 
     /// Reads records from the disk back into the window, from where memory stopped.
@@ -271,6 +274,18 @@ impl Spool {
         if let Err(e) = result {
             tracing::error!(error = %e, "spool cannot be read back; its records wait for the next start");
         }
+    }
+}
+
+/// Runs `f`, which blocks on the disk, so that the runtime's other tasks (the follower's loop
+/// among them) move to another worker meanwhile; on a single-threaded runtime it just runs.
+fn off_the_runtime<R>(f: impl FnOnce() -> R) -> R {
+    let multi = tokio::runtime::Handle::try_current()
+        .is_ok_and(|h| h.runtime_flavor() == tokio::runtime::RuntimeFlavor::MultiThread);
+    if multi {
+        tokio::task::block_in_place(f)
+    } else {
+        f()
     }
 }
 
