@@ -14,6 +14,7 @@ use axum::response::{IntoResponse, Response};
 use tower::ServiceBuilder;
 use tower_http::catch_panic::CatchPanicLayer;
 use tower_http::compression::CompressionLayer;
+use tower_http::compression::predicate::{DefaultPredicate, NotForContentType, Predicate};
 use tower_http::limit::RequestBodyLimitLayer;
 use tower_http::request_id::{MakeRequestUuid, PropagateRequestIdLayer, SetRequestIdLayer};
 use tower_http::sensitive_headers::SetSensitiveRequestHeadersLayer;
@@ -49,7 +50,12 @@ pub fn with_layers(router: Router) -> Router {
             )
             .layer(PropagateRequestIdLayer::x_request_id())
             // Outside the error rewriting, so that sees bodies as the handlers made them.
-            .layer(CompressionLayer::new())
+            // Not what is compressed already: logs.zip and run.mcap (zstd chunks).
+            .layer(CompressionLayer::new().compress_when(
+                DefaultPredicate::new()
+                    .and(NotForContentType::const_new("application/zip"))
+                    .and(NotForContentType::const_new("application/octet-stream")),
+            ))
             .layer(middleware::from_fn(json_errors))
             .layer(CatchPanicLayer::custom(panic_response))
             .layer(TimeoutLayer::with_status_code(

@@ -152,3 +152,56 @@ async fn a_null_or_empty_parameter_push_gets_422() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[tokio::test]
+async fn downloads_compressed_already_are_sent_as_they_are_when_gzip_is_asked() {
+    use convoy_server::model::{RunRow, RunState};
+    let d = std::env::temp_dir().join(format!("convoy-layers-{}-identity", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    let (state, _) = AppState::open(&d, Some("tok".into())).unwrap_or_else(|e| panic!("{e}"));
+    state
+        .store
+        .insert_run(RunRow {
+            id: "run-z".into(),
+            state: RunState::Finished,
+            order: vec!["smr11".into(), "smr8".into()],
+            route: "thesis".into(),
+            preset: convoy_proto::Preset::V2,
+            created_at: 1.0,
+            started_at: Some(2.0),
+            finished_at: Some(3.0),
+        })
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let app = app(state);
+    for (path, magic) in [
+        ("/api/runs/run-z/logs.zip", &b"PK"[..]),
+        ("/api/runs/run-z/run.mcap", &b"\x89MCAP0\r\n"[..]),
+    ] {
+        let req = Request::get(path)
+            .header("authorization", "Bearer tok")
+            .header("accept-encoding", "gzip")
+            .body(Body::empty())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let resp = app
+            .clone()
+            .oneshot(req)
+            .await
+            .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(resp.status(), StatusCode::OK, "{path}");
+        assert!(
+            !resp.headers().contains_key("content-encoding"),
+            "{path}: {:?}",
+            resp.headers()
+        );
+        let bytes = axum::body::to_bytes(resp.into_body(), 1 << 24)
+            .await
+            .unwrap_or_else(|e| panic!("{path}: {e}"));
+        assert!(
+            bytes.starts_with(magic),
+            "{path}: {:?}",
+            &bytes[..8.min(bytes.len())]
+        );
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
