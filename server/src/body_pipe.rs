@@ -84,3 +84,30 @@ pub fn pipe(
     });
     Body::from_stream(futures_util::stream::poll_fn(move |cx| rx.poll_recv(cx)))
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[tokio::test]
+    async fn a_body_is_sent_whole_in_chunks_and_a_failure_breaks_it_off() {
+        let whole = pipe("whole".into(), |mut w| {
+            for i in 0..100_000u32 {
+                w.write_all(&i.to_le_bytes())?;
+            }
+            Ok(w.finish()?)
+        });
+        let bytes = axum::body::to_bytes(whole, 1 << 22).await;
+        assert_eq!(bytes.map(|b| b.len()).ok(), Some(400_000));
+
+        let broken = pipe("broken".into(), |mut w| {
+            w.write_all(&[7; 3 * CHUNK_BYTES])?;
+            Err("the store went away".into())
+        });
+        let got = axum::body::to_bytes(broken, 1 << 22).await;
+        assert!(
+            got.is_err(),
+            "a body whose writer failed must not end as if whole"
+        );
+    }
+}
