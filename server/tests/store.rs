@@ -8,7 +8,7 @@ use convoy_proto::wire::{
     EventKind, EventRecord, RecordBody, Role, SeqRecord, StreamEnd, StreamKind,
 };
 use convoy_server::model::{RunRow, RunState};
-use convoy_server::store::{EventRow, Held, Store, StoreUrl};
+use convoy_server::store::{EventRow, Held, Page, Store, StoreUrl};
 
 fn ok<T, E: std::fmt::Display>(r: Result<T, E>) -> T {
     r.unwrap_or_else(|e| panic!("{e}"))
@@ -355,6 +355,51 @@ async fn record_ends(store: &Store) {
     );
 }
 
+/// A stream longer than a page reads back whole, and page by page in seq order, each page at
+/// most its limit, the last one without a next.
+async fn pages(store: &Store) {
+    let run = "run-pages".to_string();
+    let n = 3 * u64::from(Page::LIMIT) + 7;
+    let batch: Vec<SeqRecord> = (0..n).map(event).collect();
+    let answer = ok(store
+        .queue_records(run.clone(), "smr8".into(), StreamKind::Event, batch)
+        .await);
+    assert_eq!(ok(answer.await), Some(n - 1));
+    let whole = ok(store
+        .records(run.clone(), "smr8".into(), StreamKind::Event)
+        .await);
+    assert_eq!(
+        whole.iter().map(|r| r.seq).collect::<Vec<_>>(),
+        (0..n).collect::<Vec<_>>()
+    );
+    let (mut page, mut seen, mut pages) = (Some(Page::first()), Vec::new(), 0);
+    while let Some(p) = page {
+        let got = ok(store
+            .records_page(run.clone(), "smr8".into(), StreamKind::Event, p)
+            .await);
+        assert!(got.records.len() <= Page::LIMIT as usize);
+        seen.extend(got.records.iter().map(|r| r.seq));
+        page = got.next;
+        pages += 1;
+    }
+    assert_eq!(seen, (0..n).collect::<Vec<_>>());
+    assert_eq!(pages, 4);
+    // From the middle on, and nothing past the end.
+    let mid = ok(store
+        .records_page(
+            run.clone(),
+            "smr8".into(),
+            StreamKind::Event,
+            Page::after(n - 3),
+        )
+        .await);
+    assert_eq!(
+        mid.records.iter().map(|r| r.seq).collect::<Vec<_>>(),
+        [n - 2, n - 1]
+    );
+    assert_eq!(mid.next, None);
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sqlite_keeps_what_it_is_given() {
     let dir = common::temp_dir("store-sqlite");
@@ -365,6 +410,7 @@ async fn sqlite_keeps_what_it_is_given() {
     holds(&ok(Store::connect(&url).await)).await;
     tokens_and_sessions(&ok(Store::connect(&url).await)).await;
     record_ends(&ok(Store::connect(&url).await)).await;
+    pages(&ok(Store::connect(&url).await)).await;
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -380,6 +426,7 @@ async fn postgres_keeps_what_it_is_given() {
     holds(&ok(Store::connect(&url).await)).await;
     tokens_and_sessions(&ok(Store::connect(&url).await)).await;
     record_ends(&ok(Store::connect(&url).await)).await;
+    pages(&ok(Store::connect(&url).await)).await;
     // Two replicas starting runs that share a robot at the same moment: one of them starts.
     let (a, b) = (
         ok(Store::connect(&url).await),
