@@ -1,8 +1,9 @@
 //! `convoy bench spool`: an agent cut off from its server for hours. It records H hours of a
 //! follower at 10 Hz (scans, steps, 100 Hz odometry, from a simulated thesis run) as fast as its
 //! spool takes them, with no server to send to, and prints its resident memory meanwhile; then
-//! a server comes up on the address it keeps trying, and it prints how long the agent took to
-//! deliver everything and whether every record arrived (counts from the store).
+//! `convoy server` comes up, as a process of its own, on the address the agent keeps trying,
+//! and it prints how long the agent took to deliver everything, its memory meanwhile, and
+//! whether every record arrived (counts from the store).
 
 use std::time::{Duration, Instant};
 
@@ -13,6 +14,8 @@ use convoy_agent::uplink::{Uplink, UplinkConfig};
 use convoy_proto::wire::{OdometryRecord, RecordBody, Role, StreamKind};
 use convoy_proto::{Preset, ScanRecord};
 use convoy_server::model::{RunRow, RunState};
+use convoy_server::store::Store;
+use std::path::Path;
 
 #[derive(Debug, Args)]
 pub(crate) struct BenchSpoolArgs {
@@ -125,22 +128,23 @@ pub(crate) fn run(args: &BenchSpoolArgs) -> anyhow::Result<()> {
     rt.block_on(bench(args))
 }
 
-/// The server's state (not serving yet): an agent token for the robot and a run it is in,
-/// whose records the server will take.
-async fn server_state(dir: &std::path::Path) -> anyhow::Result<(convoy_server::Shared, String)> {
-    let (state, _) = convoy_server::AppState::open_with(
-        &dir.join("server"),
-        convoy_server::ServerOptions {
-            operator_token: Some("bench-operator".into()),
-            // The backlog of an hour comes as fast as the store takes it.
-            intake: convoy_server::intake::IntakeConfig::scan_multiple(100_000.0),
-            ..convoy_server::ServerOptions::default()
-        },
-    )
-    .map_err(anyhow::Error::msg)?;
-    let token = state.add_agent_token(ROBOT).await?;
-    state
-        .store
+/// The server's data (it is not running yet): an agent token for the robot, made the way an
+/// operator makes one (`convoy server token add`), and a run the robot is in.
+async fn server_data(data: &Path) -> anyhow::Result<String> {
+    let out = std::process::Command::new(std::env::current_exe()?)
+        .args(["server", "token", "add", ROBOT, "--agent", ROBOT, "--data"])
+        .arg(data)
+        .env("RUST_LOG", "warn")
+        .output()?;
+    if !out.status.success() {
+        bail!(
+            "convoy server token add: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+    }
+    let token = String::from_utf8_lossy(&out.stdout).trim().to_string();
+    let store = Store::open(&data.join("convoy.sqlite"))?;
+    store
         .insert_run(RunRow {
             id: RUN.into(),
             state: RunState::Created,
@@ -152,14 +156,61 @@ async fn server_state(dir: &std::path::Path) -> anyhow::Result<(convoy_server::S
             finished_at: None,
         })
         .await?;
-    Ok((state, token))
+    Ok(token)
+}
+
+/// `convoy server` on `data` at `addr`, its own process, stopped when dropped.
+struct Server(std::process::Child);
+
+impl Server {
+    fn start(data: &Path, addr: std::net::SocketAddr) -> anyhow::Result<Self> {
+        let child = std::process::Command::new(std::env::current_exe()?)
+            // The backlog of an hour comes as fast as the store takes it.
+            .args(["server", "--intake-multiple", "100000", "--bind"])
+            .arg(addr.to_string())
+            .arg("--data")
+            .arg(data)
+            .env("RUST_LOG", "warn")
+            .stdout(std::process::Stdio::null())
+            .spawn()?;
+        Ok(Self(child))
+    }
+}
+
+impl Drop for Server {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
+/// Per stream, the records of the run the store holds.
+async fn stored(
+    store: &Store,
+    produced: &[(StreamKind, u64); 3],
+) -> anyhow::Result<Vec<(StreamKind, u64)>> {
+    let tally = store.record_tally(RUN.into()).await?;
+    Ok(produced
+        .iter()
+        .map(|(k, _)| {
+            (
+                *k,
+                tally
+                    .iter()
+                    .filter(|t| t.stream == *k)
+                    .map(|t| t.stored)
+                    .sum(),
+            )
+        })
+        .collect())
 }
 
 async fn bench(args: &BenchSpoolArgs) -> anyhow::Result<()> {
     let sample = sample()?;
     let dir = std::env::temp_dir().join(format!("convoy-bench-spool-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let (state, token) = server_state(&dir).await?;
+    let data = dir.join("server");
+    let token = server_data(&data).await?;
     // The server's address, not listening yet: the agent is cut off.
     let addr = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
     let mut uplink = Uplink::start(
@@ -174,36 +225,22 @@ async fn bench(args: &BenchSpoolArgs) -> anyhow::Result<()> {
         },
         Logs::open(None, true)?,
     )?;
-    let (produced, made_s, rss_before, mut peak) = cut_off(&mut uplink, &sample, args.hours).await;
+    let (produced, made_s, rss_before, cut_peak) = cut_off(&mut uplink, &sample, args.hours).await;
     if !args.json {
         println!(
-            "cut off: {} h of records ({} scans, {} steps, {} odometry) made in {made_s:.0} s; agent RSS {rss_before:.1} MB before, peak {peak:.1} MB",
+            "cut off: {} h of records ({} scans, {} steps, {} odometry) made in {made_s:.0} s; agent RSS {rss_before:.1} MB before, peak {cut_peak:.1} MB",
             args.hours, produced[0].1, produced[1].1, produced[2].1
         );
     }
-    // The server comes up where the agent keeps trying.
-    let listener = tokio::net::TcpListener::bind(addr).await?;
-    let (stop_tx, stop_rx) = tokio::sync::oneshot::channel::<()>();
-    let server = tokio::spawn(convoy_server::serve(listener, state.clone(), async move {
-        let _ = stop_rx.await;
-    }));
+    // The server comes up, as a process of its own, where the agent keeps trying; this
+    // process is the agent alone, and reads the store only to count.
+    let server = Server::start(&data, addr)?;
+    let store = Store::open(&data.join("convoy.sqlite"))?;
     let t1 = Instant::now();
     let deadline = t1 + Duration::from_secs_f64(600.0 * args.hours.max(0.1));
+    let mut peak = rss_mb();
     let stored = loop {
-        let tally = state.store.record_tally(RUN.into()).await?;
-        let stored: Vec<(StreamKind, u64)> = produced
-            .iter()
-            .map(|(k, _)| {
-                (
-                    *k,
-                    tally
-                        .iter()
-                        .filter(|t| t.stream == *k)
-                        .map(|t| t.stored)
-                        .sum(),
-                )
-            })
-            .collect();
+        let stored = stored(&store, &produced).await?;
         peak = peak.max(rss_mb());
         if stored.iter().zip(&produced).all(|(s, p)| s.1 >= p.1) || Instant::now() > deadline {
             break stored;
@@ -212,8 +249,7 @@ async fn bench(args: &BenchSpoolArgs) -> anyhow::Result<()> {
     };
     let delivered_s = t1.elapsed().as_secs_f64();
     uplink.close(Duration::from_secs(5)).await;
-    let _ = stop_tx.send(());
-    let _ = server.await;
+    drop(server);
     let whole = stored.iter().zip(&produced).all(|(s, p)| s.1 == p.1);
     let figures = serde_json::json!({
         "hours": args.hours,
@@ -223,13 +259,14 @@ async fn bench(args: &BenchSpoolArgs) -> anyhow::Result<()> {
         "made_s": made_s,
         "delivered_s": delivered_s,
         "rss_before_mb": rss_before,
-        "rss_peak_mb": peak,
+        "rss_peak_cut_off_mb": cut_peak,
+        "rss_peak_delivering_mb": peak,
     });
     if args.json {
         println!("{figures}");
     } else {
         println!(
-            "back online: delivered in {delivered_s:.0} s; stored {stored:?}; every record delivered: {whole}; process RSS peak {peak:.1} MB (the server included)"
+            "back online: delivered in {delivered_s:.0} s; stored {stored:?}; every record delivered: {whole}; agent RSS peak while delivering {peak:.1} MB (the server is a process of its own)"
         );
     }
     let _ = std::fs::remove_dir_all(&dir);
