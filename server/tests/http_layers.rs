@@ -18,6 +18,14 @@ fn app_in(name: &str) -> (axum::Router, std::path::PathBuf) {
     (app(state), d)
 }
 
+/// One request through a clone of the app.
+async fn send(app: &axum::Router, req: Request<Body>) -> axum::response::Response {
+    app.clone()
+        .oneshot(req)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
 async fn body_json(resp: axum::response::Response) -> Value {
     let bytes = axum::body::to_bytes(resp.into_body(), 1 << 20)
         .await
@@ -141,11 +149,7 @@ async fn a_null_or_empty_parameter_push_gets_422() {
             .header("content-type", "application/json")
             .body(Body::from(body))
             .unwrap_or_else(|e| panic!("{e}"));
-        let resp = app
-            .clone()
-            .oneshot(req)
-            .await
-            .unwrap_or_else(|e| panic!("{e}"));
+        let resp = send(&app, req).await;
         assert_eq!(resp.status(), StatusCode::UNPROCESSABLE_ENTITY, "{body:?}");
         let v = body_json(resp).await;
         assert_eq!(v["field"], "params", "{body:?}: {v}");
@@ -183,11 +187,7 @@ async fn downloads_compressed_already_are_sent_as_they_are_when_gzip_is_asked() 
             .header("accept-encoding", "gzip")
             .body(Body::empty())
             .unwrap_or_else(|e| panic!("{e}"));
-        let resp = app
-            .clone()
-            .oneshot(req)
-            .await
-            .unwrap_or_else(|e| panic!("{e}"));
+        let resp = send(&app, req).await;
         assert_eq!(resp.status(), StatusCode::OK, "{path}");
         assert!(
             !resp.headers().contains_key("content-encoding"),
