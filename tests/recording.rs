@@ -279,3 +279,22 @@ fn a_demo_runs_mcap_holds_what_the_server_stored_and_replays_exactly() {
     check_replay(&mcap, &scans);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `convoy bench download` on a short run: the store read page by page (the odometry spans
+/// several pages), run.mcap and logs.zip streamed by `convoy server` in its own process, each
+/// download holding every stored record, counted per robot and stream.
+#[test]
+fn a_streamed_download_holds_every_stored_record() {
+    let v = common::convoy_json(&["bench", "download", "--hours", "0.01", "--json"]);
+    let stored = v["records"].as_u64().unwrap_or(0);
+    // 36 s of four robots: three followers' scans and steps at 10 Hz, everyone's odometry.
+    assert!(stored > 15_000, "{v}");
+    for file in ["run.mcap", "logs.zip"] {
+        assert_eq!(v[file]["every_record"], true, "{file}: {v}");
+        assert_eq!(v[file]["records"], "complete", "{file}: {v}");
+        assert!(
+            v[file]["bytes"].as_u64().unwrap_or(0) > 100_000,
+            "{file}: {v}"
+        );
+    }
+}
