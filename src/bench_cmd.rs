@@ -15,6 +15,7 @@ use convoy_server::store::StoreUrl;
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::scenario;
+use convoy_wiring::process::Killed;
 use convoy_wiring::virtual_convoy::{AgentFiles, spawn_server_agents};
 use futures_util::StreamExt;
 use serde_json::{Value, json};
@@ -66,22 +67,9 @@ fn cpu_ticks(pid: u32) -> Option<u64> {
     Some(f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?)
 }
 
-/// Resident memory of a process now, in MB.
+/// Resident memory of a process now, in MiB.
 fn rss_mb(pid: u32) -> Option<f64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = status.lines().find(|l| l.starts_with("VmRSS:"))?;
-    let kb: f64 = line.split_whitespace().nth(1)?.parse().ok()?;
-    Some(kb / 1024.0)
-}
-
-/// A child process, killed when dropped.
-struct Child(std::process::Child);
-
-impl Drop for Child {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
+    Some(convoy_wiring::process::status_kb(pid, "VmRSS:")? / 1024.0)
 }
 
 /// Agent tokens for `robots`, added over the admin API (the bench's token is the server's).
@@ -100,7 +88,7 @@ async fn add_tokens(addr: SocketAddr, robots: &[String]) -> anyhow::Result<Vec<S
 
 /// The load process: its questions and answers over stdin/stdout (see `convoy bench load`).
 struct Load {
-    child: Child,
+    child: Killed,
     stdin: std::process::ChildStdin,
     lines: std::sync::mpsc::Receiver<String>,
 }
@@ -140,7 +128,7 @@ impl Load {
             }
         });
         Ok(Self {
-            child: Child(child),
+            child: Killed(child),
             stdin,
             lines,
         })
@@ -472,7 +460,7 @@ async fn start_server(
     exe: &Path,
     data: &Path,
     store: Option<&StoreUrl>,
-) -> anyhow::Result<(Child, SocketAddr)> {
+) -> anyhow::Result<(Killed, SocketAddr)> {
     let addr = std::net::TcpListener::bind("127.0.0.1:0")?.local_addr()?;
     let mut cmd = std::process::Command::new(exe);
     cmd.args(["server", "--bind", &addr.to_string(), "--data"])
@@ -480,7 +468,7 @@ async fn start_server(
     if let Some(StoreUrl::Postgres(url)) = store {
         cmd.args(["--store", url]);
     }
-    let server = Child(
+    let server = Killed(
         cmd.env("CONVOY_TOKEN", TOKEN)
             .stdout(std::process::Stdio::null())
             .spawn()

@@ -19,6 +19,7 @@ use convoy_server::model::{RunRow, RunState};
 use convoy_server::store::Store;
 use convoy_sim::lockstep::{self, SimConfig};
 use convoy_sim::scenario;
+use convoy_wiring::process::Killed;
 
 #[derive(Debug, Args)]
 pub(crate) struct BenchDownloadArgs {
@@ -230,12 +231,7 @@ fn make_store(
 
 /// A line of /proc/PID/status in MB (Linux; None elsewhere).
 fn status_mb(pid: u32, key: &str) -> Option<f64> {
-    std::fs::read_to_string(format!("/proc/{pid}/status"))
-        .ok()?
-        .lines()
-        .find_map(|l| l.strip_prefix(key))
-        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        .map(|kb| kb / 1000.0)
+    Some(convoy_wiring::process::status_kb(pid, key)? / 1000.0)
 }
 
 /// The server's RSS sampled on a thread of its own while a download goes: the highest seen.
@@ -365,17 +361,7 @@ fn zip_counts(
     Ok(out)
 }
 
-/// The running server, stopped when dropped.
-struct Server(std::process::Child);
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
-}
-
-fn start_server(dir: &Path) -> anyhow::Result<(Server, u16)> {
+fn start_server(dir: &Path) -> anyhow::Result<(Killed, u16)> {
     let port = std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port();
@@ -386,7 +372,7 @@ fn start_server(dir: &Path) -> anyhow::Result<(Server, u16)> {
         .env("RUST_LOG", "warn")
         .stdout(std::process::Stdio::null())
         .spawn()?;
-    let server = Server(child);
+    let server = Killed(child);
     let deadline = Instant::now() + Duration::from_secs(60);
     let probe = dir.join("probe.json");
     loop {
@@ -459,7 +445,7 @@ fn bench(args: &BenchDownloadArgs, dir: &Path) -> anyhow::Result<()> {
         args.hours, args.robots
     );
     let (server, port) = start_server(dir)?;
-    let pid = server.0.id();
+    let pid = server.id();
     let robots: Vec<String> = samples.iter().map(|r| r.id.clone()).collect();
     let mut figures = serde_json::json!({
         "hours": args.hours, "robots": args.robots, "records": total, "store_mb": store_mb,

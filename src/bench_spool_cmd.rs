@@ -15,6 +15,7 @@ use convoy_proto::wire::{OdometryRecord, RecordBody, Role, StreamKind};
 use convoy_proto::{Preset, ScanRecord};
 use convoy_server::model::{RunRow, RunState};
 use convoy_server::store::Store;
+use convoy_wiring::process::Killed;
 use std::path::Path;
 
 #[derive(Debug, Args)]
@@ -34,14 +35,7 @@ const RUN: &str = "run-bench-spool";
 
 /// This process's resident memory now, in MB (Linux; 0 elsewhere).
 fn rss_mb() -> f64 {
-    std::fs::read_to_string("/proc/self/status")
-        .ok()
-        .and_then(|s| {
-            s.lines()
-                .find_map(|l| l.strip_prefix("VmRSS:"))
-                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
-        })
-        .map_or(0.0, |kb| kb / 1000.0)
+    convoy_wiring::process::status_kb(std::process::id(), "VmRSS:").map_or(0.0, |kb| kb / 1000.0)
 }
 
 /// One follower's records of a simulated thesis run, to repeat: scans, steps, odometry.
@@ -160,28 +154,17 @@ async fn server_data(data: &Path) -> anyhow::Result<String> {
 }
 
 /// `convoy server` on `data` at `addr`, its own process, stopped when dropped.
-struct Server(std::process::Child);
-
-impl Server {
-    fn start(data: &Path, addr: std::net::SocketAddr) -> anyhow::Result<Self> {
-        let child = std::process::Command::new(std::env::current_exe()?)
-            // The backlog of an hour comes as fast as the store takes it.
-            .args(["server", "--intake-multiple", "100000", "--bind"])
-            .arg(addr.to_string())
-            .arg("--data")
-            .arg(data)
-            .env("RUST_LOG", "warn")
-            .stdout(std::process::Stdio::null())
-            .spawn()?;
-        Ok(Self(child))
-    }
-}
-
-impl Drop for Server {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
-    }
+fn start_server(data: &Path, addr: std::net::SocketAddr) -> anyhow::Result<Killed> {
+    let child = std::process::Command::new(std::env::current_exe()?)
+        // The backlog of an hour comes as fast as the store takes it.
+        .args(["server", "--intake-multiple", "100000", "--bind"])
+        .arg(addr.to_string())
+        .arg("--data")
+        .arg(data)
+        .env("RUST_LOG", "warn")
+        .stdout(std::process::Stdio::null())
+        .spawn()?;
+    Ok(Killed(child))
 }
 
 /// Per stream, the records of the run the store holds.
@@ -234,7 +217,7 @@ async fn bench(args: &BenchSpoolArgs) -> anyhow::Result<()> {
     }
     // The server comes up, as a process of its own, where the agent keeps trying; this
     // process is the agent alone, and reads the store only to count.
-    let server = Server::start(&data, addr)?;
+    let server = start_server(&data, addr)?;
     let store = Store::open(&data.join("convoy.sqlite"))?;
     let t1 = Instant::now();
     let deadline = t1 + Duration::from_secs_f64(600.0 * args.hours.max(0.1));

@@ -15,6 +15,8 @@ use convoy_proto::FollowerParams;
 use convoy_sim::devices::{DeviceConfig, Endpoint, LidarVia, VirtualWorld};
 use convoy_sim::lockstep::{Settle, SimConfig, SimOutput};
 
+use crate::process::Killed;
+
 /// Why a devices run failed.
 #[derive(Debug, thiserror::Error)]
 pub enum DevicesError {
@@ -81,7 +83,7 @@ enum AgentRun {
     Task(tokio::task::JoinHandle<Result<AgentReport, DevicesError>>),
     Process {
         robot: String,
-        child: ChildGuard,
+        child: Killed,
         kill_at_s: f64,
         watch: Option<usize>,
         killed_at_s: Option<f64>,
@@ -97,22 +99,6 @@ impl AgentRun {
                 child, killed_at_s, ..
             } => killed_at_s.is_some() || child.exited(),
         }
-    }
-}
-
-/// Kills and reaps the child when dropped, so no agent outlives its run.
-struct ChildGuard(std::process::Child);
-
-impl ChildGuard {
-    fn exited(&mut self) -> bool {
-        !matches!(self.0.try_wait(), Ok(None))
-    }
-}
-
-impl Drop for ChildGuard {
-    fn drop(&mut self) {
-        let _ = self.0.kill();
-        let _ = self.0.wait();
     }
 }
 
@@ -132,7 +118,7 @@ fn spawn_agent_process(
     leader: bool,
     cfg: &SimConfig,
     dir: &std::path::Path,
-) -> Result<ChildGuard, DevicesError> {
+) -> Result<Killed, DevicesError> {
     let process = |detail: String| DevicesError::Process {
         robot: ep.robot.clone(),
         detail,
@@ -163,7 +149,7 @@ fn spawn_agent_process(
     let child = cmd
         .spawn()
         .map_err(|e| process(format!("{}: {e}", opts.agent_exe.display())))?;
-    Ok(ChildGuard(child))
+    Ok(Killed(child))
 }
 
 /// Runs `cfg` behind virtual devices as `opts` says.
