@@ -36,8 +36,17 @@ fn run_info(bytes: &[u8]) -> Result<RunInfo, RecordError> {
     )))
 }
 
-/// How many records each topic of an MCAP holds: its messages, and on the batched topics
-/// (odometry, ground truth) their samples. Every message is read, one at a time.
+/// `/ROBOT/odometry` as written now (ten samples) or before (one).
+#[derive(serde::Deserialize)]
+#[serde(untagged)]
+enum OdometryMessage {
+    Batch(OdometryBatch),
+    One(convoy_proto::wire::OdometryRecord),
+}
+
+/// How many records each topic of an MCAP holds: its messages, a JSON message with a
+/// `samples` list (odometry, ground truth) counting its samples. Every message is read, one at
+/// a time.
 pub fn sample_counts(bytes: &[u8]) -> Result<std::collections::BTreeMap<String, u64>, RecordError> {
     #[derive(serde::Deserialize)]
     struct Batched {
@@ -47,9 +56,7 @@ pub fn sample_counts(bytes: &[u8]) -> Result<std::collections::BTreeMap<String, 
     for message in mcap::MessageStream::new(bytes)? {
         let m = message?;
         let topic = m.channel.topic.as_str();
-        let batched = m.channel.message_encoding == "json"
-            && (topic.ends_with("/odometry") || topic.ends_with("/ground_truth"));
-        let n = if batched {
+        let n = if m.channel.message_encoding == "json" {
             serde_json::from_slice::<Batched>(&m.data).map_or(1, |b| b.samples.len() as u64)
         } else {
             1
@@ -119,16 +126,10 @@ pub fn read(bytes: &[u8]) -> Result<Recording, RecordError> {
                         }
                     }
                     "record" => r.steps.push(parse(topic, data)?),
-                    "odometry" => {
-                        let value: serde_json::Value = parse(topic, data)?;
-                        // Written before odometry went ten samples to a message: one sample.
-                        if value.get("samples").is_some() {
-                            let batch: OdometryBatch = parse(topic, data)?;
-                            r.odometry.extend(batch.samples);
-                        } else {
-                            r.odometry.push(parse(topic, data)?);
-                        }
-                    }
+                    "odometry" => match parse(topic, data)? {
+                        OdometryMessage::Batch(b) => r.odometry.extend(b.samples),
+                        OdometryMessage::One(o) => r.odometry.push(o),
+                    },
                     // Written before as foxglove.PoseInFrame, which has no time of its own.
                     "ground_truth" if m.channel.message_encoding == "json" => {
                         let batch: TruthBatch = parse(topic, data)?;

@@ -75,13 +75,13 @@ fn items(rec: &Recording) -> Vec<(u64, Item<'_>)> {
 
 /// The leader's path in the world, thinned to points `PATH_SPACING_M` apart as its poses come.
 #[derive(Debug, Clone, Default)]
-pub struct PathThinner {
+struct PathThinner {
     points: Vec<Pose2>,
 }
 
 impl PathThinner {
     /// Takes the pose if it is `PATH_SPACING_M` from the last one kept.
-    pub fn push(&mut self, p: Pose2) {
+    fn push(&mut self, p: Pose2) {
         if self
             .points
             .last()
@@ -91,7 +91,7 @@ impl PathThinner {
         }
     }
 
-    pub fn points(&self) -> &[Pose2] {
+    fn points(&self) -> &[Pose2] {
         &self.points
     }
 }

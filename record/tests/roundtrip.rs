@@ -86,3 +86,50 @@ fn garbage_is_refused_with_a_reason() {
         assert!(e.is_err(), "{bytes:?}");
     }
 }
+
+#[test]
+fn odometry_written_one_sample_a_message_as_before_reads_back() {
+    let mut rec = Recording::new("run-old".into(), "fwd 1".into());
+    rec.robots = vec![RobotRecording {
+        id: "smr11".into(),
+        role: Some(Role::Leader),
+        ..RobotRecording::default()
+    }];
+    let odometry: Vec<OdometryRecord> = (0..3)
+        .map(|i| OdometryRecord {
+            time_s: 10.0 + f64::from(i) * 0.01,
+            pose: Pose2::new(0.001 * f64::from(i), 0.0, 0.0),
+            velocity_mps: 0.1,
+        })
+        .collect();
+    let info = serde_json::to_string(&rec.info()).unwrap_or_else(|e| panic!("{e}"));
+    let mut w =
+        mcap::Writer::new(std::io::Cursor::new(Vec::new())).unwrap_or_else(|e| panic!("{e}"));
+    w.write_metadata(&mcap::records::Metadata {
+        name: "convoy".into(),
+        metadata: std::collections::BTreeMap::from([("run".to_string(), info)]),
+    })
+    .unwrap_or_else(|e| panic!("{e}"));
+    let schema = w
+        .add_schema("OdometryRecord", "jsonschema", b"{}")
+        .unwrap_or_else(|e| panic!("{e}"));
+    let channel = w
+        .add_channel(schema, "/smr11/odometry", "json", &Default::default())
+        .unwrap_or_else(|e| panic!("{e}"));
+    for (i, o) in odometry.iter().enumerate() {
+        let t = (o.time_s * 1e9) as u64;
+        let header = mcap::records::MessageHeader {
+            channel_id: channel,
+            sequence: i as u32,
+            log_time: t,
+            publish_time: t,
+        };
+        let data = serde_json::to_vec(o).unwrap_or_else(|e| panic!("{e}"));
+        w.write_to_known_channel(&header, &data)
+            .unwrap_or_else(|e| panic!("{e}"));
+    }
+    w.finish().unwrap_or_else(|e| panic!("{e}"));
+    let bytes = w.into_inner().into_inner();
+    let back = convoy_record::mcap_in::read(&bytes).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(back.robots[0].odometry, odometry);
+}

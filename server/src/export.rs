@@ -45,7 +45,8 @@ pub async fn robot_file_text(
     })
 }
 
-fn attachment(name: &str, mime: &'static str, body: Vec<u8>) -> Response {
+/// A download named `name`: its bytes, or a body written while it is sent.
+fn attachment(name: &str, mime: &'static str, body: impl Into<Body>) -> Response {
     (
         [
             (header::CONTENT_TYPE, mime.to_string()),
@@ -54,7 +55,7 @@ fn attachment(name: &str, mime: &'static str, body: Vec<u8>) -> Response {
                 format!("attachment; filename=\"{name}\""),
             ),
         ],
-        body,
+        body.into(),
     )
         .into_response()
 }
@@ -186,17 +187,7 @@ pub async fn run_json(s: &Shared, run: &RunRow, records: &RecordsState) -> Resul
 /// A download written while it is sent, with its records state in the `X-Convoy-Records`
 /// header.
 fn streamed(name: &str, mime: &'static str, body: Body, state: &RecordsState) -> Response {
-    let mut r = (
-        [
-            (header::CONTENT_TYPE, mime.to_string()),
-            (
-                header::CONTENT_DISPOSITION,
-                format!("attachment; filename=\"{name}\""),
-            ),
-        ],
-        body,
-    )
-        .into_response();
+    let mut r = attachment(name, mime, body);
     if let Ok(v) = HeaderValue::from_str(&state.header_value()) {
         r.headers_mut().insert(record_state::HEADER, v);
     }
