@@ -2,7 +2,8 @@
 """Reads every message of an MCAP with the independent Python readers (PyPI's `mcap` and
 `mcap-protobuf-support`) and prints one JSON object: per topic its schema name and encoding,
 message encoding, how many messages, how many decoded, and how many samples (a JSON message
-with a `samples` list counts its samples, any other one). Used by tests/recording.rs."""
+of samples in columns, a `time_s` list, counts its samples, as does one with a `samples` list,
+written before; any other one counts one). Used by tests/recording.rs."""
 import json
 import sys
 
@@ -31,7 +32,12 @@ def main(path):
             t["messages"] += 1
             if channel.message_encoding == "json":
                 value = json.loads(message.data)
-                t["samples"] += len(value["samples"]) if isinstance(value.get("samples"), list) else 1
+                if isinstance(value.get("time_s"), list):
+                    t["samples"] += len(value["time_s"])
+                elif isinstance(value.get("samples"), list):
+                    t["samples"] += len(value["samples"])
+                else:
+                    t["samples"] += 1
             else:
                 decode = decoder.decoder_for(channel.message_encoding, schema)
                 proto = decode(message.data)

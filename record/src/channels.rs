@@ -17,7 +17,7 @@ use serde_json::Value;
 use utoipa::ToSchema;
 
 use crate::model::{
-    OdometryBatch, ParamVersion, RecordedEvent, ScanInput, TruePose, TruthBatch, Versioned,
+    OdometryColumns, ParamVersion, RecordedEvent, ScanInput, TruePose, TruthColumns, Versioned,
 };
 use crate::schema::json_schema;
 
@@ -96,12 +96,6 @@ fn stamp(log_ns: u64) -> Option<Timestamp> {
     Some(Timestamp::new(sec, (log_ns % 1_000_000_000) as u32))
 }
 
-/// A batch's JSON ([`OdometryBatch`], [`TruthBatch`]) from borrowed samples.
-#[derive(Serialize)]
-struct Samples<'a, T> {
-    samples: &'a [T],
-}
-
 pub(crate) fn log_json(channel: &RawChannel, log_ns: u64, value: &impl Serialize) {
     if let Ok(bytes) = serde_json::to_vec(value) {
         channel.log_with_meta(&bytes, meta(log_ns));
@@ -166,14 +160,14 @@ impl Channels {
             id: id.to_string(),
             scan: ChannelBuilder::new(topic("scan")).context(ctx).build(),
             target: ChannelBuilder::new(topic("target")).context(ctx).build(),
-            ground_truth: json_channel::<TruthBatch>(ctx, &topic("ground_truth"), &[])?,
+            ground_truth: json_channel::<TruthColumns>(ctx, &topic("ground_truth"), &[])?,
             input: json_channel::<ScanInput>(ctx, &topic("input"), &["seq", "param_version"])?,
             record: json_channel::<FollowerRecord>(
                 ctx,
                 &topic("record"),
                 &["seq", "param_version"],
             )?,
-            odometry: json_channel::<OdometryBatch>(ctx, &topic("odometry"), &[])?,
+            odometry: json_channel::<OdometryColumns>(ctx, &topic("odometry"), &[])?,
             telemetry: json_channel::<Telemetry>(ctx, &topic("telemetry"), &[])?,
             mount_at_ns: AtomicU64::new(u64::MAX),
         });
@@ -248,7 +242,7 @@ impl Channels {
     /// (its transforms go on `/tf`, [`Self::transforms`]).
     pub fn odometry(&self, k: usize, log_ns: u64, samples: &[OdometryRecord]) {
         if let Some(r) = self.robot(k) {
-            log_json(&r.odometry, log_ns, &Samples { samples });
+            log_json(&r.odometry, log_ns, &OdometryColumns::from_samples(samples));
         }
     }
 
@@ -293,7 +287,11 @@ impl Channels {
     /// last one's log time.
     pub fn ground_truth(&self, k: usize, log_ns: u64, samples: &[TruePose]) {
         if let Some(r) = self.robot(k) {
-            log_json(&r.ground_truth, log_ns, &Samples { samples });
+            log_json(
+                &r.ground_truth,
+                log_ns,
+                &TruthColumns::from_samples(samples),
+            );
         }
     }
 

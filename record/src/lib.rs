@@ -17,8 +17,8 @@ pub mod model;
 pub mod schema;
 
 pub use model::{
-    OdometryBatch, ParamVersion, RecordedEvent, Recording, RobotRecording, TruePose, TruthBatch,
-    Versioned,
+    OdometryColumns, ParamVersion, RecordedEvent, Recording, RobotRecording, TruePose,
+    TruthColumns, Versioned,
 };
 
 /// Why a recording could not be written or read.

@@ -11,8 +11,10 @@ use crate::channels::METADATA_NAME;
 use foxglove::Decode as _;
 
 use crate::model::{
-    OdometryBatch, Recording, RobotRecording, RunInfo, ScanInput, TruthBatch, Versioned,
+    OdometryColumns, Recording, RobotRecording, RunInfo, ScanInput, TruePose, TruthColumns,
+    Versioned,
 };
+use convoy_proto::wire::OdometryRecord;
 
 fn parse<T: DeserializeOwned>(topic: &str, data: &[u8]) -> Result<T, RecordError> {
     serde_json::from_slice(data).map_err(|e| RecordError::Format(format!("{topic}: {e}")))
@@ -36,28 +38,48 @@ fn run_info(bytes: &[u8]) -> Result<RunInfo, RecordError> {
     )))
 }
 
-/// `/ROBOT/odometry` as written now (ten samples) or before (one).
+/// `/ROBOT/odometry` as written now (samples in columns) or before (ten samples a message
+/// as a list, or one a message).
 #[derive(serde::Deserialize)]
 #[serde(untagged)]
 enum OdometryMessage {
-    Batch(OdometryBatch),
-    One(convoy_proto::wire::OdometryRecord),
+    Columns(OdometryColumns),
+    Rows { samples: Vec<OdometryRecord> },
+    One(OdometryRecord),
 }
 
-/// How many records each topic of an MCAP holds: its messages, a JSON message with a
-/// `samples` list (odometry, ground truth) counting its samples. Every message is read, one at
-/// a time.
+/// `/ROBOT/ground_truth` as written now (in columns) or before (ten poses a message as a list).
+#[derive(serde::Deserialize)]
+#[serde(untagged)]
+enum TruthMessage {
+    Columns(TruthColumns),
+    Rows { samples: Vec<TruePose> },
+}
+
+/// The samples of a batch in columns, or why they do not line up.
+fn unzip<T>(topic: &str, samples: Option<Vec<T>>) -> Result<Vec<T>, RecordError> {
+    samples.ok_or_else(|| RecordError::Format(format!("{topic}: columns of different lengths")))
+}
+
+/// How many records each topic of an MCAP holds: its messages, a JSON message of samples in
+/// columns (a `time_s` list: odometry, ground truth) counting its samples, as does one with a
+/// `samples` list (written before). Every message is read, one at a time.
 pub fn sample_counts(bytes: &[u8]) -> Result<std::collections::BTreeMap<String, u64>, RecordError> {
+    use serde::de::IgnoredAny;
     #[derive(serde::Deserialize)]
-    struct Batched {
-        samples: Vec<serde::de::IgnoredAny>,
+    #[serde(untagged)]
+    enum Batched {
+        Columns { time_s: Vec<IgnoredAny> },
+        Rows { samples: Vec<IgnoredAny> },
     }
     let mut out = std::collections::BTreeMap::new();
     for message in mcap::MessageStream::new(bytes)? {
         let m = message?;
         let topic = m.channel.topic.as_str();
         let n = if m.channel.message_encoding == "json" {
-            serde_json::from_slice::<Batched>(&m.data).map_or(1, |b| b.samples.len() as u64)
+            serde_json::from_slice::<Batched>(&m.data).map_or(1, |b| match b {
+                Batched::Columns { time_s: n } | Batched::Rows { samples: n } => n.len() as u64,
+            })
         } else {
             1
         };
@@ -127,13 +149,20 @@ pub fn read(bytes: &[u8]) -> Result<Recording, RecordError> {
                     }
                     "record" => r.steps.push(parse(topic, data)?),
                     "odometry" => match parse(topic, data)? {
-                        OdometryMessage::Batch(b) => r.odometry.extend(b.samples),
+                        OdometryMessage::Columns(c) => {
+                            r.odometry.extend(unzip(topic, c.samples())?)
+                        }
+                        OdometryMessage::Rows { samples } => r.odometry.extend(samples),
                         OdometryMessage::One(o) => r.odometry.push(o),
                     },
                     // Written before as foxglove.PoseInFrame, which has no time of its own.
                     "ground_truth" if m.channel.message_encoding == "json" => {
-                        let batch: TruthBatch = parse(topic, data)?;
-                        r.ground_truth.extend(batch.samples);
+                        match parse(topic, data)? {
+                            TruthMessage::Columns(c) => {
+                                r.ground_truth.extend(unzip(topic, c.samples())?);
+                            }
+                            TruthMessage::Rows { samples } => r.ground_truth.extend(samples),
+                        }
                     }
                     _ => {}
                 }

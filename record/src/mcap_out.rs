@@ -125,8 +125,10 @@ fn leader_telemetry(log_s: f64, o: &OdometryRecord) -> Telemetry {
     }
 }
 
-/// Odometry samples and true poses go ten to a message: one message a scan at 100 Hz.
-pub const SAMPLES_PER_MESSAGE: usize = 10;
+/// Odometry samples and true poses go fifty to a message, in columns: half a second at 100 Hz
+/// (`convoy bench record`: run.mcap 55.5 MB per robot-hour, against 61.3 with ten to a message
+/// as a list of samples).
+pub const SAMPLES_PER_MESSAGE: usize = 50;
 
 /// Samples gathered for one message, and the last one's log time.
 #[derive(Debug, Clone)]
@@ -331,9 +333,9 @@ impl<W: Write + Send + 'static> RunWriter<NoSeek<W>> {
 }
 
 /// zstd chunks of 4 MiB at level 9 (`convoy bench record`, a simulated thesis run with odometry
-/// and ground truth ten samples to a message: 61.3 MB per robot-hour, 63.7 at level 6, and
-/// 76.7 at level 6 with a message per sample; level 12 compresses the chunks 3 % more at a
-/// third of the speed). Foxglove and PyPI's mcap read zstd and LZ4 alike.
+/// and ground truth ten samples to a message as lists: 61.3 MB per robot-hour, 63.7 at level
+/// 6, and 76.7 at level 6 with a message per sample; level 12 compresses the chunks 3 % more at
+/// a third of the speed). Foxglove and PyPI's mcap read zstd and LZ4 alike.
 fn write_options() -> McapWriteOptions {
     McapWriteOptions::new()
         .compression(Some(McapCompression::Zstd))

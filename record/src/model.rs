@@ -129,17 +129,85 @@ pub struct TruePose {
     pub pose: Pose2,
 }
 
-/// Consecutive odometry samples of one robot in one message of `/ROBOT/odometry`, each with
-/// its own time (ten at 100 Hz: one message a scan, a tenth of the messages and their index).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct OdometryBatch {
-    pub samples: Vec<OdometryRecord>,
+/// Consecutive odometry samples of one robot in one message of `/ROBOT/odometry`, in columns:
+/// sample `i` is index `i` of every list, each with its own time (the field names and the
+/// message's record and index entry written once for [`crate::mcap_out::SAMPLES_PER_MESSAGE`]
+/// samples).
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct OdometryColumns {
+    pub time_s: Vec<f64>,
+    pub x_m: Vec<f64>,
+    pub y_m: Vec<f64>,
+    pub heading_rad: Vec<f64>,
+    pub velocity_mps: Vec<f64>,
 }
 
-/// Consecutive ground-truth poses (simulation only) in one message of `/ROBOT/ground_truth`.
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, utoipa::ToSchema)]
-pub struct TruthBatch {
-    pub samples: Vec<TruePose>,
+impl OdometryColumns {
+    pub fn from_samples(samples: &[OdometryRecord]) -> Self {
+        let column = |f: fn(&OdometryRecord) -> f64| samples.iter().map(f).collect();
+        Self {
+            time_s: column(|o| o.time_s),
+            x_m: column(|o| o.pose.x),
+            y_m: column(|o| o.pose.y),
+            heading_rad: column(|o| o.pose.heading_rad),
+            velocity_mps: column(|o| o.velocity_mps),
+        }
+    }
+
+    /// The samples, in order; `None` where the columns are not all as long.
+    pub fn samples(&self) -> Option<Vec<OdometryRecord>> {
+        let n = self.time_s.len();
+        let same = [&self.x_m, &self.y_m, &self.heading_rad, &self.velocity_mps]
+            .iter()
+            .all(|c| c.len() == n);
+        same.then(|| {
+            (0..n)
+                .map(|i| OdometryRecord {
+                    time_s: self.time_s[i],
+                    pose: Pose2::new(self.x_m[i], self.y_m[i], self.heading_rad[i]),
+                    velocity_mps: self.velocity_mps[i],
+                })
+                .collect()
+        })
+    }
+}
+
+/// Consecutive ground-truth poses (simulation only) of one robot in one message of
+/// `/ROBOT/ground_truth`, in columns as [`OdometryColumns`].
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, utoipa::ToSchema)]
+pub struct TruthColumns {
+    pub time_s: Vec<f64>,
+    pub x_m: Vec<f64>,
+    pub y_m: Vec<f64>,
+    pub heading_rad: Vec<f64>,
+}
+
+impl TruthColumns {
+    pub fn from_samples(samples: &[TruePose]) -> Self {
+        let column = |f: fn(&TruePose) -> f64| samples.iter().map(f).collect();
+        Self {
+            time_s: column(|g| g.time_s),
+            x_m: column(|g| g.pose.x),
+            y_m: column(|g| g.pose.y),
+            heading_rad: column(|g| g.pose.heading_rad),
+        }
+    }
+
+    /// The poses, in order; `None` where the columns are not all as long.
+    pub fn samples(&self) -> Option<Vec<TruePose>> {
+        let n = self.time_s.len();
+        let same = [&self.x_m, &self.y_m, &self.heading_rad]
+            .iter()
+            .all(|c| c.len() == n);
+        same.then(|| {
+            (0..n)
+                .map(|i| TruePose {
+                    time_s: self.time_s[i],
+                    pose: Pose2::new(self.x_m[i], self.y_m[i], self.heading_rad[i]),
+                })
+                .collect()
+        })
+    }
 }
 
 /// One robot's part of a run.

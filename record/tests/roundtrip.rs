@@ -87,21 +87,15 @@ fn garbage_is_refused_with_a_reason() {
     }
 }
 
-#[test]
-fn odometry_written_one_sample_a_message_as_before_reads_back() {
+/// An MCAP of a one-leader run with `messages` (JSON, one a 10 ms) on `topic`, written by
+/// hand as files from before were.
+fn leader_file(topic: &str, messages: &[Vec<u8>]) -> Vec<u8> {
     let mut rec = Recording::new("run-old".into(), "fwd 1".into());
     rec.robots = vec![RobotRecording {
         id: "smr11".into(),
         role: Some(Role::Leader),
         ..RobotRecording::default()
     }];
-    let odometry: Vec<OdometryRecord> = (0..3)
-        .map(|i| OdometryRecord {
-            time_s: 10.0 + f64::from(i) * 0.01,
-            pose: Pose2::new(0.001 * f64::from(i), 0.0, 0.0),
-            velocity_mps: 0.1,
-        })
-        .collect();
     let info = serde_json::to_string(&rec.info()).unwrap_or_else(|e| panic!("{e}"));
     let mut w =
         mcap::Writer::new(std::io::Cursor::new(Vec::new())).unwrap_or_else(|e| panic!("{e}"));
@@ -111,25 +105,86 @@ fn odometry_written_one_sample_a_message_as_before_reads_back() {
     })
     .unwrap_or_else(|e| panic!("{e}"));
     let schema = w
-        .add_schema("OdometryRecord", "jsonschema", b"{}")
+        .add_schema("Old", "jsonschema", b"{}")
         .unwrap_or_else(|e| panic!("{e}"));
     let channel = w
-        .add_channel(schema, "/smr11/odometry", "json", &Default::default())
+        .add_channel(schema, topic, "json", &Default::default())
         .unwrap_or_else(|e| panic!("{e}"));
-    for (i, o) in odometry.iter().enumerate() {
-        let t = (o.time_s * 1e9) as u64;
+    for (i, data) in messages.iter().enumerate() {
+        let t = 10_000_000_000 + i as u64 * 10_000_000;
         let header = mcap::records::MessageHeader {
             channel_id: channel,
             sequence: i as u32,
             log_time: t,
             publish_time: t,
         };
-        let data = serde_json::to_vec(o).unwrap_or_else(|e| panic!("{e}"));
-        w.write_to_known_channel(&header, &data)
+        w.write_to_known_channel(&header, data)
             .unwrap_or_else(|e| panic!("{e}"));
     }
     w.finish().unwrap_or_else(|e| panic!("{e}"));
-    let bytes = w.into_inner().into_inner();
+    w.into_inner().into_inner()
+}
+
+fn old_odometry() -> Vec<OdometryRecord> {
+    (0..20)
+        .map(|i| OdometryRecord {
+            time_s: 10.0 + f64::from(i) * 0.01,
+            pose: Pose2::new(0.001 * f64::from(i), 0.0, 0.0),
+            velocity_mps: 0.1,
+        })
+        .collect()
+}
+
+fn json(value: &impl serde::Serialize) -> Vec<u8> {
+    serde_json::to_vec(value).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn odometry_written_one_sample_a_message_as_before_reads_back() {
+    let odometry = old_odometry();
+    let messages: Vec<Vec<u8>> = odometry.iter().map(json).collect();
+    let bytes = leader_file("/smr11/odometry", &messages);
     let back = convoy_record::mcap_in::read(&bytes).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(back.robots[0].odometry, odometry);
+}
+
+#[test]
+fn odometry_and_truth_written_ten_samples_a_list_as_before_read_back() {
+    let odometry = old_odometry();
+    let messages: Vec<Vec<u8>> = odometry
+        .chunks(10)
+        .map(|c| json(&serde_json::json!({ "samples": c })))
+        .collect();
+    let bytes = leader_file("/smr11/odometry", &messages);
+    let back = convoy_record::mcap_in::read(&bytes).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(back.robots[0].odometry, odometry);
+    let counts = convoy_record::mcap_in::sample_counts(&bytes).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(counts.get("/smr11/odometry"), Some(&20));
+
+    let truth: Vec<TruePose> = odometry
+        .iter()
+        .map(|o| TruePose {
+            time_s: o.time_s,
+            pose: o.pose,
+        })
+        .collect();
+    let messages: Vec<Vec<u8>> = truth
+        .chunks(10)
+        .map(|c| json(&serde_json::json!({ "samples": c })))
+        .collect();
+    let bytes = leader_file("/smr11/ground_truth", &messages);
+    let back = convoy_record::mcap_in::read(&bytes).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!(back.robots[0].ground_truth, truth);
+}
+
+#[test]
+fn columns_of_different_lengths_are_refused_with_the_topic() {
+    let mut columns = convoy_record::OdometryColumns::from_samples(&old_odometry());
+    columns.velocity_mps.pop();
+    let bytes = leader_file("/smr11/odometry", &[json(&columns)]);
+    let e = convoy_record::mcap_in::read(&bytes).map(|_| ());
+    let Err(e) = e else {
+        panic!("columns of 20 and 19 samples read back")
+    };
+    assert!(e.to_string().contains("/smr11/odometry"), "{e}");
 }
