@@ -1,22 +1,22 @@
 #!/usr/bin/env bash
 # Installs what the tests need beyond the Rust toolchain: Debian's Chromium and ChromeDriver
-# for the dashboard's browser test (tests/browser.rs), schemathesis (PyPI) for the API fuzz
-# test (tests/api_fuzz.rs), the mcap readers (PyPI) for the recording test
-# (tests/recording.rs), prometheus_client (PyPI) for the metrics test (tests/metrics.rs), and a C compiler, iproute2 and util-linux for the SMR-program test
-# (tests/smr_programs.rs: C clients in a network namespace), and Debian's postgresql for the
-# PostgreSQL store's tests (server/tests/store.rs, through scripts/dev-postgres.sh). Safe to
+# for the dashboard's browser test (tests/e2e/browser.rs), schemathesis (PyPI) for the API fuzz
+# test (tests/e2e/api_fuzz.rs), the mcap readers (PyPI) for the recording test
+# (tests/e2e/recording.rs), prometheus_client (PyPI) for the metrics test (tests/e2e/metrics.rs), and a C compiler, iproute2 and util-linux for the SMR-program test
+# (tests/e2e/smr_programs.rs: C clients in a network namespace), and Debian's postgresql for the
+# PostgreSQL store's tests (server/tests/it/store.rs, through scripts/dev-postgres.sh). Safe to
 # run again.
 set -euo pipefail
 if ! command -v schemathesis >/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check schemathesis
 fi
 echo "schemathesis: $(schemathesis --version 2>/dev/null || echo missing)"
-# The independent MCAP reader of tests/recording.rs (scripts/mcap-summary.py).
+# The independent MCAP reader of tests/e2e/recording.rs (scripts/mcap-summary.py).
 if ! python3 -c "import mcap, mcap_protobuf" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check mcap mcap-protobuf-support
 fi
 echo "mcap (Python): $(python3 -c 'import importlib.metadata as m; print(m.version("mcap"), m.version("mcap-protobuf-support"))' 2>/dev/null || echo missing)"
-# The reference Prometheus parser of tests/metrics.rs (scripts/metrics-parse.py).
+# The reference Prometheus parser of tests/e2e/metrics.rs (scripts/metrics-parse.py).
 if ! python3 -c "import prometheus_client" 2>/dev/null; then
   python3 -m pip install --quiet --disable-pip-version-check prometheus-client
 fi

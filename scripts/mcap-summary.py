@@ -3,7 +3,7 @@
 `mcap-protobuf-support`) and prints one JSON object: per topic its schema name and encoding,
 message encoding, how many messages, how many decoded, and how many samples (a JSON message
 of samples in columns, a `time_s` list, counts its samples, as does one with a `samples` list,
-written before; any other one counts one). Used by tests/recording.rs."""
+written before; any other one counts one). Used by tests/e2e/recording.rs."""
 import json
 import sys
 

@@ -2,7 +2,7 @@
 """Parses a Prometheus text exposition (stdin) with the reference client's parser (PyPI's
 `prometheus_client`) and prints one JSON object: per metric family its type and samples
 (name, labels, value). A line it cannot parse makes it exit non-zero. Used by
-tests/metrics.rs."""
+tests/e2e/metrics.rs."""
 import json
 import sys
 

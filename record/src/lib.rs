@@ -5,7 +5,7 @@
 //! - [`model`]: the recording (per robot raw scans, steps, odometry, ground truth; the run's
 //!   parameter versions and events) and the run description stored in the MCAP's metadata.
 //! - [`channels`]: the convoy's Foxglove channels on one SDK context (the MCAP writer's and
-//!   the live server's): LaserScan, FrameTransform, SceneUpdate, PoseInFrame, JSON.
+//!   the live server's): LaserScan, FrameTransform, SceneUpdate, JSON.
 //! - [`schema`]: self-contained JSON Schemas of the JSON channels.
 //! - [`mcap_out`]: a recording to MCAP, in log-time order.
 //! - [`mcap_in`]: an MCAP back to a recording.

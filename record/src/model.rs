@@ -131,8 +131,7 @@ pub struct TruePose {
 
 /// Consecutive odometry samples of one robot in one message of `/ROBOT/odometry`, in columns:
 /// sample `i` is index `i` of every list, each with its own time (the field names and the
-/// message's record and index entry written once for [`crate::mcap_out::SAMPLES_PER_MESSAGE`]
-/// samples).
+/// message's record and index entry written once for the batch: fifty samples in run.mcap).
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize, utoipa::ToSchema)]
 pub struct OdometryColumns {
     pub time_s: Vec<f64>,

@@ -2,35 +2,8 @@
 //! the API. It never steers: each robot's loop runs on the robot.
 //!
 //! # Layout
-//! - [`store`]: the SQLite run store, on a thread of its own.
-//! - [`auth`]: people's tokens (viewer, operator, admin) and agents' tokens.
-//! - [`access`]: the role each route needs, the login session cookie, Origin checks.
-//! - [`audit`]: the audit trail of people's actions.
-//! - [`alarms`]: alarm conditions to alarms with raise, clear and acknowledge times (pure).
-//! - [`monitor`]: watches the hall for alarm conditions and records each alarm's changes.
-//! - [`hub`]: connected agents and the live feed.
-//! - [`estop`]: the latched e-stop at work: pressing, confirming, keeping, clearing.
-//! - [`metrics`]: `/metrics` in the Prometheus text format.
-//! - [`latch`]: the e-stop latch itself and each robot's confirmation (pure).
-//! - [`api`]: the REST routes.
-//! - [`ws`]: the agent uplink and the live WebSocket.
-//! - [`session`]: one agent's session: scoped to its runs, bounded by [`intake`].
-//! - [`intake`]: an agent's record ceiling, the holes it owes, its refusals (pure).
-//! - [`foxglove`]: the convoy live over the Foxglove WebSocket protocol (`--foxglove-port`).
-//! - [`export`]: CSV, mrc log, zip, MCAP and analysis downloads.
-//! - [`robot_logs`]: each robot's log files: their lines, and a download's copies on disk.
-//! - [`body_pipe`]: a download's body written on a blocking thread while it is sent.
-//! - [`playback`]: a run's tracks and timeline markers for the dashboard's replay.
-//! - [`recording`]: a run's recording from the store: whole, or merged page by page in log-time order.
-//! - [`layers`]: the HTTP middleware (request ids, tracing, body limit, timeout, panics).
-//! - [`model`]: the server's own types: run state, live messages.
-//! - [`openapi`]: the generated OpenAPI document and its docs page.
-//! - [`web`]: the embedded dashboard files.
-//! - [`error`]: the API error type.
-//! - [`extract`]: JSON bodies whose errors name the field.
-//! - [`runs`]: looking runs up and changing their state, in one place.
-//! - [`supervisor`]: finishes runs once the route is done and everyone is still.
-//! - [`halt`]: the convoy stops together: a run held when one of its robots stops.
+//! Every module and its job: docs/architecture.md, "Codemap" (a test keeps the two in step).
+//! The store is SQLite, or PostgreSQL shared by replicas ([`store`]).
 
 pub mod access;
 pub mod alarms;
