@@ -3,6 +3,10 @@
 
 A file imports a module when it names `crate::m` (or `super::m` from a child module); the
 module's file is src/m.rs or src/m/mod.rs. Exits 1 if any circle is found.
+
+For server/src it also counts the imports that run back up its floors (rules < model and error
+< store < state < services < http < lib.rs; a module not yet in a floor's folder counts as a
+service), naming an item of lib.rs (`crate::Shared`) as importing lib.rs, and prints each.
 """
 import pathlib
 import re
@@ -50,6 +54,31 @@ def crate_graph(src: pathlib.Path):
     return files, edges
 
 
+# server/src's floors, low to high; a module outside these folders counts as a service.
+SERVER_FLOORS = {"rules": 0, "model": 1, "error": 1, "store": 2, "state": 3, "services": 4, "http": 5}
+LIB_FLOOR = 6
+
+
+def server_floor(m: tuple) -> int:
+    return SERVER_FLOORS.get(m[0], 4) if m else LIB_FLOOR
+
+
+def back_up_imports(src: pathlib.Path, files, edges):
+    """(importer, imported) pairs of server/src that run back up its floors."""
+    out = []
+    for m, f in files.items():
+        targets = set(edges[m])
+        text = re.split(r"#\[cfg\(test\)\]\s*mod tests", f.read_text())[0]
+        # an item of lib.rs: `crate::Name` whose first part is no module
+        for head in re.findall(r"\bcrate::(\w+)", text):
+            if (head,) not in files and m != ():
+                targets.add(())
+        for t in targets:
+            if server_floor(t) > server_floor(m):
+                out.append((str(files[m].relative_to(ROOT)), str(files[t].relative_to(ROOT)) if t in files else "server/src/lib.rs"))
+    return sorted(set(out))
+
+
 def cycles(edges):
     index, low, stack, on, out, n = {}, {}, [], set(), [], [0]
 
@@ -90,6 +119,11 @@ def main():
         if not src.is_dir():
             continue
         files, edges = crate_graph(src)
+        if crate.name == "server":
+            ups = back_up_imports(src, files, edges)
+            for a, b in ups:
+                print(f"back up: {a} -> {b}")
+            print(f"{len(ups)} server imports back up its floors")
         for comp in cycles(edges):
             found += 1
             names = sorted(str(files[m].relative_to(ROOT)) for m in comp)

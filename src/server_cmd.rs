@@ -5,7 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use convoy_server::AppState;
-use convoy_server::auth::Role;
+use convoy_server::rules::tokens::Role;
 use convoy_server::store::{Store, StoreUrl};
 
 #[derive(Debug, Args)]
@@ -136,7 +136,7 @@ fn token_cmd(cmd: &TokenCmd) -> anyhow::Result<()> {
 }
 
 async fn token_in(store: &Store, cmd: &TokenCmd) -> anyhow::Result<()> {
-    use convoy_server::auth::Scope;
+    use convoy_server::rules::tokens::Scope;
     use convoy_server::token_book;
     match cmd {
         TokenCmd::Add {
@@ -185,7 +185,7 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
     };
     let options = convoy_server::ServerOptions {
         operator_token: std::env::var("CONVOY_TOKEN").ok(),
-        intake: convoy_server::intake::IntakeConfig::scan_multiple(args.intake_multiple),
+        intake: convoy_server::rules::intake::IntakeConfig::scan_multiple(args.intake_multiple),
         allowed_origins: args.allow_origin.clone(),
         store,
         ..convoy_server::ServerOptions::default()

@@ -5,7 +5,7 @@
 use convoy_proto::wire::EventKind;
 
 use crate::Shared;
-use crate::auth::Principal;
+use crate::rules::tokens::Principal;
 use crate::store::EventRow;
 
 /// Records `action` by `who` (on `run`, or the hall). The log line is written even when the

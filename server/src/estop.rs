@@ -1,6 +1,6 @@
 //! The latched e-stop at work: pressing it (button, key, API, or a robot stopping itself),
 //! robots' confirmations as their telemetry comes in, keeping it in the store so a restart
-//! does not clear it, and an operator's clearing. The latch itself is [`crate::latch`].
+//! does not clear it, and an operator's clearing. The latch itself is [`crate::rules::latch`].
 
 use std::collections::{BTreeMap, HashSet};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -9,11 +9,11 @@ use convoy_proto::clock::unix_now_s;
 use convoy_proto::wire::EventKind;
 
 use crate::Shared;
-use crate::auth::Principal;
 use crate::error::ApiError;
-pub use crate::latch::{Confirmation, EstopSource, Latch, STILL_MPS};
 use crate::model::{LiveMsg, RunState};
 use crate::peers::PeerNews;
+pub use crate::rules::latch::{Confirmation, EstopSource, Latch, STILL_MPS};
+use crate::rules::tokens::Principal;
 use crate::store::EventRow;
 
 /// The store's key for the latch.

@@ -176,7 +176,7 @@ pub async fn serve(state: &Arc<AppState>, host: &str, port: u16) -> Result<u16, 
 struct LiveParameters {
     state: Weak<AppState>,
     /// Clients that gave an operator token.
-    operators: Mutex<HashMap<ClientId, crate::auth::Principal>>,
+    operators: Mutex<HashMap<ClientId, crate::rules::tokens::Principal>>,
     runtime: tokio::runtime::Handle,
 }
 
@@ -274,7 +274,7 @@ impl ParameterHandler for LiveParameters {
         }) = token
         {
             let person = state.tokens().person(t);
-            if let Some(who) = person.filter(|p| p.role >= crate::auth::Role::Operator)
+            if let Some(who) = person.filter(|p| p.role >= crate::rules::tokens::Role::Operator)
                 && let Ok(mut ops) = self.operators.lock()
             {
                 ops.insert(id, who);

@@ -176,13 +176,13 @@ pub struct Hub {
     /// Live clients that asked for LiDAR beams.
     beam_viewers: AtomicUsize,
     pub body: BodyDims,
-    /// Messages refused per robot (see [`crate::intake`]).
+    /// Messages refused per robot (see [`crate::rules::intake`]).
     refused: Mutex<HashMap<String, u64>>,
     /// When each robot last went offline; robots not seen since the start count from then.
     offline_since: Mutex<HashMap<String, Instant>>,
     started: Instant,
     /// Robots connected to other replicas on the same store.
-    pub elsewhere: crate::elsewhere::Elsewhere,
+    pub elsewhere: crate::rules::elsewhere::Elsewhere,
     /// Hands a command for a robot on another replica to it ([`crate::replicas`]).
     forward: std::sync::OnceLock<Forwarder>,
     /// Frames about robots here, for the other replicas' viewers ([`crate::replicas`]).
@@ -214,7 +214,7 @@ impl Default for Hub {
             refused: Mutex::default(),
             offline_since: Mutex::default(),
             started: Instant::now(),
-            elsewhere: crate::elsewhere::Elsewhere::default(),
+            elsewhere: crate::rules::elsewhere::Elsewhere::default(),
             forward: std::sync::OnceLock::new(),
             to_peers: std::sync::OnceLock::new(),
             peers_watching: std::sync::atomic::AtomicBool::new(false),

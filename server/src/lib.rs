@@ -5,40 +5,27 @@
 //! Every module and its job: docs/architecture.md, "Codemap" (a test keeps the two in step).
 //! The store is SQLite, or PostgreSQL shared by replicas ([`store`]).
 
-pub mod access;
-pub mod alarms;
-pub mod api;
 pub mod audit;
-pub mod auth;
-pub mod body_pipe;
-pub mod elsewhere;
 pub mod error;
 pub mod estop;
-pub mod export;
-pub mod extract;
 pub mod foxglove;
 pub mod halt;
+pub mod http;
 pub mod hub;
-pub mod intake;
-pub mod latch;
-pub mod layers;
 pub mod metrics;
 pub mod model;
 pub mod monitor;
-pub mod openapi;
 pub mod peers;
-pub mod playback;
 pub mod record_state;
 pub mod recording;
 pub mod replicas;
 pub mod robot_logs;
+pub mod rules;
 pub mod runs;
 pub mod session;
 pub mod store;
 pub mod supervisor;
 pub mod token_book;
-pub mod web;
-pub mod ws;
 
 use std::path::{Path, PathBuf};
 use std::sync::{Arc, RwLock};
@@ -51,9 +38,9 @@ use utoipa::OpenApi;
 use utoipa_axum::router::OpenApiRouter;
 use utoipa_axum::routes;
 
-use crate::auth::{Role, Tokens};
 use crate::error::ApiError;
 use crate::hub::Hub;
+use crate::rules::tokens::{Role, Tokens};
 use crate::store::Store;
 
 /// Shared by every handler.
@@ -77,7 +64,7 @@ pub struct AppState {
     /// The OpenAPI document as served, made with the router.
     pub openapi: std::sync::OnceLock<String>,
     /// Each agent's ceiling on records.
-    pub intake: intake::IntakeConfig,
+    pub intake: rules::intake::IntakeConfig,
     /// A running run whose robot has been offline this long is aborted.
     pub offline_abort: std::time::Duration,
     /// The running runs and their orders, kept with every change of state: the supervisor
@@ -86,7 +73,7 @@ pub struct AppState {
     /// The Foxglove live feed, when one was started.
     pub foxglove: std::sync::OnceLock<Arc<foxglove::FoxgloveLive>>,
     /// Browsers signed in (the session cookie's ids).
-    pub sessions: access::Sessions,
+    pub sessions: http::access::Sessions,
     /// Origins besides this server's own whose pages may change things (a reverse proxy's
     /// public address).
     pub allowed_origins: Vec<String>,
@@ -97,7 +84,7 @@ pub struct AppState {
     /// This server's name among replicas on one store ([`peers`]).
     pub replica: u64,
     pub metrics: metrics::Metrics,
-    pub alarms: std::sync::Mutex<alarms::Alarms>,
+    pub alarms: std::sync::Mutex<rules::alarms::Alarms>,
     /// The hall's map, when one is known (the simulation's walls, or `--world FILE`).
     pub world: std::sync::OnceLock<model::WorldView>,
     /// Runs whose record is known to be complete ([`record_state`]): not counted again.
@@ -109,7 +96,7 @@ pub struct AppState {
 pub struct ServerOptions {
     /// The operator token (else the stored or a generated one).
     pub operator_token: Option<String>,
-    pub intake: intake::IntakeConfig,
+    pub intake: rules::intake::IntakeConfig,
     pub offline_abort: std::time::Duration,
     /// See [`AppState::allowed_origins`].
     pub allowed_origins: Vec<String>,
@@ -122,7 +109,7 @@ impl Default for ServerOptions {
     fn default() -> Self {
         Self {
             operator_token: None,
-            intake: intake::IntakeConfig::default(),
+            intake: rules::intake::IntakeConfig::default(),
             offline_abort: supervisor::OFFLINE_ABORT,
             allowed_origins: Vec::new(),
             store: None,
@@ -160,7 +147,7 @@ impl AppState {
             None => Store::open(&data_dir.join("convoy.sqlite")).map_err(|e| e.to_string())?,
         };
         let (operator, generated) =
-            auth::operator_token(data_dir, env_token).map_err(|e| format!("tokens: {e}"))?;
+            token_book::operator_token(data_dir, env_token).map_err(|e| format!("tokens: {e}"))?;
         let fresh = generated.then(|| operator.clone());
         let tokens = Tokens::with_operator(operator);
         Ok((
@@ -179,7 +166,7 @@ impl AppState {
                 offline_abort: options.offline_abort,
                 running: Default::default(),
                 foxglove: std::sync::OnceLock::new(),
-                sessions: access::Sessions::default(),
+                sessions: http::access::Sessions::default(),
                 allowed_origins: options.allowed_origins,
                 estop: estop::EstopState::default(),
                 holds: halt::Holds::default(),
@@ -238,7 +225,7 @@ impl AppState {
     pub async fn add_token(
         &self,
         name: &str,
-        scope: auth::Scope,
+        scope: rules::tokens::Scope,
     ) -> Result<String, token_book::BookError> {
         let token = token_book::add(&self.store, name, scope).await?;
         self.reload_tokens().await?;
@@ -247,7 +234,7 @@ impl AppState {
 
     /// An agent token for `robot`, named after it.
     pub async fn add_agent_token(&self, robot: &str) -> Result<String, token_book::BookError> {
-        let scope = auth::Scope::Agent {
+        let scope = rules::tokens::Scope::Agent {
             robot: robot.to_string(),
         };
         self.add_token(robot, scope).await
@@ -264,56 +251,56 @@ impl AppState {
 /// being documented. Each group needs a role (a viewer sees everything and may e-stop; an
 /// operator runs the convoy; an admin manages tokens).
 pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
-    let needs = |role| middleware::from_fn_with_state((state.clone(), role), access::require);
+    let needs = |role| middleware::from_fn_with_state((state.clone(), role), http::access::require);
     let viewer = OpenApiRouter::new()
-        .routes(routes!(access::me))
-        .routes(routes!(api::robots))
-        .routes(routes!(api::robot_geometry))
-        .routes(routes!(api::list_runs))
-        .routes(routes!(api::get_run))
-        .routes(routes!(api::run_hold))
-        .routes(routes!(api::estop, api::estop_state))
-        .routes(routes!(api::estop_run))
-        .routes(routes!(api::presets))
-        .routes(routes!(api::param_schema))
-        .routes(routes!(api::get_params))
-        .routes(routes!(export::logs_zip))
-        .routes(routes!(export::run_mcap))
-        .routes(routes!(playback::playback))
-        .routes(routes!(ws::live_ws))
-        .routes(routes!(export::events_jsonl))
-        .routes(routes!(export::hall_events_jsonl))
-        .routes(routes!(export::analysis))
-        .routes(routes!(export::robot_file))
+        .routes(routes!(http::access::me))
+        .routes(routes!(http::api::robots))
+        .routes(routes!(http::api::robot_geometry))
+        .routes(routes!(http::api::list_runs))
+        .routes(routes!(http::api::get_run))
+        .routes(routes!(http::api::run_hold))
+        .routes(routes!(http::api::estop, http::api::estop_state))
+        .routes(routes!(http::api::estop_run))
+        .routes(routes!(http::api::presets))
+        .routes(routes!(http::api::param_schema))
+        .routes(routes!(http::api::get_params))
+        .routes(routes!(http::export::logs_zip))
+        .routes(routes!(http::export::run_mcap))
+        .routes(routes!(http::playback::playback))
+        .routes(routes!(http::ws::live_ws))
+        .routes(routes!(http::export::events_jsonl))
+        .routes(routes!(http::export::hall_events_jsonl))
+        .routes(routes!(http::export::analysis))
+        .routes(routes!(http::export::robot_file))
         .routes(routes!(metrics::metrics))
-        .routes(routes!(api::alarms))
-        .routes(routes!(api::world))
-        .routes(routes!(api::plan))
-        .routes(routes!(api::run_plan))
+        .routes(routes!(http::api::alarms))
+        .routes(routes!(http::api::world))
+        .routes(routes!(http::api::plan))
+        .routes(routes!(http::api::run_plan))
         .route_layer(needs(Role::Viewer));
     let operator = OpenApiRouter::new()
-        .routes(routes!(api::create_run))
-        .routes(routes!(api::start_run))
-        .routes(routes!(api::stop_run))
-        .routes(routes!(api::resume_run))
-        .routes(routes!(api::sim_reset))
-        .routes(routes!(api::put_params))
-        .routes(routes!(api::estop_clear))
-        .routes(routes!(api::ack_alarm))
+        .routes(routes!(http::api::create_run))
+        .routes(routes!(http::api::start_run))
+        .routes(routes!(http::api::stop_run))
+        .routes(routes!(http::api::resume_run))
+        .routes(routes!(http::api::sim_reset))
+        .routes(routes!(http::api::put_params))
+        .routes(routes!(http::api::estop_clear))
+        .routes(routes!(http::api::ack_alarm))
         .route_layer(needs(Role::Operator));
     let admin = OpenApiRouter::new()
-        .routes(routes!(api::list_tokens, api::add_token))
-        .routes(routes!(api::revoke_token))
+        .routes(routes!(http::api::list_tokens, http::api::add_token))
+        .routes(routes!(http::api::revoke_token))
         .route_layer(needs(Role::Admin));
     let public = OpenApiRouter::new()
-        .routes(routes!(api::health))
-        .routes(routes!(access::login))
-        .routes(routes!(access::logout))
-        .routes(routes!(ws::agent_ws))
-        .routes(routes!(openapi::document))
-        .routes(routes!(openapi::docs_index))
-        .routes(routes!(openapi::docs_file));
-    OpenApiRouter::with_openapi(openapi::ApiDoc::openapi())
+        .routes(routes!(http::api::health))
+        .routes(routes!(http::access::login))
+        .routes(routes!(http::access::logout))
+        .routes(routes!(http::ws::agent_ws))
+        .routes(routes!(http::openapi::document))
+        .routes(routes!(http::openapi::docs_index))
+        .routes(routes!(http::openapi::docs_file));
+    OpenApiRouter::with_openapi(http::openapi::ApiDoc::openapi())
         .merge(viewer)
         .merge(operator)
         .merge(admin)
@@ -322,31 +309,31 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
 
 /// The OpenAPI document of [`api_routes`].
 pub fn openapi_document(state: &Shared) -> utoipa::openapi::OpenApi {
-    openapi::finish(api_routes(state).split_for_parts().1)
+    http::openapi::finish(api_routes(state).split_for_parts().1)
 }
 
 /// The whole HTTP application: the API, and the dashboard's page and files (public; everything
 /// they fetch needs the token).
 pub fn app(state: Shared) -> Router {
     let (api, doc) = api_routes(&state).split_for_parts();
-    let doc = openapi::finish(doc);
+    let doc = http::openapi::finish(doc);
     let _ = state.openapi.set(doc.to_pretty_json().unwrap_or_default());
     let router = Router::new()
-        .route("/", get(web::index))
-        .route("/{file}", get(web::file))
-        .route("/vendor/{dir}/{file}", get(web::vendor))
+        .route("/", get(http::web::index))
+        .route("/{file}", get(http::web::file))
+        .route("/vendor/{dir}/{file}", get(http::web::vendor))
         .merge(api)
         .fallback(no_route)
         .layer(middleware::from_fn_with_state(
             state.clone(),
-            access::check_origin,
+            http::access::check_origin,
         ))
         .layer(middleware::from_fn_with_state(
             state.clone(),
             metrics::time_requests,
         ))
         .with_state(state);
-    layers::with_layers(router)
+    http::layers::with_layers(router)
 }
 
 /// What the router answers where no route matches.

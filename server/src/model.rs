@@ -8,7 +8,7 @@ use convoy_proto::{FollowerParams, FollowerState, Pose2, Preset};
 use serde::{Deserialize, Serialize};
 use utoipa::{IntoParams, ToSchema};
 
-use crate::auth::Scope;
+use crate::rules::tokens::Scope;
 
 /// Where a run is in its life: created, then running, then finished (route done and everyone
 /// still) or aborted (stopped, e-stopped).
@@ -149,11 +149,11 @@ pub enum LiveMsg {
     /// cleared (`latch` None).
     Estop {
         robots: Vec<String>,
-        latch: Option<crate::latch::Latch>,
+        latch: Option<crate::rules::latch::Latch>,
     },
     /// An alarm was raised, cleared or acknowledged.
     Alarm {
-        alarm: crate::alarms::Alarm,
+        alarm: crate::rules::alarms::Alarm,
     },
     /// The simulated robots are back on the start line (`convoy demo`).
     SimReset,
@@ -266,7 +266,7 @@ pub struct RunStateView {
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct Estopped {
     pub estopped: Vec<String>,
-    pub latch: crate::latch::Latch,
+    pub latch: crate::rules::latch::Latch,
 }
 
 /// `POST /api/runs/{id}/estop`: the run's robots that were sent the e-stop (connected ones).
@@ -281,13 +281,13 @@ pub struct RunEstopped {
 #[serde(deny_unknown_fields)]
 pub struct EstopRequest {
     #[serde(default)]
-    pub source: Option<crate::latch::EstopSource>,
+    pub source: Option<crate::rules::latch::EstopSource>,
 }
 
 /// `GET /api/estop`: the latch in force, if any.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct EstopView {
-    pub latch: Option<crate::latch::Latch>,
+    pub latch: Option<crate::rules::latch::Latch>,
 }
 
 /// `POST /api/sim/reset`.

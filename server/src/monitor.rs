@@ -1,5 +1,5 @@
 //! Watches the hall every [`EVERY`]: the alarm conditions of each robot and of the hall go
-//! through [`crate::alarms`]; a raised, cleared or acknowledged alarm is an event (the run's
+//! through [`crate::rules::alarms`]; a raised, cleared or acknowledged alarm is an event (the run's
 //! events.jsonl, or the hall's), a log line and a live message.
 
 use std::collections::{HashMap, HashSet, VecDeque};
@@ -10,10 +10,10 @@ use convoy_proto::clock::unix_now_s;
 use convoy_proto::wire::{EventKind, Role};
 
 use crate::Shared;
-use crate::alarms::{
+use crate::model::LiveMsg;
+use crate::rules::alarms::{
     Alarm, AlarmKind, Change, Condition, LIDAR_LOST_S, LINK_SILENT_S, SPOOL_GROWING_RECORDS,
 };
-use crate::model::LiveMsg;
 use crate::store::EventRow;
 
 /// How often the conditions are looked at.
@@ -87,7 +87,8 @@ fn conditions(
             let before = history.front().map_or(0, |(_, n)| *n);
             // A robot whose clock runs k times the wall's writes k times the records: its
             // in-flight spool is k times as large before anything is wrong.
-            let limit = SPOOL_GROWING_RECORDS as f64 * crate::intake::held_clock_rate(t.clock_rate);
+            let limit =
+                SPOOL_GROWING_RECORDS as f64 * crate::rules::intake::held_clock_rate(t.clock_rate);
             if t.spool_records as f64 > limit && t.spool_records > before {
                 out.push(on(
                     AlarmKind::SpoolGrowing,

@@ -4,8 +4,8 @@ use convoy_proto::wire::ServerMsg;
 use serde::{Deserialize, Serialize};
 
 use crate::Shared;
-use crate::latch::{Confirmation, EstopSource};
 use crate::model::LiveMsg;
+use crate::rules::latch::{Confirmation, EstopSource};
 use crate::store::Store;
 
 /// NOTIFY carries at most 8000 bytes; news longer than this is not sent (the other

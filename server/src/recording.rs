@@ -12,10 +12,11 @@ use convoy_proto::{FollowerRecord, Pose2, Vec2};
 use convoy_record::model::{RobotInfo, RunInfo, seconds_to_ns};
 use convoy_record::{ParamVersion, RecordedEvent, Recording, RobotRecording, Versioned};
 
+use crate::Shared;
 use crate::error::ApiError;
 use crate::model::RunRow;
+use crate::runs;
 use crate::store::{Page, Store, StoreError};
-use crate::{Shared, runs};
 
 /// The records of one stream whose body `pick` takes, with their seq and version.
 fn versioned<T>(

@@ -5,7 +5,7 @@ use std::time::{Duration, Instant};
 use crate::Shared;
 use crate::peers::PeerNews;
 
-/// How often this replica says it is alive (see [`crate::elsewhere::PEER_SILENT`]).
+/// How often this replica says it is alive (see [`crate::rules::elsewhere::PEER_SILENT`]).
 const ALIVE_EVERY: Duration = Duration::from_secs(1);
 
 /// How long frames for the other replicas' viewers gather into one NOTIFY.

@@ -162,7 +162,7 @@ pub async fn push_params(
     id: &str,
     robot: Option<String>,
     patch: &serde_json::Value,
-    who: &crate::auth::Principal,
+    who: &crate::rules::tokens::Principal,
 ) -> Result<u32, ApiError> {
     let run = find_run(s, id).await?;
     if run.state.is_over() {

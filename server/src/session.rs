@@ -19,8 +19,8 @@ use tokio::sync::mpsc;
 
 use crate::Shared;
 use crate::hub::{COMMAND_QUEUE, Connect, ESTOP_QUEUE, Stop};
-use crate::intake::{Intake, Refusals};
 use crate::model::{LiveMsg, RunState};
+use crate::rules::intake::{Intake, Refusals};
 
 /// The longest message an agent may send (a batch of 200 records is about 100 KB); a longer
 /// one closes its connection.
@@ -268,7 +268,7 @@ impl ClockOffset {
     const FIRST_PINGS: u64 = 8;
     /// A link quiet this long is pinged: the pong keeps it alive, so an agent that stopped
     /// sending telemetry (its LiDAR lost) is not taken for a silent link
-    /// ([`crate::alarms::LINK_SILENT_S`]).
+    /// ([`crate::rules::alarms::LINK_SILENT_S`]).
     const QUIET_S: f64 = 1.0;
     /// The offset is sampled at least this often.
     const REFRESH_S: f64 = 5.0;

@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use convoy_proto::wire::StreamKind;
 use convoy_server::ServerOptions;
-use convoy_server::intake::{IntakeConfig, SCAN_HZ};
+use convoy_server::rules::intake::{IntakeConfig, SCAN_HZ};
 
 const FLOOD_S: f64 = 20.0;
 const FLOOD_HZ: f64 = 100.0 * SCAN_HZ;

@@ -5,7 +5,7 @@ use std::time::Duration;
 
 use axum::http::StatusCode;
 use convoy_proto::wire::{AgentMsg, ServerMsg, Telemetry};
-use convoy_server::auth::{Role, Scope};
+use convoy_server::rules::tokens::{Role, Scope};
 use convoy_server::{AppState, Shared};
 use serde_json::{Value, json};
 

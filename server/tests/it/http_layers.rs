@@ -5,7 +5,7 @@
 use axum::body::Body;
 use axum::http::{Request, StatusCode};
 use axum::routing::get;
-use convoy_server::layers::{BODY_LIMIT_BYTES, with_layers};
+use convoy_server::http::layers::{BODY_LIMIT_BYTES, with_layers};
 use convoy_server::{AppState, app};
 use serde_json::Value;
 use tower::ServiceExt;

@@ -243,7 +243,7 @@ async fn signed_in_on_one_signed_in_on_both(a: &Shared, b: &Shared) {
         .await
         .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(b.sessions.lookup(&b.store, &id, now).await, None);
-    let later = std::time::Instant::now() + convoy_server::access::SESSION_RECHECK;
+    let later = std::time::Instant::now() + convoy_server::http::access::SESSION_RECHECK;
     loop {
         let on_a = a.sessions.lookup(&a.store, &id, now).await;
         if on_a.is_none() {

@@ -220,7 +220,7 @@ async fn holds(store: &Store) {
 
 /// Named tokens and sessions: kept as digests, replaced by name, gone when revoked or over.
 async fn tokens_and_sessions(store: &Store) {
-    use convoy_server::auth::{Scope, sha256_hex};
+    use convoy_server::rules::tokens::{Scope, sha256_hex};
     use convoy_server::token_book;
     let alice = ok(token_book::add(store, "alice", Scope::Operator).await);
     let agent = ok(token_book::add(
@@ -290,7 +290,7 @@ async fn tokens_of_an_older_convoy_move_from_their_file_into_the_store() {
     assert_eq!(ok(token_book::import_files(&store, &dir).await), 3);
     assert!(!dir.join("tokens.json").exists() && dir.join("tokens.json.imported").exists());
     assert_eq!(ok(token_book::import_files(&store, &dir).await), 0, "once");
-    let mut tokens = convoy_server::auth::Tokens::default();
+    let mut tokens = convoy_server::rules::tokens::Tokens::default();
     tokens.set_named(ok(token_book::load(&store).await));
     assert_eq!(
         tokens.person("t-ana").map(|p| p.name),

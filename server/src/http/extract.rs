@@ -35,7 +35,7 @@ impl BodyError {
     pub fn invalid(self, what: &str) -> ApiError {
         if self.too_large {
             return ApiError::TooLarge {
-                limit_bytes: crate::layers::BODY_LIMIT_BYTES,
+                limit_bytes: crate::http::layers::BODY_LIMIT_BYTES,
             };
         }
         ApiError::invalid(format!("{what}: {}", self.message), self.field.as_deref())

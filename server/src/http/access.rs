@@ -15,9 +15,9 @@ use serde::Deserialize;
 use utoipa::ToSchema;
 
 use crate::Shared;
-use crate::auth::{Principal, Role};
 use crate::error::ApiError;
-use crate::extract::{BodyError, JsonBody};
+use crate::http::extract::{BodyError, JsonBody};
+use crate::rules::tokens::{Principal, Role};
 use crate::store::Store;
 
 /// The session cookie's name.
@@ -53,9 +53,9 @@ impl Sessions {
 
     /// A new session for the token named `name`; its id.
     pub async fn create(&self, store: &Store, name: &str, now_s: f64) -> Result<String, ApiError> {
-        let id = crate::auth::generate().map_err(|e| ApiError::Internal(e.to_string()))?
-            + &crate::auth::generate().map_err(|e| ApiError::Internal(e.to_string()))?;
-        let digest = crate::auth::sha256_hex(&id);
+        let id = crate::rules::tokens::generate().map_err(|e| ApiError::Internal(e.to_string()))?
+            + &crate::rules::tokens::generate().map_err(|e| ApiError::Internal(e.to_string()))?;
+        let digest = crate::rules::tokens::sha256_hex(&id);
         let expires_s = now_s + SESSION_TTL_S;
         store
             .add_session(digest.clone(), name.to_string(), expires_s, now_s)
@@ -78,7 +78,7 @@ impl Sessions {
     /// The token name of a live session: as remembered if asked lately, else as the store
     /// says (or, while it cannot answer, as remembered).
     pub async fn lookup(&self, store: &Store, id: &str, now_s: f64) -> Option<String> {
-        let digest = crate::auth::sha256_hex(id);
+        let digest = crate::rules::tokens::sha256_hex(id);
         let known = self.cache().get(&digest).cloned();
         if let Some(c) = &known
             && c.checked.elapsed() < SESSION_RECHECK
@@ -109,7 +109,7 @@ impl Sessions {
 
     /// Ends a session (here at once; on other replicas within [`SESSION_RECHECK`]).
     pub async fn remove(&self, store: &Store, id: &str) -> Result<(), ApiError> {
-        let digest = crate::auth::sha256_hex(id);
+        let digest = crate::rules::tokens::sha256_hex(id);
         self.cache().remove(&digest);
         store.remove_session(digest).await?;
         Ok(())

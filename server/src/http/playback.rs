@@ -9,8 +9,10 @@ use convoy_record::RobotRecording;
 use serde::Serialize;
 use utoipa::ToSchema;
 
+use crate::Shared;
 use crate::error::ApiError;
-use crate::{Shared, recording, runs};
+use crate::recording;
+use crate::runs;
 
 /// mrc logs odometry at 100 Hz; the replay draws every tenth sample.
 const ODOMETRY_EVERY: usize = 10;

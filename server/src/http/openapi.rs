@@ -167,12 +167,12 @@ const DOCS_FILES: &[(&str, &str, &[u8])] = &[
     (
         "swagger-ui-bundle.js",
         "text/javascript; charset=utf-8",
-        include_bytes!("../../web/vendor/swagger-ui/swagger-ui-bundle.js"),
+        include_bytes!("../../../web/vendor/swagger-ui/swagger-ui-bundle.js"),
     ),
     (
         "swagger-ui.css",
         "text/css; charset=utf-8",
-        include_bytes!("../../web/vendor/swagger-ui/swagger-ui.css"),
+        include_bytes!("../../../web/vendor/swagger-ui/swagger-ui.css"),
     ),
 ];
 

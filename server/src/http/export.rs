@@ -17,14 +17,16 @@ use serde::Deserialize;
 use serde_json::{Value, json};
 use utoipa::IntoParams;
 
-use crate::body_pipe::{self, PipeError};
+use crate::Shared;
 use crate::error::ApiError;
+use crate::http::body_pipe::{self, PipeError};
 use crate::model::RunRow;
 use crate::model::RunState;
 use crate::record_state::{self, RecordsState, RecordsView};
+use crate::recording;
 use crate::recording::{RunMerge, RunMessage};
 use crate::robot_logs::{LogFile, Spill};
-use crate::{Shared, recording, runs};
+use crate::runs;
 
 pub async fn robot_file_text(
     s: &Shared,

@@ -1,10 +1,9 @@
-//! Tokens: the server's own admin token (env `CONVOY_TOKEN`, or generated on first start and
-//! stored in `operator.token`), and named tokens, each a person's (viewer, operator or admin)
-//! or one robot's agent's, known by their SHA-256 digests (kept in the
-//! store). Compared in constant time.
+//! Tokens (pure, but for the OS's entropy in a fresh one): roles and scopes, the server's own
+//! admin token and the named tokens, each a person's (viewer, operator or admin) or one robot's
+//! agent's, known by their SHA-256 digests and compared in constant time. Where they are kept
+//! is the token book's (`token_book`).
 
 use std::io::Read;
-use std::path::{Path, PathBuf};
 
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
@@ -114,7 +113,7 @@ impl NamedToken {
         Ok((Self::of(name, scope, &token), token))
     }
 
-    fn of(name: &str, scope: Scope, token: &str) -> Self {
+    pub(crate) fn of(name: &str, scope: Scope, token: &str) -> Self {
         Self {
             name: name.to_string(),
             scope,
@@ -186,72 +185,6 @@ pub fn valid_name(name: &str) -> bool {
         && name
             .chars()
             .all(|c| c.is_ascii_alphanumeric() || matches!(c, '-' | '_' | '.'))
-}
-
-/// The server's own token: `from_env` if given, else `operator.token` in `dir`, else a new
-/// one written there; and whether it was made just now (so the caller prints it, once).
-pub fn operator_token(dir: &Path, from_env: Option<String>) -> Result<(String, bool), TokenError> {
-    let op_file = dir.join("operator.token");
-    let io = |e| TokenError::Io(op_file.display().to_string(), e);
-    if let Some(t) = from_env.filter(|t| !t.trim().is_empty()) {
-        return Ok((t.trim().to_string(), false));
-    }
-    match std::fs::read_to_string(&op_file) {
-        Ok(t) if !t.trim().is_empty() => Ok((t.trim().to_string(), false)),
-        _ => {
-            let t = generate().map_err(io)?;
-            write_private(&op_file, &t).map_err(io)?;
-            Ok((t, true))
-        }
-    }
-}
-
-/// A named token as an older convoy kept it in `tokens.json`: the token itself.
-#[derive(Debug, Deserialize)]
-struct FileToken {
-    name: String,
-    #[serde(flatten)]
-    scope: Scope,
-    token: String,
-}
-
-/// The named tokens an older convoy kept in files of `dir` (`tokens.json`, and before it
-/// `agent-tokens.json`, robot to token), as digests, with the files they came from.
-pub fn tokens_in_files(dir: &Path) -> Result<(Vec<NamedToken>, Vec<PathBuf>), TokenError> {
-    let read = |p: &Path| match std::fs::read_to_string(p) {
-        Ok(text) => Ok(Some(text)),
-        Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(None),
-        Err(e) => Err(TokenError::Io(p.display().to_string(), e)),
-    };
-    let parse = |p: &Path| {
-        let p = p.display().to_string();
-        move |e| TokenError::Parse(p, e)
-    };
-    let (mut named, mut files) = (Vec::<NamedToken>::new(), Vec::new());
-    let file = dir.join("tokens.json");
-    if let Some(text) = read(&file)? {
-        let old: Vec<FileToken> = serde_json::from_str(&text).map_err(parse(&file))?;
-        named.extend(
-            old.into_iter()
-                .map(|t| NamedToken::of(&t.name, t.scope, &t.token)),
-        );
-        files.push(file);
-    }
-    let legacy = dir.join("agent-tokens.json");
-    if let Some(text) = read(&legacy)? {
-        let old: std::collections::BTreeMap<String, String> =
-            serde_json::from_str(&text).map_err(parse(&legacy))?;
-        for (robot, token) in old {
-            if !named.iter().any(|t| t.name == robot) {
-                let scope = Scope::Agent {
-                    robot: robot.clone(),
-                };
-                named.push(NamedToken::of(&robot, scope, &token));
-            }
-        }
-        files.push(legacy);
-    }
-    Ok((named, files))
 }
 
 impl Tokens {
@@ -358,19 +291,6 @@ impl Tokens {
                     }
         })
     }
-}
-
-/// Written (mode 0600) to `path`.
-fn write_private(path: &Path, text: &str) -> std::io::Result<()> {
-    use std::os::unix::fs::OpenOptionsExt;
-    let mut f = std::fs::OpenOptions::new()
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .mode(0o600)
-        .open(path)?;
-    std::io::Write::write_all(&mut f, format!("{text}\n").as_bytes())?;
-    f.sync_all()
 }
 
 #[cfg(test)]

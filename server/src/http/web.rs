@@ -4,21 +4,21 @@ use axum::extract::Path;
 use axum::http::{StatusCode, header};
 use axum::response::{IntoResponse, Response};
 
-const INDEX: &str = include_str!("../../web/index.html");
+const INDEX: &str = include_str!("../../../web/index.html");
 
 /// (name, content type, body) of every file besides the index.
 const FILES: &[(&str, &str, &str)] = &[
-    ("app.js", JS, include_str!("../../web/app.js")),
-    ("map.js", JS, include_str!("../../web/map.js")),
-    ("plot.js", JS, include_str!("../../web/plot.js")),
-    ("replay.js", JS, include_str!("../../web/replay.js")),
-    ("params.js", JS, include_str!("../../web/params.js")),
-    ("runs.js", JS, include_str!("../../web/runs.js")),
-    ("util.js", JS, include_str!("../../web/util.js")),
+    ("app.js", JS, include_str!("../../../web/app.js")),
+    ("map.js", JS, include_str!("../../../web/map.js")),
+    ("plot.js", JS, include_str!("../../../web/plot.js")),
+    ("replay.js", JS, include_str!("../../../web/replay.js")),
+    ("params.js", JS, include_str!("../../../web/params.js")),
+    ("runs.js", JS, include_str!("../../../web/runs.js")),
+    ("util.js", JS, include_str!("../../../web/util.js")),
     (
         "style.css",
         "text/css; charset=utf-8",
-        include_str!("../../web/style.css"),
+        include_str!("../../../web/style.css"),
     ),
 ];
 const JS: &str = "text/javascript; charset=utf-8";
@@ -32,17 +32,17 @@ const VENDOR: &[(&str, &str, &str)] = &[
     (
         "uplot/uPlot.esm.js",
         JS,
-        include_str!("../../web/vendor/uplot/uPlot.esm.js"),
+        include_str!("../../../web/vendor/uplot/uPlot.esm.js"),
     ),
     (
         "uplot/uPlot.min.css",
         "text/css; charset=utf-8",
-        include_str!("../../web/vendor/uplot/uPlot.min.css"),
+        include_str!("../../../web/vendor/uplot/uPlot.min.css"),
     ),
     (
         "uplot/LICENSE",
         "text/plain; charset=utf-8",
-        include_str!("../../web/vendor/uplot/LICENSE"),
+        include_str!("../../../web/vendor/uplot/LICENSE"),
     ),
 ];
 

@@ -14,10 +14,8 @@ use convoy_proto::wire::{EventKind, Role, ServerMsg};
 
 use crate::Shared;
 use crate::audit;
-use crate::auth::{Principal, Scope, TokenError};
 use crate::error::ApiError;
-use crate::extract::{BodyError, JsonBody, OptionalJsonBody};
-use crate::latch::EstopSource;
+use crate::http::extract::{BodyError, JsonBody, OptionalJsonBody};
 use crate::model::RunRow;
 use crate::model::{
     AddToken, CreateRun, Created, ErrorBody, EstopRequest, EstopView, Estopped, Health,
@@ -25,6 +23,8 @@ use crate::model::{
     RobotView, RunEstopped, RunState, RunStateView, SimReset, TokenView,
 };
 use crate::record_state::RunView;
+use crate::rules::latch::EstopSource;
+use crate::rules::tokens::{Principal, Scope, TokenError};
 use crate::runs::{
     checked, current_params, find_run, role_in, route_text, running_runs, set_state,
 };
@@ -251,7 +251,7 @@ pub async fn create_run(
     route_fits(&s, route_text(&req.route), req.order.first(), margin_m).await?;
     let id = format!(
         "run-{}",
-        crate::auth::generate()
+        crate::rules::tokens::generate()
             .map_err(|e| ApiError::Internal(e.to_string()))?
             .get(..12)
             .unwrap_or("0")
@@ -596,7 +596,7 @@ pub async fn add_token(
     let JsonBody(req) = body.map_err(|e| e.invalid("invalid token"))?;
     let (name, scope) = req.into_parts();
     if let Scope::Agent { robot } = &scope
-        && !crate::auth::valid_name(robot)
+        && !crate::rules::tokens::valid_name(robot)
     {
         let problem =
             format!("a robot id is 1 to 64 letters, digits, '-', '_' or '.', not {robot:?}");
@@ -659,20 +659,20 @@ pub async fn param_schema() -> Json<crate::model::ParamSchema> {
 /// Every alarm: the active ones and the last cleared, newest first, with their raise, clear
 /// and acknowledge times.
 #[utoipa::path(get, path = "/api/alarms", tag = "control",
-    responses((status = 200, body = Vec<crate::alarms::Alarm>), (status = 401, body = ErrorBody)))]
-pub async fn alarms(State(s): State<Shared>) -> Json<Vec<crate::alarms::Alarm>> {
+    responses((status = 200, body = Vec<crate::rules::alarms::Alarm>), (status = 401, body = ErrorBody)))]
+pub async fn alarms(State(s): State<Shared>) -> Json<Vec<crate::rules::alarms::Alarm>> {
     Json(s.alarms.lock().map(|a| a.list()).unwrap_or_default())
 }
 
 /// Acknowledges an alarm (an operator's action, audited; it stays until its condition clears).
 #[utoipa::path(post, path = "/api/alarms/{id}/ack", tag = "control", params(("id" = u64, Path)),
-    responses((status = 200, body = crate::alarms::Alarm), (status = 401, body = ErrorBody),
+    responses((status = 200, body = crate::rules::alarms::Alarm), (status = 401, body = ErrorBody),
         (status = 403, body = ErrorBody), (status = 404, body = ErrorBody)))]
 pub async fn ack_alarm(
     State(s): State<Shared>,
     Extension(who): Extension<Principal>,
     Path(id): Path<u64>,
-) -> Result<Json<crate::alarms::Alarm>, ApiError> {
+) -> Result<Json<crate::rules::alarms::Alarm>, ApiError> {
     let acked = s
         .alarms
         .lock()
