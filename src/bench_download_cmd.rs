@@ -292,7 +292,7 @@ fn download(port: u16, path: &str, to: &Path) -> anyhow::Result<(u16, String)> {
         if let Some(code) = line.strip_prefix("HTTP/1.") {
             status = code.get(2..5).and_then(|c| c.parse().ok()).unwrap_or(0);
         } else if let Some((k, v)) = line.split_once(':')
-            && k.eq_ignore_ascii_case(convoy_server::record_state::HEADER)
+            && k.eq_ignore_ascii_case(convoy_server::services::record_state::HEADER)
         {
             records = v.trim().to_string();
         }

@@ -102,7 +102,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
             crate::server_cmd::metrics_on(bind, &state).await?;
         }
         if let Some(port) = args.foxglove_port {
-            let bound = convoy_server::foxglove::serve(&state, &args.foxglove_bind, port)
+            let bound = convoy_server::services::foxglove::serve(&state, &args.foxglove_bind, port)
                 .await
                 .map_err(anyhow::Error::msg)?;
             println!("foxglove: ws://{}:{bound}", args.foxglove_bind);

@@ -130,14 +130,14 @@ fn token_cmd(cmd: &TokenCmd) -> anyhow::Result<()> {
         let store = Store::connect(&url)
             .await
             .with_context(|| format!("the tokens' store {}", url.shown()))?;
-        convoy_server::token_book::import_files(&store, data).await?;
+        convoy_server::services::token_book::import_files(&store, data).await?;
         token_in(&store, cmd).await
     })
 }
 
 async fn token_in(store: &Store, cmd: &TokenCmd) -> anyhow::Result<()> {
     use convoy_server::rules::tokens::Scope;
-    use convoy_server::token_book;
+    use convoy_server::services::token_book;
     match cmd {
         TokenCmd::Add {
             name, agent, role, ..
@@ -222,7 +222,7 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
             crate::server_cmd::metrics_on(bind, &state).await?;
         }
         if let Some(port) = args.foxglove_port {
-            let bound = convoy_server::foxglove::serve(&state, &args.foxglove_bind, port)
+            let bound = convoy_server::services::foxglove::serve(&state, &args.foxglove_bind, port)
                 .await
                 .map_err(anyhow::Error::msg)?;
             println!("foxglove: ws://{}:{bound}", args.foxglove_bind);

@@ -1,6 +1,7 @@
 //! The layout holds: the follower core pulls in no async runtime, serial port or WebSocket
 //! crate, the robot's build (no default features) no server, SQLite or zip, and no two source
-//! files of a crate import each other, directly or around a circle, and docs/architecture.md's
+//! files of a crate import each other, directly or around a circle (and at most two of the
+//! server's run back up its floors), and docs/architecture.md's
 //! codemap names every module of every crate.
 
 use std::path::Path;
@@ -72,6 +73,16 @@ fn no_source_files_import_each_other() {
     assert!(
         out.status.success() && text.contains("0 import circles"),
         "{text}"
+    );
+    // server/src's floors: rules < model, error < store < state < services < http < lib.rs.
+    let back_up: usize = text
+        .lines()
+        .find_map(|l| l.strip_suffix(" server imports back up its floors"))
+        .and_then(|n| n.trim().parse().ok())
+        .unwrap_or_else(|| panic!("no back-up count in {text}"));
+    assert!(
+        back_up <= 2,
+        "{back_up} server imports run back up its floors:\n{text}"
     );
 }
 

@@ -2,9 +2,6 @@
 //! HttpOnly session cookie (so no token travels in a URL), and the Origin check on every
 //! state-changing request.
 
-use std::collections::HashMap;
-use std::sync::Mutex;
-
 use axum::Json;
 use axum::extract::{Request, State};
 use axum::http::header::{AUTHORIZATION, COOKIE, HOST, ORIGIN, SET_COOKIE};
@@ -14,107 +11,14 @@ use axum::response::{IntoResponse, Response};
 use serde::Deserialize;
 use utoipa::ToSchema;
 
-use crate::Shared;
 use crate::error::ApiError;
 use crate::http::extract::{BodyError, JsonBody};
 use crate::rules::tokens::{Principal, Role};
-use crate::store::Store;
+use crate::state::Shared;
+pub use crate::state::sessions::{SESSION_RECHECK, SESSION_TTL_S, Sessions};
 
 /// The session cookie's name.
 pub const COOKIE_NAME: &str = "convoy_session";
-/// A session lasts this long from its login.
-pub const SESSION_TTL_S: f64 = 12.0 * 3600.0;
-
-/// A session looked up lately: its token's name, when it ends, and when the store was last
-/// asked about it.
-#[derive(Debug, Clone)]
-struct Cached {
-    name: String,
-    expires_s: f64,
-    checked: std::time::Instant,
-}
-
-/// A session known here is asked about in the store again after this long, so a logout on
-/// another replica ends it here too.
-pub const SESSION_RECHECK: std::time::Duration = std::time::Duration::from_secs(5);
-
-/// The logged-in sessions: kept in the store (by their random id's SHA-256 digest), so a
-/// restart logs nobody out and every replica knows them; the ones in use are remembered here
-/// for [`SESSION_RECHECK`], and while the store cannot answer.
-#[derive(Debug, Default)]
-pub struct Sessions {
-    cache: Mutex<HashMap<String, Cached>>,
-}
-
-impl Sessions {
-    fn cache(&self) -> std::sync::MutexGuard<'_, HashMap<String, Cached>> {
-        self.cache.lock().unwrap_or_else(|e| e.into_inner())
-    }
-
-    /// A new session for the token named `name`; its id.
-    pub async fn create(&self, store: &Store, name: &str, now_s: f64) -> Result<String, ApiError> {
-        let id = crate::rules::tokens::generate().map_err(|e| ApiError::Internal(e.to_string()))?
-            + &crate::rules::tokens::generate().map_err(|e| ApiError::Internal(e.to_string()))?;
-        let digest = crate::rules::tokens::sha256_hex(&id);
-        let expires_s = now_s + SESSION_TTL_S;
-        store
-            .add_session(digest.clone(), name.to_string(), expires_s, now_s)
-            .await?;
-        let mut cache = self.cache();
-        cache.retain(|_, s| s.expires_s > now_s);
-        let checked = std::time::Instant::now();
-        let name = name.to_string();
-        cache.insert(
-            digest,
-            Cached {
-                name,
-                expires_s,
-                checked,
-            },
-        );
-        Ok(id)
-    }
-
-    /// The token name of a live session: as remembered if asked lately, else as the store
-    /// says (or, while it cannot answer, as remembered).
-    pub async fn lookup(&self, store: &Store, id: &str, now_s: f64) -> Option<String> {
-        let digest = crate::rules::tokens::sha256_hex(id);
-        let known = self.cache().get(&digest).cloned();
-        if let Some(c) = &known
-            && c.checked.elapsed() < SESSION_RECHECK
-        {
-            return (c.expires_s > now_s).then(|| c.name.clone());
-        }
-        match store.session(digest.clone(), now_s).await {
-            Ok(Some((name, expires_s))) => {
-                let checked = std::time::Instant::now();
-                let c = Cached {
-                    name: name.clone(),
-                    expires_s,
-                    checked,
-                };
-                self.cache().insert(digest, c);
-                Some(name)
-            }
-            Ok(None) => {
-                self.cache().remove(&digest);
-                None
-            }
-            Err(e) => {
-                tracing::debug!(error = %e, "session not looked up in the store; as remembered");
-                known.filter(|c| c.expires_s > now_s).map(|c| c.name)
-            }
-        }
-    }
-
-    /// Ends a session (here at once; on other replicas within [`SESSION_RECHECK`]).
-    pub async fn remove(&self, store: &Store, id: &str) -> Result<(), ApiError> {
-        let digest = crate::rules::tokens::sha256_hex(id);
-        self.cache().remove(&digest);
-        store.remove_session(digest).await?;
-        Ok(())
-    }
-}
 
 /// The session id in a request's cookies.
 fn session_cookie(headers: &HeaderMap) -> Option<String> {
@@ -268,7 +172,7 @@ pub async fn login(
     };
     let now = convoy_proto::clock::unix_now_s();
     let id = s.sessions.create(&s.store, &who.name, now).await?;
-    crate::audit::record(&s, &who, None, "login", String::new()).await;
+    crate::services::audit::record(&s, &who, None, "login", String::new()).await;
     let mut res = Json(who).into_response();
     res.headers_mut()
         .insert(SET_COOKIE, cookie(&id, SESSION_TTL_S)?);

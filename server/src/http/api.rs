@@ -12,8 +12,6 @@ use convoy_proto::params::{FollowerParams, Preset};
 use convoy_proto::robot::RobotGeometry;
 use convoy_proto::wire::{EventKind, Role, ServerMsg};
 
-use crate::Shared;
-use crate::audit;
 use crate::error::ApiError;
 use crate::http::extract::{BodyError, JsonBody, OptionalJsonBody};
 use crate::model::RunRow;
@@ -22,15 +20,17 @@ use crate::model::{
     HealthStatus, LiveMsg, NewToken, ParamVersionView, ParamsPatch, ParamsView, Pushed, RobotQuery,
     RobotView, RunEstopped, RunState, RunStateView, SimReset, TokenView,
 };
-use crate::record_state::RunView;
 use crate::rules::latch::EstopSource;
 use crate::rules::tokens::{Principal, Scope, TokenError};
-use crate::runs::{
+use crate::services::audit;
+use crate::services::record_state::RunView;
+use crate::services::runs::{
     checked, current_params, find_run, role_in, route_text, running_runs, set_state,
 };
+use crate::services::token_book::BookError;
+use crate::state::Shared;
 use crate::store::EventRow;
 use crate::store::RobotRow;
-use crate::token_book::BookError;
 
 /// Is the server up (no token needed).
 #[utoipa::path(get, path = "/api/health", tag = "meta", security(()),
@@ -282,7 +282,7 @@ pub async fn create_run(
         run.preset.name()
     );
     audit::record(&s, &who, Some(&id), "create run", what).await;
-    crate::peers::share(&s, &LiveMsg::Run { run });
+    crate::services::peers::share(&s, &LiveMsg::Run { run });
     Ok((StatusCode::CREATED, Json(Created { id })))
 }
 
@@ -296,7 +296,7 @@ pub async fn start_run(
     Extension(who): Extension<Principal>,
     Path(id): Path<String>,
 ) -> Result<Json<RunStateView>, ApiError> {
-    crate::estop::refuse_while_latched(&s)?;
+    crate::services::estop::refuse_while_latched(&s)?;
     let run = find_run(&s, &id).await?;
     if run.state != RunState::Created {
         return Err(ApiError::Conflict(format!(
@@ -310,10 +310,10 @@ pub async fn start_run(
             Some("order"),
         ));
     }
-    crate::runs::start(&s, &run).await?;
+    crate::services::runs::start(&s, &run).await?;
     if let Err(e) = arm(&s, &run).await {
         let why = format!("its robots could not be started: {e}");
-        crate::runs::set_state_because(&s, &run, RunState::Aborted, &why).await?;
+        crate::services::runs::set_state_because(&s, &run, RunState::Aborted, &why).await?;
         return Err(e);
     }
     audit::record(&s, &who, Some(&id), "start run", String::new()).await;
@@ -405,7 +405,7 @@ pub async fn resume_run(
             run.state.as_str()
         )));
     }
-    let hold = crate::halt::resume(&s, &run.id, &run.order)
+    let hold = crate::services::halt::resume(&s, &run.id, &run.order)
         .await
         .map_err(|e| ApiError::Conflict(e.to_string()))?;
     let detail = format!(
@@ -435,11 +435,11 @@ pub async fn estop(
     let OptionalJsonBody(req) = body.map_err(|e| e.invalid("invalid e-stop"))?;
     let source = req.and_then(|r| r.source).unwrap_or(EstopSource::Api);
     let before = s.hub.online();
-    let latch = crate::estop::trigger(&s, source, &who.name).await;
+    let latch = crate::services::estop::trigger(&s, source, &who.name).await;
     let detail = format!(
         "from the {}, sent to {}",
         source.as_str(),
-        crate::estop::few(&before)
+        crate::services::estop::few(&before)
     );
     audit::record(&s, &who, None, "e-stop", detail).await;
     let estopped = latch.robots.keys().cloned().collect();
@@ -458,8 +458,8 @@ pub async fn estop_run(
     Path(id): Path<String>,
 ) -> Result<Json<RunEstopped>, ApiError> {
     let run = find_run(&s, &id).await?;
-    let estopped = crate::estop::trigger_run(&s, &run, &who.name).await;
-    let detail = format!("sent to {}", crate::estop::few(&estopped));
+    let estopped = crate::services::estop::trigger_run(&s, &run, &who.name).await;
+    let detail = format!("sent to {}", crate::services::estop::few(&estopped));
     audit::record(&s, &who, Some(&id), "e-stop run", detail).await;
     Ok(Json(RunEstopped { run: id, estopped }))
 }
@@ -482,7 +482,7 @@ pub async fn estop_clear(
     State(s): State<Shared>,
     Extension(who): Extension<Principal>,
 ) -> Result<Json<EstopView>, ApiError> {
-    let latch = crate::estop::clear(&s, &who).await?;
+    let latch = crate::services::estop::clear(&s, &who).await?;
     Ok(Json(EstopView { latch: Some(latch) }))
 }
 
@@ -515,7 +515,7 @@ pub async fn put_params(
         ));
     }
     let patch = serde_json::Value::Object(patch);
-    let version = crate::runs::push_params(&s, &id, q.robot, &patch, &who).await?;
+    let version = crate::services::runs::push_params(&s, &id, q.robot, &patch, &who).await?;
     Ok(Json(Pushed { version }))
 }
 
@@ -679,7 +679,7 @@ pub async fn ack_alarm(
         .map_err(|_| ApiError::Internal("alarms poisoned".into()))?
         .ack(id, &who.name, unix_now_s())
         .ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
-    crate::monitor::record(&s, "acknowledged", &acked).await;
+    crate::services::monitor::record(&s, "acknowledged", &acked).await;
     let what = format!("{} #{id}", acked.kind.as_str());
     audit::record(&s, &who, None, "acknowledge alarm", what).await;
     Ok(Json(acked))

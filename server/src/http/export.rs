@@ -17,16 +17,16 @@ use serde::Deserialize;
 use serde_json::{Value, json};
 use utoipa::IntoParams;
 
-use crate::Shared;
 use crate::error::ApiError;
 use crate::http::body_pipe::{self, PipeError};
 use crate::model::RunRow;
 use crate::model::RunState;
-use crate::record_state::{self, RecordsState, RecordsView};
-use crate::recording;
-use crate::recording::{RunMerge, RunMessage};
-use crate::robot_logs::{LogFile, Spill};
-use crate::runs;
+use crate::services::record_state::{self, RecordsState, RecordsView};
+use crate::services::recording;
+use crate::services::recording::{RunMerge, RunMessage};
+use crate::services::robot_logs::{LogFile, Spill};
+use crate::services::runs;
+use crate::state::Shared;
 
 pub async fn robot_file_text(
     s: &Shared,

@@ -7,7 +7,7 @@ use axum::response::{IntoResponse, Response};
 use utoipa::openapi::security::{Http, HttpAuthScheme, SecurityScheme};
 use utoipa::{Modify, OpenApi};
 
-/// The document's frame; the paths come from the router ([`crate::api_routes`]).
+/// The document's frame; the paths come from the router (`http::routes`).
 #[derive(Debug, OpenApi)]
 #[openapi(
     info(title = "convoy", description = "The coordinator of a LiDAR convoy of small mobile \
@@ -147,7 +147,9 @@ const TAGGED_STRICT: &[&str] = &["AddToken"];
 /// This document (no token needed).
 #[utoipa::path(get, path = "/api/openapi.json", tag = "meta", security(()),
     responses((status = 200, description = "the OpenAPI 3.1 document", body = Object)))]
-pub async fn document(axum::extract::State(s): axum::extract::State<crate::Shared>) -> Response {
+pub async fn document(
+    axum::extract::State(s): axum::extract::State<crate::state::Shared>,
+) -> Response {
     let doc = s.openapi.get().cloned().unwrap_or_default();
     ([(header::CONTENT_TYPE, "application/json")], doc).into_response()
 }

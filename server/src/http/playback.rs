@@ -9,10 +9,10 @@ use convoy_record::RobotRecording;
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::Shared;
 use crate::error::ApiError;
-use crate::recording;
-use crate::runs;
+use crate::services::recording;
+use crate::services::runs;
+use crate::state::Shared;
 
 /// mrc logs odometry at 100 Hz; the replay draws every tenth sample.
 const ODOMETRY_EVERY: usize = 10;

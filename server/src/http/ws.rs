@@ -1,5 +1,5 @@
 //! WebSockets: the agent uplink (`/api/agents/ws`, agent token; the session itself is in
-//! [`crate::session`]) and the live feed for browsers (`/api/live/ws`, operator token).
+//! [`crate::services::agent_session`]) and the live feed for browsers (`/api/live/ws`, operator token).
 
 use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
@@ -10,8 +10,8 @@ use futures_util::SinkExt;
 use std::time::Duration;
 use tokio::time::Instant;
 
-use crate::Shared;
 use crate::error::ApiError;
+use crate::state::Shared;
 
 /// The live feed for browsers (WebSocket): telemetry, run and parameter changes, beams; the
 /// client may send `{"type": "beams", "on": bool}`. The token may be given as `?token=`.
@@ -43,7 +43,7 @@ const LIVE_FLUSH_EVERY: Duration = Duration::from_millis(4);
 
 /// Forwards the live feed; the client may send `{"type": "beams", "on": bool}`. Frames that
 /// come within [`LIVE_FLUSH_EVERY`] of the last flush are written together and flushed once;
-/// a browser that falls [`crate::hub::LIVE_QUEUE`] frames behind loses the oldest (counted
+/// a browser that falls [`crate::state::hub::LIVE_QUEUE`] frames behind loses the oldest (counted
 /// in the log).
 async fn live_loop(
     socket: &mut WebSocket,
@@ -148,9 +148,11 @@ pub async fn agent_ws(
     };
     match ws {
         Ok(ws) => ws
-            .max_message_size(crate::session::AGENT_MESSAGE_MAX_BYTES)
+            .max_message_size(crate::services::agent_session::AGENT_MESSAGE_MAX_BYTES)
             .read_buffer_size(AGENT_READ_BUFFER_BYTES)
-            .on_upgrade(move |socket| crate::session::run(socket, s, robot, token_name)),
+            .on_upgrade(move |socket| {
+                crate::services::agent_session::run(socket, s, robot, token_name)
+            }),
         Err(e) => e.into_response(),
     }
 }

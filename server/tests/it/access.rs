@@ -317,8 +317,8 @@ async fn until_json(state: &Shared, uri: &str, pick: impl Fn(&Value) -> Option<V
 /// Waits for the server's latch to satisfy `done`.
 async fn latch_until(
     state: &Shared,
-    done: impl Fn(&convoy_server::estop::Latch) -> bool,
-) -> convoy_server::estop::Latch {
+    done: impl Fn(&convoy_server::services::estop::Latch) -> bool,
+) -> convoy_server::services::estop::Latch {
     let deadline = std::time::Instant::now() + PATIENCE;
     loop {
         if let Some(l) = state.estop.get().filter(|l| done(l)) {
@@ -412,11 +412,11 @@ async fn the_estop_latches_until_cleared_and_each_robot_confirms() {
     let l = latch_until(&state, |l| l.all_confirmed()).await;
     assert_eq!(
         (l.by.as_str(), l.source),
-        ("vic", convoy_server::estop::EstopSource::Key)
+        ("vic", convoy_server::services::estop::EstopSource::Key)
     );
     // The latch is stored: a server opened on the same data is still e-stopped.
     let again = open(&dir);
-    convoy_server::estop::load(&again).await;
+    convoy_server::services::estop::load(&again).await;
     assert_eq!(again.estop.get().map(|l| l.since_s), Some(l.since_s));
     estop_alarm_is_acknowledged(&state, &vic).await;
     // A viewer may not clear it; an operator does, and runs may start again.
@@ -519,7 +519,7 @@ async fn a_robots_own_stop_latches(state: &Shared, follower: &mut FakeAgent) {
     let l = latch_until(state, |_| true).await;
     assert_eq!(
         (l.source, l.by.as_str()),
-        (convoy_server::estop::EstopSource::Robot, "smr8")
+        (convoy_server::services::estop::EstopSource::Robot, "smr8")
     );
     assert_eq!(l.again, 0, "three reports, one press");
 }

@@ -187,9 +187,9 @@ async fn every_route_the_dashboard_calls_is_documented() {
 fn api_routes_are_added_only_with_their_documentation() {
     // `routes!(handler)` adds a route and its operation together; `.route("/api...")` would
     // add one the document does not know.
-    let lib = include_str!("../../src/lib.rs");
+    let routes = include_str!("../../src/http/routes.rs");
     assert!(
-        !lib.contains(".route(\"/api"),
+        !routes.contains(".route(\"/api"),
         "an /api route is added outside routes!()"
     );
 }

@@ -173,7 +173,7 @@ async fn a_robot_on_b_confirms_on_a(a: &Shared, agent: &mut FakeAgent) {
             telemetry: Telemetry::default(),
         })
         .await;
-    let confirmed = |l: &convoy_server::estop::Latch| {
+    let confirmed = |l: &convoy_server::services::estop::Latch| {
         l.robots.get("smr8").is_some_and(|c| c.stopped_s.is_some())
     };
     until("A's latch has smr8 on B confirmed", || {

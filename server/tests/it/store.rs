@@ -221,7 +221,7 @@ async fn holds(store: &Store) {
 /// Named tokens and sessions: kept as digests, replaced by name, gone when revoked or over.
 async fn tokens_and_sessions(store: &Store) {
     use convoy_server::rules::tokens::{Scope, sha256_hex};
-    use convoy_server::token_book;
+    use convoy_server::services::token_book;
     let alice = ok(token_book::add(store, "alice", Scope::Operator).await);
     let agent = ok(token_book::add(
         store,
@@ -277,7 +277,7 @@ async fn tokens_and_sessions(store: &Store) {
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn tokens_of_an_older_convoy_move_from_their_file_into_the_store() {
-    use convoy_server::token_book;
+    use convoy_server::services::token_book;
     let dir = common::temp_dir("store-token-files");
     ok(std::fs::create_dir_all(&dir));
     let file = r#"[{"name":"ana","role":"operator","token":"t-ana"},{"name":"smr8","role":"agent","robot":"smr8","token":"t-smr8"}]"#;

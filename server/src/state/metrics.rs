@@ -1,20 +1,14 @@
-//! `/metrics` in the Prometheus text format: per robot its link age, scan rate,
+//! The metrics registry, rendered as `/metrics` in the Prometheus text format: per robot its link age, scan rate,
 //! scan-to-command latency, dropped frames, spool depth and parameter version; the server's
 //! request latency by route, live WebSocket clients and e-stops. A registry per server (no
 //! global state); robot gauges are read from the hub at each scrape.
 
-use std::time::Instant;
-
-use axum::extract::{MatchedPath, Request, State};
-use axum::http::header;
-use axum::middleware::Next;
-use axum::response::{IntoResponse, Response};
 use prometheus::{
     Encoder, GaugeVec, HistogramOpts, HistogramVec, IntCounter, IntGauge, Opts, Registry,
     TextEncoder,
 };
 
-use crate::Shared;
+use crate::state::hub::Hub;
 
 /// Latency buckets in seconds: 1 ms to 10 s.
 const LATENCY_BUCKETS_S: &[f64] = &[
@@ -32,7 +26,7 @@ pub struct Metrics {
     param_version: GaugeVec,
     online: GaugeVec,
     scan_to_command_s: HistogramVec,
-    request_s: HistogramVec,
+    pub(crate) request_s: HistogramVec,
     live_clients: IntGauge,
     estops: IntCounter,
     estop_latched: IntGauge,
@@ -137,8 +131,8 @@ impl Metrics {
         self.estops.inc();
     }
 
-    /// The text exposition, with the robot gauges read from `s` now.
-    pub fn render(&self, s: &Shared) -> String {
+    /// The text exposition, with the robot gauges read from the hub now.
+    pub fn render(&self, hub: &Hub, estop_latched: bool) -> String {
         for g in [
             &self.link_age_s,
             &self.scan_rate_hz,
@@ -149,7 +143,7 @@ impl Metrics {
         ] {
             g.reset();
         }
-        for r in s.hub.snapshot() {
+        for r in hub.snapshot() {
             let l = [r.id.as_str()];
             self.online.with_label_values(&l).set(1.0);
             self.link_age_s.with_label_values(&l).set(r.link_age_s);
@@ -166,45 +160,12 @@ impl Metrics {
                     .set(f64::from(t.param_version));
             }
         }
-        self.live_clients.set(s.hub.live_clients() as i64);
-        self.estop_latched.set(i64::from(s.estop.is_latched()));
+        self.live_clients.set(hub.live_clients() as i64);
+        self.estop_latched.set(i64::from(estop_latched));
         let mut out = Vec::new();
         if let Err(e) = TextEncoder::new().encode(&self.registry.gather(), &mut out) {
             tracing::error!(error = %e, "metrics not encoded");
         }
         String::from_utf8(out).unwrap_or_default()
     }
-}
-
-/// Times every request by its route (the matched pattern, never the raw path: bounded labels).
-pub async fn time_requests(State(s): State<Shared>, req: Request, next: Next) -> Response {
-    let route = req
-        .extensions()
-        .get::<MatchedPath>()
-        .map_or("unmatched", MatchedPath::as_str)
-        .to_string();
-    let method = req.method().as_str().to_string();
-    let start = Instant::now();
-    let res = next.run(req).await;
-    let class = format!("{}xx", res.status().as_u16() / 100);
-    s.metrics
-        .request_s
-        .with_label_values(&[method.as_str(), route.as_str(), class.as_str()])
-        .observe(start.elapsed().as_secs_f64());
-    res
-}
-
-/// The metrics (a viewer's token, or the `--metrics-bind` listener with none).
-#[utoipa::path(get, path = "/metrics", tag = "meta",
-    responses((status = 200, content_type = "text/plain; version=0.0.4", body = String),
-        (status = 401, body = crate::model::ErrorBody)))]
-pub async fn metrics(State(s): State<Shared>) -> Response {
-    (
-        [(
-            header::CONTENT_TYPE,
-            TextEncoder::new().format_type().to_string(),
-        )],
-        s.metrics.render(&s),
-    )
-        .into_response()
 }

@@ -10,28 +10,18 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use convoy_proto::wire::ServerMsg;
-use tokio::sync::{Notify, mpsc};
+use tokio::sync::mpsc;
 
-use crate::Shared;
 use crate::model::{RunRow, RunState};
-use crate::runs::{current_params, find_run, role_in, set_state_because};
+use crate::services::runs::{current_params, find_run, role_in, set_state_because};
+use crate::state::Shared;
 
 /// A robot slower than this counts as still.
 const STILL_MPS: f64 = 0.01;
 
-/// A running run whose robot has been offline this long is aborted, by default (a leader stops
-/// after 2 s without the server; agents reconnect within 2 s of the server being back).
-pub const OFFLINE_ABORT: Duration = Duration::from_secs(30);
+pub use crate::state::OFFLINE_ABORT;
 
-/// Wakes the supervisor; cheap to call often.
-#[derive(Debug, Default)]
-pub struct Wake(Notify);
-
-impl Wake {
-    pub fn poke(&self) {
-        self.0.notify_one();
-    }
-}
+pub use crate::state::Wake;
 
 /// Runs until the server stops.
 pub async fn run(s: Shared, wake: Arc<Wake>) {

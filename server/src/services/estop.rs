@@ -3,72 +3,22 @@
 //! does not clear it, and an operator's clearing. The latch itself is [`crate::rules::latch`].
 
 use std::collections::{BTreeMap, HashSet};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::wire::EventKind;
 
-use crate::Shared;
 use crate::error::ApiError;
 use crate::model::{LiveMsg, RunState};
-use crate::peers::PeerNews;
 pub use crate::rules::latch::{Confirmation, EstopSource, Latch, STILL_MPS};
 use crate::rules::tokens::Principal;
+use crate::services::peers::PeerNews;
+use crate::state::Shared;
+pub use crate::state::estop::EstopState;
 use crate::store::EventRow;
 
 /// The store's key for the latch.
 const META_KEY: &str = "estop";
-
-/// The latch as the server holds it: a flag for the telemetry path to test without a lock.
-#[derive(Debug, Default)]
-pub struct EstopState {
-    latched: AtomicBool,
-    /// A robot's own stop is being latched: further reports wait for it.
-    robot_pending: AtomicBool,
-    /// A change (a confirmation, a robot connecting) waits to be shown and stored.
-    change_pending: AtomicBool,
-    /// Stores of the latch take turns, so the last stored is the newest.
-    saving: tokio::sync::Mutex<()>,
-    latch: std::sync::Mutex<Option<Latch>>,
-    /// Each robot's entry as last told to the other replicas or heard from them: what
-    /// differs from it is news for them.
-    told: std::sync::Mutex<BTreeMap<String, Confirmation>>,
-}
-
-impl EstopState {
-    pub fn get(&self) -> Option<Latch> {
-        self.latch.lock().unwrap_or_else(|e| e.into_inner()).clone()
-    }
-
-    pub fn is_latched(&self) -> bool {
-        self.latched.load(Ordering::Acquire)
-    }
-
-    fn set(&self, latch: Option<Latch>) {
-        let mut held = self.latch.lock().unwrap_or_else(|e| e.into_inner());
-        self.latched.store(latch.is_some(), Ordering::Release);
-        if latch.is_none() {
-            self.told.lock().unwrap_or_else(|e| e.into_inner()).clear();
-        }
-        *held = latch;
-    }
-
-    /// The latch's entries not yet told to the other replicas (noted as told now), and its
-    /// first press's time.
-    fn untold(&self) -> Option<(f64, BTreeMap<String, Confirmation>)> {
-        let latch = self.get()?;
-        let mut told = self.told.lock().unwrap_or_else(|e| e.into_inner());
-        let news = latch.changed_since(&told);
-        told.extend(news.iter().map(|(r, c)| (r.clone(), *c)));
-        Some((latch.since_s, news))
-    }
-
-    /// Changes the latch (if any) under the lock; whether `f` changed it.
-    fn update(&self, f: impl FnOnce(&mut Latch) -> bool) -> bool {
-        let mut held = self.latch.lock().unwrap_or_else(|e| e.into_inner());
-        held.as_mut().is_some_and(f)
-    }
-}
 
 /// Reads the latch from the store at start: an e-stop survives a restart.
 pub async fn load(s: &Shared) {
@@ -126,7 +76,7 @@ fn tell_peers(s: &Shared) {
         return;
     };
     for robots in notices(news) {
-        crate::peers::tell(
+        crate::services::peers::tell(
             &s.store,
             s.replica,
             PeerNews::EstopRobots { since_s, robots },
@@ -142,7 +92,7 @@ fn notices(news: BTreeMap<String, Confirmation>) -> Vec<BTreeMap<String, Confirm
     let mut bytes = 0;
     for (robot, c) in news {
         bytes += robot.len() + ENTRY_BYTES;
-        if bytes > crate::peers::MAX_PAYLOAD - 500 {
+        if bytes > crate::services::peers::MAX_PAYLOAD - 500 {
             parts.push(BTreeMap::new());
             bytes = robot.len() + ENTRY_BYTES;
         }
@@ -189,7 +139,7 @@ pub async fn trigger(s: &Shared, source: EstopSource, by: &str) -> Latch {
         source,
         by: by.to_string(),
     };
-    crate::peers::tell(&s.store, s.replica, news);
+    crate::services::peers::tell(&s.store, s.replica, news);
     let detail = format!("{} by {by}", source.as_str());
     let said = |robots: &[String]| {
         s.metrics.estop();
@@ -258,9 +208,9 @@ async fn abort_running(s: &Shared, detail: &str, by: &str, now: f64) -> Vec<Stri
         if let Err(e) = s.store.add_event(event).await {
             tracing::error!(run = %id, error = %e, "e-stop event not stored");
         }
-        match crate::runs::find_run(s, id).await {
+        match crate::services::runs::find_run(s, id).await {
             Ok(run) => {
-                if let Err(e) = crate::runs::set_state(s, &run, RunState::Aborted).await {
+                if let Err(e) = crate::services::runs::set_state(s, &run, RunState::Aborted).await {
                     tracing::error!(run = %id, error = %e, "run not marked aborted");
                 }
             }
@@ -314,7 +264,7 @@ pub async fn trigger_run(s: &Shared, run: &crate::model::RunRow, by: &str) -> Ve
         robots: run.order.clone(),
         by: by.to_string(),
     };
-    crate::peers::tell(&s.store, s.replica, news);
+    crate::services::peers::tell(&s.store, s.replica, news);
     s.metrics.estop();
     tracing::warn!(target: "convoy::audit", run = %run.id, robots = %few(&robots), by, "run e-stop");
     if !run.state.is_over() {
@@ -328,7 +278,7 @@ pub async fn trigger_run(s: &Shared, run: &crate::model::RunRow, by: &str) -> Ve
         if let Err(e) = s.store.add_event(event).await {
             tracing::error!(run = %run.id, error = %e, "e-stop event not stored");
         }
-        if let Err(e) = crate::runs::set_state(s, run, RunState::Aborted).await {
+        if let Err(e) = crate::services::runs::set_state(s, run, RunState::Aborted).await {
             tracing::error!(run = %run.id, error = %e, "run not marked aborted");
         }
         if let Ok(mut r) = s.running.lock() {
@@ -368,7 +318,7 @@ pub async fn clear(s: &Shared, who: &Principal) -> Result<Latch, ApiError> {
     let news = PeerNews::EstopCleared {
         by: who.name.clone(),
     };
-    crate::peers::tell(&s.store, s.replica, news);
+    crate::services::peers::tell(&s.store, s.replica, news);
     let unconfirmed: Vec<&str> = latch
         .robots
         .iter()
@@ -384,7 +334,7 @@ pub async fn clear(s: &Shared, who: &Principal) -> Result<Latch, ApiError> {
             unconfirmed.join(", ")
         }
     );
-    crate::audit::record(s, who, None, "clear e-stop", detail).await;
+    crate::services::audit::record(s, who, None, "clear e-stop", detail).await;
     s.hub.publish(&LiveMsg::Estop {
         robots: Vec::new(),
         latch: None,
@@ -485,7 +435,7 @@ mod tests {
                 robots: robots.clone(),
             };
             assert!(
-                crate::peers::payload(u64::MAX, news).is_some(),
+                crate::services::peers::payload(u64::MAX, news).is_some(),
                 "a notice of {} robots is over NOTIFY's limit",
                 robots.len()
             );

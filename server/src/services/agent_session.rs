@@ -17,10 +17,10 @@ use futures_util::stream::{FuturesOrdered, SplitSink, SplitStream};
 use futures_util::{FutureExt, SinkExt, StreamExt};
 use tokio::sync::mpsc;
 
-use crate::Shared;
-use crate::hub::{COMMAND_QUEUE, Connect, ESTOP_QUEUE, Stop};
 use crate::model::{LiveMsg, RunState};
 use crate::rules::intake::{Intake, Refusals};
+use crate::state::Shared;
+use crate::state::hub::{COMMAND_QUEUE, Connect, ESTOP_QUEUE, Stop};
 
 /// The longest message an agent may send (a batch of 200 records is about 100 KB); a longer
 /// one closes its connection.
@@ -71,9 +71,9 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
         priority: ptx,
     });
     s.hub.elsewhere.forget(&robot);
-    crate::peers::tell_presence(&s, &robot, true);
-    crate::supervisor::reconcile(&s, &robot, carrying.as_deref(), &tx).await;
-    crate::estop::on_connect(&s, &robot);
+    crate::services::peers::tell_presence(&s, &robot, true);
+    crate::services::supervisor::reconcile(&s, &robot, carrying.as_deref(), &tx).await;
+    crate::services::estop::on_connect(&s, &robot);
     drop(tx);
     let (pong_tx, pong_rx) = mpsc::channel::<(u64, f64)>(PONG_QUEUE);
     let writer = tokio::spawn(write_to_agent(
@@ -104,9 +104,9 @@ pub async fn run(socket: WebSocket, s: Shared, robot: String, token_name: String
     }
     s.hub.disconnect(&robot, reg.conn_id);
     if !s.hub.is_online(&robot) {
-        crate::peers::tell_presence(&s, &robot, false);
+        crate::services::peers::tell_presence(&s, &robot, false);
         // The convoy stops together: nobody drives this robot now.
-        crate::halt::hold_runs_of(&s, &robot, "its agent was lost").await;
+        crate::services::halt::hold_runs_of(&s, &robot, "its agent was lost").await;
     }
     s.wake.poke();
     writer.abort();
@@ -200,7 +200,7 @@ async fn write_to_agent(
     // One timer, reset after each ping (not a new one per message).
     let ping = tokio::time::sleep(Duration::ZERO);
     tokio::pin!(ping);
-    // The e-stops in this flush: dropped once it is on the socket (see [`crate::hub::FanOut`]).
+    // The e-stops in this flush: dropped once it is on the socket (see [`crate::state::hub::FanOut`]).
     let mut stops: Vec<Stop> = Vec::new();
     loop {
         let msg = tokio::select! {
@@ -372,7 +372,7 @@ impl Session {
             AgentMsg::Hello { .. } => {}
             AgentMsg::Telemetry { telemetry } => {
                 self.intake.set_clock_rate(telemetry.clock_rate);
-                crate::estop::observe(&self.s, &self.robot, &telemetry);
+                crate::services::estop::observe(&self.s, &self.robot, &telemetry);
                 self.s.metrics.telemetry(&self.robot, &telemetry);
                 let aligned = self.s.hub.set_telemetry(&self.robot, telemetry);
                 if let Some(f) = self.s.foxglove.get() {
@@ -614,7 +614,7 @@ impl Session {
                 version,
                 robot: self.robot.clone(),
             };
-            crate::peers::share(&self.s, &ack);
+            crate::services::peers::share(&self.s, &ack);
         }
     }
 

@@ -1,15 +1,15 @@
 //! Runs as the server keeps them: looking one up, the parameters a robot of it runs with, and
 //! every change of its state (stored, logged, told to the live feed, and kept in
-//! [`crate::AppState::running`] while it runs). The API, the sessions and the supervisor all
+//! [`crate::state::AppState::running`] while it runs). The API, the sessions and the supervisor all
 //! go through here.
 
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::params::FollowerParams;
 use convoy_proto::wire::Role;
 
-use crate::Shared;
 use crate::error::ApiError;
 use crate::model::{LiveMsg, RunRow, RunState};
+use crate::state::Shared;
 use crate::store::EventRow;
 
 /// The run `id`, or 404.
@@ -85,7 +85,7 @@ pub async fn start(s: &Shared, run: &RunRow) -> Result<(), ApiError> {
     announce(s, run, RunState::Running, "", now).await
 }
 
-/// A change of state already stored: kept in [`crate::AppState::running`], its event, the
+/// A change of state already stored: kept in [`crate::state::AppState::running`], its event, the
 /// log and the live feed.
 async fn announce(
     s: &Shared,
@@ -99,7 +99,7 @@ async fn announce(
         .add_event(EventRow::new(Some(run.id.clone()), state.event(), reason).at(now))
         .await?;
     tracing::info!(run = %run.id, state = state.as_str(), reason, "run state");
-    crate::peers::share(
+    crate::services::peers::share(
         s,
         &LiveMsg::RunState {
             run: run.id.clone(),
@@ -118,7 +118,7 @@ pub fn role_in(run: &RunRow, robot: &str) -> Role {
     }
 }
 
-/// Fills [`crate::AppState::running`] from the store (at start).
+/// Fills [`crate::state::AppState::running`] from the store (at start).
 pub async fn load_running(s: &Shared) {
     match s.store.runs().await {
         Ok(runs) => {
@@ -132,10 +132,10 @@ pub async fn load_running(s: &Shared) {
     }
 }
 
-/// Keeps [`crate::AppState::running`] in step with a change of state.
+/// Keeps [`crate::state::AppState::running`] in step with a change of state.
 pub fn note_state(s: &Shared, run: &RunRow, state: RunState) {
     if state != RunState::Running {
-        crate::halt::forget(s, &run.id);
+        crate::services::halt::forget(s, &run.id);
     }
     let mut running = s.running.lock().unwrap_or_else(|e| e.into_inner());
     if state == RunState::Running {
@@ -196,8 +196,8 @@ pub async fn push_params(
     }
     let to = robot.as_deref().unwrap_or("all robots");
     let what = format!("version {version} to {to}: {patch}");
-    crate::audit::record(s, who, Some(id), "push parameters", what).await;
-    crate::peers::share(
+    crate::services::audit::record(s, who, Some(id), "push parameters", what).await;
+    crate::services::peers::share(
         s,
         &LiveMsg::Params {
             run: id.to_string(),

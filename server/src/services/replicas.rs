@@ -1,9 +1,9 @@
-//! Acting on the other replicas' news ([`crate::peers`]): their e-stops reach the robots connected here, commands for robots here are sent on, their robots count as reachable while they are alive, and their live news reaches this replica's viewers; frames about robots here go to them while they have viewers.
+//! Acting on the other replicas' news ([`crate::services::peers`]): their e-stops reach the robots connected here, commands for robots here are sent on, their robots count as reachable while they are alive, and their live news reaches this replica's viewers; frames about robots here go to them while they have viewers.
 
 use std::time::{Duration, Instant};
 
-use crate::Shared;
-use crate::peers::PeerNews;
+use crate::services::peers::PeerNews;
+use crate::state::Shared;
 
 /// How often this replica says it is alive (see [`crate::rules::elsewhere::PEER_SILENT`]).
 const ALIVE_EVERY: Duration = Duration::from_secs(1);
@@ -17,7 +17,7 @@ const FRAMES_QUEUE: usize = 4096;
 
 /// Until the server stops; nothing to do without replicas (a SQLite store).
 pub async fn follow(s: Shared) {
-    let Some(mut news) = crate::peers::news(&s.store, s.replica) else {
+    let Some(mut news) = crate::services::peers::news(&s.store, s.replica) else {
         return;
     };
     let (store, me) = (s.store.clone(), s.replica);
@@ -26,7 +26,7 @@ pub async fn follow(s: Shared) {
             robot: robot.to_string(),
             msg: Box::new(msg.clone()),
         };
-        crate::peers::tell(&store, me, news);
+        crate::services::peers::tell(&store, me, news);
     }));
     let (to_peers, frames) = tokio::sync::mpsc::channel(FRAMES_QUEUE);
     s.hub.set_to_peers(to_peers);
@@ -36,7 +36,7 @@ pub async fn follow(s: Shared) {
         tokio::select! {
             _ = alive.tick() => {
                 let viewers = s.hub.live_clients() > 0;
-                crate::peers::tell(&s.store, s.replica, PeerNews::Alive { viewers });
+                crate::services::peers::tell(&s.store, s.replica, PeerNews::Alive { viewers });
                 s.hub.note_peers_watching();
             }
             n = news.recv() => {
@@ -50,11 +50,15 @@ pub async fn follow(s: Shared) {
 
 async fn act(s: &Shared, from: u64, news: PeerNews) {
     match news {
-        PeerNews::HallEstop { source, by } => crate::estop::on_peer_hall(s, source, &by).await,
-        PeerNews::RunEstop { run, robots, by } => crate::estop::on_peer_run(s, &run, robots, &by),
-        PeerNews::EstopCleared { by } => crate::estop::on_peer_cleared(s, &by),
+        PeerNews::HallEstop { source, by } => {
+            crate::services::estop::on_peer_hall(s, source, &by).await
+        }
+        PeerNews::RunEstop { run, robots, by } => {
+            crate::services::estop::on_peer_run(s, &run, robots, &by)
+        }
+        PeerNews::EstopCleared { by } => crate::services::estop::on_peer_cleared(s, &by),
         PeerNews::EstopRobots { since_s, robots } => {
-            crate::estop::on_peer_latch(s, since_s, &robots);
+            crate::services::estop::on_peer_latch(s, since_s, &robots);
         }
         PeerNews::Deliver { robot, msg } => {
             if s.hub.is_online(&robot) {
@@ -82,7 +86,7 @@ async fn act(s: &Shared, from: u64, news: PeerNews) {
 /// carries) and told to the other replicas together.
 async fn pass_on(s: Shared, mut frames: tokio::sync::mpsc::Receiver<axum::extract::ws::Utf8Bytes>) {
     // Room for the envelope and for the escaping of quotes inside frames.
-    let budget = crate::peers::MAX_PAYLOAD * 3 / 4;
+    let budget = crate::services::peers::MAX_PAYLOAD * 3 / 4;
     let mut next = None;
     loop {
         let first = match next.take() {
@@ -103,7 +107,7 @@ async fn pass_on(s: Shared, mut frames: tokio::sync::mpsc::Receiver<axum::extrac
             size += f.len();
             group.push(f.as_str().to_string());
         }
-        crate::peers::tell(&s.store, s.replica, PeerNews::Frames { frames: group });
+        crate::services::peers::tell(&s.store, s.replica, PeerNews::Frames { frames: group });
     }
 }
 

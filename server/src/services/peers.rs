@@ -3,9 +3,9 @@
 use convoy_proto::wire::ServerMsg;
 use serde::{Deserialize, Serialize};
 
-use crate::Shared;
 use crate::model::LiveMsg;
 use crate::rules::latch::{Confirmation, EstopSource};
+use crate::state::Shared;
 use crate::store::Store;
 
 /// NOTIFY carries at most 8000 bytes; news longer than this is not sent (the other
@@ -57,15 +57,6 @@ pub enum PeerNews {
 struct Envelope {
     from: u64,
     news: PeerNews,
-}
-
-/// This process's name among the replicas, random at start.
-pub fn replica_id() -> u64 {
-    use std::hash::BuildHasher;
-    std::collections::hash_map::RandomState::new().hash_one((
-        std::process::id(),
-        convoy_proto::clock::unix_now_s().to_bits(),
-    ))
 }
 
 /// Tells the other replicas, without waiting (the caller has robots to stop); news told

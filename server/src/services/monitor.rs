@@ -9,11 +9,11 @@ use convoy_proto::FollowerState;
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::wire::{EventKind, Role};
 
-use crate::Shared;
 use crate::model::LiveMsg;
 use crate::rules::alarms::{
     Alarm, AlarmKind, Change, Condition, LIDAR_LOST_S, LINK_SILENT_S, SPOOL_GROWING_RECORDS,
 };
+use crate::state::Shared;
 use crate::store::EventRow;
 
 /// How often the conditions are looked at.
@@ -180,7 +180,7 @@ pub async fn run(s: Shared) {
     loop {
         every.tick().await;
         let now_s = unix_now_s();
-        crate::halt::check_standing(&s, now_s).await;
+        crate::services::halt::check_standing(&s, now_s).await;
         let now = conditions(&s, &mut spools, now_s);
         let changes = s
             .alarms

@@ -4,8 +4,8 @@
 
 use convoy_proto::wire::EventKind;
 
-use crate::Shared;
 use crate::rules::tokens::Principal;
+use crate::state::Shared;
 use crate::store::EventRow;
 
 /// Records `action` by `who` (on `run`, or the hall). The log line is written even when the

@@ -1,4 +1,4 @@
-//! Named tokens kept in the store: read into the server's [`crate::rules::tokens::Tokens`], added and revoked (by the API, or by `convoy server token` from another process: a running server sees it within [`crate::TOKEN_WATCH`]), the server's own token in `operator.token` (env `CONVOY_TOKEN`, or generated on first start), and the token files of an older convoy moved in.
+//! Named tokens kept in the store: read into the server's [`crate::rules::tokens::Tokens`], added and revoked (by the API, or by `convoy server token` from another process: a running server sees it within [`crate::services::token_book::TOKEN_WATCH`]), the server's own token in `operator.token` (env `CONVOY_TOKEN`, or generated on first start), and the token files of an older convoy moved in.
 
 use std::collections::HashSet;
 use std::path::{Path, PathBuf};
@@ -7,7 +7,8 @@ use serde::Deserialize;
 
 use convoy_proto::clock::unix_now_s;
 
-use crate::rules::tokens::{NamedToken, Scope, TokenError};
+use crate::rules::tokens::{NamedToken, Scope, TokenError, Tokens};
+use crate::state::AppState;
 use crate::store::{Store, StoreError, TokenRow};
 
 /// Why a token could not be added, revoked or read.
@@ -85,24 +86,6 @@ pub async fn import_files(store: &Store, dir: &Path) -> Result<usize, BookError>
     Ok(moved)
 }
 
-/// The server's own token: `from_env` if given, else `operator.token` in `dir`, else a new
-/// one written there; and whether it was made just now (so the caller prints it, once).
-pub fn operator_token(dir: &Path, from_env: Option<String>) -> Result<(String, bool), TokenError> {
-    let op_file = dir.join("operator.token");
-    let io = |e| TokenError::Io(op_file.display().to_string(), e);
-    if let Some(t) = from_env.filter(|t| !t.trim().is_empty()) {
-        return Ok((t.trim().to_string(), false));
-    }
-    match std::fs::read_to_string(&op_file) {
-        Ok(t) if !t.trim().is_empty() => Ok((t.trim().to_string(), false)),
-        _ => {
-            let t = crate::rules::tokens::generate().map_err(io)?;
-            write_private(&op_file, &t).map_err(io)?;
-            Ok((t, true))
-        }
-    }
-}
-
 /// A named token as an older convoy kept it in `tokens.json`: the token itself.
 #[derive(Debug, Deserialize)]
 struct FileToken {
@@ -151,17 +134,74 @@ pub fn tokens_in_files(dir: &Path) -> Result<(Vec<NamedToken>, Vec<PathBuf>), To
     Ok((named, files))
 }
 
-/// Written (mode 0600) to `path`.
-fn write_private(path: &Path, text: &str) -> std::io::Result<()> {
-    use std::os::unix::fs::OpenOptionsExt;
-    let mut f = std::fs::OpenOptions::new()
-        .write(true)
-        .create(true)
-        .truncate(true)
-        .mode(0o600)
-        .open(path)?;
-    std::io::Write::write_all(&mut f, format!("{text}\n").as_bytes())?;
-    f.sync_all()
+/// Token misses read the store at most this often.
+pub const TOKEN_MISS_RELOAD: std::time::Duration = std::time::Duration::from_millis(100);
+
+/// How often the named tokens are read from the store again: the longest a token added or
+/// revoked elsewhere (another replica, `convoy server token`) takes to be in force here.
+pub const TOKEN_WATCH: std::time::Duration = std::time::Duration::from_millis(500);
+
+impl AppState {
+    /// `look` in the tokens in force; finding nothing, once more after they are next read
+    /// from the store, so a token just added by another process (or replica) works on its
+    /// first request. Misses share reads, at most one per [`TOKEN_MISS_RELOAD`], so a stream
+    /// of wrong tokens costs the store little.
+    pub async fn look_up_token<T>(&self, look: impl Fn(&Tokens) -> Option<T>) -> Option<T> {
+        if let Some(found) = look(&self.tokens()) {
+            return Some(found);
+        }
+        let missed = std::time::Instant::now();
+        let _turn = self.token_miss_turn.lock().await;
+        let read_at = self.tokens_read_at.lock().ok().and_then(|at| *at);
+        if read_at.is_none_or(|at| at < missed) {
+            let since = read_at.map_or(TOKEN_MISS_RELOAD, |at| at.elapsed());
+            tokio::time::sleep(TOKEN_MISS_RELOAD.saturating_sub(since)).await;
+            if self.reload_tokens().await.is_err() {
+                return None;
+            }
+        }
+        look(&self.tokens())
+    }
+
+    /// Reads the named tokens from the store into force, and disconnects agents whose token
+    /// is gone.
+    pub async fn reload_tokens(&self) -> Result<(), BookError> {
+        if let Ok(mut at) = self.tokens_read_at.lock() {
+            *at = Some(std::time::Instant::now());
+        }
+        let named = load(&self.store).await?;
+        let mut tokens = self.tokens.write().unwrap_or_else(|e| e.into_inner());
+        if tokens.set_named(named) {
+            self.hub
+                .kick_revoked(|name, robot| tokens.agent_token_valid(name, robot));
+        }
+        Ok(())
+    }
+
+    /// Adds (or replaces) a named token, in force at once; the token, to hand out once.
+    pub async fn add_token(
+        &self,
+        name: &str,
+        scope: crate::rules::tokens::Scope,
+    ) -> Result<String, BookError> {
+        let token = add(&self.store, name, scope).await?;
+        self.reload_tokens().await?;
+        Ok(token)
+    }
+
+    /// An agent token for `robot`, named after it.
+    pub async fn add_agent_token(&self, robot: &str) -> Result<String, BookError> {
+        let scope = crate::rules::tokens::Scope::Agent {
+            robot: robot.to_string(),
+        };
+        self.add_token(robot, scope).await
+    }
+
+    /// Revokes a named token: refused at once, and an agent using it is disconnected.
+    pub async fn revoke_token(&self, name: &str) -> Result<(), BookError> {
+        revoke(&self.store, name).await?;
+        self.reload_tokens().await
+    }
 }
 
 #[cfg(test)]

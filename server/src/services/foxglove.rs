@@ -19,7 +19,7 @@ use foxglove::websocket::{
 use foxglove::{Context, WebSocketServer, WebSocketServerHandle};
 use serde_json::Value;
 
-use crate::AppState;
+use crate::state::{AppState, LiveMirror};
 
 /// The parameter a client sets to an operator token to be allowed to change parameters.
 pub const TOKEN_PARAMETER: &str = "operator_token";
@@ -71,12 +71,6 @@ impl FoxgloveLive {
         }
     }
 
-    pub fn set_clock_offset(&self, robot: &str, offset_s: f64) {
-        if let Ok(mut o) = self.offsets_s.lock() {
-            o.insert(robot.to_string(), offset_s);
-        }
-    }
-
     /// A robot's time on the server's clock, in nanoseconds.
     fn log_ns(&self, robot: &str, time_s: f64) -> u64 {
         let offset = self
@@ -87,9 +81,17 @@ impl FoxgloveLive {
             .unwrap_or(0.0);
         seconds_to_ns(time_s - offset)
     }
+}
+
+impl LiveMirror for FoxgloveLive {
+    fn set_clock_offset(&self, robot: &str, offset_s: f64) {
+        if let Ok(mut o) = self.offsets_s.lock() {
+            o.insert(robot.to_string(), offset_s);
+        }
+    }
 
     /// A batch of records as it arrives: scans and steps on their channels, odometry too.
-    pub fn records(&self, robot: &str, stream: StreamKind, records: &[SeqRecord]) {
+    fn records(&self, robot: &str, stream: StreamKind, records: &[SeqRecord]) {
         let Ok(mut ch) = self.channels.lock() else {
             return;
         };
@@ -145,7 +147,7 @@ impl FoxgloveLive {
 
     /// A robot's telemetry (agent's clock), and its transforms from the pose the hub placed
     /// at the start line.
-    pub fn telemetry(&self, robot: &str, t: &Telemetry, aligned: Option<Pose2>) {
+    fn telemetry(&self, robot: &str, t: &Telemetry, aligned: Option<Pose2>) {
         let Ok(mut ch) = self.channels.lock() else {
             return;
         };
@@ -198,11 +200,11 @@ fn flatten(prefix: &str, v: &Value, out: &mut Vec<Parameter>) {
 /// The running runs' parameters in force, flattened.
 async fn current(state: &Arc<AppState>) -> Vec<Parameter> {
     let mut out = Vec::new();
-    let Ok(runs) = crate::runs::running_runs(state).await else {
+    let Ok(runs) = crate::services::runs::running_runs(state).await else {
         return out;
     };
     for run in runs {
-        if let Ok((_, p)) = crate::runs::current_params(state, &run.id, None).await {
+        if let Ok((_, p)) = crate::services::runs::current_params(state, &run.id, None).await {
             let v: Value = serde_json::to_value::<&FollowerParams>(&p).unwrap_or(Value::Null);
             flatten(&run.id, &v, &mut out);
         }
@@ -289,7 +291,7 @@ impl ParameterHandler for LiveParameters {
             if let Some(who) = &allowed {
                 for (run, patch) in patches {
                     if let Err(e) =
-                        crate::runs::push_params(&state, &run, None, &patch, who).await
+                        crate::services::runs::push_params(&state, &run, None, &patch, who).await
                     {
                         tracing::warn!(run = %run, error = %e, "foxglove parameter change refused");
                     }

@@ -4,11 +4,9 @@
 //! robot of it stands, keeping the run, until an operator resumes it (once every robot is back
 //! online) or ends it. A robot offline for the server's `offline_abort` still aborts it.
 
-use std::collections::HashMap;
-use std::sync::Mutex;
-
-use crate::Shared;
 pub use crate::model::Hold;
+use crate::state::Shared;
+pub use crate::state::holds::Holds;
 use crate::store::EventRow;
 use convoy_proto::FollowerState;
 use convoy_proto::clock::unix_now_s;
@@ -18,33 +16,6 @@ use convoy_proto::wire::{EventKind, ServerMsg, Telemetry};
 pub const GRACE_S: f64 = 1.0;
 /// The robot ahead moves at this speed or more (m/s).
 const AHEAD_MOVING_MPS: f64 = 0.02;
-
-/// The runs held now, and since when each robot has been standing for its own reasons.
-#[derive(Debug, Default)]
-pub struct Holds {
-    held: Mutex<HashMap<String, Hold>>,
-    standing_since: Mutex<HashMap<String, f64>>,
-}
-
-impl Holds {
-    /// The hold on run `id`, if any.
-    pub fn get(&self, id: &str) -> Option<Hold> {
-        self.held.lock().ok()?.get(id).cloned()
-    }
-
-    fn insert(&self, id: &str, hold: Hold) -> bool {
-        let mut held = self.held.lock().unwrap_or_else(|e| e.into_inner());
-        if held.contains_key(id) {
-            return false;
-        }
-        held.insert(id.to_string(), hold);
-        true
-    }
-
-    fn remove(&self, id: &str) -> Option<Hold> {
-        self.held.lock().ok()?.remove(id)
-    }
-}
 
 /// Why a robot's telemetry says it stands of its own accord, if it does.
 pub fn standing_cause(t: &Telemetry) -> Option<&'static str> {

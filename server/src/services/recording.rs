@@ -12,10 +12,10 @@ use convoy_proto::{FollowerRecord, Pose2, Vec2};
 use convoy_record::model::{RobotInfo, RunInfo, seconds_to_ns};
 use convoy_record::{ParamVersion, RecordedEvent, Recording, RobotRecording, Versioned};
 
-use crate::Shared;
 use crate::error::ApiError;
 use crate::model::RunRow;
-use crate::runs;
+use crate::services::runs;
+use crate::state::Shared;
 use crate::store::{Page, Store, StoreError};
 
 /// The records of one stream whose body `pick` takes, with their seq and version.

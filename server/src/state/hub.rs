@@ -183,9 +183,9 @@ pub struct Hub {
     started: Instant,
     /// Robots connected to other replicas on the same store.
     pub elsewhere: crate::rules::elsewhere::Elsewhere,
-    /// Hands a command for a robot on another replica to it ([`crate::replicas`]).
+    /// Hands a command for a robot on another replica to it (the replicas service, `replicas`).
     forward: std::sync::OnceLock<Forwarder>,
-    /// Frames about robots here, for the other replicas' viewers ([`crate::replicas`]).
+    /// Frames about robots here, for the other replicas' viewers (the replicas service, `replicas`).
     to_peers: std::sync::OnceLock<mpsc::Sender<Utf8Bytes>>,
     /// Some other replica has viewers now: frames go to `to_peers`.
     peers_watching: std::sync::atomic::AtomicBool,

@@ -1,0 +1,110 @@
+//! The router: every API route with its OpenAPI operation, each group behind the role it
+//! needs, and the whole application with the dashboard's files and the middleware.
+
+use axum::Router;
+use axum::middleware;
+use axum::routing::get;
+use utoipa::OpenApi;
+use utoipa_axum::router::OpenApiRouter;
+use utoipa_axum::routes;
+
+use crate::error::ApiError;
+use crate::http;
+use crate::rules::tokens::Role;
+use crate::state::Shared;
+
+/// Every API route, each with its OpenAPI operation: a route cannot be added here without
+/// being documented. Each group needs a role (a viewer sees everything and may e-stop; an
+/// operator runs the convoy; an admin manages tokens).
+pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
+    let needs = |role| middleware::from_fn_with_state((state.clone(), role), http::access::require);
+    let viewer = OpenApiRouter::new()
+        .routes(routes!(http::access::me))
+        .routes(routes!(http::api::robots))
+        .routes(routes!(http::api::robot_geometry))
+        .routes(routes!(http::api::list_runs))
+        .routes(routes!(http::api::get_run))
+        .routes(routes!(http::api::run_hold))
+        .routes(routes!(http::api::estop, http::api::estop_state))
+        .routes(routes!(http::api::estop_run))
+        .routes(routes!(http::api::presets))
+        .routes(routes!(http::api::param_schema))
+        .routes(routes!(http::api::get_params))
+        .routes(routes!(http::export::logs_zip))
+        .routes(routes!(http::export::run_mcap))
+        .routes(routes!(http::playback::playback))
+        .routes(routes!(http::ws::live_ws))
+        .routes(routes!(http::export::events_jsonl))
+        .routes(routes!(http::export::hall_events_jsonl))
+        .routes(routes!(http::export::analysis))
+        .routes(routes!(http::export::robot_file))
+        .routes(routes!(http::metrics::metrics))
+        .routes(routes!(http::api::alarms))
+        .routes(routes!(http::api::world))
+        .routes(routes!(http::api::plan))
+        .routes(routes!(http::api::run_plan))
+        .route_layer(needs(Role::Viewer));
+    let operator = OpenApiRouter::new()
+        .routes(routes!(http::api::create_run))
+        .routes(routes!(http::api::start_run))
+        .routes(routes!(http::api::stop_run))
+        .routes(routes!(http::api::resume_run))
+        .routes(routes!(http::api::sim_reset))
+        .routes(routes!(http::api::put_params))
+        .routes(routes!(http::api::estop_clear))
+        .routes(routes!(http::api::ack_alarm))
+        .route_layer(needs(Role::Operator));
+    let admin = OpenApiRouter::new()
+        .routes(routes!(http::api::list_tokens, http::api::add_token))
+        .routes(routes!(http::api::revoke_token))
+        .route_layer(needs(Role::Admin));
+    let public = OpenApiRouter::new()
+        .routes(routes!(http::api::health))
+        .routes(routes!(http::access::login))
+        .routes(routes!(http::access::logout))
+        .routes(routes!(http::ws::agent_ws))
+        .routes(routes!(http::openapi::document))
+        .routes(routes!(http::openapi::docs_index))
+        .routes(routes!(http::openapi::docs_file));
+    OpenApiRouter::with_openapi(http::openapi::ApiDoc::openapi())
+        .merge(viewer)
+        .merge(operator)
+        .merge(admin)
+        .merge(public)
+}
+
+/// The OpenAPI document of [`api_routes`].
+pub fn openapi_document(state: &Shared) -> utoipa::openapi::OpenApi {
+    http::openapi::finish(api_routes(state).split_for_parts().1)
+}
+
+/// The whole HTTP application: the API, and the dashboard's page and files (public; everything
+/// they fetch needs the token).
+pub fn app(state: Shared) -> Router {
+    let (api, doc) = api_routes(&state).split_for_parts();
+    let doc = http::openapi::finish(doc);
+    let _ = state.openapi.set(doc.to_pretty_json().unwrap_or_default());
+    let router = Router::new()
+        .route("/", get(http::web::index))
+        .route("/{file}", get(http::web::file))
+        .route("/vendor/{dir}/{file}", get(http::web::vendor))
+        .merge(api)
+        .fallback(no_route)
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            http::access::check_origin,
+        ))
+        .layer(middleware::from_fn_with_state(
+            state.clone(),
+            http::metrics::time_requests,
+        ))
+        .with_state(state);
+    http::layers::with_layers(router)
+}
+
+/// What the router answers where no route matches.
+pub const NO_ROUTE: &str = "no such route";
+
+async fn no_route(uri: axum::http::Uri) -> ApiError {
+    ApiError::NotFound(format!("{NO_ROUTE}: {}", uri.path()))
+}
