@@ -88,8 +88,16 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         Some(d) => d.clone(),
         None => default_data_dir()?,
     };
-    let (state, _) = AppState::open(&data, token).map_err(anyhow::Error::msg)?;
     let (ids, starts, hall) = scenario::lanes(args.convoys, args.followers);
+    // The dashboard's "back to the start line" (refused by the server while a run goes).
+    let (reset_tx, mut reset_rx) = tokio::sync::mpsc::channel::<()>(1);
+    let options = convoy_server::ServerOptions {
+        operator_token: token,
+        world: Some(world_view(&hall, &ids, &starts)),
+        sim_reset: Some(reset_tx),
+        ..convoy_server::ServerOptions::default()
+    };
+    let (state, _) = AppState::open_with(&data, options).map_err(anyhow::Error::msg)?;
     let operator = state.tokens().operator().to_string();
     let rt = crate::runtime()?;
     rt.block_on(async {
@@ -155,10 +163,6 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         // for a session cookie and takes it out of the address bar.
         println!("dashboard: http://{addr}/#token={operator}");
         let truth = publish_truth(&state, &world, &ids);
-        // The dashboard's "back to the start line" (refused by the server while a run goes).
-        let (reset_tx, mut reset_rx) = tokio::sync::mpsc::channel::<()>(1);
-        let _ = state.sim_reset.set(reset_tx);
-        show_world(&state, &hall, &ids, &starts);
         let resets = async {
             while reset_rx.recv().await.is_some() {
                 world.with_engine(|e| e.reset_robots(&starts));
@@ -244,13 +248,12 @@ fn default_data_dir() -> anyhow::Result<PathBuf> {
     Ok(base.join("convoy").join("demo"))
 }
 
-/// The simulated hall's walls, for the dashboard's map.
-fn show_world(
-    state: &Shared,
+/// The simulated hall's walls and start poses, for route checks and the dashboard's map.
+fn world_view(
     hall: &convoy_sim::world::World,
     ids: &[String],
     starts: &[convoy_proto::Pose2],
-) {
+) -> convoy_server::model::WorldView {
     let walls = hall
         .walls
         .iter()
@@ -261,9 +264,9 @@ fn show_world(
         .zip(starts)
         .map(|(id, p)| (id.clone(), [p.x, p.y, p.heading_rad]))
         .collect();
-    let _ = state.world.set(convoy_server::model::WorldView {
+    convoy_server::model::WorldView {
         walls,
         source: "simulation".into(),
         starts,
-    });
+    }
 }

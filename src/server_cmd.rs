@@ -183,28 +183,32 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
         ),
         None => None,
     };
+    let world = match &args.world {
+        None => None,
+        Some(file) => {
+            let text = std::fs::read_to_string(file)
+                .with_context(|| format!("--world {}", file.display()))?;
+            let mut world: convoy_server::model::WorldView = serde_json::from_str(&text)
+                .with_context(|| format!("--world {}: not a map", file.display()))?;
+            if world.walls.iter().flatten().any(|v| !v.is_finite()) {
+                anyhow::bail!(
+                    "--world {}: every wall coordinate must be a finite number",
+                    file.display()
+                );
+            }
+            world.source = file.display().to_string();
+            Some(world)
+        }
+    };
     let options = convoy_server::ServerOptions {
         operator_token: std::env::var("CONVOY_TOKEN").ok(),
         intake: convoy_server::rules::intake::IntakeConfig::scan_multiple(args.intake_multiple),
         allowed_origins: args.allow_origin.clone(),
         store,
+        world,
         ..convoy_server::ServerOptions::default()
     };
     let (state, fresh) = AppState::open_with(&args.data, options).map_err(anyhow::Error::msg)?;
-    if let Some(file) = &args.world {
-        let text =
-            std::fs::read_to_string(file).with_context(|| format!("--world {}", file.display()))?;
-        let mut world: convoy_server::model::WorldView = serde_json::from_str(&text)
-            .with_context(|| format!("--world {}: not a map", file.display()))?;
-        if world.walls.iter().flatten().any(|v| !v.is_finite()) {
-            anyhow::bail!(
-                "--world {}: every wall coordinate must be a finite number",
-                file.display()
-            );
-        }
-        world.source = file.display().to_string();
-        let _ = state.world.set(world);
-    }
     if let Some(t) = fresh {
         println!(
             "admin token (stored in {}/operator.token): {t}",

@@ -47,7 +47,7 @@ pub async fn health(State(s): State<Shared>) -> Json<Health> {
             .as_ref()
             .map(|d| format!("the run store cannot write: {}", d.reason)),
         since_s: degraded.map(|d| d.since_s),
-        simulation: s.sim_reset.get().is_some(),
+        simulation: s.sim_reset.is_some(),
     })
 }
 
@@ -59,7 +59,7 @@ pub async fn sim_reset(
     State(s): State<Shared>,
     Extension(who): Extension<Principal>,
 ) -> Result<Json<SimReset>, ApiError> {
-    let Some(tx) = s.sim_reset.get() else {
+    let Some(tx) = s.sim_reset.as_ref() else {
         return Err(ApiError::NotFound(
             "this server drives real robots, not a simulation".into(),
         ));
@@ -181,7 +181,7 @@ async fn route_fits(
     leader: Option<&String>,
     margin_m: f64,
 ) -> Result<(), ApiError> {
-    let Some(world) = s.world.get() else {
+    let Some(world) = s.world.as_ref() else {
         return Ok(());
     };
     let start = leader
@@ -689,7 +689,7 @@ pub async fn ack_alarm(
 #[utoipa::path(get, path = "/api/world", tag = "robots",
     responses((status = 200, body = crate::model::WorldView), (status = 401, body = ErrorBody)))]
 pub async fn world(State(s): State<Shared>) -> Json<crate::model::WorldView> {
-    Json(s.world.get().cloned().unwrap_or_default())
+    Json(s.world.clone().unwrap_or_default())
 }
 
 /// The path a named route drives on an ideal robot from the leader's start, for drawing it

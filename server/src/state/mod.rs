@@ -68,7 +68,7 @@ pub struct AppState {
     pub route_done: std::sync::Mutex<std::collections::HashSet<String>>,
     /// Set when this server drives a simulation (`convoy demo`): asks it to put the robots
     /// back on the start line.
-    pub sim_reset: std::sync::OnceLock<tokio::sync::mpsc::Sender<()>>,
+    pub(crate) sim_reset: Option<tokio::sync::mpsc::Sender<()>>,
     /// Wakes the run supervisor (a route done, telemetry while one waits).
     pub wake: Arc<Wake>,
     /// The OpenAPI document as served, made with the router.
@@ -96,7 +96,7 @@ pub struct AppState {
     pub metrics: metrics::Metrics,
     pub alarms: std::sync::Mutex<crate::rules::alarms::Alarms>,
     /// The hall's map, when one is known (the simulation's walls, or `--world FILE`).
-    pub world: std::sync::OnceLock<crate::model::WorldView>,
+    pub(crate) world: Option<crate::model::WorldView>,
     /// Runs whose record is known to be complete ([`record_state`]): not counted again.
     pub recorded: std::sync::Mutex<std::collections::HashSet<String>>,
 }
@@ -113,6 +113,12 @@ pub struct ServerOptions {
     /// The store, opened by the caller (a PostgreSQL database, [`Store::connect`]); None:
     /// `convoy.sqlite` in the data directory.
     pub store: Option<Store>,
+    /// The hall's map (the simulation's walls, or `--world FILE`): routes are checked against
+    /// it and the dashboard draws it.
+    pub world: Option<crate::model::WorldView>,
+    /// The simulation this server drives (`convoy demo`): each message asks it to put the
+    /// robots back on the start line.
+    pub sim_reset: Option<tokio::sync::mpsc::Sender<()>>,
 }
 
 impl Default for ServerOptions {
@@ -123,6 +129,8 @@ impl Default for ServerOptions {
             offline_abort: OFFLINE_ABORT,
             allowed_origins: Vec::new(),
             store: None,
+            world: None,
+            sim_reset: None,
         }
     }
 }
@@ -169,7 +177,7 @@ impl AppState {
                 hub: Hub::default(),
                 data_dir: data_dir.to_path_buf(),
                 route_done: Default::default(),
-                sim_reset: std::sync::OnceLock::new(),
+                sim_reset: options.sim_reset,
                 wake: Arc::default(),
                 openapi: std::sync::OnceLock::new(),
                 intake: options.intake,
@@ -183,7 +191,7 @@ impl AppState {
                 replica: replica_id(),
                 metrics: metrics::Metrics::new(),
                 alarms: Default::default(),
-                world: std::sync::OnceLock::new(),
+                world: options.world,
                 recorded: std::sync::Mutex::default(),
             }),
             fresh,

@@ -35,7 +35,17 @@ async fn setup() -> (
     std::path::PathBuf,
 ) {
     let dir = temp_dir("routes");
-    let (state, addr, tokens) = common::serve_agents(&dir, &["smr11", "smr8", "smr15"]).await;
+    // The hall's map: one short wall 25 m ahead of the start line, far from the thesis route.
+    let options = convoy_server::ServerOptions {
+        world: Some(convoy_server::model::WorldView {
+            walls: vec![[25.0, -0.5, 25.0, 0.5]],
+            source: "test".into(),
+            starts: Default::default(),
+        }),
+        ..convoy_server::ServerOptions::default()
+    };
+    let robots = ["smr11", "smr8", "smr15"];
+    let (state, addr, tokens) = common::serve_agents_with(&dir, &robots, options).await;
     (state, addr, tokens, dir)
 }
 
@@ -132,12 +142,7 @@ async fn agents_connect(
 }
 
 async fn bad_runs_are_refused(state: &Shared) {
-    // The hall's map: one short wall 25 m ahead of the start line, far from the thesis route.
-    let _ = state.world.set(convoy_server::model::WorldView {
-        walls: vec![[25.0, -0.5, 25.0, 0.5]],
-        source: "test".into(),
-        starts: Default::default(),
-    });
+    // The hall's map of `setup`: one short wall 25 m ahead of the start line.
     // 422s (and 409s) naming the problem.
     let bad = [
         (

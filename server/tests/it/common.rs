@@ -24,8 +24,21 @@ pub async fn serve_agents(
     dir: &std::path::Path,
     robots: &[&str],
 ) -> (Shared, std::net::SocketAddr, Vec<String>) {
+    serve_agents_with(dir, robots, convoy_server::ServerOptions::default()).await
+}
+
+/// [`serve_agents`] with `options` besides the operator token.
+pub async fn serve_agents_with(
+    dir: &std::path::Path,
+    robots: &[&str],
+    options: convoy_server::ServerOptions,
+) -> (Shared, std::net::SocketAddr, Vec<String>) {
+    let options = convoy_server::ServerOptions {
+        operator_token: Some(TOKEN.into()),
+        ..options
+    };
     let (state, fresh) =
-        convoy_server::AppState::open(dir, Some(TOKEN.into())).unwrap_or_else(|e| panic!("{e}"));
+        convoy_server::AppState::open_with(dir, options).unwrap_or_else(|e| panic!("{e}"));
     assert!(
         fresh.is_none(),
         "the given token is used, not a generated one"
