@@ -23,6 +23,15 @@ use convoy_proto::wire::Role;
 
 use crate::model::LiveMsg;
 
+mod feed;
+mod live;
+mod stop;
+
+use feed::LiveFeed;
+use live::LiveRuns;
+use stop::stop;
+pub use stop::{FanOut, Stop};
+
 /// Commands queued for one agent before it counts as stalled.
 pub const COMMAND_QUEUE: usize = 256;
 /// E-stops queued for one agent.
@@ -79,98 +88,11 @@ pub struct Connect {
     pub priority: mpsc::Sender<Stop>,
 }
 
-/// One press's e-stop on its way to the agents' writers, shared by every agent it went to.
-/// When the last writer has put it on its socket (or is gone), the log says how long the
-/// whole fan-out took: the figure that matters in a hall of a thousand robots.
-#[derive(Debug)]
-pub struct FanOut {
-    pressed: Instant,
-    agents: AtomicUsize,
-}
-
-impl FanOut {
-    fn new() -> Arc<Self> {
-        Arc::new(Self {
-            pressed: Instant::now(),
-            agents: AtomicUsize::new(0),
-        })
-    }
-}
-
-impl Drop for FanOut {
-    fn drop(&mut self) {
-        let agents = *self.agents.get_mut();
-        if agents > 0 {
-            let ms = self.pressed.elapsed().as_secs_f64() * 1000.0;
-            tracing::info!(
-                agents,
-                ms = format!("{ms:.1}"),
-                "e-stop on the sockets of every agent it was sent to"
-            );
-        }
-    }
-}
-
-/// An e-stop queued for one agent's writer, dropped once written to the agent's socket: it
-/// is only held, never read (its drop is what counts).
-#[derive(Debug)]
-pub struct Stop {
-    _fanout: Arc<FanOut>,
-}
-
-#[cfg(test)]
-impl Stop {
-    /// Agents this press was queued for (so far), and how many stops of it are still unwritten.
-    fn fanout(&self) -> (usize, usize) {
-        (
-            self._fanout.agents.load(Ordering::Relaxed),
-            Arc::strong_count(&self._fanout),
-        )
-    }
-}
-
-/// Queues the e-stop for an agent's writer, ahead of anything else; whether it is connected
-/// (a full queue has an e-stop in it already).
-fn stop(priority: &mpsc::Sender<Stop>, fanout: &Arc<FanOut>) -> bool {
-    match priority.try_send(Stop {
-        _fanout: fanout.clone(),
-    }) {
-        Ok(()) => {
-            fanout.agents.fetch_add(1, Ordering::Relaxed);
-            true
-        }
-        Err(TrySendError::Full(_)) => true,
-        Err(TrySendError::Closed(_)) => false,
-    }
-}
-
-/// A running convoy: its order (whose speed is relayed to whom) and each robot's start pose,
-/// for aligning odometry at the start line (see [`BodyDims::start_behind`]).
-#[derive(Debug, Default)]
-struct LiveRun {
-    order: Vec<String>,
-    starts: HashMap<String, Pose2>,
-}
-
-/// The running convoys, and which one each robot is in.
-#[derive(Debug, Default)]
-struct LiveRuns {
-    runs: HashMap<String, LiveRun>,
-    of_robot: HashMap<String, String>,
-}
-
-impl LiveRuns {
-    fn of(&mut self, robot: &str) -> Option<&mut LiveRun> {
-        let run = self.of_robot.get(robot)?;
-        self.runs.get_mut(run)
-    }
-}
-
 #[derive(Debug)]
 pub struct Hub {
     agents: Mutex<HashMap<String, AgentConn>>,
     /// Each live message encoded once; every browser's copy shares its bytes.
-    live: broadcast::Sender<Utf8Bytes>,
+    live: LiveFeed,
     next_conn: Mutex<u64>,
     live_runs: Mutex<LiveRuns>,
     /// Live clients that asked for LiDAR beams.
@@ -185,10 +107,6 @@ pub struct Hub {
     pub elsewhere: crate::rules::elsewhere::Elsewhere,
     /// Hands a command for a robot on another replica to it (the replicas service, `replicas`).
     forward: std::sync::OnceLock<Forwarder>,
-    /// Frames about robots here, for the other replicas' viewers (the replicas service, `replicas`).
-    to_peers: std::sync::OnceLock<mpsc::Sender<Utf8Bytes>>,
-    /// Some other replica has viewers now: frames go to `to_peers`.
-    peers_watching: std::sync::atomic::AtomicBool,
 }
 
 /// See [`Hub::set_forward`].
@@ -206,7 +124,7 @@ impl Default for Hub {
     fn default() -> Self {
         Self {
             agents: Mutex::new(HashMap::new()),
-            live: broadcast::channel(LIVE_QUEUE).0,
+            live: LiveFeed::new(LIVE_QUEUE),
             next_conn: Mutex::new(1),
             live_runs: Mutex::new(LiveRuns::default()),
             beam_viewers: AtomicUsize::new(0),
@@ -216,8 +134,6 @@ impl Default for Hub {
             started: Instant::now(),
             elsewhere: crate::rules::elsewhere::Elsewhere::default(),
             forward: std::sync::OnceLock::new(),
-            to_peers: std::sync::OnceLock::new(),
-            peers_watching: std::sync::atomic::AtomicBool::new(false),
         }
     }
 }
@@ -358,14 +274,14 @@ impl Hub {
 
     /// Where frames about robots here go for the other replicas' viewers; set once.
     pub fn set_to_peers(&self, to_peers: mpsc::Sender<Utf8Bytes>) {
-        let _ = self.to_peers.set(to_peers);
+        self.live.set_to_peers(to_peers);
     }
 
     /// Works out again whether a replica heard from lately has viewers (frames about robots
     /// here are passed on then): after news of one, and every second.
     pub fn note_peers_watching(&self) {
-        let watching = self.elsewhere.anyone_watching(Instant::now());
-        self.peers_watching.store(watching, Ordering::Relaxed);
+        self.live
+            .set_peers_watching(self.elsewhere.anyone_watching(Instant::now()));
     }
 
     /// The id of `robot`'s current connection (a new one after every reconnect).
@@ -417,7 +333,7 @@ impl Hub {
 
     /// Live browsers connected to the feed.
     pub fn live_clients(&self) -> usize {
-        self.live.receiver_count()
+        self.live.clients()
     }
 
     pub fn set_telemetry(&self, robot: &str, t: Telemetry) -> Option<Pose2> {
@@ -439,13 +355,7 @@ impl Hub {
 
     /// Passes a robot's speed on to the robot behind it in the running convoy.
     fn relay_speed(&self, robot: &str, t: &Telemetry) {
-        let behind = {
-            let mut live = self.live_runs.lock().unwrap_or_else(|e| e.into_inner());
-            live.of(robot).and_then(|a| {
-                let pos = a.order.iter().position(|r| r == robot)?;
-                a.order.get(pos + 1).cloned()
-            })
-        };
+        let behind = self.live_runs().behind(robot);
         if let Some(behind) = behind {
             self.send(
                 &behind,
@@ -457,47 +367,18 @@ impl Hub {
         }
     }
 
-    /// A run starts in this order: speeds are relayed down it, and alignment starts over
-    /// (odometry is reset). Its robots leave the run they were in last (kept until then, so
-    /// a finished convoy stays drawn where it stopped); a run left by all is forgotten.
+    /// A run starts in this order: speeds are relayed down it, and alignment starts over.
     pub fn begin_run(&self, run: &str, order: &[String]) {
-        let mut live = self.live_runs.lock().unwrap_or_else(|e| e.into_inner());
-        for robot in order {
-            if let Some(old) = live.of_robot.insert(robot.clone(), run.to_string())
-                && old != run
-                && let Some(r) = live.runs.get_mut(&old)
-            {
-                r.order.retain(|x| x != robot);
-                if r.order.is_empty() {
-                    live.runs.remove(&old);
-                }
-            }
-        }
-        live.runs.insert(
-            run.to_string(),
-            LiveRun {
-                order: order.to_vec(),
-                starts: HashMap::new(),
-            },
-        );
+        self.live_runs().begin(run, order);
     }
 
-    /// The robot's pose in its convoy's start-line frame (the leader's start), once the
-    /// robots ahead of it are placed.
+    /// The robot's pose in its convoy's start-line frame, once the robots ahead are placed.
     fn align_pose(&self, robot: &str, t: &Telemetry) -> Option<Pose2> {
-        let mut live = self.live_runs.lock().unwrap_or_else(|e| e.into_inner());
-        let a = live.of(robot)?;
-        let pos = a.order.iter().position(|r| r == robot)?;
-        if !a.starts.contains_key(robot) {
-            let start = if pos == 0 {
-                Pose2::default()
-            } else {
-                let ahead = a.starts.get(&a.order[pos - 1]).copied()?;
-                self.body.start_behind(ahead, t.ahead_lidar_m?)
-            };
-            a.starts.insert(robot.to_string(), start);
-        }
-        Some(a.starts.get(robot)?.compose(t.pose))
+        self.live_runs().align(robot, t, &self.body)
+    }
+
+    fn live_runs(&self) -> std::sync::MutexGuard<'_, LiveRuns> {
+        self.live_runs.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     /// A live client starts (true) or stops wanting LiDAR beams; agents are told when the
@@ -592,32 +473,14 @@ impl Hub {
             .collect()
     }
 
-    /// Sends to the live feed (lossy: slow browsers miss messages, never block anyone), and
-    /// news of a robot here to the other replicas while they have viewers (lossy too: a full
-    /// queue drops the frame). Encoded once for all.
+    /// Sends to the live feed and, while they have viewers, to the other replicas ([`feed`]).
     pub fn publish(&self, msg: &LiveMsg) {
-        let here = self.live.receiver_count() > 0;
-        let peers = self
-            .to_peers
-            .get()
-            .filter(|_| self.peers_watching.load(Ordering::Relaxed) && msg.is_of_a_robot_here());
-        if !here && peers.is_none() {
-            return;
-        }
-        let text = Utf8Bytes::from(serde_json::to_string(msg).unwrap_or_default());
-        if let Some(p) = peers {
-            let _ = p.try_send(text.clone());
-        }
-        if here {
-            let _ = self.live.send(text);
-        }
+        self.live.publish(msg);
     }
 
     /// Sends a frame already encoded (another replica's) to every viewer.
     pub fn publish_text(&self, text: String) {
-        if self.live.receiver_count() > 0 {
-            let _ = self.live.send(Utf8Bytes::from(text));
-        }
+        self.live.publish_text(text);
     }
 
     pub fn subscribe(&self) -> broadcast::Receiver<Utf8Bytes> {
@@ -626,140 +489,4 @@ impl Hub {
 }
 
 #[cfg(test)]
-mod tests {
-    use super::*;
-    use convoy_proto::Vec2;
-
-    fn aligned(rx: &mut broadcast::Receiver<Utf8Bytes>) -> Option<Pose2> {
-        let v: serde_json::Value = serde_json::from_str(rx.try_recv().ok()?.as_str()).ok()?;
-        serde_json::from_value(v["aligned_pose"].clone()).ok()
-    }
-
-    #[test]
-    fn live_positions_chain_from_the_first_fix_of_the_robot_ahead() {
-        let hub = Hub::default();
-        let mut rx = hub.subscribe();
-        hub.begin_run("r1", &["lead".to_string(), "f1".to_string()]);
-        // The follower reports before the leader: nothing to chain to yet.
-        let fix = Vec2::new(0.385, 0.0);
-        let t = |x: f64, ahead: Option<Vec2>| Telemetry {
-            pose: Pose2::new(x, 0.0, 0.0),
-            ahead_lidar_m: ahead,
-            ..Telemetry::default()
-        };
-        hub.set_telemetry("f1", t(0.0, Some(fix)));
-        assert_eq!(aligned(&mut rx), None);
-        hub.set_telemetry("lead", t(0.0, None));
-        assert_eq!(aligned(&mut rx), Some(Pose2::default()));
-        hub.set_telemetry("f1", t(0.1, Some(fix)));
-        let p = aligned(&mut rx).unwrap_or_default();
-        // 0.255 LiDAR + 0.385 + 0.12 rear = 0.76 behind the leader's start, then 0.1 driven.
-        assert!(
-            (p.x - (-0.76 + 0.1)).abs() < 1e-9 && p.y.abs() < 1e-12,
-            "{p:?}"
-        );
-        // A robot not in the run gets no aligned pose.
-        hub.set_telemetry("other", t(1.0, None));
-        assert_eq!(aligned(&mut rx), None);
-    }
-
-    /// A connected robot's commands' and e-stops' receiving ends.
-    type Inboxes = (mpsc::Receiver<ServerMsg>, mpsc::Receiver<Stop>);
-
-    /// Connects each robot as a follower.
-    fn connect_all<'a>(hub: &Hub, robots: &[&'a str]) -> HashMap<&'a str, Inboxes> {
-        let mut queues = HashMap::new();
-        for r in robots {
-            let (tx, rx) = mpsc::channel(COMMAND_QUEUE);
-            let (priority, stops) = mpsc::channel(ESTOP_QUEUE);
-            hub.connect(Connect {
-                robot: (*r).into(),
-                role: Role::Follower,
-                token_name: (*r).into(),
-                tx,
-                priority,
-            });
-            queues.insert(*r, (rx, stops));
-        }
-        queues
-    }
-
-    #[test]
-    fn the_estop_goes_to_the_driving_robots_first_then_every_other_once() {
-        let hub = Hub::default();
-        let mut stops: HashMap<_, _> = connect_all(&hub, &["idle1", "lead", "idle2", "f1", "gone"])
-            .into_iter()
-            .map(|(r, (_, stops))| (r, stops))
-            .collect();
-        // An agent whose writer is gone is not told it was stopped.
-        drop(stops.remove("gone"));
-        let driving: HashSet<String> = ["lead", "f1"].map(String::from).into();
-        let got = hub.estop_all(&driving);
-        assert_eq!(got.len(), 4, "{got:?}");
-        let first: HashSet<String> = got[..2].iter().cloned().collect();
-        assert_eq!(first, driving, "{got:?}");
-        // Pressed again while the first is still queued: each robot still counted once.
-        assert_eq!(hub.estop_all(&driving).len(), 4);
-        // Each queue has the first press's stop, then the second's. The first press's
-        // fan-out counts the four, and is over when the last of them is written (dropped).
-        let mut got: Vec<Stop> = stops
-            .values_mut()
-            .filter_map(|rx| rx.try_recv().ok())
-            .collect();
-        assert_eq!(got.len(), 4);
-        assert!(got.iter().all(|s| s.fanout() == (4, 4)));
-        got.truncate(1);
-        assert_eq!(got[0].fanout(), (4, 1));
-    }
-
-    #[test]
-    fn each_robots_speed_goes_to_the_robot_behind_it() {
-        let hub = Hub::default();
-        let mut queues = connect_all(&hub, &["lead", "f1", "f2", "other"]);
-        let mut inbox: HashMap<_, _> = queues.iter_mut().map(|(r, (rx, _))| (*r, rx)).collect();
-        let mut next = |r: &str| inbox.get_mut(r).and_then(|rx| rx.try_recv().ok());
-        let order: Vec<String> = ["lead", "f1", "f2"].map(String::from).to_vec();
-        hub.begin_run("r1", &order);
-        let t = |speed_mps: f64, speed_cmd_mps: Option<f64>| Telemetry {
-            speed_mps,
-            speed_cmd_mps,
-            ..Telemetry::default()
-        };
-        // The leader's measured speed, a follower's command.
-        hub.set_telemetry("lead", t(0.3, None));
-        hub.set_telemetry("f1", t(0.29, Some(0.31)));
-        hub.set_telemetry("f2", t(0.28, Some(0.3)));
-        hub.set_telemetry("other", t(0.1, Some(0.1)));
-        assert_eq!(
-            next("f1"),
-            Some(ServerMsg::AheadSpeed {
-                speed_mps: 0.3,
-                commanded: false
-            })
-        );
-        assert_eq!(
-            next("f2"),
-            Some(ServerMsg::AheadSpeed {
-                speed_mps: 0.31,
-                commanded: true
-            })
-        );
-        // Nobody is behind the last robot; a robot outside the run relays nothing.
-        assert_eq!(next("f1"), None);
-        assert_eq!(next("f2"), None);
-        assert_eq!(next("lead"), None);
-        assert_eq!(next("other"), None);
-        // A second convoy at once: its speeds stay in it. f2 leaves run r1 for it.
-        hub.begin_run("r2", &["other".to_string(), "f2".to_string()]);
-        hub.set_telemetry("other", t(0.2, None));
-        hub.set_telemetry("f1", t(0.29, Some(0.31)));
-        assert_eq!(
-            next("f2"),
-            Some(ServerMsg::AheadSpeed {
-                speed_mps: 0.2,
-                commanded: false
-            })
-        );
-        assert_eq!(next("f2"), None, "f1 is no longer ahead of f2");
-    }
-}
+mod tests;
