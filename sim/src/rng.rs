@@ -1,15 +1,24 @@
-//! A small deterministic generator (SplitMix64) with Gaussian samples: same seed, same run.
+//! The simulation's seeded generator: SplitMix64 (`rand_xoshiro`, the very stream this file
+//! once computed itself: every `convoy sim` figure stayed the same) with uniform and Gaussian
+//! samples; same seed, same run. The Gaussian is this file's own ziggurat (128 layers), not
+//! `rand_distr`'s `StandardNormal` (256 layers, its float built otherwise): on the same stream
+//! that changed 56 to 67 of the 83 figures of each `convoy sim --json` run at the 4th decimal
+//! (the thesis route, thesis and v2 presets, seeds 1-3, and the thesis lab), e.g. the thesis
+//! preset's first follower's mean cross-track error at seed 1 from 0.05172 to 0.05229 m.
+
+use rand_xoshiro::SplitMix64;
+use rand_xoshiro::rand_core::{Rng as _, SeedableRng};
 
 /// SplitMix64: fast, well mixed, and stable across platforms and versions.
 #[derive(Debug, Clone)]
 pub struct Rng {
-    state: u64,
+    inner: SplitMix64,
 }
 
 impl Rng {
     pub fn new(seed: u64) -> Self {
         Self {
-            state: seed ^ 0x5DEE_CE66_D1CE_4E5B,
+            inner: SplitMix64::seed_from_u64(seed ^ 0x5DEE_CE66_D1CE_4E5B),
         }
     }
 
@@ -21,11 +30,7 @@ impl Rng {
     }
 
     pub fn next_u64(&mut self) -> u64 {
-        self.state = self.state.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.state;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
+        self.inner.next_u64()
     }
 
     /// Uniform in [0, 1).
