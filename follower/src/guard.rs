@@ -154,6 +154,67 @@ pub struct Guard {
     limit_mps: Option<f64>,
     clear_for: u32,
     interventions: u64,
+    /// This scan's returns (scratch, kept so that no step allocates once the first has).
+    returns: Vec<Return>,
+    /// Each beam's direction for the last geometry and mount seen (turned once, not per scan).
+    directions: Directions,
+}
+
+/// One return of a scan in the robot frame, and its range.
+#[derive(Debug, Clone, Copy)]
+struct Return {
+    p: Vec2,
+    range_m: f64,
+}
+
+/// The cosine and sine of each beam's angle in the robot frame, for one geometry and mount.
+#[derive(Debug, Clone, Default)]
+struct Directions {
+    key: Option<(u64, u64, usize, u64)>,
+    cos_sin: Vec<(f64, f64)>,
+}
+
+impl Directions {
+    /// The table for `scan`'s geometry and `yaw_rad`, built again only when they change.
+    fn of(&mut self, scan: &ScanView<'_>, yaw_rad: f64) -> &[(f64, f64)] {
+        let g = scan.geometry;
+        let n = scan.len();
+        let key = (
+            g.angle_min_rad.to_bits(),
+            g.angle_increment_rad.to_bits(),
+            n,
+            yaw_rad.to_bits(),
+        );
+        if self.key != Some(key) {
+            self.cos_sin.clear();
+            self.cos_sin.extend((0..n).map(|i| {
+                let a = g.angle_rad(i) + yaw_rad;
+                (a.cos(), a.sin())
+            }));
+            self.key = Some(key);
+        }
+        &self.cos_sin
+    }
+}
+
+/// `scan`'s returns in the robot frame into `out` (the same points as
+/// `lidar_m + Vec2::from_polar(r, angle + yaw)`, bit for bit).
+fn returns_into(
+    scan: &ScanView<'_>,
+    body: &Body,
+    directions: &mut Directions,
+    out: &mut Vec<Return>,
+) {
+    out.clear();
+    let table = directions.of(scan, body.lidar_yaw_rad);
+    for (i, &(c, s)) in table.iter().enumerate() {
+        if let Some(r) = scan.range_m(i) {
+            out.push(Return {
+                p: body.lidar_m + Vec2::new(r * c, r * s),
+                range_m: r,
+            });
+        }
+    }
 }
 
 impl Default for Guard {
@@ -175,6 +236,8 @@ impl Guard {
             limit_mps: None,
             clear_for: 0,
             interventions: 0,
+            returns: Vec::new(),
+            directions: Directions::default(),
         }
     }
 
@@ -288,10 +351,13 @@ impl Guard {
         let coast_max_m = self.coast_m.iter().fold(0.0f64, |m, &v| m.max(v));
         let unit_max_m = model.unit_m.iter().fold(0.0f64, |m, &v| m.max(v));
         let reach_m = coast_max_m + v_mps.max(0.0) * unit_max_m;
-        // The sweep along the proposed arc, and along the one under way.
+        // The sweep along the proposed arc, and along the one under way, over this scan's
+        // returns turned into the robot frame once.
+        returns_into(scan, body, &mut self.directions, &mut self.returns);
+        let returns = &self.returns;
         let (free_m, nearest_m) = [kappa_per_m, self.in_force_per_m]
             .into_iter()
-            .map(|k| free_distance(scan, body, p.margin_m + body.unseen_m, k, reach_m))
+            .map(|k| sweep(returns, body, p.margin_m + body.unseen_m, k, reach_m))
             .fold((f64::INFINITY, Vec2::default()), |a, b| {
                 if b.0 < a.0 { b } else { a }
             });
@@ -427,18 +493,30 @@ pub fn free_distance(
     kappa_per_m: f64,
     reach_m: f64,
 ) -> (f64, Vec2) {
+    let mut returns = Vec::with_capacity(scan.len());
+    returns_into(scan, body, &mut Directions::default(), &mut returns);
+    sweep(&returns, body, margin_m, kappa_per_m, reach_m)
+}
+
+/// [`free_distance`] over returns already in the robot frame.
+fn sweep(
+    returns: &[Return],
+    body: &Body,
+    margin_m: f64,
+    kappa_per_m: f64,
+    reach_m: f64,
+) -> (f64, Vec2) {
     let rect = Rect::grown(&body.footprint, margin_m);
     let bare = Rect::grown(&body.footprint, 0.0);
     // A return further than this from the axle cannot be reached within reach_m.
     let far_m = rect.radius() + reach_m * (1.0 + rect.radius() * kappa_per_m.abs());
+    // The return's distance from the axle is within the LiDAR's offset of its range: most
+    // returns are decided by that alone (with a nanometre to spare for rounding, so that the
+    // outcome is the distance's own), the rest by the distance itself.
+    let mount_m = body.lidar_m.norm() + 1e-9;
     let mut best = (f64::INFINITY, Vec2::default());
-    for i in 0..scan.len() {
-        let Some(r) = scan.range_m(i) else {
-            continue;
-        };
-        let a = scan.geometry.angle_rad(i) + body.lidar_yaw_rad;
-        let p = body.lidar_m + Vec2::from_polar(r, a);
-        if p.norm() > far_m {
+    for &Return { p, range_m } in returns {
+        if range_m - mount_m > far_m || (range_m + mount_m > far_m && p.norm() > far_m) {
             continue;
         }
         let s = if rect.contains(p) {
