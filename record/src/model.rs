@@ -156,10 +156,11 @@ impl OdometryColumns {
     /// The samples, in order; `None` where the columns are not all as long.
     pub fn samples(&self) -> Option<Vec<OdometryRecord>> {
         let n = self.time_s.len();
-        let same = [&self.x_m, &self.y_m, &self.heading_rad, &self.velocity_mps]
-            .iter()
-            .all(|c| c.len() == n);
-        same.then(|| {
+        all_as_long(
+            n,
+            &[&self.x_m, &self.y_m, &self.heading_rad, &self.velocity_mps],
+        )
+        .then(|| {
             (0..n)
                 .map(|i| OdometryRecord {
                     time_s: self.time_s[i],
@@ -169,6 +170,11 @@ impl OdometryColumns {
                 .collect()
         })
     }
+}
+
+/// Whether every column holds `n` samples.
+fn all_as_long(n: usize, columns: &[&Vec<f64>]) -> bool {
+    columns.iter().all(|c| c.len() == n)
 }
 
 /// Consecutive ground-truth poses (simulation only) of one robot in one message of
@@ -195,10 +201,7 @@ impl TruthColumns {
     /// The poses, in order; `None` where the columns are not all as long.
     pub fn samples(&self) -> Option<Vec<TruePose>> {
         let n = self.time_s.len();
-        let same = [&self.x_m, &self.y_m, &self.heading_rad]
-            .iter()
-            .all(|c| c.len() == n);
-        same.then(|| {
+        all_as_long(n, &[&self.x_m, &self.y_m, &self.heading_rad]).then(|| {
             (0..n)
                 .map(|i| TruePose {
                     time_s: self.time_s[i],
