@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use anyhow::Context;
 use clap::{Args, Subcommand};
 use convoy_server::AppState;
+use convoy_server::rules::throttle::ThrottleConfig;
 use convoy_server::rules::tokens::Role;
 use convoy_server::store::{Store, StoreUrl};
 
@@ -39,6 +40,22 @@ pub(crate) struct ServerArgs {
     /// server's own address is always allowed.
     #[arg(long = "allow-origin")]
     allow_origin: Vec<String>,
+    /// An origin this server is reached at besides loopback (repeatable), e.g.
+    /// `https://convoy.lab.example` or `http://10.0.0.2:8080`'s name: requests must be sent
+    /// to a loopback name, an IP address or one of these hosts (a page elsewhere that rebinds
+    /// its name to this address is refused); an https one makes the session cookie Secure.
+    #[arg(long = "public-origin")]
+    public_origin: Vec<String>,
+    /// Browser sessions one token may have at once; a login past it ends the oldest.
+    #[arg(long, default_value_t = convoy_server::state::sessions::SESSIONS_PER_TOKEN)]
+    sessions_per_token: usize,
+    /// Failed logins from one address (or for one token name) after which it is locked out;
+    /// before that, 5 at once and then 10 a minute are checked.
+    #[arg(long, default_value_t = ThrottleConfig::default().lockout_after)]
+    login_lockout_after: u32,
+    /// How long a lockout lasts, in minutes.
+    #[arg(long, default_value_t = ThrottleConfig::default().lockout_s / 60.0, value_parser = positive)]
+    login_lockout_minutes: f64,
     /// Also serve `/metrics` without a token on this address (e.g. 127.0.0.1:9100); on the
     /// main address it needs a viewer's token.
     #[arg(long)]
@@ -204,6 +221,13 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
         operator_token: std::env::var("CONVOY_TOKEN").ok(),
         intake: convoy_server::rules::intake::IntakeConfig::scan_multiple(args.intake_multiple),
         allowed_origins: args.allow_origin.clone(),
+        public_origins: args.public_origin.clone(),
+        sessions_per_token: args.sessions_per_token,
+        login_throttle: ThrottleConfig {
+            lockout_after: args.login_lockout_after.max(1),
+            lockout_s: args.login_lockout_minutes * 60.0,
+            ..ThrottleConfig::default()
+        },
         store,
         world,
         ..convoy_server::ServerOptions::default()

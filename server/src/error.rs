@@ -30,6 +30,9 @@ pub enum ApiError {
     Held { message: String, run: String },
     #[error("request body over {limit_bytes} bytes")]
     TooLarge { limit_bytes: usize },
+    /// Too many attempts lately (failed logins): not checked; try again in `retry_after_s`.
+    #[error("{message}")]
+    TooMany { message: String, retry_after_s: f64 },
     /// The store cannot write (disk full, failing): nothing was changed; try again later.
     #[error("the run store cannot write ({0}); nothing was changed")]
     Unavailable(&'static str),
@@ -66,6 +69,7 @@ impl IntoResponse for ApiError {
                 StatusCode::CONFLICT
             }
             ApiError::TooLarge { .. } => StatusCode::PAYLOAD_TOO_LARGE,
+            ApiError::TooMany { .. } => StatusCode::TOO_MANY_REQUESTS,
             ApiError::Unavailable(_) => StatusCode::SERVICE_UNAVAILABLE,
             ApiError::Internal(_) => StatusCode::INTERNAL_SERVER_ERROR,
         };
@@ -85,6 +89,13 @@ impl IntoResponse for ApiError {
             }
             e => json!({"error": e.to_string()}),
         };
-        (status, Json(body)).into_response()
+        let mut res = (status, Json(body)).into_response();
+        if let ApiError::TooMany { retry_after_s, .. } = &self
+            && let Ok(v) =
+                axum::http::HeaderValue::from_str(&format!("{:.0}", retry_after_s.ceil().max(1.0)))
+        {
+            res.headers_mut().insert(axum::http::header::RETRY_AFTER, v);
+        }
+        res
     }
 }

@@ -48,7 +48,8 @@ pub async fn serve(
             tracing::debug!(error = %e, "TCP_NODELAY not set on a connection");
         }
     });
-    let result = axum::serve(listener, app(state))
+    let app = app(state).into_make_service_with_connect_info::<std::net::SocketAddr>();
+    let result = axum::serve(listener, app)
         .with_graceful_shutdown(shutdown)
         .await;
     supervisor.abort();

@@ -4,6 +4,7 @@
 
 mod common;
 
+mod access_edges;
 mod api_fuzz;
 mod browser;
 mod crash_durability;

@@ -1,6 +1,6 @@
 //! Who may do what: a person's role per route group, the login that trades a token for an
-//! HttpOnly session cookie (so no token travels in a URL), and the Origin check on every
-//! state-changing request.
+//! HttpOnly session cookie (so no token travels in a URL), throttled per source and token
+//! name, the Host check on every request and the Origin check on every state-changing one.
 
 use axum::Json;
 use axum::extract::{Request, State};
@@ -12,7 +12,8 @@ use serde::Deserialize;
 use utoipa::ToSchema;
 
 use crate::error::ApiError;
-use crate::http::extract::{BodyError, JsonBody};
+use crate::http::extract::{BodyError, JsonBody, Source};
+use crate::rules::throttle::Verdict;
 use crate::rules::tokens::{Principal, Role};
 use crate::state::Shared;
 pub use crate::state::sessions::{SESSION_RECHECK, SESSION_TTL_S, Sessions};
@@ -92,10 +93,39 @@ fn same_origin(headers: &HeaderMap, allowed: &[String]) -> Option<bool> {
     )
 }
 
-/// Refuses a state-changing request from another site: one whose Origin is not this server's
+/// Whether a request's Host names this server: absent (not a browser), an IP address, a
+/// loopback name (`localhost`, `*.localhost`) or one of `allowed` (the public and allowed
+/// origins' hosts). A page on `evil.example` whose name was rebound to this server's address
+/// sends `Host: evil.example` (DNS rebinding): refused.
+fn host_allowed(headers: &HeaderMap, allowed: &[String]) -> Result<(), String> {
+    let Some(host) = headers.get(HOST) else {
+        return Ok(());
+    };
+    let host = host.to_str().unwrap_or("").trim().to_ascii_lowercase();
+    let name = crate::state::host_of_origin(&host).unwrap_or_default();
+    let ip = host.starts_with('[') || name.parse::<std::net::IpAddr>().is_ok();
+    let loopback = name == "localhost" || name.ends_with(".localhost");
+    if ip || loopback || allowed.contains(&name) {
+        Ok(())
+    } else {
+        Err(name)
+    }
+}
+
+/// Refuses a request sent to a name this server does not answer to ([`host_allowed`]), then
+/// a state-changing request from another site: one whose Origin is not this server's
 /// (or an allowed one), and one that proves itself by the session cookie without an Origin at
 /// all. Requests without an Origin and without a cookie (agents, curl, scripts) pass.
 pub async fn check_origin(State(s): State<Shared>, req: Request, next: Next) -> Response {
+    if let Err(name) = host_allowed(req.headers(), &s.allowed_hosts) {
+        tracing::debug!(host = %name, path = %req.uri().path(), "request to a foreign host name refused");
+        return ApiError::Forbidden(format!(
+            "this server does not answer to the name {name:?} (a page elsewhere may have \
+             pointed that name at it); if it is this server's own name, start it with \
+             --public-origin http://{name}:PORT"
+        ))
+        .into_response();
+    }
     if changes_state(&req) {
         let cookie = session_cookie(req.headers()).is_some();
         match same_origin(req.headers(), &s.allowed_origins) {
@@ -146,13 +176,80 @@ pub async fn require(
 pub struct Login {
     /// A person's token (viewer, operator or admin), as `convoy server token add` printed it.
     pub token: String,
+    /// The token's name, if the person gives it: then the token must be that name's, and
+    /// failures are throttled for the name as well as for the address they come from.
+    #[serde(default)]
+    pub name: Option<String>,
 }
 
-fn cookie(id: &str, max_age_s: f64) -> Result<HeaderValue, ApiError> {
+fn cookie(id: &str, max_age_s: f64, secure: bool) -> Result<HeaderValue, ApiError> {
+    let secure = if secure { "; Secure" } else { "" };
     HeaderValue::from_str(&format!(
-        "{COOKIE_NAME}={id}; HttpOnly; SameSite=Strict; Path=/; Max-Age={max_age_s:.0}"
+        "{COOKIE_NAME}={id}; HttpOnly; SameSite=Strict; Path=/; Max-Age={max_age_s:.0}{secure}"
     ))
     .map_err(|e| ApiError::Internal(e.to_string()))
+}
+
+/// The throttle's keys of a login: its source address, and the token name it gives.
+pub(crate) fn login_keys(source: Option<std::net::IpAddr>, name: Option<&str>) -> Vec<String> {
+    let source = source.map_or_else(|| "source unknown".to_string(), |ip| format!("source {ip}"));
+    let mut keys = vec![source];
+    keys.extend(name.map(|n| format!("name {n}")));
+    keys
+}
+
+/// Whether a login (or a Foxglove operator token) of `keys` may be checked now; if not, the
+/// 429 that says until when.
+pub(crate) fn admit_login(s: &Shared, keys: &[String]) -> Result<(), ApiError> {
+    let now = convoy_proto::clock::unix_now_s();
+    let verdict = s
+        .logins
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .admit(keys, now);
+    let (message, retry_after_s) = match verdict {
+        Verdict::Check => return Ok(()),
+        Verdict::Wait { retry_after_s } => (
+            format!(
+                "too many failed logins lately: try again in {:.0} s",
+                retry_after_s.ceil()
+            ),
+            retry_after_s,
+        ),
+        Verdict::Locked { retry_after_s } => (
+            format!(
+                "locked out after too many failed logins: try again in {:.0} min, or ask an \
+                 admin for a new token",
+                (retry_after_s / 60.0).ceil()
+            ),
+            retry_after_s,
+        ),
+    };
+    s.metrics.logins_throttled.inc();
+    Err(ApiError::TooMany {
+        message,
+        retry_after_s,
+    })
+}
+
+/// Notes how a checked login went: a success gives its checks back; a failure is counted,
+/// and logged as one line per key a minute with the failures since.
+pub(crate) fn login_checked(s: &Shared, keys: &[String], ok: bool) {
+    let now = convoy_proto::clock::unix_now_s();
+    let mut throttle = s.logins.lock().unwrap_or_else(|e| e.into_inner());
+    if ok {
+        throttle.succeeded(keys, now);
+        return;
+    }
+    let failed = throttle.failed(keys, now);
+    drop(throttle);
+    s.metrics.logins_refused.inc();
+    for (key, failures) in failed.to_log {
+        tracing::warn!(target: "convoy::audit", key = %key, failures, "logins refused: not a person's token");
+    }
+    for key in failed.locked {
+        tracing::warn!(target: "convoy::audit", key = %key, "locked out after too many failed logins");
+    }
 }
 
 /// Trades a person's token for a session cookie (HttpOnly, SameSite=Strict): the page keeps
@@ -160,14 +257,29 @@ fn cookie(id: &str, max_age_s: f64) -> Result<HeaderValue, ApiError> {
 #[utoipa::path(post, path = "/api/login", tag = "access", security(()), request_body = Login,
     responses((status = 200, body = Principal, description = "signed in; the session cookie is set"),
         (status = 401, body = crate::model::ErrorBody), (status = 403, body = crate::model::ErrorBody),
-        (status = 422, body = crate::model::ErrorBody)))]
+        (status = 422, body = crate::model::ErrorBody),
+        (status = 429, body = crate::model::ErrorBody, description = "too many failed logins from this address or for this name: not checked; see Retry-After")))]
 pub async fn login(
     State(s): State<Shared>,
+    Source(source): Source,
     body: Result<JsonBody<Login>, BodyError>,
 ) -> Result<Response, ApiError> {
-    let JsonBody(Login { token }) = body.map_err(|e| e.invalid("invalid login"))?;
-    let Some(who) = s.look_up_token(|t| t.person(token.trim())).await else {
-        tracing::warn!(target: "convoy::audit", "login refused: not a person's token");
+    let JsonBody(Login { token, name }) = body.map_err(|e| e.invalid("invalid login"))?;
+    if let Some(n) = name.as_deref()
+        && !crate::rules::tokens::valid_name(n)
+    {
+        let problem =
+            format!("a token name is 1 to 64 letters, digits, '-', '_' or '.', not {n:?}");
+        return Err(ApiError::invalid(problem, Some("name")));
+    }
+    let keys = login_keys(source, name.as_deref());
+    admit_login(&s, &keys)?;
+    let who = s
+        .look_up_token(|t| t.person(token.trim()))
+        .await
+        .filter(|p| name.as_ref().is_none_or(|n| *n == p.name));
+    login_checked(&s, &keys, who.is_some());
+    let Some(who) = who else {
         return Err(ApiError::Unauthorized);
     };
     let now = convoy_proto::clock::unix_now_s();
@@ -175,7 +287,7 @@ pub async fn login(
     crate::services::audit::record(&s, &who, None, "login", String::new()).await;
     let mut res = Json(who).into_response();
     res.headers_mut()
-        .insert(SET_COOKIE, cookie(&id, SESSION_TTL_S)?);
+        .insert(SET_COOKIE, cookie(&id, SESSION_TTL_S, s.secure_cookie)?);
     Ok(res)
 }
 
@@ -187,7 +299,8 @@ pub async fn logout(State(s): State<Shared>, headers: HeaderMap) -> Result<Respo
         s.sessions.remove(&s.store, &id).await?;
     }
     let mut res = axum::http::StatusCode::NO_CONTENT.into_response();
-    res.headers_mut().insert(SET_COOKIE, cookie("", 0.0)?);
+    res.headers_mut()
+        .insert(SET_COOKIE, cookie("", 0.0, s.secure_cookie)?);
     Ok(res)
 }
 
@@ -237,6 +350,41 @@ mod tests {
             "a null origin is not this server"
         );
         assert_eq!(same_origin(&headers(&[("host", "a")]), &[]), None);
+    }
+
+    #[test]
+    fn a_host_must_be_an_address_a_loopback_name_or_a_public_one() {
+        let allowed = ["convoy.lab".to_string()];
+        for ok in [
+            "127.0.0.1:8080",
+            "[::1]:8080",
+            "10.0.0.7",
+            "localhost:8080",
+            "app.localhost",
+            "CONVOY.lab:443",
+        ] {
+            assert_eq!(
+                host_allowed(&headers(&[("host", ok)]), &allowed),
+                Ok(()),
+                "{ok}"
+            );
+        }
+        for bad in [
+            "evil.example",
+            "evil.example:8080",
+            "localhost.evil.example",
+            "127.0.0.1.nip.io",
+        ] {
+            assert!(
+                host_allowed(&headers(&[("host", bad)]), &allowed).is_err(),
+                "{bad}"
+            );
+        }
+        assert_eq!(
+            host_allowed(&HeaderMap::new(), &[]),
+            Ok(()),
+            "no Host: not a browser"
+        );
     }
 
     #[test]

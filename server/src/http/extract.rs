@@ -1,5 +1,5 @@
-//! A JSON request body whose errors say where: the path of the offending field, so a client
-//! can put the message beside it.
+//! A JSON request body whose errors say where (the path of the offending field, so a client
+//! can put the message beside it), and the address a request came from.
 
 use axum::body::Bytes;
 use axum::extract::{FromRequest, Request};
@@ -106,5 +106,25 @@ impl<S: Send + Sync, T: DeserializeOwned + Default> FromRequest<S> for OptionalJ
             return Err(BodyError::new(NOT_JSON, None));
         }
         Ok(OptionalJsonBody(parse(&bytes)?))
+    }
+}
+
+/// The address a request came from (None where the server was not told, as under a test's
+/// router without a listener).
+#[derive(Debug, Clone, Copy)]
+pub struct Source(pub Option<std::net::IpAddr>);
+
+impl<S: Send + Sync> axum::extract::FromRequestParts<S> for Source {
+    type Rejection = std::convert::Infallible;
+
+    async fn from_request_parts(
+        parts: &mut axum::http::request::Parts,
+        _state: &S,
+    ) -> Result<Self, Self::Rejection> {
+        let addr = parts
+            .extensions
+            .get::<axum::extract::ConnectInfo<std::net::SocketAddr>>()
+            .map(|c| c.0.ip());
+        Ok(Self(addr))
     }
 }

@@ -63,6 +63,8 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
             http::api::tokens::add_token
         ))
         .routes(routes!(http::api::tokens::revoke_token))
+        .routes(routes!(http::api::tokens::list_sessions))
+        .routes(routes!(http::api::tokens::revoke_session))
         .route_layer(needs(Role::Admin));
     let public = OpenApiRouter::new()
         .routes(routes!(http::api::meta::health))

@@ -79,6 +79,27 @@ struct Marks {
 /// answer.
 pub const RESEND_EVERY_S: f64 = 0.5;
 
+/// A run that is over still takes, for this long after its end (server clock), what its
+/// agents send before they have said where their records end: the flush of what they made
+/// before the end. After it, only records up to the ends they reported are taken.
+pub const END_GRACE_S: f64 = 3.0;
+
+/// Whether a record (or event) of a run that ended at `ended_at_s` is still taken: one at or
+/// before the end its agent reported for the stream (`reported_end`, None while it has not
+/// said) always; without a reported end, only within [`END_GRACE_S`] of the end. Everything
+/// else was made after the end and is refused.
+pub fn taken_after_end(
+    seq: Option<u64>,
+    reported_end: Option<u64>,
+    arrived_s: f64,
+    ended_at_s: f64,
+) -> bool {
+    match (seq, reported_end) {
+        (Some(seq), Some(end)) => seq <= end,
+        _ => arrived_s <= ended_at_s + END_GRACE_S,
+    }
+}
+
 /// Counts refusals and says when one should be logged: the first, then at most once a second
 /// with the number refused since.
 #[derive(Debug, Clone, Default)]
@@ -91,8 +112,13 @@ pub struct Refusals {
 impl Refusals {
     /// One more refusal; Some(refused since the last log line) when it is time to log.
     pub fn refuse(&mut self, now_s: f64) -> Option<u64> {
-        self.total += 1;
-        self.since_log += 1;
+        self.refuse_n(1, now_s)
+    }
+
+    /// `n` more refusals (the records of one message), as [`Self::refuse`].
+    pub fn refuse_n(&mut self, n: u64, now_s: f64) -> Option<u64> {
+        self.total += n;
+        self.since_log += n;
         if self.logged_at_s.is_some_and(|t| now_s - t < 1.0) {
             return None;
         }
@@ -190,6 +216,35 @@ impl Intake {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_run_that_is_over_takes_the_flush_and_nothing_made_after() {
+        let end = 100.0;
+        assert!(
+            taken_after_end(Some(5), None, end + 1.0, end),
+            "within the grace"
+        );
+        assert!(
+            !taken_after_end(Some(5), None, end + 5.0, end),
+            "5 s after, no ends said"
+        );
+        assert!(
+            taken_after_end(Some(5), Some(5), end + 600.0, end),
+            "at the end it said"
+        );
+        assert!(
+            !taken_after_end(Some(6), Some(5), end + 0.5, end),
+            "after the end it said"
+        );
+        assert!(
+            taken_after_end(None, Some(5), end + 2.0, end),
+            "an event in the grace"
+        );
+        assert!(
+            !taken_after_end(None, Some(5), end + 4.0, end),
+            "an event after it"
+        );
+    }
 
     #[test]
     fn the_ceiling_lets_the_rate_and_a_burst_through_and_no_more() {

@@ -30,6 +30,9 @@ pub struct Metrics {
     live_clients: IntGauge,
     estops: IntCounter,
     estop_latched: IntGauge,
+    records_after_end: IntCounter,
+    pub(crate) logins_refused: IntCounter,
+    pub(crate) logins_throttled: IntCounter,
 }
 
 fn gauge(registry: &Registry, name: &str, help: &str) -> GaugeVec {
@@ -67,7 +70,24 @@ impl Metrics {
         )
         .unwrap_or_else(|e| unreachable!("estops_total: {e}"));
         let _ = registry.register(Box::new(estops.clone()));
+        let counter = |name: &str, help: &str| {
+            let c = IntCounter::new(name, help).unwrap_or_else(|e| unreachable!("{name}: {e}"));
+            let _ = registry.register(Box::new(c.clone()));
+            c
+        };
         Self {
+            records_after_end: counter(
+                "records_after_end_total",
+                "Records refused because their run was over when they were made",
+            ),
+            logins_refused: counter(
+                "logins_refused_total",
+                "Logins refused: not a person's token",
+            ),
+            logins_throttled: counter(
+                "logins_throttled_total",
+                "Logins (and Foxglove operator tokens) not checked: too many failures from the source or for the name",
+            ),
             link_age_s: gauge(
                 &registry,
                 "robot_link_age_seconds",
@@ -125,6 +145,11 @@ impl Metrics {
                 .with_label_values(&[robot])
                 .observe(ms / 1000.0);
         }
+    }
+
+    /// `n` records refused: made after their run was over.
+    pub fn records_after_end(&self, n: u64) {
+        self.records_after_end.inc_by(n);
     }
 
     pub fn estop(&self) {

@@ -85,8 +85,16 @@ pub struct AppState {
     /// Browsers signed in (the session cookie's ids).
     pub sessions: sessions::Sessions,
     /// Origins besides this server's own whose pages may change things (a reverse proxy's
-    /// public address).
+    /// public address, and the public origins).
     pub allowed_origins: Vec<String>,
+    /// Host names besides loopback names and IP addresses that requests may be sent to (the
+    /// allowed and public origins' hosts): a page whose name was rebound to this server's
+    /// address sends its own name and is refused.
+    pub(crate) allowed_hosts: Vec<String>,
+    /// The session cookie is `Secure`: the server was told its public origin is https.
+    pub(crate) secure_cookie: bool,
+    /// Failed logins (and Foxglove operator tokens), throttled by source and token name.
+    pub(crate) logins: std::sync::Mutex<crate::rules::throttle::Throttle>,
     /// The hall's e-stop latch.
     pub estop: estop::EstopState,
     /// Runs held because one of their robots stopped ([`halt`]).
@@ -110,6 +118,13 @@ pub struct ServerOptions {
     pub offline_abort: std::time::Duration,
     /// See [`AppState::allowed_origins`].
     pub allowed_origins: Vec<String>,
+    /// The origins this server is reached at besides loopback (`--public-origin`, e.g.
+    /// `https://convoy.lab.example`): their hosts are the names it answers to, and an https
+    /// one makes the session cookie `Secure`.
+    pub public_origins: Vec<String>,
+    /// Sessions a token may have at once.
+    pub sessions_per_token: usize,
+    pub login_throttle: crate::rules::throttle::ThrottleConfig,
     /// The store, opened by the caller (a PostgreSQL database, [`Store::connect`]); None:
     /// `convoy.sqlite` in the data directory.
     pub store: Option<Store>,
@@ -128,6 +143,9 @@ impl Default for ServerOptions {
             intake: intake::IntakeConfig::default(),
             offline_abort: OFFLINE_ABORT,
             allowed_origins: Vec::new(),
+            public_origins: Vec::new(),
+            sessions_per_token: sessions::SESSIONS_PER_TOKEN,
+            login_throttle: crate::rules::throttle::ThrottleConfig::default(),
             store: None,
             world: None,
             sim_reset: None,
@@ -168,6 +186,16 @@ impl AppState {
             operator_token(data_dir, env_token).map_err(|e| format!("tokens: {e}"))?;
         let fresh = generated.then(|| operator.clone());
         let tokens = Tokens::with_operator(operator);
+        let mut allowed_origins = options.allowed_origins;
+        allowed_origins.extend(options.public_origins.iter().cloned());
+        let allowed_hosts = allowed_origins
+            .iter()
+            .filter_map(|o| host_of_origin(o))
+            .collect();
+        let secure_cookie = options
+            .public_origins
+            .iter()
+            .any(|o| o.to_ascii_lowercase().starts_with("https://"));
         Ok((
             Arc::new(Self {
                 store,
@@ -184,8 +212,13 @@ impl AppState {
                 offline_abort: options.offline_abort,
                 running: Default::default(),
                 foxglove: std::sync::OnceLock::new(),
-                sessions: sessions::Sessions::default(),
-                allowed_origins: options.allowed_origins,
+                sessions: sessions::Sessions::new(options.sessions_per_token),
+                allowed_origins,
+                allowed_hosts,
+                secure_cookie,
+                logins: std::sync::Mutex::new(crate::rules::throttle::Throttle::new(
+                    options.login_throttle,
+                )),
                 estop: estop::EstopState::default(),
                 holds: holds::Holds::default(),
                 replica: replica_id(),
@@ -202,6 +235,17 @@ impl AppState {
     pub fn tokens(&self) -> std::sync::RwLockReadGuard<'_, Tokens> {
         self.tokens.read().unwrap_or_else(|e| e.into_inner())
     }
+}
+
+/// The host name of an origin (`https://convoy.lab:8443` -> `convoy.lab`), lower case.
+pub(crate) fn host_of_origin(origin: &str) -> Option<String> {
+    let rest = origin.split_once("://").map_or(origin, |(_, r)| r);
+    let authority = rest.split('/').next()?;
+    let host = match authority.strip_prefix('[') {
+        Some(v6) => v6.split(']').next()?,
+        None => authority.rsplit_once(':').map_or(authority, |(h, _)| h),
+    };
+    (!host.is_empty()).then(|| host.to_ascii_lowercase())
 }
 
 /// The server's own token: `from_env` if given, else `operator.token` in `dir`, else a new

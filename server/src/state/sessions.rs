@@ -23,30 +23,56 @@ struct Cached {
 /// another replica ends it here too.
 pub const SESSION_RECHECK: std::time::Duration = std::time::Duration::from_secs(5);
 
+/// Sessions one token may have at once by default: a login past it ends that token's oldest.
+pub const SESSIONS_PER_TOKEN: usize = 10;
+
 /// The logged-in sessions: kept in the store (by their random id's SHA-256 digest), so a
 /// restart logs nobody out and every replica knows them; the ones in use are remembered here
 /// for [`SESSION_RECHECK`], and while the store cannot answer.
-#[derive(Debug, Default)]
+#[derive(Debug)]
 pub struct Sessions {
     cache: Mutex<HashMap<String, Cached>>,
+    /// Sessions per token at most ([`SESSIONS_PER_TOKEN`] unless told).
+    per_token: usize,
+}
+
+impl Default for Sessions {
+    fn default() -> Self {
+        Self::new(SESSIONS_PER_TOKEN)
+    }
 }
 
 impl Sessions {
+    /// At most `per_token` sessions a token (at least one).
+    pub fn new(per_token: usize) -> Self {
+        Self {
+            cache: Mutex::default(),
+            per_token: per_token.max(1),
+        }
+    }
+
     fn cache(&self) -> std::sync::MutexGuard<'_, HashMap<String, Cached>> {
         self.cache.lock().unwrap_or_else(|e| e.into_inner())
     }
 
-    /// A new session for the token named `name`; its id.
+    /// A new session for the token named `name`; its id. That token's oldest sessions past
+    /// the newest [`Self::new`]`(per_token)` end.
     pub async fn create(&self, store: &Store, name: &str, now_s: f64) -> Result<String, ApiError> {
         let id = crate::rules::tokens::generate().map_err(|e| ApiError::Internal(e.to_string()))?
             + &crate::rules::tokens::generate().map_err(|e| ApiError::Internal(e.to_string()))?;
         let digest = crate::rules::tokens::sha256_hex(&id);
         let expires_s = now_s + SESSION_TTL_S;
-        store
-            .add_session(digest.clone(), name.to_string(), expires_s, now_s)
+        let evicted = store
+            .add_session(
+                digest.clone(),
+                name.to_string(),
+                expires_s,
+                now_s,
+                self.per_token,
+            )
             .await?;
         let mut cache = self.cache();
-        cache.retain(|_, s| s.expires_s > now_s);
+        cache.retain(|d, s| s.expires_s > now_s && !evicted.contains(d));
         let checked = std::time::Instant::now();
         let name = name.to_string();
         cache.insert(
@@ -94,9 +120,14 @@ impl Sessions {
 
     /// Ends a session (here at once; on other replicas within [`SESSION_RECHECK`]).
     pub async fn remove(&self, store: &Store, id: &str) -> Result<(), ApiError> {
-        let digest = crate::rules::tokens::sha256_hex(id);
-        self.cache().remove(&digest);
-        store.remove_session(digest).await?;
+        self.revoke(store, &crate::rules::tokens::sha256_hex(id))
+            .await
+    }
+
+    /// Ends the session whose id has this digest (an admin's revocation), as [`Self::remove`].
+    pub async fn revoke(&self, store: &Store, id_sha256: &str) -> Result<(), ApiError> {
+        self.cache().remove(id_sha256);
+        store.remove_session(id_sha256.to_string()).await?;
         Ok(())
     }
 }

@@ -13,8 +13,8 @@ use convoy_proto::FollowerParams;
 use convoy_proto::wire::{Role, SeqRecord, StreamEnd, StreamKind};
 
 pub use types::{
-    Degraded, EventRow, Held, Page, ParamVersion, RecordsPage, RobotRow, StoreError, StreamTally,
-    TokenRow, unwritable,
+    Degraded, EventRow, Held, Page, ParamVersion, RecordsPage, RobotRow, SessionRow, StoreError,
+    StreamTally, TokenRow, unwritable,
 };
 
 use crate::model::{RunRow, RunState};
@@ -267,23 +267,36 @@ impl Store {
     }
 
     /// A browser session (by its id's digest) for the token named `name`, until
-    /// `expires_at`; sessions already over are removed.
+    /// `expires_at`; sessions already over are removed, and that name's oldest beyond the
+    /// newest `keep` (their digests are the answer).
     pub async fn add_session(
         &self,
         id_sha256: String,
         name: String,
         expires_at: f64,
         now: f64,
-    ) -> Result<(), StoreError> {
+        keep: usize,
+    ) -> Result<Vec<String>, StoreError> {
         let r = match &self.backend {
             Backend::Sqlite(h) => {
-                h.write(move |db| db.add_session(&id_sha256, &name, expires_at, now))
+                h.write(move |db| db.add_session(&id_sha256, &name, expires_at, now, keep))
                     .await
             }
-            Backend::Postgres(pg) => pg.add_session(&id_sha256, &name, expires_at, now).await,
+            Backend::Postgres(pg) => {
+                pg.add_session(&id_sha256, &name, expires_at, now, keep)
+                    .await
+            }
         };
         self.note_write(&r);
         r
+    }
+
+    /// Every session that has not ended by `now`, by token name.
+    pub async fn sessions(&self, now: f64) -> Result<Vec<SessionRow>, StoreError> {
+        match &self.backend {
+            Backend::Sqlite(h) => h.read(move |db| db.sessions(now)).await,
+            Backend::Postgres(pg) => pg.sessions(now).await,
+        }
     }
 
     /// The token name and end of a session that has not ended by `now`.

@@ -13,8 +13,8 @@ use tokio_postgres::{Client, Config, NoTls, Row};
 use super::migrations;
 use super::postgres_errors::redacted;
 use super::types::{
-    EventRow, Held, Page, ParamVersion, RecordsAnswer, RecordsPage, RobotRow, StoreError,
-    StreamTally, TokenRow, state_time_column, unwritable,
+    EventRow, Held, Page, ParamVersion, RecordsAnswer, RecordsPage, RobotRow, SessionRow,
+    StoreError, StreamTally, TokenRow, state_time_column, unwritable,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -346,7 +346,8 @@ impl Pg {
         name: &str,
         expires_at: f64,
         now: f64,
-    ) -> Result<(), StoreError> {
+        keep: usize,
+    ) -> Result<Vec<String>, StoreError> {
         self.execute(
             "WITH expired AS (DELETE FROM sessions WHERE expires_at <= $4)
              INSERT INTO sessions (id_sha256, name, expires_at) VALUES ($1, $2, $3)
@@ -355,7 +356,35 @@ impl Pg {
             &[&id_sha256, &name, &expires_at, &now],
         )
         .await?;
-        Ok(())
+        let keep = keep as i64;
+        let rows = self
+            .query(
+                "DELETE FROM sessions WHERE id_sha256 IN (SELECT id_sha256 FROM sessions
+                 WHERE name = $1 ORDER BY expires_at DESC, id_sha256 OFFSET $2)
+                 RETURNING id_sha256",
+                &[&name, &keep],
+            )
+            .await?;
+        rows.iter().map(|r| Ok(r.try_get(0)?)).collect()
+    }
+
+    pub(super) async fn sessions(&self, now: f64) -> Result<Vec<SessionRow>, StoreError> {
+        let rows = self
+            .query(
+                "SELECT id_sha256, name, expires_at FROM sessions WHERE expires_at > $1
+                 ORDER BY name, expires_at",
+                &[&now],
+            )
+            .await?;
+        rows.iter()
+            .map(|r| {
+                Ok(SessionRow {
+                    id_sha256: r.try_get(0)?,
+                    name: r.try_get(1)?,
+                    expires_at: r.try_get(2)?,
+                })
+            })
+            .collect()
     }
 
     pub(super) async fn session(

@@ -9,8 +9,8 @@ use tokio::sync::{mpsc, oneshot};
 
 use super::migrations;
 use super::types::{
-    EventRow, Held, Page, ParamVersion, RecordsAnswer, RecordsPage, RobotRow, StoreError,
-    StreamTally, TokenRow, state_time_column,
+    EventRow, Held, Page, ParamVersion, RecordsAnswer, RecordsPage, RobotRow, SessionRow,
+    StoreError, StreamTally, TokenRow, state_time_column,
 };
 use super::watermark::{StreamKey, Watermarks, upto_of};
 use crate::model::{RunRow, RunState};
@@ -589,14 +589,42 @@ impl Db {
         name: &str,
         expires_at: f64,
         now: f64,
-    ) -> Result<(), StoreError> {
+        keep: usize,
+    ) -> Result<Vec<String>, StoreError> {
         self.conn
             .execute("DELETE FROM sessions WHERE expires_at <= ?1", params![now])?;
         self.conn.execute(
             "INSERT OR REPLACE INTO sessions (id_sha256, name, expires_at) VALUES (?1, ?2, ?3)",
             params![id_sha256, name, expires_at],
         )?;
-        Ok(())
+        let evicted: Vec<String> = self
+            .conn
+            .prepare_cached(
+                "SELECT id_sha256 FROM sessions WHERE name = ?1
+                 ORDER BY expires_at DESC, id_sha256 LIMIT -1 OFFSET ?2",
+            )?
+            .query_map(params![name, keep as i64], |r| r.get(0))?
+            .collect::<Result<_, _>>()?;
+        for d in &evicted {
+            self.conn
+                .execute("DELETE FROM sessions WHERE id_sha256 = ?1", params![d])?;
+        }
+        Ok(evicted)
+    }
+
+    pub(super) fn sessions(&self, now: f64) -> Result<Vec<SessionRow>, StoreError> {
+        let mut st = self.conn.prepare_cached(
+            "SELECT id_sha256, name, expires_at FROM sessions WHERE expires_at > ?1
+             ORDER BY name, expires_at",
+        )?;
+        let rows = st.query_map(params![now], |r| {
+            Ok(SessionRow {
+                id_sha256: r.get(0)?,
+                name: r.get(1)?,
+                expires_at: r.get(2)?,
+            })
+        })?;
+        Ok(rows.collect::<Result<_, _>>()?)
     }
 
     pub(super) fn session(

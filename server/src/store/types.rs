@@ -43,6 +43,15 @@ pub struct TokenRow {
     pub token_sha256: String,
 }
 
+/// A browser session as stored: its id's SHA-256 digest (hex; the id itself is only in the
+/// browser's cookie), its token's name and when it ends.
+#[derive(Debug, Clone, PartialEq, Serialize, utoipa::ToSchema)]
+pub struct SessionRow {
+    pub id_sha256: String,
+    pub name: String,
+    pub expires_at: f64,
+}
+
 /// A robot another run holds: the answer to a start that needs it.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Held {

@@ -212,6 +212,128 @@ async fn agents_are_taken_only_for_their_own_runs() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// How many records of smr8's `stream` in run `id` the store holds.
+async fn stored(state: &Shared, id: &str, stream: StreamKind) -> usize {
+    state
+        .store
+        .records(id.to_string(), "smr8".into(), stream)
+        .await
+        .map(|r| r.len())
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+/// The next message that is an ack or a resend, within 10 s.
+async fn next_ack_or_resend(agent: &mut FakeAgent) -> ServerMsg {
+    loop {
+        let m = agent.next().await;
+        if matches!(m, ServerMsg::Ack { .. } | ServerMsg::Resend { .. }) {
+            return m;
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_run_that_is_over_refuses_what_its_agents_make_after_the_end() {
+    let (state, addr, tokens, _stop) =
+        serve(&temp_dir("after-end"), ServerOptions::default()).await;
+    let mut leader = FakeAgent::connect(addr, &tokens[0], "smr11", "leader").await;
+    let mut follower = FakeAgent::connect(addr, &tokens[1], "smr8", "follower").await;
+    wait_online(&state, &["smr11", "smr8"]).await;
+    let id = started_run(&state, &["smr11", "smr8"]).await;
+    for agent in [&mut leader, &mut follower] {
+        assert!(matches!(
+            next_order(agent).await,
+            ServerMsg::StartRun { .. }
+        ));
+    }
+    let records = |stream, seqs: std::ops::Range<u64>| AgentMsg::Records {
+        run: id.clone(),
+        stream,
+        records: seqs
+            .map(if stream == StreamKind::Step {
+                step
+            } else {
+                common::odo
+            })
+            .collect(),
+    };
+    follower.send(records(StreamKind::Step, 0..10)).await;
+    assert!(matches!(
+        next_ack_or_resend(&mut follower).await,
+        ServerMsg::Ack { upto: 9, .. }
+    ));
+
+    let (st, v) = json_call(&state, "POST", &format!("/api/runs/{id}/estop"), None).await;
+    assert_eq!(st, StatusCode::OK, "{v}");
+    assert_eq!(run_state(&state, &id).await, "aborted");
+    // Past the grace, the agent streams on as if the run went on, not having said where its
+    // records end: refused and counted, none stored.
+    tokio::time::sleep(Duration::from_secs_f64(
+        convoy_server::rules::intake::END_GRACE_S + 2.0,
+    ))
+    .await;
+    let before = refused(&state, "smr8").await;
+    follower.send(records(StreamKind::Odometry, 0..10)).await;
+    follower.send(records(StreamKind::Step, 10..15)).await;
+    assert_eq!(
+        until_refused(&state, "smr8", before + 15, 10).await,
+        before + 15
+    );
+    assert_eq!(
+        stored(&state, &id, StreamKind::Odometry).await,
+        0,
+        "odometry made after the end stored"
+    );
+    assert_eq!(
+        stored(&state, &id, StreamKind::Step).await,
+        10,
+        "steps made after the end stored"
+    );
+
+    // Once it says its odometry ends at 9 (what it made before the end), the server asks for
+    // it again and takes it; steps after the end it said stay refused.
+    follower
+        .send(AgentMsg::RecordEnds {
+            run: id.clone(),
+            ends: vec![
+                convoy_proto::wire::StreamEnd {
+                    stream: StreamKind::Odometry,
+                    last_seq: Some(9),
+                },
+                convoy_proto::wire::StreamEnd {
+                    stream: StreamKind::Step,
+                    last_seq: Some(9),
+                },
+            ],
+        })
+        .await;
+    assert_eq!(
+        next_ack_or_resend(&mut follower).await,
+        ServerMsg::Resend {
+            run: id.clone(),
+            stream: StreamKind::Odometry,
+            from: 0
+        }
+    );
+    follower.send(records(StreamKind::Odometry, 0..10)).await;
+    assert!(matches!(
+        next_ack_or_resend(&mut follower).await,
+        ServerMsg::Ack { upto: 9, .. }
+    ));
+    follower.send(records(StreamKind::Step, 10..15)).await;
+    assert_eq!(
+        until_refused(&state, "smr8", before + 20, 10).await,
+        before + 20
+    );
+    assert_eq!(stored(&state, &id, StreamKind::Odometry).await, 10);
+    assert_eq!(stored(&state, &id, StreamKind::Step).await, 10);
+    let metrics = state.metrics.render(&state.hub, false);
+    assert!(
+        metrics.contains("convoy_records_after_end_total 20"),
+        "{metrics}"
+    );
+}
+
 /// The run's events, as the download gives them.
 async fn events(state: &Shared, id: &str) -> String {
     let (_, body) = call(

@@ -257,19 +257,38 @@ async fn tokens_and_sessions(store: &Store) {
     assert_eq!(ok(token_book::load(store).await).len(), 1);
 
     ok(store
-        .add_session("s1".into(), "ana".into(), 100.0, 10.0)
+        .add_session("s1".into(), "ana".into(), 100.0, 10.0, 2)
         .await);
     ok(store
-        .add_session("s2".into(), "bo".into(), 20.0, 10.0)
+        .add_session("s2".into(), "bo".into(), 20.0, 10.0, 2)
         .await);
     assert_eq!(
         ok(store.session("s1".into(), 50.0).await),
         Some(("ana".to_string(), 100.0))
     );
     assert_eq!(ok(store.session("s2".into(), 50.0).await), None, "over");
-    ok(store.remove_session("s1".into()).await);
+    let kept = ok(store
+        .add_session("s3".into(), "ana".into(), 110.0, 30.0, 2)
+        .await);
+    assert!(kept.is_empty(), "two of ana's: {kept:?}");
+    let evicted = ok(store
+        .add_session("s4".into(), "ana".into(), 120.0, 40.0, 2)
+        .await);
+    assert_eq!(evicted, ["s1"], "a third ends ana's oldest");
+    let listed: Vec<(String, String)> = ok(store.sessions(50.0).await)
+        .into_iter()
+        .map(|r| (r.id_sha256, r.name))
+        .collect();
     assert_eq!(
-        ok(store.session("s1".into(), 50.0).await),
+        listed,
+        [
+            ("s3".to_string(), "ana".to_string()),
+            ("s4".into(), "ana".into())
+        ]
+    );
+    ok(store.remove_session("s3".into()).await);
+    assert_eq!(
+        ok(store.session("s3".into(), 50.0).await),
         None,
         "logged out"
     );

@@ -1,4 +1,4 @@
-//! Named tokens (tag `access`): listing, adding, revoking them.
+//! Named tokens and browser sessions (tag `access`): listing, adding, revoking them.
 
 use axum::extract::{Path, State};
 use axum::http::StatusCode;
@@ -82,5 +82,43 @@ pub async fn revoke_token(
         Err(e) => return Err(ApiError::Internal(e.to_string())),
     }
     audit::record(&s, &who, None, "revoke token", name).await;
+    Ok(StatusCode::NO_CONTENT)
+}
+
+/// Every browser session not yet over: its id's digest (the id is only in the browser's
+/// cookie), its token's name and when it ends.
+#[utoipa::path(get, path = "/api/sessions", tag = "access",
+    responses((status = 200, body = Vec<crate::store::SessionRow>), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody), (status = 503, body = ErrorBody)))]
+pub async fn list_sessions(
+    State(s): State<Shared>,
+) -> Result<Json<Vec<crate::store::SessionRow>>, ApiError> {
+    let now = convoy_proto::clock::unix_now_s();
+    Ok(Json(s.store.sessions(now).await?))
+}
+
+/// Ends a browser session by its id's digest (as listed): its next request is refused. Audited.
+#[utoipa::path(delete, path = "/api/sessions/{id_sha256}", tag = "access",
+    params(("id_sha256" = String, Path)),
+    responses((status = 204, description = "ended"), (status = 401, body = ErrorBody),
+        (status = 403, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 503, body = ErrorBody)))]
+pub async fn revoke_session(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+    Path(id_sha256): Path<String>,
+) -> Result<StatusCode, ApiError> {
+    let now = convoy_proto::clock::unix_now_s();
+    let Some(found) = s
+        .store
+        .sessions(now)
+        .await?
+        .into_iter()
+        .find(|r| r.id_sha256 == id_sha256)
+    else {
+        return Err(ApiError::NotFound(format!("no session {id_sha256}")));
+    };
+    s.sessions.revoke(&s.store, &found.id_sha256).await?;
+    audit::record(&s, &who, None, "revoke session", found.name).await;
     Ok(StatusCode::NO_CONTENT)
 }

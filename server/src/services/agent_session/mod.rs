@@ -16,6 +16,7 @@ use crate::state::Shared;
 use crate::state::hub::{COMMAND_QUEUE, Connect, ESTOP_QUEUE, Stop};
 
 mod clock;
+mod gate;
 mod session;
 
 use clock::ClockOffset;

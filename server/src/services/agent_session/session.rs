@@ -15,8 +15,9 @@ use futures_util::stream::FuturesOrdered;
 use futures_util::{FutureExt, StreamExt};
 use tokio::sync::mpsc;
 
+use super::gate::{RunGates, Standing};
 use crate::model::{LiveMsg, RunState};
-use crate::rules::intake::{Intake, Refusals};
+use crate::rules::intake::{Intake, Refusals, taken_after_end};
 use crate::state::Shared;
 
 /// Record batches a session has queued on the store and not yet seen committed; past this it
@@ -30,10 +31,6 @@ type Stored = (
     Result<Option<u64>, crate::store::StoreError>,
 );
 
-/// Runs whose order a session remembers; past this it forgets them all (a forged agent
-/// naming new run ids cannot grow it).
-const RUNS_KEPT: usize = 64;
-
 /// What one connection knows about its agent.
 pub(super) struct Session {
     s: Shared,
@@ -41,8 +38,8 @@ pub(super) struct Session {
     pong_tx: mpsc::Sender<(u64, f64)>,
     intake: Intake,
     refusals: Refusals,
-    /// Whether this robot is in each run it named (None: no such run).
-    member_of: HashMap<String, bool>,
+    /// The runs it named: whether they are its robot's, and of those over what is still taken.
+    gates: RunGates,
     /// Record batches queued on the store, oldest first: acknowledged in order as they commit.
     storing: FuturesOrdered<Pin<Box<dyn Future<Output = Stored> + Send + Sync>>>,
     /// Per stream, the highest seq committed and not yet acknowledged.
@@ -58,7 +55,7 @@ impl Session {
             pong_tx,
             intake,
             refusals: Refusals::default(),
-            member_of: HashMap::new(),
+            gates: RunGates::default(),
             storing: FuturesOrdered::new(),
             acks: HashMap::new(),
         }
@@ -132,7 +129,7 @@ impl Session {
             stream,
             records,
         } = &msg
-            && self.member_of.get(run).copied() == Some(true)
+            && self.gates.known_live(run)
             && let Some(last) = records.last()
         {
             self.intake.seen(run, *stream, last.seq);
@@ -142,8 +139,13 @@ impl Session {
 
     /// Counts a refusal (shown on the robot's row) and logs it at most once a second.
     pub(super) fn refuse(&mut self, what: &str, run: &str, why: &str) {
-        self.s.hub.refuse(&self.robot);
-        if let Some(n) = self.refusals.refuse(unix_now_s()) {
+        self.refuse_n(what, run, why, 1);
+    }
+
+    /// Counts `n` refused records of one message, as [`Self::refuse`].
+    fn refuse_n(&mut self, what: &str, run: &str, why: &str, n: u64) {
+        self.s.hub.refuse_records(&self.robot, n);
+        if let Some(n) = self.refusals.refuse_n(n, unix_now_s()) {
             tracing::warn!(robot = %self.robot, what, run, why, refused = n,
                 total = self.refusals.total, "agent message refused");
         }
@@ -159,38 +161,76 @@ impl Session {
             .cloned()
     }
 
+    /// How `run` stands for this robot; refused and counted if it is not its run (or there
+    /// is no such run), None then.
+    async fn standing(&mut self, run: &str, what: &str) -> Option<Standing> {
+        match self
+            .gates
+            .standing(&self.s, &self.robot, run, unix_now_s())
+            .await
+        {
+            Ok(Standing::Refused(why)) => {
+                self.refuse(what, run, why);
+                None
+            }
+            Ok(standing) => Some(standing),
+            Err(e) => {
+                tracing::error!(robot = %self.robot, error = %e, "cannot look up a run");
+                None
+            }
+        }
+    }
+
     /// Whether this robot is in `run` (refused and counted if not, or if there is no such
-    /// run): this server's running runs answer first, then the store.
+    /// run), and, for a run that is over, whether a message without a seq still comes within
+    /// the grace ([`crate::rules::intake::END_GRACE_S`]).
     pub(super) async fn member(&mut self, run: &str, what: &str) -> bool {
-        if !self.member_of.contains_key(run) {
-            if self.member_of.len() >= RUNS_KEPT {
-                self.member_of.clear();
+        match self.standing(run, what).await {
+            None => false,
+            Some(Standing::Ended(ended_at_s))
+                if !taken_after_end(None, None, unix_now_s(), ended_at_s) =>
+            {
+                self.refuse(what, run, "the run is over");
+                false
             }
-            if let Some(order) = self.running_order(run) {
-                let mine = order.contains(&self.robot);
-                self.member_of.insert(run.to_string(), mine);
+            Some(_) => true,
+        }
+    }
+
+    /// Of a batch for a run that ended at `ended_at_s`, the records its agent made before the
+    /// end; the others are refused and counted (and, for want of a reported end only, asked
+    /// for again once the end is reported).
+    async fn made_before_end(
+        &mut self,
+        run: &str,
+        stream: StreamKind,
+        records: Vec<SeqRecord>,
+        ended_at_s: f64,
+    ) -> Vec<SeqRecord> {
+        let end = match self
+            .gates
+            .reported_end(&self.s, &self.robot, run, stream)
+            .await
+        {
+            Ok(end) => end,
+            Err(e) => {
+                tracing::error!(robot = %self.robot, error = %e, "cannot read a run's record ends");
+                return Vec::new();
             }
+        };
+        let now_s = unix_now_s();
+        let (taken, refused): (Vec<SeqRecord>, Vec<SeqRecord>) = records
+            .into_iter()
+            .partition(|r| taken_after_end(Some(r.seq), end, now_s, ended_at_s));
+        if let Some(first) = refused.first().map(|r| r.seq) {
+            if end.is_none() {
+                self.gates.hold_back(run, stream, first);
+            }
+            let n = refused.len() as u64;
+            self.s.metrics.records_after_end(n);
+            self.refuse_n("records", run, "made after the run ended", n);
         }
-        if !self.member_of.contains_key(run) {
-            let found = match self.s.store.run(run.to_string()).await {
-                Ok(found) => found,
-                Err(e) => {
-                    tracing::error!(robot = %self.robot, error = %e, "cannot look up a run");
-                    return false;
-                }
-            };
-            let Some(found) = found else {
-                self.refuse(what, run, "no such run");
-                return false;
-            };
-            let mine = found.order.contains(&self.robot);
-            self.member_of.insert(run.to_string(), mine);
-        }
-        let mine = self.member_of.get(run).copied() == Some(true);
-        if !mine {
-            self.refuse(what, run, "robot not in the run");
-        }
-        mine
+        taken
     }
 
     /// A batch of records: stored if this robot is in the run, acknowledged up to the highest
@@ -201,9 +241,14 @@ impl Session {
         stream: StreamKind,
         records: Vec<SeqRecord>,
     ) {
-        if !self.member(&run, "records").await {
-            return;
-        }
+        let records = match self.standing(&run, "records").await {
+            None => return,
+            Some(Standing::Ended(ended_at_s)) => {
+                self.made_before_end(&run, stream, records, ended_at_s)
+                    .await
+            }
+            Some(_) => records,
+        };
         let Some(last) = records.last().map(|r| r.seq) else {
             return;
         };
@@ -297,8 +342,16 @@ impl Session {
     /// The last seqs the agent gave out in `run`: stored (so the run knows when its record is
     /// whole), then confirmed so the agent stops sending them.
     pub(super) async fn on_record_ends(&mut self, run: String, ends: Vec<StreamEnd>) {
-        if !self.member(&run, "record_ends").await {
+        if self.standing(&run, "record_ends").await.is_none() {
             return;
+        }
+        for (stream, from) in self.gates.ends_reported(&run, &ends) {
+            tracing::info!(robot = %self.robot, run = %run, stream = stream.as_str(), from,
+                "asking again for records held back until the run's end was reported");
+            let run = run.clone();
+            self.s
+                .hub
+                .send(&self.robot, ServerMsg::Resend { run, stream, from });
         }
         match self
             .s

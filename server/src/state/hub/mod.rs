@@ -236,8 +236,13 @@ impl Hub {
 
     /// Counts one refused message of `robot`'s.
     pub fn refuse(&self, robot: &str) {
+        self.refuse_records(robot, 1);
+    }
+
+    /// Counts `n` refused records of `robot`'s (of one message).
+    pub fn refuse_records(&self, robot: &str, n: u64) {
         let mut r = self.refused.lock().unwrap_or_else(|e| e.into_inner());
-        *r.entry(robot.to_string()).or_default() += 1;
+        *r.entry(robot.to_string()).or_default() += n;
     }
 
     /// Messages refused from `robot` since the server started.
