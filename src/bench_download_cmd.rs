@@ -275,7 +275,7 @@ fn download(port: u16, path: &str, to: &Path) -> anyhow::Result<(u16, String)> {
     let mut sock = std::net::TcpStream::connect(("127.0.0.1", port))?;
     write!(
         sock,
-        "GET {path} HTTP/1.0\r\nHost: x\r\nAuthorization: Bearer {TOKEN}\r\n\r\n"
+        "GET {path} HTTP/1.0\r\nHost: 127.0.0.1:{port}\r\nAuthorization: Bearer {TOKEN}\r\n\r\n"
     )?;
     let mut r = BufReader::with_capacity(1 << 16, sock);
     let mut status = 0;

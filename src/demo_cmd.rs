@@ -45,6 +45,10 @@ pub(crate) struct DemoArgs {
     /// The address the Foxglove server listens on (loopback unless told otherwise).
     #[arg(long, default_value = "127.0.0.1")]
     foxglove_bind: String,
+    /// Foxglove clients at once; past it a client is refused (each costs the server memory
+    /// and a share of its time).
+    #[arg(long, default_value_t = convoy_server::http::foxglove_port::MAX_CLIENTS)]
+    foxglove_max_clients: usize,
     /// Also serve `/metrics` without a token on this address (e.g. 127.0.0.1:9100).
     #[arg(long)]
     metrics_bind: Option<String>,
@@ -109,12 +113,8 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         if let Some(bind) = &args.metrics_bind {
             crate::server_cmd::metrics_on(bind, &state).await?;
         }
-        if let Some(port) = args.foxglove_port {
-            let bound = convoy_server::services::foxglove::serve(&state, &args.foxglove_bind, port)
-                .await
-                .map_err(anyhow::Error::msg)?;
-            println!("foxglove: ws://{}:{bound}", args.foxglove_bind);
-        }
+        let fox = (args.foxglove_port, args.foxglove_max_clients);
+        crate::server_cmd::foxglove_on(&state, &args.foxglove_bind, fox).await?;
         let server = tokio::spawn(convoy_server::serve(
             listener,
             state.clone(),

@@ -35,6 +35,10 @@ pub(crate) struct ServerArgs {
     /// The address the Foxglove server listens on (loopback unless told otherwise).
     #[arg(long, default_value = "127.0.0.1")]
     foxglove_bind: String,
+    /// Foxglove clients at once; past it a client is refused (each costs the server memory
+    /// and a share of its time).
+    #[arg(long, default_value_t = convoy_server::http::foxglove_port::MAX_CLIENTS)]
+    foxglove_max_clients: usize,
     /// Another origin whose pages may change things (repeatable): the public address of a
     /// reverse proxy in front of this server, e.g. `https://convoy.lab.example`. The
     /// server's own address is always allowed.
@@ -64,6 +68,26 @@ pub(crate) struct ServerArgs {
     /// metres in the start-line frame (the leader's start at the origin, facing +x).
     #[arg(long)]
     world: Option<PathBuf>,
+}
+
+/// Serves the live feed on the guarded Foxglove port (if a port is given, with at most so
+/// many clients) and says where.
+pub(crate) async fn foxglove_on(
+    state: &convoy_server::Shared,
+    host: &str,
+    (port, max_clients): (Option<u16>, usize),
+) -> anyhow::Result<()> {
+    let Some(port) = port else { return Ok(()) };
+    let opts = convoy_server::http::foxglove_port::FoxgloveOptions {
+        host: host.to_string(),
+        port,
+        max_clients,
+    };
+    let bound = convoy_server::http::foxglove_port::serve(state, &opts)
+        .await
+        .map_err(anyhow::Error::msg)?;
+    println!("foxglove: ws://{host}:{bound}/?token=VIEWER_TOKEN (docs/recording.md)");
+    Ok(())
 }
 
 pub(crate) fn store_url(s: &str) -> Result<StoreUrl, String> {
@@ -249,12 +273,8 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
         if let Some(bind) = &args.metrics_bind {
             crate::server_cmd::metrics_on(bind, &state).await?;
         }
-        if let Some(port) = args.foxglove_port {
-            let bound = convoy_server::services::foxglove::serve(&state, &args.foxglove_bind, port)
-                .await
-                .map_err(anyhow::Error::msg)?;
-            println!("foxglove: ws://{}:{bound}", args.foxglove_bind);
-        }
+        let fox = (args.foxglove_port, args.foxglove_max_clients);
+        foxglove_on(&state, &args.foxglove_bind, fox).await?;
         convoy_server::serve(listener, state, crate::shutdown_signal()).await?;
         Ok(())
     })

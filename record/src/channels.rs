@@ -40,7 +40,8 @@ struct RobotChannels {
     id: String,
     scan: Channel<LaserScan>,
     target: Channel<SceneUpdate>,
-    ground_truth: Arc<RawChannel>,
+    /// Only where there is a ground truth (a simulation).
+    ground_truth: Option<Arc<RawChannel>>,
     input: Arc<RawChannel>,
     record: Arc<RawChannel>,
     odometry: Arc<RawChannel>,
@@ -63,6 +64,8 @@ pub struct Channels {
     params: Arc<RawChannel>,
     events: Arc<RawChannel>,
     lidar_x_m: f64,
+    /// Whether robots get a ground-truth channel.
+    truth: bool,
 }
 
 /// A JSON channel whose schema is `T`'s, with `extra` integer fields (seq, param_version).
@@ -128,11 +131,13 @@ fn color(r: f64, g: f64, b: f64, a: f64) -> Option<Color> {
 }
 
 impl Channels {
-    /// The channels of a convoy of `robots` (convoy order) on `ctx`.
+    /// The channels of a convoy of `robots` (convoy order) on `ctx`, with each robot's ground
+    /// truth if `truth` (a simulation's: a real hall has none, and its live feed offers none).
     pub fn new(
         ctx: &Arc<Context>,
         robots: &[String],
         lidar_x_m: f64,
+        truth: bool,
     ) -> Result<Self, foxglove::FoxgloveError> {
         let mut channels = Self {
             ctx: ctx.clone(),
@@ -142,6 +147,7 @@ impl Channels {
             params: json_channel::<ParamVersion>(ctx, "/params", &[])?,
             events: json_channel::<RecordedEvent>(ctx, "/events", &[])?,
             lidar_x_m,
+            truth,
         };
         for id in robots {
             channels.index(id)?;
@@ -160,7 +166,10 @@ impl Channels {
             id: id.to_string(),
             scan: ChannelBuilder::new(topic("scan")).context(ctx).build(),
             target: ChannelBuilder::new(topic("target")).context(ctx).build(),
-            ground_truth: json_channel::<TruthColumns>(ctx, &topic("ground_truth"), &[])?,
+            ground_truth: self
+                .truth
+                .then(|| json_channel::<TruthColumns>(ctx, &topic("ground_truth"), &[]))
+                .transpose()?,
             input: json_channel::<ScanInput>(ctx, &topic("input"), &["seq", "param_version"])?,
             record: json_channel::<FollowerRecord>(
                 ctx,
@@ -286,12 +295,8 @@ impl Channels {
     /// Robot `k`'s consecutive true poses (simulation only, in `world`) in one message, at the
     /// last one's log time.
     pub fn ground_truth(&self, k: usize, log_ns: u64, samples: &[TruePose]) {
-        if let Some(r) = self.robot(k) {
-            log_json(
-                &r.ground_truth,
-                log_ns,
-                &TruthColumns::from_samples(samples),
-            );
+        if let Some(truth) = self.robot(k).and_then(|r| r.ground_truth.as_ref()) {
+            log_json(truth, log_ns, &TruthColumns::from_samples(samples));
         }
     }
 

@@ -216,7 +216,7 @@ impl<W: Write + Seek + Send + 'static> RunWriter<W> {
         let ctx = Context::new();
         let writer = ctx.mcap_writer_with_options(options).create(w)?;
         let ids: Vec<String> = info.robots.iter().map(|r| r.id.clone()).collect();
-        let ch = Channels::new(&ctx, &ids, info.lidar_x_m)?;
+        let ch = Channels::new(&ctx, &ids, info.lidar_x_m, true)?;
         let meta = serde_json::to_value(info).map_err(|e| RecordError::Format(e.to_string()))?;
         writer.write_metadata(METADATA_NAME, metadata(&meta))?;
         let robots = info

@@ -1,7 +1,11 @@
 //! `convoy demo --foxglove-port P`: a client speaking the Foxglove WebSocket protocol (the
-//! SDK's subprotocol, foxglove.sdk.v1) gets serverInfo and the advertised channels, subscribes
-//! to one robot's scan and receives at least 9 a second while the convoy drives; the run's
-//! parameters are there, read-only until the client gives the operator token.
+//! SDK's subprotocol, foxglove.sdk.v1) with a viewer's token in its URL, as docs/recording.md
+//! tells the Foxglove app to connect, gets serverInfo and the advertised channels, subscribes to one robot's scan and receives at least 9 a
+//! second while the convoy drives; the run's parameters are there, read-only until the client
+//! gives the operator token. Without a token, with a wrong one, from a foreign Origin or to a
+//! foreign Host name it is refused. 300 clients that subscribe and then never read cost the
+//! server less than 64 MB, are held to 8, dropped once behind, and leave a real agent's
+//! telemetry on time.
 
 use crate::common;
 
@@ -53,6 +57,71 @@ async fn count_messages(ws: &mut Ws, sub: u32, window: Duration) -> usize {
         }
     }
     n
+}
+
+/// A viewer's token, made with the demo's admin token.
+fn viewer_token(port: u16) -> String {
+    let body = json!({"role": "viewer", "name": "foxglove-viewer"}).to_string();
+    let (st, made) = get(port, "/api/tokens", "demo-token", "POST", &body);
+    assert_eq!(st, 201, "{made}");
+    let made: Value = serde_json::from_str(&made).unwrap_or_default();
+    made["token"].as_str().unwrap_or_default().to_string()
+}
+
+/// The upgrade the Foxglove app sends: `ws://HOST:PORT/?token=TOKEN` (docs/recording.md),
+/// the SDK's subprotocol, and `headers`.
+fn foxglove_request(
+    fox: u16,
+    token: Option<&str>,
+    headers: &[(&'static str, &str)],
+) -> tokio_tungstenite::tungstenite::handshake::client::Request {
+    let url = match token {
+        Some(t) => format!("ws://127.0.0.1:{fox}/?token={t}"),
+        None => format!("ws://127.0.0.1:{fox}/"),
+    };
+    let mut req = url.into_client_request().unwrap_or_else(|e| panic!("{e}"));
+    let mut put = |k: &'static str, v: &str| {
+        req.headers_mut()
+            .insert(k, v.parse().unwrap_or_else(|e| panic!("{e:?}")));
+    };
+    put("Sec-WebSocket-Protocol", "foxglove.sdk.v1");
+    for (k, v) in headers {
+        put(k, v);
+    }
+    req
+}
+
+/// The HTTP status an upgrade was refused with (0 if it was not).
+async fn refused_with(req: tokio_tungstenite::tungstenite::handshake::client::Request) -> u16 {
+    match tokio_tungstenite::connect_async(req).await {
+        Ok(_) => 0,
+        Err(tokio_tungstenite::tungstenite::Error::Http(r)) => r.status().as_u16(),
+        Err(e) => panic!("{e}"),
+    }
+}
+
+async fn refused_without_a_viewer_token_or_from_elsewhere(fox: u16) {
+    assert_eq!(
+        refused_with(foxglove_request(fox, None, &[])).await,
+        401,
+        "no token"
+    );
+    assert_eq!(
+        refused_with(foxglove_request(fox, Some("not-a-token"), &[])).await,
+        401
+    );
+    let origin = [("Origin", "https://evil.example")];
+    assert_eq!(
+        refused_with(foxglove_request(fox, Some("demo-token"), &origin)).await,
+        403,
+        "a foreign Origin"
+    );
+    let host = [("Host", "evil.example")];
+    assert_eq!(
+        refused_with(foxglove_request(fox, Some("demo-token"), &host)).await,
+        403,
+        "a foreign Host name"
+    );
 }
 
 fn param(values: &Value, name: &str) -> Option<f64> {
@@ -113,9 +182,9 @@ async fn a_foxglove_client_sees_the_convoy_live() {
     let fox = free_port();
     let (demo, port, printed) = start_demo_with(&dir, &["--foxglove-port", &fox.to_string()]);
     assert!(
-        printed
-            .iter()
-            .any(|l| l == &format!("foxglove: ws://127.0.0.1:{fox}")),
+        printed.iter().any(|l| l.starts_with(&format!(
+            "foxglove: ws://127.0.0.1:{fox}/?token=VIEWER_TOKEN"
+        ))),
         "{printed:?}"
     );
     let online = common::demo::robots_where(port, 4, 30, |r| r["online"] == true);
@@ -132,16 +201,9 @@ async fn a_foxglove_client_sees_the_convoy_live() {
     );
     assert_eq!(st, 200, "{body}");
 
-    let mut req = format!("ws://127.0.0.1:{fox}")
-        .into_client_request()
-        .unwrap_or_else(|e| panic!("{e}"));
-    req.headers_mut().insert(
-        "Sec-WebSocket-Protocol",
-        "foxglove.sdk.v1"
-            .parse()
-            .unwrap_or_else(|e| panic!("{e:?}")),
-    );
-    let (mut ws, _) = tokio_tungstenite::connect_async(req)
+    let viewer = viewer_token(port);
+    refused_without_a_viewer_token_or_from_elsewhere(fox).await;
+    let (mut ws, _) = tokio_tungstenite::connect_async(foxglove_request(fox, Some(&viewer), &[]))
         .await
         .unwrap_or_else(|e| panic!("{e}"));
     let info = next_op(&mut ws, "serverInfo", 10).await;
@@ -164,6 +226,7 @@ async fn a_foxglove_client_sees_the_convoy_live() {
         assert!(Instant::now() < until, "no /smr8/scan advertised");
     };
     assert_eq!(scan["schemaName"], "foxglove.LaserScan", "{scan}");
+
     assert_eq!(scan["encoding"], "protobuf");
     let channel = scan["id"].as_u64().unwrap_or(0);
     let sub = json!({"op": "subscribe", "subscriptions": [{"id": 7, "channelId": channel}]});
@@ -176,5 +239,168 @@ async fn a_foxglove_client_sees_the_convoy_live() {
 
     parameters_are_read_only_until_the_token(&mut ws, &run, port).await;
     stop_demo(demo);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The demo process's resident memory, MB.
+fn rss_mb(pid: u32) -> f64 {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|kb| kb.parse::<f64>().ok())
+        .map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// A metric's value in the demo's `/metrics` (0 if absent).
+fn metric(port: u16, token: &str, name: &str) -> f64 {
+    let (_, text) = get(port, "/metrics", token, "GET", "");
+    text.lines()
+        .find_map(|l| l.strip_prefix(name)?.strip_prefix(' ')?.trim().parse().ok())
+        .unwrap_or(0.0)
+}
+
+/// A client that subscribes to every channel advertised within 3 s and then never reads
+/// again (its socket's receive buffer 4 KiB, so it is soon behind); None if refused.
+async fn subscriber_that_stops_reading(fox: u16, token: &str) -> Option<Ws> {
+    let sock = tokio::net::TcpSocket::new_v4().ok()?;
+    sock.set_recv_buffer_size(4096).ok()?;
+    let tcp = sock.connect(([127, 0, 0, 1], fox).into()).await.ok()?;
+    let req = foxglove_request(fox, Some(token), &[]);
+    let stream = tokio_tungstenite::MaybeTlsStream::Plain(tcp);
+    let (mut ws, _) = tokio_tungstenite::client_async(req, stream).await.ok()?;
+    let mut channels = Vec::new();
+    let until = tokio::time::Instant::now() + Duration::from_secs(3);
+    while let Ok(Some(Ok(msg))) = tokio::time::timeout_at(until, ws.next()).await {
+        if let Message::Text(t) = msg {
+            let v: Value = serde_json::from_str(&t).unwrap_or_default();
+            if v["op"] == "advertise" {
+                channels.extend(
+                    v["channels"]
+                        .as_array()
+                        .into_iter()
+                        .flatten()
+                        .filter_map(|c| c["id"].as_u64()),
+                );
+            }
+        }
+    }
+    let subs: Vec<Value> = channels
+        .iter()
+        .enumerate()
+        .map(|(i, c)| json!({"id": i, "channelId": c}))
+        .collect();
+    let sub = json!({"op": "subscribe", "subscriptions": subs});
+    ws.send(Message::Text(sub.to_string().into())).await.ok()?;
+    Some(ws)
+}
+
+/// Telemetry of every robot as a viewer on the API's live WebSocket gets it: how late each
+/// arrives (now minus the agent's own stamp, same machine), while `run` holds.
+async fn telemetry_lateness_ms(
+    port: u16,
+    token: String,
+    run: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> Vec<f64> {
+    let mut req = format!("ws://127.0.0.1:{port}/api/live/ws")
+        .into_client_request()
+        .unwrap_or_else(|e| panic!("{e}"));
+    req.headers_mut().insert(
+        "Authorization",
+        format!("Bearer {token}")
+            .parse()
+            .unwrap_or_else(|e| panic!("{e:?}")),
+    );
+    let (mut ws, _) = tokio_tungstenite::connect_async(req)
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut late = Vec::new();
+    while run.load(std::sync::atomic::Ordering::SeqCst) {
+        let Ok(Some(Ok(Message::Text(t)))) =
+            tokio::time::timeout(Duration::from_secs(1), ws.next()).await
+        else {
+            continue;
+        };
+        let v: Value = serde_json::from_str(&t).unwrap_or_default();
+        if let Some(stamp) = v["telemetry"]["time_s"].as_f64() {
+            late.push((convoy_proto::clock::unix_now_s() - stamp) * 1000.0);
+        }
+    }
+    late
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_hundred_foxglove_clients_that_stop_reading_cost_the_server_little() {
+    let dir = common::temp_dir("foxglove-crowd");
+    let fox = free_port();
+    let (demo, port, _) = start_demo_with(&dir, &["--foxglove-port", &fox.to_string()]);
+    let pid = demo.0.id();
+    let online = common::demo::robots_where(port, 4, 30, |r| r["online"] == true);
+    assert_eq!(online, 4);
+    // The convoy stands (no run recording, so the server's memory holds still): every robot's
+    // telemetry and transforms stream to the clients.
+    let viewer = viewer_token(port);
+    let watching = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let lateness = tokio::spawn(telemetry_lateness_ms(
+        port,
+        viewer.clone(),
+        watching.clone(),
+    ));
+    tokio::time::sleep(Duration::from_secs(3)).await;
+    let before = (0..10).map(|_| rss_mb(pid)).sum::<f64>() / 10.0;
+
+    let mut tasks = Vec::new();
+    for _ in 0..300 {
+        let t = viewer.clone();
+        tasks.push(tokio::spawn(async move {
+            subscriber_that_stops_reading(fox, &t).await
+        }));
+    }
+    let mut peak = before;
+    let mut held = Vec::new();
+    for t in tasks {
+        if let Some(ws) = t.await.unwrap_or_else(|e| panic!("{e}")) {
+            held.push(ws);
+        }
+        peak = peak.max(rss_mb(pid));
+    }
+    let refused = metric(port, &viewer, "convoy_foxglove_refused_total");
+    // Behind for 5 s: dropped. Sampled meanwhile for the peak.
+    let until = Instant::now() + Duration::from_secs(20);
+    while Instant::now() < until {
+        peak = peak.max(rss_mb(pid));
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    let dropped = metric(port, &viewer, "convoy_foxglove_dropped_total");
+    drop(held);
+    let closed = common::wait_for(Duration::from_secs(10), || {
+        metric(port, &viewer, "convoy_foxglove_clients") == 0.0
+    })
+    .await;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let after = (0..10).map(|_| rss_mb(pid)).sum::<f64>() / 10.0;
+    watching.store(false, std::sync::atomic::Ordering::SeqCst);
+    let mut late = lateness.await.unwrap_or_else(|e| panic!("{e}"));
+    late.sort_by(f64::total_cmp);
+    let p99 = late.get(late.len() * 99 / 100).copied().unwrap_or(f64::NAN);
+    println!(
+        "foxglove crowd: RSS {before:.1} MB before, {peak:.1} peak (+{:.1}), {after:.1} after; \
+         refused {refused}, dropped {dropped}; telemetry {} messages, p99 {p99:.1} ms, max {:.1} ms",
+        peak - before,
+        late.len(),
+        late.last().copied().unwrap_or(f64::NAN)
+    );
+    stop_demo(demo);
+    assert!(refused >= 292.0, "held to 8 clients: {refused} refused");
+    assert!(dropped >= 1.0, "clients behind are dropped: {dropped}");
+    assert!(closed, "every client's place given back");
+    assert!(peak - before < 64.0, "RSS grew {:.1} MB", peak - before);
+    assert!(
+        (after - before).abs() <= 0.1 * before,
+        "RSS {after:.1} MB after, {before:.1} before"
+    );
+    assert!(late.len() > 100, "telemetry arrived: {}", late.len());
+    assert!(p99 < 50.0, "telemetry p99 {p99:.1} ms");
     let _ = std::fs::remove_dir_all(&dir);
 }

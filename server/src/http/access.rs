@@ -13,10 +13,10 @@ use utoipa::ToSchema;
 
 use crate::error::ApiError;
 use crate::http::extract::{BodyError, JsonBody, Source};
-use crate::rules::throttle::Verdict;
 use crate::rules::tokens::{Principal, Role};
-use crate::state::Shared;
+use crate::services::logins;
 pub use crate::state::sessions::{SESSION_RECHECK, SESSION_TTL_S, Sessions};
+use crate::state::{AppState, Shared};
 
 /// The session cookie's name.
 pub const COOKIE_NAME: &str = "convoy_session";
@@ -112,6 +112,33 @@ fn host_allowed(headers: &HeaderMap, allowed: &[String]) -> Result<(), String> {
     }
 }
 
+/// What a request sent to a foreign name is told.
+fn foreign_host(name: &str) -> String {
+    format!(
+        "this server does not answer to the name {name:?} (a page elsewhere may have pointed \
+         that name at it); if it is this server's own name, start it with --public-origin \
+         http://{name}:PORT"
+    )
+}
+
+/// For a connection outside the router (the Foxglove port's upgrade): its Host must name this
+/// server, and its Origin, if it has one (a page in a browser), be this server's or an
+/// allowed one; why not, if not.
+pub(crate) fn check_host_and_origin(s: &AppState, headers: &HeaderMap) -> Result<(), String> {
+    host_allowed(headers, &s.allowed_hosts).map_err(|name| foreign_host(&name))?;
+    match same_origin(headers, &s.allowed_origins) {
+        Some(false) => Err(format!(
+            "cross-origin connection refused: a page on {:?} may not connect here (allow it \
+             with --allow-origin)",
+            headers
+                .get(ORIGIN)
+                .and_then(|o| o.to_str().ok())
+                .unwrap_or("")
+        )),
+        _ => Ok(()),
+    }
+}
+
 /// Refuses a request sent to a name this server does not answer to ([`host_allowed`]), then
 /// a state-changing request from another site: one whose Origin is not this server's
 /// (or an allowed one), and one that proves itself by the session cookie without an Origin at
@@ -119,12 +146,7 @@ fn host_allowed(headers: &HeaderMap, allowed: &[String]) -> Result<(), String> {
 pub async fn check_origin(State(s): State<Shared>, req: Request, next: Next) -> Response {
     if let Err(name) = host_allowed(req.headers(), &s.allowed_hosts) {
         tracing::debug!(host = %name, path = %req.uri().path(), "request to a foreign host name refused");
-        return ApiError::Forbidden(format!(
-            "this server does not answer to the name {name:?} (a page elsewhere may have \
-             pointed that name at it); if it is this server's own name, start it with \
-             --public-origin http://{name}:PORT"
-        ))
-        .into_response();
+        return ApiError::Forbidden(foreign_host(&name)).into_response();
     }
     if changes_state(&req) {
         let cookie = session_cookie(req.headers()).is_some();
@@ -179,6 +201,7 @@ pub struct Login {
     /// The token's name, if the person gives it: then the token must be that name's, and
     /// failures are throttled for the name as well as for the address they come from.
     #[serde(default)]
+    #[schema(pattern = r"^[A-Za-z0-9._-]{1,64}$")]
     pub name: Option<String>,
 }
 
@@ -188,68 +211,6 @@ fn cookie(id: &str, max_age_s: f64, secure: bool) -> Result<HeaderValue, ApiErro
         "{COOKIE_NAME}={id}; HttpOnly; SameSite=Strict; Path=/; Max-Age={max_age_s:.0}{secure}"
     ))
     .map_err(|e| ApiError::Internal(e.to_string()))
-}
-
-/// The throttle's keys of a login: its source address, and the token name it gives.
-pub(crate) fn login_keys(source: Option<std::net::IpAddr>, name: Option<&str>) -> Vec<String> {
-    let source = source.map_or_else(|| "source unknown".to_string(), |ip| format!("source {ip}"));
-    let mut keys = vec![source];
-    keys.extend(name.map(|n| format!("name {n}")));
-    keys
-}
-
-/// Whether a login (or a Foxglove operator token) of `keys` may be checked now; if not, the
-/// 429 that says until when.
-pub(crate) fn admit_login(s: &Shared, keys: &[String]) -> Result<(), ApiError> {
-    let now = convoy_proto::clock::unix_now_s();
-    let verdict = s
-        .logins
-        .lock()
-        .unwrap_or_else(|e| e.into_inner())
-        .admit(keys, now);
-    let (message, retry_after_s) = match verdict {
-        Verdict::Check => return Ok(()),
-        Verdict::Wait { retry_after_s } => (
-            format!(
-                "too many failed logins lately: try again in {:.0} s",
-                retry_after_s.ceil()
-            ),
-            retry_after_s,
-        ),
-        Verdict::Locked { retry_after_s } => (
-            format!(
-                "locked out after too many failed logins: try again in {:.0} min, or ask an \
-                 admin for a new token",
-                (retry_after_s / 60.0).ceil()
-            ),
-            retry_after_s,
-        ),
-    };
-    s.metrics.logins_throttled.inc();
-    Err(ApiError::TooMany {
-        message,
-        retry_after_s,
-    })
-}
-
-/// Notes how a checked login went: a success gives its checks back; a failure is counted,
-/// and logged as one line per key a minute with the failures since.
-pub(crate) fn login_checked(s: &Shared, keys: &[String], ok: bool) {
-    let now = convoy_proto::clock::unix_now_s();
-    let mut throttle = s.logins.lock().unwrap_or_else(|e| e.into_inner());
-    if ok {
-        throttle.succeeded(keys, now);
-        return;
-    }
-    let failed = throttle.failed(keys, now);
-    drop(throttle);
-    s.metrics.logins_refused.inc();
-    for (key, failures) in failed.to_log {
-        tracing::warn!(target: "convoy::audit", key = %key, failures, "logins refused: not a person's token");
-    }
-    for key in failed.locked {
-        tracing::warn!(target: "convoy::audit", key = %key, "locked out after too many failed logins");
-    }
 }
 
 /// Trades a person's token for a session cookie (HttpOnly, SameSite=Strict): the page keeps
@@ -272,13 +233,13 @@ pub async fn login(
             format!("a token name is 1 to 64 letters, digits, '-', '_' or '.', not {n:?}");
         return Err(ApiError::invalid(problem, Some("name")));
     }
-    let keys = login_keys(source, name.as_deref());
-    admit_login(&s, &keys)?;
+    let keys = logins::keys(source, name.as_deref());
+    logins::admit(&s, &keys).map_err(ApiError::from)?;
     let who = s
         .look_up_token(|t| t.person(token.trim()))
         .await
         .filter(|p| name.as_ref().is_none_or(|n| *n == p.name));
-    login_checked(&s, &keys, who.is_some());
+    logins::checked(&s, &keys, who.is_some());
     let Some(who) = who else {
         return Err(ApiError::Unauthorized);
     };

@@ -1,11 +1,13 @@
 //! The HTTP edge: the REST routes, downloads, the replay's tracks, WebSockets, who may call
-//! what, JSON bodies, middleware, the OpenAPI document and the dashboard's files.
+//! what, JSON bodies, middleware, the OpenAPI document, the dashboard's files and the guarded
+//! Foxglove port.
 
 pub mod access;
 pub mod api;
 pub mod body_pipe;
 pub mod export;
 pub mod extract;
+pub mod foxglove_port;
 pub mod layers;
 pub mod metrics;
 pub mod openapi;

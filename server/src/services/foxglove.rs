@@ -1,7 +1,9 @@
-//! The convoy live in Foxglove: the Foxglove SDK's WebSocket server carries the same channels
-//! as run.mcap, fed from the agents' records and telemetry as they arrive. The running runs'
+//! The convoy live in Foxglove: the Foxglove SDK's WebSocket server, on a loopback port only
+//! the guarded Foxglove port reaches (`http::foxglove_port`), carries the same channels as
+//! run.mcap, fed from the agents' records and telemetry as they arrive. The running runs'
 //! parameters are the protocol's parameters (`RUN.field`, numbers), read-only until the
-//! client sets the parameter `operator_token` to an operator token.
+//! client sets the parameter `operator_token` to an operator token (guesses throttled like
+//! logins).
 
 use std::collections::HashMap;
 use std::sync::{Arc, Mutex, Weak};
@@ -32,15 +34,19 @@ pub struct FoxgloveLive {
     server: Mutex<Option<WebSocketServerHandle>>,
 }
 
+/// Messages the SDK queues for one client at most; past it the oldest data are dropped. The
+/// guarded port reads each client's messages as soon as its socket takes them and drops a
+/// client that stops reading (`http::foxglove_port`), so this queue fills only behind a slow
+/// client, and bounds what it costs until it is dropped.
+pub const CLIENT_BACKLOG: usize = 32;
+
 impl FoxgloveLive {
-    /// Serves the live channels on `host:port`; the bound port.
-    pub async fn start(
-        state: &Arc<AppState>,
-        host: &str,
-        port: u16,
-    ) -> Result<(Arc<Self>, u16), foxglove::FoxgloveError> {
+    /// Serves the live channels on a loopback port of its own; the bound port. Ground-truth
+    /// channels only in a simulation (`convoy demo`).
+    pub async fn start(state: &Arc<AppState>) -> Result<(Arc<Self>, u16), foxglove::FoxgloveError> {
         let ctx = Context::new();
-        let channels = Channels::new(&ctx, &[], state.hub.body.lidar_x_m)?;
+        let truth = state.sim_reset.is_some();
+        let channels = Channels::new(&ctx, &[], state.hub.body.lidar_x_m, truth)?;
         let handler = Arc::new(LiveParameters {
             state: Arc::downgrade(state),
             operators: Mutex::new(HashMap::new()),
@@ -49,7 +55,8 @@ impl FoxgloveLive {
         let handle = WebSocketServer::new()
             .name("convoy")
             .context(&ctx)
-            .bind(host, port)
+            .bind("127.0.0.1", 0)
+            .message_backlog_size(CLIENT_BACKLOG)
             .capabilities([Capability::Parameters])
             .parameter_handler(handler)
             .start()
@@ -160,18 +167,22 @@ impl LiveMirror for FoxgloveLive {
     }
 }
 
-/// Starts the live feed on `host:port` for this server (once); the bound port.
-pub async fn serve(state: &Arc<AppState>, host: &str, port: u16) -> Result<u16, String> {
-    let (live, bound) = FoxgloveLive::start(state, host, port)
+/// Starts the live feed for this server (once), on a loopback port; that port, for the
+/// guarded Foxglove port to pass its clients to.
+pub async fn start(state: &Arc<AppState>) -> Result<u16, String> {
+    let (live, bound) = FoxgloveLive::start(state)
         .await
-        .map_err(|e| format!("foxglove server on {host}:{port}: {e}"))?;
+        .map_err(|e| format!("foxglove server: {e}"))?;
     state
         .foxglove
         .set(live)
         .map_err(|_| "the foxglove server was started already".to_string())?;
-    tracing::info!(host, port = bound, "foxglove live feed listening");
     Ok(bound)
 }
+
+/// Foxglove's parameter-setting clients share one throttle key: the SDK does not say where a
+/// client connects from.
+const TOKEN_GUESS_KEY: &str = "foxglove operator_token";
 
 /// The protocol's parameters: the running runs' parameters, numbers by dotted name.
 #[derive(Debug)]
@@ -275,14 +286,23 @@ impl ParameterHandler for LiveParameters {
             ..
         }) = token
         {
-            let person = state.tokens().person(t);
-            if let Some(who) = person.filter(|p| p.role >= crate::rules::tokens::Role::Operator)
-                && let Ok(mut ops) = self.operators.lock()
-            {
-                ops.insert(id, who);
-                tracing::info!(client = ?id, "foxglove client gave an operator token");
-            } else {
-                tracing::warn!(client = ?id, "foxglove client gave a token that is not an operator's");
+            let keys = [TOKEN_GUESS_KEY.to_string()];
+            match crate::services::logins::admit(&state, &keys) {
+                Err(e) => {
+                    tracing::debug!(client = ?id, why = %e, "foxglove operator token not checked");
+                }
+                Ok(()) => {
+                    let person = state.tokens().person(t);
+                    let operator =
+                        person.filter(|p| p.role >= crate::rules::tokens::Role::Operator);
+                    crate::services::logins::checked(&state, &keys, operator.is_some());
+                    if let Some(who) = operator
+                        && let Ok(mut ops) = self.operators.lock()
+                    {
+                        ops.insert(id, who);
+                        tracing::info!(client = ?id, "foxglove client gave an operator token");
+                    }
+                }
             }
         }
         let allowed = self.operators.lock().ok().and_then(|o| o.get(&id).cloned());

@@ -7,6 +7,7 @@ pub mod audit;
 pub mod estop;
 pub mod foxglove;
 pub mod halt;
+pub mod logins;
 pub mod monitor;
 pub mod peers;
 pub mod record_state;

@@ -33,6 +33,9 @@ pub struct Metrics {
     records_after_end: IntCounter,
     pub(crate) logins_refused: IntCounter,
     pub(crate) logins_throttled: IntCounter,
+    pub(crate) foxglove_clients: IntGauge,
+    pub(crate) foxglove_refused: IntCounter,
+    pub(crate) foxglove_dropped: IntCounter,
 }
 
 fn gauge(registry: &Registry, name: &str, help: &str) -> GaugeVec {
@@ -87,6 +90,15 @@ impl Metrics {
             logins_throttled: counter(
                 "logins_throttled_total",
                 "Logins (and Foxglove operator tokens) not checked: too many failures from the source or for the name",
+            ),
+            foxglove_clients: int_gauge("foxglove_clients", "Clients on the Foxglove port"),
+            foxglove_refused: counter(
+                "foxglove_refused_total",
+                "Foxglove connections refused: no viewer token, a foreign Origin or Host, or too many clients",
+            ),
+            foxglove_dropped: counter(
+                "foxglove_dropped_total",
+                "Foxglove clients dropped for falling behind",
             ),
             link_age_s: gauge(
                 &registry,
