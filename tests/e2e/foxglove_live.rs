@@ -330,11 +330,27 @@ async fn telemetry_lateness_ms(
     late
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn three_hundred_foxglove_clients_that_stop_reading_cost_the_server_little() {
-    let dir = common::temp_dir("foxglove-crowd");
+/// What a crowd of 300 did to the server.
+struct Crowd {
+    refused: f64,
+    dropped: f64,
+    closed: bool,
+    grew_mb: f64,
+    before_mb: f64,
+    after_mb: f64,
+    telemetry: usize,
+    p99_ms: f64,
+}
+
+/// 300 clients that subscribe and stop reading, against a standing demo convoy started with
+/// `extra`.
+async fn crowd(name: &str, extra: &[&str]) -> Crowd {
+    let dir = common::temp_dir(name);
     let fox = free_port();
-    let (demo, port, _) = start_demo_with(&dir, &["--foxglove-port", &fox.to_string()]);
+    let mut args = vec!["--foxglove-port".to_string(), fox.to_string()];
+    args.extend(extra.iter().map(|a| a.to_string()));
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let (demo, port, _) = start_demo_with(&dir, &args);
     let pid = demo.0.id();
     let online = common::demo::robots_where(port, 4, 30, |r| r["online"] == true);
     assert_eq!(online, 4);
@@ -385,22 +401,48 @@ async fn three_hundred_foxglove_clients_that_stop_reading_cost_the_server_little
     late.sort_by(f64::total_cmp);
     let p99 = late.get(late.len() * 99 / 100).copied().unwrap_or(f64::NAN);
     println!(
-        "foxglove crowd: RSS {before:.1} MB before, {peak:.1} peak (+{:.1}), {after:.1} after; \
+        "foxglove crowd {extra:?}: RSS {before:.1} MB before, {peak:.1} peak (+{:.1}), {after:.1} after; \
          refused {refused}, dropped {dropped}; telemetry {} messages, p99 {p99:.1} ms, max {:.1} ms",
         peak - before,
         late.len(),
         late.last().copied().unwrap_or(f64::NAN)
     );
     stop_demo(demo);
-    assert!(refused >= 292.0, "held to 8 clients: {refused} refused");
-    assert!(dropped >= 1.0, "clients behind are dropped: {dropped}");
-    assert!(closed, "every client's place given back");
-    assert!(peak - before < 64.0, "RSS grew {:.1} MB", peak - before);
-    assert!(
-        (after - before).abs() <= 0.1 * before,
-        "RSS {after:.1} MB after, {before:.1} before"
-    );
-    assert!(late.len() > 100, "telemetry arrived: {}", late.len());
-    assert!(p99 < 50.0, "telemetry p99 {p99:.1} ms");
     let _ = std::fs::remove_dir_all(&dir);
+    Crowd {
+        refused,
+        dropped,
+        closed,
+        grew_mb: peak - before,
+        before_mb: before,
+        after_mb: after,
+        telemetry: late.len(),
+        p99_ms: p99,
+    }
+}
+
+/// What must hold of any crowd: the memory bounded and given back, telemetry on time.
+fn bounded(c: &Crowd) {
+    assert!(c.closed, "every client's place given back");
+    assert!(c.grew_mb < 64.0, "RSS grew {:.1} MB", c.grew_mb);
+    assert!(
+        (c.after_mb - c.before_mb).abs() <= 0.1 * c.before_mb,
+        "RSS {:.1} MB after, {:.1} before",
+        c.after_mb,
+        c.before_mb
+    );
+    assert!(c.telemetry > 100, "telemetry arrived: {}", c.telemetry);
+    assert!(c.p99_ms < 50.0, "telemetry p99 {:.1} ms", c.p99_ms);
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_hundred_foxglove_clients_that_stop_reading_are_held_to_eight_and_dropped() {
+    let c = crowd("foxglove-crowd", &[]).await;
+    assert!(
+        c.refused >= 292.0,
+        "held to 8 clients: {} refused",
+        c.refused
+    );
+    assert!(c.dropped >= 8.0, "the 8 behind are dropped: {}", c.dropped);
+    bounded(&c);
 }

@@ -48,7 +48,7 @@ pub async fn serve(state: &Shared, opts: &FoxgloveOptions) -> Result<u16, String
     let bound = listener.local_addr().map_err(|e| e.to_string())?.port();
     let gate = Arc::new(Gate {
         state: state.clone(),
-        inner: SocketAddr::from(([127, 0, 0, 1], inner)),
+        inner,
         clients: AtomicUsize::new(0),
         max_clients: opts.max_clients.max(1),
     });
@@ -61,7 +61,7 @@ pub async fn serve(state: &Shared, opts: &FoxgloveOptions) -> Result<u16, String
 /// The port's shared state.
 struct Gate {
     state: Shared,
-    /// The SDK's own server, on loopback.
+    /// The SDK's own server, on a loopback address of its own.
     inner: SocketAddr,
     clients: AtomicUsize,
     max_clients: usize,

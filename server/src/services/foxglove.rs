@@ -6,6 +6,7 @@
 //! logins).
 
 use std::collections::HashMap;
+use std::net::{Ipv4Addr, SocketAddr};
 use std::sync::{Arc, Mutex, Weak};
 
 use convoy_proto::wire::{OdometryRecord, RecordBody, SeqRecord, StreamKind, Telemetry};
@@ -34,6 +35,17 @@ pub struct FoxgloveLive {
     server: Mutex<Option<WebSocketServerHandle>>,
 }
 
+/// A random loopback address other than 127.0.0.1 (from the OS's entropy; 127.0.0.1 if
+/// there is none).
+fn hidden_loopback() -> Ipv4Addr {
+    let Ok(hex) = crate::rules::tokens::generate() else {
+        return Ipv4Addr::LOCALHOST;
+    };
+    let byte =
+        |i: usize| u8::from_str_radix(hex.get(2 * i..2 * i + 2).unwrap_or("01"), 16).unwrap_or(1);
+    Ipv4Addr::new(127, byte(0).max(1), byte(1), byte(2).clamp(1, 254))
+}
+
 /// Messages the SDK queues for one client at most; past it the oldest data are dropped. The
 /// guarded port reads each client's messages as soon as its socket takes them and drops a
 /// client that stops reading (`http::foxglove_port`), so this queue fills only behind a slow
@@ -41,9 +53,11 @@ pub struct FoxgloveLive {
 pub const CLIENT_BACKLOG: usize = 32;
 
 impl FoxgloveLive {
-    /// Serves the live channels on a loopback port of its own; the bound port. Ground-truth
-    /// channels only in a simulation (`convoy demo`).
-    pub async fn start(state: &Arc<AppState>) -> Result<(Arc<Self>, u16), foxglove::FoxgloveError> {
+    /// Serves the live channels on a loopback address and port of their own; that address.
+    /// Ground-truth channels only in a simulation (`convoy demo`).
+    pub async fn start(
+        state: &Arc<AppState>,
+    ) -> Result<(Arc<Self>, SocketAddr), foxglove::FoxgloveError> {
         let ctx = Context::new();
         let truth = state.sim_reset.is_some();
         let channels = Channels::new(&ctx, &[], state.hub.body.lidar_x_m, truth)?;
@@ -52,16 +66,26 @@ impl FoxgloveLive {
             operators: Mutex::new(HashMap::new()),
             runtime: tokio::runtime::Handle::current(),
         });
-        let handle = WebSocketServer::new()
-            .name("convoy")
-            .context(&ctx)
-            .bind("127.0.0.1", 0)
-            .message_backlog_size(CLIENT_BACKLOG)
-            .capabilities([Capability::Parameters])
-            .parameter_handler(handler)
-            .start()
-            .await?;
-        let bound = handle.port();
+        let server = |host: std::net::Ipv4Addr| {
+            WebSocketServer::new()
+                .name("convoy")
+                .context(&ctx)
+                .bind(host.to_string(), 0)
+                .message_backlog_size(CLIENT_BACKLOG)
+                .capabilities([Capability::Parameters])
+                .parameter_handler(handler.clone())
+        };
+        // A random address of 127/8 (Linux answers on all of it) and a random port: a web page
+        // cannot find it by trying ports on 127.0.0.1; elsewhere, 127.0.0.1.
+        let hidden = hidden_loopback();
+        let (handle, host) = match server(hidden).start().await {
+            Ok(h) => (h, hidden),
+            Err(_) => (
+                server(Ipv4Addr::LOCALHOST).start().await?,
+                Ipv4Addr::LOCALHOST,
+            ),
+        };
+        let bound = SocketAddr::from((host, handle.port()));
         let live = Arc::new(Self {
             channels: Mutex::new(channels),
             offsets_s: Mutex::new(HashMap::new()),
@@ -167,9 +191,9 @@ impl LiveMirror for FoxgloveLive {
     }
 }
 
-/// Starts the live feed for this server (once), on a loopback port; that port, for the
+/// Starts the live feed for this server (once), on a loopback address; that address, for the
 /// guarded Foxglove port to pass its clients to.
-pub async fn start(state: &Arc<AppState>) -> Result<u16, String> {
+pub async fn start(state: &Arc<AppState>) -> Result<SocketAddr, String> {
     let (live, bound) = FoxgloveLive::start(state)
         .await
         .map_err(|e| format!("foxglove server: {e}"))?;
