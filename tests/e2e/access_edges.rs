@@ -177,8 +177,12 @@ async fn a_crowd_guessing_logins_is_checked_a_few_times_a_minute_and_logged_once
     }
     let mut checked_by_source: HashMap<Ipv4Addr, usize> = HashMap::new();
     let (mut named_checked, mut throttled, mut locked, mut other) = (0, 0, 0, 0);
+    let mut answered = std::collections::HashSet::new();
     for t in tasks {
         let (i, seen) = t.await.unwrap_or_else(|e| panic!("{e}"));
+        if !seen.is_empty() {
+            answered.insert(source(i));
+        }
         for (status, lockout) in seen {
             match status {
                 401 => {
@@ -202,11 +206,13 @@ async fn a_crowd_guessing_logins_is_checked_a_few_times_a_minute_and_logged_once
          throttled {throttled} (locked-out answers {locked}), other {other}"
     );
     assert_eq!(other, 0, "every guess is a 401 or a 429");
-    assert_eq!(
-        checked_by_source.len(),
-        8,
-        "every source had its first checks"
-    );
+    assert_eq!(answered.len(), 8, "every source was answered");
+    // A source naming no token name meets only its own bucket: its first 5 are checked. (The
+    // ones naming alice share hers, so one of them may have none.)
+    for i in (1..8).step_by(2) {
+        let n = checked_by_source.get(&source(i)).copied().unwrap_or(0);
+        assert!(n >= 5, "{}: only {n} checked", source(i));
+    }
     for (src, n) in &checked_by_source {
         assert!(
             *n <= most,

@@ -153,9 +153,9 @@ async fn download_state(
     let Query(q) =
         q.map_err(|e| ApiError::invalid(format!("bad query: {}", e.body_text()), Some("wait")))?;
     match q.wait {
-        None => record_state::of_run(s, run).await,
+        None => Ok(record_state::of_run(s, run).await?),
         Some(w) if w.is_finite() && (0.0..=record_state::WAIT_MAX_S).contains(&w) => {
-            record_state::wait_complete(s, run, w).await
+            Ok(record_state::wait_complete(s, run, w).await?)
         }
         Some(w) => Err(ApiError::invalid(
             format!(

@@ -303,11 +303,32 @@ pub fn on_connect(s: &Shared, robot: &str) {
     }
 }
 
+/// Why the latch could not be cleared, or why something may not start.
+#[derive(Debug, thiserror::Error)]
+pub enum EstopError {
+    #[error("the hall is not e-stopped")]
+    NotLatched,
+    /// The latch in force, described.
+    #[error("{0}; an operator clears the e-stop first")]
+    Latched(String),
+    #[error(transparent)]
+    Store(#[from] crate::store::StoreError),
+}
+
+impl From<EstopError> for ApiError {
+    fn from(e: EstopError) -> Self {
+        match e {
+            EstopError::Store(e) => ApiError::from(e),
+            e => ApiError::Conflict(e.to_string()),
+        }
+    }
+}
+
 /// Clears the latch (an operator's action, audited with what the latch was): runs may start
 /// again; nothing moves until one does.
-pub async fn clear(s: &Shared, who: &Principal) -> Result<Latch, ApiError> {
+pub async fn clear(s: &Shared, who: &Principal) -> Result<Latch, EstopError> {
     let Some(latch) = s.estop.get() else {
-        return Err(ApiError::Conflict("the hall is not e-stopped".into()));
+        return Err(EstopError::NotLatched);
     };
     {
         // Not between a pending store of the latch and its clearing.
@@ -342,13 +363,10 @@ pub async fn clear(s: &Shared, who: &Principal) -> Result<Latch, ApiError> {
     Ok(latch)
 }
 
-/// 409 while the hall is e-stopped: nothing starts before an operator clears it.
-pub fn refuse_while_latched(s: &Shared) -> Result<(), ApiError> {
+/// Refused while the hall is e-stopped: nothing starts before an operator clears it.
+pub fn refuse_while_latched(s: &Shared) -> Result<(), EstopError> {
     match s.estop.get() {
-        Some(latch) => Err(ApiError::Conflict(format!(
-            "{}; an operator clears the e-stop first",
-            latch.describe()
-        ))),
+        Some(latch) => Err(EstopError::Latched(latch.describe())),
         None => Ok(()),
     }
 }

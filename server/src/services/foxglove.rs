@@ -335,7 +335,7 @@ impl ParameterHandler for LiveParameters {
             if let Some(who) = &allowed {
                 for (run, patch) in patches {
                     if let Err(e) =
-                        crate::services::runs::push_params(&state, &run, None, &patch, who).await
+                        crate::services::runs::params::push_params(&state, &run, None, &patch, who).await
                     {
                         tracing::warn!(run = %run, error = %e, "foxglove parameter change refused");
                     }

@@ -8,8 +8,8 @@ use std::collections::BTreeMap;
 use serde::Serialize;
 use utoipa::ToSchema;
 
-use crate::error::ApiError;
 use crate::model::RunRow;
+use crate::services::runs::RunError;
 use crate::state::Shared;
 use crate::store::StreamTally;
 
@@ -202,7 +202,7 @@ pub struct RunView {
 }
 
 impl RunView {
-    pub async fn of(s: &Shared, run: RunRow) -> Result<Self, ApiError> {
+    pub async fn of(s: &Shared, run: RunRow) -> Result<Self, RunError> {
         let records = of_run(s, &run).await?.into();
         Ok(Self { run, records })
     }
@@ -210,7 +210,7 @@ impl RunView {
 
 /// The records state of a run now: from the store's tally and the robots' links; a run once
 /// complete is remembered and not counted again.
-pub async fn of_run(s: &Shared, run: &RunRow) -> Result<RecordsState, ApiError> {
+pub async fn of_run(s: &Shared, run: &RunRow) -> Result<RecordsState, RunError> {
     if s.recorded
         .lock()
         .unwrap_or_else(|e| e.into_inner())
@@ -244,7 +244,7 @@ pub async fn wait_complete(
     s: &Shared,
     run: &RunRow,
     wait_s: f64,
-) -> Result<RecordsState, ApiError> {
+) -> Result<RecordsState, RunError> {
     let deadline = tokio::time::Instant::now()
         + std::time::Duration::from_secs_f64(wait_s.clamp(0.0, HOLD_MAX_S));
     loop {

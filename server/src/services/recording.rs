@@ -12,9 +12,9 @@ use convoy_proto::{FollowerRecord, Pose2, Vec2};
 use convoy_record::model::{RobotInfo, RunInfo, seconds_to_ns};
 use convoy_record::{ParamVersion, RecordedEvent, Recording, RobotRecording, Versioned};
 
-use crate::error::ApiError;
 use crate::model::RunRow;
 use crate::services::runs;
+use crate::services::runs::RunError;
 use crate::state::Shared;
 use crate::store::{Page, Store, StoreError};
 
@@ -40,7 +40,7 @@ pub(crate) async fn steps_of(
     s: &Shared,
     run: &str,
     robot: &str,
-) -> Result<Vec<Versioned<FollowerRecord>>, ApiError> {
+) -> Result<Vec<Versioned<FollowerRecord>>, RunError> {
     let records = s
         .store
         .records(run.to_string(), robot.to_string(), StreamKind::Step)
@@ -56,7 +56,7 @@ pub(crate) async fn odometry_of(
     s: &Shared,
     run: &str,
     robot: &str,
-) -> Result<Vec<OdometryRecord>, ApiError> {
+) -> Result<Vec<OdometryRecord>, RunError> {
     let records = s
         .store
         .records(run.to_string(), robot.to_string(), StreamKind::Odometry)
@@ -80,7 +80,7 @@ pub struct RunPlan {
 }
 
 /// The first step of a robot's run that saw the robot ahead, read page by page until found.
-async fn first_fix(s: &Shared, run: &str, robot: &str) -> Result<Option<Vec2>, ApiError> {
+async fn first_fix(s: &Shared, run: &str, robot: &str) -> Result<Option<Vec2>, RunError> {
     let mut page = Some(Page::first());
     while let Some(p) = page {
         let got = s
@@ -103,7 +103,7 @@ async fn first_fix(s: &Shared, run: &str, robot: &str) -> Result<Option<Vec2>, A
 
 /// The run's plan: each robot's clock offset, and its odometry placed on the start line (the
 /// leader at the origin, each follower behind the robot ahead by its first fix).
-pub async fn plan(s: &Shared, run: &RunRow) -> Result<RunPlan, ApiError> {
+pub async fn plan(s: &Shared, run: &RunRow) -> Result<RunPlan, RunError> {
     let body = BodyDims::default();
     let offsets: std::collections::HashMap<String, f64> = s
         .store
@@ -166,7 +166,7 @@ pub async fn plan(s: &Shared, run: &RunRow) -> Result<RunPlan, ApiError> {
 }
 
 /// The run's recording in memory without its raw scans (the bulk of it): steps and odometry.
-pub async fn recording(s: &Shared, run: &RunRow) -> Result<Recording, ApiError> {
+pub async fn recording(s: &Shared, run: &RunRow) -> Result<Recording, RunError> {
     let plan = plan(s, run).await?;
     let mut rec = Recording::new(plan.info.run.clone(), plan.info.route.clone());
     rec.footprint = plan.info.footprint;

@@ -178,7 +178,7 @@ pub async fn reconcile(
     s.wake.poke();
 }
 
-async fn finish_if_still(s: &Shared, id: &str) -> Result<(), crate::error::ApiError> {
+async fn finish_if_still(s: &Shared, id: &str) -> Result<(), crate::services::runs::RunError> {
     let run = find_run(s, id).await?;
     if run.state != RunState::Running {
         forget(s, id);

@@ -6,6 +6,7 @@ use std::sync::Mutex;
 
 use crate::error::ApiError;
 use crate::store::Store;
+use crate::store::StoreError;
 
 /// A session lasts this long from its login.
 pub const SESSION_TTL_S: f64 = 12.0 * 3600.0;
@@ -22,6 +23,24 @@ struct Cached {
 /// A session known here is asked about in the store again after this long, so a logout on
 /// another replica ends it here too.
 pub const SESSION_RECHECK: std::time::Duration = std::time::Duration::from_secs(5);
+
+/// Why a session could not be made or ended.
+#[derive(Debug, thiserror::Error)]
+pub enum SessionError {
+    #[error("no entropy for a session id: {0}")]
+    Entropy(#[from] std::io::Error),
+    #[error(transparent)]
+    Store(#[from] StoreError),
+}
+
+impl From<SessionError> for ApiError {
+    fn from(e: SessionError) -> Self {
+        match e {
+            SessionError::Store(e) => ApiError::from(e),
+            e => ApiError::Internal(e.to_string()),
+        }
+    }
+}
 
 /// Sessions one token may have at once by default: a login past it ends that token's oldest.
 pub const SESSIONS_PER_TOKEN: usize = 10;
@@ -57,9 +76,13 @@ impl Sessions {
 
     /// A new session for the token named `name`; its id. That token's oldest sessions past
     /// the newest [`Self::new`]`(per_token)` end.
-    pub async fn create(&self, store: &Store, name: &str, now_s: f64) -> Result<String, ApiError> {
-        let id = crate::rules::tokens::generate().map_err(|e| ApiError::Internal(e.to_string()))?
-            + &crate::rules::tokens::generate().map_err(|e| ApiError::Internal(e.to_string()))?;
+    pub async fn create(
+        &self,
+        store: &Store,
+        name: &str,
+        now_s: f64,
+    ) -> Result<String, SessionError> {
+        let id = crate::rules::tokens::generate()? + &crate::rules::tokens::generate()?;
         let digest = crate::rules::tokens::sha256_hex(&id);
         let expires_s = now_s + SESSION_TTL_S;
         let evicted = store
@@ -119,13 +142,13 @@ impl Sessions {
     }
 
     /// Ends a session (here at once; on other replicas within [`SESSION_RECHECK`]).
-    pub async fn remove(&self, store: &Store, id: &str) -> Result<(), ApiError> {
+    pub async fn remove(&self, store: &Store, id: &str) -> Result<(), SessionError> {
         self.revoke(store, &crate::rules::tokens::sha256_hex(id))
             .await
     }
 
     /// Ends the session whose id has this digest (an admin's revocation), as [`Self::remove`].
-    pub async fn revoke(&self, store: &Store, id_sha256: &str) -> Result<(), ApiError> {
+    pub async fn revoke(&self, store: &Store, id_sha256: &str) -> Result<(), SessionError> {
         self.cache().remove(id_sha256);
         store.remove_session(id_sha256.to_string()).await?;
         Ok(())

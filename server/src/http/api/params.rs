@@ -42,7 +42,8 @@ pub async fn put_params(
         ));
     }
     let patch = serde_json::Value::Object(patch);
-    let version = crate::services::runs::push_params(&s, &id, q.robot, &patch, &who).await?;
+    let version =
+        crate::services::runs::params::push_params(&s, &id, q.robot, &patch, &who).await?;
     Ok(Json(Pushed { version }))
 }
 

@@ -1,7 +1,11 @@
 //! Runs as the server keeps them: looking one up, the parameters a robot of it runs with, and
 //! every change of its state (stored, logged, told to the live feed, and kept in
-//! [`crate::state::AppState::running`] while it runs). The API, the sessions and the supervisor all
-//! go through here.
+//! [`crate::state::AppState::running`] while it runs), with the errors they end in. The API,
+//! the Foxglove feed, the sessions and the supervisor all go through here: `life` creates,
+//! starts, stops and resumes runs, `params` pushes their parameters.
+
+pub mod life;
+pub mod params;
 
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::params::FollowerParams;
@@ -11,17 +15,67 @@ use crate::error::ApiError;
 use crate::model::{LiveMsg, RunRow, RunState};
 use crate::state::Shared;
 use crate::store::EventRow;
+use crate::store::StoreError;
 
-/// The run `id`, or 404.
-pub async fn find_run(s: &Shared, id: &str) -> Result<RunRow, ApiError> {
+/// Why a change to a run (or a look at one) did not happen.
+#[derive(Debug, thiserror::Error)]
+pub enum RunError {
+    #[error("no run {0}")]
+    NotFound(String),
+    /// The request cannot be (the field it concerns).
+    #[error("{message}")]
+    Invalid { message: String, field: String },
+    /// The run (or the hall) is in a state that does not allow it.
+    #[error("{0}")]
+    Conflict(String),
+    /// A robot of the order is unknown or offline: the state of the hall.
+    #[error("{0}")]
+    RobotUnavailable(String),
+    /// A robot the run needs is in another run, which is named.
+    #[error("{message}")]
+    Held { message: String, run: String },
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    #[error("{0}")]
+    Internal(String),
+}
+
+impl RunError {
+    pub(crate) fn invalid(message: impl Into<String>, field: &str) -> Self {
+        Self::Invalid {
+            message: message.into(),
+            field: field.to_string(),
+        }
+    }
+}
+
+impl From<RunError> for ApiError {
+    fn from(e: RunError) -> Self {
+        match e {
+            RunError::NotFound(_) => ApiError::NotFound(e.to_string()),
+            RunError::Invalid { message, field } => ApiError::invalid(message, Some(&field)),
+            RunError::Conflict(m) => ApiError::Conflict(m),
+            RunError::RobotUnavailable(message) => ApiError::ConflictField {
+                message,
+                field: "order".into(),
+            },
+            RunError::Held { message, run } => ApiError::Held { message, run },
+            RunError::Store(e) => ApiError::from(e),
+            RunError::Internal(m) => ApiError::Internal(m),
+        }
+    }
+}
+
+/// The run `id`, or [`RunError::NotFound`].
+pub async fn find_run(s: &Shared, id: &str) -> Result<RunRow, RunError> {
     s.store
         .run(id.to_string())
         .await?
-        .ok_or_else(|| ApiError::NotFound(format!("no run {id}")))
+        .ok_or_else(|| RunError::NotFound(id.to_string()))
 }
 
 /// Every run in `running`.
-pub async fn running_runs(s: &Shared) -> Result<Vec<RunRow>, ApiError> {
+pub async fn running_runs(s: &Shared) -> Result<Vec<RunRow>, RunError> {
     let mut runs = s.store.runs().await?;
     runs.retain(|r| r.state == RunState::Running);
     Ok(runs)
@@ -41,18 +95,18 @@ pub async fn current_params(
     s: &Shared,
     run: &str,
     robot: Option<&str>,
-) -> Result<(u32, FollowerParams), ApiError> {
+) -> Result<(u32, FollowerParams), RunError> {
     let history = s.store.params_history(run.to_string()).await?;
     history
         .into_iter()
         .rev()
         .find(|v| v.robot.is_none() || v.robot.as_deref() == robot)
         .map(|v| (v.version, v.params))
-        .ok_or_else(|| ApiError::Internal(format!("run {run} has no parameters")))
+        .ok_or_else(|| RunError::Internal(format!("run {run} has no parameters")))
 }
 
 /// Moves a run to `state`: stored, logged, told to the live feed.
-pub async fn set_state(s: &Shared, run: &RunRow, state: RunState) -> Result<(), ApiError> {
+pub async fn set_state(s: &Shared, run: &RunRow, state: RunState) -> Result<(), RunError> {
     set_state_because(s, run, state, "").await
 }
 
@@ -62,7 +116,7 @@ pub async fn set_state_because(
     run: &RunRow,
     state: RunState,
     reason: &str,
-) -> Result<(), ApiError> {
+) -> Result<(), RunError> {
     let now = unix_now_s();
     s.store.set_run_state(run.id.clone(), state, now).await?;
     announce(s, run, state, reason, now).await
@@ -70,14 +124,14 @@ pub async fn set_state_because(
 
 /// Starts a run: its robots taken for it in the store, or refused with the run that holds
 /// one (whichever replica started that); then logged and told as `running`.
-pub async fn start(s: &Shared, run: &RunRow) -> Result<(), ApiError> {
+pub async fn start(s: &Shared, run: &RunRow) -> Result<(), RunError> {
     let now = unix_now_s();
     let held = s
         .store
         .start_run(run.id.clone(), run.order.clone(), now)
         .await?;
     if let Some(h) = held {
-        return Err(ApiError::Held {
+        return Err(RunError::Held {
             message: format!("robot {} is in run {}, which is running", h.robot, h.run),
             run: h.run,
         });
@@ -93,7 +147,7 @@ async fn announce(
     state: RunState,
     reason: &str,
     now: f64,
-) -> Result<(), ApiError> {
+) -> Result<(), RunError> {
     note_state(s, run, state);
     s.store
         .add_event(EventRow::new(Some(run.id.clone()), state.event(), reason).at(now))
@@ -142,88 +196,5 @@ pub fn note_state(s: &Shared, run: &RunRow, state: RunState) {
         running.insert(run.id.clone(), run.order.clone());
     } else {
         running.remove(&run.id);
-    }
-}
-
-/// Parameters validated as in `proto`, plus closed-loop stability with the SMR plant.
-pub fn checked(
-    p: Result<FollowerParams, convoy_proto::ParamError>,
-) -> Result<FollowerParams, ApiError> {
-    let p = p.map_err(|e| ApiError::invalid(e.to_string(), Some(&e.field)))?;
-    convoy_proto::plant::check_distance_loop(&p)
-        .map_err(|e| ApiError::invalid(e.to_string(), Some(&e.field)))?;
-    Ok(p)
-}
-
-/// A new parameter version of run `id` (a partial FollowerParams over the one in force),
-/// stored and sent to every robot of the run (or to `robot`) while it runs; its number.
-pub async fn push_params(
-    s: &Shared,
-    id: &str,
-    robot: Option<String>,
-    patch: &serde_json::Value,
-    who: &crate::rules::tokens::Principal,
-) -> Result<u32, ApiError> {
-    let run = find_run(s, id).await?;
-    if run.state.is_over() {
-        return Err(ApiError::Conflict(format!(
-            "run {id} is {}",
-            run.state.as_str()
-        )));
-    }
-    if let Some(r) = &robot
-        && !run.order.contains(r)
-    {
-        return Err(ApiError::invalid(
-            format!("robot {r} is not in run {id}"),
-            Some("robot"),
-        ));
-    }
-    let (_, base) = current_params(s, id, robot.as_deref()).await?;
-    let params = checked(base.with_overrides(patch))?;
-    let version = s
-        .store
-        .add_params(id.to_string(), robot.clone(), params.clone(), unix_now_s())
-        .await?;
-    if run.state == RunState::Running {
-        let robots: Vec<String> = run
-            .order
-            .iter()
-            .filter(|r| robot.as_ref().is_none_or(|x| x == *r))
-            .cloned()
-            .collect();
-        send_params(s, id, version, &robots, &params);
-    }
-    let to = robot.as_deref().unwrap_or("all robots");
-    let what = format!("version {version} to {to}: {patch}");
-    crate::services::audit::record(s, who, Some(id), "push parameters", what).await;
-    crate::services::peers::share(
-        s,
-        &LiveMsg::Params {
-            run: id.to_string(),
-            version,
-            robot,
-        },
-    );
-    Ok(version)
-}
-
-/// Sends a parameter version to `robots` (here, or on the replica each is on).
-pub fn send_params(
-    s: &Shared,
-    run: &str,
-    version: u32,
-    robots: &[String],
-    params: &FollowerParams,
-) {
-    for r in robots {
-        s.hub.send(
-            r,
-            convoy_proto::wire::ServerMsg::Params {
-                run: run.to_string(),
-                version,
-                params: params.clone(),
-            },
-        );
     }
 }
