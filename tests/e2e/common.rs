@@ -60,13 +60,20 @@ pub fn f(v: &Value, path: &[&str]) -> f64 {
 }
 
 /// A server on `data` (in this process, on a real TCP port and SQLite file) with a running
-/// one-robot run `run` for smr8, and smr8's agent token.
+/// run `run` in which smr8 follows smr11, and smr8's agent token.
 pub async fn server_with_run(
     data: &std::path::Path,
     options: convoy_server::ServerOptions,
     run: &str,
 ) -> (convoy_server::Shared, std::net::SocketAddr, String) {
     use convoy_server::model::{RunRow, RunState};
+    // smr8 follows smr11, which never connects: the run stays running (a leader that
+    // reconnects without driving its route ends its run, and a run whose robot is offline
+    // for `offline_abort` is aborted), so what smr8 makes is the run's.
+    let options = convoy_server::ServerOptions {
+        offline_abort: std::time::Duration::from_secs(3600),
+        ..options
+    };
     let (state, _) =
         convoy_server::AppState::open_with(data, options).unwrap_or_else(|e| panic!("{e}"));
     let token = state
@@ -78,7 +85,7 @@ pub async fn server_with_run(
         .insert_run(RunRow {
             id: run.into(),
             state: RunState::Running,
-            order: vec!["smr8".into()],
+            order: vec!["smr11".into(), "smr8".into()],
             route: "thesis".into(),
             preset: convoy_proto::Preset::Thesis,
             created_at: 0.0,
