@@ -51,6 +51,7 @@ pub async fn serve(state: &Shared, opts: &FoxgloveOptions) -> Result<u16, String
         inner,
         clients: AtomicUsize::new(0),
         max_clients: opts.max_clients.max(1),
+        refusals: std::sync::Mutex::new((0, None)),
     });
     tokio::spawn(accept(listener, gate));
     tracing::info!(host = %opts.host, port = bound, max_clients = opts.max_clients,
@@ -65,7 +66,12 @@ struct Gate {
     inner: SocketAddr,
     clients: AtomicUsize,
     max_clients: usize,
+    /// Refusals since the last log line, and when it was: one line every 10 s at most.
+    refusals: std::sync::Mutex<(u64, Option<std::time::Instant>)>,
 }
+
+/// Refusals are logged as one line this often at most, with their count.
+const REFUSALS_LOGGED_EVERY: Duration = Duration::from_secs(10);
 
 /// Holds a client's place; given back when dropped.
 struct Place<'a>(&'a Gate);
@@ -156,7 +162,7 @@ impl Gate {
             Ok(up) => up,
             Err(r) => {
                 self.state.metrics.foxglove_refused.inc();
-                tracing::debug!(source = %source, status = r.status, why = %r.message, "foxglove client refused");
+                self.log_refusal(source, &r);
                 let _ = sock.write_all(r.response().as_bytes()).await;
                 let _ = sock.shutdown().await;
                 return;
@@ -173,6 +179,21 @@ impl Gate {
             tracing::info!(source = %source, "foxglove client dropped: it took nothing for 5 s");
         }
         drop(place);
+    }
+
+    /// Logs a refusal (never the token): the first, then one line every
+    /// [`REFUSALS_LOGGED_EVERY`] with the number refused since.
+    fn log_refusal(&self, source: IpAddr, r: &Refusal) {
+        let mut seen = self.refusals.lock().unwrap_or_else(|e| e.into_inner());
+        seen.0 += 1;
+        if seen.1.is_some_and(|at| at.elapsed() < REFUSALS_LOGGED_EVERY) {
+            return;
+        }
+        let refused = std::mem::take(&mut seen.0);
+        seen.1 = Some(std::time::Instant::now());
+        drop(seen);
+        tracing::info!(source = %source, status = r.status, why = %r.message, refused,
+            "foxglove clients refused (this one's reason; the count since the last line)");
     }
 
     /// Whether the upgrade may go on: room, its Host and Origin, a viewer's token.
