@@ -279,6 +279,18 @@ pub fn fit(log: &StepLog, input: f64, structure: Structure) -> Model {
 }
 
 /// Minimises `f` over the coordinates in `active` from `x0`.
+///
+/// Written here rather than taken from `argmin` for a measured reason. argmin 0.10's
+/// `NelderMead`, from the same simplex for the same 3 x 600 iterations, was run on the
+/// thesis's step logs (`convoy identify training_data --validate test_data`; 2026-12-24). It
+/// fits three of the four structures the same to the 4th decimal. On the fourth (2 poles,
+/// 1 zero, dead time), which is the lab profile's wheel model, it changes every figure of
+/// docs/lab-profile.md at the 3rd or 4th decimal: fit 93.3328 % against 93.3306 %, validation
+/// 93.5706 % against 93.5402 %, dead time 0.2751 s against 0.2741 s, zero 0.3161 s against
+/// 0.3085 s. It also adds seven crates (argmin, argmin-math, rand, rand_chacha, rand_core,
+/// getrandom, instant), and took 3.81 s against 3.60 s for the whole fit. Its optimum is a
+/// little lower; taking it is a change to the lab profile, to be made with its fidelity
+/// figures, not a change of library.
 fn nelder_mead(
     x0: &[f64],
     active: &[usize],
