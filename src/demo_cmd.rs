@@ -188,7 +188,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
 /// the same data reuses the one it prepared last time).
 async fn prepare_run(state: &Shared, addr: std::net::SocketAddr, operator: &str, ids: &[String]) {
     let online = async {
-        while !ids.iter().all(|r| state.hub.is_online(r)) {
+        while !ids.iter().all(|r| state.hub().is_online(r)) {
             tokio::time::sleep(Duration::from_millis(50)).await;
         }
     };
@@ -199,7 +199,7 @@ async fn prepare_run(state: &Shared, addr: std::net::SocketAddr, operator: &str,
         tracing::warn!("not every simulated robot came online within 5 s");
     }
     let prepared = state
-        .store
+        .store()
         .runs()
         .await
         .unwrap_or_default()
@@ -234,7 +234,7 @@ async fn publish_truth(state: &Shared, world: &VirtualWorld, ids: &[String]) {
                 .collect()
         });
         contacts_seen = convoy_wiring::virtual_convoy::log_new_contacts(world, ids, contacts_seen);
-        state.hub.publish(&LiveMsg::Truth { poses });
+        state.hub().publish(&LiveMsg::Truth { poses });
     }
 }
 

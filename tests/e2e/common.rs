@@ -81,7 +81,7 @@ pub async fn server_with_run(
         .await
         .unwrap_or_else(|e| panic!("{e}"));
     state
-        .store
+        .store()
         .insert_run(RunRow {
             id: run.into(),
             state: RunState::Running,

@@ -60,7 +60,7 @@ fn fill(path: &Path) -> u64 {
 /// Seqs stored without a gap from 0, and how many are stored.
 async fn stored(state: &Shared) -> (Option<u64>, usize) {
     let recs = state
-        .store
+        .store()
         .records(RUN.into(), "smr8".into(), StreamKind::Step)
         .await
         .unwrap_or_default();
@@ -135,7 +135,7 @@ async fn a_full_disk_degrades_health_loses_nothing_and_the_hole_is_filled_after(
         .await,
         "records were not stored before the disk filled"
     );
-    let conn = state.hub.conn_id("smr8");
+    let conn = state.hub().conn_id("smr8");
     assert!(conn.is_some());
 
     // The disk fills up while records keep coming.
@@ -188,7 +188,7 @@ async fn a_full_disk_degrades_health_loses_nothing_and_the_hole_is_filled_after(
     assert!(filled_in, "{count} of {next} stored");
     assert!(took < Duration::from_secs(5), "the hole took {took:?}");
     assert_eq!(health(addr).await["status"], "ok");
-    assert_eq!(state.hub.conn_id("smr8"), conn, "the agent reconnected");
+    assert_eq!(state.hub().conn_id("smr8"), conn, "the agent reconnected");
     assert_eq!(uplink.disconnected_for(), None);
     uplink.close(Duration::from_secs(2)).await;
     drop(state);

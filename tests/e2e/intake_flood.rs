@@ -28,7 +28,7 @@ async fn a_flooding_agent_is_held_to_its_ceiling_and_loses_nothing() {
     let (state, addr, token) = common::server_with_run(&dir.join("server"), options, &run).await;
     let mut uplink = common::uplink(addr, token, dir.join("spool"));
     let stored = || {
-        let (store, run) = (state.store.clone(), run.clone());
+        let (store, run) = (state.store().clone(), run.clone());
         async move {
             store
                 .records(run, "smr8".into(), StreamKind::Step)

@@ -27,6 +27,7 @@ use crate::services::recording::{RunMerge, RunMessage};
 use crate::services::robot_logs::{LogFile, Spill};
 use crate::services::runs;
 use crate::state::Shared;
+use crate::store::Store;
 
 pub async fn robot_file_text(
     s: &Shared,
@@ -118,9 +119,8 @@ pub async fn events_jsonl(
 #[utoipa::path(get, path = "/api/events.jsonl", tag = "logs",
     responses((status = 200, content_type = "application/x-ndjson", body = String),
         (status = 401, body = crate::model::ErrorBody)))]
-pub async fn hall_events_jsonl(State(s): State<Shared>) -> Result<Response, ApiError> {
-    let text: String = s
-        .store
+pub async fn hall_events_jsonl(State(store): State<Store>) -> Result<Response, ApiError> {
+    let text: String = store
         .events(None)
         .await?
         .into_iter()

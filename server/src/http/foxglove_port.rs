@@ -186,7 +186,10 @@ impl Gate {
     fn log_refusal(&self, source: IpAddr, r: &Refusal) {
         let mut seen = self.refusals.lock().unwrap_or_else(|e| e.into_inner());
         seen.0 += 1;
-        if seen.1.is_some_and(|at| at.elapsed() < REFUSALS_LOGGED_EVERY) {
+        if seen
+            .1
+            .is_some_and(|at| at.elapsed() < REFUSALS_LOGGED_EVERY)
+        {
             return;
         }
         let refused = std::mem::take(&mut seen.0);

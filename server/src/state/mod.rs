@@ -56,37 +56,37 @@ pub fn replica_id() -> u64 {
 /// Shared by every handler.
 #[derive(Debug)]
 pub struct AppState {
-    pub store: Store,
-    pub tokens: RwLock<Tokens>,
+    pub(crate) store: Store,
+    pub(crate) tokens: RwLock<Tokens>,
     /// When the named tokens were last read from the store.
     pub(crate) tokens_read_at: std::sync::Mutex<Option<std::time::Instant>>,
     /// Token misses take turns reading the store ([`AppState::look_up_token`]).
     pub(crate) token_miss_turn: tokio::sync::Mutex<()>,
-    pub hub: Hub,
-    pub data_dir: PathBuf,
+    pub(crate) hub: Hub,
+    pub(crate) data_dir: PathBuf,
     /// Runs whose leader reported its route done.
-    pub route_done: std::sync::Mutex<std::collections::HashSet<String>>,
+    pub(crate) route_done: std::sync::Mutex<std::collections::HashSet<String>>,
     /// Set when this server drives a simulation (`convoy demo`): asks it to put the robots
     /// back on the start line.
     pub(crate) sim_reset: Option<tokio::sync::mpsc::Sender<()>>,
     /// Wakes the run supervisor (a route done, telemetry while one waits).
-    pub wake: Arc<Wake>,
+    pub(crate) wake: Arc<Wake>,
     /// The OpenAPI document as served, made with the router.
-    pub openapi: std::sync::OnceLock<String>,
+    pub(crate) openapi: std::sync::OnceLock<String>,
     /// Each agent's ceiling on records.
-    pub intake: intake::IntakeConfig,
+    pub(crate) intake: intake::IntakeConfig,
     /// A running run whose robot has been offline this long is aborted.
-    pub offline_abort: std::time::Duration,
+    pub(crate) offline_abort: std::time::Duration,
     /// The running runs and their orders, kept with every change of state: the supervisor
     /// watches their robots without asking the store.
-    pub running: std::sync::Mutex<std::collections::HashMap<String, Vec<String>>>,
+    pub(crate) running: std::sync::Mutex<std::collections::HashMap<String, Vec<String>>>,
     /// The Foxglove live feed, when one was started.
-    pub foxglove: std::sync::OnceLock<Arc<dyn LiveMirror>>,
+    pub(crate) foxglove: std::sync::OnceLock<Arc<dyn LiveMirror>>,
     /// Browsers signed in (the session cookie's ids).
-    pub sessions: sessions::Sessions,
+    pub(crate) sessions: sessions::Sessions,
     /// Origins besides this server's own whose pages may change things (a reverse proxy's
     /// public address, and the public origins).
-    pub allowed_origins: Vec<String>,
+    pub(crate) allowed_origins: Vec<String>,
     /// Host names besides loopback names and IP addresses that requests may be sent to (the
     /// allowed and public origins' hosts): a page whose name was rebound to this server's
     /// address sends its own name and is refused.
@@ -96,17 +96,17 @@ pub struct AppState {
     /// Failed logins (and Foxglove operator tokens), throttled by source and token name.
     pub(crate) logins: std::sync::Mutex<crate::rules::throttle::Throttle>,
     /// The hall's e-stop latch.
-    pub estop: estop::EstopState,
+    pub(crate) estop: estop::EstopState,
     /// Runs held because one of their robots stopped ([`halt`]).
-    pub holds: holds::Holds,
+    pub(crate) holds: holds::Holds,
     /// This server's name among replicas on one store ([`peers`]).
-    pub replica: u64,
-    pub metrics: metrics::Metrics,
-    pub alarms: std::sync::Mutex<crate::rules::alarms::Alarms>,
+    pub(crate) replica: u64,
+    pub(crate) metrics: metrics::Metrics,
+    pub(crate) alarms: std::sync::Mutex<crate::rules::alarms::Alarms>,
     /// The hall's map, when one is known (the simulation's walls, or `--world FILE`).
     pub(crate) world: Option<crate::model::WorldView>,
     /// Runs whose record is known to be complete ([`record_state`]): not counted again.
-    pub recorded: std::sync::Mutex<std::collections::HashSet<String>>,
+    pub(crate) recorded: std::sync::Mutex<std::collections::HashSet<String>>,
 }
 
 /// How a server is set up beyond its data directory.
@@ -154,6 +154,14 @@ impl Default for ServerOptions {
 }
 
 pub type Shared = Arc<AppState>;
+
+/// A handler that needs only the store asks for `State<Store>` (axum's substates), not the
+/// whole state.
+impl axum::extract::FromRef<Shared> for Store {
+    fn from_ref(s: &Shared) -> Self {
+        s.store.clone()
+    }
+}
 
 impl AppState {
     /// Opens (or creates) the data directory: database and tokens. Returns the state and, when
@@ -229,6 +237,36 @@ impl AppState {
             }),
             fresh,
         ))
+    }
+
+    /// The run store.
+    pub fn store(&self) -> &Store {
+        &self.store
+    }
+
+    /// The robots' connections and the live feed.
+    pub fn hub(&self) -> &Hub {
+        &self.hub
+    }
+
+    /// The metrics registry (`/metrics`).
+    pub fn metrics(&self) -> &metrics::Metrics {
+        &self.metrics
+    }
+
+    /// Whether this server runs run `id` now.
+    pub fn runs_here(&self, id: &str) -> bool {
+        self.running.lock().is_ok_and(|r| r.contains_key(id))
+    }
+
+    /// Browsers signed in.
+    pub fn sessions(&self) -> &sessions::Sessions {
+        &self.sessions
+    }
+
+    /// The hall's e-stop latch.
+    pub fn estop(&self) -> &estop::EstopState {
+        &self.estop
     }
 
     /// The tokens in force (the named ones as last read from the store).

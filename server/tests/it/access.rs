@@ -249,7 +249,7 @@ async fn login_gives_a_cookie_and_changes_need_this_servers_origin() {
     assert_eq!(st, StatusCode::FORBIDDEN, "{}", text(&body));
     assert!(text(&body).contains("cross-origin"), "{}", text(&body));
     assert!(
-        state.estop.get().is_none(),
+        state.estop().get().is_none(),
         "the refused e-stop changed nothing"
     );
     let (st, _, _) = call_with(&state, "POST", "/api/estop", &[host, c], None).await;
@@ -321,13 +321,13 @@ async fn latch_until(
 ) -> convoy_server::services::estop::Latch {
     let deadline = std::time::Instant::now() + PATIENCE;
     loop {
-        if let Some(l) = state.estop.get().filter(|l| done(l)) {
+        if let Some(l) = state.estop().get().filter(|l| done(l)) {
             return l;
         }
         assert!(
             std::time::Instant::now() < deadline,
             "latch not reached: {:?}",
-            state.estop.get()
+            state.estop().get()
         );
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
@@ -417,14 +417,14 @@ async fn the_estop_latches_until_cleared_and_each_robot_confirms() {
     // The latch is stored: a server opened on the same data is still e-stopped.
     let again = open(&dir);
     convoy_server::services::estop::load(&again).await;
-    assert_eq!(again.estop.get().map(|l| l.since_s), Some(l.since_s));
+    assert_eq!(again.estop().get().map(|l| l.since_s), Some(l.since_s));
     estop_alarm_is_acknowledged(&state, &vic).await;
     // A viewer may not clear it; an operator does, and runs may start again.
     let (st, _) = call(&state, "POST", "/api/estop/clear", Some(&vic), None).await;
     assert_eq!(st, StatusCode::FORBIDDEN);
     let (st, cleared) = json_call(&state, "POST", "/api/estop/clear", None).await;
     assert_eq!(st, StatusCode::OK, "{cleared}");
-    assert!(state.estop.get().is_none());
+    assert!(state.estop().get().is_none());
     let (st, created) = json_call(
         &state,
         "POST",
@@ -506,7 +506,7 @@ async fn hall_events(state: &Shared) -> Vec<u8> {
 /// A follower of the running run that stops itself (something in its e-stop zone) e-stops
 /// the hall: the latch names the robot, once however many reports come.
 async fn a_robots_own_stop_latches(state: &Shared, follower: &mut FakeAgent) {
-    assert!(state.estop.get().is_none());
+    assert!(state.estop().get().is_none());
     let stopped = Telemetry {
         state: convoy_proto::FollowerState::Estop,
         ..Telemetry::default()

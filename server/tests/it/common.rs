@@ -237,7 +237,7 @@ pub fn odo(seq: u64) -> SeqRecord {
 
 pub async fn wait_online(state: &Shared, robots: &[&str]) {
     let online = until(PATIENCE, || async {
-        robots.iter().all(|r| state.hub.is_online(r))
+        robots.iter().all(|r| state.hub().is_online(r))
     })
     .await;
     assert!(online, "robots not online");

@@ -152,7 +152,7 @@ async fn agents_are_taken_only_for_their_own_runs() {
         .await;
     assert_eq!(until_refused(&state, "smr15", 3, 10).await, 3);
     let stored = state
-        .store
+        .store()
         .records(id.clone(), "smr15".into(), StreamKind::Step)
         .await
         .unwrap_or_default();
@@ -162,7 +162,7 @@ async fn agents_are_taken_only_for_their_own_runs() {
         stored.len()
     );
     let stored = state
-        .store
+        .store()
         .records("run-nonexistent".into(), "smr15".into(), StreamKind::Step)
         .await
         .unwrap_or_default();
@@ -215,7 +215,7 @@ async fn agents_are_taken_only_for_their_own_runs() {
 /// How many records of smr8's `stream` in run `id` the store holds.
 async fn stored(state: &Shared, id: &str, stream: StreamKind) -> usize {
     state
-        .store
+        .store()
         .records(id.to_string(), "smr8".into(), stream)
         .await
         .map(|r| r.len())
@@ -327,7 +327,7 @@ async fn a_run_that_is_over_refuses_what_its_agents_make_after_the_end() {
     );
     assert_eq!(stored(&state, &id, StreamKind::Odometry).await, 10);
     assert_eq!(stored(&state, &id, StreamKind::Step).await, 10);
-    let metrics = state.metrics.render(&state.hub, false);
+    let metrics = state.metrics().render(state.hub(), false);
     assert!(
         metrics.contains("convoy_records_after_end_total 20"),
         "{metrics}"
@@ -395,7 +395,7 @@ async fn after_a_restart_every_running_run_resumes_or_ends_aborted() {
         assert_eq!(st, StatusCode::CREATED, "{created}");
         let id = created["id"].as_str().unwrap_or_default().to_string();
         let marked = state
-            .store
+            .store()
             .set_run_state(id.clone(), RunState::Running, unix_now_s())
             .await;
         assert!(marked.is_ok(), "{marked:?}");

@@ -164,7 +164,7 @@ async fn downloads_compressed_already_are_sent_as_they_are_when_gzip_is_asked() 
     let _ = std::fs::remove_dir_all(&d);
     let (state, _) = AppState::open(&d, Some("tok".into())).unwrap_or_else(|e| panic!("{e}"));
     state
-        .store
+        .store()
         .insert_run(RunRow {
             id: "run-z".into(),
             state: RunState::Finished,

@@ -57,8 +57,8 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
     let dir = common::temp_dir("replicas");
     let (a, _) = replica(&dir, &pg.url).await;
     let (b, b_addr) = replica(&dir, &pg.url).await;
-    until("replica B listens", || b.store.peers_listening()).await;
-    until("replica A listens", || a.store.peers_listening()).await;
+    until("replica B listens", || b.store().peers_listening()).await;
+    until("replica A listens", || a.store().peers_listening()).await;
 
     let token = a
         .add_agent_token("smr8")
@@ -66,7 +66,7 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
         .unwrap_or_else(|e| panic!("{e}"));
     let mut agent = FakeAgent::connect(b_addr, &token, "smr8", "leader").await;
     common::wait_online(&b, &["smr8"]).await;
-    let mut a_feed = a.hub.subscribe();
+    let mut a_feed = a.hub().subscribe();
 
     // A run started on B: A's viewers see it start, A's API shows it running.
     let body = json!({"order": ["smr8"], "route": "drive @v0.1 :($drivendist > 5)\nstop\n"});
@@ -99,7 +99,7 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
         panic!("no parameters for the robot on B")
     };
     assert_eq!((version, params.lookahead_m), (2, 1.0));
-    let mut b_feed = b.hub.subscribe();
+    let mut b_feed = b.hub().subscribe();
     agent.send(AgentMsg::ParamsAck { run, version }).await;
     let is_ack = |f: &Value| f["type"] == "params_ack" && f["version"] == 2 && f["robot"] == "smr8";
     frame(&mut a_feed, is_ack).await;
@@ -112,7 +112,7 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
         ServerMsg::EStop,
         "the robot on B is stopped"
     );
-    until("B holds the latch", || b.estop.is_latched()).await;
+    until("B holds the latch", || b.estop().is_latched()).await;
     let (_, latch) = json_call(&b, "GET", "/api/estop", None).await;
     assert!(
         latch["latch"].is_object(),
@@ -122,7 +122,7 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
 
     let (st, v) = json_call(&a, "POST", "/api/estop/clear", None).await;
     assert_eq!(st, axum::http::StatusCode::OK, "{v}");
-    until("B's latch cleared", || !b.estop.is_latched()).await;
+    until("B's latch cleared", || !b.estop().is_latched()).await;
 
     // A run started on A for the robot on B: its start is handed to B; stopped on B, the run
     // no longer holds the robot on A, so A starts the next one.
@@ -156,7 +156,7 @@ async fn replicas_share_runs_parameter_pushes_and_estops() {
         );
         let (st, v) = json_call(&b, "POST", &format!("/api/runs/{id}/stop"), None).await;
         assert_eq!(st, axum::http::StatusCode::OK, "{v}");
-        let held = || a.running.lock().is_ok_and(|r| r.contains_key(&id));
+        let held = || a.runs_here(&id);
         until("A lets go of the run stopped on B", || !held()).await;
     }
 
@@ -177,12 +177,12 @@ async fn a_robot_on_b_confirms_on_a(a: &Shared, agent: &mut FakeAgent) {
         l.robots.get("smr8").is_some_and(|c| c.stopped_s.is_some())
     };
     until("A's latch has smr8 on B confirmed", || {
-        a.estop.get().is_some_and(|l| confirmed(&l))
+        a.estop().get().is_some_and(|l| confirmed(&l))
     })
     .await;
     let deadline = Instant::now() + common::PATIENCE;
     loop {
-        let stored = a.store.meta("estop").await.ok().flatten();
+        let stored = a.store().meta("estop").await.ok().flatten();
         let latch = stored.and_then(|t| serde_json::from_str(&t).ok());
         if latch.as_ref().is_some_and(confirmed) {
             break;
@@ -195,7 +195,7 @@ async fn a_robot_on_b_confirms_on_a(a: &Shared, agent: &mut FakeAgent) {
 /// The robot on B's telemetry reaches A's viewers: B passes frames on once A has said (in its
 /// next "alive", within a second) that it has viewers.
 async fn telemetry_reaches(a: &Shared, agent: &mut FakeAgent) {
-    let mut a_feed = a.hub.subscribe();
+    let mut a_feed = a.hub().subscribe();
     let deadline = Instant::now() + common::PATIENCE;
     let seen = loop {
         assert!(
@@ -230,22 +230,22 @@ async fn telemetry_reaches(a: &Shared, agent: &mut FakeAgent) {
 async fn signed_in_on_one_signed_in_on_both(a: &Shared, b: &Shared) {
     let now = convoy_proto::clock::unix_now_s();
     let id = a
-        .sessions
-        .create(&a.store, "ana", now)
+        .sessions()
+        .create(a.store(), "ana", now)
         .await
         .unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(
-        b.sessions.lookup(&b.store, &id, now).await.as_deref(),
+        b.sessions().lookup(b.store(), &id, now).await.as_deref(),
         Some("ana")
     );
-    b.sessions
-        .remove(&b.store, &id)
+    b.sessions()
+        .remove(b.store(), &id)
         .await
         .unwrap_or_else(|e| panic!("{e}"));
-    assert_eq!(b.sessions.lookup(&b.store, &id, now).await, None);
+    assert_eq!(b.sessions().lookup(b.store(), &id, now).await, None);
     let later = std::time::Instant::now() + convoy_server::http::access::SESSION_RECHECK;
     loop {
-        let on_a = a.sessions.lookup(&a.store, &id, now).await;
+        let on_a = a.sessions().lookup(a.store(), &id, now).await;
         if on_a.is_none() {
             break;
         }

@@ -91,10 +91,10 @@ pub async fn revoke_token(
     responses((status = 200, body = Vec<crate::store::SessionRow>), (status = 401, body = ErrorBody),
         (status = 403, body = ErrorBody), (status = 503, body = ErrorBody)))]
 pub async fn list_sessions(
-    State(s): State<Shared>,
+    State(store): State<crate::store::Store>,
 ) -> Result<Json<Vec<crate::store::SessionRow>>, ApiError> {
     let now = convoy_proto::clock::unix_now_s();
-    Ok(Json(s.store.sessions(now).await?))
+    Ok(Json(store.sessions(now).await?))
 }
 
 /// Ends a browser session by its id's digest (as listed): its next request is refused. Audited.
