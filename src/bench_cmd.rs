@@ -8,6 +8,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Args;
+use convoy_lab::process::Killed;
+use convoy_lab::virtual_convoy::{AgentFiles, spawn_server_agents};
 use convoy_proto::Preset;
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyRecorder;
@@ -15,8 +17,6 @@ use convoy_server::store::StoreUrl;
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::scenario;
-use convoy_wiring::process::Killed;
-use convoy_wiring::virtual_convoy::{AgentFiles, spawn_server_agents};
 use futures_util::StreamExt;
 use serde_json::{Value, json};
 use tokio::sync::watch;
@@ -57,7 +57,7 @@ async fn http(
     path: &str,
     body: Option<Value>,
 ) -> anyhow::Result<(u16, Value)> {
-    convoy_wiring::http::request(addr, TOKEN, method, path, body).await
+    convoy_lab::http::request(addr, TOKEN, method, path, body).await
 }
 
 fn cpu_ticks(pid: u32) -> Option<u64> {
@@ -69,7 +69,7 @@ fn cpu_ticks(pid: u32) -> Option<u64> {
 
 /// Resident memory of a process now, in MiB.
 fn rss_mb(pid: u32) -> Option<f64> {
-    Some(convoy_wiring::process::status_kb(pid, "VmRSS:")? / 1024.0)
+    Some(convoy_lab::process::status_kb(pid, "VmRSS:")? / 1024.0)
 }
 
 /// Agent tokens for `robots`, added over the admin API (the bench's token is the server's).

@@ -13,13 +13,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Args;
+use convoy_lab::process::Killed;
 use convoy_proto::wire::{OdometryRecord, RecordBody, SeqRecord, StreamEnd, StreamKind};
 use convoy_proto::{FollowerRecord, Preset, ScanRecord};
 use convoy_server::model::{RunRow, RunState};
 use convoy_server::store::Store;
 use convoy_sim::lockstep::{self, SimConfig};
 use convoy_sim::scenario;
-use convoy_wiring::process::Killed;
 
 #[derive(Debug, Args)]
 pub(crate) struct BenchDownloadArgs {
@@ -231,7 +231,7 @@ fn make_store(
 
 /// A line of /proc/PID/status in MB (Linux; None elsewhere).
 fn status_mb(pid: u32, key: &str) -> Option<f64> {
-    Some(convoy_wiring::process::status_kb(pid, key)? / 1000.0)
+    Some(convoy_lab::process::status_kb(pid, key)? / 1000.0)
 }
 
 /// The server's RSS sampled on a thread of its own while a download goes: the highest seen.

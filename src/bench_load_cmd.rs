@@ -267,7 +267,7 @@ impl Agent {
         let deadline = Instant::now() + Duration::from_secs(60);
         loop {
             let body = json!({"order": [self.robot], "route": "thesis"});
-            let (status, v) = convoy_wiring::http::request(
+            let (status, v) = convoy_lab::http::request(
                 self.server,
                 &self.operator,
                 "POST",

@@ -11,11 +11,11 @@ use anyhow::bail;
 use clap::Args;
 use convoy_agent::logs::Logs;
 use convoy_agent::uplink::{Uplink, UplinkConfig};
+use convoy_lab::process::Killed;
 use convoy_proto::wire::{OdometryRecord, RecordBody, Role, StreamKind};
 use convoy_proto::{Preset, ScanRecord};
 use convoy_server::model::{RunRow, RunState};
 use convoy_server::store::Store;
-use convoy_wiring::process::Killed;
 use std::path::Path;
 
 #[derive(Debug, Args)]
@@ -35,7 +35,7 @@ const RUN: &str = "run-bench-spool";
 
 /// This process's resident memory now, in MB (Linux; 0 elsewhere).
 fn rss_mb() -> f64 {
-    convoy_wiring::process::status_kb(std::process::id(), "VmRSS:").map_or(0.0, |kb| kb / 1000.0)
+    convoy_lab::process::status_kb(std::process::id(), "VmRSS:").map_or(0.0, |kb| kb / 1000.0)
 }
 
 /// One follower's records of a simulated thesis run, to repeat: scans, steps, odometry.

@@ -7,13 +7,13 @@ use std::time::Duration;
 
 use anyhow::Context;
 use clap::Args;
+use convoy_lab::virtual_convoy::{AgentFiles, spawn_convoy_agents};
 use convoy_proto::Preset;
 use convoy_server::model::{LiveMsg, RunState};
 use convoy_server::{AppState, Shared};
 use convoy_sim::devices::{DeviceConfig, VirtualWorld};
 use convoy_sim::engine::EngineConfig;
 use convoy_sim::scenario;
-use convoy_wiring::virtual_convoy::{AgentFiles, spawn_convoy_agents};
 use serde_json::json;
 use tokio::sync::watch;
 
@@ -213,7 +213,7 @@ async fn prepare_run(state: &Shared, addr: std::net::SocketAddr, operator: &str,
     if !prepared {
         let body = json!({"order": ids, "route": "thesis", "preset": "v2"});
         let created =
-            convoy_wiring::http::request(addr, operator, "POST", "/api/runs", Some(body)).await;
+            convoy_lab::http::request(addr, operator, "POST", "/api/runs", Some(body)).await;
         if !matches!(created, Ok((201, _))) {
             tracing::warn!(answer = ?created, "could not prepare a run");
         }
@@ -233,7 +233,7 @@ async fn publish_truth(state: &Shared, world: &VirtualWorld, ids: &[String]) {
                 .map(|(id, r)| (id.clone(), r.world_from_robot))
                 .collect()
         });
-        contacts_seen = convoy_wiring::virtual_convoy::log_new_contacts(world, ids, contacts_seen);
+        contacts_seen = convoy_lab::virtual_convoy::log_new_contacts(world, ids, contacts_seen);
         state.hub().publish(&LiveMsg::Truth { poses });
     }
 }

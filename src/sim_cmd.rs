@@ -8,11 +8,11 @@ use anyhow::{Context, bail};
 use clap::Args;
 use convoy_analysis::report;
 use convoy_analysis::rundir::RunMeta;
+use convoy_lab::virtual_convoy::{DevicesRun, Kill, KillReport};
 use convoy_proto::profile::LabProfile;
 use convoy_sim::lockstep::{self, SimConfig};
 use convoy_sim::profile::Robots;
 use convoy_sim::scenario;
-use convoy_wiring::virtual_convoy::{DevicesRun, Kill, KillReport};
 
 use crate::sim_shared::{
     LidarViaArg, check_time_scale, contact_rows, link_dir, walls_m, write_run_dir,
@@ -394,7 +394,7 @@ fn run_devices(cfg: &SimConfig, args: &SimArgs) -> anyhow::Result<DevicesResult>
         lidar_via: args.lidar_via.into(),
     };
     let d = rt
-        .block_on(convoy_wiring::virtual_convoy::run(cfg, &opts))
+        .block_on(convoy_lab::virtual_convoy::run(cfg, &opts))
         .context("devices run");
     let _ = std::fs::remove_dir_all(link_dir());
     let d = d?;

@@ -148,7 +148,7 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             if !args.json && args.convoys > 1 && i % (args.followers + 1) == 0 {
                 println!("convoy {lane} (lane y = {:.0} m):", lane as f64 * scenario::LANE_SPACING_M);
             }
-            let lidar = convoy_wiring::virtual_convoy::lidar_source(ep).to_string();
+            let lidar = convoy_lab::virtual_convoy::lidar_source(ep).to_string();
             if args.json {
                 println!("{}", serde_json::json!({"robot": ep.robot, "convoy": lane, "lidar": lidar, "mrc": ep.mrc.to_string(), "ulms": ep.ulms.map(|a| a.to_string())}));
             } else if ep.ulms.is_some() {
@@ -164,7 +164,7 @@ pub(crate) fn serve(args: &ServeArgs) -> anyhow::Result<()> {
             let mut seen = 0;
             loop {
                 tick.tick().await;
-                seen = convoy_wiring::virtual_convoy::log_new_contacts(&world, &ids, seen);
+                seen = convoy_lab::virtual_convoy::log_new_contacts(&world, &ids, seen);
                 if args.seconds.is_some_and(|s| world.time_s() >= s) {
                     return;
                 }

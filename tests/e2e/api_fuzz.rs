@@ -10,7 +10,7 @@ use crate::common;
 use std::process::{Command, Stdio};
 use std::time::Duration;
 
-use convoy_wiring::http;
+use convoy_lab::http;
 
 const TOKEN: &str = "fuzz-token";
 

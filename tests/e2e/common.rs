@@ -9,8 +9,8 @@ use std::process::{Command, Output};
 
 use serde_json::Value;
 
+pub use convoy_lab::process::Killed;
 pub use convoy_testkit::{temp_dir, until, wait_for};
-pub use convoy_wiring::process::Killed;
 
 pub fn convoy(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_convoy"))

@@ -11,9 +11,9 @@ use std::process::{Command, Stdio};
 use common::Killed;
 use std::time::Duration;
 
+use convoy_lab::http;
 use convoy_proto::FollowerRecord;
 use convoy_proto::wire::{AgentMsg, RecordBody, Role, SeqRecord, ServerMsg, StreamKind};
-use convoy_wiring::http;
 use futures_util::{SinkExt, StreamExt};
 use serde_json::json;
 use tokio_tungstenite::tungstenite::Message;

@@ -13,11 +13,7 @@ use convoy_sim::devices::VirtualWorld;
 use tokio::sync::watch;
 
 fn follower_config(world: &VirtualWorld) -> AgentConfig {
-    convoy_wiring::virtual_convoy::agent_config(
-        &world.endpoints()[1],
-        false,
-        Preset::Thesis.params(),
-    )
+    convoy_lab::virtual_convoy::agent_config(&world.endpoints()[1], false, Preset::Thesis.params())
 }
 
 fn follower_command(world: &VirtualWorld) -> (f64, f64) {

@@ -11,9 +11,9 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use convoy_agent::uplink::Uplink;
+use convoy_lab::http;
 use convoy_proto::wire::StreamKind;
 use convoy_server::{ServerOptions, Shared};
-use convoy_wiring::http;
 
 const TOKEN: &str = "op";
 const RUN: &str = "run-full";

@@ -45,7 +45,7 @@ fn replica(data: &std::path::Path, addr: SocketAddr, url: &str, log: &std::path:
 }
 
 async fn http(addr: SocketAddr, method: &str, path: &str, body: Option<Value>) -> (u16, Value) {
-    convoy_wiring::http::request(addr, TOKEN, method, path, body)
+    convoy_lab::http::request(addr, TOKEN, method, path, body)
         .await
         .unwrap_or((0, Value::Null))
 }

@@ -30,7 +30,7 @@ async fn http(
     path: &str,
     body: Option<Value>,
 ) -> (u16, Vec<u8>) {
-    convoy_wiring::http::request_bytes(addr, TOKEN, method, path, body)
+    convoy_lab::http::request_bytes(addr, TOKEN, method, path, body)
         .await
         .unwrap_or_else(|e| panic!("{method} {path}: {e}"))
 }

@@ -303,7 +303,7 @@ async fn a_silent_or_dropped_ulmsserver_stops_the_robot_and_the_agent_comes_back
     use convoy_agent::runtime;
     use convoy_sim::devices::LidarVia;
     let world = common::two_robots_via(1.0, "ulms-silent", LidarVia::Ulms).await;
-    let cfg = convoy_wiring::virtual_convoy::agent_config(
+    let cfg = convoy_lab::virtual_convoy::agent_config(
         &world.endpoints()[1],
         false,
         convoy_proto::Preset::Thesis.params(),
