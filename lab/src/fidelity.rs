@@ -1,0 +1,355 @@
+//! The fidelity experiment: the simulator with a lab profile against the real convoy's logs,
+//! its figures and verdicts, and the report docs/fidelity.md shows.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use convoy_analysis::fidelity::{
+    self, Distribution, STEADY_E0_AT_0_2_M, SeriesStats, TABLE_10_MEAN_ABC_M, TABLE_10_TEST_A_M,
+};
+use convoy_analysis::report;
+use convoy_analysis::stats::mean;
+use convoy_proto::FollowerParams;
+use convoy_proto::profile::LabProfile;
+use convoy_sim::lockstep::{self, SimConfig};
+use convoy_sim::profile::Robots;
+use convoy_sim::scenario;
+
+/// What the experiment is run on.
+#[derive(Debug, Clone)]
+pub struct Experiment {
+    /// The thesis's logs: `testA/full_logN.csv`, `control_logN.csv` and
+    /// `wheel-oscillations/control_log15.csv`.
+    pub real: PathBuf,
+    /// The robot profiles simulated, and the name they go by in the report.
+    pub lab: LabProfile,
+    pub robots_name: String,
+    /// Seeds 1..=seeds (1 to 50).
+    pub seeds: u64,
+    /// The `thesis` and `thesis-unscaled` presets' parameters.
+    pub thesis: FollowerParams,
+    pub unscaled: FollowerParams,
+}
+
+/// Where the scored camera sections end, in metres of path before the leader's stop.
+const CAMERA_ENDS_M: [f64; 8] = [0.0, 0.25, 0.5, 0.75, 1.0, 2.0, 3.0, 4.0];
+
+/// The followers of test A, in convoy order.
+const TEST_A: [(&str, &str); 3] = [("smr8", "8"), ("smr15", "15"), ("smr6", "6")];
+
+fn read(dir: &Path, name: &str) -> anyhow::Result<String> {
+    let p = dir.join(name);
+    std::fs::read_to_string(&p).with_context(|| format!("{}: cannot read", p.display()))
+}
+
+/// Every figure the report holds.
+#[derive(Debug, serde::Serialize)]
+pub struct Fidelity {
+    robots: String,
+    seeds: u64,
+    /// Per seed, the thesis metric mean per position.
+    thesis_metric_m: Vec<[f64; 3]>,
+    /// The same runs with the camera's section ending `CAMERA_ENDS_M[j]` before the leader's
+    /// stop (each robot's track at most to its own stop): [j][seed][position].
+    thesis_metric_sections_m: Vec<Vec<[f64; 3]>>,
+    table_10_test_a_m: [f64; 3],
+    table_10_mean_abc_m: [f64; 3],
+    steady_e0_m: Vec<f64>,
+    steady_e0_real_m: f64,
+    unscaled_saturation: Vec<f64>,
+    unscaled_saturation_real: f64,
+    /// Per follower: (robot, real series, simulated series over all seeds).
+    series: Vec<(String, SeriesStats, SeriesStats)>,
+}
+
+/// Test A's three followers as steps, and the unscaled controller's saturated share in the
+/// wheel-oscillations log.
+fn read_real(
+    dir: &Path,
+    unscaled: &FollowerParams,
+) -> anyhow::Result<(Vec<Vec<fidelity::Step>>, f64)> {
+    let read_pair = |sub: &str, n: &str| -> anyhow::Result<Vec<fidelity::Step>> {
+        let d = dir.join(sub);
+        fidelity::read_thesis_logs(
+            &read(&d, &format!("full_log{n}.csv"))?,
+            &read(&d, &format!("control_log{n}.csv"))?,
+        )
+        .with_context(|| format!("{sub}, smr{n}"))
+    };
+    let real = TEST_A
+        .iter()
+        .map(|(_, n)| read_pair("testA", n))
+        .collect::<anyhow::Result<Vec<_>>>()?;
+    let osc_u: Vec<f64> = read_pair("wheel-oscillations", "15")?
+        .iter()
+        .map(|s| s.velocity_cmd_mps)
+        .collect();
+    let unscaled = &unscaled.controller;
+    let saturation =
+        convoy_analysis::stats::share_at_limits(&osc_u, unscaled.u_min, unscaled.u_max);
+    Ok((real, saturation))
+}
+
+pub fn run(ex: &Experiment) -> anyhow::Result<Fidelity> {
+    if !(1..=50).contains(&ex.seeds) {
+        bail!("--seeds {} is outside 1..=50", ex.seeds);
+    }
+    let robots = Robots::Lab {
+        lab: Box::new(ex.lab.clone()),
+        spread: false,
+    };
+    let (real, unscaled_saturation_real) = read_real(&ex.real, &ex.unscaled)?;
+
+    let mut out = Fidelity {
+        robots: ex.robots_name.clone(),
+        seeds: ex.seeds,
+        thesis_metric_m: Vec::new(),
+        thesis_metric_sections_m: vec![Vec::new(); CAMERA_ENDS_M.len()],
+        table_10_test_a_m: TABLE_10_TEST_A_M,
+        table_10_mean_abc_m: TABLE_10_MEAN_ABC_M,
+        steady_e0_m: Vec::new(),
+        steady_e0_real_m: STEADY_E0_AT_0_2_M,
+        unscaled_saturation: Vec::new(),
+        unscaled_saturation_real,
+        series: Vec::new(),
+    };
+    let mut sim_steps: Vec<Vec<fidelity::Step>> = vec![Vec::new(); 3];
+    for seed in 1..=ex.seeds {
+        let thesis = sim(
+            ex,
+            &robots,
+            seed,
+            "thesis",
+            scenario::THESIS_ROUTE.to_string(),
+            3,
+        )?;
+        let rep = report::compute(&thesis.run);
+        let mut metric = [f64::NAN; 3];
+        for (m, f) in metric.iter_mut().zip(&rep.followers) {
+            *m = f.thesis_metric_m.mean;
+        }
+        out.thesis_metric_m.push(metric);
+        for (j, before_m) in CAMERA_ENDS_M.iter().enumerate() {
+            let means = report::thesis_metric_means(
+                &thesis.run,
+                report::CameraEnd::Section {
+                    before_m: *before_m,
+                },
+            );
+            let mut m3 = [f64::NAN; 3];
+            for (m, v) in m3.iter_mut().zip(means) {
+                *m = v;
+            }
+            out.thesis_metric_sections_m[j].push(m3);
+        }
+        for (k, steps) in sim_steps.iter_mut().enumerate() {
+            if let Some(r) = thesis.run.robots.get(k + 1) {
+                steps.extend(fidelity::from_records(&r.records));
+            }
+        }
+        for (preset, into) in [
+            ("thesis", &mut out.steady_e0_m),
+            ("thesis-unscaled", &mut out.unscaled_saturation),
+        ] {
+            let s = sim(ex, &robots, seed, preset, scenario::straight_route(0.2), 1)?;
+            let rep = report::compute(&s.run);
+            if let Some(f) = rep.followers.first() {
+                into.push(if preset == "thesis" {
+                    f.e0_m.steady_mean
+                } else {
+                    f.saturated_fraction
+                });
+            }
+        }
+    }
+    for (((robot, _), real), simulated) in TEST_A.iter().zip(&real).zip(&sim_steps) {
+        out.series.push((
+            robot.to_string(),
+            SeriesStats::of(real),
+            SeriesStats::of(simulated),
+        ));
+    }
+    Ok(out)
+}
+
+/// One lockstep run of `followers` behind the leader, thesis world or the hall.
+fn sim(
+    ex: &Experiment,
+    robots: &Robots,
+    seed: u64,
+    preset: &str,
+    route: String,
+    followers: usize,
+) -> anyhow::Result<lockstep::SimOutput> {
+    let world = if followers == 3 {
+        scenario::thesis_world(followers)
+    } else {
+        scenario::straight_world(followers)
+    };
+    let mut cfg = SimConfig::new(
+        route,
+        followers,
+        if preset == "thesis" {
+            ex.thesis.clone()
+        } else {
+            ex.unscaled.clone()
+        },
+        world,
+    );
+    cfg.seed = seed;
+    cfg.robots = robots.clone();
+    Ok(lockstep::run(&cfg, |_| {})?)
+}
+
+/// `sim` is within `rel` (a fraction) of `real`.
+fn within(sim: f64, real: f64, rel: f64) -> bool {
+    ((sim - real) / real).abs() <= rel
+}
+
+fn verdict(holds: bool) -> &'static str {
+    if holds { "yes" } else { "**no**" }
+}
+
+/// The report as docs/fidelity.md shows it.
+pub fn markdown(f: &Fidelity) -> String {
+    let mut s = String::new();
+    let _ = writeln!(
+        s,
+        "# Fidelity: the simulator with `--robots {}` against the real convoy\n",
+        f.robots
+    );
+    let _ = writeln!(
+        s,
+        "Produced by `convoy fidelity --real analysis/tests/fixtures/thesis-logs --seeds {}` \
+         (lockstep, thesis route, thesis preset, seeds 1-{}).\n",
+        f.seeds, f.seeds
+    );
+    let _ = writeln!(s, "## The thesis metric per position (Table 10)\n");
+    let _ = writeln!(
+        s,
+        "| position | sim, per seed (m) | sim mean | test A | within 30 % of A | mean of A-C |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    for p in 0..3 {
+        let per: Vec<f64> = f.thesis_metric_m.iter().map(|m| m[p]).collect();
+        let seeds_in = per
+            .iter()
+            .filter(|m| within(**m, f.table_10_test_a_m[p], 0.3))
+            .count();
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.3} | {:.3} | {} of {} seeds | {:.3} |",
+            p + 1,
+            joined(&per, 3),
+            mean(&per),
+            f.table_10_test_a_m[p],
+            seeds_in,
+            per.len(),
+            f.table_10_mean_abc_m[p]
+        );
+    }
+    speed_loop(&mut s, f);
+    series(&mut s, f);
+    s
+}
+
+/// The steady error and the unscaled controller's saturation.
+fn speed_loop(s: &mut String, f: &Fidelity) {
+    let _ = writeln!(
+        s,
+        "\nThe thesis filmed \"a section of the route\" (section 7.1.2) and does not say which. \
+         Above, every robot is scored on the stretch of path all of them drove (the simulator's \
+         report). The same runs scored on a section that ends D m of path before the leader's \
+         stop (each robot at most to its own stop), means over the seeds:\n"
+    );
+    let _ = writeln!(
+        s,
+        "| section ends D before the leader's stop | position 1 | 2 | 3 |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|");
+    for (d, runs) in CAMERA_ENDS_M.iter().zip(&f.thesis_metric_sections_m) {
+        let m: Vec<String> = (0..3)
+            .map(|p| {
+                format!(
+                    "{:.3}",
+                    mean(&runs.iter().map(|r| r[p]).collect::<Vec<_>>())
+                )
+            })
+            .collect();
+        let _ = writeln!(s, "| {d:.2} m | {} |", m.join(" | "));
+    }
+    let e0 = mean(&f.steady_e0_m);
+    let sat = f
+        .unscaled_saturation
+        .iter()
+        .copied()
+        .fold(f64::INFINITY, f64::min);
+    let _ = writeln!(
+        s,
+        "\n## The speed loop (straight route at 0.2 m/s, one follower)\n"
+    );
+    let _ = writeln!(s, "| figure | sim | real | holds |");
+    let _ = writeln!(s, "|---|---|---|---|");
+    let _ = writeln!(
+        s,
+        "| steady e0, scaled controller (m) | {e0:.4} (seeds: {}) | {:.4} (section 6.1.2) | within 15 %: {} |",
+        joined(&f.steady_e0_m, 4),
+        f.steady_e0_real_m,
+        verdict(within(e0, f.steady_e0_real_m, 0.15))
+    );
+    let _ = writeln!(
+        s,
+        "| saturated share, unscaled controller | {} | {:.3} (wheel-oscillations log) | >= 0.6 in every seed: {} |",
+        joined(&f.unscaled_saturation, 3),
+        f.unscaled_saturation_real,
+        verdict(sat >= 0.6)
+    );
+}
+
+/// Each follower's series, real against simulated.
+fn series(s: &mut String, f: &Fidelity) {
+    let _ = writeln!(s, "\n## Each follower's series against test A's logs\n");
+    let _ = writeln!(
+        s,
+        "mean / sd / p5 / p50 / p95; the simulated series pool all seeds.\n"
+    );
+    let _ = writeln!(s, "| robot | series | real | sim |");
+    let _ = writeln!(s, "|---|---|---|---|");
+    for (robot, real, sim) in &f.series {
+        let rows: [(&str, Distribution, Distribution); 6] = [
+            ("distance (m)", real.distance_m, sim.distance_m),
+            ("angle (deg)", real.angle_deg, sim.angle_deg),
+            ("cluster size", real.cluster_size, sim.cluster_size),
+            (
+                "speed command (m/s)",
+                real.velocity_cmd_mps,
+                sim.velocity_cmd_mps,
+            ),
+            ("v_l (m/s)", real.v_left_mps, sim.v_left_mps),
+            ("v_r (m/s)", real.v_right_mps, sim.v_right_mps),
+        ];
+        for (name, r, m) in rows {
+            let _ = writeln!(s, "| {robot} | {name} | {} | {} |", dist(&r), dist(&m));
+        }
+        let _ = writeln!(
+            s,
+            "| {robot} | steps without a target | {:.1} % | {:.1} % |",
+            100.0 * real.unseen_fraction,
+            100.0 * sim.unseen_fraction
+        );
+    }
+}
+
+/// The numbers with `decimals` decimals, space-separated.
+fn joined(values: &[f64], decimals: usize) -> String {
+    let cells: Vec<String> = values.iter().map(|v| format!("{v:.decimals$}")).collect();
+    cells.join(" ")
+}
+
+fn dist(d: &Distribution) -> String {
+    format!(
+        "{:.3} / {:.3} / {:.3} / {:.3} / {:.3}",
+        d.mean, d.sd, d.p5, d.p50, d.p95
+    )
+}
