@@ -20,6 +20,16 @@ pub struct Relayed {
     pub received_s: f64,
 }
 
+/// What a robot's speed passed on to the robot behind it is: its commanded forward speed if it
+/// has one (a follower), else its measured speed (the leader); and whether it is a command.
+/// The server's hub and the lockstep simulator both relay through this.
+pub fn passed_on(measured_mps: f64, commanded_mps: Option<f64>) -> (f64, bool) {
+    (
+        commanded_mps.unwrap_or(measured_mps),
+        commanded_mps.is_some(),
+    )
+}
+
 /// A scan's raw readings in millimetres, error codes included. On the wire and in the spool
 /// they are one string in SCIP's three-character encoding (3 bytes a beam, the sensor's own
 /// 18-bit form), or a plain array if a reading does not fit 18 bits; both read back exactly.

@@ -18,6 +18,7 @@ use crate::engine::{Engine, EngineConfig};
 use crate::lidar::LidarSpec;
 use crate::profile::Robots;
 use crate::world::World;
+use convoy_proto::rawscan::passed_on;
 use convoy_proto::smrcl::{ParseError, Statement, parse_program};
 
 /// Everything that defines a lockstep run.
@@ -240,7 +241,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     let mut completed = false;
     // What the server would relay: each robot's speed at the previous scan (the leader's
     // measured one, a follower's command), and when; this scan's go to `relay_next_mps`.
-    let mut relay_mps = vec![0.0; cfg.followers + 1];
+    let mut relay_mps = vec![(0.0, false); cfg.followers + 1];
     let mut relay_next_mps = relay_mps.clone();
     let mut relay_at_s: Option<f64> = None;
     let max_ticks = (cfg.max_sim_s / DT_S).ceil() as u64;
@@ -270,8 +271,8 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     ranges_mm: &ranges_mm,
                 };
                 let relayed = relay_at_s.filter(|_| cfg.relay).map(|at| Relayed {
-                    speed_mps: relay_mps[k],
-                    commanded: k > 0,
+                    speed_mps: relay_mps[k].0,
+                    commanded: relay_mps[k].1,
                     received_s: at,
                 });
                 let pose = engine.robots[me].odom;
@@ -281,10 +282,13 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     let fresh = inputs[me].is_empty();
                     inputs[me].push(step_input(cfg, t, &ranges_mm, pose, relayed, fresh));
                 }
-                relay_next_mps[me] = rec.velocity_cmd_mps;
+                relay_next_mps[me] = passed_on(
+                    engine.robots[me].odo_velocity_mps,
+                    Some(rec.velocity_cmd_mps),
+                );
                 records[me].push(rec);
             }
-            relay_next_mps[0] = engine.robots[0].odo_velocity_mps;
+            relay_next_mps[0] = passed_on(engine.robots[0].odo_velocity_mps, None);
             std::mem::swap(&mut relay_mps, &mut relay_next_mps);
             relay_at_s = Some(t);
             if engine.tick().is_multiple_of(100) {

@@ -362,11 +362,13 @@ impl Hub {
     fn relay_speed(&self, robot: &str, t: &Telemetry) {
         let behind = self.live_runs().behind(robot);
         if let Some(behind) = behind {
+            let (speed_mps, commanded) =
+                convoy_proto::rawscan::passed_on(t.speed_mps, t.speed_cmd_mps);
             self.send(
                 &behind,
                 ServerMsg::AheadSpeed {
-                    speed_mps: t.speed_cmd_mps.unwrap_or(t.speed_mps),
-                    commanded: t.speed_cmd_mps.is_some(),
+                    speed_mps,
+                    commanded,
                 },
             );
         }
