@@ -244,13 +244,20 @@ async fn a_foxglove_client_sees_the_convoy_live() {
 
 /// The demo process's resident memory, MB.
 fn rss_mb(pid: u32) -> f64 {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).unwrap_or_default();
-    status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))
-        .and_then(|v| v.split_whitespace().next())
-        .and_then(|kb| kb.parse::<f64>().ok())
-        .map_or(0.0, |kb| kb / 1024.0)
+    convoy_lab::process::status_kb(pid, "VmRSS:").map_or(0.0, |kb| kb / 1024.0)
+}
+
+/// Polls `cond` every 100 ms (each poll asks the server for `/metrics`, so not faster) until
+/// it holds or `timeout` passes; whether it held.
+async fn every_100_ms(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
+    let deadline = Instant::now() + timeout;
+    while Instant::now() < deadline {
+        if cond() {
+            return true;
+        }
+        tokio::time::sleep(Duration::from_millis(100)).await;
+    }
+    cond()
 }
 
 /// A metric's value in the demo's `/metrics` (0 if absent).
@@ -302,6 +309,7 @@ async fn telemetry_lateness_ms(
     port: u16,
     token: String,
     run: std::sync::Arc<std::sync::atomic::AtomicBool>,
+    seen: std::sync::Arc<std::sync::atomic::AtomicUsize>,
 ) -> Vec<(Instant, f64)> {
     let mut req = format!("ws://127.0.0.1:{port}/api/live/ws")
         .into_client_request()
@@ -328,6 +336,7 @@ async fn telemetry_lateness_ms(
                 Instant::now(),
                 (convoy_proto::clock::unix_now_s() - stamp) * 1000.0,
             ));
+            seen.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
         }
     }
     late
@@ -363,12 +372,19 @@ async fn crowd(name: &str, extra: &[&str]) -> Crowd {
     // telemetry and transforms stream to the clients.
     let viewer = viewer_token(port);
     let watching = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(true));
+    let seen = std::sync::Arc::new(std::sync::atomic::AtomicUsize::new(0));
     let lateness = tokio::spawn(telemetry_lateness_ms(
         port,
         viewer.clone(),
         watching.clone(),
+        seen.clone(),
     ));
-    tokio::time::sleep(Duration::from_secs(5)).await;
+    // The telemetry without the crowd: 200 messages (5 s of four robots' 10 Hz).
+    let baseline = common::wait_for(Duration::from_secs(60), || {
+        seen.load(std::sync::atomic::Ordering::SeqCst) >= 200
+    })
+    .await;
+    assert!(baseline, "no telemetry on the live WebSocket");
     let before = (0..10).map(|_| rss_mb(pid)).sum::<f64>() / 10.0;
     let crowd_from = Instant::now();
 
@@ -388,19 +404,26 @@ async fn crowd(name: &str, extra: &[&str]) -> Crowd {
         peak = peak.max(rss_mb(pid));
     }
     let refused = metric(port, &viewer, "convoy_foxglove_refused_total");
-    // Behind for 5 s: dropped. Sampled meanwhile for the peak.
-    let until = Instant::now() + Duration::from_secs(20);
-    while Instant::now() < until {
+    // Behind for 5 s, each let-in client is dropped; the memory is sampled for its peak until
+    // all of them are.
+    let let_in = held.len() as f64;
+    let all_dropped = every_100_ms(Duration::from_secs(60), || {
         peak = peak.max(rss_mb(pid));
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
+        metric(port, &viewer, "convoy_foxglove_dropped_total") >= let_in
+    })
+    .await;
+    assert!(
+        all_dropped,
+        "the {let_in} clients let in were not all dropped"
+    );
     let dropped = metric(port, &viewer, "convoy_foxglove_dropped_total");
     drop(held);
-    let closed = common::wait_for(Duration::from_secs(10), || {
+    let closed = every_100_ms(Duration::from_secs(10), || {
         metric(port, &viewer, "convoy_foxglove_clients") == 0.0
     })
     .await;
-    tokio::time::sleep(Duration::from_secs(2)).await;
+    // The memory given back: waited for (within 10 % of before), then measured.
+    let _ = every_100_ms(Duration::from_secs(20), || rss_mb(pid) <= 1.1 * before).await;
     let after = (0..10).map(|_| rss_mb(pid)).sum::<f64>() / 10.0;
     watching.store(false, std::sync::atomic::Ordering::SeqCst);
     let all = lateness.await.unwrap_or_else(|e| panic!("{e}"));
