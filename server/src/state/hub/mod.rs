@@ -234,11 +234,6 @@ impl Hub {
             .insert(robot.to_string(), Instant::now());
     }
 
-    /// Counts one refused message of `robot`'s.
-    pub fn refuse(&self, robot: &str) {
-        self.refuse_records(robot, 1);
-    }
-
     /// Counts `n` refused records of `robot`'s (of one message).
     pub fn refuse_records(&self, robot: &str, n: u64) {
         let mut r = self.refused.lock().unwrap_or_else(|e| e.into_inner());
