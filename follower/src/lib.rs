@@ -11,6 +11,9 @@
 //! - [`follower`]: the follower state machine (delay buffer, fallback, lost, e-stop) calling the
 //!   above, and the choice between the thesis follower and v2.
 //! - [`guard`]: the collision guard beneath every follower and the leader's route.
+//! - [`robot`]: a follower robot's loop (orders, parameter versions, blind stops, the hold, the
+//!   relayed speed's age) as a pure state machine the agent and the lockstep simulator both run;
+//!   [`versions`]: which parameter version is in force.
 //! - [`tracking`], [`pathfollow`]: the v2 follower (rear-plate fit, Kalman track, breadcrumb
 //!   path with curvature feedforward, time-headway spacing with integral action).
 
@@ -20,8 +23,10 @@ pub mod follower;
 pub mod guard;
 pub mod pathfollow;
 pub mod perception;
+pub mod robot;
 pub mod steering;
 pub mod tracking;
+pub mod versions;
 
 pub use command::{Relayed, WheelCommand};
 pub use follower::Follower;

@@ -1,5 +1,6 @@
 //! The lockstep runner: the world steps at mrc's 100 Hz and every 100 ms of simulated time
-//! each follower's core is called directly with a fresh scan and its odometry.
+//! each follower's loop (`convoy_follower::robot`, the one its agent runs) is given a fresh
+//! scan, its odometry and the relayed speed ahead, simulated time on both of its clocks.
 
 use std::time::Instant;
 
@@ -7,7 +8,8 @@ use convoy_analysis::rundir::OdoSample;
 use convoy_analysis::{BodyDims, RunData, RunSummary};
 use convoy_follower::follower::body_of;
 use convoy_follower::guard::{Body, Guard};
-use convoy_follower::{Follower, Relayed, WheelCommand};
+use convoy_follower::robot::{Action, RobotLoop, ScanIn, Start};
+use convoy_follower::{Relayed, WheelCommand};
 use convoy_proto::{
     FollowerParams, FollowerRecord, GuardNote, GuardParams, RangesMm, ScanGeometry, ScanRecord,
     ScanView,
@@ -213,6 +215,87 @@ impl LeaderGuard {
     }
 }
 
+/// The followers' loops (the one each agent runs), what they recorded, and the speeds the
+/// server relays between them.
+#[derive(Debug)]
+struct Followers {
+    /// Position 1 first, each started in the run with its parameters as its agent is.
+    robots: Vec<RobotLoop>,
+    /// Per robot (the leader's empty), each step's record and inputs.
+    records: Vec<Vec<FollowerRecord>>,
+    inputs: Vec<Vec<ScanRecord>>,
+    /// Each robot's speed at the latest scan (the leader's measured one, a follower's
+    /// command), relayed to the follower behind it for its next scan.
+    relay_mps: Vec<(f64, bool)>,
+}
+
+impl Followers {
+    fn new(cfg: &SimConfig) -> Self {
+        let robots = cfg
+            .follower_params()
+            .into_iter()
+            .map(|params| {
+                let mut robot = RobotLoop::new(params.clone());
+                robot.on_start(Start {
+                    run: "sim".into(),
+                    version: 1,
+                    params,
+                    resume: false,
+                });
+                robot
+            })
+            .collect();
+        Self {
+            robots,
+            records: vec![Vec::new(); cfg.followers + 1],
+            inputs: vec![Vec::new(); cfg.followers + 1],
+            relay_mps: vec![(0.0, false); cfg.followers + 1],
+        }
+    }
+
+    /// Every follower's scan at `t_s`: its loop's step, straight into its mrc as `motorcmds`;
+    /// then the speeds relayed for the next scan.
+    fn scan(&mut self, engine: &mut Engine, cfg: &SimConfig, t_s: f64, ranges_mm: &mut Vec<u32>) {
+        for (k, robot) in self.robots.iter_mut().enumerate() {
+            let me = k + 1;
+            // The loop's LiDAR-loss stop, on mrc's clock (scans never stop coming here).
+            if let Some(Action::Stop(_)) = robot.on_odometry(t_s) {
+                engine.send(me, motorcmds(0.0, 0.0));
+            }
+            engine.scan(me, ranges_mm);
+            let pose = engine.robots[me].odom;
+            let Some(step) = robot.on_scan(ScanIn {
+                time_s: t_s,
+                received_host_s: t_s,
+                pose,
+                scan: ScanView {
+                    geometry: &cfg.lidar.geometry,
+                    ranges_mm,
+                },
+            }) else {
+                continue;
+            };
+            let cmd = step.command;
+            engine.send(me, motorcmds(cmd.left_mps, cmd.right_mps));
+            if cfg.record_inputs {
+                let input = step_input(cfg, t_s, ranges_mm, pose, step.relayed, step.fresh);
+                self.inputs[me].push(input);
+            }
+            self.relay_mps[me] = passed_on(
+                engine.robots[me].odo_velocity_mps,
+                Some(step.record.velocity_cmd_mps),
+            );
+            self.records[me].push(step.record);
+        }
+        self.relay_mps[0] = passed_on(engine.robots[0].odo_velocity_mps, None);
+        if cfg.relay {
+            for (robot, &(speed_mps, commanded)) in self.robots.iter_mut().zip(&self.relay_mps) {
+                robot.on_ahead_speed(speed_mps, commanded, t_s);
+            }
+        }
+    }
+}
+
 /// Progress of a run, for long runs' progress lines.
 #[derive(Debug, Clone, Copy)]
 pub struct Progress {
@@ -228,22 +311,14 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
     for st in parse_program(&cfg.route)? {
         engine.mrc[0].push(st);
     }
-    let mut followers: Vec<Follower> = (0..cfg.followers).map(|_| Follower::new()).collect();
-    let params = cfg.follower_params();
+    let mut followers = Followers::new(cfg);
     let mut leader = LeaderGuard::new(cfg);
     let mut leader_held_s = None;
     let fixed_walls = engine.world.walls.len();
-    let mut records: Vec<Vec<FollowerRecord>> = vec![Vec::new(); cfg.followers + 1];
-    let mut inputs: Vec<Vec<ScanRecord>> = vec![Vec::new(); cfg.followers + 1];
     let mut ranges_mm: Vec<u32> = Vec::with_capacity(cfg.lidar.geometry.count);
     let mut route_done_s = None;
     let mut settle = Settle::default();
     let mut completed = false;
-    // What the server would relay: each robot's speed at the previous scan (the leader's
-    // measured one, a follower's command), and when; this scan's go to `relay_next_mps`.
-    let mut relay_mps = vec![(0.0, false); cfg.followers + 1];
-    let mut relay_next_mps = relay_mps.clone();
-    let mut relay_at_s: Option<f64> = None;
     let max_ticks = (cfg.max_sim_s / DT_S).ceil() as u64;
     while engine.tick() <= max_ticks {
         let t = engine.time_s();
@@ -263,34 +338,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
                     .push(occluder(&engine, o.follower, cfg.lidar.mount_x_m));
             }
             leader.check(&mut engine, t, &mut ranges_mm, &cfg.lidar.geometry);
-            for (k, follower) in followers.iter_mut().enumerate() {
-                let me = k + 1;
-                engine.scan(me, &mut ranges_mm);
-                let view = ScanView {
-                    geometry: &cfg.lidar.geometry,
-                    ranges_mm: &ranges_mm,
-                };
-                let relayed = relay_at_s.filter(|_| cfg.relay).map(|at| Relayed {
-                    speed_mps: relay_mps[k].0,
-                    commanded: relay_mps[k].1,
-                    received_s: at,
-                });
-                let pose = engine.robots[me].odom;
-                let (cmd, rec) = follower.step(t, &view, pose, &params[k], relayed);
-                engine.send(me, motorcmds(cmd.left_mps, cmd.right_mps));
-                if cfg.record_inputs {
-                    let fresh = inputs[me].is_empty();
-                    inputs[me].push(step_input(cfg, t, &ranges_mm, pose, relayed, fresh));
-                }
-                relay_next_mps[me] = passed_on(
-                    engine.robots[me].odo_velocity_mps,
-                    Some(rec.velocity_cmd_mps),
-                );
-                records[me].push(rec);
-            }
-            relay_next_mps[0] = passed_on(engine.robots[0].odo_velocity_mps, None);
-            std::mem::swap(&mut relay_mps, &mut relay_next_mps);
-            relay_at_s = Some(t);
+            followers.scan(&mut engine, cfg, t, &mut ranges_mm);
             if engine.tick().is_multiple_of(100) {
                 let leader = &engine.mrc[0];
                 progress(Progress {
@@ -322,7 +370,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
         wall_seconds: started.elapsed().as_secs_f64(),
         leader_held_s,
     };
-    Ok(output(cfg, engine, records, inputs, leader.notes, ends))
+    Ok(output(cfg, engine, followers, leader.notes, ends))
 }
 
 /// How a run ended.
@@ -339,12 +387,14 @@ struct Ends {
 fn output(
     cfg: &SimConfig,
     mut engine: Engine,
-    records: Vec<Vec<FollowerRecord>>,
-    inputs: Vec<Vec<ScanRecord>>,
+    followers: Followers,
     leader_guard: Vec<GuardNote>,
     ends: Ends,
 ) -> SimOutput {
     let mut runs = std::mem::take(&mut engine.runs);
+    let Followers {
+        records, inputs, ..
+    } = followers;
     for (run, recs) in runs.iter_mut().zip(records) {
         run.records = recs;
     }

@@ -69,9 +69,6 @@ pub enum AgentError {
 /// A leader stops its route after this long without the server.
 pub const SERVER_LOSS_STOP: Duration = Duration::from_secs(2);
 
-/// The LiDAR is considered lost after this long without a scan (mrc clock).
-pub const LIDAR_TIMEOUT_S: f64 = 0.3;
-
 /// The next order from the server, or pending forever without one.
 pub(crate) async fn next_control(uplink: &mut Option<Uplink>) -> Control {
     match uplink {

@@ -1,35 +1,29 @@
-//! The follower's loop on its real links: a [`FollowerLoop`] owns the robot's state and has one
+//! The follower's runner on its real links: a [`FollowerLoop`] owns the links and has one
 //! method per event (a scan, the LiDAR lost or back, a line from mrc, an order from the server,
-//! a watchdog tick); [`run_follower`] opens the links and feeds it the events.
+//! a watchdog tick), each handing the event to the pure loop (`convoy_follower::robot`) and
+//! carrying out what it decides; [`run_follower`] opens the links and feeds it the events.
 
 use std::collections::VecDeque;
 use std::future::Future;
 use std::time::{Duration, Instant};
 
-use convoy_follower::{Follower, Relayed, WheelCommand};
+use convoy_follower::robot::{Action, RobotLoop, RunTag, ScanIn, Start, StopCause};
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyRecorder;
 use convoy_proto::smrcl::Reply;
 use convoy_proto::wire::{AgentMsg, EventKind, RecordBody, StreamKind, Telemetry};
-use convoy_proto::{
-    FollowerParams, FollowerRecord, RangesMm, ScanGeometry, ScanRecord, ScanView, Vec2,
-};
+use convoy_proto::{FollowerRecord, RangesMm, ScanGeometry, ScanRecord, ScanView, Vec2};
 use tokio::sync::{mpsc, watch};
 
-use super::versions::{Offer, VersionGate};
-
 use super::config::{
-    AgentConfig, AgentError, AgentReport, LIDAR_TIMEOUT_S, beams_msg, end_run, next_control,
-    odometry_body, record_event, reset_odometry, tell,
+    AgentConfig, AgentError, AgentReport, beams_msg, end_run, next_control, odometry_body,
+    record_event, reset_odometry, tell,
 };
 use crate::lidar::{LidarEvent, LidarLink, LidarSource, Scan, stream_scans};
 use crate::logs::{LogSink, Logs};
 use crate::mrc::{ClockMap, MrcLink, OdometryBuffer};
 use crate::uplink::{Control, Uplink, UplinkConfig};
 
-/// Without mrc's clock (its stream gone), the robot is stopped after this long without a scan
-/// on the host's clock.
-const HOST_SCAN_TIMEOUT: Duration = Duration::from_secs(1);
 /// Dashboard beams go with every this many scans while a browser asks for them.
 const BEAMS_EVERY: u64 = 5;
 
@@ -58,7 +52,7 @@ impl ScanRate {
     }
 }
 
-/// One follower robot's state between events.
+/// One follower robot's links and bookkeeping around its pure loop.
 #[derive(Debug)]
 struct FollowerLoop {
     cfg: AgentConfig,
@@ -66,44 +60,77 @@ struct FollowerLoop {
     geometry: ScanGeometry,
     logs: LogSink,
     uplink: Option<Uplink>,
-    /// The run being followed and its parameter version; without a server, "local" at once.
-    run: Option<(String, u32)>,
-    params: FollowerParams,
-    versions: VersionGate,
-    follower: Follower,
-    /// The follower was started afresh and has not stepped since (recorded with the next scan).
-    follower_fresh: bool,
+    /// The robot's decisions: orders, versions, blind stops, the hold, the follower itself.
+    robot: RobotLoop,
     odo: OdometryBuffer,
     clock: ClockMap,
     report: AgentReport,
     latencies: LatencyRecorder,
-    last_scan_mrc_s: Option<f64>,
-    last_scan_host: Instant,
-    /// The robot was stopped for want of scans, and has not had one since.
-    stopped_blind: bool,
     scan_rate: ScanRate,
     beams_on: bool,
-    /// The robot ahead's speed as last relayed (speed, commanded, when it arrived).
-    ahead_speed: Option<(f64, bool, Instant)>,
-    /// The guard's interventions in followers this agent started before the current one,
-    /// and its latest intervention.
-    guard_before: u64,
-    guard_last: Option<convoy_proto::GuardNote>,
-    /// The run is held by the server: the robot stands until released.
-    held: bool,
+    /// The host clock's origin: the loop is given host times as seconds since.
+    epoch: Instant,
 }
 
 impl FollowerLoop {
-    fn tell(&mut self, msg: AgentMsg) {
-        tell(&mut self.uplink, msg);
+    fn host_s(&self, at: Instant) -> f64 {
+        at.saturating_duration_since(self.epoch).as_secs_f64()
     }
 
-    /// Stops the robot once for want of scans.
-    async fn stop_blind(&mut self) {
-        if !self.stopped_blind {
-            self.mrc.stop_robot().await;
-            self.report.lidar_stops += 1;
-            self.stopped_blind = true;
+    /// Carries out what the loop decided, in order.
+    async fn act(&mut self, actions: impl IntoIterator<Item = Action>) {
+        for a in actions {
+            self.act_one(a).await;
+        }
+    }
+
+    async fn act_one(&mut self, action: Action) {
+        let robot = &self.cfg.robot;
+        match action {
+            Action::Stop(cause) => {
+                self.mrc.stop_robot().await;
+                if cause == StopCause::Estop {
+                    tracing::warn!(robot = %robot, "e-stop");
+                }
+            }
+            Action::ResetOdometry => {
+                reset_odometry(&mut self.mrc).await;
+                self.odo.clear();
+            }
+            Action::EndRun(run) => end_run(&mut self.uplink, &run),
+            Action::CurrentRun(run) => {
+                if let Some(u) = &self.uplink {
+                    u.set_current_run(run.as_deref());
+                }
+            }
+            Action::Started {
+                run,
+                version,
+                resume,
+            } => {
+                tracing::info!(robot = %robot, run = %run, param_version = version, resume, "run started");
+            }
+            Action::Ack { run, version } => {
+                tracing::info!(robot = %robot, run = %run, param_version = version, "parameters applied");
+                tell(&mut self.uplink, AgentMsg::ParamsAck { run, version });
+            }
+            Action::Stale {
+                run,
+                version,
+                in_force,
+            } => {
+                tracing::info!(robot = %robot, run = %run, param_version = version, in_force, "older parameter version ignored");
+            }
+            Action::Stopped { run } => tell(&mut self.uplink, AgentMsg::Stopped { run }),
+            Action::Event { run, kind, detail } => record_event(
+                &mut self.uplink,
+                run.as_ref().map(|r| (r.run.as_str(), r.version)),
+                kind,
+                detail,
+            ),
+            Action::Hold { run, on } => {
+                tracing::warn!(robot = %robot, run = %run, held = on, "run hold");
+            }
         }
     }
 
@@ -116,12 +143,18 @@ impl FollowerLoop {
         let t = self.clock.map(scan.timestamp_ms, latest.time_s);
         let pose = self.odo.pose_at(t).unwrap_or(latest.pose);
         self.report.scans += 1;
-        self.last_scan_mrc_s = Some(t);
-        self.last_scan_host = Instant::now();
-        self.stopped_blind = false;
         let scan_hz = self.scan_rate.tick(t);
         let beams = self.beams_on && self.report.scans.is_multiple_of(BEAMS_EVERY);
-        let Some((run_id, version)) = &self.run else {
+        let input = ScanIn {
+            time_s: t,
+            received_host_s: self.host_s(scan.received),
+            pose,
+            scan: ScanView {
+                geometry: &self.geometry,
+                ranges_mm: &scan.ranges_mm,
+            },
+        };
+        let Some(step) = self.robot.on_scan(input) else {
             // Not in a run: the robot stays where it is.
             let idle = self.idle_telemetry(pose, &latest, scan_hz);
             if let Some(u) = &mut self.uplink {
@@ -132,43 +165,30 @@ impl FollowerLoop {
             }
             return;
         };
-        let version = *version;
-        let view = ScanView {
-            geometry: &self.geometry,
-            ranges_mm: &scan.ranges_mm,
-        };
-        // On the scan's clock: arrived this long before the scan did.
-        let relayed = self.ahead_speed.map(|(speed_mps, commanded, at)| Relayed {
-            speed_mps,
-            commanded,
-            received_s: t - scan.received.saturating_duration_since(at).as_secs_f64(),
-        });
-        let (cmd, rec) = self.follower.step(t, &view, pose, &self.params, relayed);
-        // Held with its run, the robot stands (the follower keeps tracking for the release).
-        let cmd = if self.held { WheelCommand::STOP } else { cmd };
+        let cmd = step.command;
         let written = self.mrc.drive(cmd.left_mps, cmd.right_mps).await;
         let latency_ms = written.then(|| scan.received.elapsed().as_secs_f64() * 1000.0);
         if let Some(ms) = latency_ms {
             self.latencies.record_ms(ms);
         }
-        let fresh = std::mem::take(&mut self.follower_fresh);
-        self.logs.record(&rec);
-        if let Some(note) = rec.guard {
-            self.guard_last = Some(note);
-            if note.began {
-                let what = note.describe();
-                tracing::warn!(robot = %self.cfg.robot, run = %run_id, "{what}");
-                record_event(
-                    &mut self.uplink,
-                    Some((run_id.as_str(), version)),
-                    EventKind::Guard,
-                    what,
-                );
-            }
+        self.logs.record(&step.record);
+        let RunTag {
+            run: run_id,
+            version,
+        } = &step.run;
+        if let Some(note) = step.guard_began {
+            let what = note.describe();
+            tracing::warn!(robot = %self.cfg.robot, run = %run_id, "{what}");
+            record_event(
+                &mut self.uplink,
+                Some((run_id.as_str(), *version)),
+                EventKind::Guard,
+                what,
+            );
         }
         let telemetry = Telemetry {
             scan_to_command_ms: latency_ms,
-            ..self.telemetry(&rec, pose, latest.velocity_mps, version, scan_hz)
+            ..self.telemetry(&step.record, pose, latest.velocity_mps, *version, scan_hz)
         };
         if let Some(u) = &mut self.uplink {
             // What the step consumed, for replay; after the command is on its way.
@@ -180,8 +200,8 @@ impl FollowerLoop {
                 geometry: self.geometry,
                 ranges_mm: RangesMm(scan.ranges_mm),
                 pose,
-                relayed,
-                fresh,
+                relayed: step.relayed,
+                fresh: step.fresh,
             };
             if beams {
                 u.send(beams_msg(&self.geometry, &input.ranges_mm.0));
@@ -189,7 +209,7 @@ impl FollowerLoop {
             u.record(
                 run_id,
                 StreamKind::Scan,
-                version,
+                *version,
                 RecordBody::Scan {
                     scan: Box::new(input),
                 },
@@ -197,13 +217,13 @@ impl FollowerLoop {
             u.record(
                 run_id,
                 StreamKind::Step,
-                version,
-                RecordBody::Step { step: rec },
+                *version,
+                RecordBody::Step { step: step.record },
             );
             u.telemetry(telemetry);
         }
         if self.cfg.keep_records {
-            self.report.records.push(rec);
+            self.report.records.push(step.record);
         }
     }
 
@@ -233,34 +253,36 @@ impl FollowerLoop {
         param_version: u32,
         scan_hz: f64,
     ) -> Telemetry {
+        let follower = self.robot.follower();
+        let (guard_interventions, guard_last) = self.robot.guard_summary();
         Telemetry {
             time_s: unix_now_s(),
             robot_time_s: self.odo.latest().map(|o| o.time_s),
             pose,
             speed_mps,
             speed_cmd_mps: Some(rec.velocity_cmd_mps),
-            relayed: self.follower.relayed(),
+            relayed: follower.relayed(),
             distance_m: (rec.distance_m >= 0.0).then_some(rec.distance_m),
             cluster_size: rec.cluster_size,
             state: rec.state,
             param_version,
             scan_hz,
-            target_lidar_m: self.follower.aim_lidar_m(),
+            target_lidar_m: follower.aim_lidar_m(),
             ahead_lidar_m: (rec.cluster_size > 0)
                 .then_some(Vec2::new(rec.centroid_x_m, rec.centroid_y_m)),
             dropped_frames: self.report.dropped_frames,
             guard_holding: rec.guard.is_some(),
-            held: self.held,
-            guard_interventions: self.follower.guard_interventions() + self.guard_before,
-            guard_last: self.guard_last,
+            held: self.robot.held(),
+            guard_interventions,
+            guard_last,
             ..Telemetry::default()
         }
     }
 
     /// The LiDAR went away: the robot stops (once) until it is back.
     async fn on_lidar_lost(&mut self) {
-        self.report.lidar_losses += 1;
-        self.stop_blind().await;
+        let a = self.robot.on_lidar_lost();
+        self.act(a).await;
     }
 
     /// The LiDAR is back: its clock starts afresh.
@@ -274,16 +296,11 @@ impl FollowerLoop {
             Some(Reply::Odometry(s)) => {
                 self.odo.push(s);
                 self.logs.odometry(&s);
-                if let (Some(u), Some((run_id, version))) = (&mut self.uplink, &self.run) {
-                    u.record(run_id, StreamKind::Odometry, *version, odometry_body(&s));
+                if let (Some(u), Some(r)) = (&mut self.uplink, self.robot.run()) {
+                    u.record(&r.run, StreamKind::Odometry, r.version, odometry_body(&s));
                 }
-                // Measured on mrc's clock: scans have stopped arriving.
-                let blind = self
-                    .last_scan_mrc_s
-                    .is_some_and(|t| s.time_s - t > LIDAR_TIMEOUT_S);
-                if blind {
-                    self.stop_blind().await;
-                }
+                let a = self.robot.on_odometry(s.time_s);
+                self.act(a).await;
             }
             Some(_) => {}
             None => {
@@ -296,128 +313,52 @@ impl FollowerLoop {
 
     /// An order from the server.
     async fn on_control(&mut self, ctl: Control) {
-        match ctl {
+        let actions = match ctl {
             Control::StartRun {
                 run,
                 params,
                 version,
                 resume,
                 ..
-            } => {
-                if !resume {
-                    reset_odometry(&mut self.mrc).await;
-                    self.odo.clear();
-                }
-                let same_run = self.run.as_ref().is_some_and(|(r, _)| *r == run);
-                if let Some((old, _)) = self.run.as_ref().filter(|_| !same_run) {
-                    let old = old.clone();
-                    end_run(&mut self.uplink, &old);
-                }
-                if !(resume && same_run) {
-                    self.versions.clear();
-                    self.held = false;
-                    self.guard_before += self.follower.guard_interventions();
-                    self.follower = Follower::new();
-                    self.follower_fresh = true;
-                    self.ahead_speed = None;
-                }
-                tracing::info!(robot = %self.cfg.robot, run = %run, param_version = version, resume, "run started");
-                self.run = Some((run.clone(), version));
-                if let Some(u) = &self.uplink {
-                    u.set_current_run(Some(&run));
-                }
-                self.offer_params(run, version, params);
-            }
+            } => self.robot.on_start(Start {
+                run,
+                version,
+                params,
+                resume,
+            }),
             Control::Params {
                 run,
                 version,
                 params,
-            } => {
-                if self
-                    .run
-                    .as_ref()
-                    .is_some_and(|(current, _)| *current == run)
-                {
-                    self.offer_params(run, version, params);
-                }
+            } => self.robot.on_params(run, version, params),
+            Control::StopRun { run } => self.robot.on_stop(run),
+            Control::EStop => self.robot.on_estop(),
+            Control::Hold { run, on } => self.robot.on_hold(run, on),
+            Control::Beams { on } => {
+                self.beams_on = on;
+                Vec::new()
             }
-            Control::StopRun { run } => {
-                if self.run.as_ref().is_some_and(|(r, _)| *r == run) {
-                    self.mrc.stop_robot().await;
-                    self.run = None;
-                    if let Some(u) = &self.uplink {
-                        u.set_current_run(None);
-                    }
-                    end_run(&mut self.uplink, &run);
-                    self.tell(AgentMsg::Stopped { run });
-                }
-            }
-            Control::EStop => {
-                self.mrc.stop_robot().await;
-                tracing::warn!(robot = %self.cfg.robot, "e-stop");
-                let run = self.run.take();
-                if let Some(u) = &self.uplink {
-                    u.set_current_run(None);
-                }
-                record_event(
-                    &mut self.uplink,
-                    run.as_ref().map(|(r, v)| (r.as_str(), *v)),
-                    EventKind::Estop,
-                    "motorcmds 0 0, flushcmds".into(),
-                );
-                if let Some((r, _)) = &run {
-                    end_run(&mut self.uplink, r);
-                }
-            }
-            Control::Hold { run, on } => {
-                if self.run.as_ref().is_some_and(|(r, _)| *r == run) {
-                    self.held = on;
-                    if on {
-                        self.mrc.stop_robot().await;
-                    }
-                    tracing::warn!(robot = %self.cfg.robot, run = %run, held = on, "run hold");
-                }
-            }
-            Control::Beams { on } => self.beams_on = on,
-            // The uplink's own business.
-            Control::Ack { .. }
-            | Control::Ping { .. }
-            | Control::Resend { .. }
-            | Control::EndsStored { .. } => {}
             Control::AheadSpeed {
                 speed_mps,
                 commanded,
             } => {
-                self.ahead_speed = Some((speed_mps, commanded, Instant::now()));
+                let now = self.host_s(Instant::now());
+                self.robot.on_ahead_speed(speed_mps, commanded, now);
+                Vec::new()
             }
-        }
-    }
-
-    /// A parameter version of the current run: applied between two control steps (the next
-    /// scan uses the whole new set) if it is newer than the one in force, and acknowledged
-    /// once.
-    fn offer_params(&mut self, run: String, version: u32, params: FollowerParams) {
-        match self.versions.offer(version) {
-            Offer::Apply => {
-                self.params = params;
-                if let Some((_, v)) = &mut self.run {
-                    *v = version;
-                }
-                tracing::info!(robot = %self.cfg.robot, run = %run, param_version = version, "parameters applied");
-                self.tell(AgentMsg::ParamsAck { run, version });
-            }
-            Offer::Repeat => {}
-            Offer::Stale { in_force } => {
-                tracing::info!(robot = %self.cfg.robot, run = %run, param_version = version, in_force, "older parameter version ignored");
-            }
-        }
+            // The uplink's own business.
+            Control::Ack { .. }
+            | Control::Ping { .. }
+            | Control::Resend { .. }
+            | Control::EndsStored { .. } => Vec::new(),
+        };
+        self.act(actions).await;
     }
 
     /// The watchdog: no scans on the host's clock stops the robot; a lost mrc is retried.
     async fn on_tick(&mut self) {
-        if self.report.scans > 0 && self.last_scan_host.elapsed() > HOST_SCAN_TIMEOUT {
-            self.stop_blind().await;
-        }
+        let a = self.robot.on_tick(self.host_s(Instant::now()));
+        self.act(a).await;
         self.mrc.ensure().await;
     }
 
@@ -428,6 +369,7 @@ impl FollowerLoop {
         if let Some(u) = self.uplink {
             u.close(Duration::from_secs(2)).await;
         }
+        (self.report.lidar_stops, self.report.lidar_losses) = self.robot.lidar_counts();
         self.report.latency_ms = self.latencies.summary();
         self.report.mrc_reconnects = self.mrc.reconnects;
         self.report
@@ -479,9 +421,12 @@ async fn open(cfg: AgentConfig) -> Result<(FollowerLoop, LidarLink, LidarSource)
         None => (local_logs.spawn(), None),
     };
     // Without a server the follower follows at once; with one it waits to be started.
-    let run = uplink.is_none().then(|| ("local".to_string(), 0));
+    let robot = if uplink.is_none() {
+        RobotLoop::following("local", cfg.params.clone())
+    } else {
+        RobotLoop::new(cfg.params.clone())
+    };
     let lp = FollowerLoop {
-        params: cfg.params.clone(),
         report: AgentReport {
             robot: cfg.robot.clone(),
             ..AgentReport::default()
@@ -491,22 +436,13 @@ async fn open(cfg: AgentConfig) -> Result<(FollowerLoop, LidarLink, LidarSource)
         geometry,
         logs,
         uplink,
-        run,
-        versions: VersionGate::default(),
-        follower: Follower::new(),
-        follower_fresh: true,
+        robot,
         odo: OdometryBuffer::default(),
         clock: ClockMap::default(),
         latencies: LatencyRecorder::new(),
-        last_scan_mrc_s: None,
-        last_scan_host: Instant::now(),
-        stopped_blind: false,
         scan_rate: ScanRate::default(),
         beams_on: false,
-        ahead_speed: None,
-        guard_before: 0,
-        guard_last: None,
-        held: false,
+        epoch: Instant::now(),
     };
     Ok((lp, link, source))
 }

@@ -5,23 +5,21 @@
 //!
 //! # Layout
 //! - [`config`]: what an agent is given and reports, and what both loops share.
-//! - [`follower`]: the follower's loop, one method per event.
+//! - [`follower`]: the follower's runner: its links feed the pure loop
+//!   (`convoy_follower::robot`) and carry out what it decides.
 //! - [`leader`]: the leader's loop; `eyes`: its LiDAR and collision guard.
 //! - [`route`]: the route played as dead-man wheel commands (pure).
-//! - [`versions`]: which parameter version is in force (newer ones only, each acknowledged once).
 
 pub mod config;
 mod eyes;
 pub mod follower;
 pub mod leader;
 pub mod route;
-pub mod versions;
 
 use std::future::Future;
 
-pub use config::{
-    AgentConfig, AgentError, AgentReport, LIDAR_TIMEOUT_S, SERVER_LOSS_STOP, stats_json,
-};
+pub use config::{AgentConfig, AgentError, AgentReport, SERVER_LOSS_STOP, stats_json};
+pub use convoy_follower::robot::LIDAR_TIMEOUT_S;
 pub use convoy_proto::wire::Role;
 
 /// Runs the agent until its work is done (a leader's route) or `shutdown` resolves.
