@@ -10,7 +10,8 @@
 //! - [`steering`]: look-ahead curvature, its filter and the wheel-speed split.
 //! - [`follower`]: the follower state machine (delay buffer, fallback, lost, e-stop) calling the
 //!   above, and the choice between the thesis follower and v2.
-//! - [`guard`]: the collision guard beneath every follower and the leader's route.
+//! - [`guard`]: the collision guard beneath every follower and the leader's route;
+//!   [`route_guard`]: the leader's route through it, as its agent and lockstep both run it.
 //! - [`robot`]: a follower robot's loop (orders, parameter versions, blind stops, the hold, the
 //!   relayed speed's age) as a pure state machine the agent and the lockstep simulator both run;
 //!   [`versions`]: which parameter version is in force.
@@ -24,6 +25,7 @@ pub mod guard;
 pub mod pathfollow;
 pub mod perception;
 pub mod robot;
+pub mod route_guard;
 pub mod steering;
 pub mod tracking;
 pub mod versions;

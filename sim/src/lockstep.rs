@@ -6,13 +6,11 @@ use std::time::Instant;
 
 use convoy_analysis::rundir::OdoSample;
 use convoy_analysis::{BodyDims, RunData, RunSummary};
-use convoy_follower::follower::body_of;
-use convoy_follower::guard::{Body, Guard};
 use convoy_follower::robot::{Action, RobotLoop, ScanIn, Start};
+use convoy_follower::route_guard::RouteGuard;
 use convoy_follower::{Relayed, WheelCommand};
 use convoy_proto::{
-    FollowerParams, FollowerRecord, GuardNote, GuardParams, RangesMm, ScanGeometry, ScanRecord,
-    ScanView,
+    FollowerParams, FollowerRecord, GuardNote, RangesMm, ScanGeometry, ScanRecord, ScanView,
 };
 
 pub use crate::engine::{DT_S, SAMPLES_PER_SCAN};
@@ -141,14 +139,14 @@ pub struct SimOutput {
 /// A leader its guard holds standing this long ends a lockstep run.
 pub const LEADER_HELD_S: f64 = 5.0;
 
-/// The collision guard between the leader's route (its mrc's interpreter) and its wheels, as
-/// the leader's agent runs it: checked on each of the leader's scans with the route's latest
-/// command, told every command written between scans.
+/// The collision guard between the leader's route (its mrc's interpreter) and its wheels, the
+/// one the leader's agent runs (`convoy_follower::route_guard`): checked on each of the
+/// leader's scans with the route's latest command, given every command between scans; the
+/// engine holds the leader's wheels to its limit.
 #[derive(Debug)]
 struct LeaderGuard {
-    guard: Guard,
-    params: Option<GuardParams>,
-    body: Body,
+    guard: RouteGuard,
+    on: bool,
     notes: Vec<GuardNote>,
     held_since_s: Option<f64>,
 }
@@ -172,9 +170,8 @@ impl LeaderGuard {
             _ => cfg.params.clone(),
         };
         Self {
-            guard: Guard::new(),
-            params: params.guard,
-            body: body_of(&params),
+            guard: RouteGuard::new(&params),
+            on: params.guard.is_some(),
             notes: Vec::new(),
             held_since_s: None,
         }
@@ -182,35 +179,34 @@ impl LeaderGuard {
 
     /// The leader's scan at `t_s`: the limit its wheels are held to until the next.
     fn check(&mut self, engine: &mut Engine, t_s: f64, ranges_mm: &mut Vec<u32>, g: &ScanGeometry) {
-        let Some(p) = &self.params else {
+        if !self.on {
             return;
-        };
+        }
         engine.scan(0, ranges_mm);
         let view = ScanView {
             geometry: g,
             ranges_mm,
         };
-        let (l, r) = engine.wanted[0];
-        let proposed = WheelCommand {
-            left_mps: l,
-            right_mps: r,
-        };
-        let out = self.guard.check(t_s, &view, proposed, p, &self.body);
+        let checked = self.guard.on_scan(t_s, &view);
         engine.speed_caps[0] = self.guard.limit_mps();
-        if let Some(n) = out.note {
+        if let Some(n) = checked.note {
             self.notes.push(n);
         }
     }
 
-    /// The command the leader's wheels were given at sample `t_s`.
-    fn commanded(&mut self, engine: &Engine, t_s: f64) {
-        if self.params.is_some() {
-            let (l, r) = engine.robots[0].command();
-            let cmd = WheelCommand {
-                left_mps: l,
-                right_mps: r,
-            };
-            self.guard.commanded(t_s, cmd, &self.body);
+    /// The route's command at sample `t_s`, through the guard as the leader's agent gives it
+    /// (the engine applied the same limit to the wheels).
+    fn drive(&mut self, engine: &Engine, t_s: f64) {
+        if self.on {
+            let (l, r) = engine.wanted[0];
+            let out = self.guard.drive(
+                t_s,
+                WheelCommand {
+                    left_mps: l,
+                    right_mps: r,
+                },
+            );
+            debug_assert_eq!((out.left_mps, out.right_mps), engine.robots[0].command());
         }
     }
 }
@@ -349,7 +345,7 @@ pub fn run(cfg: &SimConfig, mut progress: impl FnMut(Progress)) -> Result<SimOut
             }
         }
         engine.step();
-        leader.commanded(&engine, t);
+        leader.drive(&engine, t);
         // The leader's guard holds it before something on its route: the convoy stops with
         // it, and the run ends there (an operator would end or resume it).
         if leader.held(&engine, t) {
@@ -478,3 +474,6 @@ impl Settle {
 pub fn motorcmds(left_mps: f64, right_mps: f64) -> Statement {
     Statement::motor_cmds(left_mps, right_mps)
 }
+
+#[cfg(test)]
+mod tests;

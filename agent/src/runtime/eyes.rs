@@ -1,11 +1,10 @@
 //! The leader's LiDAR and collision guard: every SMR has its URG, and the leader's scans hold
-//! its route's wheel commands back before anything in its way (`convoy_follower::guard`), as
-//! every follower's do. Without a LiDAR (`--lidar` not given) the leader drives unguarded.
+//! its route's wheel commands back before anything in its way (`convoy_follower::route_guard`,
+//! the pure guard lockstep runs too), as every follower's do. Without a LiDAR (`--lidar` not given) the leader drives unguarded.
 
 use convoy_follower::WheelCommand;
-use convoy_follower::follower::body_of;
-use convoy_follower::guard::{Body, Guard, capped};
-use convoy_proto::{FollowerParams, GuardNote, GuardParams, ScanGeometry, ScanView};
+use convoy_follower::route_guard::{Checked, RouteGuard};
+use convoy_proto::{FollowerParams, GuardNote, ScanGeometry, ScanView};
 use tokio::sync::{mpsc, watch};
 
 use super::config::{AgentConfig, AgentError};
@@ -18,17 +17,9 @@ pub(crate) struct Eyes {
     stop_tx: watch::Sender<bool>,
     task: tokio::task::JoinHandle<()>,
     geometry: ScanGeometry,
-    guard: Guard,
-    body: Body,
-    params: Option<GuardParams>,
-    /// The route's latest wheel command, before the guard.
-    wanted: WheelCommand,
+    guard: RouteGuard,
     /// mrc's clock at the latest odometry sample.
     time_s: f64,
-    /// The LiDAR is away: the route is held at zero until it is back.
-    blind: bool,
-    interventions: u64,
-    last: Option<GuardNote>,
 }
 
 impl Eyes {
@@ -45,63 +36,46 @@ impl Eyes {
         let (tx, scans) = mpsc::channel(2);
         let (stop_tx, stop_rx) = watch::channel(false);
         let task = tokio::spawn(stream_scans(link, source, tx, stop_rx));
-        let mut eyes = Self {
+        Ok(Some(Self {
             scans,
             stop_tx,
             task,
             geometry,
-            guard: Guard::new(),
-            body: Body::smr(),
-            params: None,
-            wanted: WheelCommand::STOP,
+            guard: RouteGuard::new(&cfg.params),
             time_s: 0.0,
-            blind: false,
-            interventions: 0,
-            last: None,
-        };
-        eyes.set_params(&cfg.params);
-        Ok(Some(eyes))
+        }))
     }
 
     /// The guard the run's parameters describe (none when they turn it off).
     pub(crate) fn set_params(&mut self, p: &FollowerParams) {
-        self.params = p.guard;
-        self.body = body_of(p);
+        self.guard.set_params(p);
     }
 
     /// A new route: the guard starts afresh.
     pub(crate) fn restart(&mut self) {
-        self.interventions += self.guard.interventions();
-        self.guard = Guard::new();
-        self.wanted = WheelCommand::STOP;
+        self.guard.restart();
     }
 
     /// Interventions since the agent started, and the latest.
     pub(crate) fn interventions(&self) -> (u64, Option<GuardNote>) {
-        (self.interventions + self.guard.interventions(), self.last)
+        self.guard.interventions()
     }
 
     /// The route's command at mrc time `t_s`, through the guard's limit: what to write.
     pub(crate) fn drive(&mut self, t_s: f64, left_mps: f64, right_mps: f64) -> WheelCommand {
         self.time_s = t_s;
-        self.wanted = WheelCommand {
-            left_mps,
-            right_mps,
-        };
-        let out = if self.blind {
-            WheelCommand::STOP
-        } else {
-            capped(self.wanted, self.guard.limit_mps())
-        };
-        if self.params.is_some() {
-            self.guard.commanded(t_s, out, &self.body);
-        }
-        out
+        self.guard.drive(
+            t_s,
+            WheelCommand {
+                left_mps,
+                right_mps,
+            },
+        )
     }
 
     /// Whether the guard holds the route back now.
     pub(crate) fn holding(&self) -> bool {
-        self.guard.limit_mps().is_some()
+        self.guard.holding()
     }
 
     /// mrc's clock moved on (an odometry sample).
@@ -111,24 +85,17 @@ impl Eyes {
 
     /// A scan: the command to write at once when the guard holds the route back, with its
     /// note.
-    pub(crate) fn on_scan(&mut self, scan: &Scan) -> Option<(WheelCommand, Option<GuardNote>)> {
-        let p = self.params?;
+    pub(crate) fn on_scan(&mut self, scan: &Scan) -> Checked {
         let view = ScanView {
             geometry: &self.geometry,
             ranges_mm: &scan.ranges_mm,
         };
-        let out = self
-            .guard
-            .check(self.time_s, &view, self.wanted, &p, &self.body);
-        if let Some(n) = out.note {
-            self.last = Some(n);
-        }
-        (out.note.is_some() || self.guard.limit_mps().is_some()).then_some((out.command, out.note))
+        self.guard.on_scan(self.time_s, &view)
     }
 
     /// The LiDAR went away (true) or is back: blind, the route is held at zero.
     pub(crate) fn set_blind(&mut self, blind: bool) {
-        self.blind = blind;
+        self.guard.set_blind(blind);
     }
 
     /// The next LiDAR event (never, once the stream has ended).

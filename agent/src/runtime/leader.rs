@@ -312,11 +312,12 @@ async fn on_lidar(
     };
     match ev {
         LidarEvent::Scan(scan, _) => {
-            let Some((cmd, note)) = e.on_scan(&scan) else {
+            let checked = e.on_scan(&scan);
+            let Some(cmd) = checked.command else {
                 return;
             };
             mrc.drive(cmd.left_mps, cmd.right_mps).await;
-            if let Some(n) = note.filter(|n| n.began) {
+            if let Some(n) = checked.note.filter(|n| n.began) {
                 let what = n.describe();
                 tracing::warn!(robot = %cfg.robot, "{what}");
                 record_event(uplink, run, EventKind::Guard, what);
