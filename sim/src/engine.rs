@@ -9,7 +9,9 @@ use crate::dynamics::{Robot, RobotSpec};
 use crate::lidar::{BeamDirections, LidarSpec, scan};
 use crate::rng::Rng;
 use crate::world::{SMR_LIDAR_SILHOUETTE, World, quads_overlap, segment_hits_quad};
-use convoy_proto::smrcl::{Interpreter, Sensors, Statement};
+use convoy_proto::smrcl::{
+    DEADMAN_HOLD_S, Interpreter, Request, Sensors, Statement, drive_requests, stop_requests,
+};
 
 /// mrc's sample period.
 pub const DT_S: f64 = 0.01;
@@ -56,6 +58,27 @@ pub struct Contact {
     pub b: Option<usize>,
 }
 
+/// One line on a command link, for mrc's queue.
+#[derive(Debug, Clone)]
+pub enum Transit {
+    /// `flushcmds`.
+    Flush,
+    Queue(Statement),
+}
+
+impl Transit {
+    fn apply(self, mrc: &mut Interpreter) {
+        match self {
+            Self::Flush => {
+                mrc.flush_cmds();
+            }
+            Self::Queue(st) => {
+                mrc.push(st);
+            }
+        }
+    }
+}
+
 /// The running world.
 #[derive(Debug)]
 pub struct Engine {
@@ -66,7 +89,7 @@ pub struct Engine {
     /// Each robot's mrc: its command queue.
     pub mrc: Vec<Interpreter>,
     /// Statements on their way to each robot's mrc: (sample they arrive at, statement).
-    in_transit: Vec<std::collections::VecDeque<(u64, Statement)>>,
+    in_transit: Vec<std::collections::VecDeque<(u64, Transit)>>,
     link_rngs: Vec<Rng>,
     pub footprint: Footprint,
     /// A forward-speed limit between each robot's mrc and its wheels (a guard's, m/s).
@@ -137,12 +160,47 @@ impl Engine {
     /// Sends `statement` to robot `i`'s mrc over its command link: it joins the queue after
     /// the link's latency and jitter (in whole samples, in the order sent).
     pub fn send(&mut self, i: usize, statement: Statement) {
+        self.send_write(i, [Transit::Queue(statement)]);
+    }
+
+    /// A dead-man wheel command to robot `i`'s mrc in one write: the requests the agent writes
+    /// (`convoy_proto::smrcl::drive_requests`), the speeds at full precision: the four decimals
+    /// the agent's text carries are not modelled (they move no figure beyond seed-to-seed noise,
+    /// but they move them: cross-track means by up to 0.7 mm at seeds 1-3).
+    pub fn drive(&mut self, i: usize, left_mps: f64, right_mps: f64) {
+        self.send_requests(i, drive_requests(left_mps, right_mps, DEADMAN_HOLD_S));
+    }
+
+    /// The agent's stop to robot `i`'s mrc (`stop_requests`: `flushcmds`, `motorcmds 0 0`).
+    pub fn stop(&mut self, i: usize) {
+        self.send_requests(i, stop_requests());
+    }
+
+    /// The queue requests of one write; others (`eval`, `stream`, ...) are not for the queue.
+    fn send_requests(&mut self, i: usize, requests: impl IntoIterator<Item = Request>) {
+        let items = requests.into_iter().filter_map(|r| match r {
+            Request::FlushCmds => Some(Transit::Flush),
+            Request::MotorCmds {
+                left_mps,
+                right_mps,
+            } => Some(Transit::Queue(Statement::motor_cmds(left_mps, right_mps))),
+            Request::Statement { statement, .. } => Some(Transit::Queue(statement)),
+            _ => None,
+        });
+        self.send_write(i, items);
+    }
+
+    /// One write on robot `i`'s command link: everything in it arrives together, after the
+    /// link's latency and one draw of its jitter (in whole samples, in the order sent).
+    fn send_write(&mut self, i: usize, items: impl IntoIterator<Item = Transit>) {
         let Some(robot) = self.robots.get(i) else {
             return;
         };
         let (latency, jitter) = (robot.spec.command_latency_s, robot.spec.command_jitter_s);
         if latency <= 0.0 && jitter <= 0.0 && self.in_transit[i].is_empty() {
-            self.mrc[i].push(statement);
+            for item in items {
+                item.apply(&mut self.mrc[i]);
+            }
             return;
         }
         let delay_s = latency + jitter * self.link_rngs[i].uniform();
@@ -150,15 +208,17 @@ impl Engine {
         if let Some(&(last, _)) = self.in_transit[i].back() {
             at = at.max(last);
         }
-        self.in_transit[i].push_back((at, statement));
+        for item in items {
+            self.in_transit[i].push_back((at, item));
+        }
     }
 
-    /// Statements whose time has come join their mrc's queue.
+    /// What has arrived joins its mrc's queue.
     fn deliver(&mut self) {
         for (queue, mrc) in self.in_transit.iter_mut().zip(&mut self.mrc) {
             while queue.front().is_some_and(|(at, _)| *at <= self.tick) {
-                if let Some((_, st)) = queue.pop_front() {
-                    mrc.push(st);
+                if let Some((_, item)) = queue.pop_front() {
+                    item.apply(mrc);
                 }
             }
         }

@@ -19,7 +19,7 @@ use crate::lidar::LidarSpec;
 use crate::profile::Robots;
 use crate::world::World;
 use convoy_proto::rawscan::passed_on;
-use convoy_proto::smrcl::{ParseError, Statement, parse_program};
+use convoy_proto::smrcl::{ParseError, parse_program};
 
 /// Everything that defines a lockstep run.
 #[derive(Debug, Clone)]
@@ -256,7 +256,7 @@ impl Followers {
             let me = k + 1;
             // The loop's LiDAR-loss stop, on mrc's clock (scans never stop coming here).
             if let Some(Action::Stop(_)) = robot.on_odometry(t_s) {
-                engine.send(me, motorcmds(0.0, 0.0));
+                engine.stop(me);
             }
             engine.scan(me, ranges_mm);
             let pose = engine.robots[me].odom;
@@ -271,8 +271,9 @@ impl Followers {
             }) else {
                 continue;
             };
+            // The dead-man command the agent writes, as mrc reads it.
             let cmd = step.command;
-            engine.send(me, motorcmds(cmd.left_mps, cmd.right_mps));
+            engine.drive(me, cmd.left_mps, cmd.right_mps);
             if cfg.record_inputs {
                 let input = step_input(cfg, t_s, ranges_mm, pose, step.relayed, step.fresh);
                 self.inputs[me].push(input);
@@ -468,11 +469,6 @@ impl Settle {
         }
         t_s - *self.still_since_s.get_or_insert(t_s) >= settle_s
     }
-}
-
-/// The `motorcmds vl vr` statement.
-pub fn motorcmds(left_mps: f64, right_mps: f64) -> Statement {
-    Statement::motor_cmds(left_mps, right_mps)
 }
 
 #[cfg(test)]

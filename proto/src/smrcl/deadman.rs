@@ -3,6 +3,7 @@
 
 use std::fmt::{self, Write};
 
+use super::program::{Motion, Statement};
 use super::session::Request;
 
 /// How long a wheel command runs before mrc's queued zero stops it: over two 10 Hz control
@@ -10,44 +11,57 @@ use super::session::Request;
 /// agent's robot is commanded to stop within a quarter of a second.
 pub const DEADMAN_HOLD_S: f64 = 0.25;
 
-/// Writes the four lines of a dead-man wheel command, each ending in LF, for one write:
-/// `flushcmds` (drops the previous command's wait and zero), `motorcmds vl vr`,
-/// `wait hold_s`, `motorcmds 0 0`.
+/// The four requests of a dead-man wheel command: `flushcmds` (drops the previous command's
+/// wait and zero), `motorcmds vl vr`, `wait hold_s`, `motorcmds 0 0`. What the agent writes
+/// ([`write_drive`]) and what the lockstep simulator's mrc is given, one definition.
+pub fn drive_requests(left_mps: f64, right_mps: f64, hold_s: f64) -> [Request; 4] {
+    [
+        Request::FlushCmds,
+        Request::MotorCmds {
+            left_mps,
+            right_mps,
+        },
+        Request::Statement {
+            line: format!("wait {hold_s}"),
+            statement: Statement::Move {
+                motion: Motion::Wait { seconds: hold_s },
+                speed_mps: None,
+                accel_mps2: None,
+                conditions: Vec::new(),
+            },
+        },
+        ZERO,
+    ]
+}
+
+/// The requests of a stop: `flushcmds`, `motorcmds 0 0`.
+pub fn stop_requests() -> [Request; 2] {
+    [Request::FlushCmds, ZERO]
+}
+
+const ZERO: Request = Request::MotorCmds {
+    left_mps: 0.0,
+    right_mps: 0.0,
+};
+
+/// Writes the four lines of a dead-man wheel command ([`drive_requests`]), each ending in LF,
+/// for one write.
 pub fn write_drive(
     out: &mut impl Write,
     left_mps: f64,
     right_mps: f64,
     hold_s: f64,
 ) -> fmt::Result {
-    writeln!(out, "{}", Request::FlushCmds)?;
-    writeln!(
-        out,
-        "{}",
-        Request::MotorCmds {
-            left_mps,
-            right_mps
-        }
-    )?;
-    writeln!(out, "wait {hold_s}")?;
-    write_zero(out)
+    drive_requests(left_mps, right_mps, hold_s)
+        .iter()
+        .try_for_each(|r| writeln!(out, "{r}"))
 }
 
-fn write_zero(out: &mut impl Write) -> fmt::Result {
-    writeln!(
-        out,
-        "{}",
-        Request::MotorCmds {
-            left_mps: 0.0,
-            right_mps: 0.0
-        }
-    )
-}
-
-/// Writes a stop for one write: `flushcmds` first (so nothing queued runs after it), then
-/// `motorcmds 0 0` (so the wheels are commanded to zero whatever `flushcmds` does to them).
+/// Writes a stop ([`stop_requests`]): the queue flushed, the wheels commanded to zero.
 pub fn write_stop(out: &mut impl Write) -> fmt::Result {
-    writeln!(out, "{}", Request::FlushCmds)?;
-    write_zero(out)
+    stop_requests()
+        .iter()
+        .try_for_each(|r| writeln!(out, "{r}"))
 }
 
 #[cfg(test)]

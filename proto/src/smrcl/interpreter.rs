@@ -118,6 +118,13 @@ impl Interpreter {
         self.v_ref_mps = 0.0;
     }
 
+    /// mrc's answer to a client's `flushcmds`: the queue flushed and a placeholder queued in its
+    /// place (its id is the `IDnn flushed` reply's).
+    pub fn flush_cmds(&mut self) -> u32 {
+        self.flush();
+        self.push(Statement::IgnoreObstacles)
+    }
+
     /// Nothing running and nothing queued.
     pub fn is_done(&self) -> bool {
         self.active.is_none() && self.queue.is_empty()

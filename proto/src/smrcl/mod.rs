@@ -11,7 +11,7 @@ mod plan;
 mod program;
 mod session;
 
-pub use deadman::{DEADMAN_HOLD_S, write_drive, write_stop};
+pub use deadman::{DEADMAN_HOLD_S, drive_requests, stop_requests, write_drive, write_stop};
 pub use fit::{Misfit, first_misfit};
 pub use interpreter::{
     DEFAULT_ACCEL_MPS2, DEFAULT_SPEED_MPS, EVENT_QUEUE_LEN, Interpreter, LOG_CAPACITY, Sensors,

@@ -48,8 +48,7 @@ pub fn handle_line(line: &str, engine: &mut Engine, i: usize, epoch_s: f64) -> A
             let Some(mrc) = engine.mrc.get_mut(i) else {
                 return Action::Reply(Vec::new());
             };
-            mrc.flush();
-            let id = mrc.push(Statement::IgnoreObstacles);
+            let id = mrc.flush_cmds();
             Action::Reply(vec![Reply::Flushed(id).to_string()])
         }
         Request::Logoff => Action::Close(Reply::Ok.to_string()),

@@ -38,3 +38,31 @@ fn without_the_guard_the_leader_drives_into_the_wall() {
     assert!(out.leader_held_s.is_none());
     assert!(!out.contacts.is_empty(), "the check above is not vacuous");
 }
+
+#[test]
+fn a_drive_without_a_newer_one_is_stopped_by_mrc_after_the_hold() {
+    let cfg = SimConfig::new(
+        straight_route(0.3),
+        1,
+        Preset::V2.params(),
+        straight_world(1),
+    );
+    let mut engine = Engine::new(cfg.engine_config());
+    engine.drive(1, 0.2, 0.2);
+    let hold_ticks = (convoy_proto::smrcl::DEADMAN_HOLD_S / DT_S).round() as u64;
+    let mut commanded = Vec::new();
+    for _ in 0..hold_ticks + 5 {
+        engine.step();
+        commanded.push(engine.robots[1].command());
+    }
+    assert_eq!(commanded[0], (0.2, 0.2));
+    assert_eq!(commanded[hold_ticks as usize - 2], (0.2, 0.2));
+    assert_eq!(commanded.last(), Some(&(0.0, 0.0)), "{commanded:?}");
+    // A newer drive flushes the pending zero; a stop is at once.
+    engine.drive(1, 0.1, 0.1);
+    engine.step();
+    assert_eq!(engine.robots[1].command(), (0.1, 0.1));
+    engine.stop(1);
+    engine.step();
+    assert_eq!(engine.robots[1].command(), (0.0, 0.0));
+}
