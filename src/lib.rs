@@ -1,4 +1,5 @@
-//! The wiring the `convoy` commands share: the process's tracing subscriber (`logging`); the
-//! experiments are `convoy-lab`'s.
+//! The wiring the `convoy` commands share: the process's tracing subscriber (`logging`) and a
+//! parameter set from a preset and a file (`params_file`); the experiments are `convoy-lab`'s.
 
 pub mod logging;
+pub mod params_file;

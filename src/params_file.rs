@@ -6,7 +6,7 @@ use anyhow::Context;
 use convoy_proto::{FollowerParams, Preset};
 
 /// The preset's parameters with the file's partial FollowerParams merged over them.
-pub(crate) fn load_params(preset: &str, file: Option<&PathBuf>) -> anyhow::Result<FollowerParams> {
+pub fn load_params(preset: &str, file: Option<&PathBuf>) -> anyhow::Result<FollowerParams> {
     let preset = Preset::from_name(preset)?;
     let overrides = match file {
         Some(path) => {

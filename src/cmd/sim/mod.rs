@@ -1,5 +1,8 @@
 //! `convoy sim`: lockstep simulation with a JSON report and optional run logs.
 
+pub(crate) mod serve;
+pub(crate) mod shared;
+
 use std::io::{IsTerminal, Write};
 use std::path::PathBuf;
 use std::time::Instant;
@@ -14,9 +17,7 @@ use convoy_sim::lockstep::{self, SimConfig};
 use convoy_sim::profile::Robots;
 use convoy_sim::scenario;
 
-use crate::sim_shared::{
-    LidarViaArg, check_time_scale, contact_rows, link_dir, walls_m, write_run_dir,
-};
+use self::shared::{LidarViaArg, check_time_scale, contact_rows, link_dir, walls_m, write_run_dir};
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
 pub(crate) enum Transport {
@@ -29,7 +30,7 @@ pub(crate) enum Transport {
 #[derive(Debug, clap::Subcommand)]
 pub(crate) enum SimSub {
     /// Run the simulated world behind virtual devices and print their endpoints.
-    Serve(crate::sim_serve_cmd::ServeArgs),
+    Serve(serve::ServeArgs),
 }
 
 #[derive(Debug, Args)]
@@ -139,11 +140,11 @@ fn run_lockstep(
 }
 
 /// The preset with the `--params` file applied over it.
-pub(crate) use crate::params_file::load_params;
+pub(crate) use convoy_wiring::params_file::load_params;
 
 pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     if let Some(SimSub::Serve(s)) = &args.serve {
-        return crate::sim_serve_cmd::serve(s);
+        return serve::serve(s);
     }
     let mut cfg = sim_config(args)?;
     // A run directory gets run.mcap, with what every follower saw.

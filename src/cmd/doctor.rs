@@ -9,7 +9,7 @@ use convoy_agent::doctor::{self, Check};
 use convoy_agent::lidar::LidarSource;
 use convoy_agent::runtime::Role;
 
-use crate::agent_cmd::{RoleArg, read_file};
+use crate::cmd::agent::{RoleArg, read_file};
 
 #[derive(Debug, Args)]
 pub(crate) struct DoctorArgs {

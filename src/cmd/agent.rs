@@ -204,7 +204,7 @@ fn uplink(s: &Settings) -> anyhow::Result<Option<UplinkConfig>> {
 
 pub(crate) fn run(args: &AgentArgs) -> anyhow::Result<()> {
     let s = settings(args)?;
-    let params = crate::params_file::load_params(&s.preset, s.params.as_ref())?;
+    let params = convoy_wiring::params_file::load_params(&s.preset, s.params.as_ref())?;
     let route = match (&s.route, s.role) {
         (Some(r), _) if r == "thesis" => Some(convoy_proto::smrcl::THESIS_ROUTE.to_string()),
         (Some(file), _) => Some(

@@ -38,7 +38,7 @@ pub(crate) struct BenchServerArgs {
     estops: usize,
     /// The server's store: a PostgreSQL URL (`scripts/dev-postgres.sh` prints one); without
     /// it, SQLite in a temporary data directory.
-    #[arg(long, value_parser = crate::server_cmd::store_url)]
+    #[arg(long, value_parser = crate::cmd::server::store_url)]
     store: Option<convoy_server::store::StoreUrl>,
     /// Server processes on the one --store (PostgreSQL), the load agents split between them
     /// in turn; e-stops are pressed on the first.

@@ -15,7 +15,7 @@ use convoy_analysis::run::{BodyDims, RobotRun, RunData, RunSummary};
 use convoy_analysis::rundir::RunMeta;
 use convoy_sim::lockstep::SimOutput;
 
-use crate::sim_shared::{
+use super::shared::{
     LidarViaArg, check_time_scale, contact_rows, link_dir, walls_m, write_run_dir,
 };
 

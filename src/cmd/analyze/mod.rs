@@ -1,12 +1,14 @@
 //! `convoy analyze`: reports from a run directory or an overhead-video CSV.
 
+pub(crate) mod odometry;
+
 use std::path::PathBuf;
 
 use anyhow::Context;
 use clap::Subcommand;
 use convoy_analysis::{report, rundir, video};
 
-use crate::odometry_cmd::OdometryMethod;
+use odometry::OdometryMethod;
 
 #[derive(Debug, Subcommand)]
 pub(crate) enum AnalyzeCmd {
@@ -85,7 +87,7 @@ pub(crate) fn run(cmd: &AnalyzeCmd) -> anyhow::Result<()> {
             method,
             order,
             json,
-        } => crate::odometry_cmd::run(dir, *method, order, *json)?,
+        } => odometry::run(dir, *method, order, *json)?,
         AnalyzeCmd::Run { dir, json } => {
             let (meta, run) = rundir::read_dir(dir)?;
             let r = report::compute(&run);

@@ -26,11 +26,11 @@ pub(crate) struct FidelityArgs {
 pub(crate) fn run(args: &FidelityArgs) -> anyhow::Result<()> {
     let ex = Experiment {
         real: args.real.clone(),
-        lab: crate::sim_cmd::load_lab(&args.robots)?,
+        lab: crate::cmd::sim::load_lab(&args.robots)?,
         robots_name: args.robots.clone(),
         seeds: args.seeds,
-        thesis: crate::params_file::load_params("thesis", None)?,
-        unscaled: crate::params_file::load_params("thesis-unscaled", None)?,
+        thesis: convoy_wiring::params_file::load_params("thesis", None)?,
+        unscaled: convoy_wiring::params_file::load_params("thesis-unscaled", None)?,
     };
     let out = fidelity::run(&ex)?;
     if args.json {

@@ -52,12 +52,12 @@ pub(crate) fn run(cmd: &SweepCmd) -> anyhow::Result<()> {
     let mut base = SimConfig::new(
         scenario::THESIS_ROUTE.to_string(),
         followers,
-        crate::params_file::load_params(&args.preset, None)?,
+        convoy_wiring::params_file::load_params(&args.preset, None)?,
         scenario::thesis_world(followers),
     );
     base.ids = args.ids.clone();
     base.robots = Robots::Lab {
-        lab: Box::new(crate::sim_cmd::load_lab(&args.robots)?),
+        lab: Box::new(crate::cmd::sim::load_lab(&args.robots)?),
         spread: false,
     };
     let one_core_s = if args.speedup {

@@ -46,7 +46,7 @@ struct Sample {
 }
 
 fn sample() -> anyhow::Result<Sample> {
-    let (_, out) = crate::bench_record_cmd::thesis_run()?;
+    let (_, out) = super::record::thesis_run()?;
     let odometry = out.odometry[1]
         .iter()
         .map(|o| OdometryRecord {

@@ -52,7 +52,7 @@ fn choice(args: &ReplayArgs) -> anyhow::Result<(ParamsChoice, String)> {
         (None, None) => (ParamsChoice::Recorded, "recorded".into()),
         (preset, file) => {
             let name = preset.as_deref().unwrap_or("thesis");
-            let p = crate::params_file::load_params(name, file.as_ref())?;
+            let p = convoy_wiring::params_file::load_params(name, file.as_ref())?;
             let what = match file {
                 Some(f) => format!("{} over preset {name}", f.display()),
                 None => format!("preset {name}"),

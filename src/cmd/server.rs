@@ -271,7 +271,7 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
         println!("convoy server on http://{addr}");
         println!("dashboard: http://{addr}/ (sign in with a token from `convoy server token add NAME --role ROLE`)");
         if let Some(bind) = &args.metrics_bind {
-            crate::server_cmd::metrics_on(bind, &state).await?;
+            crate::cmd::server::metrics_on(bind, &state).await?;
         }
         let fox = (args.foxglove_port, args.foxglove_max_clients);
         foxglove_on(&state, &args.foxglove_bind, fox).await?;

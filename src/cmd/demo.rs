@@ -111,10 +111,10 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
             .await
             .with_context(|| format!("port {} is busy or not allowed; try --port", args.port))?;
         if let Some(bind) = &args.metrics_bind {
-            crate::server_cmd::metrics_on(bind, &state).await?;
+            crate::cmd::server::metrics_on(bind, &state).await?;
         }
         let fox = (args.foxglove_port, args.foxglove_max_clients);
-        crate::server_cmd::foxglove_on(&state, &args.foxglove_bind, fox).await?;
+        crate::cmd::server::foxglove_on(&state, &args.foxglove_bind, fox).await?;
         let server = tokio::spawn(convoy_server::serve(
             listener,
             state.clone(),
