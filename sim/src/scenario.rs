@@ -183,6 +183,80 @@ pub fn straight_world(followers: usize) -> World {
     }
 }
 
+/// The walls a route runs between, as the command line names them.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum WorldKind {
+    /// [`thesis_world`]: the doorway, the corridor, walls near the legs.
+    Thesis,
+    /// A hall: [`straight_world`], or [`loop_world`] around a loop.
+    Hall,
+}
+
+/// A leader's route (SMR-CL) and the walls around it.
+#[derive(Debug, Clone)]
+pub struct Scene {
+    pub route: String,
+    pub world: World,
+    /// The loop's length when the route is one.
+    pub loop_m: Option<f64>,
+}
+
+/// Why a route name does not give a scene.
+#[derive(Debug, thiserror::Error)]
+pub enum SceneError {
+    #[error("{0}: expected loop:LENGTH_M, e.g. loop:40, or loop:auto")]
+    LoopLength(String),
+    #[error("{0}")]
+    Loop(String),
+    #[error("{0}: not `thesis`, `straight`, `loop:LENGTH_M` or a readable SMR-CL file ({1})")]
+    File(String, std::io::Error),
+}
+
+/// The route a name gives (`thesis`, `straight` at `leader_speed_mps`, `loop:LENGTH_M`,
+/// `loop:auto` sized for the line, or an SMR-CL file) and its world: `world`, or the route's
+/// own (the thesis world for the thesis route and files, a hall otherwise).
+pub fn scene(
+    route: &str,
+    followers: usize,
+    leader_speed_mps: f64,
+    world: Option<WorldKind>,
+) -> Result<Scene, SceneError> {
+    let mut loop_m = None;
+    let (text, default_world) = match route {
+        "thesis" => (THESIS_ROUTE.to_string(), WorldKind::Thesis),
+        "straight" => (straight_route(leader_speed_mps), WorldKind::Hall),
+        r if r.starts_with("loop:") => {
+            let len = &r["loop:".len()..];
+            let length_m = if len == "auto" {
+                loop_length_for(followers)
+            } else {
+                len.parse::<f64>()
+                    .map_err(|_| SceneError::LoopLength(r.to_string()))?
+            };
+            loop_m = Some(length_m);
+            (
+                loop_route(length_m).map_err(SceneError::Loop)?,
+                WorldKind::Hall,
+            )
+        }
+        file => {
+            let text =
+                std::fs::read_to_string(file).map_err(|e| SceneError::File(file.to_string(), e))?;
+            (text, WorldKind::Thesis)
+        }
+    };
+    let world = match (world.unwrap_or(default_world), loop_m) {
+        (WorldKind::Thesis, _) => thesis_world(followers),
+        (WorldKind::Hall, Some(length_m)) => loop_world(followers, length_m),
+        (WorldKind::Hall, None) => straight_world(followers),
+    };
+    Ok(Scene {
+        route: text,
+        world,
+        loop_m,
+    })
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -194,6 +268,27 @@ mod tests {
         assert!(loop_route(3.0).is_err());
         assert!(loop_route(f64::NAN).is_err());
         assert!(loop_length_for(20) > 20.0 * START_SPACING_M);
+    }
+
+    #[test]
+    fn route_names_give_their_scenes_and_bad_ones_say_why() {
+        let loop_auto = scene("loop:auto", 20, 0.3, None).unwrap();
+        assert_eq!(loop_auto.loop_m, Some(loop_length_for(20)));
+        let thesis = scene("thesis", 3, 0.3, None).unwrap();
+        assert_eq!(thesis.route, THESIS_ROUTE);
+        assert_eq!(thesis.world.walls.len(), thesis_world(3).walls.len());
+        let hall = scene("thesis", 3, 0.3, Some(WorldKind::Hall)).unwrap();
+        assert_eq!(hall.world.walls.len(), straight_world(3).walls.len());
+        let bad = scene("loop:far", 3, 0.3, None).unwrap_err().to_string();
+        assert!(bad.contains("loop:far: expected loop:LENGTH_M"), "{bad}");
+        assert!(matches!(
+            scene("loop:3", 3, 0.3, None),
+            Err(SceneError::Loop(_))
+        ));
+        let missing = scene("/no/such/route.smr", 3, 0.3, None)
+            .unwrap_err()
+            .to_string();
+        assert!(missing.contains("not `thesis`"), "{missing}");
     }
 
     #[test]

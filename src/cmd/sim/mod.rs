@@ -315,38 +315,13 @@ fn sim_config(args: &SimArgs) -> anyhow::Result<SimConfig> {
     if args.no_guard {
         params.guard = None;
     }
-    let mut loop_m = None;
-    let (route, default_world) = match args.route.as_str() {
-        "thesis" => (scenario::THESIS_ROUTE.to_string(), WorldKind::Thesis),
-        "straight" => (scenario::straight_route(args.leader_speed), WorldKind::Hall),
-        r if r.starts_with("loop:") => {
-            let len = &r["loop:".len()..];
-            let length_m = if len == "auto" {
-                scenario::loop_length_for(args.followers)
-            } else {
-                len.parse::<f64>().map_err(|_| {
-                    anyhow::anyhow!(
-                        "--route {r}: expected loop:LENGTH_M, e.g. loop:40, or loop:auto"
-                    )
-                })?
-            };
-            let route =
-                scenario::loop_route(length_m).map_err(|e| anyhow::anyhow!("--route {e}"))?;
-            loop_m = Some(length_m);
-            (route, WorldKind::Hall)
-        }
-        file => {
-            let text = std::fs::read_to_string(file).with_context(|| {
-                format!("--route {file}: not `thesis`, `straight` or a readable SMR-CL file")
-            })?;
-            (text, WorldKind::Thesis)
-        }
-    };
-    let world = match (args.world.unwrap_or(default_world), loop_m) {
-        (WorldKind::Thesis, _) => scenario::thesis_world(args.followers),
-        (WorldKind::Hall, Some(length_m)) => scenario::loop_world(args.followers, length_m),
-        (WorldKind::Hall, None) => scenario::straight_world(args.followers),
-    };
+    let world_kind = args.world.map(|w| match w {
+        WorldKind::Thesis => scenario::WorldKind::Thesis,
+        WorldKind::Hall => scenario::WorldKind::Hall,
+    });
+    let scenario::Scene { route, world, .. } =
+        scenario::scene(&args.route, args.followers, args.leader_speed, world_kind)
+            .map_err(|e| anyhow::anyhow!("--route {e}"))?;
     let margin_m = params.guard.map_or(0.0, |g| g.margin_m);
     let start = scenario::start_line(args.followers)[0];
     scenario::check_route_fits(&route, start, &world, margin_m)
