@@ -50,6 +50,32 @@ pub fn sim_json(route: &str, followers: usize, preset: &str, extra: &[&str]) -> 
     convoy_json(&args)
 }
 
+/// What `convoy sim --route ROUTE --followers N --preset PRESET --json` reports, from the
+/// library calls the command makes (the scene, the lockstep run, the report) without the
+/// binary; `tweak` sets what the flags would (`--seed`, `--no-relay`, an occlusion, ...).
+pub fn lockstep_report(
+    route: &str,
+    followers: usize,
+    params: convoy_proto::FollowerParams,
+    leader_speed_mps: f64,
+    tweak: impl FnOnce(&mut convoy_sim::lockstep::SimConfig),
+) -> Value {
+    use convoy_sim::lockstep::{self, SimConfig};
+    let scene = convoy_sim::scenario::scene(route, followers, leader_speed_mps, None)
+        .unwrap_or_else(|e| panic!("{e}"));
+    let mut cfg = SimConfig::new(scene.route, followers, params, scene.world);
+    tweak(&mut cfg);
+    let out = lockstep::run(&cfg, |_| {}).unwrap_or_else(|e| panic!("{e}"));
+    let mut json =
+        serde_json::to_value(convoy_analysis::report::compute(&out.run)).unwrap_or_default();
+    if let Some(o) = json.as_object_mut() {
+        let leader = out.leader_guard.iter().filter(|n| n.began).count();
+        o.insert("leader_guard_interventions".into(), leader.into());
+        o.insert("leader_held_by_guard_s".into(), out.leader_held_s.into());
+    }
+    json
+}
+
 pub fn f(v: &Value, path: &[&str]) -> f64 {
     let mut cur = v;
     for p in path {

@@ -2,37 +2,27 @@
 
 use crate::common;
 
-use common::{convoy, convoy_json, f, sim_json, temp_dir};
+use common::{convoy, convoy_json, f, lockstep_report, sim_json, temp_dir};
+use convoy_proto::Preset;
 
 /// Mean e[0] the thesis measured behind a 0.2 m/s leader (section 6.1.2).
 const THESIS_E0_M: f64 = 0.2217;
 
-/// `convoy sim --json` of one follower behind a leader on the 20 m straight.
-fn straight(preset: &str, speed_mps: &str) -> serde_json::Value {
-    convoy_json(&[
-        "sim",
-        "--route",
-        "straight",
-        "--followers",
-        "1",
-        "--preset",
-        preset,
-        "--leader-speed",
-        speed_mps,
-        "--json",
-    ])
+/// What `convoy sim --json` reports of one follower behind a leader on the 20 m straight.
+fn straight(preset: Preset, speed_mps: f64) -> serde_json::Value {
+    lockstep_report("straight", 1, preset.params(), speed_mps, |_| {})
 }
 
 #[test]
 fn straight_line_steady_error_matches_the_thesis_and_scales_with_speed() {
-    let slow = straight("thesis", "0.2");
+    let slow = straight(Preset::Thesis, 0.2);
     let e_slow = f(&slow["followers"][0], &["e0_m", "steady_mean"]);
     assert!(
         (e_slow - THESIS_E0_M).abs() <= 0.15 * THESIS_E0_M,
         "steady e0 {e_slow} vs {THESIS_E0_M}"
     );
 
-    let fast = straight("thesis", "0.3");
+    let fast = straight(Preset::Thesis, 0.3);
     let e_fast = f(&fast["followers"][0], &["e0_m", "steady_mean"]);
     let ratio = e_fast / e_slow;
     // No integral action: the error is proportional to the speed, 0.3 / 0.2 = 1.5.
@@ -48,10 +38,10 @@ fn straight_line_steady_error_matches_the_thesis_and_scales_with_speed() {
 
 #[test]
 fn unscaled_controller_oscillates_between_the_clamps() {
-    let r = straight("thesis-unscaled", "0.2");
+    let r = straight(Preset::ThesisUnscaled, 0.2);
     let sat = f(&r["followers"][0], &["saturated_fraction"]);
     assert!(sat >= 0.5, "saturated_fraction {sat}");
-    let scaled = straight("thesis", "0.2");
+    let scaled = straight(Preset::Thesis, 0.2);
     let sat_scaled = f(&scaled["followers"][0], &["saturated_fraction"]);
     assert!(
         sat_scaled < 0.2,
@@ -156,18 +146,8 @@ fn thesis_route_with_three_followers_and_logs_that_analyze_back() {
 
 #[test]
 fn same_seed_same_run() {
-    let args = [
-        "sim",
-        "--route",
-        "straight",
-        "--followers",
-        "2",
-        "--seed",
-        "7",
-        "--json",
-    ];
-    let mut a = convoy_json(&args);
-    let mut b = convoy_json(&args);
+    let run = || lockstep_report("straight", 2, Preset::Thesis.params(), 0.3, |c| c.seed = 7);
+    let (mut a, mut b) = (run(), run());
     a["wall_seconds"] = 0.into();
     b["wall_seconds"] = 0.into();
     assert_eq!(a, b);

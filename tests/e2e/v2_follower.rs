@@ -1,10 +1,16 @@
-//! Preset v2 against the thesis preset in lockstep: on the leader's path, exact spacing on a
+//! Preset v2 against the thesis preset in lockstep, through the library calls `convoy sim` makes: on the leader's path, exact spacing on a
 //! straight, errors that shrink down a short line, a ten-robot line with and without the relayed
 //! speed, and a hidden predecessor survived.
 
 use crate::common;
 
-use common::{f, sim_json};
+use common::{f, lockstep_report};
+use convoy_proto::{FollowerParams, Preset};
+use convoy_sim::lockstep::Occlusion;
+
+fn v2() -> FollowerParams {
+    Preset::V2.params()
+}
 
 fn cross_track(r: &serde_json::Value) -> Vec<f64> {
     r["followers"]
@@ -15,8 +21,8 @@ fn cross_track(r: &serde_json::Value) -> Vec<f64> {
 
 #[test]
 fn v2_stays_on_the_leaders_path_where_the_thesis_cuts_corners() {
-    let run = |preset: &str| sim_json("thesis", 3, preset, &["--seed", "4"]);
-    let (thesis, v2) = (run("thesis"), run("v2"));
+    let run = |p: Preset| lockstep_report("thesis", 3, p.params(), 0.3, |c| c.seed = 4);
+    let (thesis, v2) = (run(Preset::Thesis), run(Preset::V2));
     assert_eq!(v2["completed"], true);
     assert_eq!(v2["collisions"], 0);
     let (ct_thesis, ct_v2) = (cross_track(&thesis), cross_track(&v2));
@@ -43,8 +49,8 @@ fn v2_stays_on_the_leaders_path_where_the_thesis_cuts_corners() {
 
 #[test]
 fn v2_holds_the_time_headway_gap_on_a_straight() {
-    for speed in ["0.2", "0.4"] {
-        let r = sim_json("straight", 2, "v2", &["--leader-speed", speed]);
+    for speed in [0.2, 0.4] {
+        let r = lockstep_report("straight", 2, v2(), speed, |_| {});
         assert_eq!(r["completed"], true);
         for x in r["followers"].as_array().into_iter().flatten() {
             let e = f(x, &["spacing_error_m", "steady_mean"]);
@@ -69,8 +75,12 @@ fn ten_followers_finish_the_route_and_the_relayed_speed_shrinks_their_spacing_er
     // The relay's own effect, without the guard: with ten the route brings followers 6-10
     // past robots of the line where it crosses itself, and their guards each hold them once
     // (0.2 m of spacing error, measured 2026-12-24), which says nothing of the relay.
-    let run = |extra: &[&str]| sim_json("thesis", 10, "v2", &[extra, &["--no-guard"]].concat());
-    let (relayed, lidar) = (run(&[]), run(&["--no-relay"]));
+    let run = |relay: bool| {
+        let mut p = v2();
+        p.guard = None;
+        lockstep_report("thesis", 10, p, 0.3, |c| c.relay = relay)
+    };
+    let (relayed, lidar) = (run(true), run(false));
     for r in [&relayed, &lidar] {
         assert_eq!(
             r["standstill_overlaps"],
@@ -98,7 +108,7 @@ fn ten_followers_finish_the_route_and_the_relayed_speed_shrinks_their_spacing_er
 
 #[test]
 fn twenty_followers_are_told_they_do_not_fit_the_thesis_route() {
-    let r = sim_json("thesis", 20, "v2", &[]);
+    let r = lockstep_report("thesis", 20, v2(), 0.3, |_| {});
     // Standing behind the leader at the standstill gap, the first follower would stand where
     // the twentieth does (the last leg crosses the up leg 14.8 m of path before the end).
     let pairs: Vec<(u64, u64)> = r["standstill_overlaps"]
@@ -117,7 +127,13 @@ fn twenty_followers_are_told_they_do_not_fit_the_thesis_route() {
 
 #[test]
 fn a_hidden_predecessor_slows_the_follower_which_then_resumes() {
-    let r = sim_json("thesis", 2, "v2", &["--occlude", "1@20+1"]);
+    let r = lockstep_report("thesis", 2, v2(), 0.3, |c| {
+        c.occlusion = Some(Occlusion {
+            follower: 1,
+            start_s: 20.0,
+            duration_s: 1.0,
+        });
+    });
     assert_eq!(r["completed"], true);
     assert_eq!(r["collisions"], 0);
     let first = &r["followers"][0];
