@@ -146,7 +146,7 @@ fn thesis_route_with_three_followers_and_logs_that_analyze_back() {
 
 #[test]
 fn same_seed_same_run() {
-    let run = || lockstep_report("straight", 2, Preset::Thesis.params(), 0.3, |c| c.seed = 7);
+    let run = || lockstep_report("straight", 2, Preset::Thesis.params(), 0.2, |c| c.seed = 7);
     let (mut a, mut b) = (run(), run());
     a["wall_seconds"] = 0.into();
     b["wall_seconds"] = 0.into();
