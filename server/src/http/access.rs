@@ -245,7 +245,7 @@ pub async fn login(
     };
     let now = convoy_proto::clock::unix_now_s();
     let id = s.sessions.create(&s.store, &who.name, now).await?;
-    crate::services::audit::record(&s, &who, None, "login", String::new()).await;
+    crate::services::audit::record(s.store(), &who, None, "login", String::new()).await;
     let mut res = Json(who).into_response();
     res.headers_mut()
         .insert(SET_COOKIE, cookie(&id, SESSION_TTL_S, s.secure_cookie)?);

@@ -74,7 +74,7 @@ pub async fn robot_file(
     State(s): State<Shared>,
     Path((id, robot, file)): Path<(String, String, String)>,
 ) -> Result<Response, ApiError> {
-    let run = runs::find_run(&s, &id).await?;
+    let run = runs::find_run(s.store(), &id).await?;
     if !run.order.contains(&robot) {
         return Err(ApiError::NotFound(format!(
             "robot {robot} is not in run {id}"
@@ -89,8 +89,8 @@ pub async fn robot_file(
     Ok(attachment(&file, mime, text.into_bytes()))
 }
 
-async fn events_text(s: &Shared, id: &str) -> Result<String, ApiError> {
-    Ok(s.store
+async fn events_text(store: &Store, id: &str) -> Result<String, ApiError> {
+    Ok(store
         .events(Some(id.to_string()))
         .await?
         .into_iter()
@@ -103,14 +103,14 @@ async fn events_text(s: &Shared, id: &str) -> Result<String, ApiError> {
     responses((status = 200, content_type = "application/x-ndjson", body = String),
         (status = 401, body = crate::model::ErrorBody), (status = 404, body = crate::model::ErrorBody)))]
 pub async fn events_jsonl(
-    State(s): State<Shared>,
+    State(store): State<Store>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    runs::find_run(&s, &id).await?;
+    runs::find_run(&store, &id).await?;
     Ok(attachment(
         "events.jsonl",
         "application/x-ndjson",
-        events_text(&s, &id).await?.into_bytes(),
+        events_text(&store, &id).await?.into_bytes(),
     ))
 }
 
@@ -169,9 +169,12 @@ async fn download_state(
 
 /// `run.json`: order, route, parameter history, clock offsets, and the records state the
 /// download was made in.
-pub async fn run_json(s: &Shared, run: &RunRow, records: &RecordsState) -> Result<Value, ApiError> {
-    let offsets: serde_json::Map<String, Value> = s
-        .store
+pub async fn run_json(
+    store: &Store,
+    run: &RunRow,
+    records: &RecordsState,
+) -> Result<Value, ApiError> {
+    let offsets: serde_json::Map<String, Value> = store
         .robots()
         .await?
         .into_iter()
@@ -181,7 +184,7 @@ pub async fn run_json(s: &Shared, run: &RunRow, records: &RecordsState) -> Resul
     Ok(json!({
         "id": run.id, "state": run.state, "order": run.order, "route": runs::route_text(&run.route),
         "preset": run.preset, "created_at": run.created_at, "started_at": run.started_at, "finished_at": run.finished_at,
-        "params_history": s.store.params_history(run.id.clone()).await?, "clock_offsets_s": offsets,
+        "params_history": store.params_history(run.id.clone()).await?, "clock_offsets_s": offsets,
         "records": RecordsView::from(records.clone()),
     }))
 }
@@ -229,17 +232,20 @@ pub async fn logs_zip(
     Path(id): Path<String>,
     q: Result<Query<DownloadQuery>, QueryRejection>,
 ) -> Result<Response, ApiError> {
-    let run = runs::find_run(&s, &id).await?;
+    let run = runs::find_run(s.store(), &id).await?;
     let state = download_state(&s, &run, q).await?;
-    let run = runs::find_run(&s, &id).await?;
+    let run = runs::find_run(s.store(), &id).await?;
     let head = vec![
         (
             "run.json",
-            serde_json::to_string_pretty(&run_json(&s, &run, &state).await?)
+            serde_json::to_string_pretty(&run_json(s.store(), &run, &state).await?)
                 .unwrap_or_default()
                 .into_bytes(),
         ),
-        ("events.jsonl", events_text(&s, &id).await?.into_bytes()),
+        (
+            "events.jsonl",
+            events_text(s.store(), &id).await?.into_bytes(),
+        ),
     ];
     let plan = recording::plan(&s, &run).await?;
     let mut merge = RunMerge::new(s.store.clone(), &plan, tokio::runtime::Handle::current());
@@ -281,7 +287,7 @@ pub async fn logs_zip(
 /// is placed on the start line: the leader at the origin, each follower where its first LiDAR
 /// fix of the robot ahead puts it. Times are moved onto the server's clock by the offsets.
 pub async fn analysis_data(s: &Shared, run: &RunRow) -> Result<RunData, ApiError> {
-    let (_, params): (u32, FollowerParams) = runs::current_params(s, &run.id, None).await?;
+    let (_, params): (u32, FollowerParams) = runs::current_params(s.store(), &run.id, None).await?;
     let rec = recording::recording(s, run).await?;
     let mut robots: Vec<RobotRun> = rec
         .robots
@@ -351,9 +357,9 @@ pub async fn run_mcap(
     Path(id): Path<String>,
     q: Result<Query<DownloadQuery>, QueryRejection>,
 ) -> Result<Response, ApiError> {
-    let run = runs::find_run(&s, &id).await?;
+    let run = runs::find_run(s.store(), &id).await?;
     let state = download_state(&s, &run, q).await?;
-    let run = runs::find_run(&s, &id).await?;
+    let run = runs::find_run(s.store(), &id).await?;
     let plan = recording::plan(&s, &run).await?;
     let mut merge = RunMerge::new(s.store.clone(), &plan, tokio::runtime::Handle::current());
     let body = body_pipe::pipe(format!("{id}/run.mcap"), move |out| {
@@ -378,7 +384,7 @@ pub async fn analysis(
     State(s): State<Shared>,
     Path(id): Path<String>,
 ) -> Result<Response, ApiError> {
-    let run = runs::find_run(&s, &id).await?;
+    let run = runs::find_run(s.store(), &id).await?;
     let data = analysis_data(&s, &run).await?;
     Ok(axum::Json(
         json!({"source": "odometry aligned at the start line", "report": report::compute(&data)}),

@@ -104,7 +104,7 @@ pub async fn playback(
     State(s): State<Shared>,
     Path(id): Path<String>,
 ) -> Result<Json<Playback>, ApiError> {
-    let run = runs::find_run(&s, &id).await?;
+    let run = runs::find_run(s.store(), &id).await?;
     let rec = recording::recording(&s, &run).await?;
     let t0 = rec
         .robots

@@ -5,12 +5,18 @@
 use convoy_proto::wire::EventKind;
 
 use crate::rules::tokens::Principal;
-use crate::state::Shared;
 use crate::store::EventRow;
+use crate::store::Store;
 
 /// Records `action` by `who` (on `run`, or the hall). The log line is written even when the
 /// store cannot take the event (disk full), so nothing done goes unrecorded.
-pub async fn record(s: &Shared, who: &Principal, run: Option<&str>, action: &str, detail: String) {
+pub async fn record(
+    store: &Store,
+    who: &Principal,
+    run: Option<&str>,
+    action: &str,
+    detail: String,
+) {
     tracing::info!(target: "convoy::audit", by = %who.name, role = %who.role, action, run = run.unwrap_or("-"), detail = %detail, "audit");
     let text = if detail.is_empty() {
         action.to_string()
@@ -18,7 +24,7 @@ pub async fn record(s: &Shared, who: &Principal, run: Option<&str>, action: &str
         format!("{action}: {detail}")
     };
     let event = EventRow::new(run.map(String::from), EventKind::Audit, text).by(who.name.clone());
-    if let Err(e) = s.store.add_event(event).await {
+    if let Err(e) = store.add_event(event).await {
         tracing::error!(target: "convoy::audit", by = %who.name, action, error = %e, "audit event not stored");
     }
 }

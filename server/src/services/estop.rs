@@ -208,7 +208,7 @@ async fn abort_running(s: &Shared, detail: &str, by: &str, now: f64) -> Vec<Stri
         if let Err(e) = s.store.add_event(event).await {
             tracing::error!(run = %id, error = %e, "e-stop event not stored");
         }
-        match crate::services::runs::find_run(s, id).await {
+        match crate::services::runs::find_run(s.store(), id).await {
             Ok(run) => {
                 if let Err(e) = crate::services::runs::set_state(s, &run, RunState::Aborted).await {
                     tracing::error!(run = %id, error = %e, "run not marked aborted");
@@ -355,7 +355,7 @@ pub async fn clear(s: &Shared, who: &Principal) -> Result<Latch, EstopError> {
             unconfirmed.join(", ")
         }
     );
-    crate::services::audit::record(s, who, None, "clear e-stop", detail).await;
+    crate::services::audit::record(s.store(), who, None, "clear e-stop", detail).await;
     s.hub.publish(&LiveMsg::Estop {
         robots: Vec::new(),
         latch: None,

@@ -235,11 +235,13 @@ fn flatten(prefix: &str, v: &Value, out: &mut Vec<Parameter>) {
 /// The running runs' parameters in force, flattened.
 async fn current(state: &Arc<AppState>) -> Vec<Parameter> {
     let mut out = Vec::new();
-    let Ok(runs) = crate::services::runs::running_runs(state).await else {
+    let Ok(runs) = crate::services::runs::running_runs(state.store()).await else {
         return out;
     };
     for run in runs {
-        if let Ok((_, p)) = crate::services::runs::current_params(state, &run.id, None).await {
+        if let Ok((_, p)) =
+            crate::services::runs::current_params(state.store(), &run.id, None).await
+        {
             let v: Value = serde_json::to_value::<&FollowerParams>(&p).unwrap_or(Value::Null);
             flatten(&run.id, &v, &mut out);
         }

@@ -248,7 +248,7 @@ pub async fn wait_complete(
     let deadline = tokio::time::Instant::now()
         + std::time::Duration::from_secs_f64(wait_s.clamp(0.0, HOLD_MAX_S));
     loop {
-        let run = crate::services::runs::find_run(s, &run.id).await?;
+        let run = crate::services::runs::find_run(s.store(), &run.id).await?;
         let state = of_run(s, &run).await?;
         // A run still going (or never started) is not whole within a hold: answered at once.
         if state.is_complete() || !run.state.is_over() || tokio::time::Instant::now() >= deadline {

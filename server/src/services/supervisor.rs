@@ -78,7 +78,7 @@ async fn abort_abandoned(s: &Shared) {
             "{robot} has been offline for {:.0} s",
             s.offline_abort.as_secs_f64()
         );
-        if let Ok(run) = find_run(s, &id).await {
+        if let Ok(run) = find_run(s.store(), &id).await {
             abort(s, &run, &reason).await;
         }
     }
@@ -110,7 +110,7 @@ async fn adopt(s: &Shared, robot: &str, id: &str) {
     if known {
         return;
     }
-    match find_run(s, id).await {
+    match find_run(s.store(), id).await {
         Ok(run) if run.state == RunState::Running && run.order.iter().any(|r| r == robot) => {
             tracing::info!(run = %run.id, robot, "run taken over from another replica");
             if let Ok(mut r) = s.running.lock() {
@@ -142,7 +142,7 @@ pub async fn reconcile(
             .collect()
     };
     for id in ids {
-        let Ok(run) = find_run(s, &id).await else {
+        let Ok(run) = find_run(s.store(), &id).await else {
             continue;
         };
         let leader = run.order.first().is_some_and(|l| l == robot);
@@ -153,7 +153,7 @@ pub async fn reconcile(
             abort(s, &run, &reason).await;
             continue;
         }
-        match current_params(s, &run.id, Some(robot)).await {
+        match current_params(s.store(), &run.id, Some(robot)).await {
             Ok((version, params)) => {
                 tracing::info!(robot, run = %run.id, "run resumed");
                 let _ = tx.try_send(ServerMsg::StartRun {
@@ -179,7 +179,7 @@ pub async fn reconcile(
 }
 
 async fn finish_if_still(s: &Shared, id: &str) -> Result<(), crate::services::runs::RunError> {
-    let run = find_run(s, id).await?;
+    let run = find_run(s.store(), id).await?;
     if run.state != RunState::Running {
         forget(s, id);
         return Ok(());

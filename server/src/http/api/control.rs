@@ -27,7 +27,7 @@ pub async fn sim_reset(
             "this server drives real robots, not a simulation".into(),
         ));
     };
-    if let Some(run) = running_runs(&s).await?.first() {
+    if let Some(run) = running_runs(s.store()).await?.first() {
         return Err(ApiError::Conflict(format!(
             "run {} is running; stop it first",
             run.id
@@ -37,7 +37,7 @@ pub async fn sim_reset(
     if let Err(tokio::sync::mpsc::error::TrySendError::Closed(())) = tx.try_send(()) {
         return Err(ApiError::Internal("the simulation has stopped".into()));
     }
-    audit::record(&s, &who, None, "reset the simulation", String::new()).await;
+    audit::record(s.store(), &who, None, "reset the simulation", String::new()).await;
     s.hub.publish(&LiveMsg::SimReset);
     Ok(Json(SimReset { reset: true }))
 }
@@ -64,7 +64,7 @@ pub async fn estop(
         source.as_str(),
         crate::services::estop::few(&before)
     );
-    audit::record(&s, &who, None, "e-stop", detail).await;
+    audit::record(s.store(), &who, None, "e-stop", detail).await;
     let estopped = latch.robots.keys().cloned().collect();
     Ok(Json(Estopped { estopped, latch }))
 }
@@ -80,10 +80,10 @@ pub async fn estop_run(
     Extension(who): Extension<Principal>,
     Path(id): Path<String>,
 ) -> Result<Json<RunEstopped>, ApiError> {
-    let run = find_run(&s, &id).await?;
+    let run = find_run(s.store(), &id).await?;
     let estopped = crate::services::estop::trigger_run(&s, &run, &who.name).await;
     let detail = format!("sent to {}", crate::services::estop::few(&estopped));
-    audit::record(&s, &who, Some(&id), "e-stop run", detail).await;
+    audit::record(s.store(), &who, Some(&id), "e-stop run", detail).await;
     Ok(Json(RunEstopped { run: id, estopped }))
 }
 
@@ -134,6 +134,6 @@ pub async fn ack_alarm(
         .ok_or_else(|| ApiError::NotFound(format!("no alarm {id}")))?;
     crate::services::monitor::record(&s, "acknowledged", &acked).await;
     let what = format!("{} #{id}", acked.kind.as_str());
-    audit::record(&s, &who, None, "acknowledge alarm", what).await;
+    audit::record(s.store(), &who, None, "acknowledge alarm", what).await;
     Ok(Json(acked))
 }

@@ -56,7 +56,7 @@ pub async fn get_params(
     State(s): State<Shared>,
     Path(id): Path<String>,
 ) -> Result<Json<ParamsView>, ApiError> {
-    let run = find_run(&s, &id).await?;
+    let run = find_run(s.store(), &id).await?;
     let acks = s.store.param_acks(id.clone()).await?;
     let history: Vec<ParamVersionView> = s
         .store
@@ -82,7 +82,7 @@ pub async fn get_params(
             }
         })
         .collect();
-    let (_, current) = current_params(&s, &id, None).await?;
+    let (_, current) = current_params(s.store(), &id, None).await?;
     Ok(Json(ParamsView {
         preset: run.preset,
         current,

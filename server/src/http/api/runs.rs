@@ -32,7 +32,7 @@ pub async fn get_run(
     State(s): State<Shared>,
     Path(id): Path<String>,
 ) -> Result<Json<RunView>, ApiError> {
-    let run = find_run(&s, &id).await?;
+    let run = find_run(s.store(), &id).await?;
     Ok(Json(RunView::of(&s, run).await?))
 }
 
@@ -89,7 +89,7 @@ pub async fn run_hold(
     State(s): State<Shared>,
     Path(id): Path<String>,
 ) -> Result<Json<crate::model::RunHoldView>, ApiError> {
-    let run = find_run(&s, &id).await?;
+    let run = find_run(s.store(), &id).await?;
     Ok(Json(crate::model::RunHoldView {
         held: s.holds.get(&run.id),
         run: run.id,
@@ -134,7 +134,7 @@ pub async fn run_plan(
     State(s): State<Shared>,
     Path(id): Path<String>,
 ) -> Result<Json<crate::model::PlanView>, ApiError> {
-    let run = find_run(&s, &id).await?;
+    let run = find_run(s.store(), &id).await?;
     plan_of(&run.route).await.map(Json)
 }
 

@@ -52,7 +52,7 @@ pub async fn add_token(
         })?;
     let view = TokenView::from((name, scope));
     let what = format!("{} ({})", view.name, view.role.as_str());
-    audit::record(&s, &who, None, "add token", what).await;
+    audit::record(s.store(), &who, None, "add token", what).await;
     Ok((
         StatusCode::CREATED,
         Json(NewToken {
@@ -81,7 +81,7 @@ pub async fn revoke_token(
         Err(BookError::Store(e)) => return Err(ApiError::from(e)),
         Err(e) => return Err(ApiError::Internal(e.to_string())),
     }
-    audit::record(&s, &who, None, "revoke token", name).await;
+    audit::record(s.store(), &who, None, "revoke token", name).await;
     Ok(StatusCode::NO_CONTENT)
 }
 
@@ -119,6 +119,6 @@ pub async fn revoke_session(
         return Err(ApiError::NotFound(format!("no session {id_sha256}")));
     };
     s.sessions.revoke(&s.store, &found.id_sha256).await?;
-    audit::record(&s, &who, None, "revoke session", found.name).await;
+    audit::record(s.store(), &who, None, "revoke session", found.name).await;
     Ok(StatusCode::NO_CONTENT)
 }

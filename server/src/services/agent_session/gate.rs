@@ -1,6 +1,7 @@
 //! Which runs one agent connection may write to: its robot's runs, and of a run that is over
 //! only what its agent made before the end (`rules::intake::taken_after_end`).
 
+use crate::store::Store;
 use std::collections::{HashMap, HashSet};
 
 use convoy_proto::wire::{StreamEnd, StreamKind};
@@ -114,13 +115,13 @@ impl RunGates {
     /// run).
     pub(super) async fn reported_end(
         &mut self,
-        s: &Shared,
+        store: &Store,
         robot: &str,
         run: &str,
         stream: StreamKind,
     ) -> Result<Option<u64>, StoreError> {
         if !self.ends_read.contains(run) {
-            for t in s.store.record_tally(run.to_string()).await? {
+            for t in store.record_tally(run.to_string()).await? {
                 if let (true, Some(end)) = (t.robot == robot, t.produced) {
                     self.ends.insert((run.to_string(), t.stream), end);
                 }

@@ -209,7 +209,7 @@ impl Session {
     ) -> Vec<SeqRecord> {
         let end = match self
             .gates
-            .reported_end(&self.s, &self.robot, run, stream)
+            .reported_end(self.s.store(), &self.robot, run, stream)
             .await
         {
             Ok(end) => end,

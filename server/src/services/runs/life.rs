@@ -140,7 +140,7 @@ pub async fn create(s: &Shared, who: &Principal, req: CreateRun) -> Result<Strin
         run.order.join(","),
         run.preset.name()
     );
-    audit::record(s, who, Some(&id), "create run", what).await;
+    audit::record(s.store(), who, Some(&id), "create run", what).await;
     crate::services::peers::share(s, &LiveMsg::Run { run });
     Ok(id)
 }
@@ -150,7 +150,7 @@ pub async fn create(s: &Shared, who: &Principal, req: CreateRun) -> Result<Strin
 pub async fn start(s: &Shared, who: &Principal, id: &str) -> Result<(), RunError> {
     crate::services::estop::refuse_while_latched(s)
         .map_err(|e| RunError::Conflict(e.to_string()))?;
-    let run = find_run(s, id).await?;
+    let run = find_run(s.store(), id).await?;
     if run.state != RunState::Created {
         return Err(RunError::Conflict(format!(
             "run {id} is {}, only a created run can start",
@@ -166,7 +166,7 @@ pub async fn start(s: &Shared, who: &Principal, id: &str) -> Result<(), RunError
         set_state_because(s, &run, RunState::Aborted, &why).await?;
         return Err(e);
     }
-    audit::record(s, who, Some(id), "start run", String::new()).await;
+    audit::record(s.store(), who, Some(id), "start run", String::new()).await;
     Ok(())
 }
 
@@ -175,7 +175,7 @@ async fn arm(s: &Shared, run: &RunRow) -> Result<(), RunError> {
     let id = &run.id;
     s.hub.begin_run(id, &run.order);
     for robot in run.order.iter().rev() {
-        let (version, params) = current_params(s, id, Some(robot)).await?;
+        let (version, params) = current_params(s.store(), id, Some(robot)).await?;
         let role = role_in(run, robot);
         s.hub.send(
             robot,
@@ -195,7 +195,7 @@ async fn arm(s: &Shared, run: &RunRow) -> Result<(), RunError> {
 /// Stops a run: every robot stops; the run is aborted (a run already over stays as it is).
 /// The state it is in.
 pub async fn stop(s: &Shared, who: &Principal, id: &str) -> Result<RunState, RunError> {
-    let run = find_run(s, id).await?;
+    let run = find_run(s.store(), id).await?;
     if run.state.is_over() {
         return Ok(run.state);
     }
@@ -208,13 +208,13 @@ pub async fn stop(s: &Shared, who: &Principal, id: &str) -> Result<RunState, Run
         );
     }
     set_state(s, &run, RunState::Aborted).await?;
-    audit::record(s, who, Some(id), "stop run", String::new()).await;
+    audit::record(s.store(), who, Some(id), "stop run", String::new()).await;
     Ok(RunState::Aborted)
 }
 
 /// Resumes a held run once every robot of it is online again; the hold lifted.
 pub async fn resume(s: &Shared, who: &Principal, id: &str) -> Result<Hold, RunError> {
-    let run = find_run(s, id).await?;
+    let run = find_run(s.store(), id).await?;
     if run.state != RunState::Running {
         return Err(RunError::Conflict(format!(
             "run {id} is {}, not running",
@@ -228,6 +228,6 @@ pub async fn resume(s: &Shared, who: &Principal, id: &str) -> Result<Hold, RunEr
         "held since {:.1} ({}: {})",
         hold.since_s, hold.robot, hold.cause
     );
-    audit::record(s, who, Some(id), "resume run", detail).await;
+    audit::record(s.store(), who, Some(id), "resume run", detail).await;
     Ok(hold)
 }

@@ -7,6 +7,7 @@
 pub mod life;
 pub mod params;
 
+use crate::store::Store;
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::params::FollowerParams;
 use convoy_proto::wire::Role;
@@ -67,16 +68,16 @@ impl From<RunError> for ApiError {
 }
 
 /// The run `id`, or [`RunError::NotFound`].
-pub async fn find_run(s: &Shared, id: &str) -> Result<RunRow, RunError> {
-    s.store
+pub async fn find_run(store: &Store, id: &str) -> Result<RunRow, RunError> {
+    store
         .run(id.to_string())
         .await?
         .ok_or_else(|| RunError::NotFound(id.to_string()))
 }
 
 /// Every run in `running`.
-pub async fn running_runs(s: &Shared) -> Result<Vec<RunRow>, RunError> {
-    let mut runs = s.store.runs().await?;
+pub async fn running_runs(store: &Store) -> Result<Vec<RunRow>, RunError> {
+    let mut runs = store.runs().await?;
     runs.retain(|r| r.state == RunState::Running);
     Ok(runs)
 }
@@ -92,11 +93,11 @@ pub fn route_text(route: &str) -> &str {
 
 /// The parameter set a robot of a run runs with now: the newest version for it or for all.
 pub async fn current_params(
-    s: &Shared,
+    store: &Store,
     run: &str,
     robot: Option<&str>,
 ) -> Result<(u32, FollowerParams), RunError> {
-    let history = s.store.params_history(run.to_string()).await?;
+    let history = store.params_history(run.to_string()).await?;
     history
         .into_iter()
         .rev()

@@ -32,7 +32,7 @@ pub async fn push_params(
     patch: &serde_json::Value,
     who: &crate::rules::tokens::Principal,
 ) -> Result<u32, RunError> {
-    let run = find_run(s, id).await?;
+    let run = find_run(s.store(), id).await?;
     if run.state.is_over() {
         return Err(RunError::Conflict(format!(
             "run {id} is {}",
@@ -47,7 +47,7 @@ pub async fn push_params(
             "robot",
         ));
     }
-    let (_, base) = current_params(s, id, robot.as_deref()).await?;
+    let (_, base) = current_params(s.store(), id, robot.as_deref()).await?;
     let params = checked(base.with_overrides(patch))?;
     let version = s
         .store
@@ -64,7 +64,7 @@ pub async fn push_params(
     }
     let to = robot.as_deref().unwrap_or("all robots");
     let what = format!("version {version} to {to}: {patch}");
-    crate::services::audit::record(s, who, Some(id), "push parameters", what).await;
+    crate::services::audit::record(s.store(), who, Some(id), "push parameters", what).await;
     crate::services::peers::share(
         s,
         &LiveMsg::Params {
