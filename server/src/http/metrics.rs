@@ -10,9 +10,10 @@ use axum::response::{IntoResponse, Response};
 use prometheus::{Encoder, TextEncoder};
 
 use crate::state::Shared;
+use crate::state::metrics::Metrics;
 
 /// Times every request by its route (the matched pattern, never the raw path: bounded labels).
-pub async fn time_requests(State(s): State<Shared>, req: Request, next: Next) -> Response {
+pub async fn time_requests(State(metrics): State<Metrics>, req: Request, next: Next) -> Response {
     let route = req
         .extensions()
         .get::<MatchedPath>()
@@ -22,7 +23,7 @@ pub async fn time_requests(State(s): State<Shared>, req: Request, next: Next) ->
     let start = Instant::now();
     let res = next.run(req).await;
     let class = format!("{}xx", res.status().as_u16() / 100);
-    s.metrics
+    metrics
         .request_s
         .with_label_values(&[method.as_str(), route.as_str(), class.as_str()])
         .observe(start.elapsed().as_secs_f64());

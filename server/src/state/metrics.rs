@@ -15,8 +15,8 @@ const LATENCY_BUCKETS_S: &[f64] = &[
     0.001, 0.002, 0.005, 0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0, 2.0, 5.0, 10.0,
 ];
 
-/// The server's metrics.
-#[derive(Debug)]
+/// The server's metrics: prometheus handles, so a clone counts into the same registry.
+#[derive(Debug, Clone)]
 pub struct Metrics {
     registry: Registry,
     link_age_s: GaugeVec,

@@ -163,6 +163,14 @@ impl axum::extract::FromRef<Shared> for Store {
     }
 }
 
+/// The request timer asks for the metrics registry alone (its handles are shared, so a copy
+/// counts into the same registry).
+impl axum::extract::FromRef<Shared> for metrics::Metrics {
+    fn from_ref(s: &Shared) -> Self {
+        s.metrics.clone()
+    }
+}
+
 impl AppState {
     /// Opens (or creates) the data directory: database and tokens. Returns the state and, when
     /// the operator token was generated just now, that token (to print once).
