@@ -76,6 +76,13 @@ impl Follower {
         relayed: Option<Relayed>,
     ) -> (WheelCommand, FollowerRecord) {
         let (cmd, mut rec) = self.core.step(time_s, scan, odom, p, relayed);
+        // Written as the program writes it (the thesis's `%.2f`), before the guard checks it.
+        let cmd = WheelCommand {
+            left_mps: p.written_mps(cmd.left_mps),
+            right_mps: p.written_mps(cmd.right_mps),
+        };
+        rec.v_left_mps = cmd.left_mps;
+        rec.v_right_mps = cmd.right_mps;
         let Some(g) = &p.guard else {
             return (cmd, rec);
         };

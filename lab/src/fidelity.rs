@@ -61,6 +61,11 @@ pub struct Fidelity {
     unscaled_saturation_real: f64,
     /// Per follower: (robot, real series, simulated series over all seeds).
     series: Vec<(String, SeriesStats, SeriesStats)>,
+    /// Per seed, the mean cross-track error per position with the preset's command rounding,
+    /// and the same runs with `command_resolution_mps` 0 (wheel speeds as computed).
+    cross_track_m: Vec<[f64; 3]>,
+    cross_track_unrounded_m: Vec<[f64; 3]>,
+    command_resolution_mps: f64,
 }
 
 /// Test A's three followers as steps, and the unscaled controller's saturated share in the
@@ -113,18 +118,22 @@ pub fn run(ex: &Experiment) -> anyhow::Result<Fidelity> {
         unscaled_saturation: Vec::new(),
         unscaled_saturation_real,
         series: Vec::new(),
+        cross_track_m: Vec::new(),
+        cross_track_unrounded_m: Vec::new(),
+        command_resolution_mps: ex.thesis.command_resolution_mps,
+    };
+    let unrounded = FollowerParams {
+        command_resolution_mps: 0.0,
+        ..ex.thesis.clone()
     };
     let mut sim_steps: Vec<Vec<fidelity::Step>> = vec![Vec::new(); 3];
     for seed in 1..=ex.seeds {
-        let thesis = sim(
-            ex,
-            &robots,
-            seed,
-            "thesis",
-            scenario::THESIS_ROUTE.to_string(),
-            3,
-        )?;
+        let route = || scenario::THESIS_ROUTE.to_string();
+        let thesis = sim(&ex.thesis, &robots, seed, route(), 3)?;
         let rep = report::compute(&thesis.run);
+        out.cross_track_m.push(cross_track(&rep));
+        let plain = report::compute(&sim(&unrounded, &robots, seed, route(), 3)?.run);
+        out.cross_track_unrounded_m.push(cross_track(&plain));
         let mut metric = [f64::NAN; 3];
         for (m, f) in metric.iter_mut().zip(&rep.followers) {
             *m = f.thesis_metric_m.mean;
@@ -148,14 +157,14 @@ pub fn run(ex: &Experiment) -> anyhow::Result<Fidelity> {
                 steps.extend(fidelity::from_records(&r.records));
             }
         }
-        for (preset, into) in [
-            ("thesis", &mut out.steady_e0_m),
-            ("thesis-unscaled", &mut out.unscaled_saturation),
+        for (params, into) in [
+            (&ex.thesis, &mut out.steady_e0_m),
+            (&ex.unscaled, &mut out.unscaled_saturation),
         ] {
-            let s = sim(ex, &robots, seed, preset, scenario::straight_route(0.2), 1)?;
+            let s = sim(params, &robots, seed, scenario::straight_route(0.2), 1)?;
             let rep = report::compute(&s.run);
             if let Some(f) = rep.followers.first() {
-                into.push(if preset == "thesis" {
+                into.push(if std::ptr::eq(params, &ex.thesis) {
                     f.e0_m.steady_mean
                 } else {
                     f.saturated_fraction
@@ -173,12 +182,20 @@ pub fn run(ex: &Experiment) -> anyhow::Result<Fidelity> {
     Ok(out)
 }
 
+/// The mean cross-track error of the three followers.
+fn cross_track(rep: &report::RunReport) -> [f64; 3] {
+    let mut m = [f64::NAN; 3];
+    for (m, f) in m.iter_mut().zip(&rep.followers) {
+        *m = f.cross_track_m.mean;
+    }
+    m
+}
+
 /// One lockstep run of `followers` behind the leader, thesis world or the hall.
 fn sim(
-    ex: &Experiment,
+    params: &FollowerParams,
     robots: &Robots,
     seed: u64,
-    preset: &str,
     route: String,
     followers: usize,
 ) -> anyhow::Result<lockstep::SimOutput> {
@@ -187,16 +204,7 @@ fn sim(
     } else {
         scenario::straight_world(followers)
     };
-    let mut cfg = SimConfig::new(
-        route,
-        followers,
-        if preset == "thesis" {
-            ex.thesis.clone()
-        } else {
-            ex.unscaled.clone()
-        },
-        world,
-    );
+    let mut cfg = SimConfig::new(route, followers, params.clone(), world);
     cfg.seed = seed;
     cfg.robots = robots.clone();
     Ok(lockstep::run(&cfg, |_| {})?)
@@ -250,8 +258,42 @@ pub fn markdown(f: &Fidelity) -> String {
         );
     }
     speed_loop(&mut s, f);
+    rounding(&mut s, f);
     series(&mut s, f);
     s
+}
+
+/// The thesis program's command rounding, on and off.
+fn rounding(s: &mut String, f: &Fidelity) {
+    let _ = writeln!(
+        s,
+        "\n## Command rounding (`command_resolution_mps`)\n\n\
+         The thesis's follower program writes `motorcmds %.2f %.2f`: wheel speeds rounded to \
+         {} m/s, as the thesis presets now do (`convoy_proto::FollowerParams::written_mps`, in \
+         the follower core, so in lockstep and on the agent alike). The same runs with \
+         `--params '{{\"command_resolution_mps\": 0}}'` write them as computed. Mean \
+         cross-track error (m) over the seeds:\n",
+        f.command_resolution_mps
+    );
+    let _ = writeln!(
+        s,
+        "| position | rounded, per seed | rounded mean | unrounded, per seed | unrounded mean | change |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|---|");
+    for p in 0..3 {
+        let on: Vec<f64> = f.cross_track_m.iter().map(|m| m[p]).collect();
+        let off: Vec<f64> = f.cross_track_unrounded_m.iter().map(|m| m[p]).collect();
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.4} | {} | {:.4} | {:+.4} |",
+            p + 1,
+            joined(&on, 4),
+            mean(&on),
+            joined(&off, 4),
+            mean(&off),
+            mean(&on) - mean(&off)
+        );
+    }
 }
 
 /// The steady error and the unscaled controller's saturation.

@@ -562,6 +562,15 @@ pub const FIELDS: &[Field] = &[
         |p| Some(f64::from(p.delay_frames)),
     ),
     num(
+        "command_resolution_mps",
+        Steering,
+        "m/s",
+        (0.0, 0.1),
+        All,
+        "Wheel speeds are rounded to a multiple of this before they are written (0.01: the thesis program's motorcmds %.2f %.2f; 0: as computed).",
+        |p| Some(p.command_resolution_mps),
+    ),
+    num(
         "v2.lidar_x_m",
         V2Group,
         "m",

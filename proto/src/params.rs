@@ -87,6 +87,11 @@ pub struct FollowerParams {
     pub wheel_base_m: f64,
     /// Steer on the target seen this many frames ago.
     pub delay_frames: u32,
+    /// Wheel speeds are rounded to a multiple of this before they are written: 0.01 m/s is
+    /// the thesis program's `motorcmds %.2f %.2f` (docs/thesis.md section 5); 0 writes them as
+    /// computed. Sets stored before the field existed read as 0.
+    #[serde(default)]
+    pub command_resolution_mps: f64,
 
     /// The path-following follower (preset `v2`); absent in the thesis presets. With it,
     /// `desired_distance_m` is the standstill gap d0 and `controller.u_max` the top speed.
@@ -322,6 +327,8 @@ impl Preset {
                     u_max: 0.5,
                     ..thesis.controller.clone()
                 },
+                // The agent writes four decimals; the real mrc takes them as given.
+                command_resolution_mps: 0.0,
                 v2: Some(V2Params::defaults()),
                 ..thesis
             },
@@ -350,7 +357,22 @@ fn err(field: &str, message: impl Into<String>) -> ParamError {
     ParamError::new(field, message)
 }
 
+/// The thesis program's wheel-speed resolution: `motorcmds %.2f %.2f`.
+pub const THESIS_COMMAND_RESOLUTION_MPS: f64 = 0.01;
+
 impl FollowerParams {
+    /// A wheel speed as the follower writes it: rounded to the nearest multiple of
+    /// `command_resolution_mps` (half away from zero, as C's `%.2f` does for the values a
+    /// wheel takes), or as computed when that is 0.
+    pub fn written_mps(&self, v_mps: f64) -> f64 {
+        let r = self.command_resolution_mps;
+        if r > 0.0 {
+            (v_mps / r).round() * r
+        } else {
+            v_mps
+        }
+    }
+
     /// The released thesis program (docs/thesis.md sections 3-5).
     pub fn thesis() -> Self {
         Self {
@@ -384,6 +406,7 @@ impl FollowerParams {
             curvature_gain: 0.3,
             wheel_base_m: crate::robot::SMR.wheel_base_m,
             delay_frames: 5,
+            command_resolution_mps: THESIS_COMMAND_RESOLUTION_MPS,
             v2: None,
             guard: GuardParams::on(),
         }
