@@ -10,6 +10,7 @@
 //! - [`report`]: the per-follower report of `convoy sim --json` and `convoy analyze run`.
 //! - [`rundir`]: writing and reading a run directory (`--out`).
 //! - [`video`]: the LoggerPro overhead-video importer and the thesis tables (section 8).
+//! - [`window`]: a scoring window in arc length along the leader's path.
 
 pub mod fidelity;
 pub mod identify;
@@ -20,6 +21,7 @@ pub mod run;
 pub mod rundir;
 pub mod stats;
 pub mod video;
+pub mod window;
 
 pub use report::{FollowerReport, RunReport};
 pub use run::{BodyDims, PoseSample, RobotRun, RunData, RunSummary};

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 use crate::path::{Polyline, resample_by_index};
 use crate::run::RunData;
 use crate::stats::{self, Summary, summarize};
+use crate::window::Span;
 
 /// Samples per track in the thesis metric (docs/thesis.md section 8).
 pub const THESIS_RESAMPLE_POINTS: usize = 500;
@@ -167,16 +168,19 @@ fn trail(run: &RunData, i: usize) -> Polyline {
 
 /// Ground-truth positions at the scoring interval.
 fn scored_track(run: &RunData, i: usize) -> Vec<Vec2> {
-    let gt = &run.robots[i].ground_truth;
-    let mut out = Vec::new();
+    scored_samples(run, i).map(|(_, p)| p).collect()
+}
+
+/// Robot `i`'s ground truth at the scoring interval: (time, position).
+fn scored_samples(run: &RunData, i: usize) -> impl Iterator<Item = (f64, Vec2)> + '_ {
     let mut next_t = f64::NEG_INFINITY;
-    for s in gt {
-        if s.t_s + 1e-9 >= next_t {
-            out.push(s.pose.position());
-            next_t = s.t_s + SCORE_INTERVAL_S;
+    run.robots[i].ground_truth.iter().filter_map(move |s| {
+        if s.t_s + 1e-9 < next_t {
+            return None;
         }
-    }
-    out
+        next_t = s.t_s + SCORE_INTERVAL_S;
+        Some((s.t_s, s.pose.position()))
+    })
 }
 
 /// What an overhead camera would have tracked: each robot's samples while it is on the
@@ -277,7 +281,7 @@ fn controller_ran(state: FollowerState) -> bool {
 /// speed. The robot ahead's own path, not the leader's: how far one robot stands from the next
 /// is a matter of that link alone, and the leader's path would add every earlier robot's
 /// lateral error in turns (arc length shrinks with the offset times the angle turned).
-fn spacing_error(run: &RunData, i: usize, route_end_s: f64) -> SpacingError {
+fn spacing_error(run: &RunData, i: usize, route_end_s: f64, span: Span) -> SpacingError {
     let p = &run.summary.params;
     let d0 = p.desired_distance_m;
     let h = p.v2.as_ref().map_or(0.0, |v| v.time_headway_s);
@@ -289,7 +293,7 @@ fn spacing_error(run: &RunData, i: usize, route_end_s: f64) -> SpacingError {
         .iter()
         .position(|r| r.state != FollowerState::Waiting)
         .unwrap_or(robot.records.len());
-    let times: Vec<f64> = score_times(robot)
+    let times: Vec<f64> = score_times(robot, span)
         .into_iter()
         .skip(start)
         .filter(|t| robot.pose_at(*t).is_some() && ahead.pose_at(*t).is_some())
@@ -338,8 +342,8 @@ fn spacing_error(run: &RunData, i: usize, route_end_s: f64) -> SpacingError {
 
 /// The times a follower is scored at: its steps, or, for a robot driven by a program of its
 /// own (no records), its ground truth at the scan rate (every 10th of the 100 Hz samples).
-fn score_times(robot: &crate::RobotRun) -> Vec<f64> {
-    if robot.records.is_empty() {
+fn score_times(robot: &crate::RobotRun, (from_s, to_s): Span) -> Vec<f64> {
+    let times: Vec<f64> = if robot.records.is_empty() {
         robot
             .ground_truth
             .iter()
@@ -348,14 +352,18 @@ fn score_times(robot: &crate::RobotRun) -> Vec<f64> {
             .collect()
     } else {
         robot.records.iter().map(|r| r.time_s).collect()
-    }
+    };
+    times
+        .into_iter()
+        .filter(|t| *t >= from_s && *t <= to_s)
+        .collect()
 }
 
 /// The true gap (our LiDAR to the robot ahead's body) at each step of follower `i`.
-fn gap_stats(run: &RunData, i: usize) -> Gap {
+fn gap_stats(run: &RunData, i: usize, span: Span) -> Gap {
     let robot = &run.robots[i];
     let predecessor = &run.robots[i - 1];
-    let gaps: Vec<f64> = score_times(robot)
+    let gaps: Vec<f64> = score_times(robot, span)
         .into_iter()
         .filter_map(|t_s| {
             let me = robot.pose_at(t_s)?;
@@ -417,6 +425,11 @@ fn estop_entries(records: &[convoy_proto::FollowerRecord]) -> u32 {
 /// Smallest distance between robot `i`'s footprint and any other's over the run, by ground
 /// truth every 10th sample (the scan rate of the simulator's 100 Hz truth).
 pub fn min_clearance(run: &RunData, i: usize) -> Option<f64> {
+    clearance_in(run, i, WHOLE_RUN)
+}
+
+/// [`min_clearance`] over the samples within `span`.
+fn clearance_in(run: &RunData, i: usize, (from_s, to_s): Span) -> Option<f64> {
     let body = run.summary.body.footprint;
     let me = run.robots.get(i)?;
     let reach_m = 2.0 * body.bounding_radius();
@@ -426,6 +439,9 @@ pub fn min_clearance(run: &RunData, i: usize) -> Option<f64> {
             continue;
         }
         for (a, b) in me.ground_truth.iter().zip(&other.ground_truth).step_by(10) {
+            if a.t_s < from_s || a.t_s > to_s {
+                continue;
+            }
             let d = a.pose.position().dist(b.pose.position());
             if d - reach_m > best.unwrap_or(f64::INFINITY) {
                 continue;
@@ -437,10 +453,40 @@ pub fn min_clearance(run: &RunData, i: usize) -> Option<f64> {
     best
 }
 
+/// The whole run, as a time span.
+const WHOLE_RUN: Span = (f64::NEG_INFINITY, f64::INFINITY);
+
 pub fn compute(run: &RunData) -> RunReport {
+    compute_spans(run, None)
+}
+
+/// The report on the part of the run inside `window` (None: the whole run): each robot scored
+/// on its own time inside it (`crate::window`), the steady figures over its second half.
+pub fn compute_in(
+    run: &RunData,
+    window: Option<crate::window::ArcWindow>,
+) -> Result<RunReport, crate::window::WindowError> {
+    let Some(w) = window else {
+        return Ok(compute(run));
+    };
+    let spans = crate::window::spans(run, &leader_path(run), w)?;
+    Ok(compute_spans(
+        &crate::window::cut(run, &spans),
+        Some(&spans),
+    ))
+}
+
+fn compute_spans(run: &RunData, spans: Option<&[Span]>) -> RunReport {
+    let span_of = |i: usize| spans.and_then(|s| s.get(i)).copied().unwrap_or(WHOLE_RUN);
     let path = leader_path(run);
     let tracks: Vec<Vec<Vec2>> = (0..run.robots.len())
-        .map(|i| scored_track(run, i))
+        .map(|i| {
+            let (from_s, to_s) = span_of(i);
+            scored_samples(run, i)
+                .filter(|(t, _)| *t >= from_s && *t <= to_s)
+                .map(|(_, p)| p)
+                .collect()
+        })
         .collect();
     let camera = virtual_camera(&path, &tracks);
     let leader_resampled = resample_by_index(
@@ -464,7 +510,10 @@ pub fn compute(run: &RunData) -> RunReport {
                 .map(|(a, b)| a.dist(*b))
                 .collect();
 
-            let spacing = spacing_error(run, i, route_end_s);
+            let spacing = spacing_error(run, i, route_end_s, span_of(i));
+            let steady_from_s = spans
+                .and_then(|s| s.get(i))
+                .map_or(steady_from_s, |(a, b)| (a + b) / 2.0);
             let (e0_m, saturated_fraction) = controller_stats(&robot.records, c, steady_from_s);
             let count =
                 |s: FollowerState| robot.records.iter().filter(|r| r.state == s).count() as u32;
@@ -477,7 +526,7 @@ pub fn compute(run: &RunData) -> RunReport {
                     max: cross_sorted.last().copied().unwrap_or(0.0),
                 },
                 thesis_metric_m: summarize(&metric),
-                gap_m: gap_stats(run, i),
+                gap_m: gap_stats(run, i, span_of(i)),
                 e0_m,
                 spacing_error_m: spacing,
                 saturated_fraction,
@@ -489,7 +538,7 @@ pub fn compute(run: &RunData) -> RunReport {
                     .iter()
                     .filter(|r| r.guard.is_some_and(|g| g.began))
                     .count() as u32,
-                min_clearance_m: min_clearance(run, i),
+                min_clearance_m: clearance_in(run, i, span_of(i)),
                 latency_ms: None,
                 dropped_frames: None,
             }

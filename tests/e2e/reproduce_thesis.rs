@@ -190,3 +190,37 @@ fn bad_input_is_refused_with_a_clear_message() {
     assert!(!out.status.success() && err.contains("line 2"), "{err}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_scoring_window_scores_that_section_alone() {
+    let dir = temp_dir("score-window");
+    let out = dir.join("run");
+    let out_s = out.to_str().unwrap_or_default();
+    let whole = sim_json("thesis", 3, "thesis", &["--seed", "2", "--out", out_s]);
+    let window = ["--score-from", "4", "--score-to", "15"];
+    let part = sim_json("thesis", 3, "thesis", &[&["--seed", "2"][..], &window].concat());
+    // The same run scored afterwards from its directory gives the same figures.
+    let again = convoy_json(&[&["analyze", "run", out_s, "--json"][..], &window].concat());
+    for k in 0..3 {
+        let (w, p, a) = (
+            &whole["followers"][k],
+            &part["followers"][k],
+            &again["followers"][k],
+        );
+        let ct = |v: &serde_json::Value, q: &str| f(v, &["cross_track_m", q]);
+        // (The directory keeps the logs to the precision they are written with.)
+        assert!((ct(p, "mean") - ct(a, "mean")).abs() < 1e-5, "{p} vs {a}");
+        // The section's samples are some of the run's: its worst is no worse.
+        assert!(ct(p, "max") <= ct(w, "max") + 1e-12, "{p} vs {w}");
+        assert!(ct(p, "mean") > 0.0 && (ct(p, "mean") - ct(w, "mean")).abs() > 1e-6);
+        assert!(p["lost_frames"].as_u64() <= w["lost_frames"].as_u64());
+    }
+    for (bad, needle) in [
+        (["--score-from", "15", "--score-to", "4"], "the end must come after the start"),
+        (["--score-from", "200", "--score-to", "300"], "beyond the leader's path"),
+    ] {
+        let o = convoy(&[&["analyze", "run", out_s, "--json"][..], &bad].concat());
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(!o.status.success() && err.contains(needle), "{err}");
+    }
+}

@@ -10,6 +10,27 @@ use convoy_analysis::{report, rundir, video};
 
 use odometry::OdometryMethod;
 
+/// A scoring window in metres of the leader's path from its start: every figure of the report
+/// on that section alone (`convoy sim` and `convoy analyze run`).
+#[derive(Debug, Clone, Copy, clap::Args)]
+pub(crate) struct ScoreWindow {
+    /// Score from this far along the leader's path (m).
+    #[arg(long, requires = "score_to")]
+    score_from: Option<f64>,
+    /// ...to this far along it (m).
+    #[arg(long, requires = "score_from")]
+    score_to: Option<f64>,
+}
+
+impl ScoreWindow {
+    pub(crate) fn window(&self) -> anyhow::Result<Option<convoy_analysis::window::ArcWindow>> {
+        match (self.score_from, self.score_to) {
+            (Some(a), Some(b)) => Ok(Some(convoy_analysis::window::ArcWindow::new(a, b)?)),
+            _ => Ok(None),
+        }
+    }
+}
+
 #[derive(Debug, Subcommand)]
 pub(crate) enum AnalyzeCmd {
     /// Score LoggerPro overhead-video tracks as the thesis did.
@@ -25,6 +46,8 @@ pub(crate) enum AnalyzeCmd {
     /// with the run's contacts.
     Run {
         dir: PathBuf,
+        #[command(flatten)]
+        window: ScoreWindow,
         #[arg(long)]
         json: bool,
     },
@@ -88,9 +111,9 @@ pub(crate) fn run(cmd: &AnalyzeCmd) -> anyhow::Result<()> {
             order,
             json,
         } => odometry::run(dir, *method, order, *json)?,
-        AnalyzeCmd::Run { dir, json } => {
+        AnalyzeCmd::Run { dir, window, json } => {
             let (meta, run) = rundir::read_dir(dir)?;
-            let r = report::compute(&run);
+            let r = report::compute_in(&run, window.window()?)?;
             if *json {
                 let mut v = serde_json::to_value(&r)?;
                 if let Some(o) = v.as_object_mut() {

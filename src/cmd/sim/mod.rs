@@ -106,6 +106,8 @@ pub(crate) struct SimArgs {
     /// Write per-robot logs and run.json here.
     #[arg(long)]
     out: Option<PathBuf>,
+    #[command(flatten)]
+    window: crate::cmd::analyze::ScoreWindow,
     /// Print exactly one JSON object on stdout.
     #[arg(long)]
     json: bool,
@@ -146,6 +148,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     if let Some(SimSub::Serve(s)) = &args.serve {
         return serve::serve(s);
     }
+    let window = args.window.window()?;
     let mut cfg = sim_config(args)?;
     // A run directory gets run.mcap, with what every follower saw.
     cfg.record_inputs = args.out.is_some();
@@ -159,7 +162,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
         }
     };
 
-    let mut report = report::compute(&out.run);
+    let mut report = report::compute_in(&out.run, window)?;
     for (f, a) in report.followers.iter_mut().zip(agents.iter().skip(1)) {
         f.latency_ms = a.latency_ms;
         f.dropped_frames = Some(a.dropped_frames);
