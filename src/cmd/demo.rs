@@ -38,17 +38,8 @@ pub(crate) struct DemoArgs {
     /// Operator token (default: CONVOY_TOKEN, or the one stored in --data, or a new one).
     #[arg(long)]
     token: Option<String>,
-    /// Also serve the convoy live over the Foxglove WebSocket protocol on this port (off by
-    /// default; docs/recording.md says how to connect).
-    #[arg(long)]
-    foxglove_port: Option<u16>,
-    /// The address the Foxglove server listens on (loopback unless told otherwise).
-    #[arg(long, default_value = "127.0.0.1")]
-    foxglove_bind: String,
-    /// Foxglove clients at once; past it a client is refused (each costs the server memory
-    /// and a share of its time).
-    #[arg(long, default_value_t = convoy_server::http::foxglove_port::MAX_CLIENTS)]
-    foxglove_max_clients: usize,
+    #[command(flatten)]
+    foxglove: crate::cmd::server::FoxgloveArgs,
     /// Also serve `/metrics` without a token on this address (e.g. 127.0.0.1:9100).
     #[arg(long)]
     metrics_bind: Option<String>,
@@ -113,8 +104,7 @@ pub(crate) fn run(args: &DemoArgs) -> anyhow::Result<()> {
         if let Some(bind) = &args.metrics_bind {
             crate::cmd::server::metrics_on(bind, &state).await?;
         }
-        let fox = (args.foxglove_port, args.foxglove_max_clients);
-        crate::cmd::server::foxglove_on(&state, &args.foxglove_bind, fox).await?;
+        crate::cmd::server::foxglove_on(&state, &args.foxglove).await?;
         let server = tokio::spawn(convoy_server::serve(
             listener,
             state.clone(),

@@ -28,17 +28,8 @@ pub(crate) struct ServerArgs {
     /// (10 Hz): past it the server stops acknowledging and the agent's spool holds the rest.
     #[arg(long, default_value_t = 30.0, value_parser = positive)]
     intake_multiple: f64,
-    /// Also serve the convoy live over the Foxglove WebSocket protocol on this port (off by
-    /// default; docs/recording.md says how to connect).
-    #[arg(long)]
-    foxglove_port: Option<u16>,
-    /// The address the Foxglove server listens on (loopback unless told otherwise).
-    #[arg(long, default_value = "127.0.0.1")]
-    foxglove_bind: String,
-    /// Foxglove clients at once; past it a client is refused (each costs the server memory
-    /// and a share of its time).
-    #[arg(long, default_value_t = convoy_server::http::foxglove_port::MAX_CLIENTS)]
-    foxglove_max_clients: usize,
+    #[command(flatten)]
+    foxglove: crate::cmd::server::FoxgloveArgs,
     /// Another origin whose pages may change things (repeatable): the public address of a
     /// reverse proxy in front of this server, e.g. `https://convoy.lab.example`. The
     /// server's own address is always allowed.
@@ -70,18 +61,36 @@ pub(crate) struct ServerArgs {
     world: Option<PathBuf>,
 }
 
+/// The guarded Foxglove port's flags (`convoy server` and `convoy demo`).
+#[derive(Debug, Args)]
+pub(crate) struct FoxgloveArgs {
+    /// Also serve the convoy live over the Foxglove WebSocket protocol on this port (off by
+    /// default; docs/recording.md says how to connect).
+    #[arg(long)]
+    pub(crate) foxglove_port: Option<u16>,
+    /// The address the Foxglove server listens on (loopback unless told otherwise).
+    #[arg(long, default_value = "127.0.0.1")]
+    pub(crate) foxglove_bind: String,
+    /// Foxglove clients at once; past it a client is refused (each costs the server memory
+    /// and a share of its time).
+    #[arg(long, default_value_t = convoy_server::http::foxglove_port::MAX_CLIENTS)]
+    pub(crate) foxglove_max_clients: usize,
+}
+
 /// Serves the live feed on the guarded Foxglove port (if a port is given, with at most so
 /// many clients) and says where.
 pub(crate) async fn foxglove_on(
     state: &convoy_server::Shared,
-    host: &str,
-    (port, max_clients): (Option<u16>, usize),
+    args: &FoxgloveArgs,
 ) -> anyhow::Result<()> {
-    let Some(port) = port else { return Ok(()) };
+    let Some(port) = args.foxglove_port else {
+        return Ok(());
+    };
+    let host = &args.foxglove_bind;
     let opts = convoy_server::http::foxglove_port::FoxgloveOptions {
         host: host.to_string(),
         port,
-        max_clients,
+        max_clients: args.foxglove_max_clients,
     };
     let bound = convoy_server::http::foxglove_port::serve(state, &opts)
         .await
@@ -273,8 +282,7 @@ pub(crate) fn run(args: &ServerArgs) -> anyhow::Result<()> {
         if let Some(bind) = &args.metrics_bind {
             crate::cmd::server::metrics_on(bind, &state).await?;
         }
-        let fox = (args.foxglove_port, args.foxglove_max_clients);
-        foxglove_on(&state, &args.foxglove_bind, fox).await?;
+        foxglove_on(&state, &args.foxglove).await?;
         convoy_server::serve(listener, state, crate::shutdown_signal()).await?;
         Ok(())
     })

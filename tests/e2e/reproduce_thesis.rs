@@ -198,7 +198,12 @@ fn a_scoring_window_scores_that_section_alone() {
     let out_s = out.to_str().unwrap_or_default();
     let whole = sim_json("thesis", 3, "thesis", &["--seed", "2", "--out", out_s]);
     let window = ["--score-from", "4", "--score-to", "15"];
-    let part = sim_json("thesis", 3, "thesis", &[&["--seed", "2"][..], &window].concat());
+    let part = sim_json(
+        "thesis",
+        3,
+        "thesis",
+        &[&["--seed", "2"][..], &window].concat(),
+    );
     // The same run scored afterwards from its directory gives the same figures.
     let again = convoy_json(&[&["analyze", "run", out_s, "--json"][..], &window].concat());
     for k in 0..3 {
@@ -216,8 +221,14 @@ fn a_scoring_window_scores_that_section_alone() {
         assert!(p["lost_frames"].as_u64() <= w["lost_frames"].as_u64());
     }
     for (bad, needle) in [
-        (["--score-from", "15", "--score-to", "4"], "the end must come after the start"),
-        (["--score-from", "200", "--score-to", "300"], "beyond the leader's path"),
+        (
+            ["--score-from", "15", "--score-to", "4"],
+            "the end must come after the start",
+        ),
+        (
+            ["--score-from", "200", "--score-to", "300"],
+            "beyond the leader's path",
+        ),
     ] {
         let o = convoy(&[&["analyze", "run", out_s, "--json"][..], &bad].concat());
         let err = String::from_utf8_lossy(&o.stderr);
