@@ -44,6 +44,23 @@ impl ArcWindow {
     }
 }
 
+/// How far the leader drove along its own path, from its start to where it ended (m).
+pub fn leader_travel_m(run: &RunData, path: &Polyline) -> f64 {
+    let Some(leader) = run.robots.first() else {
+        return 0.0;
+    };
+    let track: Vec<Vec2> = leader
+        .ground_truth
+        .iter()
+        .map(|s| s.pose.position())
+        .collect();
+    let arcs = path.arc_positions_along(&track, 0.3, 1.0);
+    match (arcs.first(), arcs.last()) {
+        (Some(a), Some(b)) => b - a,
+        _ => 0.0,
+    }
+}
+
 /// A time span, seconds; empty when `from_s > to_s`.
 pub type Span = (f64, f64);
 

@@ -8,8 +8,8 @@ use anyhow::{Context, bail};
 use convoy_analysis::fidelity::{
     self, Distribution, STEADY_E0_AT_0_2_M, SeriesStats, TABLE_10_MEAN_ABC_M, TABLE_10_TEST_A_M,
 };
-use convoy_analysis::report;
 use convoy_analysis::stats::mean;
+use convoy_analysis::{report, window};
 use convoy_proto::FollowerParams;
 use convoy_proto::profile::LabProfile;
 use convoy_sim::lockstep::{self, SimConfig};
@@ -31,6 +31,14 @@ pub struct Experiment {
     pub thesis: FollowerParams,
     pub unscaled: FollowerParams,
 }
+
+/// The section of the route the thesis filmed from above, as issue 33 describes it: from the
+/// top of the first 180 deg U-turn after the 3 m straight (the thesis route's planned arc
+/// lengths: `drive` 1.2 m, `turnr 0.5 90`, `drive` 3 m, half of `turnr 0.5 -180`)...
+const FILMED_FROM_M: f64 =
+    1.2 + 0.5 * std::f64::consts::FRAC_PI_2 + 3.0 + 0.5 * std::f64::consts::FRAC_PI_2;
+/// ...to about this far before the leader stops (the same in tests A, B and C).
+const FILMED_END_BEFORE_STOP_M: f64 = 0.4;
 
 /// Where the scored camera sections end, in metres of path before the leader's stop.
 const CAMERA_ENDS_M: [f64; 8] = [0.0, 0.25, 0.5, 0.75, 1.0, 2.0, 3.0, 4.0];
@@ -66,6 +74,10 @@ pub struct Fidelity {
     cross_track_m: Vec<[f64; 3]>,
     cross_track_unrounded_m: Vec<[f64; 3]>,
     command_resolution_mps: f64,
+    /// The same rounded runs scored on the filmed section alone, and where it began and
+    /// ended in each run (m of the leader's path).
+    cross_track_filmed_m: Vec<[f64; 3]>,
+    filmed_m: Vec<(f64, f64)>,
 }
 
 /// Test A's three followers as steps, and the unscaled controller's saturated share in the
@@ -121,6 +133,8 @@ pub fn run(ex: &Experiment) -> anyhow::Result<Fidelity> {
         cross_track_m: Vec::new(),
         cross_track_unrounded_m: Vec::new(),
         command_resolution_mps: ex.thesis.command_resolution_mps,
+        cross_track_filmed_m: Vec::new(),
+        filmed_m: Vec::new(),
     };
     let unrounded = FollowerParams {
         command_resolution_mps: 0.0,
@@ -132,6 +146,11 @@ pub fn run(ex: &Experiment) -> anyhow::Result<Fidelity> {
         let thesis = sim(&ex.thesis, &robots, seed, route(), 3)?;
         let rep = report::compute(&thesis.run);
         out.cross_track_m.push(cross_track(&rep));
+        let travel_m = window::leader_travel_m(&thesis.run, &report::leader_path(&thesis.run));
+        let filmed = window::ArcWindow::new(FILMED_FROM_M, travel_m - FILMED_END_BEFORE_STOP_M)?;
+        out.filmed_m.push((filmed.from_m, filmed.to_m));
+        let on_film = report::compute_in(&thesis.run, Some(filmed))?;
+        out.cross_track_filmed_m.push(cross_track(&on_film));
         let plain = report::compute(&sim(&unrounded, &robots, seed, route(), 3)?.run);
         out.cross_track_unrounded_m.push(cross_track(&plain));
         let mut metric = [f64::NAN; 3];
@@ -259,6 +278,7 @@ pub fn markdown(f: &Fidelity) -> String {
     }
     speed_loop(&mut s, f);
     rounding(&mut s, f);
+    filmed(&mut s, f);
     series(&mut s, f);
     s
 }
@@ -347,6 +367,41 @@ fn speed_loop(s: &mut String, f: &Fidelity) {
         f.unscaled_saturation_real,
         verdict(sat >= 0.6)
     );
+}
+
+/// Cross-track on the whole route and on the filmed section.
+fn filmed(s: &mut String, f: &Fidelity) {
+    let spans: Vec<String> = f
+        .filmed_m
+        .iter()
+        .map(|(a, b)| format!("{a:.2}-{b:.2}"))
+        .collect();
+    let _ = writeln!(
+        s,
+        "\n## The filmed section (`--score-from` / `--score-to`)\n\n\
+         The thesis filmed the route from the top of the first 180 deg U-turn after the 3 m \
+         straight to about {FILMED_END_BEFORE_STOP_M} m before the leader stops. The same runs \
+         scored on that stretch of the leader's path alone (m of it, per seed: {}); mean \
+         cross-track error (m):\n",
+        spans.join(", ")
+    );
+    let _ = writeln!(
+        s,
+        "| position | whole route | filmed section, per seed | filmed section |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|");
+    for p in 0..3 {
+        let whole: Vec<f64> = f.cross_track_m.iter().map(|m| m[p]).collect();
+        let film: Vec<f64> = f.cross_track_filmed_m.iter().map(|m| m[p]).collect();
+        let _ = writeln!(
+            s,
+            "| {} | {:.4} | {} | {:.4} |",
+            p + 1,
+            mean(&whole),
+            joined(&film, 4),
+            mean(&film)
+        );
+    }
 }
 
 /// Each follower's series, real against simulated.
