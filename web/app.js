@@ -7,7 +7,10 @@ import { sampleAt, trailUntil, seriesUntil, drawMarks, markerLines } from "./rep
 import { loadSchema, loadParams, targetGap, versionTimes, wire as wireParams } from "./params.js";
 import { renderRuns, showAnalysis, runName } from "./runs.js";
 
+// History kept per series, and the span the live plots show (a drag zooms, a double-click
+// follows again).
 const WINDOW_S = 60;
+const VIEW_S = 30;
 const robots = new Map(); // id -> {role, online, telemetry, seenAt, pose, trail, gap, target, speed, beams_mm}
 let runs = [];
 let me = { role: "viewer" };
@@ -309,14 +312,14 @@ function drawTable() {
 
 const marks = () => [...versionTimes().map((t_s) => ({ t_s, kind: "params" })), ...estopMarks.map((t_s) => ({ t_s, kind: "estop" }))];
 const gapPlot = timePlot($("gapplot"), {
-  ylabel: "gap (m)", marks,
+  ylabel: "gap (m)", marks, floor: [0, 1],
   series: () => orderNow().filter((id) => robot(id).role !== "leader").flatMap((id) => [
     { label: id, color: colorOf(id), points: robot(id).gap },
     { label: `${id} target`, color: colorOf(id), dash: true, points: robot(id).target },
   ]),
 });
 const speedPlot = timePlot($("speedplot"), {
-  ylabel: "speed (m/s)", marks,
+  ylabel: "speed (m/s)", marks, floor: [0, 0.5],
   series: () => orderNow().map((id) => ({ label: id, color: colorOf(id), points: robot(id).speed })),
 });
 
@@ -341,8 +344,8 @@ function drawLive() {
 function drawPlots() {
   if (replay) return;
   const now = Date.now() / 1000;
-  gapPlot.update(WINDOW_S, now);
-  speedPlot.update(WINDOW_S, now);
+  gapPlot.update(VIEW_S, now);
+  speedPlot.update(VIEW_S, now);
 }
 
 $("zoomin").onclick = () => zoom(1.25);

@@ -21,10 +21,22 @@ function markerHook(getMarks) {
 }
 
 /**
- * A live time-series plot in `el`. `series()` gives [{label, color, dash, points: [[t_s, v]]}];
- * `marks()` the markers. Call `update(window_s)` to redraw with the newest data.
+ * The y range: at least `[lo, hi]` (a quantity's sensible span, so a plot of zeros does not
+ * autoscale to nonsense), widened to the data where the data leave it.
  */
-export function timePlot(el, { ylabel, series, marks }) {
+export function floorRange([lo, hi]) {
+  return (u, min, max) => [
+    min == null || !Number.isFinite(min) ? lo : Math.min(lo, min),
+    max == null || !Number.isFinite(max) ? hi : Math.max(hi, max),
+  ];
+}
+
+/**
+ * A live time-series plot in `el`. `series()` gives [{label, color, dash, points: [[t_s, v]]}];
+ * `marks()` the markers; `floor` the y span always shown. Call `update(window_s, now_s)` to
+ * redraw with the newest data.
+ */
+export function timePlot(el, { ylabel, series, marks, floor = [0, 1] }) {
   let plot = null, labels = "";
   const width = () => Math.max(260, el.clientWidth || 320);
   function build(list) {
@@ -32,7 +44,7 @@ export function timePlot(el, { ylabel, series, marks }) {
     el.innerHTML = "";
     plot = new uPlot({
       width: width(), height: 240,
-      scales: { x: { time: true } },
+      scales: { x: { time: true }, y: { range: floorRange(floor) } },
       axes: [{ label: "time" }, { label: ylabel, size: 56 }],
       cursor: { drag: { x: true, y: false } },
       legend: { live: true },
@@ -55,7 +67,16 @@ export function timePlot(el, { ylabel, series, marks }) {
       const tables = list.map((s) => [s.points.map((p) => p[0]), s.points.map((p) => p[1])]);
       const data = tables.length ? uPlot.join(tables) : [[]];
       plot.setData(data, false);
-      if (!zoomed && now_s) plot.setScale("x", { min: now_s - window_s, max: now_s });
+      // The view follows the data: the last `window_s`, or from the oldest point when there
+      // is less (no minute of empty axis before a run's first seconds).
+      const oldest = Math.min(...list.filter((s) => s.points.length).map((s) => s.points[0][0]));
+      if (!zoomed && now_s) {
+        const from = Number.isFinite(oldest) ? Math.max(now_s - window_s, Math.min(oldest, now_s - 1)) : now_s - window_s;
+        plot.setScale("x", { min: from, max: now_s });
+      }
+      const y = plot.scales.y, x = plot.scales.x;
+      el.dataset.yrange = JSON.stringify([y.min, y.max]);
+      el.dataset.xspan = String((x.max ?? 0) - (x.min ?? 0));
     },
     get plot() { return plot; },
   };
