@@ -238,8 +238,9 @@ fn verdict(holds: bool) -> &'static str {
     if holds { "yes" } else { "**no**" }
 }
 
-/// The report as docs/fidelity.md shows it.
-pub fn markdown(f: &Fidelity) -> String {
+/// The report as docs/fidelity.md shows it (`with_ledger`: the ledger follows it, and the
+/// command line says so).
+pub fn markdown(f: &Fidelity, with_ledger: bool) -> String {
     let mut s = String::new();
     let _ = writeln!(
         s,
@@ -248,9 +249,11 @@ pub fn markdown(f: &Fidelity) -> String {
     );
     let _ = writeln!(
         s,
-        "Produced by `convoy fidelity --real analysis/tests/fixtures/thesis-logs --seeds {}` \
+        "Produced by `convoy fidelity --real analysis/tests/fixtures/thesis-logs --seeds {}{}` \
          (lockstep, thesis route, thesis preset, seeds 1-{}).\n",
-        f.seeds, f.seeds
+        f.seeds,
+        if with_ledger { " --ledger" } else { "" },
+        f.seeds
     );
     let _ = writeln!(s, "## The thesis metric per position (Table 10)\n");
     let _ = writeln!(

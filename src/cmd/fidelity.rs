@@ -18,6 +18,10 @@ pub(crate) struct FidelityArgs {
     /// Seeds 1..=K.
     #[arg(long, default_value_t = 5)]
     seeds: u64,
+    /// Add the ledger: every model term with its source, and its effect on each figure
+    /// measured by switching it off alone.
+    #[arg(long)]
+    ledger: bool,
     /// Print one JSON object instead of the Markdown report.
     #[arg(long)]
     json: bool,
@@ -33,10 +37,22 @@ pub(crate) fn run(args: &FidelityArgs) -> anyhow::Result<()> {
         unscaled: convoy_wiring::params_file::load_params("thesis-unscaled", None)?,
     };
     let out = fidelity::run(&ex)?;
-    if args.json {
-        println!("{}", serde_json::to_string(&out)?);
+    let ledger = if args.ledger {
+        Some(convoy_lab::ledger::run(&ex)?)
     } else {
-        print!("{}", fidelity::markdown(&out));
+        None
+    };
+    if args.json {
+        let mut v = serde_json::to_value(&out)?;
+        if let (Some(o), Some(l)) = (v.as_object_mut(), &ledger) {
+            o.insert("ledger".into(), serde_json::to_value(l)?);
+        }
+        println!("{v}");
+    } else {
+        print!("{}", fidelity::markdown(&out, ledger.is_some()));
+        if let Some(l) = &ledger {
+            print!("{}", convoy_lab::ledger::markdown(l));
+        }
     }
     Ok(())
 }

@@ -365,6 +365,26 @@ async fn signed_in_and_live(page: &Page, url: &str) -> String {
         .to_string()
 }
 
+/// The live plots keep a sensible floor (speed 0-0.5 m/s, gap 0-1 m: a plot of zeros does not
+/// autoscale to nonsense) and show the last 30 s at most.
+async fn plots_keep_their_floors(page: &Page) {
+    page.wait_for(
+        "(() => { const s = JSON.parse(document.getElementById('speedplot').dataset.yrange || '[]'), \
+                  g = JSON.parse(document.getElementById('gapplot').dataset.yrange || '[]'); \
+                  return s[0] <= 0 && s[1] >= 0.5 && s[1] < 1.5 && g[0] <= 0 && g[1] >= 1 && g[1] < 3; })()",
+        10,
+        "the plots' floors (speed 0-0.5 m/s, gap 0-1 m)",
+    )
+    .await;
+    let span = page
+        .eval("Number(document.getElementById('speedplot').dataset.xspan)")
+        .await;
+    assert!(
+        span.as_f64().is_some_and(|s| s > 0.5 && s <= 30.5),
+        "the speed plot spans {span} s"
+    );
+}
+
 /// Step 2: start a convoy: four robots move on the map, the followers use the relayed speed,
 /// target points and beams show; over 30 s of driving the map's scale does not change; a
 /// cursor on the gap plot shows values. The run's id.
@@ -451,23 +471,7 @@ async fn convoy_drives(page: &Page, scale: &str, shots: &Path) -> String {
         "a value under the plot's cursor",
     )
     .await;
-    // The live plots keep a sensible floor (speed 0-0.5 m/s, gap 0-1 m: a plot of zeros does
-    // not autoscale to nonsense) and show the last 30 s at most.
-    page.wait_for(
-        "(() => { const s = JSON.parse(document.getElementById('speedplot').dataset.yrange || '[]'), \
-                  g = JSON.parse(document.getElementById('gapplot').dataset.yrange || '[]'); \
-                  return s[0] <= 0 && s[1] >= 0.5 && s[1] < 1.5 && g[0] <= 0 && g[1] >= 1 && g[1] < 3; })()",
-        10,
-        "the plots' floors (speed 0-0.5 m/s, gap 0-1 m)",
-    )
-    .await;
-    let span = page
-        .eval("Number(document.getElementById('speedplot').dataset.xspan)")
-        .await;
-    assert!(
-        span.as_f64().is_some_and(|s| s > 0.5 && s <= 30.5),
-        "the speed plot spans {span} s"
-    );
+    plots_keep_their_floors(page).await;
     // 30 s of driving, the view's scale unchanged.
     let left = Duration::from_secs(30).saturating_sub(driving_since.elapsed());
     tokio::time::sleep(left).await;

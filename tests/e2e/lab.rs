@@ -163,6 +163,64 @@ fn fidelity_compares_the_thesis_lab_with_the_real_logs() {
 }
 
 #[test]
+fn the_ledger_measures_every_term_and_docs_fidelity_md_is_its_output() {
+    let out = convoy(&[
+        "fidelity",
+        "--real",
+        "analysis/tests/fixtures/thesis-logs",
+        "--ledger",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let report = String::from_utf8_lossy(&out.stdout);
+    let docs = std::fs::read_to_string("docs/fidelity.md").unwrap_or_default();
+    assert!(
+        report == docs,
+        "docs/fidelity.md is not what `convoy fidelity --real analysis/tests/fixtures/thesis-logs \
+         --ledger` prints now: regenerate it"
+    );
+    let ledger = &report[report.find("## The ledger").unwrap_or(0)..];
+    let rows: Vec<&str> = ledger
+        .lines()
+        .filter(|l| l.starts_with("| ") && !l.starts_with("| term"))
+        .collect();
+    assert_eq!(rows.len(), 11, "{ledger}");
+    for r in &rows {
+        let cells: Vec<&str> = r.split(" | ").collect();
+        // Every row names its source (or says it is a guess or not modelled) and a value.
+        assert!(
+            cells.len() >= 4 && cells[1].len() > 10 && !cells[2].is_empty(),
+            "{r}"
+        );
+    }
+    // Switched off alone, the terms the profile sets move the figures; the one it leaves at 0
+    // does not.
+    let moved = |name: &str| {
+        rows.iter()
+            .find(|r| r.starts_with(&format!("| {name}")))
+            .is_some_and(|r| {
+                r.split(" | ").skip(3).take(5).any(|c| {
+                    c.split(" / ").any(|v| {
+                        v.trim()
+                            .trim_matches('|')
+                            .trim()
+                            .parse::<f64>()
+                            .is_ok_and(|x| x.abs() >= 0.1)
+                    })
+                })
+            })
+    };
+    assert!(
+        moved("wheel model") && moved("LiDAR mount") && moved("breakaway"),
+        "{ledger}"
+    );
+    assert!(!moved("error codes on walls"), "{ledger}");
+}
+
+#[test]
 fn sweep_orderings_runs_every_order_and_ranks_them() {
     let v = convoy_json(&[
         "sweep",
