@@ -73,6 +73,10 @@ pub struct FollowerReport {
     /// Over real links only: SCIP frames dropped (checksum or framing).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub dropped_frames: Option<u64>,
+    /// With a scoring window only: the ground-truth samples scored inside it (0: the robot
+    /// never reached it, and its figures there are empty).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub window_samples: Option<u32>,
 }
 
 pub use convoy_proto::latency::LatencyMs;
@@ -541,6 +545,7 @@ fn compute_spans(run: &RunData, spans: Option<&[Span]>) -> RunReport {
                 min_clearance_m: clearance_in(run, i, span_of(i)),
                 latency_ms: None,
                 dropped_frames: None,
+                window_samples: spans.map(|_| tracks[i].len() as u32),
             }
         })
         .collect();

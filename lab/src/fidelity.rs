@@ -78,6 +78,9 @@ pub struct Fidelity {
     /// ended in each run (m of the leader's path).
     cross_track_filmed_m: Vec<[f64; 3]>,
     filmed_m: Vec<(f64, f64)>,
+    /// The same seeds with `--robot-spread` (every robot drawn around its profile), scored on
+    /// the filmed section; a follower that never reached it is NaN.
+    cross_track_filmed_spread_m: Vec<[f64; 3]>,
 }
 
 /// Test A's three followers as steps, and the unscaled controller's saturated share in the
@@ -135,6 +138,11 @@ pub fn run(ex: &Experiment) -> anyhow::Result<Fidelity> {
         command_resolution_mps: ex.thesis.command_resolution_mps,
         cross_track_filmed_m: Vec::new(),
         filmed_m: Vec::new(),
+        cross_track_filmed_spread_m: Vec::new(),
+    };
+    let spread = Robots::Lab {
+        lab: Box::new(ex.lab.clone()),
+        spread: true,
     };
     let unrounded = FollowerParams {
         command_resolution_mps: 0.0,
@@ -146,11 +154,12 @@ pub fn run(ex: &Experiment) -> anyhow::Result<Fidelity> {
         let thesis = sim(&ex.thesis, &robots, seed, route(), 3)?;
         let rep = report::compute(&thesis.run);
         out.cross_track_m.push(cross_track(&rep));
-        let travel_m = window::leader_travel_m(&thesis.run, &report::leader_path(&thesis.run));
-        let filmed = window::ArcWindow::new(FILMED_FROM_M, travel_m - FILMED_END_BEFORE_STOP_M)?;
+        let (filmed, on_film) = filmed_cross_track(&thesis)?;
         out.filmed_m.push((filmed.from_m, filmed.to_m));
-        let on_film = report::compute_in(&thesis.run, Some(filmed))?;
-        out.cross_track_filmed_m.push(cross_track(&on_film));
+        out.cross_track_filmed_m.push(on_film);
+        let drawn = sim(&ex.thesis, &spread, seed, route(), 3)?;
+        out.cross_track_filmed_spread_m
+            .push(filmed_cross_track(&drawn)?.1);
         let plain = report::compute(&sim(&unrounded, &robots, seed, route(), 3)?.run);
         out.cross_track_unrounded_m.push(cross_track(&plain));
         let mut metric = [f64::NAN; 3];
@@ -199,6 +208,21 @@ pub fn run(ex: &Experiment) -> anyhow::Result<Fidelity> {
         ));
     }
     Ok(out)
+}
+
+/// A run scored on the filmed section: the section, and each follower's mean cross-track
+/// error there (NaN for one that never reached it).
+fn filmed_cross_track(run: &lockstep::SimOutput) -> anyhow::Result<(window::ArcWindow, [f64; 3])> {
+    let travel_m = window::leader_travel_m(&run.run, &report::leader_path(&run.run));
+    let filmed = window::ArcWindow::new(FILMED_FROM_M, travel_m - FILMED_END_BEFORE_STOP_M)?;
+    let rep = report::compute_in(&run.run, Some(filmed))?;
+    let mut m = cross_track(&rep);
+    for (m, f) in m.iter_mut().zip(&rep.followers) {
+        if f.window_samples == Some(0) {
+            *m = f64::NAN;
+        }
+    }
+    Ok((filmed, m))
 }
 
 /// The mean cross-track error of the three followers.
@@ -282,6 +306,7 @@ pub fn markdown(f: &Fidelity, with_ledger: bool) -> String {
     speed_loop(&mut s, f);
     rounding(&mut s, f);
     filmed(&mut s, f);
+    spread(&mut s, f);
     series(&mut s, f);
     s
 }
@@ -403,6 +428,56 @@ fn filmed(s: &mut String, f: &Fidelity) {
             mean(&whole),
             joined(&film, 4),
             mean(&film)
+        );
+    }
+}
+
+/// How much the seeds differ on the filmed section, with and without the robots drawn anew.
+fn spread(s: &mut String, f: &Fidelity) {
+    let _ = writeln!(
+        s,
+        "\n## Run-to-run spread on the filmed section\n\n\
+         The real tests A, B and C differ by up to 6 mm of cross-track at each position \
+         (issue 33, from the overhead video). The seeds of the runs above (the same robots, \
+         only the noise drawn anew) against the same seeds with `--robot-spread` (every robot's \
+         numbers drawn around its profile by the profile's `spread`); mean cross-track error \
+         (mm) on the filmed section, a follower that lost the line before it left out:\n"
+    );
+    let _ = writeln!(
+        s,
+        "| position | seeds, profile | range | seeds, `--robot-spread` | range |"
+    );
+    let _ = writeln!(s, "|---|---|---|---|---|");
+    let range = |v: &[f64]| {
+        let ok: Vec<f64> = v.iter().copied().filter(|x| x.is_finite()).collect();
+        let lo = ok.iter().copied().fold(f64::INFINITY, f64::min);
+        let hi = ok.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        (hi - lo) * 1000.0
+    };
+    let mm = |v: &[f64]| {
+        let cells: Vec<String> = v
+            .iter()
+            .map(|x| {
+                if x.is_finite() {
+                    format!("{:.1}", x * 1000.0)
+                } else {
+                    "lost".into()
+                }
+            })
+            .collect();
+        cells.join(" ")
+    };
+    for p in 0..3 {
+        let plain: Vec<f64> = f.cross_track_filmed_m.iter().map(|m| m[p]).collect();
+        let drawn: Vec<f64> = f.cross_track_filmed_spread_m.iter().map(|m| m[p]).collect();
+        let _ = writeln!(
+            s,
+            "| {} | {} | {:.1} | {} | {:.1} |",
+            p + 1,
+            mm(&plain),
+            range(&plain),
+            mm(&drawn),
+            range(&drawn)
         );
     }
 }

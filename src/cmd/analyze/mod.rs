@@ -114,6 +114,7 @@ pub(crate) fn run(cmd: &AnalyzeCmd) -> anyhow::Result<()> {
         AnalyzeCmd::Run { dir, window, json } => {
             let (meta, run) = rundir::read_dir(dir)?;
             let r = report::compute_in(&run, window.window()?)?;
+            warn_unscored(&r);
             if *json {
                 let mut v = serde_json::to_value(&r)?;
                 if let Some(o) = v.as_object_mut() {
@@ -140,4 +141,18 @@ pub(crate) fn run(cmd: &AnalyzeCmd) -> anyhow::Result<()> {
         }
     }
     Ok(())
+}
+
+/// Says on stderr which followers never reached the scoring window.
+pub(crate) fn warn_unscored(report: &convoy_analysis::RunReport) {
+    for f in report
+        .followers
+        .iter()
+        .filter(|f| f.window_samples == Some(0))
+    {
+        eprintln!(
+            "warning: {} never reached the scoring window: its figures there are empty",
+            f.robot
+        );
+    }
 }

@@ -163,6 +163,7 @@ pub(crate) fn run(args: &SimArgs) -> anyhow::Result<()> {
     };
 
     let mut report = report::compute_in(&out.run, window)?;
+    crate::cmd::analyze::warn_unscored(&report);
     for (f, a) in report.followers.iter_mut().zip(agents.iter().skip(1)) {
         f.latency_ms = a.latency_ms;
         f.dropped_frames = Some(a.dropped_frames);
