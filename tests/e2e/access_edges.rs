@@ -20,27 +20,16 @@ const ADMIN: &str = "admin-secret-of-the-edges-test";
 
 /// `convoy server` on a free port with `extra` flags, its log in `dir/server.log`; its port.
 async fn server(dir: &std::path::Path, extra: &[&str]) -> (Killed, u16) {
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .unwrap_or_else(|e| panic!("{e}"));
     let log = std::fs::File::create(dir.join("server.log")).unwrap_or_else(|e| panic!("{e}"));
-    let child = std::process::Command::new(env!("CARGO_BIN_EXE_convoy"))
-        .args(["server", "--bind", &format!("127.0.0.1:{port}"), "--data"])
+    let mut cmd = std::process::Command::new(env!("CARGO_BIN_EXE_convoy"));
+    cmd.args(["server", "--bind", "127.0.0.1:0", "--data"])
         .arg(dir.join("data"))
         .args(extra)
         .env("CONVOY_TOKEN", ADMIN)
         .env("RUST_LOG", "info")
-        .stdout(std::process::Stdio::null())
-        .stderr(log)
-        .spawn()
-        .unwrap_or_else(|e| panic!("{e}"));
-    let up = common::wait_for(convoy_testkit::PATIENCE, || {
-        std::net::TcpStream::connect(("127.0.0.1", port)).is_ok()
-    })
-    .await;
-    assert!(up, "convoy server did not listen");
-    (Killed(child), port)
+        .stderr(log);
+    let (child, addr) = common::spawn_listening(cmd);
+    (child, addr.port())
 }
 
 /// One keep-alive HTTP/1.1 connection from a chosen loopback address.

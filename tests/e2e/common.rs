@@ -234,6 +234,35 @@ pub fn assert_devices_follow_as_lockstep(devices_extra: &[&str], args: &[&str]) 
 
 /// `convoy server` on `addr` with its data in `data` (and `CONVOY_TOKEN` if given), killed
 /// when dropped.
+/// Starts `cmd` (a `convoy server` with `--bind 127.0.0.1:0`) and waits for the address it
+/// says it listens on: the kernel's choice, so no other test can be handed the same port in
+/// between. Its stdout goes on being read (and dropped) so it never blocks on a full pipe.
+pub fn spawn_listening(mut cmd: Command) -> (Killed, std::net::SocketAddr) {
+    use std::io::BufRead;
+    let mut child = cmd
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .unwrap_or_else(|e| panic!("{e}"));
+    let stdout = child.stdout.take().unwrap_or_else(|| panic!("no stdout"));
+    let child = Killed(child);
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        for line in std::io::BufReader::new(stdout)
+            .lines()
+            .map_while(Result::ok)
+        {
+            if let Some(a) = line.strip_prefix("convoy server on http://") {
+                let _ = tx.send(a.trim().to_string());
+            }
+        }
+    });
+    let addr = rx
+        .recv_timeout(convoy_testkit::PATIENCE)
+        .unwrap_or_else(|e| panic!("convoy server did not say where it listens: {e}"));
+    let addr = addr.parse().unwrap_or_else(|e| panic!("{addr:?}: {e}"));
+    (child, addr)
+}
+
 pub fn convoy_server(
     data: &std::path::Path,
     addr: std::net::SocketAddr,
