@@ -64,7 +64,11 @@ async fn schemathesis_finds_no_server_error_and_no_schema_violation() {
             .args(["run", &format!("http://{addr}/api/openapi.json")])
             .args(["-H", &format!("Authorization: Bearer {TOKEN}")])
             .args(["--checks", "all", "--max-examples", "30"])
-            .args(["--workers", "2", "--seed", "1"])
+            // One worker: with two, both threads import schemathesis's ASGI transport (anyio's
+            // lazy importer compiles its source) at once, and CPython 3.11 can fail that with
+            // "AST constructor recursion depth mismatch", a runtime error of the tool's own that
+            // failed this test once with both cores busy (2026-12-25).
+            .args(["--workers", "1", "--seed", "1"])
             .args(["--exclude-path-regex", "/ws$"])
             .env("NO_COLOR", "1")
             // Its cache and reports go there, not into the checkout.
