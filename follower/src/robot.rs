@@ -58,8 +58,9 @@ pub struct Stepped {
     pub relayed: Option<Relayed>,
     /// The follower was started afresh before this step.
     pub fresh: bool,
-    /// The run and parameter version the step ran under.
-    pub run: RunTag,
+    /// The parameter version the step ran under (the run is [`RobotLoop::run`]'s; not copied
+    /// per scan).
+    pub version: u32,
     /// The collision guard began an intervention at this step.
     pub guard_began: Option<GuardNote>,
 }
@@ -224,7 +225,7 @@ impl RobotLoop {
         self.last_scan_robot_s = Some(s.time_s);
         self.last_scan_host_s = Some(s.received_host_s);
         self.stopped_blind = false;
-        let run = self.run.clone()?;
+        let version = self.run.as_ref()?.version;
         // On the scan's clock: it arrived this long before the scan did.
         let relayed = self.ahead.map(|a| Relayed {
             speed_mps: a.speed_mps,
@@ -249,7 +250,7 @@ impl RobotLoop {
             record,
             relayed,
             fresh: std::mem::take(&mut self.fresh),
-            run,
+            version,
             guard_began,
         })
     }

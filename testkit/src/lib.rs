@@ -29,13 +29,23 @@ where
 }
 
 /// Polls `cond` (every 5 ms) until it holds or `timeout` passes; whether it held.
-pub async fn wait_for(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
+pub async fn wait_for(timeout: Duration, cond: impl FnMut() -> bool) -> bool {
+    poll_every(Duration::from_millis(5), timeout, cond).await
+}
+
+/// Polls `cond` every `interval` (for a condition that is costly to ask) until it holds or
+/// `timeout` passes; whether it held.
+pub async fn poll_every(
+    interval: Duration,
+    timeout: Duration,
+    mut cond: impl FnMut() -> bool,
+) -> bool {
     let deadline = Instant::now() + timeout;
     while Instant::now() < deadline {
         if cond() {
             return true;
         }
-        tokio::time::sleep(Duration::from_millis(5)).await;
+        tokio::time::sleep(interval).await;
     }
     cond()
 }

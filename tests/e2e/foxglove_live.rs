@@ -249,15 +249,8 @@ fn rss_mb(pid: u32) -> f64 {
 
 /// Polls `cond` every 100 ms (each poll asks the server for `/metrics`, so not faster) until
 /// it holds or `timeout` passes; whether it held.
-async fn every_100_ms(timeout: Duration, mut cond: impl FnMut() -> bool) -> bool {
-    let deadline = Instant::now() + timeout;
-    while Instant::now() < deadline {
-        if cond() {
-            return true;
-        }
-        tokio::time::sleep(Duration::from_millis(100)).await;
-    }
-    cond()
+async fn every_100_ms(timeout: Duration, cond: impl FnMut() -> bool) -> bool {
+    convoy_testkit::poll_every(Duration::from_millis(100), timeout, cond).await
 }
 
 /// A metric's value in the demo's `/metrics` (0 if absent).

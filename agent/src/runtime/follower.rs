@@ -7,7 +7,7 @@ use std::collections::VecDeque;
 use std::future::Future;
 use std::time::{Duration, Instant};
 
-use convoy_follower::robot::{Action, RobotLoop, RunTag, ScanIn, Start, StopCause};
+use convoy_follower::robot::{Action, RobotLoop, ScanIn, Start, StopCause};
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::latency::LatencyRecorder;
 use convoy_proto::smrcl::Reply;
@@ -172,16 +172,16 @@ impl FollowerLoop {
             self.latencies.record_ms(ms);
         }
         self.logs.record(&step.record);
-        let RunTag {
-            run: run_id,
-            version,
-        } = &step.run;
+        let version = &step.version;
+        let Some(run_id) = self.robot.run().map(|r| r.run.as_str()) else {
+            return;
+        };
         if let Some(note) = step.guard_began {
             let what = note.describe();
             tracing::warn!(robot = %self.cfg.robot, run = %run_id, "{what}");
             record_event(
                 &mut self.uplink,
-                Some((run_id.as_str(), *version)),
+                Some((run_id, *version)),
                 EventKind::Guard,
                 what,
             );

@@ -66,7 +66,7 @@ fn outside_a_run_a_scan_drives_nothing() {
         .on_scan(scan_at(&g, &r, 1.1, 1.1))
         .expect("in a run, a step");
     assert!(s.fresh);
-    assert_eq!(s.run.version, 1);
+    assert_eq!(s.version, 1);
     assert!(!lp.on_scan(scan_at(&g, &r, 1.2, 1.2)).unwrap().fresh);
 }
 

@@ -44,17 +44,26 @@ const ZERO: Request = Request::MotorCmds {
     right_mps: 0.0,
 };
 
-/// Writes the four lines of a dead-man wheel command ([`drive_requests`]), each ending in LF,
-/// for one write.
+/// Writes the four lines of a dead-man wheel command ([`drive_requests`], which the tests
+/// hold it to), each ending in LF, for one write; nothing is allocated (the robot's
+/// scan-to-command path).
 pub fn write_drive(
     out: &mut impl Write,
     left_mps: f64,
     right_mps: f64,
     hold_s: f64,
 ) -> fmt::Result {
-    drive_requests(left_mps, right_mps, hold_s)
-        .iter()
-        .try_for_each(|r| writeln!(out, "{r}"))
+    writeln!(out, "{}", Request::FlushCmds)?;
+    writeln!(
+        out,
+        "{}",
+        Request::MotorCmds {
+            left_mps,
+            right_mps
+        }
+    )?;
+    writeln!(out, "wait {hold_s}")?;
+    writeln!(out, "{ZERO}")
 }
 
 /// Writes a stop ([`stop_requests`]): the queue flushed, the wheels commanded to zero.
@@ -68,6 +77,20 @@ pub fn write_stop(out: &mut impl Write) -> fmt::Result {
 mod tests {
     use super::*;
     use crate::smrcl::{Motion, Statement, parse_request};
+
+    #[test]
+    fn the_written_drive_is_the_drive_requests() {
+        let mut s = String::new();
+        write_drive(&mut s, 0.2512, -0.1, DEADMAN_HOLD_S).unwrap();
+        let parsed: Vec<Request> = s.lines().map(parse_request).collect();
+        let mut want = drive_requests(0.2512, -0.1, DEADMAN_HOLD_S).to_vec();
+        // What goes on the wire carries four decimals.
+        want[1] = Request::MotorCmds {
+            left_mps: 0.2512,
+            right_mps: -0.1,
+        };
+        assert_eq!(parsed, want);
+    }
 
     #[test]
     fn a_drive_is_four_lines_mrc_parses_back() {
