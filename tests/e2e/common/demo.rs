@@ -123,7 +123,7 @@ pub fn start_demo_with(dir: &std::path::Path, extra: &[&str]) -> (super::Killed,
         .arg(dir.join("data"))
         .args(extra)
         .stdout(std::process::Stdio::piped())
-        .stderr(std::process::Stdio::null())
+        .stderr(demo_log(dir))
         .spawn()
         .unwrap_or_else(|e| panic!("{e}"));
     let stdout = child.stdout.take().unwrap_or_else(|| panic!("no stdout"));
@@ -142,6 +142,14 @@ pub fn start_demo_with(dir: &std::path::Path, extra: &[&str]) -> (super::Killed,
         format!("dashboard: http://127.0.0.1:{port}/#token=demo-token")
     );
     (demo, port, before)
+}
+
+/// The demo's own log (its stderr) in `dir`: a test that fails leaves its directory, and
+/// this file says what the server and the agents did.
+fn demo_log(dir: &std::path::Path) -> std::process::Stdio {
+    let path = dir.join("demo.log");
+    println!("demo log: {}", path.display());
+    std::fs::File::create(&path).map_or_else(|_| std::process::Stdio::null(), Into::into)
 }
 
 /// SIGINT, and the demo exits cleanly within 10 s.
