@@ -21,6 +21,8 @@ pub enum Group {
     V2,
     /// The collision guard beneath every follower and the leader.
     Guard,
+    /// The leader of a hand-driven run.
+    Hand,
 }
 
 impl Group {
@@ -31,6 +33,7 @@ impl Group {
             Group::Steering => "Steering",
             Group::V2 => "v2 follower",
             Group::Guard => "Collision guard",
+            Group::Hand => "Hand drive (the leader)",
         }
     }
 }
@@ -200,6 +203,7 @@ pub fn markdown() -> String {
         Group::Steering,
         Group::V2,
         Group::Guard,
+        Group::Hand,
     ] {
         out.push_str(&format!(
             "\n## {}\n\n| field | unit | range | used by | meaning |\n|---|---|---|---|---|\n",
@@ -302,7 +306,7 @@ fn v2(p: &FollowerParams, f: fn(&crate::V2Params) -> f64) -> Option<f64> {
     p.v2.as_ref().map(f)
 }
 
-use Group::{Guard, Perception, SpeedControl, Steering, V2 as V2Group};
+use Group::{Guard, Hand, Perception, SpeedControl, Steering, V2 as V2Group};
 use UsedBy::{All, Thesis, V2};
 
 /// Every field, in the order of the form and the docs.
@@ -810,6 +814,42 @@ pub const FIELDS: &[Field] = &[
         All,
         "The command link's worst latency to mrc (mean plus jitter).",
         |p| guard(p, |g| g.command_latency_s),
+    ),
+    num(
+        "hand.max_speed_mps",
+        Hand,
+        "m/s",
+        (0.0, 0.5),
+        All,
+        "The fastest the operator may drive the leader of a hand-driven run (forward only).",
+        |p| Some(p.hand.max_speed_mps),
+    ),
+    num(
+        "hand.max_turn_rad_s",
+        Hand,
+        "rad/s",
+        (0.0, 3.0),
+        All,
+        "The fastest the operator may turn it.",
+        |p| Some(p.hand.max_turn_rad_s),
+    ),
+    num(
+        "hand.accel_mps2",
+        Hand,
+        "m/s²",
+        (0.05, 2.0),
+        All,
+        "How fast its speed follows the operator's command (a stop on release is at once).",
+        |p| Some(p.hand.accel_mps2),
+    ),
+    num(
+        "hand.turn_accel_rad_s2",
+        Hand,
+        "rad/s²",
+        (0.1, 10.0),
+        All,
+        "How fast its turn rate follows the command.",
+        |p| Some(p.hand.turn_accel_rad_s2),
     ),
 ];
 

@@ -42,8 +42,8 @@ pub mod wire;
 pub use geom::{Footprint, Pose2, Vec2};
 pub use log::{FollowerRecord, FollowerState, GuardNote};
 pub use params::{
-    ControllerParams, FollowerParams, GuardParams, ParamError, Preset, Projection, Selection,
-    V2Params,
+    ControllerParams, FollowerParams, GuardParams, HandParams, ParamError, Preset, Projection,
+    Selection, V2Params,
 };
 pub use rawscan::{RangesMm, Relayed, ScanRecord};
 pub use scan::{ScanGeometry, ScanView};

@@ -98,10 +98,44 @@ pub struct FollowerParams {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub v2: Option<V2Params>,
 
+    /// The leader of a hand-driven run (`route: "hand"`): how fast the operator may drive it.
+    /// Sets stored before the field existed read as the defaults.
+    #[serde(default)]
+    pub hand: HandParams,
+
     /// The collision guard beneath the follower (and the leader's route): on in every preset;
     /// `null` (`--no-guard`) turns it off, for exact reproduction of the thesis program.
     #[serde(default = "GuardParams::on")]
     pub guard: Option<GuardParams>,
+}
+
+/// The leader driven by hand: the operator's command is held to these limits and ramped by
+/// the leader's agent (which also stops it 0.3 s after the last command). Forward and turning
+/// only: the robot behind stands where a reversing leader would go.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+pub struct HandParams {
+    /// The fastest the operator may drive the leader.
+    pub max_speed_mps: f64,
+    /// The fastest it may turn.
+    pub max_turn_rad_s: f64,
+    /// How fast the speed follows the operator's command...
+    pub accel_mps2: f64,
+    /// ...and the turn rate.
+    pub turn_accel_rad_s2: f64,
+}
+
+impl Default for HandParams {
+    /// 0.3 m/s (the thesis leader's speed on its straights, docs/thesis.md) and 1 rad/s.
+    fn default() -> Self {
+        Self {
+            max_speed_mps: 0.3,
+            max_turn_rad_s: 1.0,
+            accel_mps2: 0.5,
+            turn_accel_rad_s2: 2.0,
+        }
+    }
 }
 
 /// The collision guard (`convoy_follower::guard`): from every beam of a scan and the command
@@ -408,6 +442,7 @@ impl FollowerParams {
             delay_frames: 5,
             command_resolution_mps: THESIS_COMMAND_RESOLUTION_MPS,
             v2: None,
+            hand: HandParams::default(),
             guard: GuardParams::on(),
         }
     }

@@ -55,12 +55,15 @@ pub enum EventKind {
     Guard,
     /// The run was held (the convoy stopped together, with the cause) or released.
     Held,
+    /// The hand-driven leader: the controls taken or released, or the leader stopped by its
+    /// dead-man when the operator's commands stopped.
+    Hand,
     #[serde(other)]
     Other,
 }
 
 impl EventKind {
-    pub const ALL: [EventKind; 14] = [
+    pub const ALL: [EventKind; 15] = [
         EventKind::Created,
         EventKind::Running,
         EventKind::Finished,
@@ -74,6 +77,7 @@ impl EventKind {
         EventKind::Alarm,
         EventKind::Guard,
         EventKind::Held,
+        EventKind::Hand,
         EventKind::Other,
     ];
 
@@ -92,6 +96,7 @@ impl EventKind {
             EventKind::Alarm => "alarm",
             EventKind::Guard => "guard",
             EventKind::Held => "held",
+            EventKind::Hand => "hand",
             EventKind::Other => "other",
         }
     }
@@ -440,4 +445,20 @@ pub enum ServerMsg {
         speed_mps: f64,
         commanded: bool,
     },
+    /// The operator's command for the leader of a hand-driven run (route [`HAND_ROUTE`]):
+    /// held by the agent for [`HAND_DEADMAN_S`] of its own clock, within the run's `hand`
+    /// limits. `by` is the operator who holds the controls.
+    Teleop {
+        run: String,
+        v_mps: f64,
+        omega_rad_s: f64,
+        by: String,
+    },
 }
+
+/// The route of a run whose leader an operator drives by hand.
+pub const HAND_ROUTE: &str = "hand";
+
+/// A hand-driven leader stops when no operator command has come for this long (wall seconds
+/// of its agent's own clock: the operator's link runs in the wall's time).
+pub const HAND_DEADMAN_S: f64 = 0.3;

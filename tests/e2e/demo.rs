@@ -3,17 +3,7 @@
 
 use crate::common;
 
-use common::demo::{get, robots_where, start_demo, start_run, stop_demo};
-
-/// One demo at a time: each runs four simulated robots and their agents in real time (or four
-/// times it), and two at once on a busy machine would starve each other's control loops.
-static ONE_DEMO: std::sync::Mutex<()> = std::sync::Mutex::new(());
-
-fn one_demo() -> std::sync::MutexGuard<'static, ()> {
-    ONE_DEMO
-        .lock()
-        .unwrap_or_else(std::sync::PoisonError::into_inner)
-}
+use common::demo::{get, one_demo, robots_where, start_demo, start_run, stop_demo};
 
 #[test]
 fn demo_serves_the_dashboard_and_runs_a_convoy() {

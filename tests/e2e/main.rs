@@ -15,6 +15,7 @@ mod devices_vs_lockstep;
 mod disk_full;
 mod doctor;
 mod foxglove_live;
+mod hand;
 mod intake_flood;
 mod lab;
 mod layout;

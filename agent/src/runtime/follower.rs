@@ -346,6 +346,8 @@ impl FollowerLoop {
                 self.robot.on_ahead_speed(speed_mps, commanded, now);
                 Vec::new()
             }
+            // A follower is never driven by hand.
+            Control::Teleop { .. } => Vec::new(),
             // The uplink's own business.
             Control::Ack { .. }
             | Control::Ping { .. }

@@ -5,15 +5,17 @@
 use std::future::Future;
 use std::time::Duration;
 
+use convoy_proto::FollowerParams;
 use convoy_proto::clock::unix_now_s;
-use convoy_proto::smrcl::Reply;
-use convoy_proto::wire::{AgentMsg, EventKind, StreamKind, Telemetry};
+use convoy_proto::smrcl::{OdoSample, Reply};
+use convoy_proto::wire::{AgentMsg, EventKind, HAND_ROUTE, StreamKind, Telemetry};
 
 use super::config::{
     AgentConfig, AgentError, AgentReport, SERVER_LOSS_STOP, end_run, next_control, odometry_body,
     record_event, reset_odometry, tell,
 };
 use super::eyes::{Eyes, next_event};
+use super::hand::{HandNote, HandPlayer};
 use super::route::{RoutePlayer, RouteStep};
 use crate::lidar::LidarEvent;
 use crate::logs::{LogSink, Logs};
@@ -33,6 +35,35 @@ fn route_player(route: &str) -> Result<RoutePlayer, AgentError> {
         .map_err(|e| AgentError::Config(format!("route: {e}")))
 }
 
+/// What drives the leader through a run: its SMR-CL route, or an operator's hand.
+#[derive(Debug)]
+enum Player {
+    Route(Box<RoutePlayer>),
+    Hand(HandPlayer),
+}
+
+impl Player {
+    /// The player of a run's route: [`HAND_ROUTE`] is driven by hand within the run's limits.
+    fn of_run(route: &str, params: &FollowerParams) -> Result<Self, AgentError> {
+        if route == HAND_ROUTE {
+            Ok(Self::Hand(HandPlayer::new(
+                params.hand,
+                convoy_proto::robot::SMR.wheel_base_m,
+            )))
+        } else {
+            route_player(route).map(|p| Self::Route(Box::new(p)))
+        }
+    }
+
+    /// One odometry sample, at `wall_s` on the agent's own clock (the hand's dead-man).
+    fn on_odometry(&mut self, s: OdoSample, wall_s: f64) -> RouteStep {
+        match self {
+            Self::Route(p) => p.on_odometry(s),
+            Self::Hand(h) => h.on_odometry(s, wall_s),
+        }
+    }
+}
+
 pub(crate) async fn run_leader(
     cfg: AgentConfig,
     shutdown: impl Future<Output = ()>,
@@ -50,16 +81,13 @@ pub(crate) async fn run_leader(
     };
     tokio::pin!(shutdown);
     if uplink.is_none() {
-        let route = cfg.route.as_deref().map(route_player).transpose()?;
-        let player = route.ok_or_else(|| AgentError::Config("a leader needs --route".into()))?;
         let links = Links {
             mrc: &mut mrc,
             eyes: &mut eyes,
             logs: &mut logs,
             uplink: &mut uplink,
         };
-        let end = play_route(&cfg, links, player, None, &mut shutdown).await?;
-        report.route_done = end == RouteEnd::Done;
+        report.route_done = play_alone(&cfg, links, &mut shutdown).await?;
     } else {
         loop {
             tokio::select! {
@@ -69,7 +97,7 @@ pub(crate) async fn run_leader(
                     // run of one that comes back without it); that one is inside play_route.
                     Control::StartRun { resume: true, .. } => {}
                     Control::StartRun { run, route, version, params, .. } => {
-                        let player = match route.as_deref().map(route_player) {
+                        let player = match route.as_deref().map(|r| Player::of_run(r, &params)) {
                             Some(Ok(l)) => l,
                             Some(Err(e)) => {
                                 record_event(&mut uplink, Some((&run, version)), EventKind::Error, e.to_string());
@@ -103,6 +131,7 @@ pub(crate) async fn run_leader(
                     Control::Hold { .. }
                     | Control::Beams { .. }
                     | Control::AheadSpeed { .. }
+                    | Control::Teleop { .. }
                     | Control::Ack { .. }
                     | Control::Resend { .. }
                     | Control::Ping { .. }
@@ -132,6 +161,19 @@ pub(crate) async fn run_leader(
     }
     report.mrc_reconnects = mrc.reconnects;
     Ok(report)
+}
+
+/// Without a server: plays `--route` once; whether it ran to its end.
+async fn play_alone(
+    cfg: &AgentConfig,
+    links: Links<'_>,
+    shutdown: &mut (impl Future<Output = ()> + Unpin),
+) -> Result<bool, AgentError> {
+    let route = cfg.route.as_deref().map(route_player).transpose()?;
+    let player = route.ok_or_else(|| AgentError::Config("a leader needs --route".into()))?;
+    let player = Player::Route(Box::new(player));
+    let end = play_route(cfg, links, player, None, shutdown).await?;
+    Ok(end == RouteEnd::Done)
 }
 
 /// The leader's links a route is played on.
@@ -165,7 +207,7 @@ fn set_current_run(uplink: &Option<Uplink>, run: Option<&str>) {
 async fn play_route(
     cfg: &AgentConfig,
     links: Links<'_>,
-    mut player: RoutePlayer,
+    mut player: Player,
     run: Option<(&str, u32)>,
     shutdown: &mut (impl Future<Output = ()> + Unpin),
 ) -> Result<RouteEnd, AgentError> {
@@ -176,6 +218,9 @@ async fn play_route(
         uplink,
     } = links;
     reset_odometry(mrc).await;
+    // The agent's own clock, for the hand's dead-man.
+    let began = tokio::time::Instant::now();
+    let wall_s = || began.elapsed().as_secs_f64();
     let mut poll = tokio::time::interval(Duration::from_millis(500));
     // Held with its run, the route stands (its statements wait on the odometry).
     let mut held = false;
@@ -197,8 +242,17 @@ async fn play_route(
                     if let Some(e) = eyes.as_mut() {
                         e.set_params(&params);
                     }
+                    if let Player::Hand(h) = &mut player {
+                        h.set_limits(params.hand);
+                    }
                     tell(uplink, AgentMsg::ParamsAck { run, version });
                 }
+                Control::Teleop { run: r, v_mps, omega_rad_s, .. } => match &mut player {
+                    Player::Hand(h) if run.is_some_and(|(id, _)| id == r) => {
+                        h.on_command(v_mps, omega_rad_s, wall_s());
+                    }
+                    _ => {}
+                },
                 Control::Hold { run: r, on } if run.is_some_and(|(id, _)| id == r) => {
                     held = on;
                     if on {
@@ -238,11 +292,8 @@ async fn play_route(
                         }
                         u.telemetry(Telemetry { time_s: unix_now_s(), robot_time_s: Some(s.time_s), pose: s.pose, speed_mps: s.velocity_mps, param_version: run.map_or(0, |r| r.1), held, ..guard_telemetry(eyes) });
                     }
-                    let step = player.on_odometry(s);
-                    while let Some(e) = player.next_event() {
-                        let (k, of) = player.progress();
-                        tracing::debug!(robot = %cfg.robot, event = %e, statement = k, of, "route");
-                    }
+                    let step = player.on_odometry(s, wall_s());
+                    player_news(cfg, uplink, run, &mut player);
                     if let Some(end) = on_step(cfg, mrc, eyes, held, s.time_s, step).await? {
                         return Ok(end);
                     }
@@ -254,6 +305,34 @@ async fn play_route(
                     mrc.lost();
                     return Err(MrcError::Lost(cfg.mrc_addr.clone()).into());
                 }
+            }
+        }
+    }
+}
+
+/// What the player has to tell after a sample: the route's statements (debug log), the
+/// hand's dead-man stop (an event of the run).
+fn player_news(
+    cfg: &AgentConfig,
+    uplink: &mut Option<Uplink>,
+    run: Option<(&str, u32)>,
+    player: &mut Player,
+) {
+    match player {
+        Player::Route(p) => {
+            while let Some(e) = p.next_event() {
+                let (k, of) = p.progress();
+                tracing::debug!(robot = %cfg.robot, event = %e, statement = k, of, "route");
+            }
+        }
+        Player::Hand(h) => {
+            if let Some(HandNote::Stopped { silent_s, .. }) = h.take_note() {
+                let what = format!(
+                    "stopped by the dead-man: no operator command for {:.0} ms",
+                    silent_s * 1000.0
+                );
+                tracing::info!(robot = %cfg.robot, "{what}");
+                record_event(uplink, run, EventKind::Hand, what);
             }
         }
     }

@@ -9,10 +9,12 @@
 //!   (`convoy_follower::robot`) and carry out what it decides.
 //! - [`leader`]: the leader's loop; `eyes`: its LiDAR and collision guard.
 //! - [`route`]: the route played as dead-man wheel commands (pure).
+//! - `hand`: the leader driven by an operator, with its own dead-man (pure).
 
 pub mod config;
 mod eyes;
 pub mod follower;
+mod hand;
 pub mod leader;
 pub mod route;
 

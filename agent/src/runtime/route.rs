@@ -32,15 +32,58 @@ pub(crate) enum RouteStep {
     ResetFailed,
 }
 
+/// Waiting for mrc's odometry to show the reset it was asked for.
+#[derive(Debug)]
+pub(super) struct ZeroWait {
+    /// Since when (mrc time) it waits; None once the reset showed.
+    awaiting: Option<Option<f64>>,
+}
+
+impl ZeroWait {
+    /// Waiting (the caller sends the reset).
+    pub(super) fn new() -> Self {
+        Self {
+            awaiting: Some(None),
+        }
+    }
+
+    /// Waiting again: a new reset was sent.
+    fn again(&mut self) {
+        self.awaiting = Some(None);
+    }
+
+    /// One sample: what to do while the reset has not shown (hold, or fail after
+    /// [`RESET_TIMEOUT_S`]); None once it has, this sample included.
+    pub(super) fn on_sample(&mut self, s: &OdoSample) -> Option<RouteStep> {
+        let since = self.awaiting.as_mut()?;
+        let zero = s.pose.x.abs() < ZERO_POSE
+            && s.pose.y.abs() < ZERO_POSE
+            && s.pose.heading_rad.abs() < ZERO_POSE;
+        if zero {
+            self.awaiting = None;
+            return None;
+        }
+        let first = *since.get_or_insert(s.time_s);
+        Some(if s.time_s - first > RESET_TIMEOUT_S {
+            RouteStep::ResetFailed
+        } else {
+            RouteStep::Hold
+        })
+    }
+
+    fn waiting(&self) -> bool {
+        self.awaiting.is_some()
+    }
+}
+
 /// A route being played on the odometry stream.
 #[derive(Debug)]
 pub(crate) struct RoutePlayer {
     interpreter: Interpreter,
     statements: usize,
-    /// Since when (mrc time) the player waits for the odometry reset to show.
-    awaiting_zero: Option<Option<f64>>,
+    zero: ZeroWait,
     last_time_s: Option<f64>,
-    last_sent: Option<((f64, f64), f64)>,
+    sent: Resender,
     still_since_s: Option<f64>,
 }
 
@@ -53,9 +96,9 @@ impl RoutePlayer {
         Ok(Self {
             interpreter: Interpreter::with_program(program, wheel_base_m),
             statements,
-            awaiting_zero: Some(None),
+            zero: ZeroWait::new(),
             last_time_s: None,
-            last_sent: None,
+            sent: Resender::default(),
             still_since_s: None,
         })
     }
@@ -72,19 +115,11 @@ impl RoutePlayer {
 
     /// One odometry sample from mrc's stream.
     pub(crate) fn on_odometry(&mut self, s: OdoSample) -> RouteStep {
-        if let Some(since) = &mut self.awaiting_zero {
-            let zero = s.pose.x.abs() < ZERO_POSE
-                && s.pose.y.abs() < ZERO_POSE
-                && s.pose.heading_rad.abs() < ZERO_POSE;
-            if !zero {
-                let first = *since.get_or_insert(s.time_s);
-                return if s.time_s - first > RESET_TIMEOUT_S {
-                    RouteStep::ResetFailed
-                } else {
-                    RouteStep::Hold
-                };
-            }
-            self.awaiting_zero = None;
+        let was_waiting = self.zero.waiting();
+        if let Some(step) = self.zero.on_sample(&s) {
+            return step;
+        }
+        if was_waiting {
             self.last_time_s = None;
         }
         let dt_s = self
@@ -100,7 +135,7 @@ impl RoutePlayer {
             },
         );
         if self.interpreter.take_odometry_reset() {
-            self.awaiting_zero = Some(None);
+            self.zero.again();
             return RouteStep::ResetOdometry;
         }
         if self.interpreter.is_done() && s.velocity_mps.abs() < STILL_MPS {
@@ -111,13 +146,26 @@ impl RoutePlayer {
         } else {
             self.still_since_s = None;
         }
-        let due = self.last_sent.is_none_or(|((l, r), at)| {
+        self.sent.step(wheels, s.time_s)
+    }
+}
+
+/// Wheel commands as sent: when they change, and at least every [`RESEND_EVERY_S`].
+#[derive(Debug, Default)]
+pub(super) struct Resender {
+    last: Option<((f64, f64), f64)>,
+}
+
+impl Resender {
+    /// `wheels` (left, right) at mrc time `time_s`: sent, or held back as already sent.
+    pub(super) fn step(&mut self, wheels: (f64, f64), time_s: f64) -> RouteStep {
+        let due = self.last.is_none_or(|((l, r), at)| {
             (wheels.0 - l).abs() > RESEND_DELTA_MPS
                 || (wheels.1 - r).abs() > RESEND_DELTA_MPS
-                || s.time_s - at >= RESEND_EVERY_S - 1e-6
+                || time_s - at >= RESEND_EVERY_S - 1e-6
         });
         if due {
-            self.last_sent = Some((wheels, s.time_s));
+            self.last = Some((wheels, time_s));
             RouteStep::Drive(wheels.0, wheels.1)
         } else {
             RouteStep::Hold

@@ -60,6 +60,14 @@ async fn authenticate(s: &Shared, headers: &HeaderMap) -> Option<(Principal, Via
     who.map(|p| (p, Via::Cookie))
 }
 
+/// Whether the headers that opened a live page still prove `who` (same name, still an
+/// operator): a session logged out or expired, or a token revoked, does not.
+pub async fn still_signed_in(s: &Shared, headers: &HeaderMap, who: &Principal) -> bool {
+    authenticate(s, headers)
+        .await
+        .is_some_and(|(p, _)| p.name == who.name && p.role >= Role::Operator)
+}
+
 /// A request that changes something: not a GET/HEAD/OPTIONS, or a WebSocket upgrade (which a
 /// page on another site could otherwise open with the user's cookie).
 fn changes_state(req: &Request) -> bool {

@@ -43,6 +43,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(http::export::robot_file))
         .routes(routes!(http::metrics::metrics))
         .routes(routes!(http::api::control::alarms))
+        .routes(routes!(http::api::control::controls))
         .routes(routes!(http::api::robots::world))
         .routes(routes!(http::api::runs::plan))
         .routes(routes!(http::api::runs::run_plan))

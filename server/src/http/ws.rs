@@ -1,6 +1,7 @@
 //! WebSockets: the agent uplink (`/api/agents/ws`, agent token; the session itself is in
 //! [`crate::services::agent_session`]) and the live feed for browsers (`/api/live/ws`, operator token).
 
+use axum::Extension;
 use axum::extract::ws::{Message, Utf8Bytes, WebSocket, WebSocketUpgrade};
 use axum::extract::{Query, State};
 use axum::http::HeaderMap;
@@ -11,25 +12,126 @@ use std::time::Duration;
 use tokio::time::Instant;
 
 use crate::error::ApiError;
+use crate::rules::controls::ConnId;
+use crate::rules::tokens::Principal;
 use crate::state::Shared;
+use serde::Deserialize;
 
-/// The live feed for browsers (WebSocket): telemetry, run and parameter changes, beams; the
-/// client may send `{"type": "beams", "on": bool}`. The token may be given as `?token=`.
+/// The live feed for browsers (WebSocket): telemetry, run and parameter changes, beams. The
+/// page may send [`PageMsg`]s: beams on or off, and, an operator's, the controls of a
+/// hand-driven run taken, released and its leader driven. The token may be given as `?token=`.
 #[utoipa::path(get, path = "/api/live/ws", tag = "live",
     responses((status = 101, description = "switching to the WebSocket"),
         (status = 400, body = crate::model::ErrorBody), (status = 401, body = crate::model::ErrorBody)))]
-pub async fn live_ws(State(s): State<Shared>, ws: WebSocketUpgrade) -> Response {
-    ws.on_upgrade(move |socket| live(socket, s))
+pub async fn live_ws(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+    headers: HeaderMap,
+    ws: WebSocketUpgrade,
+) -> Response {
+    let conn = s
+        .next_conn
+        .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+    let page = Page {
+        conn,
+        who,
+        headers,
+        beams: false,
+    };
+    ws.on_upgrade(move |socket| live(socket, s, page))
 }
 
-async fn live(mut socket: WebSocket, s: Shared) {
+/// What a page may send on the live WebSocket.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(tag = "type", rename_all = "snake_case")]
+pub enum PageMsg {
+    /// Send the followers' LiDAR points (or stop).
+    Beams {
+        on: bool,
+    },
+    /// Take the controls of a hand-driven run (an operator's; one at a time).
+    TakeControls {
+        run: String,
+    },
+    ReleaseControls {
+        run: String,
+    },
+    /// Drive the leader: sent 10-20 times a second while a key or stick is held; the
+    /// leader stops 0.3 s after the last (its agent's dead-man), at once on a zero command.
+    Teleop {
+        run: String,
+        v_mps: f64,
+        omega_rad_s: f64,
+    },
+}
+
+/// One page on the live feed: its connection's number, who opened it (and the headers that
+/// proved it, checked again while it holds controls), whether it asked for beams.
+struct Page {
+    conn: ConnId,
+    who: Principal,
+    headers: HeaderMap,
+    beams: bool,
+}
+
+async fn live(mut socket: WebSocket, s: Shared, mut page: Page) {
     let mut rx = s.hub.subscribe();
-    let mut beams = false;
-    live_loop(&mut socket, &s, &mut rx, &mut beams).await;
-    if beams {
+    let why = live_loop(&mut socket, &s, &mut rx, &mut page).await;
+    crate::services::hand::conn_gone(&s, &page.who, page.conn, why).await;
+    if page.beams {
         s.hub.want_beams(false);
     }
 }
+
+/// While a page holds controls, its sign-in is checked this often: a session that ended
+/// (logged out, expired, its token revoked) stops what it drives.
+const CONTROLS_RECHECK: Duration = Duration::from_secs(1);
+
+/// A page's message: beams switched, the controls taken or released, a command passed on; a
+/// refusal is told to that page alone.
+async fn on_page(socket: &mut WebSocket, s: &Shared, page: &mut Page, text: &str) -> bool {
+    use crate::services::hand;
+    let Ok(msg) = serde_json::from_str::<PageMsg>(text) else {
+        return true;
+    };
+    let (run, result) = match msg {
+        PageMsg::Beams { on } => {
+            if on != page.beams {
+                page.beams = on;
+                s.hub.want_beams(on);
+            }
+            return true;
+        }
+        PageMsg::TakeControls { run } => {
+            let r = hand::take(s, &page.who, page.conn, &run).await;
+            (run, r)
+        }
+        PageMsg::ReleaseControls { run } => {
+            hand::release(s, &page.who, page.conn, &run, "released on the page").await;
+            return true;
+        }
+        PageMsg::Teleop {
+            run,
+            v_mps,
+            omega_rad_s,
+        } => {
+            let r = hand::command(s, &page.who, page.conn, &run, v_mps, omega_rad_s);
+            (run, r)
+        }
+    };
+    let Err(e) = result else {
+        return true;
+    };
+    let reply =
+        serde_json::json!({"type": "controls_refused", "run": run, "message": e.to_string()});
+    socket
+        .send(Message::Text(reply.to_string().into()))
+        .await
+        .is_ok()
+}
+
+/// Why a page's feed ended when its connection did.
+const GONE: &str = "the page's connection closed";
 
 /// Frames written to a browser before one flush, at most.
 const LIVE_WRITE_BATCH: usize = 256;
@@ -49,13 +151,20 @@ async fn live_loop(
     socket: &mut WebSocket,
     s: &Shared,
     rx: &mut tokio::sync::broadcast::Receiver<Utf8Bytes>,
-    beams: &mut bool,
-) {
+    page: &mut Page,
+) -> &'static str {
     use tokio::sync::broadcast::error::{RecvError, TryRecvError};
     let mut lost = 0u64;
     let mut flushed_at: Option<Instant> = None;
+    let mut recheck = tokio::time::interval(CONTROLS_RECHECK);
     loop {
         tokio::select! {
+            _ = recheck.tick() => {
+                let holds = s.controls.lock().unwrap_or_else(|e| e.into_inner()).holds_any(page.conn);
+                if holds && !crate::http::access::still_signed_in(s, &page.headers, &page.who).await {
+                    return "the operator's session ended";
+                }
+            },
             msg = rx.recv() => {
                 if let Some(wait) = flushed_at
                     .and_then(|at| (at + LIVE_FLUSH_EVERY).checked_duration_since(Instant::now()))
@@ -68,7 +177,7 @@ async fn live_loop(
                     match next {
                         Ok(text) => {
                             if socket.feed(Message::Text(text)).await.is_err() {
-                                return;
+                                return GONE;
                             }
                             fed += 1;
                         }
@@ -76,7 +185,7 @@ async fn live_loop(
                             lost += n;
                             tracing::debug!(lost = n, total = lost, "a live client fell behind; oldest frames dropped");
                         }
-                        Err(RecvError::Closed) => return,
+                        Err(RecvError::Closed) => return "the server is stopping",
                     }
                     if fed >= LIVE_WRITE_BATCH {
                         break;
@@ -89,20 +198,18 @@ async fn live_loop(
                     };
                 }
                 if socket.flush().await.is_err() {
-                    return;
+                    return GONE;
                 }
                 flushed_at = Some(Instant::now());
             },
             incoming = socket.recv() => match incoming {
                 Some(Ok(Message::Text(t))) => {
-                    let v: serde_json::Value = serde_json::from_str(&t).unwrap_or_default();
-                    if v["type"] == "beams" && let Some(on) = v["on"].as_bool() && on != *beams {
-                        *beams = on;
-                        s.hub.want_beams(on);
+                    if !on_page(socket, s, page, &t).await {
+                        return GONE;
                     }
                 }
                 Some(Ok(_)) => {}
-                _ => return,
+                _ => return GONE,
             },
         }
     }

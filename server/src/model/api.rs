@@ -62,7 +62,7 @@ pub struct CreateRun {
     /// Leader first, then the followers; each a registered, online robot, once.
     #[schema(min_items = 1)]
     pub order: Vec<String>,
-    /// `thesis`, or SMR-CL text.
+    /// `thesis`, `hand` (an operator drives the leader from the dashboard), or SMR-CL text.
     #[serde(default = "default_route")]
     pub route: String,
     #[serde(default = "default_preset")]

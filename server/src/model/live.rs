@@ -72,6 +72,11 @@ pub enum LiveMsg {
     Alarm {
         alarm: crate::rules::alarms::Alarm,
     },
+    /// Who drives a hand-driven run's leader now (None: nobody).
+    Controls {
+        run: String,
+        holder: Option<crate::rules::controls::Holder>,
+    },
     /// The simulated robots are back on the start line (`convoy demo`).
     SimReset,
     /// The simulation's ground truth, world frame (`convoy demo`).

@@ -1,5 +1,5 @@
 //! What the server does, on its state and store: runs and every change of their state, the
-//! supervisor, the e-stop at work, the hall's monitor, each agent's session, recordings and
+//! supervisor, the e-stop at work, the leader driven by hand, the hall's monitor, each agent's session, recordings and
 //! robots' log files, the audit trail, tokens kept, replicas and the Foxglove live feed.
 
 pub mod agent_session;
@@ -7,6 +7,7 @@ pub mod audit;
 pub mod estop;
 pub mod foxglove;
 pub mod halt;
+pub mod hand;
 pub mod logins;
 pub mod monitor;
 pub mod peers;

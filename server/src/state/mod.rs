@@ -107,6 +107,10 @@ pub struct AppState {
     pub(crate) world: Option<crate::model::WorldView>,
     /// Runs whose record is known to be complete ([`record_state`]): not counted again.
     pub(crate) recorded: std::sync::Mutex<std::collections::HashSet<String>>,
+    /// Who drives each hand-driven run's leader (the hand service keeps it).
+    pub(crate) controls: std::sync::Mutex<crate::rules::controls::Controls>,
+    /// The next live connection's number.
+    pub(crate) next_conn: std::sync::atomic::AtomicU64,
 }
 
 /// How a server is set up beyond its data directory.
@@ -242,6 +246,8 @@ impl AppState {
                 alarms: Default::default(),
                 world: options.world,
                 recorded: std::sync::Mutex::default(),
+                controls: std::sync::Mutex::default(),
+                next_conn: std::sync::atomic::AtomicU64::new(1),
             }),
             fresh,
         ))

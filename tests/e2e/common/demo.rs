@@ -99,6 +99,16 @@ pub fn robots_where(
     }
 }
 
+/// One demo at a time: each runs four simulated robots and their agents in real time (or four
+/// times it), and two at once on a busy machine would starve each other's control loops.
+static ONE_DEMO: std::sync::Mutex<()> = std::sync::Mutex::new(());
+
+pub fn one_demo() -> std::sync::MutexGuard<'static, ()> {
+    ONE_DEMO
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
 /// `convoy demo` on a free port with its own data; it has printed the dashboard's URL.
 pub fn start_demo(dir: &std::path::Path) -> (super::Killed, u16) {
     let (demo, port, _) = start_demo_with(dir, &["--time-scale", "2"]);

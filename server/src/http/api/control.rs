@@ -1,5 +1,5 @@
-//! The hall's controls (tag `control`): the e-stop, a run's e-stop, the latch, alarms, and the
-//! demo's reset of the simulated robots.
+//! The hall's controls (tag `control`): the e-stop, a run's e-stop, the latch, alarms, who
+//! drives a hand-driven leader, and the demo's reset of the simulated robots.
 
 use axum::extract::{Path, State};
 use axum::{Extension, Json};
@@ -136,4 +136,12 @@ pub async fn ack_alarm(
     let what = format!("{} #{id}", acked.kind.as_str());
     audit::record(s.store(), &who, None, "acknowledge alarm", what).await;
     Ok(Json(acked))
+}
+
+/// Who drives each hand-driven run's leader now (taken on a page's live WebSocket), oldest
+/// first.
+#[utoipa::path(get, path = "/api/controls", tag = "control",
+    responses((status = 200, body = Vec<crate::rules::controls::Holder>), (status = 401, body = ErrorBody)))]
+pub async fn controls(State(s): State<Shared>) -> Json<Vec<crate::rules::controls::Holder>> {
+    Json(crate::services::hand::holders(&s))
 }

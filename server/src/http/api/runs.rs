@@ -193,6 +193,15 @@ pub async fn draw_route(
 
 /// mrc's interpreter on an ideal unicycle over `route` (a name or SMR-CL text).
 async fn plan_of(route: &str) -> Result<crate::model::PlanView, ApiError> {
+    if route == convoy_proto::wire::HAND_ROUTE {
+        // Driven by hand: nothing is planned.
+        return Ok(crate::model::PlanView {
+            points_m: Vec::new(),
+            length_m: 0.0,
+            duration_s: 0.0,
+            complete: false,
+        });
+    }
     let program = convoy_proto::smrcl::parse_program(route_text(route))
         .map_err(|e| ApiError::Internal(format!("a stored route does not parse: {e}")))?;
     let wheel_base = convoy_proto::robot::SMR.wheel_base_m;

@@ -124,14 +124,20 @@ async fn fits_named(
 pub async fn create(s: &Shared, who: &Principal, req: CreateRun) -> Result<String, RunError> {
     let known: Vec<String> = s.store.robots().await?.into_iter().map(|r| r.id).collect();
     check_order(&req.order, &known, s)?;
-    convoy_proto::smrcl::parse_program(route_text(&req.route))
-        .map_err(|e| RunError::invalid(format!("route does not parse: {e}"), "route"))?;
+    // A hand-driven leader has no route to check: the operator drives it, within the guard.
+    let by_hand = req.route == convoy_proto::wire::HAND_ROUTE;
+    if !by_hand {
+        convoy_proto::smrcl::parse_program(route_text(&req.route))
+            .map_err(|e| RunError::invalid(format!("route does not parse: {e}"), "route"))?;
+    }
     let params = checked(FollowerParams::from_preset_and_overrides(
         req.preset,
         &req.params,
     ))?;
     let margin_m = params.guard.map_or(0.0, |g| g.margin_m);
-    route_fits(s, route_text(&req.route), req.order.first(), margin_m).await?;
+    if !by_hand {
+        route_fits(s, route_text(&req.route), req.order.first(), margin_m).await?;
+    }
     let id = format!(
         "run-{}",
         crate::rules::tokens::generate()

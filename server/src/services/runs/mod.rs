@@ -191,6 +191,7 @@ pub async fn load_running(s: &Shared) {
 pub fn note_state(s: &Shared, run: &RunRow, state: RunState) {
     if state != RunState::Running {
         crate::services::halt::forget(s, &run.id);
+        crate::services::hand::run_over(s, &run.id);
     }
     let mut running = s.running.lock().unwrap_or_else(|e| e.into_inner());
     if state == RunState::Running {

@@ -1,0 +1,257 @@
+//! A hand-driven run on `convoy demo`: an operator takes the leader's controls on the live
+//! WebSocket and drives it through a turn with the followers behind; a second page cannot
+//! take them; the leader's own dead-man stops it when the commands stop, and a page that
+//! closes while driving stops it too.
+
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use serde_json::{Value, json};
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+use crate::common;
+use common::demo::{get, one_demo, robots_where, start_run, stop_demo};
+
+type Page =
+    tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
+
+/// A dashboard page's live WebSocket, signed in with the demo's token.
+async fn page(port: u16) -> Page {
+    let mut req = format!("ws://127.0.0.1:{port}/api/live/ws")
+        .into_client_request()
+        .unwrap_or_else(|e| panic!("{e}"));
+    req.headers_mut().insert(
+        "authorization",
+        "Bearer demo-token"
+            .parse()
+            .unwrap_or_else(|e| panic!("{e}")),
+    );
+    let (ws, _) = tokio_tungstenite::connect_async(req)
+        .await
+        .unwrap_or_else(|e| panic!("live ws: {e}"));
+    ws
+}
+
+async fn say(ws: &mut Page, msg: Value) {
+    ws.send(Message::Text(msg.to_string().into()))
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+}
+
+/// The first message of `kind` the page is told within 10 s.
+async fn told(ws: &mut Page, kind: &str) -> Value {
+    let until = tokio::time::Instant::now() + Duration::from_secs(10);
+    loop {
+        let next = tokio::time::timeout_at(until, ws.next())
+            .await
+            .unwrap_or_else(|_| panic!("no {kind} message in 10 s"));
+        let Some(Ok(Message::Text(t))) = next else {
+            continue;
+        };
+        let v: Value = serde_json::from_str(&t).unwrap_or_default();
+        if v["type"] == kind {
+            return v;
+        }
+    }
+}
+
+/// The robots as the API lists them, by id.
+fn robots(port: u16) -> Vec<Value> {
+    let (_, body) = get(port, "/api/robots", "demo-token", "GET", "");
+    serde_json::from_str::<Value>(&body)
+        .ok()
+        .and_then(|v| v.as_array().cloned())
+        .unwrap_or_default()
+}
+
+fn robot(all: &[Value], id: &str) -> Value {
+    all.iter()
+        .find(|r| r["id"] == id)
+        .cloned()
+        .unwrap_or_default()
+}
+
+/// Sends the command at 15 Hz for `secs` (a held key); per follower, how many of the robot
+/// list's samples found it tracking, of how many; the leader's top speed.
+async fn hold_key(
+    ws: &mut Page,
+    port: u16,
+    run: &str,
+    secs: f64,
+    omega: impl Fn(f64) -> f64,
+) -> (Vec<(usize, usize)>, f64) {
+    let began = Instant::now();
+    let mut tick = tokio::time::interval(Duration::from_millis(66));
+    let mut tracking = vec![(0, 0); 3];
+    let mut top = 0.0f64;
+    let mut k = 0u32;
+    while began.elapsed().as_secs_f64() < secs {
+        tick.tick().await;
+        let t = began.elapsed().as_secs_f64();
+        let cmd = json!({"type": "teleop", "run": run, "v_mps": 0.25, "omega_rad_s": omega(t)});
+        say(ws, cmd).await;
+        k += 1;
+        if k.is_multiple_of(5) {
+            let all = tokio::task::block_in_place(|| robots(port));
+            top = top.max(robot(&all, "smr11")["speed_mps"].as_f64().unwrap_or(0.0));
+            for (i, id) in ["smr8", "smr15", "smr6"].iter().enumerate() {
+                tracking[i].1 += 1;
+                if robot(&all, id)["state"] == "tracking" {
+                    tracking[i].0 += 1;
+                }
+            }
+        }
+    }
+    (tracking, top)
+}
+
+/// Waits until the leader's measured speed is below 1 cm/s; how long that took.
+fn leader_stands(port: u16, within: Duration) -> Option<Duration> {
+    let from = Instant::now();
+    while from.elapsed() < within {
+        let speed = robot(&robots(port), "smr11")["speed_mps"]
+            .as_f64()
+            .unwrap_or(1.0);
+        if speed.abs() < 0.01 {
+            return Some(from.elapsed());
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    None
+}
+
+/// The run's events of `kind` (events.jsonl).
+fn events(port: u16, run: &str, kind: &str) -> Vec<Value> {
+    let (_, body) = get(
+        port,
+        &format!("/api/runs/{run}/events.jsonl"),
+        "demo-token",
+        "GET",
+        "",
+    );
+    body.lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|e| e["kind"] == kind)
+        .collect()
+}
+
+#[test]
+fn an_operator_drives_the_leader_and_its_dead_man_stops_it() {
+    let _one = one_demo();
+    let dir = common::temp_dir("hand");
+    let (demo, port, _) = common::demo::start_demo_with(&dir, &["--time-scale", "1"]);
+    assert_eq!(robots_where(port, 4, 60, |r| r["online"] == true), 4);
+    let run = start_run(
+        port,
+        r#"{"order": ["smr11", "smr8", "smr15", "smr6"], "route": "hand", "preset": "v2"}"#,
+    );
+    let rt = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap_or_else(|e| panic!("{e}"));
+    rt.block_on(async {
+        let (mut a, mut b) = take_controls(port, &run).await;
+        drive_and_release(&mut a, port, &run).await;
+        // Driving again, then the page closes with the key held: the leader stops.
+        let _ = hold_key(&mut a, port, &run, 2.0, |_| 0.0).await;
+        drop(a);
+        let stood = tokio::task::block_in_place(|| leader_stands(port, Duration::from_secs(5)));
+        println!("leader standing {stood:?} after its page closed");
+        assert!(
+            stood.is_some(),
+            "the leader did not stop when its page closed"
+        );
+        let released = told(&mut b, "controls").await;
+        assert!(released["holder"].is_null(), "{released}");
+    });
+    let audit = events(port, &run, "audit");
+    assert!(
+        audit.iter().any(|e| e["detail"]
+            .as_str()
+            .is_some_and(|d| d.contains("release the controls: the page's connection closed"))),
+        "{audit:?}"
+    );
+    // Nothing touched: no follower's guard stopped the convoy.
+    let estops = events(port, &run, "estop");
+    assert!(estops.is_empty(), "{estops:?}");
+    let (st, _) = get(
+        port,
+        &format!("/api/runs/{run}/stop"),
+        "demo-token",
+        "POST",
+        "",
+    );
+    assert_eq!(st, 200);
+    stop_demo(demo);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The page is told its request was refused, in words holding `why`.
+async fn refused_with(ws: &mut Page, why: &str) {
+    let refused = told(ws, "controls_refused").await;
+    assert!(
+        refused["message"].as_str().is_some_and(|m| m.contains(why)),
+        "{refused}"
+    );
+}
+
+/// Page `a` takes the controls of `run` (a command before is refused); page `b` cannot.
+async fn take_controls(port: u16, run: &str) -> (Page, Page) {
+    let mut a = page(port).await;
+    say(
+        &mut a,
+        json!({"type": "teleop", "run": run, "v_mps": 0.2, "omega_rad_s": 0.0}),
+    )
+    .await;
+    refused_with(&mut a, "take the controls").await;
+    say(&mut a, json!({"type": "take_controls", "run": run})).await;
+    let taken = told(&mut a, "controls").await;
+    assert_eq!(taken["holder"]["operator"], "server-token", "{taken}");
+    let mut b = page(port).await;
+    say(&mut b, json!({"type": "take_controls", "run": run})).await;
+    refused_with(&mut b, "server-token holds the controls").await;
+    (a, b)
+}
+
+/// Ten seconds of a held key through a left turn, the followers tracking; then released: the
+/// leader's own dead-man stops it 0.3 s after the last command, by its agent's record.
+async fn drive_and_release(a: &mut Page, port: u16, run: &str) {
+    let turn = |t: f64| if (5.0..8.0).contains(&t) { 0.5 } else { 0.0 };
+    let (tracking, top) = hold_key(a, port, run, 10.0, turn).await;
+    println!("leader's top speed {top:.3} m/s; followers tracking (samples of): {tracking:?}");
+    assert!(top > 0.15, "the leader drove: {top}");
+    for (i, (n, of)) in tracking.iter().enumerate() {
+        assert!(*n * 2 > *of, "follower {} tracking {n} of {of}", i + 1);
+    }
+    let released = Instant::now();
+    let stood = tokio::task::block_in_place(|| leader_stands(port, Duration::from_secs(5)));
+    println!("leader standing {stood:?} after the last command");
+    assert!(stood.is_some(), "the leader did not stop");
+    let stop = tokio::task::block_in_place(|| {
+        let until = Instant::now() + Duration::from_secs(10);
+        loop {
+            let hand = events(port, run, "hand");
+            if !hand.is_empty() || Instant::now() > until {
+                break hand;
+            }
+            std::thread::sleep(Duration::from_millis(50));
+        }
+    });
+    let detail = stop
+        .first()
+        .and_then(|e| e["detail"].as_str())
+        .unwrap_or_default()
+        .to_string();
+    let silent_ms: f64 = detail
+        .strip_prefix("stopped by the dead-man: no operator command for ")
+        .and_then(|d| d.strip_suffix(" ms"))
+        .and_then(|d| d.parse().ok())
+        .unwrap_or_else(|| panic!("no dead-man stop among the events: {stop:?}"));
+    println!(
+        "the agent's record: {detail} ({:.0} ms after the last command, by the test's clock)",
+        released.elapsed().as_secs_f64() * 1000.0
+    );
+    assert!((300.0..350.0).contains(&silent_ms), "{detail}");
+}
