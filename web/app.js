@@ -7,6 +7,7 @@ import { sampleAt, trailUntil, seriesUntil, drawMarks, markerLines } from "./rep
 import { loadSchema, loadParams, targetGap, versionTimes, wire as wireParams } from "./params.js";
 import { renderRuns, showAnalysis, runName } from "./runs.js";
 import { drawing, hooks as drawHooks, ask as askDrawn, program as drawnProgram, planPoints as drawnPlan } from "./draw.js";
+import * as teleop from "./teleop.js";
 
 // History kept per series, and the span the live plots show (a drag zooms, a double-click
 // follows again).
@@ -87,6 +88,7 @@ const leaderChosen = () => $("order").value.split(",").map((s) => s.trim()).filt
 const routeChosen = () => {
   if ($("route").value === "custom") return $("routetext").value;
   if (drawingRoute()) return drawnProgram();
+  if ($("route").value === "hand") return "hand";
   return "thesis";
 };
 let drawTimer = null;
@@ -178,6 +180,7 @@ async function refreshRuns() {
   if (!orderEdited && runs.length) $("order").value = runs[0].order.join(",");
   const cur = runs.find((x) => x.id === currentRun());
   setText($("runbadge"), cur ? `${runName(cur)}: ${cur.state}` : "no run");
+  teleop.show(cur, may("operator"));
   renderConvoys();
   loadPlan();
 }
@@ -260,10 +263,11 @@ function pushPose(r, pose) {
 
 function connectLive() {
   ws = new WebSocket(`${location.protocol === "https:" ? "wss" : "ws"}://${location.host}/api/live/ws`);
-  ws.onopen = () => { setText($("link"), "server: live"); setBeams(); refreshRobots(); refreshRuns(); refreshEstop(); refreshAlarms(); };
-  ws.onclose = () => { setText($("link"), "server: reconnecting…"); setTimeout(connectLive, 1000); };
+  ws.onopen = () => { setText($("link"), "server: live"); setBeams(); refreshRobots(); refreshRuns(); refreshEstop(); refreshAlarms(); refreshControls(); };
+  ws.onclose = () => { setText($("link"), "server: reconnecting…"); teleop.disconnected(); setTimeout(connectLive, 1000); };
   ws.onmessage = (m) => {
     const v = JSON.parse(m.data);
+    if (teleop.onLive(v, say)) return;
     const now = Date.now() / 1000;
     if (v.type === "telemetry") {
       const r = robot(v.robot), t = v.telemetry;
@@ -294,6 +298,12 @@ function connectLive() {
       loadParams(currentRun(), false);
     }
   };
+}
+
+/** Who drives the hand-driven runs now (a page opened or reconnected mid-run). */
+async function refreshControls() {
+  const r = await api("/api/controls");
+  if (r.ok) teleop.setHolders(await r.json());
 }
 
 function linkAge(r) {
@@ -494,6 +504,7 @@ async function boot() {
   await refreshRuns(); await loadPlan();
   fitHall();
   attach($("map"), drawHooks(() => drawingRoute() && !currentRunActive(), drawChanged));
+  teleop.wire(() => ws);
   await refreshRobots(); await refreshEstop(); await refreshAlarms();
   loadParams(currentRun(), true);
   connectLive();

@@ -35,7 +35,7 @@ export function renderRuns(runs, { onAnalyze, onReplay }) {
     const over = run.started_at && ["finished", "aborted"].includes(run.state);
     return `<tr data-run="${esc(run.id)}" data-state="${esc(run.state)}">` +
       `<td>${run.started_at ? `<input type="checkbox" class="pick" value="${esc(run.id)}" aria-label="compare ${esc(runName(run))}"${picked.has(run.id) ? " checked" : ""}>` : ""}</td>` +
-      `<td><span class="runname">${esc(runName(run))}</span><br><small>${esc(run.id)} · ${run.route === "thesis" ? "thesis route" : "custom route"} · ${esc(run.preset)}</small></td>` +
+      `<td><span class="runname">${esc(runName(run))}</span><br><small>${esc(run.id)} · ${run.route === "thesis" ? "thesis route" : run.route === "hand" ? "driven by hand" : "custom route"} · ${esc(run.preset)}</small></td>` +
       `<td><span class="badge st-${esc(run.state)}">${esc(run.state)}</span></td><td>${duration(run)}</td>` +
       `<td>${records(run, base)}<a href="${base}/events.jsonl" download>events.jsonl</a>${files}</td>` +
       `<td>${run.started_at ? `<button class="analyze" data-run="${esc(run.id)}">analysis</button>` : ""}${over ? ` <button class="replay" data-run="${esc(run.id)}">replay</button>` : ""}</td></tr>`;

@@ -286,6 +286,200 @@ impl Page {
     }
 }
 
+/// "Create and start" pressed: the run's id once the page says it runs.
+async fn create_and_start(page: &Page, what: &str) -> String {
+    page.click("#create").await;
+    page.wait_for(
+        "document.getElementById('message').textContent.includes('running')",
+        15,
+        &format!("{what} to start"),
+    )
+    .await;
+    page.eval("document.getElementById('message').textContent.split(' ')[1]")
+        .await
+        .as_str()
+        .unwrap_or_default()
+        .to_string()
+}
+
+/// A key held down (`down`) or let up, as a user's keyboard does it.
+async fn key_action(page: &Page, key: Key, down: bool) {
+    use fantoccini::actions::{InputSource, KeyAction, KeyActions};
+    let value = char::from(key);
+    let action = if down {
+        KeyAction::Down { value }
+    } else {
+        KeyAction::Up { value }
+    };
+    page.c
+        .perform_actions(KeyActions::new("keyboard".into()).then(action))
+        .await
+        .unwrap_or_else(|e| panic!("key {}: {e}", if down { "down" } else { "up" }));
+}
+
+/// The `hand` events of run `id` that `detail` begins, with the agent's time of each.
+fn hand_stops(port: u16, id: &str, detail: &str) -> Vec<f64> {
+    let (_, body) = common::demo::get(
+        port,
+        &format!("/api/runs/{id}/events.jsonl"),
+        TOKEN,
+        "GET",
+        "",
+    );
+    body.lines()
+        .filter_map(|l| serde_json::from_str::<Value>(l).ok())
+        .filter(|e| {
+            e["kind"] == "hand" && e["detail"].as_str().is_some_and(|d| d.starts_with(detail))
+        })
+        .filter_map(|e| e["t"].as_f64())
+        .collect()
+}
+
+/// Waits (30 s at most) for a `hand` stop of run `id` after Unix time `after_s`; its time.
+async fn stop_after(port: u16, id: &str, detail: &str, after_s: f64) -> f64 {
+    let until = Instant::now() + Duration::from_secs(30);
+    loop {
+        let found = tokio::task::block_in_place(|| hand_stops(port, id, detail));
+        if let Some(t) = found.into_iter().find(|&t| t >= after_s) {
+            return t;
+        }
+        assert!(
+            Instant::now() < until,
+            "no `{detail}` event after {after_s}"
+        );
+        tokio::time::sleep(Duration::from_millis(200)).await;
+    }
+}
+
+/// Step 8: a run driven by hand. The operator takes the controls and holds the up arrow for
+/// 10 s, the left arrow too from 5 s to 8 s (a turn): the three followers track most of the
+/// time. Letting go stops the leader: zero commanded under 0.35 s after the key-up, by the
+/// agent's record. Then the page is closed with the key held: stopped within 0.5 s.
+async fn the_leader_is_driven_by_hand(page: &Page, port: u16, shots: &Path) -> String {
+    page.eval(
+        "(() => { const s = document.getElementById('route'); s.value = 'hand'; s.dispatchEvent(new Event('change')); return true; })()",
+    )
+    .await;
+    let run_id = create_and_start(page, "the hand-driven run").await;
+    page.wait_for(
+        "!document.getElementById('drive').hidden",
+        15,
+        "the drive panel",
+    )
+    .await;
+    page.click("#takecontrols").await;
+    page.wait_for(
+        "document.getElementById('drive').dataset.state === 'mine' && document.getElementById('driver').textContent.includes('you')",
+        15,
+        "the controls taken",
+    )
+    .await;
+    page.shots(shots, "drive", "#drive").await;
+    key_action(page, Key::Up, true).await;
+    let began = Instant::now();
+    let states = format!(
+        "{ROWS}.filter(r => r.dataset.robot !== 'smr11').map(r => r.querySelector('.c-state').textContent)"
+    );
+    let (mut tracking, mut samples, mut turning) = (0, 0, false);
+    while began.elapsed() < Duration::from_secs(10) {
+        let t = began.elapsed().as_secs_f64();
+        if !turning && (5.0..8.0).contains(&t) {
+            key_action(page, Key::Left, true).await;
+            turning = true;
+        } else if turning && t >= 8.0 {
+            key_action(page, Key::Left, false).await;
+            turning = false;
+        }
+        if let Some(s) = page.eval(&states).await.as_array() {
+            samples += s.len();
+            tracking += s.iter().filter(|v| *v == "tracking").count();
+        }
+        tokio::time::sleep(Duration::from_millis(300)).await;
+    }
+    if turning {
+        key_action(page, Key::Left, false).await;
+    }
+    key_action(page, Key::Up, false).await;
+    let keyup_s = page
+        .eval("Number(document.getElementById('drive').dataset.keyup)")
+        .await
+        .as_f64()
+        .unwrap_or_default();
+    assert!(keyup_s > 0.0, "the page saw no key-up");
+    assert!(
+        tracking * 10 > samples * 8,
+        "followers tracking {tracking} of {samples} samples"
+    );
+    let stopped_s = stop_after(port, &run_id, "stopped by the operator", keyup_s).await;
+    let release_ms = (stopped_s - keyup_s) * 1000.0;
+    assert!(
+        release_ms < 350.0,
+        "zero commanded {release_ms:.0} ms after the key-up"
+    );
+    let latency = key_to_wheels(page, port, &run_id).await;
+    // Held again, and the page closed with the key down.
+    key_action(page, Key::Up, true).await;
+    tokio::time::sleep(Duration::from_secs(2)).await;
+    let closed_s = convoy_proto::clock::unix_now_s();
+    page.c
+        .goto("about:blank")
+        .await
+        .unwrap_or_else(|e| panic!("{e}"));
+    let _ = page.c.release_actions().await;
+    let stopped_s = stop_after(port, &run_id, "stopped by", closed_s).await;
+    let close_ms = (stopped_s - closed_s) * 1000.0;
+    assert!(
+        close_ms < 500.0,
+        "stopped {close_ms:.0} ms after the page closed"
+    );
+    let (st, _) = common::demo::get(port, &format!("/api/runs/{run_id}/stop"), TOKEN, "POST", "");
+    assert_eq!(st, 200);
+    format!(
+        "driven by hand: followers tracking {tracking} of {samples} samples, zero commanded {release_ms:.0} ms after the key-up, stopped {close_ms:.0} ms after the page closed; {latency}"
+    )
+}
+
+/// Key presses timed until the leader's wheels: 30 presses of the up arrow (held 0.25 s, let
+/// go 0.25 s), each from the page's key event (its own time stamp) to the agent's record of
+/// the wheel command that set the leader going; p99 under 100 ms. Both clocks are this
+/// machine's.
+async fn key_to_wheels(page: &Page, port: u16, run_id: &str) -> String {
+    const PRESSES: usize = 30;
+    let mut downs = Vec::new();
+    for _ in 0..PRESSES {
+        key_action(page, Key::Up, true).await;
+        tokio::time::sleep(Duration::from_millis(250)).await;
+        key_action(page, Key::Up, false).await;
+        let down = page
+            .eval("Number(document.getElementById('drive').dataset.keydown)")
+            .await
+            .as_f64()
+            .unwrap_or_default();
+        downs.push(down);
+        tokio::time::sleep(Duration::from_millis(250)).await;
+    }
+    let last = downs.last().copied().unwrap_or_default();
+    let _ = stop_after(port, run_id, "started by", last).await;
+    let starts = tokio::task::block_in_place(|| hand_stops(port, run_id, "started by"));
+    let mut ms: Vec<f64> = downs
+        .iter()
+        .map(|&d| {
+            let t = starts.iter().copied().find(|&t| t >= d);
+            let t = t.unwrap_or_else(|| panic!("no start after the key-down at {d}"));
+            (t - d) * 1000.0
+        })
+        .collect();
+    ms.sort_by(f64::total_cmp);
+    // Nearest rank: of 30, the p99 is the slowest.
+    let at = |p: f64| ms[((p * ms.len() as f64).ceil() as usize).clamp(1, ms.len()) - 1];
+    let (p50, p99) = (at(0.5), at(0.99));
+    assert!(p99 < 100.0, "key to wheels p99 {p99:.1} ms: {ms:?}");
+    format!(
+        "key to wheels over {PRESSES} presses: p50 {p50:.1} ms, p99 {p99:.1} ms (min {:.1})",
+        ms[0]
+    )
+}
+
 /// Each file in a zip with its line count (newlines, for run.mcap too); None while the file is
 /// missing or incomplete.
 fn zip_names(path: &Path) -> Option<Vec<(String, usize)>> {
@@ -479,19 +673,7 @@ async fn a_route_is_drawn(page: &Page) {
 /// target points and beams show; over 30 s of driving the map's scale does not change; a
 /// cursor on the gap plot shows values. The run's id.
 async fn convoy_drives(page: &Page, scale: &str, shots: &Path) -> String {
-    page.click("#create").await;
-    page.wait_for(
-        "document.getElementById('message').textContent.includes('running')",
-        15,
-        "the run to start",
-    )
-    .await;
-    let run_id = page
-        .eval("document.getElementById('message').textContent.split(' ')[1]")
-        .await
-        .as_str()
-        .unwrap_or_default()
-        .to_string();
+    let run_id = create_and_start(page, "the run").await;
     let driving_since = Instant::now();
     let poses_at = "JSON.parse(document.getElementById('map').dataset.poses || '{}')";
     page.wait_for(
@@ -1020,6 +1202,11 @@ async fn dashboard_drives_a_convoy_in_headless_chromium() {
     let files = logs_download(&page, &run_id, &downloads).await;
     analysis_compares(&page, &run_id, &shots).await;
     replay_moves_the_robots(&page, &run_id, &shots).await;
+    let hand = the_leader_is_driven_by_hand(&page, port, &shots).await;
+    page.c
+        .goto(&url)
+        .await
+        .unwrap_or_else(|e| panic!("{url}: {e}"));
     // The demo's link signs in from its fragment, and takes the token out of the address bar.
     page.click("#logout").await;
     page.wait_for("!document.getElementById('login').hidden", 15, "signed out")
@@ -1048,7 +1235,7 @@ async fn dashboard_drives_a_convoy_in_headless_chromium() {
     drop(_driver);
     let (urls, lines) = no_token_in_any_request(&profile.with_extension("netlog.json"));
     eprintln!(
-        "browser test: run {run_id}; {acks}; {sent}; logs.zip has {files} files; {urls} URLs and {lines} request lines in Chromium's network log, none with the token; screenshots in {}",
+        "browser test: run {run_id}; {acks}; {sent}; logs.zip has {files} files; {hand}; {urls} URLs and {lines} request lines in Chromium's network log, none with the token; screenshots in {}",
         shots.display()
     );
     let _ = std::fs::remove_dir_all(&dir);

@@ -16,14 +16,25 @@ use common::demo::{get, one_demo, robots_where, start_run, stop_demo};
 type Page =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
 
-/// A dashboard page's live WebSocket, signed in with the demo's token.
-async fn page(port: u16) -> Page {
+/// A new person's token (`role`: viewer, operator), made by the demo's admin.
+fn token_for(port: u16, name: &str, role: &str) -> String {
+    let body = json!({"role": role, "name": name}).to_string();
+    let (st, made) = get(port, "/api/tokens", "demo-token", "POST", &body);
+    assert_eq!(st, 201, "{made}");
+    serde_json::from_str::<Value>(&made).unwrap_or_default()["token"]
+        .as_str()
+        .unwrap_or_default()
+        .to_string()
+}
+
+/// A dashboard page's live WebSocket, signed in with `token`.
+async fn page(port: u16, token: &str) -> Page {
     let mut req = format!("ws://127.0.0.1:{port}/api/live/ws")
         .into_client_request()
         .unwrap_or_else(|e| panic!("{e}"));
     req.headers_mut().insert(
         "authorization",
-        "Bearer demo-token"
+        format!("Bearer {token}")
             .parse()
             .unwrap_or_else(|e| panic!("{e}")),
     );
@@ -146,13 +157,17 @@ fn an_operator_drives_the_leader_and_its_dead_man_stops_it() {
         port,
         r#"{"order": ["smr11", "smr8", "smr15", "smr6"], "route": "hand", "preset": "v2"}"#,
     );
+    let others = [
+        token_for(port, "bob", "operator"),
+        token_for(port, "eve", "viewer"),
+    ];
     let rt = tokio::runtime::Builder::new_multi_thread()
         .worker_threads(2)
         .enable_all()
         .build()
         .unwrap_or_else(|e| panic!("{e}"));
     rt.block_on(async {
-        let (mut a, mut b) = take_controls(port, &run).await;
+        let (mut a, mut b) = take_controls(port, &run, &others).await;
         drive_and_release(&mut a, port, &run).await;
         // Driving again, then the page closes with the key held: the leader stops.
         let _ = hold_key(&mut a, port, &run, 2.0, |_| 0.0).await;
@@ -197,9 +212,10 @@ async fn refused_with(ws: &mut Page, why: &str) {
     );
 }
 
-/// Page `a` takes the controls of `run` (a command before is refused); page `b` cannot.
-async fn take_controls(port: u16, run: &str) -> (Page, Page) {
-    let mut a = page(port).await;
+/// Page `a` takes the controls of `run` (a command before is refused); a second operator's
+/// page `b` cannot, nor can a viewer's. `others`: bob's (operator) and eve's (viewer) tokens.
+async fn take_controls(port: u16, run: &str, others: &[String; 2]) -> (Page, Page) {
+    let mut a = page(port, "demo-token").await;
     say(
         &mut a,
         json!({"type": "teleop", "run": run, "v_mps": 0.2, "omega_rad_s": 0.0}),
@@ -209,9 +225,18 @@ async fn take_controls(port: u16, run: &str) -> (Page, Page) {
     say(&mut a, json!({"type": "take_controls", "run": run})).await;
     let taken = told(&mut a, "controls").await;
     assert_eq!(taken["holder"]["operator"], "server-token", "{taken}");
-    let mut b = page(port).await;
+    let mut b = page(port, &others[0]).await;
     say(&mut b, json!({"type": "take_controls", "run": run})).await;
     refused_with(&mut b, "server-token holds the controls").await;
+    say(
+        &mut b,
+        json!({"type": "teleop", "run": run, "v_mps": 0.2, "omega_rad_s": 0.0}),
+    )
+    .await;
+    refused_with(&mut b, "take the controls").await;
+    let mut viewer = page(port, &others[1]).await;
+    say(&mut viewer, json!({"type": "take_controls", "run": run})).await;
+    refused_with(&mut viewer, "eve is a viewer").await;
     (a, b)
 }
 

@@ -11,12 +11,40 @@ use super::route::{Resender, RouteStep, ZeroWait};
 /// Speeds this close to zero are zero (m/s, rad/s).
 const STILL: f64 = 1e-9;
 
-/// What the dead-man did, for the run's events.
+/// A hand-driven leader started or stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub(crate) enum Change {
+    /// It stood, and the operator's command set it going.
+    Started,
+    /// The operator's stop (a key let go, the controls released, the page gone).
+    Operator,
+    /// No command for [`HAND_DEADMAN_S`].
+    DeadMan,
+}
+
+/// A start or stop of the leader, for the run's events (its time is when the wheel command
+/// was formed): what changed, and how long before it the last command came (wall s).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub(crate) enum HandNote {
-    /// The operator's commands stopped while the leader moved: it was stopped at once. `at_s`
-    /// is the wall time of the stop, `silent_s` how long no command had come.
-    Stopped { at_s: f64, silent_s: f64 },
+pub(crate) struct HandNote {
+    pub(crate) cause: Change,
+    pub(crate) silent_s: f64,
+}
+
+impl HandNote {
+    /// The event's words.
+    pub(crate) fn describe(&self) -> String {
+        match self.cause {
+            Change::Started => format!(
+                "started by the operator's command, {:.1} ms after it came",
+                self.silent_s * 1000.0
+            ),
+            Change::Operator => "stopped by the operator's stop command".into(),
+            Change::DeadMan => format!(
+                "stopped by the dead-man: no operator command for {:.0} ms",
+                self.silent_s * 1000.0
+            ),
+        }
+    }
 }
 
 /// The hand-driven leader on the odometry stream.
@@ -93,28 +121,36 @@ impl HandPlayer {
             .last_time_s
             .map_or(0.0, |t| (s.time_s - t).clamp(0.0, 0.1));
         self.last_time_s = Some(s.time_s);
-        let fresh = self
-            .wanted
-            .filter(|(_, at)| wall_s - at <= HAND_DEADMAN_S)
-            .map(|(c, _)| c);
+        let fresh = self.wanted.filter(|(_, at)| wall_s - at <= HAND_DEADMAN_S);
+        let moving = self.now.0.abs() > STILL || self.now.1.abs() > STILL;
+        let note = |cause, at: f64| HandNote {
+            cause,
+            silent_s: wall_s - at,
+        };
         match fresh {
             // An explicit stop (a key released, the controls let go): at once.
-            Some((v, w)) if v == 0.0 && w == 0.0 => self.now = (0.0, 0.0),
-            Some((v, w)) => {
+            Some(((v, w), at)) if v == 0.0 && w == 0.0 => {
+                if moving {
+                    self.note = Some(note(Change::Operator, at));
+                }
+                self.now = (0.0, 0.0);
+            }
+            Some(((v, w), at)) => {
+                // The first sample after standing moves by one ramp step of 10 ms at least.
+                let dt_s = if moving { dt_s } else { dt_s.max(0.01) };
                 let dv = self.limits.accel_mps2 * dt_s;
                 let dw = self.limits.turn_accel_rad_s2 * dt_s;
                 self.now = (
                     self.now.0 + (v - self.now.0).clamp(-dv, dv),
                     self.now.1 + (w - self.now.1).clamp(-dw, dw),
                 );
+                if !moving {
+                    self.note = Some(note(Change::Started, at));
+                }
             }
             None => {
-                let moving = self.now.0.abs() > STILL || self.now.1.abs() > STILL;
                 if moving && let Some((_, at)) = self.wanted {
-                    self.note = Some(HandNote::Stopped {
-                        at_s: wall_s,
-                        silent_s: wall_s - at,
-                    });
+                    self.note = Some(note(Change::DeadMan, at));
                 }
                 self.now = (0.0, 0.0);
             }
@@ -181,7 +217,11 @@ mod tests {
         // The last command came at most 1/15 s before the release.
         assert!(zero_at <= 2.0 + HAND_DEADMAN_S + 0.011, "zero at {zero_at}");
         assert!(zero_at > 2.0 + HAND_DEADMAN_S - 0.07, "zero at {zero_at}");
-        let Some(HandNote::Stopped { silent_s, .. }) = p.take_note() else {
+        let Some(HandNote {
+            cause: Change::DeadMan,
+            silent_s,
+        }) = p.take_note()
+        else {
             panic!("no note of the stop");
         };
         assert!(silent_s > HAND_DEADMAN_S && silent_s < HAND_DEADMAN_S + 0.011);
@@ -195,6 +235,15 @@ mod tests {
     #[test]
     fn a_zero_command_stops_at_once() {
         let mut p = HandPlayer::new(HandParams::default(), 0.26);
+        let _ = p.on_odometry(sample(0.0), 0.0);
+        p.on_command(0.3, 0.0, 0.004);
+        let RouteStep::Drive(l, _) = p.on_odometry(sample(0.01), 0.01) else {
+            panic!("no wheel command on the sample after the command");
+        };
+        assert!(l > 0.0);
+        let started = p.take_note();
+        assert_eq!(started.map(|n| n.cause), Some(Change::Started));
+        assert!(started.is_some_and(|n| (n.silent_s - 0.006).abs() < 1e-9));
         let _ = drive(&mut p, 0.0, 2.0, |_| Some((0.3, 0.5)));
         p.on_command(0.0, 0.0, 2.0);
         assert_eq!(
@@ -202,6 +251,7 @@ mod tests {
             RouteStep::Drive(0.0, 0.0),
             "stopped on the next sample"
         );
+        assert_eq!(p.take_note().map(|n| n.cause), Some(Change::Operator));
     }
 
     #[test]

@@ -15,7 +15,7 @@ use super::config::{
     record_event, reset_odometry, tell,
 };
 use super::eyes::{Eyes, next_event};
-use super::hand::{HandNote, HandPlayer};
+use super::hand::HandPlayer;
 use super::route::{RoutePlayer, RouteStep};
 use crate::lidar::LidarEvent;
 use crate::logs::{LogSink, Logs};
@@ -326,11 +326,8 @@ fn player_news(
             }
         }
         Player::Hand(h) => {
-            if let Some(HandNote::Stopped { silent_s, .. }) = h.take_note() {
-                let what = format!(
-                    "stopped by the dead-man: no operator command for {:.0} ms",
-                    silent_s * 1000.0
-                );
+            if let Some(note) = h.take_note() {
+                let what = note.describe();
                 tracing::info!(robot = %cfg.robot, "{what}");
                 record_event(uplink, run, EventKind::Hand, what);
             }

@@ -11,6 +11,7 @@ const FILES: &[(&str, &str, &str)] = &[
     ("app.js", JS, include_str!("../../../web/app.js")),
     ("map.js", JS, include_str!("../../../web/map.js")),
     ("draw.js", JS, include_str!("../../../web/draw.js")),
+    ("teleop.js", JS, include_str!("../../../web/teleop.js")),
     ("plot.js", JS, include_str!("../../../web/plot.js")),
     ("replay.js", JS, include_str!("../../../web/replay.js")),
     ("params.js", JS, include_str!("../../../web/params.js")),
