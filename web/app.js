@@ -78,6 +78,9 @@ let orderEdited = false;
 $("order").addEventListener("input", () => { orderEdited = true; });
 $("route").onchange = () => {
   $("routetext").hidden = $("route").value !== "custom";
+  const s = savedChosen();
+  $("savedsmr").hidden = !s;
+  if (s) { $("savedsmr").href = `/api/routes/${q(s.name)}/route.smr`; $("savedsmr").download = `${s.name}.smr`; }
   $("drawpanel").hidden = !drawingRoute();
   if (drawingRoute()) askDrawn(leaderChosen());
   loadPlan();
@@ -85,8 +88,33 @@ $("route").onchange = () => {
 $("routetext").addEventListener("change", loadPlan);
 const drawingRoute = () => $("route").value === "draw";
 const leaderChosen = () => $("order").value.split(",").map((s) => s.trim()).filter(Boolean)[0] || null;
+/** Saved routes by name (GET /api/routes): their programs. */
+let saved = new Map();
+async function refreshSaved() {
+  const r = await api("/api/routes");
+  if (!r.ok) return;
+  const list = await r.json();
+  saved = new Map(list.map((x) => [x.name, x]));
+  const keep = $("route").value;
+  $("savedroutes").innerHTML = list.map((x) => `<option value="saved:${esc(x.name)}">${esc(x.name)} (${x.length_m.toFixed(1)} m)</option>`).join("");
+  if ([...$("route").options].some((o) => o.value === keep)) $("route").value = keep;
+}
+const savedChosen = () => ($("route").value.startsWith("saved:") ? saved.get($("route").value.slice(6)) : null);
+$("drawsave").onclick = async () => {
+  const program = drawnProgram(), name = $("drawname").value.trim();
+  if (!program) { say("the drawn route is refused or not ready", true); return; }
+  const body = { name, program };
+  if (leaderChosen()) body.leader = leaderChosen();
+  const r = await api("/api/routes", { method: "POST", body: JSON.stringify(body) });
+  if (!r.ok) { say(`not saved: ${await errorText(r)}`, true); return; }
+  const v = await r.json();
+  if (v.refused) { say(`not saved: ${v.refused}`, true); return; }
+  say(`route ${v.route.name} saved (${v.route.length_m.toFixed(2)} m)`);
+  await refreshSaved();
+};
 const routeChosen = () => {
   if ($("route").value === "custom") return $("routetext").value;
+  if (savedChosen()) return savedChosen().program;
   if (drawingRoute()) return drawnProgram();
   if ($("route").value === "hand") return "hand";
   return "thesis";
@@ -501,6 +529,7 @@ async function boot() {
   $("preset").innerHTML = Object.keys(presets).map((n) => `<option>${esc(n)}</option>`).join("");
   $("preset").value = Object.keys(presets).includes("v2") ? "v2" : "thesis";
   wireParams(currentRun);
+  await refreshSaved();
   await refreshRuns(); await loadPlan();
   fitHall();
   attach($("map"), drawHooks(() => drawingRoute() && !currentRunActive(), drawChanged));

@@ -663,6 +663,21 @@ async fn a_route_is_drawn(page: &Page) {
         "a waypoint deleted",
     )
     .await;
+    // Saved by name: listed under Route, with its .smr.
+    page.type_into("#drawname", "browser-loop").await;
+    page.click("#drawsave").await;
+    page.wait_for(
+        "document.getElementById('message').textContent.startsWith('route browser-loop saved')",
+        10,
+        "the route saved",
+    )
+    .await;
+    page.wait_for(
+        "[...document.querySelectorAll('#savedroutes option')].some(o => o.value === 'saved:browser-loop')",
+        10,
+        "the saved route listed",
+    )
+    .await;
     page.eval(
         "(() => { const s = document.getElementById('route'); s.value = 'thesis'; s.dispatchEvent(new Event('change')); return true; })()",
     )

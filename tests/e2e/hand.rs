@@ -11,7 +11,7 @@ use tokio_tungstenite::tungstenite::Message;
 use tokio_tungstenite::tungstenite::client::IntoClientRequest;
 
 use crate::common;
-use common::demo::{get, one_demo, robots_where, start_run, stop_demo};
+use common::demo::{get, one_demo, start_run, stop_demo};
 
 type Page =
     tokio_tungstenite::WebSocketStream<tokio_tungstenite::MaybeTlsStream<tokio::net::TcpStream>>;
@@ -151,8 +151,7 @@ fn events(port: u16, run: &str, kind: &str) -> Vec<Value> {
 fn an_operator_drives_the_leader_and_its_dead_man_stops_it() {
     let _one = one_demo();
     let dir = common::temp_dir("hand");
-    let (demo, port, _) = common::demo::start_demo_with(&dir, &["--time-scale", "1"]);
-    assert_eq!(robots_where(port, 4, 60, |r| r["online"] == true), 4);
+    let (demo, port) = common::demo::four_online(&dir, "1");
     let run = start_run(
         port,
         r#"{"order": ["smr11", "smr8", "smr15", "smr6"], "route": "hand", "preset": "v2"}"#,
@@ -188,9 +187,17 @@ fn an_operator_drives_the_leader_and_its_dead_man_stops_it() {
             .is_some_and(|d| d.contains("release the controls: the page's connection closed"))),
         "{audit:?}"
     );
-    // Nothing touched: no follower's guard stopped the convoy.
+    // Nothing touched: no follower's guard stopped the convoy, and the simulated hall's ground
+    // truth saw no contact (the demo logs each).
     let estops = events(port, &run, "estop");
     assert!(estops.is_empty(), "{estops:?}");
+    let contacts = common::demo::contacts(&dir);
+    assert_eq!(
+        contacts,
+        0,
+        "contacts in the simulated hall: see {}",
+        dir.display()
+    );
     let (st, _) = get(
         port,
         &format!("/api/runs/{run}/stop"),

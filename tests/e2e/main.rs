@@ -14,6 +14,7 @@ mod devices;
 mod devices_vs_lockstep;
 mod disk_full;
 mod doctor;
+mod drawn_route;
 mod foxglove_live;
 mod hand;
 mod intake_flood;

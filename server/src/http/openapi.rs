@@ -21,6 +21,7 @@ use utoipa::{Modify, OpenApi};
         (name = "params", description = "Parameter sets and live pushes"),
         (name = "robots", description = "Connected robots and their geometry"),
         (name = "control", description = "E-stop and the simulation"),
+        (name = "routes", description = "Named routes: saved, listed, downloaded as .smr"),
         (name = "logs", description = "Run logs and analysis"),
         (name = "live", description = "WebSockets: the live feed and the agent uplink"),
         (name = "meta", description = "Health and this document"),

@@ -48,6 +48,8 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(http::api::runs::plan))
         .routes(routes!(http::api::runs::run_plan))
         .routes(routes!(http::api::runs::draw_route))
+        .routes(routes!(http::api::saved_routes::list_routes))
+        .routes(routes!(http::api::saved_routes::route_smr))
         .route_layer(needs(Role::Viewer));
     let operator = OpenApiRouter::new()
         .routes(routes!(http::api::runs::create_run))
@@ -58,6 +60,8 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(http::api::params::put_params))
         .routes(routes!(http::api::control::estop_clear))
         .routes(routes!(http::api::control::ack_alarm))
+        .routes(routes!(http::api::saved_routes::save_route))
+        .routes(routes!(http::api::saved_routes::remove_route))
         .route_layer(needs(Role::Operator));
     let admin = OpenApiRouter::new()
         .routes(routes!(

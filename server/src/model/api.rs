@@ -475,6 +475,70 @@ fn default_draw_radius() -> f64 {
     0.5
 }
 
+/// The longest program a saved route may hold.
+pub const ROUTE_MAX_BYTES: usize = 64 * 1024;
+
+/// `POST /api/routes`: an SMR-CL program saved under a name (a drawn route's, or any).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SaveRoute {
+    /// 1 to 64 letters, digits, '-', '_' or '.' (not `draw`); a name already saved is refused.
+    #[schema(pattern = r"^(?!draw$)[A-Za-z0-9._-]{1,64}$")]
+    pub name: String,
+    /// SMR-CL, at most 64 KiB; it must parse and, where the hall's map is known, keep clear of
+    /// its walls.
+    #[schema(max_length = 65536)]
+    pub program: String,
+    /// The leader it is checked from (where the hall's map puts it); else the origin.
+    #[serde(default)]
+    pub leader: Option<String>,
+}
+
+impl SaveRoute {
+    /// The name's and the program's form; the message and the field.
+    pub fn check(&self) -> Result<(), (String, &'static str)> {
+        let ok = |c: char| c.is_ascii_alphanumeric() || matches!(c, '.' | '_' | '-');
+        if self.name.is_empty() || self.name.len() > 64 || !self.name.chars().all(ok) {
+            return Err((
+                "a route's name is 1 to 64 letters, digits, '-', '_' or '.'".into(),
+                "name",
+            ));
+        }
+        // `POST /api/routes/draw` is the drawing's own.
+        if self.name == "draw" {
+            return Err(("\"draw\" is not a route's name".into(), "name"));
+        }
+        if self.program.len() > ROUTE_MAX_BYTES {
+            return Err((
+                format!("the program is over {ROUTE_MAX_BYTES} bytes"),
+                "program",
+            ));
+        }
+        Ok(())
+    }
+}
+
+/// A saved route as listed: its name, who saved it and when, and its plan's length and time.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct RouteView {
+    pub name: String,
+    pub saved_s: f64,
+    pub saved_by: String,
+    pub length_m: f64,
+    pub duration_s: f64,
+    /// The SMR-CL (also `GET /api/routes/{name}/route.smr`).
+    pub program: String,
+}
+
+/// `POST /api/routes`'s answer: the route as saved, or why it was not (nothing saved).
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+pub struct SavedRouteView {
+    pub route: Option<RouteView>,
+    /// The program does not parse (the line), or passes a wall closer than v2's guard margin
+    /// (the statement and the wall).
+    pub refused: Option<String>,
+}
+
 /// A drawn route: its SMR-CL (what `POST /api/runs` takes as `route`, and a `.smr` file) and
 /// its plan, checked against the hall's walls; or why it cannot be driven.
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]

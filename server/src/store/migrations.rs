@@ -37,6 +37,12 @@ pub const MIGRATIONS: &[Migration] = &[
         sqlite: include_str!("../../migrations/0004_record_ends.sqlite.sql"),
         postgres: include_str!("../../migrations/0004_record_ends.postgres.sql"),
     },
+    Migration {
+        version: 5,
+        name: "routes",
+        sqlite: include_str!("../../migrations/0005_routes.sqlite.sql"),
+        postgres: include_str!("../../migrations/0005_routes.postgres.sql"),
+    },
 ];
 
 /// The table that records the steps applied; the same SQL in both stores.

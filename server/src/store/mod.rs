@@ -4,6 +4,7 @@ mod log;
 pub mod migrations;
 mod postgres;
 mod postgres_errors;
+mod routes;
 mod rows;
 mod sqlite;
 mod types;
@@ -12,8 +13,8 @@ mod watermark;
 use std::sync::{Arc, Mutex};
 
 pub use types::{
-    Degraded, EventRow, Held, Page, ParamVersion, RecordsPage, RobotRow, SessionRow, StoreError,
-    StreamTally, TokenRow, unwritable,
+    Degraded, EventRow, Held, Page, ParamVersion, RecordsPage, RobotRow, RouteRow, SessionRow,
+    StoreError, StreamTally, TokenRow, unwritable,
 };
 
 /// Where the store keeps its data.

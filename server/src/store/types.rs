@@ -34,6 +34,17 @@ pub enum StoreError {
     Corrupt(String),
 }
 
+/// A named route as stored: an SMR-CL program under its name.
+#[derive(Debug, Clone, PartialEq)]
+pub struct RouteRow {
+    pub name: String,
+    /// SMR-CL.
+    pub program: String,
+    /// When, and by whom (a token's name), it was saved.
+    pub saved_s: f64,
+    pub saved_by: String,
+}
+
 /// A named token as stored: its scope as JSON and the SHA-256 digest of the token (hex), never
 /// the token itself.
 #[derive(Debug, Clone, PartialEq, Eq)]

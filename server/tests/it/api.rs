@@ -276,6 +276,87 @@ async fn routes_are_drawn(state: &Shared) {
     assert_eq!(st, StatusCode::CREATED, "{v}");
 }
 
+/// A drawn route saved under a name: listed with its plan's length, downloaded as the same
+/// .smr, its name refused a second time; a program that does not parse or passes a wall is
+/// not saved and says why; removed, it is gone.
+async fn routes_are_saved(state: &Shared) {
+    let wp = json!([{"x_m": 3.0, "y_m": 0.0}, {"x_m": 3.0, "y_m": 3.0}, {"x_m": 0.0, "y_m": 3.0}]);
+    let (_, drawn) = json_call(
+        state,
+        "POST",
+        "/api/routes/draw",
+        Some(json!({"waypoints": wp})),
+    )
+    .await;
+    let program = drawn["program"].as_str().unwrap_or_default().to_string();
+    let save =
+        |name: &str, program: &str| json!({"name": name, "program": program, "leader": "smr11"});
+    let (st, v) = json_call(
+        state,
+        "POST",
+        "/api/routes",
+        Some(save("lab-loop", &program)),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CREATED, "{v}");
+    assert_eq!(v["route"]["saved_by"], "server-token", "{v}");
+    assert_eq!(v["route"]["length_m"], drawn["plan"]["length_m"], "{v}");
+    let (st, v) = json_call(
+        state,
+        "POST",
+        "/api/routes",
+        Some(save("lab-loop", "stop\n")),
+    )
+    .await;
+    assert_eq!(st, StatusCode::CONFLICT, "{v}");
+    let (st, v) = json_call(state, "POST", "/api/routes", Some(save("bad", "fly 3\n"))).await;
+    assert!(
+        st == StatusCode::OK
+            && v["refused"]
+                .as_str()
+                .is_some_and(|r| r.contains("does not parse")),
+        "{v}"
+    );
+    let (st, v) = json_call(
+        state,
+        "POST",
+        "/api/routes",
+        Some(save("far", "drive @v0.3 :($drivendist > 30)\n")),
+    )
+    .await;
+    assert!(
+        st == StatusCode::OK && v["refused"].as_str().is_some_and(|r| r.contains("wall")),
+        "{v}"
+    );
+    for name in ["", "draw", "a/b"] {
+        let (st, v) = json_call(state, "POST", "/api/routes", Some(save(name, "stop\n"))).await;
+        assert_eq!(st, StatusCode::UNPROCESSABLE_ENTITY, "{name:?}: {v}");
+    }
+    let (_, list) = json_call(state, "GET", "/api/routes", None).await;
+    let names: Vec<&str> = list
+        .as_array()
+        .into_iter()
+        .flatten()
+        .filter_map(|r| r["name"].as_str())
+        .collect();
+    assert_eq!(names, ["lab-loop"], "{list}");
+    let smr_of = || {
+        call(
+            state,
+            "GET",
+            "/api/routes/lab-loop/route.smr",
+            Some(TOKEN),
+            None,
+        )
+    };
+    let (st, smr) = smr_of().await;
+    assert_eq!(st, StatusCode::OK);
+    assert_eq!(String::from_utf8_lossy(&smr), program);
+    let (st, _) = call(state, "DELETE", "/api/routes/lab-loop", Some(TOKEN), None).await;
+    assert_eq!(st, StatusCode::NO_CONTENT);
+    assert_eq!(smr_of().await.0, StatusCode::NOT_FOUND);
+}
+
 async fn run_is_created(c: &mut Ctx) {
     let Ctx {
         state, live, id, ..
@@ -805,6 +886,7 @@ async fn every_route() {
     let (live, leader, follower) = agents_connect(&state, addr, &tokens).await;
     bad_runs_are_refused(&state).await;
     routes_are_drawn(&state).await;
+    routes_are_saved(&state).await;
     let mut c = Ctx {
         state,
         dir,

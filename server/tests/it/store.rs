@@ -8,7 +8,7 @@ use convoy_proto::wire::{
     EventKind, EventRecord, RecordBody, Role, SeqRecord, StreamEnd, StreamKind,
 };
 use convoy_server::model::{RunRow, RunState};
-use convoy_server::store::{EventRow, Held, Page, Store, StoreUrl};
+use convoy_server::store::{EventRow, Held, Page, RouteRow, Store, StoreUrl};
 
 fn ok<T, E: std::fmt::Display>(r: Result<T, E>) -> T {
     r.unwrap_or_else(|e| panic!("{e}"))
@@ -419,6 +419,38 @@ async fn pages(store: &Store) {
     assert_eq!(mid.next, None);
 }
 
+/// Named routes: saved once under a name (a second save of it changes nothing), read back by
+/// name and in the list, removed.
+async fn routes(store: &Store) {
+    let row = |name: &str, program: &str| RouteRow {
+        name: name.into(),
+        program: program.into(),
+        saved_s: 1.5,
+        saved_by: "ada".into(),
+    };
+    assert!(ok(store
+        .add_route(row("loop", "drive @v0.3 :($drivendist > 1)\nstop\n"))
+        .await));
+    assert!(
+        !ok(store.add_route(row("loop", "stop\n")).await),
+        "a name is saved once"
+    );
+    assert!(ok(store.add_route(row("a-first", "stop\n")).await));
+    let loop_row = ok(store.route("loop".into()).await);
+    assert_eq!(
+        loop_row,
+        Some(row("loop", "drive @v0.3 :($drivendist > 1)\nstop\n"))
+    );
+    let names: Vec<String> = ok(store.routes().await)
+        .into_iter()
+        .map(|r| r.name)
+        .collect();
+    assert_eq!(names, ["a-first", "loop"]);
+    assert!(ok(store.remove_route("loop".into()).await));
+    assert!(!ok(store.remove_route("loop".into()).await));
+    assert_eq!(ok(store.route("loop".into()).await), None);
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sqlite_keeps_what_it_is_given() {
     let dir = common::temp_dir("store-sqlite");
@@ -430,6 +462,7 @@ async fn sqlite_keeps_what_it_is_given() {
     tokens_and_sessions(&ok(Store::connect(&url).await)).await;
     record_ends(&ok(Store::connect(&url).await)).await;
     pages(&ok(Store::connect(&url).await)).await;
+    routes(&ok(Store::connect(&url).await)).await;
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -446,6 +479,7 @@ async fn postgres_keeps_what_it_is_given() {
     tokens_and_sessions(&ok(Store::connect(&url).await)).await;
     record_ends(&ok(Store::connect(&url).await)).await;
     pages(&ok(Store::connect(&url).await)).await;
+    routes(&ok(Store::connect(&url).await)).await;
     // Two replicas starting runs that share a robot at the same moment: one of them starts.
     let (a, b) = (
         ok(Store::connect(&url).await),

@@ -162,6 +162,22 @@ fn demo_log(dir: &std::path::Path) -> std::process::Stdio {
     std::fs::File::create(&path).map_or_else(|_| std::process::Stdio::null(), Into::into)
 }
 
+/// `convoy demo` at `time_scale` with its four robots online (60 s at most).
+pub fn four_online(dir: &std::path::Path, time_scale: &str) -> (super::Killed, u16) {
+    let (demo, port, _) = start_demo_with(dir, &["--time-scale", time_scale]);
+    assert_eq!(robots_where(port, 4, 60, |r| r["online"] == true), 4);
+    (demo, port)
+}
+
+/// The contacts the simulated hall's ground truth saw so far (the demo logs each, in
+/// `dir/demo.log`).
+pub fn contacts(dir: &std::path::Path) -> usize {
+    std::fs::read_to_string(dir.join("demo.log"))
+        .unwrap_or_default()
+        .matches("collision in the simulated hall")
+        .count()
+}
+
 /// SIGINT, and the demo exits cleanly within 10 s.
 pub fn stop_demo(mut demo: super::Killed) {
     let child = &mut demo.0;

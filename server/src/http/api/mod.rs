@@ -6,4 +6,5 @@ pub mod meta;
 pub mod params;
 pub mod robots;
 pub mod runs;
+pub mod saved_routes;
 pub mod tokens;

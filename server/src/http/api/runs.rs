@@ -192,7 +192,7 @@ pub async fn draw_route(
 }
 
 /// mrc's interpreter on an ideal unicycle over `route` (a name or SMR-CL text).
-async fn plan_of(route: &str) -> Result<crate::model::PlanView, ApiError> {
+pub(crate) async fn plan_of(route: &str) -> Result<crate::model::PlanView, ApiError> {
     if route == convoy_proto::wire::HAND_ROUTE {
         // Driven by hand: nothing is planned.
         return Ok(crate::model::PlanView {

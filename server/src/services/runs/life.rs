@@ -58,6 +58,19 @@ async fn route_fits(
     .await
 }
 
+/// A program to be saved as a route: it parses, and keeps clear of the hall's walls from
+/// `leader`'s start with the guard's `margin_m` (422 naming the statement otherwise).
+pub async fn program_fits(
+    s: &Shared,
+    program: &str,
+    leader: Option<&String>,
+    margin_m: f64,
+) -> Result<(), RunError> {
+    convoy_proto::smrcl::parse_program(program)
+        .map_err(|e| RunError::invalid(format!("route does not parse: {e}"), "program"))?;
+    route_fits(s, program, leader, margin_m).await
+}
+
 /// [`route_fits`] for a route drawn as waypoints: the segment or turn of the drawing named.
 pub async fn drawn_fits(
     s: &Shared,

@@ -5,6 +5,7 @@ mod history;
 mod peers;
 mod pg;
 mod records;
+mod routes;
 mod rows;
 mod writer;
 

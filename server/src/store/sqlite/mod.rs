@@ -3,6 +3,7 @@
 mod db;
 mod history;
 mod records;
+mod routes;
 mod rows;
 mod writer;
 
