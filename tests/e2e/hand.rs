@@ -264,7 +264,8 @@ async fn drive_and_release(a: &mut Page, port: u16, run: &str) {
     let stop = tokio::task::block_in_place(|| {
         let until = Instant::now() + Duration::from_secs(10);
         loop {
-            let hand = events(port, run, "hand");
+            let mut hand = events(port, run, "hand");
+            hand.retain(|e| e["detail"].as_str().is_some_and(|d| d.contains("dead-man")));
             if !hand.is_empty() || Instant::now() > until {
                 break hand;
             }
