@@ -206,8 +206,38 @@ fn an_operator_drives_the_leader_and_its_dead_man_stops_it() {
         "",
     );
     assert_eq!(st, 200);
+    saved_as_a_route(port, &run);
     stop_demo(demo);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The path the leader was driven, saved as a route: one left turn of about the 1.5 rad it
+/// was turned (0.5 rad/s for 3 s), between straights.
+fn saved_as_a_route(port: u16, run: &str) {
+    let (st, body) = get(
+        port,
+        &format!("/api/runs/{run}/route"),
+        "demo-token",
+        "POST",
+        r#"{"name": "by-hand"}"#,
+    );
+    let v: Value = serde_json::from_str(&body).unwrap_or_default();
+    assert_eq!(st, 201, "{body}");
+    let program = v["route"]["program"].as_str().unwrap_or_default();
+    let turned_deg: f64 = program
+        .lines()
+        .filter_map(|l| l.strip_prefix("turnr "))
+        .filter_map(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+        .sum();
+    println!(
+        "saved as a route: {:.2} m, turning {turned_deg:.1} deg:\n{program}",
+        v["route"]["length_m"].as_f64().unwrap_or_default()
+    );
+    assert!((60.0..110.0).contains(&turned_deg), "{program}");
+    assert!(
+        v["route"]["length_m"].as_f64().is_some_and(|l| l > 2.0),
+        "{body}"
+    );
 }
 
 /// The page is told its request was refused, in words holding `why`.

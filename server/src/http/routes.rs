@@ -62,6 +62,7 @@ pub fn api_routes(state: &Shared) -> OpenApiRouter<Shared> {
         .routes(routes!(http::api::control::ack_alarm))
         .routes(routes!(http::api::saved_routes::save_route))
         .routes(routes!(http::api::saved_routes::remove_route))
+        .routes(routes!(http::api::saved_routes::save_driven_route))
         .route_layer(needs(Role::Operator));
     let admin = OpenApiRouter::new()
         .routes(routes!(

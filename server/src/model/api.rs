@@ -530,6 +530,23 @@ pub struct RouteView {
     pub program: String,
 }
 
+/// `POST /api/runs/{id}/route`: the path the run's leader drove, saved as a route.
+#[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct SaveDrivenRoute {
+    /// As a saved route's name.
+    #[schema(pattern = r"^(?!draw$)[A-Za-z0-9._-]{1,64}$")]
+    pub name: String,
+    /// The speed the route drives at.
+    #[serde(default = "default_draw_speed")]
+    #[schema(minimum = 0.05, maximum = 0.4)]
+    pub speed_mps: f64,
+    /// Every turn's radius.
+    #[serde(default = "default_draw_radius")]
+    #[schema(minimum = 0.3, maximum = 1000.0)]
+    pub radius_m: f64,
+}
+
 /// `POST /api/routes`'s answer: the route as saved, or why it was not (nothing saved).
 #[derive(Debug, Clone, Serialize, Deserialize, ToSchema)]
 pub struct SavedRouteView {

@@ -10,7 +10,7 @@ use convoy_proto::clock::unix_now_s;
 use crate::error::ApiError;
 use crate::http::api::runs::plan_of;
 use crate::http::extract::JsonBody;
-use crate::model::{ErrorBody, RouteView, SaveRoute, SavedRouteView};
+use crate::model::{ErrorBody, RouteView, SaveDrivenRoute, SaveRoute, SavedRouteView};
 use crate::rules::tokens::Principal;
 use crate::services::audit;
 use crate::services::runs::life;
@@ -45,18 +45,23 @@ pub async fn save_route(
 ) -> Result<(StatusCode, Json<SavedRouteView>), ApiError> {
     req.check()
         .map_err(|(message, field)| ApiError::invalid(message, Some(field)))?;
+    save(&s, &who, req).await
+}
+
+/// A checked route saved: 201 with it, 200 with why not, 409 for a name taken.
+async fn save(
+    s: &Shared,
+    who: &Principal,
+    req: SaveRoute,
+) -> Result<(StatusCode, Json<SavedRouteView>), ApiError> {
     let margin_m = convoy_proto::Preset::V2
         .params()
         .guard
         .map_or(0.0, |g| g.margin_m);
-    match life::program_fits(&s, &req.program, req.leader.as_ref(), margin_m).await {
+    match life::program_fits(s, &req.program, req.leader.as_ref(), margin_m).await {
         Ok(()) => {}
         Err(crate::services::runs::RunError::Invalid { message, .. }) => {
-            let refused = SavedRouteView {
-                route: None,
-                refused: Some(message),
-            };
-            return Ok((StatusCode::OK, Json(refused)));
+            return Ok((StatusCode::OK, Json(refused(message))));
         }
         Err(e) => return Err(e.into()),
     }
@@ -72,12 +77,69 @@ pub async fn save_route(
             req.name
         )));
     }
-    audit::record(s.store(), &who, None, "save route", req.name).await;
+    audit::record(s.store(), who, None, "save route", req.name).await;
     let saved = SavedRouteView {
         route: Some(view(row).await?),
         refused: None,
     };
     Ok((StatusCode::CREATED, Json(saved)))
+}
+
+fn refused(message: String) -> SavedRouteView {
+    SavedRouteView {
+        route: None,
+        refused: Some(message),
+    }
+}
+
+/// The path run `id`'s leader drove (its odometry from the start), saved as a route: the
+/// path simplified to waypoints (Douglas-Peucker, the finest tolerance from 3 cm up that
+/// gives a drivable drawing) drawn as straights and `turnr` arcs. Answered as
+/// `POST /api/routes` is; `refused` also when the leader drove too little.
+#[utoipa::path(post, path = "/api/runs/{id}/route", tag = "routes", params(("id" = String, Path)),
+    request_body = SaveDrivenRoute,
+    responses((status = 201, body = SavedRouteView, description = "saved"),
+        (status = 200, body = SavedRouteView, description = "not saved: `refused` says why"),
+        (status = 401, body = ErrorBody), (status = 403, body = ErrorBody), (status = 404, body = ErrorBody),
+        (status = 409, body = ErrorBody), (status = 422, body = ErrorBody)))]
+pub async fn save_driven_route(
+    State(s): State<Shared>,
+    Extension(who): Extension<Principal>,
+    Path(id): Path<String>,
+    JsonBody(req): JsonBody<SaveDrivenRoute>,
+) -> Result<(StatusCode, Json<SavedRouteView>), ApiError> {
+    let mut save_req = SaveRoute {
+        name: req.name,
+        program: String::new(),
+        leader: None,
+    };
+    save_req
+        .check()
+        .map_err(|(message, field)| ApiError::invalid(message, Some(field)))?;
+    let (speed, radius) = (req.speed_mps, req.radius_m);
+    if !(0.05..=0.4).contains(&speed) || !(0.3..=1000.0).contains(&radius) {
+        return Err(ApiError::invalid(
+            "speed_mps in [0.05, 0.4], radius_m in [0.3, 1000]",
+            Some("speed_mps"),
+        ));
+    }
+    let run = crate::services::runs::find_run(s.store(), &id).await?;
+    let leader = run.order.first().cloned().unwrap_or_default();
+    let odometry = crate::services::recording::odometry_of(&s, &id, &leader).await?;
+    let path: Vec<convoy_proto::Vec2> = odometry.iter().map(|o| o.pose.position()).collect();
+    let start = convoy_proto::Pose2::default();
+    let retraced = tokio::task::spawn_blocking(move || {
+        convoy_proto::smrcl::retrace(start, &path, speed, radius)
+    })
+    .await
+    .map_err(|e| ApiError::Internal(e.to_string()))?;
+    let program = match retraced {
+        Ok(r) => r.drawn.program,
+        Err(e) => return Ok((StatusCode::OK, Json(refused(e.to_string())))),
+    };
+    save_req.program = program;
+    save_req.leader = Some(leader);
+    save(&s, &who, save_req).await
 }
 
 /// Every saved route, by name.
