@@ -73,7 +73,11 @@ fn start_demo(port: u16, data: &Path) -> (Reaper, String) {
         ])
         .arg(data)
         .stdout(Stdio::piped())
-        .stderr(Stdio::null())
+        // Its log beside its data: the simulated hall's contacts are counted in it.
+        .stderr(
+            std::fs::File::create(data.with_file_name("demo.log"))
+                .map_or_else(|_| Stdio::null(), Into::into),
+        )
         .spawn()
         .unwrap_or_else(|e| panic!("{e}"));
     let stdout = child.stdout.take().unwrap_or_else(|| panic!("no stdout"));
@@ -1218,6 +1222,13 @@ async fn dashboard_drives_a_convoy_in_headless_chromium() {
     analysis_compares(&page, &run_id, &shots).await;
     replay_moves_the_robots(&page, &run_id, &shots).await;
     let hand = the_leader_is_driven_by_hand(&page, port, &shots).await;
+    let contacts = common::demo::contacts(&dir);
+    assert_eq!(
+        contacts,
+        0,
+        "contacts in the simulated hall: see {}",
+        dir.display()
+    );
     page.c
         .goto(&url)
         .await

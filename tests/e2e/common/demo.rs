@@ -172,10 +172,14 @@ pub fn four_online(dir: &std::path::Path, time_scale: &str) -> (super::Killed, u
 /// The contacts the simulated hall's ground truth saw so far (the demo logs each, in
 /// `dir/demo.log`).
 pub fn contacts(dir: &std::path::Path) -> usize {
-    std::fs::read_to_string(dir.join("demo.log"))
-        .unwrap_or_default()
-        .matches("collision in the simulated hall")
-        .count()
+    let path = dir.join("demo.log");
+    let log = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    assert!(
+        !log.is_empty(),
+        "{} is empty: the demo logged nothing",
+        path.display()
+    );
+    log.matches("collision in the simulated hall").count()
 }
 
 /// SIGINT, and the demo exits cleanly within 10 s.
