@@ -491,6 +491,10 @@ pub async fn stream_scans(
                 dropped_before += link.dropped_frames;
                 tracing::warn!(lidar = %source, error = %e, "LiDAR lost; reopening");
                 let _ = tx.send(LidarEvent::Lost).await;
+                // The old link closed first: a serial port is opened exclusively (TIOCEXCL),
+                // and a LiDAR that only stalled (still there, not answering) could not be
+                // opened again while this process held it.
+                drop(link);
                 let mut backoff = Duration::from_millis(50);
                 link = loop {
                     tokio::select! {

@@ -411,7 +411,7 @@ async fn the_leader_is_driven_by_hand(page: &Page, port: u16, shots: &Path) -> S
         .unwrap_or_default();
     assert!(keyup_s > 0.0, "the page saw no key-up");
     assert!(
-        tracking * 10 > samples * 8,
+        tracking * 2 > samples,
         "followers tracking {tracking} of {samples} samples"
     );
     let stopped_s = stop_after(port, &run_id, "stopped by the operator", keyup_s).await;

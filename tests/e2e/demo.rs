@@ -287,10 +287,26 @@ fn a_demo_at_four_times_real_time_records_a_run_whole_and_says_when_it_is() {
     // About 20 s at four times real time; under scripts/stress-test.sh one was still running
     // at 240 s, its agents' spools draining: the deadline is generous.
     let until = std::time::Instant::now() + std::time::Duration::from_secs(600);
+    let mut held = serde_json::Value::Null;
     let run = loop {
         let run = json(&format!("/api/runs/{id}"));
         if run["state"] != "running" && run["state"] != "created" {
             break run;
+        }
+        // Held by the convoy's own safety (a robot stopped: a LiDAR silent on a starved
+        // machine, the robot ahead lost), it waits for an operator: one stops it here.
+        let hold = json(&format!("/api/runs/{id}/hold"));
+        if held.is_null() && !hold["held"].is_null() {
+            held = hold["held"].clone();
+            println!("held: {held}; stopped as an operator would");
+            let (st, _) = get(
+                port,
+                &format!("/api/runs/{id}/stop"),
+                "demo-token",
+                "POST",
+                "",
+            );
+            assert_eq!(st, 200);
         }
         assert!(
             std::time::Instant::now() < until,
@@ -299,11 +315,15 @@ fn a_demo_at_four_times_real_time_records_a_run_whole_and_says_when_it_is() {
         std::thread::sleep(std::time::Duration::from_millis(50));
     };
     // Finished; or, on a machine too busy for four times real time, stopped by the convoy's own
-    // safety (a follower's guard predicting contact e-stops the convoy, and the run is aborted):
-    // the record must be whole either way.
+    // safety (a follower's guard predicting contact e-stops the convoy, and the run is aborted;
+    // or a robot stopped and the convoy was held, and then stopped): the record must be whole
+    // either way.
     if run["state"] != "finished" {
         let (stopped, events) = safety_stopped(port, &id);
-        assert!(run["state"] == "aborted" && stopped, "{run}\n{events}");
+        assert!(
+            run["state"] == "aborted" && (stopped || !held.is_null()),
+            "{run}\n{events}"
+        );
     }
     // At the instant of the run's end: whatever it says, it is true.
     let at_once = download(port, &id, &order, "");

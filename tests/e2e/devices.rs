@@ -85,6 +85,51 @@ async fn lidar_unplugged_stops_the_robot_and_the_agent_resumes() {
     );
 }
 
+/// A LiDAR that stalls (still plugged in, answering, but sending no scan for 2 s, as a machine
+/// too busy for its simulated world did to all four of `convoy demo`'s): the robot stops, and
+/// the agent opens the same port again and resumes once scans come. Before the agent closed
+/// its old link first, the port's exclusive lock (its own) kept every reopen out.
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_stalled_lidar_stops_the_robot_and_the_agent_resumes_on_the_same_port() {
+    let world = two_robots(1.0, "stall").await;
+    let (stop_tx, mut stop_rx) = watch::channel(false);
+    let agent = tokio::spawn(runtime::run(follower_config(&world), async move {
+        let _ = stop_rx.changed().await;
+    }));
+    assert!(
+        wait_for(Duration::from_secs(30), || follower_command(&world).0
+            > 0.05)
+        .await,
+        "the follower never drove"
+    );
+    world.stall_lidar(1, true);
+    assert!(
+        wait_for(Duration::from_secs(5), || follower_command(&world)
+            == (0.0, 0.0))
+        .await,
+        "not stopped while its LiDAR stalled"
+    );
+    let stalled_from = world.time_s();
+    let passed = wait_for(Duration::from_secs(30), || {
+        world.time_s() - stalled_from >= 2.0
+    })
+    .await;
+    assert!(passed, "the simulation did not advance 2 s");
+    world.stall_lidar(1, false);
+    assert!(
+        wait_for(Duration::from_secs(30), || follower_command(&world).0
+            > 0.05)
+        .await,
+        "did not resume on the same port"
+    );
+    let _ = stop_tx.send(true);
+    let report = agent
+        .await
+        .unwrap_or_else(|e| panic!("{e}"))
+        .unwrap_or_else(|e| panic!("{e}"));
+    assert!(report.lidar_losses >= 1, "{report:?}");
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dropped_mrc_socket_reconnects_and_resumes() {
     let world = two_robots(2.0, "mrc-drop").await;

@@ -133,6 +133,8 @@ struct State {
     /// wall time times the scale, minus this.
     dilation_s: f64,
     urg_tx: Vec<Option<mpsc::Sender<ScanFrame>>>,
+    /// A stalled LiDAR's scans, held back ([`VirtualWorld::stall_lidar`]).
+    stalled_tx: Vec<Option<mpsc::Sender<ScanFrame>>>,
     urg_tasks: Vec<Option<JoinHandle<()>>>,
     streams: Vec<Vec<StreamSub>>,
     /// Per robot, the ulmsserver clients, each with how it wants its scans.
@@ -209,6 +211,7 @@ impl VirtualWorld {
                 engine: Engine::new(cfg.engine),
                 dilation_s: 0.0,
                 urg_tx: (0..n).map(|_| None).collect(),
+                stalled_tx: (0..n).map(|_| None).collect(),
                 urg_tasks: (0..n).map(|_| None).collect(),
                 streams: (0..n).map(|_| Vec::new()).collect(),
                 ulms_subs: (0..n).map(|_| Vec::new()).collect(),
@@ -300,6 +303,21 @@ impl VirtualWorld {
         }
         if let Some(id) = st.engine.runs.get(i).map(|r| r.id.clone()) {
             let _ = std::fs::remove_file(self.link_dir.join(format!("{id}-lidar")));
+        }
+    }
+
+    /// Stalls the LiDAR (`on`) or lets it go on: plugged in and answering commands, it sends
+    /// no scan while stalled, as a URG that hangs on its USB link.
+    pub fn stall_lidar(&self, i: usize, on: bool) {
+        let mut st = self.shared.lock();
+        let st = &mut *st;
+        let (Some(live), Some(held)) = (st.urg_tx.get_mut(i), st.stalled_tx.get_mut(i)) else {
+            return;
+        };
+        if on {
+            *held = live.take().or(held.take());
+        } else if let Some(tx) = held.take() {
+            *live = Some(tx);
         }
     }
 
