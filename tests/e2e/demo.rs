@@ -32,14 +32,7 @@ fn demo_serves_the_dashboard_and_runs_a_convoy() {
     // Back to the start line: refused while the run goes, done once it is stopped.
     let (st, body) = get(port, "/api/sim/reset", "demo-token", "POST", "");
     assert_eq!(st, 409, "{body}");
-    let (st, _) = get(
-        port,
-        &format!("/api/runs/{id}/stop"),
-        "demo-token",
-        "POST",
-        "",
-    );
-    assert_eq!(st, 200);
+    common::demo::stop_run(port, &id);
     let (st, body) = get(port, "/api/sim/reset", "demo-token", "POST", "");
     assert_eq!(st, 200, "{body}");
     // Odometry starts again at zero where each robot now stands.
@@ -299,14 +292,7 @@ fn a_demo_at_four_times_real_time_records_a_run_whole_and_says_when_it_is() {
         if held.is_null() && !hold["held"].is_null() {
             held = hold["held"].clone();
             println!("held: {held}; stopped as an operator would");
-            let (st, _) = get(
-                port,
-                &format!("/api/runs/{id}/stop"),
-                "demo-token",
-                "POST",
-                "",
-            );
-            assert_eq!(st, 200);
+            common::demo::stop_run(port, &id);
         }
         assert!(
             std::time::Instant::now() < until,

@@ -20,19 +20,28 @@ fn follower_command(world: &VirtualWorld) -> (f64, f64) {
     world.with_engine(|e| e.robots[1].command())
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn lidar_unplugged_stops_the_robot_and_the_agent_resumes() {
-    let world = two_robots(1.0, "unplug").await;
+/// The follower's agent (robot 1), once it drives; its stop, and the task.
+async fn driving_follower(
+    world: &VirtualWorld,
+) -> (
+    watch::Sender<bool>,
+    tokio::task::JoinHandle<Result<runtime::AgentReport, runtime::AgentError>>,
+) {
     let (stop_tx, mut stop_rx) = watch::channel(false);
-    let agent = tokio::spawn(runtime::run(follower_config(&world), async move {
+    let agent = tokio::spawn(runtime::run(follower_config(world), async move {
         let _ = stop_rx.changed().await;
     }));
     assert!(
-        wait_for(Duration::from_secs(30), || follower_command(&world).0
-            > 0.05)
-        .await,
+        wait_for(Duration::from_secs(30), || follower_command(world).0 > 0.05).await,
         "the follower never drove"
     );
+    (stop_tx, agent)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn lidar_unplugged_stops_the_robot_and_the_agent_resumes() {
+    let world = two_robots(1.0, "unplug").await;
+    let (stop_tx, agent) = driving_follower(&world).await;
 
     let unplugged_at = world.time_s();
     world.unplug_lidar(1);
@@ -92,16 +101,7 @@ async fn lidar_unplugged_stops_the_robot_and_the_agent_resumes() {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_stalled_lidar_stops_the_robot_and_the_agent_resumes_on_the_same_port() {
     let world = two_robots(1.0, "stall").await;
-    let (stop_tx, mut stop_rx) = watch::channel(false);
-    let agent = tokio::spawn(runtime::run(follower_config(&world), async move {
-        let _ = stop_rx.changed().await;
-    }));
-    assert!(
-        wait_for(Duration::from_secs(30), || follower_command(&world).0
-            > 0.05)
-        .await,
-        "the follower never drove"
-    );
+    let (stop_tx, agent) = driving_follower(&world).await;
     world.stall_lidar(1, true);
     assert!(
         wait_for(Duration::from_secs(5), || follower_command(&world)
@@ -133,16 +133,7 @@ async fn a_stalled_lidar_stops_the_robot_and_the_agent_resumes_on_the_same_port(
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn dropped_mrc_socket_reconnects_and_resumes() {
     let world = two_robots(2.0, "mrc-drop").await;
-    let (stop_tx, mut stop_rx) = watch::channel(false);
-    let agent = tokio::spawn(runtime::run(follower_config(&world), async move {
-        let _ = stop_rx.changed().await;
-    }));
-    assert!(
-        wait_for(Duration::from_secs(30), || follower_command(&world).0
-            > 0.05)
-        .await,
-        "the follower never drove"
-    );
+    let (stop_tx, agent) = driving_follower(&world).await;
     let queued_before = world.with_engine(|e| e.mrc[1].len());
     world.drop_mrc_connections(1);
     // New motorcmds arrive on a new connection.

@@ -198,14 +198,7 @@ fn an_operator_drives_the_leader_and_its_dead_man_stops_it() {
         "contacts in the simulated hall: see {}",
         dir.display()
     );
-    let (st, _) = get(
-        port,
-        &format!("/api/runs/{run}/stop"),
-        "demo-token",
-        "POST",
-        "",
-    );
-    assert_eq!(st, 200);
+    common::demo::stop_run(port, &run);
     saved_as_a_route(port, &run);
     stop_demo(demo);
     let _ = std::fs::remove_dir_all(&dir);

@@ -203,6 +203,18 @@ pub fn stop_demo(mut demo: super::Killed) {
     assert!(status.is_some_and(|s| s.success()), "{status:?}");
 }
 
+/// Stops run `id` as an operator does (200 expected).
+pub fn stop_run(port: u16, id: &str) {
+    let (st, body) = get(
+        port,
+        &format!("/api/runs/{id}/stop"),
+        "demo-token",
+        "POST",
+        "",
+    );
+    assert_eq!(st, 200, "stop {id}: {body}");
+}
+
 /// Creates a run with `body` (CreateRun JSON) and starts it; its id.
 pub fn start_run(port: u16, body: &str) -> String {
     let (st, created) = get(port, "/api/runs", "demo-token", "POST", body);
