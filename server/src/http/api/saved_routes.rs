@@ -117,7 +117,10 @@ pub async fn save_driven_route(
         .check()
         .map_err(|(message, field)| ApiError::invalid(message, Some(field)))?;
     let (speed, radius) = (req.speed_mps, req.radius_m);
-    if !(0.05..=0.4).contains(&speed) || !(0.3..=1000.0).contains(&radius) {
+    let (lo, hi) = convoy_proto::smrcl::SPEED_RANGE_MPS;
+    let radius_ok =
+        (convoy_proto::smrcl::MIN_RADIUS_M..=convoy_proto::smrcl::MAX_REACH_M).contains(&radius);
+    if !(lo..=hi).contains(&speed) || !radius_ok {
         return Err(ApiError::invalid(
             "speed_mps in [0.05, 0.4], radius_m in [0.3, 1000]",
             Some("speed_mps"),
