@@ -344,7 +344,7 @@ function linkAge(r) {
 function guardText(t) {
   const n = t.guard_interventions || 0, g = t.guard_last;
   if (!n || !g) return "–";
-  return `${n}: ${g.speed_before_mps.toFixed(2)} → ${g.speed_after_mps.toFixed(2)} m/s, ${g.free_m.toFixed(2)} m free`;
+  return `${n}: ${g.speed_before_mps.toFixed(2)} → ${g.speed_after_mps.toFixed(2)} m/s, ${g.free_m == null ? "nothing within reach" : `${g.free_m.toFixed(2)} m free`}`;
 }
 const COLUMNS = ["robot", "role", "state", "link", "scans", "speed", "gap", "target", "cluster", "relay", "guard", "params", "alarms"];
 

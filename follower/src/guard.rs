@@ -290,7 +290,7 @@ impl Guard {
             time_s,
             nearest_x_m: d.nearest_m.x,
             nearest_y_m: d.nearest_m.y,
-            free_m: d.free_m,
+            free_m: d.free_m.is_finite().then_some(d.free_m),
             contact_in_s: d.contact_in_s,
             speed_before_mps: v,
             speed_after_mps: d.allowed_mps.max(0.0),

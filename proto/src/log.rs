@@ -82,13 +82,18 @@ impl GuardNote {
         let contact = self.contact_in_s.map_or(String::new(), |s| {
             format!(", contact predicted in {s:.2} s")
         });
+        let limit = self.free_m.map_or_else(
+            || "nothing within reach, ramping back up".to_string(),
+            |free_m| {
+                format!(
+                    "a return at ({:.2}, {:.2}) m, {free_m:.2} m free",
+                    self.nearest_x_m, self.nearest_y_m
+                )
+            },
+        );
         format!(
-            "guard: {:.2} -> {:.2} m/s, a return at ({:.2}, {:.2}) m, {:.2} m free{contact}",
-            self.speed_before_mps,
-            self.speed_after_mps,
-            self.nearest_x_m,
-            self.nearest_y_m,
-            self.free_m
+            "guard: {:.2} -> {:.2} m/s, {limit}{contact}",
+            self.speed_before_mps, self.speed_after_mps,
         )
     }
 }
@@ -99,12 +104,16 @@ impl GuardNote {
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
 pub struct GuardNote {
     pub time_s: f64,
-    /// The return that limits the motion, robot frame (x ahead of the axle, y left).
+    /// The return that limits the motion, robot frame (x ahead of the axle, y left); (0, 0)
+    /// when `free_m` is None.
     pub nearest_x_m: f64,
     pub nearest_y_m: f64,
     /// How far the footprint could move along the commanded arc before it came within the
-    /// margin of that return.
-    pub free_m: f64,
+    /// margin of that return. None when no return is within reach: the guard is still holding
+    /// the speed down as it ramps back up. (Never an infinity: JSON cannot carry one, and a
+    /// record or telemetry holding one could not be read by the server.)
+    #[serde(default)]
+    pub free_m: Option<f64>,
     /// When the controller's command, held one scan and then stopped, would have brought it
     /// within the margin: seconds after the scan.
     pub contact_in_s: Option<f64>,

@@ -377,8 +377,19 @@ fn an_intervention_is_counted_once_and_ramps_back() {
     // The robot is taken away: the limit rises no faster than the ramp, back to the command.
     mm.fill(0);
     let mut speeds = vec![last.command.left_mps];
+    let mut notes = Vec::new();
     for _ in 0..40 {
-        speeds.push(check(&mut guard, &mm).command.left_mps);
+        let out = check(&mut guard, &mm);
+        speeds.push(out.command.left_mps);
+        notes.extend(out.note);
+    }
+    // Ramping back with nothing in reach, the note says so (no infinity: the server reads
+    // every note, in a record or in the telemetry, from JSON).
+    assert!(notes.iter().any(|n| n.free_m.is_none()), "{notes:?}");
+    for n in notes.iter().chain(std::iter::once(&note)) {
+        let json = serde_json::to_string(n).unwrap_or_default();
+        let back: Option<GuardNote> = serde_json::from_str(&json).ok();
+        assert_eq!(back.as_ref(), Some(n), "{json}");
     }
     let step_mps = p.ramp_mps2 * SCAN_PERIOD_S;
     assert!(

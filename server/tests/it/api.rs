@@ -11,7 +11,9 @@ use tokio_tungstenite::tungstenite::Message;
 
 use crate::common;
 
-use common::{FakeAgent, TOKEN, Ws, call, json_call, odo, step, temp_dir, wait_online};
+use common::{
+    FakeAgent, PATIENCE, TOKEN, Ws, call, json_call, odo, step, temp_dir, until, wait_online,
+};
 
 /// What the route checks share once agents are connected.
 struct Ctx {
@@ -654,7 +656,9 @@ async fn downloads(c: &mut Ctx) {
         csv,
         ..
     } = c;
-    // Garbage from an agent changes nothing and does not close the link.
+    // Garbage from an agent changes nothing and does not close the link; each message is
+    // counted as refused on the robot's row (an agent writing what cannot be read is seen).
+    let refused_before = state.hub().refused("smr8");
     follower
         .ws
         .send(Message::Text("{\"type\": \"records\", \"run\": 5}".into()))
@@ -665,6 +669,16 @@ async fn downloads(c: &mut Ctx) {
         .send(Message::Text("not json".into()))
         .await
         .unwrap_or_else(|e| panic!("{e}"));
+    let counted = until(PATIENCE, || async {
+        state.hub().refused("smr8") >= refused_before + 2
+    })
+    .await;
+    assert!(
+        counted,
+        "refused {} before, {} after",
+        refused_before,
+        state.hub().refused("smr8")
+    );
 
     let (st, csv_bytes) = call(
         state,

@@ -64,9 +64,14 @@ impl Session {
     /// One message. Bad input changes nothing; every message counts against the ceiling (a
     /// batch by its records), so no agent can make the server work without bound.
     pub(super) async fn on_text(&mut self, text: &str) {
-        let Ok(msg) = AgentMsg::from_json(text) else {
-            tracing::debug!(robot = %self.robot, "unreadable agent message dropped");
-            return;
+        let msg = match AgentMsg::from_json(text) {
+            Ok(msg) => msg,
+            // Counted and logged (at most once a second) like any refusal: an agent that
+            // writes what it cannot be read (a number JSON cannot carry, say) is seen at once.
+            Err(e) => {
+                self.refuse("message", "-", &format!("unreadable: {e}"));
+                return;
+            }
         };
         if !matches!(msg, AgentMsg::Telemetry { .. }) {
             self.s.hub.heard(&self.robot);
