@@ -112,6 +112,18 @@ $("drawsave").onclick = async () => {
   say(`route ${v.route.name} saved (${v.route.length_m.toFixed(2)} m)`);
   await refreshSaved();
 };
+/** A hand-driven run's path saved as a named route (POST /api/runs/{id}/route). */
+async function saveDrivenRoute(id) {
+  const name = (window.prompt("Save the path the leader was driven as the route named:") || "").trim();
+  if (!name) return;
+  const r = await api(`/api/runs/${q(id)}/route`, { method: "POST", body: JSON.stringify({ name }) });
+  if (!r.ok) { say(`not saved: ${await errorText(r)}`, true); return; }
+  const v = await r.json();
+  if (v.refused) { say(`not saved: ${v.refused}`, true); return; }
+  say(`route ${v.route.name} saved from run ${id} (${v.route.length_m.toFixed(2)} m)`);
+  await refreshSaved();
+}
+const runActions = { onAnalyze: (ids) => showAnalysis(ids, runs), onReplay: (id) => startReplay(id), onSaveRoute: saveDrivenRoute };
 const routeChosen = () => {
   if ($("route").value === "custom") return $("routetext").value;
   if (savedChosen()) return savedChosen().program;
@@ -200,7 +212,7 @@ async function refreshRuns() {
   const r = await api("/api/runs");
   if (!r.ok) return;
   runs = await r.json();
-  renderRuns(runs, { onAnalyze: (ids) => showAnalysis(ids, runs), onReplay: startReplay });
+  renderRuns(runs, runActions);
   const over = runs.filter((x) => x.started_at && ["finished", "aborted"].includes(x.state));
   const cmp = $("replaycompare"), keep = cmp.value;
   cmp.innerHTML = `<option value="">none</option>` + over.map((x) => `<option value="${esc(x.id)}">${esc(runName(x))}</option>`).join("");
@@ -546,5 +558,5 @@ async function boot() {
   setInterval(drawLive, 100);
   setInterval(drawPlots, 500);
 }
-$("runsearch").addEventListener("input", () => renderRuns(runs, { onAnalyze: (ids) => showAnalysis(ids, runs), onReplay: startReplay }));
+$("runsearch").addEventListener("input", () => renderRuns(runs, runActions));
 boot();

@@ -24,7 +24,7 @@ function records(run, base) {
 }
 
 /** The runs table, filtered by the search box; `actions` wires the buttons. */
-export function renderRuns(runs, { onAnalyze, onReplay }) {
+export function renderRuns(runs, { onAnalyze, onReplay, onSaveRoute }) {
   const needle = $("runsearch").value.trim().toLowerCase();
   const shown = runs.filter((r) => !needle || [runName(r), r.id, r.state, r.preset].join(" ").toLowerCase().includes(needle));
   const picked = new Set([...document.querySelectorAll("#runlist input.pick:checked")].map((i) => i.value));
@@ -38,10 +38,12 @@ export function renderRuns(runs, { onAnalyze, onReplay }) {
       `<td><span class="runname">${esc(runName(run))}</span><br><small>${esc(run.id)} · ${run.route === "thesis" ? "thesis route" : run.route === "hand" ? "driven by hand" : "custom route"} · ${esc(run.preset)}</small></td>` +
       `<td><span class="badge st-${esc(run.state)}">${esc(run.state)}</span></td><td>${duration(run)}</td>` +
       `<td>${records(run, base)}<a href="${base}/events.jsonl" download>events.jsonl</a>${files}</td>` +
-      `<td>${run.started_at ? `<button class="analyze" data-run="${esc(run.id)}">analysis</button>` : ""}${over ? ` <button class="replay" data-run="${esc(run.id)}">replay</button>` : ""}</td></tr>`;
+      `<td>${run.started_at ? `<button class="analyze" data-run="${esc(run.id)}">analysis</button>` : ""}${over ? ` <button class="replay" data-run="${esc(run.id)}">replay</button>` : ""}` +
+      `${over && run.route === "hand" ? ` <button class="saveroute" data-run="${esc(run.id)}" title="the path the leader was driven, as a route the leader can drive alone">save as route</button>` : ""}</td></tr>`;
   }).join("") || `<tr><td colspan="6">no run${needle ? " matches" : " yet"}</td></tr>`;
   document.querySelectorAll("#runlist button.analyze").forEach((b) => { b.onclick = () => onAnalyze([b.dataset.run]); });
   document.querySelectorAll("#runlist button.replay").forEach((b) => { b.onclick = () => onReplay(b.dataset.run); });
+  document.querySelectorAll("#runlist button.saveroute").forEach((b) => { b.onclick = () => onSaveRoute(b.dataset.run); });
   const compare = () => [...document.querySelectorAll("#runlist input.pick:checked")].map((i) => i.value);
   $("compare").disabled = compare().length !== 2;
   document.querySelectorAll("#runlist input.pick").forEach((i) => { i.onchange = () => { $("compare").disabled = compare().length !== 2; }; });

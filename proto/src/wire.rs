@@ -122,6 +122,8 @@ pub enum StreamKind {
     /// Something that happened to the robot during a run (an e-stop, an error), kept like
     /// the records so a restart loses none.
     Event,
+    /// An operator's command to a hand-driven leader, as it came to the agent.
+    Teleop,
 }
 
 impl StreamKind {
@@ -131,10 +133,17 @@ impl StreamKind {
             StreamKind::Odometry => "odometry",
             StreamKind::Scan => "scan",
             StreamKind::Event => "event",
+            StreamKind::Teleop => "teleop",
         }
     }
 
-    pub const ALL: [StreamKind; 4] = [Self::Step, Self::Odometry, Self::Scan, Self::Event];
+    pub const ALL: [StreamKind; 5] = [
+        Self::Step,
+        Self::Odometry,
+        Self::Scan,
+        Self::Event,
+        Self::Teleop,
+    ];
 
     /// The stream of a stored name.
     pub fn from_name(name: &str) -> Option<Self> {
@@ -145,7 +154,7 @@ impl StreamKind {
     /// message stays well under the 1 MiB WebSocket cap.
     pub fn batch_len(self) -> usize {
         match self {
-            StreamKind::Step | StreamKind::Odometry | StreamKind::Event => 200,
+            StreamKind::Step | StreamKind::Odometry | StreamKind::Event | StreamKind::Teleop => 200,
             StreamKind::Scan => 40,
         }
     }
@@ -189,6 +198,9 @@ pub enum RecordBody {
     Event {
         event: EventRecord,
     },
+    Teleop {
+        teleop: TeleopRecord,
+    },
 }
 
 fn packed_scan<S: serde::Serializer>(scan: &ScanRecord, s: S) -> Result<S::Ok, S::Error> {
@@ -201,6 +213,22 @@ pub struct EventRecord {
     pub time_s: f64,
     pub kind: EventKind,
     pub detail: String,
+}
+
+/// An operator's command to a hand-driven leader as its agent took it: what the page sent
+/// (before the run's `hand` limits), who sent it, and when it came.
+#[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct TeleopRecord {
+    /// The agent's clock when the command came (Unix seconds): the dead-man's clock.
+    pub time_s: f64,
+    /// The robot's own time (mrc's `$time`) of the newest odometry then, which places the
+    /// command among the odometry; None before the first sample.
+    pub robot_time_s: Option<f64>,
+    pub v_mps: f64,
+    pub omega_rad_s: f64,
+    /// The operator holding the controls.
+    pub by: String,
 }
 
 /// Latest state of a robot, sent at scan rate (lossy: the newest wins).

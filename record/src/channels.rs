@@ -5,7 +5,7 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use convoy_proto::wire::{OdometryRecord, Telemetry};
+use convoy_proto::wire::{OdometryRecord, Telemetry, TeleopRecord};
 use convoy_proto::{FollowerRecord, Footprint, Pose2, ScanRecord, Vec2};
 use foxglove::schemas::{
     Color, CubePrimitive, FrameTransform, LaserScan, LinePrimitive, Point3, Pose, Quaternion,
@@ -46,6 +46,8 @@ struct RobotChannels {
     record: Arc<RawChannel>,
     odometry: Arc<RawChannel>,
     telemetry: Arc<RawChannel>,
+    /// The operator's commands (a hand-driven leader's).
+    teleop: Arc<RawChannel>,
     /// When the LiDAR mount (`base_link -> laser`, which never moves) was last logged; it is
     /// logged once a second, not with every pose.
     mount_at_ns: AtomicU64,
@@ -178,6 +180,7 @@ impl Channels {
             )?,
             odometry: json_channel::<OdometryColumns>(ctx, &topic("odometry"), &[])?,
             telemetry: json_channel::<Telemetry>(ctx, &topic("telemetry"), &[])?,
+            teleop: json_channel::<TeleopRecord>(ctx, &topic("teleop"), &["seq", "param_version"])?,
             mount_at_ns: AtomicU64::new(u64::MAX),
         });
         Ok(self.robots.len() - 1)
@@ -245,6 +248,13 @@ impl Channels {
             },
             meta(log_ns),
         );
+    }
+
+    /// An operator's command to robot `k`, with who sent it.
+    pub fn teleop(&self, k: usize, log_ns: u64, command: &Versioned<TeleopRecord>) {
+        if let Some(r) = self.robot(k) {
+            log_json(&r.teleop, log_ns, command);
+        }
     }
 
     /// Robot `k`'s consecutive odometry samples in one message, at the last one's log time

@@ -1,6 +1,6 @@
 //! A recording read back from its MCAP: the run's description from the metadata record, the
-//! raw inputs (the LaserScan's ranges joined with the JSON inputs), records, odometry,
-//! parameter versions and events from the JSON channels.
+//! raw inputs (the LaserScan's ranges joined with the JSON inputs), records, odometry, an
+//! operator's commands, parameter versions and events from the JSON channels.
 
 use std::collections::HashMap;
 
@@ -148,6 +148,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, RecordError> {
                         }
                     }
                     "record" => r.steps.push(parse(topic, data)?),
+                    "teleop" => r.teleop.push(parse(topic, data)?),
                     "odometry" => match parse(topic, data)? {
                         OdometryMessage::Columns(c) => {
                             r.odometry.extend(unzip(topic, c.samples())?)
@@ -189,6 +190,7 @@ pub fn read(bytes: &[u8]) -> Result<Recording, RecordError> {
     for r in &mut robots {
         r.scans.sort_by_key(|s| s.seq);
         r.steps.sort_by_key(|s| s.seq);
+        r.teleop.sort_by_key(|c| c.seq);
     }
     rec.robots = robots;
     Ok(rec)

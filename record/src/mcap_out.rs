@@ -3,7 +3,7 @@
 
 use std::io::{Seek, Write};
 
-use convoy_proto::wire::{OdometryRecord, Telemetry};
+use convoy_proto::wire::{OdometryRecord, Telemetry, TeleopRecord};
 use convoy_proto::{FollowerRecord, Footprint, Pose2, ScanRecord, Vec2};
 use foxglove::{Context, McapCompression, McapWriteOptions, McapWriterHandle};
 pub use mcap::write::NoSeek;
@@ -32,6 +32,7 @@ pub enum Item<'a> {
     Truth(usize, &'a TruePose),
     Params(&'a ParamVersion),
     Event(&'a RecordedEvent),
+    Teleop(usize, &'a Versioned<TeleopRecord>),
 }
 
 /// Every message of the recording with its log time, in log-time order.
@@ -57,6 +58,11 @@ fn items(rec: &Recording) -> Vec<(u64, Item<'_>)> {
             r.ground_truth
                 .iter()
                 .map(|g| (r.log_time_ns(g.time_s), Item::Truth(k, g))),
+        );
+        out.extend(
+            r.teleop
+                .iter()
+                .map(|c| (r.teleop_log_time_ns(&c.value), Item::Teleop(k, c))),
         );
     }
     out.extend(
@@ -298,6 +304,7 @@ impl<W: Write + Seek + Send + 'static> RunWriter<W> {
             }
             Item::Params(p) => ch.params(t, p),
             Item::Event(e) => ch.event(t, e),
+            Item::Teleop(k, c) => ch.teleop(k, t, c),
         }
     }
 

@@ -1,7 +1,8 @@
-//! A run's recording: per robot what its follower consumed and produced, the odometry, and the
-//! run's parameter versions and events; the one input of the MCAP writer and of replay.
+//! A run's recording: per robot what its follower consumed and produced, the odometry, an
+//! operator's commands, and the run's parameter versions and events; the one input of the
+//! MCAP writer and of replay.
 
-use convoy_proto::wire::{EventKind, OdometryRecord, Role};
+use convoy_proto::wire::{EventKind, OdometryRecord, Role, TeleopRecord};
 use convoy_proto::{FollowerParams, FollowerRecord, Footprint, Pose2, ScanRecord};
 use serde::{Deserialize, Serialize};
 
@@ -228,12 +229,20 @@ pub struct RobotRecording {
     pub steps: Vec<Versioned<FollowerRecord>>,
     pub odometry: Vec<OdometryRecord>,
     pub ground_truth: Vec<TruePose>,
+    /// The operator's commands to a hand-driven leader, as its agent took them.
+    pub teleop: Vec<Versioned<TeleopRecord>>,
 }
 
 impl RobotRecording {
     /// A time of this robot's on the log clock, in nanoseconds (clamped at 0).
     pub fn log_time_ns(&self, time_s: f64) -> u64 {
         seconds_to_ns(time_s + self.to_log_clock_s)
+    }
+
+    /// An operator's command on the log clock: where it came among the robot's odometry (the
+    /// agent's own clock before the first sample).
+    pub fn teleop_log_time_ns(&self, t: &TeleopRecord) -> u64 {
+        self.log_time_ns(t.robot_time_s.unwrap_or(t.time_s))
     }
 }
 

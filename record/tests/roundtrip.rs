@@ -1,6 +1,7 @@
-//! A recording written as MCAP reads back to the same raw inputs, records and odometry.
+//! A recording written as MCAP reads back to the same raw inputs, records, odometry and
+//! operator commands.
 
-use convoy_proto::wire::{EventKind, OdometryRecord, Role};
+use convoy_proto::wire::{EventKind, OdometryRecord, Role, TeleopRecord};
 use convoy_proto::{FollowerParams, FollowerRecord, Pose2, RangesMm, ScanGeometry, ScanRecord};
 use convoy_record::{ParamVersion, RecordedEvent, Recording, RobotRecording, TruePose, Versioned};
 
@@ -53,6 +54,24 @@ fn robot(id: &str, k: u64) -> RobotRecording {
                 pose: Pose2::new(0.001 * i as f64, 0.5, 0.1),
             })
             .collect(),
+        // The leader driven by hand: the operator's commands, the first before any odometry.
+        teleop: if k == 0 {
+            (0..40)
+                .map(|i| Versioned {
+                    seq: i,
+                    param_version: 1,
+                    value: TeleopRecord {
+                        time_s: 1_797_000_000.0 + i as f64 / 15.0 + 0.0123,
+                        robot_time_s: (i > 0).then(|| 1_797_000_000.0 + i as f64 / 15.0),
+                        v_mps: if i % 10 == 9 { 0.0 } else { 0.3 },
+                        omega_rad_s: -1.0 + i as f64 * 0.05,
+                        by: "bob".into(),
+                    },
+                })
+                .collect()
+        } else {
+            Vec::new()
+        },
     }
 }
 

@@ -84,6 +84,8 @@ pub fn recording_of(
                     pose: g.pose,
                 })
                 .collect(),
+            // A lockstep leader plays its route: nobody drives it by hand.
+            teleop: Vec::new(),
         });
     }
     rec.params = params;

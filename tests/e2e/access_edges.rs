@@ -212,9 +212,12 @@ async fn a_crowd_guessing_logins_is_checked_a_few_times_a_minute_and_logged_once
         named_checked <= most,
         "alice: {named_checked} guesses checked (at most {most})"
     );
+    // The crowd asked on, far more than was checked (a count of guesses, not a speed: a busy
+    // machine answers fewer in the window).
+    let checked: usize = checked_by_source.values().sum();
     assert!(
-        throttled > 10_000,
-        "the crowd asked on: {throttled} throttled"
+        throttled > 10 * checked,
+        "the crowd asked on: {throttled} throttled, {checked} checked"
     );
     assert!(locked > 0, "a lockout message after 6 failures");
 

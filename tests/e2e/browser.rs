@@ -443,6 +443,38 @@ async fn the_leader_is_driven_by_hand(page: &Page, port: u16, shots: &Path) -> S
     )
 }
 
+/// The hand-driven run's path saved from the runs table under the name the prompt asks for:
+/// it is then among the routes to choose, or the page says why the route check refused it.
+async fn the_driven_path_is_saved(page: &Page) {
+    page.wait_for(
+        "document.querySelector('#runlist button.saveroute') !== null",
+        30,
+        "the hand-driven run's save-as-route button",
+    )
+    .await;
+    page.eval("(window.prompt = () => 'driven-in-the-browser', true)")
+        .await;
+    page.click("#runlist button.saveroute").await;
+    let listed = "[...document.querySelectorAll('#savedroutes option')].some((o) => o.value === 'saved:driven-in-the-browser')";
+    page.wait_for(
+        &format!("{listed} || document.getElementById('message').classList.contains('bad')"),
+        30,
+        "the driven path saved, or refused",
+    )
+    .await;
+    let said = page
+        .eval("document.getElementById('message').textContent")
+        .await;
+    let said = said.as_str().unwrap_or_default();
+    // This drive ends by the wall beside the start line: the route check may refuse it, and
+    // then says so (tests/e2e/hand.rs saves a driven path; here the button is what is tried).
+    assert!(
+        page.eval(listed).await == true || said.contains("does not fit the hall"),
+        "neither saved nor refused by the route check: {said}"
+    );
+    println!("save as route: {said}");
+}
+
 /// Key presses timed until the leader's wheels: 30 presses of the up arrow (held 0.25 s, let
 /// go 0.25 s), each from the page's key event (its own time stamp) to the agent's record of
 /// the wheel command that set the leader going; p99 under 100 ms. Both clocks are this
@@ -1233,6 +1265,7 @@ async fn dashboard_drives_a_convoy_in_headless_chromium() {
         .goto(&url)
         .await
         .unwrap_or_else(|e| panic!("{url}: {e}"));
+    the_driven_path_is_saved(&page).await;
     // The demo's link signs in from its fragment, and takes the token out of the address bar.
     page.click("#logout").await;
     page.wait_for("!document.getElementById('login').hidden", 15, "signed out")

@@ -310,6 +310,12 @@ fn a_demo_at_four_times_real_time_records_a_run_whole_and_says_when_it_is() {
             run["state"] == "aborted" && (stopped || !held.is_null()),
             "{run}\n{events}"
         );
+        // The e-stop latches until an operator clears it (its alarm with it): one does.
+        if stopped {
+            let (st, body) = get(port, "/api/estop/clear", "demo-token", "POST", "");
+            assert_eq!(st, 200, "{body}");
+            println!("e-stopped by the convoy's safety; cleared as an operator would");
+        }
     }
     // At the instant of the run's end: whatever it says, it is true.
     let at_once = download(port, &id, &order, "");

@@ -84,14 +84,14 @@ fn robot(all: &[Value], id: &str) -> Value {
 }
 
 /// Sends the command at 15 Hz for `secs` (a held key); per follower, how many of the robot
-/// list's samples found it tracking, of how many; the leader's top speed.
+/// list's samples found it tracking, of how many; the leader's top speed; the commands sent.
 async fn hold_key(
     ws: &mut Page,
     port: u16,
     run: &str,
     secs: f64,
     omega: impl Fn(f64) -> f64,
-) -> (Vec<(usize, usize)>, f64) {
+) -> (Vec<(usize, usize)>, f64, usize) {
     let began = Instant::now();
     let mut tick = tokio::time::interval(Duration::from_millis(66));
     let mut tracking = vec![(0, 0); 3];
@@ -114,7 +114,7 @@ async fn hold_key(
             }
         }
     }
-    (tracking, top)
+    (tracking, top, k as usize)
 }
 
 /// Waits until the leader's measured speed is below 1 cm/s; how long that took.
@@ -165,11 +165,13 @@ fn an_operator_drives_the_leader_and_its_dead_man_stops_it() {
         .enable_all()
         .build()
         .unwrap_or_else(|e| panic!("{e}"));
+    let mut sent = 0;
     rt.block_on(async {
         let (mut a, mut b) = take_controls(port, &run, &others).await;
-        drive_and_release(&mut a, port, &run).await;
+        let driven = drive_and_release(&mut a, port, &run).await;
         // Driving again, then the page closes with the key held: the leader stops.
-        let _ = hold_key(&mut a, port, &run, 2.0, |_| 0.0).await;
+        let (_, _, again) = hold_key(&mut a, port, &run, 2.0, |_| 0.0).await;
+        sent = driven + again;
         drop(a);
         let stood = tokio::task::block_in_place(|| leader_stands(port, Duration::from_secs(5)));
         println!("leader standing {stood:?} after its page closed");
@@ -199,9 +201,55 @@ fn an_operator_drives_the_leader_and_its_dead_man_stops_it() {
         dir.display()
     );
     common::demo::stop_run(port, &run);
+    recorded_commands(port, &run, sent);
     saved_as_a_route(port, &run);
     stop_demo(demo);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The run's MCAP holds the operator's commands on `/smr11/teleop`: every one `sent` (0.25
+/// m/s) in order, each with the operator's name, and the server's stops (the page closed).
+fn recorded_commands(port: u16, run: &str, sent: usize) {
+    let path = format!("/api/runs/{run}/run.mcap?wait=30");
+    let (st, bytes) = common::demo::request(port, &path, "demo-token", "GET", "");
+    assert_eq!(st, 200, "{}", String::from_utf8_lossy(&bytes));
+    let rec = convoy_record::mcap_in::read(&bytes).unwrap_or_else(|e| panic!("run.mcap: {e}"));
+    let leader = rec
+        .robots
+        .iter()
+        .find(|r| r.id == "smr11")
+        .unwrap_or_else(|| panic!("no smr11 in run.mcap"));
+    let commands = &leader.teleop;
+    let seqs: Vec<u64> = commands.iter().map(|c| c.seq).collect();
+    let moving = commands.iter().filter(|c| c.value.v_mps > 0.0).count();
+    let stops = commands.len() - moving;
+    println!(
+        "/smr11/teleop: {} commands ({moving} driving, {stops} stops) of {sent} sent",
+        commands.len()
+    );
+    assert!(
+        seqs.iter().copied().eq(0..commands.len() as u64),
+        "{seqs:?}"
+    );
+    assert!(
+        commands.iter().all(|c| c.value.by == "server-token"),
+        "{:?}",
+        commands.iter().map(|c| &c.value.by).collect::<Vec<_>>()
+    );
+    assert_eq!(moving, sent, "every command the operator sent, once");
+    assert!((1..=3).contains(&stops), "{stops} stops");
+    // Placed among the leader's odometry: after its first sample, in order.
+    let first_odo_s = leader.odometry.first().map_or(f64::INFINITY, |o| o.time_s);
+    let placed: Vec<f64> = commands
+        .iter()
+        .filter_map(|c| c.value.robot_time_s)
+        .collect();
+    assert_eq!(
+        placed.len(),
+        commands.len(),
+        "each command placed in robot time"
+    );
+    assert!(placed.windows(2).all(|w| w[0] <= w[1]) && placed[0] >= first_odo_s);
 }
 
 /// The path the leader was driven, saved as a route: one left turn of about the 1.5 rad it
@@ -272,9 +320,9 @@ async fn take_controls(port: u16, run: &str, others: &[String; 2]) -> (Page, Pag
 
 /// Ten seconds of a held key through a left turn, the followers tracking; then released: the
 /// leader's own dead-man stops it 0.3 s after the last command, by its agent's record.
-async fn drive_and_release(a: &mut Page, port: u16, run: &str) {
+async fn drive_and_release(a: &mut Page, port: u16, run: &str) -> usize {
     let turn = |t: f64| if (5.0..8.0).contains(&t) { 0.5 } else { 0.0 };
-    let (tracking, top) = hold_key(a, port, run, 10.0, turn).await;
+    let (tracking, top, sent) = hold_key(a, port, run, 10.0, turn).await;
     println!("leader's top speed {top:.3} m/s; followers tracking (samples of): {tracking:?}");
     assert!(top > 0.15, "the leader drove: {top}");
     for (i, (n, of)) in tracking.iter().enumerate() {
@@ -310,4 +358,5 @@ async fn drive_and_release(a: &mut Page, port: u16, run: &str) {
         released.elapsed().as_secs_f64() * 1000.0
     );
     assert!((300.0..350.0).contains(&silent_ms), "{detail}");
+    sent
 }

@@ -8,7 +8,9 @@ use std::time::Duration;
 use convoy_proto::FollowerParams;
 use convoy_proto::clock::unix_now_s;
 use convoy_proto::smrcl::{OdoSample, Reply};
-use convoy_proto::wire::{AgentMsg, EventKind, HAND_ROUTE, StreamKind, Telemetry};
+use convoy_proto::wire::{
+    AgentMsg, EventKind, HAND_ROUTE, RecordBody, StreamKind, Telemetry, TeleopRecord,
+};
 
 use super::config::{
     AgentConfig, AgentError, AgentReport, SERVER_LOSS_STOP, end_run, next_control, odometry_body,
@@ -224,6 +226,8 @@ async fn play_route(
     let mut poll = tokio::time::interval(Duration::from_millis(500));
     // Held with its run, the route stands (its statements wait on the odometry).
     let mut held = false;
+    // The newest odometry's time, which places an operator's command in the record.
+    let mut robot_time_s = None;
     loop {
         tokio::select! {
             () = &mut *shutdown => {
@@ -247,9 +251,11 @@ async fn play_route(
                     }
                     tell(uplink, AgentMsg::ParamsAck { run, version });
                 }
-                Control::Teleop { run: r, v_mps, omega_rad_s, .. } => match &mut player {
+                Control::Teleop { run: r, v_mps, omega_rad_s, by } => match &mut player {
                     Player::Hand(h) if run.is_some_and(|(id, _)| id == r) => {
                         h.on_command(v_mps, omega_rad_s, wall_s());
+                        let teleop = TeleopRecord { time_s: unix_now_s(), robot_time_s, v_mps, omega_rad_s, by };
+                        record_teleop(uplink, run, teleop);
                     }
                     _ => {}
                 },
@@ -283,6 +289,7 @@ async fn play_route(
             line = mrc.recv() => match line {
                 Some(Reply::Odometry(s)) => {
                     logs.odometry(&s);
+                    robot_time_s = Some(s.time_s);
                     if let Some(e) = eyes.as_mut() {
                         e.tick(s.time_s);
                     }
@@ -307,6 +314,18 @@ async fn play_route(
                 }
             }
         }
+    }
+}
+
+/// An operator's command taken by the hand-driven leader, kept in the run's teleop stream.
+fn record_teleop(uplink: &mut Option<Uplink>, run: Option<(&str, u32)>, teleop: TeleopRecord) {
+    if let (Some(u), Some((r, version))) = (uplink.as_mut(), run) {
+        u.record(
+            r,
+            StreamKind::Teleop,
+            version,
+            RecordBody::Teleop { teleop },
+        );
     }
 }
 

@@ -668,9 +668,9 @@ impl UplinkTask {
                     velocity_mps: o.velocity_mps,
                 });
             }
-            // The local logs are the thesis's CSVs; raw scans and events live in the spool
-            // and on the server only.
-            RecordBody::Scan { .. } | RecordBody::Event { .. } => {}
+            // The local logs are the thesis's CSVs; raw scans, events and operator commands
+            // live in the spool and on the server only.
+            RecordBody::Scan { .. } | RecordBody::Event { .. } | RecordBody::Teleop { .. } => {}
         }
         if let Some(sp) = self.spools.get_mut(&key)
             && let Err(e) = sp.append(rec)

@@ -26,7 +26,7 @@ pub use program::{
     CompareOp, Condition, Motion, ParseError, Statement, THESIS_ROUTE, parse_program,
     parse_statement, statement_text,
 };
-pub use retrace::{RetraceError, Retraced, TOLERANCES_M, retrace};
+pub use retrace::{RetraceError, Retraced, retrace};
 pub use session::{OdoSample, Reply, Request, STREAM_VARIABLES, parse_reply, parse_request};
 pub use waypoints::{
     DrawError, Drawn, MAX_REACH_M, MAX_WAYPOINTS, MIN_RADIUS_M, Piece, SPEED_RANGE_MPS,

@@ -3,7 +3,10 @@
 use serde::de::{self, IgnoredAny, MapAccess, Visitor};
 use serde::{Deserialize, Deserializer};
 
-use super::{AgentMsg, EventRecord, OdometryRecord, RecordBody, SeqRecord, StreamKind, Telemetry};
+use super::{
+    AgentMsg, EventRecord, OdometryRecord, RecordBody, SeqRecord, StreamKind, Telemetry,
+    TeleopRecord,
+};
 use crate::FollowerRecord;
 use crate::rawscan::ScanRecord;
 
@@ -71,6 +74,7 @@ enum Field {
     /// A scan packed (`scan_pack`): what agents write.
     ScanZ,
     Event,
+    Teleop,
     #[serde(other)]
     Other,
 }
@@ -99,6 +103,9 @@ fn body_value<'de, A: MapAccess<'de>>(
         Field::Event => RecordBody::Event {
             event: map.next_value::<EventRecord>()?,
         },
+        Field::Teleop => RecordBody::Teleop {
+            teleop: map.next_value::<TeleopRecord>()?,
+        },
         Field::Seq | Field::ParamVersion | Field::Other => return Ok(None),
     }))
 }
@@ -107,7 +114,7 @@ fn body_value<'de, A: MapAccess<'de>>(
 fn one_body<E: de::Error>(slot: &mut Option<RecordBody>, body: RecordBody) -> Result<(), E> {
     if slot.is_some() {
         return Err(E::custom(
-            "a record holds one of step, odometry, scan and event",
+            "a record holds one of step, odometry, scan, event and teleop",
         ));
     }
     *slot = Some(body);
@@ -162,7 +169,7 @@ impl<'de> Visitor<'de> for BodyVisitor {
     type Value = RecordBody;
 
     fn expecting(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str("a record body: one of step, odometry, scan and event")
+        f.write_str("a record body: one of step, odometry, scan, event and teleop")
     }
 
     fn visit_map<A: MapAccess<'de>>(self, mut map: A) -> Result<RecordBody, A::Error> {

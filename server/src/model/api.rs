@@ -541,10 +541,16 @@ pub struct SaveDrivenRoute {
     #[serde(default = "default_draw_speed")]
     #[schema(minimum = 0.05, maximum = 0.4)]
     pub speed_mps: f64,
-    /// Every turn's radius.
-    #[serde(default = "default_draw_radius")]
+    /// The tightest turn the route makes: a turn the leader drove tighter is driven at this
+    /// radius. By default the tightest a follower follows, which an operator's turns at the
+    /// `hand` limits (0.3 m/s, 1 rad/s) reach.
+    #[serde(default = "default_driven_radius")]
     #[schema(minimum = 0.3, maximum = 1000.0)]
     pub radius_m: f64,
+}
+
+fn default_driven_radius() -> f64 {
+    convoy_proto::smrcl::MIN_RADIUS_M
 }
 
 /// `POST /api/routes`'s answer: the route as saved, or why it was not (nothing saved).

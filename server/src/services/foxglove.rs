@@ -121,7 +121,8 @@ impl LiveMirror for FoxgloveLive {
         }
     }
 
-    /// A batch of records as it arrives: scans and steps on their channels, odometry too.
+    /// A batch of records as it arrives: scans, steps and operator commands on their
+    /// channels, odometry too.
     fn records(&self, robot: &str, stream: StreamKind, records: &[SeqRecord]) {
         let Ok(mut ch) = self.channels.lock() else {
             return;
@@ -157,6 +158,15 @@ impl LiveMirror for FoxgloveLive {
                         detail: event.detail.clone(),
                     };
                     ch.event(self.log_ns(robot, event.time_s), &e);
+                }
+                RecordBody::Teleop { teleop } => {
+                    let t = self.log_ns(robot, teleop.robot_time_s.unwrap_or(teleop.time_s));
+                    let v = Versioned {
+                        seq: r.seq,
+                        param_version: r.param_version,
+                        value: teleop.clone(),
+                    };
+                    ch.teleop(k, t, &v);
                 }
             }
         }

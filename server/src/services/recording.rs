@@ -7,7 +7,7 @@ use std::cmp::Reverse;
 use std::collections::BinaryHeap;
 
 use convoy_analysis::BodyDims;
-use convoy_proto::wire::{OdometryRecord, RecordBody, Role, SeqRecord, StreamKind};
+use convoy_proto::wire::{OdometryRecord, RecordBody, Role, SeqRecord, StreamKind, TeleopRecord};
 use convoy_proto::{FollowerRecord, Pose2, Vec2};
 use convoy_record::model::{RobotInfo, RunInfo, seconds_to_ns};
 use convoy_record::{ParamVersion, RecordedEvent, Recording, RobotRecording, Versioned};
@@ -174,6 +174,14 @@ pub async fn recording(s: &Shared, run: &RunRow) -> Result<Recording, RunError> 
     for r in plan.info.robots {
         let steps = steps_of(s, &run.id, &r.id).await?;
         let odometry = odometry_of(s, &run.id, &r.id).await?;
+        let records = s
+            .store
+            .records(run.id.clone(), r.id.clone(), StreamKind::Teleop)
+            .await?;
+        let teleop = versioned(records, |b| match b {
+            RecordBody::Teleop { teleop } => Some(teleop),
+            _ => None,
+        });
         rec.robots.push(RobotRecording {
             id: r.id,
             role: r.role,
@@ -183,6 +191,7 @@ pub async fn recording(s: &Shared, run: &RunRow) -> Result<Recording, RunError> 
             steps,
             odometry,
             ground_truth: Vec::new(),
+            teleop,
         });
     }
     rec.params = plan.params;
@@ -198,6 +207,7 @@ pub enum RunMessage {
     Odometry(usize, OdometryRecord),
     Params(Box<ParamVersion>),
     Event(RecordedEvent),
+    Teleop(usize, Versioned<TeleopRecord>),
 }
 
 impl RunMessage {
@@ -210,6 +220,7 @@ impl RunMessage {
             Self::Odometry(k, o) => Item::Odometry(*k, o),
             Self::Params(p) => Item::Params(p),
             Self::Event(e) => Item::Event(e),
+            Self::Teleop(k, c) => Item::Teleop(*k, c),
         }
     }
 }
@@ -247,12 +258,17 @@ pub struct RunMerge {
 }
 
 impl RunMerge {
-    /// The merge of the run `plan` describes: each robot's scans, steps and odometry, and the
-    /// run's versions and events.
+    /// The merge of the run `plan` describes: each robot's scans, steps, odometry and operator
+    /// commands, and the run's versions and events.
     pub fn new(store: Store, plan: &RunPlan, rt: tokio::runtime::Handle) -> Self {
         let mut sources = Vec::new();
         for (k, r) in plan.info.robots.iter().enumerate() {
-            for stream in [StreamKind::Scan, StreamKind::Step, StreamKind::Odometry] {
+            for stream in [
+                StreamKind::Scan,
+                StreamKind::Step,
+                StreamKind::Odometry,
+                StreamKind::Teleop,
+            ] {
                 sources.push(Source::Stored(Cursor {
                     robot: k,
                     robot_id: r.id.clone(),
@@ -375,6 +391,17 @@ fn message_of(c: &Cursor, r: SeqRecord) -> Option<(u64, RunMessage)> {
         RecordBody::Odometry { odometry } => {
             Some((at(odometry.time_s), RunMessage::Odometry(k, odometry)))
         }
-        _ => None,
+        RecordBody::Teleop { teleop } => Some((
+            at(teleop.robot_time_s.unwrap_or(teleop.time_s)),
+            RunMessage::Teleop(
+                k,
+                Versioned {
+                    seq,
+                    param_version,
+                    value: teleop,
+                },
+            ),
+        )),
+        RecordBody::Event { .. } => None,
     }
 }

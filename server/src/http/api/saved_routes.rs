@@ -92,10 +92,10 @@ fn refused(message: String) -> SavedRouteView {
     }
 }
 
-/// The path run `id`'s leader drove (its odometry from the start), saved as a route: the
-/// path simplified to waypoints (Douglas-Peucker, the finest tolerance from 3 cm up that
-/// gives a drivable drawing) drawn as straights and `turnr` arcs. Answered as
-/// `POST /api/routes` is; `refused` also when the leader drove too little.
+/// The path run `id`'s leader drove (its odometry from the start), saved as a route: cut
+/// where it starts or stops turning, each piece a `drive` or a `turnr` at the radius it was
+/// driven (`radius_m` at the tightest). Answered as `POST /api/routes` is; `refused` also when
+/// the leader drove too little.
 #[utoipa::path(post, path = "/api/runs/{id}/route", tag = "routes", params(("id" = String, Path)),
     request_body = SaveDrivenRoute,
     responses((status = 201, body = SavedRouteView, description = "saved"),
@@ -137,7 +137,7 @@ pub async fn save_driven_route(
     .await
     .map_err(|e| ApiError::Internal(e.to_string()))?;
     let program = match retraced {
-        Ok(r) => r.drawn.program,
+        Ok(r) => r.program,
         Err(e) => return Ok((StatusCode::OK, Json(refused(e.to_string())))),
     };
     save_req.program = program;
