@@ -82,23 +82,30 @@ fn resample(path: &[Vec2]) -> Vec<Vec2> {
 /// or drive straight, short pieces joined to the one before. Each point's heading change
 /// counts with the half of each chord beside it, so an arc's piece has the arc's length.
 fn pieces(points: &[Vec2], start_heading_rad: f64) -> Vec<Piece> {
-    let chords: Vec<Vec2> = points.windows(2).map(|w| w[1] - w[0]).collect();
     let mut heading = start_heading_rad;
     let mut before_m = 0.0;
-    let steps = chords.iter().map(|c| {
-        let step = Piece {
+    let mut steps = Vec::with_capacity(points.len());
+    for w in points.windows(2) {
+        let c = w[1] - w[0];
+        let turn_rad = wrap_angle(c.angle_rad() - heading);
+        // A chord backwards (the wheels settling back as the robot stops, or a reverse) is
+        // no part of a forward route: left out, the heading kept.
+        if turn_rad.abs() > std::f64::consts::FRAC_PI_2 {
+            continue;
+        }
+        steps.push(Piece {
             length_m: (before_m + c.norm()) / 2.0,
-            turn_rad: wrap_angle(c.angle_rad() - heading),
-        };
+            turn_rad,
+        });
         heading = c.angle_rad();
         before_m = c.norm();
-        step
-    });
-    let mut out: Vec<Piece> = Vec::new();
-    for step in steps.chain(std::iter::once(Piece {
-        length_m: chords.last().map_or(0.0, |c| c.norm() / 2.0),
+    }
+    let last = Piece {
+        length_m: before_m / 2.0,
         turn_rad: 0.0,
-    })) {
+    };
+    let mut out: Vec<Piece> = Vec::new();
+    for step in steps.into_iter().chain(std::iter::once(last)) {
         let same = out.last().is_some_and(|p| {
             p.straight() == step.straight()
                 && (p.straight() || p.turn_rad.signum() == step.turn_rad.signum())
@@ -236,6 +243,26 @@ mod tests {
             (end - want).norm() < 0.1,
             "ends at {end:?}, drove to {want:?}"
         );
+    }
+
+    #[test]
+    fn the_wheels_settling_back_at_the_stop_are_no_turn() {
+        let mut path = drive(2.0, 0.5, std::f64::consts::FRAC_PI_2, 1.0);
+        // Stopped, the wheels overshoot back 6 cm (the plant is underdamped).
+        let end = *path.last().unwrap_or(&Vec2::default());
+        for k in 1..=6 {
+            path.push(end - Vec2::new(0.0, 0.01 * f64::from(k)));
+        }
+        let r = retrace(Pose2::default(), &path, 0.3, 0.3).unwrap_or_else(|e| panic!("{e}"));
+        let turned_deg: f64 = r
+            .program
+            .lines()
+            .filter_map(|l| l.strip_prefix("turnr "))
+            .filter_map(|l| l.split_whitespace().nth(1)?.parse::<f64>().ok())
+            .sum();
+        assert!((turned_deg - 90.0).abs() < 2.0, "{}", r.program);
+        let (at, _) = end_of(&r.program);
+        assert!((at - end).norm() < 0.08, "ends at {at:?}, not {end:?}");
     }
 
     #[test]
