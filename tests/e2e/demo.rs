@@ -420,3 +420,68 @@ fn ceilings_followed_and_alarms_cleared(port: u16, id: &str, run: &serde_json::V
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
 }
+
+/// Runs started where the last one left the robots (no reset between, as in a lab): each
+/// follower's steps are in its run's frame from the first (the odometry zeroed before the
+/// first step, no jump back to zero a step in), and no follower e-stops the hall for it.
+#[test]
+fn a_run_started_where_the_last_one_stopped_starts_in_its_own_frame() {
+    let _one = one_demo();
+    let dir = common::temp_dir("demo-again");
+    let (demo, port) = common::demo::four_online(&dir, "1");
+    let body =
+        r#"{"order": ["smr11", "smr8", "smr15", "smr6"], "route": "thesis", "preset": "v2"}"#;
+    let speed = |r: &serde_json::Value| r["speed_mps"].as_f64().unwrap_or(0.0);
+    for k in 0..3 {
+        let id = start_run(port, body);
+        // The last follower under way, then everyone stopped where they are.
+        let moving = robots_where(port, 1, 60, |r| r["id"] == "smr6" && speed(r) > 0.1);
+        assert_eq!(moving, 1, "run {k}: smr6 never drove");
+        common::demo::stop_run(port, &id);
+        let standing = robots_where(port, 4, 60, |r| speed(r).abs() < 0.01);
+        assert_eq!(standing, 4, "run {k}: not every robot stopped");
+        for robot in ["smr8", "smr15", "smr6"] {
+            let path = format!("/api/runs/{id}/robots/{robot}/full_log.csv");
+            let (st, csv) = get(port, &path, "demo-token", "GET", "");
+            assert_eq!(st, 200, "{path}: {csv}");
+            // Seq, x, y of each step (a step still on its way leaves a hole: no jump across it).
+            let poses: Vec<(u64, f64, f64)> = csv
+                .lines()
+                .skip(1)
+                .filter_map(|l| {
+                    let f: Vec<&str> = l.split(',').collect();
+                    let seq = f.get(f.len().checked_sub(2)?)?.parse().ok()?;
+                    Some((seq, f.get(3)?.parse().ok()?, f.get(4)?.parse().ok()?))
+                })
+                .collect();
+            let first = poses
+                .first()
+                .filter(|p| p.0 == 0)
+                .map_or((f64::NAN, f64::NAN), |p| (p.1, p.2));
+            let jump = poses
+                .windows(2)
+                .filter(|w| w[1].0 == w[0].0 + 1)
+                .map(|w| (w[1].1 - w[0].1).hypot(w[1].2 - w[0].2))
+                .fold(0.0f64, f64::max);
+            println!(
+                "run {k} {robot}: {} steps, first at {first:?}, largest step {jump:.3} m",
+                poses.len()
+            );
+            assert!(
+                first.0.hypot(first.1) < 0.02,
+                "run {k} {robot}: first step at {first:?}"
+            );
+            assert!(jump < 0.05, "run {k} {robot}: a step of {jump:.3} m");
+        }
+        let (_, events) = get(
+            port,
+            &format!("/api/runs/{id}/events.jsonl"),
+            "demo-token",
+            "GET",
+            "",
+        );
+        assert!(!events.contains("\"kind\":\"estop\""), "run {k}: {events}");
+    }
+    stop_demo(demo);
+    let _ = std::fs::remove_dir_all(&dir);
+}

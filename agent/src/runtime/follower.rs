@@ -19,6 +19,7 @@ use super::config::{
     AgentConfig, AgentError, AgentReport, beams_msg, end_run, next_control, odometry_body,
     record_event, reset_odometry, tell,
 };
+use super::route::{RouteStep, ZeroWait};
 use crate::lidar::{LidarEvent, LidarLink, LidarSource, Scan, stream_scans};
 use crate::logs::{LogSink, Logs};
 use crate::mrc::{ClockMap, MrcLink, OdometryBuffer};
@@ -63,6 +64,9 @@ struct FollowerLoop {
     /// The robot's decisions: orders, versions, blind stops, the hold, the follower itself.
     robot: RobotLoop,
     odo: OdometryBuffer,
+    /// Set by a run's odometry reset until mrc's samples show it: the samples still on their
+    /// way from before (the old frame, where the last run left the robot) are not the run's.
+    odo_reset: Option<ZeroWait>,
     clock: ClockMap,
     report: AgentReport,
     latencies: LatencyRecorder,
@@ -96,6 +100,7 @@ impl FollowerLoop {
             Action::ResetOdometry => {
                 reset_odometry(&mut self.mrc).await;
                 self.odo.clear();
+                self.odo_reset = Some(ZeroWait::new());
             }
             Action::EndRun(run) => end_run(&mut self.uplink, &run),
             Action::CurrentRun(run) => {
@@ -290,14 +295,37 @@ impl FollowerLoop {
         self.clock.reset();
     }
 
+    /// Whether a sample is in the run's frame: not one from before an odometry reset that mrc
+    /// has not shown yet (a run started where the last one left the robot would otherwise
+    /// see its odometry jump to zero a step in, and its path with it).
+    fn reset_shown(&mut self, s: &convoy_proto::smrcl::OdoSample) -> bool {
+        let Some(wait) = self.odo_reset.as_mut() else {
+            return true;
+        };
+        match wait.on_sample(s) {
+            None => {
+                self.odo_reset = None;
+                true
+            }
+            Some(RouteStep::ResetFailed) => {
+                tracing::warn!(robot = %self.cfg.robot, "mrc did not zero the odometry within 2 s: its samples are taken as they are");
+                self.odo_reset = None;
+                true
+            }
+            Some(_) => false,
+        }
+    }
+
     /// A line from mrc, or None when the connection is gone.
     async fn on_mrc(&mut self, line: Option<Reply>) {
         match line {
             Some(Reply::Odometry(s)) => {
-                self.odo.push(s);
                 self.logs.odometry(&s);
-                if let (Some(u), Some(r)) = (&mut self.uplink, self.robot.run()) {
-                    u.record(&r.run, StreamKind::Odometry, r.version, odometry_body(&s));
+                if self.reset_shown(&s) {
+                    self.odo.push(s);
+                    if let (Some(u), Some(r)) = (&mut self.uplink, self.robot.run()) {
+                        u.record(&r.run, StreamKind::Odometry, r.version, odometry_body(&s));
+                    }
                 }
                 let a = self.robot.on_odometry(s.time_s);
                 self.act(a).await;
@@ -440,6 +468,7 @@ async fn open(cfg: AgentConfig) -> Result<(FollowerLoop, LidarLink, LidarSource)
         uplink,
         robot,
         odo: OdometryBuffer::default(),
+        odo_reset: None,
         clock: ClockMap::default(),
         latencies: LatencyRecorder::new(),
         scan_rate: ScanRate::default(),
