@@ -473,13 +473,7 @@ fn a_run_started_where_the_last_one_stopped_starts_in_its_own_frame() {
             );
             assert!(jump < 0.05, "run {k} {robot}: a step of {jump:.3} m");
         }
-        let (_, events) = get(
-            port,
-            &format!("/api/runs/{id}/events.jsonl"),
-            "demo-token",
-            "GET",
-            "",
-        );
+        let (_, events) = safety_stopped(port, &id);
         assert!(!events.contains("\"kind\":\"estop\""), "run {k}: {events}");
     }
     stop_demo(demo);
