@@ -208,7 +208,8 @@ fn an_operator_drives_the_leader_and_its_dead_man_stops_it() {
 }
 
 /// The run's MCAP holds the operator's commands on `/smr11/teleop`: every one `sent` (0.25
-/// m/s) in order, each with the operator's name, and the server's stops (the page closed).
+/// m/s) in order, each with the operator's name, and the server's stops (the page closed);
+/// and it replays as any run does.
 fn recorded_commands(port: u16, run: &str, sent: usize) {
     let path = format!("/api/runs/{run}/run.mcap?wait=30");
     let (st, bytes) = common::demo::request(port, &path, "demo-token", "GET", "");
@@ -250,6 +251,16 @@ fn recorded_commands(port: u16, run: &str, sent: usize) {
         "each command placed in robot time"
     );
     assert!(placed.windows(2).all(|w| w[0] <= w[1]) && placed[0] >= first_odo_s);
+    // Replayed like any run: each follower's recorded scans through the core give its
+    // recorded commands exactly.
+    let choice = convoy_replay::run::ParamsChoice::Recorded;
+    for r in convoy_replay::run::replay(&rec, None, &choice) {
+        println!(
+            "replay {}: {} of {} steps compared, {} differ",
+            r.robot, r.compared, r.scans, r.differing
+        );
+        assert!(r.compared > 0 && r.differing == 0, "{}: {r:?}", r.robot);
+    }
 }
 
 /// The path the leader was driven, saved as a route: one left turn of about the 1.5 rad it
