@@ -231,6 +231,14 @@ pub struct TeleopRecord {
     pub by: String,
 }
 
+impl TeleopRecord {
+    /// Where the command lies on the robot's clock: the odometry's time when it came, the
+    /// agent's own before the first sample. Recordings and the live feed place it there.
+    pub fn robot_clock_s(&self) -> f64 {
+        self.robot_time_s.unwrap_or(self.time_s)
+    }
+}
+
 /// Latest state of a robot, sent at scan rate (lossy: the newest wins).
 #[cfg_attr(feature = "openapi", derive(utoipa::ToSchema))]
 #[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]

@@ -239,10 +239,9 @@ impl RobotRecording {
         seconds_to_ns(time_s + self.to_log_clock_s)
     }
 
-    /// An operator's command on the log clock: where it came among the robot's odometry (the
-    /// agent's own clock before the first sample).
+    /// An operator's command on the log clock ([`TeleopRecord::robot_clock_s`]).
     pub fn teleop_log_time_ns(&self, t: &TeleopRecord) -> u64 {
-        self.log_time_ns(t.robot_time_s.unwrap_or(t.time_s))
+        self.log_time_ns(t.robot_clock_s())
     }
 }
 

@@ -160,7 +160,7 @@ impl LiveMirror for FoxgloveLive {
                     ch.event(self.log_ns(robot, event.time_s), &e);
                 }
                 RecordBody::Teleop { teleop } => {
-                    let t = self.log_ns(robot, teleop.robot_time_s.unwrap_or(teleop.time_s));
+                    let t = self.log_ns(robot, teleop.robot_clock_s());
                     let v = Versioned {
                         seq: r.seq,
                         param_version: r.param_version,

@@ -392,7 +392,7 @@ fn message_of(c: &Cursor, r: SeqRecord) -> Option<(u64, RunMessage)> {
             Some((at(odometry.time_s), RunMessage::Odometry(k, odometry)))
         }
         RecordBody::Teleop { teleop } => Some((
-            at(teleop.robot_time_s.unwrap_or(teleop.time_s)),
+            at(teleop.robot_clock_s()),
             RunMessage::Teleop(
                 k,
                 Versioned {
